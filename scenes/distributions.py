@@ -58,9 +58,7 @@ class Distribution:
 
 def _binomial_shift(moments_standard: list[float], loc: float, scale: float, n: int) -> float:
     """E[(loc + scale X)^n] from the raw moments of X."""
-    return sum(
-        math.comb(n, k) * loc ** (n - k) * scale**k * moments_standard[k] for k in range(n + 1)
-    )
+    return sum(math.comb(n, k) * loc ** (n - k) * scale**k * moments_standard[k] for k in range(n + 1))
 
 
 @dataclass(frozen=True)

@@ -141,7 +141,9 @@ class UncertainObstacle:
         return hits
 
     def describe(self) -> str:
-        lines = [f"{self.name}: o(x, y, z, {', '.join(self.parameters)}) = {self.expression or self.polynomial}"]
+        lines = [
+            f"{self.name}: o(x, y, z, {', '.join(self.parameters)}) = {self.expression or self.polynomial}"
+        ]
         for name, dist in zip(self.parameters, self.distributions):
             lines.append(f"    {name} ~ {dist.text}")
         t = self.local_to_world[:3, 3]

@@ -91,9 +91,7 @@ class Polynomial:
             return "0"
         parts = []
         for exponent, c in sorted(self.terms.items(), key=lambda kv: (-sum(kv[0]), kv[0])):
-            factors = [
-                v if e == 1 else f"{v}**{e}" for v, e in zip(self.variables, exponent) if e
-            ]
+            factors = [v if e == 1 else f"{v}**{e}" for v, e in zip(self.variables, exponent) if e]
             mag = abs(c)
             text = "*".join(([f"{mag:.12g}"] if (mag != 1.0 or not factors) else []) + factors)
             parts.append(("- " if c < 0 else "+ ") + text)
