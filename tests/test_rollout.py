@@ -1,0 +1,59 @@
+"""Rollout backends: the integrator against a step-by-step float64 loop, the Protocol, the factory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from planner.errors import InputError
+from planner.rollout import IntegratorRollout, Rollout, make_rollout
+
+
+def test_integrator_matches_stepwise_reference(device, rng):
+    n, h, nq, dt = 9, 6, 7, 0.05
+    rollout = IntegratorRollout(nq, dt, sample_count=n, horizon=h, device=device)
+    assert isinstance(rollout, Rollout)
+    state = rng.normal(size=2 * nq)
+    controls = rng.normal(size=(n, h, nq))
+    states = rollout(
+        torch.tensor(state, dtype=torch.float32, device=device),
+        torch.tensor(controls, dtype=torch.float32, device=device),
+    )
+    assert states.shape == (n, h, 2 * nq) and states.device.type == torch.device(device).type
+    ref = np.zeros((n, h, 2 * nq))
+    q = np.repeat(state[None, :nq], n, axis=0)
+    for k in range(h):
+        q = q + dt * controls[:, k]
+        ref[:, k, :nq], ref[:, k, nq:] = q, controls[:, k]
+    np.testing.assert_allclose(states.cpu().numpy(), ref, rtol=1e-5, atol=1e-5)
+    assert rollout.spread is None
+
+
+def test_integrator_predict_is_the_first_rollout_step(rng):
+    rollout = IntegratorRollout(3, 0.1, sample_count=4, horizon=5)
+    state = torch.tensor(rng.normal(size=6), dtype=torch.float32)
+    controls = torch.tensor(rng.normal(size=(4, 5, 3)), dtype=torch.float32)
+    states = rollout(state, controls)
+    nxt, spread = rollout.predict(state, controls[2, 0])
+    torch.testing.assert_close(nxt, states[2, 0])
+    assert spread is None
+
+
+def test_integrator_other_shapes_do_not_touch_the_buffer():
+    rollout = IntegratorRollout(2, 0.1, sample_count=4, horizon=3)
+    buffered = rollout(torch.zeros(4), torch.ones(4, 3, 2))
+    kept = buffered.clone()
+    other = rollout(torch.zeros(4), torch.full((1, 2, 2), 2.0))
+    assert other.shape == (1, 2, 4)
+    torch.testing.assert_close(rollout.states, kept)
+
+
+def test_factory_and_bad_names():
+    assert isinstance(
+        make_rollout("integrator", dof=7, dt=0.05, sample_count=4, horizon=3), IntegratorRollout
+    )
+    with pytest.raises(InputError, match="dynamics"):
+        make_rollout("magic", dof=7, dt=0.05, sample_count=4, horizon=3)
+    with pytest.raises(ValueError, match="dt"):
+        IntegratorRollout(7, 0.0, sample_count=4, horizon=3)
