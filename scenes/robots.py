@@ -348,8 +348,17 @@ class RobotDescription:
         )
 
 
-@functools.lru_cache(maxsize=16)
 def _parse_urdf(path: str) -> ET.Element:
+    """Parsed URDF root, cached per (path, modification time)."""
+    try:
+        stamp = pathlib.Path(path).stat().st_mtime_ns
+    except OSError:
+        raise SceneError("URDF file cannot be read", file=path) from None
+    return _parse_urdf_cached(path, stamp)
+
+
+@functools.lru_cache(maxsize=16)
+def _parse_urdf_cached(path: str, stamp: int) -> ET.Element:
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
