@@ -1,0 +1,173 @@
+"""MPPI's per-step costs c(x_h, u_h), (N, H); MPPI discounts them by gamma^h (planner/mppi.py).
+
+With p_ee, R_ee the end-effector position [m] and rotation of the predicted state x = (q, qd)::
+
+    c = alpha_p |p_ee - p_goal|                                      goal position  [m]
+      + alpha_o (3 - trace(R_goal^T R_ee)) / 2                       orientation = 1 - cos(angle)
+      + alpha_limits sum_j [relu(q_j - hi_j) + relu(lo_j - q_j)]     joint limits (inside a margin)
+      + alpha_limits sum_j relu(|u_j| - v_j)                         velocity limits
+      + alpha_c F_contact(x)                                         contact force [N] (issue 4)
+      + alpha_rejection [h = 0] sum_m exp(-|u_0 - r_m|^2 / (2 s^2))   certifier-rejected commands
+
+hi/lo are the position limits shrunk by ``limit_margin``. The contact term is injected as a
+callable ``contact(states (N, H, 2 nq)) -> (N, H) [N]`` (Newton contact forces against the
+risk-contour meshes, kernels/contact_cost.py); without one it is absent. The rejection term makes
+Algorithm 1's line 11 concrete: after the gate rejects u*, sequences that start near u* cost more,
+so re-optimisation moves away from it.
+
+Forward kinematics is injected: ``kinematics(q (M, nq)) -> (p (M, 3) [m], R (M, 3, 3))`` for
+the end effector, on the planner's device.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from .mppi import MPPIConfig
+
+__all__ = ["PlannerCost", "RejectionPenalty", "orientation_error", "Kinematics", "ContactCost"]
+
+#: q (M, nq) [rad] -> end-effector position (M, 3) [m] and rotation (M, 3, 3)
+Kinematics = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+#: states (N, H, 2 nq) -> contact force magnitude (N, H) [N]
+ContactCost = Callable[[torch.Tensor], torch.Tensor]
+
+
+def orientation_error(rotation: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """1 - cos(angle between R and R_target) = (3 - trace(R_target^T R)) / 2, in [0, 2].
+
+    rotation: (..., 3, 3); target: (3, 3). Returns (...,).
+    """
+    trace = (rotation * target).sum(dim=(-2, -1))  # trace(T^T R) = sum_ij T_ij R_ij
+    return 0.5 * (3.0 - trace)
+
+
+class RejectionPenalty:
+    """Commands the safety gate rejected in this control step, and their cost (see module doc).
+
+    capacity: how many rejections are remembered (oldest overwritten). radius: s [rad/s].
+    """
+
+    def __init__(
+        self,
+        dof: int,
+        *,
+        capacity: int = 8,
+        weight: float = 1000.0,
+        radius: float = 0.05,
+        device: str = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ):
+        self.weight, self.radius = float(weight), float(radius)
+        self.commands = torch.zeros(capacity, dof, dtype=dtype, device=device)
+        self.active = torch.zeros(capacity, dtype=dtype, device=device)  # 1 where a rejection is stored
+        self._next = 0
+
+    def reject(self, command: torch.Tensor) -> None:
+        """Remember a rejected first command u* (nq,) [rad/s]."""
+        slot = self._next % len(self.active)
+        self.commands[slot].copy_(command)
+        self.active[slot] = 1.0
+        self._next += 1
+
+    def clear(self) -> None:
+        """Forget every rejection (a new control step starts from a new state)."""
+        self.active.zero_()
+        self._next = 0
+
+    @property
+    def count(self) -> int:
+        return min(self._next, len(self.active))
+
+    def __call__(self, controls: torch.Tensor) -> torch.Tensor:
+        """Penalty of each sequence's first command, (N,), from U (N, H, nq)."""
+        first = controls[:, 0, :]  # (N, nq)
+        distance_sq = torch.cdist(first, self.commands).square()  # (N, M)
+        kernel = torch.exp(-distance_sq / (2.0 * self.radius**2)) * self.active
+        return self.weight * kernel.sum(dim=1)
+
+
+class PlannerCost:
+    """The composite per-step cost, a ``CostFunction`` for planner.mppi.MPPI.
+
+    config: weights (alpha_p, alpha_o, alpha_limits, alpha_c, alpha_rejection, rejection_radius).
+    kinematics: end-effector FK (see module doc). goal_position: (3,) [m]. dof: nq.
+    goal_rotation: (3, 3) target orientation (None: no orientation term; the closed loop passes
+    the start pose's orientation). lower, upper: (nq,) [rad]; velocity_limit: (nq,) [rad/s].
+    contact: optional ContactCost. limit_margin: [rad] kept from the position limits.
+    """
+
+    def __init__(
+        self,
+        config: MPPIConfig,
+        kinematics: Kinematics,
+        goal_position,
+        *,
+        dof: int,
+        goal_rotation=None,
+        lower=None,
+        upper=None,
+        velocity_limit=None,
+        contact: ContactCost | None = None,
+        limit_margin: float = 0.05,
+        device: str = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ):
+        self.config, self.kinematics, self.contact = config, kinematics, contact
+        as_tensor = lambda v: None if v is None else torch.as_tensor(v, dtype=dtype, device=device)  # noqa: E731
+        self.goal_position = as_tensor(goal_position).reshape(3)
+        self.goal_rotation = as_tensor(goal_rotation)
+        self.lower = None if lower is None else as_tensor(lower) + limit_margin
+        self.upper = None if upper is None else as_tensor(upper) - limit_margin
+        self.velocity_limit = as_tensor(velocity_limit)
+        self.rejection = RejectionPenalty(
+            dof,
+            weight=config.alpha_rejection,
+            radius=config.rejection_radius,
+            device=device,
+            dtype=dtype,
+        )
+        self.terms: dict[str, torch.Tensor] = {}  # the last call's weighted terms, (N, H) each
+
+    def end_effector(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """FK of every predicted state: (..., 2 nq) -> p (..., 3) [m], R (..., 3, 3)."""
+        nq = states.shape[-1] // 2
+        batch = states.shape[:-1]
+        position, rotation = self.kinematics(states[..., :nq].reshape(-1, nq))
+        return position.reshape(*batch, 3), rotation.reshape(*batch, 3, 3)
+
+    def __call__(self, states: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
+        """Per-step cost c (N, H) of predicted states X (N, H, 2 nq) under U (N, H, nq)."""
+        cfg = self.config
+        nq = controls.shape[-1]
+        q = states[..., :nq]
+        position, rotation = self.end_effector(states)
+        terms = {"goal": cfg.alpha_p * (position - self.goal_position).norm(dim=-1)}
+        if self.goal_rotation is not None and cfg.alpha_o > 0:
+            terms["orientation"] = cfg.alpha_o * orientation_error(rotation, self.goal_rotation)
+        if self.lower is not None:
+            excess = torch.relu(q - self.upper) + torch.relu(self.lower - q)
+            terms["joint_limits"] = cfg.alpha_limits * excess.sum(dim=-1)
+        if self.velocity_limit is not None:
+            terms["velocity_limits"] = cfg.alpha_limits * torch.relu(
+                controls.abs() - self.velocity_limit
+            ).sum(-1)
+        if self.contact is not None and cfg.alpha_c > 0:
+            terms["contact"] = cfg.alpha_c * self.contact(states)
+        if self.rejection.count:
+            penalty = torch.zeros_like(terms["goal"])
+            penalty[:, 0] = self.rejection(controls)
+            terms["rejection"] = penalty
+        self.terms = terms
+        total = terms["goal"].clone()
+        for name, value in terms.items():
+            if name != "goal":
+                total.add_(value)
+        return total
+
+    def goal_distance(self, q: torch.Tensor) -> torch.Tensor:
+        """|p_ee(q) - p_goal| [m] for q (..., nq)."""
+        position, _ = self.kinematics(q.reshape(-1, q.shape[-1]))
+        return (position - self.goal_position).norm(dim=-1).reshape(q.shape[:-1])

@@ -1,0 +1,118 @@
+"""Per-step costs against closed forms on a planar two-link arm (independent FK reference)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from planner.costs import PlannerCost, RejectionPenalty, orientation_error
+from planner.mppi import MPPI, MPPIConfig
+from planner.rollout import IntegratorRollout
+
+L1, L2 = 0.5, 0.4
+
+
+def planar_fk(q: torch.Tensor):
+    """Two revolute joints about z: p = (L1 c1 + L2 c12, L1 s1 + L2 s12, 0), R = Rz(q1 + q2)."""
+    a, b = q[:, 0], q[:, 0] + q[:, 1]
+    position = torch.stack(
+        [L1 * torch.cos(a) + L2 * torch.cos(b), L1 * torch.sin(a) + L2 * torch.sin(b), torch.zeros_like(a)],
+        dim=-1,
+    )
+    c, s, z, o = torch.cos(b), torch.sin(b), torch.zeros_like(b), torch.ones_like(b)
+    rotation = torch.stack([c, -s, z, s, c, z, z, z, o], dim=-1).view(-1, 3, 3)
+    return position, rotation
+
+
+def rz(angle):
+    c, s = math.cos(angle), math.sin(angle)
+    return torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_orientation_error_is_one_minus_cos_angle():
+    for angle in (0.0, 0.3, 1.0, math.pi):
+        err = orientation_error(rz(angle)[None], torch.eye(3))
+        assert abs(err.item() - (1 - math.cos(angle))) < 1e-6
+
+
+def test_composite_cost_matches_numpy_reference(rng):
+    cfg = MPPIConfig(alpha_p=10.0, alpha_o=0.1, alpha_limits=100.0, alpha_c=10.0)
+    goal = np.array([0.3, 0.6, 0.0])
+    lower, upper, vmax = np.array([-2.0, -2.0]), np.array([2.0, 1.0]), np.array([1.0, 0.5])
+    contact = lambda states: states[..., 0].abs()  # noqa: E731  a stand-in force field [N]
+    cost = PlannerCost(
+        cfg,
+        planar_fk,
+        goal,
+        dof=2,
+        goal_rotation=rz(0.5),
+        lower=lower,
+        upper=upper,
+        velocity_limit=vmax,
+        contact=contact,
+        limit_margin=0.1,
+    )
+    q = rng.uniform(-2.5, 2.5, size=(6, 4, 2))
+    u = rng.uniform(-1.5, 1.5, size=(6, 4, 2))
+    states = torch.tensor(np.concatenate([q, u], axis=-1), dtype=torch.float32)
+    c = cost(states, torch.tensor(u, dtype=torch.float32)).double().numpy()
+    a, b = q[..., 0], q.sum(-1)
+    p = np.stack([L1 * np.cos(a) + L2 * np.cos(b), L1 * np.sin(a) + L2 * np.sin(b), 0 * a], -1)
+    ref = 10 * np.linalg.norm(p - goal, axis=-1) + 0.1 * (1 - np.cos(b - 0.5))
+    ref += 100 * (np.maximum(q - (upper - 0.1), 0) + np.maximum((lower + 0.1) - q, 0)).sum(-1)
+    ref += 100 * np.maximum(np.abs(u) - vmax, 0).sum(-1)
+    ref += 10 * np.abs(q[..., 0])
+    np.testing.assert_allclose(c, ref, rtol=1e-5, atol=1e-4)
+    assert set(cost.terms) == {"goal", "orientation", "joint_limits", "velocity_limits", "contact"}
+    np.testing.assert_allclose(
+        cost.goal_distance(torch.tensor(q[:, 0], dtype=torch.float32)).numpy(),
+        np.linalg.norm(p[:, 0] - goal, axis=-1),
+        rtol=1e-5,
+    )
+
+
+def test_rejection_penalty_is_local_to_rejected_commands():
+    penalty = RejectionPenalty(2, capacity=2, weight=100.0, radius=0.1)
+    controls = torch.zeros(3, 4, 2)
+    controls[1, 0] = torch.tensor([0.1, 0.0])
+    controls[2, 0] = torch.tensor([1.0, 1.0])
+    assert penalty(controls).abs().max().item() == 0.0
+    penalty.reject(torch.zeros(2))
+    values = penalty(controls)
+    assert abs(values[0].item() - 100.0) < 1e-4
+    assert abs(values[1].item() - 100.0 * math.exp(-0.5)) < 1e-3
+    assert values[2].item() < 1e-10
+    for _ in range(3):  # capacity 2: the oldest is overwritten, count saturates
+        penalty.reject(torch.ones(2))
+    assert penalty.count == 2
+    penalty.clear()
+    assert penalty.count == 0 and penalty(controls).abs().max().item() == 0.0
+
+
+def test_rejection_moves_the_plan_away_from_a_rejected_command():
+    """The gate's re-optimisation: after rejecting u*, MPPI's new u* is farther from it."""
+    cfg = MPPIConfig(sample_count=256, horizon=10, temperature=0.05, rejection_radius=0.2)
+    goal = planar_fk(torch.tensor([[0.8, 0.4]]))[0][0]
+    cost = PlannerCost(cfg, planar_fk, goal, dof=2)
+    mppi = MPPI(cfg, IntegratorRollout(2, cfg.dt, sample_count=256, horizon=10), cost)
+    state = torch.zeros(4)
+    u_star = mppi.optimize(state, iterations=10).clone()
+    cost.rejection.reject(u_star)
+    u_new = mppi.optimize(state, iterations=10).clone()
+    assert (u_new - u_star).norm().item() > cfg.rejection_radius
+    assert "rejection" in cost.terms
+
+
+def test_mppi_with_cost_reaches_a_cartesian_goal():
+    cfg = MPPIConfig(sample_count=200, horizon=15, temperature=0.1)
+    goal = planar_fk(torch.tensor([[1.0, -0.6]]))[0][0]
+    cost = PlannerCost(cfg, planar_fk, goal, dof=2, velocity_limit=[1.0, 1.0])
+    mppi = MPPI(cfg, IntegratorRollout(2, cfg.dt, sample_count=200, horizon=15), cost)
+    state = torch.zeros(4)
+    for _ in range(80):
+        u = mppi.optimize(state).clone()
+        state = torch.cat([state[:2] + cfg.dt * u, u])
+        mppi.shift()
+    assert cost.goal_distance(state[:2]).item() < 0.02
