@@ -27,7 +27,15 @@ import torch
 
 from .mppi import MPPIConfig
 
-__all__ = ["PlannerCost", "RejectionPenalty", "orientation_error", "Kinematics", "ContactCost"]
+__all__ = [
+    "PlannerCost",
+    "RejectionPenalty",
+    "orientation_error",
+    "quaternion_to_matrix",
+    "Kinematics",
+    "ContactCost",
+    "WarpEndEffector",
+]
 
 #: q (M, nq) [rad] -> end-effector position (M, 3) [m] and rotation (M, 3, 3)
 Kinematics = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
@@ -42,6 +50,69 @@ def orientation_error(rotation: torch.Tensor, target: torch.Tensor) -> torch.Ten
     """
     trace = (rotation * target).sum(dim=(-2, -1))  # trace(T^T R) = sum_ij T_ij R_ij
     return 0.5 * (3.0 - trace)
+
+
+def quaternion_to_matrix(quaternion: torch.Tensor) -> torch.Tensor:
+    """Unit quaternions (..., 4) in Warp's (x, y, z, w) order -> rotation matrices (..., 3, 3)."""
+    x, y, z, w = quaternion.unbind(-1)
+    rows = [
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    ]  # fmt: skip
+    return torch.stack(rows, dim=-1).reshape(*quaternion.shape[:-1], 3, 3)
+
+
+class WarpEndEffector:
+    """``Kinematics`` backed by the Warp FK kernel (kernels/kinematics.py), zero-copy with torch.
+
+    robot: scenes.robots.RobotDescription. base: (4, 4) world pose of the robot base (None: I).
+    One BatchedKinematics (its outputs allocated once) is kept per batch size M, so the hot loop
+    (always M = N H) launches one kernel and allocates nothing on the Warp side.
+    """
+
+    def __init__(self, robot, *, device: str = "cpu", base=None):
+        self.chain = robot.kinematic_chain()
+        self.ee_link = self.chain.link_index(robot.end_effector_link)
+        self.device, self.base = device, base
+        self._by_size: dict[int, object] = {}
+
+    def kinematics_for(self, count: int):
+        """The BatchedKinematics of batch (count, 1), made on first use."""
+        from kernels.kinematics import BatchedKinematics
+
+        fk = self._by_size.get(count)
+        if fk is None:
+            fk = BatchedKinematics(self.chain, (count, 1), self.device, self.ee_link, self.base)
+            self._by_size[count] = fk
+        return fk
+
+    def __call__(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """q (M, nq) [rad] -> p (M, 3) [m], R (M, 3, 3)."""
+        import warp as wp
+
+        from .warp_bridge import to_torch, to_warp, torch_stream
+
+        count = q.shape[0]
+        fk = self.kinematics_for(count)
+        q = q.to(torch.float32).contiguous().view(count, 1, -1)
+        with torch_stream(self.device):
+            _, position, quaternion = fk.forward(to_warp(q, wp.float32, "q"))
+        position = to_torch(position).view(count, 3)
+        return position, quaternion_to_matrix(to_torch(quaternion).view(count, 4))
+
+    def link_poses(self, q: torch.Tensor) -> torch.Tensor:
+        """World poses of every link for q (M, nq): (M, L, 7) [px, py, pz, qx, qy, qz, qw] (a copy)."""
+        import warp as wp
+
+        from .warp_bridge import to_torch, to_warp, torch_stream
+
+        count = q.shape[0]
+        fk = self.kinematics_for(count)
+        q = q.to(torch.float32).contiguous().view(count, 1, -1)
+        with torch_stream(self.device):
+            poses, _, _ = fk.forward(to_warp(q, wp.float32, "q"))
+        return to_torch(poses).view(count, -1, 7).clone()
 
 
 class RejectionPenalty:

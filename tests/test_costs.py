@@ -116,3 +116,21 @@ def test_mppi_with_cost_reaches_a_cartesian_goal():
         state = torch.cat([state[:2] + cfg.dt * u, u])
         mppi.shift()
     assert cost.goal_distance(state[:2]).item() < 0.02
+
+
+def test_warp_end_effector_matches_float64_fk(device, rng):
+    from scipy.spatial.transform import Rotation
+
+    from planner.costs import WarpEndEffector, quaternion_to_matrix
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    fk = WarpEndEffector(robot, device=device)
+    q = rng.uniform(robot.lower, robot.upper, size=(5, 7))
+    position, rotation = fk(torch.tensor(q, dtype=torch.float32, device=device))
+    chain = robot.kinematic_chain()
+    ref = chain.forward_numpy(q)[:, chain.link_index(robot.end_effector_link)]
+    np.testing.assert_allclose(position.cpu().numpy(), ref[:, :3, 3], atol=1e-4)
+    np.testing.assert_allclose(rotation.cpu().numpy(), ref[:, :3, :3], atol=1e-4)
+    quat = Rotation.from_matrix(ref[:, :3, :3]).as_quat()
+    np.testing.assert_allclose(quaternion_to_matrix(torch.tensor(quat)).numpy(), ref[:, :3, :3], atol=1e-12)
