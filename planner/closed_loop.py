@@ -1,0 +1,318 @@
+"""Algorithm 1 in a closed loop: MPPI plans, the gate certifies, the simulated robot moves.
+
+One control step t (the planner sees only the observed state x_t)::
+
+    shift the plan; clear last step's rejections                      line 2
+    u* = MPPI.optimize(x_t)                K iterations               lines 3-8
+    x_{t+1} = rollout.predict(x_t, u*)                                line 9
+    while gate(q_t -> q_{t+1}) not certified and attempts < R:        line 10
+        reject u* (cost penalty), re-optimise, predict again          lines 11-12
+    if still not certified: u = fallback (hold: 0, or decelerate:     never an uncertified u*
+        the last applied command halved); counted
+    apply u: the simulator adds motion noise                          line 13
+    success when the TRUE end effector is within the goal radius      line 1
+
+The fallback is itself checked by the gate and reported (``uncertified_fallbacks``): with motion
+noise even holding still moves the arm, and no command can be certified in every state.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from .gate import CertificationGate, GateVerdict, MotionUncertainty, RiskBudget, risk_budget
+from .mppi import MPPI, MPPIConfig
+from .simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
+
+__all__ = ["ClosedLoopConfig", "ClosedLoop", "RunResult", "STAGES"]
+
+STAGES = ("optimize", "predict", "certify", "simulate")
+
+
+@dataclass
+class ClosedLoopConfig:
+    """Settings of one closed-loop run; ``mppi.dt`` is also the simulator's control period."""
+
+    mppi: MPPIConfig = field(default_factory=MPPIConfig)
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    dynamics: str = "integrator"
+    """Rollout backend of the planner: ``integrator`` | ``newton`` (learned ones: issue 6)."""
+    max_steps: int = 400
+    """Step budget; success must happen within it."""
+    delta: float | None = None
+    """Risk tolerance Delta (None: the scene's)."""
+    zbar: int | None = None
+    """Planning-cycle bound of the risk budget (None: the scene's maxPlanningCycles, else max_steps)."""
+    ellipsoid_share: float = 0.5
+    """Share of Delta spent on ellipsoid containment: zbar Delta_ell = share Delta."""
+    gate: bool = True
+    """Run the safety gate (False only for ablations: every u* is then applied uncertified)."""
+    swept: bool = True
+    """Certify the swept motion between the poses, not only the next pose."""
+    max_reoptimizations: int = 3
+    """Re-optimisations after a rejection before falling back (Algorithm 1, lines 10-12)."""
+    reoptimize_iterations: int = 1
+    """MPPI iterations per re-optimisation."""
+    fallback: str = "hold"
+    """``hold`` (u = 0) or ``decelerate`` (half the last applied command)."""
+    shown_rollouts: int = 8
+    """Lowest-cost rollouts recorded per step (end-effector paths) for the viewer."""
+    audit_draws: int = 200
+    """Obstacle realisations drawn for the collision-frequency audit of the executed path."""
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class RunResult:
+    """Arrays of one run (see planner/run_record.py for the file layout) and the outcome."""
+
+    arrays: dict[str, np.ndarray]
+    outcome: dict
+    config: dict
+    budget: RiskBudget
+
+
+class ClosedLoop:
+    """Everything of one planning problem wired together (see the module docstring).
+
+    scene: scenes.scene.Scene. config: ClosedLoopConfig. device: ``cpu`` | ``cuda:K``.
+    certify: the gate's Certifier (default: planner.certify on the scene, at Delta_o).
+    contact: optional ContactCost for the MPPI cost (default: none until issue 4's lands).
+    progress: called as progress(step, info dict) after every step.
+    """
+
+    def __init__(
+        self,
+        scene,
+        config: ClosedLoopConfig | None = None,
+        *,
+        device: str = "cpu",
+        certify=None,
+        contact=None,
+        progress: Callable[[int, dict], None] | None = None,
+        start=None,
+        goal=None,
+    ):
+        from scenes.robots import load_robot
+
+        from .costs import PlannerCost, WarpEndEffector
+        from .rollout import make_rollout
+
+        self.scene, self.config, self.device, self.progress = (
+            scene,
+            config or ClosedLoopConfig(),
+            device,
+            progress,
+        )
+        cfg = self.config
+        base_dir = None if scene.path is None else str(__import__("pathlib").Path(scene.path).parent)
+        self.robot = load_robot(scene.robot, base_dir)
+        nq = self.robot.nq
+        self.start = np.asarray(scene.start if start is None else start, dtype=np.float64)
+        self.goal = np.asarray(scene.goal_position if goal is None else goal, dtype=np.float64)
+        if self.start.shape != (nq,):
+            from .errors import InputError
+
+            raise InputError(f"start: the robot {self.robot.name} has {nq} joints, got {self.start.shape}")
+        delta = scene.delta if cfg.delta is None else cfg.delta
+        zbar = cfg.zbar or scene.max_planning_cycles or cfg.max_steps
+        self.budget = risk_budget(delta, zbar, cfg.ellipsoid_share)
+        mcfg = cfg.mppi
+        self.fk = WarpEndEffector(self.robot, device=device)
+        _, start_rotation = self.fk(torch.tensor(self.start[None], dtype=torch.float32, device=device))
+        velocity_limit = (
+            torch.as_tensor(self.robot.velocity_limits, dtype=torch.float32) * mcfg.velocity_limit_scale
+        )
+        self.cost = PlannerCost(
+            mcfg, self.fk, self.goal, dof=nq, goal_rotation=start_rotation[0], lower=self.robot.lower,
+            upper=self.robot.upper, velocity_limit=velocity_limit, contact=contact, device=device,
+        )  # fmt: skip
+        self.rollout = make_rollout(
+            cfg.dynamics,
+            dof=nq,
+            dt=mcfg.dt,
+            sample_count=mcfg.sample_count,
+            horizon=mcfg.horizon,
+            device=device,
+            robot=self.robot,
+        )
+        self.mppi = MPPI(mcfg, self.rollout, self.cost, velocity_limit=velocity_limit.to(device))
+        sim_cfg = SimulationConfig(**{**cfg.simulation.to_dict(), "dt": mcfg.dt})
+        if sim_cfg.motion_noise == DEFAULT_MOTION_NOISE and scene.motion_noise is not None:
+            sim_cfg.motion_noise = scene.motion_noise
+        self.simulation_config = sim_cfg
+        self.simulation = ArmSimulation(nq, 1, sim_cfg, robot=self.robot, device=device)
+        self.gate = None
+        if cfg.gate:
+            from .link_ellipsoids import LinkEllipsoids
+
+            if certify is None:
+                certify = default_certifier(scene)
+            self.gate = CertificationGate(
+                LinkEllipsoids(self.robot),
+                certify,
+                self.budget,
+                MotionUncertainty.from_text(sim_cfg.motion_noise),
+                mcfg.dt,
+                swept=cfg.swept,
+            )
+
+    # -- one step -----------------------------------------------------------------------------
+    def _predict(self, state: torch.Tensor) -> tuple[np.ndarray, np.ndarray | None]:
+        nxt, spread = self.rollout.predict(state, self.mppi.command)
+        nq = self.robot.nq
+        q_next = nxt[:nq].double().cpu().numpy()
+        return q_next, None if spread is None else spread.double().cpu().numpy()
+
+    def _check(self, q_now: np.ndarray, q_next: np.ndarray, spread) -> GateVerdict:
+        if self.gate is None:
+            return GateVerdict(False, ["skipped"])
+        return self.gate.check(q_now, q_next, spread)
+
+    def run(self, max_steps: int | None = None) -> RunResult:
+        """Drive the arm from the start until success or the step budget; returns RunResult."""
+        from .metrics import audit_collisions, outcome_metrics
+
+        cfg, nq = self.config, self.robot.nq
+        steps_budget = int(max_steps or cfg.max_steps)
+        sim, mppi = self.simulation, self.mppi
+        sim.reset(torch.tensor(self.start, dtype=torch.float32))
+        mppi.reset()
+        q_true, q_obs, applied, ee, goal_dist = [], [], [], [], []
+        certified, attempts, fallback, uncertified_fallback, verdict_codes = [], [], [], [], []
+        shown_ee, stage_ms = [], []
+        last_u = torch.zeros(nq, device=self.device)
+        wall_start = time.perf_counter()
+        success_step = None
+
+        def record_state(q_t: torch.Tensor, q_o: torch.Tensor) -> float:
+            q_true.append(q_t[0].double().cpu().numpy())
+            q_obs.append(q_o[0].double().cpu().numpy())
+            position, _ = self.fk(q_t.float())
+            ee.append(position[0].double().cpu().numpy())
+            dist = float(np.linalg.norm(ee[-1] - self.goal))
+            goal_dist.append(dist)
+            return dist
+
+        q_o, qd_o = sim.observe()
+        dist = record_state(sim.q, q_o)
+        for step in range(steps_budget):
+            if dist <= self.scene.goal_radius:
+                success_step = step
+                break
+            times = dict.fromkeys(STAGES, 0.0)
+            state = torch.cat([q_o[0], qd_o[0]])
+            if step > 0:
+                mppi.shift()
+            self.cost.rejection.clear()
+            t0 = time.perf_counter()
+            mppi.optimize(state)
+            times["optimize"] += _elapsed(t0, self.device)
+            q_now = q_o[0].double().cpu().numpy()
+            ok, tries, verdict = False, 0, None
+            while True:
+                t0 = time.perf_counter()
+                q_next, spread = self._predict(state)
+                times["predict"] += _elapsed(t0, self.device)
+                t0 = time.perf_counter()
+                verdict = self._check(q_now, q_next, spread)
+                times["certify"] += time.perf_counter() - t0
+                ok = verdict.certified or self.gate is None
+                if ok or tries >= cfg.max_reoptimizations:
+                    break
+                tries += 1
+                self.cost.rejection.reject(mppi.command)
+                t0 = time.perf_counter()
+                mppi.optimize(state, iterations=cfg.reoptimize_iterations)
+                times["optimize"] += _elapsed(t0, self.device)
+            if ok:
+                u = mppi.command.clone()
+                used_fallback, fallback_certified = False, True
+            else:
+                u = torch.zeros(nq, device=self.device) if cfg.fallback == "hold" else 0.5 * last_u
+                q_hold = (torch.cat([q_o[0], qd_o[0]])[:nq] + mppi.config.dt * u).double().cpu().numpy()
+                t0 = time.perf_counter()
+                fallback_certified = self._check(q_now, q_hold, None).certified
+                times["certify"] += time.perf_counter() - t0
+                used_fallback = True
+            shown_ee.append(self._shown_rollouts())
+            t0 = time.perf_counter()
+            sim.step(u[None])
+            q_o, qd_o = sim.observe()
+            times["simulate"] += _elapsed(t0, self.device)
+            applied.append(u.double().cpu().numpy())
+            last_u = u
+            certified.append(ok and self.gate is not None)
+            attempts.append(tries)
+            fallback.append(used_fallback)
+            uncertified_fallback.append(used_fallback and not fallback_certified)
+            verdict_codes.append(verdict.summary if self.gate is not None else "skipped")
+            stage_ms.append([1000.0 * times[s] for s in STAGES])
+            dist = record_state(sim.q, q_o)
+            if self.progress is not None:
+                self.progress(
+                    step,
+                    {
+                        "goal_distance_m": dist,
+                        "certified": certified[-1],
+                        "fallback": used_fallback,
+                        "stage_ms": dict(zip(STAGES, stage_ms[-1])),
+                    },
+                )
+        else:
+            if dist <= self.scene.goal_radius:
+                success_step = steps_budget
+        wall = time.perf_counter() - wall_start
+        steps = len(applied)
+        arrays = {
+            "q_true": np.array(q_true).reshape(-1, nq),
+            "q_observed": np.array(q_obs).reshape(-1, nq),
+            "u": np.array(applied).reshape(-1, nq),
+            "ee": np.array(ee).reshape(-1, 3),
+            "goal_distance": np.array(goal_dist),
+            "time": mppi.config.dt * np.arange(steps + 1),
+            "certified": np.array(certified, dtype=bool),
+            "gate_attempts": np.array(attempts, dtype=np.int32),
+            "fallback": np.array(fallback, dtype=bool),
+            "uncertified_fallback": np.array(uncertified_fallback, dtype=bool),
+            "verdict": np.array(verdict_codes, dtype="U16"),
+            "rollouts_ee": np.array(shown_ee).reshape(steps, -1, mppi.config.horizon, 3),
+            "stage_ms": np.array(stage_ms).reshape(steps, len(STAGES)),
+            "goal": self.goal.copy(),
+        }
+        audit = audit_collisions(
+            self.scene, self.robot, arrays["q_true"], draws=cfg.audit_draws, seed=cfg.seed
+        )
+        outcome = outcome_metrics(arrays, success_step, self.scene.goal_radius, wall, self.budget, audit)
+        config = {"closed_loop": cfg.to_dict(), "simulation": self.simulation_config.to_dict()}
+        return RunResult(arrays, outcome, config, self.budget)
+
+    def _shown_rollouts(self) -> np.ndarray:
+        """End-effector paths (R, H, 3) [m] of the R lowest-cost rollouts of the last iteration."""
+        count = min(self.config.shown_rollouts, self.mppi.config.sample_count)
+        if count == 0:
+            return np.zeros((0, self.mppi.config.horizon, 3))
+        index = torch.topk(-self.mppi.total_costs, count).indices
+        position, _ = self.cost.end_effector(self.mppi.states[index])
+        return position.double().cpu().numpy()
+
+
+def _elapsed(start: float, device: str) -> float:
+    if str(device).startswith("cuda"):
+        torch.cuda.synchronize()
+    return time.perf_counter() - start
+
+
+def default_certifier(scene):
+    """The gate's Certifier over every obstacle of ``scene``, from planner/certify.py (issue 3)."""
+    from .certify_adapter import scene_certifier
+
+    return scene_certifier(scene)

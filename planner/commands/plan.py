@@ -1,0 +1,190 @@
+"""``riskmppi plan SCENE``: drive the arm from the scene's start to its goal with risk-bounded MPPI.
+
+With ``--json`` it prints exactly one object (stable keys)::
+
+    {"success", "time_to_goal_s", "wall_time_s", "path_length_m", "steps", "final_goal_distance_m",
+     "goal_radius_m", "certification_failures", "fallbacks", "uncertified_fallbacks",
+     "certified_steps", "replan_hz", "stage_ms": {optimize, predict, certify, simulate},
+     "risk": {delta, zbar, delta_o, delta_ell, total}, "audit": {...}, "scene", "robot",
+     "dynamics", "device", "samples", "horizon", "seed"}
+
+``--out RUN`` writes RUN.npz and RUN.json (planner/run_record.py). Progress goes to stderr
+unless ``--json``. ``--task K`` replaces the scene's start and goal by task K of the scene's
+deterministic task list (planner/tasks.py, seeded by ``--seed``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+from planner.errors import InputError
+
+HELP = "plan and execute a risk-bounded trajectory from the scene's start to its goal"
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("scene", help="scene file (.usda / .usd)")
+    parser.add_argument(
+        "--dynamics", default="integrator", help="rollout model: integrator | newton (default integrator)"
+    )
+    parser.add_argument(
+        "--samples", type=_positive_int, default=None, metavar="N", help="MPPI samples N (default 1000)"
+    )
+    parser.add_argument(
+        "--horizon", type=_positive_int, default=None, metavar="H", help="MPPI horizon H (default 15)"
+    )
+    parser.add_argument(
+        "--iterations",
+        type=_positive_int,
+        default=None,
+        metavar="K",
+        help="MPPI iterations per step (default 1)",
+    )
+    parser.add_argument(
+        "--risk", type=float, default=None, metavar="D", help="risk tolerance Delta (default: the scene's)"
+    )
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:K (default cpu)")
+    parser.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="seed of sampling and noise (default 0)"
+    )
+    parser.add_argument(
+        "--steps", type=_positive_int, default=None, metavar="MAX", help="step budget (default 400)"
+    )
+    parser.add_argument(
+        "--simulator", default="integrator", help="the 'real' robot: integrator | newton (default integrator)"
+    )
+    parser.add_argument(
+        "--motion-noise",
+        default=None,
+        metavar="DIST",
+        help="motion noise w_d [rad/s], e.g. 'normal(0.2, 0.2)' or none (default: the scene's)",
+    )
+    parser.add_argument(
+        "--observation-noise",
+        default=None,
+        metavar="DIST",
+        help="observation noise on q [rad] (default none)",
+    )
+    parser.add_argument("--no-gate", action="store_true", help="ablation: apply u* without certification")
+    parser.add_argument(
+        "--task", type=int, default=None, metavar="K", help="use task K of the scene's task list"
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--out", default=None, metavar="RUN", help="write RUN.npz and RUN.json")
+
+
+def run(args) -> int:
+    import scenes
+    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.device import resolve_device
+    from planner.mppi import MPPIConfig
+    from planner.simulation import SimulationConfig
+
+    if args.risk is not None and not (math.isfinite(args.risk) and 0.0 < args.risk < 1.0):
+        raise InputError(f"--risk {args.risk}: expected a number in (0, 1)")
+    if args.dynamics not in ("integrator", "newton"):
+        raise InputError(f"--dynamics {args.dynamics!r}: expected integrator or newton")
+    if args.simulator not in ("integrator", "newton"):
+        raise InputError(f"--simulator {args.simulator!r}: expected integrator or newton")
+    device = resolve_device(args.device)
+    scene = scenes.load(args.scene)
+    mppi = MPPIConfig(seed=args.seed)
+    for name, value in (
+        ("sample_count", args.samples),
+        ("horizon", args.horizon),
+        ("iterations", args.iterations),
+    ):
+        if value is not None:
+            setattr(mppi, name, value)
+    mppi.__post_init__()
+    sim = SimulationConfig(backend=args.simulator, seed=args.seed,
+                           motion_noise=args.motion_noise if args.motion_noise is not None else scene.motion_noise
+                           or SimulationConfig().motion_noise,
+                           observation_noise=args.observation_noise)  # fmt: skip
+    config = ClosedLoopConfig(
+        mppi=mppi,
+        simulation=sim,
+        dynamics=args.dynamics,
+        delta=args.risk,
+        gate=not args.no_gate,
+        seed=args.seed,
+        max_steps=args.steps or ClosedLoopConfig.max_steps,
+    )
+    start = goal = None
+    if args.task is not None:
+        from planner.tasks import generate_tasks
+
+        if args.task < 0:
+            raise InputError(f"--task {args.task}: expected a task index >= 0")
+        task = generate_tasks(scene, args.task + 1, seed=args.seed)[args.task]
+        start, goal = task.start, task.goal_position
+
+    def progress(step: int, info: dict) -> None:
+        if step % 10 == 0:
+            flags = "certified" if info["certified"] else ("fallback" if info["fallback"] else "uncertified")
+            ms = sum(info["stage_ms"].values())
+            print(
+                f"step {step:4d}  goal distance {info['goal_distance_m']:.3f} m  {flags:11s}  {ms:7.1f} ms",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    loop = ClosedLoop(
+        scene, config, device=device, progress=None if args.json else progress, start=start, goal=goal
+    )
+    result = loop.run()
+    outcome = {
+        **result.outcome,
+        "scene": str(args.scene),
+        "robot": loop.robot.name,
+        "dynamics": args.dynamics,
+        "device": device,
+        "samples": mppi.sample_count,
+        "horizon": mppi.horizon,
+        "seed": args.seed,
+    }
+    result.outcome = outcome
+    if args.out:
+        from planner.run_record import save_run
+
+        save_run(args.out, result, scene_path=str(args.scene), robot=loop.robot.name)
+    if args.json:
+        print(json.dumps(outcome))
+        return 0
+    status = "reached the goal" if outcome["success"] else "did NOT reach the goal"
+    print(
+        f"{status} in {outcome['steps']} steps ({outcome['time_to_goal_s'] or outcome['steps'] * mppi.dt:.2f} s simulated, "
+        f"{outcome['wall_time_s']:.1f} s wall); path {outcome['path_length_m']:.3f} m; "
+        f"final distance {outcome['final_goal_distance_m']:.3f} m"
+    )
+    risk = outcome["risk"]
+    print(
+        f"risk budget: Delta_o {risk['delta_o']:.4g} + zbar {risk['zbar']} x Delta_ell {risk['delta_ell']:.3g} "
+        f"= {risk['total']:.4g} <= Delta {risk['delta']:.4g}"
+    )
+    print(
+        f"certification failures {outcome['certification_failures']}, fallbacks {outcome['fallbacks']} "
+        f"({outcome['uncertified_fallbacks']} uncertified), replanning {outcome['replan_hz'] or 0:.1f} Hz"
+    )
+    print("ms per step: " + ", ".join(f"{k} {v:.1f}" for k, v in outcome["stage_ms"].items()))
+    audit = outcome["audit"]
+    print(
+        f"audit: collision frequency {audit['collision_frequency']:.4f} over {audit['draws']} obstacle draws"
+    )
+    if args.out:
+        print(f"run record: {args.out}.npz, {args.out}.json")
+    return 0

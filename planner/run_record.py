@@ -1,0 +1,96 @@
+"""Run records: ``RUN.npz`` (arrays) + ``RUN.json`` (outcome, scene, robot, config), for the viewer
+and for tools outside the project.
+
+RUN.npz (T executed steps, nq joints, R shown rollouts, H horizon), plain arrays, no pickles:
+
+    q_true (T+1, nq) [rad]        the simulated robot's joint positions
+    q_observed (T+1, nq) [rad]    what the planner saw
+    u (T, nq) [rad/s]             the applied commands
+    ee (T+1, 3) [m]               true end-effector positions
+    goal_distance (T+1,) [m]      |ee - goal|
+    time (T+1,) [s]               simulated time
+    certified (T,) bool           the applied command was certified
+    gate_attempts (T,) int32      re-optimisations after rejections in that step
+    fallback (T,) bool            the fallback was applied instead of u*
+    uncertified_fallback (T,) bool  ... and the gate could not certify even the fallback
+    verdict (T,) str              certified | unsafe | undecided | skipped (last check of u*)
+    rollouts_ee (T, R, H, 3) [m]  end-effector paths of the R lowest-cost rollouts
+    stage_ms (T, 4) [ms]          optimize, predict, certify, simulate
+    goal (3,) [m]
+
+RUN.json: {"format": "riskmppi-run/1", "outcome": {...}, "scene": path, "robot": name,
+"config": {...}, "risk": {delta, zbar, delta_o, delta_ell, total}, "stages": [...]}.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+
+__all__ = ["save_run", "load_run", "FORMAT", "REQUIRED_ARRAYS"]
+
+FORMAT = "riskmppi-run/1"
+REQUIRED_ARRAYS = ("q_true", "q_observed", "u", "ee")
+
+
+def _paths(out: str | pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
+    base = pathlib.Path(out)
+    if base.suffix in (".npz", ".json"):
+        base = base.with_suffix("")
+    return base.with_name(base.name + ".npz"), base.with_name(base.name + ".json")
+
+
+def save_run(
+    out: str | pathlib.Path, result, *, scene_path: str | None, robot: str
+) -> tuple[pathlib.Path, pathlib.Path]:
+    """Write ``OUT.npz`` and ``OUT.json`` (OUT may end in .npz/.json; the suffix is replaced)."""
+    from .closed_loop import STAGES
+
+    npz_path, json_path = _paths(out)
+    npz_path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(npz_path, **result.arrays)
+    doc = {
+        "format": FORMAT,
+        "outcome": result.outcome,
+        "scene": scene_path,
+        "robot": robot,
+        "config": result.config,
+        "risk": result.budget.to_dict(),
+        "stages": list(STAGES),
+        "arrays": npz_path.name,
+    }
+    json_path.write_text(json.dumps(doc, indent=1, default=_jsonable) + "\n")
+    return npz_path, json_path
+
+
+def _jsonable(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, pathlib.Path):
+        return str(value)
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def load_run(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], dict]:
+    """Read a run record back: (arrays, json document). Raises InputError on a malformed record."""
+    from .errors import InputError
+
+    npz_path, json_path = _paths(path)
+    for p in (npz_path, json_path):
+        if not p.is_file():
+            raise InputError(f"run record {p} does not exist")
+    doc = json.loads(json_path.read_text())
+    if doc.get("format") != FORMAT:
+        raise InputError(
+            f"{json_path}: not a riskmppi run record (format {doc.get('format')!r}, expected {FORMAT})"
+        )
+    with np.load(npz_path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    missing = [k for k in REQUIRED_ARRAYS if k not in arrays]
+    if missing:
+        raise InputError(f"{npz_path}: missing arrays {', '.join(missing)}")
+    return arrays, doc

@@ -1,0 +1,90 @@
+"""Task generator: the paper's evaluation protocol of 10 tasks with random start and goal
+configurations (section IV-C), deterministic by seed, for any scene.
+
+A task is a start configuration q_s and a goal position p_g = FK_ee(q_g) for a second random
+configuration q_g. Both are drawn uniformly inside the joint limits shrunk by ``limit_margin`` and
+kept only if (1) every link-ellipsoid probe point at q_s and at q_g has Cantelli risk bound
+<= Delta for every obstacle (the robot starts and ends outside the risk contours), (2) the
+end effector is above ``min_height`` at both, and (3) |FK_ee(q_s) - p_g| >= ``min_distance``.
+Draws use numpy's default_rng(seed); rejected draws are skipped, so the list depends only on the
+seed and the scene.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Task", "generate_tasks"]
+
+
+@dataclass(frozen=True)
+class Task:
+    """start (nq,) [rad]; goal_position (3,) [m]; goal_configuration (nq,) [rad] (one that reaches it)."""
+
+    index: int
+    start: np.ndarray
+    goal_position: np.ndarray
+    goal_configuration: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {
+            "index": self.index,
+            "start": self.start.tolist(),
+            "goal_position": self.goal_position.tolist(),
+            "goal_configuration": self.goal_configuration.tolist(),
+        }
+
+
+def generate_tasks(
+    scene,
+    count: int = 10,
+    *,
+    seed: int = 0,
+    limit_margin: float = 0.2,
+    min_height: float = 0.1,
+    min_distance: float = 0.3,
+    max_draws: int = 20_000,
+) -> list[Task]:
+    """``count`` tasks for ``scene`` (see the module docstring). Raises InputError if too few fit."""
+    from scenes.robots import load_robot
+
+    from .errors import InputError
+    from .link_ellipsoids import LinkEllipsoids
+    from .metrics import ellipsoid_probe_points
+
+    base_dir = None if scene.path is None else str(__import__("pathlib").Path(scene.path).parent)
+    robot = load_robot(scene.robot, base_dir)
+    links = LinkEllipsoids(robot)
+    chain = robot.kinematic_chain()
+    ee = chain.link_index(robot.end_effector_link)
+    lower, upper = robot.lower + limit_margin, robot.upper - limit_margin
+    probe = ellipsoid_probe_points()
+    rng = np.random.default_rng(seed)
+
+    def acceptable(q: np.ndarray) -> tuple[bool, np.ndarray]:
+        position = chain.forward_numpy(q)[ee, :3, 3]
+        if position[2] < min_height:
+            return False, position
+        centres, axes = links.nominal(q)
+        points = (centres[:, None, :] + np.einsum("eij,pj->epi", axes, probe)).reshape(-1, 3)
+        if scene.obstacles and np.any(scene.risk(points) > scene.delta):
+            return False, position
+        return True, position
+
+    tasks: list[Task] = []
+    for _ in range(max_draws):
+        if len(tasks) == count:
+            break
+        q_start, q_goal = rng.uniform(lower, upper), rng.uniform(lower, upper)
+        ok_start, p_start = acceptable(q_start)
+        ok_goal, p_goal = acceptable(q_goal)
+        if ok_start and ok_goal and np.linalg.norm(p_start - p_goal) >= min_distance:
+            tasks.append(Task(len(tasks), q_start, p_goal, q_goal))
+    if len(tasks) < count:
+        raise InputError(
+            f"only {len(tasks)} of {count} tasks fit the scene in {max_draws} draws "
+            "(obstacles too close to everything, or limits too tight)"
+        )
+    return tasks

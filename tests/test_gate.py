@@ -1,0 +1,58 @@
+"""Risk budget (Eq. (19)) and the gate's inflation of the predicted link ellipsoids."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.errors import InputError
+from planner.gate import CertificationGate, MotionUncertainty, risk_budget
+
+
+@pytest.mark.parametrize(
+    "delta,zbar,share", [(0.1, 200, 0.5), (0.05, 1, 0.1), (0.3, 500, 0.9), (1e-3, 10**6, 0.5)]
+)
+def test_risk_budget_splits_delta(delta, zbar, share):
+    budget = risk_budget(delta, zbar, share)
+    assert budget.delta_o + budget.zbar * budget.delta_ell <= delta
+    assert budget.total == pytest.approx(delta, rel=1e-9)
+    assert budget.delta_o == pytest.approx((1 - share) * delta)
+    assert budget.to_dict()["total"] <= delta
+
+
+def test_risk_budget_rejects_bad_values():
+    for args in ((0.0, 10), (1.0, 10), (0.1, 0), (0.1, 10, 1.0)):
+        with pytest.raises(InputError):
+            risk_budget(*args)
+
+
+def test_motion_uncertainty_from_scene_text():
+    m = MotionUncertainty.from_text("normal(0.2, 0.2)")
+    assert (m.mean, m.std, m.gaussian) == (0.2, 0.2, True)
+    u = MotionUncertainty.from_text("uniform(0, 0.4)")
+    assert u.mean == pytest.approx(0.2) and u.std == pytest.approx(0.4 / np.sqrt(12)) and not u.gaussian
+    assert MotionUncertainty.from_text(None).std == 0.0
+
+
+def test_gate_ellipsoids_contain_the_noisy_next_links(rng):
+    """Monte Carlo: under q' = q + dt (u + w), w ~ N(0.2, 0.2), every link ellipsoid point of the
+    realised q' lies in the gate's inflated ellipsoids in >= 1 - Delta_ell of the draws."""
+    from planner.link_ellipsoids import LinkEllipsoids, contains
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    links = LinkEllipsoids(robot)
+    budget = risk_budget(0.2, 10, 0.5)  # Delta_ell = 0.01: a checkable level
+    gate = CertificationGate(links, None, budget, MotionUncertainty(0.2, 0.2, True), 0.05)
+    q_now = np.array([0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398])
+    u = rng.uniform(-0.5, 0.5, size=7)
+    q_nominal = q_now + 0.05 * u
+    centres, axes = gate.ellipsoids(q_nominal, None)
+    draws = 2000
+    q_true = q_nominal + 0.05 * rng.normal(0.2, 0.2, size=(draws, 7))
+    true_centres, true_axes = links.nominal(q_true)  # (S, E, 3), (S, E, 3, 3)
+    probe = np.concatenate([np.zeros((1, 3)), np.eye(3), -np.eye(3)])
+    points = true_centres[..., None, :] + np.einsum("seij,pj->sepi", true_axes, probe)  # (S, E, P, 3)
+    inside = np.stack([contains(centres[e], axes[e], points[:, e]) for e in range(len(centres))], axis=1)
+    coverage = inside.all(axis=(1, 2)).mean()
+    assert coverage >= 1 - budget.delta_ell - 3 * np.sqrt(budget.delta_ell / draws)
