@@ -38,7 +38,7 @@ def risk_field_kernel(
 ):
     pid = wp.tid()
     p = points_in[pid]
-    all_safe = 1
+    all_safe = wp.int32(1)
     for i in range(obstacle_count):
         T = world_to_local[i]
         local = wp.vec3d(
@@ -52,7 +52,7 @@ def risk_field_kernel(
         if p2 > wp.float64(0.0) and p1 > wp.float64(0.0):
             risk = wp.clamp((p1 - p2 * p2) / p1, wp.float64(0.0), wp.float64(1.0))
         if not (p2 > wp.float64(0.0) and p2 * p2 >= (wp.float64(1.0) - delta) * p1):
-            all_safe = 0
+            all_safe = wp.int32(0)
         p1_out[pid, i] = p1
         p2_out[pid, i] = p2
         risk_out[pid, i] = risk

@@ -17,10 +17,6 @@ __all__ = ["main", "COMMANDS"]
 COMMANDS: dict[str, str] = {
     "scene": "scene",
     "risk": "risk",
-    "plan": "plan",
-    "collect": "collect",
-    "train": "train",
-    "evaluate": "evaluate",
 }
 
 

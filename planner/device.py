@@ -14,7 +14,8 @@ def resolve_device(name: str | None = "cpu") -> str:
     """
     import warp as wp
 
-    wp.config.quiet = True
+    import kernels  # noqa: F401  (sets Warp's log level before init)
+
     wp.init()
     name = (name or "cpu").strip().lower()
     if name == "cpu":

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import SceneError
+
 __all__ = [
     "Distribution",
     "Uniform",
@@ -31,7 +33,7 @@ __all__ = [
 ]
 
 
-class DistributionError(ValueError):
+class DistributionError(SceneError):
     """A distribution text is malformed or its parameters are impossible."""
 
 

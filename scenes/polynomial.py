@@ -19,6 +19,8 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from .errors import SceneError
+
 __all__ = ["Polynomial", "PolynomialSyntaxError", "parse_polynomial", "MAX_DEGREE"]
 
 #: Largest total degree a parsed expression may reach. Untrusted files must not be able to
@@ -26,7 +28,7 @@ __all__ = ["Polynomial", "PolynomialSyntaxError", "parse_polynomial", "MAX_DEGRE
 MAX_DEGREE = 24
 
 
-class PolynomialSyntaxError(ValueError):
+class PolynomialSyntaxError(SceneError):
     """The text is not a polynomial in the declared variables (message says where and why)."""
 
 

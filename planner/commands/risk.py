@@ -1,0 +1,88 @@
+"""``riskmppi risk SCENE X,Y,Z [...]``: Cantelli risk bound of world points, per obstacle.
+
+With ``--json`` it prints exactly one object::
+
+    {"delta": D, "obstacles": [prim paths], "points": [[x, y, z], ...],
+     "risk": [[bound per obstacle] per point], "safe": [bool per point]}
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+from planner.errors import InputError
+
+HELP = "risk bound (Cantelli) of world points against each obstacle of a scene"
+
+
+def parse_point(text: str) -> list[float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise InputError(f"point {text!r}: expected X,Y,Z (three comma-separated numbers)")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(f"point {text!r}: expected X,Y,Z (three comma-separated numbers)") from None
+    if not all(math.isfinite(v) for v in values):
+        raise InputError(f"point {text!r}: coordinates must be finite")
+    return values
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("scene", help="scene file (.usda / .usd)")
+    parser.add_argument("points", nargs="+", metavar="X,Y,Z", help="world points [m]")
+    parser.add_argument("--risk", type=float, default=None, metavar="D", help="Delta (default: the scene's)")
+    parser.add_argument("--device", default="cpu", help="Warp device: cpu or cuda (default cpu)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run(args) -> int:
+    import numpy as np
+
+    import scenes
+    from kernels.risk_field import RiskField
+    from planner.device import resolve_device
+    from scenes.scene import check_delta
+
+    points = np.array([parse_point(p) for p in args.points], dtype=np.float64)
+    scene = scenes.load(args.scene)
+    delta = scene.delta
+    if args.risk is not None:
+        try:
+            delta = check_delta(args.risk, "--risk")
+        except scenes.SceneError as exc:
+            raise InputError(str(exc)) from None
+    device = resolve_device(args.device)
+    field = RiskField(
+        [(ob.mean_polynomial.to_arrays(), ob.second_moment_polynomial.to_arrays()) for ob in scene.obstacles],
+        np.array([ob.world_to_local for ob in scene.obstacles]).reshape(-1, 4, 4),
+        capacity=len(points),
+        device=device,
+    )
+    out = field.evaluate(points, delta)
+    names = [ob.name for ob in scene.obstacles]
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "delta": delta,
+                    "obstacles": names,
+                    "points": points.tolist(),
+                    "risk": out["risk"].tolist(),
+                    "safe": [bool(s) for s in out["safe"]],
+                }
+            )
+        )
+        return 0
+    print(
+        f"Delta = {delta:g}   (risk = Cantelli bound on the collision probability, 1 inside the mean obstacle)"
+    )
+    header = (
+        "point (world, m)".ljust(28) + "".join(n.rsplit("/", 1)[-1][:14].rjust(15) for n in names) + "   safe"
+    )
+    print(header)
+    for p, r, s in zip(points, out["risk"], out["safe"]):
+        label = "({:.3f}, {:.3f}, {:.3f})".format(*p).ljust(28)
+        print(label + "".join(f"{v:15.4g}" for v in r) + ("   yes" if s else "   NO"))
+    return 0

@@ -1,0 +1,99 @@
+"""Risk-contour boundary meshes: the surface { p : risk(p) = Delta } of an obstacle, by marching
+cubes over its local bounding box, returned in world coordinates.
+
+The unsafe region U(Delta) = { p : risk(p) > Delta } contains the mean obstacle {P2 <= 0} and the
+Cantelli margin around it. The mesh is its closed boundary (the grid is padded with safe cells),
+for the viewer and for physics contacts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import SceneError
+from .obstacle import UncertainObstacle, cantelli_bound
+
+__all__ = ["risk_contour_mesh", "unsafe_bounds"]
+
+
+def _local_risk(obstacle: UncertainObstacle, local: np.ndarray) -> np.ndarray:
+    return cantelli_bound(obstacle.second_moment_polynomial(local), obstacle.mean_polynomial(local))
+
+
+def unsafe_bounds(
+    obstacle: UncertainObstacle, delta: float, start_half_size: float = 0.125, max_half_size: float = 16.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """A local box that contains U(Delta): grow a cube around the local origin until the risk on
+    its surface (sampled on a 33 x 33 grid per face) is at most Delta. Raises SceneError if the
+    unsafe region reaches ``max_half_size`` (e.g. a half-space obstacle): give riskmppi:bounds then.
+    """
+    if obstacle.bounds is not None:
+        return obstacle.bounds
+    s = np.linspace(-1.0, 1.0, 33)
+    a, b = np.meshgrid(s, s, indexing="ij")
+    faces = []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            pts = np.zeros(a.shape + (3,))
+            others = [k for k in range(3) if k != axis]
+            pts[..., axis] = sign
+            pts[..., others[0]] = a
+            pts[..., others[1]] = b
+            faces.append(pts.reshape(-1, 3))
+    surface = np.concatenate(faces)
+    half = start_half_size
+    while half <= max_half_size:
+        if np.all(_local_risk(obstacle, surface * half) <= delta):
+            return -np.full(3, half), np.full(3, half)
+        half *= 2.0
+    raise SceneError(
+        f"the unsafe region at Delta={delta:g} reaches beyond {max_half_size:g} m of the local origin; "
+        "give riskmppi:bounds",
+        prim=obstacle.name,
+        attribute="riskmppi:bounds",
+    )
+
+
+def _tighten(obstacle, delta, lo, hi, cells: int = 40):
+    """Shrink [lo, hi] to the unsafe cells of a coarse grid, padded by two cells (the coarse grid
+    can miss features thinner than a cell; two cells of margin keep them inside)."""
+    axes = [np.linspace(lo[k], hi[k], cells + 1) for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    unsafe = _local_risk(obstacle, grid) > delta
+    if not np.any(unsafe):
+        return lo, hi
+    pts = grid[unsafe]
+    pad = 2.0 * (hi - lo) / cells
+    return np.maximum(pts.min(0) - pad, lo), np.minimum(pts.max(0) + pad, hi)
+
+
+def risk_contour_mesh(
+    obstacle: UncertainObstacle, delta: float, resolution: int = 64
+) -> tuple[np.ndarray, np.ndarray]:
+    """Boundary of U(Delta) as a triangle mesh: (vertices (V, 3) world [m], faces (F, 3) int64).
+
+    resolution: grid cells along the longest side of the local box. Returns empty arrays when the
+    unsafe region is empty inside the box.
+    """
+    from skimage.measure import marching_cubes
+
+    if not 0.0 < delta < 1.0:
+        raise SceneError(f"Delta must lie in (0, 1), got {delta!r}")
+    lo, hi = unsafe_bounds(obstacle, delta)
+    lo, hi = _tighten(obstacle, delta, np.asarray(lo, float), np.asarray(hi, float))
+    step = float((hi - lo).max()) / max(int(resolution), 4)
+    counts = np.maximum(np.ceil((hi - lo) / step).astype(int) + 1, 2)
+    axes = [np.linspace(lo[k], hi[k], counts[k]) for k in range(3)]
+    spacing = np.array([ax[1] - ax[0] for ax in axes])
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    field = _local_risk(obstacle, grid.reshape(-1, 3)).reshape(grid.shape[:3]) - delta
+    if not np.any(field > 0):
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    # pad with a safe layer so the surface closes at the box faces
+    field = np.pad(field, 1, constant_values=-delta)
+    verts, faces, _, _ = marching_cubes(field, level=0.0, spacing=tuple(spacing))
+    local = verts + (lo - spacing)
+    faces = faces[:, ::-1].astype(np.int64)  # wind counter-clockwise seen from outside: normals point out
+    if np.linalg.det(obstacle.local_to_world[:3, :3]) < 0:  # a mirroring transform flips the winding
+        faces = faces[:, ::-1]
+    return obstacle.to_world(local), np.ascontiguousarray(faces)

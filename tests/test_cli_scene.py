@@ -1,0 +1,70 @@
+"""``riskmppi scene`` and ``riskmppi risk``: output, the stable JSON shape, and clean errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import scenes
+from planner.cli import main
+
+
+def test_scene_summary(scenes_dir, capsys):
+    assert main(["scene", str(scenes_dir / "franka_hearts.usda")]) == 0
+    out = capsys.readouterr().out
+    for text in (
+        "robot: panda",
+        "Delta: 0.3",
+        "/World/Obstacles/Heart1",
+        "uniform(-0.1, 0.1)",
+        "normal(0.05, 0.01)",
+    ):
+        assert text in out
+
+
+def test_risk_json_is_one_object_matching_the_reference(scenes_dir, capsys):
+    path = scenes_dir / "franka_hearts.usda"
+    points = ["0.5,0,0.45", "0.5,0.36,0.45", "0.5,0.12,0.45"]
+    assert main(["risk", str(path), *points, "--json", "--risk", "0.25"]) == 0
+    out = capsys.readouterr().out
+    data = json.loads(out)  # exactly one JSON document on stdout
+    assert set(data) == {"delta", "obstacles", "points", "risk", "safe"}
+    assert data["delta"] == 0.25
+    assert data["obstacles"] == ["/World/Obstacles/Heart1", "/World/Obstacles/Heart2"]
+    scene = scenes.load(path)
+    pts = np.array(data["points"])
+    np.testing.assert_allclose(data["risk"], scene.risk(pts), rtol=1e-9)
+    assert data["safe"] == scene.safe(pts, 0.25).tolist()
+    assert data["safe"][1] is False  # the centre of Heart1
+
+
+@pytest.mark.parametrize(
+    "argv,fragment",
+    [
+        (["risk", "{scene}", "1,2"], "expected X,Y,Z"),
+        (["risk", "{scene}", "1,2,nan"], "finite"),
+        (["risk", "{scene}", "a,b,c"], "expected X,Y,Z"),
+        (["risk", "{scene}", "1,2,3", "--risk", "1.5"], "--risk must lie in (0, 1)"),
+        (["risk", "{scene}", "1,2,3", "--risk", "0"], "--risk must lie in (0, 1)"),
+        (["risk", "missing.usda", "1,2,3"], "no such file"),
+        (["scene", "missing.usda"], "no such file"),
+        (["risk", "{scene}", "1,2,3", "--device", "tpu"], "expected cpu, cuda"),
+    ],
+)
+def test_bad_input_gives_one_line_error(argv, fragment, scenes_dir, capsys):
+    argv = [a.replace("{scene}", str(scenes_dir / "sphere_radius.usda")) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and "Traceback" not in err
+
+
+def test_console_script_runs_without_traceback(tmp_path):
+    bad = tmp_path / "bad.usda"
+    bad.write_text("not usd at all")
+    proc = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "scene", str(bad)], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 2
+    assert "not a valid USD file" in proc.stderr and "Traceback" not in proc.stderr
