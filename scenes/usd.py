@@ -137,6 +137,7 @@ class _Reader:
         start = self.typed(world, "start", "double[]")
         if start.size == 0 or not np.all(np.isfinite(start)):
             raise self.error("start must be a non-empty array of finite angles [rad]", world, _NS + "start")
+        self.check_start(world, robot, start)
         delta = self.typed(world, "riskTolerance", "double")
         try:
             delta = check_delta(delta, "riskTolerance")
@@ -165,6 +166,31 @@ class _Reader:
             motion_noise=noise,
             path=self.file,
         )
+
+    def check_start(self, world, robot: str, start: np.ndarray) -> None:
+        """The start must have one angle per planned joint, within the joint limits."""
+        from .robots import load_robot
+
+        try:
+            description = load_robot(robot)
+        except SceneError as exc:
+            raise self.error(f"cannot load robot {robot!r}: {exc}", world, _NS + "robot") from None
+        if len(start) != description.nq:
+            raise self.error(
+                f"{len(start)} values for the {description.nq} joints of {description.name} "
+                f"({', '.join(description.joint_names)})",
+                world,
+                _NS + "start",
+            )
+        outside = [
+            f"{name}={value:.4g} not in [{lo:.4g}, {hi:.4g}]"
+            for name, value, lo, hi in zip(
+                description.joint_names, start, description.lower, description.upper
+            )
+            if not lo - 1e-9 <= value <= hi + 1e-9
+        ]
+        if outside:
+            raise self.error("outside the joint limits: " + "; ".join(outside), world, _NS + "start")
 
     def goal(self, stage, xform_cache) -> tuple[np.ndarray, float]:
         from pxr import UsdGeom

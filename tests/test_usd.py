@@ -187,9 +187,35 @@ def test_loading_does_not_modify_the_file(tmp_path):
     assert path.read_bytes() == before
 
 
+TWO_JOINT_URDF = """<robot name="arm">
+  <link name="base"/><link name="l1"/><link name="l2"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+    <limit lower="-1" upper="1" velocity="1" effort="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0.3 0 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1" upper="1" velocity="1" effort="1"/></joint>
+</robot>"""
+
+
 def test_urdf_robot_path_relative_to_file(tmp_path):
     (tmp_path / "robots").mkdir()
     urdf = tmp_path / "robots" / "arm.urdf"
-    urdf.write_text("<robot name='arm'/>")
-    scene = scenes.load(write(tmp_path, GOOD.replace('"panda"', '"robots/arm.urdf"')))
+    urdf.write_text(TWO_JOINT_URDF)
+    text = GOOD.replace('"panda"', '"robots/arm.urdf"').replace(
+        "[0, -0.785, 0, -2.356, 0, 1.571, 0.785]", "[0.1, -0.2]"
+    )
+    scene = scenes.load(write(tmp_path, text))
     assert scene.robot == str(urdf.resolve())
+
+
+@pytest.mark.parametrize(
+    "start,fragment",
+    [
+        ("[0, 0, 0]", "3 values for the 7 joints"),
+        ("[0, -0.785, 0, -2.356, 0, 1.571, 9]", "outside the joint limits"),
+    ],
+)
+def test_start_must_fit_the_robot(start, fragment, tmp_path):
+    path = write(tmp_path, GOOD.replace("[0, -0.785, 0, -2.356, 0, 1.571, 0.785]", start))
+    with pytest.raises(SceneError) as info:
+        scenes.load(path)
+    assert fragment in str(info.value) and "riskmppi:start" in str(info.value)
