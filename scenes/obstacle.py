@@ -119,25 +119,38 @@ class UncertainObstacle:
             return np.zeros((count, 0))
         return np.stack([d.sample(rng, count) for d in self.distributions], axis=-1)
 
+    @cached_property
+    def _parameter_split(self) -> tuple[np.ndarray, list]:
+        """o(p, w) = sum_b c_b(p) w^b: parameter exponents (B, k) and the spatial c_b polynomials."""
+        groups: dict[tuple[int, ...], dict] = {}
+        for e, c in self.polynomial.terms.items():
+            groups.setdefault(e[3:], {})[e[:3]] = c
+        exponents = np.array(list(groups), dtype=np.int64).reshape(len(groups), len(self.parameters))
+        return exponents, [Polynomial(SPATIAL, t) for t in groups.values()]
+
+    def evaluate(self, points_local: np.ndarray, parameters: np.ndarray) -> np.ndarray:
+        """o at every pair of (n, 3) local points and (m, k) parameter draws: shape (n, m).
+
+        Uses o = C(p) W(w)^T with C the spatial coefficients of each parameter monomial, so the
+        cost is one (n, B) x (B, m) product.
+        """
+        exponents, coefficient_polys = self._parameter_split
+        pts = np.atleast_2d(np.asarray(points_local, dtype=np.float64))
+        w = np.asarray(parameters, dtype=np.float64).reshape(-1, len(self.parameters))
+        C = np.stack([poly(pts) for poly in coefficient_polys], axis=-1)  # (n, B)
+        W = np.prod(w[:, None, :] ** exponents[None, :, :], axis=-1)  # (m, B)
+        return C @ W.T
+
     def collision_frequency(
         self, points_world: np.ndarray, rng: np.random.Generator, draws: int
     ) -> np.ndarray:
         """Monte Carlo Prob(o(p, w) <= 0) at (n, 3) world points from ``draws`` parameter samples."""
         local = self.to_local(np.atleast_2d(points_world))
         w = self.sample_parameters(rng, draws)
-        n = local.shape[0]
-        hits = np.zeros(n)
-        chunk = max(1, 2_000_000 // max(draws, 1))
-        for start in range(0, n, chunk):
-            loc = local[start : start + chunk]
-            values = np.concatenate(
-                [
-                    np.broadcast_to(loc[:, None, :], (len(loc), draws, 3)),
-                    np.broadcast_to(w[None, :, :], (len(loc), draws, w.shape[1])),
-                ],
-                axis=-1,
-            )
-            hits[start : start + chunk] = (self.polynomial(values) <= 0).mean(axis=1)
+        hits = np.zeros(len(local))
+        chunk = max(1, 4_000_000 // max(draws, 1))
+        for start in range(0, len(local), chunk):
+            hits[start : start + chunk] = (self.evaluate(local[start : start + chunk], w) <= 0).mean(axis=1)
         return hits
 
     def describe(self) -> str:

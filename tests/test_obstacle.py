@@ -20,15 +20,7 @@ def make(expression, params, dists, pose=None):
 
 
 def mc_moments(ob, local_points, rng, draws=400_000):
-    w = ob.sample_parameters(rng, draws)
-    values = np.concatenate(
-        [
-            np.broadcast_to(local_points[:, None], (len(local_points), draws, 3)),
-            np.broadcast_to(w[None], (len(local_points), draws, w.shape[1])),
-        ],
-        axis=-1,
-    )
-    o = ob.polynomial(values)
+    o = ob.evaluate(local_points, ob.sample_parameters(rng, draws))
     return o.mean(1), (o**2).mean(1), o.std(1) / np.sqrt(draws), (o**2).std(1) / np.sqrt(draws)
 
 
@@ -136,3 +128,11 @@ def test_world_transform_moves_the_obstacle():
     # local x axis (long, semi-axis 2) maps to world y
     assert ob.risk(np.array([[1.0, 3.9, 3.0]]))[0] == 1.0
     assert ob.risk(np.array([[2.9, 2.0, 3.0]]))[0] < 0.5
+
+
+def test_evaluate_pairs_matches_direct_evaluation(rng):
+    ob = make(CASES[2][1], CASES[2][2], CASES[2][3])
+    pts = rng.normal(size=(7, 3)) * 0.2
+    w = ob.sample_parameters(rng, 5)
+    direct = np.array([[ob.polynomial(np.concatenate([p, ww]))[()] for ww in w] for p in pts])
+    np.testing.assert_allclose(ob.evaluate(pts, w), direct, rtol=1e-12, atol=1e-14)
