@@ -17,6 +17,10 @@ __all__ = ["main", "COMMANDS"]
 COMMANDS: dict[str, str] = {
     "scene": "scene",
     "risk": "risk",
+    "plan": "plan",
+    "collect": "collect",
+    "train": "train",
+    "evaluate": "evaluate",
 }
 
 

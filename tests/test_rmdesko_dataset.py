@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
-from rmdesko_systems import linear_noisy_dataset
 
 from rmdesko.dataset import TrajectoryDataset, load_dataset
 from rmdesko.errors import DatasetError
+from tests.rmdesko_systems import linear_noisy_dataset
 
 
 def test_round_trip_and_split(tmp_path):

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from rmdesko_systems import one_thread  # noqa: F401
 
 from rmdesko.koopman import DKU, RMDeSKO, gaussian_entropy, markov_rollout
 from rmdesko.models import MODELS, build_model, default_config
+from tests.rmdesko_systems import one_thread  # noqa: F401
 
 NQ, B, H = 3, 5, 7
 

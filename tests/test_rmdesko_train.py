@@ -7,12 +7,12 @@ import pickle
 
 import pytest
 import torch
-from rmdesko_systems import linear_noisy_dataset, one_thread  # noqa: F401
 
 from rmdesko.checkpoint import load_weights, save_weights
 from rmdesko.errors import WeightsError
 from rmdesko.models import build_model, default_config
 from rmdesko.train import TrainConfig, train, validation_loss
+from tests.rmdesko_systems import linear_noisy_dataset, one_thread  # noqa: F401
 
 
 @pytest.fixture(scope="module")

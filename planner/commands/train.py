@@ -1,0 +1,80 @@
+"""``riskmppi train DATA --model NAME --out WEIGHTS``: fit a learned dynamics model (rmdesko/train.py)."""
+
+from __future__ import annotations
+
+HELP = "train a learned dynamics model (rmdesko, rmdesko-n, rmdesko-a, dku, lstm, mlp, transformer)"
+
+
+def add_arguments(parser) -> None:
+    from rmdesko.train import TrainConfig
+
+    d = TrainConfig()
+    parser.add_argument("data", help="dataset file from `riskmppi collect` (.npz)")
+    parser.add_argument("--model", required=True, help="model name")
+    parser.add_argument("--out", required=True, help="weights file to write (.pt)")
+    parser.add_argument("--epochs", type=int, default=d.epochs)
+    parser.add_argument("--batch-size", type=int, default=d.batch_size)
+    parser.add_argument("--lr", type=float, default=d.learning_rate, help="network learning rate")
+    parser.add_argument(
+        "--multiplier-lr",
+        type=float,
+        default=d.multiplier_learning_rate,
+        help="learning rate of the entropy Lagrange multiplier",
+    )
+    parser.add_argument("--validation-fraction", type=float, default=d.validation_fraction)
+    parser.add_argument("--entropy-target", type=float, default=None, help="default: -latent_dim")
+    parser.add_argument("--latent-dim", type=int, default=None, help="override the paper's lifted dimension")
+    parser.add_argument("--hidden", default=None, help="override hidden widths, e.g. 64,128,64")
+    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--max-seconds", type=float, default=None, help="stop after this wall time")
+    parser.add_argument("--log-every", type=int, default=d.log_every, help="epochs between progress lines")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
+
+
+def run(args) -> int:
+    import torch
+
+    from planner.device import resolve_device
+    from planner.errors import InputError
+    from rmdesko.dataset import load_dataset
+    from rmdesko.errors import DatasetError
+    from rmdesko.models import MODELS
+    from rmdesko.train import TrainConfig, train
+
+    if args.model.strip().lower() not in MODELS:
+        raise InputError(f"--model {args.model!r}: expected one of {', '.join(MODELS)}")
+    hidden = None
+    if args.hidden:
+        try:
+            hidden = tuple(int(h) for h in args.hidden.split(","))
+        except ValueError:
+            raise InputError(f"--hidden {args.hidden!r}: expected comma-separated integers") from None
+        if any(h < 1 for h in hidden):
+            raise InputError(f"--hidden {args.hidden!r}: widths must be positive")
+    for name in ("epochs", "batch_size"):
+        if getattr(args, name) < 1:
+            raise InputError(f"--{name.replace('_', '-')}: expected >= 1")
+    if not 0 < args.validation_fraction < 1:
+        raise InputError("--validation-fraction: expected a value in (0, 1)")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        data = load_dataset(args.data)
+    except DatasetError as exc:
+        raise InputError(str(exc)) from None
+    config = TrainConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        learning_rate=args.lr,
+        multiplier_learning_rate=args.multiplier_lr,
+        validation_fraction=args.validation_fraction,
+        seed=args.seed,
+        entropy_target=args.entropy_target,
+        max_seconds=args.max_seconds,
+        log_every=args.log_every,
+        device=resolve_device(args.device),
+    )
+    print(f"training {args.model} on {data.trajectory_count} rollouts (H = {data.horizon}, nq = {data.nq})")
+    train(data, args.model, config, out=args.out, hidden=hidden, latent_dim=args.latent_dim)
+    return 0
