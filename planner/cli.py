@@ -17,10 +17,12 @@ __all__ = ["main", "COMMANDS"]
 COMMANDS: dict[str, str] = {
     "scene": "scene",
     "risk": "risk",
+    "certify": "certify",
     "plan": "plan",
     "collect": "collect",
     "train": "train",
     "evaluate": "evaluate",
+    "view": "view",
 }
 
 

@@ -1,0 +1,297 @@
+"""Stage 2 of the certifier: sound lower bounds of polynomials over the unit ball (Warp, float64).
+
+Input per check (one ellipsoid against one obstacle): the coefficients ``b`` of
+
+    g(u) = q(c + L u) = sum_a b_a u^a,     |u| <= 1,  u in R^3,  total degree d <= MAX_DEGREE,
+
+in the graded basis ``graded_exponents(3, d)``, with ``e_total >= sum_a |b_a - b_a^exact|``.
+The ball lies in the box [-1, 1]^3. Level n splits the box into n^3 sub-boxes (n a power of two,
+so every corner is exact in float64) and keeps those that meet the ball. On a sub-box
+[lo, lo + w]^3 (per axis), with u_i = lo_i + w_i t_i, t in [0, 1]^3, g has the tensor Bernstein form
+
+    g = sum_{i,j,k <= d} B_ijk  b_i(t_1) b_j(t_2) b_k(t_3),   b_i(t) = C(d, i) t^i (1 - t)^(d - i) >= 0,
+    B_ijk = sum_{a,b,c} M1[i, a] M2[j, b] M3[k, c] b_abc,
+    M[i, a] = sum_{m <= min(a, i)} C(a, m) lo^(a - m) w^m C(i, m) / C(d, m)
+
+(u^a = sum_m C(a, m) lo^(a-m) w^m t^m and t^m = sum_{i >= m} C(i, m)/C(d, m) b_i(t)).
+
+Soundness (why the returned number is <= min over the ball of the exact g):
+1. The Bernstein basis functions are >= 0 and sum to 1 on [0, 1]^3, so g >= min_ijk B_ijk on the
+   sub-box; every ball point lies in a kept sub-box (they tile the box; a dropped one has its
+   nearest point to the origin farther than 1), so min over a level's sub-boxes bounds the ball;
+   so does the max over levels.
+2. Float rounding: B_ijk is a sum of products of exact inputs (lo, w, binomials, b) with at most
+   K = 8 d + 40 rounded operations on any path (M on the host, three contractions in the kernel),
+   so |computed - exact| <= gamma_K * (the same sum on absolute values) (Higham, "Accuracy and
+   Stability", Ch. 3) <= gamma_K * sum_abc |b_abc| mu1_a mu2_b mu3_c, mu_a = max_i |M|[i, a]
+   computed with |lo| and rounded up. The kernel subtracts twice that.
+3. Input error: on the box |u^a| <= 1, so |g_exact - g| <= e_total, subtracted once.
+
+``BernsteinBounds`` allocates its buffers in ``__init__``; ``launch`` only launches kernels (levels
+after the first skip checks already certified, on the device), so it can be graph-captured.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+__all__ = [
+    "MAX_DEGREE",
+    "graded_exponents",
+    "bernstein_matrix",
+    "box_cells",
+    "BernsteinBounds",
+    "bernstein_slab_kernel",
+    "level_reduce_kernel",
+]
+
+#: Largest total degree stage 2 handles (bounds the size of the per-thread scratch tables).
+MAX_DEGREE = 16
+_U = 2.0**-53
+_NEG = -1.0e300
+_POS = 1.0e300
+
+
+def graded_exponents(variable_count: int, degree: int) -> np.ndarray:
+    """All exponents with total degree <= ``degree``, sorted by (total degree, descending lex).
+
+    Returns (n, variable_count) int32, n = C(degree + variable_count, variable_count). Row 0 is
+    the constant, rows 1..variable_count the linear monomials in variable order.
+    """
+    rows = [e for e in itertools.product(range(degree + 1), repeat=variable_count) if sum(e) <= degree]
+    rows.sort(key=lambda e: (sum(e), tuple(-x for x in e)))
+    return np.asarray(rows, dtype=np.int32).reshape(-1, variable_count)
+
+
+def bernstein_matrix(lo: float, width: float, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """(M (d+1, d+1), mu (d+1,)): monomial -> Bernstein map on [lo, lo + width] and its column
+    maxima of the absolute-value version (with |lo|), rounded up (see module docstring)."""
+    d = degree
+    m = np.zeros((d + 1, d + 1))
+    m_abs = np.zeros((d + 1, d + 1))
+    for i in range(d + 1):
+        for a in range(d + 1):
+            s = 0.0
+            s_abs = 0.0
+            for k in range(min(a, i) + 1):
+                w = math.comb(a, k) * width**k * math.comb(i, k) / math.comb(d, k)
+                s += w * lo ** (a - k)
+                s_abs += w * abs(lo) ** (a - k)
+            m[i, a] = s
+            m_abs[i, a] = s_abs
+    return m, m_abs.max(axis=0) * (1.0 + 1e-10)
+
+
+def box_cells(levels: tuple[int, ...]) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """Per level n (a power of two): the sub-boxes (lo (3,), width (3,)) of [-1, 1]^3 meeting the ball."""
+    out = []
+    for n in levels:
+        if n < 1 or n & (n - 1):
+            raise ValueError(f"subdivision levels must be powers of two, got {levels}")
+        h = 2.0 / n
+        cells = []
+        for idx in itertools.product(range(n), repeat=3):
+            lo = -1.0 + h * np.asarray(idx, float)
+            hi = lo + h
+            nearest = np.clip(0.0, lo, hi)
+            if np.linalg.norm(nearest) > 1.0:
+                continue
+            cells.append((lo, np.full(3, h)))
+        out.append(cells)
+    return out
+
+
+@wp.kernel
+def bernstein_slab_kernel(
+    # model
+    exponents: wp.array2d(dtype=wp.int32),
+    monomial_count: int,
+    degree: int,
+    matrices: wp.array4d(dtype=wp.float64),  # (cells, 3, d+1, d+1)
+    column_maxima: wp.array3d(dtype=wp.float64),  # (cells, 3, d+1)
+    cell_offset: int,
+    gamma: wp.float64,
+    # inputs
+    coefficients_in: wp.array2d(dtype=wp.float64),
+    coefficient_error_in: wp.array(dtype=wp.float64),
+    active_in: wp.array(dtype=wp.int32),
+    bound_in: wp.array(dtype=wp.float64),
+    # scratch, one (d+1, d+1) table and one (d+1,) row per thread
+    table: wp.array4d(dtype=wp.float64),
+    row: wp.array3d(dtype=wp.float64),
+    # outputs
+    slab_min_out: wp.array2d(dtype=wp.float64),  # (checks, cells of the level)
+):
+    check, local_cell = wp.tid()
+    if active_in[check] == 0 or bound_in[check] > wp.float64(0.0):
+        slab_min_out[check, local_cell] = wp.float64(_NEG)
+        return
+    cell = cell_offset + local_cell
+    rounding = wp.float64(0.0)
+    for mono in range(monomial_count):
+        a = exponents[mono, 0]
+        b = exponents[mono, 1]
+        c = exponents[mono, 2]
+        rounding += (
+            wp.abs(coefficients_in[check, mono])
+            * column_maxima[cell, 0, a]
+            * column_maxima[cell, 1, b]
+            * column_maxima[cell, 2, c]
+        )
+    lowest = wp.float64(_POS)
+    for i in range(degree + 1):
+        # table[b, c] = sum_a M1[i, a] coef[a, b, c]
+        for b in range(degree + 1):
+            for c in range(degree + 1):
+                table[check, local_cell, b, c] = wp.float64(0.0)
+        for mono in range(monomial_count):
+            a = exponents[mono, 0]
+            b = exponents[mono, 1]
+            c = exponents[mono, 2]
+            table[check, local_cell, b, c] += matrices[cell, 0, i, a] * coefficients_in[check, mono]
+        for j in range(degree + 1):
+            # row[c] = sum_b M2[j, b] table[b, c];  B_ijk = sum_c M3[k, c] row[c]
+            for c in range(degree + 1):
+                acc = wp.float64(0.0)
+                for b in range(degree + 1 - c):
+                    acc += matrices[cell, 1, j, b] * table[check, local_cell, b, c]
+                row[check, local_cell, c] = acc
+            for k in range(degree + 1):
+                value = wp.float64(0.0)
+                for c in range(degree + 1):
+                    value += matrices[cell, 2, k, c] * row[check, local_cell, c]
+                lowest = wp.min(lowest, value)
+    margin = wp.float64(2.0) * gamma * rounding * wp.float64(1.01) + coefficient_error_in[check]
+    slab_min_out[check, local_cell] = lowest - margin
+
+
+@wp.kernel
+def level_reduce_kernel(
+    cell_count: int,
+    slab_min_in: wp.array2d(dtype=wp.float64),
+    bound_out: wp.array(dtype=wp.float64),
+):
+    """bound = max(bound, min over the level's cells)."""
+    check = wp.tid()
+    lowest = wp.float64(_POS)
+    for cell in range(cell_count):
+        lowest = wp.min(lowest, slab_min_in[check, cell])
+    bound_out[check] = wp.max(bound_out[check], lowest)
+
+
+@wp.kernel
+def fill_kernel(value: wp.float64, out: wp.array(dtype=wp.float64)):
+    out[wp.tid()] = value
+
+
+class BernsteinBounds:
+    """Batched sound lower bounds over |u| <= 1 of polynomials of one degree.
+
+    Args:
+        degree: total degree d <= MAX_DEGREE (coefficients in ``graded_exponents(3, d)``).
+        capacity: largest number of checks per launch.
+        device: Warp device string.
+        levels: subdivision levels, powers of two, tried in order (later levels only for checks
+            the earlier ones did not certify).
+    """
+
+    def __init__(self, degree: int, capacity: int, device: str, levels: tuple[int, ...] = (1, 2, 4)):
+        if not 1 <= degree <= MAX_DEGREE:
+            raise ValueError(f"BernsteinBounds handles degrees 1..{MAX_DEGREE}, got {degree}")
+        self.degree = d = int(degree)
+        self.device = device
+        self.capacity = cap = max(int(capacity), 1)
+        exps = graded_exponents(3, d)
+        self.monomial_count = len(exps)
+        self.levels = tuple(levels)
+        per_level = box_cells(self.levels)
+        self.level_sizes = [len(c) for c in per_level]
+        self.level_offsets = list(np.cumsum([0] + self.level_sizes[:-1]))
+        mats, maxima = [], []
+        for cells in per_level:
+            for lo, width in cells:
+                parts = [bernstein_matrix(float(lo[a]), float(width[a]), d) for a in range(3)]
+                mats.append(np.stack([p[0] for p in parts]))
+                maxima.append(np.stack([p[1] for p in parts]))
+        k = 8 * d + 40
+        self.gamma = k * _U / (1.0 - k * _U)
+        self.exponents = wp.array(exps, dtype=wp.int32, device=device)
+        self.matrices = wp.array(np.asarray(mats), dtype=wp.float64, device=device)
+        self.column_maxima = wp.array(np.asarray(maxima), dtype=wp.float64, device=device)
+        self.coefficients = wp.zeros((cap, self.monomial_count), dtype=wp.float64, device=device)
+        self.coefficient_error = wp.zeros(cap, dtype=wp.float64, device=device)
+        self.active = wp.zeros(cap, dtype=wp.int32, device=device)
+        self.bound = wp.zeros(cap, dtype=wp.float64, device=device)
+        widest = max(self.level_sizes)
+        self.slab_min = wp.zeros((cap, widest), dtype=wp.float64, device=device)
+        self.table = wp.zeros((cap, widest, d + 1, d + 1), dtype=wp.float64, device=device)
+        self.row = wp.zeros((cap, widest, d + 1), dtype=wp.float64, device=device)
+
+    def launch(self, count: int) -> None:
+        """Bound rows 0..count-1 of ``coefficients`` into ``bound`` (inactive rows: -1e300)."""
+        d = self.degree
+        wp.launch(fill_kernel, dim=count, inputs=[wp.float64(_NEG)], outputs=[self.bound], device=self.device)
+        for size, offset in zip(self.level_sizes, self.level_offsets):
+            wp.launch(
+                bernstein_slab_kernel,
+                dim=(count, size),
+                inputs=[
+                    self.exponents,
+                    self.monomial_count,
+                    d,
+                    self.matrices,
+                    self.column_maxima,
+                    int(offset),
+                    wp.float64(self.gamma),
+                    self.coefficients,
+                    self.coefficient_error,
+                    self.active,
+                    self.bound,
+                    self.table,
+                    self.row,
+                ],
+                outputs=[self.slab_min],
+                device=self.device,
+            )
+            wp.launch(
+                level_reduce_kernel,
+                dim=count,
+                inputs=[size, self.slab_min],
+                outputs=[self.bound],
+                device=self.device,
+            )
+
+    def evaluate(
+        self,
+        coefficients: np.ndarray,
+        coefficient_error: np.ndarray | None = None,
+        active: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Host convenience: (count, n) coefficients -> (count,) lower bounds over |u| <= 1."""
+        coefficients = np.asarray(coefficients, dtype=np.float64)
+        if coefficients.ndim != 2 or coefficients.shape[1] != self.monomial_count:
+            raise ValueError(f"coefficients must be (count, {self.monomial_count}), got {coefficients.shape}")
+        count = coefficients.shape[0]
+        if count > self.capacity:
+            raise ValueError(f"{count} checks exceed the BernsteinBounds capacity {self.capacity}")
+        if count == 0:
+            return np.zeros(0)
+        err = np.zeros(count) if coefficient_error is None else np.asarray(coefficient_error, np.float64)
+        act = np.ones(count, np.int32) if active is None else np.asarray(active).astype(np.int32)
+        self.coefficients.assign(_pad(coefficients, self.coefficients.shape))
+        self.coefficient_error.assign(_pad(err, self.coefficient_error.shape))
+        self.active.assign(_pad(act, self.active.shape))
+        self.launch(count)
+        return self.bound.numpy()[:count].copy()
+
+
+def _pad(values: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    out = np.zeros(shape, dtype=values.dtype)
+    out[: values.shape[0]] = values
+    return out

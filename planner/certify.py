@@ -1,0 +1,432 @@
+"""Certify ellipsoids (robot links) against a scene's uncertain obstacles: sound filters, SOS last.
+
+An ellipsoid is E = {c + L u : |u| <= 1} in the world frame (centre c (3,) [m], shape L (3, 3) [m];
+axis-aligned semi-axes r give L = diag(r), a rotation R gives L = R diag(r)). E is *certified*
+against obstacle i at Delta when every point of E lies in the Delta-safe set
+
+    C(Delta) = { p : P2(p) > 0,  q(p) = P2(p)^2 - (1 - Delta) P1(p) >= 0 }     (DESIGN.md section 1)
+
+so that Prob(p in O_i) <= Delta for every p in E (Cantelli). The hierarchy, per (ellipsoid, obstacle):
+
+1. ``falsify`` (Warp): q or P2 violated at a fixed point of E => ``unsafe`` (margin = min q < 0,
+   or min P2 <= 0 when that is what failed).
+2. ``bound`` (Warp): g(u) = q(c + L u) is composed exactly (``AffineComposition``, with an error
+   bound) and bounded below over the ball by Bernstein subdivision; bound > 0 and P2(c) > 0 =>
+   ``certified`` (margin = the proved lower bound of q over E).
+3. ``sos``: Theorem 1 with the a-posteriori check; LB > 0 and P2(c) > 0 => ``certified``.
+   If q >= LB > 0 on the connected set E, P2 cannot vanish on E, so its sign at the centre is its
+   sign everywhere: one program per check.
+Everything else is ``undecided`` (never certified), with the best lower bound known as margin.
+
+Swept certification (``certify_swept``): the tube {c0 + tau (c1 - c0) + L(tau) u}, tau in [0, 1],
+L(tau) = (1 - tau) L0 + tau L1, is contained in {c(tau) + L u} with L = s L0 enlarged to contain
+E(L1) (convexity), which is what the bound and SOS stages certify; falsification uses points of
+the interpolated tube itself.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kernels.bounds import MAX_DEGREE as BOUND_MAX_DEGREE
+from kernels.bounds import BernsteinBounds
+from kernels.falsify import Falsifier, ball_points
+from scenes.obstacle import UncertainObstacle
+from scenes.polynomial import Polynomial
+
+from .errors import InputError
+from .sos import AffineComposition, SosConfig, SosProgram, SymmetricPowers
+
+__all__ = [
+    "CertifyConfig",
+    "Certification",
+    "Certifier",
+    "ellipsoid_shapes",
+    "VERDICT_NAMES",
+    "STAGE_NAMES",
+    "UNSAFE",
+    "UNDECIDED",
+    "CERTIFIED",
+]
+
+UNSAFE, UNDECIDED, CERTIFIED = -1, 0, 1
+VERDICT_NAMES = {UNSAFE: "unsafe", UNDECIDED: "undecided", CERTIFIED: "certified"}
+STAGE_NAMES = ("falsify", "bound", "sos")
+
+
+@dataclass
+class CertifyConfig:
+    """Settings of the hierarchy (defaults: all three stages, SCS).
+
+    boundary_points: falsification points on the unit sphere (plus interior shells and centre).
+    shells: radii of the interior falsification shells.
+    bound_levels: Bernstein subdivision levels (powers of two), tried in order.
+    use_bounds / use_sos: switch stages 2 / 3 off (for audits and benchmarks).
+    sos: solver settings of stage 3.
+    swept_segments: number of enlarged ellipsoids covering a swept tube in stage 2.
+    swept_falsify_steps: interpolated poses falsified along a swept tube.
+    """
+
+    boundary_points: int = 96
+    shells: tuple[float, ...] = (0.35, 0.7)
+    bound_levels: tuple[int, ...] = (1, 2, 4)
+    use_bounds: bool = True
+    use_sos: bool = True
+    sos: SosConfig = field(default_factory=SosConfig)
+    swept_segments: int = 4
+    swept_falsify_steps: int = 9
+
+
+@dataclass
+class Certification:
+    """Verdicts of E ellipsoids (or swept tubes) against K obstacles.
+
+    verdict: (E, K) int8, UNSAFE / UNDECIDED / CERTIFIED.
+    stage: (E, K) int8 index into STAGE_NAMES of the stage that decided (or the last one tried).
+    margin: (E, K) float64, in q units: min q found (< 0) when unsafe, the proved lower bound of q
+        over the set when certified, the best (non-positive) lower bound known when undecided.
+    seconds: wall time per stage and "total" [s].
+    """
+
+    obstacle_names: list[str]
+    verdict: np.ndarray
+    stage: np.ndarray
+    margin: np.ndarray
+    seconds: dict[str, float]
+    sos_status: dict[tuple[int, int], str] = field(default_factory=dict)
+
+    @property
+    def certified(self) -> np.ndarray:
+        """(E,) bool: certified against every obstacle."""
+        return np.all(self.verdict == CERTIFIED, axis=1)
+
+    def stage_shares(self) -> dict[str, float]:
+        """Share of checks decided (certified or unsafe) by each stage, and undecided."""
+        total = max(self.verdict.size, 1)
+        decided = self.verdict != UNDECIDED
+        out = {name: float(np.sum(decided & (self.stage == i))) / total for i, name in enumerate(STAGE_NAMES)}
+        out["undecided"] = float(np.sum(~decided)) / total
+        return out
+
+
+def ellipsoid_shapes(radii: np.ndarray, rotations: np.ndarray | None = None) -> np.ndarray:
+    """L = R diag(r): (E, 3) semi-axes [m] and optional (E, 3, 3) rotations -> (E, 3, 3) [m]."""
+    radii = np.asarray(radii, dtype=np.float64).reshape(-1, 3)
+    if not np.all(np.isfinite(radii)) or np.any(radii <= 0):
+        raise InputError("ellipsoid semi-axes must be finite and positive")
+    shapes = np.zeros((len(radii), 3, 3))
+    shapes[:, [0, 1, 2], [0, 1, 2]] = radii
+    if rotations is not None:
+        rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+        shapes = rotations @ shapes
+    return shapes
+
+
+def _abs_poly(poly: Polynomial) -> Polynomial:
+    return Polynomial(poly.variables, {e: abs(c) for e, c in poly.terms.items()})
+
+
+class _ObstacleModel:
+    """One obstacle: q in its local frame, the world-to-local map, and an error majorant."""
+
+    def __init__(self, obstacle: UncertainObstacle, delta: float):
+        self.name = obstacle.name
+        p2 = obstacle.mean_polynomial
+        p1 = obstacle.second_moment_polynomial
+        q = obstacle.safety_polynomial(delta)
+        xyz = ("x", "y", "z")
+        # |P2||P2| + (1-D)|P1| majorises every rounding made while forming q from the moments
+        # (relative 1e-12 covers the depth of those products, < 1e3 operations).
+        majorant = _abs_poly(p2) * _abs_poly(p2) + _abs_poly(p1).scale(1.0 - delta)
+        self.degree = max(1, q.degree)
+        self.exponents, self.coefficients = q.to_arrays(xyz)
+        self.majorant = majorant.to_arrays(xyz)
+        self.world_to_local = np.asarray(obstacle.world_to_local, dtype=np.float64)
+        self.p2_abs = _abs_poly(p2)
+        self.compositions: dict[int, AffineComposition] = {}
+
+    def composition(self, variable_count: int, powers: SymmetricPowers) -> AffineComposition:
+        if variable_count not in self.compositions:
+            self.compositions[variable_count] = AffineComposition(
+                self.exponents,
+                self.coefficients,
+                self.degree,
+                variable_count,
+                majorant=self.majorant,
+                relative_error=1e-12,
+                powers=powers,
+                pre_map=self.world_to_local[:3, :3],
+            )
+        return self.compositions[variable_count]
+
+    def local_offsets(self, centres: np.ndarray) -> np.ndarray:
+        """(E, 3) world centres -> local frame. Its rounding (< 1e-15 |c| m) is absorbed by the
+        INFLATE factor on the shapes (valid for semi-axes above ~1e-5 m)."""
+        return centres @ self.world_to_local[:3, :3].T + self.world_to_local[:3, 3]
+
+
+#: Shapes are scaled by this before stages 2 and 3: the certified set then contains the exact
+#: ellipsoid even though its centre was moved to the obstacle frame in float64.
+INFLATE = 1.0 + 1e-9
+
+
+class Certifier:
+    """Batched certification of ellipsoids against the obstacles of a scene at one Delta.
+
+    Args:
+        obstacles: the scene's uncertain obstacles (polynomials in their local frames).
+        delta: risk tolerance Delta in (0, 1).
+        capacity: ellipsoids per device batch (larger inputs are processed in chunks).
+        device: Warp device for stages 1 and 2 (stage 3 runs on the CPU).
+        config: ``CertifyConfig``.
+    """
+
+    def __init__(
+        self,
+        obstacles: list[UncertainObstacle],
+        delta: float,
+        capacity: int = 128,
+        device: str = "cpu",
+        config: CertifyConfig | None = None,
+    ):
+        if not (isinstance(delta, int | float) and math.isfinite(delta) and 0.0 < delta < 1.0):
+            raise InputError(f"risk tolerance delta must be in (0, 1), got {delta!r}")
+        if not obstacles:
+            raise InputError("the scene has no obstacles to certify against")
+        self.config = config or CertifyConfig()
+        self.delta = float(delta)
+        self.device = device
+        self.capacity = int(capacity)
+        self.obstacles = list(obstacles)
+        self.names = [o.name for o in self.obstacles]
+        self.models = [_ObstacleModel(o, self.delta) for o in self.obstacles]
+        moments = [
+            (o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in self.obstacles
+        ]
+        transforms = np.stack([o.world_to_local for o in self.obstacles])
+        points = ball_points(self.config.boundary_points, tuple(self.config.shells))
+        self.falsifier = Falsifier(moments, transforms, self.capacity, device, points)
+        self.max_degree = max(m.degree for m in self.models)
+        self._powers = {3: SymmetricPowers(3, self.max_degree)}
+        self._bounds: dict[int, BernsteinBounds] = {}
+        self._programs: dict[tuple[int, bool], SosProgram] = {}
+
+    # ------------------------------------------------------------------------ pieces
+    def _bounder(self, degree: int) -> BernsteinBounds | None:
+        if degree > BOUND_MAX_DEGREE:
+            return None
+        if degree not in self._bounds:
+            count = sum(1 for m in self.models if m.degree == degree)
+            self._bounds[degree] = BernsteinBounds(
+                degree, self.capacity * count, self.device, tuple(self.config.bound_levels)
+            )
+        return self._bounds[degree]
+
+    def program(self, degree: int, swept: bool = False) -> SosProgram:
+        """The SOS program of one degree, built on first use and reused."""
+        key = (degree, swept)
+        if key not in self._programs:
+            self._programs[key] = SosProgram(degree, swept, self.config.sos)
+        return self._programs[key]
+
+    def _p2_tolerance(self, centres: np.ndarray) -> np.ndarray:
+        """(E, K) rounding allowance for the sign check of P2 at the centres."""
+        out = np.zeros((len(centres), len(self.models)))
+        for k, (m, o) in enumerate(zip(self.models, self.obstacles)):
+            local = o.to_local(centres)
+            out[:, k] = 1e-12 * (1.0 + m.p2_abs(np.abs(local)))
+        return out
+
+    @staticmethod
+    def _validate(centres: np.ndarray, shapes: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
+        centres = np.asarray(centres, dtype=np.float64)
+        shapes = np.asarray(shapes, dtype=np.float64)
+        if centres.ndim != 2 or centres.shape[1] != 3:
+            raise InputError(f"{what} centres must be (E, 3), got shape {centres.shape}")
+        if shapes.shape != (len(centres), 3, 3):
+            raise InputError(f"{what} shapes must be (E, 3, 3) matching the centres, got {shapes.shape}")
+        if not (np.all(np.isfinite(centres)) and np.all(np.isfinite(shapes))):
+            raise InputError(f"{what} centres and shapes must be finite")
+        if len(centres) and np.any(np.abs(np.linalg.det(shapes)) < 1e-300):
+            raise InputError(f"{what} shape matrices must be non-singular (positive semi-axes)")
+        return centres, shapes
+
+    def _falsify(self, centres: np.ndarray, shapes: np.ndarray) -> dict[str, np.ndarray]:
+        parts = []
+        for start in range(0, len(centres), self.capacity):
+            stop = start + self.capacity
+            parts.append(self.falsifier.evaluate(centres[start:stop], shapes[start:stop], self.delta))
+        return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+
+    def _bound_stage(self, centres: np.ndarray, shapes: np.ndarray, todo: np.ndarray) -> np.ndarray:
+        """(E, K) proved lower bounds of q over each ellipsoid (-inf where not computed)."""
+        count, k_obs = todo.shape
+        bound = np.full((count, k_obs), -math.inf)
+        rows = np.nonzero(todo.any(axis=1))[0]
+        for start in range(0, len(rows), self.capacity):
+            chunk = rows[start : start + self.capacity]
+            powers = self._powers[3].compute(shapes[chunk] * INFLATE)
+            for degree in sorted({m.degree for m in self.models}):
+                bounder = self._bounder(degree)
+                if bounder is None:
+                    continue
+                ks = [k for k, m in enumerate(self.models) if m.degree == degree]
+                coefs, errors, actives = [], [], []
+                for k in ks:
+                    model = self.models[k]
+                    c, e = model.composition(3, self._powers[3]).compose(
+                        model.local_offsets(centres[chunk]), shapes[chunk] * INFLATE, powers[: degree + 1]
+                    )
+                    coefs.append(c)
+                    errors.append(e)
+                    actives.append(todo[chunk, k])
+                values = bounder.evaluate(
+                    np.concatenate(coefs), np.concatenate(errors), np.concatenate(actives)
+                )
+                values = values.reshape(len(ks), len(chunk))
+                for i, k in enumerate(ks):
+                    bound[chunk, k] = np.where(todo[chunk, k], values[i], -math.inf)
+        return bound
+
+    # ------------------------------------------------------------------------ public
+    def certify(self, centres: np.ndarray, shapes: np.ndarray) -> Certification:
+        """Certify E ellipsoids {c + L u : |u| <= 1}: centres (E, 3) [m], shapes L (E, 3, 3) [m]."""
+        centres, shapes = self._validate(centres, shapes, "ellipsoid")
+        t0 = time.perf_counter()
+        count, k_obs = len(centres), len(self.models)
+        verdict = np.zeros((count, k_obs), np.int8)
+        stage = np.zeros((count, k_obs), np.int8)
+        margin = np.full((count, k_obs), -math.inf)
+        seconds = {"falsify": 0.0, "bound": 0.0, "sos": 0.0}
+        status: dict[tuple[int, int], str] = {}
+        if count == 0:
+            return Certification(self.names, verdict, stage, margin, {**seconds, "total": 0.0}, status)
+        f = self._falsify(centres, shapes)
+        unsafe = f["violated"]
+        verdict[unsafe] = UNSAFE
+        margin[unsafe] = np.where(f["min_q"] < 0, f["min_q"], f["min_p2"])[unsafe]
+        sign_ok = f["centre_p2"] > self._p2_tolerance(centres)
+        todo = ~unsafe & sign_ok
+        seconds["falsify"] = time.perf_counter() - t0
+        if self.config.use_bounds:
+            t1 = time.perf_counter()
+            bound = self._bound_stage(centres, shapes, todo)
+            stage[todo] = 1
+            good = todo & (bound > 0)
+            verdict[good] = CERTIFIED
+            margin[todo] = bound[todo]
+            todo = todo & ~good
+            seconds["bound"] = time.perf_counter() - t1
+        if self.config.use_sos and todo.any():
+            t2 = time.perf_counter()
+            rows = np.nonzero(todo.any(axis=1))[0]
+            powers = self._powers[3].compute(shapes[rows] * INFLATE)
+            for k, model in enumerate(self.models):
+                sel = rows[todo[rows, k]]
+                if len(sel) == 0:
+                    continue
+                local_rows = np.searchsorted(rows, sel)
+                coefs, errors = model.composition(3, self._powers[3]).compose(
+                    model.local_offsets(centres[sel]),
+                    shapes[sel] * INFLATE,
+                    [p[local_rows] for p in powers[: model.degree + 1]],
+                )
+                program = self.program(model.degree)
+                for i, e in enumerate(sel):
+                    result = program.solve(coefs[i], float(errors[i]))
+                    status[(int(e), k)] = result.status
+                    stage[e, k] = 2
+                    if result.certified:
+                        verdict[e, k] = CERTIFIED
+                        margin[e, k] = result.lower_bound
+                    else:
+                        margin[e, k] = max(margin[e, k], result.lower_bound)
+            seconds["sos"] = time.perf_counter() - t2
+        seconds["total"] = time.perf_counter() - t0
+        return Certification(self.names, verdict, stage, margin, seconds, status)
+
+    def certify_swept(
+        self, centres0: np.ndarray, shapes0: np.ndarray, centres1: np.ndarray, shapes1: np.ndarray
+    ) -> Certification:
+        """Certify the tubes swept by E ellipsoids moving linearly from pose 0 to pose 1 (module doc)."""
+        centres0, shapes0 = self._validate(centres0, shapes0, "start ellipsoid")
+        centres1, shapes1 = self._validate(centres1, shapes1, "end ellipsoid")
+        if len(centres0) != len(centres1):
+            raise InputError("swept certification needs as many end poses as start poses")
+        t0 = time.perf_counter()
+        cfg = self.config
+        count, k_obs = len(centres0), len(self.models)
+        verdict = np.zeros((count, k_obs), np.int8)
+        stage = np.zeros((count, k_obs), np.int8)
+        margin = np.full((count, k_obs), -math.inf)
+        seconds = {"falsify": 0.0, "bound": 0.0, "sos": 0.0}
+        status: dict[tuple[int, int], str] = {}
+        if count == 0:
+            return Certification(self.names, verdict, stage, margin, {**seconds, "total": 0.0}, status)
+        # common shape L = s L0 with E(L1) inside E(L): s^2 = lambda_max(L0^-1 L1 L1^T L0^-T)
+        inv0 = np.linalg.inv(shapes0)
+        rel = inv0 @ shapes1
+        scale = np.sqrt(np.linalg.eigvalsh(rel @ rel.transpose(0, 2, 1))[:, -1]) * (1.0 + 1e-12)
+        shapes = shapes0 * np.maximum(scale, 1.0)[:, None, None]
+        motion = centres1 - centres0
+        # stage 1 on poses of the interpolated tube (points of the swept set itself)
+        taus = np.linspace(0.0, 1.0, max(2, cfg.swept_falsify_steps))
+        fc = np.concatenate([centres0 + t * motion for t in taus])
+        fs = np.concatenate([(1 - t) * shapes0 + t * shapes1 for t in taus])
+        f = self._falsify(fc, fs)
+        steps = len(taus)
+        violated = f["violated"].reshape(steps, count, k_obs)
+        min_q = f["min_q"].reshape(steps, count, k_obs).min(axis=0)
+        min_p2 = f["min_p2"].reshape(steps, count, k_obs).min(axis=0)
+        unsafe = violated.any(axis=0)
+        verdict[unsafe] = UNSAFE
+        margin[unsafe] = np.where(min_q < 0, min_q, min_p2)[unsafe]
+        sign_ok = f["centre_p2"][:count] > self._p2_tolerance(centres0)
+        todo = ~unsafe & sign_ok
+        seconds["falsify"] = time.perf_counter() - t0
+        if cfg.use_bounds:
+            # cover: n ellipsoids at tau_k = (k + 1/2)/n with L s_k, s_k = 1 + |L^-1 (c1 - c0)|/(2n)
+            t1 = time.perf_counter()
+            n = max(1, cfg.swept_segments)
+            stretch = 1.0 + np.linalg.norm(np.linalg.solve(shapes, motion[:, :, None])[:, :, 0], axis=1) / (
+                2 * n
+            )
+            stretch = stretch * (1.0 + 1e-12)
+            cc = np.concatenate([centres0 + ((k + 0.5) / n) * motion for k in range(n)])
+            cs = np.concatenate([shapes * stretch[:, None, None]] * n)
+            bound = self._bound_stage(cc, cs, np.concatenate([todo] * n)).reshape(n, count, k_obs).min(axis=0)
+            stage[todo] = 1
+            good = todo & (bound > 0)
+            verdict[good] = CERTIFIED
+            margin[todo] = bound[todo]
+            todo = todo & ~good
+            seconds["bound"] = time.perf_counter() - t1
+        if cfg.use_sos and todo.any():
+            t2 = time.perf_counter()
+            if 4 not in self._powers:
+                self._powers[4] = SymmetricPowers(4, self.max_degree)
+            matrices = np.concatenate([motion[:, :, None], shapes], axis=2)  # (E, 3, 4): (tau, u)
+            for k, model in enumerate(self.models):
+                sel = np.nonzero(todo[:, k])[0]
+                if len(sel) == 0:
+                    continue
+                coefs, errors = model.composition(4, self._powers[4]).compose(
+                    model.local_offsets(centres0[sel]), matrices[sel] * INFLATE
+                )
+                program = self.program(model.degree, swept=True)
+                for i, e in enumerate(sel):
+                    result = program.solve(coefs[i], float(errors[i]))
+                    status[(int(e), k)] = result.status
+                    stage[e, k] = 2
+                    if result.certified:
+                        verdict[e, k] = CERTIFIED
+                        margin[e, k] = result.lower_bound
+                    else:
+                        margin[e, k] = max(margin[e, k], result.lower_bound)
+            seconds["sos"] = time.perf_counter() - t2
+        seconds["total"] = time.perf_counter() - t0
+        return Certification(self.names, verdict, stage, margin, seconds, status)

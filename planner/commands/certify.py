@@ -1,0 +1,149 @@
+"""``riskmppi certify SCENE --ellipsoid CX,CY,CZ,RX,RY,RZ [...] [--risk D] [--swept ...] [--json]``.
+
+Ellipsoids are world-frame and axis-aligned (centre [m], semi-axes [m]). ``--swept`` gives, per
+ellipsoid and in the same order, the end pose CX,CY,CZ,RX,RY,RZ of a linear motion; the tube
+between the two poses is certified instead of the pose. With ``--json`` it prints exactly one
+object::
+
+    {"delta": D, "seconds": total,
+     "ellipsoids": [{"center": [...], "radii": [...], "certified": bool,
+                     "obstacles": [{"name": path, "verdict": "certified|unsafe|undecided",
+                                    "stage": "falsify|bound|sos", "margin": m}]}]}
+
+(swept entries also carry "end_center" and "end_radii"). ``margin`` is in q units: the proved
+lower bound of q = P2^2 - (1 - D) P1 over the set when certified, the minimum of q found when
+unsafe (null when not finite).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+from planner.errors import InputError
+
+HELP = "certify ellipsoids against a scene's uncertain obstacles (falsify, bound, SOS)"
+
+
+def parse_ellipsoid(text: str, what: str = "--ellipsoid") -> tuple[list[float], list[float]]:
+    """'CX,CY,CZ,RX,RY,RZ' -> (centre, radii); radii must be finite and positive."""
+    parts = text.split(",")
+    expected = f"{what} {text!r}: expected CX,CY,CZ,RX,RY,RZ (six comma-separated numbers)"
+    if len(parts) != 6:
+        raise InputError(expected)
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(expected) from None
+    if not all(math.isfinite(v) for v in values):
+        raise InputError(f"{what} {text!r}: values must be finite (no nan/inf)")
+    if any(r <= 0 for r in values[3:]):
+        raise InputError(f"{what} {text!r}: semi-axes RX,RY,RZ must be positive")
+    return values[:3], values[3:]
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("scene", help="scene file (.usda / .usd)")
+    parser.add_argument(
+        "--ellipsoid",
+        action="append",
+        required=True,
+        metavar="CX,CY,CZ,RX,RY,RZ",
+        help="world-frame axis-aligned ellipsoid: centre and semi-axes [m] (repeatable)",
+    )
+    parser.add_argument(
+        "--swept",
+        action="append",
+        default=None,
+        metavar="CX,CY,CZ,RX,RY,RZ",
+        help="end pose of each --ellipsoid (same order): certify the tube swept between them",
+    )
+    parser.add_argument("--risk", type=float, default=None, metavar="D", help="Delta (default: the scene's)")
+    parser.add_argument(
+        "--solver", default="SCS", choices=["SCS", "CLARABEL"], help="SOS solver (default SCS)"
+    )
+    parser.add_argument("--device", default="cpu", help="Warp device: cpu or cuda (default cpu)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def run(args) -> int:
+    import time
+
+    import numpy as np
+
+    import scenes
+    from planner.certify import STAGE_NAMES, VERDICT_NAMES, Certifier, CertifyConfig, ellipsoid_shapes
+    from planner.device import resolve_device
+    from planner.sos import SosConfig
+    from scenes.scene import check_delta
+
+    start = [parse_ellipsoid(t) for t in args.ellipsoid]
+    end = None
+    if args.swept is not None:
+        if len(args.swept) != len(start):
+            raise InputError(
+                f"--swept: got {len(args.swept)} end poses for {len(start)} --ellipsoid (one each expected)"
+            )
+        end = [parse_ellipsoid(t, "--swept") for t in args.swept]
+    scene = scenes.load(args.scene)
+    delta = scene.delta
+    if args.risk is not None:
+        try:
+            delta = check_delta(args.risk, "--risk")
+        except scenes.SceneError as exc:
+            raise InputError(str(exc)) from None
+    if not scene.obstacles:
+        raise InputError(f"{args.scene}: the scene has no obstacles under /World/Obstacles")
+    device = resolve_device(args.device)
+    t0 = time.perf_counter()
+    certifier = Certifier(
+        scene.obstacles,
+        delta,
+        capacity=max(1, len(start)),
+        device=device,
+        config=CertifyConfig(sos=SosConfig(solver=args.solver)),
+    )
+    centres = np.array([c for c, _ in start])
+    radii = np.array([r for _, r in start])
+    if end is None:
+        result = certifier.certify(centres, ellipsoid_shapes(radii))
+    else:
+        result = certifier.certify_swept(
+            centres,
+            ellipsoid_shapes(radii),
+            np.array([c for c, _ in end]),
+            ellipsoid_shapes(np.array([r for _, r in end])),
+        )
+    seconds = time.perf_counter() - t0
+    entries = []
+    for e, (centre, r) in enumerate(start):
+        entry = {"center": centre, "radii": r, "certified": bool(result.certified[e])}
+        if end is not None:
+            entry["end_center"], entry["end_radii"] = end[e]
+        entry["obstacles"] = [
+            {
+                "name": name,
+                "verdict": VERDICT_NAMES[int(result.verdict[e, k])],
+                "stage": STAGE_NAMES[int(result.stage[e, k])],
+                "margin": _finite(result.margin[e, k]),
+            }
+            for k, name in enumerate(result.obstacle_names)
+        ]
+        entries.append(entry)
+    if args.json:
+        print(json.dumps({"delta": delta, "seconds": seconds, "ellipsoids": entries}))
+        return 0
+    kind = "swept tube" if end is not None else "ellipsoid"
+    print(f"Delta = {delta:g}, {len(entries)} {kind}(s), {seconds:.3f} s")
+    for entry in entries:
+        c, r = entry["center"], entry["radii"]
+        head = f"centre ({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) radii ({r[0]:.4g}, {r[1]:.4g}, {r[2]:.4g})"
+        print(f"{head}: {'CERTIFIED' if entry['certified'] else 'not certified'}")
+        for ob in entry["obstacles"]:
+            m = "n/a" if ob["margin"] is None else f"{ob['margin']:.4g}"
+            print(f"    {ob['name']}: {ob['verdict']} ({ob['stage']}, margin {m})")
+    return 0
