@@ -277,7 +277,8 @@ class SosConfig:
 
 @dataclass
 class SosResult:
-    """Outcome of one SOS check. ``lower_bound`` is the proved min of g over the set (or -inf)."""
+    """Outcome of one SOS check. ``lower_bound`` is the proved min of g over the set (or -inf);
+    ``grams`` (G0, G1[, G2]) in the units of g: g - gamma = z0^T G0 z0 + (z1^T G1 z1)(1 - |u|^2) ..."""
 
     certified: bool
     lower_bound: float
@@ -401,7 +402,12 @@ class SosProgram:
         gamma = float(self.gamma.value)
         bound = check_certificate(self, g / scale, error / scale, gamma, grams)
         return SosResult(
-            bool(bound > 0.0), bound * scale, gamma * scale, status, time.perf_counter() - start, grams
+            bool(bound > 0.0),
+            bound * scale,
+            gamma * scale,
+            status,
+            time.perf_counter() - start,
+            tuple(G * scale for G in grams),
         )
 
 
@@ -495,5 +501,5 @@ def solve_fresh(
         float(gamma.value) * scale,
         status,
         time.perf_counter() - start,
-        values,
+        tuple(G * scale for G in values),
     )

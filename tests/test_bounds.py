@@ -1,0 +1,123 @@
+"""Stage 2: Bernstein lower bounds over the unit ball are sound (dense sampling) and useful."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kernels.bounds import BernsteinBounds, bernstein_matrix, box_cells, graded_exponents
+from planner.sos import AffineComposition, dense_coefficients
+from scenes.distributions import parse_distribution
+from scenes.obstacle import UncertainObstacle
+from scenes.polynomial import Polynomial, parse_polynomial
+
+HEART = "(25*x**2 + 225/4*y**2 + 25*z**2 - 1)**3 - 3125*x**2*z**3 - 5625/16*y**2*z**3 - w"
+
+
+def ball_samples(rng, count: int) -> np.ndarray:
+    u = rng.normal(size=(count, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    radius = rng.uniform(size=(count, 1)) ** (1 / 3)
+    radius[: count // 4] = 1.0  # a quarter on the sphere, where minima of growing functions sit
+    return u * radius
+
+
+def values(coefs: np.ndarray, degree: int, u: np.ndarray) -> np.ndarray:
+    exps = graded_exponents(3, degree)
+    return Polynomial(("a", "b", "c"), {tuple(int(x) for x in e): c for e, c in zip(exps, coefs)})(u)
+
+
+def test_graded_exponents_order_and_count():
+    exps = graded_exponents(3, 4)
+    assert len(exps) == math.comb(7, 3)
+    assert exps[0].tolist() == [0, 0, 0] and exps[1:4].tolist() == [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    assert np.all(np.diff(exps.sum(axis=1)) >= 0)
+
+
+def test_bernstein_matrix_reproduces_monomials(rng):
+    d, lo, width = 5, -0.7, 0.9
+    m, _ = bernstein_matrix(lo, width, d)
+    t = rng.uniform(size=50)
+    basis = np.stack([math.comb(d, i) * t**i * (1 - t) ** (d - i) for i in range(d + 1)])  # (d+1, T)
+    for a in range(d + 1):
+        np.testing.assert_allclose(m[:, a] @ basis, (lo + width * t) ** a, rtol=1e-12, atol=1e-13)
+
+
+def test_cells_cover_the_ball_and_drop_only_outside_boxes():
+    (level,) = box_cells((8,))
+    assert 8**3 > len(level) > 0.5 * 8**3
+    for lo, width in level:
+        assert np.linalg.norm(np.clip(0.0, lo, lo + width)) <= 1.0
+    with pytest.raises(ValueError):
+        box_cells((3,))
+
+
+def test_bounds_are_sound_on_random_polynomials(device, rng):
+    degree, count = 4, 24
+    n = math.comb(degree + 3, 3)
+    coefs = rng.normal(size=(count, n)) * 0.3
+    coefs[:, 0] += rng.uniform(0.0, 3.0, size=count)  # a mix of positive and indefinite ones
+    bounder = BernsteinBounds(degree, count, device)
+    bound = bounder.evaluate(coefs)
+    u = ball_samples(rng, 20000)
+    for i in range(count):
+        assert bound[i] <= values(coefs[i], degree, u).min()
+    # a clearly positive polynomial is certified
+    easy = np.zeros((1, n))
+    easy[0, 0], easy[0, 1:4] = 1.0, [0.2, -0.1, 0.3]
+    assert bounder.evaluate(easy)[0] > 0.3
+
+
+def test_bounds_subtract_the_coefficient_error_and_skip_inactive_rows(device):
+    n = math.comb(2 + 3, 3)
+    coefs = np.zeros((3, n))
+    coefs[:, 0] = 1.0  # g = 1
+    bounder = BernsteinBounds(2, 3, device)
+    bound = bounder.evaluate(coefs, np.array([0.0, 0.25, 0.0]), np.array([1, 1, 0]))
+    assert bound[0] == pytest.approx(1.0, abs=1e-12)
+    assert bound[1] == pytest.approx(0.75, abs=1e-12)
+    assert bound[2] < -1e299
+
+
+def test_heart_bounds_are_sound_and_certify_far_ellipsoids(device, rng):
+    ob = UncertainObstacle(
+        "heart",
+        parse_polynomial(HEART, ("x", "y", "z", "w")),
+        ("w",),
+        (parse_distribution("uniform(-0.1, 0.1)"),),
+    )
+    q = ob.safety_polynomial(0.3)
+    e, c = q.to_arrays()
+    comp = AffineComposition(e, c, 12)
+    centres = rng.normal(size=(12, 3)) * 0.25
+    shapes = rng.normal(size=(12, 3, 3)) * 0.03
+    coefs, error = comp.compose(centres, shapes)
+    bound = BernsteinBounds(12, 12, device).evaluate(coefs, error)
+    u = ball_samples(rng, 4000)
+    mins = np.array([q(centres[i] + u @ shapes[i].T).min() for i in range(12)])
+    assert np.all(bound <= mins)
+    assert np.mean(bound[mins > 0.05] > 0) >= 0.75
+    # the composed polynomial itself agrees with the exact substitution
+    exact = q.substitute_affine(shapes[0], centres[0], ("a", "b", "c")).to_arrays()
+    np.testing.assert_allclose(coefs[0], dense_coefficients(*exact, 12), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.cuda
+def test_bounds_launch_graph_capture_and_replay(device):
+    import warp as wp
+
+    if not device.startswith("cuda"):
+        pytest.skip("graph capture needs CUDA")
+    n = math.comb(4 + 3, 3)
+    bounder = BernsteinBounds(4, 8, device)
+    coefs = np.zeros((8, n))
+    coefs[:, 0] = np.arange(8) - 3.0
+    bounder.coefficients.assign(coefs)
+    bounder.active.assign(np.ones(8, np.int32))
+    bounder.launch(8)  # compile outside the capture
+    with wp.ScopedCapture(device=device) as capture:
+        bounder.launch(8)
+    wp.capture_launch(capture.graph)
+    np.testing.assert_allclose(bounder.bound.numpy(), coefs[:, 0], atol=1e-9)

@@ -1,0 +1,231 @@
+"""The certification hierarchy: Monte Carlo audits, power, stage-wise soundness, swept tubes, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import scenes
+from planner.certify import CERTIFIED, UNSAFE, Certifier, CertifyConfig, ellipsoid_shapes
+from planner.cli import main
+from planner.errors import InputError
+from planner.sos import SosConfig
+from scenes.distributions import parse_distribution
+from scenes.obstacle import UncertainObstacle
+from scenes.polynomial import parse_polynomial
+
+
+def ellipsoid_samples(rng, centre, shape, count: int) -> np.ndarray:
+    u = rng.normal(size=(count, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    radius = rng.uniform(size=(count, 1)) ** (1 / 3)
+    radius[: count // 3] = 1.0
+    return centre + (u * radius) @ shape.T
+
+
+def random_rotations(rng, count: int) -> np.ndarray:
+    q = np.linalg.qr(rng.normal(size=(count, 3, 3)))[0]
+    return q * np.sign(np.linalg.det(q))[:, None, None]
+
+
+def random_scene(rng, count: int = 2) -> list[UncertainObstacle]:
+    """Balls with uncertain radius and uncertain centre offset, at random poses."""
+    obstacles = []
+    for i in range(count):
+        transform = np.eye(4)
+        transform[:3, :3] = random_rotations(rng, 1)[0]
+        transform[:3, 3] = rng.uniform(-0.4, 0.4, size=3)
+        r0 = rng.uniform(0.08, 0.15)
+        obstacles.append(
+            UncertainObstacle(
+                f"/World/Obstacles/Ball{i}",
+                parse_polynomial("(x - a)**2 + y**2 + z**2 - r**2", ("x", "y", "z", "a", "r")),
+                ("a", "r"),
+                (parse_distribution("normal(0, 0.01)"), parse_distribution(f"uniform({r0}, {r0 * 1.2})")),
+                local_to_world=transform,
+            )
+        )
+    return obstacles
+
+
+def assert_sound(result, certifier, centres, shapes, rng, count: int = 1500):
+    """Every certified (ellipsoid, obstacle) pair: q >= 0 and P2 > 0 at dense samples."""
+    for e, k in zip(*np.nonzero(result.verdict == CERTIFIED)):
+        ob = certifier.obstacles[k]
+        local = ob.to_local(ellipsoid_samples(rng, centres[e], shapes[e], count))
+        assert ob.safety_polynomial(certifier.delta)(local).min() >= 0.0
+        assert ob.mean_polynomial(local).min() > 0.0
+
+
+def monte_carlo_audit(result, certifier, centres, shapes, rng, points: int = 60, draws: int = 4000):
+    """Collision frequency <= Delta (+ 4 sigma) and Cantelli <= Delta at points of certified ellipsoids."""
+    delta = certifier.delta
+    tolerance = 4.0 * np.sqrt(delta * (1 - delta) / draws) + 1e-3
+    audited = 0
+    for e, k in zip(*np.nonzero(result.verdict == CERTIFIED)):
+        ob = certifier.obstacles[k]
+        pts = ellipsoid_samples(rng, centres[e], shapes[e], points)
+        assert ob.collision_frequency(pts, rng, draws).max() <= delta + tolerance
+        assert ob.risk(pts).max() <= delta + 1e-12
+        audited += 1
+    return audited
+
+
+def test_random_scenes_monte_carlo_audit_and_power(device, rng):
+    obstacles = random_scene(rng)
+    delta = 0.1
+    certifier = Certifier(obstacles, delta, capacity=64, device=device)
+    count = 60
+    centres = rng.uniform(-0.7, 0.7, size=(count, 3))
+    shapes = ellipsoid_shapes(rng.uniform(0.03, 0.1, size=(count, 3)), random_rotations(rng, count))
+    result = certifier.certify(centres, shapes)
+    assert monte_carlo_audit(result, certifier, centres, shapes, rng) > 20
+    assert_sound(result, certifier, centres, shapes, rng)
+    # power: clearly safe ellipsoids (risk below Delta/2 at dense samples) are certified
+    clearly_safe, overlapping = [], []
+    for e in range(count):
+        pts = ellipsoid_samples(rng, centres[e], shapes[e], 800)
+        for k, ob in enumerate(obstacles):
+            if ob.risk(pts).max() < delta / 2:
+                clearly_safe.append(result.verdict[e, k] == CERTIFIED)
+            if ob.mean_polynomial(ob.to_local(centres[e : e + 1]))[0] < 0:
+                overlapping.append(result.verdict[e, k])
+    assert len(clearly_safe) > 30 and np.mean(clearly_safe) >= 0.9
+    assert all(v == UNSAFE for v in overlapping)
+
+
+def test_overlapping_the_mean_is_never_certified(rng):
+    obstacles = random_scene(rng, 1)
+    certifier = Certifier(obstacles, 0.2)
+    origin = obstacles[0].local_to_world[:3, 3]
+    centres = origin + rng.normal(size=(5, 3)) * 0.03
+    result = certifier.certify(centres, ellipsoid_shapes(np.full((5, 3), 0.05)))
+    assert np.all(result.verdict == UNSAFE) and np.all(result.margin < 0)
+
+
+def test_each_stage_alone_is_sound(rng):
+    obstacles = random_scene(rng)
+    centres = rng.uniform(-0.6, 0.6, size=(16, 3))
+    shapes = ellipsoid_shapes(rng.uniform(0.03, 0.08, size=(16, 3)), random_rotations(rng, 16))
+    for config in [CertifyConfig(use_sos=False), CertifyConfig(use_bounds=False)]:
+        certifier = Certifier(obstacles, 0.1, config=config)
+        result = certifier.certify(centres, shapes)
+        stage = 1 if not config.use_sos else 2
+        certified = result.verdict == CERTIFIED
+        assert certified.sum() > 5 and np.all(result.stage[certified] == stage)
+        assert np.all(result.margin[certified] > 0)
+        assert_sound(result, certifier, centres, shapes, rng)
+
+
+def test_forced_solver_failure_is_not_certified(rng):
+    obstacles = random_scene(rng)
+    config = CertifyConfig(use_bounds=False, sos=SosConfig(max_iters=2))
+    certifier = Certifier(obstacles, 0.1, config=config)
+    centres = rng.uniform(-0.6, 0.6, size=(8, 3))
+    result = certifier.certify(centres, ellipsoid_shapes(np.full((8, 3), 0.04)))
+    assert not np.any(result.verdict == CERTIFIED)
+    assert all(s != "optimal" for s in result.sos_status.values())
+
+
+def test_shipped_scenes_audit(device, rng, scenes_dir):
+    for name, count in [("sphere_radius", 12), ("ur5e_rebar", 12), ("franka_hearts", 10)]:
+        scene = scenes.load(scenes_dir / f"{name}.usda")
+        certifier = Certifier(scene.obstacles, scene.delta, device=device)
+        anchors = np.stack([o.local_to_world[:3, 3] for o in scene.obstacles])
+        centres = anchors[rng.integers(0, len(anchors), size=count)] + rng.uniform(
+            -0.35, 0.35, size=(count, 3)
+        )
+        shapes = ellipsoid_shapes(rng.uniform(0.04, 0.09, size=(count, 3)), random_rotations(rng, count))
+        result = certifier.certify(centres, shapes)
+        assert result.verdict.shape == (count, len(scene.obstacles))
+        assert monte_carlo_audit(result, certifier, centres, shapes, rng, points=30, draws=2000) > 0, name
+        assert_sound(result, certifier, centres, shapes, rng, count=800)
+
+
+def test_swept_tubes(rng):
+    scene = scenes.load(scenes.__path__[0] + "/sphere_radius.usda")
+    certifier = Certifier(scene.obstacles, scene.delta)
+    centre = scene.obstacles[0].local_to_world[:3, 3]
+    shape = ellipsoid_shapes(np.array([[0.04, 0.05, 0.06]]))
+    start = np.stack([centre + [0.0, -0.3, 0.0], centre + [-0.3, 0.0, 0.0]])
+    end = np.stack([centre + [0.0, 0.3, 0.0], centre + [0.3, 0.0, 0.0]])
+    starts = np.concatenate([start + [0.0, 0.0, 0.35], start])  # passes above / passes through
+    ends = np.concatenate([end + [0.0, 0.0, 0.35], end])
+    shapes = np.repeat(shape, 4, axis=0)
+    result = certifier.certify_swept(starts, shapes, ends, shapes * 1.1)
+    assert result.verdict[:2, 0].tolist() == [CERTIFIED, CERTIFIED]
+    assert result.verdict[2:, 0].tolist() == [UNSAFE, UNSAFE]
+    ob = scene.obstacles[0]
+    for e in range(2):  # dense samples of the interpolated tube are safe
+        for tau in np.linspace(0, 1, 21):
+            c = (1 - tau) * starts[e] + tau * ends[e]
+            s = (1 - tau) * shapes[e] + tau * shapes[e] * 1.1
+            local = ob.to_local(ellipsoid_samples(rng, c, s, 300))
+            assert ob.safety_polynomial(scene.delta)(local).min() >= 0
+
+
+def test_bad_inputs_are_refused(rng):
+    certifier = Certifier(random_scene(rng, 1), 0.1)
+    with pytest.raises(InputError, match="centres"):
+        certifier.certify(np.zeros((2, 2)), np.zeros((2, 3, 3)))
+    with pytest.raises(InputError, match="finite"):
+        certifier.certify(np.full((1, 3), np.nan), np.eye(3)[None])
+    with pytest.raises(InputError, match="non-singular"):
+        certifier.certify(np.zeros((1, 3)), np.zeros((1, 3, 3)))
+    with pytest.raises(InputError, match="positive"):
+        ellipsoid_shapes(np.array([[0.1, -0.1, 0.1]]))
+    with pytest.raises(InputError, match="delta"):
+        Certifier(random_scene(rng, 1), 1.5)
+
+
+def test_cli_json_shape(capsys, scenes_dir):
+    scene = str(scenes_dir / "sphere_radius.usda")
+    code = main(
+        [
+            "certify",
+            scene,
+            "--ellipsoid",
+            "0.56,0,0.9,0.05,0.05,0.05",
+            "--ellipsoid",
+            "0.56,0,0.62,0.05,0.05,0.05",
+            "--json",
+        ]
+    )
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) == {"delta", "seconds", "ellipsoids"} and out["delta"] == pytest.approx(0.1)
+    first, second = out["ellipsoids"]
+    assert set(first) == {"center", "radii", "certified", "obstacles"}
+    assert first["certified"] is True and second["certified"] is False
+    ob = first["obstacles"][0]
+    assert set(ob) == {"name", "verdict", "stage", "margin"} and ob["name"] == "/World/Obstacles/Sphere"
+    assert ob["verdict"] == "certified" and ob["stage"] in ("bound", "sos") and ob["margin"] > 0
+    assert second["obstacles"][0]["verdict"] == "unsafe" and second["obstacles"][0]["stage"] == "falsify"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--ellipsoid", "0,0,1,0.1,0.1"], "six comma-separated"),
+        (["--ellipsoid", "0,0,1,0.1,0,0.1"], "positive"),
+        (["--ellipsoid", "0,0,nan,0.1,0.1,0.1"], "finite"),
+        (["--ellipsoid", "0,0,1,0.1,0.1,0.1", "--risk", "1.5"], "risk"),
+        (
+            [
+                "--ellipsoid",
+                "0,0,1,0.1,0.1,0.1",
+                "--swept",
+                "0,0,1,0.1,0.1,0.1",
+                "--swept",
+                "0,0,1,0.1,0.1,0.1",
+            ],
+            "end poses",
+        ),
+    ],
+)
+def test_cli_refuses_bad_arguments(capsys, scenes_dir, args, message):
+    code = main(["certify", str(scenes_dir / "sphere_radius.usda"), *args])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and "Traceback" not in err

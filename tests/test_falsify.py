@@ -1,0 +1,103 @@
+"""Stage 1: falsification on a fixed point set, against a NumPy float64 reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kernels.falsify import Falsifier, ball_points
+from scenes.distributions import parse_distribution
+from scenes.obstacle import UncertainObstacle
+from scenes.polynomial import parse_polynomial
+
+
+def random_ball_obstacle(rng, name: str) -> UncertainObstacle:
+    transform = np.eye(4)
+    rotation = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    transform[:3, :3] = rotation * np.sign(np.linalg.det(rotation))
+    transform[:3, 3] = rng.uniform(-0.5, 0.5, size=3)
+    a, b, c = rng.uniform(0.08, 0.2, size=3)
+    return UncertainObstacle(
+        name,
+        parse_polynomial(f"(x/{a})**2 + (y/{b})**2 + (z/{c})**2 - r", ("x", "y", "z", "r")),
+        ("r",),
+        (parse_distribution("uniform(0.8, 1.2)"),),
+        local_to_world=transform,
+    )
+
+
+def test_ball_points_are_spread_in_the_ball():
+    pts = ball_points(64, (0.5,))
+    assert np.allclose(pts[0], 0.0)
+    radii = np.linalg.norm(pts, axis=1)
+    assert np.all(radii <= 1.0 + 1e-12) and np.sum(np.isclose(radii, 1.0)) == 64
+    assert np.abs(pts[radii > 0.99].mean(axis=0)).max() < 0.05  # no lopsided boundary set
+
+
+def test_falsifier_matches_numpy_reference(device, rng):
+    obstacles = [random_ball_obstacle(rng, f"/o{i}") for i in range(3)]
+    delta = 0.2
+    falsifier = Falsifier(
+        [(o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in obstacles],
+        np.stack([o.world_to_local for o in obstacles]),
+        capacity=16,
+        device=device,
+    )
+    centres = rng.uniform(-0.6, 0.6, size=(10, 3))
+    shapes = rng.normal(size=(10, 3, 3)) * 0.05
+    out = falsifier.evaluate(centres, shapes, delta)
+    u = ball_points()
+    for e in range(10):
+        pts = centres[e] + u @ shapes[e].T
+        for k, ob in enumerate(obstacles):
+            local = ob.to_local(pts)
+            p2 = ob.mean_polynomial(local)
+            q = ob.safety_polynomial(delta)(local)
+            assert out["min_q"][e, k] == pytest.approx(q.min(), rel=1e-9, abs=1e-12)
+            assert out["min_p2"][e, k] == pytest.approx(p2.min(), rel=1e-9, abs=1e-12)
+            assert out["centre_p2"][e, k] == pytest.approx(p2[0], rel=1e-9, abs=1e-12)
+            assert out["violated"][e, k] == bool(q.min() < 0 or p2.min() <= 0)
+
+
+def test_overlapping_ellipsoid_is_falsified_and_far_one_is_not(device, rng):
+    ob = random_ball_obstacle(rng, "/o")
+    falsifier = Falsifier(
+        [(ob.mean_polynomial.to_arrays(), ob.second_moment_polynomial.to_arrays())],
+        ob.world_to_local[None],
+        capacity=2,
+        device=device,
+    )
+    origin = ob.local_to_world[:3, 3]
+    centres = np.stack([origin, origin + 3.0])
+    out = falsifier.evaluate(centres, np.stack([np.eye(3) * 0.05] * 2), 0.1)
+    assert out["violated"].tolist() == [[True], [False]]
+    # the violation is real: the centre of the obstacle has collision frequency > Delta
+    assert ob.collision_frequency(origin[None], rng, 2000)[0] > 0.1
+
+
+def test_bad_points_are_refused():
+    ob = random_ball_obstacle(np.random.default_rng(0), "/o")
+    moments = [(ob.mean_polynomial.to_arrays(), ob.second_moment_polynomial.to_arrays())]
+    with pytest.raises(ValueError, match="unit ball"):
+        Falsifier(moments, ob.world_to_local[None], 1, "cpu", points=np.array([[2.0, 0, 0]]))
+
+
+@pytest.mark.cuda
+def test_falsifier_graph_capture_and_replay(device, rng):
+    import warp as wp
+
+    if not device.startswith("cuda"):
+        pytest.skip("graph capture needs CUDA")
+    ob = random_ball_obstacle(rng, "/o")
+    falsifier = Falsifier(
+        [(ob.mean_polynomial.to_arrays(), ob.second_moment_polynomial.to_arrays())],
+        ob.world_to_local[None],
+        capacity=4,
+        device=device,
+    )
+    expected = falsifier.evaluate(rng.uniform(-1, 1, size=(4, 3)), np.stack([np.eye(3) * 0.05] * 4), 0.1)
+    with wp.ScopedCapture(device=device) as capture:
+        falsifier.launch(4, 0.1)
+    falsifier.min_q.zero_()
+    wp.capture_launch(capture.graph)
+    np.testing.assert_allclose(falsifier.min_q.numpy(), expected["min_q"])
