@@ -1,0 +1,313 @@
+"""Where the viewer's frames come from: a run record (replay) or the running closed loop (live).
+
+Replay: ``load_run_checked(RUN)`` reads and validates RUN.npz / RUN.json (planner/run_record.py),
+``RecordFrames`` turns frame t (the state q_true[t] and the decision step t took from it) into a
+StepInfo; ``open_replay`` starts a LiveViewer on it.
+
+Live: ``attach_live_viewer(loop)`` starts a LiveViewer and chains it onto the loop's
+``progress(step, info)`` callback (planner/closed_loop.py), which the loop calls after each step.
+Only steps the viewer will draw (throttle) pay for reading the loop's state. The ellipsoids are
+the gate's last checked ones (``CertificationGate.last_ellipsoids``); per-ellipsoid verdicts and
+the shown rollouts are taken from ``info["verdicts"]`` / ``info["rollouts_ee"]`` when the loop
+provides them (see ``attach_live_viewer``).
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import zipfile
+
+import numpy as np
+
+from .errors import InputError
+from .viewer import LiveViewer, StepInfo, ViewerConfig
+
+__all__ = [
+    "load_run_checked",
+    "RecordFrames",
+    "open_replay",
+    "attach_live_viewer",
+    "add_view_arguments",
+    "live_viewer_from_args",
+]
+
+VERDICTS = ("certified", "unsafe", "undecided", "skipped")
+
+
+def load_run_checked(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], dict]:
+    """``run_record.load_run`` plus the checks the viewer relies on; InputError names the file and
+    what is wrong (missing, unreadable, not a run record, inconsistent shapes, non-finite values).
+
+    Shapes (T steps, nq joints): q_true, q_observed (T+1, nq); u (T, nq); ee (T+1, 3); optional
+    rollouts_ee (T, R, H, 3), verdict / certified / fallback / gate_attempts (T,), stage_ms (T, 4),
+    time (T+1,), goal (3,).
+    """
+    from .run_record import _paths, load_run
+
+    npz_path, json_path = _paths(path)
+    try:
+        arrays, doc = load_run(path)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{json_path}: not valid JSON ({exc})") from None
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(
+            f"{npz_path}: unreadable or corrupt run arrays ({type(exc).__name__}: {exc})"
+        ) from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{json_path}: expected a JSON object")
+    q = arrays["q_true"]
+    if q.ndim != 2 or q.shape[0] < 1 or q.shape[1] < 1:
+        raise InputError(f"{npz_path}: q_true must be (T+1, nq), got shape {q.shape}")
+    frames, nq = q.shape
+    steps = frames - 1
+    expected = {
+        "q_observed": (frames, nq),
+        "u": (steps, nq),
+        "ee": (frames, 3),
+        "verdict": (steps,),
+        "certified": (steps,),
+        "fallback": (steps,),
+        "gate_attempts": (steps,),
+        "stage_ms": (steps, 4),
+        "time": (frames,),
+        "goal": (3,),
+    }
+    for name, shape in expected.items():
+        if name in arrays and arrays[name].shape != shape:
+            raise InputError(f"{npz_path}: {name} must have shape {shape}, got {arrays[name].shape}")
+    if "rollouts_ee" in arrays:
+        r = arrays["rollouts_ee"]
+        if r.ndim != 4 or r.shape[0] != steps or r.shape[3] != 3:
+            raise InputError(f"{npz_path}: rollouts_ee must be ({steps}, R, H, 3), got {r.shape}")
+    for name, value in arrays.items():
+        if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
+            raise InputError(f"{npz_path}: {name} has non-finite values")
+        if value.dtype.kind == "O":
+            raise InputError(f"{npz_path}: {name} holds Python objects, expected plain arrays")
+    if "verdict" in arrays:
+        unknown = sorted(set(arrays["verdict"].tolist()) - set(VERDICTS))
+        if unknown:
+            raise InputError(f"{npz_path}: verdict has unknown values {unknown}, expected {VERDICTS}")
+    risk = doc.get("risk")
+    if not isinstance(risk, dict) or not all(
+        isinstance(risk.get(k), (int, float)) for k in ("delta", "delta_o")
+    ):
+        raise InputError(f'{json_path}: "risk" must hold numbers delta, delta_o, delta_ell')
+    return arrays, doc
+
+
+def _resolve_scene(doc: dict, run_path: pathlib.Path, scene: str | None):
+    import scenes
+
+    if scene is not None:
+        return scenes.load(scene)
+    text = doc.get("scene")
+    if not isinstance(text, str) or not text:
+        raise InputError(f"{run_path}: the run record names no scene; give --scene SCENE")
+    candidates = [pathlib.Path(text)]
+    if not candidates[0].is_absolute():
+        candidates.append(run_path.parent / text)
+    for candidate in candidates:
+        if candidate.is_file():
+            return scenes.load(str(candidate))
+    raise InputError(
+        f"{run_path}: its scene {text!r} is not found (looked in {', '.join(map(str, candidates))}); give --scene SCENE"
+    )
+
+
+class RecordFrames:
+    """Frame t of a run record as a StepInfo: the robot at q_true[t] and what step t decided there.
+
+    The record keeps one verdict per step, not per ellipsoid, so every ellipsoid gets the step's
+    verdict. Ellipsoids are those the gate checks, reconstructed: the integrator's prediction
+    q_observed[t] + dt u[t], inflated with the run's declared motion noise at Delta_ell
+    (``CertificationGate.ellipsoids``); none when the run had no motion noise data.
+    """
+
+    def __init__(self, arrays: dict[str, np.ndarray], doc: dict, robot):
+        from .link_ellipsoids import LinkEllipsoids
+
+        self.arrays, self.doc, self.robot = arrays, doc, robot
+        self.frames = len(arrays["q_true"])
+        self.steps = self.frames - 1
+        if arrays["q_true"].shape[1] != robot.nq:
+            raise InputError(
+                f"run record: q_true has {arrays['q_true'].shape[1]} joints but robot {robot.name} has {robot.nq}"
+            )
+        times = arrays.get("time")
+        self.dt = float(times[1] - times[0]) if times is not None and len(times) > 1 else 0.05
+        risk = doc["risk"]
+        self.delta_ell = float(risk.get("delta_ell") or 0.0)
+        noise = (doc.get("config") or {}).get("simulation", {}).get("motion_noise")
+        self.links = LinkEllipsoids(robot)
+        self.gate = None
+        if self.delta_ell > 0:
+            from .gate import CertificationGate, MotionUncertainty, RiskBudget
+
+            budget = RiskBudget(
+                float(risk["delta"]), int(risk.get("zbar", 1)), float(risk["delta_o"]), self.delta_ell
+            )
+            self.gate = CertificationGate(
+                self.links, None, budget, MotionUncertainty.from_text(noise), self.dt
+            )
+        verdict = arrays.get("verdict")
+        self.verdicts = verdict.tolist() if verdict is not None else ["skipped"] * self.steps
+        zeros = np.zeros(self.steps)
+        self.certified_total = np.cumsum(arrays.get("certified", zeros).astype(int))
+        self.fallback_total = np.cumsum(arrays.get("fallback", zeros).astype(int))
+        self.rejection_total = np.cumsum(arrays.get("gate_attempts", zeros).astype(int))
+
+    def __len__(self) -> int:
+        return self.frames
+
+    def __call__(self, t: int) -> StepInfo:
+        a, t = self.arrays, int(t)
+        step = min(t, self.steps - 1)  # the final state has no decision: show the last one's totals
+        deciding = t < self.steps
+        ellipsoids = None
+        if deciding:
+            predicted = a["q_observed"][t] + self.dt * a["u"][t]
+            if self.gate is not None:
+                ellipsoids = self.gate.ellipsoids(predicted, None)
+            else:
+                ellipsoids = self.links.nominal(predicted)
+        rollouts = a.get("rollouts_ee")
+        return StepInfo(
+            step=t,
+            q=a["q_true"][t],
+            rollouts_ee=rollouts[t] if deciding and rollouts is not None else np.zeros((0, 0, 3)),
+            trail=a["ee"][: t + 1],
+            ellipsoids=ellipsoids,
+            verdict=self.verdicts[t] if deciding else "skipped",
+            fallback=bool(a["fallback"][t]) if deciding and "fallback" in a else False,
+            stage_ms=a["stage_ms"][t] if deciding and "stage_ms" in a else np.zeros(4),
+            goal_distance=float(a["goal_distance"][t]) if "goal_distance" in a else float("nan"),
+            time_s=float(a["time"][t]) if "time" in a else t * self.dt,
+            certified_steps=int(self.certified_total[step]) if self.steps else 0,
+            rejections=int(self.rejection_total[step]) if self.steps else 0,
+            fallbacks=int(self.fallback_total[step]) if self.steps else 0,
+            total_steps=self.steps,
+        )
+
+
+def open_replay(
+    run: str | pathlib.Path, config: ViewerConfig | None = None, scene: str | None = None
+) -> LiveViewer:
+    """Validate RUN, load its scene and robot, and serve a replay viewer (frame 0 shown, paused)."""
+    from scenes.robots import load_robot
+
+    arrays, doc = load_run_checked(run)
+    run_path = pathlib.Path(run)
+    scene_obj = _resolve_scene(doc, run_path, scene)
+    base_dir = None if scene_obj.path is None else str(pathlib.Path(scene_obj.path).parent)
+    robot = load_robot(scene_obj.robot, base_dir)
+    if "goal" in arrays:  # a --task run has its own goal
+        scene_obj.goal_position = np.asarray(arrays["goal"], dtype=np.float64)
+    frames = RecordFrames(arrays, doc, robot)
+    return LiveViewer(scene_obj, robot, doc["risk"], config, replay=frames, frames=len(frames))
+
+
+def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
+    """Serve a LiveViewer of ``loop`` (planner.closed_loop.ClosedLoop) and chain it onto
+    ``loop.progress``; the previous callback (e.g. the CLI's progress printer) still runs first.
+
+    Per step the loop's ``info`` dict is read for ``certified``, ``fallback``, ``stage_ms``,
+    ``goal_distance_m`` and, when present, ``verdicts`` (the gate's per-(ellipsoid, obstacle) list,
+    ellipsoid-major) and ``rollouts_ee`` (R, H, 3). Without ``rollouts_ee`` the viewer re-derives
+    the lowest-cost rollouts of the last MPPI iteration from the loop (``_shown_rollouts``).
+    """
+    cfg = config or ViewerConfig()
+    cfg.shown_rollouts = min(cfg.shown_rollouts, max(loop.config.shown_rollouts, 1))
+    viewer = LiveViewer(loop.scene, loop.robot, loop.budget.to_dict(), cfg)
+    previous = loop.progress
+    totals = {"certified": 0, "fallbacks": 0, "rejections": 0, "trail": []}
+    n_obstacles = max(len(loop.scene.obstacles), 1)
+
+    def progress(step: int, info: dict) -> None:
+        if previous is not None:
+            previous(step, info)
+        totals["certified"] += bool(info.get("certified"))
+        totals["fallbacks"] += bool(info.get("fallback"))
+        totals["rejections"] += int(info.get("attempts", 0))
+        if not viewer.wants_update():
+            return
+        q = loop.simulation.q[0].double().cpu().numpy()
+        position, _ = loop.fk(loop.simulation.q.float())
+        totals["trail"].append(position[0].double().cpu().numpy())
+        ellipsoids = loop.gate.last_ellipsoids if loop.gate is not None else None
+        if ellipsoids is None:
+            ellipsoids = _nominal(loop, q)
+        per_check = info.get("verdicts")
+        per_ellipsoid = None
+        if per_check and ellipsoids is not None and len(per_check) == len(ellipsoids[0]) * n_obstacles:
+            per_ellipsoid = [
+                _worst(per_check[k * n_obstacles : (k + 1) * n_obstacles]) for k in range(len(ellipsoids[0]))
+            ]
+        stage = info.get("stage_ms", {})
+        rollouts = info.get("rollouts_ee")
+        verdict = "certified" if info.get("certified") else ("skipped" if loop.gate is None else "unsafe")
+        viewer.update(
+            StepInfo(
+                step=step,
+                q=q,
+                rollouts_ee=loop._shown_rollouts() if rollouts is None else np.asarray(rollouts),
+                trail=np.array(totals["trail"]),
+                ellipsoids=ellipsoids,
+                ellipsoid_verdicts=per_ellipsoid,
+                verdict=info.get("verdict", verdict),
+                fallback=bool(info.get("fallback")),
+                stage_ms=np.array(
+                    [stage.get(k, 0.0) for k in ("optimize", "predict", "certify", "simulate")]
+                ),
+                goal_distance=float(info.get("goal_distance_m", float("nan"))),
+                time_s=(step + 1) * loop.mppi.config.dt,
+                certified_steps=totals["certified"],
+                rejections=totals["rejections"],
+                fallbacks=totals["fallbacks"],
+            ),
+            force=True,
+        )
+
+    loop.progress = progress
+    return viewer
+
+
+def _nominal(loop, q: np.ndarray):
+    if not hasattr(loop, "_viewer_links"):
+        from .link_ellipsoids import LinkEllipsoids
+
+        loop._viewer_links = LinkEllipsoids(loop.robot)
+    return loop._viewer_links.nominal(q)
+
+
+def _worst(verdicts) -> str:
+    for v in ("unsafe", "undecided", "skipped"):
+        if v in verdicts:
+            return v
+    return "certified"
+
+
+def add_view_arguments(parser) -> None:
+    """``--view``, ``--port P`` and ``--host H`` for a command that can show a live viewer."""
+    parser.add_argument("--view", action="store_true", help="show the planner live in the browser (viser)")
+    parser.add_argument("--port", type=int, default=8080, metavar="P", help="viewer port (default 8080)")
+    parser.add_argument(
+        "--host",
+        default="127.0.0.1",
+        metavar="H",
+        help="viewer interface (default 127.0.0.1, this machine only)",
+    )
+
+
+def live_viewer_from_args(args, loop) -> LiveViewer | None:
+    """The plan command's hook: with ``--view``, attach a live viewer to ``loop`` and print its URL."""
+    if not getattr(args, "view", False):
+        return None
+    import sys
+
+    viewer = attach_live_viewer(loop, ViewerConfig(host=args.host, port=args.port))
+    print(f"viewer: {viewer.url}", file=sys.stderr, flush=True)
+    return viewer
