@@ -1,0 +1,209 @@
+"""Newton contact-force cost: zero when far, positive on contact, growing with penetration,
+batched equal to per-state, robot-vs-obstacle pairs only, zero-copy input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+import warp as wp
+
+from kernels.contact_cost import ContactForceCost
+from planner.warp_bridge import to_torch, to_warp
+from scenes.robots import load_robot
+
+START = {
+    "panda": np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8]),
+    "ur5e": np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0]),
+}
+
+
+def _ik(robot, q, target, iterations=60):
+    """Damped least-squares IK on the float64 reference FK (position and orientation)."""
+    chain = robot.kinematic_chain()
+    ee = chain.link_index(robot.end_effector_link)
+
+    def error(q):
+        T = chain.forward_numpy(q)[ee]
+        rot = 0.5 * sum(np.cross(T[:3, i], target[:3, i]) for i in range(3))
+        return np.concatenate([target[:3, 3] - T[:3, 3], rot])
+
+    for _ in range(iterations):
+        e = error(q)
+        J = np.stack([(e - error(q + 1e-7 * np.eye(len(q))[i])) / 1e-7 for i in range(len(q))], axis=1)
+        q = q + np.linalg.solve(J.T @ J + 1e-9 * np.eye(len(q)), J.T @ e)
+    assert np.abs(error(q)).max() < 1e-7
+    return q
+
+
+def _lowest_point(robot, q, centre_xy, half_xy=0.07):
+    """Lowest world z of the robot's collision geometry above the square |xy - centre| <= half
+    (the footprint of the test box), float64 reference."""
+    chain = robot.kinematic_chain()
+    T = chain.forward_numpy(q)
+    lowest = np.inf
+    for l, link in enumerate(chain.link_names):
+        for shape in robot.collision_shapes(link):
+            v = shape.hull_vertices() @ T[l, :3, :3].T + T[l, :3, 3]
+            above = np.all(np.abs(v[:, :2] - centre_xy) <= half_xy, axis=1)
+            if above.any():
+                lowest = min(lowest, float(v[above, 2].min()))
+    return lowest
+
+
+def _descent(robot, depths):
+    """States that lower the end effector straight down by ``depths`` [m] from the start pose."""
+    chain = robot.kinematic_chain()
+    start = chain.forward_numpy(START[robot.name])[chain.link_index(robot.end_effector_link)]
+    states, q = [], START[robot.name]
+    for d in depths:
+        target = start.copy()
+        target[2, 3] -= d
+        q = _ik(robot, q, target)
+        states.append(q)
+    return start, np.array(states)
+
+
+def _box(centre, extents):
+    box = trimesh.creation.box(extents=extents)
+    box.apply_translation(centre)
+    return np.asarray(box.vertices), np.asarray(box.faces)
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5e"])
+def test_zero_far_positive_touching_growing_with_depth(name):
+    """A box top just under the end effector; the arm descends in 4 mm steps."""
+    robot = load_robot(name)
+    start, states = _descent(robot, np.linspace(0.0, 0.048, 13))
+    lowest = np.array([_lowest_point(robot, q, start[:2, 3]) for q in states])
+    top = lowest[0] - 0.01  # 1 cm clearance at the first state
+    box = _box([start[0, 3], start[1, 3], top - 0.1], [0.14, 0.14, 0.2])
+    cost = ContactForceCost(robot, [box], 1, len(states), "cpu", alpha_c=0.5)
+    values = cost.evaluate(wp.array(states[None].astype(np.float32), dtype=wp.float32)).numpy()[0]
+    force = cost.force.numpy()[0]
+    np.testing.assert_allclose(values, 0.5 * force, rtol=1e-5)
+    depth = top - lowest
+    assert np.all(values[depth < -1e-3] == 0.0)
+    assert np.all(values[depth > 1e-3] > 0.0)
+    touching = depth > 1e-3
+    assert touching.sum() >= 8
+    assert np.all(np.diff(values[touching]) > 0), values  # strictly growing with penetration
+    assert not cost.overflowed()
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5e"])
+def test_zero_when_far_for_random_states(name, rng):
+    robot = load_robot(name)
+    far = _box([3.0, 3.0, 0.5], [0.3, 0.3, 0.3])
+    cost = ContactForceCost(robot, [far], 4, 3, "cpu")
+    q = rng.uniform(np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi), size=(4, 3, robot.nq))
+    values = cost.evaluate(wp.array(q.astype(np.float32), dtype=wp.float32)).numpy()
+    np.testing.assert_array_equal(values, 0.0)
+    assert cost.contact_count() == 0
+
+
+def test_only_robot_obstacle_pairs():
+    robot = load_robot("panda")
+    meshes = [_box([0.5, 0.0, 0.2], [0.1, 0.1, 0.1]), _box([0.0, 0.5, 0.2], [0.1, 0.1, 0.1])]
+    cost = ContactForceCost(robot, meshes, 2, 2, "cpu")
+    pairs = cost.pairs.numpy()
+    world = cost.model.shape_world.numpy()
+    assert np.all((world[pairs[:, 0]] == -1) ^ (world[pairs[:, 1]] == -1))
+    robot_colliders = len(pairs) // (2 * 2 * 2)
+    assert robot_colliders >= 9 and len(pairs) == robot_colliders * 4 * 2
+    assert cost.obstacle_convex == [True, True]
+
+
+def test_batched_equals_per_state(rng):
+    robot = load_robot("ur5e")
+    start, states = _descent(robot, np.linspace(0.0, 0.03, 6))
+    top = _lowest_point(robot, states[0], start[:2, 3]) - 0.005
+    box = _box([start[0, 3], start[1, 3], top - 0.1], [0.14, 0.14, 0.2])
+    q = (states + rng.normal(0.0, 0.01, size=states.shape)).reshape(2, 3, robot.nq)
+    batched = ContactForceCost(robot, [box], 2, 3, "cpu").evaluate(
+        wp.array(q.astype(np.float32), dtype=wp.float32)
+    )
+    batched = batched.numpy()
+    single = ContactForceCost(robot, [box], 1, 1, "cpu")
+    for n in range(2):
+        for h in range(3):
+            one = single.evaluate(wp.array(q[n, h][None, None].astype(np.float32), dtype=wp.float32)).numpy()
+            np.testing.assert_allclose(batched[n, h], one[0, 0], rtol=1e-4, atol=1e-3)
+    assert np.count_nonzero(batched) >= 3
+
+
+def test_non_convex_obstacle_interior_points_see_deep_penetration():
+    """A non-convex (ring) obstacle stays a triangle surface to Newton, whose contacts vanish once
+    the tool is more than half-way through a face; the interior points keep such states positive."""
+    robot = load_robot("ur5e")
+    start, states = _descent(robot, np.linspace(0.0, 0.08, 9))
+    top = _lowest_point(robot, states[0], start[:2, 3]) - 0.005
+    ring = trimesh.creation.annulus(r_min=0.12, r_max=0.36, height=0.3)  # its wall holds the tool
+    ring.apply_translation([start[0, 3] - 0.24, start[1, 3], top - 0.15])  # away from the base
+    mesh = (ring.vertices, ring.faces)
+    q = wp.array(states[None].astype(np.float32), dtype=wp.float32)
+    cost = ContactForceCost(robot, [mesh], 1, len(states), "cpu")
+    assert cost.obstacle_convex == [False]
+    values = cost.evaluate(q).numpy()[0]
+    surface = (
+        ContactForceCost(robot, [mesh], 1, len(states), "cpu", interior_points_per_link=0)
+        .evaluate(q)
+        .numpy()[0]
+    )
+    depth = top - np.array([_lowest_point(robot, s, start[:2, 3]) for s in states])
+    assert values[0] == 0.0 and depth[0] < 0
+    assert np.all(values[depth > 1e-3] > 0.0)
+    assert np.all(values >= surface - 1e-3)
+    lost = (depth > 0.03) & (surface == 0.0)  # what the surface contacts alone miss
+    assert lost.any() and np.all(values[lost] > 0.0)
+
+
+def test_torch_input_zero_copy():
+    robot = load_robot("ur5e")
+    start, states = _descent(robot, [0.0, 0.02])
+    top = _lowest_point(robot, states[0], start[:2, 3]) - 0.005
+    cost = ContactForceCost(
+        robot, [_box([start[0, 3], start[1, 3], top - 0.1], [0.14, 0.14, 0.2])], 1, 2, "cpu"
+    )
+    q = torch.tensor(states[None], dtype=torch.float32)
+    out = to_torch(cost.evaluate(to_warp(q, wp.float32)))
+    assert out.data_ptr() == cost.cost.ptr
+    assert out[0, 0] == 0 and out[0, 1] > 0
+    q[0, 1] = q[0, 0]  # write through torch: the next evaluation sees it
+    cost.evaluate(to_warp(q, wp.float32))
+    assert out[0, 1] == 0
+
+
+def test_bad_meshes():
+    robot = load_robot("ur5e")
+    with pytest.raises(ValueError, match=r"obstacle_meshes\[0\]: vertices must be finite"):
+        ContactForceCost(robot, [(np.zeros((5, 2)), np.zeros((1, 3), int))], 1, 1, "cpu")
+    with pytest.raises(ValueError, match=r"obstacle_meshes\[0\]: face indices must lie in \[0, 4\)"):
+        ContactForceCost(robot, [(np.zeros((4, 3)), np.array([[0, 1, 7]]))], 1, 1, "cpu")
+    with pytest.raises(ValueError, match="expected \\(vertices"):
+        ContactForceCost(robot, [np.zeros(3)], 1, 1, "cpu")
+    with pytest.raises(ValueError, match="sample_count and horizon"):
+        ContactForceCost(robot, [], 0, 1, "cpu")
+
+
+@pytest.mark.skipif(not wp.is_cuda_available(), reason="needs CUDA")
+def test_contact_cost_graph_capture_replays():
+    device = "cuda:0"
+    robot = load_robot("ur5e")
+    start, states = _descent(robot, np.linspace(0.0, 0.03, 4))
+    top = _lowest_point(robot, states[0], start[:2, 3]) - 0.005
+    box = _box([start[0, 3], start[1, 3], top - 0.1], [0.14, 0.14, 0.2])
+    cost = ContactForceCost(robot, [box], 1, 4, device)
+    q = wp.zeros((1, 4, robot.nq), dtype=wp.float32, device=device)
+    cost.evaluate(q)
+    with wp.ScopedCapture(device) as capture:
+        cost.evaluate(q)
+    q.assign(states[None].astype(np.float32))
+    wp.capture_launch(capture.graph)
+    reference = (
+        ContactForceCost(robot, [box], 1, 4, "cpu")
+        .evaluate(wp.array(states[None].astype(np.float32), dtype=wp.float32))
+        .numpy()
+    )
+    np.testing.assert_allclose(cost.cost.numpy(), reference, rtol=1e-3, atol=1e-2)
