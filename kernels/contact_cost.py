@@ -197,6 +197,8 @@ class ContactForceCost:
         interior_points_per_link: hull points per link tested for being inside an obstacle
             (0 disables the interior term). max_depth: deepest interior point counted [m].
         convex_links: collide the convex hulls of link meshes (default) instead of the meshes.
+        triangle_pairs_per_state: Newton's mesh triangle-pair buffer per world (its automatic
+            estimate needs ~0.3 GB per 1000 worlds); pairs beyond it are dropped with a warning.
 
     Outputs (allocated once): cost (N, H) float32; force (N, H) float32 sum |F| [N].
     """
@@ -215,6 +217,7 @@ class ContactForceCost:
         interior_points_per_link: int = 24,
         max_depth: float = 1.0,
         convex_links: bool = True,
+        triangle_pairs_per_state: int = 256,
     ):
         import newton
 
@@ -296,6 +299,7 @@ class ContactForceCost:
                 broad_phase="explicit",
                 shape_pairs_filtered=self.pairs,
                 rigid_contact_max=self.rigid_contact_max,
+                max_triangle_pairs=int(triangle_pairs_per_state) * worlds,
             )
             self.contacts = self.pipeline.contacts()
             self.distance = wp.zeros(self.contacts.rigid_contact_max, dtype=float, device=device)
