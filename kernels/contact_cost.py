@@ -242,7 +242,7 @@ class ContactForceCost:
         # No speculative gap: a contact exists only where shapes overlap, so far means exactly 0.
         single.default_shape_cfg.gap = 0.0
         arguments = robot.newton_urdf_arguments()
-        arguments.update(hide_visuals=True, enable_self_collisions=False)
+        arguments.update(source=robot.collision_urdf_text(), enable_self_collisions=False)
         if base is not None:
             arguments["xform"] = wp.transform(*matrix_to_transform(base).tolist())
         single.add_urdf(**arguments)

@@ -249,6 +249,22 @@ class RobotDescription:
             "enable_self_collisions": False,
         }
 
+    def collision_urdf_text(self) -> str:
+        """The URDF as XML text without ``<visual>`` elements and with every collision mesh file
+        resolved to an absolute path: a lean ``source`` for ``add_urdf`` when thousands of worlds
+        are replicated and only collisions matter (visual shapes would be copied to every world)."""
+        import copy
+
+        root = copy.deepcopy(self._root())
+        for link in root.iter("link"):
+            for visual in link.findall("visual"):
+                link.remove(visual)
+            for mesh in link.iter("mesh"):
+                mesh.set(
+                    "filename", str(self._resolve_mesh(mesh.get("filename", ""), f"link {link.get('name')}"))
+                )
+        return ET.tostring(root, encoding="unicode")
+
     def newton_joint_order(self) -> tuple[str, ...]:
         """Names of the movable URDF joints in document order (how Newton's URDF importer lays
         out ``joint_q`` for a serial arm)."""

@@ -194,3 +194,14 @@ def test_load_robot_from_path_and_errors(tmp_path):
     bad.write_text("<robot><link name='a'>")
     with pytest.raises(SceneError, match="not a valid URDF"):
         load_robot(bad)
+
+
+def test_collision_urdf_text_has_no_visuals_and_absolute_meshes():
+    import xml.etree.ElementTree as ET
+
+    robot = load_robot("panda")
+    root = ET.fromstring(robot.collision_urdf_text())
+    assert not list(root.iter("visual"))
+    meshes = [m.get("filename") for m in root.iter("mesh")]
+    assert meshes and all(__import__("os").path.isfile(m) for m in meshes)
+    assert len(list(root.iter("collision"))) == len(list(robot._root().iter("collision")))
