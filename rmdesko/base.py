@@ -34,8 +34,11 @@ class ModelConfig:
             ``transformer``).
         nq: joint count; states have 2 nq entries.
         hidden: hidden layer widths of the encoders / MLPs (paper: (64,) Panda, (64, 128, 64) UR5e).
-        latent_dim: dimension of the lifted state psi (Koopman models) or the learned
-            observables appended to x (DKU: 34).
+        latent_dim: dimension of the learned observables: the lifted state psi (RM-DeSKO) or
+            the observables appended to x (DKU: 34).
+        lift_state: RM-DeSKO family only: psi's mean is [x, lambda(x)] instead of lambda(x), so the
+            lift contains the state exactly (as DKU's does) and C starts as the selection [I 0].
+            Off reproduces the paper's architecture.
         layers: recurrent layers (LSTM: 4) or encoder layers (Transformer: 2).
         width: feature width of LSTM hidden state / Transformer embeddings (64).
         heads: attention heads (Transformer).
@@ -52,8 +55,14 @@ class ModelConfig:
     width: int = 64
     heads: int = 4
     max_horizon: int = 64
+    lift_state: bool = False
     robot: str = ""
     dt: float = 0.0
+
+    @property
+    def lifted_dim(self) -> int:
+        """Dimension of RM-DeSKO's psi: latent_dim, plus 2 nq with ``lift_state``."""
+        return self.latent_dim + (2 * self.nq if self.lift_state else 0)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-Python dict (ints, floats, strings, lists): safe for ``weights_only`` loading."""

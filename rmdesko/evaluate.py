@@ -8,7 +8,8 @@ disjoint random parts (the paper's four runs); per run
     max error  = log10 max_{m, k, j} e        mean error = log10 mean_{m, k, j} e
     per-step curves  log10 max_{m, j} e[:, k, :],  log10 mean_{m, j} e[:, k, :]   (k = 1..H)
 
-and the table reports mean +- std over the runs.
+and the table reports mean +- std over the runs. ``entries`` restricts j to the joint positions
+(``q``), the velocities (``qd``) or keeps all (``all``, the paper's Table I).
 """
 
 from __future__ import annotations
@@ -83,14 +84,18 @@ def evaluate(
     runs: int = 4,
     seed: int = 0,
     device: str = "cpu",
+    entries: str = "all",
 ) -> list[ModelScores]:
     """Score every predictor on ``runs`` disjoint random parts of ``data`` (same parts for all)."""
     if runs < 1 or runs > data.trajectory_count:
         raise ValueError(f"runs: expected 1..{data.trajectory_count}, got {runs}")
+    columns = {"all": slice(None), "q": slice(0, data.nq), "qd": slice(data.nq, None)}
+    if entries not in columns:
+        raise ValueError(f"entries: expected one of {', '.join(columns)}, got {entries!r}")
     parts = np.array_split(np.random.default_rng(seed).permutation(data.trajectory_count), runs)
     scores = []
     for name, predictor in predictors.items():
-        e = prediction_errors(predictor, data, device=device)
+        e = prediction_errors(predictor, data, device=device)[..., columns[entries]]
         tiny = 1e-12  # log10 of an exact prediction
         per_run = [e[idx] for idx in parts]
         scores.append(

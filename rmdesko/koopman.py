@@ -65,17 +65,22 @@ def markov_rollout(
 
 
 class _StochasticEncoder(nn.Module):
-    """lambda(x) and sigma(x) = softplus(.) : (B, 2nq) -> (B, L), (B, L)."""
+    """lambda(x) and sigma(x) = softplus(.) : (B, 2nq) -> (B, L), (B, L); with ``lift_state`` the
+    mean is [x, lambda(x)] (L = 2nq + latent_dim)."""
 
     def __init__(self, config: ModelConfig):
         super().__init__()
         sizes = [2 * config.nq, *config.hidden]
+        self.lift_state = config.lift_state
         self.mean = nn.Sequential(mlp(sizes, final_activation=True), nn.Linear(sizes[-1], config.latent_dim))
-        self.std = nn.Sequential(mlp(sizes, final_activation=True), nn.Linear(sizes[-1], config.latent_dim))
+        self.std = nn.Sequential(mlp(sizes, final_activation=True), nn.Linear(sizes[-1], config.lifted_dim))
 
     def forward(self, x_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean = self.mean(x_n)
+        if self.lift_state:
+            mean = torch.cat([x_n, mean], dim=-1)
         # the small floor keeps log sigma finite in the entropy term
-        return self.mean(x_n), F.softplus(self.std(x_n)) + 1e-6
+        return mean, F.softplus(self.std(x_n)) + 1e-6
 
 
 class _KoopmanBase(DynamicsModel):
@@ -85,16 +90,20 @@ class _KoopmanBase(DynamicsModel):
 
     def __init__(self, config: ModelConfig):
         super().__init__(config)
-        latent = config.latent_dim
+        latent = self.lifted = config.lifted_dim
+        nx = 2 * config.nq
         self.encoder = _StochasticEncoder(config)
         self.A = nn.Linear(latent, latent, bias=False)
-        self.C = nn.Linear(latent, 2 * config.nq, bias=False)
+        self.C = nn.Linear(latent, nx, bias=False)
         # start near the identity: a stable, slowly varying lift is the physically sensible prior
         with torch.no_grad():
             self.A.weight.copy_(torch.eye(latent) + 0.01 * torch.randn(latent, latent))
+            if config.lift_state:
+                self.C.weight.zero_()
+                self.C.weight[:, :nx] = torch.eye(nx)
 
     def noise_dim(self) -> int:
-        return self.config.latent_dim
+        return self.lifted
 
     def lift(self, x0_n: torch.Tensor, eps: torch.Tensor | None) -> torch.Tensor:
         """psi_0 (B, L) = lambda + eps * sigma (lambda alone when eps is None)."""
@@ -127,7 +136,7 @@ class RMDeSKO(_KoopmanBase):
 
     def __init__(self, config: ModelConfig):
         super().__init__(config)
-        self.B = nn.Linear(config.nq, config.latent_dim, bias=False)
+        self.B = nn.Linear(config.nq, self.lifted, bias=False)
 
     def latent_step(self, psi, u_n):
         return self.A(psi) + self.B(u_n)
@@ -141,7 +150,7 @@ class RMDeSKOControlNet(_KoopmanBase):
 
     def __init__(self, config: ModelConfig):
         super().__init__(config)
-        self.control_net = mlp([3 * config.nq, 64, config.latent_dim])
+        self.control_net = mlp([3 * config.nq, 64, self.lifted])
 
     def latent_step(self, psi, u_n):
         return self.A(psi) + self.control_net(torch.cat([self.decode(psi), u_n], dim=-1))
@@ -152,10 +161,10 @@ class RMDeSKOStateInput(_KoopmanBase):
 
     def __init__(self, config: ModelConfig):
         super().__init__(config)
-        self.control_net = mlp([2 * config.nq, 64, config.latent_dim * config.nq])
+        self.control_net = mlp([2 * config.nq, 64, self.lifted * config.nq])
 
     def latent_step(self, psi, u_n):
-        b = self.control_net(self.decode(psi)).reshape(-1, self.config.latent_dim, self.config.nq)
+        b = self.control_net(self.decode(psi)).reshape(-1, self.lifted, self.config.nq)
         return self.A(psi) + torch.einsum("bln,bn->bl", b, u_n)
 
 

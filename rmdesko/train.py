@@ -6,7 +6,7 @@ Loss, in normalised coordinates, over a batch of rollouts (x_0, u_0..u_{H-1}, x_
 
 where xhat is the H-step prediction from x_0 alone (psi_0 sampled: eps ~ N(0, I)) and the second
 term exists only for the stochastic (RM-DeSKO) models. It enforces the DeSKO entropy constraint
-H(psi_0) >= H_target (default -latent_dim, as in SAC/DeSKO) with a learned Lagrange multiplier
+H(psi_0) >= H_target (default -dim(psi), as in SAC/DeSKO) with a learned Lagrange multiplier
 alpha = exp(log_alpha), updated by dual ascent on
 
     L_alpha = log_alpha * (H(psi_0) - H_target)        (d/dlog_alpha < 0 while H < H_target)
@@ -49,7 +49,7 @@ class TrainConfig:
         multiplier_learning_rate: Adam rate of the Lagrange multiplier log_alpha (paper: 1e-2).
         validation_fraction: share of rollouts held out for validation.
         seed: seeds the split, the initial weights, the batches and eps.
-        entropy_target: H_target [nats]; None means -latent_dim.
+        entropy_target: H_target [nats]; None means -dim(psi).
         initial_alpha: starting multiplier alpha.
         grad_clip: max gradient norm (A^H amplifies gradients early in training).
         max_seconds: stop after this wall time (the best weights so far are kept); None = no limit.
@@ -142,7 +142,7 @@ def train(
     if model.stochastic:
         groups.append({"params": [log_alpha], "lr": config.multiplier_learning_rate})
     optimizer = torch.optim.Adam(groups)
-    target = -float(model.config.latent_dim) if config.entropy_target is None else config.entropy_target
+    target = -float(model.noise_dim()) if config.entropy_target is None else config.entropy_target
 
     generator = torch.Generator(device=device).manual_seed(config.seed)
     best_val, best_epoch, best_state = (

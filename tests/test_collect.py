@@ -72,3 +72,16 @@ def test_collect_command_and_bad_input(scene, tmp_path, capsys):
     assert main(["collect", str(tmp_path / "nope.usda"), "--out", str(out)]) == 2
     with pytest.raises(InputError, match="dt"):
         CollectConfig(dt=0.0)
+
+
+@pytest.mark.slow
+def test_mppi_nominal_trajectory_reaches_the_goal(scene):
+    """The paper's nominal: the baseline planner in the obstacle-free scene (about 5-20 s on a CPU)."""
+    from planner.collect import nominal_trajectory
+
+    robot = load_robot(scene.robot)
+    path = nominal_trajectory(scene, robot, CollectConfig(nominal="mppi", waypoint_count=60))
+    chain = robot.kinematic_chain()
+    p = chain.forward_numpy(path[-1])[chain.link_index(robot.end_effector_link), :3, 3]
+    assert np.allclose(path[0], scene.start, atol=1e-5)
+    assert np.linalg.norm(p - scene.goal_position) < scene.goal_radius

@@ -31,6 +31,14 @@ def test_scores_match_numpy_reference(tmp_path):
         assert np.allclose(score.mean_error, [np.log10(err[p].mean()) for p in parts], atol=1e-5)
         assert np.allclose(score.mean_curve[1], np.log10(err[parts[1]].mean(axis=(0, 2))), atol=1e-5)
         assert score.max_curve.shape == (4, 5)
+    q_only = evaluate(
+        {"int": lambda x0, u: integrator_prediction(x0, u, 0.1)}, data, runs=4, seed=3, entries="q"
+    )
+    x, u = data.states.astype(np.float64), data.actions.astype(np.float64)
+    err_q = np.abs(x[:, :1, :2] + 0.1 * np.cumsum(u, axis=1) - x[:, 1:, :2])
+    assert np.allclose(q_only[0].mean_error, [np.log10(err_q[p].mean()) for p in parts], atol=1e-5)
+    with pytest.raises(ValueError, match="entries"):
+        evaluate({}, data, entries="x")
     table = format_table(scores)
     assert "| Max Err |" in table and "±" in table and "other" in table
     plot_curves(scores, tmp_path / "curves.png")

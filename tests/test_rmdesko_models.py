@@ -13,9 +13,9 @@ from tests.rmdesko_systems import one_thread  # noqa: F401
 NQ, B, H = 3, 5, 7
 
 
-def _model(name: str, seed: int = 0):
+def _model(name: str, seed: int = 0, **overrides):
     torch.manual_seed(seed)
-    model = build_model(default_config(name, NQ))
+    model = build_model(default_config(name, NQ, **overrides))
     # non-trivial normalisation so it is exercised too
     with torch.no_grad():
         model.state_mean.uniform_(-0.5, 0.5)
@@ -78,9 +78,12 @@ def test_koopman_operators_have_no_bias(name):
     assert torch.equal(model.A(torch.zeros_like(z)), torch.zeros_like(z))
 
 
-@pytest.mark.parametrize("name", ["rmdesko", "rmdesko-n", "rmdesko-a", "dku"])
-def test_rollout_equals_step_by_step_latent_propagation(name):
-    model = _model(name, seed=3).double()
+@pytest.mark.parametrize(
+    "name, lift_state",
+    [("rmdesko", False), ("rmdesko", True), ("rmdesko-n", False), ("rmdesko-a", True), ("dku", False)],
+)
+def test_rollout_equals_step_by_step_latent_propagation(name, lift_state):
+    model = _model(name, seed=3, **({"lift_state": True} if lift_state else {})).double()
     x0, U = torch.randn(B, 2 * NQ, dtype=torch.float64), torch.randn(B, H, NQ, dtype=torch.float64)
     eps = torch.randn(B, model.noise_dim(), dtype=torch.float64) if model.stochastic else None
     X = model(x0, U, eps)
@@ -149,3 +152,12 @@ def test_gaussian_entropy_closed_form():
 
 def test_classes_registered():
     assert MODELS["rmdesko"] is RMDeSKO and MODELS["dku"] is DKU
+
+
+def test_lift_state_contains_the_state_exactly():
+    model = _model("rmdesko", seed=7, lift_state=True, latent_dim=10).double()
+    x_n = torch.randn(B, 2 * NQ, dtype=torch.float64)
+    psi = model.lift(x_n, None)
+    assert psi.shape == (B, 2 * NQ + 10) and torch.equal(psi[:, : 2 * NQ], x_n)
+    assert torch.allclose(model.decode(psi), x_n)  # C starts as the selection [I 0]
+    assert model.noise_dim() == 2 * NQ + 10 and model.A.weight.shape == (2 * NQ + 10,) * 2

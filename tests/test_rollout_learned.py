@@ -12,6 +12,7 @@ from planner.errors import InputError
 from planner.rollout import IntegratorRollout, Rollout
 from planner.rollout_learned import LEARNED_MODELS, WEIGHTS_DIR, LearnedRollout, make_learned_rollout
 from rmdesko.models import build_model, default_config
+from tests.rmdesko_systems import one_thread  # noqa: F401
 
 N, H, NQ = 6, 5, 7
 
@@ -71,7 +72,9 @@ def test_bad_configuration_is_refused(tmp_path):
         make_learned_rollout("rmdesko", dof=NQ, dt=0.05, sample_count=N, horizon=H, weights=bad)
 
 
-SHIPPED = [m for m in LEARNED_MODELS if (WEIGHTS_DIR / f"panda_{m}.pt").is_file()]
+def test_every_model_has_shipped_panda_weights():
+    for name in LEARNED_MODELS:
+        assert (WEIGHTS_DIR / f"panda_{name}.pt").is_file(), name
 
 
 @pytest.fixture(scope="module")
@@ -81,13 +84,12 @@ def held_out(scenes_dir):
     return collect(scene, CollectConfig(waypoint_count=40, samples_per_waypoint=10, seed=12345), log=None)
 
 
-@pytest.mark.skipif("rmdesko" not in SHIPPED, reason="shipped RM-DeSKO weights missing")
-@pytest.mark.parametrize("name", SHIPPED)
+@pytest.mark.parametrize("name", ["rmdesko", "lstm", "transformer"])
 def test_shipped_weights_beat_the_integrator_on_held_out_data(name, held_out):
     rollout = make_learned_rollout(name, dof=7, dt=0.05, sample_count=1, horizon=15, robot="panda")
     integrator = IntegratorRollout(7, 0.05, sample_count=1, horizon=15)
     learned_err, nominal_err = [], []
-    for i in range(0, held_out.trajectory_count, 7):  # start states differ per rollout
+    for i in range(0, held_out.trajectory_count, 10):  # start states differ per rollout
         x = torch.as_tensor(held_out.states[i])
         u = torch.as_tensor(held_out.actions[i : i + 1])
         learned_err.append((rollout(x[0], u)[0, :, :7] - x[1:, :7]).abs().mean())

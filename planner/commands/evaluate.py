@@ -3,7 +3,7 @@
 Prints a Markdown table of log10 max and mean errors (mean +- std over ``--runs`` disjoint parts
 of DATA), with the nominal integrator as a reference column; ``--png`` writes the per-step curves;
 ``--json`` prints one object ``{"models": [{"name", "max_mean", "max_std", "mean_mean",
-"mean_std", "max_curve", "mean_curve"}], "runs": R, "rollouts": M}`` instead of the table.
+"mean_std", "max_curve", "mean_curve"}], "runs": R, "rollouts": M, "entries": E}`` instead of the table.
 """
 
 from __future__ import annotations
@@ -18,6 +18,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--png", default=None, help="write the per-step error curves here")
     parser.add_argument(
         "--no-integrator", action="store_true", help="leave out the nominal integrator column"
+    )
+    parser.add_argument(
+        "--entries",
+        choices=["all", "q", "qd"],
+        default="all",
+        help="state entries scored: all (Table I), joint positions q, or velocities qd",
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true")
@@ -44,14 +50,14 @@ def run(args) -> int:
             predictors["integrator"] = lambda x0, u: integrator_prediction(x0, u, dt)
         for path in args.weights:
             model, info = load_weights(path, nq=data.nq, device=device)
-            name = info["config"]["name"]
+            name = info["config"]["name"] + ("+state" if info["config"].get("lift_state") else "")
             label = name if name not in predictors else f"{name} ({pathlib.Path(path).stem})"
             predictors[label] = model.predict
     except (DatasetError, WeightsError) as exc:
         raise InputError(str(exc)) from None
     if not 1 <= args.runs <= data.trajectory_count:
         raise InputError(f"--runs {args.runs}: expected 1..{data.trajectory_count}")
-    scores = evaluate(predictors, data, runs=args.runs, seed=args.seed, device=device)
+    scores = evaluate(predictors, data, runs=args.runs, seed=args.seed, device=device, entries=args.entries)
     if args.png:
         plot_curves(
             scores, args.png, title=f"{data.metadata.get('robot', '')}, {data.trajectory_count} rollouts"
@@ -66,7 +72,16 @@ def run(args) -> int:
             }
             for s in scores
         ]
-        print(json.dumps({"models": models, "runs": args.runs, "rollouts": data.trajectory_count}))
+        print(
+            json.dumps(
+                {
+                    "models": models,
+                    "runs": args.runs,
+                    "rollouts": data.trajectory_count,
+                    "entries": args.entries,
+                }
+            )
+        )
     else:
         print(format_table(scores))
         if args.png:

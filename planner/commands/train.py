@@ -22,8 +22,13 @@ def add_arguments(parser) -> None:
         help="learning rate of the entropy Lagrange multiplier",
     )
     parser.add_argument("--validation-fraction", type=float, default=d.validation_fraction)
-    parser.add_argument("--entropy-target", type=float, default=None, help="default: -latent_dim")
+    parser.add_argument("--entropy-target", type=float, default=None, help="default: -dim(psi)")
     parser.add_argument("--latent-dim", type=int, default=None, help="override the paper's lifted dimension")
+    parser.add_argument(
+        "--lift-state",
+        action="store_true",
+        help="RM-DeSKO family: lift psi = [x, lambda(x)] (the paper's lift is lambda(x) alone)",
+    )
     parser.add_argument("--hidden", default=None, help="override hidden widths, e.g. 64,128,64")
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--max-seconds", type=float, default=None, help="stop after this wall time")
@@ -76,5 +81,10 @@ def run(args) -> int:
         device=resolve_device(args.device),
     )
     print(f"training {args.model} on {data.trajectory_count} rollouts (H = {data.horizon}, nq = {data.nq})")
-    train(data, args.model, config, out=args.out, hidden=hidden, latent_dim=args.latent_dim)
+    overrides = {"hidden": hidden, "latent_dim": args.latent_dim}
+    if args.lift_state:
+        if not args.model.strip().lower().startswith("rmdesko"):
+            raise InputError("--lift-state: only for the rmdesko models")
+        overrides["lift_state"] = True
+    train(data, args.model, config, out=args.out, **overrides)
     return 0

@@ -1,0 +1,87 @@
+"""Rollout time of every dynamics backend for N control sequences over H steps (default 1000 x 15).
+
+    python benchmarks/rollout.py [--device cpu|cuda] [--samples 1000] [--horizon 15] [--repeat 20]
+                                 [--threads T] [--weights-dir rmdesko/weights]
+
+One row per backend: the integrator and each shipped learned model (``panda_<model>.pt``), timed
+through the planner's Rollout interface (mean prediction plus, for RM-DeSKO models, the spread),
+median and min of ``repeat`` calls after 3 warm-up calls, with CUDA synchronised around each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import platform
+import statistics
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--samples", type=int, default=1000)
+    parser.add_argument("--horizon", type=int, default=15)
+    parser.add_argument("--repeat", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    parser.add_argument("--weights-dir", default=str(ROOT / "rmdesko" / "weights"))
+    args = parser.parse_args()
+
+    import torch
+
+    from planner.device import resolve_device
+    from planner.rollout import IntegratorRollout
+    from planner.rollout_learned import LEARNED_MODELS, LearnedRollout
+    from rmdesko.checkpoint import load_weights
+
+    device = resolve_device(args.device)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    n, h, nq = args.samples, args.horizon, 7
+    gen = torch.Generator().manual_seed(0)
+    controls = (0.4 * torch.randn(n, h, nq, generator=gen)).to(device)
+    state = torch.tensor([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785] + [0.0] * nq, device=device)
+
+    backends = {"integrator": IntegratorRollout(nq, 0.05, sample_count=n, horizon=h, device=device)}
+    for name in LEARNED_MODELS:
+        path = pathlib.Path(args.weights_dir) / f"panda_{name}.pt"
+        if path.is_file():
+            model, _ = load_weights(path, model=name, nq=nq, device=device)
+            backends[name] = LearnedRollout(model, 0.05, sample_count=n, horizon=h, device=device)
+
+    def sync():
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+
+    gpu = (
+        torch.cuda.get_device_name(0)
+        if device.startswith("cuda")
+        else platform.processor() or platform.machine()
+    )
+    print(
+        f"# rollout N = {n}, H = {h}, nq = {nq} on {device} ({gpu}), torch threads {torch.get_num_threads()}"
+    )
+    print("| backend | spread | median [ms] | min [ms] |")
+    print("| --- | --- | --- | --- |")
+    for name, rollout in backends.items():
+        for _ in range(3):
+            rollout(state, controls)
+        times = []
+        for _ in range(args.repeat):
+            sync()
+            start = time.perf_counter()
+            rollout(state, controls)
+            sync()
+            times.append(1e3 * (time.perf_counter() - start))
+        spread = (
+            "none"
+            if rollout.spread is None
+            else ("exact" if getattr(rollout, "exact_spread", False) else "16 samples")
+        )
+        print(f"| {name} | {spread} | {statistics.median(times):.2f} | {min(times):.2f} |")
+
+
+if __name__ == "__main__":
+    main()
