@@ -33,6 +33,7 @@ after the first skip checks already certified, on the device), so it can be grap
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 
@@ -49,6 +50,7 @@ __all__ = [
     "BernsteinBounds",
     "bernstein_slab_kernel",
     "level_reduce_kernel",
+    "refine_bound",
 ]
 
 #: Largest total degree stage 2 handles (bounds the size of the per-thread scratch tables).
@@ -295,3 +297,103 @@ def _pad(values: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     out = np.zeros(shape, dtype=values.dtype)
     out[: values.shape[0]] = values
     return out
+
+
+@functools.lru_cache(maxsize=8)
+def _root_tables(degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    m, mu = bernstein_matrix(-1.0, 2.0, degree)
+    return graded_exponents(3, degree), m, mu
+
+
+@functools.lru_cache(maxsize=8)
+def _half_matrices(degree: int) -> np.ndarray:
+    """(2, d+1, d+1) de Casteljau at t = 1/2 as matrices: left[i, j] = C(i, j)/2^i (j <= i),
+    right[i, j] = C(d-i, j-i)/2^(d-i) (j >= i). Dyadic rationals, exact in float64; rows are
+    non-negative and sum to 1 (convex combinations)."""
+    d = degree
+    out = np.zeros((2, d + 1, d + 1))
+    for i in range(d + 1):
+        for j in range(i + 1):
+            out[0, i, j] = math.comb(i, j) / 2.0**i
+        for j in range(i, d + 1):
+            out[1, i, j] = math.comb(d - i, j - i) / 2.0 ** (d - i)
+    return out
+
+
+def _split_all(bern: np.ndarray) -> np.ndarray:
+    """(n, m, m, m) Bernstein boxes -> (n * 8, m, m, m), children ordered (half_x, half_y, half_z)
+    with half 1 the upper half."""
+    m = bern.shape[1]
+    stacked = _half_matrices(m - 1).reshape(2 * m, m)
+    out = bern
+    for axis in range(3):
+        count = out.shape[0]
+        moved = np.moveaxis(out, axis + 1, 1).reshape(count, m, m * m)
+        split = np.matmul(stacked, moved).reshape(count, 2, m, m, m)
+        out = np.moveaxis(split, 2, axis + 2).reshape(2 * count, m, m, m)
+    return out
+
+
+_CHILD_OFFSETS = np.array(list(itertools.product((0.0, 1.0), repeat=3)))
+
+
+def refine_bound(
+    coefficients: np.ndarray, coefficient_error: float, degree: int, budget: int = 4000
+) -> tuple[int, float]:
+    """Host-side adaptive continuation of stage 2 for one check the fixed levels left undecided.
+
+    Branch and bound on the Bernstein form of g over [-1, 1]^3, one depth at a time: a box is done
+    when its minimum coefficient minus the error allowance is > 0 or it misses the unit ball;
+    otherwise it is split in 8 by de Casteljau. A box corner inside the ball (|u| <= 1 - 1e-8)
+    whose Bernstein coefficient (the exact value of g there) is below -allowance is a witness that
+    g < 0 inside the ball. Soundness: as in the module docstring, plus de Casteljau at 1/2 is a
+    convex combination with exact dyadic weights (``_half_matrices``), so after s splits every
+    coefficient is within 3 (d + 2) s u max|B| of its exact value (max|B| <= A, the
+    absolute-value majorant of the root conversion).
+
+    Returns (verdict, value): (1, lower bound > 0) certified, (-1, g at the witness) negative,
+    (0, best lower bound) when more than ``budget`` boxes would be needed.
+    """
+    d = int(degree)
+    exps, m, mu = _root_tables(d)
+    cube = np.zeros((d + 1,) * 3)
+    cube[exps[:, 0], exps[:, 1], exps[:, 2]] = coefficients
+    root = np.einsum("kc,ijc->ijk", m, np.einsum("jb,ibc->ijc", m, np.einsum("ia,abc->ibc", m, cube)))
+    majorant = float(np.einsum("a,b,c,abc->", mu, mu, mu, np.abs(cube), optimize=True))
+    k = 8 * d + 40
+    base = 2.0 * k * _U / (1.0 - k * _U) * majorant * 1.01 + coefficient_error
+    lo = np.full((1, 3), -1.0)
+    bern = root[None]
+    width = 2.0
+    lowest = math.inf
+    processed = 0
+    corner_index = np.array(list(itertools.product((0, -1), repeat=3)))
+    for depth in range(64):
+        if len(lo) == 0:
+            return 1, lowest
+        nearest = np.clip(0.0, lo, lo + width)
+        keep = np.linalg.norm(nearest, axis=1) <= 1.0
+        lo, bern = lo[keep], bern[keep]
+        if len(lo) == 0:
+            return 1, lowest
+        allowance = base + (3 * (d + 2) * depth + 3) * 2.0 * _U * majorant
+        low = bern.reshape(len(lo), -1).min(axis=1) - allowance
+        done = low > 0.0
+        if done.any():
+            lowest = min(lowest, float(low[done].min()))
+        lo, bern, low = lo[~done], bern[~done], low[~done]
+        if len(lo) == 0:
+            return 1, lowest
+        values = bern[:, corner_index[:, 0], corner_index[:, 1], corner_index[:, 2]]  # (n, 8)
+        points = lo[:, None, :] + width * (corner_index[None] == -1)
+        inside = np.linalg.norm(points, axis=2) <= 1.0 - 1e-8
+        witness = inside & (values < -allowance)
+        if witness.any():
+            return -1, float(values[witness].min())
+        processed += len(lo)
+        if processed + 8 * len(lo) > budget:
+            return 0, min(lowest, float(low.min()))
+        half = 0.5 * width
+        lo = (lo[:, None, :] + half * _CHILD_OFFSETS[None]).reshape(-1, 3)
+        bern, width = _split_all(bern), half
+    return 0, min(lowest, float(low.min()))

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from kernels.bounds import MAX_DEGREE as BOUND_MAX_DEGREE
-from kernels.bounds import BernsteinBounds
+from kernels.bounds import BernsteinBounds, refine_bound
 from kernels.falsify import Falsifier, ball_points
 from scenes.obstacle import UncertainObstacle
 from scenes.polynomial import Polynomial
@@ -64,7 +64,9 @@ class CertifyConfig:
 
     boundary_points: falsification points on the unit sphere (plus interior shells and centre).
     shells: radii of the interior falsification shells.
-    bound_levels: Bernstein subdivision levels (powers of two), tried in order.
+    bound_levels: Bernstein subdivision levels (powers of two), tried in order (Warp).
+    refine_budget: boxes the host-side adaptive Bernstein refinement may use per check left
+        undecided by the fixed levels (0: off); it can also find a point with q < 0 (unsafe).
     use_bounds / use_sos: switch stages 2 / 3 off (for audits and benchmarks).
     sos: solver settings of stage 3.
     swept_segments: number of enlarged ellipsoids covering a swept tube in stage 2.
@@ -73,7 +75,8 @@ class CertifyConfig:
 
     boundary_points: int = 96
     shells: tuple[float, ...] = (0.35, 0.7)
-    bound_levels: tuple[int, ...] = (1, 2, 4)
+    bound_levels: tuple[int, ...] = (1,)
+    refine_budget: int = 4000
     use_bounds: bool = True
     use_sos: bool = True
     sos: SosConfig = field(default_factory=SosConfig)
@@ -262,10 +265,14 @@ class Certifier:
             parts.append(self.falsifier.evaluate(centres[start:stop], shapes[start:stop], self.delta))
         return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
 
-    def _bound_stage(self, centres: np.ndarray, shapes: np.ndarray, todo: np.ndarray) -> np.ndarray:
-        """(E, K) proved lower bounds of q over each ellipsoid (-inf where not computed)."""
+    def _bound_stage(
+        self, centres: np.ndarray, shapes: np.ndarray, todo: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(E, K) proved lower bounds of q over each ellipsoid (-inf where not computed), and
+        (E, K) bool: the refinement found a point of the ellipsoid with q < 0 (value in bound)."""
         count, k_obs = todo.shape
         bound = np.full((count, k_obs), -math.inf)
+        witness = np.zeros((count, k_obs), bool)
         rows = np.nonzero(todo.any(axis=1))[0]
         for start in range(0, len(rows), self.capacity):
             chunk = rows[start : start + self.capacity]
@@ -290,7 +297,16 @@ class Certifier:
                 values = values.reshape(len(ks), len(chunk))
                 for i, k in enumerate(ks):
                     bound[chunk, k] = np.where(todo[chunk, k], values[i], -math.inf)
-        return bound
+                    if self.config.refine_budget <= 0:
+                        continue
+                    for j in np.nonzero(todo[chunk, k] & (values[i] <= 0))[0]:
+                        verdict, value = refine_bound(
+                            coefs[i][j], errors[i][j], degree, self.config.refine_budget
+                        )
+                        if verdict != 0:
+                            bound[chunk[j], k] = value
+                            witness[chunk[j], k] = verdict < 0
+        return bound, witness
 
     # ------------------------------------------------------------------------ public
     def certify(self, centres: np.ndarray, shapes: np.ndarray) -> Certification:
@@ -314,12 +330,13 @@ class Certifier:
         seconds["falsify"] = time.perf_counter() - t0
         if self.config.use_bounds:
             t1 = time.perf_counter()
-            bound = self._bound_stage(centres, shapes, todo)
+            bound, witness = self._bound_stage(centres, shapes, todo)
             stage[todo] = 1
             good = todo & (bound > 0)
             verdict[good] = CERTIFIED
+            verdict[todo & witness] = UNSAFE
             margin[todo] = bound[todo]
-            todo = todo & ~good
+            todo = todo & ~good & ~witness
             seconds["bound"] = time.perf_counter() - t1
         if self.config.use_sos and todo.any():
             t2 = time.perf_counter()
@@ -398,7 +415,9 @@ class Certifier:
             stretch = stretch * (1.0 + 1e-12)
             cc = np.concatenate([centres0 + ((k + 0.5) / n) * motion for k in range(n)])
             cs = np.concatenate([shapes * stretch[:, None, None]] * n)
-            bound = self._bound_stage(cc, cs, np.concatenate([todo] * n)).reshape(n, count, k_obs).min(axis=0)
+            # (a negative point of an enlarged cover is not a point of the tube: no unsafe here)
+            bound, _ = self._bound_stage(cc, cs, np.concatenate([todo] * n))
+            bound = bound.reshape(n, count, k_obs).min(axis=0)
             stage[todo] = 1
             good = todo & (bound > 0)
             verdict[good] = CERTIFIED

@@ -270,8 +270,8 @@ class SosConfig:
 
     solver: str = "SCS"
     eps: float = 1e-7
-    max_iters: int = 4000
-    time_limit: float = 5.0
+    max_iters: int = 2500
+    time_limit: float = 2.0
     accept_inaccurate: bool = False
 
 

@@ -121,3 +121,40 @@ def test_bounds_launch_graph_capture_and_replay(device):
         bounder.launch(8)
     wp.capture_launch(capture.graph)
     np.testing.assert_allclose(bounder.bound.numpy(), coefs[:, 0], atol=1e-9)
+
+
+def test_de_casteljau_children_match_direct_conversion(rng):
+    import itertools
+
+    from kernels.bounds import _split_all
+
+    d = 4
+    cube = np.zeros((d + 1,) * 3)
+    e = graded_exponents(3, d)
+    cube[e[:, 0], e[:, 1], e[:, 2]] = rng.normal(size=len(e))
+    m, _ = bernstein_matrix(-1.0, 2.0, d)
+    children = _split_all(np.einsum("ia,jb,kc,abc->ijk", m, m, m, cube)[None])
+    for index, halves in enumerate(itertools.product((0, 1), repeat=3)):
+        ms = [bernstein_matrix(-1.0 + h, 1.0, d)[0] for h in halves]
+        direct = np.einsum("ia,jb,kc,abc->ijk", ms[0], ms[1], ms[2], cube)
+        np.testing.assert_allclose(children[index], direct, rtol=1e-12, atol=1e-12)
+
+
+def test_refinement_is_sound_and_finds_witnesses(rng):
+    from kernels.bounds import refine_bound
+
+    degree = 4
+    n = math.comb(degree + 3, 3)
+    u = ball_samples(rng, 20000)
+    outcomes = set()
+    for _ in range(30):
+        coefs = rng.normal(size=n) * 0.3
+        coefs[0] += rng.uniform(0.0, 2.5)
+        verdict, value = refine_bound(coefs, 1e-12, degree, budget=3000)
+        true_min = values(coefs, degree, u).min()
+        outcomes.add(verdict)
+        if verdict == 1:
+            assert 0 < value <= true_min
+        elif verdict == -1:  # a real point of the ball where g < 0
+            assert true_min < 0 and value < 0
+    assert {1, -1} <= outcomes
