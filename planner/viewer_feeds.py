@@ -30,6 +30,7 @@ __all__ = [
     "attach_live_viewer",
     "add_view_arguments",
     "live_viewer_from_args",
+    "finish_live_view",
 ]
 
 VERDICTS = ("certified", "unsafe", "undecided", "skipped")
@@ -216,8 +217,9 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
 
     Per step the loop's ``info`` dict is read for ``certified``, ``fallback``, ``stage_ms``,
     ``goal_distance_m`` and, when present, ``verdicts`` (the gate's per-(ellipsoid, obstacle) list,
-    ellipsoid-major) and ``rollouts_ee`` (R, H, 3). Without ``rollouts_ee`` the viewer re-derives
-    the lowest-cost rollouts of the last MPPI iteration from the loop (``_shown_rollouts``).
+    ellipsoid-major; else the certifier's ``last`` Certification) and ``rollouts_ee`` (R, H, 3).
+    Without ``rollouts_ee`` the viewer re-derives the lowest-cost rollouts of the last MPPI
+    iteration from the loop (``_shown_rollouts``).
     """
     cfg = config or ViewerConfig()
     cfg.shown_rollouts = min(cfg.shown_rollouts, max(loop.config.shown_rollouts, 1))
@@ -240,15 +242,15 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
         ellipsoids = loop.gate.last_ellipsoids if loop.gate is not None else None
         if ellipsoids is None:
             ellipsoids = _nominal(loop, q)
-        per_check = info.get("verdicts")
-        per_ellipsoid = None
-        if per_check and ellipsoids is not None and len(per_check) == len(ellipsoids[0]) * n_obstacles:
-            per_ellipsoid = [
-                _worst(per_check[k * n_obstacles : (k + 1) * n_obstacles]) for k in range(len(ellipsoids[0]))
-            ]
+        per_ellipsoid = _ellipsoid_verdicts(loop, info, ellipsoids, n_obstacles)
         stage = info.get("stage_ms", {})
         rollouts = info.get("rollouts_ee")
-        verdict = "certified" if info.get("certified") else ("skipped" if loop.gate is None else "unsafe")
+        if loop.gate is None:
+            verdict = "skipped"
+        elif per_ellipsoid is not None:
+            verdict = _worst(per_ellipsoid)
+        else:  # the gate refused u*, the reason is not known here
+            verdict = "certified" if info.get("certified") else "undecided"
         viewer.update(
             StepInfo(
                 step=step,
@@ -283,6 +285,25 @@ def _nominal(loop, q: np.ndarray):
     return loop._viewer_links.nominal(q)
 
 
+def _ellipsoid_verdicts(loop, info: dict, ellipsoids, n_obstacles: int) -> list[str] | None:
+    """(E,) worst verdict over the obstacles per ellipsoid of the gate's last check, from
+    ``info["verdicts"]`` (ellipsoid-major (E * K,) names) or else the certifier's last
+    ``Certification`` (``certify.last.verdict`` (E, K), planner/certify_adapter.py); None if neither."""
+    if ellipsoids is None:
+        return None
+    count = len(ellipsoids[0])
+    names = info.get("verdicts")
+    if names is None and loop.gate is not None:
+        last = getattr(loop.gate.certify, "last", None)
+        if last is not None:
+            from .certify import VERDICT_NAMES
+
+            names = [VERDICT_NAMES[int(v)] for v in np.asarray(last.verdict).ravel()]
+    if not names or len(names) != count * n_obstacles:
+        return None
+    return [_worst(names[k * n_obstacles : (k + 1) * n_obstacles]) for k in range(count)]
+
+
 def _worst(verdicts) -> str:
     for v in ("unsafe", "undecided", "skipped"):
         if v in verdicts:
@@ -311,3 +332,28 @@ def live_viewer_from_args(args, loop) -> LiveViewer | None:
     viewer = attach_live_viewer(loop, ViewerConfig(host=args.host, port=args.port))
     print(f"viewer: {viewer.url}", file=sys.stderr, flush=True)
     return viewer
+
+
+def finish_live_view(viewer: LiveViewer | None, loop, result) -> None:
+    """After ``loop.run()`` with ``--view``: swap the live view for a replay of ``result`` (time
+    slider, play) on the same port and serve it until Ctrl+C. No-op when ``viewer`` is None."""
+    if viewer is None:
+        return
+    import sys
+    import time
+
+    config, scene, robot = viewer.config, viewer.scene, viewer.robot
+    config.port = viewer.server.get_port()
+    viewer.close()
+    doc = {"risk": result.budget.to_dict(), "config": result.config}
+    frames = RecordFrames(result.arrays, doc, robot)
+    replay = LiveViewer(scene, robot, doc["risk"], config, replay=frames, frames=len(frames))
+    replay.show_frame(len(frames) - 1)
+    print(f"viewer: planning finished; replay at {replay.url} (Ctrl+C to stop)", file=sys.stderr, flush=True)
+    try:
+        while True:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        replay.close()

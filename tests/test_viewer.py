@@ -205,6 +205,24 @@ def test_replay_controls_and_headless_browser(run_record, tmp_path):
         assert viewer.rollout_node.points.shape == (3 * (H - 1), 2, 3)
         np.testing.assert_allclose(viewer.chosen_node.points[0, 0], arrays["rollouts_ee"][t, 0, 0], atol=1e-6)
 
+        # ellipsoids: posed on the unit sphere and coloured by their own verdicts
+        from planner.viewer import VERDICT_COLOURS, StepInfo
+
+        info = viewer._last_info
+        centres, axes = info.ellipsoids
+        verdicts = ["certified", "unsafe", "undecided", "skipped"] * 2
+        viewer.update(
+            StepInfo(step=t, q=info.q, ellipsoids=(centres, axes), ellipsoid_verdicts=verdicts), force=True
+        )
+        for k, node in enumerate(viewer.ellipsoid_nodes.values()):
+            assert tuple(node.color) == VERDICT_COLOURS[verdicts[k]] and node.visible
+            w, x, y, z = node.wxyz
+            M = Rotation.from_quat([x, y, z, w]).as_matrix() @ np.diag(node.scale)
+            np.testing.assert_allclose(M @ M.T, axes[k] @ axes[k].T, atol=1e-6)
+            np.testing.assert_allclose(node.position, centres[k], atol=1e-6)
+        assert not viewer.rollout_node.visible  # that StepInfo has no rollouts
+        viewer.time_slider.value = t
+
         # step button: next frame
         viewer.step()
         assert viewer._last_info.step == t + 1

@@ -1,0 +1,91 @@
+"""What viewing costs the planner: closed-loop ms per step with the viewer off, on (throttled) and
+on at every step, plus the cost of one drawn frame and of re-meshing the Delta contours.
+
+    .venv/bin/python benchmarks/viewer.py [--device cpu|cuda] [--scene S] [--samples N] [--steps T]
+
+No browser needs to be connected: viser queues the messages either way (a connected browser adds
+the websocket send on viser's own thread).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import socket
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _loop(scene, args, device):
+    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.mppi import MPPIConfig
+
+    config = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=args.samples, horizon=args.horizon), gate=False,
+        max_steps=args.steps, audit_draws=1,
+    )  # fmt: skip
+    return ClosedLoop(scene, config, device=device)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--scene", default=str(ROOT / "scenes" / "franka_hearts.usda"))
+    parser.add_argument("--samples", type=int, default=256)
+    parser.add_argument("--horizon", type=int, default=15)
+    parser.add_argument("--steps", type=int, default=40)
+    args = parser.parse_args()
+
+    import scenes
+    from planner.device import resolve_device
+    from planner.viewer import ViewerConfig
+    from planner.viewer_feeds import attach_live_viewer
+
+    device = resolve_device(args.device)
+    scene = scenes.load(args.scene)
+    rows = []
+    for label, rate in (("off", None), ("on, 10 Hz", 10.0), ("on, every step", 1e9)):
+        loop = _loop(scene, args, device)
+        viewer = None
+        if rate is not None:
+            viewer = attach_live_viewer(loop, ViewerConfig(port=_free_port(), max_rate_hz=rate))
+        loop.run(max_steps=3)  # warm-up: kernels compiled, buffers touched
+        start = time.perf_counter()
+        result = loop.run()
+        wall = time.perf_counter() - start
+        steps = len(result.arrays["u"])
+        rows.append((label, steps, 1000.0 * wall / max(steps, 1)))
+        if viewer is not None:
+            if rate > 100:
+                info = viewer._last_info
+                t0 = time.perf_counter()
+                for _ in range(20):
+                    viewer.update(info, force=True)
+                draw_ms = 1000.0 * (time.perf_counter() - t0) / 20
+                t0 = time.perf_counter()
+                viewer._mesh_contours(0.5 * viewer.contour_delta)
+                mesh_ms = 1000.0 * (time.perf_counter() - t0)
+            viewer.close()
+
+    print(
+        f"viewer overhead: {pathlib.Path(args.scene).name}, N={args.samples}, H={args.horizon}, device {device}"
+    )
+    print(f"{'viewer':<16} {'steps':>6} {'ms/step':>9} {'overhead':>9}")
+    base = rows[0][2]
+    for label, steps, ms in rows:
+        print(f"{label:<16} {steps:>6} {ms:>9.1f} {100.0 * (ms / base - 1.0):>8.1f}%")
+    print(f"one drawn frame (robot, rollouts, ellipsoids, panel): {draw_ms:.1f} ms")
+    print(f"re-meshing every Delta contour: {mesh_ms:.0f} ms")
+
+
+if __name__ == "__main__":
+    main()
