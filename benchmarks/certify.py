@@ -53,10 +53,8 @@ def panda_path(steps: int = 15, links: int = 6) -> tuple[np.ndarray, np.ndarray,
 
 def paper_way(obstacles, delta, centres, shapes, config, limit):
     """Fresh program per check; returns (verdict (E, K) bool certified, seconds per check, count)."""
-    from kernels.bounds import graded_exponents
     from planner.sos import dense_coefficients, solve_fresh
 
-    del graded_exponents
     k_obs = len(obstacles)
     certified = np.zeros((len(centres), k_obs), bool)
     done = np.zeros((len(centres), k_obs), bool)

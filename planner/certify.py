@@ -173,8 +173,10 @@ class _ObstacleModel:
 
 
 #: Shapes are scaled by this before stages 2 and 3: the certified set then contains the exact
-#: ellipsoid even though its centre was moved to the obstacle frame in float64.
+#: ellipsoid even though its centre was moved to the obstacle frame in float64 (an error below
+#: 1e-14 m for coordinates of metres, covered because every semi-axis is >= MIN_SEMI_AXIS).
 INFLATE = 1.0 + 1e-9
+MIN_SEMI_AXIS = 1e-5  # [m]
 
 
 class Certifier:
@@ -254,8 +256,10 @@ class Certifier:
             raise InputError(f"{what} shapes must be (E, 3, 3) matching the centres, got {shapes.shape}")
         if not (np.all(np.isfinite(centres)) and np.all(np.isfinite(shapes))):
             raise InputError(f"{what} centres and shapes must be finite")
-        if len(centres) and np.any(np.abs(np.linalg.det(shapes)) < 1e-300):
-            raise InputError(f"{what} shape matrices must be non-singular (positive semi-axes)")
+        if len(centres) and np.any(np.linalg.svd(shapes, compute_uv=False)[:, -1] < MIN_SEMI_AXIS):
+            raise InputError(
+                f"{what} shape matrices must be non-singular with semi-axes >= {MIN_SEMI_AXIS:g} m"
+            )
         return centres, shapes
 
     def _falsify(self, centres: np.ndarray, shapes: np.ndarray) -> dict[str, np.ndarray]:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -369,6 +370,20 @@ class SosProgram:
         out[self._input_index] = coefficients
         return out
 
+    def _run_solver(self, cp, cfg: SosConfig) -> None:
+        if cfg.solver.upper() == "SCS":
+            self.problem.solve(
+                solver=cp.SCS,
+                eps_abs=cfg.eps,
+                eps_rel=cfg.eps,
+                max_iters=cfg.max_iters,
+                time_limit_secs=cfg.time_limit,
+            )
+        elif cfg.solver.upper() == "CLARABEL":
+            self.problem.solve(solver=cp.CLARABEL, time_limit=cfg.time_limit)
+        else:
+            raise ValueError(f"SosConfig.solver must be 'SCS' or 'CLARABEL', got {cfg.solver!r}")
+
     def solve(self, coefficients: np.ndarray, error: float = 0.0) -> SosResult:
         import cvxpy as cp
 
@@ -380,18 +395,9 @@ class SosProgram:
         self.target.value = g / scale
         cfg = self.config
         try:
-            if cfg.solver.upper() == "SCS":
-                self.problem.solve(
-                    solver=cp.SCS,
-                    eps_abs=cfg.eps,
-                    eps_rel=cfg.eps,
-                    max_iters=cfg.max_iters,
-                    time_limit_secs=cfg.time_limit,
-                )
-            elif cfg.solver.upper() == "CLARABEL":
-                self.problem.solve(solver=cp.CLARABEL, time_limit=cfg.time_limit)
-            else:
-                raise ValueError(f"SosConfig.solver must be 'SCS' or 'CLARABEL', got {cfg.solver!r}")
+            with warnings.catch_warnings():  # inaccuracy is handled below (not certified)
+                warnings.simplefilter("ignore", UserWarning)
+                self._run_solver(cp, cfg)
         except cp.error.SolverError as exc:
             return SosResult(False, -math.inf, math.nan, f"solver error: {exc}", time.perf_counter() - start)
         status = str(self.problem.status)
@@ -448,7 +454,8 @@ def solve_fresh(
 ) -> SosResult:
     """The paper's way: build a new cvxpy program (constant coefficients, no parameters) and solve.
 
-    Used as the benchmark baseline and as an independent cross-check; same a-posteriori check.
+    Used as the benchmark baseline and as an independent cross-check; same a-posteriori check
+    (with no coefficient error term: the baseline takes its coefficients as exact).
     """
     import cvxpy as cp
 
@@ -477,17 +484,11 @@ def solve_fresh(
     for block, gram in zip(program.blocks, grams):
         lhs = lhs + block @ cp.vec(gram, order="F")
     problem = cp.Problem(cp.Maximize(gamma), [lhs == g / scale])
+    program.problem = problem
     try:
-        if config.solver.upper() == "SCS":
-            problem.solve(
-                solver=cp.SCS,
-                eps_abs=config.eps,
-                eps_rel=config.eps,
-                max_iters=config.max_iters,
-                time_limit_secs=config.time_limit,
-            )
-        else:
-            problem.solve(solver=cp.CLARABEL, time_limit=config.time_limit)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            program._run_solver(cp, config)
     except cp.error.SolverError as exc:
         return SosResult(False, -math.inf, math.nan, f"solver error: {exc}", time.perf_counter() - start)
     status = str(problem.status)
