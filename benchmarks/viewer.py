@@ -42,7 +42,7 @@ def main() -> None:
     parser.add_argument("--scene", default=str(ROOT / "scenes" / "franka_hearts.usda"))
     parser.add_argument("--samples", type=int, default=256)
     parser.add_argument("--horizon", type=int, default=15)
-    parser.add_argument("--steps", type=int, default=40)
+    parser.add_argument("--steps", type=int, default=30)
     args = parser.parse_args()
 
     import scenes
@@ -55,21 +55,32 @@ def main() -> None:
     rows = []
     for label, rate in (("off", None), ("on, 10 Hz", 10.0), ("on, every step", 1e9)):
         loop = _loop(scene, args, device)
-        viewer = None
+        viewer, callback_s = None, []
         if rate is not None:
             viewer = attach_live_viewer(loop, ViewerConfig(port=_free_port(), max_rate_hz=rate))
+            inner = loop.progress
+
+            def timed(step, info, inner=inner, sink=callback_s):
+                t0 = time.perf_counter()
+                inner(step, info)
+                sink.append(time.perf_counter() - t0)
+
+            loop.progress = timed
         loop.run(max_steps=3)  # warm-up: kernels compiled, buffers touched
+        callback_s.clear()
         start = time.perf_counter()
         result = loop.run()
         wall = time.perf_counter() - start
         steps = len(result.arrays["u"])
-        rows.append((label, steps, 1000.0 * wall / max(steps, 1)))
+        callback_ms = 1000.0 * sum(callback_s) / max(steps, 1) if rate is not None else 0.0
+        rows.append((label, steps, 1000.0 * wall / max(steps, 1), callback_ms))
         if viewer is not None:
+            viewer.flush()
             if rate > 100:
                 info = viewer._last_info
                 t0 = time.perf_counter()
                 for _ in range(20):
-                    viewer.update(info, force=True)
+                    viewer._draw(info)
                 draw_ms = 1000.0 * (time.perf_counter() - t0) / 20
                 t0 = time.perf_counter()
                 viewer._mesh_contours(0.5 * viewer.contour_delta)
@@ -79,12 +90,11 @@ def main() -> None:
     print(
         f"viewer overhead: {pathlib.Path(args.scene).name}, N={args.samples}, H={args.horizon}, device {device}"
     )
-    print(f"{'viewer':<16} {'steps':>6} {'ms/step':>9} {'overhead':>9}")
-    base = rows[0][2]
-    for label, steps, ms in rows:
-        print(f"{label:<16} {steps:>6} {ms:>9.1f} {100.0 * (ms / base - 1.0):>8.1f}%")
-    print(f"one drawn frame (robot, rollouts, ellipsoids, panel): {draw_ms:.1f} ms")
-    print(f"re-meshing every Delta contour: {mesh_ms:.0f} ms")
+    print(f"{'viewer':<16} {'steps':>6} {'ms/step':>9} {'in callback ms/step':>20}")
+    for label, steps, ms, cb in rows:
+        print(f"{label:<16} {steps:>6} {ms:>9.1f} {cb:>20.2f}")
+    print(f"one frame drawn on the viewer's thread (robot, rollouts, ellipsoids, panel): {draw_ms:.1f} ms")
+    print(f"re-meshing every Delta contour (GUI thread): {mesh_ms:.0f} ms")
 
 
 if __name__ == "__main__":

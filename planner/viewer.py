@@ -87,9 +87,12 @@ class StepInfo:
 
     step: control step index t. q: (nq,) true joint positions [rad] of the robot drawn.
     rollouts_ee: (R, H, 3) [m] end-effector paths of the step's rollouts, lowest cost first.
+    rollouts_q: (R, H, nq) [rad] their joint paths instead (the viewer's thread does the FK).
     chosen_ee: (H, 3) [m] the chosen path (None: rollouts_ee[0]).
-    trail: (k, 3) [m] executed end-effector positions so far (None: not drawn).
-    ellipsoids: (centres (E, 3), axes (E, 3, 3)) [m], E = {c + L u : |u| <= 1}, or None.
+    trail: (k, 3) [m] executed end-effector positions so far (None: the viewer traces the drawn
+    frames' end effector itself).
+    ellipsoids: (centres (E, 3), axes (E, 3, 3)) [m], E = {c + L u : |u| <= 1}, or None: the
+    nominal link ellipsoids at q.
     ellipsoid_verdicts: (E,) per-ellipsoid verdict, or None: every ellipsoid gets ``verdict``.
     verdict: certified | unsafe | undecided | skipped (the step's gate outcome).
     fallback: the fallback command was applied. stage_ms: (4,) optimize, predict, certify,
@@ -101,6 +104,7 @@ class StepInfo:
     step: int
     q: np.ndarray
     rollouts_ee: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
+    rollouts_q: np.ndarray | None = None
     chosen_ee: np.ndarray | None = None
     trail: np.ndarray | None = None
     ellipsoids: tuple[np.ndarray, np.ndarray] | None = None
@@ -204,22 +208,23 @@ def robot_link_meshes(robot, geometry: str = "visual") -> dict[str, object]:
 
 
 def _wxyz(rotation: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation matrix (3, 3)."""
+    """Unit quaternions (..., 4) as (w, x, y, z) of rotation matrices (..., 3, 3)."""
     from scipy.spatial.transform import Rotation
 
-    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
-    return np.array([w, x, y, z])
+    rotation = np.asarray(rotation, dtype=np.float64)
+    xyzw = Rotation.from_matrix(rotation.reshape(-1, 3, 3)).as_quat()
+    return xyzw[:, [3, 0, 1, 2]].reshape(rotation.shape[:-2] + (4,))
 
 
 def ellipsoid_pose(axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation (w, x, y, z) and per-axis scale (3,) that map the unit sphere onto {L u : |u| <= 1}.
+    """Rotations (..., 4) as (w, x, y, z) and per-axis scales (..., 3) that map the unit sphere onto
+    the ellipsoids {L u : |u| <= 1} of axes L (..., 3, 3).
 
     With the SVD L = U S V^T, {L u} = {U S v : |v| <= 1} (V^T maps the ball onto itself), so the
     ellipsoid is the unit sphere scaled by S and rotated by U (a column flipped if det U < 0).
     """
     U, S, _ = np.linalg.svd(np.asarray(axes, dtype=np.float64))
-    if np.linalg.det(U) < 0:
-        U[:, 2] = -U[:, 2]
+    U[..., :, 2] *= np.sign(np.linalg.det(U))[..., None]
     return _wxyz(U), S
 
 
@@ -304,6 +309,12 @@ class LiveViewer:
             self.server.scene.configure_environment_map(hdri=None)
         self._build_static()
         self._build_gui()
+        self._pending: StepInfo | None = None
+        self._handoff = threading.Lock()
+        self._submitted = self._drawn = 0  # tickets of update() calls handed over / drawn
+        self._draw_wanted = threading.Event()
+        self._drawer = threading.Thread(target=self._draw_loop, name="riskmppi-viewer", daemon=True)
+        self._drawer.start()
         self._player = None
         if replay is not None:
             self._player = threading.Thread(target=self._play_loop, name="riskmppi-replay", daemon=True)
@@ -322,8 +333,9 @@ class LiveViewer:
         """Stop the replay thread, release a paused planner and stop the server."""
         self._stop.set()
         self._resume.set()
-        if self._player is not None:
-            self._player.join(timeout=2.0)
+        for thread in (self._player, self._drawer):
+            if thread is not None:
+                thread.join(timeout=2.0)
         self.server.stop()
 
     # -- static scene --------------------------------------------------------------------------
@@ -339,6 +351,9 @@ class LiveViewer:
             if link in self.chain.link_names:
                 self.robot_nodes[link] = s.add_mesh_trimesh(f"/robot/{link}", mesh)
         self._link_index = {link: self.chain.link_index(link) for link in self.robot_nodes}
+        self._ee_index = self.chain.link_index(self.robot.end_effector_link)
+        self._trail: list[tuple[int, np.ndarray]] = []
+        self._links = None  # LinkEllipsoids, made on first use (nominal ellipsoids)
         for obstacle in scene.obstacles:
             name = _node_name(obstacle.name)
             if obstacle.mesh is not None:
@@ -448,11 +463,15 @@ class LiveViewer:
         return self.paused or time.monotonic() - self._last_push >= 1.0 / self.config.max_rate_hz
 
     def update(self, info: StepInfo, force: bool = False) -> bool:
-        """Draw ``info`` unless throttled (returns whether it drew). Live and paused: blocks until
-        Resume or Step is pressed (or ``close``), which holds the planning loop."""
+        """Hand ``info`` to the drawing thread unless throttled (returns whether it was taken);
+        the caller does not wait for the drawing. Live and paused: blocks until Resume or Step is
+        pressed (or ``close``), which holds the planning loop."""
         drawn = False
         if force or self.wants_update():
-            self._draw(info)
+            with self._handoff:  # not self._lock: a draw in progress must not hold the planner
+                self._pending, self._last_push = info, time.monotonic()
+                self._submitted += 1
+                self._draw_wanted.set()
             drawn = True
         if self._replay is None:
             if self._step_once:
@@ -462,6 +481,24 @@ class LiveViewer:
                 if self._stop.is_set():
                     break
         return drawn
+
+    def flush(self, timeout: float = 5.0) -> None:
+        """Wait until the drawing thread has drawn the last StepInfo handed to ``update``."""
+        deadline = time.monotonic() + timeout
+        while self._drawn < self._submitted and time.monotonic() < deadline:
+            time.sleep(0.005)
+
+    def _draw_loop(self) -> None:
+        while not self._stop.is_set():
+            if not self._draw_wanted.wait(timeout=0.1):
+                continue
+            with self._handoff:
+                info, self._pending = self._pending, None
+                ticket = self._submitted
+                self._draw_wanted.clear()
+            if info is not None:
+                self._draw(info)
+            self._drawn = ticket
 
     def show_frame(self, index: int) -> None:
         """Replay: draw frame ``index`` and move the time slider there."""
@@ -489,12 +526,14 @@ class LiveViewer:
 
     def _draw(self, info: StepInfo) -> None:
         with self._lock, self.server.atomic():
-            self._last_info, self._last_push = info, time.monotonic()
+            self._last_info = info
             links = self.chain.forward_numpy(np.asarray(info.q, dtype=np.float64))
-            for link, node in self.robot_nodes.items():
-                T = links[self._link_index[link]]
-                node.position, node.wxyz = T[:3, 3], _wxyz(T[:3, :3])
+            poses = links[list(self._link_index.values())]
+            for node, T, wxyz in zip(self.robot_nodes.values(), poses, _wxyz(poses[:, :3, :3])):
+                node.position, node.wxyz = T[:3, 3], wxyz
             rollouts = np.asarray(info.rollouts_ee, dtype=np.float64)
+            if rollouts.size == 0 and info.rollouts_q is not None and np.size(info.rollouts_q):
+                rollouts = self.chain.forward_numpy(info.rollouts_q)[..., self._ee_index, :3, 3]
             available = len(rollouts) if rollouts.ndim == 3 else 0
             if available > self.rollout_slider.max:
                 self.rollout_slider.max = available
@@ -513,17 +552,24 @@ class LiveViewer:
 
     def _draw_ellipsoids(self, info: StepInfo) -> None:
         if info.ellipsoids is None:
-            for node in self.ellipsoid_nodes.values():
-                node.visible = False
-            return
-        centres, axes = info.ellipsoids
+            if self._links is None:
+                from .link_ellipsoids import LinkEllipsoids
+
+                self._links = LinkEllipsoids(self.robot)
+            centres, axes = self._links.nominal(np.asarray(info.q, dtype=np.float64))
+        else:
+            centres, axes = info.ellipsoids
         verdicts = info.ellipsoid_verdicts or [info.verdict] * len(centres)
+        rotations, scales = ellipsoid_pose(axes)
         for k, node in enumerate(self.ellipsoid_nodes.values()):
             if k >= len(centres):
                 node.visible = False
                 continue
-            wxyz, scale = ellipsoid_pose(axes[k])
-            node.position, node.wxyz, node.scale = centres[k], wxyz, tuple(float(v) for v in scale)
+            node.position, node.wxyz, node.scale = (
+                centres[k],
+                rotations[k],
+                tuple(float(v) for v in scales[k]),
+            )
             node.color = VERDICT_COLOURS.get(verdicts[k], VERDICT_COLOURS["skipped"])
             node.visible = True
 

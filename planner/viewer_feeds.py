@@ -218,14 +218,17 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
     Per step the loop's ``info`` dict is read for ``certified``, ``fallback``, ``stage_ms``,
     ``goal_distance_m`` and, when present, ``verdicts`` (the gate's per-(ellipsoid, obstacle) list,
     ellipsoid-major; else the certifier's ``last`` Certification) and ``rollouts_ee`` (R, H, 3).
-    Without ``rollouts_ee`` the viewer re-derives the lowest-cost rollouts of the last MPPI
-    iteration from the loop (``_shown_rollouts``).
+    Without ``rollouts_ee`` the joint paths of the lowest-cost rollouts of the last MPPI iteration
+    (``mppi.total_costs``, ``mppi.states``) are handed over and the viewer's thread does their FK.
     """
+    import torch
+
     cfg = config or ViewerConfig()
     cfg.shown_rollouts = min(cfg.shown_rollouts, max(loop.config.shown_rollouts, 1))
     viewer = LiveViewer(loop.scene, loop.robot, loop.budget.to_dict(), cfg)
     previous = loop.progress
-    totals = {"certified": 0, "fallbacks": 0, "rejections": 0, "trail": []}
+    totals = {"certified": 0, "fallbacks": 0, "rejections": 0}
+    count = min(loop.config.shown_rollouts, loop.mppi.config.sample_count)
     n_obstacles = max(len(loop.scene.obstacles), 1)
 
     def progress(step: int, info: dict) -> None:
@@ -236,15 +239,17 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
         totals["rejections"] += int(info.get("attempts", 0))
         if not viewer.wants_update():
             return
+        # only cheap copies here: FK of the robot, the rollouts and nominal ellipsoids happen on
+        # the viewer's drawing thread
         q = loop.simulation.q[0].double().cpu().numpy()
-        position, _ = loop.fk(loop.simulation.q.float())
-        totals["trail"].append(position[0].double().cpu().numpy())
         ellipsoids = loop.gate.last_ellipsoids if loop.gate is not None else None
-        if ellipsoids is None:
-            ellipsoids = _nominal(loop, q)
         per_ellipsoid = _ellipsoid_verdicts(loop, info, ellipsoids, n_obstacles)
         stage = info.get("stage_ms", {})
         rollouts = info.get("rollouts_ee")
+        rollouts_q = None
+        if rollouts is None and count > 0:
+            index = torch.topk(-loop.mppi.total_costs, count).indices
+            rollouts_q = loop.mppi.states[index][..., : loop.robot.nq].double().cpu().numpy()
         if loop.gate is None:
             verdict = "skipped"
         elif per_ellipsoid is not None:
@@ -255,8 +260,8 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
             StepInfo(
                 step=step,
                 q=q,
-                rollouts_ee=loop._shown_rollouts() if rollouts is None else np.asarray(rollouts),
-                trail=np.array(totals["trail"]),
+                rollouts_ee=np.zeros((0, 0, 3)) if rollouts is None else np.asarray(rollouts),
+                rollouts_q=rollouts_q,
                 ellipsoids=ellipsoids,
                 ellipsoid_verdicts=per_ellipsoid,
                 verdict=info.get("verdict", verdict),
@@ -275,14 +280,6 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
 
     loop.progress = progress
     return viewer
-
-
-def _nominal(loop, q: np.ndarray):
-    if not hasattr(loop, "_viewer_links"):
-        from .link_ellipsoids import LinkEllipsoids
-
-        loop._viewer_links = LinkEllipsoids(loop.robot)
-    return loop._viewer_links.nominal(q)
 
 
 def _ellipsoid_verdicts(loop, info: dict, ellipsoids, n_obstacles: int) -> list[str] | None:
@@ -334,11 +331,12 @@ def live_viewer_from_args(args, loop) -> LiveViewer | None:
     return viewer
 
 
-def finish_live_view(viewer: LiveViewer | None, loop, result) -> None:
+def finish_live_view(viewer: LiveViewer | None, loop, result, *, block: bool = True) -> LiveViewer | None:
     """After ``loop.run()`` with ``--view``: swap the live view for a replay of ``result`` (time
-    slider, play) on the same port and serve it until Ctrl+C. No-op when ``viewer`` is None."""
+    slider, play) on the same port, showing the last frame. block: serve it until Ctrl+C, then
+    stop; else return the replay viewer. No-op (None) when ``viewer`` is None."""
     if viewer is None:
-        return
+        return None
     import sys
     import time
 
@@ -349,6 +347,8 @@ def finish_live_view(viewer: LiveViewer | None, loop, result) -> None:
     frames = RecordFrames(result.arrays, doc, robot)
     replay = LiveViewer(scene, robot, doc["risk"], config, replay=frames, frames=len(frames))
     replay.show_frame(len(frames) - 1)
+    if not block:
+        return replay
     print(f"viewer: planning finished; replay at {replay.url} (Ctrl+C to stop)", file=sys.stderr, flush=True)
     try:
         while True:
@@ -357,3 +357,4 @@ def finish_live_view(viewer: LiveViewer | None, loop, result) -> None:
         pass
     finally:
         replay.close()
+    return None

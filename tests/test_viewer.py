@@ -214,6 +214,7 @@ def test_replay_controls_and_headless_browser(run_record, tmp_path):
         viewer.update(
             StepInfo(step=t, q=info.q, ellipsoids=(centres, axes), ellipsoid_verdicts=verdicts), force=True
         )
+        viewer.flush()
         for k, node in enumerate(viewer.ellipsoid_nodes.values()):
             assert tuple(node.color) == VERDICT_COLOURS[verdicts[k]] and node.visible
             w, x, y, z = node.wxyz
@@ -276,7 +277,7 @@ def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir):
     from planner.closed_loop import ClosedLoop, ClosedLoopConfig
     from planner.mppi import MPPIConfig
     from planner.viewer import ViewerConfig
-    from planner.viewer_feeds import attach_live_viewer
+    from planner.viewer_feeds import attach_live_viewer, finish_live_view
 
     scene = scenes.load(str(scenes_dir / "sphere_radius.usda"))
     config = ClosedLoopConfig(
@@ -299,9 +300,19 @@ def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir):
 
         wait_for(1)
         assert seen == [0], "the loop must wait in its callback while paused"
+        viewer.flush()
         assert viewer._last_info.step == 0 and "paused" in viewer.status.content
         np.testing.assert_allclose(viewer._last_info.q, loop.simulation.q[0].double().numpy())
-        assert viewer.rollout_node.visible and len(viewer.rollout_node.points) > 0
+        # the drawn rollouts: the viewer's float64 FK of the handed-over joint paths must match the
+        # planner's own (Warp) end-effector paths of its lowest-cost rollouts
+        expected = loop._shown_rollouts()[: int(viewer.rollout_slider.value)]
+        drawn = viewer.rollout_node.points
+        assert viewer.rollout_node.visible and drawn.shape == (
+            expected.shape[0] * (expected.shape[1] - 1),
+            2,
+            3,
+        )
+        np.testing.assert_allclose(drawn[:, 0], expected[:, :-1].reshape(-1, 3), atol=1e-4)
         viewer.step()
         wait_for(2)
         assert seen == [0, 1]
@@ -311,5 +322,11 @@ def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir):
         steps = len(result["r"].arrays["u"])
         assert seen == list(range(steps))
         assert {"/robot", "/obstacles", "/rollouts"} <= _tree_prefixes(viewer)
+        # after the run, the same port serves a replay of it, at its last frame
+        port = viewer.server.get_port()
+        replay = finish_live_view(viewer, loop, result["r"], block=False)
+        viewer = replay
+        assert replay.server.get_port() == port and replay.time_slider.max == steps
+        np.testing.assert_array_equal(replay._last_info.q, result["r"].arrays["q_true"][-1])
     finally:
         viewer.close()
