@@ -11,11 +11,16 @@ from __future__ import annotations
 import argparse
 import pathlib
 import platform
+import sys
 import time
 
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+# `python benchmarks/x.py` puts benchmarks/ first on sys.path, where benchmarks/kernels.py would
+# shadow the kernels package: import from the project root instead.
+sys.path[:] = [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
+sys.path.insert(0, str(ROOT))
 
 
 def main() -> None:
