@@ -68,14 +68,20 @@ def main() -> None:
             loop.progress = timed
         loop.run(max_steps=3)  # warm-up: kernels compiled, buffers touched
         callback_s.clear()
+        if viewer is not None:
+            viewer.flush()
+        drawn_before = viewer._drawn if viewer is not None else 0
         start = time.perf_counter()
         result = loop.run()
         wall = time.perf_counter() - start
         steps = len(result.arrays["u"])
         callback_ms = 1000.0 * sum(callback_s) / max(steps, 1) if rate is not None else 0.0
-        rows.append((label, steps, 1000.0 * wall / max(steps, 1), callback_ms))
+        drawn = 0
         if viewer is not None:
             viewer.flush()
+            drawn = viewer._drawn - drawn_before
+        rows.append((label, steps, 1000.0 * wall / max(steps, 1), callback_ms, drawn))
+        if viewer is not None:
             if rate > 100:
                 info = viewer._last_info
                 t0 = time.perf_counter()
@@ -90,9 +96,9 @@ def main() -> None:
     print(
         f"viewer overhead: {pathlib.Path(args.scene).name}, N={args.samples}, H={args.horizon}, device {device}"
     )
-    print(f"{'viewer':<16} {'steps':>6} {'ms/step':>9} {'in callback ms/step':>20}")
-    for label, steps, ms, cb in rows:
-        print(f"{label:<16} {steps:>6} {ms:>9.1f} {cb:>20.2f}")
+    print(f"{'viewer':<16} {'steps':>6} {'ms/step':>9} {'in callback ms/step':>20} {'frames drawn':>13}")
+    for label, steps, ms, cb, drawn in rows:
+        print(f"{label:<16} {steps:>6} {ms:>9.1f} {cb:>20.2f} {drawn:>13}")
     print(f"one frame drawn on the viewer's thread (robot, rollouts, ellipsoids, panel): {draw_ms:.1f} ms")
     print(f"re-meshing every Delta contour (GUI thread): {mesh_ms:.0f} ms")
 
