@@ -7,6 +7,7 @@ import json
 import shutil
 import socket
 import subprocess
+import sys
 import threading
 import time
 
@@ -330,3 +331,11 @@ def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir):
         np.testing.assert_array_equal(replay._last_info.q, result["r"].arrays["q_true"][-1])
     finally:
         viewer.close()
+
+
+def test_planning_without_view_does_not_import_viser():
+    code = (
+        "import sys, planner.cli, planner.closed_loop, planner.commands.plan, planner.viewer, planner.viewer_feeds; "
+        "planner.cli.build_parser(); assert 'viser' not in sys.modules, 'viser imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
