@@ -2,23 +2,47 @@
 
     certify(centres (E, 3), axes (E, 3, 3), start, delta_o) -> verdicts, one per (ellipsoid, obstacle)
 
-``start`` is (centres, axes) at q_t for the swept check, or None for poses only.
+``start`` is (centres, axes) at q_t for the swept check (``Certifier.certify_swept`` from the
+start poses to the given ones), or None for the poses only (``Certifier.certify``). One
+``planner.certify.Certifier`` is built per Delta_o (its SOS programs and Warp buffers are reused).
+A scene without obstacles certifies everything (there is nothing to collide with).
 """
 
 from __future__ import annotations
 
+import numpy as np
+
 __all__ = ["scene_certifier"]
 
 
-def scene_certifier(scene):
-    """A Certifier over every obstacle of ``scene``; InputError while planner/certify.py is absent."""
-    from .errors import InputError
+def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True):
+    """A gate Certifier over every obstacle of ``scene`` (see the module docstring)."""
+    from .certify import CERTIFIED, UNSAFE, VERDICT_NAMES, Certifier, CertifyConfig
 
-    try:
-        from . import certify  # noqa: F401
-    except ImportError:
-        raise InputError(
-            "the safety gate needs planner/certify.py (issue 3), which is not in this tree yet; "
-            "run with --no-gate for an uncertified ablation"
-        ) from None
-    raise InputError("planner/certify.py is present but the gate adapter is not wired to it yet")
+    certifiers: dict[tuple[float, bool], Certifier] = {}
+
+    def certifier_for(delta_o: float, sos: bool, count: int) -> Certifier:
+        key = (delta_o, sos)
+        if key not in certifiers:
+            certifiers[key] = Certifier(scene.obstacles, delta_o, capacity=max(16, count), device=device,
+                                        config=CertifyConfig(use_sos=sos))  # fmt: skip
+        return certifiers[key]
+
+    def run(certifier: Certifier, centres, axes, start):
+        if start is None:
+            return certifier.certify(centres, axes)
+        return certifier.certify_swept(start[0], start[1], centres, axes)
+
+    def certify(centres: np.ndarray, axes: np.ndarray, start, delta_o: float) -> list[str]:
+        if not scene.obstacles:
+            return []
+        # Two passes: the sound Warp stages first; SOS (seconds per program) only when nothing was
+        # falsified, since one unsafe check already rejects the command.
+        result = run(certifier_for(delta_o, False, len(centres)), centres, axes, start)
+        if use_sos and not np.any(result.verdict == UNSAFE) and not np.all(result.verdict == CERTIFIED):
+            result = run(certifier_for(delta_o, True, len(centres)), centres, axes, start)
+        certify.last = result
+        return [VERDICT_NAMES[int(v)] for v in result.verdict.ravel()]
+
+    certify.last = None
+    return certify

@@ -41,7 +41,9 @@ class ClosedLoopConfig:
     mppi: MPPIConfig = field(default_factory=MPPIConfig)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     dynamics: str = "integrator"
-    """Rollout backend of the planner: ``integrator`` | ``newton`` (learned ones: issue 6)."""
+    """Rollout backend of the planner: ``integrator`` | ``newton`` | a learned model name."""
+    weights: str | None = None
+    """Weights file of a learned backend (None: the shipped one)."""
     max_steps: int = 400
     """Step budget; success must happen within it."""
     delta: float | None = None
@@ -54,6 +56,12 @@ class ClosedLoopConfig:
     """Run the safety gate (False only for ablations: every u* is then applied uncertified)."""
     swept: bool = True
     """Certify the swept motion between the poses, not only the next pose."""
+    risk_cost: bool = True
+    """MPPI's collision term: the risk of the inflated link ellipsoids (planner.costs.RiskContourCost)
+    when no ``contact`` cost is given."""
+    certify_sos: bool = False
+    """Let the gate's certifier run its SOS stage on checks the sound bounds leave undecided
+    (seconds per program on a CPU; off: undecided counts as not certified)."""
     max_reoptimizations: int = 3
     """Re-optimisations after a rejection before falling back (Algorithm 1, lines 10-12)."""
     reoptimize_iterations: int = 1
@@ -131,6 +139,19 @@ class ClosedLoop:
         velocity_limit = (
             torch.as_tensor(self.robot.velocity_limits, dtype=torch.float32) * mcfg.velocity_limit_scale
         )
+        sim_cfg = SimulationConfig(**{**cfg.simulation.to_dict(), "dt": mcfg.dt})
+        if sim_cfg.motion_noise == DEFAULT_MOTION_NOISE and scene.motion_noise is not None:
+            sim_cfg.motion_noise = scene.motion_noise
+        self.simulation_config = sim_cfg
+        motion = MotionUncertainty.from_text(sim_cfg.motion_noise)
+        if contact is None and cfg.risk_cost and scene.obstacles:
+            from .costs import RiskContourCost
+
+            contact = RiskContourCost(
+                self.robot, scene.obstacles, self.budget.delta_o, motion, mcfg.dt, self.budget.delta_ell,
+                sample_count=mcfg.sample_count, horizon=mcfg.horizon, device=device,
+            )  # fmt: skip
+        self.contact = contact
         self.cost = PlannerCost(
             mcfg, self.fk, self.goal, dof=nq, goal_rotation=start_rotation[0], lower=self.robot.lower,
             upper=self.robot.upper, velocity_limit=velocity_limit, contact=contact, device=device,
@@ -143,24 +164,23 @@ class ClosedLoop:
             horizon=mcfg.horizon,
             device=device,
             robot=self.robot,
+            weights=cfg.weights,
         )
         self.mppi = MPPI(mcfg, self.rollout, self.cost, velocity_limit=velocity_limit.to(device))
-        sim_cfg = SimulationConfig(**{**cfg.simulation.to_dict(), "dt": mcfg.dt})
-        if sim_cfg.motion_noise == DEFAULT_MOTION_NOISE and scene.motion_noise is not None:
-            sim_cfg.motion_noise = scene.motion_noise
-        self.simulation_config = sim_cfg
         self.simulation = ArmSimulation(nq, 1, sim_cfg, robot=self.robot, device=device)
         self.gate = None
         if cfg.gate:
             from .link_ellipsoids import LinkEllipsoids
 
             if certify is None:
-                certify = default_certifier(scene)
+                from .certify_adapter import scene_certifier
+
+                certify = scene_certifier(scene, device=device, use_sos=cfg.certify_sos)
             self.gate = CertificationGate(
                 LinkEllipsoids(self.robot),
                 certify,
                 self.budget,
-                MotionUncertainty.from_text(sim_cfg.motion_noise),
+                motion,
                 mcfg.dt,
                 swept=cfg.swept,
             )
@@ -309,10 +329,3 @@ def _elapsed(start: float, device: str) -> float:
     if str(device).startswith("cuda"):
         torch.cuda.synchronize()
     return time.perf_counter() - start
-
-
-def default_certifier(scene):
-    """The gate's Certifier over every obstacle of ``scene``, from planner/certify.py (issue 3)."""
-    from .certify_adapter import scene_certifier
-
-    return scene_certifier(scene)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
 import torch
 
 from .mppi import MPPIConfig
@@ -35,6 +36,7 @@ __all__ = [
     "Kinematics",
     "ContactCost",
     "WarpEndEffector",
+    "RiskContourCost",
 ]
 
 #: q (M, nq) [rad] -> end-effector position (M, 3) [m] and rotation (M, 3, 3)
@@ -113,6 +115,95 @@ class WarpEndEffector:
         with torch_stream(self.device):
             poses, _, _ = fk.forward(to_warp(q, wp.float32, "q"))
         return to_torch(poses).view(count, -1, 7).clone()
+
+
+class RiskContourCost:
+    """A ``ContactCost`` that sees what the gate sees: the Cantelli risk of the inflated link
+    ellipsoids of every predicted state against the obstacles, at the gate's Delta_o.
+
+    For state (n, h) the ellipsoids are posed at q + (h + 1) dt E[w] and inflated for a joint std
+    sqrt(h + 1) dt std(w) (the motion noise accumulated over h + 1 steps, the gate's rule for
+    h = 0; planner/gate.py), and probed at P points (centre and the 6 semi-axis ends)::
+
+        cost[n, h] = sum_{e, p, i} relu(risk_i(x_{e,p}) - margin * Delta_o) / Delta_o
+
+    risk_i is obstacle i's Cantelli bound (1 inside the mean obstacle; kernels/risk_field.py).
+    So the cost is 0 while every probe point is well inside the Delta_o-safe set and grows to
+    ~1/Delta_o per point inside an obstacle. It is the planner's stand-in for the paper's contact
+    force against the risk-contour meshes (kernels/contact_cost.py, pass it as ``contact``
+    instead); unlike the mesh force it also covers the inflation the gate adds.
+
+    robot; obstacles (scenes' UncertainObstacle list); delta_o; motion (gate.MotionUncertainty);
+    dt [s]; delta_ell for the inflation scale; sample_count N, horizon H; device.
+    """
+
+    def __init__(
+        self,
+        robot,
+        obstacles,
+        delta_o: float,
+        motion,
+        dt: float,
+        delta_ell: float,
+        *,
+        sample_count: int,
+        horizon: int,
+        device: str = "cpu",
+        margin: float = 0.5,
+    ):
+        import warp as wp
+
+        from kernels.risk_field import RiskField
+
+        from .link_ellipsoids import LinkEllipsoids, inflation_scale
+        from .warp_bridge import to_torch, to_warp
+
+        n, h, nq = int(sample_count), int(horizon), robot.nq
+        self.delta_o, self.margin, self.device = float(delta_o), float(margin), device
+        self.links = LinkEllipsoids(robot, (n, h), device)
+        self.scale = inflation_scale(delta_ell, nq, "gaussian" if motion.gaussian else "any")
+        steps = torch.arange(1, h + 1, dtype=torch.float32, device=device).view(1, h, 1)
+        self.offset = (dt * motion.mean * steps).expand(1, h, nq).contiguous()  # (1, H, nq) [rad]
+        self.joint_std = (dt * motion.std * steps.sqrt()).expand(n, h, nq).contiguous()  # (N, H, nq) [rad]
+        self.q = torch.zeros(n, h, nq, dtype=torch.float32, device=device)
+        self._q_wp, self._std_wp = (
+            to_warp(self.q, wp.float32, "q"),
+            to_warp(self.joint_std, wp.float32, "joint_std"),
+        )
+        self.centres = to_torch(self.links.centres)  # (N, H, E, 3)
+        self.axes = to_torch(self.links.axes)  # (N, H, E, 3, 3)
+        probe = torch.cat([torch.zeros(1, 3), torch.eye(3), -torch.eye(3)]).to(
+            device
+        )  # (P, 3) in the unit ball
+        self.probe = probe
+        edge = self.centres.shape[2] * probe.shape[0]
+        self.points = torch.zeros(n, h, edge, 3, dtype=torch.float64, device=device)
+        self._points_wp = to_warp(self.points.view(-1, 3), wp.vec3d, "points")
+        moments = [(o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in obstacles]
+        transforms = np.array([o.world_to_local for o in obstacles]).reshape(-1, 4, 4)
+        self.field = RiskField(moments, transforms, n * h * edge, device)
+        self.risk = to_torch(self.field.risk)  # (N H E P, K)
+        self.obstacle_count = len(obstacles)
+
+    def __call__(self, states: torch.Tensor) -> torch.Tensor:
+        """Risk cost (N, H) of predicted states X (N, H, 2 nq)."""
+        from .warp_bridge import torch_stream
+
+        nq = self.q.shape[-1]
+        n, h = self.q.shape[:2]
+        torch.add(states[..., :nq], self.offset, out=self.q)
+        with torch_stream(self.device):
+            self.links.pose(self._q_wp, self._std_wp, self.scale)
+        # points = c + L u for the probe directions u: (N, H, E, P, 3)
+        points = self.centres.unsqueeze(3) + torch.einsum("nheij,pj->nhepi", self.axes, self.probe)
+        self.points.view(n, h, -1, 3).copy_(points.reshape(n, h, -1, 3))
+        if self.obstacle_count == 0:
+            return torch.zeros(n, h, dtype=states.dtype, device=states.device)
+        with torch_stream(self.device):
+            self.field.launch(self._points_wp, self.points.shape[0] * self.points.shape[1] * self.points.shape[2],
+                              self.delta_o)  # fmt: skip
+        excess = torch.relu(self.risk - self.margin * self.delta_o) / self.delta_o  # (N H E P, K)
+        return excess.view(n, h, -1).sum(dim=-1).to(states.dtype)
 
 
 class RejectionPenalty:

@@ -17,9 +17,9 @@ The gate's input for a command u* at the observed state x_t = (q_t, qd_t):
   probability >= 1 - Delta_ell (chi-square scale when D is normal, Markov's otherwise).
 - the swept motion from the ellipsoids at q_t to those at q_{t+1}.
 
-The certifier (issue 3, ``planner/certify.py``) is injected as ``certify(centres, axes, start,
-delta_o) -> verdicts``; a command is applied only if every ellipsoid of every obstacle is
-``certified``. This module does not decide soundness; it routes the inputs and the verdicts.
+The certifier (issue 3, ``planner/certify.py`` through planner/certify_adapter.py) is injected
+as ``certify(centres, axes, start, delta_o) -> verdicts``; a command is applied only if every
+ellipsoid is ``certified`` against every obstacle. This module does not decide soundness; it routes the inputs and the verdicts.
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+
+from .link_ellipsoids import inflate_axes
 
 __all__ = ["RiskBudget", "risk_budget", "GateVerdict", "CertificationGate", "MotionUncertainty", "Certifier"]
 
@@ -86,9 +88,14 @@ class MotionUncertainty:
         """From a scene-syntax distribution (None: no motion noise)."""
         if text is None or str(text).strip().lower() in ("", "none"):
             return MotionUncertainty(0.0, 0.0, True)
-        from scenes.distributions import Normal, parse_distribution
+        from scenes.distributions import DistributionError, Normal, parse_distribution
 
-        d = parse_distribution(text)
+        from .errors import InputError
+
+        try:
+            d = parse_distribution(text)
+        except DistributionError as exc:
+            raise InputError(f"motion noise {text!r}: {exc}") from None
         return MotionUncertainty(float(d.mean), float(d.std), isinstance(d, Normal))
 
 
@@ -147,12 +154,34 @@ class CertificationGate:
             mean=mean, std=std, delta_ell=self.budget.delta_ell, distribution=distribution
         )
 
+    def _inflation_radius(self, spread, nq: int) -> np.ndarray | None:
+        """Per-ellipsoid inflation radius R_e [m] of ``LinkEllipsoids.inflate`` for this step."""
+        from .link_ellipsoids import inflation_scale
+
+        if spread is not None:
+            std, distribution = np.asarray(spread, dtype=np.float64), "gaussian"
+        else:
+            std = np.full(nq, self.dt * self.motion.std)
+            distribution = "gaussian" if self.motion.gaussian else "any"
+        if not np.any(std > 0):
+            return None
+        scale = inflation_scale(self.budget.delta_ell, nq, distribution)
+        return scale * np.sqrt(np.einsum("ej,j,ej->e", self.links.reach, std**2, self.links.reach))
+
     def check(self, q_now: np.ndarray, q_next: np.ndarray, spread: np.ndarray | None = None) -> GateVerdict:
         """Certify the move from q_now (nq,) to the predicted q_next (nq,) [rad]; see the module doc."""
         start = time.perf_counter()
         centres, axes = self.ellipsoids(np.asarray(q_next, dtype=np.float64), spread)
         self.last_ellipsoids = (centres, axes)
-        origin = self.links.nominal(np.asarray(q_now, dtype=np.float64)) if self.swept else None
+        origin = None
+        if self.swept:
+            # The start pose gets the same inflation as the end pose: it only adds volume (the
+            # links at q_t are inside either way), and two alike ellipsoids let the certifier
+            # cover the tube with a shape barely larger than theirs (a thin nominal start and a
+            # round inflated end would make it ~2x longer).
+            centres0, axes0 = self.links.nominal(np.asarray(q_now, dtype=np.float64))
+            radius = self._inflation_radius(spread, len(q_now))
+            origin = (centres0, inflate_axes(axes0, radius)) if radius is not None else (centres0, axes0)
         verdicts = list(self.certify(centres, axes, origin, self.budget.delta_o))
-        certified = bool(verdicts) and all(v == "certified" for v in verdicts)
+        certified = all(v == "certified" for v in verdicts)  # no obstacle: nothing to collide with
         return GateVerdict(certified, verdicts, time.perf_counter() - start)

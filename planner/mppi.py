@@ -47,8 +47,11 @@ class MPPIConfig:
     """H, steps per sequence (paper: 15)."""
     iterations: int = 1
     """K, policy updates per control step (Algorithm 1, line 3)."""
-    dt: float = 0.05
-    """Control period and rollout step [s] (the paper does not state it)."""
+    dt: float = 0.02
+    """Control period and rollout step [s] (the paper does not state it). The gate inflates the
+    link ellipsoids by the one-step joint uncertainty dt std(w_d), so a shorter step keeps them
+    tight: at 0.05 s the Panda's hand ellipsoid grows by ~0.1 m under N(0.2, 0.2), at 0.02 s by
+    ~0.04 m."""
     gamma: float = 0.98
     """Discount of step h's cost by gamma^h (STORM's value)."""
     temperature: float = 1.0

@@ -13,7 +13,7 @@ Backends:
   the integrator simulator without noise).
 - ``newton``: the arm simulated by Newton under velocity control, nominal and without the
   motion noise (the paper's baseline); lives in ``planner/rollout_newton.py``.
-- learned (``rmdesko``, ``lstm``, ``transformer``): ``rmdesko/`` models behind this Protocol.
+- learned (``rmdesko``, ``lstm``, ``transformer``, ...): planner/rollout_learned.py.
 """
 
 from __future__ import annotations
@@ -87,15 +87,29 @@ class IntegratorRollout:
 
 
 def make_rollout(
-    name: str, *, dof: int, dt: float, sample_count: int, horizon: int, device: str = "cpu", robot=None
+    name: str,
+    *,
+    dof: int,
+    dt: float,
+    sample_count: int,
+    horizon: int,
+    device: str = "cpu",
+    robot=None,
+    weights=None,
 ) -> Rollout:
-    """Backend by name (``integrator`` | ``newton``). ``robot`` is needed by physics backends."""
+    """Backend by name: ``integrator`` | ``newton`` | a learned model (planner/rollout_learned.py,
+    ``weights`` file or the shipped one). ``robot`` (RobotDescription) is needed by all but the
+    integrator."""
     from .errors import InputError
+    from .rollout_learned import LEARNED_MODELS, make_learned_rollout
 
+    if name in LEARNED_MODELS:
+        return make_learned_rollout(name, dof=dof, dt=dt, sample_count=sample_count, horizon=horizon,
+                                    device=device, robot=robot, weights=weights)  # fmt: skip
     if name == "integrator":
         return IntegratorRollout(dof, dt, sample_count=sample_count, horizon=horizon, device=device)
     if name == "newton":
         from .rollout_newton import NewtonRollout
 
         return NewtonRollout(robot, dt, sample_count=sample_count, horizon=horizon, device=device)
-    raise InputError(f"--dynamics {name!r}: expected one of integrator, newton")
+    raise InputError(f"--dynamics {name!r}: expected one of integrator, newton, {', '.join(LEARNED_MODELS)}")

@@ -7,11 +7,11 @@ How the motion noise w_d is applied (the paper leaves it open; this is the defin
     q'     = clip(q + dt * qd', lower, upper)                 integrated over one step dt [s]
     qd'    = 0 on joints that hit a position limit
 
-So with the default the arm drifts by E[w] dt = 0.01 rad per joint per 0.05 s step (a systematic
+So with the default the arm drifts by E[w] dt = 0.004 rad per joint per 0.02 s step (a systematic
 bias, as an uncompensated payload gives) plus jitter of std 0.2 dt; a nominal model that predicts
 q + dt u cannot know either. ``motion_noise=None`` (or ``"none"``) makes the simulator exact.
 The ``newton`` backend applies the same qd' as the joint velocity target of a Newton simulation
-of the arm (planner/simulation_newton.py); the integrator backend is the formula above.
+of the arm (planner/newton_arm.py; Newton's joint limits apply instead of the clip); the integrator backend is the formula above.
 
 Observation noise (off by default): ``observe()`` returns q + v with v ~ D_obs iid [rad] and the
 realised qd' unchanged. The planner sees only ``observe()``; audits use the true ``q``.
@@ -36,8 +36,8 @@ DEFAULT_MOTION_NOISE = "normal(0.2, 0.2)"
 class SimulationConfig:
     """Settings of the simulated robot."""
 
-    dt: float = 0.05
-    """Control period [s]: one ``step`` lasts dt."""
+    dt: float = 0.02
+    """Control period [s]: one ``step`` lasts dt (the closed loop sets it to MPPIConfig.dt)."""
     motion_noise: str | None = DEFAULT_MOTION_NOISE
     """Distribution of w_d [rad/s] added to the commanded joint velocity every step (None: exact)."""
     observation_noise: str | None = None
@@ -163,7 +163,7 @@ class ArmSimulation:
         self.time = 0.0
         self.backend = self.config.backend
         if self.backend == "newton":
-            from .simulation_newton import NewtonArm
+            from .newton_arm import NewtonArm
 
             if robot is None:
                 raise InputError("the newton simulation backend needs a robot description")
@@ -203,7 +203,7 @@ class ArmSimulation:
         else:
             self.q.add_(velocity, alpha=self.config.dt)
             self.qd.copy_(velocity)
-        if self.config.clip_to_limits and self.lower is not None:
+        if self.config.clip_to_limits and self.lower is not None and self.backend != "newton":
             at_limit = (self.q <= self.lower) | (self.q >= self.upper)
             torch.clamp(self.q, self.lower, self.upper, out=self.q)
             self.qd.masked_fill_(at_limit, 0.0)

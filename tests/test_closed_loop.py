@@ -32,7 +32,7 @@ def test_short_run_without_gate_reaches_goal_and_record_round_trips(sphere_scene
     assert np.linalg.norm(a["ee"][-1] - sphere_scene.goal_position) <= sphere_scene.goal_radius
     assert out["path_length_m"] == pytest.approx(path_length(a["ee"]))
     # the simulator really added the motion noise: realised steps differ from dt * u
-    increments = np.diff(a["q_true"], axis=0) / 0.05 - a["u"]
+    increments = np.diff(a["q_true"], axis=0) / cfg.mppi.dt - a["u"]
     assert abs(increments.mean() - 0.2) < 0.1
     np.testing.assert_allclose(a["q_observed"], a["q_true"], atol=1e-6)  # no observation noise by default
     assert out["risk"]["total"] <= sphere_scene.delta

@@ -57,3 +57,25 @@ def test_factory_and_bad_names():
         make_rollout("magic", dof=7, dt=0.05, sample_count=4, horizon=3)
     with pytest.raises(ValueError, match="dt"):
         IntegratorRollout(7, 0.0, sample_count=4, horizon=3)
+
+
+@pytest.mark.slow
+def test_newton_rollout_tracks_the_commands():
+    """Newton's velocity servo follows constant commands closely and smooth ones within ~0.1 rad."""
+    from planner.rollout_newton import NewtonRollout
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    rollout = NewtonRollout(robot, 0.05, sample_count=8, horizon=15)
+    q0 = torch.tensor([0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398], dtype=torch.float32)
+    state = torch.cat([q0, torch.zeros(7)])
+    controls = torch.full((8, 15, 7), 0.3)
+    controls[4:] = -0.3
+    states = rollout(state, controls)
+    reference = IntegratorRollout(7, 0.05, sample_count=8, horizon=15)(state, controls)
+    # the servo starts from rest: a lag of a few mrad that stays bounded
+    assert (states[..., :7] - reference[..., :7]).abs().max().item() < 0.05
+    torch.testing.assert_close(states[:, -1, 7:], controls[:, -1], atol=0.05, rtol=0)
+    nxt, spread = rollout.predict(state, controls[5, 0])
+    torch.testing.assert_close(nxt, states[5, 0], atol=1e-5, rtol=0)
+    assert spread is None

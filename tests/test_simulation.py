@@ -89,3 +89,23 @@ def test_bad_input_is_reported():
         sim.step(torch.full((7,), float("nan")))
     with pytest.raises(InputError, match="backend"):
         ArmSimulation(7, 1, SimulationConfig(backend="bullet"))
+
+
+@pytest.mark.slow
+def test_newton_simulation_applies_the_noise_like_the_integrator():
+    """With the same seed the Newton arm realises q close to the integrator's q + dt (u + w)."""
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    q0 = torch.tensor([0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398])
+    sims = [
+        ArmSimulation(7, 3, SimulationConfig(backend=b, seed=9), robot=robot)
+        for b in ("integrator", "newton")
+    ]
+    for sim in sims:
+        sim.reset(q0)
+    for _ in range(10):
+        for sim in sims:
+            sim.step(torch.full((7,), 0.2))
+    torch.testing.assert_close(sims[0].noise, sims[1].noise)
+    assert (sims[0].q - sims[1].q).abs().max().item() < 0.05

@@ -39,7 +39,19 @@ def _positive_int(text: str) -> int:
 def add_arguments(parser) -> None:
     parser.add_argument("scene", help="scene file (.usda / .usd)")
     parser.add_argument(
-        "--dynamics", default="integrator", help="rollout model: integrator | newton (default integrator)"
+        "--dynamics",
+        default="integrator",
+        help="rollout model: integrator | newton | rmdesko | rmdesko-n | rmdesko-a | dku | lstm | mlp | transformer "
+        "(default integrator)",
+    )
+    parser.add_argument(
+        "--weights", default=None, help="weights file of a learned --dynamics (default: the shipped one)"
+    )
+    parser.add_argument(
+        "--dt",
+        type=float,
+        default=None,
+        help="control period [s] (default 0.02; a learned model needs its training dt)",
     )
     parser.add_argument(
         "--samples", type=_positive_int, default=None, metavar="N", help="MPPI samples N (default 1000)"
@@ -96,13 +108,19 @@ def run(args) -> int:
 
     if args.risk is not None and not (math.isfinite(args.risk) and 0.0 < args.risk < 1.0):
         raise InputError(f"--risk {args.risk}: expected a number in (0, 1)")
-    if args.dynamics not in ("integrator", "newton"):
-        raise InputError(f"--dynamics {args.dynamics!r}: expected integrator or newton")
+    from planner.rollout_learned import LEARNED_MODELS
+
+    if args.dynamics not in ("integrator", "newton", *LEARNED_MODELS):
+        raise InputError(
+            f"--dynamics {args.dynamics!r}: expected integrator, newton or {', '.join(LEARNED_MODELS)}"
+        )
+    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
+        raise InputError(f"--dt {args.dt}: expected a positive step [s]")
     if args.simulator not in ("integrator", "newton"):
         raise InputError(f"--simulator {args.simulator!r}: expected integrator or newton")
     device = resolve_device(args.device)
     scene = scenes.load(args.scene)
-    mppi = MPPIConfig(seed=args.seed)
+    mppi = MPPIConfig(seed=args.seed, **({} if args.dt is None else {"dt": args.dt}))
     for name, value in (
         ("sample_count", args.samples),
         ("horizon", args.horizon),
@@ -119,6 +137,7 @@ def run(args) -> int:
         mppi=mppi,
         simulation=sim,
         dynamics=args.dynamics,
+        weights=args.weights,
         delta=args.risk,
         gate=not args.no_gate,
         seed=args.seed,

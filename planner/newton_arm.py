@@ -1,0 +1,159 @@
+"""B copies of a robot arm simulated by Newton under joint-velocity control (no obstacles).
+
+The arm is gravity-compensated (gravity 0: a torque-controlled arm such as the Panda compensates
+it internally) and each joint is a stiff servo on an integrated velocity target
+(kernels/velocity_drive.py)::
+
+    tau = ke (target_q - q) + kd (target_qd - qd),   target_q += h u,  target_qd = u
+
+with substeps of h = dt / substeps, Featherstone's articulated-body solver (pure Warp, works on
+Warp's CPU and CUDA devices; measured tracking error ~3 mrad after 0.5 s at 0.5 rad/s). Newton's
+own joint limits apply. Used by the ``newton`` rollout (planner/rollout_newton.py, N worlds) and
+the ``newton`` simulator (planner/simulation.py, B worlds).
+
+All buffers are made in ``__init__``; ``reset``/``step`` launch kernels only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+__all__ = ["NewtonArm"]
+
+
+class NewtonArm:
+    """robot: scenes.robots.RobotDescription. world_count: B. dt: control period [s].
+
+    ``q``, ``qd`` (B, nq) float32 torch tensors on ``device``: the planned joints after the last
+    reset/step (views shared with Warp; copy them to keep a value).
+    """
+
+    def __init__(
+        self,
+        robot,
+        world_count: int,
+        dt: float,
+        *,
+        substeps: int = 4,
+        device: str = "cpu",
+        stiffness: float = 100.0,
+        damping: float = 10.0,
+        armature: float = 0.1,
+    ):
+        import newton
+        import warp as wp
+
+        from .warp_bridge import to_warp
+
+        self.robot, self.world_count, self.dt, self.substeps = (
+            robot,
+            int(world_count),
+            float(dt),
+            int(substeps),
+        )
+        self.device = device
+        arm = newton.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+        arm.add_urdf(**robot.newton_urdf_arguments())
+        order = robot.newton_joint_order()
+        self.dof_count = arm.joint_dof_count
+        if len(order) != self.dof_count:
+            from .errors import InputError
+
+            raise InputError(
+                f"robot {robot.name}: Newton has {self.dof_count} joint dofs, the URDF {len(order)} movable joints"
+            )
+        for k in range(self.dof_count):
+            arm.joint_target_ke[k] = stiffness
+            arm.joint_target_kd[k] = damping
+            arm.joint_armature[k] = armature
+            arm.joint_target_mode[k] = int(newton.JointTargetMode.POSITION_VELOCITY)
+        builder = newton.ModelBuilder(gravity=(0.0, 0.0, 0.0))
+        builder.replicate(arm, self.world_count)
+        self.model = builder.finalize(device=device)
+        self.solver = newton.solvers.SolverFeatherstone(self.model)
+        self.state_a, self.state_b = self.model.state(), self.model.state()
+        self.control = self.model.control()
+        dof = [order.index(name) for name in robot.joint_names]
+        locked = [(order.index(name), value) for name, value in robot.locked_joints.items()]
+        self.dof_of_joint = wp.array(np.array(dof, dtype=np.int32), dtype=wp.int32, device=device)
+        self.locked_index = wp.array(
+            np.array([k for k, _ in locked], dtype=np.int32), dtype=wp.int32, device=device
+        )
+        self.locked_value = wp.array(
+            np.array([v for _, v in locked], dtype=np.float32), dtype=wp.float32, device=device
+        )
+        nq = robot.nq
+        self.q = torch.zeros(self.world_count, nq, device=device)
+        self.qd = torch.zeros(self.world_count, nq, device=device)
+        self._q_wp, self._qd_wp = to_warp(self.q, wp.float32, "q"), to_warp(self.qd, wp.float32, "qd")
+        self._eval_fk = newton.eval_fk
+
+    def reset(self, q: torch.Tensor, qd: torch.Tensor | None = None) -> None:
+        """Every world to q, qd: (1 or B, nq) or (nq,) [rad], [rad/s] float32 on ``device``."""
+        import warp as wp
+
+        from kernels.velocity_drive import load_state
+
+        from .warp_bridge import to_warp, torch_stream
+
+        q = q.reshape(-1, self.robot.nq).to(torch.float32).contiguous()
+        qd = (
+            torch.zeros_like(q)
+            if qd is None
+            else qd.reshape(-1, self.robot.nq).to(torch.float32).contiguous()
+        )
+        with torch_stream(self.device):
+            load_state(
+                self.dof_of_joint,
+                self.locked_index,
+                self.locked_value,
+                self.dof_count,
+                self.world_count,
+                to_warp(q, wp.float32, "q"),
+                to_warp(qd, wp.float32, "qd"),
+                self.state_a.joint_q,
+                self.state_a.joint_qd,
+                self.control.joint_target_q,
+                self.control.joint_target_qd,
+                self.device,
+            )
+            self._eval_fk(self.model, self.state_a.joint_q, self.state_a.joint_qd, self.state_a)
+        self.q.copy_(q.expand_as(self.q))
+        self.qd.copy_(qd.expand_as(self.qd))
+
+    def step(self, velocity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Drive every world with velocity (B, nq) [rad/s] for dt; returns (q, qd) (B, nq)."""
+        import warp as wp
+
+        from kernels.velocity_drive import drive_targets, read_state
+
+        from .warp_bridge import to_warp, torch_stream
+
+        velocity = velocity.to(torch.float32).contiguous()
+        velocity_wp = to_warp(velocity, wp.float32, "velocity")
+        h = self.dt / self.substeps
+        with torch_stream(self.device):
+            for _ in range(self.substeps):
+                drive_targets(
+                    self.dof_of_joint,
+                    self.dof_count,
+                    h,
+                    velocity_wp,
+                    self.control.joint_target_q,
+                    self.control.joint_target_qd,
+                    self.device,
+                )
+                self.state_a.clear_forces()
+                self.solver.step(self.state_a, self.state_b, self.control, None, h)
+                self.state_a, self.state_b = self.state_b, self.state_a
+            read_state(
+                self.dof_of_joint,
+                self.dof_count,
+                self.state_a.joint_q,
+                self.state_a.joint_qd,
+                self._q_wp,
+                self._qd_wp,
+                self.device,
+            )
+        return self.q, self.qd
