@@ -52,7 +52,8 @@ def panda_path(steps: int = 15, links: int = 6) -> tuple[np.ndarray, np.ndarray,
 
 
 def paper_way(obstacles, delta, centres, shapes, config, limit):
-    """Fresh program per check; returns (verdict (E, K) bool certified, seconds per check, count)."""
+    """Fresh program per check; returns (certified (E, K), done (E, K), seconds per check, count,
+    solver statuses {status: count})."""
     from planner.sos import dense_coefficients, solve_fresh
 
     k_obs = len(obstacles)
@@ -60,6 +61,7 @@ def paper_way(obstacles, delta, centres, shapes, config, limit):
     done = np.zeros((len(centres), k_obs), bool)
     start = time.perf_counter()
     count = 0
+    statuses: dict[str, int] = {}
     for e in range(len(centres)):
         for k, ob in enumerate(obstacles):
             if count >= limit:
@@ -71,11 +73,17 @@ def paper_way(obstacles, delta, centres, shapes, config, limit):
             )
             coefs = dense_coefficients(*composed.to_arrays(), q.degree)
             result = solve_fresh(coefs, q.degree, config)
+            key = (
+                result.status
+                if result.status != "optimal"
+                else ("optimal, check passed" if result.certified else "optimal, check failed")
+            )
+            statuses[key] = statuses.get(key, 0) + 1
             centre_p2 = ob.mean_polynomial(ob.to_local(centres[e][None]))[0]
             certified[e, k] = result.certified and centre_p2 > 0
             done[e, k] = True
             count += 1
-    return certified, done, (time.perf_counter() - start) / max(count, 1), count
+    return certified, done, (time.perf_counter() - start) / max(count, 1), count, statuses
 
 
 def audit(certifier, result, centres, shapes, rng, samples: int = 3000) -> int:
@@ -128,7 +136,7 @@ def main() -> int:
         runs.append(time.perf_counter() - t0)
     ours = min(runs)
 
-    baseline, done, per_check_a, count_a = paper_way(
+    baseline, done, per_check_a, count_a, statuses_a = paper_way(
         scene.obstacles, scene.delta, centres, shapes, SosConfig(), args.baseline_checks
     )
     ours_certified = result.verdict == 1
@@ -156,6 +164,7 @@ def main() -> int:
         f"(a) certified {int(baseline[done].sum())} of {int(done.sum())}; (b) certified "
         f"{int(ours_certified[done].sum())} of the same, {int(ours_certified.sum())} of {checks} overall"
     )
+    print("(a) solver outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(statuses_a.items())))
     print(f"verdicts that differ on the checks run both ways: {len(differ)}")
     for e, k in differ:
         way = "(b) certified, (a) not" if ours_certified[e, k] else "(a) certified, (b) not"

@@ -10,9 +10,11 @@ so that Prob(p in O_i) <= Delta for every p in E (Cantelli). The hierarchy, per 
 
 1. ``falsify`` (Warp): q or P2 violated at a fixed point of E => ``unsafe`` (margin = min q < 0,
    or min P2 <= 0 when that is what failed).
-2. ``bound`` (Warp): g(u) = q(c + L u) is composed exactly (``AffineComposition``, with an error
-   bound) and bounded below over the ball by Bernstein subdivision; bound > 0 and P2(c) > 0 =>
-   ``certified`` (margin = the proved lower bound of q over E).
+2. ``bound``: g(u) = q(c + L u) is composed (``AffineComposition``, NumPy, with a rigorous error
+   bound) and bounded below over the ball by Bernstein forms: fixed subdivision levels in Warp,
+   then, for what they leave, adaptive branch and bound on the host (``refine_bound``), which
+   may also find a point of E with q < 0 (``unsafe``). Bound > 0 and P2(c) > 0 => ``certified``
+   (margin = the proved lower bound of q over E).
 3. ``sos``: Theorem 1 with the a-posteriori check; LB > 0 and P2(c) > 0 => ``certified``.
    If q >= LB > 0 on the connected set E, P2 cannot vanish on E, so its sign at the centre is its
    sign everywhere: one program per check.
