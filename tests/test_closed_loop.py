@@ -63,3 +63,66 @@ def test_audit_counts_collisions_of_a_path_through_an_obstacle(sphere_scene):
     assert d.min() < 0.05
     hit = audit_collisions(sphere_scene, robot, np.stack([start, inside]), draws=100)
     assert hit["collision_frequency"] == 1.0 and hit["per_obstacle"]["/World/Obstacles/Sphere"] == 1.0
+
+
+def _gate_scene():
+    """Panda at its ready pose; an uncertain ball 0.22 m ahead of the hand; the goal 0.45 m ahead,
+    straight behind the ball: the greedy (straight-line) motion is unsafe."""
+    from scenes.distributions import parse_distribution
+    from scenes.obstacle import UncertainObstacle
+    from scenes.polynomial import parse_polynomial
+    from scenes.scene import Scene
+
+    pose = np.eye(4)
+    pose[:3, 3] = [0.53, 0.0, 0.49]
+    ball = UncertainObstacle(
+        name="/World/Obstacles/Ball",
+        polynomial=parse_polynomial("x**2 + y**2 + z**2 - w**2", ("x", "y", "z", "w")),
+        parameters=("w",),
+        distributions=(parse_distribution("uniform(0.05, 0.06)"),),
+        local_to_world=pose,
+    )
+    return Scene(robot="panda", start=[0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398], delta=0.1,
+                 goal_position=[0.76, 0.0, 0.49], goal_radius=0.05, obstacles=[ball], max_planning_cycles=100,
+                 motion_noise="normal(0.2, 0.2)")  # fmt: skip
+
+
+def _dense_ball(count: int, rng) -> np.ndarray:
+    u = rng.normal(size=(count, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return np.concatenate([u, u * rng.uniform(0, 1, size=(count, 1)) ** (1 / 3)])
+
+
+def test_gate_never_applies_an_uncertified_greedy_command():
+    pytest.importorskip("planner.certify")
+    scene = _gate_scene()
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64), risk_cost=False, max_steps=40, audit_draws=20)
+    loop = ClosedLoop(scene, cfg)
+    result = loop.run()
+    a, out = result.arrays, result.outcome
+    assert out["certification_failures"] > 0  # the greedy command was proposed and rejected
+    assert np.all(a["certified"] | a["fallback"])
+    np.testing.assert_array_equal(a["u"][a["fallback"]], 0.0)  # the fallback is hold
+    # Independent check of every applied certified command: dense points of the gate's inflated
+    # ellipsoids at the predicted next pose all lie in the Delta_o-safe set (Cantelli, NumPy).
+    rng = np.random.default_rng(1)
+    probe = _dense_ball(300, rng)
+    delta_o = loop.budget.delta_o
+    for t in np.nonzero(a["certified"])[0]:
+        q_next = a["q_observed"][t] + cfg.mppi.dt * a["u"][t]
+        centres, axes = loop.gate.ellipsoids(q_next, None)
+        points = (centres[:, None] + np.einsum("eij,pj->epi", axes, probe)).reshape(-1, 3)
+        assert scene.safe(points, delta_o).all(), f"step {t}: a certified ellipsoid leaves the safe set"
+    # and the arm did not plough through the ball
+    assert out["audit"]["collision_frequency"] == 0.0
+
+
+def test_short_gated_run_on_sphere_radius_reaches_goal(sphere_scene):
+    pytest.importorskip("planner.certify")
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=100), max_steps=80, audit_draws=50)
+    result = ClosedLoop(sphere_scene, cfg).run()
+    out = result.outcome
+    assert out["success"], out
+    assert out["certified_steps"] + out["fallbacks"] == out["steps"]
+    assert out["uncertified_fallbacks"] == 0
+    assert out["risk"]["delta_o"] + out["risk"]["zbar"] * out["risk"]["delta_ell"] <= sphere_scene.delta
