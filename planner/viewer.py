@@ -307,8 +307,12 @@ class LiveViewer:
         if cfg.light_rendering:
             self.server.scene.configure_default_lights(True, cast_shadow=False)
             self.server.scene.configure_environment_map(hdri=None)
-        self._build_static()
-        self._build_gui()
+        try:
+            self._build_static()
+            self._build_gui()
+        except BaseException:
+            self.server.stop()  # do not leave a half-built page holding the port
+            raise
         self._pending: StepInfo | None = None
         self._handoff = threading.Lock()
         self._submitted = self._drawn = 0  # tickets of update() calls handed over / drawn
@@ -368,7 +372,7 @@ class LiveViewer:
         self.contour_nodes = {}
         self._mesh_contours(self.contour_delta)
         self.ellipsoid_nodes = {
-            link: s.add_icosphere(f"/ellipsoids/{link}", radius=1.0, subdivisions=2, opacity=0.3,
+            link: s.add_icosphere(f"/ellipsoids/{link}", radius=1.0, subdivisions=2, opacity=0.2,
                                   color=VERDICT_COLOURS["skipped"], visible=False)
             for link in self.robot.ellipsoid_links
         }  # fmt: skip
@@ -420,6 +424,7 @@ class LiveViewer:
             "rollouts shown", min=0, max=max(self.config.shown_rollouts, 1), step=1,
             initial_value=self.config.shown_rollouts,
         )  # fmt: skip
+        self.ellipsoid_checkbox = gui.add_checkbox("link ellipsoids", initial_value=True)
         self.delta_slider = gui.add_slider(
             "Delta contour", min=0.001, max=0.999, step=0.001, initial_value=round(self.contour_delta, 3)
         )
@@ -433,6 +438,7 @@ class LiveViewer:
         self.pause_button.on_click(lambda _: self.toggle_pause())
         self.step_button.on_click(lambda _: self.step())
         self.rollout_slider.on_update(lambda _: self._redraw())
+        self.ellipsoid_checkbox.on_update(lambda _: self._redraw())
         self.delta_slider.on_update(lambda _: self._mesh_contours(float(self.delta_slider.value)))
 
     @property
@@ -551,6 +557,10 @@ class LiveViewer:
             self.status.content = self._status_text(info)
 
     def _draw_ellipsoids(self, info: StepInfo) -> None:
+        if not self.ellipsoid_checkbox.value:
+            for node in self.ellipsoid_nodes.values():
+                node.visible = False
+            return
         if info.ellipsoids is None:
             if self._links is None:
                 from .link_ellipsoids import LinkEllipsoids

@@ -223,6 +223,9 @@ def test_replay_controls_and_headless_browser(run_record, tmp_path):
             np.testing.assert_allclose(M @ M.T, axes[k] @ axes[k].T, atol=1e-6)
             np.testing.assert_allclose(node.position, centres[k], atol=1e-6)
         assert not viewer.rollout_node.visible  # that StepInfo has no rollouts
+        viewer.ellipsoid_checkbox.value = False
+        assert not any(node.visible for node in viewer.ellipsoid_nodes.values())
+        viewer.ellipsoid_checkbox.value = True
         viewer.time_slider.value = t
 
         # step button: next frame
