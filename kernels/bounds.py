@@ -51,6 +51,8 @@ __all__ = [
     "bernstein_slab_kernel",
     "level_reduce_kernel",
     "refine_bound",
+    "WarpSymmetricPowers",
+    "symmetric_power_step_kernel",
 ]
 
 #: Largest total degree stage 2 handles (bounds the size of the per-thread scratch tables).
@@ -397,3 +399,93 @@ def refine_bound(
         lo = (lo[:, None, :] + half * _CHILD_OFFSETS[None]).reshape(-1, 3)
         bern, width = _split_all(bern), half
     return 0, min(lowest, float(low.min()))
+
+
+@wp.kernel
+def symmetric_power_step_kernel(
+    parents: wp.array(dtype=wp.int32),
+    parent_var: wp.array(dtype=wp.int32),
+    gather: wp.array2d(dtype=wp.int32),
+    variable_count: int,
+    previous_count: int,
+    new_count: int,
+    matrices_in: wp.array3d(dtype=wp.float64),
+    previous_in: wp.array3d(dtype=wp.float64),
+    power_out: wp.array3d(dtype=wp.float64),
+):
+    """Column b of S_j(M): y^b = y_i y^(b - e_i) with y_i = M_i . v (one linear-form product)."""
+    # stored transposed, (E, n_old_j, n_new_j), so that this thread reads and writes contiguously
+    e, b = wp.tid()
+    p = parents[b]
+    i = parent_var[b]
+    for g in range(new_count):
+        acc = wp.float64(0.0)
+        for v in range(variable_count):
+            src = gather[v, g]
+            if src < previous_count:
+                acc += matrices_in[e, i, v] * previous_in[e, p, src]
+        power_out[e, b, g] = acc
+
+
+class WarpSymmetricPowers:
+    """Warp version of ``planner.sos.SymmetricPowers.compute``: S_j(M) for j = 0..degree.
+
+    Built from the index tables of a ``SymmetricPowers`` (``tables``); buffers for ``capacity``
+    matrices are allocated once. ``compute(matrices (E, 3, k))`` returns host arrays (E, n_new_j,
+    n_old_j) (views of the device buffers on the CPU device).
+    """
+
+    def __init__(self, tables, capacity: int, device: str):
+        self.degree = tables.degree
+        self.variable_count = tables.variable_count
+        self.device = device
+        self.capacity = cap = max(int(capacity), 1)
+        self.parents, self.parent_var, self.gather, self.buffers = [None], [None], [None], []
+        self.buffers.append(wp.array(np.ones((cap, 1, 1)), dtype=wp.float64, device=device))
+        for j in range(1, self.degree + 1):
+            self.parents.append(wp.array(tables.parents[j].astype(np.int32), dtype=wp.int32, device=device))
+            self.parent_var.append(
+                wp.array(tables.parent_var[j].astype(np.int32), dtype=wp.int32, device=device)
+            )
+            self.gather.append(wp.array(tables.gather[j].astype(np.int32), dtype=wp.int32, device=device))
+            shape = (cap, len(tables.parents[j]), tables.gather[j].shape[1])
+            self.buffers.append(wp.zeros(shape, dtype=wp.float64, device=device))
+        self.matrices = wp.zeros((cap, 3, self.variable_count), dtype=wp.float64, device=device)
+
+    def launch(self, count: int) -> None:
+        for j in range(1, self.degree + 1):
+            out = self.buffers[j]
+            wp.launch(
+                symmetric_power_step_kernel,
+                dim=(count, out.shape[1]),
+                inputs=[
+                    self.parents[j],
+                    self.parent_var[j],
+                    self.gather[j],
+                    self.variable_count,
+                    self.buffers[j - 1].shape[2],
+                    out.shape[2],
+                    self.matrices,
+                    self.buffers[j - 1],
+                ],
+                outputs=[out],
+                device=self.device,
+            )
+
+    def compute(self, matrices: np.ndarray) -> list[np.ndarray]:
+        matrices = np.asarray(matrices, dtype=np.float64).reshape(-1, 3, self.variable_count)
+        count = len(matrices)
+        out: list[np.ndarray] = [np.ones((count, 1, 1))]
+        for start in range(0, count, self.capacity):
+            chunk = matrices[start : start + self.capacity]
+            padded = np.zeros((self.capacity, 3, self.variable_count))
+            padded[: len(chunk)] = chunk
+            self.matrices.assign(padded)
+            self.launch(len(chunk))
+            parts = [b.numpy()[: len(chunk)].transpose(0, 2, 1) for b in self.buffers[1:]]
+            if start == 0:
+                out.extend([p.copy() if count > self.capacity else p for p in parts])
+            else:
+                for j, p in enumerate(parts, start=1):
+                    out[j] = np.concatenate([out[j], p])
+        return out

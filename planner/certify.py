@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from kernels.bounds import MAX_DEGREE as BOUND_MAX_DEGREE
-from kernels.bounds import BernsteinBounds, refine_bound
+from kernels.bounds import BernsteinBounds, WarpSymmetricPowers, refine_bound
 from kernels.falsify import Falsifier, ball_points
 from scenes.obstacle import UncertainObstacle
 from scenes.polynomial import Polynomial
@@ -219,6 +219,8 @@ class Certifier:
         self.falsifier = Falsifier(moments, transforms, self.capacity, device, points)
         self.max_degree = max(m.degree for m in self.models)
         self._powers = {3: SymmetricPowers(3, self.max_degree)}
+        # S_j(L) of the world-frame shapes, shared by all obstacles (valid until the next call)
+        self._warp_powers = WarpSymmetricPowers(self._powers[3], self.capacity, device)
         self._bounds: dict[int, BernsteinBounds] = {}
         self._programs: dict[tuple[int, bool], SosProgram] = {}
 
@@ -282,7 +284,7 @@ class Certifier:
         rows = np.nonzero(todo.any(axis=1))[0]
         for start in range(0, len(rows), self.capacity):
             chunk = rows[start : start + self.capacity]
-            powers = self._powers[3].compute(shapes[chunk] * INFLATE)
+            powers = self._warp_powers.compute(shapes[chunk] * INFLATE)
             for degree in sorted({m.degree for m in self.models}):
                 bounder = self._bounder(degree)
                 if bounder is None:
@@ -347,7 +349,7 @@ class Certifier:
         if self.config.use_sos and todo.any():
             t2 = time.perf_counter()
             rows = np.nonzero(todo.any(axis=1))[0]
-            powers = self._powers[3].compute(shapes[rows] * INFLATE)
+            powers = self._warp_powers.compute(shapes[rows] * INFLATE)
             for k, model in enumerate(self.models):
                 sel = rows[todo[rows, k]]
                 if len(sel) == 0:

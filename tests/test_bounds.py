@@ -158,3 +158,15 @@ def test_refinement_is_sound_and_finds_witnesses(rng):
         elif verdict == -1:  # a real point of the ball where g < 0
             assert true_min < 0 and value < 0
     assert {1, -1} <= outcomes
+
+
+@pytest.mark.parametrize("variable_count", [3, 4])
+def test_warp_symmetric_powers_match_numpy(device, rng, variable_count):
+    from kernels.bounds import WarpSymmetricPowers
+    from planner.sos import SymmetricPowers
+
+    tables = SymmetricPowers(variable_count, 6)
+    warp_powers = WarpSymmetricPowers(tables, 4, device)
+    matrices = rng.normal(size=(7, 3, variable_count))  # more than the capacity: chunked
+    for a, b in zip(tables.compute(matrices), warp_powers.compute(matrices)):
+        np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-13)
