@@ -595,7 +595,7 @@ class LiveViewer:
             if ms.size >= 3 else f"**replanning** {hz}",
             f"**Delta** {b.get('delta', float('nan')):.4g} &nbsp; **Delta_o** {b.get('delta_o', float('nan')):.4g}"
             f" &nbsp; **Delta_ell** {b.get('delta_ell', float('nan')):.3g} &nbsp; contour at {self.contour_delta:.3g}",
-            f"**verdict** {info.verdict}{' (fallback applied)' if info.fallback else ''}",
+            f"**verdict of u\\*** {info.verdict}{'; fallback applied' if info.fallback else ''}",
             f"**certified steps** {info.certified_steps} &nbsp; **rejections** {info.rejections}"
             f" &nbsp; **fallbacks** {info.fallbacks}",
         ]  # fmt: skip

@@ -71,6 +71,7 @@ def load_run_checked(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], d
         "verdict": (steps,),
         "certified": (steps,),
         "fallback": (steps,),
+        "uncertified_fallback": (steps,),
         "gate_attempts": (steps,),
         "stage_ms": (steps, 4),
         "time": (frames,),
@@ -122,10 +123,11 @@ def _resolve_scene(doc: dict, run_path: pathlib.Path, scene: str | None):
 class RecordFrames:
     """Frame t of a run record as a StepInfo: the robot at q_true[t] and what step t decided there.
 
-    The record keeps one verdict per step, not per ellipsoid, so every ellipsoid gets the step's
-    verdict. Ellipsoids are those the gate checks, reconstructed: the integrator's prediction
-    q_observed[t] + dt u[t], inflated with the run's declared motion noise at Delta_ell
-    (``CertificationGate.ellipsoids``); none when the run had no motion noise data.
+    The record keeps one verdict per step, not per ellipsoid, so every ellipsoid gets one colour:
+    the verdict of u* (``verdict``), or, where the fallback was applied, that of the fallback's
+    check (certified, else undecided: the record does not say which failure). Ellipsoids are those
+    of the applied command, reconstructed: the integrator's prediction q_observed[t] + dt u[t],
+    inflated with the run's declared motion noise at Delta_ell (``CertificationGate.ellipsoids``).
     """
 
     def __init__(self, arrays: dict[str, np.ndarray], doc: dict, robot):
@@ -164,6 +166,13 @@ class RecordFrames:
     def __len__(self) -> int:
         return self.frames
 
+    def _applied_verdict(self, t: int) -> str:
+        a = self.arrays
+        if "fallback" in a and bool(a["fallback"][t]):
+            uncertified = "uncertified_fallback" in a and bool(a["uncertified_fallback"][t])
+            return "undecided" if uncertified else "certified"
+        return self.verdicts[t]
+
     def __call__(self, t: int) -> StepInfo:
         a, t = self.arrays, int(t)
         step = min(t, self.steps - 1)  # the final state has no decision: show the last one's totals
@@ -182,6 +191,9 @@ class RecordFrames:
             rollouts_ee=rollouts[t] if deciding and rollouts is not None else np.zeros((0, 0, 3)),
             trail=a["ee"][: t + 1],
             ellipsoids=ellipsoids,
+            ellipsoid_verdicts=None
+            if ellipsoids is None
+            else [self._applied_verdict(t)] * len(ellipsoids[0]),
             verdict=self.verdicts[t] if deciding else "skipped",
             fallback=bool(a["fallback"][t]) if deciding and "fallback" in a else False,
             stage_ms=a["stage_ms"][t] if deciding and "stage_ms" in a else np.zeros(4),

@@ -342,3 +342,48 @@ def test_planning_without_view_does_not_import_viser():
         "planner.cli.build_parser(); assert 'viser' not in sys.modules, 'viser imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_record_frames_colour_a_fallback_by_its_own_check(run_record):
+    from planner.viewer_feeds import RecordFrames, load_run_checked
+    from scenes.robots import load_robot
+
+    arrays, doc = load_run_checked(run_record)
+    arrays = dict(arrays)
+    for name, value in (("verdict", "unsafe"), ("fallback", True), ("uncertified_fallback", False)):
+        arrays[name] = arrays[name].copy()
+        arrays[name][2] = value
+    frames = RecordFrames(arrays, doc, load_robot("panda"))
+    info = frames(2)
+    assert info.verdict == "unsafe" and info.fallback and set(info.ellipsoid_verdicts) == {"certified"}
+    arrays["uncertified_fallback"][2] = True
+    assert set(RecordFrames(arrays, doc, load_robot("panda"))(2).ellipsoid_verdicts) == {"undecided"}
+
+
+def test_live_ellipsoids_take_the_certifiers_verdicts(scenes_dir):
+    import scenes
+    from planner.certify import VERDICT_NAMES
+    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.mppi import MPPIConfig
+    from planner.viewer import VERDICT_COLOURS, ViewerConfig
+    from planner.viewer_feeds import attach_live_viewer
+
+    scene = scenes.load(str(scenes_dir / "sphere_radius.usda"))
+    config = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=32, horizon=8), max_steps=3, audit_draws=10, certify_sos=False
+    )
+    loop = ClosedLoop(scene, config)
+    viewer = attach_live_viewer(loop, ViewerConfig(port=_free_port(), geometry="collision", max_rate_hz=1e9))
+    try:
+        loop.run()
+        viewer.flush()
+        last = loop.gate.certify.last  # planner/certify_adapter.py keeps the last Certification
+        order = {"unsafe": 0, "undecided": 1, "certified": 2}
+        worst = [min((VERDICT_NAMES[int(v)] for v in row), key=order.get) for row in last.verdict]
+        assert viewer._last_info.ellipsoid_verdicts == worst
+        centres, _ = loop.gate.last_ellipsoids
+        for k, node in enumerate(viewer.ellipsoid_nodes.values()):
+            assert tuple(node.color) == VERDICT_COLOURS[worst[k]]
+            np.testing.assert_allclose(node.position, centres[k], atol=1e-6)
+    finally:
+        viewer.close()
