@@ -97,6 +97,9 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--out", default=None, metavar="RUN", help="write RUN.npz and RUN.json")
+    from planner.viewer_feeds import add_view_arguments  # no viser import unless --view
+
+    add_view_arguments(parser)
 
 
 def run(args) -> int:
@@ -165,6 +168,9 @@ def run(args) -> int:
     loop = ClosedLoop(
         scene, config, device=device, progress=None if args.json else progress, start=start, goal=goal
     )
+    from planner.viewer_feeds import finish_live_view, live_viewer_from_args
+
+    viewer = live_viewer_from_args(args, loop)  # --view: serve the live view, print its URL
     result = loop.run()
     outcome = {
         **result.outcome,
@@ -183,6 +189,7 @@ def run(args) -> int:
         save_run(args.out, result, scene_path=str(args.scene), robot=loop.robot.name)
     if args.json:
         print(json.dumps(outcome))
+        finish_live_view(viewer, loop, result)  # --view: replay until Ctrl+C
         return 0
     status = "reached the goal" if outcome["success"] else "did NOT reach the goal"
     print(
@@ -206,4 +213,5 @@ def run(args) -> int:
     )
     if args.out:
         print(f"run record: {args.out}.npz, {args.out}.json")
+    finish_live_view(viewer, loop, result)  # --view: replay until Ctrl+C
     return 0
