@@ -135,18 +135,28 @@ def _abs_poly(poly: Polynomial) -> Polynomial:
     return Polynomial(poly.variables, {e: abs(c) for e, c in poly.terms.items()})
 
 
+def _abs_expectation(obstacle: UncertainObstacle, poly: Polynomial) -> Polynomial:
+    """E over the parameters with |raw moments|: the absolute-value version of the moments."""
+    for name, dist in zip(obstacle.parameters, obstacle.distributions):
+        moments = [abs(m) for m in dist.raw_moments(poly.degree_in(name))]
+        poly = poly.expectation(name, moments)
+    return poly
+
+
 class _ObstacleModel:
     """One obstacle: q in its local frame, the world-to-local map, and an error majorant."""
 
     def __init__(self, obstacle: UncertainObstacle, delta: float):
         self.name = obstacle.name
         p2 = obstacle.mean_polynomial
-        p1 = obstacle.second_moment_polynomial
         q = obstacle.safety_polynomial(delta)
         xyz = ("x", "y", "z")
-        # |P2||P2| + (1-D)|P1| majorises every rounding made while forming q from the moments
-        # (relative 1e-12 covers the depth of those products, < 1e3 operations).
-        majorant = _abs_poly(p2) * _abs_poly(p2) + _abs_poly(p1).scale(1.0 - delta)
+        # The same computation as q's (moments, products) on absolute values majorises every
+        # rounding made while forming q; relative 1e-12 covers its depth (< 1e3 operations).
+        o_abs = _abs_poly(obstacle.polynomial)
+        p2_maj = _abs_expectation(obstacle, o_abs)
+        p1_maj = _abs_expectation(obstacle, o_abs * o_abs)
+        majorant = p2_maj * p2_maj + p1_maj.scale(1.0 - delta)
         self.degree = max(1, q.degree)
         self.exponents, self.coefficients = q.to_arrays(xyz)
         self.majorant = majorant.to_arrays(xyz)
