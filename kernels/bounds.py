@@ -29,6 +29,11 @@ Soundness (why the returned number is <= min over the ball of the exact g):
 
 ``BernsteinBounds`` allocates its buffers in ``__init__``; ``launch`` only launches kernels (levels
 after the first skip checks already certified, on the device), so it can be graph-captured.
+
+Also here: ``refine_bound``, the host (NumPy) adaptive branch and bound that continues from the
+root box for the few checks the fixed levels leave (same bounds, de Casteljau splits), and
+``WarpSymmetricPowers``, the Warp kernel for S_j(L) used by the composition in
+``planner/sos.py`` (shared by every obstacle of an ellipsoid).
 """
 
 from __future__ import annotations
