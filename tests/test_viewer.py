@@ -387,3 +387,35 @@ def test_live_ellipsoids_take_the_certifiers_verdicts(scenes_dir):
             np.testing.assert_allclose(node.position, centres[k], atol=1e-6)
     finally:
         viewer.close()
+
+
+def test_plan_with_view_serves_live_then_replay_until_interrupted(scenes_dir):
+    import signal
+
+    port = _free_port()
+    cmd = [sys.executable, "-m", "planner.cli", "plan", str(scenes_dir / "sphere_radius.usda"), "--samples", "32",
+           "--horizon", "8", "--steps", "4", "--no-gate", "--view", "--port", str(port)]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "replay at" in line:
+                break
+        assert any(f"viewer: http://127.0.0.1:{port}" in line for line in lines), lines
+        assert any(f"replay at http://127.0.0.1:{port}" in line for line in lines), lines
+        import urllib.request
+
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as page:  # still serving
+            assert page.status == 200 and b"<html" in page.read(4096).lower()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, err
+        assert "reached the goal" in out or "did NOT reach the goal" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
