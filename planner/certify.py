@@ -71,7 +71,12 @@ class CertifyConfig:
         undecided by the fixed levels (0: off); it can also find a point with q < 0 (unsafe).
     use_bounds / use_sos: switch stages 2 / 3 off (for audits and benchmarks).
     sos: solver settings of stage 3.
-    swept_segments: number of enlarged ellipsoids covering a swept tube in stage 2.
+    swept_segments / swept_max_segments: least / most enlarged ellipsoids covering a swept tube
+        in stage 2; between them, as many as keep the enlargement factor <= 1 + swept_stretch.
+    swept_stretch: largest enlargement of the covering ellipsoids (relative).
+    sos_max_gram: largest Gram matrix stage 3 attempts; bigger programs (e.g. the swept degree-12
+        heart: 210 x 210, ~14 s to build and seconds per inaccurate solve) are skipped
+        (undecided, status "skipped"), so the planner never stalls on them.
     swept_falsify_steps: interpolated poses falsified along a swept tube.
     """
 
@@ -83,6 +88,9 @@ class CertifyConfig:
     use_sos: bool = True
     sos: SosConfig = field(default_factory=SosConfig)
     swept_segments: int = 4
+    swept_max_segments: int = 64
+    swept_stretch: float = 0.25
+    sos_max_gram: int = 120
     swept_falsify_steps: int = 9
 
 
@@ -252,6 +260,11 @@ class Certifier:
             self._programs[key] = SosProgram(degree, swept, self.config.sos)
         return self._programs[key]
 
+    def _program_within_limit(self, degree: int, swept: bool) -> SosProgram | None:
+        half = (degree + degree % 2) // 2
+        gram = math.comb(half + (4 if swept else 3), 4 if swept else 3)
+        return self.program(degree, swept) if gram <= self.config.sos_max_gram else None
+
     def _p2_tolerance(self, centres: np.ndarray) -> np.ndarray:
         """(E, K) rounding allowance for the sign check of P2 at the centres."""
         out = np.zeros((len(centres), len(self.models)))
@@ -364,13 +377,18 @@ class Certifier:
                 sel = rows[todo[rows, k]]
                 if len(sel) == 0:
                     continue
+                program = self._program_within_limit(model.degree, False)
+                if program is None:
+                    for e in sel:
+                        status[(int(e), k)] = "skipped: Gram matrix above sos_max_gram"
+                        stage[e, k] = 2
+                    continue
                 local_rows = np.searchsorted(rows, sel)
                 coefs, errors = model.composition(3, self._powers[3]).compose(
                     model.local_offsets(centres[sel]),
                     shapes[sel] * INFLATE,
                     [p[local_rows] for p in powers[: model.degree + 1]],
                 )
-                program = self.program(model.degree)
                 for i, e in enumerate(sel):
                     result = program.solve(coefs[i], float(errors[i]))
                     status[(int(e), k)] = result.status
@@ -424,18 +442,21 @@ class Certifier:
         todo = ~unsafe & sign_ok
         seconds["falsify"] = time.perf_counter() - t0
         if cfg.use_bounds:
-            # cover: n ellipsoids at tau_k = (k + 1/2)/n with L s_k, s_k = 1 + |L^-1 (c1 - c0)|/(2n)
+            # cover: n_e ellipsoids at tau_k = (k + 1/2)/n_e with L s_e, s_e = 1 + |L^-1 (c1 - c0)|/(2 n_e);
+            # n_e grows with the motion so that s_e <= 1 + swept_stretch (up to swept_max_segments)
             t1 = time.perf_counter()
-            n = max(1, cfg.swept_segments)
-            stretch = 1.0 + np.linalg.norm(np.linalg.solve(shapes, motion[:, :, None])[:, :, 0], axis=1) / (
-                2 * n
-            )
-            stretch = stretch * (1.0 + 1e-12)
-            cc = np.concatenate([centres0 + ((k + 0.5) / n) * motion for k in range(n)])
-            cs = np.concatenate([shapes * stretch[:, None, None]] * n)
+            travel = np.linalg.norm(np.linalg.solve(shapes, motion[:, :, None])[:, :, 0], axis=1)
+            segments = np.ceil(travel / (2.0 * cfg.swept_stretch)).astype(int)
+            segments = np.clip(segments, max(1, cfg.swept_segments), max(1, cfg.swept_max_segments))
+            stretch = (1.0 + travel / (2.0 * segments)) * (1.0 + 1e-12)
+            owner = np.repeat(np.arange(count), segments)
+            step = np.concatenate([(np.arange(n) + 0.5) / n for n in segments])
+            cc = centres0[owner] + step[:, None] * motion[owner]
+            cs = shapes[owner] * stretch[owner, None, None]
             # (a negative point of an enlarged cover is not a point of the tube: no unsafe here)
-            bound, _ = self._bound_stage(cc, cs, np.concatenate([todo] * n))
-            bound = bound.reshape(n, count, k_obs).min(axis=0)
+            cover_bound, _ = self._bound_stage(cc, cs, todo[owner])
+            bound = np.full((count, k_obs), math.inf)
+            np.minimum.at(bound, owner, cover_bound)
             stage[todo] = 1
             good = todo & (bound > 0)
             verdict[good] = CERTIFIED
@@ -451,10 +472,15 @@ class Certifier:
                 sel = np.nonzero(todo[:, k])[0]
                 if len(sel) == 0:
                     continue
+                program = self._program_within_limit(model.degree, True)
+                if program is None:
+                    for e in sel:
+                        status[(int(e), k)] = "skipped: Gram matrix above sos_max_gram"
+                        stage[e, k] = 2
+                    continue
                 coefs, errors = model.composition(4, self._powers[4]).compose(
                     model.local_offsets(centres0[sel]), matrices[sel] * INFLATE
                 )
-                program = self.program(model.degree, swept=True)
                 for i, e in enumerate(sel):
                     result = program.solve(coefs[i], float(errors[i]))
                     status[(int(e), k)] = result.status

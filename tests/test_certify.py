@@ -229,3 +229,14 @@ def test_cli_refuses_bad_arguments(capsys, scenes_dir, args, message):
     code = main(["certify", str(scenes_dir / "sphere_radius.usda"), *args])
     err = capsys.readouterr().err
     assert code == 2 and message in err and "Traceback" not in err
+
+
+def test_oversized_sos_programs_are_skipped_not_certified(scenes_dir):
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    certifier = Certifier(scene.obstacles[:1], scene.delta, config=CertifyConfig(use_bounds=False))
+    shape = ellipsoid_shapes(np.array([[0.05, 0.05, 0.05]]))
+    result = certifier.certify_swept(
+        np.array([[0.5, 0.36, 0.85]]), shape, np.array([[0.5, 0.2, 0.85]]), shape
+    )
+    assert result.verdict[0, 0] == 0 and result.stage[0, 0] == 2
+    assert result.sos_status[(0, 0)].startswith("skipped")
