@@ -28,24 +28,26 @@ one clock read, and the scene messages themselves are queued to viser's own serv
 
 from __future__ import annotations
 
-import pathlib
 import threading
 import time
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import InputError
+from .viewer_geometry import (
+    ellipsoid_pose,
+    mean_surface_mesh,
+    polyline_segments,
+    quaternions_wxyz,
+    robot_link_meshes,
+)
 
 __all__ = [
     "ViewerConfig",
     "StepInfo",
     "LiveViewer",
     "VERDICT_COLOURS",
-    "robot_link_meshes",
-    "ellipsoid_pose",
-    "mean_surface_mesh",
 ]
 
 VERDICT_COLOURS = {
@@ -56,7 +58,7 @@ VERDICT_COLOURS = {
 }
 ROLLOUT_COLOUR, CHOSEN_COLOUR, TRAIL_COLOUR = (0, 200, 230), (255, 140, 0), (60, 60, 200)
 CONTOUR_COLOUR, MEAN_COLOUR, SCAN_COLOUR = (230, 40, 40), (150, 70, 140), (170, 170, 170)
-ROBOT_COLOUR, GOAL_COLOUR = (200, 200, 210), (40, 200, 60)
+GOAL_COLOUR = (40, 200, 60)
 
 
 @dataclass
@@ -118,149 +120,6 @@ class StepInfo:
     rejections: int = 0
     fallbacks: int = 0
     total_steps: int | None = None
-
-
-# -- geometry ---------------------------------------------------------------------------------
-
-
-def _origin(element: ET.Element | None) -> np.ndarray:
-    """4x4 of a URDF <origin xyz rpy>; rpy is fixed-axis x-y-z, R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    from scipy.spatial.transform import Rotation
-
-    T = np.eye(4)
-    if element is not None:
-        rpy = [float(v) for v in element.get("rpy", "0 0 0").split()]
-        T[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix()
-        T[:3, 3] = [float(v) for v in element.get("xyz", "0 0 0").split()]
-    return T
-
-
-def _resolve_mesh(robot, uri: str) -> pathlib.Path:
-    if uri.startswith("package://"):
-        candidates = [pathlib.Path(d) / uri[len("package://") :] for d in robot.package_dirs]
-    elif uri.startswith("file://"):
-        candidates = [pathlib.Path(uri[len("file://") :])]
-    else:
-        candidates = [pathlib.Path(robot.urdf_path).parent / uri]
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise InputError(
-        f"{robot.urdf_path}: mesh {uri!r} not found (looked in {', '.join(map(str, candidates))})"
-    )
-
-
-def _geometry_mesh(robot, element: ET.Element):
-    """A trimesh of one URDF <visual>/<collision> element, in its link's frame (None if empty)."""
-    import trimesh
-
-    geometry = element.find("geometry")
-    if geometry is None or len(geometry) == 0:
-        return None
-    g = geometry[0]
-    if g.tag == "mesh":
-        loaded = trimesh.load(_resolve_mesh(robot, g.get("filename", "")), force="mesh", process=False)
-        scale = [float(v) for v in g.get("scale", "1 1 1").split()]
-        loaded.apply_scale(scale if len(scale) == 3 else scale[0])
-        mesh = loaded
-    elif g.tag == "box":
-        mesh = trimesh.creation.box(extents=[float(v) for v in g.get("size").split()])
-    elif g.tag == "cylinder":
-        mesh = trimesh.creation.cylinder(radius=float(g.get("radius")), height=float(g.get("length")))
-    elif g.tag == "sphere":
-        mesh = trimesh.creation.icosphere(subdivisions=2, radius=float(g.get("radius")))
-    else:
-        return None
-    if not isinstance(mesh.visual, trimesh.visual.TextureVisuals):
-        rgba = element.find("material/color")
-        colour = (
-            [int(255 * float(v)) for v in rgba.get("rgba").split()]
-            if rgba is not None
-            else (*ROBOT_COLOUR, 255)
-        )
-        mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=np.tile(colour, (len(mesh.faces), 1)))
-    mesh.apply_transform(_origin(element.find("origin")))
-    return mesh
-
-
-def robot_link_meshes(robot, geometry: str = "visual") -> dict[str, object]:
-    """{link name: trimesh.Trimesh in that link's frame [m]} of a RobotDescription.
-
-    geometry ``visual``: the link's <visual> elements, else its <collision> ones; ``collision``:
-    only <collision>. Links without geometry are left out.
-    """
-    import trimesh
-
-    if geometry not in ("visual", "collision"):
-        raise InputError(f"geometry {geometry!r}: expected visual or collision")
-    root = ET.parse(str(robot.urdf_path)).getroot()
-    meshes = {}
-    for link in root.iter("link"):
-        elements = link.findall("visual") if geometry == "visual" else []
-        parts = [m for m in (_geometry_mesh(robot, e) for e in elements) if m is not None]
-        if not parts:
-            parts = [
-                m for m in (_geometry_mesh(robot, e) for e in link.findall("collision")) if m is not None
-            ]
-        if parts:
-            meshes[link.get("name")] = parts[0] if len(parts) == 1 else trimesh.util.concatenate(parts)
-    return meshes
-
-
-def _wxyz(rotation: np.ndarray) -> np.ndarray:
-    """Unit quaternions (..., 4) as (w, x, y, z) of rotation matrices (..., 3, 3)."""
-    from scipy.spatial.transform import Rotation
-
-    rotation = np.asarray(rotation, dtype=np.float64)
-    xyzw = Rotation.from_matrix(rotation.reshape(-1, 3, 3)).as_quat()
-    return xyzw[:, [3, 0, 1, 2]].reshape(rotation.shape[:-2] + (4,))
-
-
-def ellipsoid_pose(axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotations (..., 4) as (w, x, y, z) and per-axis scales (..., 3) that map the unit sphere onto
-    the ellipsoids {L u : |u| <= 1} of axes L (..., 3, 3).
-
-    With the SVD L = U S V^T, {L u} = {U S v : |v| <= 1} (V^T maps the ball onto itself), so the
-    ellipsoid is the unit sphere scaled by S and rotated by U (a column flipped if det U < 0).
-    """
-    U, S, _ = np.linalg.svd(np.asarray(axes, dtype=np.float64))
-    U[..., :, 2] *= np.sign(np.linalg.det(U))[..., None]
-    return _wxyz(U), S
-
-
-def mean_surface_mesh(obstacle, delta: float, resolution: int = 48) -> tuple[np.ndarray, np.ndarray]:
-    """The mean obstacle surface { p : E[o(p, w)] = 0 } (vertices (V, 3) world [m], faces (F, 3)).
-
-    Marching cubes of P2 over the local box that holds U(delta) (which contains { P2 <= 0 }).
-    Empty arrays when P2 does not change sign in the box.
-    """
-    from skimage.measure import marching_cubes
-
-    from scenes.meshing import unsafe_bounds
-
-    lo, hi = (np.asarray(b, dtype=np.float64) for b in unsafe_bounds(obstacle, delta))
-    step = float(np.max(hi - lo)) / resolution
-    axes = [np.arange(lo[k], hi[k] + 0.5 * step, step) for k in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    values = obstacle.mean_polynomial(grid.reshape(-1, 3)).reshape(grid.shape[:3])
-    # pad with the box's own values pushed positive so that the surface closes at the box
-    values = np.pad(values, 1, constant_values=max(float(np.max(values)), 1e-9))
-    if not (np.min(values) < 0.0 < np.max(values)):
-        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-    verts, faces, _, _ = marching_cubes(values, level=0.0, spacing=(step, step, step))
-    local = verts - step + lo
-    T = obstacle.local_to_world
-    if np.linalg.det(T[:3, :3]) < 0:  # a mirroring prim transform flips the winding
-        faces = faces[:, ::-1]
-    return local @ T[:3, :3].T + T[:3, 3], faces.astype(np.int64)
-
-
-def _segments(paths: np.ndarray) -> np.ndarray:
-    """(R, H, 3) polylines -> (R * (H - 1), 2, 3) line segments."""
-    paths = np.asarray(paths, dtype=np.float32).reshape(-1, paths.shape[-2], 3) if paths.size else paths
-    if paths.size == 0 or paths.shape[-2] < 2:
-        return np.zeros((0, 2, 3), dtype=np.float32)
-    return np.stack([paths[:, :-1], paths[:, 1:]], axis=2).reshape(-1, 2, 3)
 
 
 # -- the viewer -------------------------------------------------------------------------------
@@ -535,7 +394,7 @@ class LiveViewer:
             self._last_info = info
             links = self.chain.forward_numpy(np.asarray(info.q, dtype=np.float64))
             poses = links[list(self._link_index.values())]
-            for node, T, wxyz in zip(self.robot_nodes.values(), poses, _wxyz(poses[:, :3, :3])):
+            for node, T, wxyz in zip(self.robot_nodes.values(), poses, quaternions_wxyz(poses[:, :3, :3])):
                 node.position, node.wxyz = T[:3, 3], wxyz
             rollouts = np.asarray(info.rollouts_ee, dtype=np.float64)
             if rollouts.size == 0 and info.rollouts_q is not None and np.size(info.rollouts_q):
@@ -544,13 +403,17 @@ class LiveViewer:
             if available > self.rollout_slider.max:
                 self.rollout_slider.max = available
             shown = rollouts[: int(self.rollout_slider.value)] if available else rollouts
-            _set_segments(self.rollout_node, _segments(shown), ROLLOUT_COLOUR)
+            _set_segments(self.rollout_node, polyline_segments(shown), ROLLOUT_COLOUR)
             chosen = info.chosen_ee if info.chosen_ee is not None else (rollouts[0] if available else None)
             _set_segments(
-                self.chosen_node, _segments(chosen[None]) if chosen is not None else None, CHOSEN_COLOUR
+                self.chosen_node,
+                polyline_segments(chosen[None]) if chosen is not None else None,
+                CHOSEN_COLOUR,
             )
             trail = (
-                None if info.trail is None or len(info.trail) < 2 else _segments(np.asarray(info.trail)[None])
+                None
+                if info.trail is None or len(info.trail) < 2
+                else polyline_segments(np.asarray(info.trail)[None])
             )
             _set_segments(self.trail_node, trail, TRAIL_COLOUR)
             self._draw_ellipsoids(info)

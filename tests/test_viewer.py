@@ -45,7 +45,7 @@ def _copy_record(src, dst):
 def test_ellipsoid_pose_reproduces_the_shape_matrix(rng):
     from scipy.spatial.transform import Rotation
 
-    from planner.viewer import ellipsoid_pose
+    from planner.viewer_geometry import ellipsoid_pose
 
     for _ in range(20):
         L = rng.normal(size=(3, 3))
@@ -56,7 +56,7 @@ def test_ellipsoid_pose_reproduces_the_shape_matrix(rng):
 
 
 def test_mean_surface_of_an_uncertain_ball_has_the_rms_radius():
-    from planner.viewer import mean_surface_mesh
+    from planner.viewer_geometry import mean_surface_mesh
     from scenes.distributions import parse_distribution
     from scenes.obstacle import UncertainObstacle
     from scenes.polynomial import parse_polynomial
