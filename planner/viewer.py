@@ -21,9 +21,11 @@ Delta / Delta_o / Delta_ell, certified steps, rejections (re-optimisations) and 
 Controls: Pause / Resume and Step (live: they hold the planning loop inside its progress
 callback; replay: play and single-step), rollouts shown, Delta contour; in replay a time slider.
 
-Cost: nothing of this module is imported unless viewing (the plan command imports it only with
-``--view``). Live updates are throttled to ``ViewerConfig.max_rate_hz``; a throttled step costs
-one clock read, and the scene messages themselves are queued to viser's own server thread.
+Cost: viser is imported only when a viewer is made (``riskmppi plan`` without ``--view`` never
+imports it). Live updates are throttled to ``ViewerConfig.max_rate_hz``; a throttled step costs a
+clock read. A drawn step hands a StepInfo of copies to the viewer's drawing thread (FK of the
+robot and the rollouts, ellipsoid poses, viser messages happen there) and does not wait for it;
+the two threads still share the GIL (docs/benchmarks.md, "Viewer overhead").
 """
 
 from __future__ import annotations
