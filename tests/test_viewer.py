@@ -276,7 +276,7 @@ def _browser_screenshot(url: str, path) -> None:
     assert reddish > 200 and greenish > 50, (reddish, greenish)
 
 
-def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir):
+def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir, device):
     import scenes
     from planner.closed_loop import ClosedLoop, ClosedLoopConfig
     from planner.mppi import MPPIConfig
@@ -288,7 +288,7 @@ def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir):
         mppi=MPPIConfig(sample_count=32, horizon=8), gate=False, max_steps=6, audit_draws=10
     )
     seen = []
-    loop = ClosedLoop(scene, config, progress=lambda step, info: seen.append(step))
+    loop = ClosedLoop(scene, config, device=device, progress=lambda step, info: seen.append(step))
     viewer = attach_live_viewer(loop, ViewerConfig(port=_free_port(), geometry="collision"))
     try:
         viewer.toggle_pause()
@@ -306,7 +306,7 @@ def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir):
         assert seen == [0], "the loop must wait in its callback while paused"
         viewer.flush()
         assert viewer._last_info.step == 0 and "paused" in viewer.status.content
-        np.testing.assert_allclose(viewer._last_info.q, loop.simulation.q[0].double().numpy())
+        np.testing.assert_allclose(viewer._last_info.q, loop.simulation.q[0].double().cpu().numpy())
         # the drawn rollouts: the viewer's float64 FK of the handed-over joint paths must match the
         # planner's own (Warp) end-effector paths of its lowest-cost rollouts
         expected = loop._shown_rollouts()[: int(viewer.rollout_slider.value)]
