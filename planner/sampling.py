@@ -159,6 +159,8 @@ class HaltonSplineSampler:
         """
         if draw:
             self.draw_noise()
-        torch.addcmul(mean, std, self.noise, out=self.controls)
+        # mul + add rather than addcmul(mean, std, noise, out=): the broadcasting addcmul takes a
+        # slow path on the CPU (~40 ms vs ~0.1 ms for N = 1000)
+        torch.mul(self.noise, std, out=self.controls).add_(mean)
         self.controls[1].zero_()
         return self.controls

@@ -1,0 +1,112 @@
+"""Replanning rate and milliseconds per stage of the risk-bounded MPPI step (Algorithm 1).
+
+    python benchmarks/plan.py [--device cpu|cuda] [--scene scenes/franka_hearts.usda] [--no-risk-cost]
+                              [--samples 200,500,1000] [--horizon 15] [--steps 10] [--dynamics integrator]
+
+For each N: a ClosedLoop on the scene (gate on, risk-contour cost on) is built and warmed up
+(kernels compiled, 2 steps); then ``--steps`` control steps are timed. Columns:
+
+- sample / rollout / cost / update: one MPPI iteration split into its parts (median over the
+  steps, CUDA synchronised around each part; the cost includes the Warp FK and the risk-contour
+  term of the inflated link ellipsoids);
+- gate: predict + certify of the chosen command, including re-optimisations after rejections;
+- step: the whole control step (optimize + gate + simulate) and replan Hz = 1000 / step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import platform
+import statistics
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+# benchmarks/kernels.py would shadow the ``kernels`` package when this runs as a script
+sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
+
+
+def _timed(fn, device: str) -> float:
+    import torch
+
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    fn()
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    return 1000.0 * (time.perf_counter() - start)
+
+
+def _profiled(mppi, parts: dict, device: str):
+    """MPPI.iterate split into timed parts (same work, CUDA synchronised between the parts)."""
+    import torch
+
+    def iterate() -> None:
+        controls = mppi.sampler.controls
+        parts["sample"].append(_timed(lambda: mppi.sampler.sample(mppi.mean, mppi.std), device))
+        if mppi.velocity_limit is not None:
+            torch.clamp(controls, -mppi.velocity_limit, mppi.velocity_limit, out=controls)
+        holder = {}
+        parts["rollout"].append(_timed(lambda: holder.update(x=mppi.rollout(mppi.state, controls)), device))
+        mppi.states.copy_(holder["x"])
+        parts["cost"].append(_timed(lambda: holder.update(c=mppi.cost(holder["x"], controls)), device))
+        mppi.step_costs.copy_(holder["c"])
+        parts["update"].append(_timed(lambda: mppi.update(controls, mppi.step_costs), device))
+
+    return iterate
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--scene", default=str(ROOT / "scenes" / "franka_hearts.usda"))
+    parser.add_argument("--samples", default="200,500,1000")
+    parser.add_argument("--horizon", type=int, default=15)
+    parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument("--dynamics", default="integrator")
+    parser.add_argument("--no-risk-cost", action="store_true", help="drop MPPI's risk-contour cost term")
+    args = parser.parse_args()
+
+    import numpy as np
+    import torch
+
+    import scenes
+    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.device import resolve_device
+    from planner.mppi import MPPIConfig
+
+    device = resolve_device(args.device)
+    scene = scenes.load(args.scene)
+    name = torch.cuda.get_device_name(0) if device.startswith("cuda") else f"{platform.processor() or 'cpu'}"
+    print(
+        f"scene {pathlib.Path(args.scene).name}, dynamics {args.dynamics}, H = {args.horizon}, device {device} ({name}), "
+        f"risk cost {'off' if args.no_risk_cost else 'on'}"
+    )
+    header = (
+        f"{'N':>6} {'sample':>8} {'rollout':>8} {'cost':>8} {'update':>8} {'gate':>8} {'step':>8} {'Hz':>7}"
+    )
+    print(header + "   [ms, median]")
+    for count in [int(v) for v in args.samples.split(",")]:
+        cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=count, horizon=args.horizon), dynamics=args.dynamics,
+                               max_steps=args.steps + 2, audit_draws=0, risk_cost=not args.no_risk_cost)  # fmt: skip
+        loop = ClosedLoop(scene, cfg, device=device)
+        mppi = loop.mppi
+        parts = {k: [] for k in ("sample", "rollout", "cost", "update")}
+
+        mppi.iterate = _profiled(mppi, parts, device)  # the loop's own step, split into timed parts
+        loop.run(max_steps=2)  # warm-up: compile kernels
+        for values in parts.values():
+            values.clear()
+        result = loop.run(max_steps=args.steps)
+        stage = result.arrays["stage_ms"]  # (T, 4): optimize, predict, certify, simulate
+        med = {k: statistics.median(v) for k, v in parts.items() if v}
+        gate = float(np.median(stage[:, 1] + stage[:, 2]))
+        step = float(np.median(stage.sum(axis=1)))
+        print(f"{count:>6} {med['sample']:8.2f} {med['rollout']:8.2f} {med['cost']:8.2f} {med['update']:8.2f} "
+              f"{gate:8.2f} {step:8.2f} {1000.0 / step:7.1f}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
