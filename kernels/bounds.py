@@ -349,14 +349,14 @@ def refine_bound(
 ) -> tuple[int, float]:
     """Host-side adaptive continuation of stage 2 for one check the fixed levels left undecided.
 
-    Branch and bound on the Bernstein form of g over [-1, 1]^3, one depth at a time: a box is done
-    when its minimum coefficient minus the error allowance is > 0 or it misses the unit ball;
-    otherwise it is split in 8 by de Casteljau. A box corner inside the ball (|u| <= 1 - 1e-8)
+    Branch and bound on the Bernstein form of g over [-1, 1]^3, all open boxes at once: a box is
+    done when its minimum coefficient minus the error allowance is > 0 or it misses the unit
+    ball; otherwise it is halved by de Casteljau. A box corner inside the ball (|u| <= 1 - 1e-8)
     whose Bernstein coefficient (the exact value of g there) is below -allowance is a witness that
     g < 0 inside the ball. Soundness: as in the module docstring, plus de Casteljau at 1/2 is a
-    convex combination with exact dyadic weights (``_half_matrices``), so after s splits every
-    coefficient is within 3 (d + 2) s u max|B| of its exact value (max|B| <= A, the
-    absolute-value majorant of the root conversion).
+    convex combination with exact dyadic weights (``_half_matrices``), so after s one-axis splits
+    every coefficient is within (d + 2) s u max|B| of its exact value (max|B| <= A, the
+    absolute-value majorant of the root conversion). Boxes are split along x, y, z in turn.
 
     Returns (verdict, value): (1, lower bound > 0) certified, (-1, g at the witness) negative,
     (0, best lower bound) when more than ``budget`` boxes would be needed.
@@ -371,19 +371,19 @@ def refine_bound(
     base = 2.0 * k * _U / (1.0 - k * _U) * majorant * 1.01 + coefficient_error
     lo = np.full((1, 3), -1.0)
     bern = root[None]
-    width = 2.0
+    width = np.full(3, 2.0)
     lowest = math.inf
     processed = 0
     corner_index = np.array(list(itertools.product((0, -1), repeat=3)))
-    for depth in range(64):
-        if len(lo) == 0:
-            return 1, lowest
+    halves = _half_matrices(d).reshape(2 * (d + 1), d + 1)
+    # one axis per step (x, y, z, x, ...): every box of a step has the same widths
+    for splits in range(3 * 40):
         nearest = np.clip(0.0, lo, lo + width)
         keep = np.linalg.norm(nearest, axis=1) <= 1.0
         lo, bern = lo[keep], bern[keep]
         if len(lo) == 0:
             return 1, lowest
-        allowance = base + (3 * (d + 2) * depth + 3) * 2.0 * _U * majorant
+        allowance = base + ((d + 2) * splits + 3) * 2.0 * _U * majorant
         low = bern.reshape(len(lo), -1).min(axis=1) - allowance
         done = low > 0.0
         if done.any():
@@ -398,11 +398,18 @@ def refine_bound(
         if witness.any():
             return -1, float(values[witness].min())
         processed += len(lo)
-        if processed + 8 * len(lo) > budget:
+        if processed + 2 * len(lo) > budget:
             return 0, min(lowest, float(low.min()))
-        half = 0.5 * width
-        lo = (lo[:, None, :] + half * _CHILD_OFFSETS[None]).reshape(-1, 3)
-        bern, width = _split_all(bern), half
+        axis = splits % 3
+        count, size = len(lo), d + 1
+        moved = np.moveaxis(bern, axis + 1, 1).reshape(count, size, size * size)
+        split = np.matmul(halves, moved).reshape(count, 2, size, size, size)
+        bern = np.moveaxis(split, 2, axis + 2).reshape(2 * count, size, size, size)
+        width = width.copy()
+        width[axis] *= 0.5
+        upper = lo.copy()
+        upper[:, axis] += width[axis]
+        lo = np.stack([lo, upper], axis=1).reshape(-1, 3)
     return 0, min(lowest, float(low.min()))
 
 
