@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from planner.costs import PlannerCost, RejectionPenalty, orientation_error
@@ -134,3 +135,76 @@ def test_warp_end_effector_matches_float64_fk(device, rng):
     np.testing.assert_allclose(rotation.cpu().numpy(), ref[:, :3, :3], atol=1e-4)
     quat = Rotation.from_matrix(ref[:, :3, :3]).as_quat()
     np.testing.assert_allclose(quaternion_to_matrix(torch.tensor(quat)).numpy(), ref[:, :3, :3], atol=1e-12)
+
+
+@pytest.mark.cuda
+def test_full_planner_iteration_cuda_graph_capture(device, scenes_dir):
+    """Sample + integrator rollout + Warp FK + risk-contour cost + Eq. (10) update replay in a graph."""
+    if not device.startswith("cuda"):
+        pytest.skip("CUDA graph capture needs a CUDA device")
+    import scenes
+    from planner.costs import RiskContourCost, WarpEndEffector
+    from planner.gate import MotionUncertainty
+    from scenes.robots import load_robot
+
+    scene = scenes.load(scenes_dir / "sphere_radius.usda")
+    robot = load_robot("panda")
+    cfg = MPPIConfig(sample_count=128, horizon=15)
+    contact = RiskContourCost(robot, scene.obstacles, 0.05, MotionUncertainty(0.2, 0.2, True), cfg.dt, 2.5e-4,
+                              sample_count=128, horizon=15, device=device)  # fmt: skip
+    cost = PlannerCost(cfg, WarpEndEffector(robot, device=device), scene.goal_position, dof=7,
+                       lower=robot.lower, upper=robot.upper, contact=contact, device=device)  # fmt: skip
+    mppi = MPPI(cfg, IntegratorRollout(7, cfg.dt, sample_count=128, horizon=15, device=device), cost)
+    mppi.state[:7] = torch.tensor(scene.start, dtype=torch.float32, device=device)
+    stream = torch.cuda.Stream()
+    stream.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(stream):
+        for _ in range(2):
+            mppi.iterate()
+    torch.cuda.current_stream().wait_stream(stream)
+    eager_costs = mppi.total_costs.clone()
+    graph = torch.cuda.CUDAGraph()
+    if hasattr(graph, "register_generator_state"):
+        graph.register_generator_state(mppi.sampler.generator)
+    with torch.cuda.graph(graph):
+        mppi.iterate()
+    for _ in range(5):
+        graph.replay()
+    torch.cuda.synchronize()
+    assert torch.isfinite(mppi.mean).all() and torch.isfinite(mppi.total_costs).all()
+    assert mppi.total_costs.min().item() <= eager_costs.max().item() * 10
+
+
+def test_risk_contour_cost_matches_float64_reference(scenes_dir, rng):
+    import scenes
+    from planner.costs import RiskContourCost
+    from planner.gate import MotionUncertainty
+    from planner.link_ellipsoids import LinkEllipsoids, inflate_axes, inflation_scale
+    from scenes.robots import load_robot
+
+    scene = scenes.load(scenes_dir / "sphere_radius.usda")
+    robot = load_robot("panda")
+    n, h, dt, delta_o, delta_ell = 3, 4, 0.02, 0.05, 2.5e-4
+    motion = MotionUncertainty(0.2, 0.2, True)
+    cost = RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, sample_count=n, horizon=h)
+    q = np.asarray(scene.start) + rng.normal(0, 0.4, size=(n, h, 7))
+    q[0, 0] = scene.start  # near the sphere: a positive cost is expected somewhere
+    states = torch.tensor(np.concatenate([q, np.zeros_like(q)], axis=-1), dtype=torch.float32)
+    value = cost(states).double().numpy()
+    links = LinkEllipsoids(robot)
+    scale = inflation_scale(delta_ell, 7, "gaussian")
+    probe = np.concatenate([np.zeros((1, 3)), np.eye(3), -np.eye(3)])
+    ref = np.zeros((n, h))
+    for k in range(h):
+        std = dt * 0.2 * np.sqrt(k + 1)
+        centres, axes = links.nominal(q[:, k] + dt * 0.2 * (k + 1))
+        radius = scale * std * np.sqrt((links.reach**2).sum(axis=1))
+        axes = inflate_axes(axes, np.broadcast_to(radius, axes.shape[:-2]))
+        points = centres[..., None, :] + np.einsum("neij,pj->nepi", axes, probe)
+        risk = scene.risk(points.reshape(-1, 3)).reshape(n, -1)
+        ref[:, k] = (np.maximum(risk - 0.5 * delta_o, 0) / delta_o).sum(axis=1)
+    assert ref.max() > 1.0  # the comparison is not 0 == 0
+    np.testing.assert_allclose(value, ref, rtol=2e-3, atol=2e-3)
+    far = states.clone()
+    far[..., 0] = far[..., 0] + np.pi  # the arm turned away from the sphere
+    assert cost(far).abs().max().item() == 0.0
