@@ -34,6 +34,12 @@ An ellipsoid is E = { c + L u : |u| <= 1 }: centre c (3,) [m], axes L (3, 3) [m]
    Given samples (S, nq) instead, mu and Sigma are their sample mean and covariance (the statement
    then holds for the empirical distribution; use many samples). The bound is conservative (the
    reach uses the triangle inequality); ``tests/test_link_ellipsoids.py`` measures its coverage.
+
+4. Tighter, sampled (``LinkEllipsoids.inflate_sampled``, Gaussian q): MVEE of each link posed at
+   joint samples, accepted only after zero failures on m fresh validation samples,
+   m >= ln(beta / A) / ln(1 - Delta_ell): then P(some link outside) <= Delta_ell with
+   confidence 1 - beta over the sampling (a PAC guarantee, not a deterministic one); falls back
+   to (3) when validation fails.
 """
 
 from __future__ import annotations
@@ -67,24 +73,49 @@ TABLE_VERSION = 1
 
 
 def minimum_volume_ellipsoid(
-    points: np.ndarray, tolerance: float = 1e-4, max_iterations: int = 50_000
+    points: np.ndarray, tolerance: float = 1e-4, max_iterations: int = 50_000, core_size: int = 600
 ) -> tuple[np.ndarray, np.ndarray]:
     """Minimum-volume ellipsoid containing (n, 3) points, float64.
 
     Khachiyan's algorithm with Todd-Yildirim away steps and rank-one updates, stopped when the
     weights satisfy (d + 1)(1 - tol) <= M_i <= (d + 1)(1 + tol) (an ellipsoid within a factor
-    (1 + tol)^(d/2)-ish of the minimum volume). Returns centre c (3,) and shape A (3, 3) with
-    (p - c)^T A (p - c) <= 1 for every point, guaranteed by a final rescaling.
+    (1 + tol)^(d/2)-ish of the minimum volume). Large hulls (swept links have tens of thousands
+    of hull vertices) are solved on a growing core set: solve on ``core_size`` points, add the
+    points left outside, repeat. Returns centre c (3,) and shape A (3, 3) with
+    (p - c)^T A (p - c) <= 1 for every point, guaranteed by a final rescaling over all points.
     """
     from scipy.spatial import ConvexHull
 
-    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if len(P) < 4 or not np.all(np.isfinite(P)):
-        raise InputError(f"points: need at least 4 finite 3-D points, got {P.shape}")
+    every = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(every) < 4 or not np.all(np.isfinite(every)):
+        raise InputError(f"points: need at least 4 finite 3-D points, got {every.shape}")
     try:
-        P = P[ConvexHull(P).vertices]
+        # Joggled hull: fast on the cocircular points of swept cylinders; containment of every
+        # point is restored by the final rescaling, so a joggled-away vertex costs nothing.
+        P = every[ConvexHull(every, qhull_options="QJ").vertices]
     except Exception as exc:  # flat geometry has no 3-D hull
         raise InputError(f"points: geometry is flat or degenerate ({exc})") from None
+    if len(P) > core_size:
+        rng = np.random.default_rng(0)
+        core = np.zeros(len(P), bool)
+        core[rng.choice(len(P), core_size, replace=False)] = True
+        for _ in range(20):
+            centre, A = _khachiyan(P[core], tolerance, max_iterations)
+            offsets = P - centre
+            value = np.einsum("ij,jk,ik->i", offsets, A, offsets)
+            outside = np.flatnonzero((value > 1.0 + tolerance) & ~core)
+            if len(outside) == 0:
+                break
+            core[outside[np.argsort(value[outside])[-core_size:]]] = True
+    else:
+        centre, A = _khachiyan(P, tolerance, max_iterations)
+    offsets = every - centre
+    A = A / np.max(np.einsum("ij,jk,ik->i", offsets, A, offsets))
+    return centre, 0.5 * (A + A.T)
+
+
+def _khachiyan(P: np.ndarray, tolerance: float, max_iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """Khachiyan / Todd-Yildirim iterations on hull points P (n, 3) -> (centre, A), not rescaled."""
     n, d = len(P), 3
     Q = np.vstack([P.T, np.ones(n)])  # lifted points (d + 1, n)
     u = np.full(n, 1.0 / n)
@@ -112,10 +143,7 @@ def minimum_volume_ellipsoid(
         u[i] += beta
         u[u < 1e-14] = 0.0
     centre = P.T @ u
-    A = np.linalg.inv((P.T * u) @ P - np.outer(centre, centre)) / d
-    offsets = P - centre
-    A = A / np.max(np.einsum("ij,jk,ik->i", offsets, A, offsets))
-    return centre, 0.5 * (A + A.T)
+    return centre, np.linalg.inv((P.T * u) @ P - np.outer(centre, centre)) / d
 
 
 def axes_from_shape(A: np.ndarray) -> np.ndarray:
@@ -374,3 +402,81 @@ class LinkEllipsoids:
         radius = scale * np.sqrt(np.einsum("ej,jk,ek->e", self.reach, np.abs(covariance), self.reach))
         centres, axes = self.nominal(mean)
         return centres, inflate_axes(axes, radius)
+
+    def inflate_sampled(
+        self,
+        mean: np.ndarray,
+        covariance: np.ndarray | None = None,
+        std: np.ndarray | None = None,
+        delta_ell: float = 0.01,
+        confidence: float = 1e-6,
+        construction_count: int = 300,
+        seed: int = 0,
+    ) -> tuple[np.ndarray, np.ndarray, dict]:
+        """Tighter Gaussian inflation by sampling with a validated guarantee (float64, world).
+
+        q ~ N(mean, covariance) (or diag(std^2)). Construct: for each link, the MVEE of the link's
+        hull vertices posed at ``construction_count`` samples. Validate: m fresh samples with
+        m >= ln(beta / A) / ln(1 - delta_ell) (beta = ``confidence``, A = number of margins tried);
+        accept the ellipsoids (axes scaled by a margin 1, 1.05, 1.1, ...) only if every link is
+        inside at every validation sample. If the true probability that some link leaves its
+        ellipsoid exceeded delta_ell, zero failures in m samples would have probability
+        <= (1 - delta_ell)^m <= beta / A; so, with confidence 1 - beta over the sampling, the
+        returned ellipsoids contain all links simultaneously with probability >= 1 - delta_ell.
+        If no margin passes, falls back to ``inflate`` (Gaussian, sound without sampling).
+        Returns centres (E, 3), axes (E, 3, 3) and info {method, margin, validation_count}.
+        """
+        from scipy.spatial import ConvexHull
+
+        nq = self.robot.nq
+        mean = np.asarray(mean, dtype=np.float64).reshape(-1)
+        if mean.shape != (nq,):
+            raise InputError(f"mean: expected ({nq},) joint values, got {mean.shape}")
+        if covariance is None:
+            if std is None:
+                raise InputError("inflate_sampled: give covariance or std with the mean")
+            covariance = np.diag(np.asarray(std, dtype=np.float64).reshape(nq) ** 2)
+        covariance = np.asarray(covariance, dtype=np.float64)
+        if covariance.shape != (nq, nq):
+            raise InputError(f"covariance: expected ({nq}, {nq}), got {covariance.shape}")
+        if not (0.0 < float(delta_ell) < 1.0) or not (0.0 < float(confidence) < 1.0):
+            raise InputError("delta_ell and confidence must lie in (0, 1)")
+        rng = np.random.default_rng(seed)
+        factor = np.linalg.cholesky(covariance + 1e-18 * np.eye(nq))
+        draw = lambda count: mean + rng.standard_normal((count, nq)) @ factor.T  # noqa: E731
+        chain = self.chain
+        indices = [chain.link_index(n) for n in self.links]
+        hulls = []
+        for link in self.links:
+            v = self.robot.ellipsoid_hull_vertices(link)
+            hulls.append(v[ConvexHull(v).vertices])
+
+        def posed(q, e):  # (S, V, 3) world points of ellipsoid link e
+            T = self.base @ chain.forward_numpy(q)[:, indices[e]]
+            return np.einsum("sij,vj->svi", T[:, :3, :3], hulls[e]) + T[:, None, :3, 3]
+
+        construction = draw(int(construction_count))
+        centres, axes = [], []
+        for e in range(len(self.links)):
+            c, A = minimum_volume_ellipsoid(
+                posed(construction, e).reshape(-1, 3), tolerance=1e-3, max_iterations=5000
+            )
+            centres.append(c)
+            axes.append(axes_from_shape(A))
+        centres, axes = np.array(centres), np.array(axes)
+        margins = (1.0, 1.05, 1.1, 1.2, 1.4, 1.7, 2.0)
+        count = int(math.ceil(math.log(confidence / len(margins)) / math.log1p(-delta_ell)))
+        for margin in margins:
+            validation = draw(count)
+            inside = all(
+                contains(centres[e], margin * axes[e], posed(validation, e)).all()
+                for e in range(len(self.links))
+            )
+            if inside:
+                return (
+                    centres,
+                    margin * axes,
+                    {"method": "sampled", "margin": margin, "validation_count": count},
+                )
+        centres, axes = self.inflate(mean=mean, covariance=covariance, delta_ell=delta_ell)
+        return centres, axes, {"method": "lipschitz", "margin": None, "validation_count": count}

@@ -251,3 +251,28 @@ def test_pose_graph_capture_replays():
     wp.capture_launch(capture.graph)
     c, _ = ellipsoids.nominal(q_np)
     np.testing.assert_allclose(ellipsoids.centres.numpy(), c, atol=3e-5)
+
+
+def test_sampled_inflation_is_tighter_and_covers(rng):
+    """The validated sampled ellipsoids: coverage >= 1 - Delta_ell on fresh Monte Carlo samples,
+    and smaller than the Lipschitz (deterministic) ones."""
+    robot = load_robot("ur5e")
+    ellipsoids = LinkEllipsoids(robot)
+    mean = _random_q(robot, (), rng)
+    std = np.full(robot.nq, 0.03)
+    delta_ell = 0.05
+    centres, axes, info = ellipsoids.inflate_sampled(mean, std=std, delta_ell=delta_ell, seed=1)
+    assert info["method"] == "sampled" and info["validation_count"] >= np.log(1e-6 / 7) / np.log(
+        1 - delta_ell
+    )
+    samples = mean + rng.normal(size=(3000, robot.nq)) * std
+    inside = np.ones(len(samples), bool)
+    for e, link in enumerate(ellipsoids.links):
+        inside &= contains(
+            centres[e], axes[e], _link_points_world(robot, ellipsoids.chain, samples, link, True)
+        ).all(-1)
+    assert inside.mean() >= 1 - delta_ell
+    _, lipschitz = ellipsoids.inflate(mean=mean, std=std, delta_ell=delta_ell)
+    assert np.abs(np.linalg.det(axes)).sum() < 0.6 * np.abs(np.linalg.det(lipschitz)).sum()
+    with pytest.raises(InputError, match="give covariance or std"):
+        ellipsoids.inflate_sampled(mean)
