@@ -160,6 +160,7 @@ class LiveViewer:
         self._last_info: StepInfo | None = None
         self._replay, self._frames = replay, int(frames)
         self._stop = threading.Event()
+        _check_host(cfg.host)
         try:
             self.server = viser.ViserServer(host=cfg.host, port=int(cfg.port), verbose=False)
         except OSError as exc:
@@ -467,6 +468,24 @@ class LiveViewer:
         if self.paused and self._replay is None:
             lines.append("*paused: the planner waits*")
         return "\n\n".join(lines)
+
+
+def _check_host(host: str) -> None:
+    """InputError unless ``host`` is an interface of this machine (viser would retry forever)."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise InputError(f"--host {host!r}: unknown host ({exc})") from None
+    family, _, _, _, address = infos[0]
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.bind((address[0], 0))
+    except OSError as exc:
+        raise InputError(
+            f"--host {host!r}: not an interface of this machine ({exc.strerror or exc})"
+        ) from None
 
 
 def _node_name(prim_path: str) -> str:

@@ -135,6 +135,10 @@ def test_view_refuses_bad_arguments(run_record, capsys):
     assert "--port" in capsys.readouterr().err
     assert main(["view", str(run_record), "--scene", "/nonexistent.usda"]) == 2
     assert "nonexistent" in capsys.readouterr().err
+    for host in ("bad.invalid", "203.0.113.7"):  # unknown name; an address of no local interface
+        assert main(["view", str(run_record), "--host", host, "--geometry", "collision"]) == 2
+        err = capsys.readouterr().err
+        assert "--host" in err and "Traceback" not in err
 
 
 def test_view_command_serves_and_prints_the_url(run_record, capsys):
