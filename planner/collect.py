@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from .errors import InputError
+from .mppi import MPPIConfig
 
 __all__ = ["CollectConfig", "collect", "goal_configuration", "nominal_trajectory"]
 
@@ -45,8 +46,8 @@ class CollectConfig:
     """Half-width of the uniform joint-velocity offsets [rad/s] (paper: 0.05)."""
     control_std: float = 0.4
     """Std of the Halton-spline commands around the nominal velocity [rad/s] (MPPI's init_std)."""
-    dt: float = 0.05
-    """Control period [s] (the planner's)."""
+    dt: float = MPPIConfig.dt
+    """Control period [s]; the planner's default, so that trained weights fit ``riskmppi plan``."""
     motion_noise: str | None = None
     """w_d [rad/s] per step; None: the scene's, else the simulator's default normal(0.2, 0.2)."""
     backend: str = "integrator"
@@ -110,7 +111,6 @@ def nominal_trajectory(
         s = np.linspace(0.0, 1.0, config.waypoint_count + 1)[:, None]
         return start + s * (goal - start)
     from .closed_loop import ClosedLoop, ClosedLoopConfig
-    from .mppi import MPPIConfig
     from .simulation import SimulationConfig
 
     free = dataclasses.replace(scene, obstacles=[])

@@ -9,7 +9,10 @@ Spread (std of q, (N, H, nq) [rad]) for the stochastic RM-DeSKO family:
   S_k = C A^k diag(sigma^2) (C A^k)^T (normalised units), the same for every sample n because
   all N rollouts start at x_t; std q_k = sqrt(diag S_k)[:nq] * state_std[:nq].
 - ``rmdesko-n`` / ``rmdesko-a`` (B depends on x): ``spread_samples`` samples of psi_0 are
-  propagated through the nonlinear model and their std is taken (DESIGN.md section 5).
+  propagated through the nonlinear model and their std is taken (DESIGN.md section 5). That costs
+  ``spread_samples`` times the rollout (0.5-1.5 s for N = 1000, H = 15 on a 2-core CPU), and only
+  ``predict``'s one-step spread feeds the safety gate, so ``__call__`` computes it only with
+  ``sampled_rollout_spread=True`` (else ``spread`` stays None); ``predict`` always samples.
 Deterministic models report ``spread = None``.
 
 Weights: ``weights`` (a file from ``riskmppi train``) or the shipped file
@@ -47,7 +50,8 @@ class LearnedRollout:
 
     model: an rmdesko DynamicsModel (moved to ``device``, eval mode). dt: the planner's step [s];
     must equal the model's training dt when that is recorded. sample_count, horizon: N, H of the
-    preallocated output buffers. spread_samples: samples for the nonlinear stochastic variants.
+    preallocated output buffers. spread_samples: samples for the nonlinear stochastic variants;
+    sampled_rollout_spread: also sample their (N, H, nq) spread in ``__call__`` (see above).
     """
 
     def __init__(
@@ -59,6 +63,7 @@ class LearnedRollout:
         horizon: int,
         device: str = "cpu",
         spread_samples: int = 16,
+        sampled_rollout_spread: bool = False,
         seed: int = 0,
     ):
         from rmdesko.koopman import RMDeSKO
@@ -73,10 +78,11 @@ class LearnedRollout:
         self.sample_count, self.horizon = sample_count, horizon
         self.spread_samples = spread_samples
         self.exact_spread = isinstance(model, RMDeSKO)
+        self.rollout_spread = model.stochastic and (self.exact_spread or sampled_rollout_spread)
         nq = self.dof
         self.states = torch.zeros(sample_count, horizon, 2 * nq, device=self.device)
         self.spread: torch.Tensor | None = (
-            torch.zeros(sample_count, horizon, nq, device=self.device) if model.stochastic else None
+            torch.zeros(sample_count, horizon, nq, device=self.device) if self.rollout_spread else None
         )
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
 
@@ -102,7 +108,7 @@ class LearnedRollout:
         own = (n, h) == (self.sample_count, self.horizon)
         out = self.states if own else torch.empty_like(predicted)
         out.copy_(predicted)
-        if self.model.stochastic:
+        if self.rollout_spread:
             if self.exact_spread:
                 std = self._gaussian_q_std(x0[:1], h).expand(n, h, self.dof)
             else:

@@ -2,7 +2,11 @@
 
 Loss, in normalised coordinates, over a batch of rollouts (x_0, u_0..u_{H-1}, x_1..x_H):
 
-    L_model = mean_{b,k,j} (xhat_{b,k,j} - x_{b,k,j})^2  -  alpha * H(psi_0)
+    L_model = mean_{b,k,j} w_j (xhat_{b,k,j} - x_{b,k,j})^2  -  alpha * H(psi_0)
+
+with w_j = ``position_weight`` on the joint positions and 1 on the velocities (1 everywhere is the
+paper's plain MSE; the velocities of noisy data are mostly unpredictable noise, and a larger
+position weight stops it from drowning the position error that the planner's costs depend on).
 
 where xhat is the H-step prediction from x_0 alone (psi_0 sampled: eps ~ N(0, I)) and the second
 term exists only for the stochastic (RM-DeSKO) models. It enforces the DeSKO entropy constraint
@@ -51,6 +55,7 @@ class TrainConfig:
         seed: seeds the split, the initial weights, the batches and eps.
         entropy_target: H_target [nats]; None means -dim(psi).
         initial_alpha: starting multiplier alpha.
+        position_weight: weight w of the joint-position entries in the loss (1: plain MSE).
         grad_clip: max gradient norm (A^H amplifies gradients early in training).
         max_seconds: stop after this wall time (the best weights so far are kept); None = no limit.
         log_every: print a progress line every this many epochs (0 = never).
@@ -65,6 +70,7 @@ class TrainConfig:
     seed: int = 0
     entropy_target: float | None = None
     initial_alpha: float = 0.01
+    position_weight: float = 1.0
     grad_clip: float = 10.0
     max_seconds: float | None = None
     log_every: int = 10
@@ -91,16 +97,22 @@ def _tensors(data: TrajectoryDataset, device: str) -> tuple[torch.Tensor, torch.
 
 @torch.no_grad()
 def validation_loss(
-    model: DynamicsModel, states: torch.Tensor, actions: torch.Tensor, batch_size: int = 4096
+    model: DynamicsModel,
+    states: torch.Tensor,
+    actions: torch.Tensor,
+    batch_size: int = 4096,
+    weights: torch.Tensor | None = None,
 ) -> float:
-    """Mean-prediction MSE in normalised coordinates over (M, H+1, 2nq) states and (M, H, nq) actions."""
+    """Mean-prediction (weighted) MSE in normalised coordinates over (M, H+1, 2nq) states and
+    (M, H, nq) actions; ``weights`` (2nq,) per state entry, None for plain MSE."""
     was_training = model.training
     model.eval()
     total, count = 0.0, 0
     for start in range(0, states.shape[0], batch_size):
         x, u = states[start : start + batch_size], actions[start : start + batch_size]
         pred = model.normalize_state(model.predict(x[:, 0], u))
-        total += float(((pred - model.normalize_state(x[:, 1:])) ** 2).sum())
+        sq = (pred - model.normalize_state(x[:, 1:])) ** 2
+        total += float((sq if weights is None else sq * weights).sum())
         count += pred.numel()
     model.train(was_training)
     return total / count
@@ -144,9 +156,12 @@ def train(
     optimizer = torch.optim.Adam(groups)
     target = -float(model.noise_dim()) if config.entropy_target is None else config.entropy_target
 
+    nq = data.nq
+    weights = torch.ones(2 * nq, device=device)
+    weights[:nq] = config.position_weight
     generator = torch.Generator(device=device).manual_seed(config.seed)
     best_val, best_epoch, best_state = (
-        validation_loss(model, x_val, u_val),
+        validation_loss(model, x_val, u_val, weights=weights),
         0,
         copy.deepcopy(model.state_dict()),
     )
@@ -158,6 +173,7 @@ def train(
         "learning_rate": config.learning_rate,
         "multiplier_learning_rate": config.multiplier_learning_rate,
         "entropy_target": target,
+        "position_weight": config.position_weight,
         "train_rollouts": train_data.trajectory_count,
         "validation_rollouts": val_data.trajectory_count,
     }
@@ -174,7 +190,7 @@ def train(
             if model.stochastic:
                 eps = torch.randn(x.shape[0], model.noise_dim(), generator=generator, device=device)
             pred = model.normalize_state(model(x[:, 0], u, eps))
-            mse = ((pred - model.normalize_state(x[:, 1:])) ** 2).mean()
+            mse = (((pred - model.normalize_state(x[:, 1:])) ** 2) * weights).mean()
             loss = mse
             entropy = model.regularizer(x[:, 0]).get("entropy")
             if entropy is not None:
@@ -190,7 +206,7 @@ def train(
             sums["mse"] += float(mse.detach())
             sums["entropy"] += float(entropy.detach()) if entropy is not None else 0.0
             batches += 1
-        val = validation_loss(model, x_val, u_val)
+        val = validation_loss(model, x_val, u_val, weights=weights)
         record = {k: v / batches for k, v in sums.items()}
         record.update(epoch=epoch, validation=val, alpha=float(log_alpha.detach().exp()))
         history.append(record)

@@ -9,6 +9,7 @@ import scenes
 from planner.cli import main
 from planner.collect import CollectConfig, collect, goal_configuration
 from planner.errors import InputError
+from planner.mppi import MPPIConfig
 from rmdesko.dataset import load_dataset
 from scenes.robots import load_robot
 
@@ -28,26 +29,27 @@ def test_goal_configuration_reaches_goal_without_ik(scene):
 
 
 def test_collected_rollouts_follow_the_noisy_simulator(scene):
-    cfg = CollectConfig(waypoint_count=30, samples_per_waypoint=8, horizon=6, seed=3)
+    cfg = CollectConfig(waypoint_count=60, samples_per_waypoint=4, horizon=6, seed=3)
     data = collect(scene, cfg, log=None)
-    n, h, nq = 30 * 8, 6, 7
+    n, h, nq = 60 * 4, 6, 7
     assert data.states.shape == (n, h + 1, 2 * nq) and data.actions.shape == (n, h, nq)
     meta = data.metadata
-    assert meta["noise"] == "normal(0.2, 0.2)" and meta["control"] == "joint_velocity" and meta["dt"] == 0.05
+    dt = MPPIConfig().dt  # the planner's step, so that trained weights fit `riskmppi plan`
+    assert meta["noise"] == "normal(0.2, 0.2)" and meta["control"] == "joint_velocity" and meta["dt"] == dt
     nominal = np.asarray(meta["nominal_path"])
-    assert nominal.shape == (31, nq) and np.allclose(nominal[0], scene.start)
+    assert nominal.shape == (61, nq) and np.allclose(nominal[0], scene.start)
     # starts lie within the configured offsets of their waypoint
-    waypoints = np.repeat(nominal[:-1], 8, axis=0)
-    velocities = np.repeat(np.diff(nominal, axis=0) / 0.05, 8, axis=0)
+    waypoints = np.repeat(nominal[:-1], 4, axis=0)
+    velocities = np.repeat(np.diff(nominal, axis=0) / dt, 4, axis=0)
     assert np.all(np.abs(data.states[:, 0, :nq] - waypoints) <= 0.2 + 1e-5)
     assert np.all(np.abs(data.states[:, 0, nq:] - velocities) <= 0.05 + 1e-5)
     # the realised velocity is command + w_d, w_d ~ N(0.2, 0.2): check its moments (Monte Carlo)
-    dq = (data.states[:, 1:, :nq] - data.states[:, :-1, :nq]) / 0.05
+    dq = (data.states[:, 1:, :nq] - data.states[:, :-1, :nq]) / dt
     w = (dq - data.actions).ravel()
     assert np.allclose(data.states[:, 1:, nq:], dq, atol=1e-3)  # stored qdot is the realised velocity
     assert abs(w.mean() - 0.2) < 0.02 and abs(w.std() - 0.2) < 0.02
     # each waypoint's first command row is the nominal velocity ahead (the sampler's mean row)
-    assert np.allclose(data.actions[0], np.diff(nominal, axis=0)[:6] / 0.05, atol=1e-5)
+    assert np.allclose(data.actions[0], np.diff(nominal, axis=0)[:6] / dt, atol=1e-5)
 
 
 def test_collect_command_and_bad_input(scene, tmp_path, capsys):
@@ -58,7 +60,7 @@ def test_collect_command_and_bad_input(scene, tmp_path, capsys):
         "--out",
         str(out),
         "--waypoints",
-        "30",
+        "60",
         "--samples",
         "3",
         "--horizon",
@@ -66,7 +68,7 @@ def test_collect_command_and_bad_input(scene, tmp_path, capsys):
     ]
     assert main(argv) == 0
     data = load_dataset(out)
-    assert data.trajectory_count == 90 and data.horizon == 3
+    assert data.trajectory_count == 180 and data.horizon == 3
     assert main(["collect", str(scene.path), "--out", str(out), "--samples", "2"]) == 2
     assert "samples_per_waypoint" in capsys.readouterr().err
     assert main(["collect", str(tmp_path / "nope.usda"), "--out", str(out)]) == 2

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from planner.cli import main
+from rmdesko.checkpoint import load_weights
 from rmdesko.evaluate import evaluate, format_table, integrator_prediction, plot_curves
 from tests.rmdesko_systems import linear_noisy_dataset, one_thread  # noqa: F401
 
@@ -53,10 +54,12 @@ def test_train_and_evaluate_commands(tmp_path, capsys):
     held_out = linear_noisy_dataset(m=60, horizon=4, nq=2, seed=5).save(tmp_path / "h.npz")
     weights = tmp_path / "w.pt"
     argv = ["train", str(data_path), "--model", "rmdesko", "--out", str(weights), "--epochs", "3", "--batch-size", "32",
-            "--latent-dim", "8", "--log-every", "1"]  # fmt: skip
+            "--latent-dim", "8", "--log-every", "1", "--lift-state", "--position-weight", "2"]  # fmt: skip
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "epoch    1/3" in out and "wrote" in out
+    _, info = load_weights(weights)
+    assert info["config"]["lift_state"] and info["training"]["position_weight"] == 2.0
     assert (
         main(
             [
@@ -73,7 +76,7 @@ def test_train_and_evaluate_commands(tmp_path, capsys):
         == 0
     )
     result = json.loads(capsys.readouterr().out)
-    assert [m["name"] for m in result["models"]] == ["integrator", "rmdesko"] and result["runs"] == 2
+    assert [m["name"] for m in result["models"]] == ["integrator", "rmdesko+state"] and result["runs"] == 2
     assert (tmp_path / "e.png").is_file()
     # bad input: one line on stderr, exit status 2, no traceback
     corrupt = tmp_path / "corrupt.pt"
@@ -85,6 +88,7 @@ def test_train_and_evaluate_commands(tmp_path, capsys):
         ["train", str(corrupt), "--model", "mlp", "--out", str(weights)],
         ["train", str(data_path), "--model", "mlp", "--out", str(weights), "--hidden", "a,b"],
         ["evaluate", str(held_out), str(weights), "--runs", "0"],
+        ["train", str(data_path), "--model", "mlp", "--out", str(weights), "--lift-state"],
     ]
     for argv in cases:
         assert main(argv) == 2, argv

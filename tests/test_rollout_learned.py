@@ -17,10 +17,18 @@ from tests.rmdesko_systems import one_thread  # noqa: F401
 N, H, NQ = 6, 5, 7
 
 
-def _rollout(name: str, device: str, seed: int = 0) -> LearnedRollout:
+def _rollout(name: str, device: str, seed: int = 0, sampled: bool = True) -> LearnedRollout:
     torch.manual_seed(seed)
     model = build_model(default_config(name, NQ, dt=0.05))
-    return LearnedRollout(model, 0.05, sample_count=N, horizon=H, device=device, spread_samples=8)
+    return LearnedRollout(
+        model,
+        0.05,
+        sample_count=N,
+        horizon=H,
+        device=device,
+        spread_samples=8,
+        sampled_rollout_spread=sampled,
+    )
 
 
 @pytest.mark.parametrize("name", ["rmdesko", "rmdesko-a", "lstm", "transformer"])
@@ -43,6 +51,10 @@ def test_protocol_and_rows_equal_model_prediction(name, device):
         assert spread.shape == (NQ,)
     else:
         assert rollout.spread is None and spread is None
+    if name == "rmdesko-a":  # by default the sampled variants skip the (N, H, nq) spread
+        lazy = _rollout(name, device, sampled=False)
+        lazy(state, U)
+        assert lazy.spread is None and lazy.predict(state, U[2, 0])[1].shape == (NQ,)
 
 
 def test_exact_spread_matches_monte_carlo(device):
@@ -81,13 +93,14 @@ def test_every_model_has_shipped_panda_weights():
 def held_out(scenes_dir):
     """Fresh noisy rollouts (a seed the weights never saw) from the real collector and simulator."""
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
-    return collect(scene, CollectConfig(waypoint_count=40, samples_per_waypoint=10, seed=12345), log=None)
+    return collect(scene, CollectConfig(waypoint_count=100, samples_per_waypoint=4, seed=12345), log=None)
 
 
 @pytest.mark.parametrize("name", ["rmdesko", "lstm", "transformer"])
 def test_shipped_weights_beat_the_integrator_on_held_out_data(name, held_out):
-    rollout = make_learned_rollout(name, dof=7, dt=0.05, sample_count=1, horizon=15, robot="panda")
-    integrator = IntegratorRollout(7, 0.05, sample_count=1, horizon=15)
+    dt = float(held_out.metadata["dt"])
+    rollout = make_learned_rollout(name, dof=7, dt=dt, sample_count=1, horizon=15, robot="panda")
+    integrator = IntegratorRollout(7, dt, sample_count=1, horizon=15)
     learned_err, nominal_err = [], []
     for i in range(0, held_out.trajectory_count, 10):  # start states differ per rollout
         x = torch.as_tensor(held_out.states[i])

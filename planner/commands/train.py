@@ -30,6 +30,12 @@ def add_arguments(parser) -> None:
         help="RM-DeSKO family: lift psi = [x, lambda(x)] (the paper's lift is lambda(x) alone)",
     )
     parser.add_argument("--hidden", default=None, help="override hidden widths, e.g. 64,128,64")
+    parser.add_argument(
+        "--position-weight",
+        type=float,
+        default=d.position_weight,
+        help="loss weight of the joint positions relative to the velocities (1: plain MSE)",
+    )
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--max-seconds", type=float, default=None, help="stop after this wall time")
     parser.add_argument("--log-every", type=int, default=d.log_every, help="epochs between progress lines")
@@ -60,6 +66,8 @@ def run(args) -> int:
     for name in ("epochs", "batch_size"):
         if getattr(args, name) < 1:
             raise InputError(f"--{name.replace('_', '-')}: expected >= 1")
+    if not args.position_weight > 0:
+        raise InputError("--position-weight: expected a positive weight")
     if not 0 < args.validation_fraction < 1:
         raise InputError("--validation-fraction: expected a value in (0, 1)")
     if args.threads:
@@ -76,6 +84,7 @@ def run(args) -> int:
         validation_fraction=args.validation_fraction,
         seed=args.seed,
         entropy_target=args.entropy_target,
+        position_weight=args.position_weight,
         max_seconds=args.max_seconds,
         log_every=args.log_every,
         device=resolve_device(args.device),
