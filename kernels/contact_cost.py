@@ -157,6 +157,8 @@ def _check_meshes(obstacle_meshes) -> list[tuple[np.ndarray, np.ndarray]]:
             raise ValueError(f"obstacle_meshes[{i}]: expected (vertices (V, 3), faces (F, 3))") from None
         vertices = np.asarray(vertices, dtype=np.float64)
         faces = np.asarray(faces)
+        if vertices.size == 0 and faces.size == 0:
+            continue  # an empty risk contour (no unsafe region): nothing to collide with
         if (
             vertices.ndim != 2
             or vertices.shape[1] != 3
@@ -186,7 +188,8 @@ class ContactForceCost:
 
     Args:
         robot: ``scenes.robots.RobotDescription``.
-        obstacle_meshes: list of (vertices (V, 3) world [m], faces (F, 3) int): static obstacles.
+        obstacle_meshes: list of (vertices (V, 3) world [m], faces (F, 3) int): static obstacles
+            (closed, outward-wound meshes; empty ones are skipped).
         sample_count, horizon: N, H; ``evaluate`` takes q of shape (N, H, nq).
         device: Warp device string.
         alpha_c: cost weight [1/N].

@@ -185,6 +185,9 @@ def test_bad_meshes():
         ContactForceCost(robot, [np.zeros(3)], 1, 1, "cpu")
     with pytest.raises(ValueError, match="sample_count and horizon"):
         ContactForceCost(robot, [], 0, 1, "cpu")
+    empty = ContactForceCost(robot, [(np.zeros((0, 3)), np.zeros((0, 3), np.int64))], 1, 2, "cpu")
+    assert empty.pair_count == 0
+    np.testing.assert_array_equal(empty.evaluate(wp.zeros((1, 2, 6), dtype=wp.float32)).numpy(), 0.0)
 
 
 @pytest.mark.skipif(not wp.is_cuda_available(), reason="needs CUDA")
