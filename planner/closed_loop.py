@@ -7,6 +7,7 @@ One control step t (the planner sees only the observed state x_t)::
     x_{t+1} = rollout.predict(x_t, u*)                                line 9
     while gate(q_t -> q_{t+1}) not certified and attempts < R:        line 10
         reject u* (cost penalty), re-optimise, predict again          lines 11-12
+    if still not certified: try the first commands of the best few samples
     if still not certified: u = fallback (hold: 0, or decelerate:     never an uncertified u*
         the last applied command halved); counted
     apply u: the simulator adds motion noise                          line 13
@@ -64,6 +65,9 @@ class ClosedLoopConfig:
     (seconds per program on a CPU; off: undecided counts as not certified)."""
     max_reoptimizations: int = 3
     """Re-optimisations after a rejection before falling back (Algorithm 1, lines 10-12)."""
+    alternatives: int = 4
+    """After the re-optimisations: first commands of this many lowest-cost samples tried by the gate
+    before the fallback."""
     reoptimize_iterations: int = 1
     """MPPI iterations per re-optimisation."""
     fallback: str = "hold"
@@ -186,8 +190,10 @@ class ClosedLoop:
             )
 
     # -- one step -----------------------------------------------------------------------------
-    def _predict(self, state: torch.Tensor) -> tuple[np.ndarray, np.ndarray | None]:
-        nxt, spread = self.rollout.predict(state, self.mppi.command)
+    def _predict(
+        self, state: torch.Tensor, command: torch.Tensor | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        nxt, spread = self.rollout.predict(state, self.mppi.command if command is None else command)
         nq = self.robot.nq
         q_next = nxt[:nq].double().cpu().numpy()
         return q_next, None if spread is None else spread.double().cpu().numpy()
@@ -237,7 +243,7 @@ class ClosedLoop:
             mppi.optimize(state)
             times["optimize"] += _elapsed(t0, self.device)
             q_now = q_o[0].double().cpu().numpy()
-            ok, tries, verdict = False, 0, None
+            ok, tries, rejected, verdict = False, 0, 0, None
             while True:
                 t0 = time.perf_counter()
                 q_next, spread = self._predict(state)
@@ -246,6 +252,7 @@ class ClosedLoop:
                 verdict = self._check(q_now, q_next, spread)
                 times["certify"] += time.perf_counter() - t0
                 ok = verdict.certified or self.gate is None
+                rejected += 0 if ok else 1
                 if ok or tries >= cfg.max_reoptimizations:
                     break
                 tries += 1
@@ -253,14 +260,34 @@ class ClosedLoop:
                 t0 = time.perf_counter()
                 mppi.optimize(state, iterations=cfg.reoptimize_iterations)
                 times["optimize"] += _elapsed(t0, self.device)
+            u = mppi.command.clone() if ok else None
+            if not ok and self.gate is not None and cfg.alternatives > 0:
+                # Before stopping: the first commands of the best distinct samples, in cost order;
+                # the first one the gate certifies is applied (it is as certified as u* would be).
+                order = torch.argsort(mppi.total_costs)[: cfg.alternatives + 2].tolist()
+                checked = 0
+                for index in order:
+                    candidate = mppi.controls[index, 0].clone()
+                    if torch.allclose(candidate, mppi.command):
+                        continue
+                    t0 = time.perf_counter()
+                    q_next, spread = self._predict(state, candidate)
+                    verdict = self._check(q_now, q_next, spread)
+                    times["certify"] += time.perf_counter() - t0
+                    checked += 1
+                    if verdict.certified:
+                        ok, u = True, candidate
+                        break
+                    rejected += 1
+                    if checked >= cfg.alternatives:
+                        break
             if ok:
-                u = mppi.command.clone()
                 used_fallback, fallback_certified = False, True
             else:
                 u = torch.zeros(nq, device=self.device) if cfg.fallback == "hold" else 0.5 * last_u
-                q_hold = (torch.cat([q_o[0], qd_o[0]])[:nq] + mppi.config.dt * u).double().cpu().numpy()
+                q_hold, spread = self._predict(state, u)
                 t0 = time.perf_counter()
-                fallback_certified = self._check(q_now, q_hold, None).certified
+                fallback_certified = self._check(q_now, q_hold, spread).certified
                 times["certify"] += time.perf_counter() - t0
                 used_fallback = True
             shown_ee.append(self._shown_rollouts())
@@ -271,7 +298,7 @@ class ClosedLoop:
             applied.append(u.double().cpu().numpy())
             last_u = u
             certified.append(ok and self.gate is not None)
-            attempts.append(tries)
+            attempts.append(rejected)
             fallback.append(used_fallback)
             uncertified_fallback.append(used_fallback and not fallback_certified)
             verdict_codes.append(verdict.summary if self.gate is not None else "skipped")

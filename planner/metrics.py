@@ -108,7 +108,7 @@ def outcome_metrics(
         "steps": steps,
         "final_goal_distance_m": float(arrays["goal_distance"][-1]),
         "goal_radius_m": float(goal_radius),
-        "certification_failures": int(np.sum(arrays["gate_attempts"]) + np.sum(arrays["fallback"])),
+        "certification_failures": int(np.sum(arrays["gate_attempts"])),
         "fallbacks": int(np.sum(arrays["fallback"])),
         "uncertified_fallbacks": int(np.sum(arrays["uncertified_fallback"])),
         "certified_steps": int(np.sum(arrays["certified"])),

@@ -10,7 +10,8 @@ RUN.npz (T executed steps, nq joints, R shown rollouts, H horizon), plain arrays
     goal_distance (T+1,) [m]      |ee - goal|
     time (T+1,) [s]               simulated time
     certified (T,) bool           the applied command was certified
-    gate_attempts (T,) int32      re-optimisations after rejections in that step
+    gate_attempts (T,) int32      commands the gate rejected in that step (u* and its re-optimised
+                                  and alternative successors)
     fallback (T,) bool            the fallback was applied instead of u*
     uncertified_fallback (T,) bool  ... and the gate could not certify even the fallback
     verdict (T,) str              certified | unsafe | undecided | skipped (last check of u*)
