@@ -61,12 +61,14 @@ from .errors import InputError
 
 __all__ = [
     "LinkEllipsoids",
+    "axes_from_shape",
     "contains",
     "ellipsoid_table",
     "inflate_axes",
     "inflation_scale",
     "joint_reach",
     "minimum_volume_ellipsoid",
+    "write_builtin_table",
 ]
 
 TABLE_VERSION = 1
