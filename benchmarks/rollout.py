@@ -44,12 +44,12 @@ def main() -> None:
     controls = (0.4 * torch.randn(n, h, nq, generator=gen)).to(device)
     state = torch.tensor([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785] + [0.0] * nq, device=device)
 
-    backends = {"integrator": IntegratorRollout(nq, 0.05, sample_count=n, horizon=h, device=device)}
+    backends = {"integrator": IntegratorRollout(nq, 0.02, sample_count=n, horizon=h, device=device)}
     for name in LEARNED_MODELS:
         path = pathlib.Path(args.weights_dir) / f"panda_{name}.pt"
         if path.is_file():
             model, _ = load_weights(path, model=name, nq=nq, device=device)
-            backends[name] = LearnedRollout(model, 0.05, sample_count=n, horizon=h, device=device)
+            backends[name] = LearnedRollout(model, model.config.dt, sample_count=n, horizon=h, device=device)
 
     def sync():
         if device.startswith("cuda"):
@@ -75,11 +75,13 @@ def main() -> None:
             rollout(state, controls)
             sync()
             times.append(1e3 * (time.perf_counter() - start))
-        spread = (
-            "none"
-            if rollout.spread is None
-            else ("exact" if getattr(rollout, "exact_spread", False) else "16 samples")
-        )
+        model = getattr(rollout, "model", None)
+        if getattr(rollout, "exact_spread", False):
+            spread = "exact"
+        elif rollout.spread is not None:
+            spread = f"{rollout.spread_samples} samples"
+        else:  # rmdesko-n/-a skip the sampled (N, H, nq) spread by default (see rollout_learned)
+            spread = "skipped" if model is not None and model.stochastic else "none"
         print(f"| {name} | {spread} | {statistics.median(times):.2f} | {min(times):.2f} |")
 
 
