@@ -60,6 +60,9 @@ class ClosedLoopConfig:
     risk_cost: bool = True
     """MPPI's collision term: the risk of the inflated link ellipsoids (planner.costs.RiskContourCost)
     when no ``contact`` cost is given."""
+    risk_probe_points: int = 26
+    """Points per link ellipsoid of the risk cost: 7 (centre, column ends) or more (centre + sphere);
+    thin ellipsoids (the Panda hand) need more to be seen near an obstacle."""
     certify_sos: bool = False
     """Let the gate's certifier run its SOS stage on checks the sound bounds leave undecided
     (seconds per program on a CPU; off: undecided counts as not certified)."""
@@ -154,6 +157,7 @@ class ClosedLoop:
             contact = RiskContourCost(
                 self.robot, scene.obstacles, self.budget.delta_o, motion, mcfg.dt, self.budget.delta_ell,
                 sample_count=mcfg.sample_count, horizon=mcfg.horizon, device=device,
+                probe_count=cfg.risk_probe_points,
             )  # fmt: skip
         self.contact = contact
         self.cost = PlannerCost(

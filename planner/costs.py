@@ -21,6 +21,7 @@ the end effector, on the planner's device.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -123,7 +124,8 @@ class RiskContourCost:
 
     For state (n, h) the ellipsoids are posed at q + (h + 1) dt E[w] and inflated for a joint std
     sqrt(h + 1) dt std(w) (the motion noise accumulated over h + 1 steps, the gate's rule for
-    h = 0; planner/gate.py), and probed at P points (centre and the 6 semi-axis ends)::
+    h = 0; planner/gate.py), and probed at P points (``probe_count`` = 7: the centre and the ends
+    of L's columns; more: the centre and a Fibonacci sphere of P - 1 surface points)::
 
         cost[n, h] = sum_{e, p, i} relu(risk_i(x_{e,p}) - margin * Delta_o) / Delta_o
 
@@ -150,6 +152,7 @@ class RiskContourCost:
         horizon: int,
         device: str = "cpu",
         margin: float = 0.5,
+        probe_count: int = 7,
     ):
         import warp as wp
 
@@ -172,10 +175,16 @@ class RiskContourCost:
         )
         self.centres = to_torch(self.links.centres)  # (N, H, E, 3)
         self.axes = to_torch(self.links.axes)  # (N, H, E, 3, 3)
-        probe = torch.cat([torch.zeros(1, 3), torch.eye(3), -torch.eye(3)]).to(
-            device
-        )  # (P, 3) in the unit ball
-        self.probe = probe
+        if probe_count <= 7:  # centre and the six ends of L's columns
+            probe = torch.cat([torch.zeros(1, 3), torch.eye(3), -torch.eye(3)])
+        else:  # centre and a Fibonacci sphere: c + L u is on the surface for every unit u
+            k = torch.arange(probe_count - 1, dtype=torch.float64) + 0.5
+            polar = torch.arccos(1 - 2 * k / (probe_count - 1))
+            azimuth = math.pi * (1 + math.sqrt(5)) * k
+            sphere = torch.stack([azimuth.cos() * polar.sin(), azimuth.sin() * polar.sin(), polar.cos()], -1)
+            probe = torch.cat([torch.zeros(1, 3, dtype=torch.float64), sphere]).float()
+        self.probe = probe.to(device)  # (P, 3) in the unit ball
+        probe = self.probe
         edge = self.centres.shape[2] * probe.shape[0]
         self.points = torch.zeros(n, h, edge, 3, dtype=torch.float64, device=device)
         self._points_wp = to_warp(self.points.view(-1, 3), wp.vec3d, "points")
