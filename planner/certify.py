@@ -389,15 +389,7 @@ class Certifier:
                     shapes[sel] * INFLATE,
                     [p[local_rows] for p in powers[: model.degree + 1]],
                 )
-                for i, e in enumerate(sel):
-                    result = program.solve(coefs[i], float(errors[i]))
-                    status[(int(e), k)] = result.status
-                    stage[e, k] = 2
-                    if result.certified:
-                        verdict[e, k] = CERTIFIED
-                        margin[e, k] = result.lower_bound
-                    else:
-                        margin[e, k] = max(margin[e, k], result.lower_bound)
+                _record_sos(program, coefs, errors, sel, k, verdict, stage, margin, status)
             seconds["sos"] = time.perf_counter() - t2
         seconds["total"] = time.perf_counter() - t0
         return Certification(self.names, verdict, stage, margin, seconds, status)
@@ -481,15 +473,21 @@ class Certifier:
                 coefs, errors = model.composition(4, self._powers[4]).compose(
                     model.local_offsets(centres0[sel]), matrices[sel] * INFLATE
                 )
-                for i, e in enumerate(sel):
-                    result = program.solve(coefs[i], float(errors[i]))
-                    status[(int(e), k)] = result.status
-                    stage[e, k] = 2
-                    if result.certified:
-                        verdict[e, k] = CERTIFIED
-                        margin[e, k] = result.lower_bound
-                    else:
-                        margin[e, k] = max(margin[e, k], result.lower_bound)
+                _record_sos(program, coefs, errors, sel, k, verdict, stage, margin, status)
             seconds["sos"] = time.perf_counter() - t2
         seconds["total"] = time.perf_counter() - t0
         return Certification(self.names, verdict, stage, margin, seconds, status)
+
+
+def _record_sos(program, coefs, errors, rows, k, verdict, stage, margin, status) -> None:
+    """Solve the SOS program for each selected ellipsoid ``rows`` against obstacle ``k`` and
+    record the outcome in place: only an accepted certificate changes the verdict."""
+    for i, e in enumerate(rows):
+        result = program.solve(coefs[i], float(errors[i]))
+        status[(int(e), k)] = result.status
+        stage[e, k] = 2
+        if result.certified:
+            verdict[e, k] = CERTIFIED
+            margin[e, k] = result.lower_bound
+        else:
+            margin[e, k] = max(margin[e, k], result.lower_bound)

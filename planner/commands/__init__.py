@@ -1,0 +1,20 @@
+"""One module per ``riskmppi`` subcommand; shared argument helpers here."""
+
+from __future__ import annotations
+
+__all__ = ["delta_argument"]
+
+
+def delta_argument(scene, value: float | None, flag: str = "--risk") -> float:
+    """The risk tolerance a command uses: ``value`` if given (checked to lie in (0, 1)), else the
+    scene's. Raises InputError naming ``flag``."""
+    import scenes
+    from planner.errors import InputError
+    from scenes.scene import check_delta
+
+    if value is None:
+        return scene.delta
+    try:
+        return check_delta(value, flag)
+    except scenes.SceneError as exc:
+        raise InputError(str(exc)) from None

@@ -77,9 +77,9 @@ def run(args) -> int:
 
     import scenes
     from planner.certify import STAGE_NAMES, VERDICT_NAMES, Certifier, CertifyConfig, ellipsoid_shapes
+    from planner.commands import delta_argument
     from planner.device import resolve_device
     from planner.sos import SosConfig
-    from scenes.scene import check_delta
 
     start = [parse_ellipsoid(t) for t in args.ellipsoid]
     end = None
@@ -90,12 +90,7 @@ def run(args) -> int:
             )
         end = [parse_ellipsoid(t, "--swept") for t in args.swept]
     scene = scenes.load(args.scene)
-    delta = scene.delta
-    if args.risk is not None:
-        try:
-            delta = check_delta(args.risk, "--risk")
-        except scenes.SceneError as exc:
-            raise InputError(str(exc)) from None
+    delta = delta_argument(scene, args.risk)
     if not scene.obstacles:
         raise InputError(f"{args.scene}: the scene has no obstacles under /World/Obstacles")
     device = resolve_device(args.device)

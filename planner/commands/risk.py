@@ -42,17 +42,12 @@ def run(args) -> int:
 
     import scenes
     from kernels.risk_field import RiskField
+    from planner.commands import delta_argument
     from planner.device import resolve_device
-    from scenes.scene import check_delta
 
     points = np.array([parse_point(p) for p in args.points], dtype=np.float64)
     scene = scenes.load(args.scene)
-    delta = scene.delta
-    if args.risk is not None:
-        try:
-            delta = check_delta(args.risk, "--risk")
-        except scenes.SceneError as exc:
-            raise InputError(str(exc)) from None
+    delta = delta_argument(scene, args.risk)
     device = resolve_device(args.device)
     field = RiskField(
         [(ob.mean_polynomial.to_arrays(), ob.second_moment_polynomial.to_arrays()) for ob in scene.obstacles],
