@@ -40,7 +40,7 @@ def test_default_motion_noise_statistics(device):
     n = w.size
     assert abs(w.mean() - 0.2) < 4 * 0.2 / np.sqrt(n)
     assert abs(w.std() - 0.2) < 0.005
-    assert stats.kstest(w.ravel()[:5000], "norm", args=(0.2, 0.2)).pvalue > 1e-3
+    assert stats.kstest(w.ravel()[:5000], stats.norm(loc=0.2, scale=0.2).cdf).pvalue > 1e-3
     # independent across steps and joints
     assert abs(np.corrcoef(w[:-1].ravel(), w[1:].ravel())[0, 1]) < 0.03
     assert abs(np.corrcoef(w[..., 0].ravel(), w[..., 1].ravel())[0, 1]) < 0.03
