@@ -8,8 +8,9 @@ One control step t (the planner sees only the observed state x_t)::
     while gate(q_t -> q_{t+1}) not certified and attempts < R:        line 10
         reject u* (cost penalty), re-optimise, predict again          lines 11-12
     if still not certified: try the first commands of the best few samples
-    if still not certified: u = fallback (hold: 0, or decelerate:     never an uncertified u*
-        the last applied command halved); counted
+    if still not certified: u = fallback (counter: -E[w], which       never an uncertified u*
+        holds the arm in expectation under the declared motion noise;
+        hold: 0; decelerate: the last applied command halved); counted
     apply u: the simulator adds motion noise                          line 13
     success when the TRUE end effector is within the goal radius      line 1
 
@@ -60,6 +61,10 @@ class ClosedLoopConfig:
     risk_cost: bool = True
     """MPPI's collision term: the risk of the inflated link ellipsoids (planner.costs.RiskContourCost)
     when no ``contact`` cost is given."""
+    risk_inflation: str = "step"
+    """Link-ellipsoid inflation of the risk cost at horizon step h: ``step`` (the gate's one-step
+    noise, what the closed loop will have to certify there) or ``accumulated`` (open-loop spread
+    after h + 1 steps; blocks narrow passages such as franka_hearts' gap)."""
     risk_probe_points: int = 26
     """Points per link ellipsoid of the risk cost: 7 (centre, column ends) or more (centre + sphere);
     thin ellipsoids (the Panda hand) need more to be seen near an obstacle."""
@@ -73,8 +78,10 @@ class ClosedLoopConfig:
     before the fallback."""
     reoptimize_iterations: int = 1
     """MPPI iterations per re-optimisation."""
-    fallback: str = "hold"
-    """``hold`` (u = 0) or ``decelerate`` (half the last applied command)."""
+    fallback: str = "counter"
+    """``counter`` (u = -E[w_d]: the expected velocity is zero, so in expectation the arm stays
+    where it is; with a drifting noise such as N(0.2, 0.2) ``hold`` lets the drift carry the
+    arm into an obstacle), ``hold`` (u = 0) or ``decelerate`` (half the last applied command)."""
     shown_rollouts: int = 8
     """Lowest-cost rollouts recorded per step (end-effector paths) for the viewer."""
     audit_draws: int = 200
@@ -137,6 +144,10 @@ class ClosedLoop:
             from .errors import InputError
 
             raise InputError(f"start: the robot {self.robot.name} has {nq} joints, got {self.start.shape}")
+        if cfg.fallback not in ("counter", "hold", "decelerate"):
+            from .errors import InputError
+
+            raise InputError(f"fallback {cfg.fallback!r}: expected counter, hold or decelerate")
         delta = scene.delta if cfg.delta is None else cfg.delta
         zbar = cfg.zbar or scene.max_planning_cycles or cfg.max_steps
         self.budget = risk_budget(delta, zbar, cfg.ellipsoid_share)
@@ -151,13 +162,14 @@ class ClosedLoop:
             sim_cfg.motion_noise = scene.motion_noise
         self.simulation_config = sim_cfg
         motion = MotionUncertainty.from_text(sim_cfg.motion_noise)
+        self.motion = motion
         if contact is None and cfg.risk_cost and scene.obstacles:
             from .costs import RiskContourCost
 
             contact = RiskContourCost(
                 self.robot, scene.obstacles, self.budget.delta_o, motion, mcfg.dt, self.budget.delta_ell,
                 sample_count=mcfg.sample_count, horizon=mcfg.horizon, device=device,
-                probe_count=cfg.risk_probe_points,
+                probe_count=cfg.risk_probe_points, inflation=cfg.risk_inflation,
             )  # fmt: skip
         self.contact = contact
         self.cost = PlannerCost(
@@ -288,7 +300,12 @@ class ClosedLoop:
             if ok:
                 used_fallback, fallback_certified = False, True
             else:
-                u = torch.zeros(nq, device=self.device) if cfg.fallback == "hold" else 0.5 * last_u
+                if cfg.fallback == "decelerate":
+                    u = 0.5 * last_u
+                elif cfg.fallback == "counter":
+                    u = torch.full((nq,), -self.motion.mean, device=self.device)
+                else:
+                    u = torch.zeros(nq, device=self.device)
                 q_hold, spread = self._predict(state, u)
                 t0 = time.perf_counter()
                 fallback_certified = self._check(q_now, q_hold, spread).certified

@@ -123,8 +123,12 @@ class RiskContourCost:
     ellipsoids of every predicted state against the obstacles, at the gate's Delta_o.
 
     For state (n, h) the ellipsoids are posed at q + (h + 1) dt E[w] and inflated for a joint std
-    sqrt(h + 1) dt std(w) (the motion noise accumulated over h + 1 steps, the gate's rule for
-    h = 0; planner/gate.py), and probed at P points (``probe_count`` = 7: the centre and the ends
+    of ``inflation``: ``"step"`` dt std(w) at every h, the one-step noise the gate inflates by when
+    the closed loop, re-observing the state every step, certifies the move into state h;
+    ``"accumulated"`` sqrt(h + 1) dt std(w), the open-loop spread after h + 1 steps (equal for
+    h = 0; planner/gate.py). The accumulated rule grows the Panda's forearm ellipsoid past the
+    ~0.23 m gap between franka_hearts' Delta_o contours by h ~ 5, so every plan through the gap
+    looks like a collision and MPPI stays put. The ellipsoids are probed at P points (``probe_count`` = 7: the centre and the ends
     of L's columns; more: the centre and a Fibonacci sphere of P - 1 surface points)::
 
         cost[n, h] = sum_{e, p, i} relu(risk_i(x_{e,p}) - margin * Delta_o) / Delta_o
@@ -153,6 +157,7 @@ class RiskContourCost:
         device: str = "cpu",
         margin: float = 0.5,
         probe_count: int = 7,
+        inflation: str = "accumulated",
     ):
         import warp as wp
 
@@ -162,12 +167,16 @@ class RiskContourCost:
         from .warp_bridge import to_torch, to_warp
 
         n, h, nq = int(sample_count), int(horizon), robot.nq
+        if inflation not in ("step", "accumulated"):
+            raise ValueError(f"inflation must be 'step' or 'accumulated', got {inflation!r}")
+        self.inflation = inflation
         self.delta_o, self.margin, self.device = float(delta_o), float(margin), device
         self.links = LinkEllipsoids(robot, (n, h), device)
         self.scale = inflation_scale(delta_ell, nq, "gaussian" if motion.gaussian else "any")
         steps = torch.arange(1, h + 1, dtype=torch.float32, device=device).view(1, h, 1)
         self.offset = (dt * motion.mean * steps).expand(1, h, nq).contiguous()  # (1, H, nq) [rad]
-        self.joint_std = (dt * motion.std * steps.sqrt()).expand(n, h, nq).contiguous()  # (N, H, nq) [rad]
+        growth = steps.sqrt() if inflation == "accumulated" else torch.ones_like(steps)
+        self.joint_std = (dt * motion.std * growth).expand(n, h, nq).contiguous()  # (N, H, nq) [rad]
         self.q = torch.zeros(n, h, nq, dtype=torch.float32, device=device)
         self._q_wp, self._std_wp = (
             to_warp(self.q, wp.float32, "q"),

@@ -102,7 +102,8 @@ def test_gate_never_applies_an_uncertified_greedy_command():
     a, out = result.arrays, result.outcome
     assert out["certification_failures"] > 0  # the greedy command was proposed and rejected
     assert np.all(a["certified"] | a["fallback"])
-    np.testing.assert_array_equal(a["u"][a["fallback"]], 0.0)  # the fallback is hold
+    # the fallback is "counter": u = -E[w_d] = -0.2 rad/s, zero expected velocity under N(0.2, 0.2)
+    np.testing.assert_allclose(a["u"][a["fallback"]], -0.2, rtol=1e-6)
     # Independent check of every applied certified command: dense points of the gate's inflated
     # ellipsoids at the predicted next pose all lie in the Delta_o-safe set (Cantelli, NumPy).
     rng = np.random.default_rng(1)
@@ -126,3 +127,22 @@ def test_short_gated_run_on_sphere_radius_reaches_goal(sphere_scene):
     assert out["certified_steps"] + out["fallbacks"] == out["steps"]
     assert out["uncertified_fallbacks"] == 0
     assert out["risk"]["delta_o"] + out["risk"]["zbar"] * out["risk"]["delta_ell"] <= sphere_scene.delta
+
+
+@pytest.mark.slow
+def test_gated_run_on_franka_hearts_passes_between_the_hearts_to_the_goal(scenes_dir):
+    """Issue 5 follow-up: the Panda reaches the goal behind the two hearts (N = 64, ~40 s here)."""
+    pytest.importorskip("planner.certify")
+    import scenes
+
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64), max_steps=120, audit_draws=100)
+    result = ClosedLoop(scene, cfg).run()
+    out, a = result.outcome, result.arrays
+    assert out["success"], out
+    assert out["uncertified_fallbacks"] == 0 and out["audit"]["collision_frequency"] == 0.0
+    assert np.all(a["certified"] | a["fallback"])
+    # the end effector went between the hearts (|y| small where it crossed their x band), not around
+    hearts_x = scene.obstacles[0].local_to_world[0, 3]
+    crossing = np.argmin(np.abs(a["ee"][:, 0] - hearts_x))
+    assert a["ee"][:, 0].max() >= hearts_x and abs(a["ee"][crossing, 1]) < 0.1

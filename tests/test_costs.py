@@ -208,3 +208,45 @@ def test_risk_contour_cost_matches_float64_reference(scenes_dir, rng):
     far = states.clone()
     far[..., 0] = far[..., 0] + np.pi  # the arm turned away from the sphere
     assert cost(far).abs().max().item() == 0.0
+
+
+def test_risk_contour_cost_step_inflation_is_the_gates_one_step_rule(scenes_dir, rng):
+    """inflation="step": every horizon step is inflated by the gate's one-step std dt std(w), so the
+    cost of a state no longer depends on its horizon index h beyond the drift offset."""
+    import scenes
+    from planner.costs import RiskContourCost
+    from planner.gate import MotionUncertainty
+    from planner.link_ellipsoids import LinkEllipsoids, inflate_axes, inflation_scale
+    from scenes.robots import load_robot
+
+    scene = scenes.load(scenes_dir / "sphere_radius.usda")
+    robot = load_robot("panda")
+    n, h, dt, delta_o, delta_ell = 3, 4, 0.02, 0.05, 2.5e-4
+    motion = MotionUncertainty(0.0, 0.2, True)  # no drift: h enters only through the inflation
+    kwargs = dict(sample_count=n, horizon=h)
+    step = RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, inflation="step", **kwargs)
+    grown = RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, **kwargs)
+    links = LinkEllipsoids(robot)
+    radius = inflation_scale(delta_ell, 7, "gaussian") * dt * 0.2 * np.sqrt((links.reach**2).sum(axis=1))
+    probe = np.concatenate([np.zeros((1, 3)), np.eye(3), -np.eye(3)])
+
+    def reference(q_batch):  # (M, 7) -> (M,) cost of one state under the one-step inflation
+        centres, axes = links.nominal(q_batch)
+        axes = inflate_axes(axes, np.broadcast_to(radius, axes.shape[:-2]))
+        points = centres[..., None, :] + np.einsum("neij,pj->nepi", axes, probe)
+        risk = scene.risk(points.reshape(-1, 3)).reshape(len(q_batch), -1)
+        return (np.maximum(risk - 0.5 * delta_o, 0) / delta_o).sum(axis=1)
+
+    candidates = np.asarray(scene.start) + rng.normal(0, 0.4, size=(200, 7))
+    pick = candidates[np.argsort(reference(candidates))[-n:]]  # the states nearest the sphere
+    q = np.repeat(pick[:, None], h, axis=1)  # the same q at every horizon step
+    states = torch.tensor(np.concatenate([q, np.zeros_like(q)], axis=-1), dtype=torch.float32)
+    value, value_grown = step(states).double().numpy(), grown(states).double().numpy()
+    ref = reference(pick)
+    assert ref.max() > 1.0
+    np.testing.assert_allclose(value, np.repeat(ref[:, None], h, axis=1), rtol=2e-3, atol=2e-3)
+    # the two rules agree at h = 0 and the open-loop one differs further out
+    np.testing.assert_allclose(value_grown[:, 0], value[:, 0], rtol=1e-5, atol=1e-5)
+    assert np.abs(value_grown[:, -1] - value[:, -1]).max() > 1.0
+    with pytest.raises(ValueError, match="inflation"):
+        RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, inflation="open", **kwargs)
