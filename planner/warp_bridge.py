@@ -103,6 +103,13 @@ def torch_stream(device: str):
         return
     import torch
 
-    stream = wp.stream_from_torch(torch.cuda.current_stream(torch.device(device)))
-    with wp.ScopedStream(stream):
+    torch_device = torch.device(device)
+    stream = wp.stream_from_torch(torch.cuda.current_stream(torch_device))
+    # While torch captures a CUDA graph, the stream synchronisation that ScopedStream does on
+    # entry and exit (an event recorded on Warp's own stream, waited on by the capturing one, and
+    # back) would join a stream that is not being captured and invalidate the capture. Work on the
+    # one torch stream is ordered anyway, so skip those syncs then.
+    with torch.cuda.device(torch_device):
+        capturing = torch.cuda.is_current_stream_capturing()
+    with wp.ScopedStream(stream, sync_enter=not capturing, sync_exit=not capturing):
         yield
