@@ -46,6 +46,12 @@ class ClosedLoopConfig:
     """Rollout backend of the planner: ``integrator`` | ``newton`` | a learned model name."""
     weights: str | None = None
     """Weights file of a learned backend (None: the shipped one)."""
+    gate_prediction: str = "declared"
+    """What the safety gate certifies for a learned backend: ``declared`` (the nominal next pose
+    q + dt u under the scene's declared motion-noise distribution, the model the Delta_ell
+    containment bound is proved for) or ``model`` (the learned model's own mean and spread, the
+    paper's Algorithm 1 line 9; RM-DeSKO's spread is not calibrated, docs/learned_dynamics.md, so
+    the containment bound then rests on the model). Nominal backends always use the declared noise."""
     max_steps: int = 400
     """Step budget; success must happen within it."""
     delta: float | None = None
@@ -135,6 +141,8 @@ class ClosedLoop:
             progress,
         )
         cfg = self.config
+        if cfg.gate_prediction not in ("declared", "model"):
+            raise ValueError(f"gate_prediction {cfg.gate_prediction!r}: expected 'declared' or 'model'")
         base_dir = None if scene.path is None else str(__import__("pathlib").Path(scene.path).parent)
         self.robot = load_robot(scene.robot, base_dir)
         nq = self.robot.nq
@@ -209,8 +217,14 @@ class ClosedLoop:
     def _predict(
         self, state: torch.Tensor, command: torch.Tensor | None = None
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        nxt, spread = self.rollout.predict(state, self.mppi.command if command is None else command)
+        command = self.mppi.command if command is None else command
+        nxt, spread = self.rollout.predict(state, command)
         nq = self.robot.nq
+        if spread is not None and self.config.gate_prediction == "declared":
+            # a learned model's spread carries no proved coverage: certify the nominal motion under
+            # the declared noise instead (the gate adds dt E[w] and inflates for dt std(w))
+            q_next = (state[:nq] + self.config.mppi.dt * command).double().cpu().numpy()
+            return q_next, None
         q_next = nxt[:nq].double().cpu().numpy()
         return q_next, None if spread is None else spread.double().cpu().numpy()
 

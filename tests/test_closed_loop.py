@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from planner.closed_loop import ClosedLoop, ClosedLoopConfig
 from planner.metrics import audit_collisions, path_length
@@ -146,3 +147,28 @@ def test_gated_run_on_franka_hearts_passes_between_the_hearts_to_the_goal(scenes
     hearts_x = scene.obstacles[0].local_to_world[0, 3]
     crossing = np.argmin(np.abs(a["ee"][:, 0] - hearts_x))
     assert a["ee"][:, 0].max() >= hearts_x and abs(a["ee"][crossing, 1]) < 0.1
+
+
+@pytest.mark.parametrize("mode", ["declared", "model"])
+def test_gate_prediction_of_a_learned_backend(mode, sphere_scene):
+    """By default the gate certifies the nominal motion under the declared noise, not the learned
+    model's (uncalibrated) spread; ``model`` passes the model's mean and spread through."""
+    pytest.importorskip("planner.rollout_learned")
+    cfg = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=16, horizon=5), dynamics="rmdesko", gate_prediction=mode, max_steps=1
+    )
+    loop = ClosedLoop(sphere_scene, cfg)
+    state = torch.zeros(14)
+    state[:7] = torch.tensor(sphere_scene.start, dtype=torch.float32)
+    command = torch.full((7,), 0.1)
+    q_next, spread = loop._predict(state, command)
+    if mode == "declared":
+        assert spread is None
+        np.testing.assert_allclose(q_next, sphere_scene.start + cfg.mppi.dt * 0.1, atol=1e-6)
+    else:
+        assert spread is not None and spread.shape == (7,) and np.all(spread > 0)
+
+
+def test_bad_gate_prediction_is_refused(sphere_scene):
+    with pytest.raises(ValueError, match="gate_prediction"):
+        ClosedLoop(sphere_scene, ClosedLoopConfig(gate_prediction="guess"))

@@ -93,6 +93,13 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument("--no-gate", action="store_true", help="ablation: apply u* without certification")
     parser.add_argument(
+        "--gate-prediction",
+        choices=("declared", "model"),
+        default="declared",
+        help="what the gate certifies for a learned --dynamics: the nominal motion under the declared "
+        "noise (default; the proved containment bound) or the model's own mean and spread (the paper)",
+    )
+    parser.add_argument(
         "--task", type=int, default=None, metavar="K", help="use task K of the scene's task list"
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -143,6 +150,7 @@ def run(args) -> int:
         weights=args.weights,
         delta=args.risk,
         gate=not args.no_gate,
+        gate_prediction=args.gate_prediction,
         seed=args.seed,
         max_steps=args.steps or ClosedLoopConfig.max_steps,
     )
