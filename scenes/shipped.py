@@ -59,11 +59,12 @@ def _obstacle(name, expression, parameters, distributions, pose, bounds=None) ->
 def franka_hearts() -> Scene:
     """Paper section IV-C: Panda between two uncertain heart-shaped obstacles, Delta = 0.3."""
     # Local heart: width 0.46 m along x, depth 0.27 m along y, height 0.44 m along z. Yawed by
-    # 90 deg so the hearts show their broad side to the robot. Centres at y = +-0.42: the gap
-    # between the contours is >= 0.36 m at Delta = 0.3 and >= 0.355 m at the gate's Delta_o = 0.15,
-    # just wider than the Panda hand's inflated link ellipsoid (0.34 m along its longest axis in the
-    # start orientation). At y = +-0.36 the gap was 0.23 m: the hand could only pass turned by
-    # ~90 deg about its axis, which the planner never found, and it stalled in front of the gap.
+    # 90 deg so the hearts show their broad side to the robot. Centres at y = +-0.45: the gap
+    # between the contours is >= 0.42 m at Delta = 0.3 and >= 0.415 m at the gate's Delta_o = 0.15,
+    # ~7 cm wider than the Panda hand's inflated link ellipsoid (0.34 m along its longest axis in
+    # the start orientation). At y = +-0.36 (gap 0.23 m) the hand could only pass turned by ~90 deg
+    # about its axis, which the planner never found; at +-0.42 (gap 0.355 m) the run with seed 1
+    # stalled in the gap with every command uncertified.
     box = (np.array([-0.3, -0.2, -0.3]), np.array([0.3, 0.2, 0.32]))
     return Scene(
         robot="panda",
@@ -72,8 +73,8 @@ def franka_hearts() -> Scene:
         goal_position=[0.68, 0.0, 0.32],
         goal_radius=0.1,
         obstacles=[
-            _obstacle("Heart1", HEART, ["w"], ["uniform(-0.1, 0.1)"], _pose([0.5, 0.42, 0.45], 90.0), box),
-            _obstacle("Heart2", HEART, ["w"], ["normal(0.05, 0.01)"], _pose([0.5, -0.42, 0.45], 90.0), box),
+            _obstacle("Heart1", HEART, ["w"], ["uniform(-0.1, 0.1)"], _pose([0.5, 0.45, 0.45], 90.0), box),
+            _obstacle("Heart2", HEART, ["w"], ["normal(0.05, 0.01)"], _pose([0.5, -0.45, 0.45], 90.0), box),
         ],
         max_planning_cycles=500,
         motion_noise="normal(0.2, 0.2)",
