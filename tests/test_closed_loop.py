@@ -132,7 +132,7 @@ def test_short_gated_run_on_sphere_radius_reaches_goal(sphere_scene):
 
 @pytest.mark.slow
 def test_gated_run_on_franka_hearts_passes_between_the_hearts_to_the_goal(scenes_dir):
-    """Issue 5 follow-up: the Panda reaches the goal behind the two hearts (N = 64, ~40 s here)."""
+    """Issue 5 follow-up: the Panda reaches the goal behind the two hearts (N = 64, ~10-50 s here)."""
     pytest.importorskip("planner.certify")
     import scenes
 
