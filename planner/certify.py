@@ -345,11 +345,7 @@ class Certifier:
         centres, shapes = self._validate(centres, shapes, "ellipsoid")
         t0 = time.perf_counter()
         count, k_obs = len(centres), len(self.models)
-        verdict = np.zeros((count, k_obs), np.int8)
-        stage = np.zeros((count, k_obs), np.int8)
-        margin = np.full((count, k_obs), -math.inf)
-        seconds = {"falsify": 0.0, "bound": 0.0, "sos": 0.0}
-        status: dict[tuple[int, int], str] = {}
+        verdict, stage, margin, seconds, status = _blank_result(count, k_obs)
         if count == 0:
             return Certification(self.names, verdict, stage, margin, {**seconds, "total": 0.0}, status)
         f = self._falsify(centres, shapes)
@@ -405,11 +401,7 @@ class Certifier:
         t0 = time.perf_counter()
         cfg = self.config
         count, k_obs = len(centres0), len(self.models)
-        verdict = np.zeros((count, k_obs), np.int8)
-        stage = np.zeros((count, k_obs), np.int8)
-        margin = np.full((count, k_obs), -math.inf)
-        seconds = {"falsify": 0.0, "bound": 0.0, "sos": 0.0}
-        status: dict[tuple[int, int], str] = {}
+        verdict, stage, margin, seconds, status = _blank_result(count, k_obs)
         if count == 0:
             return Certification(self.names, verdict, stage, margin, {**seconds, "total": 0.0}, status)
         # common shape L = s L0 with E(L1) inside E(L): s^2 = lambda_max(L0^-1 L1 L1^T L0^-T)
@@ -491,3 +483,12 @@ def _record_sos(program, coefs, errors, rows, k, verdict, stage, margin, status)
             margin[e, k] = result.lower_bound
         else:
             margin[e, k] = max(margin[e, k], result.lower_bound)
+
+
+def _blank_result(count: int, obstacle_count: int):
+    """Verdicts (all undecided), stages, margins (-inf), stage seconds and SOS statuses of a
+    certification of ``count`` ellipsoids against ``obstacle_count`` obstacles, before any stage."""
+    shape = (count, obstacle_count)
+    status: dict[tuple[int, int], str] = {}
+    seconds = {"falsify": 0.0, "bound": 0.0, "sos": 0.0}
+    return np.zeros(shape, np.int8), np.zeros(shape, np.int8), np.full(shape, -math.inf), seconds, status
