@@ -28,6 +28,7 @@ __all__ = [
     "RecordFrames",
     "open_replay",
     "attach_live_viewer",
+    "add_server_arguments",
     "add_view_arguments",
     "live_viewer_from_args",
     "finish_live_view",
@@ -320,9 +321,8 @@ def _worst(verdicts) -> str:
     return "certified"
 
 
-def add_view_arguments(parser) -> None:
-    """``--view``, ``--port P`` and ``--host H`` for a command that can show a live viewer."""
-    parser.add_argument("--view", action="store_true", help="show the planner live in the browser (viser)")
+def add_server_arguments(parser) -> None:
+    """``--port P`` and ``--host H`` of the viewer's web server (127.0.0.1 unless told otherwise)."""
     parser.add_argument("--port", type=int, default=8080, metavar="P", help="viewer port (default 8080)")
     parser.add_argument(
         "--host",
@@ -330,6 +330,12 @@ def add_view_arguments(parser) -> None:
         metavar="H",
         help="viewer interface (default 127.0.0.1, this machine only)",
     )
+
+
+def add_view_arguments(parser) -> None:
+    """``--view``, ``--port P`` and ``--host H`` for a command that can show a live viewer."""
+    parser.add_argument("--view", action="store_true", help="show the planner live in the browser (viser)")
+    add_server_arguments(parser)
 
 
 def live_viewer_from_args(args, loop) -> LiveViewer | None:

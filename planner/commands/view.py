@@ -18,13 +18,9 @@ HELP = "replay a run record (RUN.npz / RUN.json) in the browser (viser)"
 
 def add_arguments(parser) -> None:
     parser.add_argument("run", metavar="RUN", help="run record written by `riskmppi plan --out RUN`")
-    parser.add_argument("--port", type=int, default=8080, metavar="P", help="port (default 8080)")
-    parser.add_argument(
-        "--host",
-        default="127.0.0.1",
-        metavar="H",
-        help="interface to bind (default 127.0.0.1, this machine only)",
-    )
+    from planner.viewer_feeds import add_server_arguments
+
+    add_server_arguments(parser)
     parser.add_argument("--scene", default=None, metavar="SCENE", help="scene file (default: the record's)")
     parser.add_argument(
         "--geometry", default="visual", help="robot meshes: visual | collision (default visual)"
