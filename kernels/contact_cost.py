@@ -36,7 +36,10 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-__all__ = ["ContactForceCost", "contact_force_kernel", "joint_q_from_rollout_kernel"]
+__all__ = ["ContactForceCost", "LINK_SHAPES", "contact_force_kernel", "joint_q_from_rollout_kernel"]
+
+#: what of each link Newton collides (``ContactForceCost(link_shape=...)``)
+LINK_SHAPES = ("convex_hull", "mesh", "sphere")
 
 
 @wp.kernel
@@ -199,7 +202,14 @@ class ContactForceCost:
             contacts_per_state * N * H in one evaluation are dropped (see ``overflowed``).
         interior_points_per_link: hull points per link tested for being inside an obstacle
             (0 disables the interior term). max_depth: deepest interior point counted [m].
-        convex_links: collide the convex hulls of link meshes (default) instead of the meshes.
+        link_shape: what of each link Newton collides: ``convex_hull`` (default; volumetric
+            convex-vs-mesh depths), ``mesh`` (the link's triangle mesh) or ``sphere`` (its bounding
+            sphere: the cheapest narrow phase, and a superset of the link).
+        obstacle_sdf: attach a sparse signed-distance field to each non-convex obstacle mesh
+            (Newton's ``Mesh.build_sdf``, CUDA only): mesh-vs-mesh pairs then take Newton's SDF
+            route instead of triangle-vs-triangle tests. ``sdf_voxel`` [m] is its voxel size.
+        reduce_contacts: Newton's contact reduction for mesh pairs (fewer, representative
+            contacts per pair; the cost then sums the kept contacts' forces).
         triangle_pairs_per_state: Newton's mesh triangle-pair buffer per world (its automatic
             estimate needs ~0.3 GB per 1000 worlds); pairs beyond it are dropped with a warning.
 
@@ -219,8 +229,11 @@ class ContactForceCost:
         contacts_per_state: int = 32,
         interior_points_per_link: int = 24,
         max_depth: float = 1.0,
-        convex_links: bool = True,
+        link_shape: str = "convex_hull",
         triangle_pairs_per_state: int = 256,
+        obstacle_sdf: bool = False,
+        sdf_voxel: float = 0.005,
+        reduce_contacts: bool = True,
     ):
         import newton
 
@@ -235,6 +248,10 @@ class ContactForceCost:
             raise ValueError(
                 f"alpha_c must be >= 0 and contact_stiffness > 0, got {alpha_c}, {contact_stiffness}"
             )
+        if link_shape not in LINK_SHAPES:
+            raise ValueError(f"link_shape {link_shape!r}: expected one of {', '.join(LINK_SHAPES)}")
+        if obstacle_sdf and not str(device).startswith("cuda"):
+            raise ValueError("obstacle_sdf needs a CUDA device (Newton builds its SDFs on the GPU)")
         meshes = _check_meshes(obstacle_meshes)
         self.robot = robot
         self.device = device
@@ -249,10 +266,12 @@ class ContactForceCost:
         if base is not None:
             arguments["xform"] = wp.transform(*matrix_to_transform(base).tolist())
         single.add_urdf(**arguments)
-        if convex_links:
+        if link_shape == "convex_hull":
             # Convex hulls of the link meshes: convex-vs-convex contacts have volumetric depths
             # (a triangle mesh is only a surface) and are cheaper; the hull only adds volume.
             single.approximate_meshes(method="convex_hull")
+        elif link_shape == "sphere":
+            single.approximate_meshes(method="bounding_sphere")
         self.robot_shape_count = single.shape_count
         builder = newton.ModelBuilder()
         builder.default_shape_cfg.gap = 0.0
@@ -265,6 +284,8 @@ class ContactForceCost:
             if convex:  # exact volumetric contact depth
                 builder.add_shape_convex_hull(body=-1, mesh=mesh)
             else:
+                if obstacle_sdf:
+                    mesh.build_sdf(device=device, target_voxel_size=float(sdf_voxel))
                 builder.add_shape_mesh(body=-1, mesh=mesh)
         self.model = builder.finalize(device=device)
         # finalize may reorder shapes: the obstacles are the shapes of no world.
@@ -300,6 +321,7 @@ class ContactForceCost:
             self.pipeline = newton.CollisionPipeline(
                 self.model,
                 broad_phase="explicit",
+                reduce_contacts=bool(reduce_contacts),
                 shape_pairs_filtered=self.pairs,
                 rigid_contact_max=self.rigid_contact_max,
                 max_triangle_pairs=int(triangle_pairs_per_state) * worlds,
@@ -345,60 +367,82 @@ class ContactForceCost:
 
     def evaluate(self, q: wp.array) -> wp.array:
         """q (N, H, nq) float32 [rad | m] -> cost (N, H) float32 (the ``cost`` buffer). Launches only."""
-        import newton
-
         self.cost.zero_()
         self.force.zero_()
-        if self.pipeline is not None:
-            worlds = self.sample_count * self.horizon
-            wp.launch(
-                joint_q_from_rollout_kernel,
-                dim=(worlds, self.coords),
-                inputs=[self.source, self.locked_value, self.horizon, q],
-                outputs=[self.state.joint_q],
-                device=self.device,
-            )
-            newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state)
-            self.pipeline.collide(self.state, self.contacts)
-            newton.eval_rigid_contact_kinematics(
-                self.model, self.state, self.contacts, out_distance=self.distance
-            )
-            wp.launch(
-                contact_force_kernel,
-                dim=self.contacts.rigid_contact_max,
-                inputs=[
-                    self.model.shape_world,
-                    self.contact_stiffness,
-                    self.alpha_c,
-                    self.horizon,
-                    self.contacts.rigid_contact_count,
-                    self.contacts.rigid_contact_shape0,
-                    self.contacts.rigid_contact_shape1,
-                    self.distance,
-                ],
-                outputs=[self.force, self.cost],
-                device=self.device,
-            )
-        if self.interior_point_count:
-            link_poses, _, _ = self.kinematics.forward(q)
-            wp.launch(
-                interior_force_kernel,
-                dim=(self.sample_count, self.horizon, self.interior_point_count),
-                inputs=[
-                    self.point_link,
-                    self.point_local,
-                    self.mesh_ids,
-                    self.mesh_lower,
-                    self.mesh_upper,
-                    self.max_depth,
-                    self.contact_stiffness,
-                    self.alpha_c,
-                    link_poses,
-                ],
-                outputs=[self.force, self.cost],
-                device=self.device,
-            )
+        for _, launch in self.stages(q):
+            launch()
         return self.cost
+
+    def stages(self, q: wp.array) -> list[tuple[str, object]]:
+        """The launches of ``evaluate`` after zeroing, as (name, callable) in order (for profiling):
+        ``pose`` (joint_q + Newton FK), ``collide`` (Newton's pipeline), ``forces`` (contact
+        distances and penalty forces), ``interior`` (FK of the sample points and mesh queries)."""
+        import newton
+
+        worlds = self.sample_count * self.horizon
+        stages = []
+        if self.pipeline is not None:
+
+            def pose() -> None:
+                wp.launch(
+                    joint_q_from_rollout_kernel,
+                    dim=(worlds, self.coords),
+                    inputs=[self.source, self.locked_value, self.horizon, q],
+                    outputs=[self.state.joint_q],
+                    device=self.device,
+                )
+                newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state)
+
+            def forces() -> None:
+                newton.eval_rigid_contact_kinematics(
+                    self.model, self.state, self.contacts, out_distance=self.distance
+                )
+                wp.launch(
+                    contact_force_kernel,
+                    dim=self.contacts.rigid_contact_max,
+                    inputs=[
+                        self.model.shape_world,
+                        self.contact_stiffness,
+                        self.alpha_c,
+                        self.horizon,
+                        self.contacts.rigid_contact_count,
+                        self.contacts.rigid_contact_shape0,
+                        self.contacts.rigid_contact_shape1,
+                        self.distance,
+                    ],
+                    outputs=[self.force, self.cost],
+                    device=self.device,
+                )
+
+            stages += [
+                ("pose", pose),
+                ("collide", lambda: self.pipeline.collide(self.state, self.contacts)),
+                ("forces", forces),
+            ]
+        if self.interior_point_count:
+
+            def interior() -> None:
+                link_poses, _, _ = self.kinematics.forward(q)
+                wp.launch(
+                    interior_force_kernel,
+                    dim=(self.sample_count, self.horizon, self.interior_point_count),
+                    inputs=[
+                        self.point_link,
+                        self.point_local,
+                        self.mesh_ids,
+                        self.mesh_lower,
+                        self.mesh_upper,
+                        self.max_depth,
+                        self.contact_stiffness,
+                        self.alpha_c,
+                        link_poses,
+                    ],
+                    outputs=[self.force, self.cost],
+                    device=self.device,
+                )
+
+            stages.append(("interior", interior))
+        return stages
 
     def contact_count(self) -> int:
         """Contacts found by the last ``evaluate`` (host read: diagnostics only, not in the hot loop)."""
