@@ -1,14 +1,16 @@
 """Replanning rate and milliseconds per stage of the risk-bounded MPPI step (Algorithm 1).
 
     python benchmarks/plan.py [--device cpu|cuda] [--scene scenes/franka_hearts.usda] [--no-risk-cost]
+                              [--collision auto|risk|contact|both]
                               [--samples 200,500,1000] [--horizon 15] [--steps 10] [--dynamics integrator]
 
-For each N: a ClosedLoop on the scene (gate on, risk-contour cost on) is built and warmed up
+For each N: a ClosedLoop on the scene (gate on, collision term ``--collision``: auto = the Newton
+contact force on CUDA, the risk-contour cost on the CPU) is built and warmed up
 (kernels compiled, 2 steps); then ``--steps`` control steps are timed. Columns:
 
 - sample / rollout / cost / update: one MPPI iteration split into its parts (median over the
-  steps, CUDA synchronised around each part; the cost includes the Warp FK and the risk-contour
-  term of the inflated link ellipsoids);
+  steps, CUDA synchronised around each part; the cost includes the Warp FK and the collision
+  term: risk of the inflated link ellipsoids and/or Newton contact forces);
 - gate: predict + certify of the chosen command, including re-optimisations after rejections;
 - step: the whole control step (optimize + gate + simulate) and replan Hz = 1000 / step.
 """
@@ -66,23 +68,30 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=15)
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--dynamics", default="integrator")
-    parser.add_argument("--no-risk-cost", action="store_true", help="drop MPPI's risk-contour cost term")
+    parser.add_argument("--no-risk-cost", action="store_true", help="drop MPPI's collision term entirely")
+    parser.add_argument(
+        "--collision",
+        default="auto",
+        help="MPPI's collision term: auto | risk | contact | both (default auto)",
+    )
     args = parser.parse_args()
 
     import numpy as np
     import torch
 
     import scenes
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
     from planner.device import resolve_device
     from planner.mppi import MPPIConfig
 
     device = resolve_device(args.device)
+    collision = "none" if args.no_risk_cost else resolve_collision(args.collision, device)
     scene = scenes.load(args.scene)
     name = torch.cuda.get_device_name(0) if device.startswith("cuda") else f"{platform.processor() or 'cpu'}"
     print(
         f"scene {pathlib.Path(args.scene).name}, dynamics {args.dynamics}, H = {args.horizon}, device {device} ({name}), "
-        f"risk cost {'off' if args.no_risk_cost else 'on'}"
+        f"collision cost {collision}"
+        + (f" (--collision {args.collision})" if args.collision == "auto" else "")
     )
     header = (
         f"{'N':>6} {'sample':>8} {'rollout':>8} {'cost':>8} {'update':>8} {'gate':>8} {'step':>8} {'Hz':>7}"
@@ -90,7 +99,8 @@ def main() -> None:
     print(header + "   [ms, median]")
     for count in [int(v) for v in args.samples.split(",")]:
         cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=count, horizon=args.horizon), dynamics=args.dynamics,
-                               max_steps=args.steps + 2, audit_draws=0, risk_cost=not args.no_risk_cost)  # fmt: skip
+                               max_steps=args.steps + 2, audit_draws=0, risk_cost=not args.no_risk_cost,
+                               collision=args.collision)  # fmt: skip
         loop = ClosedLoop(scene, cfg, device=device)
         mppi = loop.mppi
         parts = {k: [] for k in ("sample", "rollout", "cost", "update")}

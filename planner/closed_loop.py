@@ -16,6 +16,15 @@ One control step t (the planner sees only the observed state x_t)::
 
 The fallback is itself checked by the gate and reported (``uncertified_fallbacks``): with motion
 noise even holding still moves the arm, and no command can be certified in every state.
+
+MPPI's collision term (``ClosedLoopConfig.collision``, reported as the outcome's ``collision``):
+``contact`` alpha_c times Newton's contact force of the robot's collision shapes against each
+obstacle's scanned mesh, else its risk-contour boundary at Delta_o (the paper's cost;
+planner.costs.NewtonContactCost); ``risk`` alpha_c times the Cantelli risk of the gate's inflated
+link ellipsoids (planner.costs.RiskContourCost); ``both`` their sum; ``auto`` = ``contact`` on CUDA
+and ``risk`` on the CPU, where Newton's collision pipeline over N H worlds costs ~0.1-1 s per MPPI
+iteration (N H = 512 states against a 30k-triangle sphere: 0.14 s on 2 cores) against ~10 ms for
+the risk term. ``none``: no collision term (``risk_cost`` False, or a scene without obstacles).
 """
 
 from __future__ import annotations
@@ -31,9 +40,22 @@ from .gate import CertificationGate, GateVerdict, MotionUncertainty, RiskBudget,
 from .mppi import MPPI, MPPIConfig
 from .simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
 
-__all__ = ["ClosedLoopConfig", "ClosedLoop", "RunResult", "STAGES"]
+__all__ = ["ClosedLoopConfig", "ClosedLoop", "RunResult", "STAGES", "COLLISION_COSTS", "resolve_collision"]
 
 STAGES = ("optimize", "predict", "certify", "simulate")
+COLLISION_COSTS = ("auto", "risk", "contact", "both")
+
+
+def resolve_collision(collision: str, device: str) -> str:
+    """``risk`` | ``contact`` | ``both`` for a ``ClosedLoopConfig.collision`` value on ``device``
+    (``auto``: ``contact`` on CUDA, ``risk`` on the CPU). Raises InputError for other values."""
+    if collision not in COLLISION_COSTS:
+        from .errors import InputError
+
+        raise InputError(f"collision {collision!r}: expected one of {', '.join(COLLISION_COSTS)}")
+    if collision == "auto":
+        return "contact" if str(device).startswith("cuda") else "risk"
+    return collision
 
 
 @dataclass
@@ -64,9 +86,16 @@ class ClosedLoopConfig:
     """Run the safety gate (False only for ablations: every u* is then applied uncertified)."""
     swept: bool = True
     """Certify the swept motion between the poses, not only the next pose."""
+    collision: str = "auto"
+    """MPPI's collision term (module docstring): ``contact`` (Newton contact force against the
+    obstacle meshes, the paper's), ``risk`` (risk of the inflated link ellipsoids), ``both`` (their
+    sum) or ``auto`` (``contact`` on CUDA, ``risk`` on the CPU: Newton's collision over N H worlds
+    costs ~0.1-1 s per iteration on a CPU)."""
+    contact_mesh_resolution: int = 64
+    """Marching-cubes cells along the longest side of an obstacle's risk-contour mesh (obstacles
+    without a scanned mesh) for the ``contact`` term."""
     risk_cost: bool = True
-    """MPPI's collision term: the risk of the inflated link ellipsoids (planner.costs.RiskContourCost)
-    when no ``contact`` cost is given."""
+    """False: no collision term in MPPI's cost at all, whatever ``collision`` says (ablations)."""
     risk_inflation: str = "step"
     """Link-ellipsoid inflation of the risk cost at horizon step h: ``step`` (the gate's one-step
     noise, what the closed loop will have to certify there) or ``accumulated`` (open-loop spread
@@ -94,6 +123,13 @@ class ClosedLoopConfig:
     """Obstacle realisations drawn for the collision-frequency audit of the executed path."""
     seed: int = 0
 
+    def __post_init__(self):
+        resolve_collision(self.collision, "cpu")  # raises InputError naming the option
+        if int(self.contact_mesh_resolution) < 4:
+            from .errors import InputError
+
+            raise InputError(f"contact_mesh_resolution {self.contact_mesh_resolution}: expected >= 4 cells")
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -113,7 +149,9 @@ class ClosedLoop:
 
     scene: scenes.scene.Scene. config: ClosedLoopConfig. device: ``cpu`` | ``cuda:K``.
     certify: the gate's Certifier (default: planner.certify on the scene, at Delta_o).
-    contact: optional ContactCost for the MPPI cost (default: none until issue 4's lands).
+    contact: optional ContactCost for the MPPI cost, replacing the one ``config.collision`` names
+    (its ``name`` attribute, else ``custom``, is reported as ``collision``; share one between runs
+    of the same scene and sizes to build it once, see ``collision_cost``).
     progress: called as progress(step, info dict) after every step.
     """
 
@@ -171,14 +209,9 @@ class ClosedLoop:
         self.simulation_config = sim_cfg
         motion = MotionUncertainty.from_text(sim_cfg.motion_noise)
         self.motion = motion
-        if contact is None and cfg.risk_cost and scene.obstacles:
-            from .costs import RiskContourCost
-
-            contact = RiskContourCost(
-                self.robot, scene.obstacles, self.budget.delta_o, motion, mcfg.dt, self.budget.delta_ell,
-                sample_count=mcfg.sample_count, horizon=mcfg.horizon, device=device,
-                probe_count=cfg.risk_probe_points, inflation=cfg.risk_inflation,
-            )  # fmt: skip
+        if contact is None:
+            contact = self.collision_cost(scene, cfg, self.robot, self.budget, motion, device)
+        self.collision = "none" if contact is None else getattr(contact, "name", "custom")
         self.contact = contact
         self.cost = PlannerCost(
             mcfg, self.fk, self.goal, dof=nq, goal_rotation=start_rotation[0], lower=self.robot.lower,
@@ -212,6 +245,34 @@ class ClosedLoop:
                 mcfg.dt,
                 swept=cfg.swept,
             )
+
+    @staticmethod
+    def collision_cost(scene, cfg: ClosedLoopConfig, robot, budget: RiskBudget, motion, device: str):
+        """The ContactCost ``cfg.collision`` names on ``device`` (None: no collision term)."""
+        mode = resolve_collision(cfg.collision, device)
+        if not cfg.risk_cost or not scene.obstacles:
+            return None
+        mcfg, terms = cfg.mppi, []
+        if mode in ("risk", "both"):
+            from .costs import RiskContourCost
+
+            terms.append(RiskContourCost(
+                robot, scene.obstacles, budget.delta_o, motion, mcfg.dt, budget.delta_ell,
+                sample_count=mcfg.sample_count, horizon=mcfg.horizon, device=device,
+                probe_count=cfg.risk_probe_points, inflation=cfg.risk_inflation,
+            ))  # fmt: skip
+        if mode in ("contact", "both"):
+            from .costs import NewtonContactCost
+
+            terms.append(NewtonContactCost.from_scene(
+                robot, scene.obstacles, budget.delta_o, sample_count=mcfg.sample_count,
+                horizon=mcfg.horizon, device=device, mesh_resolution=cfg.contact_mesh_resolution,
+            ))  # fmt: skip
+        if len(terms) == 1:
+            return terms[0]
+        from .costs import CollisionSum
+
+        return CollisionSum(*terms)
 
     # -- one step -----------------------------------------------------------------------------
     def _predict(
@@ -374,6 +435,7 @@ class ClosedLoop:
             self.scene, self.robot, arrays["q_true"], draws=cfg.audit_draws, seed=cfg.seed
         )
         outcome = outcome_metrics(arrays, success_step, self.scene.goal_radius, wall, self.budget, audit)
+        outcome["collision"] = self.collision
         config = {"closed_loop": cfg.to_dict(), "simulation": self.simulation_config.to_dict()}
         return RunResult(arrays, outcome, config, self.budget)
 

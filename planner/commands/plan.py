@@ -5,8 +5,12 @@ With ``--json`` it prints exactly one object (stable keys)::
     {"success", "time_to_goal_s", "wall_time_s", "path_length_m", "steps", "final_goal_distance_m",
      "goal_radius_m", "certification_failures", "fallbacks", "uncertified_fallbacks",
      "certified_steps", "replan_hz", "stage_ms": {optimize, predict, certify, simulate},
-     "risk": {delta, zbar, delta_o, delta_ell, total}, "audit": {...}, "scene", "robot",
-     "dynamics", "device", "samples", "horizon", "seed"}
+     "risk": {delta, zbar, delta_o, delta_ell, total}, "audit": {...}, "collision", "scene",
+     "robot", "dynamics", "device", "samples", "horizon", "seed"}
+
+``collision`` is MPPI's collision term actually used: ``contact`` (Newton contact force against
+the obstacle meshes), ``risk`` (risk of the inflated link ellipsoids), ``both`` or ``none``;
+``--collision auto`` (default) means ``contact`` on CUDA and ``risk`` on the CPU.
 
 ``--out RUN`` writes RUN.npz and RUN.json (planner/run_record.py). Progress goes to stderr
 unless ``--json``. ``--task K`` replaces the scene's start and goal by task K of the scene's
@@ -91,6 +95,13 @@ def add_arguments(parser) -> None:
         metavar="DIST",
         help="observation noise on q [rad] (default none)",
     )
+    parser.add_argument(
+        "--collision",
+        default="auto",
+        metavar="COST",
+        help="MPPI's collision term: auto | risk | contact | both (default auto: contact, the Newton "
+        "contact force against the obstacle meshes, on CUDA; risk, of the inflated link ellipsoids, on the CPU)",
+    )
     parser.add_argument("--no-gate", action="store_true", help="ablation: apply u* without certification")
     parser.add_argument(
         "--gate-prediction",
@@ -128,6 +139,10 @@ def run(args) -> int:
         raise InputError(f"--dt {args.dt}: expected a positive step [s]")
     if args.simulator not in ("integrator", "newton"):
         raise InputError(f"--simulator {args.simulator!r}: expected integrator or newton")
+    from planner.closed_loop import COLLISION_COSTS
+
+    if args.collision not in COLLISION_COSTS:
+        raise InputError(f"--collision {args.collision!r}: expected {', '.join(COLLISION_COSTS)}")
     device = resolve_device(args.device)
     scene = scenes.load(args.scene)
     mppi = MPPIConfig(seed=args.seed, **({} if args.dt is None else {"dt": args.dt}))
@@ -151,6 +166,7 @@ def run(args) -> int:
         delta=args.risk,
         gate=not args.no_gate,
         gate_prediction=args.gate_prediction,
+        collision=args.collision,
         seed=args.seed,
         max_steps=args.steps or ClosedLoopConfig.max_steps,
     )
@@ -212,7 +228,8 @@ def run(args) -> int:
     )
     print(
         f"certification failures {outcome['certification_failures']}, fallbacks {outcome['fallbacks']} "
-        f"({outcome['uncertified_fallbacks']} uncertified), replanning {outcome['replan_hz'] or 0:.1f} Hz"
+        f"({outcome['uncertified_fallbacks']} uncertified), replanning {outcome['replan_hz'] or 0:.1f} Hz, "
+        f"collision cost {outcome['collision']}"
     )
     print("ms per step: " + ", ".join(f"{k} {v:.1f}" for k, v in outcome["stage_ms"].items()))
     audit = outcome["audit"]
