@@ -1,0 +1,248 @@
+"""The paper's task protocol (Table II): 10 random start/goal tasks x R runs per rollout dynamics.
+
+    python benchmarks/tasks.py [--scene scenes/franka_hearts.usda] [--device cpu|cuda]
+                               [--dynamics integrator[,rmdesko,...]] [--collision auto|risk|contact|both]
+                               [--tasks 10] [--runs 10] [--samples N] [--horizon H] [--steps MAX]
+                               [--seed S] [--json OUT.json] [--plot OUT.png]
+
+Tasks are ``planner.tasks.generate_tasks(scene, --tasks, seed=--seed)`` (random start and goal
+configurations outside the risk contours; the paper: 10 tasks). Each task is run ``--runs`` times
+(the paper: 10) per dynamics, run r of task k with seed S + 1000 k + r (MPPI sampling, motion
+noise and the audit draws all differ between runs). Every run is a ClosedLoop from the task's
+start to its goal with the paper's defaults (N = 1000, H = 15, alpha_p = 10, alpha_o = 0.1,
+alpha_c = 10, w_d = the scene's noise, success radius = the scene's goal radius, 400 steps)
+unless ``--samples/--horizon/--steps`` are given. The collision term and the certifier are built
+once and shared by all runs (they depend only on the scene, N, H and the risk budget).
+
+One progress line per run, then one table per dynamics:
+success rate; time to goal [s] (mean and median over the successful runs); path length of the end
+effector [m] (mean over the successful runs, the paper's "Length"); certification failures and
+fallbacks (mean per run); audit collision frequency (max and mean over runs, Monte Carlo over the
+obstacles' parameters); replanning rate [Hz] (mean over runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import platform
+import statistics
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+# benchmarks/kernels.py would shadow the ``kernels`` package when this runs as a script
+sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def summarise(outcomes: list[dict]) -> dict:
+    """Table II row of a list of run outcomes (see the module docstring)."""
+    wins = [o for o in outcomes if o["success"]]
+    ttg = [o["time_to_goal_s"] for o in wins]
+    audit = [o["audit"]["collision_frequency"] for o in outcomes]
+    hz = [o["replan_hz"] for o in outcomes if o["replan_hz"]]
+    mean = lambda v: statistics.fmean(v) if v else None  # noqa: E731
+    return {
+        "runs": len(outcomes),
+        "successes": len(wins),
+        "success_rate": len(wins) / len(outcomes) if outcomes else None,
+        "time_to_goal_mean_s": mean(ttg),
+        "time_to_goal_median_s": statistics.median(ttg) if ttg else None,
+        "path_length_mean_m": mean([o["path_length_m"] for o in wins]),
+        "certification_failures_mean": mean([o["certification_failures"] for o in outcomes]),
+        "fallbacks_mean": mean([o["fallbacks"] for o in outcomes]),
+        "uncertified_fallbacks": sum(o["uncertified_fallbacks"] for o in outcomes),
+        "audit_collision_max": max(audit) if audit else None,
+        "audit_collision_mean": mean(audit),
+        "replan_hz_mean": mean(hz),
+    }
+
+
+def _fmt(value, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def print_table(dynamics: str, collision: str, row: dict, per_task: dict[int, list[dict]]) -> None:
+    print(f"\ndynamics {dynamics}, collision cost {collision}: {row['runs']} runs over {len(per_task)} tasks")
+    print("| success | TTG mean [s] | TTG median [s] | length [m] | cert. failures | fallbacks "
+          "| uncertified fallbacks | audit max | audit mean | replan Hz |")  # fmt: skip
+    print("|" + " --- |" * 10)
+    print(
+        f"| {row['successes']}/{row['runs']} ({100 * row['success_rate']:.0f} %) "
+        f"| {_fmt(row['time_to_goal_mean_s'], '.2f')} | {_fmt(row['time_to_goal_median_s'], '.2f')} "
+        f"| {_fmt(row['path_length_mean_m'], '.3f')} | {_fmt(row['certification_failures_mean'], '.1f')} "
+        f"| {_fmt(row['fallbacks_mean'], '.1f')} | {row['uncertified_fallbacks']} "
+        f"| {_fmt(row['audit_collision_max'], '.3f')} | {_fmt(row['audit_collision_mean'], '.4f')} "
+        f"| {_fmt(row['replan_hz_mean'], '.1f')} |"
+    )
+    rates = ", ".join(f"{k}: {sum(o['success'] for o in v)}/{len(v)}" for k, v in sorted(per_task.items()))
+    print(f"success per task: {rates}")
+
+
+def plot(path: str, results: dict[str, list[dict]], task_count: int) -> None:
+    """Success rate per task (grouped bars, one colour per dynamics) and the time-to-goal
+    distribution over the successful runs (box plot per dynamics)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    names = list(results)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    width = 0.8 / max(len(names), 1)
+    for i, name in enumerate(names):
+        rates = [
+            np.mean([r["outcome"]["success"] for r in results[name] if r["task"] == k] or [0.0])
+            for k in range(task_count)
+        ]
+        left.bar(np.arange(task_count) + (i - (len(names) - 1) / 2) * width, 100 * np.array(rates), width,
+                 label=name)  # fmt: skip
+    left.set_xlabel("task")
+    left.set_ylabel("success rate [%]")
+    left.set_xticks(range(task_count))
+    left.set_ylim(0, 105)
+    left.legend(loc="lower right")
+    ttg = [[r["outcome"]["time_to_goal_s"] for r in results[n] if r["outcome"]["success"]] for n in names]
+    right.boxplot([v if v else [np.nan] for v in ttg], tick_labels=names)
+    right.set_ylabel("time to goal [s] (successful runs)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scene", default=str(ROOT / "scenes" / "franka_hearts.usda"))
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:K (default cpu)")
+    parser.add_argument(
+        "--dynamics", default="integrator", help="comma list of rollout models (default integrator)"
+    )
+    parser.add_argument("--collision", default="auto", help="auto | risk | contact | both (default auto)")
+    parser.add_argument("--tasks", type=_positive_int, default=10, help="tasks (default 10, the paper's)")
+    parser.add_argument(
+        "--runs", type=_positive_int, default=10, help="runs per task (default 10, the paper's)"
+    )
+    parser.add_argument("--samples", type=_positive_int, default=None, help="MPPI samples N (default 1000)")
+    parser.add_argument("--horizon", type=_positive_int, default=None, help="MPPI horizon H (default 15)")
+    parser.add_argument("--steps", type=_positive_int, default=None, help="step budget (default 400)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the task list and of the runs")
+    parser.add_argument("--json", default=None, metavar="OUT", help="write every run's outcome as JSON")
+    parser.add_argument("--plot", default=None, metavar="OUT.png", help="write a success / TTG figure")
+    args = parser.parse_args(argv)
+
+    import scenes
+    from planner.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
+    from planner.device import resolve_device
+    from planner.errors import InputError
+    from planner.mppi import MPPIConfig
+    from planner.rollout_learned import LEARNED_MODELS
+    from planner.tasks import generate_tasks
+
+    try:
+        dynamics = [d.strip() for d in args.dynamics.split(",") if d.strip()]
+        for name in dynamics:
+            if name not in ("integrator", "newton", *LEARNED_MODELS):
+                raise InputError(
+                    f"--dynamics {name!r}: expected integrator, newton or {', '.join(LEARNED_MODELS)}"
+                )
+        if not dynamics:
+            raise InputError("--dynamics: expected at least one rollout model")
+        device = resolve_device(args.device)
+        collision = resolve_collision(args.collision, device)
+        scene = scenes.load(args.scene)
+        tasks = generate_tasks(scene, args.tasks, seed=args.seed)
+    except (InputError, ValueError, OSError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+
+    def config(name: str, seed: int) -> ClosedLoopConfig:
+        mppi = MPPIConfig(seed=seed)
+        for field, value in (("sample_count", args.samples), ("horizon", args.horizon)):
+            if value is not None:
+                setattr(mppi, field, value)
+        mppi.__post_init__()
+        cfg = ClosedLoopConfig(mppi=mppi, dynamics=name, collision=args.collision, seed=seed)
+        cfg.simulation.seed = seed
+        cfg.max_steps = args.steps or cfg.max_steps
+        return cfg
+
+    import torch
+
+    hardware = torch.cuda.get_device_name(0) if device.startswith("cuda") else platform.processor() or "cpu"
+    probe = config(dynamics[0], args.seed)
+    print(
+        f"scene {pathlib.Path(args.scene).name}, {len(tasks)} tasks x {args.runs} runs, dynamics {', '.join(dynamics)}, "
+        f"collision cost {collision} (--collision {args.collision}), N = {probe.mppi.sample_count}, "
+        f"H = {probe.mppi.horizon}, {probe.max_steps} steps, device {device} ({hardware})",
+        flush=True,
+    )
+    shared: dict = {}  # the collision term and certifier, built by the first ClosedLoop
+    results: dict[str, list[dict]] = {}
+    for name in dynamics:
+        results[name] = []
+        for task in tasks:
+            for run in range(args.runs):
+                seed = args.seed + 1000 * task.index + run
+                wall = time.perf_counter()
+                loop = ClosedLoop(scene, config(name, seed), device=device, start=task.start,
+                                  goal=task.goal_position, **shared)  # fmt: skip
+                if not shared:
+                    shared = {"contact": loop.contact}
+                    if loop.gate is not None:
+                        shared["certify"] = loop.gate.certify
+                outcome = loop.run().outcome
+                wall = time.perf_counter() - wall
+                results[name].append({"dynamics": name, "task": task.index, "run": run, "seed": seed,
+                                      "outcome": outcome})  # fmt: skip
+                print(
+                    f"{name} task {task.index} run {run} (seed {seed}): "
+                    f"{'reached' if outcome['success'] else 'FAILED '} in {outcome['steps']} steps, "
+                    f"TTG {_fmt(outcome['time_to_goal_s'], '.2f')} s, path {outcome['path_length_m']:.3f} m, "
+                    f"cert. failures {outcome['certification_failures']}, fallbacks {outcome['fallbacks']}, "
+                    f"audit {outcome['audit']['collision_frequency']:.3f}, {_fmt(outcome['replan_hz'], '.1f')} Hz, "
+                    f"{wall:.1f} s wall",
+                    flush=True,
+                )
+    summary = {}
+    for name, runs in results.items():
+        per_task: dict[int, list[dict]] = {}
+        for r in runs:
+            per_task.setdefault(r["task"], []).append(r["outcome"])
+        summary[name] = summarise([r["outcome"] for r in runs])
+        print_table(name, collision, summary[name], per_task)
+    if args.json:
+        document = {
+            "scene": str(args.scene),
+            "device": device,
+            "hardware": hardware,
+            "collision": collision,
+            "samples": probe.mppi.sample_count,
+            "horizon": probe.mppi.horizon,
+            "max_steps": probe.max_steps,
+            "seed": args.seed,
+            "tasks": [t.to_dict() for t in tasks],
+            "summary": summary,
+            "runs": [r for runs in results.values() for r in runs],
+        }
+        pathlib.Path(args.json).write_text(json.dumps(document, indent=1))
+        print(f"\nruns: {args.json}")
+    if args.plot:
+        plot(args.plot, results, len(tasks))
+        print(f"figure: {args.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,53 @@
+"""benchmarks/tasks.py (the paper's task protocol) runs end to end on the CPU with small N."""
+
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+
+from conftest import ROOT
+
+SCRIPT = ROOT / "benchmarks" / "tasks.py"
+
+
+def _run(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SCRIPT), *argv], capture_output=True, text=True, timeout=300)
+
+
+def test_task_protocol_smoke_run_writes_consistent_json_and_a_figure(tmp_path):
+    """2 tasks x 1 run, N = 32, H = 6, the Newton contact cost: ~15 s here."""
+    out, figure = tmp_path / "runs.json", tmp_path / "runs.png"
+    scene = str(ROOT / "scenes" / "sphere_radius.usda")
+    done = _run("--scene", scene, "--samples", "32", "--horizon", "6", "--runs", "1", "--tasks", "2",
+                "--steps", "60", "--collision", "contact", "--json", str(out), "--plot", str(figure))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert "collision cost contact" in lines[0] and "N = 32" in lines[0] and "H = 6" in lines[0]
+    assert sum(line.startswith("integrator task ") for line in lines) == 2  # one progress line per run
+    assert any(line.startswith("| success |") for line in lines)
+    doc = json.loads(out.read_text())
+    runs = doc["runs"]
+    assert [(r["task"], r["run"]) for r in runs] == [(0, 0), (1, 0)]
+    assert len({r["seed"] for r in runs}) == 2  # every run has its own seed
+    assert all(r["outcome"]["collision"] == "contact" and r["outcome"]["steps"] <= 60 for r in runs)
+    # the start of each run is its task's start (the recorded task list is the planner's)
+    assert [t["index"] for t in doc["tasks"]] == [0, 1] and doc["tasks"][0]["start"] != doc["tasks"][1][
+        "start"
+    ]
+    row = doc["summary"]["integrator"]
+    outcomes = [r["outcome"] for r in runs]
+    assert row["runs"] == 2 and row["success_rate"] == statistics.fmean(o["success"] for o in outcomes)
+    assert row["audit_collision_max"] == max(o["audit"]["collision_frequency"] for o in outcomes)
+    assert row["fallbacks_mean"] == statistics.fmean(o["fallbacks"] for o in outcomes)
+    wins = [o["time_to_goal_s"] for o in outcomes if o["success"]]
+    assert row["time_to_goal_mean_s"] == (statistics.fmean(wins) if wins else None)
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_task_protocol_bad_arguments_give_one_line_errors():
+    done = _run("--dynamics", "magic", "--scene", str(ROOT / "scenes" / "sphere_radius.usda"))
+    assert done.returncode == 2 and "--dynamics 'magic'" in done.stderr and "Traceback" not in done.stderr
+    done = _run("--collision", "mesh", "--scene", str(ROOT / "scenes" / "sphere_radius.usda"))
+    assert done.returncode == 2 and "collision 'mesh'" in done.stderr and "Traceback" not in done.stderr
