@@ -1,7 +1,7 @@
 """Milliseconds per MPPI iteration of the robot kernels: FK, link ellipsoids, contact-force cost.
 
     python benchmarks/kernels.py [--device cpu|cuda] [--scene SCENE] [--samples 1000] [--horizon 15]
-                                 [--contact-samples N] [--repeat 5] [--mesh-resolution 64] [--graph]
+                                 [--contact-samples N] [--repeat 5] [--mesh-resolution 24] [--graph]
 
 One "iteration" evaluates all N x H predicted states once. The scene gives the robot, its start and
 the obstacles (risk-contour meshes at the scene's Delta, as the planner would use them); states are
@@ -56,7 +56,12 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=15)
     parser.add_argument("--contact-samples", type=int, default=None)
     parser.add_argument("--repeat", type=int, default=5)
-    parser.add_argument("--mesh-resolution", type=int, default=64, help="risk-contour marching-cubes cells")
+    parser.add_argument(
+        "--mesh-resolution",
+        type=int,
+        default=None,
+        help="risk-contour marching-cubes cells (default: scenes.meshing.CONTACT_MESH_RESOLUTION, the planner's)",
+    )
     parser.add_argument("--graph", action="store_true", help="also time CUDA graph replays")
     args = parser.parse_args()
 
@@ -66,10 +71,11 @@ def main() -> None:
     from kernels.contact_cost import ContactForceCost
     from planner.device import resolve_device
     from planner.link_ellipsoids import LinkEllipsoids, inflation_scale
-    from scenes.meshing import risk_contour_mesh
+    from scenes.meshing import CONTACT_MESH_RESOLUTION, risk_contour_mesh
     from scenes.robots import load_robot
 
     device = resolve_device(args.device)
+    resolution = args.mesh_resolution or CONTACT_MESH_RESOLUTION
     scene = scenes.load(args.scene)
     robot = load_robot(scene.robot, base_dir=pathlib.Path(args.scene).parent)
     N, H = args.samples, args.horizon
@@ -80,9 +86,7 @@ def main() -> None:
     q_contact = wp.array(q_np[:Nc], dtype=wp.float32, device=device)
     std = wp.full((N, H, robot.nq), 0.02, dtype=wp.float32, device=device)
     meshes = [
-        m
-        for m in (risk_contour_mesh(ob, scene.delta, args.mesh_resolution) for ob in scene.obstacles)
-        if len(m[1])
+        m for m in (risk_contour_mesh(ob, scene.delta, resolution) for ob in scene.obstacles) if len(m[1])
     ]
 
     start = time.perf_counter()

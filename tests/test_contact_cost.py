@@ -204,9 +204,76 @@ def test_contact_cost_graph_capture_replays():
         cost.evaluate(q)
     q.assign(states[None].astype(np.float32))
     wp.capture_launch(capture.graph)
+    # reference: a second model evaluated directly (no graph) on the same states
     reference = (
-        ContactForceCost(robot, [box], 1, 4, "cpu")
-        .evaluate(wp.array(states[None].astype(np.float32), dtype=wp.float32))
+        ContactForceCost(robot, [box], 1, 4, device)
+        .evaluate(wp.array(states[None].astype(np.float32), dtype=wp.float32, device=device))
         .numpy()
     )
+    assert reference[0, 0] == 0.0 and np.all(reference[0, 1:] > 0.0)
     np.testing.assert_allclose(cost.cost.numpy(), reference, rtol=1e-3, atol=1e-2)
+
+
+def test_link_shape_options():
+    robot = load_robot("ur5e")
+    box = _box([0.5, 0.0, 0.0], [0.1, 0.1, 0.1])
+    with pytest.raises(ValueError, match="link_shape 'capsule'"):
+        ContactForceCost(robot, [box], 1, 1, "cpu", link_shape="capsule")
+    with pytest.raises(ValueError, match="obstacle_sdf needs a CUDA device"):
+        ContactForceCost(robot, [box], 1, 1, "cpu", obstacle_sdf=True)
+
+
+def test_bounding_spheres_touch_whenever_the_hulls_do():
+    """A link's bounding sphere contains its hull: descending onto a box, every state whose hulls
+    touch has touching spheres, and the spheres touch first."""
+    robot = load_robot("panda")  # mesh links (the UR5e file has primitives)
+    start, states = _descent(robot, np.linspace(0.0, 0.04, 9))
+    top = _lowest_point(robot, states[0], start[:2, 3]) - 0.01
+    box = _box([start[0, 3], start[1, 3], top - 0.1], [0.14, 0.14, 0.2])
+    q = wp.array(states[None].astype(np.float32), dtype=wp.float32)
+    hull = ContactForceCost(robot, [box], 1, len(states), "cpu", interior_points_per_link=0)
+    sphere = ContactForceCost(
+        robot, [box], 1, len(states), "cpu", interior_points_per_link=0, link_shape="sphere"
+    )
+    hull_force = hull.evaluate(q).numpy()[0]
+    sphere_force = sphere.evaluate(q).numpy()[0]
+    assert hull_force[0] == 0.0 and hull_force[-1] > 0.0
+    assert np.all(sphere_force[hull_force > 0] > 0)
+    assert np.argmax(sphere_force > 0) < np.argmax(hull_force > 0)
+
+
+@wp.kernel
+def _signed_distance_kernel(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), out: wp.array(dtype=float)):
+    i = wp.tid()
+    query = wp.mesh_query_point_sign_normal(mesh, points[i], 10.0)
+    closest = wp.mesh_eval_position(mesh, query.face, query.u, query.v)
+    out[i] = query.sign * wp.length(points[i] - closest)  # > 0 outside
+
+
+def _signed_distance(vertices, faces, points):
+    mesh = wp.Mesh(
+        points=wp.array(vertices, dtype=wp.vec3),
+        indices=wp.array(faces.reshape(-1).astype(np.int32), dtype=wp.int32),
+    )
+    out = wp.zeros(len(points), dtype=float)
+    wp.launch(_signed_distance_kernel, len(points), [mesh.id, wp.array(points, dtype=wp.vec3), out])
+    return out.numpy()
+
+
+def test_contact_resolution_contour_stays_close_to_the_fine_contour():
+    """The planner's coarse contact mesh of a franka_hearts heart against a 96-cell one: every
+    vertex of either lies within one coarse grid cell of the other surface, and the fine surface
+    sticks out of the coarse one by at most a quarter cell."""
+    import scenes
+    from scenes.meshing import CONTACT_MESH_RESOLUTION, risk_contour_mesh
+
+    scene = scenes.load("scenes/franka_hearts.usda")
+    heart = scene.obstacles[0]
+    fine = risk_contour_mesh(heart, scene.delta, 96)
+    coarse = risk_contour_mesh(heart, scene.delta, CONTACT_MESH_RESOLUTION)
+    cell = float(np.ptp(fine[0], axis=0).max()) / CONTACT_MESH_RESOLUTION
+    to_fine = _signed_distance(*fine, coarse[0])
+    to_coarse = _signed_distance(*coarse, fine[0])
+    assert len(coarse[1]) < len(fine[1]) / 8
+    assert np.abs(to_fine).max() < cell and np.abs(to_coarse).max() < cell
+    assert to_coarse.max() < 0.25 * cell
