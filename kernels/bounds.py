@@ -58,6 +58,9 @@ __all__ = [
     "refine_bound",
     "WarpSymmetricPowers",
     "symmetric_power_step_kernel",
+    "HostMirror",
+    "LaunchGraphs",
+    "launch_dim",
 ]
 
 #: Largest total degree stage 2 handles (bounds the size of the per-thread scratch tables).
@@ -65,6 +68,78 @@ MAX_DEGREE = 16
 _U = 2.0**-53
 _NEG = -1.0e300
 _POS = 1.0e300
+
+
+def launch_dim(count: int, device: str) -> int:
+    """Launch size for ``count`` items: exact on the CPU; on CUDA rounded up to a power of two
+    (>= 16) so that a few captured graphs serve every batch size (extra rows are ignored)."""
+    if not str(device).startswith("cuda"):
+        return max(int(count), 1)
+    return max(16, 1 << max(int(count) - 1, 0).bit_length())
+
+
+class HostMirror:
+    """A host view of one device buffer, moved in one copy each way.
+
+    On the CPU device the host array is the buffer itself (no copy); on CUDA it is a pinned host
+    buffer of the same shape, so an upload or a download of the first ``rows`` rows is a single
+    transfer (``download`` waits for it).
+    """
+
+    def __init__(self, array: wp.array):
+        self.array = array
+        self.cuda = array.device.is_cuda
+        host = wp.empty(array.shape, dtype=array.dtype, device="cpu", pinned=True) if self.cuda else array
+        self.host_array = host
+        self.host = host.numpy()  # a view: writes go to the (pinned) buffer
+        self.row_size = int(np.prod(array.shape[1:])) if array.ndim > 1 else 1
+
+    def upload(self, rows: int) -> None:
+        if self.cuda and rows > 0:
+            wp.copy(self.array, self.host_array, count=rows * self.row_size)
+
+    def download(self, rows: int) -> np.ndarray:
+        if self.cuda and rows > 0:
+            wp.copy(self.host_array, self.array, count=rows * self.row_size)
+            wp.synchronize_stream(self.array.device.stream)
+        return self.host[:rows]
+
+
+class LaunchGraphs:
+    """Replay a stage's launches as one captured graph per key (e.g. the launch size).
+
+    ``run(key, launch)``: the first call with a key launches directly (so the kernels are loaded),
+    the second captures ``launch()`` into a graph and replays it, later ones only replay (one
+    native call instead of one Python launch per kernel). ``clear()`` when buffers are
+    reallocated; a failed capture falls back to direct launches for good.
+    """
+
+    def __init__(self, device: str):
+        self.device = device
+        self.graphs: dict = {}
+        self.seen: set = set()
+        self.enabled = True
+
+    def clear(self) -> None:
+        self.graphs.clear()
+        self.seen.clear()
+
+    def run(self, key, launch) -> None:
+        graph = self.graphs.get(key)
+        if graph is None:
+            if not self.enabled or key not in self.seen:
+                self.seen.add(key)
+                launch()
+                return
+            try:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    launch()
+                graph = self.graphs[key] = capture.graph
+            except Exception:  # capture unsupported here (e.g. inside another capture)
+                self.enabled = False
+                launch()
+                return
+        wp.capture_launch(graph)
 
 
 def graded_exponents(variable_count: int, degree: int) -> np.ndarray:
@@ -126,10 +201,8 @@ def bernstein_slab_kernel(
     column_maxima: wp.array3d(dtype=wp.float64),  # (cells, 3, d+1)
     cell_offset: int,
     gamma: wp.float64,
-    # inputs
-    coefficients_in: wp.array2d(dtype=wp.float64),
-    coefficient_error_in: wp.array(dtype=wp.float64),
-    active_in: wp.array(dtype=wp.int32),
+    # inputs: per check [coefficients (monomial_count), error, active (1 or 0)]
+    inputs: wp.array2d(dtype=wp.float64),
     bound_in: wp.array(dtype=wp.float64),
     # scratch, one (d+1, d+1) table and one (d+1,) row per thread
     table: wp.array4d(dtype=wp.float64),
@@ -138,7 +211,7 @@ def bernstein_slab_kernel(
     slab_min_out: wp.array2d(dtype=wp.float64),  # (checks, cells of the level)
 ):
     check, local_cell = wp.tid()
-    if active_in[check] == 0 or bound_in[check] > wp.float64(0.0):
+    if inputs[check, monomial_count + 1] == wp.float64(0.0) or bound_in[check] > wp.float64(0.0):
         slab_min_out[check, local_cell] = wp.float64(_NEG)
         return
     cell = cell_offset + local_cell
@@ -148,7 +221,7 @@ def bernstein_slab_kernel(
         b = exponents[mono, 1]
         c = exponents[mono, 2]
         rounding += (
-            wp.abs(coefficients_in[check, mono])
+            wp.abs(inputs[check, mono])
             * column_maxima[cell, 0, a]
             * column_maxima[cell, 1, b]
             * column_maxima[cell, 2, c]
@@ -163,7 +236,7 @@ def bernstein_slab_kernel(
             a = exponents[mono, 0]
             b = exponents[mono, 1]
             c = exponents[mono, 2]
-            table[check, local_cell, b, c] += matrices[cell, 0, i, a] * coefficients_in[check, mono]
+            table[check, local_cell, b, c] += matrices[cell, 0, i, a] * inputs[check, mono]
         for j in range(degree + 1):
             # row[c] = sum_b M2[j, b] table[b, c];  B_ijk = sum_c M3[k, c] row[c]
             for c in range(degree + 1):
@@ -176,7 +249,7 @@ def bernstein_slab_kernel(
                 for c in range(degree + 1):
                     value += matrices[cell, 2, k, c] * row[check, local_cell, c]
                 lowest = wp.min(lowest, value)
-    margin = wp.float64(2.0) * gamma * rounding * wp.float64(1.01) + coefficient_error_in[check]
+    margin = wp.float64(2.0) * gamma * rounding * wp.float64(1.01) + inputs[check, monomial_count]
     slab_min_out[check, local_cell] = lowest - margin
 
 
@@ -233,17 +306,29 @@ class BernsteinBounds:
         self.exponents = wp.array(exps, dtype=wp.int32, device=device)
         self.matrices = wp.array(np.asarray(mats), dtype=wp.float64, device=device)
         self.column_maxima = wp.array(np.asarray(maxima), dtype=wp.float64, device=device)
-        self.coefficients = wp.zeros((cap, self.monomial_count), dtype=wp.float64, device=device)
-        self.coefficient_error = wp.zeros(cap, dtype=wp.float64, device=device)
-        self.active = wp.zeros(cap, dtype=wp.int32, device=device)
+        self.graphs = LaunchGraphs(device)
+        self.capacity = 0
+        self.reserve(cap)
+
+    def reserve(self, capacity: int) -> None:
+        """Grow the per-check buffers to hold ``capacity`` checks (never shrinks; only here)."""
+        if capacity <= self.capacity:
+            return
+        cap, d, device = int(capacity), self.degree, self.device
+        self.capacity = cap
+        #: per check: coefficients (monomial_count), coefficient error, active flag (1.0 / 0.0)
+        self.inputs = wp.zeros((cap, self.monomial_count + 2), dtype=wp.float64, device=device)
         self.bound = wp.zeros(cap, dtype=wp.float64, device=device)
         widest = max(self.level_sizes)
         self.slab_min = wp.zeros((cap, widest), dtype=wp.float64, device=device)
         self.table = wp.zeros((cap, widest, d + 1, d + 1), dtype=wp.float64, device=device)
         self.row = wp.zeros((cap, widest, d + 1), dtype=wp.float64, device=device)
+        self._inputs_host = HostMirror(self.inputs)
+        self._bound_host = HostMirror(self.bound)
+        self.graphs.clear()
 
     def launch(self, count: int) -> None:
-        """Bound rows 0..count-1 of ``coefficients`` into ``bound`` (inactive rows: -1e300)."""
+        """Bound rows 0..count-1 of ``inputs`` into ``bound`` (inactive rows: -1e300)."""
         d = self.degree
         wp.launch(fill_kernel, dim=count, inputs=[wp.float64(_NEG)], outputs=[self.bound], device=self.device)
         for size, offset in zip(self.level_sizes, self.level_offsets):
@@ -258,9 +343,7 @@ class BernsteinBounds:
                     self.column_maxima,
                     int(offset),
                     wp.float64(self.gamma),
-                    self.coefficients,
-                    self.coefficient_error,
-                    self.active,
+                    self.inputs,
                     self.bound,
                     self.table,
                     self.row,
@@ -282,28 +365,28 @@ class BernsteinBounds:
         coefficient_error: np.ndarray | None = None,
         active: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Host convenience: (count, n) coefficients -> (count,) lower bounds over |u| <= 1."""
+        """Host convenience: (count, n) coefficients -> (count,) lower bounds over |u| <= 1.
+
+        One upload (coefficients, errors and flags packed), one graph replay (or the launches),
+        one download; buffers grow when a larger batch comes.
+        """
         coefficients = np.asarray(coefficients, dtype=np.float64)
         if coefficients.ndim != 2 or coefficients.shape[1] != self.monomial_count:
             raise ValueError(f"coefficients must be (count, {self.monomial_count}), got {coefficients.shape}")
         count = coefficients.shape[0]
-        if count > self.capacity:
-            raise ValueError(f"{count} checks exceed the BernsteinBounds capacity {self.capacity}")
         if count == 0:
             return np.zeros(0)
-        err = np.zeros(count) if coefficient_error is None else np.asarray(coefficient_error, np.float64)
-        act = np.ones(count, np.int32) if active is None else np.asarray(active).astype(np.int32)
-        self.coefficients.assign(_pad(coefficients, self.coefficients.shape))
-        self.coefficient_error.assign(_pad(err, self.coefficient_error.shape))
-        self.active.assign(_pad(act, self.active.shape))
-        self.launch(count)
-        return self.bound.numpy()[:count].copy()
-
-
-def _pad(values: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
-    out = np.zeros(shape, dtype=values.dtype)
-    out[: values.shape[0]] = values
-    return out
+        dim = launch_dim(count, self.device)
+        self.reserve(dim)
+        host = self._inputs_host.host
+        n = self.monomial_count
+        host[:count, :n] = coefficients
+        host[:count, n] = 0.0 if coefficient_error is None else coefficient_error
+        host[:count, n + 1] = 1.0 if active is None else np.asarray(active, dtype=bool)
+        host[count:dim, n + 1] = 0.0  # rows of the rounded-up launch beyond the batch: skipped
+        self._inputs_host.upload(dim)
+        self.graphs.run(dim, lambda: self.launch(dim))
+        return self._bound_host.download(count).copy()
 
 
 @functools.lru_cache(maxsize=8)
@@ -419,14 +502,16 @@ def symmetric_power_step_kernel(
     parent_var: wp.array(dtype=wp.int32),
     gather: wp.array2d(dtype=wp.int32),
     variable_count: int,
+    previous_offset: int,
     previous_count: int,
+    offset: int,
     new_count: int,
     matrices_in: wp.array3d(dtype=wp.float64),
-    previous_in: wp.array3d(dtype=wp.float64),
-    power_out: wp.array3d(dtype=wp.float64),
+    powers: wp.array2d(dtype=wp.float64),  # (E, all degrees): reads degree j - 1, writes j
 ):
     """Column b of S_j(M): y^b = y_i y^(b - e_i) with y_i = M_i . v (one linear-form product)."""
-    # stored transposed, (E, n_old_j, n_new_j), so that this thread reads and writes contiguously
+    # degree j is stored transposed, (n_old_j, n_new_j) row-major from ``offset``, so that this
+    # thread reads and writes contiguously
     e, b = wp.tid()
     p = parents[b]
     i = parent_var[b]
@@ -435,69 +520,82 @@ def symmetric_power_step_kernel(
         for v in range(variable_count):
             src = gather[v, g]
             if src < previous_count:
-                acc += matrices_in[e, i, v] * previous_in[e, p, src]
-        power_out[e, b, g] = acc
+                acc += matrices_in[e, i, v] * powers[e, previous_offset + p * previous_count + src]
+        powers[e, offset + b * new_count + g] = acc
 
 
 class WarpSymmetricPowers:
     """Warp version of ``planner.sos.SymmetricPowers.compute``: S_j(M) for j = 0..degree.
 
-    Built from the index tables of a ``SymmetricPowers`` (``tables``); buffers for ``capacity``
-    matrices are allocated once. ``compute(matrices (E, 3, k))`` returns host arrays (E, n_new_j,
-    n_old_j) (views of the device buffers on the CPU device).
+    Built from the index tables of a ``SymmetricPowers`` (``tables``). All degrees live in one
+    (capacity, total) buffer, so ``compute(matrices (E, 3, k))`` is one upload, one graph replay
+    (or ``degree`` launches) and one download; it returns host arrays (E, n_new_j, n_old_j),
+    views valid until the next call. Buffers grow when a larger batch comes.
     """
 
     def __init__(self, tables, capacity: int, device: str):
         self.degree = tables.degree
-        self.variable_count = tables.variable_count
+        self.variable_count = self.k = tables.variable_count
         self.device = device
-        self.capacity = cap = max(int(capacity), 1)
-        self.parents, self.parent_var, self.gather, self.buffers = [None], [None], [None], []
-        self.buffers.append(wp.array(np.ones((cap, 1, 1)), dtype=wp.float64, device=device))
+        self.parents, self.parent_var, self.gather = [None], [None], [None]
+        self.sizes = [(1, 1)]  # (n_old_j, n_new_j)
         for j in range(1, self.degree + 1):
             self.parents.append(wp.array(tables.parents[j].astype(np.int32), dtype=wp.int32, device=device))
             self.parent_var.append(
                 wp.array(tables.parent_var[j].astype(np.int32), dtype=wp.int32, device=device)
             )
             self.gather.append(wp.array(tables.gather[j].astype(np.int32), dtype=wp.int32, device=device))
-            shape = (cap, len(tables.parents[j]), tables.gather[j].shape[1])
-            self.buffers.append(wp.zeros(shape, dtype=wp.float64, device=device))
-        self.matrices = wp.zeros((cap, 3, self.variable_count), dtype=wp.float64, device=device)
+            self.sizes.append((len(tables.parents[j]), tables.gather[j].shape[1]))
+        self.offsets = [int(x) for x in np.cumsum([0] + [a * b for a, b in self.sizes])]
+        self.graphs = LaunchGraphs(device)
+        self.capacity = 0
+        self.reserve(capacity)
+
+    def reserve(self, capacity: int) -> None:
+        """Grow the buffers to hold ``capacity`` matrices (never shrinks; only here)."""
+        if capacity <= self.capacity:
+            return
+        cap = self.capacity = max(int(capacity), 1)
+        initial = np.zeros((cap, self.offsets[-1]))
+        initial[:, 0] = 1.0  # S_0 = [1]
+        self.powers = wp.array(initial, dtype=wp.float64, device=self.device)
+        self.matrices = wp.zeros((cap, 3, self.variable_count), dtype=wp.float64, device=self.device)
+        self._powers_host = HostMirror(self.powers)
+        self._matrices_host = HostMirror(self.matrices)
+        self.graphs.clear()
 
     def launch(self, count: int) -> None:
         for j in range(1, self.degree + 1):
-            out = self.buffers[j]
             wp.launch(
                 symmetric_power_step_kernel,
-                dim=(count, out.shape[1]),
+                dim=(count, self.sizes[j][0]),
                 inputs=[
                     self.parents[j],
                     self.parent_var[j],
                     self.gather[j],
                     self.variable_count,
-                    self.buffers[j - 1].shape[2],
-                    out.shape[2],
+                    self.offsets[j - 1],
+                    self.sizes[j - 1][1],
+                    self.offsets[j],
+                    self.sizes[j][1],
                     self.matrices,
-                    self.buffers[j - 1],
                 ],
-                outputs=[out],
+                outputs=[self.powers],
                 device=self.device,
             )
 
     def compute(self, matrices: np.ndarray) -> list[np.ndarray]:
         matrices = np.asarray(matrices, dtype=np.float64).reshape(-1, 3, self.variable_count)
         count = len(matrices)
-        out: list[np.ndarray] = [np.ones((count, 1, 1))]
-        for start in range(0, count, self.capacity):
-            chunk = matrices[start : start + self.capacity]
-            padded = np.zeros((self.capacity, 3, self.variable_count))
-            padded[: len(chunk)] = chunk
-            self.matrices.assign(padded)
-            self.launch(len(chunk))
-            parts = [b.numpy()[: len(chunk)].transpose(0, 2, 1) for b in self.buffers[1:]]
-            if start == 0:
-                out.extend([p.copy() if count > self.capacity else p for p in parts])
-            else:
-                for j, p in enumerate(parts, start=1):
-                    out[j] = np.concatenate([out[j], p])
-        return out
+        if count == 0:
+            return [np.ones((0, a, b)) for b, a in self.sizes]
+        dim = launch_dim(count, self.device)
+        self.reserve(dim)
+        self._matrices_host.host[:count] = matrices
+        self._matrices_host.upload(count)
+        self.graphs.run(dim, lambda: self.launch(dim))
+        flat = self._powers_host.download(count)
+        return [
+            flat[:, self.offsets[j] : self.offsets[j + 1]].reshape(count, *self.sizes[j]).transpose(0, 2, 1)
+            for j in range(self.degree + 1)
+        ]

@@ -22,6 +22,7 @@ import math
 import numpy as np
 import warp as wp
 
+from .bounds import HostMirror, LaunchGraphs, launch_dim
 from .polynomials import PackedPolynomials, eval_with_powers, pack_polynomials, powers
 
 wp.set_module_options({"enable_backward": False})
@@ -59,16 +60,21 @@ def falsify_points_kernel(
     world_to_local: wp.array(dtype=wp.mat44d),
     ball_points: wp.array(dtype=wp.vec3d),
     delta: wp.float64,
-    # inputs
-    centres_in: wp.array(dtype=wp.vec3d),
-    shapes_in: wp.array(dtype=wp.mat33d),
+    # inputs: per ellipsoid [centre (3), shape L row-major (9)]
+    poses_in: wp.array2d(dtype=wp.float64),
     # outputs
     q_out: wp.array3d(dtype=wp.float64),
     p2_out: wp.array3d(dtype=wp.float64),
 ):
     ellipsoid, obstacle, point = wp.tid()
     u = ball_points[point]
-    p = centres_in[ellipsoid] + shapes_in[ellipsoid] * u
+    p = wp.vec3d(poses_in[ellipsoid, 0], poses_in[ellipsoid, 1], poses_in[ellipsoid, 2])
+    for r in range(3):
+        p[r] = p[r] + (
+            poses_in[ellipsoid, 3 + 3 * r] * u[0]
+            + poses_in[ellipsoid, 4 + 3 * r] * u[1]
+            + poses_in[ellipsoid, 5 + 3 * r] * u[2]
+        )
     T = world_to_local[obstacle]
     local = wp.vec3d(
         T[0, 0] * p[0] + T[0, 1] * p[1] + T[0, 2] * p[2] + T[0, 3],
@@ -93,10 +99,7 @@ def falsify_reduce_kernel(
     point_count: int,
     q_in: wp.array3d(dtype=wp.float64),
     p2_in: wp.array3d(dtype=wp.float64),
-    min_q_out: wp.array2d(dtype=wp.float64),
-    min_p2_out: wp.array2d(dtype=wp.float64),
-    centre_p2_out: wp.array2d(dtype=wp.float64),
-    violated_out: wp.array2d(dtype=wp.int32),
+    results_out: wp.array3d(dtype=wp.float64),  # (E, K, [min q, min P2, P2 at centre, violated])
 ):
     ellipsoid, obstacle = wp.tid()
     min_q = q_in[ellipsoid, obstacle, 0]
@@ -104,13 +107,13 @@ def falsify_reduce_kernel(
     for s in range(1, point_count):
         min_q = wp.min(min_q, q_in[ellipsoid, obstacle, s])
         min_p2 = wp.min(min_p2, p2_in[ellipsoid, obstacle, s])
-    min_q_out[ellipsoid, obstacle] = min_q
-    min_p2_out[ellipsoid, obstacle] = min_p2
-    centre_p2_out[ellipsoid, obstacle] = p2_in[ellipsoid, obstacle, 0]
-    violated = 0
+    results_out[ellipsoid, obstacle, 0] = min_q
+    results_out[ellipsoid, obstacle, 1] = min_p2
+    results_out[ellipsoid, obstacle, 2] = p2_in[ellipsoid, obstacle, 0]
+    violated = wp.float64(0.0)
     if min_q < wp.float64(0.0) or min_p2 <= wp.float64(0.0):
-        violated = 1
-    violated_out[ellipsoid, obstacle] = violated
+        violated = wp.float64(1.0)
+    results_out[ellipsoid, obstacle, 3] = violated
 
 
 class Falsifier:
@@ -143,18 +146,28 @@ class Falsifier:
             raise ValueError("falsification points must be (S, 3) inside the unit ball")
         self.point_count = len(pts)
         self.points = wp.array(pts, dtype=wp.vec3d, device=device)
-        self.capacity = cap = max(int(capacity), 1)
-        self.centres = wp.zeros(cap, dtype=wp.vec3d, device=device)
-        self.shapes = wp.zeros(cap, dtype=wp.mat33d, device=device)
+        self.graphs = LaunchGraphs(device)
+        self.capacity = 0
+        self.reserve(capacity)
+
+    def reserve(self, capacity: int) -> None:
+        """Grow the per-ellipsoid buffers to hold ``capacity`` ellipsoids (never shrinks; only here)."""
+        if capacity <= self.capacity:
+            return
+        cap = self.capacity = max(int(capacity), 1)
+        k, device = self.obstacle_count, self.device
+        #: per ellipsoid: centre (3) then the shape L row-major (9) [m]
+        self.poses = wp.zeros((cap, 12), dtype=wp.float64, device=device)
         self.q = wp.zeros((cap, k, self.point_count), dtype=wp.float64, device=device)
         self.p2 = wp.zeros((cap, k, self.point_count), dtype=wp.float64, device=device)
-        self.min_q = wp.zeros((cap, k), dtype=wp.float64, device=device)
-        self.min_p2 = wp.zeros((cap, k), dtype=wp.float64, device=device)
-        self.centre_p2 = wp.zeros((cap, k), dtype=wp.float64, device=device)
-        self.violated = wp.zeros((cap, k), dtype=wp.int32, device=device)
+        #: per (ellipsoid, obstacle): min q, min P2, P2 at the centre, violated (1.0 / 0.0)
+        self.results = wp.zeros((cap, k, 4), dtype=wp.float64, device=device)
+        self._poses_host = HostMirror(self.poses)
+        self._results_host = HostMirror(self.results)
+        self.graphs.clear()
 
     def launch(self, count: int, delta: float) -> None:
-        """Falsify the first ``count`` ellipsoids of ``centres``/``shapes``; results stay on device."""
+        """Falsify the first ``count`` ellipsoids of ``poses``; results stay on device."""
         wp.launch(
             falsify_points_kernel,
             dim=(count, self.obstacle_count, self.point_count),
@@ -165,8 +178,7 @@ class Falsifier:
                 self.world_to_local,
                 self.points,
                 wp.float64(delta),
-                self.centres,
-                self.shapes,
+                self.poses,
             ],
             outputs=[self.q, self.p2],
             device=self.device,
@@ -175,31 +187,43 @@ class Falsifier:
             falsify_reduce_kernel,
             dim=(count, self.obstacle_count),
             inputs=[self.point_count, self.q, self.p2],
-            outputs=[self.min_q, self.min_p2, self.centre_p2, self.violated],
+            outputs=[self.results],
             device=self.device,
         )
 
-    def evaluate(self, centres: np.ndarray, shapes: np.ndarray, delta: float) -> dict[str, np.ndarray]:
-        """Host convenience: centres (E, 3) [m], shapes L (E, 3, 3) [m] -> dict of (E, K) arrays
-        ``min_q``, ``min_p2``, ``centre_p2`` and ``violated`` (bool)."""
+    def submit(self, centres: np.ndarray, shapes: np.ndarray, delta: float) -> int:
+        """Upload centres (E, 3) [m] and shapes L (E, 3, 3) [m] in one copy and start the kernels
+        (asynchronous on CUDA: the host may work until ``collect``). Returns E."""
         centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
         shapes = np.asarray(shapes, dtype=np.float64).reshape(-1, 3, 3)
         n = len(centres)
-        if n > self.capacity:
-            raise ValueError(f"{n} ellipsoids exceed the Falsifier capacity {self.capacity}")
+        if len(shapes) != n:
+            raise ValueError(f"{n} centres but {len(shapes)} shapes")
         if n == 0:
+            return 0
+        dim = launch_dim(n, self.device)
+        self.reserve(dim)
+        host = self._poses_host.host
+        host[:n, :3] = centres
+        host[:n, 3:] = shapes.reshape(n, 9)
+        self._poses_host.upload(n)
+        self.graphs.run((dim, float(delta)), lambda: self.launch(dim, delta))
+        return n
+
+    def collect(self, count: int) -> dict[str, np.ndarray]:
+        """The results of the last ``submit`` of ``count`` ellipsoids, in one download: dict of
+        (E, K) arrays ``min_q``, ``min_p2``, ``centre_p2`` and ``violated`` (bool)."""
+        if count == 0:
             z = np.zeros((0, self.obstacle_count))
             return {"min_q": z, "min_p2": z, "centre_p2": z, "violated": z.astype(bool)}
-        c = np.zeros((self.capacity, 3))
-        c[:n] = centres
-        s = np.zeros((self.capacity, 3, 3))
-        s[:n] = shapes
-        self.centres.assign(c)
-        self.shapes.assign(s)
-        self.launch(n, delta)
+        out = self._results_host.download(count)
         return {
-            "min_q": self.min_q.numpy()[:n].copy(),
-            "min_p2": self.min_p2.numpy()[:n].copy(),
-            "centre_p2": self.centre_p2.numpy()[:n].copy(),
-            "violated": self.violated.numpy()[:n].astype(bool),
+            "min_q": out[:, :, 0].copy(),
+            "min_p2": out[:, :, 1].copy(),
+            "centre_p2": out[:, :, 2].copy(),
+            "violated": out[:, :, 3] > 0.0,
         }
+
+    def evaluate(self, centres: np.ndarray, shapes: np.ndarray, delta: float) -> dict[str, np.ndarray]:
+        """Host convenience: ``submit`` then ``collect``."""
+        return self.collect(self.submit(centres, shapes, delta))

@@ -41,7 +41,7 @@ from scenes.obstacle import UncertainObstacle
 from scenes.polynomial import Polynomial
 
 from .errors import InputError
-from .sos import AffineComposition, SosConfig, SosProgram, SymmetricPowers
+from .sos import AffineComposition, SosConfig, SosProgram, SymmetricPowers, compose_batch
 
 __all__ = [
     "CertifyConfig",
@@ -205,7 +205,8 @@ class Certifier:
     Args:
         obstacles: the scene's uncertain obstacles (polynomials in their local frames).
         delta: risk tolerance Delta in (0, 1).
-        capacity: ellipsoids per device batch (larger inputs are processed in chunks).
+        capacity: ellipsoids per device batch to allocate for (the buffers grow when a larger
+            batch comes, so that every stage is one upload, one launch sequence, one download).
         device: Warp device for stages 1 and 2 (stage 3 runs on the CPU).
         config: ``CertifyConfig``.
     """
@@ -290,53 +291,60 @@ class Certifier:
         return centres, shapes
 
     def _falsify(self, centres: np.ndarray, shapes: np.ndarray) -> dict[str, np.ndarray]:
-        parts = []
-        for start in range(0, len(centres), self.capacity):
-            stop = start + self.capacity
-            parts.append(self.falsifier.evaluate(centres[start:stop], shapes[start:stop], self.delta))
-        return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+        return self.falsifier.evaluate(centres, shapes, self.delta)
 
     def _bound_stage(
-        self, centres: np.ndarray, shapes: np.ndarray, todo: np.ndarray
+        self,
+        centres: np.ndarray,
+        shapes: np.ndarray,
+        todo: np.ndarray,
+        shape_index: np.ndarray | None = None,
+        powers: list[np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(E, K) proved lower bounds of q over each ellipsoid (-inf where not computed), and
-        (E, K) bool: the refinement found a point of the ellipsoid with q < 0 (value in bound)."""
+        (E, K) bool: the refinement found a point of the ellipsoid with q < 0 (value in bound).
+
+        centres (E, 3) [m]; shapes (S, 3, 3) [m], ellipsoid e has shape ``shapes[shape_index[e]]``
+        (None: S == E); todo (E, K) bool; powers: S_j of ``shapes * INFLATE`` if already computed.
+        """
         count, k_obs = todo.shape
         bound = np.full((count, k_obs), -math.inf)
         witness = np.zeros((count, k_obs), bool)
         rows = np.nonzero(todo.any(axis=1))[0]
-        for start in range(0, len(rows), self.capacity):
-            chunk = rows[start : start + self.capacity]
-            powers = self._warp_powers.compute(shapes[chunk] * INFLATE)
-            for degree in sorted({m.degree for m in self.models}):
-                bounder = self._bounder(degree)
-                if bounder is None:
+        if len(rows) == 0:
+            return bound, witness
+        index = np.arange(count) if shape_index is None else np.asarray(shape_index, dtype=np.int64)
+        inflated = shapes * INFLATE
+        if powers is None:
+            powers = self._warp_powers.compute(inflated)
+        for degree in sorted({m.degree for m in self.models}):
+            bounder = self._bounder(degree)
+            if bounder is None:
+                continue
+            ks = [k for k, m in enumerate(self.models) if m.degree == degree]
+            # every obstacle of this degree and every ellipsoid in one composition and one launch
+            coefs, errors = compose_batch(
+                [self.models[k].composition(3, self._powers[3]) for k in ks],
+                np.stack([self.models[k].local_offsets(centres[rows]) for k in ks]),
+                inflated,
+                powers[: degree + 1],
+                index[rows],
+            )
+            active = todo[rows][:, ks].T  # (K_d, R)
+            values = bounder.evaluate(
+                coefs.reshape(-1, coefs.shape[2]), errors.reshape(-1), active.reshape(-1)
+            ).reshape(len(ks), len(rows))
+            for i, k in enumerate(ks):
+                bound[rows, k] = np.where(active[i], values[i], -math.inf)
+                if self.config.refine_budget <= 0:
                     continue
-                ks = [k for k, m in enumerate(self.models) if m.degree == degree]
-                coefs, errors, actives = [], [], []
-                for k in ks:
-                    model = self.models[k]
-                    c, e = model.composition(3, self._powers[3]).compose(
-                        model.local_offsets(centres[chunk]), shapes[chunk] * INFLATE, powers[: degree + 1]
+                for j in np.nonzero(active[i] & (values[i] <= 0))[0]:
+                    verdict, value = refine_bound(
+                        coefs[i, j], errors[i, j], degree, self.config.refine_budget
                     )
-                    coefs.append(c)
-                    errors.append(e)
-                    actives.append(todo[chunk, k])
-                values = bounder.evaluate(
-                    np.concatenate(coefs), np.concatenate(errors), np.concatenate(actives)
-                )
-                values = values.reshape(len(ks), len(chunk))
-                for i, k in enumerate(ks):
-                    bound[chunk, k] = np.where(todo[chunk, k], values[i], -math.inf)
-                    if self.config.refine_budget <= 0:
-                        continue
-                    for j in np.nonzero(todo[chunk, k] & (values[i] <= 0))[0]:
-                        verdict, value = refine_bound(
-                            coefs[i][j], errors[i][j], degree, self.config.refine_budget
-                        )
-                        if verdict != 0:
-                            bound[chunk[j], k] = value
-                            witness[chunk[j], k] = verdict < 0
+                    if verdict != 0:
+                        bound[rows[j], k] = value
+                        witness[rows[j], k] = verdict < 0
         return bound, witness
 
     # ------------------------------------------------------------------------ public
@@ -414,7 +422,13 @@ class Certifier:
         taus = np.linspace(0.0, 1.0, max(2, cfg.swept_falsify_steps))
         fc = np.concatenate([centres0 + t * motion for t in taus])
         fs = np.concatenate([(1 - t) * shapes0 + t * shapes1 for t in taus])
-        f = self._falsify(fc, fs)
+        submitted = self.falsifier.submit(fc, fs, self.delta)
+        if cfg.use_bounds:
+            # the cover (below) does not depend on stage 1: its S_j(L) are computed while the
+            # falsification runs (asynchronous on CUDA)
+            cover = self._swept_cover(centres0, motion, shapes)
+            cover_powers = self._warp_powers.compute(cover[2] * INFLATE)
+        f = self.falsifier.collect(submitted)
         steps = len(taus)
         violated = f["violated"].reshape(steps, count, k_obs)
         min_q = f["min_q"].reshape(steps, count, k_obs).min(axis=0)
@@ -426,19 +440,10 @@ class Certifier:
         todo = ~unsafe & sign_ok
         seconds["falsify"] = time.perf_counter() - t0
         if cfg.use_bounds:
-            # cover: n_e ellipsoids at tau_k = (k + 1/2)/n_e with L s_e, s_e = 1 + |L^-1 (c1 - c0)|/(2 n_e);
-            # n_e grows with the motion so that s_e <= 1 + swept_stretch (up to swept_max_segments)
             t1 = time.perf_counter()
-            travel = np.linalg.norm(np.linalg.solve(shapes, motion[:, :, None])[:, :, 0], axis=1)
-            segments = np.ceil(travel / (2.0 * cfg.swept_stretch)).astype(int)
-            segments = np.clip(segments, max(1, cfg.swept_segments), max(1, cfg.swept_max_segments))
-            stretch = (1.0 + travel / (2.0 * segments)) * (1.0 + 1e-12)
-            owner = np.repeat(np.arange(count), segments)
-            step = np.concatenate([(np.arange(n) + 0.5) / n for n in segments])
-            cc = centres0[owner] + step[:, None] * motion[owner]
-            cs = shapes[owner] * stretch[owner, None, None]
+            owner, cc, cover_shapes = cover
             # (a negative point of an enlarged cover is not a point of the tube: no unsafe here)
-            cover_bound, _ = self._bound_stage(cc, cs, todo[owner])
+            cover_bound, _ = self._bound_stage(cc, cover_shapes, todo[owner], owner, cover_powers)
             bound = np.full((count, k_obs), math.inf)
             np.minimum.at(bound, owner, cover_bound)
             stage[todo] = 1
@@ -469,6 +474,23 @@ class Certifier:
             seconds["sos"] = time.perf_counter() - t2
         seconds["total"] = time.perf_counter() - t0
         return Certification(self.names, verdict, stage, margin, seconds, status)
+
+    def _swept_cover(
+        self, centres0: np.ndarray, motion: np.ndarray, shapes: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cover of each tube by n_e ellipsoids at tau_k = (k + 1/2)/n_e with shape L s_e,
+        s_e = 1 + |L^-1 (c1 - c0)|/(2 n_e); n_e grows with the motion so that s_e <= 1 +
+        swept_stretch (up to swept_max_segments). Returns owner (C,) (the tube of each cover
+        ellipsoid), centres (C, 3) [m] and the shapes (E, 3, 3) [m], one per tube."""
+        cfg = self.config
+        travel = np.linalg.norm(np.linalg.solve(shapes, motion[:, :, None])[:, :, 0], axis=1)
+        segments = np.ceil(travel / (2.0 * cfg.swept_stretch)).astype(int)
+        segments = np.clip(segments, max(1, cfg.swept_segments), max(1, cfg.swept_max_segments))
+        stretch = (1.0 + travel / (2.0 * segments)) * (1.0 + 1e-12)
+        owner = np.repeat(np.arange(len(centres0)), segments)
+        step = np.concatenate([(np.arange(n) + 0.5) / n for n in segments])
+        centres = centres0[owner] + step[:, None] * motion[owner]
+        return owner, centres, shapes * stretch[:, None, None]
 
 
 def _record_sos(program, coefs, errors, rows, k, verdict, stage, margin, status) -> None:

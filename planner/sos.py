@@ -28,6 +28,7 @@ lmin(G) >= n max|r| of DESIGN.md and is slightly sharper. Solver error, a status
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 import warnings
@@ -40,6 +41,7 @@ from kernels.bounds import graded_exponents
 
 __all__ = [
     "AffineComposition",
+    "compose_batch",
     "SymmetricPowers",
     "SosConfig",
     "SosResult",
@@ -135,8 +137,12 @@ class AffineComposition:
     (S_j(W) precomputed), so that q can stay in the obstacle's local frame (small offsets, small
     error majorant) while S_j(M) of the world-frame shape is shared by all obstacles.
 
-    Algorithm: Taylor shift by the offset, one axis at a time (dense cube, Pascal matrices times
-    powers of the offset), then per homogeneous degree j: r_j = S_j(M) b_j.
+    Algorithm: Taylor shift by the offset as one product with a fixed matrix,
+
+        q(o + v) = sum_B v^B sum_k o^k C(B + k, k) b_(B+k)    (multi-index binomials),
+
+    i.e. t = mono(o) Z with Z[k, B] = C(B + k, k) b_(B+k) built once (the pre-map folded in per
+    homogeneous block: Z S_j(W)^T), then per homogeneous degree j: r_j = S_j(M) t_j.
 
     Error (why it is sound): every output coefficient is a sum of products of the inputs with at
     most K = 2 n + 8 degree + 100 rounded operations on any path (n = monomial count), so it is
@@ -168,15 +174,8 @@ class AffineComposition:
             self.input_error_majorant = relative_error * dense_coefficients(
                 majorant[0], np.abs(majorant[1]), d
             )
-        self.cube_index = np.ravel_multi_index(old.T.astype(np.int64), (d + 1,) * 3)
-        cube = np.zeros((d + 1) ** 3)
-        cube[self.cube_index] = dense
-        self.cube = cube.reshape((d + 1,) * 3)
         self.abs_exponents = old
         self.abs_coefficients = np.abs(dense)
-        self.pascal = np.array([[math.comb(a, b) for a in range(d + 1)] for b in range(d + 1)], float)
-        self.power_index = np.array([[max(a - b, 0) for a in range(d + 1)] for b in range(d + 1)])
-        self.upper = (np.arange(d + 1)[None, :] >= np.arange(d + 1)[:, None]).astype(float)
         new = graded_exponents(nv, d)
         self.new_exponents = new
         self.new_count = len(new)
@@ -195,63 +194,133 @@ class AffineComposition:
         self.pre_powers = None
         if self.pre_map is not None:
             self.pre_powers = [p[0] for p in SymmetricPowers(3, d).compute(self.pre_map[None])]
+        # Z[k, B] = C(a, k) b_a for B = a - k >= 0 (a term of q, k <= a componentwise): every entry
+        # is one rounded product of an exact integer and a coefficient
+        shift = np.zeros((self.old_count, self.old_count))
+        for a in np.nonzero(dense)[0]:
+            ea = old[a]
+            for k in itertools.product(*(range(int(x) + 1) for x in ea)):
+                binomial = (
+                    math.comb(int(ea[0]), k[0]) * math.comb(int(ea[1]), k[1]) * math.comb(int(ea[2]), k[2])
+                )
+                rest = tuple(int(x) - y for x, y in zip(ea, k))
+                shift[old_index[k], old_index[rest]] += float(binomial) * dense[a]
+        if self.pre_powers is not None:
+            for j in range(1, d + 1):
+                cols = self.old_positions[j]
+                shift[:, cols] = shift[:, cols] @ self.pre_powers[j].T
+        self.shift_map = shift
         k = 2 * self.old_count + 11 * d + 300
         self.gamma = k * _U / (1.0 - k * _U)
-
-    def _shift_matrix(self, offset: np.ndarray) -> np.ndarray:
-        """(E, d+1, d+1): T[b, a] = C(a, b) offset^(a - b) for a >= b."""
-        d = self.degree
-        powers = np.ones((offset.shape[0], d + 1))
-        for k in range(1, d + 1):
-            powers[:, k] = powers[:, k - 1] * offset
-        return self.pascal[None] * self.upper[None] * powers[:, self.power_index]
 
     def compose(
         self, offsets: np.ndarray, matrices: np.ndarray, powers: list[np.ndarray] | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """offsets (E, 3) [m], matrices (E, 3, k) [m] -> (coefficients (E, n_k), error bound (E,))."""
-        d, nv = self.degree, self.variable_count
-        offsets = np.asarray(offsets, dtype=np.float64).reshape(-1, 3)
-        matrices = np.asarray(matrices, dtype=np.float64).reshape(-1, 3, nv)
-        count = offsets.shape[0]
-        if count == 0:
-            return np.zeros((0, self.new_count)), np.zeros(0)
-        if powers is None:
-            powers = self.powers.compute(matrices)
-        m = d + 1
-        cube = np.broadcast_to(self.cube, (count, m, m, m))
-        # Taylor shift along x, y, z: b[B0, a1, a2] = sum_a0 T0[B0, a0] cube[a0, a1, a2], ...
-        cube = np.matmul(self._shift_matrix(offsets[:, 0]), cube.reshape(count, m, m * m)).reshape(
-            count, m, m, m
-        )
-        swapped = cube.transpose(0, 2, 1, 3).reshape(count, m, m * m)
-        cube = (
-            np.matmul(self._shift_matrix(offsets[:, 1]), swapped)
-            .reshape(count, m, m, m)
-            .transpose(0, 2, 1, 3)
-        )
-        cube = np.matmul(cube, self._shift_matrix(offsets[:, 2]).transpose(0, 2, 1)[:, None])
-        translated = cube.reshape(count, -1)[:, self.cube_index]
-        out = np.zeros((count, self.new_count))
-        out[:, 0] = translated[:, 0]
-        for j in range(1, d + 1):
-            part = translated[:, self.old_positions[j]]
-            if self.pre_powers is not None:
-                part = part @ self.pre_powers[j].T
-            out[:, self.new_positions[j]] = np.matmul(powers[j], part[:, :, None])[:, :, 0]
-        radius = np.abs(matrices).sum(axis=2)
-        if self.pre_map is not None:
-            radius = radius @ np.abs(self.pre_map).T
-        point = np.abs(offsets) + radius
-        error = self._abs_value(point, self.abs_coefficients) * self.gamma * 2.0
-        error += self._abs_value(point, self.input_error_majorant) * 1.01
-        return out, error
+        offsets = np.asarray(offsets, dtype=np.float64).reshape(1, -1, 3)
+        coefficients, error = compose_batch([self], offsets, matrices, powers)
+        return coefficients[0], error[0]
 
-    def _abs_value(self, points: np.ndarray, coefficients: np.ndarray) -> np.ndarray:
-        """sum_a coefficients_a points^a at (E, 3) non-negative points."""
-        e = self.abs_exponents
-        terms = coefficients[None, :] * np.prod(points[:, None, :] ** e[None, :, :], axis=2)
-        return terms.sum(axis=1)
+
+def compose_batch(
+    compositions: list[AffineComposition],
+    offsets: np.ndarray,
+    matrices: np.ndarray,
+    powers: list[np.ndarray] | None = None,
+    shape_index: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``AffineComposition.compose`` of K polynomials of one degree at once (same math, batched).
+
+    compositions: K compositions of the same degree and variable count (e.g. one per obstacle).
+    offsets: (K, E, 3) [m], row e of polynomial k in k's own frame.
+    matrices: (S, 3, k) [m] distinct shape matrices; check e uses ``matrices[shape_index[e]]``
+        (``shape_index`` (E,) int, None: S == E and the identity), so that the S_j(M) of a shape
+        shared by several checks (the segments of one swept cover) are computed once.
+    powers: ``SymmetricPowers.compute(matrices)`` (S rows) or None to compute them here.
+
+    Returns coefficients (K, E, n_k) and error bounds (K, E): the per-composition results, with
+    the error analysis of ``AffineComposition`` (each output is the same sum of products).
+    """
+    first = compositions[0]
+    d, nv = first.degree, first.variable_count
+    if any(c.degree != d or c.variable_count != nv for c in compositions):
+        raise ValueError("compose_batch needs compositions of one degree and variable count")
+    kc = len(compositions)
+    offsets = np.asarray(offsets, dtype=np.float64).reshape(kc, -1, 3)
+    matrices = np.asarray(matrices, dtype=np.float64).reshape(-1, 3, nv)
+    count = offsets.shape[1]
+    if shape_index is None and len(matrices) != count:
+        raise ValueError(f"{len(matrices)} matrices for {count} offsets need a shape_index")
+    if count == 0:
+        return np.zeros((kc, 0, first.new_count)), np.zeros((kc, 0))
+    if powers is None:
+        powers = first.powers.compute(matrices)
+    tables = _batch_tables(compositions)
+    monomials = _monomials(offsets, first.abs_exponents, d)  # (K, E, n_old): o^k
+    translated = np.matmul(monomials, tables["shift"])  # (K, E, n_old), pre-map applied
+    out = np.zeros((kc, count, first.new_count))
+    out[:, :, 0] = translated[:, :, 0]
+    rows, slots = _shape_groups(shape_index, len(matrices), count)
+    for j in range(1, d + 1):
+        part = translated[:, :, first.old_positions[j]]  # (K, E, n_j)
+        # S_j(M) once per distinct shape: (S, n_new_j, n_j) @ (S, n_j, K R), R rows per shape
+        padded = np.concatenate([part, np.zeros((kc, 1, part.shape[2]))], axis=1)[:, rows]  # (K, S, R, n_j)
+        grouped = padded.transpose(1, 3, 0, 2).reshape(len(matrices), part.shape[2], -1)
+        result = np.matmul(powers[j], grouped).reshape(len(matrices), -1, kc, rows.shape[1])
+        values = result.transpose(2, 0, 3, 1)  # (K, S, R, n_new_j)
+        out[np.ix_(np.arange(kc), slots[0], first.new_positions[j])] = values[:, slots[1], slots[2]]
+    radius = np.abs(matrices).sum(axis=2)
+    if shape_index is not None:
+        radius = radius[shape_index]
+    point = np.abs(offsets) + np.matmul(radius[None], tables["absolute_maps"])  # (K, E, 3)
+    monomials = _monomials(point, first.abs_exponents, d)  # (K, E, n_old)
+    parts = np.matmul(monomials, tables["weights"])  # (K, E, 2)
+    return out, parts[:, :, 0] + parts[:, :, 1]
+
+
+def _batch_tables(compositions: list[AffineComposition]) -> dict:
+    """Stacked per-composition tables of ``compose_batch``, cached on the first composition (the
+    entry holds the compositions, so their ids cannot be reused while it lives)."""
+    first = compositions[0]
+    key = tuple(id(c) for c in compositions)
+    cache = first.__dict__.setdefault("_batch_cache", {})
+    if key not in cache:
+        cache[key] = {
+            "compositions": tuple(compositions),
+            "shift": np.stack([c.shift_map for c in compositions]),
+            "absolute_maps": np.stack(
+                [(np.abs(c.pre_map) if c.pre_map is not None else np.eye(3)).T for c in compositions]
+            ),
+            # error = gamma_K R (doubled for its own rounding) + the input error (with 1 % slack)
+            "weights": np.stack(
+                [
+                    np.stack([c.abs_coefficients * c.gamma * 2.0, c.input_error_majorant * 1.01]).T
+                    for c in compositions
+                ]
+            ),
+        }
+    return cache[key]
+
+
+def _shape_groups(shape_index: np.ndarray | None, shape_count: int, count: int):
+    """Rows of each shape, padded: (rows (S, R) into E rows with E meaning none, and (row, shape,
+    slot) index triples of the real entries)."""
+    index = np.arange(count) if shape_index is None else np.asarray(shape_index, dtype=np.int64)
+    order = np.argsort(index, kind="stable")
+    counts = np.bincount(index, minlength=shape_count)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    slot = np.arange(count) - np.repeat(starts, counts)
+    rows = np.full((shape_count, max(1, int(counts.max()))), count, np.int64)
+    rows[index[order], slot] = order
+    return rows, (order, index[order], slot)
+
+
+def _monomials(points: np.ndarray, exponents: np.ndarray, degree: int) -> np.ndarray:
+    """points (..., 3) -> (..., n) values points^a for the rows a of ``exponents`` (n, 3)."""
+    table = np.ones(points.shape + (degree + 1,))
+    for k in range(1, degree + 1):
+        table[..., k] = table[..., k - 1] * points
+    return table[..., 0, exponents[:, 0]] * table[..., 1, exponents[:, 1]] * table[..., 2, exponents[:, 2]]
 
 
 # ================================================================================== SOS

@@ -114,8 +114,10 @@ def test_bounds_launch_graph_capture_and_replay(device):
     bounder = BernsteinBounds(4, 8, device)
     coefs = np.zeros((8, n))
     coefs[:, 0] = np.arange(8) - 3.0
-    bounder.coefficients.assign(coefs)
-    bounder.active.assign(np.ones(8, np.int32))
+    packed = np.zeros((8, n + 2))
+    packed[:, :n] = coefs
+    packed[:, n + 1] = 1.0  # active
+    bounder.inputs.assign(packed)
     bounder.launch(8)  # compile outside the capture
     with wp.ScopedCapture(device=device) as capture:
         bounder.launch(8)

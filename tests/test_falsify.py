@@ -98,6 +98,6 @@ def test_falsifier_graph_capture_and_replay(device, rng):
     expected = falsifier.evaluate(rng.uniform(-1, 1, size=(4, 3)), np.stack([np.eye(3) * 0.05] * 4), 0.1)
     with wp.ScopedCapture(device=device) as capture:
         falsifier.launch(4, 0.1)
-    falsifier.min_q.zero_()
+    falsifier.results.zero_()
     wp.capture_launch(capture.graph)
-    np.testing.assert_allclose(falsifier.min_q.numpy(), expected["min_q"])
+    np.testing.assert_allclose(falsifier.results.numpy()[:4, :, 0], expected["min_q"])
