@@ -7,8 +7,11 @@ Each check certifies the move of the robot's inflated link ellipsoids from q_t t
 q_{t+1} = q_t + dt u (the scene's declared motion noise, Delta_o and Delta_ell of its risk
 budget), exactly as ``planner.gate.CertificationGate.check`` does inside the closed loop:
 q_t is the scene's start plus N(0, 0.05^2) rad, u uniform in half the velocity limits. Prints the
-median and the minimum per check, the certifier's own stage split (falsify, bound, sos) and the
-verdicts; ``--profile`` adds the 20 functions with the most own time (cProfile).
+median and the minimum per check, the certifier's own stage split (falsify, bound, sos), the
+verdicts and the device traffic per check: kernel launches, graph replays and host<->device
+transfers as they are on CUDA (``HostMirror`` uploads/downloads and any ``wp.array.numpy()``/
+``assign``, counted on the CPU device too, where they cost no copy); ``--profile`` adds the 20
+functions with the most own time (cProfile).
 """
 
 from __future__ import annotations
@@ -74,6 +77,7 @@ def main() -> None:
             stages.append(dict(gate.certify.last.seconds))
         return times, verdicts, stages
 
+    counts = _count_device_calls(lambda: run_all())
     times, verdicts, stages = run_all()
     hardware = (
         __import__("warp").get_device(device).name if device != "cpu" else platform.processor() or "CPU"
@@ -92,12 +96,51 @@ def main() -> None:
         print(f"| certifier {key} | {statistics.median(values):.2f} | {min(values):.2f} |")
     print()
     print("verdicts: " + ", ".join(f"{v} {verdicts.count(v)}" for v in sorted(set(verdicts))))
+    print(
+        "per check: "
+        + ", ".join(f"{name} {value / len(moves):.1f}" for name, value in counts.items())
+        + " (transfers: as on CUDA)"
+    )
     if args.profile:
         profile = cProfile.Profile()
         profile.enable()
         run_all()
         profile.disable()
         pstats.Stats(profile).sort_stats("tottime").print_stats(20)
+
+
+def _count_device_calls(run) -> dict[str, int]:
+    """Run ``run()`` with Warp's launch, graph-replay and copy entry points counted."""
+    import warp as wp
+
+    import kernels.bounds as bounds
+
+    counts = {"kernel launches": 0, "graph replays": 0, "uploads": 0, "downloads": 0, "other copies": 0}
+    originals = {
+        (wp, "launch"): "kernel launches",
+        (wp, "capture_launch"): "graph replays",
+        (bounds.HostMirror, "upload"): "uploads",
+        (bounds.HostMirror, "download"): "downloads",
+        (wp.array, "numpy"): "other copies",
+        (wp.array, "assign"): "other copies",
+    }
+    saved = {key: getattr(*key) for key in originals}
+
+    def counted(function, name):
+        def wrapper(*args, **kwargs):
+            counts[name] += 1
+            return function(*args, **kwargs)
+
+        return wrapper
+
+    for (owner, attribute), name in originals.items():
+        setattr(owner, attribute, counted(saved[(owner, attribute)], name))
+    try:
+        run()
+    finally:
+        for (owner, attribute), function in saved.items():
+            setattr(owner, attribute, function)
+    return counts
 
 
 if __name__ == "__main__":

@@ -28,6 +28,8 @@ the interpolated tube itself.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -192,6 +194,37 @@ class _ObstacleModel:
         return centres @ self.world_to_local[:3, :3].T + self.world_to_local[:3, 3]
 
 
+@functools.cache
+def _blas_thread_setter():
+    """OpenBLAS's per-thread thread-count setter of NumPy's bundled OpenBLAS, or None."""
+    import ctypes
+    import glob
+    import os
+
+    for path in glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "*openblas*")):
+        try:
+            setter = ctypes.CDLL(path).openblas_set_num_threads_local
+        except (OSError, AttributeError):
+            continue
+        setter.restype, setter.argtypes = ctypes.c_int, [ctypes.c_int]
+        return setter
+    return None
+
+
+@contextlib.contextmanager
+def _single_threaded_blas():
+    """The check's matrix products are small (<= 455 x 455): BLAS threads cost more than they
+    save, and on a busy host their spinning starves the Warp kernels (measured on 2 cores: 41 ms
+    per gate check with 2 threads under load vs 24 ms with 1). Only this thread is affected."""
+    setter = _blas_thread_setter()
+    previous = setter(1) if setter is not None else None
+    try:
+        yield
+    finally:
+        if setter is not None:
+            setter(previous)
+
+
 #: Shapes are scaled by this before stages 2 and 3: the certified set then contains the exact
 #: ellipsoid even though its centre was moved to the obstacle frame in float64 (an error below
 #: 1e-14 m for coordinates of metres, covered because every semi-axis is >= MIN_SEMI_AXIS).
@@ -350,6 +383,17 @@ class Certifier:
     # ------------------------------------------------------------------------ public
     def certify(self, centres: np.ndarray, shapes: np.ndarray) -> Certification:
         """Certify E ellipsoids {c + L u : |u| <= 1}: centres (E, 3) [m], shapes L (E, 3, 3) [m]."""
+        with _single_threaded_blas():
+            return self._certify(centres, shapes)
+
+    def certify_swept(
+        self, centres0: np.ndarray, shapes0: np.ndarray, centres1: np.ndarray, shapes1: np.ndarray
+    ) -> Certification:
+        """Certify the tubes swept by E ellipsoids moving linearly from pose 0 to pose 1 (module doc)."""
+        with _single_threaded_blas():
+            return self._certify_swept(centres0, shapes0, centres1, shapes1)
+
+    def _certify(self, centres: np.ndarray, shapes: np.ndarray) -> Certification:
         centres, shapes = self._validate(centres, shapes, "ellipsoid")
         t0 = time.perf_counter()
         count, k_obs = len(centres), len(self.models)
@@ -398,10 +442,9 @@ class Certifier:
         seconds["total"] = time.perf_counter() - t0
         return Certification(self.names, verdict, stage, margin, seconds, status)
 
-    def certify_swept(
+    def _certify_swept(
         self, centres0: np.ndarray, shapes0: np.ndarray, centres1: np.ndarray, shapes1: np.ndarray
     ) -> Certification:
-        """Certify the tubes swept by E ellipsoids moving linearly from pose 0 to pose 1 (module doc)."""
         centres0, shapes0 = self._validate(centres0, shapes0, "start ellipsoid")
         centres1, shapes1 = self._validate(centres1, shapes1, "end ellipsoid")
         if len(centres0) != len(centres1):

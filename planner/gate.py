@@ -24,6 +24,7 @@ ellipsoid is ``certified`` against every obstacle. This module does not decide s
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -37,6 +38,14 @@ __all__ = ["RiskBudget", "risk_budget", "GateVerdict", "CertificationGate", "Mot
 #: certify(centres (E, 3), axes (E, 3, 3), start (centres, axes) of the swept motion or None,
 #:         delta_o) -> list of verdict strings ("certified" | "unsafe" | "undecided"), one per check
 Certifier = Callable[[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None, float], list[str]]
+
+
+@functools.lru_cache(maxsize=64)
+def _inflation_scale(delta_ell: float, nq: int, distribution: str) -> float:
+    """``inflation_scale`` (a chi-square quantile: ~0.2 ms) once per (Delta_ell, nq, distribution)."""
+    from .link_ellipsoids import inflation_scale
+
+    return inflation_scale(delta_ell, nq, distribution)
 
 
 @dataclass(frozen=True)
@@ -156,8 +165,6 @@ class CertificationGate:
 
     def _inflation_radius(self, spread, nq: int) -> np.ndarray | None:
         """Per-ellipsoid inflation radius R_e [m] of ``LinkEllipsoids.inflate`` for this step."""
-        from .link_ellipsoids import inflation_scale
-
         if spread is not None:
             std, distribution = np.asarray(spread, dtype=np.float64), "gaussian"
         else:
@@ -165,7 +172,7 @@ class CertificationGate:
             distribution = "gaussian" if self.motion.gaussian else "any"
         if not np.any(std > 0):
             return None
-        scale = inflation_scale(self.budget.delta_ell, nq, distribution)
+        scale = _inflation_scale(self.budget.delta_ell, nq, distribution)
         return scale * np.sqrt(np.einsum("ej,j,ej->e", self.links.reach, std**2, self.links.reach))
 
     def check(self, q_now: np.ndarray, q_next: np.ndarray, spread: np.ndarray | None = None) -> GateVerdict:

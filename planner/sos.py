@@ -189,6 +189,11 @@ class AffineComposition:
             self.new_positions.append(
                 np.asarray([new_index[tuple(int(x) for x in e)] for e in new if sum(e) == j], np.int64)
             )
+        # graded order: each homogeneous degree is one contiguous block [start, stop)
+        self.old_blocks = [(int(p[0]), int(p[-1]) + 1) for p in self.old_positions]
+        self.new_blocks = [(int(p[0]), int(p[-1]) + 1) for p in self.new_positions]
+        assert all(np.array_equal(p, np.arange(*b)) for p, b in zip(self.old_positions, self.old_blocks))
+        assert all(np.array_equal(p, np.arange(*b)) for p, b in zip(self.new_positions, self.new_blocks))
         self.powers = powers if powers is not None else SymmetricPowers(nv, d)
         self.pre_map = None if pre_map is None else np.asarray(pre_map, dtype=np.float64).reshape(3, 3)
         self.pre_powers = None
@@ -257,18 +262,22 @@ def compose_batch(
         powers = first.powers.compute(matrices)
     tables = _batch_tables(compositions)
     monomials = _monomials(offsets, first.abs_exponents, d)  # (K, E, n_old): o^k
-    translated = np.matmul(monomials, tables["shift"])  # (K, E, n_old), pre-map applied
-    out = np.zeros((kc, count, first.new_count))
-    out[:, :, 0] = translated[:, :, 0]
-    rows, slots = _shape_groups(shape_index, len(matrices), count)
+    # sparse (q has few terms) and single-threaded: BLAS threads cost more than they save here
+    translated = np.stack([(z @ mono.T).T for z, mono in zip(tables["shift"], monomials)])
+    # group the rows by shape once: (S, n_old, K R) with R rows per shape (padded by a zero row)
+    shape_count = len(matrices)
+    rows, slots = _shape_groups(shape_index, shape_count, count)
+    padded = np.concatenate([translated, np.zeros((kc, 1, translated.shape[2]))], axis=1)
+    grouped = padded[:, rows].transpose(1, 3, 0, 2).reshape(shape_count, translated.shape[2], -1)
+    result = np.empty((shape_count, first.new_count, grouped.shape[2]))
+    result[:, 0] = grouped[:, 0]
     for j in range(1, d + 1):
-        part = translated[:, :, first.old_positions[j]]  # (K, E, n_j)
-        # S_j(M) once per distinct shape: (S, n_new_j, n_j) @ (S, n_j, K R), R rows per shape
-        padded = np.concatenate([part, np.zeros((kc, 1, part.shape[2]))], axis=1)[:, rows]  # (K, S, R, n_j)
-        grouped = padded.transpose(1, 3, 0, 2).reshape(len(matrices), part.shape[2], -1)
-        result = np.matmul(powers[j], grouped).reshape(len(matrices), -1, kc, rows.shape[1])
-        values = result.transpose(2, 0, 3, 1)  # (K, S, R, n_new_j)
-        out[np.ix_(np.arange(kc), slots[0], first.new_positions[j])] = values[:, slots[1], slots[2]]
+        # S_j(M) once per distinct shape (graded bases: degree j is a contiguous block)
+        old, new = first.old_blocks[j], first.new_blocks[j]
+        np.matmul(powers[j], grouped[:, old[0] : old[1]], out=result[:, new[0] : new[1]])
+    result = result.reshape(shape_count, first.new_count, kc, -1).transpose(2, 0, 3, 1)  # (K, S, R, n)
+    out = np.empty((kc, count, first.new_count))
+    out[:, slots[0]] = result[:, slots[1], slots[2]]
     radius = np.abs(matrices).sum(axis=2)
     if shape_index is not None:
         radius = radius[shape_index]
@@ -287,7 +296,7 @@ def _batch_tables(compositions: list[AffineComposition]) -> dict:
     if key not in cache:
         cache[key] = {
             "compositions": tuple(compositions),
-            "shift": np.stack([c.shift_map for c in compositions]),
+            "shift": [sp.csr_matrix(c.shift_map.T) for c in compositions],  # t^T = Z^T mono^T
             "absolute_maps": np.stack(
                 [(np.abs(c.pre_map) if c.pre_map is not None else np.eye(3)).T for c in compositions]
             ),

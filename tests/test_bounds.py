@@ -172,3 +172,30 @@ def test_warp_symmetric_powers_match_numpy(device, rng, variable_count):
     matrices = rng.normal(size=(7, 3, variable_count))  # more than the capacity: chunked
     for a, b in zip(tables.compute(matrices), warp_powers.compute(matrices)):
         np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-13)
+
+
+def test_repeated_batches_replay_graphs_on_fresh_inputs_and_grow(device, rng):
+    """evaluate/compute launch, then capture, then replay: each call must read its own inputs
+    (the same as a fresh one-shot object), and a larger batch reallocates and stays right."""
+    from kernels.bounds import WarpSymmetricPowers, refine_bound
+    from planner.sos import SymmetricPowers
+
+    degree = 4
+    n = math.comb(degree + 3, 3)
+    bounder = BernsteinBounds(degree, 2, device, (1, 2))
+    tables = SymmetricPowers(3, 5)
+    powers = WarpSymmetricPowers(tables, 2, device)
+    for count in (5, 5, 5, 5, 11):  # > capacity: grows; then a new size
+        coefs = rng.normal(size=(count, n)) * 0.3
+        coefs[:, 0] += rng.uniform(0.0, 2.0, size=count)
+        active = rng.uniform(size=count) < 0.8
+        bound = bounder.evaluate(coefs, np.full(count, 1e-12), active)
+        fresh = BernsteinBounds(degree, count, device, (1, 2)).evaluate(coefs, np.full(count, 1e-12), active)
+        np.testing.assert_array_equal(bound, fresh)
+        assert np.all(bound[~active] == -1e300)
+        for i in np.nonzero(active & (bound > 0))[0]:  # certified rows agree with the host refinement
+            assert refine_bound(coefs[i], 1e-12, degree, 20000)[0] == 1
+        matrices = rng.normal(size=(count, 3, 3))
+        for a, b in zip(tables.compute(matrices), powers.compute(matrices)):
+            np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-13)
+    assert bounder.capacity >= 11 and powers.capacity >= 11

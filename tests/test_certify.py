@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 import json
+import math
 
 import numpy as np
 import pytest
@@ -240,3 +242,147 @@ def test_oversized_sos_programs_are_skipped_not_certified(scenes_dir):
     )
     assert result.verdict[0, 0] == 0 and result.stage[0, 0] == 2
     assert result.sos_status[(0, 0)].startswith("skipped")
+
+
+# ------------------------------------------------------------------ optimised path vs a reference
+
+
+@functools.cache
+def _symmetric_powers(degree: int):
+    from planner.sos import SymmetricPowers
+
+    return SymmetricPowers(3, degree)
+
+
+def _reference_compose(model, offset: np.ndarray, matrix: np.ndarray) -> tuple[np.ndarray, float]:
+    """The pre-optimisation composition, written out for one check: q(offset + W M u) by a Taylor
+    shift one axis at a time on the dense cube (Pascal matrices), then S_j(M) S_j(W) per degree,
+    and its error bound (gamma_K q_abs(point) doubled + the input-error majorant)."""
+    from kernels.bounds import graded_exponents
+    from planner.sos import dense_coefficients
+
+    comp = model.composition(3, None)
+    d = model.degree
+    old = graded_exponents(3, d)
+    dense = dense_coefficients(model.exponents, model.coefficients, d)
+    cube = np.zeros((d + 1,) * 3)
+    cube[old[:, 0], old[:, 1], old[:, 2]] = dense
+    for axis in range(3):
+        shift = np.array(
+            [
+                [math.comb(a, b) * offset[axis] ** (a - b) if a >= b else 0.0 for a in range(d + 1)]
+                for b in range(d + 1)
+            ]
+        )
+        cube = np.moveaxis(np.tensordot(shift, np.moveaxis(cube, axis, 0), axes=1), 0, axis)
+    translated = cube[old[:, 0], old[:, 1], old[:, 2]]
+    tables = _symmetric_powers(d)
+    pre = tables.compute(model.world_to_local[:3, :3][None])
+    powers = tables.compute(matrix[None])
+    out = np.zeros(len(old))
+    degrees = old.sum(axis=1)
+    out[0] = translated[0]
+    for j in range(1, d + 1):
+        block = degrees == j
+        out[block] = powers[j][0] @ (pre[j][0] @ translated[block])
+    point = np.abs(offset) + np.abs(model.world_to_local[:3, :3]) @ np.abs(matrix).sum(axis=1)
+    monomials = np.prod(point[None, :] ** old, axis=1)
+    error = (
+        2.0 * comp.gamma * monomials @ comp.abs_coefficients + 1.01 * monomials @ comp.input_error_majorant
+    )
+    return out, float(error)
+
+
+def _reference_certify_swept(certifier, centres0, shapes0, centres1, shapes1):
+    """certify_swept's stages 1-2 one check at a time: NumPy float64 falsification of the
+    interpolated poses, each cover ellipsoid composed alone (``_reference_compose``) and bounded
+    alone (one-row ``BernsteinBounds``, then ``refine_bound``). Returns verdicts, margins."""
+    from kernels.bounds import BernsteinBounds, refine_bound
+    from kernels.falsify import ball_points
+    from planner.certify import INFLATE
+
+    cfg, delta = certifier.config, certifier.delta
+    count, k_obs = len(centres0), len(certifier.obstacles)
+    verdict = np.zeros((count, k_obs), np.int8)
+    margin = np.full((count, k_obs), -np.inf)
+    u = ball_points(cfg.boundary_points, tuple(cfg.shells))
+    taus = np.linspace(0.0, 1.0, cfg.swept_falsify_steps)
+    todo = np.zeros((count, k_obs), bool)
+    tolerance = certifier._p2_tolerance(centres0)
+    for k, ob in enumerate(certifier.obstacles):
+        q, p2 = ob.safety_polynomial(delta), ob.mean_polynomial
+        # (tau, e, point) of the interpolated poses
+        c = centres0[None] + taus[:, None, None] * (centres1 - centres0)[None]
+        s = (1 - taus)[:, None, None, None] * shapes0[None] + taus[:, None, None, None] * shapes1[None]
+        points = c[:, :, None, :] + np.einsum("tejk,pk->tepj", s, u)
+        local = ob.to_local(points.reshape(-1, 3))
+        q_mins = q(local).reshape(len(taus), count, -1).min(axis=(0, 2))
+        p2_mins = p2(local).reshape(len(taus), count, -1).min(axis=(0, 2))
+        for e in range(count):
+            q_min, p2_min = q_mins[e], p2_mins[e]
+            if q_min < 0 or p2_min <= 0:
+                verdict[e, k] = UNSAFE
+                margin[e, k] = q_min if q_min < 0 else p2_min
+            else:
+                todo[e, k] = ob.mean_polynomial(ob.to_local(centres0[e][None]))[0] > tolerance[e, k]
+    bounders = {}
+    for e in range(count):
+        rel = np.linalg.inv(shapes0[e]) @ shapes1[e]
+        scale = np.sqrt(np.linalg.eigvalsh(rel @ rel.T)[-1]) * (1.0 + 1e-12)
+        shape = shapes0[e] * max(scale, 1.0)
+        motion = centres1[e] - centres0[e]
+        travel = np.linalg.norm(np.linalg.solve(shape, motion))
+        segments = int(
+            np.clip(np.ceil(travel / (2 * cfg.swept_stretch)), cfg.swept_segments, cfg.swept_max_segments)
+        )
+        stretch = (1.0 + travel / (2.0 * segments)) * (1.0 + 1e-12)
+        for k, model in enumerate(certifier.models):
+            if not todo[e, k]:
+                continue
+            bound = np.inf
+            for i in range(segments):
+                centre = centres0[e] + (i + 0.5) / segments * motion
+                coefs, error = _reference_compose(
+                    model, model.local_offsets(centre[None])[0], shape * stretch * INFLATE
+                )
+                if model.degree not in bounders:
+                    bounders[model.degree] = BernsteinBounds(model.degree, 1, "cpu", cfg.bound_levels)
+                value = bounders[model.degree].evaluate(coefs[None], [error])[0]
+                if value <= 0:
+                    flag, refined = refine_bound(coefs, error, model.degree, cfg.refine_budget)
+                    value = refined if flag != 0 else value
+                bound = min(bound, value)
+            verdict[e, k] = CERTIFIED if bound > 0 else 0
+            margin[e, k] = bound
+    return verdict, margin
+
+
+def test_swept_gate_path_matches_a_one_check_at_a_time_reference(device, rng):
+    """The batched path (packed transfers, graphs, shared S_j per tube, batched composition)
+    returns the verdicts of the straightforward one-check-at-a-time computation, and the same
+    margins to float tolerance, on random tubes near balls and a degree-12 heart."""
+    heart = UncertainObstacle(
+        "/World/Obstacles/Heart",
+        parse_polynomial(
+            "(25*x**2 + 225/4*y**2 + 25*z**2 - 1)**3 - 3125*x**2*z**3 - 5625/16*y**2*z**3 - w",
+            ("x", "y", "z", "w"),
+        ),
+        ("w",),
+        (parse_distribution("uniform(-0.02, 0.02)"),),
+        local_to_world=np.array([[0, -1, 0, 0.1], [1, 0, 0, 0.05], [0, 0, 1, 0.0], [0, 0, 0, 1.0]]),
+    )
+    obstacles = random_scene(rng, 2) + [heart]
+    certifier = Certifier(obstacles, 0.1, capacity=4, device=device, config=CertifyConfig(use_sos=False))
+    count = 10
+    centres0 = rng.uniform(-0.45, 0.45, size=(count, 3))
+    centres1 = centres0 + rng.normal(0.0, 0.08, size=(count, 3))
+    shapes0 = ellipsoid_shapes(rng.uniform(0.02, 0.05, size=(count, 3)), random_rotations(rng, count))
+    shapes1 = shapes0 @ random_rotations(rng, count) * rng.uniform(0.9, 1.1, size=(count, 1, 1))
+    verdict, margin = _reference_certify_swept(certifier, centres0, shapes0, centres1, shapes1)
+    assert {UNSAFE, CERTIFIED} <= set(verdict.ravel().tolist())
+    for order in (slice(None), slice(None, None, -1), slice(None)):
+        # a direct launch, a captured graph, a replay: new inputs, same batch size (the graphs
+        # must read them)
+        result = certifier.certify_swept(centres0[order], shapes0[order], centres1[order], shapes1[order])
+        np.testing.assert_array_equal(result.verdict, verdict[order])
+        np.testing.assert_allclose(result.margin, margin[order], rtol=1e-9, atol=0)

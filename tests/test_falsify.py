@@ -101,3 +101,22 @@ def test_falsifier_graph_capture_and_replay(device, rng):
     falsifier.results.zero_()
     wp.capture_launch(capture.graph)
     np.testing.assert_allclose(falsifier.results.numpy()[:4, :, 0], expected["min_q"])
+
+
+def test_repeated_batches_replay_graphs_on_fresh_inputs_and_grow(device, rng):
+    """Launch, capture, replay: every call falsifies its own inputs; larger batches grow the buffers."""
+    obstacles = [random_ball_obstacle(rng, f"/o{i}") for i in range(2)]
+    moments = [(o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in obstacles]
+    transforms = np.stack([o.world_to_local for o in obstacles])
+    falsifier = Falsifier(moments, transforms, capacity=2, device=device)
+    for count in (6, 6, 6, 6, 13):
+        centres = rng.uniform(-0.6, 0.6, size=(count, 3))
+        centres[::2] = obstacles[0].local_to_world[:3, 3]  # inside the first obstacle
+        centres[1::2] += 3.0  # far from both
+        shapes = rng.normal(size=(count, 3, 3)) * 0.05
+        out = falsifier.evaluate(centres, shapes, 0.2)
+        fresh = Falsifier(moments, transforms, capacity=count, device=device).evaluate(centres, shapes, 0.2)
+        for key in ("min_q", "min_p2", "centre_p2", "violated"):
+            np.testing.assert_array_equal(out[key], fresh[key])
+        assert out["violated"].any() and not out["violated"].all()
+    assert falsifier.capacity >= 13

@@ -14,6 +14,7 @@ from planner.sos import (
     SosProgram,
     SymmetricPowers,
     check_certificate,
+    compose_batch,
     dense_coefficients,
     solve_fresh,
 )
@@ -78,6 +79,35 @@ def test_composition_heart_degree_12_with_pre_map_and_error_bound(rng):
     exact = reference(q, offset[0], rotation @ shape[0], 3)
     assert np.abs(coefs[0] - exact).sum() <= error[0]
     assert error[0] < 1e-6 * np.abs(exact).max()  # the bound is sound and still useful
+
+
+@pytest.mark.parametrize("variable_count", [3, 4])
+def test_batched_composition_equals_polynomial_algebra_per_check(rng, variable_count):
+    """compose_batch over several polynomials (with and without a pre-map) and shared shapes
+    (``shape_index``): every (polynomial, check) is the exact substitution within its error bound."""
+    polys, comps = [], []
+    for i in range(3):
+        terms = {tuple(rng.integers(0, 4, size=3)): rng.normal() for _ in range(20)}
+        q = Polynomial(("x", "y", "z"), {e: c for e, c in terms.items() if sum(e) <= 6})
+        q = q + Polynomial(("x", "y", "z"), {(6, 0, 0): 1.0})  # every one of degree 6
+        e, c = q.to_arrays()
+        pre_map = None if i == 1 else np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        polys.append((q, pre_map))
+        comps.append(AffineComposition(e, c, 6, variable_count, majorant=(e, np.abs(c)), pre_map=pre_map))
+    matrices = rng.normal(size=(3, 3, variable_count)) * 0.3
+    shape_index = np.array([2, 0, 0, 2, 1, 2, 0])  # unsorted, repeated
+    offsets = rng.normal(size=(3, len(shape_index), 3)) * 0.5
+    coefs, error = compose_batch(comps, offsets, matrices, shape_index=shape_index)
+    assert coefs.shape == (3, 7, math.comb(6 + variable_count, variable_count)) and error.shape == (3, 7)
+    for k, (q, pre_map) in enumerate(polys):
+        for e, s in enumerate(shape_index):
+            matrix = matrices[s] if pre_map is None else pre_map @ matrices[s]
+            exact = reference(q, offsets[k, e], matrix, variable_count)
+            assert np.abs(coefs[k, e] - exact).sum() <= error[k, e]
+            np.testing.assert_allclose(coefs[k, e], exact, rtol=1e-10, atol=1e-12)
+            single, single_error = comps[k].compose(offsets[k, e][None], matrices[s][None])
+            np.testing.assert_allclose(coefs[k, e], single[0], rtol=1e-13, atol=1e-15)
+            assert error[k, e] == pytest.approx(single_error[0], rel=1e-12)
 
 
 def test_symmetric_powers_are_multiplicative(rng):
