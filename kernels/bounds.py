@@ -111,8 +111,11 @@ class LaunchGraphs:
     ``run(key, launch)``: the first call with a key launches directly (so the kernels are loaded),
     the second captures ``launch()`` into a graph and replays it, later ones only replay (one
     native call instead of one Python launch per kernel). ``clear()`` when buffers are
-    reallocated; a failed capture falls back to direct launches for good.
+    reallocated; a failed capture falls back to direct launches for good. At most ``limit``
+    graphs are kept (on the CPU the launch size is exact, so keys vary with the batch).
     """
+
+    limit = 32
 
     def __init__(self, device: str):
         self.device = device
@@ -131,6 +134,8 @@ class LaunchGraphs:
                 self.seen.add(key)
                 launch()
                 return
+            if len(self.graphs) >= self.limit:
+                self.graphs.clear()
             try:
                 with wp.ScopedCapture(device=self.device) as capture:
                     launch()
