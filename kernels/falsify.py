@@ -6,6 +6,12 @@ boundary), in the obstacle's local frame,
 
     P2(p_s),   q(p_s) = P2(p_s)^2 - (1 - Delta) P1(p_s).
 
+With ``factors`` (o(p, w) = sum_m h_m(p) w^a_m, independent parameters) the kernel evaluates the M
+polynomials h_m once per point and forms P2 = sum_m E[w^a_m] h_m, P1 = sum_mn E[w^(a_m + a_n)]
+h_m h_n: the same moments from the terms of o instead of the ~5x longer expanded P1 (the
+franka_hearts heart: 23 terms instead of 22 + 114). Only the rounding differs, which stage 1
+tolerates (below); P2 at the centre, whose sign the certificate relies on, stays the expanded one.
+
 Any point with q < 0 or P2 <= 0 is outside the Delta-safe set C(Delta), so E is not contained in
 it: the verdict ``unsafe`` is exact for the evaluated point (up to float rounding of q at that
 point, which can only turn a near-zero q either way: a falsified check is never certified, so
@@ -23,11 +29,11 @@ import numpy as np
 import warp as wp
 
 from .bounds import HostMirror, LaunchGraphs, launch_dim
-from .polynomials import PackedPolynomials, eval_with_powers, pack_polynomials, powers
+from .polynomials import PackedPolynomials, eval_with_powers, pack_polynomials, vec25d
 
 wp.set_module_options({"enable_backward": False})
 
-__all__ = ["ball_points", "Falsifier", "falsify_points_kernel", "falsify_reduce_kernel"]
+__all__ = ["ball_points", "Falsifier", "FACTOR_MAX", "falsify_points_kernel", "falsify_reduce_kernel"]
 
 
 def ball_points(boundary_count: int = 96, shells: tuple[float, ...] = (0.35, 0.7)) -> np.ndarray:
@@ -51,12 +57,35 @@ def ball_points(boundary_count: int = 96, shells: tuple[float, ...] = (0.35, 0.7
     return np.concatenate(points)
 
 
+#: Most parameter monomials an obstacle's o may have for the factored P1 (more: expanded P1).
+FACTOR_MAX = 16
+_factor_vector = wp.types.vector(length=FACTOR_MAX, dtype=wp.float64)
+
+
+@wp.func
+def _powers_to(v: wp.float64, top: int) -> vec25d:
+    """(1, v, ..., v^top, 0, ...): only the powers the packed polynomials use."""
+    out = vec25d()
+    acc = wp.float64(1.0)
+    for k in range(top + 1):
+        out[k] = acc
+        acc = acc * v
+    return out
+
+
 @wp.kernel
 def falsify_points_kernel(
     # model
     exponents: wp.array2d(dtype=wp.int32),
     coefficients: wp.array(dtype=wp.float64),
     offsets: wp.array(dtype=wp.int32),
+    first_polynomial: wp.array(dtype=wp.int32),  # (K,) index of obstacle k's P2 in the packed set
+    factor_count: wp.array(dtype=wp.int32),  # (K,) M_k (0: P1 expanded)
+    factor_start: wp.array(dtype=wp.int32),  # (K,) start of k's weights in mean_weights
+    gram_start: wp.array(dtype=wp.int32),  # (K,) start of k's (M_k, M_k) moments in gram
+    mean_weights: wp.array(dtype=wp.float64),
+    gram: wp.array(dtype=wp.float64),
+    top_exponent: int,
     world_to_local: wp.array(dtype=wp.mat44d),
     ball_points: wp.array(dtype=wp.vec3d),
     delta: wp.float64,
@@ -81,15 +110,37 @@ def falsify_points_kernel(
         T[1, 0] * p[0] + T[1, 1] * p[1] + T[1, 2] * p[2] + T[1, 3],
         T[2, 0] * p[0] + T[2, 1] * p[1] + T[2, 2] * p[2] + T[2, 3],
     )
-    px = powers(local[0])
-    py = powers(local[1])
-    pz = powers(local[2])
-    p2 = eval_with_powers(
-        exponents, coefficients, offsets[2 * obstacle], offsets[2 * obstacle + 1], px, py, pz
-    )
-    p1 = eval_with_powers(
-        exponents, coefficients, offsets[2 * obstacle + 1], offsets[2 * obstacle + 2], px, py, pz
-    )
+    px = _powers_to(local[0], top_exponent)
+    py = _powers_to(local[1], top_exponent)
+    pz = _powers_to(local[2], top_exponent)
+    base = first_polynomial[obstacle]
+    count = factor_count[obstacle]
+    p2 = wp.float64(0.0)
+    p1 = wp.float64(0.0)
+    if count == 0 or point == 0:
+        # the expanded P2 at the centre: its sign check has the rounding allowance of certify.py
+        p2 = eval_with_powers(exponents, coefficients, offsets[base], offsets[base + 1], px, py, pz)
+    if count == 0:
+        p1 = eval_with_powers(exponents, coefficients, offsets[base + 1], offsets[base + 2], px, py, pz)
+    else:
+        # o = sum_m h_m(p) w^a_m: P2 = sum_m E[w^a_m] h_m, P1 = sum_mn E[w^(a_m + a_n)] h_m h_n
+        values = _factor_vector()
+        mean = wp.float64(0.0)
+        start = factor_start[obstacle]
+        for m in range(count):
+            h = eval_with_powers(
+                exponents, coefficients, offsets[base + 2 + m], offsets[base + 3 + m], px, py, pz
+            )
+            values[m] = h
+            mean += mean_weights[start + m] * h
+        if point != 0:
+            p2 = mean
+        g = gram_start[obstacle]
+        for m in range(count):
+            acc = wp.float64(0.0)
+            for n in range(count):
+                acc += gram[g + m * count + n] * values[n]
+            p1 += values[m] * acc
     q_out[ellipsoid, obstacle, point] = p2 * p2 - (wp.float64(1.0) - delta) * p1
     p2_out[ellipsoid, obstacle, point] = p2
 
@@ -126,19 +177,53 @@ class Falsifier:
         capacity: largest number of ellipsoids per launch.
         device: Warp device string.
         points: (S, 3) points of the unit ball, row 0 the centre (default ``ball_points()``).
+        factors: optional, per obstacle None or (h, mean (M,), gram (M, M)) with o(p, w) =
+            sum_m h_m(p) w^a_m (h: M <= FACTOR_MAX polynomials (exponents, coefficients) in the
+            local frame), mean_m = E[w^a_m], gram_mn = E[w^(a_m + a_n)]: then P2 = mean . h and
+            P1 = h^T gram h (the same moments with far fewer terms than the expanded P1), except
+            that P2 at the centre is always the expanded polynomial (its sign check is sound).
     """
 
     def __init__(
-        self, moment_polynomials, world_to_local: np.ndarray, capacity: int, device: str, points=None
+        self,
+        moment_polynomials,
+        world_to_local: np.ndarray,
+        capacity: int,
+        device: str,
+        points=None,
+        factors=None,
     ):
-        polys = []
-        for p2, p1 in moment_polynomials:
-            polys.extend([p2, p1])
-        self.device = device
-        self.obstacle_count = k = len(moment_polynomials)
+        k = len(moment_polynomials)
         if k == 0:
             raise ValueError("Falsifier needs at least one obstacle")
+        factors = [None] * k if factors is None else list(factors)
+        if len(factors) != k:
+            raise ValueError(f"{len(factors)} factorisations for {k} obstacles")
+        polys, first, counts, starts, grams, means, gram_values = [], [], [], [], [], [], []
+        for (p2, p1), factor in zip(moment_polynomials, factors):
+            if factor is not None and not 0 < len(factor[0]) <= FACTOR_MAX:
+                factor = None  # too many parameter monomials: the expanded P1
+            first.append(len(polys))
+            starts.append(len(means))
+            grams.append(len(gram_values))
+            if factor is None:
+                polys.extend([p2, p1])
+                counts.append(0)
+                continue
+            parts, mean, second = factor
+            polys.extend([p2, (np.zeros((0, 3), np.int32), np.zeros(0))] + list(parts))
+            counts.append(len(parts))
+            means.extend(np.asarray(mean, dtype=np.float64).reshape(len(parts)).tolist())
+            gram_values.extend(np.asarray(second, dtype=np.float64).reshape(len(parts) ** 2).tolist())
+        self.device = device
+        self.obstacle_count = k
         self.packed: PackedPolynomials = pack_polynomials(polys, device)
+        self.top_exponent = int(max([0] + [int(np.max(e, initial=0)) for e, _ in polys]))
+        as_int = lambda values: wp.array(np.asarray(values, np.int32), dtype=wp.int32, device=device)  # noqa: E731
+        self.first_polynomial, self.factor_count = as_int(first), as_int(counts)
+        self.factor_start, self.gram_start = as_int(starts), as_int(grams)
+        self.mean_weights = wp.array(np.asarray(means + [0.0]), dtype=wp.float64, device=device)
+        self.gram = wp.array(np.asarray(gram_values + [0.0]), dtype=wp.float64, device=device)
         transforms = np.asarray(world_to_local, dtype=np.float64).reshape(k, 4, 4)
         self.world_to_local = wp.array(transforms, dtype=wp.mat44d, device=device)
         pts = ball_points() if points is None else np.asarray(points, dtype=np.float64)
@@ -175,6 +260,13 @@ class Falsifier:
                 self.packed.exponents,
                 self.packed.coefficients,
                 self.packed.offsets_device,
+                self.first_polynomial,
+                self.factor_count,
+                self.factor_start,
+                self.gram_start,
+                self.mean_weights,
+                self.gram,
+                self.top_exponent,
                 self.world_to_local,
                 self.points,
                 wp.float64(delta),

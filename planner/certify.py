@@ -50,6 +50,7 @@ __all__ = [
     "Certification",
     "Certifier",
     "ellipsoid_shapes",
+    "moment_factors",
     "VERDICT_NAMES",
     "STAGE_NAMES",
     "UNSAFE",
@@ -151,6 +152,27 @@ def _abs_expectation(obstacle: UncertainObstacle, poly: Polynomial) -> Polynomia
         moments = [abs(m) for m in dist.raw_moments(poly.degree_in(name))]
         poly = poly.expectation(name, moments)
     return poly
+
+
+def moment_factors(obstacle: UncertainObstacle):
+    """o(p, w) = sum_m h_m(p) w^a_m grouped by parameter monomial: (h (M,) as (exponents (., 3),
+    coefficients) in the local frame, mean_m = E[w^a_m] (M,), gram_mn = E[w^(a_m + a_n)] (M, M)),
+    with the parameters independent (as in ``UncertainObstacle``): P2 = mean . h, P1 = h^T gram h."""
+    groups: dict[tuple[int, ...], dict[tuple[int, ...], float]] = {}
+    for exponent, coefficient in obstacle.polynomial.terms.items():
+        part = groups.setdefault(tuple(exponent[3:]), {})
+        part[tuple(exponent[:3])] = part.get(tuple(exponent[:3]), 0.0) + coefficient
+    monomials = sorted(groups)
+    top = [2 * max(a[j] for a in monomials) for j in range(len(obstacle.parameters))]
+    moments = [d.raw_moments(n) for d, n in zip(obstacle.distributions, top)]
+
+    def moment(a) -> float:
+        return math.prod(float(moments[j][int(a[j])]) for j in range(len(a)))
+
+    parts = [Polynomial(("x", "y", "z"), groups[a]).to_arrays(("x", "y", "z")) for a in monomials]
+    mean = np.array([moment(a) for a in monomials])
+    gram = np.array([[moment(np.add(a, b)) for b in monomials] for a in monomials])
+    return parts, mean, gram
 
 
 class _ObstacleModel:
@@ -268,7 +290,8 @@ class Certifier:
         ]
         transforms = np.stack([o.world_to_local for o in self.obstacles])
         points = ball_points(self.config.boundary_points, tuple(self.config.shells))
-        self.falsifier = Falsifier(moments, transforms, self.capacity, device, points)
+        factors = [moment_factors(o) for o in self.obstacles]
+        self.falsifier = Falsifier(moments, transforms, self.capacity, device, points, factors)
         self.max_degree = max(m.degree for m in self.models)
         self._powers = {3: SymmetricPowers(3, self.max_degree)}
         # S_j(L) of the world-frame shapes, shared by all obstacles (valid until the next call)

@@ -386,3 +386,25 @@ def test_swept_gate_path_matches_a_one_check_at_a_time_reference(device, rng):
         result = certifier.certify_swept(centres0[order], shapes0[order], centres1[order], shapes1[order])
         np.testing.assert_array_equal(result.verdict, verdict[order])
         np.testing.assert_allclose(result.margin, margin[order], rtol=1e-9, atol=0)
+
+
+def test_moment_factors_reproduce_the_moment_polynomials(rng, scenes_dir):
+    """P2 = mean . h and P1 = h^T gram h (the falsifier's factored form) equal E[o] and E[o^2]."""
+    from planner.certify import moment_factors
+    from scenes.polynomial import Polynomial
+
+    obstacles = random_scene(rng, 2) + list(scenes.load(scenes_dir / "franka_hearts.usda").obstacles)
+    for ob in obstacles:
+        parts, mean, gram = moment_factors(ob)
+        local = rng.uniform(-0.3, 0.3, size=(200, 3))
+        h = np.stack(
+            [
+                Polynomial(("x", "y", "z"), {tuple(int(v) for v in e): c for e, c in zip(*part)})(local)
+                for part in parts
+            ]
+        )
+        p2, p1 = ob.mean_polynomial(local), ob.second_moment_polynomial(local)
+        np.testing.assert_allclose(mean @ h, p2, rtol=1e-11, atol=1e-11 * np.abs(p2).max())
+        np.testing.assert_allclose(
+            np.einsum("mp,mn,np->p", h, gram, h), p1, rtol=1e-10, atol=1e-11 * np.abs(p1).max()
+        )

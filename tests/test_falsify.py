@@ -34,15 +34,36 @@ def test_ball_points_are_spread_in_the_ball():
     assert np.abs(pts[radii > 0.99].mean(axis=0)).max() < 0.05  # no lopsided boundary set
 
 
-def test_falsifier_matches_numpy_reference(device, rng):
-    obstacles = [random_ball_obstacle(rng, f"/o{i}") for i in range(3)]
+def two_parameter_obstacle(rng, name: str) -> UncertainObstacle:
+    """A ball with uncertain centre offset a and radius r (o has 4 parameter monomials)."""
+    transform = np.eye(4)
+    transform[:3, 3] = rng.uniform(-0.5, 0.5, size=3)
+    r0 = rng.uniform(0.1, 0.2)
+    return UncertainObstacle(
+        name,
+        parse_polynomial("(x - a)**2 + y**2 + z**2 - r**2", ("x", "y", "z", "a", "r")),
+        ("a", "r"),
+        (parse_distribution("normal(0.02, 0.03)"), parse_distribution(f"uniform({r0}, {1.3 * r0})")),
+        local_to_world=transform,
+    )
+
+
+@pytest.mark.parametrize("factored", [False, True])
+def test_falsifier_matches_numpy_reference(device, rng, factored):
+    """Expanded P1, or P1 = h^T gram h from o's parameter monomials (``moment_factors``)."""
+    from planner.certify import moment_factors
+
+    obstacles = [random_ball_obstacle(rng, f"/o{i}") for i in range(2)] + [two_parameter_obstacle(rng, "/o2")]
     delta = 0.2
     falsifier = Falsifier(
         [(o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in obstacles],
         np.stack([o.world_to_local for o in obstacles]),
         capacity=16,
         device=device,
+        factors=[moment_factors(o) for o in obstacles] if factored else None,
     )
+    if factored:
+        assert falsifier.factor_count.numpy().tolist() == [2, 2, 4]
     centres = rng.uniform(-0.6, 0.6, size=(10, 3))
     shapes = rng.normal(size=(10, 3, 3)) * 0.05
     out = falsifier.evaluate(centres, shapes, delta)
