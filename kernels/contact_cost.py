@@ -39,7 +39,7 @@ import warp as wp
 __all__ = ["ContactForceCost", "LINK_SHAPES", "contact_force_kernel", "joint_q_from_rollout_kernel"]
 
 #: what of each link Newton collides (``ContactForceCost(link_shape=...)``)
-LINK_SHAPES = ("convex_hull", "mesh", "sphere")
+LINK_SHAPES = ("convex_hull", "mesh", "sphere", "ellipsoid")
 
 
 @wp.kernel
@@ -129,6 +129,60 @@ def interior_force_kernel(
             wp.atomic_add(cost_out, n, h, alpha_c * force)
 
 
+def _sphere_points(count: int) -> np.ndarray:
+    """``count`` near-uniform points on the unit sphere (Fibonacci lattice), (count, 3)."""
+    i = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * i / count
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (1.0 + 5.0**0.5) * i
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def _check_ellipsoids(robot, link_ellipsoids) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    links = set(robot.kinematic_chain().link_names)
+    checked = {}
+    for name, value in link_ellipsoids.items():
+        if name not in links:
+            raise ValueError(f"link_ellipsoids: {name!r} is not a link of {robot.name}")
+        centre, axes = (np.asarray(v, dtype=np.float64) for v in value)
+        if (
+            centre.shape != (3,)
+            or axes.shape != (3, 3)
+            or not (np.all(np.isfinite(centre)) and np.all(np.isfinite(axes)))
+        ):
+            raise ValueError(f"link_ellipsoids[{name!r}]: expected finite centre (3,) and axes (3, 3)")
+        if np.linalg.svd(axes, compute_uv=False)[-1] <= 1e-6:
+            raise ValueError(f"link_ellipsoids[{name!r}]: axes must be non-singular")
+        checked[name] = (centre, axes)
+    return checked
+
+
+def _replace_by_ellipsoids(builder, link_ellipsoids) -> None:
+    """Turn off the collisions of the builder's (one robot's) shapes and add one ellipsoid shape
+    per given link: A = U diag(s) V^T, so {c + A u} = {c + U diag(s) w} (U a rotation)."""
+    from newton import ShapeFlags
+
+    for i in range(builder.shape_count):
+        builder.shape_flags[i] &= ~int(ShapeFlags.COLLIDE_SHAPES)
+    bodies = {label.rsplit("/", 1)[-1]: b for b, label in enumerate(builder.body_label)}
+    for name, (centre, axes) in link_ellipsoids.items():
+        if name not in bodies:
+            raise ValueError(
+                f"link_ellipsoids: Newton has no body for link {name!r} (fixed joints collapsed?)"
+            )
+        u, semi, _ = np.linalg.svd(axes)
+        if np.linalg.det(u) < 0:
+            u[:, 2] = -u[:, 2]
+        rotation = wp.quat_from_matrix(wp.mat33(*u.astype(np.float32).ravel().tolist()))
+        builder.add_shape_ellipsoid(
+            body=bodies[name],
+            xform=wp.transform(wp.vec3(*centre.astype(np.float32).tolist()), rotation),
+            rx=float(semi[0]),
+            ry=float(semi[1]),
+            rz=float(semi[2]),
+        )
+
+
 def _farthest_points(points: np.ndarray, count: int) -> np.ndarray:
     """Deterministic farthest-point subsample of (V, 3) points (all of them when V <= count)."""
     if len(points) <= count:
@@ -204,7 +258,12 @@ class ContactForceCost:
             (0 disables the interior term). max_depth: deepest interior point counted [m].
         link_shape: what of each link Newton collides: ``convex_hull`` (default; volumetric
             convex-vs-mesh depths), ``mesh`` (the link's triangle mesh) or ``sphere`` (its bounding
-            sphere: the cheapest narrow phase, and a superset of the link).
+            sphere: the cheapest narrow phase, and a superset of the link) or ``ellipsoid``: the
+            given ``link_ellipsoids`` in place of the link geometry (e.g. the inflated ellipsoids
+            the safety gate certifies, so that the cost is zero exactly where they clear the
+            obstacles).
+        link_ellipsoids: {link name: (centre (3,), axes (3, 3))} in the link frames [m], the
+            ellipsoid {c + A u : |u| <= 1}; required by and only used with ``link_shape="ellipsoid"``.
         obstacle_sdf: attach a sparse signed-distance field to each non-convex obstacle mesh
             (Newton's ``Mesh.build_sdf``, CUDA only): mesh-vs-mesh pairs then take Newton's SDF
             route instead of triangle-vs-triangle tests. ``sdf_voxel`` [m] is its voxel size.
@@ -234,6 +293,7 @@ class ContactForceCost:
         obstacle_sdf: bool = False,
         sdf_voxel: float = 0.005,
         reduce_contacts: bool = True,
+        link_ellipsoids: dict | None = None,
     ):
         import newton
 
@@ -250,6 +310,9 @@ class ContactForceCost:
             )
         if link_shape not in LINK_SHAPES:
             raise ValueError(f"link_shape {link_shape!r}: expected one of {', '.join(LINK_SHAPES)}")
+        if (link_shape == "ellipsoid") != (link_ellipsoids is not None):
+            raise ValueError('link_ellipsoids must be given exactly when link_shape="ellipsoid"')
+        self.link_ellipsoids = _check_ellipsoids(robot, link_ellipsoids) if link_ellipsoids else None
         if obstacle_sdf and not str(device).startswith("cuda"):
             raise ValueError("obstacle_sdf needs a CUDA device (Newton builds its SDFs on the GPU)")
         meshes = _check_meshes(obstacle_meshes)
@@ -272,6 +335,8 @@ class ContactForceCost:
             single.approximate_meshes(method="convex_hull")
         elif link_shape == "sphere":
             single.approximate_meshes(method="bounding_sphere")
+        elif link_shape == "ellipsoid":
+            _replace_by_ellipsoids(single, self.link_ellipsoids)
         self.robot_shape_count = single.shape_count
         builder = newton.ModelBuilder()
         builder.default_shape_cfg.gap = 0.0
@@ -339,12 +404,18 @@ class ContactForceCost:
         links, local = [], []
         if points_per_link > 0 and meshes:
             for l, name in enumerate(chain.link_names):
-                shapes = self.robot.collision_shapes(name)
-                if not shapes:
-                    continue
-                points = _farthest_points(
-                    np.concatenate([s.hull_vertices() for s in shapes]), points_per_link
-                )
+                if self.link_ellipsoids is not None:
+                    if name not in self.link_ellipsoids:
+                        continue
+                    centre, axes = self.link_ellipsoids[name]
+                    points = centre + _sphere_points(points_per_link) @ axes.T
+                else:
+                    shapes = self.robot.collision_shapes(name)
+                    if not shapes:
+                        continue
+                    points = _farthest_points(
+                        np.concatenate([s.hull_vertices() for s in shapes]), points_per_link
+                    )
                 links.extend([l] * len(points))
                 local.append(points)
         self.interior_point_count = len(links)

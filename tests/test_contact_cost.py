@@ -277,3 +277,67 @@ def test_contact_resolution_contour_stays_close_to_the_fine_contour():
     assert len(coarse[1]) < len(fine[1]) / 8
     assert np.abs(to_fine).max() < cell and np.abs(to_coarse).max() < cell
     assert to_coarse.max() < 0.25 * cell
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5e"])
+def test_ellipsoid_link_shapes_touch_where_the_ellipsoid_reaches(name):
+    """link_shape="ellipsoid" collides the given link-frame ellipsoids instead of the links: with
+    only the end effector's ellipsoid (inflated by 2 cm) above a wide box, the cost is positive
+    exactly at the states whose ellipsoid dips below the box top (min z = c_z - |A^T e_z|, float64
+    reference) and grows with the depth."""
+    from planner.link_ellipsoids import ellipsoid_table, inflate_axes
+
+    robot = load_robot(name)
+    link = robot.ellipsoid_links[-1]
+    centre, axes = ellipsoid_table(robot)[link]
+    axes = inflate_axes(axes, np.array(0.02))
+    chain = robot.kinematic_chain()
+    start, states = _descent(robot, np.linspace(0.0, 0.06, 13))
+
+    def lowest(q):
+        T = chain.forward_numpy(q)[chain.link_index(link)]
+        world_axes = T[:3, :3] @ axes
+        return (T[:3, :3] @ centre + T[:3, 3])[2] - np.linalg.norm(world_axes[2])
+
+    low = np.array([lowest(q) for q in states])
+    top = low[0] - 0.012
+    box = _box([start[0, 3], start[1, 3], top - 0.1], [0.5, 0.5, 0.2])
+    q = wp.array(states[None].astype(np.float32), dtype=wp.float32)
+    cost = ContactForceCost(
+        robot, [box], 1, len(states), "cpu", link_shape="ellipsoid", link_ellipsoids={link: (centre, axes)}
+    )
+    force = cost.evaluate(q).numpy()[0]
+    depth = top - low
+    assert np.all(force[depth < -1e-3] == 0.0)
+    assert np.all(force[depth > 1e-3] > 0.0) and (depth > 1e-3).sum() >= 6
+    assert np.all(np.diff(force[depth > 1e-3]) > 0)
+    hull = ContactForceCost(robot, [box], 1, len(states), "cpu").evaluate(q).numpy()[0]
+    assert np.count_nonzero(force) > np.count_nonzero(hull)  # the inflated ellipsoid reaches first
+
+
+def test_ellipsoid_link_shape_arguments():
+    robot = load_robot("ur5e")
+    box = _box([0.5, 0.0, 0.0], [0.1, 0.1, 0.1])
+    with pytest.raises(ValueError, match="link_ellipsoids must be given exactly"):
+        ContactForceCost(robot, [box], 1, 1, "cpu", link_shape="ellipsoid")
+    with pytest.raises(ValueError, match="'nope' is not a link"):
+        ContactForceCost(
+            robot,
+            [box],
+            1,
+            1,
+            "cpu",
+            link_shape="ellipsoid",
+            link_ellipsoids={"nope": (np.zeros(3), np.eye(3))},
+        )
+    link = robot.ellipsoid_links[0]
+    with pytest.raises(ValueError, match="non-singular"):
+        ContactForceCost(
+            robot,
+            [box],
+            1,
+            1,
+            "cpu",
+            link_shape="ellipsoid",
+            link_ellipsoids={link: (np.zeros(3), np.zeros((3, 3)))},
+        )
