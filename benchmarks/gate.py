@@ -113,14 +113,14 @@ def _count_device_calls(run) -> dict[str, int]:
     """Run ``run()`` with Warp's launch, graph-replay and copy entry points counted."""
     import warp as wp
 
-    import kernels.bounds as bounds
+    import kernels.staging as staging
 
     counts = {"kernel launches": 0, "graph replays": 0, "uploads": 0, "downloads": 0, "other copies": 0}
     originals = {
         (wp, "launch"): "kernel launches",
         (wp, "capture_launch"): "graph replays",
-        (bounds.HostMirror, "upload"): "uploads",
-        (bounds.HostMirror, "download"): "downloads",
+        (staging.HostMirror, "upload"): "uploads",
+        (staging.HostMirror, "download"): "downloads",
         (wp.array, "numpy"): "other copies",
         (wp.array, "assign"): "other copies",
     }

@@ -45,6 +45,8 @@ import math
 import numpy as np
 import warp as wp
 
+from .staging import HostMirror, LaunchGraphs, launch_dim
+
 wp.set_module_options({"enable_backward": False})
 
 __all__ = [
@@ -58,9 +60,6 @@ __all__ = [
     "refine_bound",
     "WarpSymmetricPowers",
     "symmetric_power_step_kernel",
-    "HostMirror",
-    "LaunchGraphs",
-    "launch_dim",
 ]
 
 #: Largest total degree stage 2 handles (bounds the size of the per-thread scratch tables).
@@ -68,83 +67,6 @@ MAX_DEGREE = 16
 _U = 2.0**-53
 _NEG = -1.0e300
 _POS = 1.0e300
-
-
-def launch_dim(count: int, device: str) -> int:
-    """Launch size for ``count`` items: exact on the CPU; on CUDA rounded up to a power of two
-    (>= 16) so that a few captured graphs serve every batch size (extra rows are ignored)."""
-    if not str(device).startswith("cuda"):
-        return max(int(count), 1)
-    return max(16, 1 << max(int(count) - 1, 0).bit_length())
-
-
-class HostMirror:
-    """A host view of one device buffer, moved in one copy each way.
-
-    On the CPU device the host array is the buffer itself (no copy); on CUDA it is a pinned host
-    buffer of the same shape, so an upload or a download of the first ``rows`` rows is a single
-    transfer (``download`` waits for it).
-    """
-
-    def __init__(self, array: wp.array):
-        self.array = array
-        self.cuda = array.device.is_cuda
-        host = wp.empty(array.shape, dtype=array.dtype, device="cpu", pinned=True) if self.cuda else array
-        self.host_array = host
-        self.host = host.numpy()  # a view: writes go to the (pinned) buffer
-        self.row_size = int(np.prod(array.shape[1:])) if array.ndim > 1 else 1
-
-    def upload(self, rows: int) -> None:
-        if self.cuda and rows > 0:
-            wp.copy(self.array, self.host_array, count=rows * self.row_size)
-
-    def download(self, rows: int) -> np.ndarray:
-        if self.cuda and rows > 0:
-            wp.copy(self.host_array, self.array, count=rows * self.row_size)
-            wp.synchronize_stream(self.array.device.stream)
-        return self.host[:rows]
-
-
-class LaunchGraphs:
-    """Replay a stage's launches as one captured graph per key (e.g. the launch size).
-
-    ``run(key, launch)``: the first call with a key launches directly (so the kernels are loaded),
-    the second captures ``launch()`` into a graph and replays it, later ones only replay (one
-    native call instead of one Python launch per kernel). ``clear()`` when buffers are
-    reallocated; a failed capture falls back to direct launches for good. At most ``limit``
-    graphs are kept (on the CPU the launch size is exact, so keys vary with the batch).
-    """
-
-    limit = 32
-
-    def __init__(self, device: str):
-        self.device = device
-        self.graphs: dict = {}
-        self.seen: set = set()
-        self.enabled = True
-
-    def clear(self) -> None:
-        self.graphs.clear()
-        self.seen.clear()
-
-    def run(self, key, launch) -> None:
-        graph = self.graphs.get(key)
-        if graph is None:
-            if not self.enabled or key not in self.seen:
-                self.seen.add(key)
-                launch()
-                return
-            if len(self.graphs) >= self.limit:
-                self.graphs.clear()
-            try:
-                with wp.ScopedCapture(device=self.device) as capture:
-                    launch()
-                graph = self.graphs[key] = capture.graph
-            except Exception:  # capture unsupported here (e.g. inside another capture)
-                self.enabled = False
-                launch()
-                return
-        wp.capture_launch(graph)
 
 
 def graded_exponents(variable_count: int, degree: int) -> np.ndarray:

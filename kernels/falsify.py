@@ -28,8 +28,8 @@ import math
 import numpy as np
 import warp as wp
 
-from .bounds import HostMirror, LaunchGraphs, launch_dim
 from .polynomials import PackedPolynomials, eval_with_powers, pack_polynomials, vec25d
+from .staging import HostMirror, LaunchGraphs, launch_dim
 
 wp.set_module_options({"enable_backward": False})
 
