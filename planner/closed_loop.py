@@ -21,10 +21,14 @@ MPPI's collision term (``ClosedLoopConfig.collision``, reported as the outcome's
 ``contact`` alpha_c times Newton's contact force of the robot's collision shapes against each
 obstacle's scanned mesh, else its risk-contour boundary at Delta_o (the paper's cost;
 planner.costs.NewtonContactCost); ``risk`` alpha_c times the Cantelli risk of the gate's inflated
-link ellipsoids (planner.costs.RiskContourCost); ``both`` their sum; ``auto`` = ``contact`` on CUDA
-and ``risk`` on the CPU, where Newton's collision pipeline over N H worlds costs ~0.1-1 s per MPPI
-iteration (N H = 512 states against a 30k-triangle sphere: 0.14 s on 2 cores) against ~10 ms for
-the risk term. ``none``: no collision term (``risk_cost`` False, or a scene without obstacles).
+link ellipsoids (planner.costs.RiskContourCost); ``both`` their sum; ``none`` without a term
+(``risk_cost`` False, or a scene without obstacles). ``auto`` is ``contact`` on CUDA and ``risk``
+on the CPU: Newton's collision pipeline over N H worlds is a GPU workload (on the 2-core CPU,
+N = 200, H = 15, 24-cell contours: 91 ms per evaluation on franka_hearts, 369 ms on sphere_radius;
+it grows with the touching states and the triangles, 64-cell contours cost 4.3x more on an H100)
+and the risk term is the one that sees the gate's inflated ellipsoids: with ``contact`` alone the
+plans graze the contour, the gate rejects them and franka_hearts' N = 64 run stalls in fallbacks
+(docs/benchmarks.md, "Paper's task protocol").
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
+
+from scenes.meshing import CONTACT_MESH_RESOLUTION
 
 from .gate import CertificationGate, GateVerdict, MotionUncertainty, RiskBudget, risk_budget
 from .mppi import MPPI, MPPIConfig
@@ -89,11 +95,11 @@ class ClosedLoopConfig:
     collision: str = "auto"
     """MPPI's collision term (module docstring): ``contact`` (Newton contact force against the
     obstacle meshes, the paper's), ``risk`` (risk of the inflated link ellipsoids), ``both`` (their
-    sum) or ``auto`` (``contact`` on CUDA, ``risk`` on the CPU: Newton's collision over N H worlds
-    costs ~0.1-1 s per iteration on a CPU)."""
-    contact_mesh_resolution: int = 64
+    sum) or ``auto`` (``contact`` on CUDA, ``risk`` on the CPU, where Newton's collision over N H
+    worlds costs 0.1-0.4 s per iteration; module docstring)."""
+    contact_mesh_resolution: int = CONTACT_MESH_RESOLUTION
     """Marching-cubes cells along the longest side of an obstacle's risk-contour mesh (obstacles
-    without a scanned mesh) for the ``contact`` term."""
+    without a scanned mesh) for the ``contact`` term (default: scenes.meshing's, chosen for speed)."""
     risk_cost: bool = True
     """False: no collision term in MPPI's cost at all, whatever ``collision`` says (ablations)."""
     risk_inflation: str = "step"

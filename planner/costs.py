@@ -232,15 +232,17 @@ class RiskContourCost:
 
 
 def obstacle_contact_meshes(
-    obstacles, delta_o: float, resolution: int = 64
+    obstacles, delta_o: float, resolution: int | None = None
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """The meshes the contact cost collides with, one per obstacle: its scanned mesh where the scene
     gives one (``UncertainObstacle.mesh``), else the boundary of its risk contour
     { p : risk(p) = Delta_o } by marching cubes (``scenes.meshing.risk_contour_mesh``, ``resolution``
-    cells along the longest side). Returns (vertices (V, 3) world [m], faces (F, 3)); obstacles whose
-    unsafe region is empty give no mesh."""
-    from scenes.meshing import risk_contour_mesh
+    cells along the longest side; None: ``scenes.meshing.CONTACT_MESH_RESOLUTION``).
+    Returns (vertices (V, 3) world [m], faces (F, 3)); obstacles whose unsafe region is empty give
+    no mesh."""
+    from scenes.meshing import CONTACT_MESH_RESOLUTION, risk_contour_mesh
 
+    resolution = CONTACT_MESH_RESOLUTION if resolution is None else int(resolution)
     meshes = []
     for obstacle in obstacles:
         mesh = (
@@ -308,7 +310,7 @@ class NewtonContactCost:
         sample_count: int,
         horizon: int,
         device: str = "cpu",
-        mesh_resolution: int = 64,
+        mesh_resolution: int | None = None,
         base=None,
         **options,
     ) -> NewtonContactCost:
