@@ -27,8 +27,11 @@ Soundness (why the returned number is <= min over the ball of the exact g):
    computed with |lo| and rounded up. The kernel subtracts twice that.
 3. Input error: on the box |u^a| <= 1, so |g_exact - g| <= e_total, subtracted once.
 
-``BernsteinBounds`` allocates its buffers in ``__init__``; ``launch`` only launches kernels (levels
-after the first skip checks already certified, on the device), so it can be graph-captured.
+``BernsteinBounds`` allocates its buffers in ``__init__`` (``reserve`` grows them when a larger
+batch comes); ``launch`` only launches kernels (levels after the first skip checks already
+certified, on the device), so it can be graph-captured, and ``evaluate`` replays it as a captured
+graph between one packed upload and one download. The kernel runs one thread per (check, cell, i)
+(i the first Bernstein index), so a batch of checks keeps d + 1 times as many GPU threads busy.
 
 Also here: ``refine_bound``, the host (NumPy) adaptive branch and bound that continues from the
 root box for the few checks the fixed levels leave (same bounds, de Casteljau splits), and
@@ -118,6 +121,11 @@ def box_cells(levels: tuple[int, ...]) -> list[list[tuple[np.ndarray, np.ndarray
     return out
 
 
+_WIDTH = MAX_DEGREE + 1
+_table_vector = wp.types.vector(length=_WIDTH * _WIDTH, dtype=wp.float64)
+_row_vector = wp.types.vector(length=_WIDTH, dtype=wp.float64)
+
+
 @wp.kernel
 def bernstein_slab_kernel(
     # model
@@ -131,66 +139,74 @@ def bernstein_slab_kernel(
     # inputs: per check [coefficients (monomial_count), error, active (1 or 0)]
     inputs: wp.array2d(dtype=wp.float64),
     bound_in: wp.array(dtype=wp.float64),
-    # scratch, one (d+1, d+1) table and one (d+1,) row per thread
-    table: wp.array4d(dtype=wp.float64),
-    row: wp.array3d(dtype=wp.float64),
     # outputs
-    slab_min_out: wp.array2d(dtype=wp.float64),  # (checks, cells of the level)
+    slab_min_out: wp.array3d(dtype=wp.float64),  # (checks, cells of the level, d+1): min_jk B_ijk
+    margin_out: wp.array2d(dtype=wp.float64),  # (checks, cells of the level): rounding + input error
 ):
-    check, local_cell = wp.tid()
+    # one thread per (check, cell, i): d+1 times the parallelism of one per (check, cell), the
+    # same work in total (the margin is computed by the i = 0 thread)
+    check, local_cell, i = wp.tid()
     if inputs[check, monomial_count + 1] == wp.float64(0.0) or bound_in[check] > wp.float64(0.0):
-        slab_min_out[check, local_cell] = wp.float64(_NEG)
+        slab_min_out[check, local_cell, i] = wp.float64(_NEG)
+        if i == 0:
+            margin_out[check, local_cell] = wp.float64(0.0)
         return
     cell = cell_offset + local_cell
-    rounding = wp.float64(0.0)
-    for mono in range(monomial_count):
-        a = exponents[mono, 0]
-        b = exponents[mono, 1]
-        c = exponents[mono, 2]
-        rounding += (
-            wp.abs(inputs[check, mono])
-            * column_maxima[cell, 0, a]
-            * column_maxima[cell, 1, b]
-            * column_maxima[cell, 2, c]
-        )
-    lowest = wp.float64(_POS)
-    for i in range(degree + 1):
-        # table[b, c] = sum_a M1[i, a] coef[a, b, c]
-        for b in range(degree + 1):
-            for c in range(degree + 1):
-                table[check, local_cell, b, c] = wp.float64(0.0)
+    if i == 0:
+        rounding = wp.float64(0.0)
         for mono in range(monomial_count):
             a = exponents[mono, 0]
             b = exponents[mono, 1]
             c = exponents[mono, 2]
-            table[check, local_cell, b, c] += matrices[cell, 0, i, a] * inputs[check, mono]
-        for j in range(degree + 1):
-            # row[c] = sum_b M2[j, b] table[b, c];  B_ijk = sum_c M3[k, c] row[c]
+            rounding += (
+                wp.abs(inputs[check, mono])
+                * column_maxima[cell, 0, a]
+                * column_maxima[cell, 1, b]
+                * column_maxima[cell, 2, c]
+            )
+        margin_out[check, local_cell] = (
+            wp.float64(2.0) * gamma * rounding * wp.float64(1.01) + inputs[check, monomial_count]
+        )
+    # table[b, c] = sum_a M1[i, a] coef[a, b, c]
+    table = _table_vector()
+    for mono in range(monomial_count):
+        a = exponents[mono, 0]
+        b = exponents[mono, 1]
+        c = exponents[mono, 2]
+        table[b * _WIDTH + c] += matrices[cell, 0, i, a] * inputs[check, mono]
+    lowest = wp.float64(_POS)
+    row = _row_vector()
+    for j in range(degree + 1):
+        # row[c] = sum_b M2[j, b] table[b, c];  B_ijk = sum_c M3[k, c] row[c]
+        for c in range(degree + 1):
+            acc = wp.float64(0.0)
+            for b in range(degree + 1 - c):
+                acc += matrices[cell, 1, j, b] * table[b * _WIDTH + c]
+            row[c] = acc
+        for k in range(degree + 1):
+            value = wp.float64(0.0)
             for c in range(degree + 1):
-                acc = wp.float64(0.0)
-                for b in range(degree + 1 - c):
-                    acc += matrices[cell, 1, j, b] * table[check, local_cell, b, c]
-                row[check, local_cell, c] = acc
-            for k in range(degree + 1):
-                value = wp.float64(0.0)
-                for c in range(degree + 1):
-                    value += matrices[cell, 2, k, c] * row[check, local_cell, c]
-                lowest = wp.min(lowest, value)
-    margin = wp.float64(2.0) * gamma * rounding * wp.float64(1.01) + inputs[check, monomial_count]
-    slab_min_out[check, local_cell] = lowest - margin
+                value += matrices[cell, 2, k, c] * row[c]
+            lowest = wp.min(lowest, value)
+    slab_min_out[check, local_cell, i] = lowest
 
 
 @wp.kernel
 def level_reduce_kernel(
     cell_count: int,
-    slab_min_in: wp.array2d(dtype=wp.float64),
+    width: int,
+    slab_min_in: wp.array3d(dtype=wp.float64),
+    margin_in: wp.array2d(dtype=wp.float64),
     bound_out: wp.array(dtype=wp.float64),
 ):
-    """bound = max(bound, min over the level's cells)."""
+    """bound = max(bound, min over the level's cells of (min_ijk B_ijk - margin))."""
     check = wp.tid()
     lowest = wp.float64(_POS)
     for cell in range(cell_count):
-        lowest = wp.min(lowest, slab_min_in[check, cell])
+        cell_min = wp.float64(_POS)
+        for i in range(width):
+            cell_min = wp.min(cell_min, slab_min_in[check, cell, i])
+        lowest = wp.min(lowest, cell_min - margin_in[check, cell])
     bound_out[check] = wp.max(bound_out[check], lowest)
 
 
@@ -247,9 +263,8 @@ class BernsteinBounds:
         self.inputs = wp.zeros((cap, self.monomial_count + 2), dtype=wp.float64, device=device)
         self.bound = wp.zeros(cap, dtype=wp.float64, device=device)
         widest = max(self.level_sizes)
-        self.slab_min = wp.zeros((cap, widest), dtype=wp.float64, device=device)
-        self.table = wp.zeros((cap, widest, d + 1, d + 1), dtype=wp.float64, device=device)
-        self.row = wp.zeros((cap, widest, d + 1), dtype=wp.float64, device=device)
+        self.slab_min = wp.zeros((cap, widest, d + 1), dtype=wp.float64, device=device)
+        self.margin = wp.zeros((cap, widest), dtype=wp.float64, device=device)
         self._inputs_host = HostMirror(self.inputs)
         self._bound_host = HostMirror(self.bound)
         self.graphs.clear()
@@ -261,7 +276,7 @@ class BernsteinBounds:
         for size, offset in zip(self.level_sizes, self.level_offsets):
             wp.launch(
                 bernstein_slab_kernel,
-                dim=(count, size),
+                dim=(count, size, d + 1),
                 inputs=[
                     self.exponents,
                     self.monomial_count,
@@ -272,16 +287,14 @@ class BernsteinBounds:
                     wp.float64(self.gamma),
                     self.inputs,
                     self.bound,
-                    self.table,
-                    self.row,
                 ],
-                outputs=[self.slab_min],
+                outputs=[self.slab_min, self.margin],
                 device=self.device,
             )
             wp.launch(
                 level_reduce_kernel,
                 dim=count,
-                inputs=[size, self.slab_min],
+                inputs=[size, d + 1, self.slab_min, self.margin],
                 outputs=[self.bound],
                 device=self.device,
             )

@@ -18,7 +18,9 @@ point, which can only turn a near-zero q either way: a falsified check is never 
 rounding never makes the certifier unsound). Outputs per (ellipsoid, obstacle): the minimum of q
 and of P2 over the points, P2 at the centre (the sign check of Theorem 1) and the violation flag.
 
-``Falsifier`` allocates its buffers once; ``launch`` only launches kernels (graph-capturable).
+``Falsifier`` allocates its buffers once (``reserve`` grows them for a larger batch); ``launch``
+only launches kernels (graph-capturable); ``submit`` / ``collect`` are one packed upload, one
+replayed graph and one packed download.
 """
 
 from __future__ import annotations
