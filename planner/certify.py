@@ -194,6 +194,7 @@ class _ObstacleModel:
         self.majorant = majorant.to_arrays(xyz)
         self.world_to_local = np.asarray(obstacle.world_to_local, dtype=np.float64)
         self.p2_abs = _abs_poly(p2)
+        self._p2_abs_arrays = self.p2_abs.to_arrays(xyz)
         self.compositions: dict[int, AffineComposition] = {}
 
     def composition(self, variable_count: int, powers: SymmetricPowers) -> AffineComposition:
@@ -325,9 +326,10 @@ class Certifier:
     def _p2_tolerance(self, centres: np.ndarray) -> np.ndarray:
         """(E, K) rounding allowance for the sign check of P2 at the centres."""
         out = np.zeros((len(centres), len(self.models)))
-        for k, (m, o) in enumerate(zip(self.models, self.obstacles)):
-            local = o.to_local(centres)
-            out[:, k] = 1e-12 * (1.0 + m.p2_abs(np.abs(local)))
+        for k, m in enumerate(self.models):
+            exponents, coefficients = m._p2_abs_arrays
+            local = np.abs(m.local_offsets(centres))
+            out[:, k] = 1e-12 * (1.0 + np.prod(local[:, None, :] ** exponents[None], axis=2) @ coefficients)
         return out
 
     @staticmethod
