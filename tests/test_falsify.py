@@ -60,10 +60,13 @@ def test_falsifier_matches_numpy_reference(device, rng, factored):
         np.stack([o.world_to_local for o in obstacles]),
         capacity=16,
         device=device,
-        factors=[moment_factors(o) for o in obstacles] if factored else None,
+        # obstacle 1 keeps its expanded P1: a mixed set
+        factors=[moment_factors(o) if k != 1 else None for k, o in enumerate(obstacles)]
+        if factored
+        else None,
     )
     if factored:
-        assert falsifier.factor_count.numpy().tolist() == [2, 2, 4]
+        assert falsifier.factor_count.numpy().tolist() == [2, 0, 4]
     centres = rng.uniform(-0.6, 0.6, size=(10, 3))
     shapes = rng.normal(size=(10, 3, 3)) * 0.05
     out = falsifier.evaluate(centres, shapes, delta)
