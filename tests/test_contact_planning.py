@@ -126,6 +126,31 @@ def test_collision_option_validates_and_resolves(sphere_scene):
     assert off.collision == "none" and off.contact is None
 
 
+def test_auto_collision_on_each_device_runs_and_is_reported(sphere_scene, device):
+    """``auto`` is the contact term on CUDA and the risk term on the CPU; a few steps run on either."""
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), gate=False, max_steps=3,
+                           audit_draws=10, contact_mesh_resolution=RESOLUTION)  # fmt: skip
+    loop = ClosedLoop(sphere_scene, cfg, device=device)
+    expected = "contact" if device.startswith("cuda") else "risk"
+    assert loop.collision == expected
+    out = loop.run().outcome
+    assert out["collision"] == expected and out["steps"] == 3
+    assert "contact" in loop.cost.terms and torch.isfinite(loop.cost.terms["contact"]).all()
+
+
+def test_plan_command_reports_the_collision_term(scenes_dir, capsys):
+    import json
+
+    from planner.cli import main
+
+    scene = str(scenes_dir / "sphere_radius.usda")
+    for option, expected in (("auto", "risk"), ("contact", "contact")):
+        argv = ["plan", scene, "--samples", "16", "--horizon", "4", "--steps", "2", "--no-gate", "--json",
+                "--collision", option]  # fmt: skip
+        assert main(argv) == 0
+        assert json.loads(capsys.readouterr().out)["collision"] == expected
+
+
 def test_plan_command_rejects_a_bad_collision_option(scenes_dir, capsys):
     from planner.cli import main
 
@@ -135,10 +160,10 @@ def test_plan_command_rejects_a_bad_collision_option(scenes_dir, capsys):
 
 
 def test_gated_run_with_the_contact_cost_reaches_the_goal(sphere_scene):
-    """collision="contact" on the CPU (N = 64, H = 8, coarse contour mesh): ~15 s here."""
+    """collision="contact" on the CPU (N = 64, H = 8, the default 24-cell contour mesh): ~15 s here."""
     pytest.importorskip("planner.certify")
     cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64, horizon=8), collision="contact",
-                           contact_mesh_resolution=32, max_steps=80, audit_draws=50)  # fmt: skip
+                           max_steps=80, audit_draws=50)  # fmt: skip
     loop = ClosedLoop(sphere_scene, cfg)
     assert isinstance(loop.contact, NewtonContactCost)
     out = loop.run().outcome
