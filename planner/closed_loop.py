@@ -18,17 +18,20 @@ The fallback is itself checked by the gate and reported (``uncertified_fallbacks
 noise even holding still moves the arm, and no command can be certified in every state.
 
 MPPI's collision term (``ClosedLoopConfig.collision``, reported as the outcome's ``collision``):
-``contact`` alpha_c times Newton's contact force of the robot's collision shapes against each
-obstacle's scanned mesh, else its risk-contour boundary at Delta_o (the paper's cost;
-planner.costs.NewtonContactCost); ``risk`` alpha_c times the Cantelli risk of the gate's inflated
-link ellipsoids (planner.costs.RiskContourCost); ``both`` their sum; ``none`` without a term
-(``risk_cost`` False, or a scene without obstacles). ``auto`` is ``contact`` on CUDA and ``risk``
-on the CPU: Newton's collision pipeline over N H worlds is a GPU workload (on the 2-core CPU,
-N = 200, H = 15, 24-cell contours: 91 ms per evaluation on franka_hearts, 369 ms on sphere_radius;
-it grows with the touching states and the triangles, 64-cell contours cost 4.3x more on an H100)
-and the risk term is the one that sees the gate's inflated ellipsoids: with ``contact`` alone the
-plans graze the contour, the gate rejects them and franka_hearts' N = 64 run stalls in fallbacks
-(docs/benchmarks.md, "Paper's task protocol").
+``contact`` alpha_c times Newton's contact force against each obstacle's scanned mesh, else its
+risk-contour boundary at Delta_o (the paper's cost; planner.costs.NewtonContactCost), where the
+robot is represented by the link ellipsoids the gate certifies after one step (inflated for the
+declared motion noise at Delta_ell) plus ``contact_margin`` (``contact_shapes="ellipsoids"``,
+default) or by its links' convex hulls (``"links"``); ``risk`` alpha_c times the Cantelli risk
+at probe points of those inflated ellipsoids (planner.costs.RiskContourCost); ``both`` their sum;
+``none`` without a term (``risk_cost`` False, or a scene without obstacles). ``auto`` is
+``contact`` on CUDA and ``risk`` on the CPU, where Newton's collision over N H worlds is slow and
+varies with the contacts (2-core CPU, N = 200, H = 15: 0.1-1.4 s per iteration).
+
+Why ellipsoids: the gate rejects any command whose inflated ellipsoids it cannot certify, so a
+cost that lets the bare links come up to the contour drives MPPI into commands the gate rejects
+(franka_hearts, N = 100, CPU: link hulls 254 rejections and 30 fallbacks over 50 steps; inflated
+ellipsoids + 1.5 cm: goal in 22 steps, 0 rejections; docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -95,8 +98,15 @@ class ClosedLoopConfig:
     collision: str = "auto"
     """MPPI's collision term (module docstring): ``contact`` (Newton contact force against the
     obstacle meshes, the paper's), ``risk`` (risk of the inflated link ellipsoids), ``both`` (their
-    sum) or ``auto`` (``contact`` on CUDA, ``risk`` on the CPU, where Newton's collision over N H
-    worlds costs 0.1-0.4 s per iteration; module docstring)."""
+    sum) or ``auto`` (``contact`` on CUDA, ``risk`` on the CPU)."""
+    contact_shapes: str = "ellipsoids"
+    """What of the robot the ``contact`` term collides: ``ellipsoids`` (the link ellipsoids the
+    gate certifies after one step, inflated for the motion noise, plus ``contact_margin``: the
+    cost is zero exactly where the gate has room to certify) or ``links`` (the links' convex
+    collision hulls: plans then graze the contour and the gate rejects them; module docstring)."""
+    contact_margin: float = 0.015
+    """Clearance [m] added to the ``ellipsoids`` of the contact term: the gate's Bernstein bounds
+    need a little room to certify, and the 24-cell contour misses up to 3 mm of the surface."""
     contact_mesh_resolution: int = CONTACT_MESH_RESOLUTION
     """Marching-cubes cells along the longest side of an obstacle's risk-contour mesh (obstacles
     without a scanned mesh) for the ``contact`` term (default: scenes.meshing's, chosen for speed)."""
@@ -131,6 +141,14 @@ class ClosedLoopConfig:
 
     def __post_init__(self):
         resolve_collision(self.collision, "cpu")  # raises InputError naming the option
+        if self.contact_shapes not in ("ellipsoids", "links"):
+            from .errors import InputError
+
+            raise InputError(f"contact_shapes {self.contact_shapes!r}: expected 'ellipsoids' or 'links'")
+        if not (np.isfinite(self.contact_margin) and self.contact_margin >= 0):
+            from .errors import InputError
+
+            raise InputError(f"contact_margin {self.contact_margin}: expected a finite value >= 0 [m]")
         if int(self.contact_mesh_resolution) < 4:
             from .errors import InputError
 
@@ -270,9 +288,18 @@ class ClosedLoop:
         if mode in ("contact", "both"):
             from .costs import NewtonContactCost
 
+            options = {}
+            if cfg.contact_shapes == "ellipsoids":
+                from .link_ellipsoids import step_inflated_table
+
+                options = dict(link_shape="ellipsoid", link_ellipsoids=step_inflated_table(
+                    robot, np.full(robot.nq, mcfg.dt * motion.std), budget.delta_ell,
+                    "gaussian" if motion.gaussian else "any", cfg.contact_margin,
+                ))  # fmt: skip
             terms.append(NewtonContactCost.from_scene(
                 robot, scene.obstacles, budget.delta_o, sample_count=mcfg.sample_count,
                 horizon=mcfg.horizon, device=device, mesh_resolution=cfg.contact_mesh_resolution,
+                **options,
             ))  # fmt: skip
         if len(terms) == 1:
             return terms[0]

@@ -67,6 +67,7 @@ __all__ = [
     "inflate_axes",
     "inflation_scale",
     "joint_reach",
+    "step_inflated_table",
     "minimum_volume_ellipsoid",
     "write_builtin_table",
 ]
@@ -281,6 +282,29 @@ def inflation_scale(delta_ell: float, nq: int, distribution: str = "gaussian") -
     if distribution == "any":
         return float(math.sqrt(nq / delta_ell))
     raise InputError(f"distribution must be 'gaussian' or 'any', got {distribution!r}")
+
+
+def step_inflated_table(
+    robot: RobotDescription,
+    joint_std: np.ndarray,
+    delta_ell: float,
+    distribution: str = "gaussian",
+    margin: float = 0.0,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{link: (centre (3,), axes (3, 3))} in the link frames [m]: each nominal ellipsoid grown by
+    R_e + margin, R_e = s sqrt(sum_j reach_ej^2 std_j^2) the radius ``LinkEllipsoids.inflate``
+    gives for joint std ``joint_std`` (nq,) [rad] at ``delta_ell`` (s = ``inflation_scale``), i.e.
+    the ellipsoids the safety gate certifies after one step, plus ``margin`` [m] of clearance."""
+    std = np.broadcast_to(np.asarray(joint_std, dtype=np.float64), (robot.nq,))
+    if not (np.all(np.isfinite(std)) and np.all(std >= 0)) or not (np.isfinite(margin) and margin >= 0):
+        raise InputError(f"joint_std must be finite and >= 0 and margin >= 0, got {std}, {margin}")
+    table, reach = ellipsoid_table(robot), joint_reach(robot)
+    radius = inflation_scale(delta_ell, robot.nq, distribution) * np.sqrt((reach**2) @ (std**2))
+    radius = radius + float(margin)
+    return {
+        link: (table[link][0], inflate_axes(table[link][1], np.array(r)))
+        for link, r in zip(robot.ellipsoid_links, radius)
+    }
 
 
 class LinkEllipsoids:

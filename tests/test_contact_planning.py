@@ -113,6 +113,10 @@ def test_collision_option_validates_and_resolves(sphere_scene):
         ClosedLoopConfig(collision="mesh")
     with pytest.raises(InputError, match="contact_mesh_resolution"):
         ClosedLoopConfig(contact_mesh_resolution=2)
+    with pytest.raises(InputError, match="contact_shapes 'spheres'"):
+        ClosedLoopConfig(contact_shapes="spheres")
+    with pytest.raises(InputError, match="contact_margin"):
+        ClosedLoopConfig(contact_margin=float("nan"))
     small = dict(mppi=MPPIConfig(sample_count=4, horizon=3), gate=False, contact_mesh_resolution=RESOLUTION)
     auto = ClosedLoop(sphere_scene, ClosedLoopConfig(**small))  # CPU: auto is the risk term
     assert auto.collision == "risk" and isinstance(auto.contact, RiskContourCost)
@@ -203,3 +207,42 @@ def test_contact_cost_in_a_captured_cuda_graph(device, sphere_scene):
     reference.evaluate(wp.array(q.astype(np.float32), dtype=wp.float32))
     np.testing.assert_allclose(force.cpu().numpy(), reference.force.numpy(), rtol=1e-3, atol=1e-1)
     assert force[0, 1].item() > 1.0 and force[0, 0].item() == 0.0
+
+
+def test_contact_term_collides_the_gates_inflated_ellipsoids(sphere_scene):
+    """contact_shapes="ellipsoids" (default): the Newton model holds one ellipsoid per link, those
+    of ``step_inflated_table`` for the loop's noise, Delta_ell and margin; "links" keeps the hulls."""
+    from planner.link_ellipsoids import step_inflated_table
+
+    small = dict(mppi=MPPIConfig(sample_count=4, horizon=2), gate=False, collision="contact",
+                 contact_mesh_resolution=RESOLUTION)  # fmt: skip
+    loop = ClosedLoop(sphere_scene, ClosedLoopConfig(contact_margin=0.02, **small))
+    model = loop.contact.contact
+    robot = loop.robot
+    assert model.link_ellipsoids is not None
+    expected = step_inflated_table(
+        robot, np.full(robot.nq, loop.config.mppi.dt * loop.motion.std), loop.budget.delta_ell,
+        "gaussian" if loop.motion.gaussian else "any", 0.02,
+    )  # fmt: skip
+    assert set(model.link_ellipsoids) == set(expected) == set(robot.ellipsoid_links)
+    for link, (centre, axes) in expected.items():
+        np.testing.assert_allclose(model.link_ellipsoids[link][0], centre)
+        np.testing.assert_allclose(model.link_ellipsoids[link][1], axes)
+    hulls = ClosedLoop(sphere_scene, ClosedLoopConfig(contact_shapes="links", **small))
+    assert hulls.contact.contact.link_ellipsoids is None
+
+
+@pytest.mark.slow
+def test_franka_hearts_with_the_contact_term_needs_no_fallback():
+    """The paper's cost on the main scene (N = 100, CPU, ~40 s): the goal in <= 30 steps and the
+    gate rejects (almost) nothing, because the contact term sees what the gate certifies."""
+    import scenes
+
+    scene = scenes.load("scenes/franka_hearts.usda")
+    cfg = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=100), collision="contact", max_steps=60, audit_draws=100
+    )
+    out = ClosedLoop(scene, cfg).run().outcome
+    assert out["success"] and out["steps"] <= 30, out
+    assert out["fallbacks"] == 0 and out["certification_failures"] <= 3, out
+    assert out["audit"]["collision_frequency"] == 0.0

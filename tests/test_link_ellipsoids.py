@@ -276,3 +276,35 @@ def test_sampled_inflation_is_tighter_and_covers(rng):
     assert np.abs(np.linalg.det(axes)).sum() < 0.6 * np.abs(np.linalg.det(lipschitz)).sum()
     with pytest.raises(InputError, match="give covariance or std"):
         ellipsoids.inflate_sampled(mean)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("distribution", ["gaussian", "any"])
+def test_step_inflated_table_poses_to_the_gates_ellipsoids(name, distribution, rng):
+    """The link-frame table the contact cost collides, posed at q, is the ellipsoid
+    ``LinkEllipsoids.inflate`` gives the gate at mean q (same shape matrix A A^T); a margin grows
+    every semi-axis by at least the margin."""
+    from planner.link_ellipsoids import step_inflated_table
+
+    robot = load_robot(name)
+    links = LinkEllipsoids(robot)
+    chain = robot.kinematic_chain()
+    std = np.full(robot.nq, 0.004)
+    table = step_inflated_table(robot, std, 1e-3, distribution)
+    wider = step_inflated_table(robot, std, 1e-3, distribution, margin=0.01)
+    for q in _random_q(robot, (3,), rng):
+        centres, axes = links.inflate(mean=q, std=std, delta_ell=1e-3, distribution=distribution)
+        T = chain.forward_numpy(q)
+        for e, link in enumerate(robot.ellipsoid_links):
+            R, t = T[chain.link_index(link), :3, :3], T[chain.link_index(link), :3, 3]
+            c, A = table[link]
+            np.testing.assert_allclose(R @ c + t, centres[e], atol=1e-9)
+            np.testing.assert_allclose((R @ A) @ (R @ A).T, axes[e] @ axes[e].T, atol=1e-9)
+    nominal = ellipsoid_table(robot)
+    for link in robot.ellipsoid_links:
+        # the outer ellipsoid of E + ball(r) has semi-axes >= a_i + r (AM-GM on its Q)
+        grown = np.linalg.svd(wider[link][1], compute_uv=False)
+        assert np.all(grown >= np.linalg.svd(nominal[link][1], compute_uv=False) + 0.01 - 1e-9)
+        assert np.all(grown >= np.linalg.svd(table[link][1], compute_uv=False) - 1e-9)
+    with pytest.raises(InputError, match="margin >= 0"):
+        step_inflated_table(robot, std, 1e-3, margin=-0.1)
