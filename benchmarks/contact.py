@@ -6,7 +6,8 @@
 
 A variant is ``RESOLUTION:LINK_SHAPE[+sdf][+noreduce]``: the risk-contour meshes at that
 marching-cubes resolution, the links collided as ``convex_hull`` | ``mesh`` | ``sphere``,
-``+sdf`` attaches Newton SDFs to the obstacle meshes (CUDA), ``+noreduce`` turns Newton's
+``ellipsoid`` (the gate's one-step inflated link ellipsoids + 1.5 cm, as the planner's contact
+term uses them), ``+sdf`` attaches Newton SDFs to the obstacle meshes (CUDA), ``+noreduce`` turns Newton's
 contact reduction off, ``+nointerior`` drops the interior-point term. For each variant: the
 triangles, the build time, the best of ``--repeat`` times per stage of one evaluation of all
 N x H states (``ContactForceCost.stages``: pose, collide, forces, interior; each synchronised),
@@ -33,7 +34,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
 
 DEFAULT_VARIANTS = (
-    "64:convex_hull,32:convex_hull,24:convex_hull,64:sphere,32:sphere,"
+    "64:convex_hull,32:convex_hull,24:convex_hull,24:ellipsoid,64:sphere,32:sphere,"
     "32:convex_hull+noreduce,32:mesh+sdf,32:convex_hull+nointerior"
 )
 
@@ -108,6 +109,17 @@ def main() -> None:
         "| touching | agree | force rel. diff |"
     )
     print("|" + " --- |" * 12, flush=True)
+    from planner.closed_loop import ClosedLoopConfig
+    from planner.gate import MotionUncertainty, risk_budget
+    from planner.link_ellipsoids import step_inflated_table
+
+    loop_cfg = ClosedLoopConfig()
+    motion = MotionUncertainty.from_text(scene.motion_noise)
+    budget = risk_budget(scene.delta, scene.max_planning_cycles or loop_cfg.max_steps)
+    gate_ellipsoids = step_inflated_table(
+        robot, np.full(robot.nq, loop_cfg.mppi.dt * motion.std), budget.delta_ell,
+        "gaussian" if motion.gaussian else "any", loop_cfg.contact_margin,
+    )  # fmt: skip
     mesh_cache: dict[int, list] = {}
     reference = None
     for variant in args.variants.split(","):
@@ -120,6 +132,8 @@ def main() -> None:
                 if len(m[1])
             ]
         meshes = mesh_cache[resolution]
+        if options["link_shape"] == "ellipsoid":
+            options["link_ellipsoids"] = gate_ellipsoids
         start = time.perf_counter()
         try:
             cost = ContactForceCost(robot, meshes, N, H, device, **options)
