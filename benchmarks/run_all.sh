@@ -19,4 +19,7 @@ run risk_field benchmarks/risk_field.py --device "$device"
 run kernels benchmarks/kernels.py --device "$device" $([ "$device" = cuda ] && echo --graph)
 run rollout benchmarks/rollout.py --device "$device"
 run certify benchmarks/certify.py --device "$device" --baseline-checks 12 --repeat 3
+run contact benchmarks/contact.py --device "$device" $([ "$device" = cpu ] && echo --samples 20 --horizon 5 --repeat 1)
+run gate benchmarks/gate.py --device "$device"
 run plan benchmarks/plan.py --device "$device"
+run tasks benchmarks/tasks.py --device "$device" $([ "$device" = cpu ] && echo --scene scenes/sphere_radius.usda --samples 64 --horizon 8 --runs 1 --tasks 2 --steps 60)
