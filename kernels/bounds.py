@@ -203,8 +203,10 @@ def level_reduce_kernel(
     check = wp.tid()
     lowest = wp.float64(_POS)
     for cell in range(cell_count):
-        cell_min = wp.float64(_POS)
-        for i in range(width):
+        # (not ``cell_min = wp.float64(_POS)``: Warp 1.19 reuses the variable that first took the
+        # module constant, here ``lowest``, so the loop would start from the running minimum)
+        cell_min = slab_min_in[check, cell, 0]
+        for i in range(1, width):
             cell_min = wp.min(cell_min, slab_min_in[check, cell, i])
         lowest = wp.min(lowest, cell_min - margin_in[check, cell])
     bound_out[check] = wp.max(bound_out[check], lowest)
@@ -224,9 +226,19 @@ class BernsteinBounds:
         device: Warp device string.
         levels: subdivision levels, powers of two, tried in order (later levels only for checks
             the earlier ones did not certify).
+        host: ``evaluate`` computes the same bounds with NumPy (three BLAS contractions) instead
+            of the Warp kernels; None: on the CPU device, where that is ~3x faster than Warp's
+            scalar loops. ``launch`` (device buffers, graph-capturable) always runs the kernels.
     """
 
-    def __init__(self, degree: int, capacity: int, device: str, levels: tuple[int, ...] = (1, 2, 4)):
+    def __init__(
+        self,
+        degree: int,
+        capacity: int,
+        device: str,
+        levels: tuple[int, ...] = (1, 2, 4),
+        host: bool | None = None,
+    ):
         if not 1 <= degree <= MAX_DEGREE:
             raise ValueError(f"BernsteinBounds handles degrees 1..{MAX_DEGREE}, got {degree}")
         self.degree = d = int(degree)
@@ -249,6 +261,13 @@ class BernsteinBounds:
         self.exponents = wp.array(exps, dtype=wp.int32, device=device)
         self.matrices = wp.array(np.asarray(mats), dtype=wp.float64, device=device)
         self.column_maxima = wp.array(np.asarray(maxima), dtype=wp.float64, device=device)
+        self.host = (not str(device).startswith("cuda")) if host is None else bool(host)
+        self._host_tables = (
+            exps,
+            np.asarray(mats),
+            # per cell: mu_1[a] mu_2[b] mu_3[c] of each monomial (the kernel's rounding weights)
+            np.stack([m[0][exps[:, 0]] * m[1][exps[:, 1]] * m[2][exps[:, 2]] for m in maxima]),
+        )
         self.graphs = LaunchGraphs(device)
         self.capacity = 0
         self.reserve(cap)
@@ -316,6 +335,8 @@ class BernsteinBounds:
         count = coefficients.shape[0]
         if count == 0:
             return np.zeros(0)
+        if self.host:
+            return self._evaluate_host(coefficients, coefficient_error, active)
         dim = launch_dim(count, self.device)
         self.reserve(dim)
         host = self._inputs_host.host
@@ -327,6 +348,36 @@ class BernsteinBounds:
         self._inputs_host.upload(dim)
         self.graphs.run(dim, lambda: self.launch(dim))
         return self._bound_host.download(count).copy()
+
+    def _evaluate_host(self, coefficients, coefficient_error, active) -> np.ndarray:
+        """The kernels' computation in NumPy: per level, for the checks not yet certified,
+        max(bound, min over cells of (min_ijk B_ijk - 2 gamma_K rounding 1.01 - error)) with
+        B = M1 x M2 x M3 b as three matrix products (the rounding analysis of the module
+        docstring holds for any summation order: each B_ijk is still a sum over <= K products)."""
+        m = self.degree + 1
+        count = len(coefficients)
+        error = np.zeros(count) if coefficient_error is None else np.asarray(coefficient_error, np.float64)
+        active = np.ones(count, bool) if active is None else np.asarray(active, dtype=bool)
+        exps, matrices, weights = self._host_tables
+        cube = np.zeros((count, m * m * m))
+        cube[:, (exps[:, 0] * m + exps[:, 1]) * m + exps[:, 2]] = coefficients
+        cube = cube.reshape(count, m, m * m)
+        absolute = np.abs(coefficients)
+        bound = np.full(count, _NEG)
+        for size, offset in zip(self.level_sizes, self.level_offsets):
+            rows = np.nonzero(active & ~(bound > 0.0))[0]
+            if len(rows) == 0:
+                continue
+            lowest = np.full(len(rows), _POS)
+            for cell in range(offset, offset + size):
+                m1, m2, m3 = matrices[cell]
+                table = np.matmul(m1, cube[rows]).reshape(len(rows), m, m, m)  # (check, i, b, c)
+                table = np.matmul(m2, table)  # (check, i, j, c)
+                values = (table.reshape(-1, m) @ m3.T).reshape(len(rows), -1)  # (check, ijk)
+                margin = 2.0 * self.gamma * (absolute[rows] @ weights[cell]) * 1.01 + error[rows]
+                lowest = np.minimum(lowest, values.min(axis=1) - margin)
+            bound[rows] = np.maximum(bound[rows], lowest)
+        return bound
 
 
 @functools.lru_cache(maxsize=8)

@@ -54,12 +54,13 @@ def test_cells_cover_the_ball_and_drop_only_outside_boxes():
         box_cells((3,))
 
 
-def test_bounds_are_sound_on_random_polynomials(device, rng):
+@pytest.mark.parametrize("host", [False, True])
+def test_bounds_are_sound_on_random_polynomials(host, device, rng):
     degree, count = 4, 24
     n = math.comb(degree + 3, 3)
     coefs = rng.normal(size=(count, n)) * 0.3
     coefs[:, 0] += rng.uniform(0.0, 3.0, size=count)  # a mix of positive and indefinite ones
-    bounder = BernsteinBounds(degree, count, device)
+    bounder = BernsteinBounds(degree, count, device, host=host)
     bound = bounder.evaluate(coefs)
     u = ball_samples(rng, 20000)
     for i in range(count):
@@ -70,18 +71,20 @@ def test_bounds_are_sound_on_random_polynomials(device, rng):
     assert bounder.evaluate(easy)[0] > 0.3
 
 
-def test_bounds_subtract_the_coefficient_error_and_skip_inactive_rows(device):
+@pytest.mark.parametrize("host", [False, True])
+def test_bounds_subtract_the_coefficient_error_and_skip_inactive_rows(host, device):
     n = math.comb(2 + 3, 3)
     coefs = np.zeros((3, n))
     coefs[:, 0] = 1.0  # g = 1
-    bounder = BernsteinBounds(2, 3, device)
+    bounder = BernsteinBounds(2, 3, device, host=host)
     bound = bounder.evaluate(coefs, np.array([0.0, 0.25, 0.0]), np.array([1, 1, 0]))
     assert bound[0] == pytest.approx(1.0, abs=1e-12)
     assert bound[1] == pytest.approx(0.75, abs=1e-12)
     assert bound[2] < -1e299
 
 
-def test_heart_bounds_are_sound_and_certify_far_ellipsoids(device, rng):
+@pytest.mark.parametrize("host", [False, True])
+def test_heart_bounds_are_sound_and_certify_far_ellipsoids(host, device, rng):
     ob = UncertainObstacle(
         "heart",
         parse_polynomial(HEART, ("x", "y", "z", "w")),
@@ -94,7 +97,7 @@ def test_heart_bounds_are_sound_and_certify_far_ellipsoids(device, rng):
     centres = rng.normal(size=(12, 3)) * 0.25
     shapes = rng.normal(size=(12, 3, 3)) * 0.03
     coefs, error = comp.compose(centres, shapes)
-    bound = BernsteinBounds(12, 12, device).evaluate(coefs, error)
+    bound = BernsteinBounds(12, 12, device, host=host).evaluate(coefs, error)
     u = ball_samples(rng, 4000)
     mins = np.array([q(centres[i] + u @ shapes[i].T).min() for i in range(12)])
     assert np.all(bound <= mins)
@@ -182,7 +185,7 @@ def test_repeated_batches_replay_graphs_on_fresh_inputs_and_grow(device, rng):
 
     degree = 4
     n = math.comb(degree + 3, 3)
-    bounder = BernsteinBounds(degree, 2, device, (1, 2))
+    bounder = BernsteinBounds(degree, 2, device, (1, 2), host=False)  # the kernels, on every device
     tables = SymmetricPowers(3, 5)
     powers = WarpSymmetricPowers(tables, 2, device)
     for count in (5, 5, 5, 5, 11):  # > capacity: grows; then a new size
@@ -190,8 +193,10 @@ def test_repeated_batches_replay_graphs_on_fresh_inputs_and_grow(device, rng):
         coefs[:, 0] += rng.uniform(0.0, 2.0, size=count)
         active = rng.uniform(size=count) < 0.8
         bound = bounder.evaluate(coefs, np.full(count, 1e-12), active)
-        fresh = BernsteinBounds(degree, count, device, (1, 2)).evaluate(coefs, np.full(count, 1e-12), active)
-        np.testing.assert_array_equal(bound, fresh)
+        fresh = BernsteinBounds(degree, count, device, (1, 2), host=True).evaluate(
+            coefs, np.full(count, 1e-12), active
+        )
+        np.testing.assert_allclose(bound, fresh, rtol=1e-12, atol=1e-12)
         assert np.all(bound[~active] == -1e300)
         for i in np.nonzero(active & (bound > 0))[0]:  # certified rows agree with the host refinement
             assert refine_bound(coefs[i], 1e-12, degree, 20000)[0] == 1
@@ -199,3 +204,19 @@ def test_repeated_batches_replay_graphs_on_fresh_inputs_and_grow(device, rng):
         for a, b in zip(tables.compute(matrices), powers.compute(matrices)):
             np.testing.assert_allclose(b, a, rtol=1e-13, atol=1e-13)
     assert bounder.capacity >= 11 and powers.capacity >= 11
+
+
+def test_host_bounds_equal_the_kernels(device, rng):
+    """NumPy evaluation (the CPU default) and the Warp kernels: the same bounds to rounding, over
+    three levels (later levels only for checks not yet certified) and inactive rows."""
+    degree, count = 6, 40
+    n = math.comb(degree + 3, 3)
+    coefs = rng.normal(size=(count, n)) * 0.3
+    coefs[:, 0] += rng.uniform(-0.5, 3.0, size=count)
+    error = rng.uniform(0.0, 1e-3, size=count)
+    active = rng.uniform(size=count) < 0.85
+    kernel = BernsteinBounds(degree, count, device, (1, 2, 4), host=False).evaluate(coefs, error, active)
+    host = BernsteinBounds(degree, count, device, (1, 2, 4), host=True).evaluate(coefs, error, active)
+    np.testing.assert_allclose(host, kernel, rtol=1e-12, atol=1e-12)
+    assert np.all(host[~active] == -1e300)
+    assert 0 < np.sum(host[active] > 0) < np.sum(active)  # some certified, some not
