@@ -3,10 +3,11 @@
     python benchmarks/tasks.py [--scene scenes/franka_hearts.usda] [--device cpu|cuda]
                                [--dynamics integrator[,rmdesko,...]] [--collision auto|risk|contact|both]
                                [--tasks 10] [--runs 10] [--samples N] [--horizon H] [--steps MAX]
-                               [--seed S] [--json OUT.json] [--plot OUT.png]
+                               [--seed S] [--through-obstacles] [--json OUT.json] [--plot OUT.png]
 
 Tasks are ``planner.tasks.generate_tasks(scene, --tasks, seed=--seed)`` (random start and goal
-configurations outside the risk contours; the paper: 10 tasks). Each task is run ``--runs`` times
+configurations outside the risk contours; the paper: 10 tasks; ``--through-obstacles`` keeps
+only tasks whose straight end-effector path crosses an obstacle). Each task is run ``--runs`` times
 (the paper: 10) per dynamics, run r of task k with seed S + 1000 k + r (MPPI sampling, motion
 noise and the audit draws all differ between runs). Every run is a ClosedLoop from the task's
 start to its goal with the paper's defaults (N = 1000, H = 15, alpha_p = 10, alpha_o = 0.1,
@@ -138,6 +139,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--horizon", type=_positive_int, default=None, help="MPPI horizon H (default 15)")
     parser.add_argument("--steps", type=_positive_int, default=None, help="step budget (default 400)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the task list and of the runs")
+    parser.add_argument(
+        "--through-obstacles",
+        action="store_true",
+        help="only tasks whose straight end-effector path crosses an obstacle (planner.tasks)",
+    )
     parser.add_argument("--json", default=None, metavar="OUT", help="write every run's outcome as JSON")
     parser.add_argument("--plot", default=None, metavar="OUT.png", help="write a success / TTG figure")
     args = parser.parse_args(argv)
@@ -162,7 +168,9 @@ def main(argv: list[str] | None = None) -> int:
         device = resolve_device(args.device)
         collision = resolve_collision(args.collision, device)
         scene = scenes.load(args.scene)
-        tasks = generate_tasks(scene, args.tasks, seed=args.seed)
+        tasks = generate_tasks(
+            scene, args.tasks, seed=args.seed, through_obstacles=args.through_obstacles, max_draws=200_000
+        )
     except (InputError, ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

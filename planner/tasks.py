@@ -8,6 +8,11 @@ kept only if (1) every link-ellipsoid probe point at q_s and at q_g has Cantelli
 end effector is above ``min_height`` at both, and (3) |FK_ee(q_s) - p_g| >= ``min_distance``.
 Draws use numpy's default_rng(seed); rejected draws are skipped, so the list depends only on the
 seed and the scene.
+
+``through_obstacles``: also require (4) the straight end-effector segment from FK_ee(q_s) to p_g to
+cross an obstacle's unsafe set (risk bound > Delta at one of 64 points along it), so that every
+task has to go around an obstacle (the uniform draws of (1)-(3) mostly stay clear of the
+obstacles, and then the table measures reaching, not avoiding).
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ def generate_tasks(
     min_height: float = 0.1,
     min_distance: float = 0.3,
     max_draws: int = 20_000,
+    through_obstacles: bool = False,
 ) -> list[Task]:
     """``count`` tasks for ``scene`` (see the module docstring). Raises InputError if too few fit."""
     from scenes.robots import load_robot
@@ -80,11 +86,18 @@ def generate_tasks(
         q_start, q_goal = rng.uniform(lower, upper), rng.uniform(lower, upper)
         ok_start, p_start = acceptable(q_start)
         ok_goal, p_goal = acceptable(q_goal)
-        if ok_start and ok_goal and np.linalg.norm(p_start - p_goal) >= min_distance:
-            tasks.append(Task(len(tasks), q_start, p_goal, q_goal))
+        if not (ok_start and ok_goal and np.linalg.norm(p_start - p_goal) >= min_distance):
+            continue
+        if through_obstacles:
+            segment = p_start + np.linspace(0.0, 1.0, 64)[:, None] * (p_goal - p_start)
+            if not (scene.obstacles and np.any(scene.risk(segment) > scene.delta)):
+                continue
+        tasks.append(Task(len(tasks), q_start, p_goal, q_goal))
     if len(tasks) < count:
         raise InputError(
             f"only {len(tasks)} of {count} tasks fit the scene in {max_draws} draws "
-            "(obstacles too close to everything, or limits too tight)"
+            "(obstacles too close to everything, or limits too tight"
+            + ("; or no start-goal segment crosses an obstacle" if through_obstacles else "")
+            + ")"
         )
     return tasks

@@ -38,3 +38,26 @@ def test_tasks_are_deterministic_and_valid(scenes_dir):
             centres, axes = links.nominal(q)
             points = (centres[:, None] + np.einsum("eij,pj->epi", axes, probe)).reshape(-1, 3)
             assert scene.safe(points).all()
+
+
+def test_tasks_through_obstacles_cross_an_unsafe_set(scenes_dir):
+    """through_obstacles=True: the straight end-effector path of every task meets an obstacle's
+    unsafe set (checked on a 4x denser segment than the generator's); the default tasks of the same
+    seed mostly do not, which is why the option exists."""
+    import scenes
+    from scenes.robots import load_robot
+
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    robot = load_robot("panda")
+    chain = robot.kinematic_chain()
+    ee = chain.link_index(robot.end_effector_link)
+
+    def crosses(task) -> bool:
+        p_start = chain.forward_numpy(task.start)[ee, :3, 3]
+        segment = p_start + np.linspace(0.0, 1.0, 256)[:, None] * (task.goal_position - p_start)
+        return bool(np.any(scene.risk(segment) > scene.delta))
+
+    crossing = generate_tasks(scene, 3, seed=1, through_obstacles=True, max_draws=100_000)
+    assert all(crosses(t) for t in crossing)
+    default = generate_tasks(scene, 10, seed=1)
+    assert sum(crosses(t) for t in default) < 5
