@@ -105,7 +105,8 @@ class Certification:
     stage: (E, K) int8 index into STAGE_NAMES of the stage that decided (or the last one tried).
     margin: (E, K) float64, in q units: min q found (< 0) when unsafe, the proved lower bound of q
         over the set when certified, the best (non-positive) lower bound known when undecided.
-    seconds: wall time per stage and "total" [s].
+    seconds: wall time per stage and "total" [s] (swept: "falsify" includes the S_j(L) of the
+        cover, computed while stage 1 runs on the device).
     """
 
     obstacle_names: list[str]
