@@ -15,17 +15,23 @@ import numpy as np
 __all__ = ["scene_certifier"]
 
 
-def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True):
-    """A gate Certifier over every obstacle of ``scene`` (see the module docstring)."""
+def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True, refine_budget: int | None = None):
+    """A gate Certifier over every obstacle of ``scene`` (see the module docstring).
+
+    refine_budget: boxes of the host-side Bernstein refinement per undecided check
+    (``CertifyConfig.refine_budget``; None: its default). A smaller budget only turns some
+    certificates into "undecided" (rejections), never the other way: it cannot make the gate unsound.
+    """
     from .certify import CERTIFIED, UNSAFE, VERDICT_NAMES, Certifier, CertifyConfig
 
     certifiers: dict[tuple[float, bool], Certifier] = {}
+    budget = {} if refine_budget is None else {"refine_budget": int(refine_budget)}
 
     def certifier_for(delta_o: float, sos: bool, count: int) -> Certifier:
         key = (delta_o, sos)
         if key not in certifiers:
             certifiers[key] = Certifier(scene.obstacles, delta_o, capacity=max(16, count), device=device,
-                                        config=CertifyConfig(use_sos=sos))  # fmt: skip
+                                        config=CertifyConfig(use_sos=sos, **budget))  # fmt: skip
         return certifiers[key]
 
     def run(certifier: Certifier, centres, axes, start):

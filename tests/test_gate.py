@@ -56,3 +56,37 @@ def test_gate_ellipsoids_contain_the_noisy_next_links(rng):
     inside = np.stack([contains(centres[e], axes[e], points[:, e]) for e in range(len(centres))], axis=1)
     coverage = inside.all(axis=(1, 2)).mean()
     assert coverage >= 1 - budget.delta_ell - 3 * np.sqrt(budget.delta_ell / draws)
+
+
+def test_refine_budget_only_trades_certificates_for_rejections(rng):
+    """The loop's gate_refine_budget: over moves near franka_hearts' hearts, the commands certified
+    with a budget of 0 boxes are a subset of those with 250, which are a subset of those with 4000
+    (a smaller budget never certifies more), and the refinement decides some checks."""
+    import scenes
+    from planner.certify_adapter import scene_certifier
+    from planner.link_ellipsoids import LinkEllipsoids
+    from scenes.robots import load_robot
+
+    scene = scenes.load("scenes/franka_hearts.usda")
+    robot = load_robot(scene.robot)
+    budget, motion = risk_budget(scene.delta, 400), MotionUncertainty.from_text(scene.motion_noise)
+    links = LinkEllipsoids(robot)
+    gates = {
+        boxes: CertificationGate(
+            links, scene_certifier(scene, use_sos=False, refine_budget=boxes), budget, motion, 0.02
+        )
+        for boxes in (0, 250, 4000)
+    }
+    certified = {boxes: [] for boxes in gates}
+    for _ in range(40):
+        q_now = scene.start + rng.normal(0.0, 0.25, robot.nq)
+        q_next = q_now + 0.02 * rng.uniform(-1.0, 1.0, robot.nq)
+        for boxes, gate in gates.items():
+            certified[boxes].append(gate.check(q_now, q_next).certified)
+    none, some, many = (np.array(certified[b]) for b in (0, 250, 4000))
+    assert np.all(some[none]) and np.all(many[some])
+    assert many.sum() > none.sum() and 0 < none.sum() < len(none)
+    with pytest.raises(InputError, match="gate_refine_budget"):
+        from planner.closed_loop import ClosedLoopConfig
+
+        ClosedLoopConfig(gate_refine_budget=-1)
