@@ -304,7 +304,8 @@ class ClosedLoop:
             if cfg.contact_shapes == "ellipsoids":
                 from .link_ellipsoids import step_inflated_table
 
-                options = dict(link_shape="ellipsoid", link_ellipsoids=step_inflated_table(
+                # inflated ellipsoids deep in a mesh overlap many triangles: a 4x pair buffer
+                options = dict(link_shape="ellipsoid", triangle_pairs_per_state=1024, link_ellipsoids=step_inflated_table(
                     robot, np.full(robot.nq, mcfg.dt * motion.std), budget.delta_ell,
                     "gaussian" if motion.gaussian else "any", cfg.contact_margin,
                 ))  # fmt: skip
