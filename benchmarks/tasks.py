@@ -36,15 +36,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 # benchmarks/kernels.py would shadow the ``kernels`` package when this runs as a script
 sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
 
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+from planner.commands import positive_int as _positive_int  # noqa: E402 (needs the path above)
 
 
 def summarise(outcomes: list[dict]) -> dict:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["delta_argument"]
+__all__ = ["delta_argument", "positive_int"]
 
 
 def delta_argument(scene, value: float | None, flag: str = "--risk") -> float:
@@ -18,3 +18,16 @@ def delta_argument(scene, value: float | None, flag: str = "--risk") -> float:
         return check_delta(value, flag)
     except scenes.SceneError as exc:
         raise InputError(str(exc)) from None
+
+
+def positive_int(text: str) -> int:
+    """argparse ``type`` for counts (samples, horizon, steps, ...): an integer >= 1."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value

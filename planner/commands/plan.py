@@ -23,21 +23,10 @@ import json
 import math
 import sys
 
+from planner.commands import positive_int as _positive_int
 from planner.errors import InputError
 
 HELP = "plan and execute a risk-bounded trajectory from the scene's start to its goal"
-
-
-def _positive_int(text: str) -> int:
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
 
 
 def add_arguments(parser) -> None:
