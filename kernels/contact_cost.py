@@ -157,9 +157,26 @@ def _check_ellipsoids(robot, link_ellipsoids) -> dict[str, tuple[np.ndarray, np.
     return checked
 
 
+def _ellipsoid_polytope(
+    centre: np.ndarray, axes: np.ndarray, subdivisions: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """A convex polytope (vertices (V, 3), faces (F, 3)) that contains {c + A u : |u| <= 1}: an
+    icosphere scaled by 1 / (its inradius), so that it contains the unit ball, mapped by c + A u
+    (an affine map keeps the containment). 42 vertices, semi-axes at most 7 % longer."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions)
+    inradius = float(np.min(np.einsum("fi,fi->f", sphere.face_normals, sphere.vertices[sphere.faces[:, 0]])))
+    vertices = centre + (np.asarray(sphere.vertices) / inradius) @ axes.T
+    return vertices.astype(np.float32), np.asarray(sphere.faces, dtype=np.int32)
+
+
 def _replace_by_ellipsoids(builder, link_ellipsoids) -> None:
-    """Turn off the collisions of the builder's (one robot's) shapes and add one ellipsoid shape
-    per given link: A = U diag(s) V^T, so {c + A u} = {c + U diag(s) w} (U a rotation)."""
+    """Turn off the collisions of the builder's (one robot's) shapes and add, per given link, a
+    convex polytope containing its ellipsoid (``_ellipsoid_polytope``). Newton's smooth ellipsoid
+    shape needs many GJK iterations per triangle: 100x slower against the 24-cell contours on an
+    H100 (391 ms for 15,000 planner states) than polytopes of this size."""
+    import newton
     from newton import ShapeFlags
 
     for i in range(builder.shape_count):
@@ -170,17 +187,8 @@ def _replace_by_ellipsoids(builder, link_ellipsoids) -> None:
             raise ValueError(
                 f"link_ellipsoids: Newton has no body for link {name!r} (fixed joints collapsed?)"
             )
-        u, semi, _ = np.linalg.svd(axes)
-        if np.linalg.det(u) < 0:
-            u[:, 2] = -u[:, 2]
-        rotation = wp.quat_from_matrix(wp.mat33(*u.astype(np.float32).ravel().tolist()))
-        builder.add_shape_ellipsoid(
-            body=bodies[name],
-            xform=wp.transform(wp.vec3(*centre.astype(np.float32).tolist()), rotation),
-            rx=float(semi[0]),
-            ry=float(semi[1]),
-            rz=float(semi[2]),
-        )
+        vertices, faces = _ellipsoid_polytope(centre, axes)
+        builder.add_shape_convex_hull(body=bodies[name], mesh=newton.Mesh(vertices, faces.reshape(-1)))
 
 
 def _farthest_points(points: np.ndarray, count: int) -> np.ndarray:

@@ -281,10 +281,11 @@ def test_contact_resolution_contour_stays_close_to_the_fine_contour():
 
 @pytest.mark.parametrize("name", ["panda", "ur5e"])
 def test_ellipsoid_link_shapes_touch_where_the_ellipsoid_reaches(name):
-    """link_shape="ellipsoid" collides the given link-frame ellipsoids instead of the links: with
-    only the end effector's ellipsoid (inflated by 2 cm) above a wide box, the cost is positive
-    exactly at the states whose ellipsoid dips below the box top (min z = c_z - |A^T e_z|, float64
-    reference) and grows with the depth."""
+    """link_shape="ellipsoid" collides a polytope containing each given link-frame ellipsoid (an
+    icosphere scaled by 1 / its inradius, mapped by c + A u) instead of the links: with only the end
+    effector's ellipsoid (inflated by 2 cm) above a wide box, the cost is positive at every state
+    whose ellipsoid dips below the box top (min z = c_z - |A^T e_z|, float64 reference), zero where
+    even the scaled ellipsoid A / inradius stays above it, and grows with the depth."""
     from planner.link_ellipsoids import ellipsoid_table, inflate_axes
 
     robot = load_robot(name)
@@ -292,15 +293,18 @@ def test_ellipsoid_link_shapes_touch_where_the_ellipsoid_reaches(name):
     centre, axes = ellipsoid_table(robot)[link]
     axes = inflate_axes(axes, np.array(0.02))
     chain = robot.kinematic_chain()
-    start, states = _descent(robot, np.linspace(0.0, 0.06, 13))
+    start, states = _descent(robot, np.linspace(0.0, 0.08, 17))
 
-    def lowest(q):
+    def lowest(q, scale=1.0):
         T = chain.forward_numpy(q)[chain.link_index(link)]
-        world_axes = T[:3, :3] @ axes
+        world_axes = scale * T[:3, :3] @ axes
         return (T[:3, :3] @ centre + T[:3, 3])[2] - np.linalg.norm(world_axes[2])
 
+    sphere = trimesh.creation.icosphere(subdivisions=1)
+    inradius = np.min(np.einsum("fi,fi->f", sphere.face_normals, sphere.vertices[sphere.faces[:, 0]]))
     low = np.array([lowest(q) for q in states])
-    top = low[0] - 0.012
+    low_outer = np.array([lowest(q, 1.0 / inradius) for q in states])
+    top = min(low[0], low_outer[0]) - 0.005
     box = _box([start[0, 3], start[1, 3], top - 0.1], [0.5, 0.5, 0.2])
     q = wp.array(states[None].astype(np.float32), dtype=wp.float32)
     cost = ContactForceCost(
@@ -308,7 +312,7 @@ def test_ellipsoid_link_shapes_touch_where_the_ellipsoid_reaches(name):
     )
     force = cost.evaluate(q).numpy()[0]
     depth = top - low
-    assert np.all(force[depth < -1e-3] == 0.0)
+    assert np.all(force[top - low_outer < -1e-3] == 0.0) and (top - low_outer < -1e-3).any()
     assert np.all(force[depth > 1e-3] > 0.0) and (depth > 1e-3).sum() >= 6
     assert np.all(np.diff(force[depth > 1e-3]) > 0)
     hull = ContactForceCost(robot, [box], 1, len(states), "cpu").evaluate(q).numpy()[0]
