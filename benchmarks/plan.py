@@ -74,6 +74,13 @@ def main() -> None:
         default="auto",
         help="MPPI's collision term: auto | risk | contact | both (default auto)",
     )
+    parser.add_argument(
+        "--contact-shapes", default=None, help="ellipsoids | links (ClosedLoopConfig.contact_shapes)"
+    )
+    parser.add_argument("--contact-resolution", type=int, default=None, help="cells of the contact meshes")
+    parser.add_argument(
+        "--contact-pairs", type=int, default=None, help="triangle pairs per state (contact term)"
+    )
     args = parser.parse_args()
 
     import numpy as np
@@ -90,7 +97,8 @@ def main() -> None:
     name = torch.cuda.get_device_name(0) if device.startswith("cuda") else f"{platform.processor() or 'cpu'}"
     print(
         f"scene {pathlib.Path(args.scene).name}, dynamics {args.dynamics}, H = {args.horizon}, device {device} ({name}), "
-        f"collision cost {collision}"
+        f"collision cost {collision} (contact shapes {args.contact_shapes or 'ellipsoids'}, "
+        f"{args.contact_resolution or 'default'} cells, {args.contact_pairs or 'default'} pairs/state)"
         + (f" (--collision {args.collision})" if args.collision == "auto" else "")
     )
     header = (
@@ -101,6 +109,10 @@ def main() -> None:
         cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=count, horizon=args.horizon), dynamics=args.dynamics,
                                max_steps=args.steps + 2, audit_draws=0, risk_cost=not args.no_risk_cost,
                                collision=args.collision)  # fmt: skip
+        for name, value in (("contact_shapes", args.contact_shapes), ("contact_mesh_resolution", args.contact_resolution),
+                            ("contact_triangle_pairs", args.contact_pairs)):  # fmt: skip
+            if value is not None:
+                setattr(cfg, name, value)
         loop = ClosedLoop(scene, cfg, device=device)
         mppi = loop.mppi
         parts = {k: [] for k in ("sample", "rollout", "cost", "update")}

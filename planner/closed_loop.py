@@ -107,6 +107,10 @@ class ClosedLoopConfig:
     contact_margin: float = 0.015
     """Clearance [m] added to the ``ellipsoids`` of the contact term: the gate's Bernstein bounds
     need a little room to certify, and the 24-cell contour misses up to 3 mm of the surface."""
+    contact_triangle_pairs: int | None = None
+    """Newton's mesh triangle-pair buffer per predicted state of the contact term (None: its
+    default, 256); pairs beyond it are dropped (with Newton's warning), which lowers the force of
+    states deep in an obstacle but keeps it positive."""
     contact_mesh_resolution: int = CONTACT_MESH_RESOLUTION
     """Marching-cubes cells along the longest side of an obstacle's risk-contour mesh (obstacles
     without a scanned mesh) for the ``contact`` term (default: scenes.meshing's, chosen for speed)."""
@@ -304,11 +308,12 @@ class ClosedLoop:
             if cfg.contact_shapes == "ellipsoids":
                 from .link_ellipsoids import step_inflated_table
 
-                # inflated ellipsoids deep in a mesh overlap many triangles: a 4x pair buffer
-                options = dict(link_shape="ellipsoid", triangle_pairs_per_state=1024, link_ellipsoids=step_inflated_table(
+                options = dict(link_shape="ellipsoid", link_ellipsoids=step_inflated_table(
                     robot, np.full(robot.nq, mcfg.dt * motion.std), budget.delta_ell,
                     "gaussian" if motion.gaussian else "any", cfg.contact_margin,
                 ))  # fmt: skip
+            if cfg.contact_triangle_pairs is not None:
+                options["triangle_pairs_per_state"] = int(cfg.contact_triangle_pairs)
             terms.append(NewtonContactCost.from_scene(
                 robot, scene.obstacles, budget.delta_o, sample_count=mcfg.sample_count,
                 horizon=mcfg.horizon, device=device, mesh_resolution=cfg.contact_mesh_resolution,
