@@ -123,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         "--dynamics", default="integrator", help="comma list of rollout models (default integrator)"
     )
     parser.add_argument("--collision", default="auto", help="auto | risk | contact | both (default auto)")
+    parser.add_argument("--contact-shapes", default="links", choices=("links", "ellipsoids"))
     parser.add_argument("--tasks", type=_positive_int, default=10, help="tasks (default 10, the paper's)")
     parser.add_argument(
         "--runs", type=_positive_int, default=10, help="runs per task (default 10, the paper's)"
@@ -173,7 +174,9 @@ def main(argv: list[str] | None = None) -> int:
             if value is not None:
                 setattr(mppi, field, value)
         mppi.__post_init__()
-        cfg = ClosedLoopConfig(mppi=mppi, dynamics=name, collision=args.collision, seed=seed)
+        cfg = ClosedLoopConfig(
+            mppi=mppi, dynamics=name, collision=args.collision, contact_shapes=args.contact_shapes, seed=seed
+        )
         cfg.simulation.seed = seed
         cfg.max_steps = args.steps or cfg.max_steps
         return cfg

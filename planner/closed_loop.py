@@ -19,19 +19,21 @@ noise even holding still moves the arm, and no command can be certified in every
 
 MPPI's collision term (``ClosedLoopConfig.collision``, reported as the outcome's ``collision``):
 ``contact`` alpha_c times Newton's contact force against each obstacle's scanned mesh, else its
-risk-contour boundary at Delta_o (the paper's cost; planner.costs.NewtonContactCost), where the
-robot is represented by the link ellipsoids the gate certifies after one step (inflated for the
-declared motion noise at Delta_ell) plus ``contact_margin`` (``contact_shapes="ellipsoids"``,
-default) or by its links' convex hulls (``"links"``); ``risk`` alpha_c times the Cantelli risk
-at probe points of those inflated ellipsoids (planner.costs.RiskContourCost); ``both`` their sum;
-``none`` without a term (``risk_cost`` False, or a scene without obstacles). ``auto`` is
-``contact`` on CUDA and ``risk`` on the CPU, where Newton's collision over N H worlds is slow and
-varies with the contacts (2-core CPU, N = 200, H = 15: 0.1-1.4 s per iteration).
+risk-contour boundary at Delta_o (the paper's cost; planner.costs.NewtonContactCost), the robot
+being its links' convex hulls (``contact_shapes="links"``, default) or polytopes around the link
+ellipsoids the gate certifies after one step plus ``contact_margin`` (``"ellipsoids"``); ``risk``
+alpha_c times the Cantelli risk at probe points of those inflated ellipsoids
+(planner.costs.RiskContourCost); ``both`` their sum; ``none`` without a term (``risk_cost``
+False, or a scene without obstacles). ``auto`` is ``both`` on CUDA and ``risk`` on the CPU, where
+Newton's collision over N H worlds is slow (2-core CPU, N = 200, H = 15: 0.1-1.4 s per iteration).
 
-Why ellipsoids: the gate rejects any command whose inflated ellipsoids it cannot certify, so a
-cost that lets the bare links come up to the contour drives MPPI into commands the gate rejects
-(franka_hearts, N = 100, CPU: link hulls 254 rejections and 30 fallbacks over 50 steps; inflated
-ellipsoids + 1.5 cm: goal in 22 steps, 0 rejections; docs/benchmarks.md).
+Why ``both``: the gate rejects any command whose inflated ellipsoids it cannot certify, and the
+contact force of the bare links is zero right up to the contour, so ``contact`` alone with link
+hulls drives MPPI into commands the gate rejects (franka_hearts, N = 64, CPU: 595 rejections, 73
+fallbacks); the risk term sees the inflation (0 rejections). Contact with the inflated ellipsoids
+fixes that too (0 rejections) but on an H100 at N = 1000, H = 15 it costs 50 ms per iteration
+against 3.6 ms for the link hulls: ``both`` replans at 58.7 Hz there, ``contact`` with
+ellipsoids at 16 Hz (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -57,13 +59,13 @@ COLLISION_COSTS = ("auto", "risk", "contact", "both")
 
 def resolve_collision(collision: str, device: str) -> str:
     """``risk`` | ``contact`` | ``both`` for a ``ClosedLoopConfig.collision`` value on ``device``
-    (``auto``: ``contact`` on CUDA, ``risk`` on the CPU). Raises InputError for other values."""
+    (``auto``: ``both`` on CUDA, ``risk`` on the CPU). Raises InputError for other values."""
     if collision not in COLLISION_COSTS:
         from .errors import InputError
 
         raise InputError(f"collision {collision!r}: expected one of {', '.join(COLLISION_COSTS)}")
     if collision == "auto":
-        return "contact" if str(device).startswith("cuda") else "risk"
+        return "both" if str(device).startswith("cuda") else "risk"
     return collision
 
 
@@ -98,12 +100,13 @@ class ClosedLoopConfig:
     collision: str = "auto"
     """MPPI's collision term (module docstring): ``contact`` (Newton contact force against the
     obstacle meshes, the paper's), ``risk`` (risk of the inflated link ellipsoids), ``both`` (their
-    sum) or ``auto`` (``contact`` on CUDA, ``risk`` on the CPU)."""
-    contact_shapes: str = "ellipsoids"
-    """What of the robot the ``contact`` term collides: ``ellipsoids`` (the link ellipsoids the
-    gate certifies after one step, inflated for the motion noise, plus ``contact_margin``: the
-    cost is zero exactly where the gate has room to certify) or ``links`` (the links' convex
-    collision hulls: plans then graze the contour and the gate rejects them; module docstring)."""
+    sum) or ``auto`` (``both`` on CUDA, ``risk`` on the CPU)."""
+    contact_shapes: str = "links"
+    """What of the robot the ``contact`` term collides: ``links`` (the links' convex collision
+    hulls, the paper's) or ``ellipsoids`` (polytopes around the link ellipsoids the gate certifies
+    after one step, inflated for the motion noise, plus ``contact_margin``: zero exactly where the
+    gate has room to certify, so ``collision="contact"`` alone plans without rejections, but 14x
+    dearer on an H100; module docstring)."""
     contact_margin: float = 0.015
     """Clearance [m] added to the ``ellipsoids`` of the contact term: the gate's Bernstein bounds
     need a little room to certify, and the 24-cell contour misses up to 3 mm of the surface."""
@@ -126,12 +129,14 @@ class ClosedLoopConfig:
     certify_sos: bool = False
     """Let the gate's certifier run its SOS stage on checks the sound bounds leave undecided
     (seconds per program on a CPU; off: undecided counts as not certified)."""
-    gate_refine_budget: int = 250
+    gate_refine_budget: int | None = None
     """Boxes of the certifier's host-side Bernstein refinement per undecided check in the gate
-    (``CertifyConfig.refine_budget``, 4000 for ``riskmppi certify``). Near an obstacle it decides
-    the checks the fixed levels leave; 250 boxes certified as many as 4000 on franka_hearts
-    (105 vs 103 of 177 refinements; same rejections and fallbacks) at 2.3 instead of 30 ms each.
-    Smaller only rejects more, it never certifies more."""
+    (None: ``CertifyConfig.refine_budget``, 4000). Near an obstacle it decides the checks the fixed
+    Bernstein levels leave, at ~30 ms per check on the 2-core CPU; a smaller budget is faster and
+    only rejects more, never certifies more. What it costs depends on how close the plans come:
+    250 boxes left franka_hearts' gated runs unchanged, but sphere_radius with the bare link
+    hulls as the only collision term (plans that graze the contour) then failed (592 rejections
+    in 80 steps, against 159 and the goal in 38 steps with 4000)."""
     max_reoptimizations: int = 3
     """Re-optimisations after a rejection before falling back (Algorithm 1, lines 10-12)."""
     alternatives: int = 4
@@ -159,7 +164,7 @@ class ClosedLoopConfig:
             from .errors import InputError
 
             raise InputError(f"contact_margin {self.contact_margin}: expected a finite value >= 0 [m]")
-        if int(self.gate_refine_budget) < 0:
+        if self.gate_refine_budget is not None and int(self.gate_refine_budget) < 0:
             from .errors import InputError
 
             raise InputError(f"gate_refine_budget {self.gate_refine_budget}: expected >= 0 boxes")

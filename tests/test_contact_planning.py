@@ -106,7 +106,7 @@ def test_obstacle_contact_meshes_prefers_the_scanned_mesh(sphere_scene):
 
 def test_collision_option_validates_and_resolves(sphere_scene):
     assert resolve_collision("auto", "cpu") == "risk"
-    assert resolve_collision("auto", "cuda:0") == "contact"
+    assert resolve_collision("auto", "cuda:0") == "both"
     for mode in ("risk", "contact", "both"):
         assert resolve_collision(mode, "cpu") == mode == resolve_collision(mode, "cuda:0")
     with pytest.raises(InputError, match="collision 'mesh'"):
@@ -135,7 +135,7 @@ def test_auto_collision_on_each_device_runs_and_is_reported(sphere_scene, device
     cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), gate=False, max_steps=3,
                            audit_draws=10, contact_mesh_resolution=RESOLUTION)  # fmt: skip
     loop = ClosedLoop(sphere_scene, cfg, device=device)
-    expected = "contact" if device.startswith("cuda") else "risk"
+    expected = "both" if device.startswith("cuda") else "risk"
     assert loop.collision == expected
     out = loop.run().outcome
     assert out["collision"] == expected and out["steps"] == 3
@@ -210,13 +210,15 @@ def test_contact_cost_in_a_captured_cuda_graph(device, sphere_scene):
 
 
 def test_contact_term_collides_the_gates_inflated_ellipsoids(sphere_scene):
-    """contact_shapes="ellipsoids" (default): the Newton model holds one ellipsoid per link, those
-    of ``step_inflated_table`` for the loop's noise, Delta_ell and margin; "links" keeps the hulls."""
+    """contact_shapes="ellipsoids": the Newton model holds one ellipsoid per link, those of
+    ``step_inflated_table`` for the loop's noise, Delta_ell and margin; "links" (default) keeps the hulls."""
     from planner.link_ellipsoids import step_inflated_table
 
     small = dict(mppi=MPPIConfig(sample_count=4, horizon=2), gate=False, collision="contact",
                  contact_mesh_resolution=RESOLUTION)  # fmt: skip
-    loop = ClosedLoop(sphere_scene, ClosedLoopConfig(contact_margin=0.02, **small))
+    loop = ClosedLoop(
+        sphere_scene, ClosedLoopConfig(contact_shapes="ellipsoids", contact_margin=0.02, **small)
+    )
     model = loop.contact.contact
     robot = loop.robot
     assert model.link_ellipsoids is not None
@@ -228,19 +230,24 @@ def test_contact_term_collides_the_gates_inflated_ellipsoids(sphere_scene):
     for link, (centre, axes) in expected.items():
         np.testing.assert_allclose(model.link_ellipsoids[link][0], centre)
         np.testing.assert_allclose(model.link_ellipsoids[link][1], axes)
-    hulls = ClosedLoop(sphere_scene, ClosedLoopConfig(contact_shapes="links", **small))
+    hulls = ClosedLoop(sphere_scene, ClosedLoopConfig(**small))
     assert hulls.contact.contact.link_ellipsoids is None
 
 
 @pytest.mark.slow
 def test_franka_hearts_with_the_contact_term_needs_no_fallback():
-    """The paper's cost on the main scene (N = 100, CPU, ~40 s): the goal in <= 30 steps and the
-    gate rejects (almost) nothing, because the contact term sees what the gate certifies."""
+    """The contact term alone with the gate's inflated ellipsoids on the main scene (N = 100, CPU,
+    ~40 s): the goal in <= 30 steps and the gate rejects (almost) nothing, because the contact term
+    sees what the gate certifies."""
     import scenes
 
     scene = scenes.load("scenes/franka_hearts.usda")
     cfg = ClosedLoopConfig(
-        mppi=MPPIConfig(sample_count=100), collision="contact", max_steps=60, audit_draws=100
+        mppi=MPPIConfig(sample_count=100),
+        collision="contact",
+        contact_shapes="ellipsoids",
+        max_steps=60,
+        audit_draws=100,
     )
     out = ClosedLoop(scene, cfg).run().outcome
     assert out["success"] and out["steps"] <= 30, out

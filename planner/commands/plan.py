@@ -10,7 +10,9 @@ With ``--json`` it prints exactly one object (stable keys)::
 
 ``collision`` is MPPI's collision term actually used: ``contact`` (Newton contact force against
 the obstacle meshes), ``risk`` (risk of the inflated link ellipsoids), ``both`` or ``none``;
-``--collision auto`` (default) means ``contact`` on CUDA and ``risk`` on the CPU.
+``--collision auto`` (default) means ``both`` on CUDA and ``risk`` on the CPU; ``--contact-shapes``
+picks what the contact term collides (``links``: the link hulls; ``ellipsoids``: the gate's
+inflated link ellipsoids, which ``--collision contact`` alone needs to plan without rejections).
 
 ``--out RUN`` writes RUN.npz and RUN.json (planner/run_record.py). Progress goes to stderr
 unless ``--json``. ``--task K`` replaces the scene's start and goal by task K of the scene's
@@ -88,8 +90,14 @@ def add_arguments(parser) -> None:
         "--collision",
         default="auto",
         metavar="COST",
-        help="MPPI's collision term: auto | risk | contact | both (default auto: contact, the Newton "
-        "contact force against the obstacle meshes, on CUDA; risk, of the inflated link ellipsoids, on the CPU)",
+        help="MPPI's collision term: auto | risk | contact | both (default auto: both, the Newton contact "
+        "force against the obstacle meshes plus the risk of the inflated link ellipsoids, on CUDA; risk on the CPU)",
+    )
+    parser.add_argument(
+        "--contact-shapes",
+        choices=("links", "ellipsoids"),
+        default="links",
+        help="what the contact term collides: the links' hulls (default) or the gate's inflated link ellipsoids",
     )
     parser.add_argument("--no-gate", action="store_true", help="ablation: apply u* without certification")
     parser.add_argument(
@@ -156,6 +164,7 @@ def run(args) -> int:
         gate=not args.no_gate,
         gate_prediction=args.gate_prediction,
         collision=args.collision,
+        contact_shapes=args.contact_shapes,
         seed=args.seed,
         max_steps=args.steps or ClosedLoopConfig.max_steps,
     )
