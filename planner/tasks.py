@@ -3,8 +3,10 @@ configurations (section IV-C), deterministic by seed, for any scene.
 
 A task is a start configuration q_s and a goal position p_g = FK_ee(q_g) for a second random
 configuration q_g. Both are drawn uniformly inside the joint limits shrunk by ``limit_margin`` and
-kept only if (1) every link-ellipsoid probe point at q_s and at q_g has Cantelli risk bound
-<= Delta for every obstacle (the robot starts and ends outside the risk contours), (2) the
+kept only if (1) every probe point of the link ellipsoids grown by ``clearance`` (5 cm) at q_s
+and at q_g has Cantelli risk bound <= Delta / 2 for every obstacle (the closed loop's default
+Delta_o: the robot starts and ends where the gate can certify it; with the bare ellipsoids at
+Delta, some starts could never be certified and every step of such a run fell back), (2) the
 end effector is above ``min_height`` at both, and (3) |FK_ee(q_s) - p_g| >= ``min_distance``.
 Draws use numpy's default_rng(seed); rejected draws are skipped, so the list depends only on the
 seed and the scene.
@@ -52,12 +54,13 @@ def generate_tasks(
     min_distance: float = 0.3,
     max_draws: int = 20_000,
     through_obstacles: bool = False,
+    clearance: float = 0.05,
 ) -> list[Task]:
     """``count`` tasks for ``scene`` (see the module docstring). Raises InputError if too few fit."""
     from scenes.robots import load_robot
 
     from .errors import InputError
-    from .link_ellipsoids import LinkEllipsoids
+    from .link_ellipsoids import LinkEllipsoids, inflate_axes
     from .metrics import ellipsoid_probe_points
 
     base_dir = None if scene.path is None else str(__import__("pathlib").Path(scene.path).parent)
@@ -74,8 +77,9 @@ def generate_tasks(
         if position[2] < min_height:
             return False, position
         centres, axes = links.nominal(q)
+        axes = inflate_axes(axes, np.full(len(axes), clearance)) if clearance > 0 else axes
         points = (centres[:, None, :] + np.einsum("eij,pj->epi", axes, probe)).reshape(-1, 3)
-        if scene.obstacles and np.any(scene.risk(points) > scene.delta):
+        if scene.obstacles and np.any(scene.risk(points) > 0.5 * scene.delta):
             return False, position
         return True, position
 

@@ -10,7 +10,7 @@ from planner.tasks import generate_tasks
 
 def test_tasks_are_deterministic_and_valid(scenes_dir):
     import scenes
-    from planner.link_ellipsoids import LinkEllipsoids
+    from planner.link_ellipsoids import LinkEllipsoids, inflate_axes
     from scenes.robots import load_robot
 
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
@@ -38,6 +38,9 @@ def test_tasks_are_deterministic_and_valid(scenes_dir):
             centres, axes = links.nominal(q)
             points = (centres[:, None] + np.einsum("eij,pj->epi", axes, probe)).reshape(-1, 3)
             assert scene.safe(points).all()
+            grown = inflate_axes(axes, np.full(len(axes), 0.05))  # the default clearance
+            points = (centres[:, None] + np.einsum("eij,pj->epi", grown, probe)).reshape(-1, 3)
+            assert np.all(scene.risk(points) <= 0.5 * scene.delta)
 
 
 def test_tasks_through_obstacles_cross_an_unsafe_set(scenes_dir):
