@@ -39,19 +39,6 @@ DEFAULT_VARIANTS = (
 )
 
 
-def _best_ms(function, repeat: int, device: str) -> float:
-    import warp as wp
-
-    best = np.inf
-    for _ in range(repeat):
-        wp.synchronize_device(device)
-        start = time.perf_counter()
-        function()
-        wp.synchronize_device(device)
-        best = min(best, time.perf_counter() - start)
-    return 1e3 * best
-
-
 def _parse(variant: str) -> dict:
     resolution, _, rest = variant.partition(":")
     parts = rest.split("+")
@@ -85,7 +72,7 @@ def main() -> None:
 
     import scenes
     from kernels.contact_cost import ContactForceCost
-    from planner.device import resolve_device
+    from planner.device import best_time_ms, resolve_device
     from scenes.meshing import risk_contour_mesh
     from scenes.robots import load_robot
 
@@ -143,8 +130,8 @@ def main() -> None:
             print(f"| {variant} | {sum(len(f) for _, f in meshes)} | failed: {type(exc).__name__}: {exc} |")
             continue
         build = time.perf_counter() - start
-        stage_ms = {name: _best_ms(fn, args.repeat, device) for name, fn in cost.stages(q)}
-        total = _best_ms(lambda c=cost: c.evaluate(q), args.repeat, device)
+        stage_ms = {name: best_time_ms(fn, args.repeat, device) for name, fn in cost.stages(q)}
+        total = best_time_ms(lambda c=cost: c.evaluate(q), args.repeat, device)
         force = cost.force.numpy().astype(np.float64)
         touching = force > 0
         if reference is None:

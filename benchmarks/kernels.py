@@ -26,26 +26,14 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path = [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
 
 
-def _time(function, repeat: int, device: str) -> float:
-    """Best of ``repeat`` wall times [ms] of function(), synchronised."""
-    import warp as wp
-
-    best = np.inf
-    for _ in range(repeat):
-        wp.synchronize_device(device)
-        start = time.perf_counter()
-        function()
-        wp.synchronize_device(device)
-        best = min(best, time.perf_counter() - start)
-    return 1e3 * best
-
-
 def _graph_time(function, repeat: int, device: str) -> float:
     import warp as wp
 
     with wp.ScopedCapture(device) as capture:
         function()
-    return _time(lambda: wp.capture_launch(capture.graph), repeat, device)
+    from planner.device import best_time_ms
+
+    return best_time_ms(lambda: wp.capture_launch(capture.graph), repeat, device)
 
 
 def main() -> None:
@@ -69,7 +57,7 @@ def main() -> None:
 
     import scenes
     from kernels.contact_cost import ContactForceCost
-    from planner.device import resolve_device
+    from planner.device import best_time_ms, resolve_device
     from planner.link_ellipsoids import LinkEllipsoids, inflation_scale
     from scenes.meshing import CONTACT_MESH_RESOLUTION, risk_contour_mesh
     from scenes.robots import load_robot
@@ -109,7 +97,7 @@ def main() -> None:
     ]
     rows = []
     for name, n, function in stages:
-        ms = _time(function, args.repeat, device)
+        ms = best_time_ms(function, args.repeat, device)
         graph_ms = _graph_time(function, args.repeat, device) if args.graph and device != "cpu" else None
         rows.append((name, n, ms, graph_ms))
     contacts = cost.contact_count()

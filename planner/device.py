@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from .errors import InputError
 
-__all__ = ["resolve_device"]
+__all__ = ["best_time_ms", "resolve_device"]
 
 
 def resolve_device(name: str | None = "cpu") -> str:
@@ -33,3 +33,20 @@ def resolve_device(name: str | None = "cpu") -> str:
             raise InputError(f"--device {name}: only {count} CUDA device(s) present")
         return f"cuda:{index}"
     raise InputError(f"--device {name!r}: expected cpu, cuda or cuda:N")
+
+
+def best_time_ms(function, repeat: int, device: str) -> float:
+    """Best of ``repeat`` wall times [ms] of ``function()``, the device synchronised before and
+    after each call (for benchmarks: kernel launches are asynchronous on CUDA)."""
+    import time
+
+    import warp as wp
+
+    best = float("inf")
+    for _ in range(max(int(repeat), 1)):
+        wp.synchronize_device(device)
+        start = time.perf_counter()
+        function()
+        wp.synchronize_device(device)
+        best = min(best, time.perf_counter() - start)
+    return 1e3 * best
