@@ -151,4 +151,10 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from planner.errors import InputError
+    from scenes.errors import SceneError
+
+    try:
+        main()
+    except (InputError, SceneError) as error:  # bad scene file or option: one line, no traceback
+        sys.exit(f"error: {error}")

@@ -144,4 +144,10 @@ def _count_device_calls(run) -> dict[str, int]:
 
 
 if __name__ == "__main__":
-    main()
+    from planner.errors import InputError
+    from scenes.errors import SceneError
+
+    try:
+        main()
+    except (InputError, SceneError) as error:  # bad scene file or option: one line, no traceback
+        sys.exit(f"error: {error}")

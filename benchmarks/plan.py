@@ -106,13 +106,12 @@ def main() -> None:
     )
     print(header + "   [ms, median]")
     for count in [int(v) for v in args.samples.split(",")]:
+        contact = {name: value for name, value in (("contact_shapes", args.contact_shapes),
+                   ("contact_mesh_resolution", args.contact_resolution),
+                   ("contact_triangle_pairs", args.contact_pairs)) if value is not None}  # fmt: skip
         cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=count, horizon=args.horizon), dynamics=args.dynamics,
                                max_steps=args.steps + 2, audit_draws=0, risk_cost=not args.no_risk_cost,
-                               collision=args.collision)  # fmt: skip
-        for name, value in (("contact_shapes", args.contact_shapes), ("contact_mesh_resolution", args.contact_resolution),
-                            ("contact_triangle_pairs", args.contact_pairs)):  # fmt: skip
-            if value is not None:
-                setattr(cfg, name, value)
+                               collision=args.collision, **contact)  # fmt: skip
         loop = ClosedLoop(scene, cfg, device=device)
         mppi = loop.mppi
         parts = {k: [] for k in ("sample", "rollout", "cost", "update")}
@@ -131,4 +130,10 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from planner.errors import InputError
+    from scenes.errors import SceneError
+
+    try:
+        main()
+    except (InputError, SceneError) as error:  # bad scene file or option: one line, no traceback
+        sys.exit(f"error: {error}")

@@ -168,6 +168,10 @@ class ClosedLoopConfig:
             from .errors import InputError
 
             raise InputError(f"gate_refine_budget {self.gate_refine_budget}: expected >= 0 boxes")
+        if self.contact_triangle_pairs is not None and int(self.contact_triangle_pairs) < 1:
+            from .errors import InputError
+
+            raise InputError(f"contact_triangle_pairs {self.contact_triangle_pairs}: expected >= 1 per state")
         if int(self.contact_mesh_resolution) < 4:
             from .errors import InputError
 
