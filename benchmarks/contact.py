@@ -96,17 +96,14 @@ def main() -> None:
         "| touching | agree | force rel. diff |"
     )
     print("|" + " --- |" * 12, flush=True)
-    from planner.closed_loop import ClosedLoopConfig
+    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
     from planner.gate import MotionUncertainty, risk_budget
-    from planner.link_ellipsoids import step_inflated_table
 
     loop_cfg = ClosedLoopConfig()
-    motion = MotionUncertainty.from_text(scene.motion_noise)
     budget = risk_budget(scene.delta, scene.max_planning_cycles or loop_cfg.max_steps)
-    gate_ellipsoids = step_inflated_table(
-        robot, np.full(robot.nq, loop_cfg.mppi.dt * motion.std), budget.delta_ell,
-        "gaussian" if motion.gaussian else "any", loop_cfg.contact_margin,
-    )  # fmt: skip
+    gate_ellipsoids = ClosedLoop.contact_ellipsoids(
+        robot, loop_cfg, budget, MotionUncertainty.from_text(scene.motion_noise)
+    )
     mesh_cache: dict[int, list] = {}
     reference = None
     for variant in args.variants.split(","):

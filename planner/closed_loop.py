@@ -296,6 +296,15 @@ class ClosedLoop:
             )
 
     @staticmethod
+    def contact_ellipsoids(robot, cfg: ClosedLoopConfig, budget: RiskBudget, motion) -> dict:
+        """{link: (centre, axes)} in the link frames [m] that ``contact_shapes="ellipsoids"``
+        collides: the gate's one-step inflation for ``motion`` at Delta_ell, plus ``contact_margin``."""
+        from .link_ellipsoids import step_inflated_table
+
+        std = np.full(robot.nq, cfg.mppi.dt * motion.std)
+        return step_inflated_table(robot, std, budget.delta_ell, motion.distribution, cfg.contact_margin)
+
+    @staticmethod
     def collision_cost(scene, cfg: ClosedLoopConfig, robot, budget: RiskBudget, motion, device: str):
         """The ContactCost ``cfg.collision`` names on ``device`` (None: no collision term)."""
         mode = resolve_collision(cfg.collision, device)
@@ -315,12 +324,8 @@ class ClosedLoop:
 
             options = {}
             if cfg.contact_shapes == "ellipsoids":
-                from .link_ellipsoids import step_inflated_table
-
-                options = dict(link_shape="ellipsoid", link_ellipsoids=step_inflated_table(
-                    robot, np.full(robot.nq, mcfg.dt * motion.std), budget.delta_ell,
-                    "gaussian" if motion.gaussian else "any", cfg.contact_margin,
-                ))  # fmt: skip
+                options = dict(link_shape="ellipsoid", link_ellipsoids=ClosedLoop.contact_ellipsoids(
+                    robot, cfg, budget, motion))  # fmt: skip
             if cfg.contact_triangle_pairs is not None:
                 options["triangle_pairs_per_state"] = int(cfg.contact_triangle_pairs)
             terms.append(NewtonContactCost.from_scene(

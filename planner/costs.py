@@ -179,7 +179,7 @@ class RiskContourCost:
         self.inflation = inflation
         self.delta_o, self.margin, self.device = float(delta_o), float(margin), device
         self.links = LinkEllipsoids(robot, (n, h), device)
-        self.scale = inflation_scale(delta_ell, nq, "gaussian" if motion.gaussian else "any")
+        self.scale = inflation_scale(delta_ell, nq, motion.distribution)
         steps = torch.arange(1, h + 1, dtype=torch.float32, device=device).view(1, h, 1)
         self.offset = (dt * motion.mean * steps).expand(1, h, nq).contiguous()  # (1, H, nq) [rad]
         growth = steps.sqrt() if inflation == "accumulated" else torch.ones_like(steps)

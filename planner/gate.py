@@ -92,6 +92,11 @@ class MotionUncertainty:
     std: float
     gaussian: bool
 
+    @property
+    def distribution(self) -> str:
+        """``gaussian`` or ``any``: the argument of ``inflation_scale`` for this noise."""
+        return "gaussian" if self.gaussian else "any"
+
     @staticmethod
     def from_text(text: str | None) -> MotionUncertainty:
         """From a scene-syntax distribution (None: no motion noise)."""
@@ -156,7 +161,7 @@ class CertificationGate:
         else:
             mean = q_next + self.dt * self.motion.mean
             std = np.full(nq, self.dt * self.motion.std)
-            distribution = "gaussian" if self.motion.gaussian else "any"
+            distribution = self.motion.distribution
         if not np.any(std > 0):
             return self.links.nominal(mean)
         return self.links.inflate(
@@ -169,7 +174,7 @@ class CertificationGate:
             std, distribution = np.asarray(spread, dtype=np.float64), "gaussian"
         else:
             std = np.full(nq, self.dt * self.motion.std)
-            distribution = "gaussian" if self.motion.gaussian else "any"
+            distribution = self.motion.distribution
         if not np.any(std > 0):
             return None
         scale = _inflation_scale(self.budget.delta_ell, nq, distribution)

@@ -60,6 +60,7 @@ def generate_tasks(
     from scenes.robots import load_robot
 
     from .errors import InputError
+    from .gate import risk_budget
     from .link_ellipsoids import LinkEllipsoids, inflate_axes
     from .metrics import ellipsoid_probe_points
 
@@ -71,6 +72,7 @@ def generate_tasks(
     lower, upper = robot.lower + limit_margin, robot.upper - limit_margin
     probe = ellipsoid_probe_points()
     rng = np.random.default_rng(seed)
+    delta_o = risk_budget(scene.delta, 1).delta_o  # the closed loop's default split of Delta
 
     def acceptable(q: np.ndarray) -> tuple[bool, np.ndarray]:
         position = chain.forward_numpy(q)[ee, :3, 3]
@@ -79,7 +81,7 @@ def generate_tasks(
         centres, axes = links.nominal(q)
         axes = inflate_axes(axes, np.full(len(axes), clearance)) if clearance > 0 else axes
         points = (centres[:, None, :] + np.einsum("eij,pj->epi", axes, probe)).reshape(-1, 3)
-        if scene.obstacles and np.any(scene.risk(points) > 0.5 * scene.delta):
+        if scene.obstacles and np.any(scene.risk(points) > delta_o):
             return False, position
         return True, position
 
