@@ -34,14 +34,14 @@ def main() -> None:
     import warp as wp
 
     import scenes
-    from kernels.risk_field import RiskField
+    from kernels.risk_field import RiskField, risk_polynomials
     from planner.device import resolve_device
 
     device = resolve_device(args.device)
     scene = scenes.load(args.scene)
     capacity = max(args.points)
     field = RiskField(
-        [(ob.mean_polynomial.to_arrays(), ob.second_moment_polynomial.to_arrays()) for ob in scene.obstacles],
+        [risk_polynomials(ob) for ob in scene.obstacles],
         np.array([ob.world_to_local for ob in scene.obstacles]),
         capacity,
         device,

@@ -2,9 +2,14 @@
 
 For each point p and obstacle i (polynomials in the obstacle's local frame, p_local = T_i^-1 p)::
 
-    P2 = E[o_i(p_local, w)]     P1 = E[o_i(p_local, w)^2]
-    risk = (P1 - P2^2) / P1  if P2 > 0  else 1          (Cantelli; clipped to [0, 1])
-    safe(p) = all_i  P2 > 0  and  P2^2 >= (1 - Delta) P1
+    P2 = E[o_i(p_local, w)]     V = Var o_i(p_local, w)     (the variance form: no P1 - P2^2)
+    e2 = eps A_P2(|p_local|)    eV = eps A_V(|p_local|)     (rounding allowances, eps relative)
+    risk = (V + eV) / (V + eV + (P2 - e2)^2)  if P2 - e2 > 0 and V >= -eV and all finite, else 1
+    safe(p) = all_i  risk_i <= Delta
+
+``risk`` is never below the Cantelli bound of the exact moments (scenes/obstacle.py explains the
+allowance; ``eps = 0`` gives the plain float64 value for a cost term that needs no proof). The
+outputs also hold P1 = V + P2^2 for callers that want it.
 
 ``RiskField`` allocates its model arrays once; ``evaluate`` launches one kernel over the points.
 """
@@ -16,7 +21,14 @@ import warp as wp
 
 from .polynomials import PackedPolynomials, eval_polynomial, pack_polynomials
 
-__all__ = ["RiskField", "risk_field_kernel"]
+__all__ = ["RiskField", "risk_field_kernel", "risk_polynomials"]
+
+
+def risk_polynomials(obstacle) -> tuple:
+    """(P2, V, A_P2, A_V) of a scenes.UncertainObstacle as packed-array pairs for RiskField."""
+    a_p2, a_v = obstacle.magnitude_polynomials
+    polys = (obstacle.mean_polynomial, obstacle.variance_polynomial, a_p2, a_v)
+    return tuple(p.to_arrays(("x", "y", "z")) for p in polys)
 
 
 @wp.kernel
@@ -28,6 +40,7 @@ def risk_field_kernel(
     world_to_local: wp.array(dtype=wp.mat44d),
     obstacle_count: int,
     delta: wp.float64,
+    eps: wp.float64,
     # inputs
     points_in: wp.array(dtype=wp.vec3d),
     # outputs
@@ -46,14 +59,29 @@ def risk_field_kernel(
             T[1, 0] * p[0] + T[1, 1] * p[1] + T[1, 2] * p[2] + T[1, 3],
             T[2, 0] * p[0] + T[2, 1] * p[1] + T[2, 2] * p[2] + T[2, 3],
         )
-        p2 = eval_polynomial(exponents, coefficients, offsets[2 * i], offsets[2 * i + 1], local)
-        p1 = eval_polynomial(exponents, coefficients, offsets[2 * i + 1], offsets[2 * i + 2], local)
+        p2 = eval_polynomial(exponents, coefficients, offsets[4 * i], offsets[4 * i + 1], local)
+        var = eval_polynomial(exponents, coefficients, offsets[4 * i + 1], offsets[4 * i + 2], local)
+        e2 = wp.float64(0.0)
+        ev = wp.float64(0.0)
+        if eps > wp.float64(0.0):
+            magnitude = wp.vec3d(wp.abs(local[0]), wp.abs(local[1]), wp.abs(local[2]))
+            e2 = eps * eval_polynomial(
+                exponents, coefficients, offsets[4 * i + 2], offsets[4 * i + 3], magnitude
+            )
+            ev = eps * eval_polynomial(
+                exponents, coefficients, offsets[4 * i + 3], offsets[4 * i + 4], magnitude
+            )
+        low = p2 - e2
+        high = var + ev
         risk = wp.float64(1.0)
-        if p2 > wp.float64(0.0) and p1 > wp.float64(0.0):
-            risk = wp.clamp((p1 - p2 * p2) / p1, wp.float64(0.0), wp.float64(1.0))
-        if not (p2 > wp.float64(0.0) and p2 * p2 >= (wp.float64(1.0) - delta) * p1):
+        # comparisons are false for NaN, so a non-finite value keeps risk 1
+        if low > wp.float64(0.0) and high >= wp.float64(0.0) and high + low * low < wp.float64(1.0e300):
+            risk = wp.min(
+                high / (high + low * low) * wp.float64(1.0 + 4.0 * 1.1102230246251565e-16), wp.float64(1.0)
+            )
+        if not (risk <= delta):
             all_safe = wp.int32(0)
-        p1_out[pid, i] = p1
+        p1_out[pid, i] = var + p2 * p2
         p2_out[pid, i] = p2
         risk_out[pid, i] = risk
     safe_out[pid] = all_safe
@@ -63,17 +91,24 @@ class RiskField:
     """Batched risk field of a set of obstacles on one Warp device.
 
     Args:
-        moment_polynomials: per obstacle, ((P2 exponents (M,3), coefficients (M,)),
-            (P1 exponents, coefficients)) in the obstacle's local frame.
+        moment_polynomials: per obstacle, the four polynomials (P2, V, A_P2, A_V) as (exponents
+            (M, 3), coefficients (M,)) in the obstacle's local frame (``risk_polynomials``).
         world_to_local: (n_obstacles, 4, 4) affine transforms.
         capacity: number of points the output buffers hold; ``evaluate`` takes up to that many.
         device: Warp device string.
+        eps: relative rounding allowance (scenes.obstacle.COEFFICIENT_RELATIVE_ERROR: a risk never
+            below the exact bound); 0 for a cost term (skips A_P2, A_V).
     """
 
-    def __init__(self, moment_polynomials, world_to_local: np.ndarray, capacity: int, device: str):
+    def __init__(
+        self, moment_polynomials, world_to_local: np.ndarray, capacity: int, device: str, eps: float = 0.0
+    ):
         polys = []
-        for p2, p1 in moment_polynomials:
-            polys.extend([p2, p1])
+        for entry in moment_polynomials:
+            if len(entry) != 4:
+                raise ValueError("RiskField takes (P2, V, A_P2, A_V) per obstacle (risk_polynomials)")
+            polys.extend(entry)
+        self.eps = float(eps)
         self.device = device
         self.obstacle_count = len(moment_polynomials)
         self.packed: PackedPolynomials = pack_polynomials(polys, device)
@@ -101,6 +136,7 @@ class RiskField:
                 self.world_to_local,
                 self.obstacle_count,
                 wp.float64(delta),
+                wp.float64(self.eps),
                 points,
             ],
             outputs=[self.p1, self.p2, self.risk, self.safe],

@@ -39,7 +39,7 @@ import numpy as np
 from kernels.bounds import MAX_DEGREE as BOUND_MAX_DEGREE
 from kernels.bounds import BernsteinBounds, WarpSymmetricPowers, refine_bound
 from kernels.falsify import Falsifier, ball_points
-from scenes.obstacle import UncertainObstacle
+from scenes.obstacle import COEFFICIENT_RELATIVE_ERROR, UncertainObstacle
 from scenes.polynomial import Polynomial
 
 from .errors import InputError
@@ -143,18 +143,6 @@ def ellipsoid_shapes(radii: np.ndarray, rotations: np.ndarray | None = None) -> 
     return shapes
 
 
-def _abs_poly(poly: Polynomial) -> Polynomial:
-    return Polynomial(poly.variables, {e: abs(c) for e, c in poly.terms.items()})
-
-
-def _abs_expectation(obstacle: UncertainObstacle, poly: Polynomial) -> Polynomial:
-    """E over the parameters with |raw moments|: the absolute-value version of the moments."""
-    for name, dist in zip(obstacle.parameters, obstacle.distributions):
-        moments = [abs(m) for m in dist.raw_moments(poly.degree_in(name))]
-        poly = poly.expectation(name, moments)
-    return poly
-
-
 def moment_factors(obstacle: UncertainObstacle):
     """o(p, w) = sum_m h_m(p) w^a_m grouped by parameter monomial: (h (M,) as (exponents (., 3),
     coefficients) in the local frame, mean_m = E[w^a_m] (M,), gram_mn = E[w^(a_m + a_n)] (M, M)),
@@ -181,20 +169,17 @@ class _ObstacleModel:
 
     def __init__(self, obstacle: UncertainObstacle, delta: float):
         self.name = obstacle.name
-        p2 = obstacle.mean_polynomial
-        q = obstacle.safety_polynomial(delta)
         xyz = ("x", "y", "z")
-        # The same computation as q's (moments, products) on absolute values majorises every
-        # rounding made while forming q; relative 1e-12 covers its depth (< 1e3 operations).
-        o_abs = _abs_poly(obstacle.polynomial)
-        p2_maj = _abs_expectation(obstacle, o_abs)
-        p1_maj = _abs_expectation(obstacle, o_abs * o_abs)
-        majorant = p2_maj * p2_maj + p1_maj.scale(1.0 - delta)
+        q = obstacle.safety_polynomial(delta)
+        # q = Delta P2^2 - (1 - Delta) V from exact moments (scenes/obstacle.py): its coefficients
+        # err by at most COEFFICIENT_RELATIVE_ERROR times the majorant's, which replaces every
+        # coefficient and moment by a magnitude bound (the moments' stated error included).
+        majorant = obstacle.safety_majorant(delta)
         self.degree = max(1, q.degree)
         self.exponents, self.coefficients = q.to_arrays(xyz)
         self.majorant = majorant.to_arrays(xyz)
         self.world_to_local = np.asarray(obstacle.world_to_local, dtype=np.float64)
-        self.p2_abs = _abs_poly(p2)
+        self.p2_abs = obstacle.magnitude_polynomials[0]
         self._p2_abs_arrays = self.p2_abs.to_arrays(xyz)
         self.compositions: dict[int, AffineComposition] = {}
 
@@ -206,7 +191,7 @@ class _ObstacleModel:
                 self.degree,
                 variable_count,
                 majorant=self.majorant,
-                relative_error=1e-12,
+                relative_error=COEFFICIENT_RELATIVE_ERROR,
                 powers=powers,
                 pre_map=self.world_to_local[:3, :3],
             )
@@ -330,7 +315,8 @@ class Certifier:
         for k, m in enumerate(self.models):
             exponents, coefficients = m._p2_abs_arrays
             local = np.abs(m.local_offsets(centres))
-            out[:, k] = 1e-12 * (1.0 + np.prod(local[:, None, :] ** exponents[None], axis=2) @ coefficients)
+            magnitude = np.prod(local[:, None, :] ** exponents[None], axis=2) @ coefficients
+            out[:, k] = COEFFICIENT_RELATIVE_ERROR * (1.0 + magnitude)
         return out
 
     @staticmethod

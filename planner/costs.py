@@ -168,7 +168,7 @@ class RiskContourCost:
     ):
         import warp as wp
 
-        from kernels.risk_field import RiskField
+        from kernels.risk_field import RiskField, risk_polynomials
 
         from .link_ellipsoids import LinkEllipsoids, inflation_scale
         from .warp_bridge import to_torch, to_warp
@@ -204,9 +204,9 @@ class RiskContourCost:
         edge = self.centres.shape[2] * probe.shape[0]
         self.points = torch.zeros(n, h, edge, 3, dtype=torch.float64, device=device)
         self._points_wp = to_warp(self.points.view(-1, 3), wp.vec3d, "points")
-        moments = [(o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in obstacles]
+        moments = [risk_polynomials(o) for o in obstacles]
         transforms = np.array([o.world_to_local for o in obstacles]).reshape(-1, 4, 4)
-        self.field = RiskField(moments, transforms, n * h * edge, device)
+        self.field = RiskField(moments, transforms, n * h * edge, device)  # eps 0: a cost, not a proof
         self.risk = to_torch(self.field.risk)  # (N H E P, K)
         self.obstacle_count = len(obstacles)
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import SceneError
-from .obstacle import UncertainObstacle, cantelli_bound
+from .obstacle import UncertainObstacle
 
 __all__ = ["CONTACT_MESH_RESOLUTION", "risk_contour_mesh", "unsafe_bounds"]
 
@@ -26,7 +26,7 @@ CONTACT_MESH_RESOLUTION = 24
 
 
 def _local_risk(obstacle: UncertainObstacle, local: np.ndarray) -> np.ndarray:
-    return cantelli_bound(obstacle.second_moment_polynomial(local), obstacle.mean_polynomial(local))
+    return obstacle.risk_local(local)
 
 
 def unsafe_bounds(

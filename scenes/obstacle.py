@@ -12,6 +12,23 @@ where P2 > 0 and 1 elsewhere. The Delta-safe set (DESIGN.md section 1) is
     C(Delta) = { p : P2(p) > 0  and  q(p) = P2^2 - (1 - Delta) P1 >= 0 }.
 
 (The seed paper's Eq. (3) writes P2 <= 0, which is the sign of the {o >= 0} convention.)
+
+The variance form
+-----------------
+P1 - P2^2 cancels wherever the parameters' spread is small against o (a narrow window, a
+well-known obstacle): both are large and the difference is the whole bound. So the variance is
+a polynomial of its own, from the parameter covariances computed in mpmath::
+
+    o(p, w) = sum_m h_m(p) w^a_m          (a_m: the parameter monomials of o)
+    V(p) = Var o(p, w) = sum_mn Sigma_mn h_m(p) h_n(p),   Sigma_mn = Cov(w^a_m, w^a_n)
+    risk(p) = V / (V + P2^2)   (P2 > 0),    q = Delta P2^2 - (1 - Delta) V
+
+Fail closed, and never below the exact bound: ``risk`` evaluates P2 and V with a rounding
+allowance ``e = COEFFICIENT_RELATIVE_ERROR * A(|p|)``, A the same polynomial with every
+coefficient and moment replaced by a magnitude bound (``magnitude_polynomials``); it reports
+``(V + e_V) / (V + e_V + (P2 - e_P2)^2)`` where ``P2 - e_P2 > 0``, and 1 where that is not
+positive, where V < -e_V (impossible for exact moments) or where a value is not finite. So the
+reported risk is >= the Cantelli bound of the exact moments at the (local) point.
 """
 
 from __future__ import annotations
@@ -21,12 +38,49 @@ from functools import cached_property
 
 import numpy as np
 
-from .distributions import Distribution
+from .distributions import (
+    MOMENT_RELATIVE_ERROR,
+    Distribution,
+    DistributionError,
+    monomial_moments,
+    validate_moments,
+)
 from .polynomial import Polynomial
 
-__all__ = ["UncertainObstacle", "SPATIAL"]
+__all__ = [
+    "UncertainObstacle",
+    "SPATIAL",
+    "COEFFICIENT_RELATIVE_ERROR",
+    "ParameterMoments",
+    "cantelli_bound",
+    "cantelli_upper_bound",
+]
 
 SPATIAL = ("x", "y", "z")
+
+#: Relative error of P2, V and q, coefficient by coefficient and evaluated at a point, measured
+#: against their magnitude polynomials: the moments' 2^-52 (``MOMENT_RELATIVE_ERROR``, in products
+#: of at most a few factors) plus float64 algebra and evaluation of depth < 1e3 operations
+#: (< 1e3 * 2^-53 = 1.1e-13). The certifier's coefficient-error majorant uses the same figure.
+COEFFICIENT_RELATIVE_ERROR = 1e-12 + 8 * MOMENT_RELATIVE_ERROR
+
+
+@dataclass(frozen=True)
+class ParameterMoments:
+    """o(p, w) = sum_m h_m(p) w^a_m and the moments of the parameter monomials w^a_m.
+
+    exponents: (M, k) parameter exponents a_m. spatial: the M polynomials h_m in (x, y, z).
+    mean: (M,) E[w^a_m]. covariance: (M, M) Cov(w^a_m, w^a_n), from mpmath moments (no float64
+    cancellation). mean_magnitude, covariance_magnitude: bounds A >= |value| with
+    |float value - exact| <= MOMENT_RELATIVE_ERROR * A (entrywise).
+    """
+
+    exponents: np.ndarray
+    spatial: tuple[Polynomial, ...]
+    mean: np.ndarray
+    covariance: np.ndarray
+    mean_magnitude: np.ndarray
+    covariance_magnitude: np.ndarray
 
 
 @dataclass
@@ -66,11 +120,30 @@ class UncertainObstacle:
         linear = self.local_to_world[:3, :3]
         if not np.all(np.isfinite(self.local_to_world)) or abs(np.linalg.det(linear)) < 1e-12:
             raise ValueError(f"{self.name}: the prim transform is singular or not finite")
+        self._check_moments()
 
     # ------------------------------------------------------------------------- moments
-    def _expect(self, poly: Polynomial) -> Polynomial:
+    def _check_moments(self) -> None:
+        """Compute and validate every parameter's moments up to the order P1 needs (2 deg_w o);
+        a sequence that fails is refused here, naming the obstacle and the parameter."""
         for name, dist in zip(self.parameters, self.distributions):
-            poly = poly.expectation(name, dist.raw_moments(poly.degree_in(name)))
+            order = 2 * self.polynomial.degree_in(name)
+            try:
+                validate_moments(dist, dist.raw_moments(order), dist.moment_errors(order))
+            except DistributionError as exc:
+                raise DistributionError(f"{self.name}: parameter {name!r}: {exc}") from None
+
+    def _expect(self, poly: Polynomial, magnitudes: bool = False) -> Polynomial:
+        """E over the parameters; with ``magnitudes``, |coefficients| and moment magnitude bounds
+        (|m_n| + err_n / MOMENT_RELATIVE_ERROR), the majorant of the rounding of the exact form."""
+        if magnitudes:
+            poly = Polynomial(poly.variables, {e: abs(c) for e, c in poly.terms.items()})
+        for name, dist in zip(self.parameters, self.distributions):
+            n = poly.degree_in(name)
+            moments = dist.raw_moments(n)
+            if magnitudes:
+                moments = [abs(m) + e / MOMENT_RELATIVE_ERROR for m, e in zip(moments, dist.moment_errors(n))]
+            poly = poly.expectation(name, moments)
         return poly
 
     @cached_property
@@ -80,13 +153,65 @@ class UncertainObstacle:
 
     @cached_property
     def second_moment_polynomial(self) -> Polynomial:
-        """P1(p) = E[o(p, w)^2] in local coordinates."""
+        """P1(p) = E[o(p, w)^2] in local coordinates (the falsifier's form; prefer V for bounds)."""
         return self._expect(self.polynomial * self.polynomial)
 
+    @cached_property
+    def parameter_moments(self) -> ParameterMoments:
+        """The parameter monomials of o and their mean and covariance (see ``ParameterMoments``)."""
+        groups: dict[tuple[int, ...], dict] = {}
+        for e, c in self.polynomial.terms.items():
+            part = groups.setdefault(tuple(e[3:]), {})
+            part[tuple(e[:3])] = part.get(tuple(e[:3]), 0.0) + c
+        monomials = sorted(groups)
+        mean, covariance, mean_mag, cov_mag = monomial_moments(self.distributions, monomials)
+        spatial = tuple(Polynomial(SPATIAL, groups[a]) for a in monomials)
+        return ParameterMoments(
+            np.array(monomials, dtype=np.int64).reshape(len(monomials), len(self.parameters)),
+            spatial,
+            mean,
+            covariance,
+            mean_mag,
+            cov_mag,
+        )
+
+    @cached_property
+    def variance_polynomial(self) -> Polynomial:
+        """V(p) = Var o(p, w) = sum_mn Sigma_mn h_m h_n in local coordinates (V = P1 - P2^2)."""
+        return self._quadratic_form(self.parameter_moments.covariance, absolute=False)
+
+    @cached_property
+    def magnitude_polynomials(self) -> tuple[Polynomial, Polynomial]:
+        """(A_P2, A_V): P2 and V with every coefficient and moment replaced by a magnitude bound,
+        so that |computed - exact| <= COEFFICIENT_RELATIVE_ERROR * A(|p|) at every local point p."""
+        pm = self.parameter_moments
+        a_p2 = Polynomial(SPATIAL, {})
+        for m, h in enumerate(pm.spatial):
+            a_p2 = a_p2 + _absolute(h).scale(pm.mean_magnitude[m])
+        return a_p2, self._quadratic_form(pm.covariance_magnitude, absolute=True)
+
+    def _quadratic_form(self, matrix: np.ndarray, absolute: bool) -> Polynomial:
+        pm = self.parameter_moments
+        spatial = [_absolute(h) for h in pm.spatial] if absolute else list(pm.spatial)
+        out = Polynomial(SPATIAL, {})
+        for m in range(len(spatial)):
+            for n in range(m, len(spatial)):
+                weight = matrix[m, n] * (1.0 if m == n else 2.0)
+                if weight != 0.0:
+                    out = out + (spatial[m] * spatial[n]).scale(weight)
+        return out
+
     def safety_polynomial(self, delta: float) -> Polynomial:
-        """q(p) = P2^2 - (1 - Delta) P1; q >= 0 and P2 > 0 on C(Delta)."""
+        """q(p) = P2^2 - (1 - Delta) P1 = Delta P2^2 - (1 - Delta) V; q >= 0 and P2 > 0 on C(Delta).
+        Formed from V, not P1, so that the coefficients do not cancel."""
         p2 = self.mean_polynomial
-        return p2 * p2 - self.second_moment_polynomial.scale(1.0 - delta)
+        return (p2 * p2).scale(delta) - self.variance_polynomial.scale(1.0 - delta)
+
+    def safety_majorant(self, delta: float) -> Polynomial:
+        """The magnitude polynomial of ``safety_polynomial``: its coefficient errors are at most
+        COEFFICIENT_RELATIVE_ERROR times these coefficients."""
+        a_p2, a_v = self.magnitude_polynomials
+        return (a_p2 * a_p2).scale(2.0 * delta) + a_v.scale(1.0 - delta)
 
     # ------------------------------------------------------------------------- frames
     @cached_property
@@ -108,10 +233,22 @@ class UncertainObstacle:
         local = self.to_local(points_world)
         return self.second_moment_polynomial(local), self.mean_polynomial(local)
 
+    def risk_local(self, local: np.ndarray) -> np.ndarray:
+        """Cantelli bound on Prob(p in O) at (..., 3) local points, never below the bound of the
+        exact moments (module docstring); 1 where P2 <= 0 or a value is not finite."""
+        local = np.asarray(local, dtype=np.float64)
+        a_p2, a_v = self.magnitude_polynomials
+        magnitude = np.abs(local)
+        return cantelli_upper_bound(
+            self.mean_polynomial(local),
+            self.variance_polynomial(local),
+            COEFFICIENT_RELATIVE_ERROR * a_p2(magnitude),
+            COEFFICIENT_RELATIVE_ERROR * a_v(magnitude),
+        )
+
     def risk(self, points_world: np.ndarray) -> np.ndarray:
-        """Cantelli bound on Prob(p in O) at (..., 3) world points; 1 where P2 <= 0."""
-        p1, p2 = self.moments_at(points_world)
-        return cantelli_bound(p1, p2)
+        """Cantelli bound on Prob(p in O) at (..., 3) world points (``risk_local``)."""
+        return self.risk_local(self.to_local(points_world))
 
     def sample_parameters(self, rng: np.random.Generator, count: int) -> np.ndarray:
         """(count, k) independent draws of the parameters."""
@@ -164,11 +301,37 @@ class UncertainObstacle:
         return "\n".join(lines)
 
 
+def _absolute(poly: Polynomial) -> Polynomial:
+    return Polynomial(poly.variables, {e: abs(c) for e, c in poly.terms.items()})
+
+
+def cantelli_upper_bound(p2, variance, p2_error=0.0, variance_error=0.0) -> np.ndarray:
+    """Sound Cantelli bound from P2, V and their absolute error bounds (float64, elementwise)::
+
+        (V + e_V) / (V + e_V + (P2 - e_P2)^2)   where P2 - e_P2 > 0 and V >= -e_V, else 1
+
+    Non-finite inputs give 1. Rounded up by 4 ulp so that the division cannot land below.
+    """
+    p2 = np.asarray(p2, dtype=np.float64)
+    variance = np.asarray(variance, dtype=np.float64)
+    low = p2 - p2_error
+    high = variance + variance_error
+    with np.errstate(invalid="ignore", over="ignore"):
+        ok = np.isfinite(low) & np.isfinite(high) & (low > 0) & (high >= 0)
+        low = np.where(ok, low, 1.0)
+        high = np.where(ok, high, 0.0)
+        bound = high / (high + low * low) * (1.0 + 4 * 2.0**-53)
+    return np.where(ok & np.isfinite(bound), np.clip(bound, 0.0, 1.0), 1.0)
+
+
 def cantelli_bound(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
-    """(P1 - P2^2) / P1 where P2 > 0, else 1 (float64, elementwise)."""
+    """(P1 - P2^2) / P1 where P2 > 0 and P1 > 0, else 1 (float64, elementwise; no rounding
+    allowance: prefer ``UncertainObstacle.risk``). P1 <= 0, P1 < P2^2 (impossible for exact
+    moments) or a non-finite value fail closed: 1."""
     p1 = np.asarray(p1, dtype=np.float64)
     p2 = np.asarray(p2, dtype=np.float64)
-    positive = p2 > 0
-    safe_p1 = np.where(positive & (p1 > 0), p1, 1.0)
-    bound = np.where(positive, (safe_p1 - p2 * p2) / safe_p1, 1.0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        ok = np.isfinite(p1) & np.isfinite(p2) & (p2 > 0) & (p1 > 0) & (p1 >= p2 * p2)
+        safe_p1 = np.where(ok, p1, 1.0)
+        bound = np.where(ok, (safe_p1 - p2 * p2) / safe_p1, 1.0)
     return np.clip(bound, 0.0, 1.0)

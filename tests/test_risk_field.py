@@ -4,15 +4,17 @@ import numpy as np
 import pytest
 
 import scenes
-from kernels.risk_field import RiskField
+from kernels.risk_field import RiskField, risk_polynomials
+from scenes.obstacle import COEFFICIENT_RELATIVE_ERROR
 
 
 def field_for(scene, capacity, device):
     return RiskField(
-        [(ob.mean_polynomial.to_arrays(), ob.second_moment_polynomial.to_arrays()) for ob in scene.obstacles],
+        [risk_polynomials(ob) for ob in scene.obstacles],
         np.array([ob.world_to_local for ob in scene.obstacles]),
         capacity,
         device,
+        eps=COEFFICIENT_RELATIVE_ERROR,
     )
 
 

@@ -41,19 +41,21 @@ def run(args) -> int:
     import numpy as np
 
     import scenes
-    from kernels.risk_field import RiskField
+    from kernels.risk_field import RiskField, risk_polynomials
     from planner.commands import delta_argument
     from planner.device import resolve_device
+    from scenes.obstacle import COEFFICIENT_RELATIVE_ERROR
 
     points = np.array([parse_point(p) for p in args.points], dtype=np.float64)
     scene = scenes.load(args.scene)
     delta = delta_argument(scene, args.risk)
     device = resolve_device(args.device)
     field = RiskField(
-        [(ob.mean_polynomial.to_arrays(), ob.second_moment_polynomial.to_arrays()) for ob in scene.obstacles],
+        [risk_polynomials(ob) for ob in scene.obstacles],
         np.array([ob.world_to_local for ob in scene.obstacles]).reshape(-1, 4, 4),
         capacity=len(points),
         device=device,
+        eps=COEFFICIENT_RELATIVE_ERROR,  # never below the exact moments' bound
     )
     out = field.evaluate(points, delta)
     names = [ob.name for ob in scene.obstacles]
