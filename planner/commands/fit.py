@@ -1,0 +1,132 @@
+"""``riskmppi fit SCAN --out SCENE.usda``: uncertain polynomial obstacles from a scanned mesh.
+
+Reads a mesh or point cloud (OBJ, PLY, STL, GLB/GLTF, OFF, or a USD Mesh), fits o(p) of degree D
+whose mean sublevel set provably contains the scanned surface (scenes/fitting.py), and writes a
+scene with one obstacle prim per part (the scan's Mesh, the polynomial, pose parameters a, b, c
+and a level parameter l); with ``--into`` the obstacles are added to an existing scene.
+
+With ``--json`` it prints exactly one object::
+
+    {"scene": path written, "obstacles": [prim paths], "scan", "vertices", "faces", "closed",
+     "degree", "pose_std_m", "split", "tried": [{"parts", "hausdorff_m"}],
+     "parts": [{"name", "method", "degree", "certified_margin", "margin_proven_on", "margin_m",
+                "level_std", "hausdorff_m", "mean_distance_m", "volume_m3", "volume_ratio",
+                "bounded_in_box", "seconds", "compared": {method: {...}}, ...}],
+     "seconds"}
+
+(infinite distances are written as null).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+from planner.errors import InputError
+
+HELP = "fit uncertain polynomial obstacles to a scanned mesh or point cloud and write a scene"
+
+#: The scene a fit is written into without --into: the Panda in its ready pose, Delta = 0.1.
+DEFAULT_GOAL = (0.5, 0.2, 0.35)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument(
+        "scan", help="mesh or point cloud: .obj .ply .stl .glb .gltf .off, or .usd/.usda with a Mesh"
+    )
+    parser.add_argument("--out", required=True, metavar="SCENE.usda", help="scene file to write")
+    parser.add_argument("--into", default=None, metavar="SCENE.usda", help="add the obstacles to this scene")
+    parser.add_argument(
+        "--degree", type=int, default=4, metavar="D", help="polynomial degree, 2..8 (default 4)"
+    )
+    parser.add_argument(
+        "--pose-std", type=float, default=0.01, metavar="S", help="scan pose std per axis [m] (default 0.01)"
+    )
+    parser.add_argument("--name", default="Scan", help="obstacle prim name (parts: NAME_1, NAME_2, ...)")
+    parser.add_argument(
+        "--method",
+        default="auto",
+        choices=("auto", "gradient-one", "christoffel"),
+        help="fit (default auto: both, keep the better)",
+    )
+    parser.add_argument(
+        "--max-parts",
+        type=int,
+        default=4,
+        metavar="K",
+        help="split into at most K obstacles (default 4; 1: never)",
+    )
+    parser.add_argument("--json", action="store_true", help="print the fit report as one JSON object")
+
+
+def _finite(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value
+
+
+def run(args) -> int:
+    import pathlib
+
+    import scenes
+    from scenes.fitting import FitConfig, fit_scan
+    from scenes.scan import read_scan
+    from scenes.shipped import PANDA_READY
+
+    out = pathlib.Path(args.out)
+    if out.suffix not in (".usda", ".usd", ".usdc"):
+        raise InputError(f"--out {args.out}: scene files end in .usda, .usd or .usdc")
+    if not args.name.isidentifier():
+        raise InputError(f"--name {args.name!r}: expected an identifier (letters, digits, _)")
+    try:
+        config = FitConfig(
+            degree=args.degree, pose_std=args.pose_std, method=args.method, max_parts=args.max_parts
+        )
+    except scenes.SceneError as exc:
+        raise InputError(f"--degree/--pose-std/--max-parts: {exc}") from None
+    scene = scenes.load(args.into) if args.into else None  # a bad --into fails before the fit
+    scan = read_scan(args.scan)
+    fit = fit_scan(scan, config, name=args.name)
+    if scene is None:
+        scene = scenes.Scene(
+            robot="panda", start=PANDA_READY, delta=0.1, goal_position=DEFAULT_GOAL, goal_radius=0.1
+        )
+    taken = {ob.name.rsplit("/", 1)[-1] for ob in scene.obstacles}
+    clash = [ob.name for ob in fit.obstacles if ob.name.rsplit("/", 1)[-1] in taken]
+    if clash:
+        raise InputError(f"--into {args.into}: it already has an obstacle {clash[0]}; pass another --name")
+    scene.obstacles = list(scene.obstacles) + fit.obstacles
+    scenes.save(scene, out, comment=f"riskmppi fit {args.scan}: {len(fit.obstacles)} obstacle(s) from a scan")
+    written = scenes.load(out)  # what the planner will read: the text must parse again
+    names = [ob.name for ob in written.obstacles[-len(fit.obstacles) :]]
+    report = dict(scene=str(out), obstacles=names, **fit.report)
+    if args.json:
+        print(json.dumps(_finite(report)))
+        return 0
+    print(
+        f"scan: {scan.path} ({len(scan.vertices)} vertices, {report['faces']} faces, "
+        f"{'closed' if scan.closed else 'open or point cloud'})"
+    )
+    print(
+        f"wrote {out}: {len(names)} obstacle(s), degree {config.degree}, pose std {config.pose_std:g} m, "
+        f"{fit.report['seconds']:.2f} s"
+        + ("  (split: one polynomial was not tight)" if fit.report["split"] else "")
+    )
+    for name, part in zip(names, fit.report["parts"]):
+        ratio = part["volume_ratio"]
+        print(
+            f"  {name}: {part['method']} (kept over "
+            + ", ".join(
+                f"{m} {c['hausdorff_m'] * 1000:.1f} mm"
+                for m, c in part["compared"].items()
+                if m != part["method"]
+            )
+            + f"), Hausdorff {part['hausdorff_m'] * 1000:.1f} mm, margin {part['margin_m'] * 1000:.2f} mm "
+            f"(proven on {part['margin_proven_on']})"
+            + ("" if ratio is None else f", volume ratio {ratio:.2f}")
+        )
+    return 0

@@ -1,0 +1,614 @@
+"""From a scan to uncertain polynomial obstacles whose mean sublevel set contains the scan.
+
+Each part of a scan gets its own normalised frame, which becomes the obstacle prim's transform::
+
+    p = centre + scale * u          (world [m] -> local u, |u| <= 1 on the part's vertices)
+
+and a polynomial o(u) of total degree D in u with O(1) monomial coefficients. The obstacle is::
+
+    o(x - a, y - b, z - c) - l <= 0,   a, b, c ~ normal(0, S / scale),   l ~ normal(0, sigma_l)
+
+(a, b, c: the scan's pose uncertainty S [m] per axis, in local units; l: the fit's level
+uncertainty, sigma_l the standard deviation of o over the scanned surface.)
+
+Two fits, both in the normalised frame, both scaled so that |grad o| has median 1 on the surface
+(o is then roughly a distance, in units of ``scale``):
+
+- ``gradient-one`` (Tasdizen, Tarel, Cooper 2000, "Improving the stability of algebraic curves"):
+  ridge least squares  sum_i o(p_i)^2 + mu |grad o(p_i) - n_i|^2  on surface samples p_i with
+  outward normals n_i, plus distance targets at off-surface points (signed for a closed mesh,
+  unsigned minus a thickness for an open scan or point cloud) that keep the zero set closed.
+- ``christoffel`` (Lasserre and Pauwels 2019, "The empirical Christoffel function"):
+  Lambda(u) = v(u)^T M^-1 v(u),  M = mean of v v^T over the samples (+ Tikhonov), v the monomials
+  of degree D // 2; samples are the surface and, for a closed mesh, its inside. Lambda's leading
+  form is positive definite, so {Lambda <= gamma} is always bounded.
+
+Soundness where it matters: after the fit, the constant of o is lowered until a Bernstein bound
+proves P2(p) = E[o(p - t) - l] <= -margin on every triangle of the scan (for a point cloud: at
+every point). On a triangle, P2 restricted to it is a degree-D polynomial in barycentric
+coordinates; its Bernstein coefficients (interpolation at the (D+1)(D+2)/2 lattice points)
+bound it above (convex hull property); triangles whose bound is loose are split in four. So the
+whole scanned surface lies in the mean obstacle {P2 <= 0} and its risk bound there is 1.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .distributions import parse_distribution
+from .errors import SceneError
+from .obstacle import UncertainObstacle
+from .polynomial import Polynomial, parse_polynomial
+from .scan import Scan
+
+__all__ = [
+    "FIT_METHODS",
+    "MAX_FIT_DEGREE",
+    "FitConfig",
+    "FittedObstacle",
+    "ScanFit",
+    "fit_scan",
+    "monomial_exponents",
+    "surface_upper_bound",
+]
+
+FIT_METHODS = ("gradient-one", "christoffel")
+MAX_FIT_DEGREE = 8
+XYZ = ("x", "y", "z")
+PARAMETERS = ("a", "b", "c", "l")
+
+
+@dataclass
+class FitConfig:
+    """How ``fit_scan`` fits.
+
+    degree: total degree D of o, 2..8 (the Christoffel fit uses 2 * (D // 2)).
+    pose_std: S [m], standard deviation of the scan's pose per axis (0: no pose parameters).
+    method: ``auto`` (fit both, keep the better by Hausdorff distance), or one of FIT_METHODS.
+    max_parts: split into at most this many obstacles when one cannot contain the scan tightly.
+    split_tolerance: one-sided Hausdorff distance of the zero set to the scan, as a fraction of
+        the scan's bounding radius, above which a split is tried.
+    margin: certified -P2 on the surface, in units of the part's radius (o is distance-like).
+    surface_samples: samples of the surface per part for the fits.
+    grid_cells: cells along the longest side of the grid the over-approximation is measured on.
+    seed: seed of the sampling.
+    """
+
+    degree: int = 4
+    pose_std: float = 0.01
+    method: str = "auto"
+    max_parts: int = 4
+    split_tolerance: float = 0.12
+    margin: float = 0.005
+    surface_samples: int = 3000
+    grid_cells: int = 40
+    seed: int = 0
+
+    def __post_init__(self):
+        if (
+            isinstance(self.degree, bool)
+            or not isinstance(self.degree, int)
+            or not 2 <= self.degree <= MAX_FIT_DEGREE
+        ):
+            raise SceneError(f"degree must be an integer in 2..{MAX_FIT_DEGREE}, got {self.degree!r}")
+        if not (math.isfinite(self.pose_std) and self.pose_std >= 0):
+            raise SceneError(f"pose std must be a finite number >= 0 [m], got {self.pose_std!r}")
+        if self.method not in ("auto", *FIT_METHODS):
+            raise SceneError(f"method must be auto, {' or '.join(FIT_METHODS)}; got {self.method!r}")
+        if not 1 <= int(self.max_parts) <= 16:
+            raise SceneError(f"max parts must lie in 1..16, got {self.max_parts!r}")
+        if not (math.isfinite(self.margin) and self.margin > 0):
+            raise SceneError(f"margin must be positive, got {self.margin!r}")
+
+
+@dataclass
+class FittedObstacle:
+    """One obstacle of a fitted scan: the obstacle and its fit report (JSON-ready dict)."""
+
+    obstacle: UncertainObstacle
+    report: dict
+
+
+@dataclass
+class ScanFit:
+    """The obstacles of a scan (one, or several after a split) and the whole fit report."""
+
+    parts: list[FittedObstacle]
+    report: dict = field(default_factory=dict)
+
+    @property
+    def obstacles(self) -> list[UncertainObstacle]:
+        return [p.obstacle for p in self.parts]
+
+
+# ----------------------------------------------------------------------------- monomials
+def monomial_exponents(degree: int) -> np.ndarray:
+    """(M, 3) exponents of the monomials of x, y, z of total degree <= ``degree``, by degree."""
+    rows = [
+        (i, j, t - i - j) for t in range(degree + 1) for i in range(t, -1, -1) for j in range(t - i, -1, -1)
+    ]
+    return np.array(rows, dtype=np.int64)
+
+
+def _powers(u: np.ndarray, degree: int) -> np.ndarray:
+    pw = np.ones((degree + 1,) + u.shape)
+    for k in range(1, degree + 1):
+        pw[k] = pw[k - 1] * u
+    return pw  # (degree + 1, n, 3)
+
+
+def _design(u: np.ndarray, exps: np.ndarray) -> np.ndarray:
+    """(n, M) monomials at (n, 3) points."""
+    pw = _powers(u, int(exps.max(initial=0)))
+    return pw[exps[:, 0], :, 0].T * pw[exps[:, 1], :, 1].T * pw[exps[:, 2], :, 2].T
+
+
+def _gradient_design(u: np.ndarray, exps: np.ndarray) -> np.ndarray:
+    """(3, n, M) partial derivatives of the monomials at (n, 3) points."""
+    pw = _powers(u, int(exps.max(initial=0)))
+    out = np.empty((3, len(u), len(exps)))
+    for k in range(3):
+        lowered = exps.copy()
+        lowered[:, k] = np.maximum(exps[:, k] - 1, 0)
+        out[k] = (
+            exps[:, k] * pw[lowered[:, 0], :, 0].T * pw[lowered[:, 1], :, 1].T * pw[lowered[:, 2], :, 2].T
+        )
+    return out
+
+
+def _evaluate(polynomial: Polynomial, u: np.ndarray, chunk: int = 200_000) -> np.ndarray:
+    """A polynomial in x, y, z at (n, 3) points (float64)."""
+    exps, coefs = polynomial.to_arrays(XYZ)
+    exps = exps.astype(np.int64)
+    out = np.empty(len(u))
+    for s in range(0, len(u), chunk):
+        out[s : s + chunk] = _design(u[s : s + chunk], exps) @ coefs if len(coefs) else 0.0
+    return out
+
+
+# ----------------------------------------------------------------------------- fits
+def _distance_targets(query: np.ndarray, tree, surface: np.ndarray, normals, closed: bool) -> np.ndarray:
+    """Distance of points to the sampled surface; signed (negative inside) for a closed surface,
+    the sign from the normal of the nearest sample."""
+    dist, index = tree.query(query)
+    if not closed:
+        return dist
+    side = np.einsum("ij,ij->i", query - surface[index], normals[index])
+    return np.where(side < 0, -dist, dist)
+
+
+def _fit_gradient_one(region: _Region, exps: np.ndarray, rng) -> np.ndarray:
+    """Ridge least squares of o(u) = sum c_m u^m (see the module docstring); returns c (M,)."""
+    u, n = region.surface, region.normals
+    closed = region.closed and n is not None
+    thickness = 0.0 if closed else 0.02
+    rows, targets = [_design(u, exps)], [np.full(len(u), -thickness)]
+    if closed:
+        mu = 0.5  # Tasdizen's gradient-one weight: |grad o| = 1 along the normal at the data
+        grad = _gradient_design(u, exps)
+        rows += [math.sqrt(mu) * grad[k] for k in range(3)]
+        targets += [math.sqrt(mu) * n[:, k] for k in range(3)]
+    # off-surface distance targets: near the surface on both sides, and through the box
+    near = [u + e * rng.standard_normal(u.shape) for e in (0.05, 0.15)]
+    box = rng.uniform(-1.4, 1.4, size=(len(u), 3))
+    shell = rng.standard_normal((len(u) // 4, 3))
+    shell *= rng.uniform(1.5, 4.0, len(shell))[:, None] / np.linalg.norm(shell, axis=1, keepdims=True)
+    query = np.concatenate(near + [box, shell])
+    d = _distance_targets(query, region.tree, region.dense, region.dense_normals, closed) - thickness
+    growth = np.maximum(np.linalg.norm(query, axis=1) / 1.5, 1.0) ** (int(exps.sum(axis=1).max()) - 1)
+    d = d * growth
+    # near targets are distances; far ones (the shell, 1.5..4 radii) grow like |u|^D as a degree-D
+    # polynomial must, weighted by relative error: they keep the zero set closed around the scan
+    weight = np.where(growth > 1.0, 0.1 / growth, 0.2 / (1.0 + 2.0 * np.abs(d)))
+    rows.append(weight[:, None] * _design(query, exps))
+    targets.append(weight * d)
+    A, y = np.concatenate(rows), np.concatenate(targets)
+    ridge = 1e-6
+    A = np.concatenate([A, math.sqrt(ridge * len(A)) * np.eye(len(exps))])
+    y = np.concatenate([y, np.zeros(len(exps))])
+    coefs, *_ = np.linalg.lstsq(A, y, rcond=None)
+    return coefs
+
+
+def _fit_christoffel(region: _Region, exps: np.ndarray, regularisation: float = 1e-6) -> np.ndarray:
+    """Lambda(u) = v(u)^T M^-1 v(u) as coefficients over ``exps`` (degree 2 (D // 2))."""
+    half = monomial_exponents(int(exps.sum(axis=1).max()) // 2)
+    points = region.surface if region.inside is None else np.concatenate([region.surface, region.inside])
+    V = _design(points, half)
+    M = V.T @ V / len(points)
+    M += regularisation * np.trace(M) / len(M) * np.eye(len(M))
+    Minv = np.linalg.inv(M)
+    Minv = 0.5 * (Minv + Minv.T)
+    index = {tuple(e): k for k, e in enumerate(exps)}
+    pair = np.array([[index[tuple(a + b)] for b in half] for a in half])
+    coefs = np.zeros(len(exps))
+    np.add.at(coefs, pair.ravel(), Minv.ravel())
+    return coefs
+
+
+def _normalise(coefs: np.ndarray, exps: np.ndarray, surface: np.ndarray) -> np.ndarray:
+    """Scale o so that |grad o| has median 1 on the surface, and shift it to median 0 there."""
+    grad = np.einsum("knm,m->nk", _gradient_design(surface, exps), coefs)
+    scale = float(np.median(np.linalg.norm(grad, axis=1)))
+    coefs = coefs / max(scale, 1e-300)
+    coefs[0] -= float(np.median(_design(surface, exps) @ coefs))
+    return coefs
+
+
+# ----------------------------------------------------------------------------- verification
+def _bernstein_inverse(degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Lattice (L, 3) barycentric points alpha / D and the inverse (L, L) of the collocation matrix
+    C[i, j] = B_j(lattice_i), so that Bernstein coefficients = values @ inverse.T."""
+    lattice = np.array([(i, j, degree - i - j) for i in range(degree + 1) for j in range(degree + 1 - i)])
+    lam = lattice / degree
+    fact = np.array([math.factorial(degree) / math.prod(math.factorial(int(v)) for v in a) for a in lattice])
+    C = fact[None, :] * np.prod(lam[:, None, :] ** lattice[None, :, :], axis=-1)
+    return lam, np.linalg.inv(C)
+
+
+def surface_upper_bound(
+    polynomial: Polynomial, triangles: np.ndarray, levels: int = 3, max_triangles: int = 400_000
+) -> tuple[float, float]:
+    """Sound upper bound of a polynomial in x, y, z over the union of (F, 3, 3) triangles, and the
+    largest value it takes at the lattice points (a lower bound of the true maximum).
+
+    Bernstein coefficients on each triangle bound it above; a triangle whose bound exceeds the
+    sampled maximum by more than 1 % of the polynomial's spread is split in four, ``levels``
+    times at most. The bound is padded for rounding by 1e-12 x the largest |term| x the
+    infinity norm of the inverse collocation matrix.
+    """
+    degree = max(1, polynomial.degree)
+    lam, inverse = _bernstein_inverse(degree)
+    exps, coefs = polynomial.to_arrays(XYZ)
+    abs_poly = Polynomial(XYZ, {tuple(e): abs(c) for e, c in zip(exps.tolist(), coefs)})
+    pad_factor = 1e-12 * len(coefs) * float(np.abs(inverse).sum(axis=1).max())
+    bound, sampled = -np.inf, -np.inf
+    todo = np.asarray(triangles, dtype=np.float64)
+    for level in range(levels + 1):
+        if len(todo) == 0:
+            break
+        points = np.einsum("lk,fkd->fld", lam, todo)  # (F, L, 3)
+        values = _evaluate(polynomial, points.reshape(-1, 3)).reshape(len(todo), -1)
+        pad = pad_factor * _evaluate(abs_poly, points.reshape(-1, 3)).reshape(len(todo), -1).max(axis=1)
+        upper = (values @ inverse.T).max(axis=1) + pad
+        sampled = max(sampled, float(values.max()))
+        spread = float(np.ptp(values)) + 1e-300
+        loose = upper > sampled + 0.01 * spread
+        if level == levels or 4 * loose.sum() > max_triangles:
+            bound = max(bound, float(upper.max()))
+            break
+        bound = max(bound, float(upper[~loose].max(initial=-np.inf)))
+        t = todo[loose]
+        m01, m12, m20 = 0.5 * (t[:, 0] + t[:, 1]), 0.5 * (t[:, 1] + t[:, 2]), 0.5 * (t[:, 2] + t[:, 0])
+        todo = np.concatenate(
+            [
+                np.stack([t[:, 0], m01, m20], 1),
+                np.stack([m01, t[:, 1], m12], 1),
+                np.stack([m20, m12, t[:, 2]], 1),
+                np.stack([m01, m12, m20], 1),
+            ]
+        )
+    return bound, sampled
+
+
+# ----------------------------------------------------------------------------- regions
+@dataclass
+class _Region:
+    """One part of a scan, in its normalised frame u = (p - centre) / scale."""
+
+    centre: np.ndarray
+    scale: float
+    surface: np.ndarray  # (n, 3) fit samples
+    normals: np.ndarray | None
+    dense: np.ndarray  # (m, 3) samples for distances
+    dense_normals: np.ndarray | None
+    triangles: np.ndarray | None  # (F, 3, 3) or None (point cloud)
+    points: np.ndarray  # (V, 3) the part's scan points (vertices), normalised
+    closed: bool
+    inside: np.ndarray | None  # (k, 3) points inside a closed scan
+    volume: float | None  # [m^3] of a closed scan
+    world_vertices: np.ndarray
+    world_faces: np.ndarray | None
+    tree: object = None
+    world_tree: object = None
+
+    def __post_init__(self):
+        from scipy.spatial import cKDTree
+
+        self.tree = cKDTree(self.dense)
+        self.world_tree = cKDTree(self.dense * self.scale + self.centre)
+
+
+def _make_region(
+    scan: Scan, faces: np.ndarray | None, vertex_mask, inside_world, closed, config, rng
+) -> _Region:
+    verts_world = scan.vertices
+    if faces is not None:
+        used = np.unique(faces)
+        remap = -np.ones(len(verts_world), np.int64)
+        remap[used] = np.arange(len(used))
+        part_vertices, part_faces = verts_world[used], remap[faces]
+    else:
+        part_vertices, part_faces = verts_world[vertex_mask], None
+    lo, hi = part_vertices.min(0), part_vertices.max(0)
+    centre = 0.5 * (lo + hi)
+    scale = float(np.linalg.norm(part_vertices - centre, axis=1).max())
+    part = Scan(part_vertices, part_faces, closed=False)
+    surface, normals = part.sample_surface(config.surface_samples, rng)
+    dense, dense_normals = part.sample_surface(max(4 * config.surface_samples, 12_000), rng)
+    if normals is None and len(dense) < 4 * config.surface_samples:
+        dense = part_vertices
+    u = lambda p: (p - centre) / scale  # noqa: E731
+    return _Region(
+        centre=centre,
+        scale=scale,
+        surface=u(surface),
+        normals=normals,
+        dense=u(dense),
+        dense_normals=dense_normals,
+        triangles=None if part_faces is None else u(part_vertices[part_faces]),
+        points=u(part_vertices),
+        closed=closed,
+        inside=None if inside_world is None or len(inside_world) == 0 else u(inside_world),
+        volume=scan.volume() if closed else None,
+        world_vertices=part_vertices,
+        world_faces=part_faces,
+    )
+
+
+def _inside_points(scan: Scan, count: int, rng) -> np.ndarray:
+    """Uniform points inside a closed scan (world), by the side of the nearest surface sample."""
+    from scipy.spatial import cKDTree
+
+    dense, normals = scan.sample_surface(max(20 * count, 40_000), rng)
+    tree = cKDTree(dense)
+    lo, hi = scan.vertices.min(0), scan.vertices.max(0)
+    found = []
+    for _ in range(20):
+        q = rng.uniform(lo, hi, size=(4 * count, 3))
+        _, k = tree.query(q)
+        found.append(q[np.einsum("ij,ij->i", q - dense[k], normals[k]) < 0])
+        if sum(len(f) for f in found) >= count:
+            break
+    return np.concatenate(found)[:count]
+
+
+# ----------------------------------------------------------------------------- obstacles
+def _factor(var: str, param: str, power: int, translated: bool) -> str:
+    if power == 0:
+        return ""
+    base = f"({var} - {param})" if translated else var
+    return base if power == 1 else f"{base}**{power}"
+
+
+def polynomial_text(exps: np.ndarray, coefs: np.ndarray, translated: bool, level: bool) -> str:
+    """o(x - a, y - b, z - c) [- l] with full-precision coefficients (the whitelist grammar)."""
+    parts = []
+    for e, c in zip(exps.tolist(), coefs.tolist()):
+        if c == 0.0:
+            continue
+        factors = [_factor(v, p, k, translated) for v, p, k in zip(XYZ, PARAMETERS, e)]
+        body = "*".join([repr(abs(c))] + [f for f in factors if f])
+        parts.append(("- " if c < 0 else "+ ") + body)
+    if level:
+        parts.append("- l")
+    text = " ".join(parts) or "0"
+    return text[2:] if text.startswith("+ ") else "-" + text[2:]
+
+
+def _build_obstacle(name, exps, coefs, region: _Region, config: FitConfig, level_std: float):
+    translated = config.pose_std > 0
+    level = level_std > 0
+    names = (PARAMETERS[:3] if translated else ()) + (("l",) if level else ())
+    text = polynomial_text(exps, coefs, translated, level)
+    polynomial = parse_polynomial(text, XYZ + names)
+    local_std = config.pose_std / region.scale
+    dists = [f"normal(0, {local_std!r})"] * (3 if translated else 0) + (
+        [f"normal(0, {level_std!r})"] if level else []
+    )
+    T = np.eye(4)
+    T[:3, :3] *= region.scale
+    T[:3, 3] = region.centre
+    return UncertainObstacle(
+        name=name,
+        polynomial=polynomial,
+        parameters=names,
+        distributions=tuple(parse_distribution(d) for d in dists),
+        local_to_world=T,
+        mesh=None if region.world_faces is None else (region.world_vertices, region.world_faces),
+        expression=text,
+    )
+
+
+def _surface_bound(polynomial: Polynomial, region: _Region) -> tuple[float, bool]:
+    """(upper bound of the polynomial on the scan, whether it is proven for the whole surface)."""
+    if region.triangles is not None:
+        bound, _ = surface_upper_bound(polynomial, region.triangles)
+        return bound, True
+    return float(_evaluate(polynomial, region.points).max()), False
+
+
+def _metrics(obstacle: UncertainObstacle, region: _Region, cells: int, pad: float, scan_tree=None) -> dict:
+    """Over-approximation of the mean obstacle {P2 <= 0} on a grid over the part's box + pad:
+    its volume, and the one-sided Hausdorff distance [m] of its zero set (marching cubes) to the
+    scan's surface samples ``scan_tree`` (world; default the part's own)."""
+    from skimage.measure import marching_cubes
+
+    lo = region.points.min(0) - pad
+    hi = region.points.max(0) + pad
+    step = float((hi - lo).max()) / cells
+    axes = [np.arange(lo[k], hi[k] + 0.5 * step, step) for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    values = _evaluate(obstacle.mean_polynomial, grid.reshape(-1, 3)).reshape(grid.shape[:3])
+    faces = [values[0], values[-1], values[:, 0], values[:, -1], values[:, :, 0], values[:, :, -1]]
+    bounded = bool(min(float(f.min()) for f in faces) > 0)
+    s = region.scale
+    volume = float((values <= 0).sum()) * (step * s) ** 3
+    out = {
+        "bounded_in_box": bounded,
+        "bounds_local": [lo.tolist(), (lo + step * (np.array(grid.shape[:3]) - 1)).tolist()],
+        "volume_m3": volume,
+        "volume_ratio": None if region.volume is None else volume / region.volume,
+    }
+    if values.min() < 0 < values.max():
+        verts, *_ = marching_cubes(values, level=0.0, spacing=(step, step, step))
+        world = (verts + lo) * s + region.centre
+        dist, _ = (scan_tree or region.world_tree).query(world)
+        out["hausdorff_m"] = float(dist.max())
+        out["mean_distance_m"] = float(dist.mean())
+    else:
+        out["hausdorff_m"] = math.inf
+        out["mean_distance_m"] = math.inf
+    out["grid_step_m"] = step * s
+    return out
+
+
+FAR_RADII = (1.5, 2.0, 3.0, 4.0, 6.0, 10.0)
+
+
+def _bounded_far(p2: Polynomial, rng) -> bool:
+    """Whether P2 > 0 at 2000 random points on each sphere |u| = FAR_RADII (local units): the mean
+    obstacle has no second component far from the scan (sampled, a quality check, not a proof)."""
+    g = rng.standard_normal((2000, 3))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    return all(float(_evaluate(p2, g * r).min()) > 0 for r in FAR_RADII)
+
+
+def _fit_region(region: _Region, name: str, config: FitConfig, rng, scan_tree=None) -> FittedObstacle:
+    """Fit every requested method to one part, verify and inflate, keep the better."""
+    exps = monomial_exponents(config.degree)
+    methods = FIT_METHODS if config.method == "auto" else (config.method,)
+    candidates = []
+    for method in methods:
+        t0 = time.perf_counter()
+        if method == "gradient-one":
+            coefs = _fit_gradient_one(region, exps, rng)
+        else:
+            coefs = _fit_christoffel(region, exps)
+        coefs = _normalise(coefs, exps, region.surface)
+        level_std = float(np.std(_design(region.surface, exps) @ coefs))
+        fit_seconds = time.perf_counter() - t0
+        obstacle, bound, proven = None, math.inf, False
+        for _ in range(4):  # lower the constant until P2 <= -margin is proven (rounding: rarely twice)
+            obstacle = _build_obstacle(name, exps, coefs, region, config, level_std)
+            bound, proven = _surface_bound(obstacle.mean_polynomial, region)
+            if bound <= -0.5 * config.margin:
+                break
+            coefs = coefs.copy()
+            coefs[0] -= bound + config.margin
+        if bound > 0:
+            raise SceneError(f"{name}: the {method} fit could not be verified (bound {bound:.3g})")
+        p2 = obstacle.mean_polynomial
+        report = {
+            "method": method,
+            "degree": int(obstacle.mean_polynomial.degree),
+            "certified_margin": -bound,
+            "margin_proven_on": "every triangle" if proven else "every point",
+            "margin_m": _distance_margin(p2, region),
+            "level_std": level_std,
+            "coefficient_max_abs": float(np.abs(coefs).max()),
+            "fit_seconds": fit_seconds,
+        }
+        report.update(
+            _metrics(obstacle, region, config.grid_cells, pad=0.35 + 4 * config.pose_std / region.scale)
+        )
+        report["bounded_far"] = _bounded_far(p2, rng)
+        report["seconds"] = time.perf_counter() - t0
+        candidates.append((obstacle, report))
+    # prefer a mean obstacle inside its box and without far components, then the tighter
+    ranked = sorted(
+        candidates, key=lambda c: (not c[1]["bounded_in_box"], not c[1]["bounded_far"], c[1]["hausdorff_m"])
+    )
+    best_obstacle, best = ranked[0]
+    lo, hi = best["bounds_local"]
+    best_obstacle.bounds = (np.array(lo), np.array(hi))
+    best = dict(best, name=name, scale_m=region.scale, centre=region.centre.tolist())
+    best["compared"] = {
+        r["method"]: {
+            k: r[k] for k in ("hausdorff_m", "volume_ratio", "seconds", "bounded_in_box", "bounded_far")
+        }
+        for _, r in candidates
+    }
+    return FittedObstacle(best_obstacle, best)
+
+
+def _distance_margin(p2: Polynomial, region: _Region) -> float:
+    """First-order distance [m] from the surface samples to the zero set: min -P2 / |grad P2|."""
+    h = 1e-6
+    u = region.surface
+    g = np.stack([(_evaluate(p2, u + h * e) - _evaluate(p2, u - h * e)) / (2 * h) for e in np.eye(3)], -1)
+    value = _evaluate(p2, u)
+    return float(np.min(-value / np.maximum(np.linalg.norm(g, axis=1), 1e-300)) * region.scale)
+
+
+# ----------------------------------------------------------------------------- split
+def _split_regions(scan: Scan, k: int, config: FitConfig, rng, inside_world) -> list[_Region] | None:
+    """k regions by k-means of surface samples; faces (or points) go to their nearest centre."""
+    from scipy.cluster.vq import kmeans2
+
+    samples, _ = scan.sample_surface(20 * config.surface_samples // 4, rng)
+    centres, _ = kmeans2(samples, k, seed=int(rng.integers(2**31)), minit="++")
+    items = scan.triangles().mean(axis=1) if scan.is_mesh else scan.vertices
+    label = np.argmin(((items[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
+    inside_label = None
+    if inside_world is not None:
+        inside_label = np.argmin(((inside_world[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
+    regions = []
+    for j in range(k):
+        mask = label == j
+        if mask.sum() < 4:
+            return None
+        faces = scan.faces[mask] if scan.is_mesh else None
+        inside = None if inside_label is None else inside_world[inside_label == j]
+        regions.append(_make_region(scan, faces, mask, inside, False, config, rng))
+    return regions
+
+
+def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") -> ScanFit:
+    """Fit uncertain polynomial obstacles to ``scan`` (see the module docstring).
+
+    name: obstacle prim name; parts of a split scan are ``name_1``, ``name_2``, ...
+    Returns the obstacles and a JSON-ready report: per part the method kept, the certified
+    margin (value and metres), the over-approximation (volume ratio for a closed scan, one-sided
+    Hausdorff distance of the zero set to the scan [m]) and the time [s].
+    """
+    config = config or FitConfig()
+    if not name.isidentifier():
+        raise SceneError(f"obstacle name {name!r} must be an identifier (letters, digits, _)")
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(config.seed)
+    inside = _inside_points(scan, config.surface_samples, rng) if scan.closed else None
+    whole = _make_region(scan, scan.faces, None, inside, scan.closed, config, rng)
+    single = _fit_region(whole, f"/World/Obstacles/{name}", config, rng)
+    radius = whole.scale
+    best_parts, best_worst = [single], single.report["hausdorff_m"]
+    tried = [{"parts": 1, "hausdorff_m": best_worst}]
+    k = 2
+    while best_worst > config.split_tolerance * radius and k <= config.max_parts:
+        regions = _split_regions(scan, k, config, rng, inside)
+        if regions is not None:
+            parts = [
+                _fit_region(r, f"/World/Obstacles/{name}_{j + 1}", config, rng) for j, r in enumerate(regions)
+            ]
+            worst = max(p.report["hausdorff_m"] for p in parts)
+            tried.append({"parts": k, "hausdorff_m": worst})
+            if worst < best_worst:
+                best_parts, best_worst = parts, worst
+        k += 1
+    report = {
+        "scan": scan.path,
+        "vertices": int(len(scan.vertices)),
+        "faces": int(0 if scan.faces is None else len(scan.faces)),
+        "closed": bool(scan.closed),
+        "degree": config.degree,
+        "pose_std_m": config.pose_std,
+        "split": len(best_parts) > 1,
+        "tried": tried,
+        "parts": [p.report for p in best_parts],
+        "seconds": time.perf_counter() - t0,
+    }
+    return ScanFit(best_parts, report)
