@@ -144,6 +144,13 @@ class RiskContourCost:
     force against the risk-contour meshes (kernels/contact_cost.py, pass it as ``contact``
     instead); unlike the mesh force it also covers the inflation the gate adds.
 
+    ``field`` picks how risk_i is evaluated: ``"grid"`` (default) samples the precomputed margin
+    grid of kernels/risk_grid.py (float32, trilinear, built once per scene in float64 from the exact
+    P1/P2, ``grid_cells`` cells along each obstacle box's longest side); ``"exact"`` evaluates the
+    moment polynomials in float64 at every probe point (kernels/risk_field.py). The cost only steers
+    MPPI; the gate certifies against the exact polynomials either way (docs/benchmarks.md compares
+    the two: error near the contours, time per iteration, planning outcomes).
+
     robot; obstacles (scenes' UncertainObstacle list); delta_o; motion (gate.MotionUncertainty);
     dt [s]; delta_ell for the inflation scale; sample_count N, horizon H; device.
     """
@@ -165,10 +172,13 @@ class RiskContourCost:
         margin: float = 0.5,
         probe_count: int = 7,
         inflation: str = "accumulated",
+        field: str = "grid",
+        grid_cells: int = 96,
     ):
         import warp as wp
 
         from kernels.risk_field import RiskField, risk_polynomials
+        from kernels.risk_grid import RiskGrid, build_risk_grid
 
         from .link_ellipsoids import LinkEllipsoids, inflation_scale
         from .warp_bridge import to_torch, to_warp
@@ -176,7 +186,9 @@ class RiskContourCost:
         n, h, nq = int(sample_count), int(horizon), robot.nq
         if inflation not in ("step", "accumulated"):
             raise ValueError(f"inflation must be 'step' or 'accumulated', got {inflation!r}")
-        self.inflation = inflation
+        if field not in ("grid", "exact"):
+            raise ValueError(f"field must be 'grid' or 'exact', got {field!r}")
+        self.inflation, self.field_mode = inflation, field
         self.delta_o, self.margin, self.device = float(delta_o), float(margin), device
         self.links = LinkEllipsoids(robot, (n, h), device)
         self.scale = inflation_scale(delta_ell, nq, motion.distribution)
@@ -201,6 +213,19 @@ class RiskContourCost:
             probe = torch.cat([torch.zeros(1, 3, dtype=torch.float64), sphere]).float()
         self.probe = probe.to(device)  # (P, 3) in the unit ball
         probe = self.probe
+        self.obstacle_count = len(obstacles)
+        if field == "grid":
+            # the grid's box holds every risk above floor; below the cost's threshold nothing is lost
+            floor = min(0.01, 0.5 * self.margin * self.delta_o) if self.margin > 0 else 0.01
+            moments = [(o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in obstacles]
+            transforms = np.array([o.world_to_local for o in obstacles]).reshape(-1, 4, 4)
+            model = build_risk_grid(moments, transforms, floor=floor, cells=grid_cells,
+                                    bounds=[o.bounds for o in obstacles])  # fmt: skip
+            self.grid = RiskGrid(model, device)
+            self._probe_wp = to_warp(probe.float().contiguous(), wp.vec3, "probes")
+            self.ellipsoid_costs = torch.zeros(n, h, self.centres.shape[2], dtype=torch.float32, device=device)
+            self._ellipsoid_costs_wp = to_warp(self.ellipsoid_costs, wp.float32, "ellipsoid_costs")
+            return
         edge = self.centres.shape[2] * probe.shape[0]
         self.points = torch.zeros(n, h, edge, 3, dtype=torch.float64, device=device)
         self._points_wp = to_warp(self.points.view(-1, 3), wp.vec3d, "points")
@@ -217,6 +242,12 @@ class RiskContourCost:
         nq = self.q.shape[-1]
         n, h = self.q.shape[:2]
         torch.add(states[..., :nq], self.offset, out=self.q)
+        if self.field_mode == "grid":
+            with torch_stream(self.device):
+                self.links.pose(self._q_wp, self._std_wp, self.scale)
+                self.grid.ellipsoid_cost(self.links.centres, self.links.axes, self._probe_wp,
+                                         self.margin * self.delta_o, self.delta_o, self._ellipsoid_costs_wp)  # fmt: skip
+            return self.ellipsoid_costs.sum(dim=-1).to(states.dtype)
         with torch_stream(self.device):
             self.links.pose(self._q_wp, self._std_wp, self.scale)
         # points = c + L u for the probe directions u: (N, H, E, P, 3)
