@@ -126,6 +126,10 @@ class ClosedLoopConfig:
     risk_probe_points: int = 26
     """Points per link ellipsoid of the risk cost: 7 (centre, column ends) or more (centre + sphere);
     thin ellipsoids (the Panda hand) need more to be seen near an obstacle."""
+    risk_field: str = "grid"
+    """How the risk cost evaluates the Cantelli risk: ``grid`` (a per-scene grid of the margin
+    P2 / std(o), sampled trilinearly in float32: kernels/risk_grid.py) or ``exact`` (the moment
+    polynomials in float64 at every probe). The gate is exact either way."""
     certify_sos: bool = False
     """Let the gate's certifier run its SOS stage on checks the sound bounds leave undecided
     (seconds per program on a CPU; off: undecided counts as not certified)."""
@@ -156,6 +160,10 @@ class ClosedLoopConfig:
 
     def __post_init__(self):
         resolve_collision(self.collision, "cpu")  # raises InputError naming the option
+        if self.risk_field not in ("grid", "exact"):
+            from .errors import InputError
+
+            raise InputError(f"risk_field {self.risk_field!r}: expected 'grid' or 'exact'")
         if self.contact_shapes not in ("ellipsoids", "links"):
             from .errors import InputError
 
@@ -317,7 +325,7 @@ class ClosedLoop:
             terms.append(RiskContourCost(
                 robot, scene.obstacles, budget.delta_o, motion, mcfg.dt, budget.delta_ell,
                 sample_count=mcfg.sample_count, horizon=mcfg.horizon, device=device,
-                probe_count=cfg.risk_probe_points, inflation=cfg.risk_inflation,
+                probe_count=cfg.risk_probe_points, inflation=cfg.risk_inflation, field=cfg.risk_field,
             ))  # fmt: skip
         if mode in ("contact", "both"):
             from .costs import NewtonContactCost
