@@ -97,7 +97,7 @@ def main() -> None:
     name = torch.cuda.get_device_name(0) if device.startswith("cuda") else f"{platform.processor() or 'cpu'}"
     print(
         f"scene {pathlib.Path(args.scene).name}, dynamics {args.dynamics}, H = {args.horizon}, device {device} ({name}), "
-        f"collision cost {collision} (contact shapes {args.contact_shapes or 'ellipsoids'}, "
+        f"collision cost {collision} (contact shapes {args.contact_shapes or ClosedLoopConfig.contact_shapes}, "
         f"{args.contact_resolution or 'default'} cells, {args.contact_pairs or 'default'} pairs/state)"
         + (f" (--collision {args.collision})" if args.collision == "auto" else "")
     )

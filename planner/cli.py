@@ -9,9 +9,15 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
 __all__ = ["main", "COMMANDS"]
+
+#: A number or comma-separated numbers with a leading minus sign (``-0.1,0.2,0.3``): an
+#: argument, not an option. argparse only knows single negative numbers; every parser of the CLI
+#: gets this matcher so that coordinate lists with negative entries work in every documented form.
+NEGATIVE_NUMBERS = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?)*$")
 
 #: subcommand name -> module under planner.commands
 COMMANDS: dict[str, str] = {
@@ -37,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(f"planner.commands.{module_name}")
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        p._negative_number_matcher = NEGATIVE_NUMBERS  # see NEGATIVE_NUMBERS
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser

@@ -73,7 +73,8 @@ class MPPIConfig:
     shift_fill: str = "zero"
     """What ``shift`` appends at the end of the plan: ``zero`` or ``last``."""
     velocity_limit_scale: float = 1.0
-    """Sampled commands are clamped to this fraction of the robot's velocity limits."""
+    """The closed loop clamps sampled commands to this fraction of the robot's velocity limits
+    (and the limit cost penalises above it); MPPI itself clamps at the ``velocity_limit`` given."""
     alpha_p: float = 10.0
     """Weight of the end-effector distance to the goal [1/m] (paper: 10)."""
     alpha_o: float = 0.1
@@ -86,8 +87,6 @@ class MPPIConfig:
     """Penalty for sequences whose first command is near a command the certifier rejected."""
     rejection_radius: float = 0.05
     """Length scale [rad/s] of that penalty around each rejected command."""
-    success_radius: float = 0.1
-    """End effector within this distance of the goal [m] counts as success (paper: 0.1)."""
     seed: int = 0
     """Seeds the sampler."""
 
@@ -105,7 +104,7 @@ class MPPIConfig:
             "min_std": 0 < self.min_std <= self.max_std,
             "covariance": self.covariance in ("joint", "joint_step"),
             "shift_fill": self.shift_fill in ("zero", "last"),
-            "success_radius": self.success_radius > 0,
+            "velocity_limit_scale": self.velocity_limit_scale > 0,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
@@ -122,7 +121,8 @@ class MPPI:
     """Sampling-based MPC over joint velocities with injected sampler, rollout and cost.
 
     config: MPPIConfig. rollout: a Rollout (planner/rollout.py). cost: CostFunction.
-    velocity_limit: (nq,) [rad/s] clamp of every sampled command (None: no clamp).
+    velocity_limit: (nq,) [rad/s] clamp of every sampled command, as given (the caller applies
+        ``config.velocity_limit_scale``; None: no clamp).
     sampler: defaults to HaltonSplineSampler(N, H, nq) on the rollout's device.
     """
 
@@ -153,9 +153,7 @@ class MPPI:
         self.controls = self.sampler.controls  # (N, H, nq), the last samples
         self.states = torch.zeros(n, h, 2 * nq, dtype=dtype, device=self.device)  # the last rollouts
         if velocity_limit is not None:
-            limit = (
-                torch.as_tensor(velocity_limit, dtype=dtype, device=self.device) * config.velocity_limit_scale
-            )
+            limit = torch.as_tensor(velocity_limit, dtype=dtype, device=self.device)
             if limit.shape != (nq,) or not bool((limit > 0).all()):
                 raise ValueError(
                     f"velocity_limit must be ({nq},) and positive [rad/s], got {tuple(limit.shape)}"

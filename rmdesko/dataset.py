@@ -163,6 +163,10 @@ def load_dataset(path: str | os.PathLike) -> TrajectoryDataset:
     path = pathlib.Path(path)
     if not path.exists():
         raise FileNotFoundError(2, "dataset not found", str(path))
+    with open(path, "rb") as handle:
+        magic = handle.read(4)
+    if magic != b"PK\x03\x04":  # an .npz is a zip archive; np.load would try a pickle
+        raise DatasetError(f"{path}: not an .npz dataset (expected the zip archive `riskmppi collect` writes)")
     try:
         with np.load(path, allow_pickle=False) as data:
             missing = {"states", "actions", "metadata"} - set(data.files)

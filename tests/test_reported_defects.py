@@ -1,0 +1,73 @@
+"""Defects found reading the code (issue "one place per stage"), each with the test that failed
+before its fix: negative coordinates on the command line, a non-.npz training file, the velocity
+limit scale applied twice, a config field nobody read."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from planner.cli import main
+from planner.closed_loop import ClosedLoop, ClosedLoopConfig
+from planner.mppi import MPPI, MPPIConfig
+from planner.rollout import IntegratorRollout
+
+
+def test_risk_takes_points_with_negative_coordinates(capsys, scenes_dir):
+    code = main(["risk", str(scenes_dir / "sphere_radius.usda"), "-0.1,0.2,0.3", "0.5,-0.2,-.62", "--json"])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["points"] == [[-0.1, 0.2, 0.3], [0.5, -0.2, -0.62]]
+
+
+@pytest.mark.parametrize("form", ["separate", "equals"])
+def test_certify_takes_an_ellipsoid_with_negative_coordinates(form, capsys, scenes_dir):
+    spec = "-0.1,0.2,0.3,0.05,0.05,0.05"
+    args = ["--ellipsoid", spec] if form == "separate" else [f"--ellipsoid={spec}"]
+    assert main(["certify", str(scenes_dir / "sphere_radius.usda"), *args, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["ellipsoids"][0]["center"] == [-0.1, 0.2, 0.3]
+
+
+def test_an_unknown_option_is_still_an_option(capsys, scenes_dir):
+    with pytest.raises(SystemExit):
+        main(["risk", str(scenes_dir / "sphere_radius.usda"), "0,0,0", "-x"])
+    assert "-x" in capsys.readouterr().err
+
+
+def test_train_on_a_file_that_is_not_an_npz(tmp_path, capsys):
+    text = tmp_path / "notes.txt"
+    text.write_text("not a dataset")
+    assert main(["train", str(text), "--model", "mlp", "--out", str(tmp_path / "w.pt")]) == 2
+    err = capsys.readouterr().err
+    assert "not an .npz dataset" in err and "pickle" not in err
+
+
+def test_velocity_limit_scale_is_applied_once(scenes_dir):
+    import scenes
+
+    scene = scenes.load(scenes_dir / "sphere_radius.usda")
+    scale = 0.5
+    mppi_cfg = MPPIConfig(sample_count=8, horizon=3, iterations=1, velocity_limit_scale=scale)
+    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=mppi_cfg, max_steps=1))
+    expected = torch.as_tensor(loop.robot.velocity_limits, dtype=torch.float32) * scale
+    torch.testing.assert_close(loop.mppi.velocity_limit.cpu().float(), expected)
+    torch.testing.assert_close(loop.cost.velocity_limit.cpu().float(), expected)
+
+
+def test_mppi_clamps_at_the_limit_it_is_given():
+    cfg = MPPIConfig(sample_count=32, horizon=4, init_std=2.0, velocity_limit_scale=0.25)
+    limit = torch.tensor([0.4, 0.8])
+    mppi = MPPI(cfg, IntegratorRollout(2, cfg.dt, sample_count=32, horizon=4), lambda x, u: -x[..., 0],
+                velocity_limit=limit)  # fmt: skip
+    mppi.optimize(torch.zeros(4))
+    # the samples reach the given limit (not a further 0.25 of it)
+    assert float(mppi.controls[..., 1].abs().max()) == pytest.approx(0.8, abs=1e-6)
+    assert bool((mppi.controls.abs() <= limit + 1e-6).all())
+
+
+def test_success_radius_is_the_scenes_goal_radius():
+    # MPPIConfig had a success_radius nobody read: success is the scene's goal sphere radius
+    assert "success_radius" not in MPPIConfig().to_dict()
