@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "evaluate": "evaluate",
     "view": "view",
     "fit": "fit",
+    "experiment": "experiment",
 }
 
 

@@ -1,0 +1,145 @@
+"""``riskmppi experiment SPEC``: run a declared grid of closed-loop runs (planner/experiments.py).
+
+    riskmppi experiment experiments/specs/table2.toml [--results FILE.jsonl] [--device D]
+                        [--serial | --address ADDR] [--workers K] [--cpus C] [--threads T]
+                        [--limit K] [--dry-run]
+    riskmppi experiment report RESULTS.jsonl... [--out docs/experiments.md] [--figures docs]
+
+Runs append to ``--results`` (default ``experiments/results/<spec name>.jsonl``) as they finish;
+a rerun skips the runs already there. Without ``--serial`` the runs go to Ray (a local cluster,
+or ``--address``'s); without the ``ray`` package they run serially, with the same results.
+``report`` writes the markdown report and its figures from any number of results files.
+Exit status: 0 when every run finished, 1 if some run raised (the others are kept), 2 for bad input.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+import time
+
+from planner.commands import positive_int as _positive_int
+from planner.errors import InputError
+
+HELP = "run an experiment grid from a spec file (Tables II-V, UR5e), or `report RESULTS...`"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("target", nargs="+", metavar="SPEC | report RESULTS...",
+                        help="a spec file (.toml / .json), or 'report' and results files")  # fmt: skip
+    parser.add_argument(
+        "--results", default=None, help="results file (default experiments/results/<name>.jsonl)"
+    )
+    parser.add_argument("--device", default=None, help="cpu | cuda | cuda:K | auto (default: the spec's)")
+    parser.add_argument("--serial", action="store_true", help="run in this process, without Ray")
+    parser.add_argument("--address", default=None, help="join this Ray cluster (auto or host:port)")
+    parser.add_argument("--workers", type=_positive_int, default=None, help="at most this many Ray workers")
+    parser.add_argument("--cpus", type=_positive_int, default=None, help="CPUs of a local Ray (default all)")
+    parser.add_argument("--threads", type=_positive_int, default=None, help="torch threads per run")
+    parser.add_argument(
+        "--limit", type=_positive_int, default=None, help="run at most this many pending runs"
+    )
+    parser.add_argument(
+        "--dry-run", action="store_true", help="list the grid and what is pending; run nothing"
+    )
+    parser.add_argument("--out", default="docs/experiments.md", help="report: markdown file to write")
+    parser.add_argument("--figures", default=None, help="report: folder of the PNGs (default: beside --out)")
+
+
+def run(args) -> int:
+    if args.target[0] == "report":
+        return _report(args)
+    if len(args.target) != 1:
+        raise InputError(f"expected one spec file, got {len(args.target)} ({' '.join(args.target)})")
+    return _experiment(args)
+
+
+def _report(args) -> int:
+    from planner.experiment_report import write_report
+
+    if len(args.target) < 2:
+        raise InputError("report: expected one or more results files")
+    figures = write_report(args.target[1:], args.out, args.figures)
+    print(f"wrote {args.out}" + (f" and {len(figures)} figures" if figures else ""))
+    return 0
+
+
+def _resolve_device(name: str, address: str | None) -> str:
+    from planner.device import resolve_device
+
+    name = (name or "auto").strip().lower()
+    if address and name.startswith("cuda"):
+        return "cuda:0" if name == "cuda" else name  # the cluster's workers have the cards, not this driver
+    if name == "auto":
+        import warp as wp
+
+        import kernels  # noqa: F401 (sets Warp's log level before init)
+
+        wp.init()
+        name = "cuda" if wp.get_cuda_device_count() > 0 else "cpu"
+    return resolve_device(name)
+
+
+def _experiment(args) -> int:
+    import scenes
+    from planner.experiment_pool import Progress, ray_available, run_ray, run_serial
+    from planner.experiments import (
+        append_result,
+        check_weights,
+        expand_runs,
+        load_spec,
+        make_tasks,
+        read_results,
+    )
+
+    spec = load_spec(args.target[0])
+    if args.address and args.serial:
+        raise InputError("--address and --serial exclude each other")
+    device = _resolve_device(args.device or spec.device, args.address)
+    results = pathlib.Path(args.results or pathlib.Path("experiments") / "results" / f"{spec.name}.jsonl")
+    scene = scenes.load(spec.scene_path)
+    check_weights(spec, scene.robot)
+    t0 = time.perf_counter()
+    tasks = make_tasks(spec, scene)
+    print(f"experiment {spec.name}{f' ({spec.label})' if spec.label else ''}: {spec.scene_path.name}, "
+          f"tasks {', '.join(f'{k} {len(v)}' for k, v in tasks.items())} ({time.perf_counter() - t0:.1f} s), "
+          f"dynamics {', '.join(spec.dynamics)}, {spec.runs} runs per task, device {device}", flush=True)  # fmt: skip
+    grid = expand_runs(spec, tasks, device)
+    done = {r["id"] for r in read_results(results)}
+    pending = [r for r in grid if r["id"] not in done]
+    if args.limit:
+        pending = pending[: args.limit]
+    use_ray = not args.serial and ray_available()
+    if args.address and not ray_available():
+        raise InputError("--address: the ray package is not installed (pip install ray, or use --serial)")
+    mode = "ray" + (f" at {args.address}" if args.address else " (local)") if use_ray else "serial"
+    print(f"{len(grid)} runs in the grid, {len(grid) - sum(r['id'] not in done for r in grid)} already in "
+          f"{results}, {len(pending)} to run ({mode}"
+          f"{'' if use_ray or args.serial else '; ray is not installed'})", flush=True)  # fmt: skip
+    if args.dry_run or not pending:
+        return 0
+    varied = tuple(k for k, values in spec.parameters.items() if len(values) > 1)
+    progress = Progress(len(pending), shown=varied)
+    errors: list[dict] = []
+
+    def on_result(record: dict) -> None:
+        if "error" in record:
+            errors.append(record)
+            print(record["error"], file=sys.stderr, flush=True)
+        else:
+            append_result(results, record)
+        progress.update(record)
+
+    if use_ray:
+        info = run_ray(pending, on_result, address=args.address, gpus_per_run=spec.gpus_per_run,
+                       cpus_per_run=spec.cpus_per_run, workers=args.workers, num_cpus=args.cpus,
+                       threads=args.threads)  # fmt: skip
+        print(f"ray: {info['workers']} workers ({info.get('gpus_per_worker', 0)} GPU, "
+              f"{info.get('cpus_per_worker', 0)} CPU each)")  # fmt: skip
+    else:
+        run_serial(pending, on_result, threads=args.threads)
+    print(
+        f"{progress.done - len(errors)} runs appended to {results}; {progress.successes} reached the goal"
+        + (f"; {len(errors)} runs raised (not recorded: a rerun retries them)" if errors else "")
+    )
+    return 1 if errors else 0

@@ -1,0 +1,540 @@
+"""Experiment grids (the paper's Tables II-V and the UR5e study): spec files, runs, results.
+
+A spec (TOML or JSON; experiments/specs/) declares a grid::
+
+    scene x dynamics x task sets x tasks x runs x parameter values
+
+Every run is one ClosedLoop from a task's start to its goal (planner/closed_loop.py). Run r of
+task k has seed ``seed + 1000 k + r`` (MPPI sampling, motion noise and the audit draws), the
+same for every dynamics and parameter value, so the rows of a table differ only in what they
+name (common random numbers). Task sets: ``scene`` (the scene's own start and goal, one task),
+``random`` and ``through_obstacles`` (planner/tasks.py; generated once by the driver).
+
+Parameters (each a value or a list of values; the grid is their product; missing = default):
+
+    samples        N of MPPI (paper 1000)          horizon     H (paper 15)
+    motion_noise   w_d, scene syntax (the scene's)  delta       Delta (the scene's)
+    cost_weights   (alpha_p, alpha_o) pairs         max_steps   step budget (400)
+    collision      auto | risk | contact | both     dt          control period [s] (0.02)
+
+Results: one JSON object per line, appended (and flushed) as each run finishes; a rerun reads
+the file and skips the runs already in it (matched by ``id``, a hash of everything that defines
+the run), so an interrupted grid resumes where it stopped. Each record carries the run's key, the
+closed loop's ``outcome`` dict as it reported it, and where it ran (``commit``, ``dirty``,
+``device``, ``card``, ``host``, versions). planner/experiment_report.py reads them.
+
+Execution (planner/experiment_pool.py): serially in this process, or on Ray.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import os
+import pathlib
+import platform
+import subprocess
+import time
+from collections.abc import Iterable
+
+from .errors import InputError
+
+__all__ = [
+    "ExperimentSpec",
+    "load_spec",
+    "expand_runs",
+    "execute_run",
+    "read_results",
+    "append_result",
+    "pending_runs",
+    "environment",
+    "TASK_SETS",
+    "DYNAMICS",
+    "TIMING_FIELDS",
+]
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TASK_SETS = ("scene", "random", "through_obstacles")
+DYNAMICS = ("integrator", "newton", "rmdesko", "rmdesko-n", "rmdesko-a", "dku", "lstm", "mlp", "transformer")
+TABLES = ("table2", "table3", "table4", "table5", "ur5e", "none")
+PARAMETERS = ("samples", "horizon", "motion_noise", "delta", "cost_weights", "max_steps", "collision", "dt")
+#: outcome fields that measure the machine, not the run: they differ between executions
+TIMING_FIELDS = ("wall_time_s", "replan_hz", "stage_ms")
+_TOP_KEYS = {"name", "title", "label", "table", "sweep", "scene", "device", "dynamics", "runs", "seed",
+             "tasks", "parameters", "resources"}  # fmt: skip
+_TASK_KEYS = {"sets", "count", "seed"}
+_RESOURCE_KEYS = {"gpus_per_run", "cpus_per_run"}
+
+
+@dataclasses.dataclass
+class ExperimentSpec:
+    """A validated spec (see the module docstring); ``source`` is the file it came from."""
+
+    name: str
+    scene: str
+    """Scene path as written (relative paths: against the spec's folder, then the repository)."""
+    dynamics: list[str]
+    task_sets: list[str]
+    parameters: dict[str, list]
+    """Parameter name -> the values of its grid axis (PARAMETERS; absent = the default)."""
+    title: str = ""
+    label: str = ""
+    """Shown with every table of the report, e.g. ``CPU reduced``."""
+    table: str = "none"
+    """Which of the paper's tables the report sets beside it (TABLES)."""
+    sweep: str | None = None
+    """The parameter the table sweeps (its columns), if any."""
+    device: str = "auto"
+    runs: int = 10
+    seed: int = 0
+    task_count: int = 10
+    task_seed: int = 0
+    gpus_per_run: float = 1.0
+    """Share of a GPU one run takes on Ray (fractional: several runs share a card)."""
+    cpus_per_run: float = 1.0
+    source: str = ""
+
+    @property
+    def scene_path(self) -> pathlib.Path:
+        path = pathlib.Path(self.scene)
+        if path.is_absolute():
+            return path
+        for base in (pathlib.Path(self.source).parent if self.source else None, ROOT, pathlib.Path.cwd()):
+            if base is not None and (base / path).is_file():
+                return base / path
+        return ROOT / path
+
+    def header(self) -> dict:
+        """What every result record says about its experiment (the report groups by it)."""
+        return {"name": self.name, "title": self.title, "label": self.label, "table": self.table,
+                "sweep": self.sweep}  # fmt: skip
+
+
+def _fail(source: str, what: str) -> InputError:
+    return InputError(f"{source}: {what}")
+
+
+def _read_document(path: pathlib.Path) -> dict:
+    if not path.exists():
+        raise FileNotFoundError(2, "no such spec file", str(path))
+    text = path.read_text()
+    try:
+        if path.suffix.lower() == ".toml":
+            import tomllib
+
+            return tomllib.loads(text)
+        if path.suffix.lower() == ".json":
+            document = json.loads(text)
+            if not isinstance(document, dict):
+                raise _fail(str(path), "expected a JSON object at the top")
+            return document
+    except (ValueError, TypeError) as exc:  # tomllib.TOMLDecodeError and JSONDecodeError are ValueErrors
+        if isinstance(exc, InputError):
+            raise
+        raise _fail(str(path), f"not valid {path.suffix[1:].upper()}: {exc}") from None
+    raise _fail(str(path), "expected a .toml or .json spec file")
+
+
+def _as_list(value) -> list:
+    return list(value) if isinstance(value, list) else [value]
+
+
+def _check_int(source: str, key: str, value, low: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise _fail(source, f"{key} = {value!r}: expected an integer >= {low}")
+    return value
+
+
+def _check_number(source: str, key: str, value, low: float, high: float, *, open_low=True) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise _fail(source, f"{key} = {value!r}: expected a number")
+    if (value <= low if open_low else value < low) or value > high:
+        raise _fail(
+            source, f"{key} = {value!r}: expected a value in {'(' if open_low else '['}{low}, {high}]"
+        )
+    return float(value)
+
+
+def _check_parameters(source: str, raw) -> dict[str, list]:
+    from .closed_loop import COLLISION_COSTS
+    from .gate import MotionUncertainty
+
+    if not isinstance(raw, dict):
+        raise _fail(source, "[parameters] must be a table")
+    unknown = sorted(set(raw) - set(PARAMETERS))
+    if unknown:
+        raise _fail(source, f"[parameters]: unknown {', '.join(unknown)} (expected {', '.join(PARAMETERS)})")
+    out: dict[str, list] = {}
+    for key, value in raw.items():
+        if key == "cost_weights":
+            pairs = [value] if value and not isinstance(value[0], list) else value
+            values = []
+            for pair in pairs:
+                if not (isinstance(pair, list) and len(pair) == 2):
+                    raise _fail(
+                        source, f"parameters.cost_weights: {pair!r} is not an (alpha_p, alpha_o) pair"
+                    )
+                values.append([_check_number(source, "parameters.cost_weights", v, 0, 1e6, open_low=False)
+                               for v in pair])  # fmt: skip
+        else:
+            values = _as_list(value)
+            if not values:
+                raise _fail(source, f"parameters.{key}: empty list")
+            for v in values:
+                if key in ("samples", "horizon", "max_steps"):
+                    _check_int(source, f"parameters.{key}", v, 3 if key == "samples" else 1)
+                elif key == "delta":
+                    _check_number(source, "parameters.delta", v, 0.0, 1.0)
+                    if v >= 1.0:
+                        raise _fail(source, f"parameters.delta = {v!r}: expected a value in (0, 1)")
+                elif key == "dt":
+                    _check_number(source, "parameters.dt", v, 0.0, 10.0)
+                elif key == "collision":
+                    if v not in COLLISION_COSTS:
+                        raise _fail(
+                            source,
+                            f"parameters.collision = {v!r}: expected one of {', '.join(COLLISION_COSTS)}",
+                        )
+                elif key == "motion_noise":
+                    if not isinstance(v, str):
+                        raise _fail(
+                            source,
+                            f"parameters.motion_noise = {v!r}: expected a distribution, e.g. 'normal(0.2, 0.2)'",
+                        )
+                    try:
+                        MotionUncertainty.from_text(v)
+                    except InputError as exc:
+                        raise _fail(source, f"parameters.{exc}") from None
+            if len({json.dumps(v) for v in values}) != len(values):
+                raise _fail(source, f"parameters.{key}: repeated values {values!r}")
+        out[key] = values
+    return out
+
+
+def load_spec(path: str | os.PathLike) -> ExperimentSpec:
+    """Read and validate a spec file; InputError (naming the file and key) for anything wrong."""
+    path = pathlib.Path(path)
+    source = str(path)
+    doc = _read_document(path)
+    unknown = sorted(set(doc) - _TOP_KEYS)
+    if unknown:
+        raise _fail(source, f"unknown key(s) {', '.join(unknown)} (expected {', '.join(sorted(_TOP_KEYS))})")
+    for key in ("scene", "dynamics", "tasks"):
+        if key not in doc:
+            raise _fail(source, f"missing {key!r}")
+    if not isinstance(doc["scene"], str) or not doc["scene"]:
+        raise _fail(source, "scene: expected a scene file path")
+    dynamics = _as_list(doc["dynamics"])
+    if not dynamics:
+        raise _fail(source, "dynamics: expected at least one rollout model")
+    for name in dynamics:
+        if name not in DYNAMICS:
+            raise _fail(source, f"dynamics {name!r}: expected one of {', '.join(DYNAMICS)}")
+    if len(set(dynamics)) != len(dynamics):
+        raise _fail(source, f"dynamics: repeated names in {dynamics}")
+    tasks = doc["tasks"]
+    if not isinstance(tasks, dict):
+        raise _fail(source, "[tasks] must be a table with sets, count and seed")
+    unknown = sorted(set(tasks) - _TASK_KEYS)
+    if unknown:
+        raise _fail(source, f"[tasks]: unknown {', '.join(unknown)} (expected sets, count, seed)")
+    sets = _as_list(tasks.get("sets", ["through_obstacles", "random"]))
+    for name in sets:
+        if name not in TASK_SETS:
+            raise _fail(source, f"tasks.sets {name!r}: expected one of {', '.join(TASK_SETS)}")
+    if not sets or len(set(sets)) != len(sets):
+        raise _fail(source, f"tasks.sets: expected distinct task sets, got {sets}")
+    parameters = _check_parameters(source, doc.get("parameters", {}))
+    resources = doc.get("resources", {})
+    if not isinstance(resources, dict) or set(resources) - _RESOURCE_KEYS:
+        raise _fail(source, f"[resources]: expected only {', '.join(sorted(_RESOURCE_KEYS))}")
+    table = doc.get("table", "none")
+    if table not in TABLES:
+        raise _fail(source, f"table {table!r}: expected one of {', '.join(TABLES)}")
+    sweep = doc.get("sweep")
+    if sweep is not None and sweep not in PARAMETERS:
+        raise _fail(source, f"sweep {sweep!r}: expected one of {', '.join(PARAMETERS)}")
+    for key in ("name", "title", "label", "device"):
+        if key in doc and not isinstance(doc[key], str):
+            raise _fail(source, f"{key}: expected a string")
+    device = doc.get("device", "auto").strip().lower()
+    if not (device in ("auto", "cpu", "cuda") or device.startswith("cuda:")):
+        raise _fail(source, f"device {device!r}: expected auto, cpu, cuda or cuda:N")
+    spec = ExperimentSpec(
+        name=doc.get("name", path.stem),
+        scene=doc["scene"],
+        dynamics=dynamics,
+        task_sets=sets,
+        parameters=parameters,
+        title=doc.get("title", ""),
+        label=doc.get("label", ""),
+        table=table,
+        sweep=sweep,
+        device=device,
+        runs=_check_int(source, "runs", doc.get("runs", 10)),
+        seed=_check_int(source, "seed", doc.get("seed", 0), 0),
+        task_count=_check_int(source, "tasks.count", tasks.get("count", 10)),
+        task_seed=_check_int(source, "tasks.seed", tasks.get("seed", 0), 0),
+        gpus_per_run=_check_number(
+            source, "resources.gpus_per_run", resources.get("gpus_per_run", 1.0), 0, 1
+        ),
+        cpus_per_run=_check_number(
+            source, "resources.cpus_per_run", resources.get("cpus_per_run", 1.0), 0, 1024
+        ),
+        source=source,
+    )
+    if not spec.scene_path.is_file():
+        raise _fail(source, f"scene {spec.scene!r}: no such file (looked beside the spec and in {ROOT})")
+    return spec
+
+
+def check_weights(spec: ExperimentSpec, robot: str) -> None:
+    """InputError if a learned dynamics of ``spec`` has no shipped weights for ``robot``."""
+    from .rollout_learned import LEARNED_MODELS, shipped_weights
+
+    for name in spec.dynamics:
+        if name in LEARNED_MODELS:
+            try:
+                shipped_weights(name, robot)
+            except InputError as exc:
+                raise _fail(spec.source, str(exc)) from None
+
+
+def make_tasks(spec: ExperimentSpec, scene) -> dict[str, list[dict]]:
+    """Task set name -> tasks as {index, start, goal_position} (lists, JSON-ready)."""
+    from .tasks import generate_tasks
+
+    out: dict[str, list[dict]] = {}
+    for name in spec.task_sets:
+        if name == "scene":
+            out[name] = [
+                {"index": 0, "start": scene.start.tolist(), "goal_position": scene.goal_position.tolist()}
+            ]
+            continue
+        tasks = generate_tasks(scene, spec.task_count, seed=spec.task_seed,
+                               through_obstacles=name == "through_obstacles", max_draws=200_000)  # fmt: skip
+        out[name] = [{"index": t.index, "start": t.start.tolist(), "goal_position": t.goal_position.tolist()}
+                     for t in tasks]  # fmt: skip
+    return out
+
+
+def _scene_key(spec: ExperimentSpec) -> str:
+    path = spec.scene_path.resolve()
+    try:
+        return str(path.relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
+def run_id(key: dict) -> str:
+    """Stable id of a run: a hash of the key fields (what defines the run, not where it ran)."""
+    text = json.dumps(key, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def expand_runs(spec: ExperimentSpec, tasks: dict[str, list[dict]], device: str) -> list[dict]:
+    """Every run of the grid, in a fixed order (dynamics, parameters, task set, task, run)."""
+    axes = list(spec.parameters)
+    combos = list(itertools.product(*(spec.parameters[a] for a in axes))) or [()]
+    runs = []
+    scene = _scene_key(spec)
+    for dynamics in spec.dynamics:
+        for combo in combos:
+            parameters = dict(zip(axes, combo))
+            for task_set in spec.task_sets:
+                for task in tasks[task_set]:
+                    for r in range(spec.runs):
+                        key = {
+                            "scene": scene,
+                            "dynamics": dynamics,
+                            "parameters": parameters,
+                            "task_set": task_set,
+                            "task_count": 1 if task_set == "scene" else spec.task_count,
+                            "task_seed": spec.task_seed,
+                            "task": task["index"],
+                            "run": r,
+                            "seed": spec.seed + 1000 * task["index"] + r,
+                        }
+                        runs.append({
+                            "id": run_id(key), **key, "experiment": spec.header(),
+                            "start": task["start"], "goal_position": task["goal_position"],
+                            "scene_path": str(spec.scene_path), "device": device,
+                        })  # fmt: skip
+    return runs
+
+
+# -- results file -------------------------------------------------------------------------------
+def read_results(path: str | os.PathLike) -> list[dict]:
+    """Records of a results file ([] if it does not exist). A record cut short by a crash (a line
+    that opens an object but does not parse) is skipped, so its run is redone; any other line that
+    is not a record is an InputError naming the file and line."""
+    path = pathlib.Path(path)
+    if not path.exists():
+        return []
+    lines = path.read_text().splitlines()
+    records = []
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            if line.lstrip().startswith("{"):
+                continue  # a record cut short by a crash: that run is simply not finished
+            raise InputError(f"{path}:{number}: not a JSON results record") from None
+        if not isinstance(record, dict) or "id" not in record or "outcome" not in record:
+            raise InputError(f"{path}:{number}: not a results record (needs 'id' and 'outcome')")
+        records.append(record)
+    return records
+
+
+def append_result(path: str | os.PathLike, record: dict) -> None:
+    """Append one record as a JSON line and flush it to disk (the file survives a crash)."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = path.read_bytes()[-1:] if path.exists() and path.stat().st_size else b"\n"
+    with open(path, "a") as file:
+        if text != b"\n":  # a line cut short by a crash: start a fresh one
+            file.write("\n")
+        file.write(json.dumps(_plain(record), separators=(",", ":")) + "\n")
+        file.flush()
+        os.fsync(file.fileno())
+
+
+def pending_runs(runs: Iterable[dict], results_path) -> list[dict]:
+    done = {r["id"] for r in read_results(results_path)}
+    return [r for r in runs if r["id"] not in done]
+
+
+def _plain(value):
+    """JSON-ready copy: numpy scalars and arrays to Python numbers and lists."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+# -- where it ran ------------------------------------------------------------------------------
+def environment(device: str) -> dict:
+    """commit (and whether the tree had local changes), device, card, host, versions."""
+    import torch
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    status = git(
+        "status", "--porcelain", "--untracked-files=no", "--", "planner", "kernels", "rmdesko", "scenes"
+    )
+    if str(device).startswith("cuda"):
+        card = torch.cuda.get_device_name(torch.device(device))
+    else:
+        card = platform.processor() or "cpu"
+        try:
+            for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+                if line.startswith("model name"):
+                    card = line.split(":", 1)[1].strip()
+                    break
+        except OSError:
+            pass
+    return {
+        "commit": commit or "unknown",
+        "dirty": None if status is None else bool(status),
+        "device": device,
+        "card": card,
+        "cpu_count": os.cpu_count(),
+        "host": platform.node(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+    }
+
+
+# -- one run -------------------------------------------------------------------------------------
+def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
+    """Run one grid point in this process; returns its results record.
+
+    ``cache`` (one dict per process) keeps loaded scenes, the collision term and the certifier
+    between runs that can share them (they depend on the scene, noise, Delta, N, H and the
+    collision term, never on the seed), and the environment record.
+    """
+    import dataclasses as dc
+
+    import torch
+
+    import scenes
+
+    from .closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
+    from .mppi import MPPIConfig
+    from .simulation import SimulationConfig
+
+    if threads:
+        torch.set_num_threads(int(threads))
+    device = run["device"]
+    p = run["parameters"]
+    scenes_cache = cache.setdefault("scenes", {})
+    if run["scene_path"] not in scenes_cache:
+        scenes_cache[run["scene_path"]] = scenes.load(run["scene_path"])
+    scene = scenes_cache[run["scene_path"]]
+    if "motion_noise" in p:
+        scene = dc.replace(scene, motion_noise=p["motion_noise"])
+    seed = int(run["seed"])
+    mppi_fields = {"seed": seed}
+    for name, field in (("samples", "sample_count"), ("horizon", "horizon"), ("dt", "dt")):
+        if name in p:
+            mppi_fields[field] = p[name]
+    if "cost_weights" in p:
+        mppi_fields["alpha_p"], mppi_fields["alpha_o"] = (float(v) for v in p["cost_weights"])
+    mppi = MPPIConfig(**mppi_fields)
+    config = ClosedLoopConfig(
+        mppi=mppi,
+        simulation=SimulationConfig(
+            motion_noise=scene.motion_noise or SimulationConfig().motion_noise, seed=seed
+        ),
+        dynamics=run["dynamics"],
+        collision=p.get("collision", "auto"),
+        delta=p.get("delta"),
+        seed=seed,
+    )
+    config.max_steps = int(p.get("max_steps", config.max_steps))
+    shared_key = json.dumps([run["scene_path"], scene.motion_noise, p.get("delta"), mppi.sample_count,
+                             mppi.horizon, mppi.dt, resolve_collision(config.collision, device),
+                             config.max_steps, device])  # fmt: skip
+    shared = cache.setdefault("shared", {}).get(shared_key, {})
+    wall = time.perf_counter()
+    loop = ClosedLoop(scene, config, device=device, start=run["start"], goal=run["goal_position"], **shared)
+    if not shared:
+        shared = {"contact": loop.contact}
+        if loop.gate is not None:
+            shared["certify"] = loop.gate.certify
+        cache["shared"][shared_key] = shared
+    outcome = loop.run().outcome
+    wall = time.perf_counter() - wall
+    if "environment" not in cache:
+        cache["environment"] = environment(device)
+    record = {k: v for k, v in run.items() if k not in ("start", "goal_position", "scene_path", "device")}
+    record.update(
+        robot=scene.robot,
+        dt=mppi.dt,
+        samples=mppi.sample_count,
+        horizon=mppi.horizon,
+        max_steps=config.max_steps,
+        motion_noise=scene.motion_noise,
+        delta=loop.budget.delta,
+        outcome=outcome,
+        run_wall_s=wall,
+        finished_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **cache["environment"],
+    )
+    return _plain(record)

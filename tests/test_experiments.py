@@ -1,0 +1,202 @@
+"""planner/experiments.py and friends: spec validation, the paper's grids, resumable results,
+Ray == serial, and the generated report (~2-3 min on the 2-core CPU, most of it the one Ray test)."""
+
+from __future__ import annotations
+
+import json
+import statistics
+
+import pytest
+from conftest import ROOT
+
+from planner.cli import main
+from planner.errors import InputError
+from planner.experiment_report import summarise, write_report
+from planner.experiments import (
+    TIMING_FIELDS,
+    append_result,
+    expand_runs,
+    load_spec,
+    read_results,
+)
+
+SPECS = ROOT / "experiments" / "specs"
+# 4 runs: 2 task sets x 2 values of N; every run reaches the goal in ~30 steps (sphere_radius)
+TINY = """
+name = "tiny"
+scene = "scenes/sphere_radius.usda"
+device = "cpu"
+dynamics = ["integrator"]
+runs = 1
+[tasks]
+sets = ["scene", "random"]
+count = 1
+[parameters]
+samples = [24, 32]
+horizon = 8
+max_steps = 40
+"""
+
+
+def _spec(tmp_path, text: str, name: str = "spec.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _fake_tasks(spec, count: int) -> dict:
+    """Task lists of the right size without generating them (expand_runs only needs the indices)."""
+    return {s: [{"index": k, "start": [0.0], "goal_position": [0.0, 0.0, 0.0]} for k in range(1 if s == "scene" else count)]
+            for s in spec.task_sets}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        (TINY.replace('dynamics = ["integrator"]', 'dynamics = ["magic"]'), "dynamics 'magic'"),
+        (TINY.replace("runs = 1", "runs = 0"), "runs = 0"),
+        (TINY.replace("runs = 1", "runz = 1"), "unknown key(s) runz"),
+        (TINY.replace("horizon = 8", "horizn = 8"), "[parameters]: unknown horizn"),
+        (TINY.replace("samples = [24, 32]", "samples = [24, 24]"), "repeated values"),
+        (TINY.replace("samples = [24, 32]", "samples = [2]"), "parameters.samples = 2"),
+        (TINY + 'motion_noise = "gauss(0, 1)"\n', "motion noise 'gauss(0, 1)'"),
+        (TINY + "cost_weights = [[10, 0.1], [5]]\n", "is not an (alpha_p, alpha_o) pair"),
+        (TINY + "delta = 1.5\n", "parameters.delta = 1.5"),
+        (TINY.replace('"scene", "random"', '"scene", "hard"'), "tasks.sets 'hard'"),
+        (TINY.replace("sphere_radius.usda", "nowhere.usda"), "scene 'scenes/nowhere.usda': no such file"),
+        (TINY.replace('device = "cpu"', 'device = "tpu"'), "device 'tpu'"),
+        (TINY.replace("[tasks]", "[tasks"), "not valid TOML"),
+        (TINY.replace('scene = "scenes/sphere_radius.usda"', ""), "missing 'scene'"),
+    ],
+)
+def test_bad_specs_are_refused_naming_the_file_and_key(tmp_path, text, fragment):
+    path = _spec(tmp_path, text)
+    with pytest.raises(InputError) as error:
+        load_spec(path)
+    assert fragment in str(error.value) and str(path) in str(error.value)
+
+
+def test_bad_input_on_the_command_line_is_one_line_exit_2(tmp_path, capsys):
+    for argv in (
+        ["experiment", str(_spec(tmp_path, "[1, 2]", "list.json"))],
+        ["experiment", str(tmp_path / "missing.toml")],
+        ["experiment", "report", str(tmp_path / "missing.jsonl")],
+        ["experiment", str(_spec(tmp_path, TINY.replace("integrator", "lstm_typo")))],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("riskmppi experiment: error:") and "\n" not in err and "Traceback" not in err
+
+
+def test_shipped_specs_declare_the_papers_grids():
+    table2 = load_spec(SPECS / "table2.toml")
+    assert table2.dynamics == ["newton", "transformer", "lstm", "rmdesko"]
+    assert table2.task_sets == ["through_obstacles", "random"] and table2.runs == 10
+    runs = expand_runs(table2, _fake_tasks(table2, 10), "cpu")
+    assert len(runs) == 4 * 10 * 10 * 2 and len({r["id"] for r in runs}) == len(runs)
+    # run r of task k: seed 1000 k + r, the same for every dynamics (common random numbers)
+    assert all(r["seed"] == 1000 * r["task"] + r["run"] for r in runs)
+    assert {r["parameters"]["samples"] for r in runs} == {1000}
+    assert {tuple(r["parameters"]["cost_weights"]) for r in runs} == {(10.0, 0.1)}
+    assert load_spec(SPECS / "table3.toml").parameters["motion_noise"] == [
+        "normal(0.2, 0.2)", "normal(0.22, 0.22)", "normal(0.25, 0.25)"]  # fmt: skip
+    assert load_spec(SPECS / "table4.toml").parameters["samples"] == [200, 500, 1000]
+    assert load_spec(SPECS / "table5.toml").parameters["cost_weights"] == [[10, 0.1], [5, 0.1], [1, 0.1], [10, 1]]
+    ur5e = load_spec(SPECS / "ur5e.toml")
+    assert ur5e.scene_path.name == "ur5e_rebar.usda" and ur5e.task_sets == ["scene"]
+    assert ur5e.parameters["motion_noise"] == ["normal(0, 0.15)", "normal(0, 0.2)", "normal(0, 0.25)"]
+    assert len(expand_runs(ur5e, _fake_tasks(ur5e, 1), "cpu")) == 2 * 3 * 10
+    reduced = load_spec(SPECS / "table2_cpu_reduced.toml")
+    assert reduced.label == "CPU reduced" and reduced.device == "cpu"
+    # a run's id does not depend on the device it runs on (a CPU record is not redone on a GPU)
+    assert [r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 3), "cpu")] == [
+        r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 3), "cuda:0")
+    ]
+
+
+def test_results_file_survives_a_cut_line_and_refuses_garbage(tmp_path):
+    path = tmp_path / "r.jsonl"
+    append_result(path, {"id": "a", "outcome": {"success": True}})
+    with open(path, "a") as file:
+        file.write('{"id": "b", "outc')  # a crash in the middle of a write
+    assert [r["id"] for r in read_results(path)] == ["a"]
+    append_result(path, {"id": "c", "outcome": {}})
+    assert [r["id"] for r in read_results(path)] == ["a", "c"]  # the cut line stays, skipped
+    path.write_text('{"id": "a", "outcome": {}}\nnot json\n{"id": "c", "outcome": {}}\n')
+    with pytest.raises(InputError, match=r"r.jsonl:2"):
+        read_results(path)
+
+
+@pytest.fixture(scope="module")
+def serial_results(tmp_path_factory):
+    """The tiny grid run serially in two calls (--limit 2, then the rest: the resume)."""
+    folder = tmp_path_factory.mktemp("experiment")
+    spec, results = _spec(folder, TINY), folder / "serial.jsonl"
+    argv = ["experiment", str(spec), "--serial", "--threads", "1", "--results", str(results)]
+    assert main([*argv, "--limit", "2"]) == 0
+    first = [r["id"] for r in read_results(results)]
+    assert main(argv) == 0
+    return spec, results, first
+
+
+def test_serial_grid_appends_every_run_once_and_resumes(serial_results, capsys):
+    spec, results, first = serial_results
+    records = read_results(results)
+    assert len(first) == 2 and [r["id"] for r in records][:2] == first
+    grid = expand_runs(load_spec(spec), _fake_tasks(load_spec(spec), 1), "cpu")
+    assert sorted(r["id"] for r in records) == sorted(r["id"] for r in grid)
+    before = results.read_text()
+    assert main(["experiment", str(spec), "--serial", "--results", str(results)]) == 0
+    assert "4 already in" in capsys.readouterr().out and results.read_text() == before
+    for r in records:
+        o = r["outcome"]
+        assert r["commit"] and r["device"] == "cpu" and r["card"] and r["samples"] == r["parameters"]["samples"]
+        assert o["steps"] <= 40 and isinstance(o["success"], bool)
+        assert o["success"] == (o["final_goal_distance_m"] <= o["goal_radius_m"])
+        assert r["seed"] == 1000 * r["task"] + r["run"]
+
+
+def test_ray_grid_on_the_cpu_equals_the_serial_run(serial_results, tmp_path):
+    pytest.importorskip("ray")
+    from planner.experiment_pool import run_ray
+    from planner.experiments import make_tasks
+
+    import scenes
+
+    spec_path, results, _ = serial_results
+    spec = load_spec(spec_path)
+    runs = expand_runs(spec, make_tasks(spec, scenes.load(spec.scene_path)), "cpu")
+    got: list[dict] = []
+    info = run_ray(runs, got.append, num_cpus=2, cpus_per_run=1, threads=1)
+    assert info["workers"] == 2 and len(got) == len(runs)
+    assert not [r["error"] for r in got if "error" in r]
+    serial = {r["id"]: r for r in read_results(results)}
+    assert sorted(serial) == sorted(r["id"] for r in got)
+    for r in got:
+        a = {k: v for k, v in serial[r["id"]]["outcome"].items() if k not in TIMING_FIELDS}
+        b = {k: v for k, v in r["outcome"].items() if k not in TIMING_FIELDS}
+        assert a == b, r["id"]
+
+
+def test_report_tables_and_figures_follow_the_records(serial_results, tmp_path):
+    _, results, _ = serial_results
+    records = read_results(results)
+    out = tmp_path / "docs" / "experiments.md"
+    figures = write_report([str(results)], str(out))
+    text = out.read_text()
+    assert "## tiny" in text and "| dynamics | success | TTG sim [s] | TTG wall [s]" in text
+    for path in figures:
+        assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+        assert f"]({path.split('/')[-1]})" in text  # linked relative to the report
+    for task_set in ("scene", "random"):
+        group = [r for r in records if r["task_set"] == task_set]
+        row = summarise(group)
+        wins = [r["outcome"] for r in group if r["outcome"]["success"]]
+        assert row["successes"] == len(wins) and row["runs"] == len(group)
+        if wins:
+            assert row["ttg_sim_s"] == pytest.approx(statistics.fmean(o["time_to_goal_s"] for o in wins))
+            wall = [o["time_to_goal_s"] / 0.02 / o["replan_hz"] for o in wins]
+            assert row["ttg_wall_s"] == pytest.approx(statistics.fmean(wall))
+        assert row["audit_max"] == max(r["outcome"]["audit"]["collision_frequency"] for r in group)
+        assert f"| integrator | {row['successes']}/{row['runs']} " in text
+    assert json.loads(results.read_text().splitlines()[0])["experiment"]["name"] == "tiny"
