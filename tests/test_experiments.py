@@ -101,7 +101,12 @@ def test_shipped_specs_declare_the_papers_grids():
     assert load_spec(SPECS / "table3.toml").parameters["motion_noise"] == [
         "normal(0.2, 0.2)", "normal(0.22, 0.22)", "normal(0.25, 0.25)"]  # fmt: skip
     assert load_spec(SPECS / "table4.toml").parameters["samples"] == [200, 500, 1000]
-    assert load_spec(SPECS / "table5.toml").parameters["cost_weights"] == [[10, 0.1], [5, 0.1], [1, 0.1], [10, 1]]
+    assert load_spec(SPECS / "table5.toml").parameters["cost_weights"] == [
+        [10, 0.1],
+        [5, 0.1],
+        [1, 0.1],
+        [10, 1],
+    ]
     ur5e = load_spec(SPECS / "ur5e.toml")
     assert ur5e.scene_path.name == "ur5e_rebar.usda" and ur5e.task_sets == ["scene"]
     assert ur5e.parameters["motion_noise"] == ["normal(0, 0.15)", "normal(0, 0.2)", "normal(0, 0.25)"]
@@ -150,7 +155,9 @@ def test_serial_grid_appends_every_run_once_and_resumes(serial_results, capsys):
     assert "4 already in" in capsys.readouterr().out and results.read_text() == before
     for r in records:
         o = r["outcome"]
-        assert r["commit"] and r["device"] == "cpu" and r["card"] and r["samples"] == r["parameters"]["samples"]
+        assert (
+            r["commit"] and r["device"] == "cpu" and r["card"] and r["samples"] == r["parameters"]["samples"]
+        )
         assert o["steps"] <= 40 and isinstance(o["success"], bool)
         assert o["success"] == (o["final_goal_distance_m"] <= o["goal_radius_m"])
         assert r["seed"] == 1000 * r["task"] + r["run"]
@@ -158,10 +165,9 @@ def test_serial_grid_appends_every_run_once_and_resumes(serial_results, capsys):
 
 def test_ray_grid_on_the_cpu_equals_the_serial_run(serial_results, tmp_path):
     pytest.importorskip("ray")
+    import scenes
     from planner.experiment_pool import run_ray
     from planner.experiments import make_tasks
-
-    import scenes
 
     spec_path, results, _ = serial_results
     spec = load_spec(spec_path)
