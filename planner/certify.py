@@ -6,6 +6,9 @@ against obstacle i at Delta when every point of E lies in the Delta-safe set
 
     C(Delta) = { p : P2(p) > 0,  q(p) = P2(p)^2 - (1 - Delta) P1(p) >= 0 }     (DESIGN.md section 1)
 
+(q is formed as Delta P2^2 - (1 - Delta) V with V the variance polynomial, from moments exact to
+float64: scenes/obstacle.py; its coefficient errors are bounded by ``safety_majorant``.)
+
 so that Prob(p in O_i) <= Delta for every p in E (Cantelli). The hierarchy, per (ellipsoid, obstacle):
 
 1. ``falsify`` (Warp): q or P2 violated at a fixed point of E => ``unsafe`` (margin = min q < 0,
@@ -19,6 +22,12 @@ so that Prob(p in O_i) <= Delta for every p in E (Cantelli). The hierarchy, per 
    If q >= LB > 0 on the connected set E, P2 cannot vanish on E, so its sign at the centre is its
    sign everywhere: one program per check.
 Everything else is ``undecided`` (never certified), with the best lower bound known as margin.
+Verdicts are ``Verdict`` (a str enum) in every output; the arrays hold their int8 codes.
+
+One pipeline (``certify_checks``) runs a batch of pose and swept checks through the three
+stages together: each stage is one launch sequence for the whole batch, so that a control step's
+checks (the command's step, its hold set) cost one pass. ``certify`` and ``certify_swept`` are
+batches of one kind.
 
 Swept certification (``certify_swept``): the tube {c0 + tau (c1 - c0) + L(tau) u}, tau in [0, 1],
 L(tau) = (1 - tau) L0 + tau L1, is contained in {c(tau) + L u} with L = s L0 enlarged to contain
@@ -29,6 +38,7 @@ the interpolated tube itself.
 from __future__ import annotations
 
 import contextlib
+import enum
 import functools
 import math
 import time
@@ -51,6 +61,7 @@ __all__ = [
     "Certifier",
     "ellipsoid_shapes",
     "moment_factors",
+    "Verdict",
     "VERDICT_NAMES",
     "STAGE_NAMES",
     "UNSAFE",
@@ -58,8 +69,24 @@ __all__ = [
     "CERTIFIED",
 ]
 
-UNSAFE, UNDECIDED, CERTIFIED = -1, 0, 1
-VERDICT_NAMES = {UNSAFE: "unsafe", UNDECIDED: "undecided", CERTIFIED: "certified"}
+
+class Verdict(enum.StrEnum):
+    """The verdict of one check against one obstacle, from the certifier to every output (the
+    gate, the run record, ``--json``): a str, so it prints and compares as its name."""
+
+    UNSAFE = "unsafe"
+    UNDECIDED = "undecided"
+    CERTIFIED = "certified"
+
+    @property
+    def code(self) -> int:
+        """The int8 code of ``Certification.verdict`` arrays: -1, 0, 1."""
+        return _VERDICT_CODES[self]
+
+
+UNSAFE, UNDECIDED, CERTIFIED = -1, 0, 1  # codes of Certification.verdict (int8 arrays)
+_VERDICT_CODES = {Verdict.UNSAFE: UNSAFE, Verdict.UNDECIDED: UNDECIDED, Verdict.CERTIFIED: CERTIFIED}
+VERDICT_NAMES = {code: verdict for verdict, code in _VERDICT_CODES.items()}  # code -> Verdict
 STAGE_NAMES = ("falsify", "bound", "sos")
 
 
@@ -120,6 +147,18 @@ class Certification:
     def certified(self) -> np.ndarray:
         """(E,) bool: certified against every obstacle."""
         return np.all(self.verdict == CERTIFIED, axis=1)
+
+    def verdicts(self) -> list[Verdict]:
+        """Every (check, obstacle) verdict, row-major, as ``Verdict``."""
+        return [VERDICT_NAMES[int(v)] for v in self.verdict.ravel()]
+
+    def rows(self, start: int, stop: int) -> Certification:
+        """Checks start..stop-1 of a batch (``Certifier.certify_checks``) as a result of their own."""
+        status = {(e - start, k): v for (e, k), v in self.sos_status.items() if start <= e < stop}
+        return Certification(
+            self.obstacle_names, self.verdict[start:stop], self.stage[start:stop], self.margin[start:stop],
+            dict(self.seconds), status,
+        )  # fmt: skip
 
     def stage_shares(self) -> dict[str, float]:
         """Share of checks decided (certified or unsafe) by each stage, and undecided."""
@@ -335,9 +374,6 @@ class Certifier:
             )
         return centres, shapes
 
-    def _falsify(self, centres: np.ndarray, shapes: np.ndarray) -> dict[str, np.ndarray]:
-        return self.falsifier.evaluate(centres, shapes, self.delta)
-
     def _bound_stage(
         self,
         centres: np.ndarray,
@@ -395,33 +431,99 @@ class Certifier:
     # ------------------------------------------------------------------------ public
     def certify(self, centres: np.ndarray, shapes: np.ndarray) -> Certification:
         """Certify E ellipsoids {c + L u : |u| <= 1}: centres (E, 3) [m], shapes L (E, 3, 3) [m]."""
-        with _single_threaded_blas():
-            return self._certify(centres, shapes)
+        return self.certify_checks(poses=(centres, shapes))
 
     def certify_swept(
         self, centres0: np.ndarray, shapes0: np.ndarray, centres1: np.ndarray, shapes1: np.ndarray
     ) -> Certification:
         """Certify the tubes swept by E ellipsoids moving linearly from pose 0 to pose 1 (module doc)."""
-        with _single_threaded_blas():
-            return self._certify_swept(centres0, shapes0, centres1, shapes1)
+        return self.certify_checks(sweeps=(centres0, shapes0, centres1, shapes1))
 
-    def _certify(self, centres: np.ndarray, shapes: np.ndarray) -> Certification:
+    def certify_checks(self, poses=None, sweeps=None) -> Certification:
+        """One pipeline over a batch of checks: ``poses`` (centres (P, 3), shapes (P, 3, 3)) and
+        ``sweeps`` (centres0, shapes0, centres1, shapes1, each (S, ...)) [m] go through the
+        stages together, each stage one launch sequence for the whole batch. The result has the
+        P pose checks first, then the S swept ones (``Certification.rows`` splits it); the
+        verdicts are those of separate ``certify`` / ``certify_swept`` calls."""
+        with _single_threaded_blas():
+            parts = []
+            if poses is not None:
+                parts.append(self._pose_checks(*poses))
+            if sweeps is not None:
+                parts.append(self._swept_checks(*sweeps))
+            return self._run(_Checks.concatenate(parts))
+
+    # ------------------------------------------------------------------------ the batch
+    def _pose_checks(self, centres: np.ndarray, shapes: np.ndarray) -> _Checks:
+        """A pose check falsifies its ellipsoid, bounds it, and composes q over it (3 variables)."""
         centres, shapes = self._validate(centres, shapes, "ellipsoid")
+        index = np.arange(len(centres))
+        return _Checks(
+            swept=np.zeros(len(centres), bool),
+            falsify_centres=centres, falsify_shapes=shapes, falsify_owner=index, sign_index=index,
+            cover_centres=centres, cover_shapes=shapes, cover_shape_index=index, cover_owner=index,
+            centres=centres, shapes=shapes, motion=np.zeros_like(centres),
+        )  # fmt: skip
+
+    def _swept_checks(self, centres0, shapes0, centres1, shapes1) -> _Checks:
+        """A swept check falsifies poses of the interpolated tube, bounds the enlarged cover of
+        ``_swept_cover`` (whose negative points are not points of the tube: no witness) and
+        composes q over (tau, u) (4 variables)."""
+        centres0, shapes0 = self._validate(centres0, shapes0, "start ellipsoid")
+        centres1, shapes1 = self._validate(centres1, shapes1, "end ellipsoid")
+        if len(centres0) != len(centres1):
+            raise InputError("swept certification needs as many end poses as start poses")
+        count = len(centres0)
+        # common shape L = s L0 with E(L1) inside E(L): s^2 = lambda_max(L0^-1 L1 L1^T L0^-T)
+        rel = np.linalg.inv(shapes0) @ shapes1
+        scale = np.sqrt(np.linalg.eigvalsh(rel @ rel.transpose(0, 2, 1))[:, -1]) * (1.0 + 1e-12)
+        shapes = shapes0 * np.maximum(scale, 1.0)[:, None, None]
+        motion = centres1 - centres0
+        # stage 1 on poses of the interpolated tube (points of the swept set itself); tau = 0 first
+        taus = np.linspace(0.0, 1.0, max(2, self.config.swept_falsify_steps))
+        owner, cover_centres, cover_shapes = self._swept_cover(centres0, motion, shapes)
+        return _Checks(
+            swept=np.ones(count, bool),
+            falsify_centres=np.concatenate([centres0 + t * motion for t in taus]),
+            falsify_shapes=np.concatenate([(1 - t) * shapes0 + t * shapes1 for t in taus]),
+            falsify_owner=np.tile(np.arange(count), len(taus)), sign_index=np.arange(count),
+            cover_centres=cover_centres, cover_shapes=cover_shapes, cover_shape_index=owner, cover_owner=owner,
+            centres=centres0, shapes=shapes, motion=motion,
+        )  # fmt: skip
+
+    def _run(self, checks: _Checks) -> Certification:
+        """The hierarchy over a batch: falsify -> bound -> SOS, each deciding what is left."""
         t0 = time.perf_counter()
-        count, k_obs = len(centres), len(self.models)
+        cfg = self.config
+        count, k_obs = checks.count, len(self.models)
         verdict, stage, margin, seconds, status = _blank_result(count, k_obs)
         if count == 0:
             return Certification(self.names, verdict, stage, margin, {**seconds, "total": 0.0}, status)
-        f = self._falsify(centres, shapes)
-        unsafe = f["violated"]
+        # stage 1 (falsify); the cover's S_j(L) are computed while it runs (asynchronous on CUDA)
+        submitted = self.falsifier.submit(checks.falsify_centres, checks.falsify_shapes, self.delta)
+        cover_powers = self._warp_powers.compute(checks.cover_shapes * INFLATE) if cfg.use_bounds else None
+        f = self.falsifier.collect(submitted)
+        unsafe = np.zeros((count, k_obs), bool)
+        min_q = np.full((count, k_obs), math.inf)
+        min_p2 = np.full((count, k_obs), math.inf)
+        np.logical_or.at(unsafe, checks.falsify_owner, f["violated"])
+        np.minimum.at(min_q, checks.falsify_owner, f["min_q"])
+        np.minimum.at(min_p2, checks.falsify_owner, f["min_p2"])
         verdict[unsafe] = UNSAFE
-        margin[unsafe] = np.where(f["min_q"] < 0, f["min_q"], f["min_p2"])[unsafe]
-        sign_ok = f["centre_p2"] > self._p2_tolerance(centres)
+        margin[unsafe] = np.where(min_q < 0, min_q, min_p2)[unsafe]
+        sign_ok = f["centre_p2"][checks.sign_index] > self._p2_tolerance(checks.centres)
         todo = ~unsafe & sign_ok
         seconds["falsify"] = time.perf_counter() - t0
-        if self.config.use_bounds:
+        if cfg.use_bounds:
             t1 = time.perf_counter()
-            bound, witness = self._bound_stage(centres, shapes, todo)
+            owner = checks.cover_owner
+            cover_bound, cover_witness = self._bound_stage(
+                checks.cover_centres, checks.cover_shapes, todo[owner], checks.cover_shape_index, cover_powers
+            )
+            bound = np.full((count, k_obs), math.inf)
+            np.minimum.at(bound, owner, cover_bound)
+            witness = np.zeros((count, k_obs), bool)
+            np.logical_or.at(witness, owner, cover_witness & ~checks.swept[owner][:, None])
             stage[todo] = 1
             good = todo & (bound > 0)
             verdict[good] = CERTIFIED
@@ -429,106 +531,41 @@ class Certifier:
             margin[todo] = bound[todo]
             todo = todo & ~good & ~witness
             seconds["bound"] = time.perf_counter() - t1
-        if self.config.use_sos and todo.any():
+        if cfg.use_sos and todo.any():
             t2 = time.perf_counter()
-            rows = np.nonzero(todo.any(axis=1))[0]
-            powers = self._warp_powers.compute(shapes[rows] * INFLATE)
-            for k, model in enumerate(self.models):
-                sel = rows[todo[rows, k]]
-                if len(sel) == 0:
-                    continue
-                program = self._program_within_limit(model.degree, False)
-                if program is None:
-                    for e in sel:
-                        status[(int(e), k)] = "skipped: Gram matrix above sos_max_gram"
-                        stage[e, k] = 2
-                    continue
-                local_rows = np.searchsorted(rows, sel)
-                coefs, errors = model.composition(3, self._powers[3]).compose(
-                    model.local_offsets(centres[sel]),
-                    shapes[sel] * INFLATE,
-                    [p[local_rows] for p in powers[: model.degree + 1]],
-                )
-                _record_sos(program, coefs, errors, sel, k, verdict, stage, margin, status)
+            self._sos_stage(checks, todo, verdict, stage, margin, status)
             seconds["sos"] = time.perf_counter() - t2
         seconds["total"] = time.perf_counter() - t0
         return Certification(self.names, verdict, stage, margin, seconds, status)
 
-    def _certify_swept(
-        self, centres0: np.ndarray, shapes0: np.ndarray, centres1: np.ndarray, shapes1: np.ndarray
-    ) -> Certification:
-        centres0, shapes0 = self._validate(centres0, shapes0, "start ellipsoid")
-        centres1, shapes1 = self._validate(centres1, shapes1, "end ellipsoid")
-        if len(centres0) != len(centres1):
-            raise InputError("swept certification needs as many end poses as start poses")
-        t0 = time.perf_counter()
-        cfg = self.config
-        count, k_obs = len(centres0), len(self.models)
-        verdict, stage, margin, seconds, status = _blank_result(count, k_obs)
-        if count == 0:
-            return Certification(self.names, verdict, stage, margin, {**seconds, "total": 0.0}, status)
-        # common shape L = s L0 with E(L1) inside E(L): s^2 = lambda_max(L0^-1 L1 L1^T L0^-T)
-        inv0 = np.linalg.inv(shapes0)
-        rel = inv0 @ shapes1
-        scale = np.sqrt(np.linalg.eigvalsh(rel @ rel.transpose(0, 2, 1))[:, -1]) * (1.0 + 1e-12)
-        shapes = shapes0 * np.maximum(scale, 1.0)[:, None, None]
-        motion = centres1 - centres0
-        # stage 1 on poses of the interpolated tube (points of the swept set itself)
-        taus = np.linspace(0.0, 1.0, max(2, cfg.swept_falsify_steps))
-        fc = np.concatenate([centres0 + t * motion for t in taus])
-        fs = np.concatenate([(1 - t) * shapes0 + t * shapes1 for t in taus])
-        submitted = self.falsifier.submit(fc, fs, self.delta)
-        if cfg.use_bounds:
-            # the cover (below) does not depend on stage 1: its S_j(L) are computed while the
-            # falsification runs (asynchronous on CUDA)
-            cover = self._swept_cover(centres0, motion, shapes)
-            cover_powers = self._warp_powers.compute(cover[2] * INFLATE)
-        f = self.falsifier.collect(submitted)
-        steps = len(taus)
-        violated = f["violated"].reshape(steps, count, k_obs)
-        min_q = f["min_q"].reshape(steps, count, k_obs).min(axis=0)
-        min_p2 = f["min_p2"].reshape(steps, count, k_obs).min(axis=0)
-        unsafe = violated.any(axis=0)
-        verdict[unsafe] = UNSAFE
-        margin[unsafe] = np.where(min_q < 0, min_q, min_p2)[unsafe]
-        sign_ok = f["centre_p2"][:count] > self._p2_tolerance(centres0)
-        todo = ~unsafe & sign_ok
-        seconds["falsify"] = time.perf_counter() - t0
-        if cfg.use_bounds:
-            t1 = time.perf_counter()
-            owner, cc, cover_shapes = cover
-            # (a negative point of an enlarged cover is not a point of the tube: no unsafe here)
-            cover_bound, _ = self._bound_stage(cc, cover_shapes, todo[owner], owner, cover_powers)
-            bound = np.full((count, k_obs), math.inf)
-            np.minimum.at(bound, owner, cover_bound)
-            stage[todo] = 1
-            good = todo & (bound > 0)
-            verdict[good] = CERTIFIED
-            margin[todo] = bound[todo]
-            todo = todo & ~good
-            seconds["bound"] = time.perf_counter() - t1
-        if cfg.use_sos and todo.any():
-            t2 = time.perf_counter()
-            if 4 not in self._powers:
-                self._powers[4] = SymmetricPowers(4, self.max_degree)
-            matrices = np.concatenate([motion[:, :, None], shapes], axis=2)  # (E, 3, 4): (tau, u)
-            for k, model in enumerate(self.models):
-                sel = np.nonzero(todo[:, k])[0]
+    def _sos_stage(self, checks: _Checks, todo, verdict, stage, margin, status) -> None:
+        """Theorem 1 for every (check, obstacle) still undecided: pose checks compose q(c + L u)
+        (3 variables), swept ones q(c0 + tau m + L u) (4 variables), one program per degree."""
+        if 4 not in self._powers and checks.swept.any():
+            self._powers[4] = SymmetricPowers(4, self.max_degree)
+        pose_rows = np.nonzero(todo.any(axis=1) & ~checks.swept)[0]
+        powers = self._warp_powers.compute(checks.shapes[pose_rows] * INFLATE) if len(pose_rows) else []
+        for k, model in enumerate(self.models):
+            for swept in (False, True):
+                sel = np.nonzero(todo[:, k] & (checks.swept == swept))[0]
                 if len(sel) == 0:
                     continue
-                program = self._program_within_limit(model.degree, True)
+                program = self._program_within_limit(model.degree, swept)
                 if program is None:
                     for e in sel:
                         status[(int(e), k)] = "skipped: Gram matrix above sos_max_gram"
                         stage[e, k] = 2
                     continue
-                coefs, errors = model.composition(4, self._powers[4]).compose(
-                    model.local_offsets(centres0[sel]), matrices[sel] * INFLATE
-                )
+                offsets = model.local_offsets(checks.centres[sel])
+                if swept:
+                    matrices = np.concatenate([checks.motion[sel, :, None], checks.shapes[sel]], axis=2)
+                    coefs, errors = model.composition(4, self._powers[4]).compose(offsets, matrices * INFLATE)
+                else:
+                    local_rows = np.searchsorted(pose_rows, sel)
+                    coefs, errors = model.composition(3, self._powers[3]).compose(
+                        offsets, checks.shapes[sel] * INFLATE, [p[local_rows] for p in powers[: model.degree + 1]]
+                    )
                 _record_sos(program, coefs, errors, sel, k, verdict, stage, margin, status)
-            seconds["sos"] = time.perf_counter() - t2
-        seconds["total"] = time.perf_counter() - t0
-        return Certification(self.names, verdict, stage, margin, seconds, status)
 
     def _swept_cover(
         self, centres0: np.ndarray, motion: np.ndarray, shapes: np.ndarray
@@ -546,6 +583,65 @@ class Certifier:
         step = np.concatenate([(np.arange(n) + 0.5) / n for n in segments])
         centres = centres0[owner] + step[:, None] * motion[owner]
         return owner, centres, shapes * stretch[:, None, None]
+
+
+@dataclass
+class _Checks:
+    """A batch of E checks in the form every stage reads (``Certifier._pose_checks``,
+    ``_swept_checks``). Falsified ellipsoids (F,), cover ellipsoids (C,) and checks (E,) are
+    linked by the ``*_owner`` indices; the reductions take the worst over what a check owns.
+
+    swept (E,) bool; falsify_centres (F, 3), falsify_shapes (F, 3, 3), falsify_owner (F,);
+    sign_index (E,): the falsified ellipsoid whose centre gives the check's P2 sign;
+    cover_centres (C, 3), cover_shapes (S, 3, 3), cover_shape_index (C,) into them, cover_owner (C,);
+    centres (E, 3), shapes (E, 3, 3), motion (E, 3) [m]: what the SOS stage composes over.
+    """
+
+    swept: np.ndarray
+    falsify_centres: np.ndarray
+    falsify_shapes: np.ndarray
+    falsify_owner: np.ndarray
+    sign_index: np.ndarray
+    cover_centres: np.ndarray
+    cover_shapes: np.ndarray
+    cover_shape_index: np.ndarray
+    cover_owner: np.ndarray
+    centres: np.ndarray
+    shapes: np.ndarray
+    motion: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return len(self.swept)
+
+    @staticmethod
+    def concatenate(parts: list[_Checks]) -> _Checks:
+        """One batch from several, in order (the indices shifted to the joined arrays)."""
+        if len(parts) == 1:
+            return parts[0]
+        if not parts:
+            empty = np.zeros((0, 3))
+            index = np.zeros(0, np.int64)
+            return _Checks(np.zeros(0, bool), empty, np.zeros((0, 3, 3)), index, index, empty,
+                           np.zeros((0, 3, 3)), index, index, empty, np.zeros((0, 3, 3)), empty)  # fmt: skip
+        checks = np.cumsum([0] + [p.count for p in parts])
+        falsified = np.cumsum([0] + [len(p.falsify_centres) for p in parts])
+        covers = np.cumsum([0] + [len(p.cover_shapes) for p in parts])
+
+        def join(name, offsets=None):
+            arrays = [getattr(p, name) for p in parts]
+            if offsets is not None:
+                arrays = [a + o for a, o in zip(arrays, offsets)]
+            return np.concatenate(arrays)
+
+        return _Checks(
+            swept=join("swept"),
+            falsify_centres=join("falsify_centres"), falsify_shapes=join("falsify_shapes"),
+            falsify_owner=join("falsify_owner", checks), sign_index=join("sign_index", falsified),
+            cover_centres=join("cover_centres"), cover_shapes=join("cover_shapes"),
+            cover_shape_index=join("cover_shape_index", covers), cover_owner=join("cover_owner", checks),
+            centres=join("centres"), shapes=join("shapes"), motion=join("motion"),
+        )  # fmt: skip
 
 
 def _record_sos(program, coefs, errors, rows, k, verdict, stage, margin, status) -> None:

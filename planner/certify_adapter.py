@@ -22,7 +22,7 @@ def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True, refine_
     (``CertifyConfig.refine_budget``; None: its default). A smaller budget only turns some
     certificates into "undecided" (rejections), never the other way: it cannot make the gate unsound.
     """
-    from .certify import CERTIFIED, UNSAFE, VERDICT_NAMES, Certifier, CertifyConfig
+    from .certify import CERTIFIED, UNSAFE, Certifier, CertifyConfig
 
     certifiers: dict[tuple[float, bool], Certifier] = {}
     budget = {} if refine_budget is None else {"refine_budget": int(refine_budget)}
@@ -39,7 +39,7 @@ def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True, refine_
             return certifier.certify(centres, axes)
         return certifier.certify_swept(start[0], start[1], centres, axes)
 
-    def certify(centres: np.ndarray, axes: np.ndarray, start, delta_o: float) -> list[str]:
+    def certify(centres: np.ndarray, axes: np.ndarray, start, delta_o: float) -> list:
         if not scene.obstacles:
             return []
         # Two passes: the sound Warp stages first; SOS (seconds per program) only when nothing was
@@ -48,7 +48,7 @@ def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True, refine_
         if use_sos and not np.any(result.verdict == UNSAFE) and not np.all(result.verdict == CERTIFIED):
             result = run(certifier_for(delta_o, True, len(centres)), centres, axes, start)
         certify.last = result
-        return [VERDICT_NAMES[int(v)] for v in result.verdict.ravel()]
+        return result.verdicts()  # planner.certify.Verdict, a str enum
 
     certify.last = None
     return certify

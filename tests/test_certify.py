@@ -408,3 +408,29 @@ def test_moment_factors_reproduce_the_moment_polynomials(rng, scenes_dir):
         np.testing.assert_allclose(
             np.einsum("mp,mn,np->p", h, gram, h), p1, rtol=1e-10, atol=1e-11 * np.abs(p1).max()
         )
+
+
+def test_one_batch_of_poses_and_sweeps_gives_the_separate_verdicts(device, rng):
+    from planner.certify import Verdict
+
+    obstacles = random_scene(rng)
+    certifier = Certifier(obstacles, 0.1, capacity=32, device=device)
+    count = 12
+    centres = rng.uniform(-0.6, 0.6, size=(count, 3))
+    shapes = ellipsoid_shapes(rng.uniform(0.03, 0.08, size=(count, 3)), random_rotations(rng, count))
+    ends = centres + rng.normal(scale=0.05, size=(count, 3))
+    poses = certifier.certify(centres, shapes)
+    sweeps = certifier.certify_swept(centres, shapes, ends, shapes)
+    both = certifier.certify_checks(poses=(centres, shapes), sweeps=(centres, shapes, ends, shapes))
+    np.testing.assert_array_equal(both.verdict, np.concatenate([poses.verdict, sweeps.verdict]))
+    np.testing.assert_array_equal(both.rows(count, 2 * count).verdict, sweeps.verdict)
+    np.testing.assert_allclose(both.margin[:count], poses.margin)
+    assert {(e + count, k): v for (e, k), v in sweeps.sos_status.items()} == {
+        key: v for key, v in both.sos_status.items() if key[0] >= count
+    }
+    # verdicts are one enum from the arrays to the outputs, and print as their names
+    names = both.verdicts()
+    assert all(isinstance(v, Verdict) for v in names)
+    assert {str(v) for v in names} <= {"certified", "unsafe", "undecided"}
+    assert [v.code for v in names] == both.verdict.ravel().tolist()
+    assert (both.verdict == CERTIFIED).any() and (both.verdict != CERTIFIED).any()
