@@ -74,11 +74,11 @@ def main() -> None:
     from kernels.contact_cost import ContactForceCost
     from planner.device import best_time_ms, resolve_device
     from scenes.meshing import risk_contour_mesh
-    from scenes.robots import load_robot
+    from scenes.robots import load_scene_robot
 
     device = resolve_device(args.device)
     scene = scenes.load(args.scene)
-    robot = load_robot(scene.robot, base_dir=pathlib.Path(args.scene).parent)
+    robot = load_scene_robot(scene)
     N, H = args.samples, args.horizon
     rng = np.random.default_rng(0)
     q_np = (scene.start + rng.normal(0.0, args.spread, size=(N, H, robot.nq))).astype(np.float32)

@@ -47,11 +47,11 @@ def main() -> None:
     from planner.device import resolve_device
     from planner.gate import CertificationGate, MotionUncertainty, risk_budget
     from planner.link_ellipsoids import LinkEllipsoids
-    from scenes.robots import load_robot
+    from scenes.robots import load_scene_robot
 
     device = resolve_device(args.device)
     scene = scenes.load(args.scene)
-    robot = load_robot(scene.robot, base_dir=pathlib.Path(args.scene).parent)
+    robot = load_scene_robot(scene)
     budget = risk_budget(scene.delta, scene.max_planning_cycles or 400)
     motion = MotionUncertainty.from_text(scene.motion_noise)
     gate = CertificationGate(

@@ -60,12 +60,12 @@ def main() -> None:
     from planner.device import best_time_ms, resolve_device
     from planner.link_ellipsoids import LinkEllipsoids, inflation_scale
     from scenes.meshing import CONTACT_MESH_RESOLUTION, risk_contour_mesh
-    from scenes.robots import load_robot
+    from scenes.robots import load_scene_robot
 
     device = resolve_device(args.device)
     resolution = args.mesh_resolution or CONTACT_MESH_RESOLUTION
     scene = scenes.load(args.scene)
-    robot = load_robot(scene.robot, base_dir=pathlib.Path(args.scene).parent)
+    robot = load_scene_robot(scene)
     N, H = args.samples, args.horizon
     Nc = args.contact_samples or N
     rng = np.random.default_rng(0)

@@ -46,7 +46,8 @@ LINK_SHAPES = ("convex_hull", "mesh", "sphere", "ellipsoid")
 def joint_q_from_rollout_kernel(
     # model
     source: wp.array(dtype=wp.int32),
-    locked_value: wp.array(dtype=wp.float32),
+    scale: wp.array(dtype=wp.float32),
+    offset: wp.array(dtype=wp.float32),
     horizon: int,
     # inputs
     q_in: wp.array3d(dtype=wp.float32),
@@ -57,9 +58,10 @@ def joint_q_from_rollout_kernel(
     n = w // horizon
     h = w - n * horizon
     coords = source.shape[0]
-    value = locked_value[k]
+    # coordinate k = scale_k q[source_k] + offset_k (a locked joint: source -1, its value as offset)
+    value = offset[k]
     if source[k] >= 0:
-        value = q_in[n, h, source[k]]
+        value = scale[k] * q_in[n, h, source[k]] + offset[k]
     joint_q_out[w * coords + k] = value
 
 
@@ -365,17 +367,16 @@ class ContactForceCost:
         self.obstacle_shapes = np.flatnonzero(self.model.shape_world.numpy() == -1)
         self.state = self.model.state()
 
-        order = robot.newton_joint_order()
+        source, scale, offset = robot.newton_coordinates(single)
         coords = self.model.joint_coord_count // worlds
-        if coords != len(order) or self.model.joint_coord_count != coords * worlds:
+        if coords != len(source) or self.model.joint_coord_count != coords * worlds:
             raise RuntimeError(
                 f"Newton laid out {self.model.joint_coord_count} joint coordinates for {worlds} "
-                f"worlds; expected {len(order)} per world"
+                f"worlds; expected {len(source)} per world"
             )
-        source = [robot.joint_names.index(n) if n in robot.joint_names else -1 for n in order]
-        locked = [0.0 if n in robot.joint_names else robot.locked_joints[n] for n in order]
         self.source = wp.array(source, dtype=wp.int32, device=device)
-        self.locked_value = wp.array(locked, dtype=wp.float32, device=device)
+        self.coordinate_scale = wp.array(scale, dtype=wp.float32, device=device)
+        self.coordinate_offset = wp.array(offset, dtype=wp.float32, device=device)
         self.coords = coords
 
         # Robot-vs-obstacle pairs only.
@@ -466,7 +467,7 @@ class ContactForceCost:
                 wp.launch(
                     joint_q_from_rollout_kernel,
                     dim=(worlds, self.coords),
-                    inputs=[self.source, self.locked_value, self.horizon, q],
+                    inputs=[self.source, self.coordinate_scale, self.coordinate_offset, self.horizon, q],
                     outputs=[self.state.joint_q],
                     device=self.device,
                 )

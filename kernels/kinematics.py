@@ -4,7 +4,7 @@ For every predicted state (n, h) of a (N, H, nq) joint array, with segments in t
 (see ``scenes.robots.KinematicChain``)::
 
     X_0 = base                                     (the robot's base pose in the world)
-    X_s = X_parent(s) * origin_s * motion_s(q[n, h, q_index_s])
+    X_s = X_parent(s) * origin_s * motion_s(scale_s * q[n, h, q_index_s] + offset_s)
     motion_s = rot(axis_s, q) (revolute) | trans(axis_s * q) (prismatic)
     link_l = X_segment(l) * offset_l
     end effector = link_ee (position (3,) [m], quaternion (x, y, z, w))
@@ -30,6 +30,8 @@ def forward_kinematics_kernel(
     segment_axis: wp.array(dtype=wp.vec3),
     segment_type: wp.array(dtype=wp.int32),
     segment_q_index: wp.array(dtype=wp.int32),
+    segment_scale: wp.array(dtype=wp.float32),
+    segment_offset: wp.array(dtype=wp.float32),
     link_segment: wp.array(dtype=wp.int32),
     link_offset: wp.array(dtype=wp.transform),
     base: wp.transform,
@@ -45,7 +47,7 @@ def forward_kinematics_kernel(
     n, h = wp.tid()
     segment_poses_out[n, h, 0] = base
     for s in range(1, segment_parent.shape[0]):
-        value = q_in[n, h, segment_q_index[s]]
+        value = segment_scale[s] * q_in[n, h, segment_q_index[s]] + segment_offset[s]
         axis = segment_axis[s]
         motion = wp.transform_identity()
         if segment_type[s] == 1:
@@ -118,6 +120,9 @@ class BatchedKinematics:
         self.segment_type = wp.array(chain.segment_type, dtype=wp.int32, device=device)
         # Root segment reads q[.., 0] but never uses it: keep the index valid.
         self.segment_q_index = wp.array(np.maximum(chain.segment_q_index, 0), dtype=wp.int32, device=device)
+        # scale_s q + offset_s: 1 and 0 for a planned joint, a mimic joint's multiplier and offset
+        self.segment_scale = wp.array(chain.segment_scale, dtype=wp.float32, device=device)
+        self.segment_offset = wp.array(chain.segment_offset, dtype=wp.float32, device=device)
         self.link_segment = wp.array(chain.link_segment, dtype=wp.int32, device=device)
         self.link_offset = wp.array(matrix_to_transform(chain.link_offset), dtype=wp.transform, device=device)
         self.base = wp.transform(*matrix_to_transform(np.eye(4) if base is None else base).tolist())
@@ -151,6 +156,8 @@ class BatchedKinematics:
                 self.segment_axis,
                 self.segment_type,
                 self.segment_q_index,
+                self.segment_scale,
+                self.segment_offset,
                 self.link_segment,
                 self.link_offset,
                 self.base,

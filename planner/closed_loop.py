@@ -222,7 +222,7 @@ class ClosedLoop:
         start=None,
         goal=None,
     ):
-        from scenes.robots import load_robot
+        from scenes.robots import load_scene_robot
 
         from .costs import PlannerCost, WarpEndEffector
         from .rollout import make_rollout
@@ -236,8 +236,7 @@ class ClosedLoop:
         cfg = self.config
         if cfg.gate_prediction not in ("declared", "model"):
             raise ValueError(f"gate_prediction {cfg.gate_prediction!r}: expected 'declared' or 'model'")
-        base_dir = None if scene.path is None else str(__import__("pathlib").Path(scene.path).parent)
-        self.robot = load_robot(scene.robot, base_dir)
+        self.robot = load_scene_robot(scene)
         nq = self.robot.nq
         self.start = np.asarray(scene.start if start is None else start, dtype=np.float64)
         self.goal = np.asarray(scene.goal_position if goal is None else goal, dtype=np.float64)

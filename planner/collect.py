@@ -17,7 +17,6 @@
 from __future__ import annotations
 
 import dataclasses
-import pathlib
 import time
 from collections.abc import Callable
 
@@ -137,14 +136,14 @@ def collect(
     States (M, H+1, 2nq) [rad, rad/s] and actions (M, H, nq) [rad/s] with M = (waypoints) x N.
     """
     from rmdesko.dataset import TrajectoryDataset
-    from scenes.robots import load_robot
+    from scenes.robots import load_scene_robot
 
     from .sampling import HaltonSplineSampler
     from .simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
 
     config = config or CollectConfig()
     started = time.monotonic()
-    robot = load_robot(scene.robot, None if scene.path is None else pathlib.Path(scene.path).parent)
+    robot = load_scene_robot(scene)
     nq = robot.nq
     if len(scene.start) != nq:
         raise InputError(f"scene start has {len(scene.start)} joints, robot {robot.name} has {nq}")

@@ -9,8 +9,9 @@ An ellipsoid is E = { c + L u : |u| <= 1 }: centre c (3,) [m], axes L (3, 3) [m]
    circumscribing polytopes). Khachiyan stops at a tolerance, so A is finally rescaled by
    max_v (v - c)^T A (v - c): every vertex is inside, hence (E convex) the whole link.
    Computed once; the built-in robots' table is committed in ``scenes/robots/<name>_ellipsoids.json``
-   and other URDFs are cached in ``~/.cache/riskmppi/ellipsoids/``, keyed by a fingerprint of the
-   URDF and mesh files.
+   and other URDFs are computed on first use and cached in ``~/.cache/riskmppi/ellipsoids/``
+   (``default_cache_dir``), keyed by a SHA-256 of the URDF and mesh files' contents, the
+   ellipsoid links and the locked and mimic joints. A link without collision geometry has none.
 
 2. Posing: ``LinkEllipsoids.pose(q)`` runs the Warp FK and ellipsoid kernels for (N, H, nq).
 
@@ -63,6 +64,7 @@ __all__ = [
     "LinkEllipsoids",
     "axes_from_shape",
     "contains",
+    "default_cache_dir",
     "ellipsoid_table",
     "inflate_axes",
     "inflation_scale",
@@ -172,11 +174,21 @@ def inflate_axes(axes: np.ndarray, radius: np.ndarray) -> np.ndarray:
     return np.where(radius > 0, np.linalg.cholesky(inflated), axes)
 
 
+def default_cache_dir() -> pathlib.Path:
+    """The user's riskmppi cache: ``$RISKMPPI_CACHE_DIR``, else ``$XDG_CACHE_HOME/riskmppi``, else
+    ``~/.cache/riskmppi``."""
+    if os.environ.get("RISKMPPI_CACHE_DIR"):
+        return pathlib.Path(os.environ["RISKMPPI_CACHE_DIR"])
+    return pathlib.Path(os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache") / "riskmppi"
+
+
 def _fingerprint(robot: RobotDescription) -> str:
     digest = hashlib.sha256()
     digest.update(f"v{TABLE_VERSION}".encode())
     digest.update(robot.urdf_path.read_bytes())
     digest.update(json.dumps([list(robot.ellipsoid_links), sorted(robot.locked_joints.items())]).encode())
+    if robot.mimic_joints:  # only when present, so that the committed built-in tables still match
+        digest.update(json.dumps(sorted(robot.mimic_joints.items())).encode())
     for link in robot.kinematic_chain().link_names:
         for shape in robot.collision_shapes(link):
             if shape.mesh_path is not None:
@@ -201,7 +213,7 @@ def ellipsoid_table(
     matches the URDF and meshes; else computed (a few seconds) and written to the user cache.
     """
     fingerprint = _fingerprint(robot)
-    cache_dir = pathlib.Path(cache_dir or pathlib.Path.home() / ".cache" / "riskmppi" / "ellipsoids")
+    cache_dir = pathlib.Path(cache_dir or default_cache_dir() / "ellipsoids")
     candidates = [ROBOTS_DIR / f"{robot.name}_ellipsoids.json", cache_dir / f"{fingerprint[:24]}.json"]
     data = None
     if not refresh:
@@ -252,20 +264,23 @@ def joint_reach(robot: RobotDescription) -> np.ndarray:
         v = robot.ellipsoid_hull_vertices(link) @ T[:3, :3].T + T[:3, 3]  # in the segment frame
         far = float(np.max(np.linalg.norm(v, axis=1)))
         # Walk up: distance budget from the segment's own origin, growing with each hop.
+        # A joint that several segments follow (mimic joints, value = scale q_j + offset) moves
+        # the point by the sum of their motions: reach_ej adds |scale| times each bound.
         budget, child = far, s
         while child > 0:
             j = int(chain.segment_q_index[child])
+            scale = abs(float(chain.segment_scale[child]))
             if chain.segment_type[child] == JOINT_PRISMATIC:
-                reach[e, j] = 1.0
+                reach[e, j] += scale
             elif chain.segment_type[child] == JOINT_REVOLUTE:
                 if child == s:
                     a = chain.segment_axis[child]
-                    reach[e, j] = float(np.max(np.linalg.norm(v - np.outer(v @ a, a), axis=1)))
+                    reach[e, j] += scale * float(np.max(np.linalg.norm(v - np.outer(v @ a, a), axis=1)))
                 else:
-                    reach[e, j] = budget
+                    reach[e, j] += scale * budget
             budget += float(np.linalg.norm(chain.segment_origin[child][:3, 3]))
             if chain.segment_type[child] == JOINT_PRISMATIC:
-                budget += float(prismatic_travel[j])
+                budget += scale * float(prismatic_travel[j]) + abs(float(chain.segment_offset[child]))
             child = int(chain.segment_parent[child])
     return reach
 

@@ -55,13 +55,20 @@ class NewtonArm:
         self.device = device
         arm = newton.ModelBuilder(gravity=(0.0, 0.0, 0.0))
         arm.add_urdf(**robot.newton_urdf_arguments())
-        order = robot.newton_joint_order()
+        source, scale, offset = robot.newton_coordinates(arm)
         self.dof_count = arm.joint_dof_count
-        if len(order) != self.dof_count:
-            from .errors import InputError
+        from .errors import InputError
 
+        if len(source) != self.dof_count:
             raise InputError(
-                f"robot {robot.name}: Newton has {self.dof_count} joint dofs, the URDF {len(order)} movable joints"
+                f"robot {robot.name}: Newton has {self.dof_count} joint dofs, the URDF {len(source)} movable joints"
+            )
+        if robot.mimic_joints:
+            # Featherstone does not couple mimic joints, and the servo drives planned joints only.
+            name, (master, _, _) = next(iter(robot.mimic_joints.items()))
+            raise InputError(
+                f"robot {robot.name}: joint {name!r} mimics planned joint {master!r}; the newton "
+                "dynamics does not drive mimic joints (lock the joint it mimics or use another --dynamics)"
             )
         for k in range(self.dof_count):
             arm.joint_target_ke[k] = stiffness
@@ -74,8 +81,8 @@ class NewtonArm:
         self.solver = newton.solvers.SolverFeatherstone(self.model)
         self.state_a, self.state_b = self.model.state(), self.model.state()
         self.control = self.model.control()
-        dof = [order.index(name) for name in robot.joint_names]
-        locked = [(order.index(name), value) for name, value in robot.locked_joints.items()]
+        dof = [int(np.flatnonzero(source == j)[0]) for j in range(robot.nq)]
+        locked = [(int(k), float(offset[k])) for k in np.flatnonzero(source < 0)]
         self.dof_of_joint = wp.array(np.array(dof, dtype=np.int32), dtype=wp.int32, device=device)
         self.locked_index = wp.array(
             np.array([k for k, _ in locked], dtype=np.int32), dtype=wp.int32, device=device

@@ -57,15 +57,14 @@ def generate_tasks(
     clearance: float = 0.05,
 ) -> list[Task]:
     """``count`` tasks for ``scene`` (see the module docstring). Raises InputError if too few fit."""
-    from scenes.robots import load_robot
+    from scenes.robots import load_scene_robot
 
     from .errors import InputError
     from .gate import risk_budget
     from .link_ellipsoids import LinkEllipsoids, inflate_axes
     from .metrics import ellipsoid_probe_points
 
-    base_dir = None if scene.path is None else str(__import__("pathlib").Path(scene.path).parent)
-    robot = load_robot(scene.robot, base_dir)
+    robot = load_scene_robot(scene)
     links = LinkEllipsoids(robot)
     chain = robot.kinematic_chain()
     ee = chain.link_index(robot.end_effector_link)

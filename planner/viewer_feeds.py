@@ -211,13 +211,12 @@ def open_replay(
     run: str | pathlib.Path, config: ViewerConfig | None = None, scene: str | None = None
 ) -> LiveViewer:
     """Validate RUN, load its scene and robot, and serve a replay viewer (frame 0 shown, paused)."""
-    from scenes.robots import load_robot
+    from scenes.robots import load_scene_robot
 
     arrays, doc = load_run_checked(run)
     run_path = pathlib.Path(run)
     scene_obj = _resolve_scene(doc, run_path, scene)
-    base_dir = None if scene_obj.path is None else str(pathlib.Path(scene_obj.path).parent)
-    robot = load_robot(scene_obj.robot, base_dir)
+    robot = load_scene_robot(scene_obj)
     if "goal" in arrays:  # a --task run has its own goal
         scene_obj.goal_position = np.asarray(arrays["goal"], dtype=np.float64)
     frames = RecordFrames(arrays, doc, robot)

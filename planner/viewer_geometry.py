@@ -3,9 +3,6 @@ surfaces and polyline segments. NumPy / trimesh / scikit-image only (no viser)."
 
 from __future__ import annotations
 
-import pathlib
-import xml.etree.ElementTree as ET
-
 import numpy as np
 
 from .errors import InputError
@@ -21,63 +18,17 @@ __all__ = [
 ROBOT_COLOUR = (200, 200, 210)
 
 
-def _origin(element: ET.Element | None) -> np.ndarray:
-    """4x4 of a URDF <origin xyz rpy>; rpy is fixed-axis x-y-z, R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    from scipy.spatial.transform import Rotation
-
-    T = np.eye(4)
-    if element is not None:
-        rpy = [float(v) for v in element.get("rpy", "0 0 0").split()]
-        T[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix()
-        T[:3, 3] = [float(v) for v in element.get("xyz", "0 0 0").split()]
-    return T
-
-
-def _resolve_mesh(robot, uri: str) -> pathlib.Path:
-    if uri.startswith("package://"):
-        candidates = [pathlib.Path(d) / uri[len("package://") :] for d in robot.package_dirs]
-    elif uri.startswith("file://"):
-        candidates = [pathlib.Path(uri[len("file://") :])]
-    else:
-        candidates = [pathlib.Path(robot.urdf_path).parent / uri]
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise InputError(
-        f"{robot.urdf_path}: mesh {uri!r} not found (looked in {', '.join(map(str, candidates))})"
-    )
-
-
-def _geometry_mesh(robot, element: ET.Element):
-    """A trimesh of one URDF <visual>/<collision> element, in its link's frame (None if empty)."""
+def _geometry_mesh(shape):
+    """A coloured trimesh of one URDF geometry (``scenes.urdf.GeometryShape``) in its link's frame,
+    or None when its mesh file is missing (any format trimesh reads: STL, DAE, OBJ, ...)."""
     import trimesh
 
-    geometry = element.find("geometry")
-    if geometry is None or len(geometry) == 0:
-        return None
-    g = geometry[0]
-    if g.tag == "mesh":
-        loaded = trimesh.load(_resolve_mesh(robot, g.get("filename", "")), force="mesh", process=False)
-        scale = [float(v) for v in g.get("scale", "1 1 1").split()]
-        loaded.apply_scale(scale if len(scale) == 3 else scale[0])
-        mesh = loaded
-    elif g.tag == "box":
-        mesh = trimesh.creation.box(extents=[float(v) for v in g.get("size").split()])
-    elif g.tag == "cylinder":
-        mesh = trimesh.creation.cylinder(radius=float(g.get("radius")), height=float(g.get("length")))
-    elif g.tag == "sphere":
-        mesh = trimesh.creation.icosphere(subdivisions=2, radius=float(g.get("radius")))
-    else:
+    mesh = shape.trimesh()
+    if mesh is None:
         return None
     if not isinstance(mesh.visual, trimesh.visual.TextureVisuals):
-        rgba = element.find("material/color")
-        colour = (
-            [int(255 * float(v)) for v in rgba.get("rgba").split()]
-            if rgba is not None
-            else (*ROBOT_COLOUR, 255)
-        )
+        colour = [int(255 * float(v)) for v in shape.rgba] if shape.rgba is not None else (*ROBOT_COLOUR, 255)
         mesh.visual = trimesh.visual.ColorVisuals(mesh, face_colors=np.tile(colour, (len(mesh.faces), 1)))
-    mesh.apply_transform(_origin(element.find("origin")))
     return mesh
 
 
@@ -91,17 +42,15 @@ def robot_link_meshes(robot, geometry: str = "visual") -> dict[str, object]:
 
     if geometry not in ("visual", "collision"):
         raise InputError(f"geometry {geometry!r}: expected visual or collision")
-    root = ET.parse(str(robot.urdf_path)).getroot()
+    model = robot.urdf
     meshes = {}
-    for link in root.iter("link"):
-        elements = link.findall("visual") if geometry == "visual" else []
-        parts = [m for m in (_geometry_mesh(robot, e) for e in elements) if m is not None]
+    for link in model.links:
+        shapes = model.visuals[link] if geometry == "visual" else ()
+        parts = [m for m in (_geometry_mesh(shape) for shape in shapes) if m is not None]
         if not parts:
-            parts = [
-                m for m in (_geometry_mesh(robot, e) for e in link.findall("collision")) if m is not None
-            ]
+            parts = [m for m in (_geometry_mesh(shape) for shape in model.collisions[link]) if m is not None]
         if parts:
-            meshes[link.get("name")] = parts[0] if len(parts) == 1 else trimesh.util.concatenate(parts)
+            meshes[link] = parts[0] if len(parts) == 1 else trimesh.util.concatenate(parts)
     return meshes
 
 

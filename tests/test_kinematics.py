@@ -169,9 +169,14 @@ def test_robot_limits_and_newton_layout():
     np.testing.assert_allclose(ur5e.velocity_limits, np.pi)
     np.testing.assert_allclose(ur5e.upper[2], np.pi)
     panda = load_robot("panda")
-    assert panda.nq == 7 and panda.newton_joint_order()[-2:] == ("panda_finger_joint1", "panda_finger_joint2")
-    q = np.arange(7.0)
-    np.testing.assert_allclose(panda.newton_joint_q(q), np.concatenate([q, [0.0, 0.0]]))
+    import newton
+
+    builder = newton.ModelBuilder()
+    builder.add_urdf(**panda.newton_urdf_arguments())
+    source, scale, offset = panda.newton_coordinates(builder)
+    assert panda.nq == 7 and source.tolist() == [0, 1, 2, 3, 4, 5, 6, -1, -1]
+    np.testing.assert_allclose(scale, [1.0] * 7 + [0.0, 0.0])
+    np.testing.assert_allclose(offset, 0.0)
     np.testing.assert_allclose(panda.upper[3], -0.0698)
     args = panda.newton_urdf_arguments()
     assert args["floating"] is False and all(__import__("os").path.isdir(p) for p in args["package_dirs"])
@@ -189,7 +194,7 @@ def test_load_robot_from_path_and_errors(tmp_path):
         "<robot><link name='a'/><link name='b'/><joint name='j' type='revolute'><parent link='a'/>"
         "<child link='b'/><axis xyz='0 0 1'/></joint></robot>"
     )
-    with pytest.raises(SceneError, match="joint j: <limit lower upper> required"):
+    with pytest.raises(SceneError, match="joint 'j': needs <limit lower upper>"):
         load_robot(bad)
     bad.write_text("<robot><link name='a'>")
     with pytest.raises(SceneError, match="not a valid URDF"):
@@ -204,4 +209,4 @@ def test_collision_urdf_text_has_no_visuals_and_absolute_meshes():
     assert not list(root.iter("visual"))
     meshes = [m.get("filename") for m in root.iter("mesh")]
     assert meshes and all(__import__("os").path.isfile(m) for m in meshes)
-    assert len(list(root.iter("collision"))) == len(list(robot._root().iter("collision")))
+    assert len(list(root.iter("collision"))) == len(list(ET.parse(robot.urdf_path).getroot().iter("collision")))
