@@ -36,6 +36,10 @@ class Scene:
     max_planning_cycles: zbar of the risk budget (paper appendix), or None for the planner default.
     motion_noise: distribution text of the per-step motion noise w_d, or None for the default.
     path: the file it was loaded from, if any.
+    end_effector: end-effector link of a URDF robot, or None for the default (the deepest link).
+    joints: planned joints of a URDF robot in q order, or None for the default (the movable
+    joints on the path from the root to the end effector).
+    locked_joints: {joint: value [rad | m]} of a URDF robot's joints locked at other values than 0.
     """
 
     robot: str
@@ -47,6 +51,9 @@ class Scene:
     max_planning_cycles: int | None = None
     motion_noise: str | None = None
     path: str | None = None
+    end_effector: str | None = None
+    joints: tuple[str, ...] | None = None
+    locked_joints: dict[str, float] | None = None
 
     def __post_init__(self):
         self.start = np.asarray(self.start, dtype=np.float64).reshape(-1)
@@ -62,6 +69,10 @@ class Scene:
             raise SceneError(f"maxPlanningCycles must be >= 1, got {self.max_planning_cycles}")
         if self.motion_noise is not None:
             parse_distribution(self.motion_noise)  # raises DistributionError if malformed
+        if self.joints is not None:
+            self.joints = tuple(str(j) for j in self.joints)
+        if self.locked_joints is not None:
+            self.locked_joints = {str(k): float(v) for k, v in self.locked_joints.items()}
 
     @property
     def motion_noise_distribution(self) -> Distribution | None:
@@ -89,6 +100,13 @@ class Scene:
         lines = [
             f"scene: {self.path or '(in memory)'}",
             f"robot: {self.robot}",
+            *([f"end effector: {self.end_effector}"] if self.end_effector else []),
+            *([f"planned joints: {', '.join(self.joints)}"] if self.joints else []),
+            *(
+                ["locked joints: " + ", ".join(f"{k}={v:g}" for k, v in self.locked_joints.items())]
+                if self.locked_joints
+                else []
+            ),
             "start: [" + ", ".join(f"{v:.4g}" for v in self.start) + "] rad",
             "goal: ({:.4g}, {:.4g}, {:.4g}) m, radius {:.4g} m".format(*self.goal_position, self.goal_radius),
             f"risk tolerance Delta: {self.delta:g}",

@@ -8,6 +8,9 @@ Schema::
         double   riskmppi:riskTolerance    Delta in (0, 1)
         int      riskmppi:maxPlanningCycles    optional (zbar)
         string   riskmppi:motionNoise          optional, e.g. "normal(0.2, 0.2)"
+        string   riskmppi:endEffector          optional, URDF robots: end-effector link
+        string[] riskmppi:joints               optional, URDF robots: planned joints in q order
+        string[] riskmppi:lockedJoints         optional, URDF robots: ["joint=value", ...] [rad | m]
     /World/Goal            Sphere: its world translation is the goal, its radius the success distance
     /World/Obstacles/<X>   one uncertain obstacle each
         string   riskmppi:polynomial       o(p, w) in local x, y, z and the parameter names
@@ -134,10 +137,18 @@ class _Reader:
                 )
             robot = str(urdf)
 
+        end_effector = self.typed(world, "endEffector", "string", required=False)
+        joints = self.typed(world, "joints", "string[]", required=False)
+        locked = self.locked_joints(world)
+        options = {
+            "end_effector": None if end_effector is None else end_effector.strip(),
+            "joints": None if joints is None else tuple(j.strip() for j in joints),
+            "locked_joints": locked,
+        }
         start = self.typed(world, "start", "double[]")
         if start.size == 0 or not np.all(np.isfinite(start)):
             raise self.error("start must be a non-empty array of finite angles [rad]", world, _NS + "start")
-        self.check_start(world, robot, start)
+        self.check_start(world, robot, start, options)
         delta = self.typed(world, "riskTolerance", "double")
         try:
             delta = check_delta(delta, "riskTolerance")
@@ -165,16 +176,55 @@ class _Reader:
             max_planning_cycles=cycles,
             motion_noise=noise,
             path=self.file,
+            **options,
         )
 
-    def check_start(self, world, robot: str, start: np.ndarray) -> None:
-        """The start must have one angle per planned joint, within the joint limits."""
+    def locked_joints(self, world) -> dict[str, float] | None:
+        """``riskmppi:lockedJoints`` = ["name=value", ...] -> {name: value}."""
+        entries = self.typed(world, "lockedJoints", "string[]", required=False)
+        if entries is None:
+            return None
+        locked = {}
+        for entry in entries:
+            name, sep, text = entry.partition("=")
+            name = name.strip()
+            try:
+                value = float(text)
+            except ValueError:
+                value = float("nan")
+            if not sep or not name or not np.isfinite(value):
+                raise self.error(
+                    f"entry {entry!r}: expected 'joint=value' with a finite value [rad | m]",
+                    world,
+                    _NS + "lockedJoints",
+                )
+            if name in locked:
+                raise self.error(f"joint {name!r} is locked twice", world, _NS + "lockedJoints")
+            locked[name] = value
+        return locked
+
+    def check_start(self, world, robot: str, start: np.ndarray, options: dict | None = None) -> None:
+        """The robot options must name its links and joints; the start must have one angle per
+        planned joint, within the joint limits."""
         from .robots import load_robot
 
         try:
             description = load_robot(robot)
         except SceneError as exc:
             raise self.error(f"cannot load robot {robot!r}: {exc}", world, _NS + "robot") from None
+        given = {}
+        for key, attribute in (
+            ("end_effector", "endEffector"),
+            ("joints", "joints"),
+            ("locked_joints", "lockedJoints"),
+        ):
+            if (options or {}).get(key) is None:
+                continue
+            given[key] = options[key]
+            try:
+                description = load_robot(robot, **given)
+            except SceneError as exc:
+                raise self.error(str(exc), world, _NS + attribute) from None
         if len(start) != description.nq:
             raise self.error(
                 f"{len(start)} values for the {description.nq} joints of {description.name} "
@@ -358,6 +408,16 @@ def save(scene: Scene, path: str | os.PathLike, comment: str = "") -> pathlib.Pa
         )
     if scene.motion_noise is not None:
         world.CreateAttribute(_NS + "motionNoise", Sdf.ValueTypeNames.String).Set(scene.motion_noise)
+    if scene.end_effector is not None:
+        world.CreateAttribute(_NS + "endEffector", Sdf.ValueTypeNames.String).Set(scene.end_effector)
+    if scene.joints is not None:
+        world.CreateAttribute(_NS + "joints", Sdf.ValueTypeNames.StringArray).Set(
+            Vt.StringArray(list(scene.joints))
+        )
+    if scene.locked_joints is not None:
+        world.CreateAttribute(_NS + "lockedJoints", Sdf.ValueTypeNames.StringArray).Set(
+            Vt.StringArray([f"{name}={value!r}" for name, value in scene.locked_joints.items()])
+        )
 
     goal = UsdGeom.Sphere.Define(stage, "/World/Goal")
     goal.CreateRadiusAttr(float(scene.goal_radius))

@@ -97,3 +97,366 @@ def test_baxter_mimic_finger_follows_its_planned_master():
     robot = load_robot(_arm("baxter_description/urdf/baxter.urdf"))
     assert robot.mimic_joints == {"l_gripper_r_finger_joint": ("l_gripper_l_finger_joint", -1.0, 0.0)}
     assert "right_s0" in robot.locked_joints and robot.locked_joints["right_s0"] == 0.0
+
+
+TOY_URDF = """<?xml version="1.0"?>
+<robot name="toy">
+  <link name="world"/>
+  <joint name="world_joint" type="fixed">
+    <parent link="world"/><child link="base"/><origin xyz="0 0 0.1"/>
+  </joint>
+  <link name="base">
+    <visual><origin xyz="0 0 0.02"/><geometry><mesh filename="../meshes/base.obj"/></geometry></visual>
+    <collision><origin xyz="0 0 -0.05"/><geometry><cylinder radius="0.06" length="0.1"/></geometry></collision>
+  </link>
+  <joint name="yaw" type="continuous">
+    <parent link="base"/><child link="upper"/><origin xyz="0 0 0.05"/><axis xyz="0 0 1"/>
+    <limit effort="10" velocity="2"/>
+  </joint>
+  <link name="upper">
+    <collision><origin xyz="0 0 0.15"/><geometry><capsule radius="0.04" length="0.2"/></geometry></collision>
+  </link>
+  <joint name="shoulder" type="revolute">
+    <parent link="upper"/><child link="arm"/><origin xyz="0 0 0.3" rpy="0.1 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-2" upper="2" effort="10" velocity="2"/>
+  </joint>
+  <link name="arm">
+    <collision><origin xyz="0.125 0 0" rpy="0 1.5707963 0"/>
+      <geometry><mesh filename="file://{stl}" scale="1 1 5"/></geometry></collision>
+  </link>
+  <joint name="arm_mount" type="fixed">
+    <parent link="arm"/><child link="elbow_mount"/><origin xyz="0.25 0 0"/>
+  </joint>
+  <link name="elbow_mount"/>
+  <joint name="elbow" type="revolute">
+    <parent link="elbow_mount"/><child link="forearm"/><axis xyz="0 1 0"/>
+    <limit lower="-2.5" upper="2.5" effort="10" velocity="2"/>
+  </joint>
+  <link name="forearm">
+    <collision><origin xyz="0.1 0 0"/><geometry><box size="0.2 0.05 0.05"/></geometry></collision>
+  </link>
+  <joint name="slide" type="prismatic">
+    <parent link="forearm"/><child link="carriage"/><origin xyz="0.2 0 0"/><axis xyz="1 0 0"/>
+    <limit lower="0" upper="0.05" effort="10" velocity="0.2"/>
+  </joint>
+  <link name="carriage">
+    <collision><geometry><mesh filename="package://toy_description/meshes/hand.dae"/></geometry></collision>
+  </link>
+  <joint name="finger" type="revolute">
+    <parent link="carriage"/><child link="finger"/><origin xyz="0.03 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-1" upper="1" effort="1" velocity="1"/>
+    <mimic joint="elbow" multiplier="-0.5" offset="0.1"/>
+  </joint>
+  <link name="finger">
+    <collision><origin xyz="0.03 0 0"/><geometry><sphere radius="0.02"/></geometry></collision>
+  </link>
+  <joint name="tip_joint" type="fixed">
+    <parent link="finger"/><child link="tip"/><origin xyz="0.05 0 0"/>
+  </joint>
+  <link name="tip"/>
+  <joint name="gripper" type="prismatic">
+    <parent link="carriage"/><child link="jaw"/><origin xyz="0 0.03 0"/><axis xyz="0 1 0"/>
+    <limit lower="0" upper="0.02" effort="1" velocity="0.1"/>
+  </joint>
+  <link name="jaw">
+    <collision><geometry><box size="0.02 0.01 0.02"/></geometry></collision>
+  </link>
+  <transmission name="shoulder_transmission">
+    <type>transmission_interface/SimpleTransmission</type>
+    <joint name="shoulder"><hardwareInterface>hardware_interface/PositionJointInterface</hardwareInterface></joint>
+    <actuator name="shoulder_motor"><mechanicalReduction>1</mechanicalReduction></actuator>
+  </transmission>
+</robot>
+"""
+
+
+@pytest.fixture(scope="module")
+def toy_urdf(tmp_path_factory) -> pathlib.Path:
+    """A ROS-style package folder: toy_description/urdf/toy.urdf with an OBJ (relative URI), a DAE
+    (package://) and an STL (file://, outside the package)."""
+    import trimesh
+
+    root = tmp_path_factory.mktemp("toy")
+    (root / "toy_description/urdf").mkdir(parents=True)
+    (root / "toy_description/meshes").mkdir()
+    (root / "elsewhere").mkdir()
+    trimesh.creation.box(extents=[0.1, 0.1, 0.04]).export(root / "toy_description/meshes/base.obj")
+    trimesh.creation.box(extents=[0.05, 0.06, 0.04]).export(root / "toy_description/meshes/hand.dae")
+    stl = root / "elsewhere/arm.stl"
+    trimesh.creation.cylinder(radius=0.03, height=0.05).export(stl)  # scaled x5 along z: 0.25 m
+    urdf = root / "toy_description/urdf/toy.urdf"
+    urdf.write_text(TOY_URDF.replace("{stl}", str(stl)))
+    return urdf
+
+
+def test_toy_urdf_loads_with_defaults(toy_urdf, rng):
+    robot = load_robot(toy_urdf)
+    assert robot.end_effector_link == "tip"  # the deepest link
+    assert robot.joint_names == ("yaw", "shoulder", "elbow", "slide")  # the finger mimics the elbow
+    assert robot.mimic_joints == {"finger": ("elbow", -0.5, 0.1)}
+    assert robot.locked_joints == {"gripper": 0.0}
+    np.testing.assert_allclose(robot.lower[0], -2 * np.pi)  # continuous: planned over +-2 pi
+    # links with collision geometry that move get an ellipsoid; elbow_mount and tip have none
+    assert robot.ellipsoid_links == ("upper", "arm", "forearm", "carriage", "finger", "jaw")
+    kinds = {link: [s.kind for s in robot.collision_shapes(link)] for link in robot.ellipsoid_links}
+    assert kinds["upper"] == ["capsule"] and kinds["carriage"] == ["mesh"] and kinds["finger"] == ["sphere"]
+    q = _random_q(robot, 16, rng)
+    reference = _pk_link_matrices(robot, q)
+    ours = robot.kinematic_chain().forward_numpy(q)
+    for l, link in enumerate(robot.kinematic_chain().link_names):
+        np.testing.assert_allclose(ours[:, l], reference[link], atol=1e-5, err_msg=link)
+    from planner.viewer_geometry import robot_link_meshes
+
+    meshes = robot_link_meshes(robot)
+    np.testing.assert_allclose(meshes["base"].bounds, [[-0.05, -0.05, 0.0], [0.05, 0.05, 0.04]], atol=1e-9)
+    assert set(meshes) == {"base", "upper", "arm", "forearm", "carriage", "finger", "jaw"}
+
+
+def test_toy_urdf_options_and_errors(toy_urdf):
+    robot = load_robot(toy_urdf, end_effector="forearm", locked_joints={"gripper": 0.01, "slide": 0.02})
+    assert robot.joint_names == ("yaw", "shoulder", "elbow") and robot.locked_joints["slide"] == 0.02
+    robot = load_robot(toy_urdf, joints=["shoulder", "yaw"])
+    assert robot.joint_names == ("shoulder", "yaw") and robot.locked_joints["elbow"] == 0.0
+    assert robot.locked_joints["finger"] == pytest.approx(0.1)  # mimics the locked elbow
+    cases = [
+        ({"end_effector": "hand"}, r"toy\.urdf: end effector: URDF has no link 'hand'"),
+        ({"joints": ["yaw", "wrist"]}, r"toy\.urdf: planned joint 'wrist' is not a joint"),
+        ({"joints": ["yaw", "arm_mount"]}, r"planned joint 'arm_mount' is fixed, not movable"),
+        ({"joints": ["finger"]}, r"planned joint 'finger' mimics 'elbow': plan that joint instead"),
+        ({"locked_joints": {"yaw": 0.0}}, r"joints \['yaw'\] are listed twice"),
+        ({"locked_joints": {"finger": 0.3}}, r"locked joint 'finger' mimics planned joint 'elbow'"),
+        ({"locked_joints": {"nope": 0.3}}, r"locked joint 'nope' is not a joint"),
+    ]
+    for options, message in cases:
+        with pytest.raises(SceneError, match=message):
+            load_robot(toy_urdf, **options)
+
+
+def test_urdf_errors_name_the_file_and_joint(tmp_path):
+    cases = {
+        "<robot name='r'><link name='a'/><link name='b'/><joint name='j' type='revolute'><parent link='a'/>"
+        "<child link='c'/><axis xyz='0 0 1'/><limit lower='-1' upper='1' effort='1' velocity='1'/></joint></robot>": (
+            r"joint 'j': child link 'c' is not defined"
+        ),
+        "<robot name='r'><link name='a'/><link name='b'/><joint name='j' type='planar'><parent link='a'/>"
+        "<child link='b'/></joint></robot>": r"joint 'j': unsupported type 'planar'",
+        "<robot name='r'><link name='a'/><link name='b'/><joint name='j' type='revolute'><parent link='a'/>"
+        "<child link='b'/><axis xyz='0 0 0'/><limit lower='-1' upper='1' effort='1' velocity='1'/></joint></robot>": (
+            r"joint 'j': axis must be 3 finite numbers"
+        ),
+        "<robot name='r'><link name='a'/><link name='b'/><joint name='j' type='revolute'><parent link='a'/>"
+        "<child link='b'/><mimic joint='k'/><limit lower='-1' upper='1' effort='1' velocity='1'/></joint></robot>": (
+            r"joint 'j': mimics 'k', which is no movable joint"
+        ),
+        "<robot name='r'><link name='a'><collision><geometry><mesh filename='package://nowhere/m.stl'/>"
+        "</geometry></collision></link></robot>": r"link 'a' collision: mesh 'package://nowhere/m.stl' not found",
+        "<robot name='r'><link name='a'/><link name='b'/></robot>": r"one tree with one root link, found roots",
+    }
+    for k, (text, message) in enumerate(cases.items()):
+        path = tmp_path / f"bad{k}.urdf"
+        path.write_text(text)
+        with pytest.raises(SceneError, match=rf"file {path}: .*{message}"):
+            load_robot(path)
+
+
+def _capsule_surface(radius: float, length: float, count: int, rng) -> np.ndarray:
+    """Points on a capsule's surface along z (independent of the code under test)."""
+    u = rng.normal(size=(count, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    points = radius * u
+    points[:, 2] += np.sign(u[:, 2]) * 0.5 * length  # hemispheres pushed to the ends
+    side = rng.uniform(-0.5 * length, 0.5 * length, count)
+    angle = rng.uniform(0, 2 * np.pi, count)
+    ring = np.stack([radius * np.cos(angle), radius * np.sin(angle), side], axis=1)
+    return np.concatenate([points, ring])
+
+
+def test_toy_ellipsoids_contain_the_geometry_and_are_cached(toy_urdf, tmp_path, rng):
+    """Computed on first use into the cache, read back afterwards; each contains its link's shapes
+    (points on the analytic capsule, sphere and box surfaces, the mesh vertices)."""
+    import trimesh
+
+    from planner.link_ellipsoids import contains, ellipsoid_table
+
+    robot = load_robot(toy_urdf)
+    cache = tmp_path / "cache"
+    table = ellipsoid_table(robot, cache_dir=cache)
+    files = list(cache.glob("*.json"))
+    assert len(files) == 1 and set(table) == set(robot.ellipsoid_links)
+    stamp = files[0].stat().st_mtime_ns
+    again = ellipsoid_table(robot, cache_dir=cache)
+    assert files[0].stat().st_mtime_ns == stamp
+    for link in robot.ellipsoid_links:
+        np.testing.assert_array_equal(again[link][1], table[link][1])
+    surface = {
+        "upper": _capsule_surface(0.04, 0.2, 2000, rng) + [0, 0, 0.15],
+        "finger": rng.normal(size=(2000, 3)),
+        "forearm": (rng.uniform(-0.5, 0.5, (2000, 3)) * [0.2, 0.05, 0.05]) + [0.1, 0, 0],
+        "carriage": trimesh.load(toy_urdf.parents[1] / "meshes/hand.dae", force="mesh").vertices,
+    }
+    surface["finger"] = 0.02 * surface["finger"] / np.linalg.norm(surface["finger"], axis=1, keepdims=True)
+    surface["finger"] += [0.03, 0, 0]
+    for link, points in surface.items():
+        centre, axes = table[link]
+        assert contains(centre, axes, np.asarray(points)).all(), link
+    # the capsule's ellipsoid is not much larger than the capsule (0.04 radius, 0.14 half-length)
+    semi = np.linalg.svd(table["upper"][1], compute_uv=False)
+    assert semi[0] < 0.14 * 1.5 and semi[2] < 0.04 * 2.0
+
+
+def test_newton_model_of_the_toy_matches_our_fk(toy_urdf, rng):
+    """Newton's importer on ``newton_urdf_arguments`` (capsule height, absolute meshes), its joint
+    coordinates filled by ``newton_coordinates`` (locked gripper, mimic finger): Newton's body poses
+    equal our FK of every link."""
+    import newton
+    import warp as wp
+
+    robot = load_robot(toy_urdf, locked_joints={"gripper": 0.015})
+    builder = newton.ModelBuilder()
+    builder.add_urdf(**robot.newton_urdf_arguments())
+    source, scale, offset = robot.newton_coordinates(builder)
+    kinds = {int(t) for t in builder.shape_type}
+    assert int(newton.GeoType.CAPSULE) in kinds and int(newton.GeoType.MESH) in kinds
+    model = builder.finalize(device="cpu")
+    state = model.state()
+    chain = robot.kinematic_chain()
+    for q in _random_q(robot, 3, rng):
+        joint_q = np.where(source >= 0, scale * q[np.maximum(source, 0)], 0.0) + offset
+        state.joint_q.assign(wp.array(joint_q.astype(np.float32), dtype=wp.float32, device="cpu"))
+        newton.eval_fk(model, state.joint_q, state.joint_qd, state)
+        body_q = state.body_q.numpy()
+        ours = chain.forward_numpy(q)
+        for b, label in enumerate(builder.body_label):
+            link = str(label).rsplit("/", 1)[-1]
+            np.testing.assert_allclose(
+                body_q[b, :3], ours[chain.link_index(link), :3, 3], atol=1e-5, err_msg=link
+            )
+
+
+TOY_SCENE = """#usda 1.0
+(
+    defaultPrim = "World"
+)
+def Xform "World"
+{{
+    custom string riskmppi:robot = "{robot}"
+    custom double[] riskmppi:start = {start}
+    custom double riskmppi:riskTolerance = 0.2
+{extra}
+    def Sphere "Goal"
+    {{
+        double radius = 0.05
+        double3 xformOp:translate = (0.4, 0.1, 0.5)
+        uniform token[] xformOpOrder = ["xformOp:translate"]
+    }}
+}}
+"""
+
+
+def _write_scene(tmp_path, toy_urdf, start="[0, 0.5, 0.5]", extra="") -> pathlib.Path:
+    path = tmp_path / "toy.usda"
+    path.write_text(TOY_SCENE.format(robot=toy_urdf, start=start, extra=extra))
+    return path
+
+
+def test_scene_attributes_choose_the_robot_joints(toy_urdf, tmp_path):
+    import scenes
+    from scenes.robots import load_scene_robot
+
+    extra = (
+        '    custom string riskmppi:endEffector = "carriage"\n'
+        '    custom string[] riskmppi:joints = ["yaw", "shoulder", "elbow"]\n'
+        '    custom string[] riskmppi:lockedJoints = ["slide=0.03", "gripper = 0.01"]\n'
+    )
+    scene = scenes.load(_write_scene(tmp_path, toy_urdf, extra=extra))
+    assert scene.end_effector == "carriage" and scene.joints == ("yaw", "shoulder", "elbow")
+    assert scene.locked_joints == {"slide": 0.03, "gripper": 0.01}
+    robot = load_scene_robot(scene)
+    assert robot.end_effector_link == "carriage" and robot.locked_joints["slide"] == 0.03
+    saved = scenes.load(scenes.save(scene, tmp_path / "again.usda"))
+    assert (saved.end_effector, saved.joints, saved.locked_joints) == (
+        scene.end_effector,
+        scene.joints,
+        scene.locked_joints,
+    )
+    assert "locked joints: slide=0.03, gripper=0.01" in scene.summary()
+
+
+@pytest.mark.parametrize(
+    "extra, start, fragment",
+    [
+        (
+            'custom string riskmppi:endEffector = "hand"',
+            "[0, 0.5, 0.5, 0]",
+            "attribute riskmppi:endEffector: file",
+        ),
+        (
+            'custom string[] riskmppi:joints = ["yaw", "wrist"]',
+            "[0, 0]",
+            "planned joint 'wrist' is not a joint",
+        ),
+        ('custom string[] riskmppi:lockedJoints = ["slide"]', "[0, 0.5, 0.5]", "expected 'joint=value'"),
+        ('custom string[] riskmppi:lockedJoints = ["slide=1", "slide=2"]', "[0, 0.5, 0.5]", "locked twice"),
+        ('custom string[] riskmppi:lockedJoints = ["tip_joint=0"]', "[0, 0.5, 0.5]", "'tip_joint' is fixed"),
+        ('custom string[] riskmppi:joints = ["yaw", "elbow"]', "[0, 0.5, 0.5]", "3 values for the 2 joints"),
+    ],
+)
+def test_bad_robot_attributes_name_the_attribute_and_the_joint(toy_urdf, tmp_path, extra, start, fragment):
+    import scenes
+
+    with pytest.raises(SceneError, match="prim /World") as error:
+        scenes.load(_write_scene(tmp_path, toy_urdf, start=start, extra="    " + extra))
+    assert fragment in str(error.value)
+
+
+def test_builtin_robots_refuse_urdf_options():
+    with pytest.raises(SceneError, match="apply to URDF robots only"):
+        load_robot("panda", end_effector="panda_link8")
+
+
+def _reach_scene(robot_path: str, start, joint_offset: float):
+    """Goal: the end effector at start with the first joint turned by ``joint_offset``; an uncertain
+    ball far behind the robot (certified, never in the way)."""
+    from scenes.distributions import parse_distribution
+    from scenes.obstacle import UncertainObstacle
+    from scenes.polynomial import parse_polynomial
+    from scenes.scene import Scene
+
+    robot = load_robot(robot_path)
+    chain = robot.kinematic_chain()
+    goal_q = np.array(start, dtype=np.float64)
+    goal_q[0] += joint_offset
+    goal = chain.forward_numpy(goal_q)[chain.link_index(robot.end_effector_link), :3, 3]
+    pose = np.eye(4)
+    pose[:3, 3] = [-0.6, -0.6, 0.3]
+    ball = UncertainObstacle(
+        name="/World/Obstacles/Ball",
+        polynomial=parse_polynomial("x**2 + y**2 + z**2 - w**2", ("x", "y", "z", "w")),
+        parameters=("w",),
+        distributions=(parse_distribution("uniform(0.05, 0.06)"),),
+        local_to_world=pose,
+    )
+    return Scene(robot=str(robot_path), start=start, delta=0.1, goal_position=goal, goal_radius=0.03,
+                 obstacles=[ball], max_planning_cycles=100, motion_noise="normal(0.05, 0.05)")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "robot_path, start",
+    [
+        ("xarm_description/urdf/xarm7.urdf", [0, -0.5, 0, 0.8, 0, 1.0, 0]),
+        ("ur_description/urdf/ur5_robot.urdf", [0, -1.2, 1.2, -1.5, -1.5, 0]),
+        ("toy", [0.0, 0.6, 0.8, 0.02]),
+    ],
+)
+def test_gated_closed_loop_reaches_the_goal_on_the_cpu(robot_path, start, toy_urdf, tmp_path):
+    """Two arms of example-robot-data and the toy URDF (primitives, a transmission and a mimic
+    joint) plan with the safety gate on: every step certified, the goal reached."""
+    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.mppi import MPPIConfig
+
+    path = str(toy_urdf) if robot_path == "toy" else str(_arm(robot_path))
+    scene = _reach_scene(path, start, 0.4)
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=32), max_steps=40, audit_draws=10)
+    out = ClosedLoop(scene, cfg).run().outcome
+    assert out["success"], out
+    assert out["certified_steps"] == out["steps"] and out["uncertified_commands"] == 0
