@@ -333,7 +333,8 @@ def _make_region(
         remap[used] = np.arange(len(used))
         part_vertices, part_faces = verts_world[used], remap[faces]
     else:
-        part_vertices, part_faces = verts_world[vertex_mask], None
+        part_vertices = verts_world if vertex_mask is None else verts_world[vertex_mask]
+        part_faces = None
     lo, hi = part_vertices.min(0), part_vertices.max(0)
     centre = 0.5 * (lo + hi)
     scale = float(np.linalg.norm(part_vertices - centre, axis=1).max())

@@ -89,7 +89,7 @@ def _read_trimesh(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
     import trimesh
 
     try:
-        loaded = trimesh.load(str(path), process=True)
+        loaded = trimesh.load(str(path), process=False)  # processing would drop NaN vertices silently
     except Exception as exc:  # trimesh raises anything from IndexError to ValueError on garbage
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
         raise _fail(path, f"cannot read as a mesh or point cloud ({type(exc).__name__}: {first})") from None
@@ -101,7 +101,7 @@ def _read_trimesh(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
         elif geometry:
             loaded = geometry[0]
         else:
-            raise _fail(path, "the file holds no geometry (no vertices)")
+            raise _fail(path, "no geometry could be read from it (corrupt, or no vertices)")
     if isinstance(loaded, trimesh.Trimesh):
         faces = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
         return np.asarray(loaded.vertices, dtype=np.float64), faces if len(faces) else None
@@ -155,19 +155,23 @@ def _read_usd(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
     raise _fail(path, "the USD file has no Mesh prim")
 
 
-def _closed(vertices: np.ndarray, faces: np.ndarray | None) -> tuple[np.ndarray | None, bool]:
-    """Faces wound outward and whether the mesh is watertight with a positive volume."""
+def _closed(vertices: np.ndarray, faces: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None, bool]:
+    """Vertices merged (STL repeats them per face), faces wound outward, and whether the mesh is
+    watertight with a positive volume."""
     if faces is None or len(faces) == 0:
-        return faces, False
+        return vertices, None, False
     import trimesh
 
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    mesh = trimesh.Trimesh(vertices, faces, process=True)
+    vertices, faces = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    if len(faces) == 0:
+        return vertices, None, False
     if not mesh.is_watertight or not mesh.is_winding_consistent:
-        return faces, False
+        return vertices, faces, False
     volume = float(mesh.volume)
     if abs(volume) < 1e-15:
-        return faces, False
-    return (faces if volume > 0 else faces[:, ::-1].copy()), True
+        return vertices, faces, False
+    return vertices, (faces if volume > 0 else faces[:, ::-1].copy()), True
 
 
 def read_scan(path: str | os.PathLike) -> Scan:
@@ -222,5 +226,5 @@ def read_scan(path: str | os.PathLike) -> Scan:
     extent = np.ptp(vertices_used, axis=0).max()
     if not extent > 1e-6:
         raise _fail(path, f"the scan spans {extent:.3g} m: too small to fit")
-    faces, closed = _closed(vertices, faces)
+    vertices, faces, closed = _closed(vertices, faces)
     return Scan(vertices=vertices, faces=faces, closed=closed, path=str(path))

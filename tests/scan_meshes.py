@@ -34,7 +34,9 @@ def torus(major: float = 0.1, minor: float = 0.035) -> tuple[np.ndarray, np.ndar
     return _mesh_of_sdf(sdf, major + minor + 0.02)
 
 
-def box_with_hole(size: float = 0.2, hole: float = 0.08, thickness: float = 0.06) -> tuple[np.ndarray, np.ndarray]:
+def box_with_hole(
+    size: float = 0.2, hole: float = 0.08, thickness: float = 0.06
+) -> tuple[np.ndarray, np.ndarray]:
     """A square plate size x size x thickness with a square through-hole (a frame)."""
 
     def box(p, half):

@@ -1,0 +1,233 @@
+"""``riskmppi fit``: scanned meshes -> uncertain polynomial obstacles that contain the scan.
+
+References are independent of the fit: fresh surface samples (another seed) evaluated on the
+polynomial parsed back from the written scene, the risk command's Warp field, Monte Carlo over
+the parameters, and a closed-loop plan whose audit counts collisions.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+import scenes
+from planner.cli import main
+from scenes.fitting import FitConfig, fit_scan, surface_upper_bound
+from scenes.polynomial import parse_polynomial
+from scenes.scan import Scan, read_scan
+from scenes.shipped import PANDA_READY
+from tests import scan_meshes
+
+FAST = dict(surface_samples=1200, grid_cells=28, max_parts=1)
+
+
+def _fresh_surface(vertices, faces, count=6000, seed=99):
+    points, _ = Scan(vertices, faces, closed=False).sample_surface(count, np.random.default_rng(seed))
+    return np.concatenate([points, vertices])
+
+
+def _mean_values(obstacles, points):
+    """(n, k) P2 of each obstacle at world points, from the polynomial text as written."""
+    return np.stack([ob.mean_polynomial(ob.to_local(points)) for ob in obstacles], -1)
+
+
+@pytest.mark.parametrize("shape", sorted(scan_meshes.SCANS))
+def test_mean_obstacle_contains_fresh_surface_samples(shape, tmp_path):
+    vertices, faces = scan_meshes.SCANS[shape]()
+    path = tmp_path / f"{shape}.ply"
+    scan_meshes.write(path, vertices, faces)
+    fit = fit_scan(read_scan(path), FitConfig(**FAST))
+    out = tmp_path / "scene.usda"
+    scene = scenes.Scene("panda", PANDA_READY, 0.1, [0.5, 0.2, 0.35], 0.1, obstacles=fit.obstacles)
+    scenes.save(scene, out)
+    written = scenes.load(out).obstacles  # the text as the planner reads it
+    values = _mean_values(written, _fresh_surface(vertices, faces))
+    # every fresh surface point lies in the mean obstacle, with the certified margin
+    margin = min(p["certified_margin"] for p in fit.report["parts"])
+    assert values.min(axis=1).max() <= -0.99 * margin
+    part = fit.report["parts"][0]
+    assert part["method"] in ("gradient-one", "christoffel") and set(part["compared"]) == {
+        "gradient-one",
+        "christoffel",
+    }
+    assert part["hausdorff_m"] < 0.08 and part["margin_m"] > 0
+    if shape != "open_patch":
+        assert fit.report["closed"] and 1.0 < part["volume_ratio"] < 3.0
+    # the scan travels with the obstacle (contacts, viewer)
+    assert written[0].mesh is not None and len(written[0].mesh[1]) == len(faces)
+    # coefficients stay well conditioned in the normalised frame
+    assert part["coefficient_max_abs"] < 1e4, part["coefficient_max_abs"]
+
+
+def test_bernstein_bound_is_an_upper_bound_and_tight(rng):
+    poly = parse_polynomial("x**4 - 3*x*y*z + y**2 - z**3 + 0.5*x", ("x", "y", "z"))
+    triangles = rng.uniform(-1, 1, (40, 3, 3))
+    bound, sampled = surface_upper_bound(poly, triangles)
+    a, b = rng.random((2, 200000))
+    flip = a + b > 1
+    a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+    k = rng.integers(0, 40, 200000)
+    t = triangles[k]
+    pts = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
+    brute = poly(pts).max()
+    best = max(sampled, brute)  # both are values taken on the triangles
+    assert best <= bound and bound - best < 0.05 * (1 + abs(best))
+
+
+def test_risk_command_above_delta_on_the_surface_and_safe_far_away(tmp_path, capsys):
+    vertices, faces = scan_meshes.noisy_capsule()
+    scan = tmp_path / "capsule.obj"
+    scan_meshes.write(scan, vertices, faces)
+    out = tmp_path / "capsule.usda"
+    assert main(["fit", str(scan), "--out", str(out), "--max-parts", "1", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert (
+        report["obstacles"] == ["/World/Obstacles/Scan"]
+        and report["parts"][0]["margin_proven_on"] == "every triangle"
+    )
+    surface = _fresh_surface(vertices, faces, count=40)[:40]
+    far = [[0.55, 0.6, 0.45], [0.0, 0.0, 1.2]]
+    points = [",".join(repr(float(v)) for v in p) for p in [*surface, *far]]
+    assert main(["risk", str(out), *points, "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    risk = np.array(doc["risk"])[:, 0]
+    assert np.all(risk[:40] > doc["delta"]) and not any(doc["safe"][:40])
+    assert all(doc["safe"][40:])
+    # Monte Carlo over the pose and level parameters: the surface is hit far more than Delta
+    ob = scenes.load(out).obstacles[0]
+    hits = ob.collision_frequency(surface[:10], np.random.default_rng(3), 4000)
+    assert hits.min() > doc["delta"]
+
+
+@pytest.mark.slow
+def test_split_into_several_obstacles(tmp_path, capsys):
+    vertices, faces = scan_meshes.box_with_hole()
+    scan = tmp_path / "frame.stl"
+    scan_meshes.write(scan, vertices, faces)
+    out = tmp_path / "frame.usda"
+    rc = main(["fit", str(scan), "--out", str(out), "--name", "Frame", "--max-parts", "3", "--json"])
+    assert rc == 0
+    report = json.loads(capsys.readouterr().out)
+    worst = {t["parts"]: t["hausdorff_m"] for t in report["tried"]}
+    assert report["split"] and len(report["obstacles"]) > 1
+    assert worst[len(report["obstacles"])] < worst[1]
+    written = scenes.load(out).obstacles
+    assert [ob.name for ob in written] == report["obstacles"]
+    assert _mean_values(written, _fresh_surface(vertices, faces)).min(axis=1).max() < 0
+    assert sum(len(ob.mesh[1]) for ob in written) == len(faces)
+
+
+def test_point_cloud_and_usd_mesh_inputs(tmp_path):
+    vertices, faces = scan_meshes.bumpy_sphere()
+    cloud = tmp_path / "cloud.ply"
+    scan_meshes.write(cloud, vertices, None)
+    fit = fit_scan(read_scan(cloud), FitConfig(**FAST, method="christoffel"))
+    assert fit.report["parts"][0]["margin_proven_on"] == "every point"
+    assert _mean_values(fit.obstacles, vertices).max() < 0
+
+    from pxr import Gf, Usd, UsdGeom, Vt
+
+    usd = tmp_path / "scan.usda"
+    stage = Usd.Stage.CreateNew(str(usd))
+    mesh = UsdGeom.Mesh.Define(stage, "/Scan/Mesh")
+    mesh.AddTranslateOp().Set(Gf.Vec3d(0.1, 0.0, 0.0))
+    mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, v)) for v in vertices]))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(faces)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(faces.reshape(-1).tolist()))
+    stage.GetRootLayer().Save()
+    scan = read_scan(usd)
+    assert scan.closed and np.allclose(scan.vertices, vertices.astype(np.float32) + [0.1, 0, 0], atol=1e-6)
+    fit = fit_scan(scan, FitConfig(**FAST, method="gradient-one"))
+    assert fit.report["parts"][0]["method"] == "gradient-one"
+    assert _mean_values(fit.obstacles, scan.vertices).max() < 0
+
+
+def test_bad_files_are_refused_with_one_clear_line(tmp_path, capsys):
+    out = str(tmp_path / "out.usda")
+    empty = tmp_path / "empty.ply"
+    empty.write_bytes(b"")
+    corrupt = tmp_path / "corrupt.stl"
+    corrupt.write_bytes(b"solid \x00\x01\x02 not really" * 5)
+    garbage = tmp_path / "garbage.obj"
+    garbage.write_text("v 1 2\nf 1 2 3\nthis is not an obj\n")
+    nonfinite = tmp_path / "nan.obj"
+    nonfinite.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv nan 0 1\nf 1 2 3\nf 1 2 4\n")
+    far = tmp_path / "far.obj"
+    far.write_text("v 0 0 0\nv 1e6 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n")
+    huge = tmp_path / "huge.ply"
+    with open(huge, "wb") as f:  # sparse: refused by its size before anything is read
+        f.truncate(600 * 2**20)
+    text = tmp_path / "scan.txt"
+    text.write_text("1 2 3\n")
+    cases = [
+        (empty, "empty"),
+        (corrupt, "no geometry"),
+        (garbage, "cannot read"),
+        (nonfinite, "not finite"),
+        (far, "metres"),
+        (huge, "MiB"),
+        (text, "unknown scan format"),
+        (tmp_path / "missing.obj", "no such file"),
+        (tmp_path, "directory"),
+    ]
+    for path, needle in cases:
+        assert main(["fit", str(path), "--out", out]) == 2, path
+        err = capsys.readouterr().err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0] and str(path) in lines[0], err
+        assert "Traceback" not in err
+    assert not os.path.exists(out)
+    ok = tmp_path / "ok.obj"
+    scan_meshes.write(ok, *scan_meshes.bumpy_sphere())
+    for argv, needle in (
+        (["--degree", "9"], "degree"),
+        (["--degree", "1"], "degree"),
+        (["--pose-std", "-1"], "pose std"),
+        (["--name", "two words"], "--name"),
+        (["--into", str(tmp_path / "nope.usda")], "no such file"),
+    ):
+        assert main(["fit", str(ok), "--out", out, *argv]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and len(err.strip().splitlines()) == 1
+    assert main(["fit", str(ok), "--out", str(tmp_path / "out.txt")]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_plan_around_a_fitted_obstacle_on_the_cpu(tmp_path, capsys, monkeypatch):
+    # a capsule scanned where the sphere of sphere_radius.usda sits, added into that scene
+    monkeypatch.setattr(scan_meshes, "CENTRE", np.array([0.6, 0.0, 0.62]))
+    vertices, faces = scan_meshes.noisy_capsule(length=0.08, radius=0.04)
+    scan = tmp_path / "capsule.glb"
+    scan_meshes.write(scan, vertices, faces)
+    base = tmp_path / "base.usda"
+    template = scenes.load(os.path.join(os.path.dirname(scenes.__file__), "sphere_radius.usda"))
+    template.obstacles = []
+    scenes.save(template, base)
+    out = tmp_path / "scene.usda"
+    assert (
+        main(
+            [
+                "fit",
+                str(scan),
+                "--into",
+                str(base),
+                "--out",
+                str(out),
+                "--pose-std",
+                "0.002",
+                "--max-parts",
+                "1",
+            ]
+        )
+        == 0
+    )
+    capsys.readouterr()
+    assert main(["scene", str(out)]) == 0 and "/World/Obstacles/Scan" in capsys.readouterr().out
+    rc = main(["plan", str(out), "--samples", "32", "--horizon", "8", "--steps", "60", "--json"])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["success"] and doc["uncertified_commands"] == 0 and doc["certified_steps"] == doc["steps"]
+    assert doc["audit"]["collision_frequency"] <= doc["risk"]["delta"]
