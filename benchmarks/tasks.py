@@ -56,6 +56,11 @@ def summarise(outcomes: list[dict]) -> dict:
         "certification_failures_mean": mean([o["certification_failures"] for o in outcomes]),
         "fallbacks_mean": mean([o["fallbacks"] for o in outcomes]),
         "uncertified_fallbacks": sum(o["uncertified_fallbacks"] for o in outcomes),
+        "uncertified_commands": sum(o.get("uncertified_commands", 0) for o in outcomes),
+        "holds_mean": mean([o.get("holds", 0) for o in outcomes]),
+        "stalls": sum(bool(o.get("stalled")) for o in outcomes),
+        "stops": sum(o.get("stopped") is not None for o in outcomes),
+        "tube_exits": sum(o.get("tube_exits", 0) for o in outcomes),
         "audit_collision_max": max(audit) if audit else None,
         "audit_collision_mean": mean(audit),
         "replan_hz_mean": mean(hz),
@@ -68,14 +73,15 @@ def _fmt(value, spec: str) -> str:
 
 def print_table(dynamics: str, collision: str, row: dict, per_task: dict[int, list[dict]]) -> None:
     print(f"\ndynamics {dynamics}, collision cost {collision}: {row['runs']} runs over {len(per_task)} tasks")
-    print("| success | TTG mean [s] | TTG median [s] | length [m] | cert. failures | fallbacks "
-          "| uncertified fallbacks | audit max | audit mean | replan Hz |")  # fmt: skip
-    print("|" + " --- |" * 10)
+    print("| success | TTG mean [s] | TTG median [s] | length [m] | cert. failures | holds / run | stalls "
+          "| stops | tube exits | uncertified commands | audit max | audit mean | replan Hz |")  # fmt: skip
+    print("|" + " --- |" * 13)
     print(
         f"| {row['successes']}/{row['runs']} ({100 * row['success_rate']:.0f} %) "
         f"| {_fmt(row['time_to_goal_mean_s'], '.2f')} | {_fmt(row['time_to_goal_median_s'], '.2f')} "
         f"| {_fmt(row['path_length_mean_m'], '.3f')} | {_fmt(row['certification_failures_mean'], '.1f')} "
-        f"| {_fmt(row['fallbacks_mean'], '.1f')} | {row['uncertified_fallbacks']} "
+        f"| {_fmt(row['holds_mean'], '.1f')} | {row['stalls']} | {row['stops']} | {row['tube_exits']} "
+        f"| {row['uncertified_commands']} "
         f"| {_fmt(row['audit_collision_max'], '.3f')} | {_fmt(row['audit_collision_mean'], '.4f')} "
         f"| {_fmt(row['replan_hz_mean'], '.1f')} |"
     )
@@ -137,6 +143,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="only tasks whose straight end-effector path crosses an obstacle (planner.tasks)",
     )
+    parser.add_argument(
+        "--recovery",
+        default=None,
+        help="how a held arm leaves a wedge: none | persist | explore | retreat | subgoal "
+        "(default: ClosedLoopConfig's)",
+    )
     parser.add_argument("--json", default=None, metavar="OUT", help="write every run's outcome as JSON")
     parser.add_argument("--plot", default=None, metavar="OUT.png", help="write a success / TTG figure")
     args = parser.parse_args(argv)
@@ -179,6 +191,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         cfg.simulation.seed = seed
         cfg.max_steps = args.steps or cfg.max_steps
+        if args.recovery is not None:
+            cfg.recovery = args.recovery
+            cfg.__post_init__()
         return cfg
 
     import torch
@@ -213,7 +228,10 @@ def main(argv: list[str] | None = None) -> int:
                     f"{name} task {task.index} run {run} (seed {seed}): "
                     f"{'reached' if outcome['success'] else 'FAILED '} in {outcome['steps']} steps, "
                     f"TTG {_fmt(outcome['time_to_goal_s'], '.2f')} s, path {outcome['path_length_m']:.3f} m, "
-                    f"cert. failures {outcome['certification_failures']}, fallbacks {outcome['fallbacks']}, "
+                    f"cert. failures {outcome['certification_failures']}, holds {outcome['holds']}, "
+                    f"tube exits {outcome['tube_exits']}, uncertified {outcome['uncertified_commands']}, "
+                    f"{'stalled, ' if outcome['stalled'] else ''}"
+                    f"{'STOPPED (' + outcome['stopped'] + '), ' if outcome['stopped'] else ''}"
                     f"audit {outcome['audit']['collision_frequency']:.3f}, {_fmt(outcome['replan_hz'], '.1f')} Hz, "
                     f"{wall:.1f} s wall",
                     flush=True,

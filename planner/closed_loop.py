@@ -1,21 +1,22 @@
 """Algorithm 1 in a closed loop: MPPI plans, the gate certifies, the simulated robot moves.
 
-One control step t (the planner sees only the observed state x_t)::
+One control step t (the planner sees only the observed state x_t): optimize -> select ->
+execute -> record::
 
-    shift the plan; clear last step's rejections                      line 2
+    shift the plan                                                    line 2
     u* = MPPI.optimize(x_t)                K iterations               lines 3-8
-    x_{t+1} = rollout.predict(x_t, u*)                                line 9
-    while gate(q_t -> q_{t+1}) not certified and attempts < R:        line 10
-        reject u* (cost penalty), re-optimise, predict again          lines 11-12
-    if still not certified: try the first commands of the best few samples
-    if still not certified: u = fallback (counter: -E[w], which       never an uncertified u*
-        holds the arm in expectation under the declared motion noise;
-        hold: 0; decelerate: the last applied command halved); counted
-    apply u: the simulator adds motion noise                          line 13
+    decision = CommandSelector.select(x_t)                            lines 9-12
+        PLAN u* (or a re-optimised / alternative command) whose step AND next park are
+        certified; else HOLD toward the committed park (certified once, planner/loop/park.py);
+        else STOP (the run ends with the reason: never an uncertified command)
+    apply the decision's command: the simulator adds motion noise     line 13
+    record the step (planner/loop/record.py)
     success when the TRUE end effector is within the goal radius      line 1
 
-The fallback is itself checked by the gate and reported (``uncertified_fallbacks``): with motion
-noise even holding still moves the arm, and no command can be certified in every state.
+The loop always holds a committed park certified for holding (DESIGN.md, "Always a certified
+place to stop"); the start must be one, else ``run`` raises StartNotHoldable (an InputError naming
+the link, the obstacle and the margin). With ``gate=False`` (ablation) every u* is applied
+uncertified and the outcome says so (``gate: "off (UNSAFE)"``, ``uncertified_commands``).
 
 MPPI's collision term (``ClosedLoopConfig.collision``, reported as the outcome's ``collision``):
 ``contact`` alpha_c times Newton's contact force against each obstacle's scanned mesh, else its
@@ -47,13 +48,14 @@ import torch
 
 from scenes.meshing import CONTACT_MESH_RESOLUTION
 
-from .gate import CertificationGate, GateVerdict, MotionUncertainty, RiskBudget, risk_budget
+from .gate import CertificationGate, MotionUncertainty, RiskBudget, risk_budget
+from .loop.park import HOLD_TOLERANCE, HoldModel
+from .loop.record import STAGES, RunRecorder, StepRecord
+from .loop.select import CommandSelector, DecisionKind, Recovery, SelectConfig, StageTimer
 from .mppi import MPPI, MPPIConfig
 from .simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
 
 __all__ = ["ClosedLoopConfig", "ClosedLoop", "RunResult", "STAGES", "COLLISION_COSTS", "resolve_collision"]
-
-STAGES = ("optimize", "predict", "certify", "simulate")
 COLLISION_COSTS = ("auto", "risk", "contact", "both")
 
 
@@ -142,16 +144,20 @@ class ClosedLoopConfig:
     hulls as the only collision term (plans that graze the contour) then failed (592 rejections
     in 80 steps, against 159 and the goal in 38 steps with 4000)."""
     max_reoptimizations: int = 3
-    """Re-optimisations after a rejection before falling back (Algorithm 1, lines 10-12)."""
+    """Re-optimisations after a rejection before the alternatives (Algorithm 1, lines 10-12)."""
     alternatives: int = 4
-    """After the re-optimisations: first commands of this many lowest-cost samples tried by the gate
-    before the fallback."""
+    """After the re-optimisations: first commands of this many lowest-cost samples tried by the
+    gate before the arm holds."""
     reoptimize_iterations: int = 1
     """MPPI iterations per re-optimisation."""
-    fallback: str = "counter"
-    """``counter`` (u = -E[w_d]: the expected velocity is zero, so in expectation the arm stays
-    where it is; with a drifting noise such as N(0.2, 0.2) ``hold`` lets the drift carry the
-    arm into an obstacle), ``hold`` (u = 0) or ``decelerate`` (half the last applied command)."""
+    recovery: str = "retreat"
+    """How the command choice leaves a wedge after ``recover_after`` hold steps in a row:
+    ``none`` | ``persist`` | ``explore`` | ``retreat`` | ``subgoal`` (planner/loop/select.py;
+    measured in docs/benchmarks.md)."""
+    recover_after: int = 3
+    """Hold steps in a row before the recovery acts."""
+    hold_tolerance: float = HOLD_TOLERANCE
+    """eps [rad] of the hold sets (planner/loop/park.py): float32 rounding of the simulated state."""
     shown_rollouts: int = 8
     """Lowest-cost rollouts recorded per step (end-effector paths) for the viewer."""
     audit_draws: int = 200
@@ -164,6 +170,11 @@ class ClosedLoopConfig:
             from .errors import InputError
 
             raise InputError(f"risk_field {self.risk_field!r}: expected 'grid' or 'exact'")
+        self.select_config()  # raises InputError naming a bad recovery setting
+        if not (np.isfinite(self.hold_tolerance) and self.hold_tolerance > 0):
+            from .errors import InputError
+
+            raise InputError(f"hold_tolerance {self.hold_tolerance}: expected a finite value > 0 [rad]")
         if self.contact_shapes not in ("ellipsoids", "links"):
             from .errors import InputError
 
@@ -184,6 +195,14 @@ class ClosedLoopConfig:
             from .errors import InputError
 
             raise InputError(f"contact_mesh_resolution {self.contact_mesh_resolution}: expected >= 4 cells")
+
+    def select_config(self) -> SelectConfig:
+        """The command choice's settings."""
+        return SelectConfig(
+            max_reoptimizations=self.max_reoptimizations, alternatives=self.alternatives,
+            reoptimize_iterations=self.reoptimize_iterations, recovery=Recovery.parse(self.recovery),
+            recover_after=self.recover_after,
+        )  # fmt: skip
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -244,10 +263,6 @@ class ClosedLoop:
             from .errors import InputError
 
             raise InputError(f"start: the robot {self.robot.name} has {nq} joints, got {self.start.shape}")
-        if cfg.fallback not in ("counter", "hold", "decelerate"):
-            from .errors import InputError
-
-            raise InputError(f"fallback {cfg.fallback!r}: expected counter, hold or decelerate")
         delta = scene.delta if cfg.delta is None else cfg.delta
         zbar = cfg.zbar or scene.max_planning_cycles or cfg.max_steps
         self.budget = risk_budget(delta, zbar, cfg.ellipsoid_share)
@@ -301,6 +316,16 @@ class ClosedLoop:
                 mcfg.dt,
                 swept=cfg.swept,
             )
+        from .link_ellipsoids import joint_reach
+
+        self.hold_model = HoldModel(
+            mcfg.dt, motion.mean, motion.std, self.budget.delta_ell, motion.distribution, nq,
+            joint_reach(self.robot), cfg.hold_tolerance,
+        )  # fmt: skip
+        self.selector = CommandSelector(
+            self.gate, self.mppi, self.cost, self._predict, self.hold_model, cfg.select_config(),
+            velocity_limit=velocity_limit.double().numpy(), device=device,
+        )  # fmt: skip
 
     @staticmethod
     def contact_ellipsoids(robot, cfg: ClosedLoopConfig, budget: RiskBudget, motion) -> dict:
@@ -361,153 +386,78 @@ class ClosedLoop:
         q_next = nxt[:nq].double().cpu().numpy()
         return q_next, None if spread is None else spread.double().cpu().numpy()
 
-    def _check(self, q_now: np.ndarray, q_next: np.ndarray, spread) -> GateVerdict:
-        if self.gate is None:
-            return GateVerdict(False, ["skipped"])
-        return self.gate.check(q_now, q_next, spread)
-
     def run(self, max_steps: int | None = None) -> RunResult:
-        """Drive the arm from the start until success or the step budget; returns RunResult."""
+        """Drive the arm from the start until success, the step budget or a STOP; returns RunResult.
+
+        Raises StartNotHoldable (an InputError) if the gate cannot certify the start for holding."""
         from .metrics import audit_collisions, outcome_metrics
 
         cfg, nq = self.config, self.robot.nq
         steps_budget = int(max_steps or cfg.max_steps)
-        sim, mppi = self.simulation, self.mppi
+        sim, mppi, selector = self.simulation, self.mppi, self.selector
         sim.reset(torch.tensor(self.start, dtype=torch.float32))
         mppi.reset()
-        q_true, q_obs, applied, ee, goal_dist = [], [], [], [], []
-        certified, attempts, fallback, uncertified_fallback, verdict_codes = [], [], [], [], []
-        shown_ee, stage_ms = [], []
-        last_u = torch.zeros(nq, device=self.device)
+        recorder = RunRecorder(nq, mppi.config.dt, mppi.config.horizon, self.goal)
         wall_start = time.perf_counter()
-        success_step = None
+        success_step, stopped = None, None
 
-        def record_state(q_t: torch.Tensor, q_o: torch.Tensor) -> float:
-            q_true.append(q_t[0].double().cpu().numpy())
-            q_obs.append(q_o[0].double().cpu().numpy())
+        def observed_state(q_t: torch.Tensor, q_o: torch.Tensor) -> tuple[np.ndarray, ...]:
             position, _ = self.fk(q_t.float())
-            ee.append(position[0].double().cpu().numpy())
-            dist = float(np.linalg.norm(ee[-1] - self.goal))
-            goal_dist.append(dist)
-            return dist
+            ee = position[0].double().cpu().numpy()
+            return (
+                q_t[0].double().cpu().numpy(),
+                q_o[0].double().cpu().numpy(),
+                ee,
+                float(np.linalg.norm(ee - self.goal)),
+            )
 
         q_o, qd_o = sim.observe()
-        dist = record_state(sim.q, q_o)
+        recorder.state(*observed_state(sim.q, q_o))
+        selector.reset(q_o[0].double().cpu().numpy())
+        dist = recorder.goal_distance[-1]
         for step in range(steps_budget):
             if dist <= self.scene.goal_radius:
                 success_step = step
                 break
-            times = dict.fromkeys(STAGES, 0.0)
+            timer = StageTimer(dict.fromkeys(STAGES, 0.0))
             state = torch.cat([q_o[0], qd_o[0]])
             if step > 0:
                 mppi.shift()
-            self.cost.rejection.clear()
+            selector.begin_step()
             t0 = time.perf_counter()
-            mppi.optimize(state)
-            times["optimize"] += _elapsed(t0, self.device)
-            q_now = q_o[0].double().cpu().numpy()
-            ok, tries, rejected, verdict = False, 0, 0, None
-            while True:
-                t0 = time.perf_counter()
-                q_next, spread = self._predict(state)
-                times["predict"] += _elapsed(t0, self.device)
-                t0 = time.perf_counter()
-                verdict = self._check(q_now, q_next, spread)
-                times["certify"] += time.perf_counter() - t0
-                ok = verdict.certified or self.gate is None
-                rejected += 0 if ok else 1
-                if ok or tries >= cfg.max_reoptimizations:
-                    break
-                tries += 1
-                self.cost.rejection.reject(mppi.command)
-                t0 = time.perf_counter()
-                mppi.optimize(state, iterations=cfg.reoptimize_iterations)
-                times["optimize"] += _elapsed(t0, self.device)
-            u = mppi.command.clone() if ok else None
-            if not ok and self.gate is not None and cfg.alternatives > 0:
-                # Before stopping: the first commands of the best distinct samples, in cost order;
-                # the first one the gate certifies is applied (it is as certified as u* would be).
-                order = torch.argsort(mppi.total_costs)[: cfg.alternatives + 2].tolist()
-                checked = 0
-                for index in order:
-                    candidate = mppi.controls[index, 0].clone()
-                    if torch.allclose(candidate, mppi.command):
-                        continue
-                    t0 = time.perf_counter()
-                    q_next, spread = self._predict(state, candidate)
-                    verdict = self._check(q_now, q_next, spread)
-                    times["certify"] += time.perf_counter() - t0
-                    checked += 1
-                    if verdict.certified:
-                        ok, u = True, candidate
-                        break
-                    rejected += 1
-                    if checked >= cfg.alternatives:
-                        break
-            if ok:
-                used_fallback, fallback_certified = False, True
-            else:
-                if cfg.fallback == "decelerate":
-                    u = 0.5 * last_u
-                elif cfg.fallback == "counter":
-                    u = torch.full((nq,), -self.motion.mean, device=self.device)
-                else:
-                    u = torch.zeros(nq, device=self.device)
-                q_hold, spread = self._predict(state, u)
-                t0 = time.perf_counter()
-                fallback_certified = self._check(q_now, q_hold, spread).certified
-                times["certify"] += time.perf_counter() - t0
-                used_fallback = True
-            shown_ee.append(self._shown_rollouts())
+            mppi.optimize(state)  # optimize
+            timer.add("optimize", t0, self.device)
+            decision = selector.select(state, q_o[0].double().cpu().numpy(), timer)  # select
+            if decision.kind is DecisionKind.STOP:
+                stopped = f"step {step}: {decision.reason}"
+                break
+            rollouts = self._shown_rollouts()
             t0 = time.perf_counter()
-            sim.step(u[None])
+            sim.step(decision.command[None])  # execute
             q_o, qd_o = sim.observe()
-            times["simulate"] += _elapsed(t0, self.device)
-            applied.append(u.double().cpu().numpy())
-            last_u = u
-            certified.append(ok and self.gate is not None)
-            attempts.append(rejected)
-            fallback.append(used_fallback)
-            uncertified_fallback.append(used_fallback and not fallback_certified)
-            verdict_codes.append(verdict.summary if self.gate is not None else "skipped")
-            stage_ms.append([1000.0 * times[s] for s in STAGES])
-            dist = record_state(sim.q, q_o)
+            timer.add("simulate", t0, self.device)
+            q_true, q_obs, ee, dist = observed_state(sim.q, q_o)
+            record = StepRecord(step, decision, q_true, q_obs, ee, dist,
+                                {s: 1000.0 * timer.seconds[s] for s in STAGES}, rollouts)  # fmt: skip
+            recorder.add(record)  # record
             if self.progress is not None:
-                self.progress(
-                    step,
-                    {
-                        "goal_distance_m": dist,
-                        "certified": certified[-1],
-                        "fallback": used_fallback,
-                        "stage_ms": dict(zip(STAGES, stage_ms[-1])),
-                    },
-                )
+                self.progress(step, record.info())
         else:
             if dist <= self.scene.goal_radius:
                 success_step = steps_budget
         wall = time.perf_counter() - wall_start
-        steps = len(applied)
-        arrays = {
-            "q_true": np.array(q_true).reshape(-1, nq),
-            "q_observed": np.array(q_obs).reshape(-1, nq),
-            "u": np.array(applied).reshape(-1, nq),
-            "ee": np.array(ee).reshape(-1, 3),
-            "goal_distance": np.array(goal_dist),
-            "time": mppi.config.dt * np.arange(steps + 1),
-            "certified": np.array(certified, dtype=bool),
-            "gate_attempts": np.array(attempts, dtype=np.int32),
-            "fallback": np.array(fallback, dtype=bool),
-            "uncertified_fallback": np.array(uncertified_fallback, dtype=bool),
-            "verdict": np.array(verdict_codes, dtype="U16"),
-            "rollouts_ee": np.array(shown_ee).reshape(steps, -1, mppi.config.horizon, 3),
-            "stage_ms": np.array(stage_ms).reshape(steps, len(STAGES)),
-            "goal": self.goal.copy(),
-        }
+        arrays = recorder.arrays()
         audit = audit_collisions(
             self.scene, self.robot, arrays["q_true"], draws=cfg.audit_draws, seed=cfg.seed
         )
         outcome = outcome_metrics(arrays, success_step, self.scene.goal_radius, wall, self.budget, audit)
-        outcome["collision"] = self.collision
+        outcome.update(
+            collision=self.collision,
+            gate="on" if self.gate is not None else "off (UNSAFE: commands applied without certificate)",
+            tube_exits=selector.tube_exits,
+            stopped=stopped,
+            stalled=bool(success_step is None and stopped is None and outcome["holds"] > 0),
+        )
         config = {"closed_loop": cfg.to_dict(), "simulation": self.simulation_config.to_dict()}
         return RunResult(arrays, outcome, config, self.budget)
 
@@ -519,9 +469,3 @@ class ClosedLoop:
         index = torch.topk(-self.mppi.total_costs, count).indices
         position, _ = self.cost.end_effector(self.mppi.states[index])
         return position.double().cpu().numpy()
-
-
-def _elapsed(start: float, device: str) -> float:
-    if str(device).startswith("cuda"):
-        torch.cuda.synchronize()
-    return time.perf_counter() - start

@@ -180,10 +180,25 @@ class CertificationGate:
         scale = _inflation_scale(self.budget.delta_ell, nq, distribution)
         return scale * np.sqrt(np.einsum("ej,j,ej->e", self.links.reach, std**2, self.links.reach))
 
-    def check(self, q_now: np.ndarray, q_next: np.ndarray, spread: np.ndarray | None = None) -> GateVerdict:
-        """Certify the move from q_now (nq,) to the predicted q_next (nq,) [rad]; see the module doc."""
+    def check(
+        self,
+        q_now: np.ndarray,
+        q_next: np.ndarray | None,
+        spread: np.ndarray | None = None,
+        *,
+        end: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> GateVerdict:
+        """Certify the move from q_now (nq,) to the predicted q_next (nq,) [rad]; see the module doc.
+
+        end: (centres (E, 3), axes (E, 3, 3)) [m] to certify at the end of the step instead of
+        ``ellipsoids(q_next, spread)``; they must contain those (planner/loop/park.py passes the
+        hold set of the next park, so that one check certifies the step and the park).
+        """
         start = time.perf_counter()
-        centres, axes = self.ellipsoids(np.asarray(q_next, dtype=np.float64), spread)
+        if end is None:
+            centres, axes = self.ellipsoids(np.asarray(q_next, dtype=np.float64), spread)
+        else:
+            centres, axes = (np.asarray(a, dtype=np.float64) for a in end)
         self.last_ellipsoids = (centres, axes)
         origin = None
         if self.swept:

@@ -95,7 +95,7 @@ def outcome_metrics(
     """The run's outcome object (the ``--json`` output); keys are stable (docs/cli.md)."""
     steps = int(len(arrays["u"]))
     stage_ms = arrays["stage_ms"]
-    from .closed_loop import STAGES
+    from .loop.record import STAGES
 
     dt = float(arrays["time"][1] - arrays["time"][0]) if len(arrays["time"]) > 1 else 0.0
     planning_s = float(stage_ms[:, :3].sum()) / 1000.0 if steps else 0.0
@@ -111,6 +111,8 @@ def outcome_metrics(
         "certification_failures": int(np.sum(arrays["gate_attempts"])),
         "fallbacks": int(np.sum(arrays["fallback"])),
         "uncertified_fallbacks": int(np.sum(arrays["uncertified_fallback"])),
+        "uncertified_commands": int(np.sum(~np.asarray(arrays["certified"], dtype=bool))),
+        "holds": int(np.sum(np.asarray(arrays["applied"]) == "hold")) if "applied" in arrays else 0,
         "certified_steps": int(np.sum(arrays["certified"])),
         "replan_hz": float(steps / planning_s) if planning_s > 0 else None,
         "stage_ms": {name: float(stage_ms[:, i].mean()) if steps else 0.0 for i, name in enumerate(STAGES)},

@@ -9,12 +9,17 @@ RUN.npz (T executed steps, nq joints, R shown rollouts, H horizon), plain arrays
     ee (T+1, 3) [m]               true end-effector positions
     goal_distance (T+1,) [m]      |ee - goal|
     time (T+1,) [s]               simulated time
-    certified (T,) bool           the applied command was certified
+    certified (T,) bool           the applied command was certified (all True with the gate on)
     gate_attempts (T,) int32      commands the gate rejected in that step (u* and its re-optimised
                                   and alternative successors)
-    fallback (T,) bool            the fallback was applied instead of u*
-    uncertified_fallback (T,) bool  ... and the gate could not certify even the fallback
-    verdict (T,) str              certified | unsafe | undecided | skipped (last check of u*)
+    applied (T,) str              plan | hold: what step t applied (planner/loop/select.py)
+    park (T, nq) [rad]            the committed park after step t's decision (the start is the
+                                  first park; a plan step commits its predicted next park)
+    tube_exit (T,) bool           q_observed[t] was outside the hold set of the park
+    fallback (T,) bool            applied == hold (kept for older readers)
+    uncertified_fallback (T,) bool  a hold without certificate (never, with the gate on)
+    verdict (T,) str              certified | unsafe | undecided | skipped: the certificate of
+                                  the applied command (a hold: the park's; skipped: gate off)
     rollouts_ee (T, R, H, 3) [m]  end-effector paths of the R lowest-cost rollouts
     stage_ms (T, 4) [ms]          optimize, predict, certify, simulate
     goal (3,) [m]
@@ -47,7 +52,7 @@ def save_run(
     out: str | pathlib.Path, result, *, scene_path: str | None, robot: str
 ) -> tuple[pathlib.Path, pathlib.Path]:
     """Write ``OUT.npz`` and ``OUT.json`` (OUT may end in .npz/.json; the suffix is replaced)."""
-    from .closed_loop import STAGES
+    from .loop.record import STAGES
 
     npz_path, json_path = _paths(out)
     npz_path.parent.mkdir(parents=True, exist_ok=True)

@@ -26,6 +26,8 @@ def test_short_run_without_gate_reaches_goal_and_record_round_trips(sphere_scene
     result = ClosedLoop(sphere_scene, cfg).run()
     out = result.outcome
     assert out["success"] and out["steps"] <= 60
+    # the ablation is labelled unsafe and counts every command as uncertified
+    assert "UNSAFE" in out["gate"] and out["uncertified_commands"] == out["steps"]
     a = result.arrays
     T = out["steps"]
     assert a["q_true"].shape == (T + 1, 7) and a["u"].shape == (T, 7) and a["ee"].shape == (T + 1, 3)
@@ -96,23 +98,32 @@ def _dense_ball(count: int, rng) -> np.ndarray:
 
 def test_gate_never_applies_an_uncertified_greedy_command():
     pytest.importorskip("planner.certify")
+    from planner.loop.park import hold_command
+
     scene = _gate_scene()
     cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64), risk_cost=False, max_steps=40, audit_draws=20)
     loop = ClosedLoop(scene, cfg)
     result = loop.run()
     a, out = result.arrays, result.outcome
     assert out["certification_failures"] > 0  # the greedy command was proposed and rejected
-    assert np.all(a["certified"] | a["fallback"])
-    # the fallback is "counter": u = -E[w_d] = -0.2 rad/s, zero expected velocity under N(0.2, 0.2)
-    np.testing.assert_allclose(a["u"][a["fallback"]], -0.2, rtol=1e-6)
-    # Independent check of every applied certified command: dense points of the gate's inflated
-    # ellipsoids at the predicted next pose all lie in the Delta_o-safe set (Cantelli, NumPy).
+    assert a["certified"].all() and out["uncertified_commands"] == 0 and out["holds"] > 0
+    assert set(a["applied"]) <= {"plan", "hold"} and out["holds"] == int(np.sum(a["applied"] == "hold"))
+    # a hold is the backup policy toward the park committed before it: u = (park - q_t) / dt - E[w]
+    parks = np.concatenate([a["q_observed"][:1], a["park"]])
+    for t in np.nonzero(a["applied"] == "hold")[0]:
+        expected, _ = hold_command(a["q_observed"][t], parks[t], cfg.mppi.dt, 0.2, None)
+        np.testing.assert_allclose(a["u"][t], expected, atol=1e-4)
+        np.testing.assert_array_equal(a["park"][t], parks[t])
+    # Independent check of every applied plan command: dense points of the hold ellipsoids of the
+    # park it committed (which contain the gate's inflated ellipsoids at the predicted next pose)
+    # all lie in the Delta_o-safe set (Cantelli, NumPy).
     rng = np.random.default_rng(1)
     probe = _dense_ball(300, rng)
     delta_o = loop.budget.delta_o
-    for t in np.nonzero(a["certified"])[0]:
+    for t in np.nonzero(a["applied"] == "plan")[0]:
         q_next = a["q_observed"][t] + cfg.mppi.dt * a["u"][t]
-        centres, axes = loop.gate.ellipsoids(q_next, None)
+        np.testing.assert_allclose(a["park"][t], q_next + cfg.mppi.dt * 0.2, atol=1e-5)
+        centres, axes = loop.hold_model.at(a["park"][t], loop.gate.links).ellipsoids
         points = (centres[:, None] + np.einsum("eij,pj->epi", axes, probe)).reshape(-1, 3)
         assert scene.safe(points, delta_o).all(), f"step {t}: a certified ellipsoid leaves the safe set"
     # and the arm did not plough through the ball
@@ -125,8 +136,8 @@ def test_short_gated_run_on_sphere_radius_reaches_goal(sphere_scene):
     result = ClosedLoop(sphere_scene, cfg).run()
     out = result.outcome
     assert out["success"], out
-    assert out["certified_steps"] + out["fallbacks"] == out["steps"]
-    assert out["uncertified_fallbacks"] == 0
+    assert out["certified_steps"] == out["steps"] and out["uncertified_commands"] == 0
+    assert out["gate"] == "on" and not out["stalled"] and out["stopped"] is None
     assert out["risk"]["delta_o"] + out["risk"]["zbar"] * out["risk"]["delta_ell"] <= sphere_scene.delta
 
 
@@ -141,8 +152,8 @@ def test_gated_run_on_franka_hearts_passes_between_the_hearts_to_the_goal(scenes
     result = ClosedLoop(scene, cfg).run()
     out, a = result.outcome, result.arrays
     assert out["success"], out
-    assert out["uncertified_fallbacks"] == 0 and out["audit"]["collision_frequency"] == 0.0
-    assert np.all(a["certified"] | a["fallback"])
+    assert out["uncertified_commands"] == 0 and out["audit"]["collision_frequency"] == 0.0
+    assert np.all(a["certified"])
     # the end effector went between the hearts (|y| small where it crossed their x band), not around
     hearts_x = scene.obstacles[0].local_to_world[0, 3]
     crossing = np.argmin(np.abs(a["ee"][:, 0] - hearts_x))

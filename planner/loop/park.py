@@ -1,0 +1,128 @@
+"""Always a certified place to stop: the hold set of a park and the backup policy (DESIGN.md 1).
+
+The simulated arm moves as q' = q + dt (u + w), w ~ D iid per joint with mean m and std s
+[rad/s] (planner/simulation.py). The backup policy toward a park p (``hold_command``) is
+
+    u_hold(q) = clip((p - q) / dt - m, -v_max, v_max)
+
+and, where the clip does not bind, q' = p + dt (w - m) whatever q was. So the arm lands in the
+one-step noise set around p,
+
+    S(p) = { q : sum_j (d_j / sigma_j)^2 <= r^2 },   d_j = max(|q_j - p_j| - eps, 0),  sigma_j = dt s,
+
+with probability >= 1 - Delta_ell, r = ``inflation_scale(Delta_ell, nq, D)`` (the chi-square
+quantile for normal D, Markov's bound otherwise: the same event K as the gate's inflation,
+planner/link_ellipsoids.py). eps (``tolerance``, 1e-5 rad) absorbs float32 rounding of the
+simulated state and makes S(p) a small box when there is no motion noise.
+
+Hold ellipsoids (``HoldSet.ellipsoids``): the nominal link ellipsoids at p inflated by
+R_e = r sqrt(sum_j rho_ej^2 sigma_j^2) + eps sum_j rho_ej. For q = q1 + delta with q1 in K and
+|delta|_inf <= eps, a point of link e moves from its pose at p by at most
+sum_j rho_ej |q1_j - p_j| + sum_j rho_ej |delta_j| <= R_e (the reach argument of
+planner/link_ellipsoids.py), so every link at every q in S(p) lies in its hold ellipsoid. S(p) is
+convex, so the straight joint path of a step between two points of S(p) stays in S(p): the swept
+motion of a hold step is inside the hold ellipsoids too. Certifying them once against every
+obstacle at Delta_o therefore certifies every later hold step from inside S(p) (the step leaves
+S(p) only with probability <= Delta_ell, the gate's per-step budget). Joint-limit clipping keeps
+the arm in S(p) when p is within the limits (it only shrinks |q_j - p_j|).
+
+A step of a plan command u from q lands in S(q + dt (u + m)): that is the next park, and the
+step check certifies the swept motion from q into its hold ellipsoids (``CertificationGate.check``
+with ``end=``), so one certifier call certifies both the step and the next park.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..link_ellipsoids import inflate_axes, inflation_scale
+
+__all__ = ["HoldSet", "HoldModel", "hold_command", "HOLD_TOLERANCE"]
+
+HOLD_TOLERANCE = 1e-5
+"""eps [rad]: slack of the hold set for float32 rounding of the simulated joint positions."""
+
+
+def hold_command(
+    q: np.ndarray, park: np.ndarray, dt: float, noise_mean: float, velocity_limit: np.ndarray | None
+) -> tuple[np.ndarray, bool]:
+    """The backup policy: the command (nq,) [rad/s] that brings the arm at q (nq,) [rad] into the
+    hold set of ``park`` (nq,) [rad] in one step, and whether it does (False where the velocity
+    limit (nq,) [rad/s] clipped it). The one place to replace by a braking trajectory for an arm
+    with inertia."""
+    u = (np.asarray(park, dtype=np.float64) - np.asarray(q, dtype=np.float64)) / dt - noise_mean
+    if velocity_limit is None:
+        return u, True
+    clipped = np.clip(u, -velocity_limit, velocity_limit)
+    return clipped, bool(np.array_equal(clipped, u))
+
+
+@dataclass(frozen=True)
+class HoldModel:
+    """What the hold sets of one run share: the declared motion noise and the risk budget.
+
+    dt [s]; noise_mean m and noise_std s [rad/s] per joint; delta_ell; distribution ``gaussian`` |
+    ``any``; nq joints; tolerance eps [rad]; reach (E, nq) rho of the link ellipsoids.
+    """
+
+    dt: float
+    noise_mean: float
+    noise_std: float
+    delta_ell: float
+    distribution: str
+    nq: int
+    reach: np.ndarray
+    tolerance: float = HOLD_TOLERANCE
+
+    @property
+    def sigma(self) -> float:
+        """Per-joint std dt s [rad] of one step's landing point."""
+        return self.dt * self.noise_std
+
+    @property
+    def scale(self) -> float:
+        """r: the Mahalanobis radius of S(p) (0 without motion noise)."""
+        if self.sigma <= 0:
+            return 0.0
+        return inflation_scale(self.delta_ell, self.nq, self.distribution)
+
+    def radius(self) -> np.ndarray:
+        """(E,) R_e [m] of the hold ellipsoids (module docstring)."""
+        rho = np.asarray(self.reach, dtype=np.float64)
+        return self.scale * self.sigma * np.sqrt((rho**2).sum(axis=1)) + self.tolerance * rho.sum(axis=1)
+
+    def at(self, park: np.ndarray, links) -> HoldSet:
+        """The hold set S(park) with its hold ellipsoids; links: planner.link_ellipsoids.LinkEllipsoids."""
+        park = np.asarray(park, dtype=np.float64).reshape(self.nq).copy()
+        centres, axes = links.nominal(park)
+        return HoldSet(park, self, centres, inflate_axes(axes, self.radius()))
+
+
+@dataclass(frozen=True)
+class HoldSet:
+    """S(park) and the link ellipsoids that contain every link at every point of it.
+
+    park (nq,) [rad]; centres (E, 3), axes (E, 3, 3) [m], world frame.
+    """
+
+    park: np.ndarray
+    model: HoldModel
+    centres: np.ndarray
+    axes: np.ndarray
+
+    def distance(self, q: np.ndarray) -> float:
+        """sum_j (d_j / sigma_j)^2 / r^2 for q (nq,): <= 1 inside S(park) (inf outside the eps box
+        when there is no motion noise)."""
+        d = np.maximum(np.abs(np.asarray(q, dtype=np.float64) - self.park) - self.model.tolerance, 0.0)
+        if self.model.sigma <= 0:
+            return 0.0 if not np.any(d > 0) else float("inf")
+        return float(np.sum((d / self.model.sigma) ** 2) / self.model.scale**2)
+
+    def contains(self, q: np.ndarray) -> bool:
+        return self.distance(q) <= 1.0
+
+    @property
+    def ellipsoids(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.centres, self.axes

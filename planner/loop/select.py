@@ -1,0 +1,386 @@
+"""The command choice of one control step: a certified plan command, else the hold, else stop.
+
+Given the observed joint positions q_t and the optimiser after ``MPPI.optimize``,
+``CommandSelector.select`` returns a ``Decision``::
+
+    if q_t left the hold set S(park) (noise beyond the inflation): count a tube exit and try to
+        certify a new park at q_t
+    u* = MPPI's command
+    repeat (Algorithm 1, lines 10-12, up to ``max_reoptimizations``):
+        park' = predicted q_{t+1} + dt E[w]; certify the swept step q_t -> S(park') (its hold
+        ellipsoids, planner/loop/park.py): one check certifies the step AND park' for holding
+        certified -> PLAN u*, park <- park'
+        else: penalise u* (cost.rejection) and re-optimise
+    try the first commands of the ``alternatives`` lowest-cost samples the same way
+    HOLD: u = hold_command(q_t, park), certified by the park's certificate while q_t is in S(park)
+        and the velocity limits do not clip it; otherwise (after a tube exit without a new park)
+        only if its own step into S(park) is certified
+    STOP when not even that is certified: the loop ends with ``Decision.reason``
+
+No other command is ever applied with the gate on; with the gate off (ablation) every u* is
+applied as PLAN with ``certified=False``.
+
+Leaving a wedge (``Recovery``): after ``recover_after`` hold steps in a row the selector helps
+the optimiser out of the state where every candidate is rejected; docs/benchmarks.md measures
+the modes on the wedge tasks. While holding, the rejected commands stay penalised (the arm is
+still where they were rejected) in every mode except ``none``.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..errors import InputError
+from ..gate import CertificationGate, GateVerdict
+from .park import HoldModel, HoldSet, hold_command
+
+__all__ = [
+    "DecisionKind",
+    "Decision",
+    "Recovery",
+    "SelectConfig",
+    "CommandSelector",
+    "StartNotHoldable",
+    "StageTimer",
+]
+
+
+class DecisionKind(enum.Enum):
+    """What a control step applies."""
+
+    PLAN = "plan"  # the optimiser's (or an alternative sample's) command
+    HOLD = "hold"  # the backup policy toward the committed park
+    STOP = "stop"  # nothing certified: the loop stops (no command applied)
+
+
+class Recovery(enum.Enum):
+    """How the selector helps the optimiser leave a wedge (module docstring)."""
+
+    NONE = "none"  # rejections cleared every step, nothing else
+    PERSIST = "persist"  # keep the rejected commands penalised while holding
+    EXPLORE = "explore"  # persist + widen MPPI's sampling and forget the plan
+    RETREAT = "retreat"  # persist + warm-start the plan back toward an earlier park
+    SUBGOAL = "subgoal"  # persist + aim the goal term at an earlier park's end effector for a while
+
+    @classmethod
+    def parse(cls, value) -> Recovery:
+        if isinstance(value, cls):
+            return value
+        try:
+            return cls(str(value))
+        except ValueError:
+            raise InputError(
+                f"recovery {value!r}: expected one of {', '.join(m.value for m in cls)}"
+            ) from None
+
+
+class StartNotHoldable(InputError):
+    """The start configuration cannot be certified for holding (names the obstacle and margin)."""
+
+
+@dataclass
+class SelectConfig:
+    """Settings of the command choice."""
+
+    max_reoptimizations: int = 3
+    """Re-optimisations after a rejection before the alternatives (Algorithm 1, lines 10-12)."""
+    alternatives: int = 4
+    """First commands of this many lowest-cost samples tried after the re-optimisations."""
+    reoptimize_iterations: int = 1
+    """MPPI iterations per re-optimisation."""
+    recovery: Recovery = Recovery.RETREAT
+    """How to leave a wedge (module docstring; docs/benchmarks.md measures the modes)."""
+    recover_after: int = 3
+    """Hold steps in a row before the recovery acts (``explore``, ``retreat``, ``subgoal``)."""
+    explore_std: float = 1.0
+    """``explore``: MPPI's sampling std [rad/s] after the reset."""
+    retreat_parks: int = 5
+    """``retreat`` / ``subgoal``: how many committed parks back the target lies."""
+    subgoal_steps: int = 10
+    """``subgoal``: control steps the goal term aims at the earlier park."""
+
+    def __post_init__(self):
+        self.recovery = Recovery.parse(self.recovery)
+        for name in (
+            "max_reoptimizations",
+            "alternatives",
+            "recover_after",
+            "retreat_parks",
+            "subgoal_steps",
+        ):
+            if int(getattr(self, name)) < 0:
+                raise InputError(f"{name} {getattr(self, name)}: expected >= 0")
+        if int(self.reoptimize_iterations) < 1:
+            raise InputError(f"reoptimize_iterations {self.reoptimize_iterations}: expected >= 1")
+        if not (np.isfinite(self.explore_std) and self.explore_std > 0):
+            raise InputError(f"explore_std {self.explore_std}: expected > 0 [rad/s]")
+
+
+@dataclass
+class Decision:
+    """The outcome of one command choice.
+
+    command: (nq,) [rad/s] on the optimiser's device (None for STOP). certified: the command's
+    step and its park were certified (False with the gate off). verdict: the GateVerdict of that
+    certificate (for HOLD: the park's hold certificate; None with the gate off). park: (nq,) [rad]
+    the committed park after this decision. rejections: candidates the gate rejected this step.
+    ellipsoids: (centres (E, 3), axes (E, 3, 3)) [m] the certificate covers (the park's hold
+    ellipsoids). tube_exit: q_t was outside the hold set of the park. reason: why STOP (or "").
+    """
+
+    kind: DecisionKind
+    command: torch.Tensor | None
+    certified: bool
+    verdict: GateVerdict | None
+    park: np.ndarray
+    rejections: int = 0
+    ellipsoids: tuple[np.ndarray, np.ndarray] | None = None
+    tube_exit: bool = False
+    reason: str = ""
+
+    @property
+    def summary(self) -> str:
+        """certified | unsafe | undecided | skipped (gate off)."""
+        return "skipped" if self.verdict is None else self.verdict.summary
+
+
+#: predict(state (2 nq,), command (nq,)) -> (q_next (nq,) [rad], spread (nq,) [rad] or None)
+Predictor = Callable[[torch.Tensor, torch.Tensor], tuple[np.ndarray, np.ndarray | None]]
+
+
+@dataclass
+class StageTimer:
+    """Seconds per stage of one control step (CUDA synchronised before reading the clock)."""
+
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def add(self, stage: str, start: float, device: str = "cpu") -> None:
+        """Add perf_counter() - start to ``stage``."""
+        if str(device).startswith("cuda"):
+            torch.cuda.synchronize()
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - start
+
+
+class CommandSelector:
+    """Chooses each step's command (module docstring).
+
+    gate: CertificationGate or None (ablation). mppi: planner.mppi.MPPI. cost: the PlannerCost
+    (its ``rejection`` penalty and ``goal_position``). predict: Predictor. hold_model: HoldModel.
+    velocity_limit: (nq,) [rad/s] of the hold command (None: unclipped). kinematics: end-effector
+    FK for ``subgoal``.
+    """
+
+    def __init__(
+        self,
+        gate: CertificationGate | None,
+        mppi,
+        cost,
+        predict: Predictor,
+        hold_model: HoldModel,
+        config: SelectConfig | None = None,
+        *,
+        velocity_limit: np.ndarray | None = None,
+        device: str = "cpu",
+    ):
+        self.gate, self.mppi, self.cost, self.predict = gate, mppi, cost, predict
+        self.model, self.config = hold_model, config or SelectConfig()
+        self.velocity_limit = None if velocity_limit is None else np.asarray(velocity_limit, dtype=np.float64)
+        self.device = device
+        self.hold: HoldSet | None = None
+        self.hold_verdict: GateVerdict | None = None
+        self.hold_streak = 0
+        self.tube_exits = 0
+        self.parks: deque[np.ndarray] = deque(maxlen=max(self.config.retreat_parks, 1) + 1)
+        self._goal: torch.Tensor | None = None
+        self._subgoal_left = 0
+
+    # -- certificates ---------------------------------------------------------------------------
+    def hold_set(self, park: np.ndarray) -> HoldSet:
+        return self.model.at(park, self.gate.links)
+
+    def certify_hold(self, hold: HoldSet) -> GateVerdict:
+        """Certify the hold ellipsoids of ``hold`` (poses only: they contain the swept motion)."""
+        start = time.perf_counter()
+        verdicts = list(self.gate.certify(hold.centres, hold.axes, None, self.gate.budget.delta_o))
+        return GateVerdict(all(v == "certified" for v in verdicts), verdicts, time.perf_counter() - start)
+
+    def check_command(self, state: torch.Tensor, q_now: np.ndarray, command: torch.Tensor, timer: StageTimer):
+        """(GateVerdict, HoldSet of the next park) of a candidate command (module docstring)."""
+        t0 = time.perf_counter()
+        q_next, spread = self.predict(state, command)
+        timer.add("predict", t0, self.device)
+        t0 = time.perf_counter()
+        hold = self.hold_set(q_next + self.model.dt * self.model.noise_mean)
+        if spread is None:
+            verdict = self.gate.check(q_now, q_next, None, end=hold.ellipsoids)
+        else:  # a learned model's own spread: its step, then the park under the declared noise
+            verdict = self.gate.check(q_now, q_next, spread)
+            if verdict.certified:
+                park_verdict = self.certify_hold(hold)
+                verdict = GateVerdict(park_verdict.certified, verdict.verdicts + park_verdict.verdicts,
+                                      verdict.seconds + park_verdict.seconds)  # fmt: skip
+        timer.add("certify", t0)
+        return verdict, hold
+
+    # -- the run ---------------------------------------------------------------------------------
+    def reset(self, q_start: np.ndarray) -> Decision:
+        """Commit the start as the first park; with the gate on it must be certified for holding,
+        else StartNotHoldable names the obstacle and the margin."""
+        q_start = np.asarray(q_start, dtype=np.float64)
+        self.hold_streak, self.tube_exits, self._subgoal_left = 0, 0, 0
+        self.parks.clear()
+        self._goal = None
+        if self.gate is None:
+            self.hold, self.hold_verdict = None, None
+            return Decision(DecisionKind.HOLD, None, False, None, q_start.copy())
+        hold = self.hold_set(q_start)
+        verdict = self.certify_hold(hold)
+        if not verdict.certified:
+            raise StartNotHoldable(self._refusal(verdict))
+        self.hold, self.hold_verdict = hold, verdict
+        self.parks.append(hold.park)
+        return Decision(DecisionKind.HOLD, None, True, verdict, hold.park, ellipsoids=hold.ellipsoids)
+
+    def _refusal(self, verdict: GateVerdict) -> str:
+        last = getattr(self.gate.certify, "last", None)
+        links = self.gate.links.links
+        if last is not None and getattr(last, "verdict", None) is not None and last.verdict.size:
+            bad = np.argwhere(last.verdict != 1)
+            margins = last.margin[tuple(bad.T)]
+            e, k = bad[int(np.argmin(margins))]
+            return (f"the start cannot be certified for holding: link {links[e]} against obstacle "
+                    f"{last.obstacle_names[k]} is {verdict.summary} (margin {last.margin[e, k]:.3g} in q "
+                    f"units, needs > 0); move the start away from the obstacle")  # fmt: skip
+        worst = next((i for i, v in enumerate(verdict.verdicts) if v != "certified"), 0)
+        return f"the start cannot be certified for holding: check {worst} is {verdict.summary}"
+
+    def select(self, state: torch.Tensor, q_now: np.ndarray, timer: StageTimer | None = None) -> Decision:
+        """The command for the observed state (2 nq,) with joint positions q_now (nq,) [rad],
+        after ``mppi.optimize(state)``; see the module docstring."""
+        timer = timer or StageTimer()
+        mppi, cfg = self.mppi, self.config
+        if self.gate is None:
+            return Decision(DecisionKind.PLAN, mppi.command.clone(), False, None, np.asarray(q_now, float))
+        q_now = np.asarray(q_now, dtype=np.float64)
+        rejection = self.cost.rejection
+        tube_exit = not self.hold.contains(q_now)
+        hold_reaches = not tube_exit
+        if tube_exit:
+            self.tube_exits += 1
+            here = self.hold_set(q_now)
+            t0 = time.perf_counter()
+            here_verdict = self.certify_hold(here)
+            timer.add("certify", t0)
+            if here_verdict.certified:
+                self._commit(here, here_verdict)
+                hold_reaches = True
+        rejected = 0
+        candidate = mppi.command
+        for attempt in range(cfg.max_reoptimizations + 1):
+            verdict, hold = self.check_command(state, q_now, candidate, timer)
+            if verdict.certified:
+                return self._plan(candidate, verdict, hold, rejected, tube_exit)
+            rejected += 1
+            if attempt == cfg.max_reoptimizations:
+                break
+            rejection.reject(candidate)
+            t0 = time.perf_counter()
+            mppi.optimize(state, iterations=cfg.reoptimize_iterations)
+            timer.add("optimize", t0, self.device)
+            candidate = mppi.command
+        if cfg.alternatives > 0:
+            order = torch.argsort(mppi.total_costs)[: cfg.alternatives + 2].tolist()
+            checked = 0
+            for index in order:
+                alternative = mppi.controls[index, 0]
+                if torch.allclose(alternative, mppi.command):
+                    continue
+                verdict, hold = self.check_command(state, q_now, alternative, timer)
+                checked += 1
+                if verdict.certified:
+                    return self._plan(alternative, verdict, hold, rejected, tube_exit)
+                rejected += 1
+                if checked >= cfg.alternatives:
+                    break
+        return self._hold(state, q_now, rejected, tube_exit, hold_reaches, timer)
+
+    def _plan(self, command, verdict, hold, rejected, tube_exit) -> Decision:
+        self._commit(hold, verdict)
+        self.hold_streak = 0
+        self.cost.rejection.clear()
+        return Decision(DecisionKind.PLAN, command.clone(), True, verdict, hold.park, rejected,
+                        hold.ellipsoids, tube_exit)  # fmt: skip
+
+    def _commit(self, hold: HoldSet, verdict: GateVerdict) -> None:
+        self.hold, self.hold_verdict = hold, verdict
+        self.parks.append(hold.park)
+
+    def _hold(self, state, q_now, rejected, tube_exit, reaches, timer) -> Decision:
+        u, unclipped = hold_command(q_now, self.hold.park, self.model.dt, self.model.noise_mean,
+                                    self.velocity_limit)  # fmt: skip
+        command = torch.as_tensor(u, dtype=self.mppi.command.dtype, device=self.mppi.command.device)
+        if reaches and unclipped:
+            decision = Decision(DecisionKind.HOLD, command, True, self.hold_verdict, self.hold.park,
+                                rejected, self.hold.ellipsoids, tube_exit)  # fmt: skip
+        else:
+            # outside the hold set (or clipped): the hold step needs its own certificate
+            verdict, hold = self.check_command(state, q_now, command, timer)
+            if not verdict.certified:
+                return Decision(DecisionKind.STOP, None, False, verdict, self.hold.park, rejected + 1,
+                                None, tube_exit,
+                                f"no certified command at q_t (tube exit {tube_exit}): neither a new park "
+                                "nor a plan step nor the hold step toward the park could be certified")  # fmt: skip
+            self._commit(hold, verdict)
+            decision = Decision(DecisionKind.HOLD, command, True, verdict, hold.park, rejected,
+                                hold.ellipsoids, tube_exit)  # fmt: skip
+        self.hold_streak += 1
+        self._recover(q_now)
+        return decision
+
+    # -- leaving a wedge -------------------------------------------------------------------------
+    def begin_step(self) -> None:
+        """Before ``mppi.optimize``: forget last step's rejections unless the arm is holding
+        (then they still apply) and the recovery keeps them; count down a sub-goal."""
+        if self.config.recovery is Recovery.NONE or self.hold_streak == 0:
+            self.cost.rejection.clear()
+        if self._subgoal_left > 0:
+            self._subgoal_left -= 1
+            if self._subgoal_left == 0:
+                self._end_subgoal()
+
+    def _recover(self, q_now: np.ndarray) -> None:
+        cfg, mppi = self.config, self.mppi
+        if cfg.recovery in (Recovery.NONE, Recovery.PERSIST) or cfg.recover_after == 0:
+            return
+        if self.hold_streak % cfg.recover_after != 0:
+            return
+        if cfg.recovery is Recovery.EXPLORE:
+            mppi.reset()
+            mppi.variance.fill_(cfg.explore_std**2)
+            mppi.std.fill_(cfg.explore_std)
+        elif cfg.recovery is Recovery.RETREAT:
+            target = self.parks[0]
+            steps = mppi.config.horizon
+            velocity = (target - q_now) / (steps * self.model.dt) - self.model.noise_mean
+            mppi.reset(np.broadcast_to(velocity, mppi.mean.shape).copy())
+        elif cfg.recovery is Recovery.SUBGOAL and self._subgoal_left == 0:
+            kinematics = self.cost.kinematics
+            target = torch.as_tensor(self.parks[0][None], dtype=torch.float32, device=self.device)
+            position, _ = kinematics(target)
+            self._goal = self.cost.goal_position.clone()
+            self.cost.goal_position.copy_(position[0].to(self.cost.goal_position.dtype))
+            self._subgoal_left = cfg.subgoal_steps
+            mppi.reset()
+
+    def _end_subgoal(self) -> None:
+        if self._goal is not None:
+            self.cost.goal_position.copy_(self._goal)
+            self._goal = None
+            self._subgoal_left = 0

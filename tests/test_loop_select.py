@@ -1,0 +1,251 @@
+"""The command choice (planner/loop/): every applied command is certified, hold sets hold, a start
+that cannot be held is refused, and the ablation says it is unsafe."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from planner.closed_loop import ClosedLoop, ClosedLoopConfig
+from planner.errors import InputError
+from planner.loop import HoldModel, StartNotHoldable, hold_command
+from planner.mppi import MPPIConfig
+
+pytest.importorskip("planner.certify")
+
+READY = [0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398]
+
+
+def _ball_scene(centres, radii, noise: str, goal, delta: float = 0.1, zbar: int = 100):
+    """Panda at its ready pose among uncertain balls o = |p|^2 - w^2, w ~ uniform(r, 1.2 r)."""
+    from scenes.distributions import parse_distribution
+    from scenes.obstacle import UncertainObstacle
+    from scenes.polynomial import parse_polynomial
+    from scenes.scene import Scene
+
+    obstacles = []
+    for i, (centre, radius) in enumerate(zip(centres, radii)):
+        pose = np.eye(4)
+        pose[:3, 3] = centre
+        obstacles.append(UncertainObstacle(
+            name=f"/World/Obstacles/Ball{i}",
+            polynomial=parse_polynomial("x**2 + y**2 + z**2 - w**2", ("x", "y", "z", "w")),
+            parameters=("w",),
+            distributions=(parse_distribution(f"uniform({radius}, {1.2 * radius})"),),
+            local_to_world=pose,
+        ))  # fmt: skip
+    return Scene(robot="panda", start=READY, delta=delta, goal_position=list(goal), goal_radius=0.05,
+                 obstacles=obstacles, max_planning_cycles=zbar, motion_noise=noise)  # fmt: skip
+
+
+def _random_scene(rng):
+    """One or two balls between the ready pose's hand (0.31, 0, 0.49) and a goal ahead of it,
+    close enough to the straight path that greedy commands get rejected, random motion noise."""
+    hand = np.array([0.31, 0.0, 0.49])
+    goal = hand + np.array([rng.uniform(0.4, 0.5), rng.uniform(-0.1, 0.1), rng.uniform(-0.08, 0.08)])
+    heading = (goal - hand) / np.linalg.norm(goal - hand)
+    count = int(rng.integers(1, 3))
+    centres = [hand + rng.uniform(0.2, 0.28) * heading + rng.normal(0.0, 0.02, 3) for _ in range(count)]
+    radii = rng.uniform(0.04, 0.06, count)
+    noise = (
+        f"normal({rng.uniform(0.0, 0.25):.3f}, {rng.uniform(0.05, 0.25):.3f})"
+        if rng.uniform() < 0.7
+        else f"uniform({rng.uniform(-0.2, 0.0):.3f}, {rng.uniform(0.1, 0.4):.3f})"
+    )
+    return _ball_scene(centres, radii, noise, goal)
+
+
+def _dense_ball(count: int, rng) -> np.ndarray:
+    u = rng.normal(size=(count, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return np.concatenate([u, u * rng.uniform(0, 1, size=(count, 1)) ** (1 / 3)])
+
+
+def _hold_radius(loop, std: float) -> np.ndarray:
+    """R_e of the hold ellipsoids from the definition, written out again (planner/loop/park.py)."""
+    from planner.link_ellipsoids import joint_reach
+
+    rho, nq = joint_reach(loop.robot), loop.robot.nq
+    sigma = loop.config.mppi.dt * std
+    if sigma == 0:
+        scale = 0.0
+    elif loop.motion.gaussian:
+        scale = math.sqrt(chi2.ppf(1 - loop.budget.delta_ell, nq))
+    else:
+        scale = math.sqrt(nq / loop.budget.delta_ell)
+    return scale * sigma * np.sqrt((rho**2).sum(1)) + loop.config.hold_tolerance * rho.sum(1)
+
+
+def _in_hold_set(q, park, loop) -> bool:
+    """q in S(park): sum_j (max(|q_j - p_j| - eps, 0) / (dt s))^2 <= r^2 (own arithmetic)."""
+    eps, sigma = loop.config.hold_tolerance, loop.config.mppi.dt * loop.motion.std
+    d = np.maximum(np.abs(q - park) - eps, 0.0)
+    if sigma == 0:
+        return not np.any(d > 0)
+    r2 = (
+        chi2.ppf(1 - loop.budget.delta_ell, len(q))
+        if loop.motion.gaussian
+        else len(q) / loop.budget.delta_ell
+    )
+    return float(np.sum((d / sigma) ** 2)) <= r2
+
+
+def _recertify(loop, scene, result, rng) -> int:
+    """Independent re-certification of every applied command of a run: a fresh certifier on the
+    hold ellipsoids of each park (recomputed here from the definition) and on each plan step's
+    swept motion, plus a NumPy Cantelli check of dense points of those ellipsoids and of the links
+    along the step. Returns the number of commands checked."""
+    from planner.certify_adapter import scene_certifier
+    from planner.link_ellipsoids import inflate_axes
+
+    a, dt = result.arrays, loop.config.mppi.dt
+    mean, std = loop.motion.mean, loop.motion.std
+    fresh = scene_certifier(scene, use_sos=False)
+    delta_o = loop.budget.delta_o
+    radius = _hold_radius(loop, std)
+    probe = _dense_ball(100, rng)
+    links = loop.gate.links
+    certified_parks: dict[bytes, bool] = {}
+
+    def park_is_certified(park: np.ndarray) -> bool:
+        key = park.tobytes()
+        if key not in certified_parks:
+            centres, axes = links.nominal(park)
+            axes = inflate_axes(axes, radius)
+            verdicts = fresh(centres, axes, None, delta_o)
+            points = (centres[:, None] + np.einsum("eij,pj->epi", axes, probe)).reshape(-1, 3)
+            certified_parks[key] = all(v == "certified" for v in verdicts) and bool(
+                scene.safe(points, delta_o).all()
+            )
+        return certified_parks[key]
+
+    parks = np.concatenate([a["q_observed"][:1], a["park"]])
+    assert park_is_certified(parks[0]), "the start park is not certified for holding"
+    for t, kind in enumerate(a["applied"]):
+        q_t, u, park = a["q_observed"][t], a["u"][t], a["park"][t]
+        assert a["certified"][t], f"step {t}: an uncertified command was applied"
+        if kind == "hold" and _in_hold_set(q_t, parks[t], loop):
+            expected, _ = hold_command(q_t, parks[t], dt, mean, None)
+            np.testing.assert_allclose(u, expected, atol=1e-4, err_msg=f"step {t}: not the hold command")
+            np.testing.assert_array_equal(park, parks[t])
+        else:  # a plan step (or a hold step from outside the hold set): certified step into S(park)
+            np.testing.assert_allclose(park, q_t + dt * (u + mean), atol=1e-5, err_msg=f"step {t}: park")
+            centres0, axes0 = links.nominal(q_t)
+            centres1, axes1 = links.nominal(park)
+            # the gate inflates the start pose like the step's end, without the eps of the hold set
+            start = (centres0, inflate_axes(axes0, radius - loop.config.hold_tolerance * links.reach.sum(1)))
+            verdicts = fresh(centres1, inflate_axes(axes1, radius), start, delta_o)
+            assert all(v == "certified" for v in verdicts), f"step {t}: the swept step is not certified"
+            # the links along the nominal step and at landing points in S(park) are in the safe set
+            path = q_t + np.linspace(0, 1, 5)[:, None] * (park - q_t)
+            c, L = links.nominal(path)
+            points = (c[..., None, :] + np.einsum("teij,pj->tepi", L, probe[:20])).reshape(-1, 3)
+            assert scene.safe(points, delta_o).all(), f"step {t}: the links along the step leave the safe set"
+        assert park_is_certified(park), f"step {t}: the park is not certified for holding"
+    return len(a["applied"])
+
+
+def test_every_applied_command_is_certified_over_random_scenes_seeds_and_noise():
+    """Property test (N = 32, H = 8, integrator, 6 runs x 30 steps, ~40 s of CPU here): random balls
+    across the straight path, random normal/uniform motion noise, mostly without MPPI's collision
+    term so that greedy commands run into the gate and the arm holds."""
+    rng = np.random.default_rng(20261216)
+    checked = holds = trial = 0
+    while trial < 6:
+        scene = _random_scene(rng)
+        cfg = ClosedLoopConfig(
+            mppi=MPPIConfig(sample_count=32, horizon=8, seed=trial, temperature=0.05, init_std=0.8),
+            risk_cost=trial % 3 == 2, max_steps=30, audit_draws=100, seed=trial, risk_probe_points=7,
+            max_reoptimizations=1, alternatives=2,
+        )  # fmt: skip
+        cfg.simulation.seed = trial
+        loop = ClosedLoop(scene, cfg)
+        try:
+            result = loop.run()
+        except StartNotHoldable:  # a ball drawn against the start: refused, as it must be
+            continue
+        trial += 1
+        out = result.outcome
+        assert out["uncertified_commands"] == 0 and out["stopped"] is None, out
+        assert out["audit"]["collision_frequency"] <= scene.delta
+        checked += _recertify(loop, scene, result, rng)
+        holds += out["holds"]
+    assert checked >= 120 and holds > 0  # the scenes did make the arm hold
+
+
+def test_hold_ellipsoids_contain_the_links_everywhere_in_the_hold_set(rng):
+    """Configurations sampled on and near the boundary of S(park) (plus the eps box): every hull
+    vertex of every link lies in its hold ellipsoid."""
+    from planner.link_ellipsoids import LinkEllipsoids, contains, joint_reach
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    links = LinkEllipsoids(robot)
+    model = HoldModel(0.02, 0.1, 0.2, 1e-3, "gaussian", robot.nq, joint_reach(robot))
+    park = np.array(READY)
+    hold = model.at(park, links)
+    chain = robot.kinematic_chain()
+    hulls = [robot.ellipsoid_hull_vertices(name) for name in links.links]
+    direction = rng.normal(size=(400, robot.nq))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    q = park + model.sigma * model.scale * direction * rng.uniform(0.9, 1.0, (400, 1))
+    q += model.tolerance * rng.choice([-1.0, 1.0], size=q.shape)
+    assert all(hold.contains(x) for x in q)
+    poses = chain.forward_numpy(q)
+    for e, name in enumerate(links.links):
+        T = poses[:, chain.link_index(name)]
+        world = np.einsum("sij,vj->svi", T[:, :3, :3], hulls[e]) + T[:, None, :3, 3]
+        assert contains(hold.centres[e], hold.axes[e], world.reshape(-1, 3)).all(), name
+
+
+@pytest.mark.parametrize("noise", ["normal(0.2, 0.2)", "uniform(-0.1, 0.3)"])
+def test_one_hold_step_stays_in_the_hold_set_with_probability_at_least_1_minus_delta_ell(noise):
+    """Monte Carlo through the simulator: from points sampled in S(park), one hold step under the
+    sampled motion noise lands in S(park) with frequency >= 1 - Delta_ell (Delta_ell = 0.02 here
+    to make the frequency measurable; exact for normal noise, Markov-conservative otherwise)."""
+    from planner.gate import MotionUncertainty
+    from planner.link_ellipsoids import LinkEllipsoids, joint_reach
+    from planner.simulation import ArmSimulation, SimulationConfig
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    motion = MotionUncertainty.from_text(noise)
+    delta_ell, dt, count = 0.02, 0.02, 40_000
+    model = HoldModel(
+        dt, motion.mean, motion.std, delta_ell, motion.distribution, robot.nq, joint_reach(robot)
+    )
+    park = np.array(READY)
+    hold = model.at(park, LinkEllipsoids(robot))
+    rng = np.random.default_rng(7)
+    # start points: uniform in the ellipsoid S(park) (direction x radius^(1/nq))
+    direction = rng.normal(size=(count, robot.nq))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    start = park + model.sigma * model.scale * direction * rng.uniform(0, 1, (count, 1)) ** (1 / robot.nq)
+    assert all(hold.contains(x) for x in start[:200])
+    sim = ArmSimulation(robot.nq, count, SimulationConfig(dt=dt, motion_noise=noise, seed=3), robot=robot)
+    sim.reset(start)
+    u = np.array([hold_command(x, park, dt, motion.mean, robot.velocity_limits)[0] for x in start])
+    sim.step(u)
+    landed = sim.q.double().numpy()
+    inside = np.mean([hold.contains(x) for x in landed])
+    # one-sided binomial margin of 4 standard deviations around the bound
+    assert inside >= 1 - delta_ell - 4 * math.sqrt(delta_ell * (1 - delta_ell) / count), inside
+    if motion.gaussian:  # chi-square radius: the bound is attained, so the test has teeth
+        assert inside <= 1 - delta_ell + 4 * math.sqrt(delta_ell * (1 - delta_ell) / count), inside
+
+
+def test_a_start_that_cannot_be_held_is_refused_naming_the_obstacle_and_margin():
+    hand = np.array([0.31, 0.0, 0.49])  # the ready pose's hand: the ball grazes it
+    scene = _ball_scene([hand + [0.08, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", hand + [0.4, 0, 0])
+    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), max_steps=5))
+    with pytest.raises(StartNotHoldable, match=r"/World/Obstacles/Ball0.*margin -?[0-9.e+-]+") as error:
+        loop.run()
+    assert isinstance(error.value, InputError) and "\n" not in str(error.value)
+
+
+def test_bad_recovery_is_refused():
+    with pytest.raises(InputError, match="recovery 'brake'"):
+        ClosedLoopConfig(recovery="brake")
