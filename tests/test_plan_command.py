@@ -14,6 +14,12 @@ KEYS = {
     "certification_failures",
     "fallbacks",
     "replan_hz",
+    "uncertified_commands",
+    "holds",
+    "tube_exits",
+    "stalled",
+    "stopped",
+    "gate",
 }
 
 
@@ -36,6 +42,8 @@ def test_plan_json_and_record(scenes_dir, tmp_path, capsys):
     assert rc == 0
     doc = json.loads(capsys.readouterr().out)
     assert KEYS <= set(doc) and doc["success"] is True and doc["samples"] == 64
+    # --no-gate is the unsafe ablation, and says so
+    assert "UNSAFE" in doc["gate"] and doc["uncertified_commands"] == doc["steps"]
     assert (tmp_path / "RUN.npz").is_file() and (tmp_path / "RUN.json").is_file()
 
 
@@ -51,3 +59,16 @@ def test_plan_bad_arguments_give_one_line_errors(scenes_dir, capsys):
         err = capsys.readouterr().err
         assert needle in err and "Traceback" not in err
     assert main(["plan", "/nonexistent.usda"]) == 2
+
+
+def test_plan_refuses_a_start_that_cannot_be_held(scenes_dir, tmp_path, capsys):
+    """sphere_radius with its ball moved onto the start pose's hand: one line naming the obstacle."""
+    text = (scenes_dir / "sphere_radius.usda").read_text()
+    moved = text.replace("(0.56, 0, 0.62, 1)", "(0.40, 0, 0.49, 1)")
+    assert moved != text
+    scene = tmp_path / "blocked.usda"
+    scene.write_text(moved)
+    assert main(["plan", str(scene), "--samples", "16", "--horizon", "4", "--steps", "5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "/World/Obstacles/Sphere" in err and "margin" in err and "holding" in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err

@@ -4,9 +4,20 @@ With ``--json`` it prints exactly one object (stable keys)::
 
     {"success", "time_to_goal_s", "wall_time_s", "path_length_m", "steps", "final_goal_distance_m",
      "goal_radius_m", "certification_failures", "fallbacks", "uncertified_fallbacks",
+     "uncertified_commands", "holds", "tube_exits", "stalled", "stopped", "gate",
      "certified_steps", "replan_hz", "stage_ms": {optimize, predict, certify, simulate},
      "risk": {delta, zbar, delta_o, delta_ell, total}, "audit": {...}, "collision", "scene",
      "robot", "dynamics", "device", "samples", "horizon", "seed"}
+
+Never an uncertified command (planner/loop/select.py): ``uncertified_commands`` is 0 with the
+gate on; ``holds`` counts steps that applied the hold command toward the committed park,
+``tube_exits`` steps that found the arm outside the park's hold set (motion noise beyond the
+inflation), ``stalled`` a run whose step budget ended without the goal after holding,
+``stopped`` the reason a run ended because nothing could be certified (else null). ``gate`` is
+``on`` or, with ``--no-gate``, ``off (UNSAFE: ...)``: every command then counts as uncertified.
+``fallbacks`` (= holds) and ``uncertified_fallbacks`` (0) stay for older readers. A start that
+cannot be certified for holding is refused (exit 2) with one line naming the link, the obstacle
+and the margin.
 
 ``collision`` is MPPI's collision term actually used: ``contact`` (Newton contact force against
 the obstacle meshes), ``risk`` (risk of the inflated link ellipsoids), ``both`` or ``none``;
@@ -179,7 +190,7 @@ def run(args) -> int:
 
     def progress(step: int, info: dict) -> None:
         if step % 10 == 0:
-            flags = "certified" if info["certified"] else ("fallback" if info["fallback"] else "uncertified")
+            flags = f"{info['kind']} " + ("certified" if info["certified"] else "UNCERTIFIED")
             ms = sum(info["stage_ms"].values())
             print(
                 f"step {step:4d}  goal distance {info['goal_distance_m']:.3f} m  {flags:11s}  {ms:7.1f} ms",
@@ -225,10 +236,15 @@ def run(args) -> int:
         f"= {risk['total']:.4g} <= Delta {risk['delta']:.4g}"
     )
     print(
-        f"certification failures {outcome['certification_failures']}, fallbacks {outcome['fallbacks']} "
-        f"({outcome['uncertified_fallbacks']} uncertified), replanning {outcome['replan_hz'] or 0:.1f} Hz, "
+        f"certification failures {outcome['certification_failures']}, holds {outcome['holds']}, "
+        f"tube exits {outcome['tube_exits']}, uncertified commands {outcome['uncertified_commands']}"
+        f"{', stalled' if outcome['stalled'] else ''}, replanning {outcome['replan_hz'] or 0:.1f} Hz, "
         f"collision cost {outcome['collision']}"
     )
+    if outcome["gate"] != "on":
+        print(f"WARNING: safety gate {outcome['gate']}")
+    if outcome["stopped"]:
+        print(f"stopped: {outcome['stopped']}")
     print("ms per step: " + ", ".join(f"{k} {v:.1f}" for k, v in outcome["stage_ms"].items()))
     audit = outcome["audit"]
     print(
