@@ -1,7 +1,7 @@
 """Replanning rate and milliseconds per stage of the risk-bounded MPPI step (Algorithm 1).
 
     python benchmarks/plan.py [--device cpu|cuda] [--scene scenes/franka_hearts.usda] [--no-risk-cost]
-                              [--collision auto|risk|contact|both]
+                              [--collision auto|risk|contact|both] [--risk-field grid|exact]
                               [--samples 200,500,1000] [--horizon 15] [--steps 10] [--dynamics integrator]
 
 For each N: a ClosedLoop on the scene (gate on, collision term ``--collision``: auto = the Newton
@@ -79,6 +79,9 @@ def main() -> None:
     )
     parser.add_argument("--contact-resolution", type=int, default=None, help="cells of the contact meshes")
     parser.add_argument(
+        "--risk-field", default="grid", choices=("grid", "exact"), help="risk cost's field (ClosedLoopConfig.risk_field)"
+    )
+    parser.add_argument(
         "--contact-pairs", type=int, default=None, help="triangle pairs per state (contact term)"
     )
     args = parser.parse_args()
@@ -98,7 +101,8 @@ def main() -> None:
     print(
         f"scene {pathlib.Path(args.scene).name}, dynamics {args.dynamics}, H = {args.horizon}, device {device} ({name}), "
         f"collision cost {collision} (contact shapes {args.contact_shapes or ClosedLoopConfig.contact_shapes}, "
-        f"{args.contact_resolution or 'default'} cells, {args.contact_pairs or 'default'} pairs/state)"
+        f"{args.contact_resolution or 'default'} cells, {args.contact_pairs or 'default'} pairs/state), "
+        f"risk field {args.risk_field}"
         + (f" (--collision {args.collision})" if args.collision == "auto" else "")
     )
     header = (
@@ -111,7 +115,7 @@ def main() -> None:
                    ("contact_triangle_pairs", args.contact_pairs)) if value is not None}  # fmt: skip
         cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=count, horizon=args.horizon), dynamics=args.dynamics,
                                max_steps=args.steps + 2, audit_draws=0, risk_cost=not args.no_risk_cost,
-                               collision=args.collision, **contact)  # fmt: skip
+                               collision=args.collision, risk_field=args.risk_field, **contact)  # fmt: skip
         loop = ClosedLoop(scene, cfg, device=device)
         mppi = loop.mppi
         parts = {k: [] for k in ("sample", "rollout", "cost", "update")}

@@ -53,6 +53,8 @@ __all__ = [
 
 Z_MAX = 100.0
 """Clip of the stored margin: |z| = 100 is a risk of 1e-4 (z > 0) or certainly inside (z < 0)."""
+BLOCK = wp.constant(4)
+"""Cells per side of the blocks whose least margin lets the cost kernel skip a probe's 8 loads."""
 SAFETY = 2.0
 """Factor on the second-difference estimate of the interpolation error."""
 _CLIP_RISK = 1.0 / (1.0 + Z_MAX**2)  # the largest risk the clip hides
@@ -301,6 +303,17 @@ def build_risk_grid(
 
 # ------------------------------------------------------------------------------------- kernels
 @wp.func
+def _trilinear(
+    margin: wp.array4d(dtype=wp.float32), obstacle: int, i: int, j: int, k: int, tx: float, ty: float, tz: float
+) -> float:  # fmt: skip
+    c00 = wp.lerp(margin[obstacle, i, j, k], margin[obstacle, i + 1, j, k], tx)
+    c10 = wp.lerp(margin[obstacle, i, j + 1, k], margin[obstacle, i + 1, j + 1, k], tx)
+    c01 = wp.lerp(margin[obstacle, i, j, k + 1], margin[obstacle, i + 1, j, k + 1], tx)
+    c11 = wp.lerp(margin[obstacle, i, j + 1, k + 1], margin[obstacle, i + 1, j + 1, k + 1], tx)
+    return wp.lerp(wp.lerp(c00, c10, ty), wp.lerp(c01, c11, ty), tz)
+
+
+@wp.func
 def _sample_local(
     margin: wp.array4d(dtype=wp.float32), obstacle: int, count: wp.vec3i, lower: wp.vec3, inv_spacing: wp.vec3,
     local: wp.vec3,
@@ -313,14 +326,7 @@ def _sample_local(
     i = wp.min(int(fx), count[0] - 2)
     j = wp.min(int(fy), count[1] - 2)
     k = wp.min(int(fz), count[2] - 2)
-    tx = fx - float(i)
-    ty = fy - float(j)
-    tz = fz - float(k)
-    c00 = wp.lerp(margin[obstacle, i, j, k], margin[obstacle, i + 1, j, k], tx)
-    c10 = wp.lerp(margin[obstacle, i, j + 1, k], margin[obstacle, i + 1, j + 1, k], tx)
-    c01 = wp.lerp(margin[obstacle, i, j, k + 1], margin[obstacle, i + 1, j, k + 1], tx)
-    c11 = wp.lerp(margin[obstacle, i, j + 1, k + 1], margin[obstacle, i + 1, j + 1, k + 1], tx)
-    return wp.lerp(wp.lerp(c00, c10, ty), wp.lerp(c01, c11, ty), tz)
+    return _trilinear(margin, obstacle, i, j, k, fx - float(i), fy - float(j), fz - float(k))
 
 
 @wp.func
@@ -362,10 +368,12 @@ def ellipsoid_risk_cost_kernel(
     inv_spacing: wp.array(dtype=wp.vec3),
     world_to_local: wp.array(dtype=wp.mat44),
     obstacle_count: int,
+    block_min: wp.array4d(dtype=wp.float32),
     probes: wp.array(dtype=wp.vec3),
     threshold: float,
     inv_delta: float,
     skip_outside: int,
+    z_skip: float,
     # inputs
     centres_in: wp.array3d(dtype=wp.vec3),
     axes_in: wp.array3d(dtype=wp.mat33),
@@ -390,10 +398,40 @@ def ellipsoid_risk_cost_kernel(
                 or local_c[2] < lo[2] - reach or local_c[2] > hi[2] + reach)  # fmt: skip
         if skip_outside != 0 and away:
             continue
+        count = counts[i]
+        inv = inv_spacing[i]
         for pr in range(probes.shape[0]):
-            z = _sample_local(margin, i, counts[i], lo, inv_spacing[i], local_c + A * probes[pr])
+            u = wp.cw_mul(local_c + A * probes[pr] - lo, inv)
+            fx = wp.clamp(u[0], 0.0, float(count[0] - 1))
+            fy = wp.clamp(u[1], 0.0, float(count[1] - 1))
+            fz = wp.clamp(u[2], 0.0, float(count[2] - 1))
+            ci = wp.min(int(fx), count[0] - 2)
+            cj = wp.min(int(fy), count[1] - 2)
+            ck = wp.min(int(fz), count[2] - 2)
+            # trilinear z >= the least node z of its block: above z_skip the risk is below threshold
+            if block_min[i, ci / BLOCK, cj / BLOCK, ck / BLOCK] > z_skip:
+                continue
+            z = _trilinear(margin, i, ci, cj, ck, fx - float(ci), fy - float(cj), fz - float(ck))
             total += wp.max(_risk(z) - threshold, 0.0) * inv_delta
     cost_out[n, h, e] = total
+
+
+def _block_min(model: RiskGridModel, block: int) -> np.ndarray:
+    """(K, BX, BY, BZ) float32: the least node margin of each block of block^3 cells (nodes
+    block*b .. block*(b+1) per axis), so every trilinear value inside a block is at least it."""
+    k = max(model.obstacle_count, 1)
+    cells = np.maximum(model.counts - 1, 1) if model.obstacle_count else np.ones((1, 3), np.int64)
+    shape = tuple(int(v) for v in (-(-cells.max(axis=0) // block)))
+    out = np.full((k, *shape), Z_MAX, dtype=np.float32)
+    for i in range(model.obstacle_count):
+        nx, ny, nz = model.counts[i]
+        cell_min = -_cell_max(-model.margin[i, :nx, :ny, :nz])  # least corner of every cell
+        blocks = [-(-n // block) for n in cell_min.shape]
+        padded = np.full([b * block for b in blocks], np.inf, dtype=np.float32)
+        padded[: cell_min.shape[0], : cell_min.shape[1], : cell_min.shape[2]] = cell_min
+        tiled = padded.reshape(blocks[0], block, blocks[1], block, blocks[2], block)
+        out[i, : blocks[0], : blocks[1], : blocks[2]] = tiled.min(axis=(1, 3, 5))
+    return out
 
 
 class RiskGrid:
@@ -422,6 +460,7 @@ class RiskGrid:
         self.world_to_local = wp.array(
             pad(model.world_to_local, 0.0).astype(np.float32), dtype=wp.mat44, device=device
         )
+        self.block_min = wp.array(_block_min(model, int(BLOCK)), dtype=wp.float32, device=device)
 
     def _model_inputs(self) -> list:
         return [self.margin, self.counts, self.lower, self.upper, self.inv_spacing, self.world_to_local,
@@ -441,10 +480,15 @@ class RiskGrid:
         Ellipsoids whose reach stays outside an obstacle's box skip it when threshold >= floor
         (the boundary extension adds exactly nothing then)."""
         skip = int(float(threshold) >= self.model.floor)
+        # risk(z) = 1 / (1 + z^2) < threshold for z > sqrt(1 / threshold - 1); a little above it
+        # so that float32 rounding never skips a probe that adds more than rounding
+        z_skip = np.sqrt(1.0 / threshold - 1.0) * (1.0 + 1e-5) + 1e-5 if 0.0 < threshold < 1.0 else None
+        z_skip = (-Z_MAX - 1.0 if threshold >= 1.0 else 2.0 * Z_MAX) if z_skip is None else float(z_skip)
         wp.launch(
             ellipsoid_risk_cost_kernel,
             dim=centres.shape,
-            inputs=[*self._model_inputs(), probes, float(threshold), 1.0 / float(delta), skip, centres, axes],
+            inputs=[*self._model_inputs(), self.block_min, probes, float(threshold), 1.0 / float(delta), skip,
+                    z_skip, centres, axes],  # fmt: skip
             outputs=[out],
             device=self.device,
         )

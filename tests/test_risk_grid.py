@@ -116,7 +116,8 @@ def test_kernel_matches_float64_trilinear_reference(scenes_dir, device, rng):
         np.testing.assert_allclose(grid.evaluate(points)[:, i], expected, atol=1e-4)
 
 
-def test_ellipsoid_cost_kernel_matches_float64_reference(scenes_dir, device, rng):
+@pytest.mark.parametrize("threshold", [0.075, 0.005])  # above the floor (boxes and blocks skipped), below
+def test_ellipsoid_cost_kernel_matches_float64_reference(threshold, scenes_dir, device, rng):
     import warp as wp
 
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
@@ -130,7 +131,7 @@ def test_ellipsoid_cost_kernel_matches_float64_reference(scenes_dir, device, rng
     probes = rng.normal(size=(p, 3))
     probes /= np.maximum(1.0, np.linalg.norm(probes, axis=1, keepdims=True))  # in the unit ball
     out = wp.zeros((n, h, e), dtype=wp.float32, device=device)
-    threshold, delta = 0.075, 0.15
+    delta = 0.15
     grid.ellipsoid_cost(
         wp.array(c.astype(np.float32), dtype=wp.vec3, device=device),
         wp.array(axes.astype(np.float32), dtype=wp.mat33, device=device),
@@ -143,9 +144,10 @@ def test_ellipsoid_cost_kernel_matches_float64_reference(scenes_dir, device, rng
         local = points.reshape(-1, 3) @ model.world_to_local[i, :3, :3].T + model.world_to_local[i, :3, 3]
         risk = risk_from_margin(trilinear_reference(model, i, local)).reshape(n, h, e, p)
         reference += (np.maximum(risk - threshold, 0.0) / delta).sum(axis=-1)
-    assert reference.max() > 1.0 and (reference == 0).any()
+    assert reference.max() > 1.0 and (reference < 1e-3).any()
     np.testing.assert_allclose(out.numpy(), reference, rtol=1e-4, atol=1e-4)
-    assert out.numpy()[0, 0, 0] == 0.0
+    if threshold >= model.floor:
+        assert out.numpy()[0, 0, 0] == 0.0
 
 
 def test_margin_clip_and_certain_obstacle():
@@ -190,6 +192,11 @@ def test_risk_cost_grid_matches_exact_field(scenes_dir, rng):
     assert np.corrcoef(value.sum(1), reference.sum(1))[0, 1] > 0.99
     with pytest.raises(ValueError, match="field"):
         RiskContourCost(robot, scene.obstacles, delta_o, motion, 0.02, 3e-4, field="volume", **kwargs)
+    from planner.closed_loop import ClosedLoopConfig
+    from planner.errors import InputError
+
+    with pytest.raises(InputError, match="risk_field"):
+        ClosedLoopConfig(risk_field="volume")
 
 
 def test_risk_cost_grid_cuda_graph_capture(scenes_dir, device):

@@ -110,6 +110,21 @@ def add_arguments(parser) -> None:
         default="links",
         help="what the contact term collides: the links' hulls (default) or the gate's inflated link ellipsoids",
     )
+    parser.add_argument(
+        "--risk-field",
+        choices=("grid", "exact"),
+        default="grid",
+        help="how the risk cost evaluates the Cantelli risk: a per-scene grid sampled trilinearly (default) "
+        "or the exact moment polynomials at every probe point; the gate is exact either way",
+    )
+    parser.add_argument(
+        "--threads",
+        type=_positive_int,
+        default=None,
+        metavar="T",
+        help="torch intra-op threads (default: 1 on --device cpu, where MPPI's tensors are small and a "
+        "second thread mostly waits for a core; torch's default on CUDA)",
+    )
     parser.add_argument("--no-gate", action="store_true", help="ablation: apply u* without certification")
     parser.add_argument(
         "--gate-prediction",
@@ -152,6 +167,11 @@ def run(args) -> int:
     if args.collision not in COLLISION_COSTS:
         raise InputError(f"--collision {args.collision!r}: expected {', '.join(COLLISION_COSTS)}")
     device = resolve_device(args.device)
+    threads = args.threads if args.threads is not None else (1 if device == "cpu" else None)
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
     scene = scenes.load(args.scene)
     mppi = MPPIConfig(seed=args.seed, **({} if args.dt is None else {"dt": args.dt}))
     for name, value in (
@@ -176,6 +196,7 @@ def run(args) -> int:
         gate_prediction=args.gate_prediction,
         collision=args.collision,
         contact_shapes=args.contact_shapes,
+        risk_field=args.risk_field,
         seed=args.seed,
         max_steps=args.steps or ClosedLoopConfig.max_steps,
     )
