@@ -9,6 +9,8 @@ What it draws (scene-tree names in brackets, so tools and tests can find them):
   { p : risk(p) > Delta } [contour] in translucent red (``scenes.meshing.risk_contour_mesh``),
   at Delta = Delta_o (the level the gate certifies at) until the Delta slider re-meshes it;
 - the goal [/goal]: a green sphere of the success radius;
+- the committed park [/park]: a yellow dot at its end effector (planner/loop/: where the arm
+  holds when no plan step is certified);
 - the end-effector paths of the current step's lowest-cost rollouts [/rollouts/sampled] (cyan,
   lowest cost first, as many as the "rollouts shown" slider says), the chosen one
   [/rollouts/chosen] (orange: the lowest-cost rollout, the one run records keep first) and the
@@ -61,6 +63,7 @@ VERDICT_COLOURS = {
 ROLLOUT_COLOUR, CHOSEN_COLOUR, TRAIL_COLOUR = (0, 200, 230), (255, 140, 0), (60, 60, 200)
 CONTOUR_COLOUR, MEAN_COLOUR, SCAN_COLOUR = (230, 40, 40), (150, 70, 140), (170, 170, 170)
 GOAL_COLOUR = (40, 200, 60)
+PARK_COLOUR = (250, 200, 0)
 
 
 @dataclass
@@ -101,7 +104,10 @@ class StepInfo:
     verdict: certified | unsafe | undecided | skipped (the step's gate outcome).
     fallback: the fallback command was applied. stage_ms: (4,) optimize, predict, certify,
     simulate [ms]. goal_distance [m]. time_s: simulated time [s].
-    certified_steps, rejections, fallbacks: running totals up to and including this step.
+    certified_steps, rejections, fallbacks: running totals up to and including this step
+    (fallbacks: hold steps). applied: ``plan`` | ``hold`` (what the step applied; planner/loop/).
+    park: (nq,) [rad] the committed park after the step (its end effector is drawn), or None.
+    tube_exits: running total. gate: ``on`` or the ablation's ``off (UNSAFE ...)`` label.
     total_steps: steps of the whole run (replay) or None (live).
     """
 
@@ -121,6 +127,10 @@ class StepInfo:
     certified_steps: int = 0
     rejections: int = 0
     fallbacks: int = 0
+    applied: str = "plan"
+    park: np.ndarray | None = None
+    tube_exits: int = 0
+    gate: str = "on"
     total_steps: int | None = None
 
 
@@ -242,6 +252,8 @@ class LiveViewer:
         self.rollout_node = s.add_line_segments("/rollouts/sampled", empty, ROLLOUT_COLOUR, thickness=0.003)
         self.chosen_node = s.add_line_segments("/rollouts/chosen", empty, CHOSEN_COLOUR, thickness=0.008)
         self.trail_node = s.add_line_segments("/trail", empty, TRAIL_COLOUR, thickness=0.005)
+        # the committed park's end effector: where the arm holds when no plan step is certified
+        self.park_node = s.add_icosphere("/park", radius=0.02, color=PARK_COLOUR, opacity=0.8, visible=False)
         # look between the robot's base (the world origin) and the goal, from the front right
         centre = 0.5 * goal + np.array([0.0, 0.0, 0.25])
         self.server.initial_camera.position = (centre[0] + 1.2, centre[1] - 1.2, centre[2] + 0.6)
@@ -419,6 +431,11 @@ class LiveViewer:
                 else polyline_segments(np.asarray(info.trail)[None])
             )
             _set_segments(self.trail_node, trail, TRAIL_COLOUR)
+            if info.park is not None:
+                park = self.chain.forward_numpy(np.asarray(info.park, dtype=np.float64))[self._ee_index]
+                self.park_node.position, self.park_node.visible = park[:3, 3], True
+            else:
+                self.park_node.visible = False
             self._draw_ellipsoids(info)
             self.status.content = self._status_text(info)
 
@@ -461,10 +478,13 @@ class LiveViewer:
             if ms.size >= 3 else f"**replanning** {hz}",
             f"**Delta** {b.get('delta', float('nan')):.4g} &nbsp; **Delta_o** {b.get('delta_o', float('nan')):.4g}"
             f" &nbsp; **Delta_ell** {b.get('delta_ell', float('nan')):.3g} &nbsp; contour at {self.contour_delta:.3g}",
-            f"**verdict of u\\*** {info.verdict}{'; fallback applied' if info.fallback else ''}",
+            f"**applied** {'HOLD toward the park' if info.applied == 'hold' else info.applied}"
+            f" &nbsp; **certificate** {info.verdict}",
             f"**certified steps** {info.certified_steps} &nbsp; **rejections** {info.rejections}"
-            f" &nbsp; **fallbacks** {info.fallbacks}",
+            f" &nbsp; **holds** {info.fallbacks} &nbsp; **tube exits** {info.tube_exits}",
         ]  # fmt: skip
+        if info.gate != "on":
+            lines.insert(0, f"**gate {info.gate}**")
         if self.paused and self._replay is None:
             lines.append("*paused: the planner waits*")
         return "\n\n".join(lines)

@@ -73,6 +73,9 @@ def load_run_checked(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], d
         "certified": (steps,),
         "fallback": (steps,),
         "uncertified_fallback": (steps,),
+        "applied": (steps,),
+        "park": (steps, nq),
+        "tube_exit": (steps,),
         "gate_attempts": (steps,),
         "stage_ms": (steps, 4),
         "time": (frames,),
@@ -163,6 +166,9 @@ class RecordFrames:
         self.certified_total = np.cumsum(arrays.get("certified", zeros).astype(int))
         self.fallback_total = np.cumsum(arrays.get("fallback", zeros).astype(int))
         self.rejection_total = np.cumsum(arrays.get("gate_attempts", zeros).astype(int))
+        self.tube_exit_total = np.cumsum(arrays.get("tube_exit", zeros).astype(int))
+        outcome = doc.get("outcome") or {}
+        self.gate_label = str(outcome.get("gate", "on"))
 
     def __len__(self) -> int:
         return self.frames
@@ -203,6 +209,10 @@ class RecordFrames:
             certified_steps=int(self.certified_total[step]) if self.steps else 0,
             rejections=int(self.rejection_total[step]) if self.steps else 0,
             fallbacks=int(self.fallback_total[step]) if self.steps else 0,
+            applied=str(a["applied"][t]) if deciding and "applied" in a else "plan",
+            park=a["park"][step] if self.steps and "park" in a else None,
+            tube_exits=int(self.tube_exit_total[step]) if self.steps else 0,
+            gate=self.gate_label,
             total_steps=self.steps,
         )
 
@@ -239,7 +249,8 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
     cfg.shown_rollouts = min(cfg.shown_rollouts, max(loop.config.shown_rollouts, 1))
     viewer = LiveViewer(loop.scene, loop.robot, loop.budget.to_dict(), cfg)
     previous = loop.progress
-    totals = {"certified": 0, "fallbacks": 0, "rejections": 0}
+    totals = {"certified": 0, "fallbacks": 0, "rejections": 0, "tube_exits": 0}
+    gate = "on" if loop.gate is not None else "off (UNSAFE: commands applied without certificate)"
     count = min(loop.config.shown_rollouts, loop.mppi.config.sample_count)
     n_obstacles = max(len(loop.scene.obstacles), 1)
 
@@ -249,12 +260,16 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
         totals["certified"] += bool(info.get("certified"))
         totals["fallbacks"] += bool(info.get("fallback"))
         totals["rejections"] += int(info.get("attempts", 0))
+        totals["tube_exits"] += bool(info.get("tube_exit"))
         if not viewer.wants_update():
             return
         # only cheap copies here: FK of the robot, the rollouts and nominal ellipsoids happen on
         # the viewer's drawing thread
         q = loop.simulation.q[0].double().cpu().numpy()
-        ellipsoids = loop.gate.last_ellipsoids if loop.gate is not None else None
+        # the ellipsoids the applied command's certificate covers (a hold: the park's hold set)
+        ellipsoids = info.get("ellipsoids")
+        if ellipsoids is None and loop.gate is not None:
+            ellipsoids = loop.gate.last_ellipsoids
         per_ellipsoid = _ellipsoid_verdicts(loop, info, ellipsoids, n_obstacles)
         stage = info.get("stage_ms", {})
         rollouts = info.get("rollouts_ee")
@@ -286,6 +301,10 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
                 certified_steps=totals["certified"],
                 rejections=totals["rejections"],
                 fallbacks=totals["fallbacks"],
+                applied=str(info.get("kind", "plan")),
+                park=info.get("park"),
+                tube_exits=totals["tube_exits"],
+                gate=gate,
             ),
             force=True,
         )

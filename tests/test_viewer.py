@@ -163,6 +163,8 @@ def test_record_frames_follow_the_record(run_record):
         last = min(t, steps - 1)
         assert info.fallbacks == int(arrays["fallback"][: last + 1].sum())
         assert info.rejections == int(arrays["gate_attempts"][: last + 1].sum())
+        np.testing.assert_array_equal(info.park, arrays["park"][last])  # the park drawn is the record's
+        assert info.applied == (str(arrays["applied"][t]) if t < steps else "plan")
         if t < steps:
             np.testing.assert_array_equal(info.rollouts_ee, arrays["rollouts_ee"][t])
             centres, axes = info.ellipsoids
@@ -386,6 +388,11 @@ def test_live_ellipsoids_take_the_certifiers_verdicts(scenes_dir):
         worst = [min((VERDICT_NAMES[int(v)] for v in row), key=order.get) for row in last.verdict]
         assert viewer._last_info.ellipsoid_verdicts == worst
         centres, _ = loop.gate.last_ellipsoids
+        # the committed park is drawn at its end effector
+        park = loop.robot.kinematic_chain().forward_numpy(loop.selector.hold.park)
+        ee = park[loop.robot.kinematic_chain().link_index(loop.robot.end_effector_link), :3, 3]
+        assert viewer.park_node.visible
+        np.testing.assert_allclose(viewer.park_node.position, ee, atol=1e-6)
         for k, node in enumerate(viewer.ellipsoid_nodes.values()):
             assert tuple(node.color) == VERDICT_COLOURS[worst[k]]
             np.testing.assert_allclose(node.position, centres[k], atol=1e-6)
