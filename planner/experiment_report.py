@@ -99,6 +99,9 @@ How to read the tables:
   an obstacle (`through_obstacles`, the setting that needs avoidance) and on the plain random set.
 - Rows labelled "CPU reduced" ran on the development machine's CPU at reduced size (fewer tasks,
   runs, samples and steps): they check the protocol end to end, they are not the paper's scale.
+- Reproduce (any machine; `--serial` or no `ray` package: in one process; a rerun resumes):
+  `riskmppi experiment experiments/specs/NAME.toml` for NAME in table2, table3, table4, table5,
+  ur5e (N = 1000: a GPU), table2_cpu_reduced (CPU); then the report command above.
 - Columns: see planner/experiment_report.py. holds / uncertified / stalled / tube exits are
   "n/a" in records made before the closed loop reported them.
 """

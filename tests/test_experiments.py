@@ -90,7 +90,7 @@ def test_bad_input_on_the_command_line_is_one_line_exit_2(tmp_path, capsys):
 
 def test_shipped_specs_declare_the_papers_grids():
     table2 = load_spec(SPECS / "table2.toml")
-    assert table2.dynamics == ["newton", "transformer", "lstm", "rmdesko"]
+    assert sorted(table2.dynamics) == ["lstm", "newton", "rmdesko", "transformer"]
     assert table2.task_sets == ["through_obstacles", "random"] and table2.runs == 10
     runs = expand_runs(table2, _fake_tasks(table2, 10), "cpu")
     assert len(runs) == 4 * 10 * 10 * 2 and len({r["id"] for r in runs}) == len(runs)

@@ -2,11 +2,12 @@
 
     riskmppi experiment experiments/specs/table2.toml [--results FILE.jsonl] [--device D]
                         [--serial | --address ADDR] [--workers K] [--cpus C] [--threads T]
-                        [--limit K] [--dry-run]
+                        [--dynamics A,B] [--task-sets S,T] [--limit K] [--dry-run]
     riskmppi experiment report RESULTS.jsonl... [--out docs/experiments.md] [--figures docs]
 
 Runs append to ``--results`` (default ``experiments/results/<spec name>.jsonl``) as they finish;
-a rerun skips the runs already there. Without ``--serial`` the runs go to Ray (a local cluster,
+a rerun skips the runs already there. ``--dynamics`` / ``--task-sets`` / ``--limit`` run part of
+the grid (the run ids do not change, so parts add up to the whole). Without ``--serial`` the runs go to Ray (a local cluster,
 or ``--address``'s); without the ``ray`` package they run serially, with the same results.
 ``report`` writes the markdown report and its figures from any number of results files.
 Exit status: 0 when every run finished, 1 if some run raised (the others are kept), 2 for bad input.
@@ -36,6 +37,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--workers", type=_positive_int, default=None, help="at most this many Ray workers")
     parser.add_argument("--cpus", type=_positive_int, default=None, help="CPUs of a local Ray (default all)")
     parser.add_argument("--threads", type=_positive_int, default=None, help="torch threads per run")
+    parser.add_argument("--dynamics", default=None, help="run only these of the spec's dynamics (comma list)")
+    parser.add_argument(
+        "--task-sets", default=None, help="run only these of the spec's task sets (comma list)"
+    )
     parser.add_argument(
         "--limit", type=_positive_int, default=None, help="run at most this many pending runs"
     )
@@ -105,6 +110,19 @@ def _experiment(args) -> int:
           f"tasks {', '.join(f'{k} {len(v)}' for k, v in tasks.items())} ({time.perf_counter() - t0:.1f} s), "
           f"dynamics {', '.join(spec.dynamics)}, {spec.runs} runs per task, device {device}", flush=True)  # fmt: skip
     grid = expand_runs(spec, tasks, device)
+    for option, field, allowed in (
+        ("dynamics", "dynamics", spec.dynamics),
+        ("task_sets", "task_set", spec.task_sets),
+    ):
+        chosen = getattr(args, option)
+        if chosen:
+            names = [n.strip() for n in chosen.split(",") if n.strip()]
+            unknown = [n for n in names if n not in allowed]
+            if unknown or not names:
+                raise InputError(
+                    f"--{option.replace('_', '-')} {chosen!r}: the spec has {', '.join(allowed)}"
+                )
+            grid = [r for r in grid if r[field] in names]
     done = {r["id"] for r in read_results(results)}
     pending = [r for r in grid if r["id"] not in done]
     if args.limit:
