@@ -26,7 +26,7 @@ from .polynomial import parse_polynomial
 from .scene import Scene
 from .usd import save
 
-__all__ = ["franka_hearts", "ur5e_rebar", "sphere_radius", "write_all", "SHIPPED"]
+__all__ = ["franka_hearts", "franka_hearts_narrow", "ur5e_rebar", "sphere_radius", "write_all", "SHIPPED"]
 
 HEART = "(25*x**2 + 225/4*y**2 + 25*z**2 - 1)**3 - 3125*x**2*z**3 - 5625/16*y**2*z**3 - w"
 PANDA_READY = [0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398]
@@ -58,6 +58,11 @@ def _obstacle(name, expression, parameters, distributions, pose, bounds=None) ->
 
 def franka_hearts() -> Scene:
     """Paper section IV-C: Panda between two uncertain heart-shaped obstacles, Delta = 0.3."""
+    return _franka_hearts(0.45)
+
+
+def _franka_hearts(offset: float) -> Scene:
+    """franka_hearts with the hearts' centres at y = +-offset [m]."""
     # Local heart: width 0.46 m along x, depth 0.27 m along y, height 0.44 m along z. Yawed by
     # 90 deg so the hearts show their broad side to the robot. Centres at y = +-0.45: the gap
     # between the contours is >= 0.42 m at Delta = 0.3 and >= 0.415 m at the gate's Delta_o = 0.15,
@@ -73,12 +78,27 @@ def franka_hearts() -> Scene:
         goal_position=[0.68, 0.0, 0.32],
         goal_radius=0.1,
         obstacles=[
-            _obstacle("Heart1", HEART, ["w"], ["uniform(-0.1, 0.1)"], _pose([0.5, 0.45, 0.45], 90.0), box),
-            _obstacle("Heart2", HEART, ["w"], ["normal(0.05, 0.01)"], _pose([0.5, -0.45, 0.45], 90.0), box),
+            _obstacle("Heart1", HEART, ["w"], ["uniform(-0.1, 0.1)"], _pose([0.5, offset, 0.45], 90.0), box),
+            _obstacle("Heart2", HEART, ["w"], ["normal(0.05, 0.01)"], _pose([0.5, -offset, 0.45], 90.0), box),
         ],
         max_planning_cycles=500,
         motion_noise="normal(0.2, 0.2)",
     )
+
+
+NARROW_HEART_OFFSET = 0.445
+"""|y| [m] of the hearts in franka_hearts_narrow: the smallest offset at which the Panda's hold
+ellipsoids at its crossing pose are certified against both hearts at Delta_o = 0.15 (0.4254 m,
+``benchmarks/narrow_gap.py``, 2026-12-16) plus 2 cm."""
+
+
+def franka_hearts_narrow() -> Scene:
+    """franka_hearts with the paper's narrow space: the hearts as close as the certified hand allows plus 2 cm."""
+    # benchmarks/narrow_gap.py: the hand's hold ellipsoids (one-step noise at Delta_ell = 3e-4)
+    # at the pose where the default run crosses the hearts' plane are certified down to an offset
+    # of 0.4254 m (origins 0.851 m apart); Cantelli's Delta_o = 0.15 contour of the hearts
+    # reaches far beyond their mean surface, so the certified gap is much wider than the hand.
+    return _franka_hearts(NARROW_HEART_OFFSET)
 
 
 def _forearm(cx: str, cy: str, cz: str) -> str:
@@ -127,7 +147,12 @@ def sphere_radius() -> Scene:
     )
 
 
-SHIPPED = {"franka_hearts": franka_hearts, "ur5e_rebar": ur5e_rebar, "sphere_radius": sphere_radius}
+SHIPPED = {
+    "franka_hearts": franka_hearts,
+    "franka_hearts_narrow": franka_hearts_narrow,
+    "ur5e_rebar": ur5e_rebar,
+    "sphere_radius": sphere_radius,
+}
 
 
 def write_all(directory: str | pathlib.Path | None = None) -> list[pathlib.Path]:
