@@ -12,7 +12,9 @@ contact force on CUDA, the risk-contour cost on the CPU) is built and warmed up
   steps, CUDA synchronised around each part; the cost includes the Warp FK and the collision
   term: risk of the inflated link ellipsoids and/or Newton contact forces);
 - gate: predict + certify of the chosen command, including re-optimisations after rejections;
-- step: the whole control step (optimize + gate + simulate) and replan Hz = 1000 / step.
+- step: the whole control step (optimize + gate + simulate) and replan Hz = 1000 / step;
+- holds, uncert, exits: the timed run's hold steps, uncertified commands (0 with the gate on) and
+  tube exits (planner/loop/select.py).
 """
 
 from __future__ import annotations
@@ -107,8 +109,9 @@ def main() -> None:
     )
     header = (
         f"{'N':>6} {'sample':>8} {'rollout':>8} {'cost':>8} {'update':>8} {'gate':>8} {'step':>8} {'Hz':>7}"
+        f" {'holds':>6} {'uncert':>6} {'exits':>6}"
     )
-    print(header + "   [ms, median]")
+    print(header + "   [ms, median; holds, uncertified commands, tube exits over the timed steps]")
     for count in [int(v) for v in args.samples.split(",")]:
         contact = {name: value for name, value in (("contact_shapes", args.contact_shapes),
                    ("contact_mesh_resolution", args.contact_resolution),
@@ -130,7 +133,8 @@ def main() -> None:
         gate = float(np.median(stage[:, 1] + stage[:, 2]))
         step = float(np.median(stage.sum(axis=1)))
         print(f"{count:>6} {med['sample']:8.2f} {med['rollout']:8.2f} {med['cost']:8.2f} {med['update']:8.2f} "
-              f"{gate:8.2f} {step:8.2f} {1000.0 / step:7.1f}")  # fmt: skip
+              f"{gate:8.2f} {step:8.2f} {1000.0 / step:7.1f} {result.outcome['holds']:>6} "
+              f"{result.outcome['uncertified_commands']:>6} {result.outcome['tube_exits']:>6}")  # fmt: skip
 
 
 if __name__ == "__main__":
