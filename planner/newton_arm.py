@@ -54,7 +54,7 @@ class NewtonArm:
         )
         self.device = device
         arm = newton.ModelBuilder(gravity=(0.0, 0.0, 0.0))
-        arm.add_urdf(**robot.newton_urdf_arguments())
+        arm.add_urdf(**robot.newton_urdf_arguments(collisions=False))  # no contacts here
         source, scale, offset = robot.newton_coordinates(arm)
         self.dof_count = arm.joint_dof_count
         from .errors import InputError

@@ -193,19 +193,22 @@ class RobotDescription:
         """The parsed URDF (cached)."""
         return parse_urdf(self.urdf_path, self.package_dirs)
 
-    def newton_urdf_arguments(self) -> dict:
+    def newton_urdf_arguments(self, collisions: bool = True) -> dict:
         """Keyword arguments for ``newton.ModelBuilder.add_urdf(**args)``: a fixed-base arm from
-        ``collision_urdf_text`` (no visual shapes). Fill Newton's ``joint_q`` with
+        ``collision_urdf_text`` (no visual shapes; with ``collisions=False`` no shapes at all, for
+        dynamics without contacts: the URDF's inertials give the masses, and Newton need not
+        process meshes of hundreds of thousands of triangles). Fill Newton's ``joint_q`` with
         ``newton_coordinates``."""
         return {
-            "source": self.collision_urdf_text(),
+            "source": self.collision_urdf_text(collisions),
             "floating": False,
             "package_dirs": [str(p) for p in self.package_dirs],
             "enable_self_collisions": False,
         }
 
-    def collision_urdf_text(self) -> str:
-        """The URDF as XML text for Newton: no ``<visual>`` or ``<transmission>`` elements, every
+    def collision_urdf_text(self, collisions: bool = True) -> str:
+        """The URDF as XML text for Newton: no ``<visual>`` or ``<transmission>`` elements (nor
+        ``<collision>`` with ``collisions=False``), every
         collision mesh file as an absolute path, and capsules given Newton's ``height`` attribute
         (URDF capsules have ``length``). A lean ``source`` when thousands of worlds are replicated
         and only collisions matter (visual shapes would be copied to every world)."""
@@ -214,8 +217,8 @@ class RobotDescription:
         for element in root.findall("transmission"):
             root.remove(element)
         for link in root.findall("link"):
-            for visual in link.findall("visual"):
-                link.remove(visual)
+            for element in link.findall("visual") + ([] if collisions else link.findall("collision")):
+                link.remove(element)
             shapes = iter(model.collisions.get(link.get("name"), ()))
             for collision in link.findall("collision"):
                 geometry = collision.find("geometry")

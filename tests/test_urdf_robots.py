@@ -460,3 +460,53 @@ def test_gated_closed_loop_reaches_the_goal_on_the_cpu(robot_path, start, toy_ur
     out = ClosedLoop(scene, cfg).run().outcome
     assert out["success"], out
     assert out["certified_steps"] == out["steps"] and out["uncertified_commands"] == 0
+
+
+def test_newton_arm_drives_a_urdf_arm_with_a_locked_gripper_and_refuses_planned_mimics(toy_urdf):
+    """SO-101 (transmissions, gripper locked at 0.3 rad): Newton's servo tracks q0 + t u on the
+    planned joints and holds the gripper. The toy's finger mimics the planned elbow: refused."""
+    from planner.errors import InputError
+    from planner.newton_arm import NewtonArm
+
+    robot = load_robot(_arm("so_arm_description/urdf/so101.urdf"), locked_joints={"gripper": 0.3})
+    arm = NewtonArm(robot, 2, 0.02)
+    q0 = torch.tensor([0.0, 0.3, 0.3, 0.5, 0.0])
+    arm.reset(q0)
+    u = torch.tensor([0.5, -0.3, 0.2, 0.0, 0.4])
+    for _ in range(10):
+        q, _ = arm.step(u.expand(2, -1))
+    torch.testing.assert_close(q, (q0 + 0.2 * u).expand(2, -1), atol=0.02, rtol=0)
+    gripper = robot.newton_coordinates(_newton_builder(robot))[0].tolist().index(-1)
+    assert abs(float(arm.state_a.joint_q.numpy()[gripper]) - 0.3) < 0.02
+    with pytest.raises(InputError, match="joint 'finger' mimics planned joint 'elbow'"):
+        NewtonArm(load_robot(toy_urdf), 1, 0.02)
+
+
+def _newton_builder(robot):
+    import newton
+
+    builder = newton.ModelBuilder()
+    builder.add_urdf(**robot.newton_urdf_arguments())
+    return builder
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("relative", ARM_URDFS)
+def test_every_arm_gets_link_ellipsoids_that_contain_its_collision_geometry(relative, tmp_path, rng):
+    """First-use ellipsoids of every arm (computed into a fresh cache) contain every collision
+    vertex of their links at random configurations (posed by our FK, checked in the world)."""
+    from planner.link_ellipsoids import LinkEllipsoids, contains, ellipsoid_table
+
+    robot = load_robot(_arm(relative))
+    table = ellipsoid_table(robot, cache_dir=tmp_path)
+    assert set(table) == set(robot.ellipsoid_links)
+    ellipsoids = LinkEllipsoids(robot)
+    chain = robot.kinematic_chain()
+    q = _random_q(robot, 3, rng)
+    centres, axes = ellipsoids.nominal(q)
+    poses = chain.forward_numpy(q)
+    for e, link in enumerate(robot.ellipsoid_links):
+        T = poses[:, chain.link_index(link)]
+        local = robot.ellipsoid_hull_vertices(link)
+        world = np.einsum("bij,vj->bvi", T[:, :3, :3], local) + T[:, None, :3, 3]
+        assert contains(centres[:, e], axes[:, e], world, slack=1e-6).all(), link
