@@ -225,6 +225,7 @@ class RiskContourCost:
             self._probe_wp = to_warp(probe.float().contiguous(), wp.vec3, "probes")
             self.ellipsoid_costs = torch.zeros(n, h, self.centres.shape[2], dtype=torch.float32, device=device)
             self._ellipsoid_costs_wp = to_warp(self.ellipsoid_costs, wp.float32, "ellipsoid_costs")
+            self.total = torch.zeros(n, h, dtype=torch.float32, device=device)  # (N, H), the result buffer
             return
         edge = self.centres.shape[2] * probe.shape[0]
         self.points = torch.zeros(n, h, edge, 3, dtype=torch.float64, device=device)
@@ -236,7 +237,10 @@ class RiskContourCost:
         self.obstacle_count = len(obstacles)
 
     def __call__(self, states: torch.Tensor) -> torch.Tensor:
-        """Risk cost (N, H) of predicted states X (N, H, 2 nq)."""
+        """Risk cost (N, H) of predicted states X (N, H, 2 nq).
+
+        With the grid field the result is the cost's own buffer: the next call overwrites it.
+        """
         from .warp_bridge import torch_stream
 
         nq = self.q.shape[-1]
@@ -247,7 +251,8 @@ class RiskContourCost:
                 self.links.pose(self._q_wp, self._std_wp, self.scale)
                 self.grid.ellipsoid_cost(self.links.centres, self.links.axes, self._probe_wp,
                                          self.margin * self.delta_o, self.delta_o, self._ellipsoid_costs_wp)  # fmt: skip
-            return self.ellipsoid_costs.sum(dim=-1).to(states.dtype)
+            torch.sum(self.ellipsoid_costs, dim=-1, out=self.total)
+            return self.total if states.dtype == torch.float32 else self.total.to(states.dtype)
         with torch_stream(self.device):
             self.links.pose(self._q_wp, self._std_wp, self.scale)
         # points = c + L u for the probe directions u: (N, H, E, P, 3)
