@@ -249,3 +249,25 @@ def test_a_start_that_cannot_be_held_is_refused_naming_the_obstacle_and_margin()
 def test_bad_recovery_is_refused():
     with pytest.raises(InputError, match="recovery 'brake'"):
         ClosedLoopConfig(recovery="brake")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dynamics", ["integrator", "rmdesko"])
+def test_wedge_case_of_docs_benchmarks_ends_without_uncertified_commands(scenes_dir, dynamics):
+    """docs/benchmarks.md's wedge: franka_hearts, the first --through-obstacles task (seed 0),
+    N = 100, 150 steps. Before the park invariant: 103 of 113 fallbacks uncertified (integrator)
+    and, with RM-DeSKO, the audit found the path inside a heart in every draw. Minutes on a CPU."""
+    if dynamics != "integrator":
+        pytest.importorskip("planner.rollout_learned")
+    import scenes
+    from planner.tasks import generate_tasks
+
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    task = generate_tasks(scene, 1, seed=0, through_obstacles=True, max_draws=200_000)[0]
+    cfg = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=100), dynamics=dynamics, max_steps=150, audit_draws=200
+    )
+    result = ClosedLoop(scene, cfg, start=task.start, goal=task.goal_position).run()
+    out = result.outcome
+    assert out["uncertified_commands"] == 0 and result.arrays["certified"].all(), out
+    assert out["audit"]["collision_frequency"] <= scene.delta, out

@@ -65,6 +65,7 @@ class Recovery(enum.Enum):
 
     NONE = "none"  # rejections cleared every step, nothing else
     PERSIST = "persist"  # keep the rejected commands penalised while holding
+    REPEL = "repel"  # persist + widen the rejection penalty around the rejected commands
     EXPLORE = "explore"  # persist + widen MPPI's sampling and forget the plan
     RETREAT = "retreat"  # persist + warm-start the plan back toward an earlier park
     SUBGOAL = "subgoal"  # persist + aim the goal term at an earlier park's end effector for a while
@@ -99,6 +100,8 @@ class SelectConfig:
     """How to leave a wedge (module docstring; docs/benchmarks.md measures the modes)."""
     recover_after: int = 3
     """Hold steps in a row before the recovery acts (``explore``, ``retreat``, ``subgoal``)."""
+    repel_scale: float = 4.0
+    """``repel``: the rejection penalty's radius is multiplied by this while the arm holds."""
     explore_std: float = 1.0
     """``explore``: MPPI's sampling std [rad/s] after the reset."""
     retreat_parks: int = 5
@@ -119,6 +122,8 @@ class SelectConfig:
                 raise InputError(f"{name} {getattr(self, name)}: expected >= 0")
         if int(self.reoptimize_iterations) < 1:
             raise InputError(f"reoptimize_iterations {self.reoptimize_iterations}: expected >= 1")
+        if not (np.isfinite(self.repel_scale) and self.repel_scale >= 1):
+            raise InputError(f"repel_scale {self.repel_scale}: expected >= 1")
         if not (np.isfinite(self.explore_std) and self.explore_std > 0):
             raise InputError(f"explore_std {self.explore_std}: expected > 0 [rad/s]")
 
@@ -200,6 +205,7 @@ class CommandSelector:
         self.parks: deque[np.ndarray] = deque(maxlen=max(self.config.retreat_parks, 1) + 1)
         self._goal: torch.Tensor | None = None
         self._subgoal_left = 0
+        self._radius = float(cost.rejection.radius)
 
     # -- certificates ---------------------------------------------------------------------------
     def hold_set(self, park: np.ndarray) -> HoldSet:
@@ -236,7 +242,8 @@ class CommandSelector:
         q_start = np.asarray(q_start, dtype=np.float64)
         self.hold_streak, self.tube_exits, self._subgoal_left = 0, 0, 0
         self.parks.clear()
-        self._goal = None
+        self._end_subgoal()
+        self.cost.rejection.radius = self._radius
         if self.gate is None:
             self.hold, self.hold_verdict = None, None
             return Decision(DecisionKind.HOLD, None, False, None, q_start.copy())
@@ -315,6 +322,7 @@ class CommandSelector:
         self._commit(hold, verdict)
         self.hold_streak = 0
         self.cost.rejection.clear()
+        self.cost.rejection.radius = self._radius
         return Decision(DecisionKind.PLAN, command.clone(), True, verdict, hold.park, rejected,
                         hold.ellipsoids, tube_exit)  # fmt: skip
 
@@ -358,6 +366,10 @@ class CommandSelector:
     def _recover(self, q_now: np.ndarray) -> None:
         cfg, mppi = self.config, self.mppi
         if cfg.recovery in (Recovery.NONE, Recovery.PERSIST) or cfg.recover_after == 0:
+            return
+        if cfg.recovery is Recovery.REPEL:
+            if self.hold_streak >= cfg.recover_after:
+                self.cost.rejection.radius = self._radius * cfg.repel_scale
             return
         if self.hold_streak % cfg.recover_after != 0:
             return
