@@ -181,7 +181,7 @@ def _distance_targets(query: np.ndarray, tree, surface: np.ndarray, normals, clo
     return np.where(side < 0, -dist, dist)
 
 
-def _fit_gradient_one(region: _Region, exps: np.ndarray, rng) -> np.ndarray:
+def _fit_gradient_one(region: _Region, exps: np.ndarray, rng, shell_weight: float) -> np.ndarray:
     """Ridge least squares of o(u) = sum c_m u^m (see the module docstring); returns c (M,)."""
     u, n = region.surface, region.normals
     closed = region.closed and n is not None
@@ -203,15 +203,50 @@ def _fit_gradient_one(region: _Region, exps: np.ndarray, rng) -> np.ndarray:
     d = d * growth
     # near targets are distances; far ones (the shell, 1.5..4 radii) grow like |u|^D as a degree-D
     # polynomial must, weighted by relative error: they keep the zero set closed around the scan
-    weight = np.where(growth > 1.0, 0.1 / growth, 0.2 / (1.0 + 2.0 * np.abs(d)))
+    weight = np.where(growth > 1.0, shell_weight / growth, 0.05 / (1.0 + 2.0 * np.abs(d)))
     rows.append(weight[:, None] * _design(query, exps))
     targets.append(weight * d)
     A, y = np.concatenate(rows), np.concatenate(targets)
+    B = _isotropic_top_basis(exps)
+    A = A @ B
     ridge = 1e-6
-    A = np.concatenate([A, math.sqrt(ridge * len(A)) * np.eye(len(exps))])
-    y = np.concatenate([y, np.zeros(len(exps))])
-    coefs, *_ = np.linalg.lstsq(A, y, rcond=None)
-    return coefs
+    A = np.concatenate([A, math.sqrt(ridge * len(A)) * np.eye(A.shape[1])])
+    y = np.concatenate([y, np.zeros(A.shape[1])])
+    theta, *_ = np.linalg.lstsq(A, y, rcond=None)
+    if theta[-1] < TOP_MIN:  # keep the leading form positive definite: fix c and refit the rest
+        y = y - TOP_MIN * A[:, -1]
+        theta, *_ = np.linalg.lstsq(A[:, :-1], y, rcond=None)
+        theta = np.append(theta, TOP_MIN)
+    return B @ theta
+
+
+#: Smallest coefficient c of the leading form c |u|^E of a gradient-one fit.
+TOP_MIN = 0.05
+#: Weight of the far shell's targets, tried in order: the light one fits tighter (the torus at
+#: degree 4: 5.7 mm against 28.8 mm), the heavy one when the light one leaves a far component.
+SHELL_WEIGHTS = (0.02, 0.1)
+
+
+def _isotropic_top_basis(exps: np.ndarray) -> np.ndarray:
+    """(M, M_low + 1) map from (coefficients of the monomials of degree < E, c) to coefficients
+    over ``exps``, whose degree-E part is c (x^2 + y^2 + z^2)^(E/2), E the largest even degree.
+
+    A free degree-E part can be indefinite, and then {o <= 0} reaches infinity (least squares
+    fits did: a second sheet 2-4 radii out). With the leading form c |u|^E, c > 0, o -> +inf in
+    every direction, so the sublevel set is bounded by construction (for odd D the degree-D
+    monomials are dropped: an odd leading form always changes sign).
+    """
+    degree = exps.sum(axis=1)
+    top = 2 * (int(degree.max()) // 2)
+    low = np.flatnonzero(degree < top)
+    B = np.zeros((len(exps), len(low) + 1))
+    B[low, np.arange(len(low))] = 1.0
+    k = top // 2
+    for m, e in enumerate(exps.tolist()):
+        if sum(e) == top and all(v % 2 == 0 for v in e):
+            i, j, t = (v // 2 for v in e)
+            B[m, -1] = math.factorial(k) / (math.factorial(i) * math.factorial(j) * math.factorial(t))
+    return B
 
 
 def _fit_christoffel(region: _Region, exps: np.ndarray, regularisation: float = 1e-6) -> np.ndarray:
@@ -479,6 +514,13 @@ def _bounded_far(p2: Polynomial, rng) -> bool:
     return all(float(_evaluate(p2, g * r).min()) > 0 for r in FAR_RADII)
 
 
+def _far_positive(coefs: np.ndarray, exps: np.ndarray, rng) -> bool:
+    """Whether o > 0 at 2000 random points on each sphere |u| = FAR_RADII (sampled)."""
+    g = rng.standard_normal((2000, 3))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    return all(float((_design(g * r, exps) @ coefs).min()) > 0 for r in FAR_RADII)
+
+
 def _fit_region(region: _Region, name: str, config: FitConfig, rng, scan_tree=None) -> FittedObstacle:
     """Fit every requested method to one part, verify and inflate, keep the better."""
     exps = monomial_exponents(config.degree)
@@ -487,10 +529,12 @@ def _fit_region(region: _Region, name: str, config: FitConfig, rng, scan_tree=No
     for method in methods:
         t0 = time.perf_counter()
         if method == "gradient-one":
-            coefs = _fit_gradient_one(region, exps, rng)
+            for shell_weight in SHELL_WEIGHTS:
+                coefs = _normalise(_fit_gradient_one(region, exps, rng, shell_weight), exps, region.surface)
+                if _far_positive(coefs, exps, rng):
+                    break
         else:
-            coefs = _fit_christoffel(region, exps)
-        coefs = _normalise(coefs, exps, region.surface)
+            coefs = _normalise(_fit_christoffel(region, exps), exps, region.surface)
         level_std = float(np.std(_design(region.surface, exps) @ coefs))
         fit_seconds = time.perf_counter() - t0
         obstacle, bound, proven = None, math.inf, False
