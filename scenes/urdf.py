@@ -94,10 +94,7 @@ class GeometryShape:
         both ends of its axis (the hull of the two balls is the capsule).
         """
         if self.kind == "mesh":
-            import trimesh
-
-            mesh = trimesh.load(self.mesh_path, force="mesh", process=False)
-            local = np.asarray(mesh.vertices, dtype=np.float64).reshape(-1, 3) * self.size
+            local = _mesh_hull_points(str(self.mesh_path), self.mesh_path.stat().st_mtime_ns) * self.size
         elif self.kind == "box":
             half = 0.5 * self.size
             local = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
@@ -140,6 +137,19 @@ class GeometryShape:
             mesh = trimesh.creation.icosphere(subdivisions=2, radius=float(self.size[0]))
         mesh.apply_transform(self.pose)
         return mesh
+
+
+@functools.lru_cache(maxsize=256)
+def _mesh_hull_points(path: str, stamp: int) -> np.ndarray:
+    """The vertices of a mesh file (read-only), cached per file and modification time: link
+    ellipsoids, their reach and the contact model all need them, and a visual-quality STL can
+    have hundreds of thousands of vertices."""
+    import trimesh
+
+    mesh = trimesh.load(path, force="mesh", process=False)
+    points = np.asarray(mesh.vertices, dtype=np.float64).reshape(-1, 3).copy()
+    points.setflags(write=False)
+    return points
 
 
 @functools.lru_cache(maxsize=1)
