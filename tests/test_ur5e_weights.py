@@ -1,0 +1,43 @@
+"""The shipped UR5e RM-DeSKO weights (rmdesko/weights/ur5e_rmdesko.pt, docs/learned_dynamics.md;
+~30 s here):
+picked by ``--dynamics rmdesko`` for the UR5e, and a real model of its motion on fresh data."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+import scenes
+from planner.collect import CollectConfig, collect
+from planner.rollout import IntegratorRollout, make_rollout
+from planner.rollout_learned import WEIGHTS_DIR
+from scenes.robots import load_robot
+
+
+def test_rmdesko_on_the_ur5e_uses_the_shipped_ur5e_weights_and_predicts_its_motion(scenes_dir):
+    scene = scenes.load(scenes_dir / "ur5e_rebar.usda")
+    robot = load_robot(scene.robot)
+    rollout = make_rollout("rmdesko", dof=robot.nq, dt=0.02, sample_count=1, horizon=15, robot=robot)
+    config = rollout.model.config
+    assert (WEIGHTS_DIR / "ur5e_rmdesko.pt").is_file()
+    assert (config.robot, config.nq, config.dt, config.hidden) == ("ur5e", 6, 0.02, (64, 128, 64))
+    # fresh rollouts of the real collector on the paper's UR5e protocol, a seed the weights never saw
+    # (the first 40 steps of the baseline's nominal path, as the training data's, other seed)
+    data = collect(scene, CollectConfig(waypoint_count=40, samples_per_waypoint=3, q_offset=0.1, qd_offset=0.1,
+                                        nominal="mppi", seed=4242), log=None)  # fmt: skip
+    integrator = IntegratorRollout(6, 0.02, sample_count=1, horizon=15)
+    learned, nominal, still = [], [], []
+    for i in range(0, data.trajectory_count, 2):
+        x = torch.as_tensor(data.states[i])
+        u = torch.as_tensor(data.actions[i : i + 1])
+        truth = x[1:, :6]
+        learned.append(float((rollout(x[0], u)[0, :, :6] - truth).abs().mean()))
+        nominal.append(float((integrator(x[0], u)[0, :, :6] - truth).abs().mean()))
+        still.append(float((x[0, :6] - truth).abs().mean()))
+    learned, nominal, still = np.mean(learned), np.mean(nominal), np.mean(still)
+    # the scene's noise N(0, 0.15) has zero mean, so the integrator is the best mean predictor of q
+    # here (the learned model cannot beat it, unlike the Panda's drifting N(0.2, 0.2)); the model
+    # must still have learned the motion: far better than "the arm stays", near the integrator
+    print(f"q error [rad]: learned {learned:.4f}, integrator {nominal:.4f}, standing still {still:.4f}")
+    assert learned < 0.3 * still, (learned, still)
+    assert learned < 1.5 * nominal, (learned, nominal)
