@@ -17,7 +17,8 @@ Two fits, both in the normalised frame, both scaled so that |grad o| has median 
 - ``gradient-one`` (Tasdizen, Tarel, Cooper 2000, "Improving the stability of algebraic curves"):
   ridge least squares  sum_i o(p_i)^2 + mu |grad o(p_i) - n_i|^2  on surface samples p_i with
   outward normals n_i, plus distance targets at off-surface points (signed for a closed mesh,
-  unsigned minus a thickness for an open scan or point cloud) that keep the zero set closed.
+  unsigned minus a thickness for an open scan or point cloud), with the leading form fixed to
+  c |u|^E, c > 0, so that {o <= 0} is bounded by construction.
 - ``christoffel`` (Lasserre and Pauwels 2019, "The empirical Christoffel function"):
   Lambda(u) = v(u)^T M^-1 v(u),  M = mean of v v^T over the samples (+ Tikhonov), v the monomials
   of degree D // 2; samples are the surface and, for a closed mesh, its inside. Lambda's leading
@@ -82,7 +83,7 @@ class FitConfig:
     pose_std: float = 0.01
     method: str = "auto"
     max_parts: int = 4
-    split_tolerance: float = 0.12
+    split_tolerance: float = 0.25
     margin: float = 0.005
     surface_samples: int = 3000
     grid_cells: int = 40

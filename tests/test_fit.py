@@ -231,3 +231,52 @@ def test_plan_around_a_fitted_obstacle_on_the_cpu(tmp_path, capsys, monkeypatch)
     doc = json.loads(capsys.readouterr().out)
     assert doc["success"] and doc["uncertified_commands"] == 0 and doc["certified_steps"] == doc["steps"]
     assert doc["audit"]["collision_frequency"] <= doc["risk"]["delta"]
+
+
+def _capsule_scene(tmp_path, monkeypatch) -> str:
+    monkeypatch.setattr(scan_meshes, "CENTRE", np.array([0.6, 0.0, 0.62]))
+    scan = tmp_path / "capsule.off"
+    scan_meshes.write(scan, *scan_meshes.noisy_capsule(length=0.08, radius=0.04))
+    out = tmp_path / "capsule.usda"
+    assert main(["fit", str(scan), "--out", str(out), "--pose-std", "0.002", "--max-parts", "1"]) == 0
+    return str(out)
+
+
+def test_viewer_geometry_of_a_fitted_obstacle(tmp_path, monkeypatch, capsys):
+    from planner.viewer_geometry import mean_surface_mesh
+    from scenes.meshing import risk_contour_mesh
+
+    scene = scenes.load(_capsule_scene(tmp_path, monkeypatch))
+    ob = scene.obstacles[0]
+    scan_vertices = ob.mesh[0]
+    # mean surface and risk contour enclose the scan: every scan vertex is nearer the centre
+    # than the farthest point of either surface in its direction (both are closed around it)
+    mean = mean_surface_mesh(ob, scene.delta, 24)
+    contour = risk_contour_mesh(ob, scene.delta, 24)
+    for vertices, faces in (mean, contour):
+        assert len(faces) > 100
+        reach = np.linalg.norm(vertices - ob.local_to_world[:3, 3], axis=1).max()
+        assert np.linalg.norm(scan_vertices - ob.local_to_world[:3, 3], axis=1).max() < reach
+    assert np.ptp(contour[0], axis=0).min() > np.ptp(mean[0], axis=0).min()  # the contour lies outside
+
+
+@pytest.mark.slow
+def test_contact_cost_plans_against_the_scan_mesh(tmp_path, monkeypatch, capsys):
+    out = _capsule_scene(tmp_path, monkeypatch)
+    capsys.readouterr()
+    argv = [
+        "plan",
+        out,
+        "--collision",
+        "contact",
+        "--samples",
+        "8",
+        "--horizon",
+        "4",
+        "--steps",
+        "3",
+        "--json",
+    ]
+    assert main(argv) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["collision"] == "contact" and doc["uncertified_commands"] == 0
