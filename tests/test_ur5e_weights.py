@@ -1,6 +1,5 @@
-"""The shipped UR5e RM-DeSKO weights (rmdesko/weights/ur5e_rmdesko.pt, docs/learned_dynamics.md;
-~30 s here):
-picked by ``--dynamics rmdesko`` for the UR5e, and a real model of its motion on fresh data."""
+"""The shipped UR5e RM-DeSKO weights (rmdesko/weights/ur5e_rmdesko.pt, docs/learned_dynamics.md):
+picked by ``--dynamics rmdesko`` for the UR5e, and a real model of its motion on fresh data (~30 s)."""
 
 from __future__ import annotations
 
