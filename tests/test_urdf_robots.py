@@ -510,3 +510,16 @@ def test_every_arm_gets_link_ellipsoids_that_contain_its_collision_geometry(rela
         local = robot.ellipsoid_hull_vertices(link)
         world = np.einsum("bij,vj->bvi", T[:, :3, :3], local) + T[:, None, :3, 3]
         assert contains(centres[:, e], axes[:, e], world, slack=1e-6).all(), link
+
+
+def test_cli_shows_a_urdf_scene_and_refuses_a_bad_one_in_one_line(toy_urdf, tmp_path, capsys):
+    from planner.cli import main
+
+    extra = '    custom string riskmppi:endEffector = "forearm"\n'
+    assert main(["scene", str(_write_scene(tmp_path, toy_urdf, extra=extra))]) == 0
+    assert "end effector: forearm" in capsys.readouterr().out
+    bad = _write_scene(tmp_path, toy_urdf, extra='    custom string riskmppi:endEffector = "hand"\n')
+    assert main(["scene", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "end effector: URDF has no link 'hand'" in err
+    assert "Traceback" not in err
