@@ -242,7 +242,7 @@ def _capsule_scene(tmp_path, monkeypatch) -> str:
     return str(out)
 
 
-def test_viewer_geometry_of_a_fitted_obstacle(tmp_path, monkeypatch, capsys):
+def test_viewer_geometry_and_certificate_of_a_fitted_obstacle(tmp_path, monkeypatch, capsys):
     from planner.viewer_geometry import mean_surface_mesh
     from scenes.meshing import risk_contour_mesh
 
@@ -258,6 +258,27 @@ def test_viewer_geometry_of_a_fitted_obstacle(tmp_path, monkeypatch, capsys):
         reach = np.linalg.norm(vertices - ob.local_to_world[:3, 3], axis=1).max()
         assert np.linalg.norm(scan_vertices - ob.local_to_world[:3, 3], axis=1).max() < reach
     assert np.ptp(contour[0], axis=0).min() > np.ptp(mean[0], axis=0).min()  # the contour lies outside
+
+    # certify: a ball beside the capsule is certified, one at its centre is not; Monte Carlo over
+    # the parameters agrees at points of the certified ball
+    capsys.readouterr()
+    path = scene.path
+    args = [
+        "certify",
+        path,
+        "--ellipsoid",
+        "0.6,0.15,0.62,0.03,0.03,0.03",
+        "--ellipsoid",
+        "0.6,0,0.62,0.02,0.02,0.02",
+    ]
+    assert main([*args, "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [e["certified"] for e in doc["ellipsoids"]] == [True, False]
+    rng = np.random.default_rng(5)
+    ball = rng.standard_normal((200, 3))
+    ball = 0.03 * ball / np.linalg.norm(ball, axis=1, keepdims=True) * rng.random((200, 1)) ** (1 / 3)
+    hits = ob.collision_frequency(ball + [0.6, 0.15, 0.62], rng, 4000)
+    assert hits.max() <= doc["delta"]
 
 
 @pytest.mark.slow
