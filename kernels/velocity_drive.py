@@ -8,6 +8,7 @@ Velocity control as a stiff joint servo (PD on an integrated target), per subste
 
     target_q  += h * u            target_qd = u          (planned joints)
     target_q   = locked_value     target_qd = 0          (locked joints)
+    target_q   = c target_q[src] + o,  target_qd = c target_qd[src]   (mimic joints, follow_mimics)
 
 Launchers take Warp arrays only (zero-copy torch views come from planner/warp_bridge.py) and
 launch one kernel each, so a rollout of H steps can be captured in a CUDA graph.
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 import warp as wp
 
-__all__ = ["load_state", "drive_targets", "read_state"]
+__all__ = ["load_state", "drive_targets", "follow_mimics", "read_state"]
 
 
 @wp.kernel
@@ -90,6 +91,53 @@ def _read_state_kernel(
     k = b * dof_count + dof_of_joint[j]
     q_out[b, j] = joint_q_in[k]
     qd_out[b, j] = joint_qd_in[k]
+
+
+@wp.kernel
+def _follow_mimics_kernel(
+    # model
+    mimic_dof: wp.array(dtype=wp.int32),
+    source_dof: wp.array(dtype=wp.int32),
+    scale: wp.array(dtype=wp.float32),
+    offset: wp.array(dtype=wp.float32),
+    dof_count: int,
+    with_state: int,
+    # outputs (read at the source dof, written at the mimic dof)
+    joint_q_out: wp.array(dtype=wp.float32),
+    joint_qd_out: wp.array(dtype=wp.float32),
+    target_q_out: wp.array(dtype=wp.float32),
+    target_qd_out: wp.array(dtype=wp.float32),
+):
+    b, m = wp.tid()
+    k = b * dof_count + mimic_dof[m]
+    src = b * dof_count + source_dof[m]
+    target_q_out[k] = scale[m] * target_q_out[src] + offset[m]
+    target_qd_out[k] = scale[m] * target_qd_out[src]
+    if with_state != 0:
+        joint_q_out[k] = scale[m] * joint_q_out[src] + offset[m]
+        joint_qd_out[k] = scale[m] * joint_qd_out[src]
+
+
+def follow_mimics(
+    mimic_dof,
+    source_dof,
+    scale,
+    offset,
+    dof_count,
+    world_count,
+    with_state,
+    joint_q,
+    joint_qd,
+    target_q,
+    target_qd,
+    device,
+) -> None:
+    """Mimic joints follow their planned joint: target (and with_state: joint) q of dof
+    ``mimic_dof[m]`` = scale[m] * that of ``source_dof[m]`` + offset[m], qd = scale[m] * qd.
+    Launch after ``load_state`` (with_state=True) and after each ``drive_targets``."""
+    wp.launch(_follow_mimics_kernel, dim=(world_count, mimic_dof.shape[0]),
+              inputs=[mimic_dof, source_dof, scale, offset, dof_count, int(bool(with_state))],
+              outputs=[joint_q, joint_qd, target_q, target_qd], device=device)  # fmt: skip
 
 
 def load_state(

@@ -63,13 +63,6 @@ class NewtonArm:
             raise InputError(
                 f"robot {robot.name}: Newton has {self.dof_count} joint dofs, the URDF {len(source)} movable joints"
             )
-        if robot.mimic_joints:
-            # Featherstone does not couple mimic joints, and the servo drives planned joints only.
-            name, (master, _, _) = next(iter(robot.mimic_joints.items()))
-            raise InputError(
-                f"robot {robot.name}: joint {name!r} mimics planned joint {master!r}; the newton "
-                "dynamics does not drive mimic joints (lock the joint it mimics or use another --dynamics)"
-            )
         for k in range(self.dof_count):
             arm.joint_target_ke[k] = stiffness
             arm.joint_target_kd[k] = damping
@@ -81,8 +74,21 @@ class NewtonArm:
         self.solver = newton.solvers.SolverFeatherstone(self.model)
         self.state_a, self.state_b = self.model.state(), self.model.state()
         self.control = self.model.control()
-        dof = [int(np.flatnonzero(source == j)[0]) for j in range(robot.nq)]
+        names = robot.newton_joint_names(arm)
+        dof = [names.index(name) for name in robot.joint_names]
         locked = [(int(k), float(offset[k])) for k in np.flatnonzero(source < 0)]
+        # Featherstone does not couple mimic joints: each gets its own servo on the target of the
+        # planned joint it follows (kernels.velocity_drive.follow_mimics).
+        mimic = [k for k in np.flatnonzero(source >= 0) if k not in dof]
+        self.mimic_count = len(mimic)
+        self.mimic_dof = wp.array(np.array(mimic, dtype=np.int32), dtype=wp.int32, device=device)
+        self.mimic_source = wp.array(
+            np.array([dof[source[k]] for k in mimic], dtype=np.int32), dtype=wp.int32, device=device
+        )
+        self.mimic_scale = wp.array(np.array(scale[mimic], dtype=np.float32), dtype=wp.float32, device=device)
+        self.mimic_offset = wp.array(
+            np.array(offset[mimic], dtype=np.float32), dtype=wp.float32, device=device
+        )
         self.dof_of_joint = wp.array(np.array(dof, dtype=np.int32), dtype=wp.int32, device=device)
         self.locked_index = wp.array(
             np.array([k for k, _ in locked], dtype=np.int32), dtype=wp.int32, device=device
@@ -125,9 +131,29 @@ class NewtonArm:
                 self.control.joint_target_qd,
                 self.device,
             )
+            if self.mimic_count:
+                self._follow_mimics(True)
             self._eval_fk(self.model, self.state_a.joint_q, self.state_a.joint_qd, self.state_a)
         self.q.copy_(q.expand_as(self.q))
         self.qd.copy_(qd.expand_as(self.qd))
+
+    def _follow_mimics(self, with_state: bool) -> None:
+        from kernels.velocity_drive import follow_mimics
+
+        follow_mimics(
+            self.mimic_dof,
+            self.mimic_source,
+            self.mimic_scale,
+            self.mimic_offset,
+            self.dof_count,
+            self.world_count,
+            with_state,
+            self.state_a.joint_q,
+            self.state_a.joint_qd,
+            self.control.joint_target_q,
+            self.control.joint_target_qd,
+            self.device,
+        )
 
     def step(self, velocity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Drive every world with velocity (B, nq) [rad/s] for dt; returns (q, qd) (B, nq)."""
@@ -151,6 +177,8 @@ class NewtonArm:
                     self.control.joint_target_qd,
                     self.device,
                 )
+                if self.mimic_count:
+                    self._follow_mimics(False)
                 self.state_a.clear_forces()
                 self.solver.step(self.state_a, self.state_b, self.control, None, h)
                 self.state_a, self.state_b = self.state_b, self.state_a

@@ -231,12 +231,9 @@ class RobotDescription:
                     geometry[0].set("height", repr(float(shape.size[1])))
         return ET.tostring(root, encoding="unicode")
 
-    def newton_coordinates(self, builder) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Map q onto the joint coordinates of one robot in a ``newton.ModelBuilder`` (after
-        ``add_urdf(**newton_urdf_arguments())``): coordinate k = scale[k] * q[source[k]] + offset[k]
-        (source -1 for a locked joint: coordinate = offset). Returns source (C,) int32,
-        scale (C,), offset (C,) float64. Raises SceneError when Newton's joints differ."""
-        source, scale, offset, names = [], [], [], []
+    def newton_joint_names(self, builder) -> tuple[str, ...]:
+        """URDF names of the joints behind Newton's joint coordinates, in coordinate order."""
+        names = []
         starts = list(builder.joint_q_start) + [builder.joint_coord_count]
         for j, label in enumerate(builder.joint_label):
             count = starts[j + 1] - starts[j]
@@ -249,6 +246,15 @@ class RobotDescription:
                     file=str(self.urdf_path),
                 )
             names.append(name)
+        return tuple(names)
+
+    def newton_coordinates(self, builder) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Map q onto the joint coordinates of one robot in a ``newton.ModelBuilder`` (after
+        ``add_urdf(**newton_urdf_arguments())``): coordinate k = scale[k] * q[source[k]] + offset[k]
+        (source -1 for a locked joint: coordinate = offset). Returns source (C,) int32,
+        scale (C,), offset (C,) float64. Raises SceneError when Newton's joints differ."""
+        source, scale, offset = [], [], []
+        for name in self.newton_joint_names(builder):
             if name in self.joint_names:
                 source.append(self.joint_names.index(name)), scale.append(1.0), offset.append(0.0)
             elif name in self.mimic_joints:

@@ -462,10 +462,9 @@ def test_gated_closed_loop_reaches_the_goal_on_the_cpu(robot_path, start, toy_ur
     assert out["certified_steps"] == out["steps"] and out["uncertified_commands"] == 0
 
 
-def test_newton_arm_drives_a_urdf_arm_with_a_locked_gripper_and_refuses_planned_mimics(toy_urdf):
+def test_newton_arm_drives_a_urdf_arm_with_a_locked_gripper_and_a_mimic_joint(toy_urdf):
     """SO-101 (transmissions, gripper locked at 0.3 rad): Newton's servo tracks q0 + t u on the
-    planned joints and holds the gripper. The toy's finger mimics the planned elbow: refused."""
-    from planner.errors import InputError
+    planned joints and holds the gripper. The toy's finger follows its planned elbow."""
     from planner.newton_arm import NewtonArm
 
     robot = load_robot(_arm("so_arm_description/urdf/so101.urdf"), locked_joints={"gripper": 0.3})
@@ -478,8 +477,18 @@ def test_newton_arm_drives_a_urdf_arm_with_a_locked_gripper_and_refuses_planned_
     torch.testing.assert_close(q, (q0 + 0.2 * u).expand(2, -1), atol=0.02, rtol=0)
     gripper = robot.newton_coordinates(_newton_builder(robot))[0].tolist().index(-1)
     assert abs(float(arm.state_a.joint_q.numpy()[gripper]) - 0.3) < 0.02
-    with pytest.raises(InputError, match="joint 'finger' mimics planned joint 'elbow'"):
-        NewtonArm(load_robot(toy_urdf), 1, 0.02)
+    toy = load_robot(toy_urdf)
+    arm = NewtonArm(toy, 1, 0.02)
+    q0 = torch.tensor([0.0, 0.6, 0.8, 0.02])
+    arm.reset(q0)
+    u = torch.tensor([0.3, -0.2, 0.5, 0.0])
+    for _ in range(10):
+        q, _ = arm.step(u[None])
+    torch.testing.assert_close(q[0], q0 + 0.2 * u, atol=0.02, rtol=0)
+    names = toy.newton_joint_names(_newton_builder(toy))
+    joint_q = arm.state_a.joint_q.numpy()
+    expected = -0.5 * joint_q[names.index("elbow")] + 0.1
+    assert abs(joint_q[names.index("finger")] - expected) < 0.02
 
 
 def _newton_builder(robot):
