@@ -253,17 +253,17 @@ class RobotDescription:
         ``add_urdf(**newton_urdf_arguments())``): coordinate k = scale[k] * q[source[k]] + offset[k]
         (source -1 for a locked joint: coordinate = offset). Returns source (C,) int32,
         scale (C,), offset (C,) float64. Raises SceneError when Newton's joints differ."""
-        source, scale, offset = [], [], []
+        rows = []  # (source, scale, offset) per coordinate
         for name in self.newton_joint_names(builder):
             if name in self.joint_names:
-                source.append(self.joint_names.index(name)), scale.append(1.0), offset.append(0.0)
+                rows.append((self.joint_names.index(name), 1.0, 0.0))
             elif name in self.mimic_joints:
                 master, multiplier, constant = self.mimic_joints[name]
-                source.append(self.joint_names.index(master)), scale.append(multiplier)
-                offset.append(constant)
+                rows.append((self.joint_names.index(master), multiplier, constant))
             else:
-                source.append(-1), scale.append(0.0), offset.append(self.locked_joints[name])
-        return np.array(source, dtype=np.int32), np.array(scale), np.array(offset)
+                rows.append((-1, 0.0, self.locked_joints[name]))
+        table = np.array(rows, dtype=np.float64).reshape(-1, 3)
+        return table[:, 0].astype(np.int32), table[:, 1], table[:, 2]
 
     def clip(self, q: np.ndarray) -> np.ndarray:
         """q clipped to the position limits, (..., nq)."""
