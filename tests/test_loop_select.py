@@ -271,3 +271,40 @@ def test_wedge_case_of_docs_benchmarks_ends_without_uncertified_commands(scenes_
     out = result.outcome
     assert out["uncertified_commands"] == 0 and result.arrays["certified"].all(), out
     assert out["audit"]["collision_frequency"] <= scene.delta, out
+
+
+def test_a_tube_exit_reparks_where_the_arm_is_and_stops_when_nothing_can_be_certified():
+    """The selector driven directly: the observed state jumps out of the park's hold set (a noise
+    outlier). Near the start it certifies a new park there and goes on; with the hand inside the
+    ball nothing is certified and it stops instead of moving."""
+    import torch
+
+    from planner.loop import DecisionKind
+
+    hand = np.array([0.31, 0.0, 0.49])
+    scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", hand + [0.45, 0, 0])
+    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), risk_cost=False))
+    selector, start = loop.selector, np.array(READY)
+
+    def select(q):
+        state = torch.cat([torch.tensor(q, dtype=torch.float32), torch.zeros(7)])
+        loop.mppi.optimize(state)
+        return selector.select(state, q)
+
+    selector.reset(start)
+    jumped = start + np.array([0.05, 0, 0, 0, 0, 0, 0])  # 12 sigma of one step's noise
+    assert not selector.hold.contains(jumped)
+    decision = select(jumped)
+    assert decision.tube_exit and decision.certified and selector.tube_exits == 1
+    assert decision.kind in (DecisionKind.PLAN, DecisionKind.HOLD)
+    # a configuration with the hand in the ball (crude IK by random search)
+    chain, robot = loop.robot.kinematic_chain(), loop.robot
+    ee = chain.link_index(robot.end_effector_link)
+    rng = np.random.default_rng(0)
+    qs = rng.uniform(robot.lower, robot.upper, size=(20000, 7))
+    distance = np.linalg.norm(chain.forward_numpy(qs)[:, ee, :3, 3] - (hand + [0.22, 0.0, 0.0]), axis=1)
+    inside = qs[np.argmin(distance)]
+    assert distance.min() < 0.04
+    decision = select(inside)
+    assert decision.kind is DecisionKind.STOP and decision.command is None and not decision.certified
+    assert decision.tube_exit and selector.tube_exits == 2 and "no certified command" in decision.reason
