@@ -206,3 +206,22 @@ def test_report_tables_and_figures_follow_the_records(serial_results, tmp_path):
         assert row["audit_max"] == max(r["outcome"]["audit"]["collision_frequency"] for r in group)
         assert f"| integrator | {row['successes']}/{row['runs']} " in text
     assert json.loads(results.read_text().splitlines()[0])["experiment"]["name"] == "tiny"
+
+
+def test_without_ray_the_grid_runs_serially_and_filters_name_the_spec(tmp_path, capsys):
+    """The GPU machine has no ``ray``: the command falls back to one process by itself."""
+    import subprocess
+    import sys
+
+    spec, results = _spec(tmp_path, TINY), str(tmp_path / "r.jsonl")
+    code = "import sys; sys.modules['ray'] = None; from planner.cli import main; sys.exit(main(sys.argv[1:]))"
+    argv = [sys.executable, "-c", code, "experiment", str(spec), "--results", results, "--dry-run"]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    assert (
+        "4 runs in the grid, 0 already in" in done.stdout and "(serial; ray is not installed)" in done.stdout
+    )
+    argv = ["experiment", str(spec), "--results", results, "--dry-run", "--serial"]
+    assert main([*argv, "--task-sets", "scene"]) == 0 and "2 runs in the grid" in capsys.readouterr().out
+    assert main([*argv, "--dynamics", "newton"]) == 2
+    assert "--dynamics 'newton': the spec has integrator" in capsys.readouterr().err
