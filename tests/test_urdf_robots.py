@@ -532,3 +532,18 @@ def test_cli_shows_a_urdf_scene_and_refuses_a_bad_one_in_one_line(toy_urdf, tmp_
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "end effector: URDF has no link 'hand'" in err
     assert "Traceback" not in err
+
+
+def test_collect_rollouts_of_a_urdf_arm_with_newton():
+    """``collect`` (the training data of a learned model) on an xArm7 scene with the Newton
+    simulator: (N, H + 1, 2 nq) finite rollouts whose realised joint velocities follow the
+    commands (Newton's servo lags, as on the Panda: correlation, not equality)."""
+    from planner.collect import CollectConfig, collect
+
+    scene = _reach_scene(str(_arm("xarm_description/urdf/xarm7.urdf")), [0, -0.5, 0, 0.8, 0, 1.0, 0], 0.4)
+    cfg = CollectConfig(waypoint_count=60, samples_per_waypoint=3, horizon=4, backend="newton", seed=1)
+    data = collect(scene, cfg, log=None)
+    assert data.states.shape == (180, 5, 14) and data.actions.shape == (180, 4, 7)
+    assert np.all(np.isfinite(data.states))
+    dq = (data.states[:, 1:, :7] - data.states[:, :-1, :7]) / cfg.dt
+    assert np.corrcoef(dq.ravel(), data.actions.ravel())[0, 1] > 0.9
