@@ -460,7 +460,10 @@ def _describe(
         base = locked.get(master)
         if base is None:
             source = model.joints[master]
-            base = float(np.clip(0.0, source.lower, source.upper)) if source.type != "continuous" else 0.0
+            limited = (
+                source.type != "continuous" and math.isfinite(source.lower) and math.isfinite(source.upper)
+            )
+            base = float(np.clip(0.0, source.lower, source.upper)) if limited else 0.0
         value = multiplier * float(base) + offset
         if joint.name in locked and abs(float(locked[joint.name]) - value) > 1e-9:
             raise SceneError(

@@ -547,3 +547,17 @@ def test_collect_rollouts_of_a_urdf_arm_with_newton():
     assert np.all(np.isfinite(data.states))
     dq = (data.states[:, 1:, :7] - data.states[:, :-1, :7]) / cfg.dt
     assert np.corrcoef(dq.ravel(), data.actions.ravel())[0, 1] > 0.9
+
+
+def test_an_unplanned_joint_without_limits_is_locked_at_zero(tmp_path):
+    path = tmp_path / "two.urdf"
+    path.write_text(
+        "<robot name='two'><link name='a'/><link name='b'/><link name='c'/>"
+        "<joint name='j' type='revolute'><parent link='a'/><child link='b'/><axis xyz='0 0 1'/>"
+        "<limit lower='-1' upper='1' effort='1' velocity='1'/></joint>"
+        "<joint name='k' type='revolute'><parent link='a'/><child link='c'/><axis xyz='0 0 1'/></joint></robot>"
+    )
+    robot = load_robot(path, end_effector="b")
+    assert robot.joint_names == ("j",) and robot.locked_joints == {"k": 0.0}
+    with pytest.raises(SceneError, match=r"joint 'k': needs <limit lower upper>"):
+        load_robot(path, end_effector="c")
