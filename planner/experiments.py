@@ -336,7 +336,11 @@ def run_id(key: dict) -> str:
 
 
 def expand_runs(spec: ExperimentSpec, tasks: dict[str, list[dict]], device: str) -> list[dict]:
-    """Every run of the grid, in a fixed order (dynamics, parameters, task set, task, run)."""
+    """Every run of the grid, in a fixed order (dynamics, parameters, task set, task, run).
+
+    A run's id leaves out the task count and the run count: task k of a seed is the same in a list
+    of any length (planner/tasks.py draws in order), so a grid grown to more tasks or runs keeps
+    the records it has."""
     axes = list(spec.parameters)
     combos = list(itertools.product(*(spec.parameters[a] for a in axes))) or [()]
     runs = []
@@ -352,7 +356,6 @@ def expand_runs(spec: ExperimentSpec, tasks: dict[str, list[dict]], device: str)
                             "dynamics": dynamics,
                             "parameters": parameters,
                             "task_set": task_set,
-                            "task_count": 1 if task_set == "scene" else spec.task_count,
                             "task_seed": spec.task_seed,
                             "task": task["index"],
                             "run": r,
@@ -360,6 +363,7 @@ def expand_runs(spec: ExperimentSpec, tasks: dict[str, list[dict]], device: str)
                         }
                         runs.append({
                             "id": run_id(key), **key, "experiment": spec.header(),
+                            "task_count": 1 if task_set == "scene" else spec.task_count,
                             "start": task["start"], "goal_position": task["goal_position"],
                             "scene_path": str(spec.scene_path), "device": device,
                         })  # fmt: skip

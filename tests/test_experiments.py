@@ -113,6 +113,10 @@ def test_shipped_specs_declare_the_papers_grids():
     assert len(expand_runs(ur5e, _fake_tasks(ur5e, 1), "cpu")) == 2 * 3 * 10
     reduced = load_spec(SPECS / "table2_cpu_reduced.toml")
     assert reduced.label == "CPU reduced" and reduced.device == "cpu"
+    # growing a grid to more tasks keeps its records (task k is the same in a longer list)
+    assert {r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 2), "cpu")} < {
+        r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 3), "cpu")
+    }
     # a run's id does not depend on the device it runs on (a CPU record is not redone on a GPU)
     assert [r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 3), "cpu")] == [
         r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 3), "cuda:0")
