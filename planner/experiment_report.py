@@ -19,7 +19,7 @@ task set. Columns (means over runs unless said; "successful" = reached the goal 
     Hz                 replanning rate, mean over runs
 
 ``holds``, ``uncertified_commands``, ``tube_exits`` and ``stalled`` are read with ``.get``:
-records from before the closed loop reported them show "n/a".
+records from before the closed loop reported them show "n/a". "-": no successful run to average.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ import statistics
 from collections import defaultdict
 
 from .errors import InputError
-from .experiments import read_results
+from .experiments import ROOT, read_results
 
 __all__ = ["write_report", "summarise", "PAPER"]
 
@@ -73,6 +73,8 @@ PAPER: dict[str, dict[tuple, tuple]] = {
     },
 }
 
+TABLE_NAMES = {"table2": "Table II", "table3": "Table III", "table4": "Table IV", "table5": "Table V",
+               "ur5e": "UR5e study (section IV-D)"}  # fmt: skip
 TASK_SET_TITLES = {
     "through_obstacles": "tasks through the obstacles (straight path crosses an unsafe set: avoidance needed)",
     "random": "plain random tasks (the paper's protocol as written; mostly clear of the obstacles)",
@@ -161,9 +163,9 @@ def summarise(records: list[dict]) -> dict:
     }
 
 
-def _fmt(value, spec: str = ".2f") -> str:
+def _fmt(value, spec: str = ".2f", none: str = "n/a") -> str:
     if value is None:
-        return "n/a"
+        return none
     if isinstance(value, float) and not math.isfinite(value):
         return "-"
     return format(value, spec)
@@ -207,11 +209,10 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
     lines.append(
         f"Spec `{name}`; scene `{first['scene']}`; N = {', '.join(sorted({str(r['samples']) for r in records}, key=int))}, "
         f"H = {first['horizon']}, w_d = {', '.join(noises)}, Delta = {first['delta']}, step budget "
-        f"{', '.join(sorted({str(r['max_steps']) for r in records}, key=int))}; {len(records)} runs; {_machines(records)}."
+        f"{', '.join(sorted({str(r['max_steps']) for r in records}, key=int))}; {len(records)} run(s); {_machines(records)}."
     )
     if table != "none":
-        lines.append(f"Paper column: the paper's {'Table ' + table[5:].upper() if table.startswith('table') else 'UR5e study (section IV-D)'} "
-                     "as success / TTG / length.")  # fmt: skip
+        lines.append(f"Paper column: the paper's {TABLE_NAMES.get(table, table)} as success / TTG / length.")
     lines.append("")
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:
@@ -230,8 +231,8 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
             row = summarise(group)
             lines.append(
                 f"| {_group_label(dynamics, sweep, value)} | {row['successes']}/{row['runs']} "
-                f"({100 * row['success_rate']:.0f} %) | {_fmt(row['ttg_sim_s'])} | {_fmt(row['ttg_wall_s'], '.1f')} "
-                f"| {_fmt(row['length_m'], '.3f')} | {_fmt(row['certification_failures'], '.1f')} "
+                f"({100 * row['success_rate']:.0f} %) | {_fmt(row['ttg_sim_s'], none='-')} | {_fmt(row['ttg_wall_s'], '.1f', '-')} "
+                f"| {_fmt(row['length_m'], '.3f', '-')} | {_fmt(row['certification_failures'], '.1f')} "
                 f"| {_fmt(row['holds'], '.1f')} | {_fmt(row['uncertified_commands'], 'd')} | {_fmt(row['stalled'], 'd')} "
                 f"| {_fmt(row['tube_exits'], 'd')} | {_fmt(row['audit_max'], '.3f')} | {_fmt(row['audit_mean'], '.4f')} "
                 f"| {_fmt(row['replan_hz'], '.1f')} | {_paper_cell(table, dynamics, value)} |"
@@ -379,6 +380,10 @@ def write_report(results: list[str], out: str, figures: str | None = None) -> li
     figures_dir = pathlib.Path(figures) if figures else out_path.parent
     command = "riskmppi experiment report " + " ".join(results) + f" --out {out}"
     lines = _HEAD.format(command=command).splitlines() + [""]
+    shipped = sorted(path.stem for path in (ROOT / "experiments" / "specs").glob("*.toml"))
+    missing = [name for name in shipped if name not in records]
+    if missing:
+        lines += [f"Not in these results yet (no run recorded): {', '.join(f'`{m}`' for m in missing)}.", ""]
     made: list[str] = []
     for name, group in records.items():
         lines += _experiment_section(name, group, figures_dir, out_path.parent, made)
