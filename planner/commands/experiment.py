@@ -1,14 +1,15 @@
 """``riskmppi experiment SPEC``: run a declared grid of closed-loop runs (planner/experiments.py).
 
     riskmppi experiment experiments/specs/table2.toml [--results FILE.jsonl] [--device D]
-                        [--serial | --address ADDR] [--workers K] [--cpus C] [--threads T]
-                        [--dynamics A,B] [--task-sets S,T] [--limit K] [--dry-run]
+                        [--serial | --address ADDR] [--workers K] [--cpus C] [--gpus-per-run F]
+                        [--threads T] [--dynamics A,B] [--task-sets S,T] [--limit K] [--dry-run]
     riskmppi experiment report RESULTS.jsonl... [--out docs/experiments.md] [--figures docs]
 
 Runs append to ``--results`` (default ``experiments/results/<spec name>.jsonl``) as they finish;
 a rerun skips the runs already there. ``--dynamics`` / ``--task-sets`` / ``--limit`` run part of
-the grid (the run ids do not change, so parts add up to the whole). Without ``--serial`` the runs go to Ray (a local cluster,
-or ``--address``'s); without the ``ray`` package they run serially, with the same results.
+the grid (the run ids do not change, so parts add up to the whole). Without ``--serial`` the runs
+go to Ray (a local cluster, or ``--address``'s; planner/experiment_pool.py); without the ``ray``
+package they run serially, with the same results.
 ``report`` writes the markdown report and its figures from any number of results files.
 Exit status: 0 when every run finished, 1 if some run raised (the others are kept), 2 for bad input.
 """
@@ -36,6 +37,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--address", default=None, help="join this Ray cluster (auto or host:port)")
     parser.add_argument("--workers", type=_positive_int, default=None, help="at most this many Ray workers")
     parser.add_argument("--cpus", type=_positive_int, default=None, help="CPUs of a local Ray (default all)")
+    parser.add_argument(
+        "--gpus-per-run", type=float, default=None, help="Ray: share of a GPU per run (default: the spec's)"
+    )
     parser.add_argument("--threads", type=_positive_int, default=None, help="torch threads per run")
     parser.add_argument("--dynamics", default=None, help="run only these of the spec's dynamics (comma list)")
     parser.add_argument(
@@ -149,7 +153,10 @@ def _experiment(args) -> int:
         progress.update(record)
 
     if use_ray:
-        info = run_ray(pending, on_result, address=args.address, gpus_per_run=spec.gpus_per_run,
+        share = spec.gpus_per_run if args.gpus_per_run is None else args.gpus_per_run
+        if not 0 < share <= 1:
+            raise InputError(f"--gpus-per-run {share}: expected a share of one GPU in (0, 1]")
+        info = run_ray(pending, on_result, address=args.address, gpus_per_run=share,
                        cpus_per_run=spec.cpus_per_run, workers=args.workers, num_cpus=args.cpus,
                        threads=args.threads)  # fmt: skip
         print(f"ray: {info['workers']} workers ({info.get('gpus_per_worker', 0)} GPU, "
