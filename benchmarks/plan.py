@@ -84,6 +84,9 @@ def main() -> None:
         "--risk-field", default="grid", choices=("grid", "exact"), help="risk cost's field (ClosedLoopConfig.risk_field)"
     )
     parser.add_argument(
+        "--threads", type=int, default=None, help="torch threads (default 1 on the CPU, as riskmppi plan)"
+    )
+    parser.add_argument(
         "--contact-pairs", type=int, default=None, help="triangle pairs per state (contact term)"
     )
     args = parser.parse_args()
@@ -97,6 +100,9 @@ def main() -> None:
     from planner.mppi import MPPIConfig
 
     device = resolve_device(args.device)
+    threads = args.threads if args.threads is not None else (1 if device == "cpu" else None)
+    if threads is not None:
+        torch.set_num_threads(threads)
     collision = "none" if args.no_risk_cost else resolve_collision(args.collision, device)
     scene = scenes.load(args.scene)
     name = torch.cuda.get_device_name(0) if device.startswith("cuda") else f"{platform.processor() or 'cpu'}"
@@ -104,7 +110,7 @@ def main() -> None:
         f"scene {pathlib.Path(args.scene).name}, dynamics {args.dynamics}, H = {args.horizon}, device {device} ({name}), "
         f"collision cost {collision} (contact shapes {args.contact_shapes or ClosedLoopConfig.contact_shapes}, "
         f"{args.contact_resolution or 'default'} cells, {args.contact_pairs or 'default'} pairs/state), "
-        f"risk field {args.risk_field}"
+        f"risk field {args.risk_field}, torch threads {torch.get_num_threads()}"
         + (f" (--collision {args.collision})" if args.collision == "auto" else "")
     )
     header = (
