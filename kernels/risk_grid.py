@@ -13,7 +13,7 @@ from which the Cantelli bound is recovered exactly as
 Why z and not the risk itself: for o = f(p) - w the margin z = (f - E w) / std(w) is a scaled
 polynomial, smooth across the contour, while the risk falls from 1 to ~0 across a shell thinner
 than a grid cell (franka_hearts' second heart: std(w) = 0.01). Interpolating z instead of the risk
-cuts the error near the contours 3-15x at the same grid (docs/benchmarks.md).
+cuts the error near the contours 2-6x (mean) and ~4x (max) at the same grid (docs/benchmarks.md).
 
 Build (host, float64, from the exact P1/P2 coefficients): on a tensor grid a polynomial is three
 small contractions, P(x_a, y_b, z_c) = sum_{ijk} C_ijk x_a^i y_b^j z_c^k (Vandermonde factors), so
