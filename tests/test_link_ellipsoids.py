@@ -208,6 +208,15 @@ def test_inflation_bad_input():
         inflation_scale(0.1, 6, "cauchy")
 
 
+def assert_same_ellipsoid(a, b, tolerance: float = 1e-4):
+    """The same ellipsoid {c + L u}: centres and L L^T within the MVEE's convergence tolerance
+    relative to the ellipsoid's size. L itself is defined up to an orthogonal factor (column signs
+    come from the eigen-solver, which differs between LAPACK builds)."""
+    size = float(np.linalg.norm(b[1], 2))
+    np.testing.assert_allclose(a[0], b[0], atol=tolerance * size)
+    np.testing.assert_allclose(a[1] @ a[1].T, b[1] @ b[1].T, atol=tolerance * size**2)
+
+
 def test_committed_tables_are_current(tmp_path):
     """The committed json matches a fresh computation (fingerprint and values)."""
     for name in ROBOTS:
@@ -216,8 +225,7 @@ def test_committed_tables_are_current(tmp_path):
         assert not (tmp_path / name).exists(), "committed table was stale and got recomputed"
         fresh = ellipsoid_table(robot, cache_dir=tmp_path / name, refresh=True)
         for link in robot.ellipsoid_links:
-            np.testing.assert_allclose(committed[link][0], fresh[link][0], atol=1e-12)
-            np.testing.assert_allclose(committed[link][1], fresh[link][1], atol=1e-12)
+            assert_same_ellipsoid(committed[link], fresh[link])
 
 
 def test_custom_urdf_table_is_cached(tmp_path):
@@ -233,7 +241,7 @@ def test_custom_urdf_table_is_cached(tmp_path):
     reference = ellipsoid_table(load_robot("ur5e"))
     for link in robot.ellipsoid_links:
         np.testing.assert_array_equal(table[link][1], again[link][1])
-        np.testing.assert_allclose(table[link][1], reference[link][1], atol=1e-12)
+        assert_same_ellipsoid(table[link], reference[link])
 
 
 @pytest.mark.skipif(not wp.is_cuda_available(), reason="needs CUDA")
