@@ -225,7 +225,7 @@ def _fit_gradient_one(region: _Region, exps: np.ndarray, rng, shell_weight: floa
 TOP_MIN = 0.05
 #: Weight of the far shell's targets, tried in order: the light one fits tighter (the torus at
 #: degree 4: 5.7 mm against 28.8 mm), the heavy one when the light one leaves a far component.
-SHELL_WEIGHTS = (0.02, 0.1)
+SHELL_WEIGHTS = (0.02, 0.1, 0.5)
 
 
 def _isotropic_top_basis(exps: np.ndarray) -> np.ndarray:
