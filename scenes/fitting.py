@@ -26,10 +26,8 @@ Two fits, both in the normalised frame, both scaled so that |grad o| has median 
 
 Soundness where it matters: after the fit, the constant of o is lowered until a Bernstein bound
 proves P2(p) = E[o(p - t) - l] <= -margin on every triangle of the scan (for a point cloud: at
-every point). On a triangle, P2 restricted to it is a degree-D polynomial in barycentric
-coordinates; its Bernstein coefficients (interpolation at the (D+1)(D+2)/2 lattice points)
-bound it above (convex hull property); triangles whose bound is loose are split in four. So the
-whole scanned surface lies in the mean obstacle {P2 <= 0} and its risk bound there is 1.
+every point; scenes/bernstein.py). So the whole scanned surface lies in the mean obstacle
+{P2 <= 0} and its risk bound there is 1.
 """
 
 from __future__ import annotations
@@ -40,6 +38,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .bernstein import (
+    XYZ,
+    evaluate_xyz,
+    monomial_design,
+    monomial_exponents,
+    monomial_gradients,
+    surface_upper_bound,
+)
 from .distributions import parse_distribution
 from .errors import SceneError
 from .obstacle import UncertainObstacle
@@ -53,13 +59,10 @@ __all__ = [
     "FittedObstacle",
     "ScanFit",
     "fit_scan",
-    "monomial_exponents",
-    "surface_upper_bound",
 ]
 
 FIT_METHODS = ("gradient-one", "christoffel")
 MAX_FIT_DEGREE = 8
-XYZ = ("x", "y", "z")
 PARAMETERS = ("a", "b", "c", "l")
 
 
@@ -126,51 +129,6 @@ class ScanFit:
         return [p.obstacle for p in self.parts]
 
 
-# ----------------------------------------------------------------------------- monomials
-def monomial_exponents(degree: int) -> np.ndarray:
-    """(M, 3) exponents of the monomials of x, y, z of total degree <= ``degree``, by degree."""
-    rows = [
-        (i, j, t - i - j) for t in range(degree + 1) for i in range(t, -1, -1) for j in range(t - i, -1, -1)
-    ]
-    return np.array(rows, dtype=np.int64)
-
-
-def _powers(u: np.ndarray, degree: int) -> np.ndarray:
-    pw = np.ones((degree + 1,) + u.shape)
-    for k in range(1, degree + 1):
-        pw[k] = pw[k - 1] * u
-    return pw  # (degree + 1, n, 3)
-
-
-def _design(u: np.ndarray, exps: np.ndarray) -> np.ndarray:
-    """(n, M) monomials at (n, 3) points."""
-    pw = _powers(u, int(exps.max(initial=0)))
-    return pw[exps[:, 0], :, 0].T * pw[exps[:, 1], :, 1].T * pw[exps[:, 2], :, 2].T
-
-
-def _gradient_design(u: np.ndarray, exps: np.ndarray) -> np.ndarray:
-    """(3, n, M) partial derivatives of the monomials at (n, 3) points."""
-    pw = _powers(u, int(exps.max(initial=0)))
-    out = np.empty((3, len(u), len(exps)))
-    for k in range(3):
-        lowered = exps.copy()
-        lowered[:, k] = np.maximum(exps[:, k] - 1, 0)
-        out[k] = (
-            exps[:, k] * pw[lowered[:, 0], :, 0].T * pw[lowered[:, 1], :, 1].T * pw[lowered[:, 2], :, 2].T
-        )
-    return out
-
-
-def _evaluate(polynomial: Polynomial, u: np.ndarray, chunk: int = 200_000) -> np.ndarray:
-    """A polynomial in x, y, z at (n, 3) points (float64)."""
-    exps, coefs = polynomial.to_arrays(XYZ)
-    exps = exps.astype(np.int64)
-    out = np.empty(len(u))
-    for s in range(0, len(u), chunk):
-        out[s : s + chunk] = _design(u[s : s + chunk], exps) @ coefs if len(coefs) else 0.0
-    return out
-
-
 # ----------------------------------------------------------------------------- fits
 def _distance_targets(query: np.ndarray, tree, surface: np.ndarray, normals, closed: bool) -> np.ndarray:
     """Distance of points to the sampled surface; signed (negative inside) for a closed surface,
@@ -187,10 +145,10 @@ def _fit_gradient_one(region: _Region, exps: np.ndarray, rng, shell_weight: floa
     u, n = region.surface, region.normals
     closed = region.closed and n is not None
     thickness = 0.0 if closed else 0.02
-    rows, targets = [_design(u, exps)], [np.full(len(u), -thickness)]
+    rows, targets = [monomial_design(u, exps)], [np.full(len(u), -thickness)]
     if closed:
         mu = 0.5  # Tasdizen's gradient-one weight: |grad o| = 1 along the normal at the data
-        grad = _gradient_design(u, exps)
+        grad = monomial_gradients(u, exps)
         rows += [math.sqrt(mu) * grad[k] for k in range(3)]
         targets += [math.sqrt(mu) * n[:, k] for k in range(3)]
     # off-surface distance targets: near the surface on both sides, and through the box
@@ -205,7 +163,7 @@ def _fit_gradient_one(region: _Region, exps: np.ndarray, rng, shell_weight: floa
     # near targets are distances; far ones (the shell, 1.5..4 radii) grow like |u|^D as a degree-D
     # polynomial must, weighted by relative error: they keep the zero set closed around the scan
     weight = np.where(growth > 1.0, shell_weight / growth, 0.05 / (1.0 + 2.0 * np.abs(d)))
-    rows.append(weight[:, None] * _design(query, exps))
+    rows.append(weight[:, None] * monomial_design(query, exps))
     targets.append(weight * d)
     A, y = np.concatenate(rows), np.concatenate(targets)
     B = _isotropic_top_basis(exps)
@@ -254,7 +212,7 @@ def _fit_christoffel(region: _Region, exps: np.ndarray, regularisation: float = 
     """Lambda(u) = v(u)^T M^-1 v(u) as coefficients over ``exps`` (degree 2 (D // 2))."""
     half = monomial_exponents(int(exps.sum(axis=1).max()) // 2)
     points = region.surface if region.inside is None else np.concatenate([region.surface, region.inside])
-    V = _design(points, half)
+    V = monomial_design(points, half)
     M = V.T @ V / len(points)
     M += regularisation * np.trace(M) / len(M) * np.eye(len(M))
     Minv = np.linalg.inv(M)
@@ -268,67 +226,11 @@ def _fit_christoffel(region: _Region, exps: np.ndarray, regularisation: float = 
 
 def _normalise(coefs: np.ndarray, exps: np.ndarray, surface: np.ndarray) -> np.ndarray:
     """Scale o so that |grad o| has median 1 on the surface, and shift it to median 0 there."""
-    grad = np.einsum("knm,m->nk", _gradient_design(surface, exps), coefs)
+    grad = np.einsum("knm,m->nk", monomial_gradients(surface, exps), coefs)
     scale = float(np.median(np.linalg.norm(grad, axis=1)))
     coefs = coefs / max(scale, 1e-300)
-    coefs[0] -= float(np.median(_design(surface, exps) @ coefs))
+    coefs[0] -= float(np.median(monomial_design(surface, exps) @ coefs))
     return coefs
-
-
-# ----------------------------------------------------------------------------- verification
-def _bernstein_inverse(degree: int) -> tuple[np.ndarray, np.ndarray]:
-    """Lattice (L, 3) barycentric points alpha / D and the inverse (L, L) of the collocation matrix
-    C[i, j] = B_j(lattice_i), so that Bernstein coefficients = values @ inverse.T."""
-    lattice = np.array([(i, j, degree - i - j) for i in range(degree + 1) for j in range(degree + 1 - i)])
-    lam = lattice / degree
-    fact = np.array([math.factorial(degree) / math.prod(math.factorial(int(v)) for v in a) for a in lattice])
-    C = fact[None, :] * np.prod(lam[:, None, :] ** lattice[None, :, :], axis=-1)
-    return lam, np.linalg.inv(C)
-
-
-def surface_upper_bound(
-    polynomial: Polynomial, triangles: np.ndarray, levels: int = 3, max_triangles: int = 400_000
-) -> tuple[float, float]:
-    """Sound upper bound of a polynomial in x, y, z over the union of (F, 3, 3) triangles, and the
-    largest value it takes at the lattice points (a lower bound of the true maximum).
-
-    Bernstein coefficients on each triangle bound it above; a triangle whose bound exceeds the
-    sampled maximum by more than 1 % of the polynomial's spread is split in four, ``levels``
-    times at most. The bound is padded for rounding by 1e-12 x the largest |term| x the
-    infinity norm of the inverse collocation matrix.
-    """
-    degree = max(1, polynomial.degree)
-    lam, inverse = _bernstein_inverse(degree)
-    exps, coefs = polynomial.to_arrays(XYZ)
-    abs_poly = Polynomial(XYZ, {tuple(e): abs(c) for e, c in zip(exps.tolist(), coefs)})
-    pad_factor = 1e-12 * len(coefs) * float(np.abs(inverse).sum(axis=1).max())
-    bound, sampled = -np.inf, -np.inf
-    todo = np.asarray(triangles, dtype=np.float64)
-    for level in range(levels + 1):
-        if len(todo) == 0:
-            break
-        points = np.einsum("lk,fkd->fld", lam, todo)  # (F, L, 3)
-        values = _evaluate(polynomial, points.reshape(-1, 3)).reshape(len(todo), -1)
-        pad = pad_factor * _evaluate(abs_poly, points.reshape(-1, 3)).reshape(len(todo), -1).max(axis=1)
-        upper = (values @ inverse.T).max(axis=1) + pad
-        sampled = max(sampled, float(values.max()))
-        spread = float(np.ptp(values)) + 1e-300
-        loose = upper > sampled + 0.01 * spread
-        if level == levels or 4 * loose.sum() > max_triangles:
-            bound = max(bound, float(upper.max()))
-            break
-        bound = max(bound, float(upper[~loose].max(initial=-np.inf)))
-        t = todo[loose]
-        m01, m12, m20 = 0.5 * (t[:, 0] + t[:, 1]), 0.5 * (t[:, 1] + t[:, 2]), 0.5 * (t[:, 2] + t[:, 0])
-        todo = np.concatenate(
-            [
-                np.stack([t[:, 0], m01, m20], 1),
-                np.stack([m01, t[:, 1], m12], 1),
-                np.stack([m20, m12, t[:, 2]], 1),
-                np.stack([m01, m12, m20], 1),
-            ]
-        )
-    return bound, sampled
 
 
 # ----------------------------------------------------------------------------- regions
@@ -466,7 +368,7 @@ def _surface_bound(polynomial: Polynomial, region: _Region) -> tuple[float, bool
     if region.triangles is not None:
         bound, _ = surface_upper_bound(polynomial, region.triangles)
         return bound, True
-    return float(_evaluate(polynomial, region.points).max()), False
+    return float(evaluate_xyz(polynomial, region.points).max()), False
 
 
 def _metrics(obstacle: UncertainObstacle, region: _Region, cells: int, pad: float, scan_tree=None) -> dict:
@@ -480,7 +382,7 @@ def _metrics(obstacle: UncertainObstacle, region: _Region, cells: int, pad: floa
     step = float((hi - lo).max()) / cells
     axes = [np.arange(lo[k], hi[k] + 0.5 * step, step) for k in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    values = _evaluate(obstacle.mean_polynomial, grid.reshape(-1, 3)).reshape(grid.shape[:3])
+    values = evaluate_xyz(obstacle.mean_polynomial, grid.reshape(-1, 3)).reshape(grid.shape[:3])
     faces = [values[0], values[-1], values[:, 0], values[:, -1], values[:, :, 0], values[:, :, -1]]
     bounded = bool(min(float(f.min()) for f in faces) > 0)
     s = region.scale
@@ -512,14 +414,14 @@ def _bounded_far(p2: Polynomial, rng) -> bool:
     obstacle has no second component far from the scan (sampled, a quality check, not a proof)."""
     g = rng.standard_normal((2000, 3))
     g /= np.linalg.norm(g, axis=1, keepdims=True)
-    return all(float(_evaluate(p2, g * r).min()) > 0 for r in FAR_RADII)
+    return all(float(evaluate_xyz(p2, g * r).min()) > 0 for r in FAR_RADII)
 
 
 def _far_positive(coefs: np.ndarray, exps: np.ndarray, rng) -> bool:
     """Whether o > 0 at 2000 random points on each sphere |u| = FAR_RADII (sampled)."""
     g = rng.standard_normal((2000, 3))
     g /= np.linalg.norm(g, axis=1, keepdims=True)
-    return all(float((_design(g * r, exps) @ coefs).min()) > 0 for r in FAR_RADII)
+    return all(float((monomial_design(g * r, exps) @ coefs).min()) > 0 for r in FAR_RADII)
 
 
 def _fit_region(region: _Region, name: str, config: FitConfig, rng, scan_tree=None) -> FittedObstacle:
@@ -536,7 +438,7 @@ def _fit_region(region: _Region, name: str, config: FitConfig, rng, scan_tree=No
                     break
         else:
             coefs = _normalise(_fit_christoffel(region, exps), exps, region.surface)
-        level_std = float(np.std(_design(region.surface, exps) @ coefs))
+        level_std = float(np.std(monomial_design(region.surface, exps) @ coefs))
         fit_seconds = time.perf_counter() - t0
         obstacle, bound, proven = None, math.inf, False
         for _ in range(4):  # lower the constant until P2 <= -margin is proven (rounding: rarely twice)
@@ -586,8 +488,10 @@ def _distance_margin(p2: Polynomial, region: _Region) -> float:
     """First-order distance [m] from the surface samples to the zero set: min -P2 / |grad P2|."""
     h = 1e-6
     u = region.surface
-    g = np.stack([(_evaluate(p2, u + h * e) - _evaluate(p2, u - h * e)) / (2 * h) for e in np.eye(3)], -1)
-    value = _evaluate(p2, u)
+    g = np.stack(
+        [(evaluate_xyz(p2, u + h * e) - evaluate_xyz(p2, u - h * e)) / (2 * h) for e in np.eye(3)], -1
+    )
+    value = evaluate_xyz(p2, u)
     return float(np.min(-value / np.maximum(np.linalg.norm(g, axis=1), 1e-300)) * region.scale)
 
 

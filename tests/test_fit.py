@@ -15,7 +15,8 @@ import pytest
 
 import scenes
 from planner.cli import main
-from scenes.fitting import FitConfig, fit_scan, surface_upper_bound
+from scenes.bernstein import surface_upper_bound
+from scenes.fitting import FitConfig, fit_scan
 from scenes.polynomial import parse_polynomial
 from scenes.scan import Scan, read_scan
 from scenes.shipped import PANDA_READY

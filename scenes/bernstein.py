@@ -1,0 +1,126 @@
+"""Monomials of x, y, z and a sound upper bound of a polynomial over triangles (Bernstein).
+
+On a triangle, a degree-D polynomial restricted to it is a degree-D form in the barycentric
+coordinates; its Bernstein coefficients (interpolation at the (D+1)(D+2)/2 lattice points
+alpha / D) bound it above, since the Bernstein basis is non-negative and sums to one. Triangles
+whose bound is loose are split in four. scenes/fitting.py proves with it that a fitted obstacle
+contains every triangle of a scan.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .polynomial import Polynomial
+
+__all__ = [
+    "XYZ",
+    "monomial_exponents",
+    "monomial_design",
+    "monomial_gradients",
+    "evaluate_xyz",
+    "surface_upper_bound",
+]
+
+XYZ = ("x", "y", "z")
+
+
+def monomial_exponents(degree: int) -> np.ndarray:
+    """(M, 3) exponents of the monomials of x, y, z of total degree <= ``degree``, by degree."""
+    rows = [
+        (i, j, t - i - j) for t in range(degree + 1) for i in range(t, -1, -1) for j in range(t - i, -1, -1)
+    ]
+    return np.array(rows, dtype=np.int64)
+
+
+def _powers(u: np.ndarray, degree: int) -> np.ndarray:
+    pw = np.ones((degree + 1,) + u.shape)
+    for k in range(1, degree + 1):
+        pw[k] = pw[k - 1] * u
+    return pw  # (degree + 1, n, 3)
+
+
+def monomial_design(u: np.ndarray, exps: np.ndarray) -> np.ndarray:
+    """(n, M) monomials at (n, 3) points."""
+    pw = _powers(u, int(exps.max(initial=0)))
+    return pw[exps[:, 0], :, 0].T * pw[exps[:, 1], :, 1].T * pw[exps[:, 2], :, 2].T
+
+
+def monomial_gradients(u: np.ndarray, exps: np.ndarray) -> np.ndarray:
+    """(3, n, M) partial derivatives of the monomials at (n, 3) points."""
+    pw = _powers(u, int(exps.max(initial=0)))
+    out = np.empty((3, len(u), len(exps)))
+    for k in range(3):
+        lowered = exps.copy()
+        lowered[:, k] = np.maximum(exps[:, k] - 1, 0)
+        out[k] = (
+            exps[:, k] * pw[lowered[:, 0], :, 0].T * pw[lowered[:, 1], :, 1].T * pw[lowered[:, 2], :, 2].T
+        )
+    return out
+
+
+def evaluate_xyz(polynomial: Polynomial, u: np.ndarray, chunk: int = 200_000) -> np.ndarray:
+    """A polynomial in x, y, z at (n, 3) points (float64)."""
+    exps, coefs = polynomial.to_arrays(XYZ)
+    exps = exps.astype(np.int64)
+    out = np.empty(len(u))
+    for s in range(0, len(u), chunk):
+        out[s : s + chunk] = monomial_design(u[s : s + chunk], exps) @ coefs if len(coefs) else 0.0
+    return out
+
+
+def _bernstein_inverse(degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Lattice (L, 3) barycentric points alpha / D and the inverse (L, L) of the collocation matrix
+    C[i, j] = B_j(lattice_i), so that Bernstein coefficients = values @ inverse.T."""
+    lattice = np.array([(i, j, degree - i - j) for i in range(degree + 1) for j in range(degree + 1 - i)])
+    lam = lattice / degree
+    fact = np.array([math.factorial(degree) / math.prod(math.factorial(int(v)) for v in a) for a in lattice])
+    C = fact[None, :] * np.prod(lam[:, None, :] ** lattice[None, :, :], axis=-1)
+    return lam, np.linalg.inv(C)
+
+
+def surface_upper_bound(
+    polynomial: Polynomial, triangles: np.ndarray, levels: int = 3, max_triangles: int = 400_000
+) -> tuple[float, float]:
+    """Sound upper bound of a polynomial in x, y, z over the union of (F, 3, 3) triangles, and the
+    largest value it takes at the lattice points (a lower bound of the true maximum).
+
+    Bernstein coefficients on each triangle bound it above; a triangle whose bound exceeds the
+    sampled maximum by more than 1 % of the polynomial's spread is split in four, ``levels``
+    times at most. The bound is padded for rounding by 1e-12 x the largest |term| x the
+    infinity norm of the inverse collocation matrix.
+    """
+    degree = max(1, polynomial.degree)
+    lam, inverse = _bernstein_inverse(degree)
+    exps, coefs = polynomial.to_arrays(XYZ)
+    abs_poly = Polynomial(XYZ, {tuple(e): abs(c) for e, c in zip(exps.tolist(), coefs)})
+    pad_factor = 1e-12 * len(coefs) * float(np.abs(inverse).sum(axis=1).max())
+    bound, sampled = -np.inf, -np.inf
+    todo = np.asarray(triangles, dtype=np.float64)
+    for level in range(levels + 1):
+        if len(todo) == 0:
+            break
+        points = np.einsum("lk,fkd->fld", lam, todo)  # (F, L, 3)
+        values = evaluate_xyz(polynomial, points.reshape(-1, 3)).reshape(len(todo), -1)
+        pad = pad_factor * evaluate_xyz(abs_poly, points.reshape(-1, 3)).reshape(len(todo), -1).max(axis=1)
+        upper = (values @ inverse.T).max(axis=1) + pad
+        sampled = max(sampled, float(values.max()))
+        spread = float(np.ptp(values)) + 1e-300
+        loose = upper > sampled + 0.01 * spread
+        if level == levels or 4 * loose.sum() > max_triangles:
+            bound = max(bound, float(upper.max()))
+            break
+        bound = max(bound, float(upper[~loose].max(initial=-np.inf)))
+        t = todo[loose]
+        m01, m12, m20 = 0.5 * (t[:, 0] + t[:, 1]), 0.5 * (t[:, 1] + t[:, 2]), 0.5 * (t[:, 2] + t[:, 0])
+        todo = np.concatenate(
+            [
+                np.stack([t[:, 0], m01, m20], 1),
+                np.stack([m01, t[:, 1], m12], 1),
+                np.stack([m20, m12, t[:, 2]], 1),
+                np.stack([m01, m12, m20], 1),
+            ]
+        )
+    return bound, sampled
