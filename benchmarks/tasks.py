@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--recovery",
         default=None,
-        help="how a held arm leaves a wedge: none | persist | repel | explore | retreat | subgoal "
+        help="how a held arm leaves a wedge: none | persist | repel | explore | retreat | subgoal | detour "
         "(default: ClosedLoopConfig's)",
     )
     parser.add_argument("--json", default=None, metavar="OUT", help="write every run's outcome as JSON")

@@ -152,7 +152,7 @@ class ClosedLoopConfig:
     """MPPI iterations per re-optimisation."""
     recovery: str = "retreat"
     """How the command choice leaves a wedge after ``recover_after`` hold steps in a row:
-    ``none`` | ``persist`` | ``repel`` | ``explore`` | ``retreat`` | ``subgoal`` (planner/loop/select.py;
+    ``none`` | ``persist`` | ``repel`` | ``explore`` | ``retreat`` | ``subgoal`` | ``detour`` (planner/loop/select.py;
     measured in docs/benchmarks.md)."""
     recover_after: int = 3
     """Hold steps in a row before the recovery acts."""

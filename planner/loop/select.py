@@ -69,6 +69,7 @@ class Recovery(enum.Enum):
     EXPLORE = "explore"  # persist + widen MPPI's sampling and forget the plan
     RETREAT = "retreat"  # persist + warm-start the plan back toward an earlier park
     SUBGOAL = "subgoal"  # persist + aim the goal term at an earlier park's end effector for a while
+    DETOUR = "detour"  # persist + aim the goal term beside the wedge (random, across the goal line)
 
     @classmethod
     def parse(cls, value) -> Recovery:
@@ -107,7 +108,9 @@ class SelectConfig:
     retreat_parks: int = 5
     """``retreat`` / ``subgoal``: how many committed parks back the target lies."""
     subgoal_steps: int = 10
-    """``subgoal``: control steps the goal term aims at the earlier park."""
+    """``subgoal`` / ``detour``: control steps the goal term aims at the temporary goal."""
+    detour_distance: float = 0.2
+    """``detour``: distance [m] of the temporary goal from the end effector, across the goal line."""
 
     def __post_init__(self):
         self.recovery = Recovery.parse(self.recovery)
@@ -206,6 +209,7 @@ class CommandSelector:
         self._goal: torch.Tensor | None = None
         self._subgoal_left = 0
         self._radius = float(cost.rejection.radius)
+        self._rng = np.random.default_rng(int(getattr(mppi.config, "seed", 0)))
 
     # -- certificates ---------------------------------------------------------------------------
     def hold_set(self, park: np.ndarray) -> HoldSet:
@@ -383,13 +387,27 @@ class CommandSelector:
             velocity = (target - q_now) / (steps * self.model.dt) - self.model.noise_mean
             mppi.reset(np.broadcast_to(velocity, mppi.mean.shape).copy())
         elif cfg.recovery is Recovery.SUBGOAL and self._subgoal_left == 0:
-            kinematics = self.cost.kinematics
             target = torch.as_tensor(self.parks[0][None], dtype=torch.float32, device=self.device)
-            position, _ = kinematics(target)
+            position, _ = self.cost.kinematics(target)
+            self._aim(position[0])
+        elif cfg.recovery is Recovery.DETOUR and self._subgoal_left == 0:
+            here = torch.as_tensor(q_now[None], dtype=torch.float32, device=self.device)
+            position, _ = self.cost.kinematics(here)
+            ee = position[0].double().cpu().numpy()
+            goal = (self._goal if self._goal is not None else self.cost.goal_position).double().cpu().numpy()
+            line = (goal - ee) / max(np.linalg.norm(goal - ee), 1e-9)
+            side = self._rng.normal(size=3)
+            side -= side.dot(line) * line
+            side /= max(np.linalg.norm(side), 1e-9)
+            self._aim(torch.as_tensor(ee + cfg.detour_distance * side, device=self.device))
+
+    def _aim(self, target: torch.Tensor) -> None:
+        """Aim the goal term at ``target`` (3,) [m] for ``subgoal_steps`` steps and forget the plan."""
+        if self._goal is None:
             self._goal = self.cost.goal_position.clone()
-            self.cost.goal_position.copy_(position[0].to(self.cost.goal_position.dtype))
-            self._subgoal_left = cfg.subgoal_steps
-            mppi.reset()
+        self.cost.goal_position.copy_(target.to(self.cost.goal_position.dtype))
+        self._subgoal_left = self.config.subgoal_steps
+        self.mppi.reset()
 
     def _end_subgoal(self) -> None:
         if self._goal is not None:
