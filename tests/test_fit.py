@@ -189,6 +189,15 @@ def test_bad_files_are_refused_with_one_clear_line(tmp_path, capsys):
         (["--pose-std", "-1"], "pose std"),
         (["--name", "two words"], "--name"),
         (["--into", str(tmp_path / "nope.usda")], "no such file"),
+        (
+            [
+                "--into",
+                os.path.join(os.path.dirname(scenes.__file__), "franka_hearts.usda"),
+                "--name",
+                "Heart1",
+            ],
+            "already has",
+        ),
     ):
         assert main(["fit", str(ok), "--out", out, *argv]) == 2
         err = capsys.readouterr().err

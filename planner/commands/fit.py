@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 from planner.errors import InputError
 
@@ -89,16 +90,19 @@ def run(args) -> int:
     except scenes.SceneError as exc:
         raise InputError(f"--degree/--pose-std/--max-parts: {exc}") from None
     scene = scenes.load(args.into) if args.into else None  # a bad --into fails before the fit
+    if scene is not None:
+        pattern = re.compile(rf"{re.escape(args.name)}(_\d+)?")
+        clash = [ob.name for ob in scene.obstacles if pattern.fullmatch(ob.name.rsplit("/", 1)[-1])]
+        if clash:
+            raise InputError(
+                f"--into {args.into}: it already has an obstacle {clash[0]}; pass another --name"
+            )
     scan = read_scan(args.scan)
     fit = fit_scan(scan, config, name=args.name)
     if scene is None:
         scene = scenes.Scene(
             robot="panda", start=PANDA_READY, delta=0.1, goal_position=DEFAULT_GOAL, goal_radius=0.1
         )
-    taken = {ob.name.rsplit("/", 1)[-1] for ob in scene.obstacles}
-    clash = [ob.name for ob in fit.obstacles if ob.name.rsplit("/", 1)[-1] in taken]
-    if clash:
-        raise InputError(f"--into {args.into}: it already has an obstacle {clash[0]}; pass another --name")
     scene.obstacles = list(scene.obstacles) + fit.obstacles
     scenes.save(scene, out, comment=f"riskmppi fit {args.scan}: {len(fit.obstacles)} obstacle(s) from a scan")
     written = scenes.load(out)  # what the planner will read: the text must parse again
