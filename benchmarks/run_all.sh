@@ -23,3 +23,4 @@ run contact benchmarks/contact.py --device "$device" $([ "$device" = cpu ] && ec
 run gate benchmarks/gate.py --device "$device"
 run plan benchmarks/plan.py --device "$device"
 run tasks benchmarks/tasks.py --device "$device" $([ "$device" = cpu ] && echo --scene scenes/sphere_radius.usda --samples 64 --horizon 8 --runs 1 --tasks 2 --steps 60)
+run fit benchmarks/fit.py --degrees 2 4 6   # CPU only (NumPy/SciPy): scan fitting per degree
