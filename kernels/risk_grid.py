@@ -44,6 +44,7 @@ __all__ = [
     "Z_MAX",
     "RiskGridModel",
     "RiskGrid",
+    "UnboundedRiskError",
     "build_risk_grid",
     "polynomial_on_grid",
     "risk_from_margin",
@@ -107,6 +108,11 @@ def _boundary_max(values: np.ndarray) -> float:
     return float(max(values[[0, -1]].max(), values[:, [0, -1]].max(), values[:, :, [0, -1]].max()))
 
 
+class UnboundedRiskError(ValueError):
+    """An obstacle whose risk stays above the grid's floor far from its origin (a floor plane, an
+    endless pole): no finite box holds it, so it cannot be gridded."""
+
+
 def _find_box(p2_poly, p1_poly, lo, hi, floor: float, search_cells: int = 32, max_half: float = 16.0):
     """Grow [lo, hi] about its centre until the risk on the boundary nodes of a coarse grid is <=
     floor, then tighten it to the nodes above floor plus two coarse cells."""
@@ -119,7 +125,7 @@ def _find_box(p2_poly, p1_poly, lo, hi, floor: float, search_cells: int = 32, ma
             break
         centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
         if half.max() > max_half:
-            raise ValueError(f"the risk stays above {floor:g} beyond {max_half:g} m of the obstacle's origin")
+            raise UnboundedRiskError(f"the risk stays above {floor:g} beyond {max_half:g} m of the obstacle's origin")
         lo, hi = centre - 2.0 * half, centre + 2.0 * half
     above = risk > floor
     if not above.any():

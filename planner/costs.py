@@ -149,7 +149,9 @@ class RiskContourCost:
     P1/P2, ``grid_cells`` cells along each obstacle box's longest side); ``"exact"`` evaluates the
     moment polynomials in float64 at every probe point (kernels/risk_field.py). The cost only steers
     MPPI; the gate certifies against the exact polynomials either way (docs/benchmarks.md compares
-    the two: error near the contours, time per iteration, planning outcomes).
+    the two: error near the contours, time per iteration, planning outcomes). A scene with an
+    obstacle no finite grid holds (a floor plane, an endless pole) gets the exact field
+    (``field_mode`` says which is used).
 
     robot; obstacles (scenes' UncertainObstacle list); delta_o; motion (gate.MotionUncertainty);
     dt [s]; delta_ell for the inflation scale; sample_count N, horizon H; device.
@@ -178,7 +180,7 @@ class RiskContourCost:
         import warp as wp
 
         from kernels.risk_field import RiskField, risk_polynomials
-        from kernels.risk_grid import RiskGrid, build_risk_grid
+        from kernels.risk_grid import RiskGrid, UnboundedRiskError, build_risk_grid
 
         from .link_ellipsoids import LinkEllipsoids, inflation_scale
         from .warp_bridge import to_torch, to_warp
@@ -214,13 +216,18 @@ class RiskContourCost:
         self.probe = probe.to(device)  # (P, 3) in the unit ball
         probe = self.probe
         self.obstacle_count = len(obstacles)
+        model = None
         if field == "grid":
             # the grid's box holds every risk above floor; below the cost's threshold nothing is lost
             floor = min(0.01, 0.5 * self.margin * self.delta_o) if self.margin > 0 else 0.01
             moments = [(o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in obstacles]
             transforms = np.array([o.world_to_local for o in obstacles]).reshape(-1, 4, 4)
-            model = build_risk_grid(moments, transforms, floor=floor, cells=grid_cells,
-                                    bounds=[o.bounds for o in obstacles])  # fmt: skip
+            try:
+                model = build_risk_grid(moments, transforms, floor=floor, cells=grid_cells,
+                                        bounds=[o.bounds for o in obstacles])  # fmt: skip
+            except UnboundedRiskError:  # a floor plane or an endless pole: no box holds it
+                self.field_mode = "exact"
+        if model is not None:
             self.grid = RiskGrid(model, device)
             self._probe_wp = to_warp(probe.float().contiguous(), wp.vec3, "probes")
             self.ellipsoid_costs = torch.zeros(n, h, self.centres.shape[2], dtype=torch.float32, device=device)

@@ -250,3 +250,26 @@ def test_risk_contour_cost_step_inflation_is_the_gates_one_step_rule(scenes_dir,
     assert np.abs(value_grown[:, -1] - value[:, -1]).max() > 1.0
     with pytest.raises(ValueError, match="inflation"):
         RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, inflation="open", **kwargs)
+
+
+def test_risk_contour_cost_on_an_endless_obstacle_uses_the_exact_field(scenes_dir, tmp_path, rng):
+    """An endless pole (no finite grid box holds its risk) used to raise from the grid build;
+    the cost now evaluates the exact field and agrees with field='exact'."""
+    import scenes
+    from planner.costs import RiskContourCost
+    from planner.gate import MotionUncertainty
+    from scenes.robots import load_robot
+
+    text = (scenes_dir / "sphere_radius.usda").read_text().replace("x**2 + y**2 + z**2 - w**2", "x**2 + y**2 - w**2")
+    (tmp_path / "pole.usda").write_text(text)
+    scene = scenes.load(tmp_path / "pole.usda")
+    robot = load_robot("panda")
+    args = (robot, scene.obstacles, 0.05, MotionUncertainty(0.2, 0.2, True), 0.02, 2.5e-4)
+    gridded = RiskContourCost(*args, sample_count=3, horizon=2)
+    exact = RiskContourCost(*args, sample_count=3, horizon=2, field="exact")
+    assert gridded.field_mode == "exact"
+    q = np.asarray(scene.start) + rng.normal(0, 0.4, size=(3, 2, 7))
+    states = torch.tensor(np.concatenate([q, np.zeros_like(q)], axis=-1), dtype=torch.float32)
+    value = gridded(states)
+    assert value.max().item() > 0.0
+    torch.testing.assert_close(value, exact(states))
