@@ -34,6 +34,7 @@ with ``end=``), so one certifier call certifies both the step and the next park.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -81,15 +82,16 @@ class HoldModel:
         """Per-joint std dt s [rad] of one step's landing point."""
         return self.dt * self.noise_std
 
-    @property
+    @cached_property
     def scale(self) -> float:
         """r: the Mahalanobis radius of S(p) (0 without motion noise)."""
         if self.sigma <= 0:
             return 0.0
         return inflation_scale(self.delta_ell, self.nq, self.distribution)
 
+    @cached_property
     def radius(self) -> np.ndarray:
-        """(E,) R_e [m] of the hold ellipsoids (module docstring)."""
+        """(E,) R_e [m] of the hold ellipsoids (module docstring); computed once per run."""
         rho = np.asarray(self.reach, dtype=np.float64)
         return self.scale * self.sigma * np.sqrt((rho**2).sum(axis=1)) + self.tolerance * rho.sum(axis=1)
 
@@ -97,7 +99,7 @@ class HoldModel:
         """The hold set S(park) with its hold ellipsoids; links: planner.link_ellipsoids.LinkEllipsoids."""
         park = np.asarray(park, dtype=np.float64).reshape(self.nq).copy()
         centres, axes = links.nominal(park)
-        return HoldSet(park, self, centres, inflate_axes(axes, self.radius()))
+        return HoldSet(park, self, centres, inflate_axes(axes, self.radius))
 
 
 @dataclass(frozen=True)
