@@ -173,8 +173,8 @@ def test_gated_run_with_the_contact_cost_reaches_the_goal(sphere_scene):
     out = loop.run().outcome
     assert out["collision"] == "contact"
     assert out["success"], out
-    assert out["uncertified_fallbacks"] == 0 and out["audit"]["collision_frequency"] == 0.0
-    assert out["certified_steps"] + out["fallbacks"] == out["steps"]
+    assert out["uncertified_commands"] == 0 and out["audit"]["collision_frequency"] == 0.0
+    assert out["certified_steps"] == out["steps"]  # plan steps and holds, every one certified
 
 
 @pytest.mark.cuda
