@@ -43,7 +43,7 @@ def error_table(scene, cells_list: list[int]) -> None:
     from kernels import risk_grid
     from kernels.risk_grid import RiskGrid, build_risk_grid
 
-    moments = [(o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in scene.obstacles]
+    moments = [(o.mean_polynomial.to_arrays(), o.variance_polynomial.to_arrays()) for o in scene.obstacles]
     transforms = np.array([o.world_to_local for o in scene.obstacles])
     print("\nfield error (risk, absolute) at 200,000 uniform points per obstacle box; near = 0.03 < risk < 0.5")
     print(f"{'cells':>6} {'build s':>8} {'obstacle':<28} {'nodes':>15} {'max':>7} {'mean':>8} {'near max':>9} "

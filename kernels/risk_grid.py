@@ -4,18 +4,21 @@ The obstacles do not move during a run, so MPPI's risk cost need not evaluate th
 moment polynomials (kernels/risk_field.py) at every probe point of every iteration. Once per
 scene each obstacle i gets a regular grid in its local frame holding the *standardised margin*
 
-    z_i(p) = P2 / sqrt(P1 - P2^2)       (mean of o over its standard deviation; clipped to +-Z_MAX)
+    z_i(p) = P2 / sqrt(V)               (mean of o over its standard deviation; clipped to +-Z_MAX)
 
 from which the Cantelli bound is recovered exactly as
 
-    risk = (P1 - P2^2) / P1 = 1 / (1 + z^2)   if z > 0,        1   if z <= 0.
+    risk = V / (V + P2^2) = 1 / (1 + z^2)   if z > 0,        1   if z <= 0.
+
+(V = P1 - P2^2 is the obstacle's variance polynomial, formed from the parameter covariances so that
+it does not cancel: scenes/obstacle.py.)
 
 Why z and not the risk itself: for o = f(p) - w the margin z = (f - E w) / std(w) is a scaled
 polynomial, smooth across the contour, while the risk falls from 1 to ~0 across a shell thinner
 than a grid cell (franka_hearts' second heart: std(w) = 0.01). Interpolating z instead of the risk
 cuts the error near the contours 2-6x (mean) and ~4x (max) at the same grid (docs/benchmarks.md).
 
-Build (host, float64, from the exact P1/P2 coefficients): on a tensor grid a polynomial is three
+Build (host, float64, from the exact P2/V coefficients): on a tensor grid a polynomial is three
 small contractions, P(x_a, y_b, z_c) = sum_{ijk} C_ijk x_a^i y_b^j z_c^k (Vandermonde factors), so
 a 96^3 grid of a degree-12 polynomial takes milliseconds. The box is grown until the risk on its
 boundary nodes is at most ``floor`` and then tightened to the nodes above it plus two cells; outside
@@ -88,20 +91,19 @@ def risk_from_margin(z: np.ndarray) -> np.ndarray:
     return np.where(z > 0, 1.0 / (1.0 + np.square(z)), 1.0)
 
 
-def _margin(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
-    """z = P2 / sqrt(P1 - P2^2), +-Z_MAX where the variance vanishes (a certain obstacle)."""
-    variance = p1 - p2 * p2
+def _margin(variance: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    """z = P2 / sqrt(V), +-Z_MAX where the variance vanishes (a certain obstacle)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         z = np.where(variance > 0, p2 / np.sqrt(np.where(variance > 0, variance, 1.0)), np.sign(p2) * np.inf)
     z = np.where(np.isnan(z), 0.0, z)
     return np.clip(z, -Z_MAX, Z_MAX)
 
 
-def _margin_on_box(p2_poly, p1_poly, lo, hi, counts) -> tuple[np.ndarray, list[np.ndarray]]:
+def _margin_on_box(p2_poly, variance_poly, lo, hi, counts) -> tuple[np.ndarray, list[np.ndarray]]:
     axes = [np.linspace(lo[k], hi[k], int(counts[k])) for k in range(3)]
     p2 = polynomial_on_grid(*p2_poly, axes)
-    p1 = polynomial_on_grid(*p1_poly, axes)
-    return _margin(p1, p2), axes
+    variance = polynomial_on_grid(*variance_poly, axes)
+    return _margin(variance, p2), axes
 
 
 def _boundary_max(values: np.ndarray) -> float:
@@ -113,13 +115,13 @@ class UnboundedRiskError(ValueError):
     endless pole): no finite box holds it, so it cannot be gridded."""
 
 
-def _find_box(p2_poly, p1_poly, lo, hi, floor: float, search_cells: int = 32, max_half: float = 16.0):
+def _find_box(p2_poly, variance_poly, lo, hi, floor: float, search_cells: int = 32, max_half: float = 16.0):
     """Grow [lo, hi] about its centre until the risk on the boundary nodes of a coarse grid is <=
     floor, then tighten it to the nodes above floor plus two coarse cells."""
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     counts = np.full(3, search_cells + 1)
     while True:
-        z, axes = _margin_on_box(p2_poly, p1_poly, lo, hi, counts)
+        z, axes = _margin_on_box(p2_poly, variance_poly, lo, hi, counts)
         risk = risk_from_margin(z)
         if _boundary_max(risk) <= floor:
             break
@@ -241,10 +243,11 @@ def build_risk_grid(
     cells: int = 96,
     bounds=None,
 ) -> RiskGridModel:
-    """Grids of z = P2 / sqrt(P1 - P2^2) for each obstacle (module doc), float64 build, cached.
+    """Grids of z = P2 / sqrt(V) for each obstacle (module doc), float64 build, cached.
 
-    moment_polynomials: per obstacle ((P2 exponents (M, 3), coefficients (M,)), (P1 exponents,
-    coefficients)) in the local frame. world_to_local: (K, 4, 4). floor: the risk the box boundary
+    moment_polynomials: per obstacle ((P2 exponents (M, 3), coefficients (M,)), (V exponents,
+    coefficients)) in the local frame (``UncertainObstacle.mean_polynomial`` and
+    ``variance_polynomial``). world_to_local: (K, 4, 4). floor: the risk the box boundary
     must be below. cells: grid cells along the box's longest side (the spacing is the same on every
     axis). bounds: optional per-obstacle local (min (3,), max (3,)) to start the box search from
     (default a 0.25 m cube about the local origin). Results are cached per process by content.
@@ -269,10 +272,10 @@ def build_risk_grid(
         return cached
     start = time.perf_counter()
     margins, counts, lowers, spacings = [], [], [], []
-    for index, (p2_poly, p1_poly) in enumerate(moment_polynomials):
+    for index, (p2_poly, variance_poly) in enumerate(moment_polynomials):
         given = None if bounds is None else bounds[index]
         lo, hi = (np.full(3, -0.125), np.full(3, 0.125)) if given is None else given
-        box = _find_box(p2_poly, p1_poly, lo, hi, floor)
+        box = _find_box(p2_poly, variance_poly, lo, hi, floor)
         if box is None:  # risk <= floor everywhere: one cell at z_max
             lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
             z = np.full((2, 2, 2), Z_MAX)
@@ -282,7 +285,7 @@ def build_risk_grid(
             step = float((hi - lo).max()) / int(cells)
             count = np.maximum(np.ceil((hi - lo) / step).astype(np.int64) + 1, 2)
             hi = lo + step * (count - 1)
-            z, _ = _margin_on_box(p2_poly, p1_poly, lo, hi, count)
+            z, _ = _margin_on_box(p2_poly, variance_poly, lo, hi, count)
             step = np.full(3, step)
         margins.append(z)
         counts.append(np.asarray(count, np.int64))

@@ -220,7 +220,7 @@ class RiskContourCost:
         if field == "grid":
             # the grid's box holds every risk above floor; below the cost's threshold nothing is lost
             floor = min(0.01, 0.5 * self.margin * self.delta_o) if self.margin > 0 else 0.01
-            moments = [(o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in obstacles]
+            moments = [(o.mean_polynomial.to_arrays(), o.variance_polynomial.to_arrays()) for o in obstacles]
             transforms = np.array([o.world_to_local for o in obstacles]).reshape(-1, 4, 4)
             try:
                 model = build_risk_grid(moments, transforms, floor=floor, cells=grid_cells,

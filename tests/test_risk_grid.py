@@ -18,7 +18,7 @@ SCENES = ["franka_hearts", "ur5e_rebar", "sphere_radius"]
 
 
 def grid_model(scene, floor=0.01, cells=48):
-    moments = [(o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in scene.obstacles]
+    moments = [(o.mean_polynomial.to_arrays(), o.variance_polynomial.to_arrays()) for o in scene.obstacles]
     transforms = np.array([o.world_to_local for o in scene.obstacles])
     return build_risk_grid(moments, transforms, floor=floor, cells=cells, bounds=[o.bounds for o in scene.obstacles])
 
@@ -152,15 +152,11 @@ def test_ellipsoid_cost_kernel_matches_float64_reference(threshold, scenes_dir, 
 
 def test_margin_clip_and_certain_obstacle():
     """A deterministic obstacle (variance 0): z = +-Z_MAX, risk 1 inside, 1e-4 outside."""
-    # o = x^2 + y^2 + z^2 - 0.01 with no parameter: P2 = o, P1 = o^2
+    # o = x^2 + y^2 + z^2 - 0.01 with no parameter: P2 = o, V = 0
     e2 = np.array([[2, 0, 0], [0, 2, 0], [0, 0, 2], [0, 0, 0]])
     c2 = np.array([1.0, 1.0, 1.0, -0.01])
-    p1 = np.zeros((5, 5, 5))
-    for (a, ca) in zip(e2, c2):
-        for (b, cb) in zip(e2, c2):
-            p1[tuple(a + b)] += ca * cb
-    e1 = np.argwhere(p1 != 0)
-    model = build_risk_grid([((e2, c2), (e1, p1[tuple(e1.T)]))], np.eye(4)[None], floor=0.01, cells=16)
+    no_variance = (np.zeros((0, 3), np.int32), np.zeros(0))
+    model = build_risk_grid([((e2, c2), no_variance)], np.eye(4)[None], floor=0.01, cells=16)
     grid = RiskGrid(model, "cpu")
     risk = grid.evaluate(np.array([[0.0, 0.0, 0.0], [0.02, -0.03, 0.01], [0.3, 0.0, 0.0], [0.0, 0.2, 0.2]]))[:, 0]
     np.testing.assert_allclose(risk, [1.0, 1.0, 1.0 / (1.0 + Z_MAX**2), 1.0 / (1.0 + Z_MAX**2)], rtol=1e-5)
