@@ -150,7 +150,7 @@ class ClosedLoopConfig:
     gate before the arm holds."""
     reoptimize_iterations: int = 1
     """MPPI iterations per re-optimisation."""
-    recovery: str = "retreat"
+    recovery: str = "detour"
     """How the command choice leaves a wedge after ``recover_after`` hold steps in a row:
     ``none`` | ``persist`` | ``repel`` | ``explore`` | ``retreat`` | ``subgoal`` | ``detour`` (planner/loop/select.py;
     measured in docs/benchmarks.md)."""

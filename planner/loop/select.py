@@ -22,7 +22,9 @@ applied as PLAN with ``certified=False``.
 
 Leaving a wedge (``Recovery``): after ``recover_after`` hold steps in a row the selector helps
 the optimiser out of the state where every candidate is rejected; docs/benchmarks.md measures
-the modes on the wedge tasks. While holding, the rejected commands stay penalised (the arm is
+the modes on the wedge task (franka_hearts, the first --through-obstacles task, N = 100): only
+``detour`` (the default) reached the goal (108 steps, 25 holds); ``retreat`` ended 0.13 m from
+it, ``subgoal`` 0.28 m, ``none`` and ``repel`` stayed wedged at 0.40 m. While holding, the rejected commands stay penalised (the arm is
 still where they were rejected) in every mode except ``none``.
 """
 
@@ -97,7 +99,7 @@ class SelectConfig:
     """First commands of this many lowest-cost samples tried after the re-optimisations."""
     reoptimize_iterations: int = 1
     """MPPI iterations per re-optimisation."""
-    recovery: Recovery = Recovery.RETREAT
+    recovery: Recovery = Recovery.DETOUR
     """How to leave a wedge (module docstring; docs/benchmarks.md measures the modes)."""
     recover_after: int = 3
     """Hold steps in a row before the recovery acts (``explore``, ``retreat``, ``subgoal``)."""
