@@ -202,13 +202,11 @@ def monomial_moments(distributions, monomials):
             return value
 
         means = [product(a) for a in monomials]
-        cov = [
-            [
-                product(tuple(x + y for x, y in zip(a, b))) - means[m] * means[n]
-                for n, b in enumerate(monomials)
-            ]
-            for m, a in enumerate(monomials)
-        ]
+        cov = [[None] * count for _ in range(count)]
+        for m, a in enumerate(monomials):
+            for n in range(m, count):
+                both = tuple(x + y for x, y in zip(a, monomials[n]))
+                cov[m][n] = cov[n][m] = product(both) - means[m] * means[n]
         return means, cov
 
     def scale(a) -> mpmath.mpf:
@@ -220,11 +218,11 @@ def monomial_moments(distributions, monomials):
             coarse = evaluate()
         with mpmath.workdps(2 * digits):
             fine = evaluate()
+            upper = [(m, n) for m in range(count) for n in range(m, count)]
             pairs = [(coarse[0][m], fine[0][m], scale(monomials[m])) for m in range(count)]
-            for m in range(count):
-                for n in range(count):
-                    both = tuple(x + y for x, y in zip(monomials[m], monomials[n]))
-                    pairs.append((coarse[1][m][n], fine[1][m][n], scale(both)))
+            for m, n in upper:
+                both = tuple(x + y for x, y in zip(monomials[m], monomials[n]))
+                pairs.append((coarse[1][m][n], fine[1][m][n], scale(both)))
             tiny, floor = mpmath.mpf(2) ** -64, mpmath.mpf(10) ** -30
             if all(abs(a - b) <= tiny * abs(b) or abs(a - b) <= floor * s for a, b, s in pairs):
                 values, magnitudes = [], []
@@ -233,10 +231,11 @@ def monomial_moments(distributions, monomials):
                     error = abs(mpmath.mpf(value) - b) + abs(a - b) + abs(b) * mpmath.mpf(2) ** -60
                     values.append(value)
                     magnitudes.append(float(abs(b) + error / MOMENT_RELATIVE_ERROR) * (1 + 2.0**-50))
-                mean = np.array(values[:count])
-                cov = np.array(values[count:]).reshape(count, count)
-                mean_mag = np.array(magnitudes[:count])
-                cov_mag = np.array(magnitudes[count:]).reshape(count, count)
+                mean, mean_mag = np.array(values[:count]), np.array(magnitudes[:count])
+                cov, cov_mag = np.zeros((count, count)), np.zeros((count, count))
+                rows, cols = np.array(upper, dtype=np.int64).reshape(-1, 2).T
+                cov[rows, cols] = cov[cols, rows] = values[count:]
+                cov_mag[rows, cols] = cov_mag[cols, rows] = magnitudes[count:]
                 return mean, cov, mean_mag, cov_mag
         digits *= 2
     texts = ", ".join(d.text for d in distributions)

@@ -153,8 +153,11 @@ class UncertainObstacle:
 
     @cached_property
     def second_moment_polynomial(self) -> Polynomial:
-        """P1(p) = E[o(p, w)^2] in local coordinates (the falsifier's form; prefer V for bounds)."""
-        return self._expect(self.polynomial * self.polynomial)
+        """P1(p) = E[o(p, w)^2] = V + P2^2 in local coordinates (the falsifier's form; prefer V for
+        bounds). Formed from V and P2, not by expanding o^2 in every variable (20 s for a fitted
+        degree-8 scan with four parameters, against 0.1 s)."""
+        p2 = self.mean_polynomial
+        return self.variance_polynomial + p2 * p2
 
     @cached_property
     def parameter_moments(self) -> ParameterMoments:
@@ -191,15 +194,23 @@ class UncertainObstacle:
         return a_p2, self._quadratic_form(pm.covariance_magnitude, absolute=True)
 
     def _quadratic_form(self, matrix: np.ndarray, absolute: bool) -> Polynomial:
+        """sum_mn matrix_mn h_m h_n (|h| with ``absolute``): with H the (M, T) coefficients of the
+        h_m over their T spatial monomials e_t, the coefficient of x^(e_s + e_t) is (H^T matrix H)_st."""
         pm = self.parameter_moments
-        spatial = [_absolute(h) for h in pm.spatial] if absolute else list(pm.spatial)
-        out = Polynomial(SPATIAL, {})
-        for m in range(len(spatial)):
-            for n in range(m, len(spatial)):
-                weight = matrix[m, n] * (1.0 if m == n else 2.0)
-                if weight != 0.0:
-                    out = out + (spatial[m] * spatial[n]).scale(weight)
-        return out
+        basis = sorted({e for h in pm.spatial for e in h.terms})
+        if not basis:
+            return Polynomial(SPATIAL, {})
+        column = {e: i for i, e in enumerate(basis)}
+        H = np.zeros((len(pm.spatial), len(basis)))
+        for m, h in enumerate(pm.spatial):
+            for e, c in h.terms.items():
+                H[m, column[e]] = abs(c) if absolute else c
+        gram = H.T @ np.asarray(matrix, dtype=np.float64) @ H  # (T, T)
+        exponents = np.array(basis, dtype=np.int64)
+        sums = (exponents[:, None, :] + exponents[None, :, :]).reshape(-1, 3)
+        keys, inverse = np.unique(sums, axis=0, return_inverse=True)
+        coefficients = np.bincount(inverse.ravel(), weights=gram.ravel(), minlength=len(keys))
+        return Polynomial(SPATIAL, {tuple(int(v) for v in k): float(c) for k, c in zip(keys, coefficients)})
 
     def safety_polynomial(self, delta: float) -> Polynomial:
         """q(p) = P2^2 - (1 - Delta) P1 = Delta P2^2 - (1 - Delta) V; q >= 0 and P2 > 0 on C(Delta).
