@@ -3,7 +3,9 @@ Ray == serial, and the generated report (~2-3 min on the 2-core CPU, most of it 
 
 from __future__ import annotations
 
+import itertools
 import json
+import pathlib
 import statistics
 
 import pytest
@@ -28,6 +30,7 @@ scene = "scenes/sphere_radius.usda"
 device = "cpu"
 dynamics = ["integrator"]
 runs = 1
+sweep = "samples"
 [tasks]
 sets = ["scene", "random"]
 count = 1
@@ -198,8 +201,10 @@ def test_report_tables_and_figures_follow_the_records(serial_results, tmp_path):
     for path in figures:
         assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
         assert f"]({path.split('/')[-1]})" in text  # linked relative to the report
-    for task_set in ("scene", "random"):
-        group = [r for r in records if r["task_set"] == task_set]
+    assert sorted(pathlib.Path(f).name for f in figures) == [
+        "experiments_tiny_success.png", "experiments_tiny_sweep.png", "experiments_tiny_ttg.png"]  # fmt: skip
+    for task_set, samples in itertools.product(("scene", "random"), (24, 32)):
+        group = [r for r in records if r["task_set"] == task_set and r["parameters"]["samples"] == samples]
         row = summarise(group)
         wins = [r["outcome"] for r in group if r["outcome"]["success"]]
         assert row["successes"] == len(wins) and row["runs"] == len(group)
@@ -208,7 +213,7 @@ def test_report_tables_and_figures_follow_the_records(serial_results, tmp_path):
             wall = [o["time_to_goal_s"] / 0.02 / o["replan_hz"] for o in wins]
             assert row["ttg_wall_s"] == pytest.approx(statistics.fmean(wall))
         assert row["audit_max"] == max(r["outcome"]["audit"]["collision_frequency"] for r in group)
-        assert f"| integrator | {row['successes']}/{row['runs']} " in text
+        assert f"| integrator, samples = {samples} | {row['successes']}/{row['runs']} " in text
     assert json.loads(results.read_text().splitlines()[0])["experiment"]["name"] == "tiny"
 
 
