@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from planner.cli import main
 
 KEYS = {
@@ -72,3 +74,16 @@ def test_plan_refuses_a_start_that_cannot_be_held(scenes_dir, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "/World/Obstacles/Sphere" in err and "margin" in err and "holding" in err
     assert len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("command", ["plan", "collect"])
+def test_a_negative_seed_is_an_argument_error(command, scenes_dir, tmp_path, capsys):
+    argv = [command, str(scenes_dir / "sphere_radius.usda"), "--seed", "-1"]
+    if command == "collect":
+        argv += ["--out", str(tmp_path / "data.npz")]
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--seed: expected a non-negative integer, got -1" in err and "Traceback" not in err
+    assert not (tmp_path / "data.npz").exists()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["delta_argument", "positive_int"]
+__all__ = ["delta_argument", "positive_int", "seed"]
 
 
 def delta_argument(scene, value: float | None, flag: str = "--risk") -> float:
@@ -30,4 +30,17 @@ def positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def seed(text: str) -> int:
+    """argparse ``type`` for seeds: an integer >= 0 (NumPy's generators refuse negative seeds)."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
     return value

@@ -5,6 +5,8 @@ Writes an ``rmdesko.dataset`` ``.npz`` file (format in rmdesko/dataset.py) and p
 
 from __future__ import annotations
 
+from planner.commands import seed as seed_type
+
 HELP = "collect a training dataset of noisy rollouts around a nominal trajectory of a scene"
 
 
@@ -30,7 +32,7 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "--nominal", choices=["interpolate", "mppi"], default=d.nominal, help="nominal trajectory"
     )
-    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--seed", type=seed_type, default=d.seed)
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
 
 

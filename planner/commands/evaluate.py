@@ -8,6 +8,8 @@ of DATA), with the nominal integrator as a reference column; ``--png`` writes th
 
 from __future__ import annotations
 
+from planner.commands import seed as seed_type
+
 HELP = "prediction error of trained dynamics models on held-out rollouts (Table I, Fig. 4)"
 
 
@@ -25,7 +27,7 @@ def add_arguments(parser) -> None:
         default="all",
         help="state entries scored: all (Table I), joint positions q, or velocities qd",
     )
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=seed_type, default=0)
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
 

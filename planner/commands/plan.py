@@ -37,6 +37,7 @@ import math
 import sys
 
 from planner.commands import positive_int as _positive_int
+from planner.commands import seed as seed_type
 from planner.errors import InputError
 
 HELP = "plan and execute a risk-bounded trajectory from the scene's start to its goal"
@@ -77,7 +78,7 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:K (default cpu)")
     parser.add_argument(
-        "--seed", type=int, default=0, metavar="S", help="seed of sampling and noise (default 0)"
+        "--seed", type=seed_type, default=0, metavar="S", help="seed of sampling and noise (default 0)"
     )
     parser.add_argument(
         "--steps", type=_positive_int, default=None, metavar="MAX", help="step budget (default 400)"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from planner.commands import seed as seed_type
+
 HELP = "train a learned dynamics model (rmdesko, rmdesko-n, rmdesko-a, dku, lstm, mlp, transformer)"
 
 
@@ -36,7 +38,7 @@ def add_arguments(parser) -> None:
         default=d.position_weight,
         help="loss weight of the joint positions relative to the velocities (1: plain MSE)",
     )
-    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--seed", type=seed_type, default=d.seed)
     parser.add_argument("--max-seconds", type=float, default=None, help="stop after this wall time")
     parser.add_argument("--log-every", type=int, default=d.log_every, help="epochs between progress lines")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
