@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import pickle
 from typing import Any
 
 import torch
@@ -69,7 +70,10 @@ def load_weights(
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types (UnpicklingError, RuntimeError, EOFError...)
-        raise WeightsError(f"{path}: not a readable weights file ({type(exc).__name__}: {exc})") from exc
+        # one line: torch's weights_only message runs to a page and advises weights_only=False
+        lines = str(exc).strip().splitlines()
+        detail = "not a torch weights file" if isinstance(exc, pickle.UnpicklingError) or not lines else lines[0]
+        raise WeightsError(f"{path}: not a readable weights file ({type(exc).__name__}: {detail})") from exc
     if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
         raise WeightsError(
             f"{path}: not a riskmppi dynamics weights file (format {WEIGHTS_FORMAT!r} expected)"

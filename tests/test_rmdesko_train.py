@@ -107,3 +107,13 @@ def test_corrupt_and_mismatched_weights_are_refused(tmp_path):
         load_weights(mismatched)
     with pytest.raises(FileNotFoundError):
         load_weights(tmp_path / "absent.pt")
+
+
+def test_a_file_that_is_not_a_weights_file_is_refused_in_one_line(tmp_path):
+    """torch's weights_only refusal is a page long (and advises weights_only=False); the error the
+    CLI prints must be one line."""
+    text = tmp_path / "mesh.obj"
+    text.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(WeightsError, match="not a readable weights file") as info:
+        load_weights(text)
+    assert "\n" not in str(info.value) and "weights_only" not in str(info.value)
