@@ -10,6 +10,7 @@ task set. Columns (means over runs unless said; "successful" = reached the goal 
     TTG wall [s]       steps to the goal / the run's measured replanning rate: the wall time the
                        same run takes on the machine that ran it, mean over successful runs
     length [m]         end-effector path length, mean over successful runs (the paper's "Length")
+    final dist. [m]    end effector to goal at the end of the run, mean over all runs
     cert. failures     commands the gate rejected, per run
     holds              steps the arm held at its certified park instead of moving, per run
     uncertified        commands applied without a certificate, total over runs
@@ -152,6 +153,7 @@ def summarise(records: list[dict]) -> dict:
         "ttg_sim_s": _mean([o["time_to_goal_s"] for _, o in wins]),
         "ttg_wall_s": _mean(ttg_wall),
         "length_m": _mean([o["path_length_m"] for _, o in wins]),
+        "final_distance_m": _mean([o.get("final_goal_distance_m") for o in outcomes]),
         "certification_failures": _mean([o.get("certification_failures") for o in outcomes]),
         "holds": None if holds is None else _mean(holds),
         "uncertified_commands": None if uncertified is None else int(sum(uncertified)),
@@ -221,9 +223,9 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
     task_sets = [s for s in ("through_obstacles", "random", "scene") if any(k[0] == s for k in groups)]
     for task_set in task_sets:
         lines += [f"### {TASK_SET_TITLES.get(task_set, task_set)}", ""]
-        lines.append("| dynamics | success | TTG sim [s] | TTG wall [s] | length [m] | cert. failures | holds "
+        lines.append("| dynamics | success | TTG sim [s] | TTG wall [s] | length [m] | final dist. [m] | cert. failures | holds "
                      "| uncertified | stalled | tube exits | audit max | audit mean | Hz | paper |")  # fmt: skip
-        lines.append("| --- |" + " ---: |" * 12 + " --- |")
+        lines.append("| --- |" + " ---: |" * 13 + " --- |")
         for (ts, dynamics, _), group in groups.items():
             if ts != task_set:
                 continue
@@ -232,7 +234,7 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
             lines.append(
                 f"| {_group_label(dynamics, sweep, value)} | {row['successes']}/{row['runs']} "
                 f"({100 * row['success_rate']:.0f} %) | {_fmt(row['ttg_sim_s'], none='-')} | {_fmt(row['ttg_wall_s'], '.1f', '-')} "
-                f"| {_fmt(row['length_m'], '.3f', '-')} | {_fmt(row['certification_failures'], '.1f')} "
+                f"| {_fmt(row['length_m'], '.3f', '-')} | {_fmt(row['final_distance_m'], '.3f')} | {_fmt(row['certification_failures'], '.1f')} "
                 f"| {_fmt(row['holds'], '.1f')} | {_fmt(row['uncertified_commands'], 'd')} | {_fmt(row['stalled'], 'd')} "
                 f"| {_fmt(row['tube_exits'], 'd')} | {_fmt(row['audit_max'], '.3f')} | {_fmt(row['audit_mean'], '.4f')} "
                 f"| {_fmt(row['replan_hz'], '.1f')} | {_paper_cell(table, dynamics, value)} |"
@@ -244,7 +246,8 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
                     (r["dynamics"], _canonical(None if sweep is None else r["parameters"].get(sweep)))
                 ].append(r)
         lines.append("")
-        for (dynamics, value), group in per_task.items():
+        for (dynamics, _), group in per_task.items():
+            value = None if sweep is None else group[0]["parameters"].get(sweep)
             counts = defaultdict(lambda: [0, 0])
             for r in group:
                 counts[r["task"]][0] += bool(r["outcome"]["success"])
