@@ -92,6 +92,16 @@ def test_bad_input_on_the_command_line_is_one_line_exit_2(tmp_path, capsys):
 
 
 def test_shipped_specs_declare_the_papers_grids():
+    shipped = {load_spec(path).name for path in SPECS.glob("*.toml")}
+    assert {
+        "table2",
+        "table3",
+        "table4",
+        "table5",
+        "ur5e",
+        "table2_cpu_reduced",
+        "ur5e_cpu_reduced",
+    } <= shipped
     table2 = load_spec(SPECS / "table2.toml")
     assert sorted(table2.dynamics) == ["lstm", "newton", "rmdesko", "transformer"]
     assert table2.task_sets == ["through_obstacles", "random"] and table2.runs == 10
