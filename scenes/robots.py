@@ -279,6 +279,24 @@ class RobotDescription:
             tuple(sorted(self.mimic_joints.items())),
         )
 
+    def reach(self) -> float:
+        """An upper bound [m] on |p_ee(q)| over every q within the limits, p_ee the end effector's
+        origin in the base frame: rotations keep lengths, so it is at most the sum of the joint
+        origins' offsets on the path from the root, the link's offset and each prismatic joint's
+        largest travel."""
+        chain = self.kinematic_chain()
+        link = chain.link_index(self.end_effector_link)
+        total = float(np.linalg.norm(chain.link_offset[link][:3, 3]))
+        s = int(chain.link_segment[link])
+        while s > 0:
+            total += float(np.linalg.norm(chain.segment_origin[s][:3, 3]))
+            if chain.segment_type[s] == JOINT_PRISMATIC:
+                i = int(chain.segment_q_index[s])
+                ends = chain.segment_scale[s] * np.array([self.lower[i], self.upper[i]]) + chain.segment_offset[s]
+                total += float(np.abs(ends).max())
+            s = int(chain.segment_parent[s])
+        return total
+
     def collision_shapes(self, link: str) -> list[GeometryShape]:
         """The ``<collision>`` elements of one link, in that link's frame."""
         if link not in self.urdf.collisions:

@@ -87,3 +87,13 @@ def test_a_negative_seed_is_an_argument_error(command, scenes_dir, tmp_path, cap
     err = capsys.readouterr().err
     assert "--seed: expected a non-negative integer, got -1" in err and "Traceback" not in err
     assert not (tmp_path / "data.npz").exists()
+
+
+def test_plan_refuses_a_goal_beyond_the_arms_reach(scenes_dir, tmp_path, capsys):
+    text = (scenes_dir / "sphere_radius.usda").read_text().replace("(0.5, 0.2, 0.35)", "(3, 0.2, 0.35)")
+    assert "(3, 0.2, 0.35)" in text
+    (tmp_path / "far.usda").write_text(text)
+    assert main(["plan", str(tmp_path / "far.usda"), "--samples", "8", "--horizon", "2", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "beyond its reach" in err and "\n" not in err
+    assert not list(tmp_path.glob("run*"))

@@ -144,6 +144,23 @@ def add_arguments(parser) -> None:
     add_view_arguments(parser)
 
 
+def _check_goal_in_reach(scene, goal) -> None:
+    """Refuse a goal sphere that lies entirely beyond the arm's reach (``RobotDescription.reach``,
+    an upper bound from the base at the world origin): planning could only run out of steps."""
+    import numpy as np
+
+    from scenes.robots import load_scene_robot
+
+    robot = load_scene_robot(scene)
+    distance, reach = float(np.linalg.norm(goal)), robot.reach()
+    if distance - scene.goal_radius > reach:
+        where = ", ".join(f"{v:g}" for v in np.asarray(goal, dtype=float))
+        raise InputError(
+            f"goal ({where}) is {distance:.3g} m from the base of {robot.name}, beyond its reach "
+            f"(at most {reach:.3g} m to {robot.end_effector_link}, goal radius {scene.goal_radius:g} m)"
+        )
+
+
 def run(args) -> int:
     import scenes
     from planner.closed_loop import ClosedLoop, ClosedLoopConfig
@@ -209,6 +226,7 @@ def run(args) -> int:
             raise InputError(f"--task {args.task}: expected a task index >= 0")
         task = generate_tasks(scene, args.task + 1, seed=args.seed)[args.task]
         start, goal = task.start, task.goal_position
+    _check_goal_in_reach(scene, scene.goal_position if goal is None else goal)
 
     def progress(step: int, info: dict) -> None:
         if step % 10 == 0:
