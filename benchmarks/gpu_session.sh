@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# One GPU session's benchmarks, in parts that each fit one device call (10 minutes). Run from the
+# repository root on the GPU machine after the runtime is installed (shared/device/README.md):
+#
+#     export PYTHONPATH=/tmp/site:$PWD && bash benchmarks/gpu_session.sh PART
+#
+# Logs go to $OUT/<part>-<step>.log (default ./gpu-logs); each step's last lines are printed.
+# Parts: speed (issues 11 and 16: replanning rate, risk cost, peers, CUDA tests), tasks (issue 11:
+# the through-obstacles protocol), table2 (issue 14: the experiment harness, resumable).
+set -uo pipefail
+part=${1:?part: speed | tasks | table2}
+out=${OUT:-gpu-logs}
+mkdir -p "$out"
+py=python3
+
+step() {  # step NAME SECONDS COMMAND...: run with a time limit, log, print the tail
+  local name=$1 limit=$2
+  shift 2
+  echo "=== $name ($(date +%T))"
+  timeout "$limit" "$@" >"$out/$part-$name.log" 2>&1
+  echo "exit $? after $SECONDS s in all"
+  grep -v -e '^Warp ' -e 'Module ' "$out/$part-$name.log" | tail -n "${TAIL:-25}"
+}
+
+case $part in
+speed)
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+  # warm-up: compiles Warp's and Newton's kernels (minutes on a fresh machine); not timed
+  TAIL=3 step warmup 300 $py benchmarks/plan.py --device cuda --samples 1000 --steps 3 --collision both
+  step plan-grid 120 $py benchmarks/plan.py --device cuda --samples 1000 --steps 20 --collision both
+  step plan-exact 120 $py benchmarks/plan.py --device cuda --samples 1000 --steps 20 --collision both --risk-field exact
+  step risk-cost 90 $py benchmarks/risk_grid.py --device cuda --parts cost --samples 1000 --horizon 15 --repeat 20
+  step peers 120 $py benchmarks/peers.py --device cuda --samples 1000 --horizon 15 --iterations 50
+  step cuda-tests 200 $py -m pytest -q -x -p no:cacheprovider -k cuda tests/test_risk_grid.py tests/test_costs.py \
+    tests/test_bounds.py tests/test_falsify.py tests/test_mppi.py tests/test_link_ellipsoids.py
+  ;;
+tasks)
+  for scene in franka_hearts sphere_radius ur5e_rebar; do
+    step "tasks-$scene" "${TASK_LIMIT:-170}" $py benchmarks/tasks.py --scene "scenes/$scene.usda" --device cuda \
+      --through-obstacles --tasks 10 --runs "${RUNS:-1}" --samples 1000 --steps 200 --json "$out/tasks-$scene.json"
+  done
+  ;;
+table2)
+  [ -f experiments/results/table2.jsonl ] && cp experiments/results/table2.jsonl "$out/table2.jsonl"
+  step table2 "${TABLE_LIMIT:-540}" $py -m planner.cli experiment experiments/specs/table2.toml --device cuda \
+    --serial --results "$out/table2.jsonl" ${TABLE_ARGS:-}
+  ;;
+*)
+  echo "unknown part $part: speed | tasks | table2" >&2
+  exit 2
+  ;;
+esac
