@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 from scipy.stats import chi2
 
 from planner.closed_loop import ClosedLoop, ClosedLoopConfig
@@ -308,3 +309,23 @@ def test_a_tube_exit_reparks_where_the_arm_is_and_stops_when_nothing_can_be_cert
     decision = select(inside)
     assert decision.kind is DecisionKind.STOP and decision.command is None and not decision.certified
     assert decision.tube_exit and selector.tube_exits == 2 and "no certified command" in decision.reason
+
+
+def test_detour_aims_beside_the_wedge_for_a_while_then_restores_the_goal():
+    """After ``recover_after`` holds the goal term aims 0.2 m from the hand, across the goal line,
+    for ``subgoal_steps`` control steps; then the task's goal is back."""
+    hand = np.array([0.31, 0.0, 0.49])
+    goal = hand + [0.45, 0, 0]
+    scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", goal)
+    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), recovery="detour"))
+    selector, start = loop.selector, np.array(READY)
+    selector.reset(start)
+    selector.hold_streak = selector.config.recover_after
+    selector._recover(start)
+    target = loop.cost.goal_position.double().numpy()
+    ee = loop.fk(torch.tensor(start[None], dtype=torch.float32))[0][0].double().numpy()
+    assert np.linalg.norm(target - ee) == pytest.approx(0.2, abs=1e-5)
+    assert abs(np.dot(target - ee, goal - ee)) < 1e-5  # across the goal line
+    for _ in range(selector.config.subgoal_steps):
+        selector.begin_step()
+    np.testing.assert_allclose(loop.cost.goal_position.double().numpy(), goal, atol=1e-6)
