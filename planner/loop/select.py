@@ -229,10 +229,13 @@ class CommandSelector:
         q_next, spread = self.predict(state, command)
         timer.add("predict", t0, self.device)
         t0 = time.perf_counter()
-        hold = self.hold_set(q_next + self.model.dt * self.model.noise_mean)
+        dt, mean = self.model.dt, self.model.noise_mean
         if spread is None:
+            hold = self.hold_set(q_next + dt * mean)
             verdict = self.gate.check(q_now, q_next, None, end=hold.ellipsoids)
-        else:  # a learned model's own spread: its step, then the park under the declared noise
+        else:  # a learned model's own spread: its step, then the park where the declared noise lands
+            u = command.double().cpu().numpy()
+            hold = self.hold_set(q_now + dt * (u + mean))
             verdict = self.gate.check(q_now, q_next, spread)
             if verdict.certified:
                 park_verdict = self.certify_hold(hold)
