@@ -250,8 +250,10 @@ def _parse_cached(path: str, stamp: int, package_dirs: tuple[str, ...]) -> UrdfM
     try:
         robot = urdf_parser.URDF.from_xml_string(text)
     except Exception as exc:  # lxml and the reflection layer raise many types for bad input
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:300]
-        raise SceneError(f"not a valid URDF ({first})", file=file) from None
+        # one line, all of it: the parser puts where on the first line and what on the next
+        lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
+        detail = " ".join(lines or [type(exc).__name__])[:300]
+        raise SceneError(f"not a valid URDF ({detail})", file=file) from None
     finally:
         xml_core.on_error = previous
     resolver = _MeshResolver(pathlib.Path(path), [pathlib.Path(d) for d in package_dirs])

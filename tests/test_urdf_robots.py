@@ -252,6 +252,8 @@ def test_urdf_errors_name_the_file_and_joint(tmp_path):
         ),
         "<robot name='r'><link name='a'/><link name='b'/><joint name='j' type='planar'><parent link='a'/>"
         "<child link='b'/></joint></robot>": r"joint 'j': unsupported type 'planar'",
+        "<robot name='r'><link name='a'/><link name='b'/><joint name='j' type='spherical'><parent link='a'/>"
+        "<child link='b'/></joint></robot>": r"joint\[@name='j'\]: Invalid joint type: spherical",
         "<robot name='r'><link name='a'/><link name='b'/><joint name='j' type='revolute'><parent link='a'/>"
         "<child link='b'/><axis xyz='0 0 0'/><limit lower='-1' upper='1' effort='1' velocity='1'/></joint></robot>": (
             r"joint 'j': axis must be 3 finite numbers"
