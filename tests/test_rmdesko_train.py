@@ -117,3 +117,18 @@ def test_a_file_that_is_not_a_weights_file_is_refused_in_one_line(tmp_path):
     with pytest.raises(WeightsError, match="not a readable weights file") as info:
         load_weights(text)
     assert "\n" not in str(info.value) and "weights_only" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "argv", [["--lr", "nan"], ["--lr", "-1"], ["--latent-dim", "0"], ["--max-seconds", "-1"], ["--threads", "0"]]
+)
+def test_train_refuses_bad_numbers_before_writing_weights(argv, data, tmp_path, capsys):
+    """A nan learning rate used to 'train' and save the initial model; latent dim 0 a degenerate one."""
+    from planner.cli import main
+
+    dataset = data.save(tmp_path / "data.npz")
+    out = tmp_path / "w.pt"
+    assert main(["train", str(dataset), "--model", "rmdesko", "--out", str(out), "--epochs", "1", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"riskmppi train: error: {argv[0]}") and "\n" not in err
+    assert not out.exists()

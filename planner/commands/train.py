@@ -46,6 +46,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    import math
+
     import torch
 
     from planner.device import resolve_device
@@ -65,9 +67,18 @@ def run(args) -> int:
             raise InputError(f"--hidden {args.hidden!r}: expected comma-separated integers") from None
         if any(h < 1 for h in hidden):
             raise InputError(f"--hidden {args.hidden!r}: widths must be positive")
-    for name in ("epochs", "batch_size"):
-        if getattr(args, name) < 1:
+    for name in ("epochs", "batch_size", "log_every", "latent_dim", "threads"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             raise InputError(f"--{name.replace('_', '-')}: expected >= 1")
+    # nan compares false either way: a nan learning rate used to train nothing and save the initial model
+    if not (math.isfinite(args.lr) and args.lr > 0):
+        raise InputError(f"--lr {args.lr}: expected a positive learning rate")
+    if not (math.isfinite(args.multiplier_lr) and args.multiplier_lr >= 0):
+        raise InputError(f"--multiplier-lr {args.multiplier_lr}: expected a learning rate >= 0")
+    if args.max_seconds is not None and not args.max_seconds > 0:
+        raise InputError(f"--max-seconds {args.max_seconds}: expected a positive time [s]")
+    if args.entropy_target is not None and not math.isfinite(args.entropy_target):
+        raise InputError(f"--entropy-target {args.entropy_target}: expected a finite number")
     if not args.position_weight > 0:
         raise InputError("--position-weight: expected a positive weight")
     if not 0 < args.validation_fraction < 1:
