@@ -332,8 +332,8 @@ class _Reader:
                 mesh=mesh,
                 expression=expression.strip(),
             )
-        except ValueError as exc:
-            raise self.error(str(exc), prim) from None
+        except ValueError as exc:  # the obstacle's own messages start with its name; say it once
+            raise self.error(str(exc).removeprefix(f"{prim.GetPath()}: "), prim) from None
 
     def mesh_below(self, prim, xform_cache, Usd):
         """World-frame triangles of the first Mesh at or below ``prim`` (fan-triangulated)."""

@@ -167,6 +167,13 @@ def test_bad_scenes_are_refused_with_clear_errors(old, new, fragments, tmp_path)
         assert fragment in message, message
 
 
+def test_a_moment_error_names_the_obstacle_once(tmp_path):
+    path = write(tmp_path, GOOD.replace('["uniform(0.1, 0.12)"]', '["uniform(-1e200, 1e200)"]', 1))
+    with pytest.raises(SceneError, match="overflows float64") as info:
+        scenes.load(path)
+    assert str(info.value).count("/World/Obstacles/Ball") == 1, str(info.value)
+
+
 def test_missing_and_malformed_files(tmp_path):
     with pytest.raises(SceneError, match="no such file"):
         scenes.load(tmp_path / "missing.usda")
