@@ -137,6 +137,9 @@ def run(args) -> int:
     for entry in entries:
         c, r = entry["center"], entry["radii"]
         head = f"centre ({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) radii ({r[0]:.4g}, {r[1]:.4g}, {r[2]:.4g})"
+        if "end_center" in entry:  # a tube: say where it ends, not only where it starts
+            c, r = entry["end_center"], entry["end_radii"]
+            head += f" to centre ({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) radii ({r[0]:.4g}, {r[1]:.4g}, {r[2]:.4g})"
         print(f"{head}: {'CERTIFIED' if entry['certified'] else 'not certified'}")
         for ob in entry["obstacles"]:
             m = "n/a" if ob["margin"] is None else f"{ob['margin']:.4g}"
