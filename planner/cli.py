@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from scenes.errors import SceneError
+
     from .errors import user_errors
 
     parser = build_parser()
@@ -61,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
         text = str(exc)
         if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
             text = f"{exc.filename}: {text}"
+        scene = getattr(args, "scene", None)
+        if isinstance(exc, SceneError) and exc.file is None and scene:  # raised past the loader (meshing)
+            text = f"file {scene}, {text}" if (exc.prim or exc.attribute) else f"file {scene}: {text}"
         print(f"riskmppi {args.command}: error: {text}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -97,3 +97,15 @@ def test_plan_refuses_a_goal_beyond_the_arms_reach(scenes_dir, tmp_path, capsys)
     err = capsys.readouterr().err.strip()
     assert "beyond its reach" in err and "\n" not in err
     assert not list(tmp_path.glob("run*"))
+
+
+def test_a_scene_error_raised_past_the_loader_names_the_scene_file(scenes_dir, tmp_path, capsys):
+    """An endless pole without riskmppi:bounds has no contact mesh; meshing (after loading) raised
+    a SceneError that named the prim and attribute but not the file."""
+    text = (scenes_dir / "sphere_radius.usda").read_text().replace("x**2 + y**2 + z**2 - w**2", "x**2 + y**2 - w**2")
+    path = tmp_path / "pole.usda"
+    path.write_text(text)
+    argv = ["plan", str(path), "--collision", "contact", "--samples", "4", "--horizon", "2", "--steps", "1"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"file {path}, prim /World/Obstacles/Sphere, attribute riskmppi:bounds" in err and "\n" not in err
