@@ -486,7 +486,7 @@ class Discrete(Distribution):
 
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?"
-_CALL = re.compile(r"^\s*([a-z]+)\s*\((.*)\)\s*$", re.S)
+_CALL = re.compile(r"^\s*([A-Za-z_]\w*)\s*\((.*)\)\s*$", re.S)
 _ARITY = {"uniform": 2, "normal": 2, "beta": 4, "truncnormal": 4}
 
 

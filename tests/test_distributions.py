@@ -56,6 +56,8 @@ def test_sampling_agrees_with_moments(text, rng):
         ("discrete([1, 2], [1.5, -0.5])", "non-negative"),
         ("discrete([1, 2], [1])", "equal length"),
         ("gamma(1, 2)", "unknown distribution"),
+        ("Normal(0, 1)", "unknown distribution 'Normal'"),  # was: "not of the form name(arguments)"
+        ("log_normal(0, 1)", "unknown distribution 'log_normal'"),
         ("normal(0)", "takes 2 arguments"),
         ("normal(0, nan)", "not a number"),
         ("normal(0, 1e999)", "not finite"),
