@@ -68,6 +68,13 @@ class DistributionError(SceneError):
     be computed to float64 accuracy."""
 
 
+def _exact(value: float) -> str:
+    """A parameter as scene text that parses back to the same float64: short (``%g``) where that
+    is exact, else the shortest round-trip form (``text`` is what ``scenes.save`` writes)."""
+    short = f"{float(value):g}"
+    return short if float(short) == float(value) else repr(float(value))
+
+
 @dataclass(frozen=True)
 class MomentTable:
     """Raw moments 0..n_max of one distribution: float64 values, their absolute error bounds
@@ -305,7 +312,7 @@ class Uniform(Distribution):
 
     @property
     def text(self) -> str:
-        return f"uniform({self.low:g}, {self.high:g})"
+        return f"uniform({_exact(self.low)}, {_exact(self.high)})"
 
 
 @dataclass(frozen=True)
@@ -340,7 +347,7 @@ class Normal(Distribution):
 
     @property
     def text(self) -> str:
-        return f"normal({self.mean_:g}, {self.std_:g})"
+        return f"normal({_exact(self.mean_)}, {_exact(self.std_)})"
 
 
 @dataclass(frozen=True)
@@ -374,7 +381,7 @@ class Beta(Distribution):
 
     @property
     def text(self) -> str:
-        return f"beta({self.alpha:g}, {self.beta:g}, {self.low:g}, {self.high:g})"
+        return f"beta({_exact(self.alpha)}, {_exact(self.beta)}, {_exact(self.low)}, {_exact(self.high)})"
 
 
 @dataclass(frozen=True)
@@ -443,7 +450,7 @@ class TruncNormal(Distribution):
 
     @property
     def text(self) -> str:
-        return f"truncnormal({self.mean_:g}, {self.std_:g}, {self.low:g}, {self.high:g})"
+        return f"truncnormal({_exact(self.mean_)}, {_exact(self.std_)}, {_exact(self.low)}, {_exact(self.high)})"
 
 
 @dataclass(frozen=True)
@@ -480,8 +487,8 @@ class Discrete(Distribution):
 
     @property
     def text(self) -> str:
-        vs = ", ".join(f"{v:g}" for v in self.values)
-        ps = ", ".join(f"{p:g}" for p in self.probabilities)
+        vs = ", ".join(_exact(v) for v in self.values)
+        ps = ", ".join(_exact(p) for p in self.probabilities)
         return f"discrete([{vs}], [{ps}])"
 
 

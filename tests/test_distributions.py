@@ -69,3 +69,25 @@ def test_bad_distributions_are_refused(text, fragment):
     with pytest.raises(DistributionError) as info:
         parse_distribution(text)
     assert fragment in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "uniform(0.05, 0.05000001)",
+        "normal(1, 0.123456789)",
+        "beta(2.000000001, 3, -0.0512345678, 0.05)",
+        "truncnormal(0.03, 0.0100000001, 0.01, 0.05)",
+        "discrete([0, 0.0123456789, 0.02], [0.3333333333333333, 0.3333333333333333, 0.3333333333333334])",
+        "normal(0.05, 0.01)",
+    ],
+)
+def test_text_parses_back_to_the_same_distribution(text):
+    """scenes.save writes Distribution.text: rounding it to 6 digits changed parameters on every
+    save (fit --into rewrote normal(1, 0.123456789) as normal(1, 0.123457)) and could turn
+    uniform(0.05, 0.05000001) into the invalid uniform(0.05, 0.05)."""
+    first = parse_distribution(text)
+    again = parse_distribution(first.text)
+    assert again.text == first.text
+    np.testing.assert_array_equal(again.raw_moments(6), first.raw_moments(6))
+    assert parse_distribution("normal(0.05, 0.01)").text == "normal(0.05, 0.01)"  # short where exact
