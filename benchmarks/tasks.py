@@ -67,14 +67,6 @@ def summarise(outcomes: list[dict]) -> dict:
     }
 
 
-def refused_outcome(reason: str) -> dict:
-    """The outcome of a run whose start the gate could not certify for holding (no step taken)."""
-    return {"success": False, "time_to_goal_s": None, "path_length_m": 0.0, "steps": 0, "replan_hz": None,
-            "certification_failures": 0, "fallbacks": 0, "uncertified_fallbacks": 0, "uncertified_commands": 0,
-            "holds": 0, "tube_exits": 0, "stalled": False, "stopped": f"refused: {reason}",
-            "audit": {"collision_frequency": 0.0}}  # fmt: skip
-
-
 def _fmt(value, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
@@ -165,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     from planner.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
     from planner.device import resolve_device
     from planner.errors import InputError
-    from planner.loop import StartNotHoldable
+    from planner.loop import StartNotHoldable, refused_outcome
     from planner.mppi import MPPIConfig
     from planner.rollout_learned import LEARNED_MODELS
     from planner.tasks import generate_tasks

@@ -483,6 +483,7 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
     import scenes
 
     from .closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
+    from .loop import StartNotHoldable, refused_outcome
     from .mppi import MPPIConfig
     from .simulation import SimulationConfig
 
@@ -526,7 +527,10 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
         if loop.gate is not None:
             shared["certify"] = loop.gate.certify
         cache["shared"][shared_key] = shared
-    outcome = loop.run().outcome
+    try:
+        outcome = loop.run().outcome
+    except StartNotHoldable as refusal:  # a stop of this run, recorded like any other outcome
+        outcome = refused_outcome(str(refusal))
     wall = time.perf_counter() - wall
     if "environment" not in cache:
         cache["environment"] = environment(device)

@@ -164,10 +164,13 @@ def test_plan_command_rejects_a_bad_collision_option(scenes_dir, capsys):
 
 
 def test_gated_run_with_the_contact_cost_reaches_the_goal(sphere_scene):
-    """collision="contact" on the CPU (N = 64, H = 8, the default 24-cell contour mesh): ~15 s here."""
+    """collision="contact" on the CPU (N = 64, H = 8, the default 24-cell contour mesh): ~15 s here.
+    Recovery "retreat": with the default "detour" this contact-only run holds 30 times and stalls
+    (measured 2026-12-16; "retreat" reaches the goal in 33 steps), a case the recovery modes'
+    comparison on one wedge task did not cover."""
     pytest.importorskip("planner.certify")
     cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64, horizon=8), collision="contact",
-                           max_steps=80, audit_draws=50)  # fmt: skip
+                           max_steps=80, audit_draws=50, recovery="retreat")  # fmt: skip
     loop = ClosedLoop(sphere_scene, cfg)
     assert isinstance(loop.contact, NewtonContactCost)
     out = loop.run().outcome

@@ -244,3 +244,23 @@ def test_without_ray_the_grid_runs_serially_and_filters_name_the_spec(tmp_path, 
     assert main([*argv, "--task-sets", "scene"]) == 0 and "2 runs in the grid" in capsys.readouterr().out
     assert main([*argv, "--dynamics", "newton"]) == 2
     assert "--dynamics 'newton': the spec has integrator" in capsys.readouterr().err
+
+
+def test_a_start_that_cannot_be_held_is_a_refused_run_not_a_crash(tmp_path):
+    """A grid point whose start the gate cannot certify for holding is recorded as a stop."""
+    import numpy as np
+    from test_loop_select import READY, _ball_scene
+
+    import scenes
+    from planner.experiments import execute_run
+
+    hand = np.array([0.31, 0.0, 0.49])  # the ready pose's hand: the ball grazes it
+    path = scenes.save(_ball_scene([hand + [0.08, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", hand + [0.4, 0, 0]),
+                       tmp_path / "grazed.usda")  # fmt: skip
+    run = {"id": "refused", "device": "cpu", "seed": 0, "dynamics": "integrator", "scene_path": str(path),
+           "start": READY, "goal_position": list(hand + [0.4, 0, 0]),
+           "parameters": {"samples": 16, "horizon": 4, "max_steps": 5, "collision": "risk"}}  # fmt: skip
+    record = execute_run(run, {})
+    outcome = record["outcome"]
+    assert outcome["stopped"].startswith("refused: ") and "/World/Obstacles/Ball0" in outcome["stopped"]
+    assert outcome["steps"] == 0 and outcome["uncertified_commands"] == 0 and not outcome["success"]

@@ -12,6 +12,7 @@ from .select import (
     SelectConfig,
     StageTimer,
     StartNotHoldable,
+    refused_outcome,
 )
 
 __all__ = [
@@ -29,4 +30,5 @@ __all__ = [
     "SelectConfig",
     "StageTimer",
     "StartNotHoldable",
+    "refused_outcome",
 ]

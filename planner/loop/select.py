@@ -51,6 +51,7 @@ __all__ = [
     "CommandSelector",
     "StartNotHoldable",
     "StageTimer",
+    "refused_outcome",
 ]
 
 
@@ -87,6 +88,15 @@ class Recovery(enum.Enum):
 
 class StartNotHoldable(InputError):
     """The start configuration cannot be certified for holding (names the obstacle and margin)."""
+
+
+def refused_outcome(reason: str) -> dict:
+    """The outcome of a run whose start the gate could not certify for holding: no step taken,
+    counted as a stop (``stopped`` = "refused: ..."), not a crash of a task table or a grid."""
+    return {"success": False, "time_to_goal_s": None, "path_length_m": 0.0, "steps": 0, "replan_hz": None,
+            "certification_failures": 0, "fallbacks": 0, "uncertified_fallbacks": 0, "uncertified_commands": 0,
+            "holds": 0, "tube_exits": 0, "stalled": False, "stopped": f"refused: {reason}",
+            "audit": {"collision_frequency": 0.0}}  # fmt: skip
 
 
 @dataclass
