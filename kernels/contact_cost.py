@@ -36,6 +36,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from .falsify import fibonacci_sphere
+
 __all__ = ["ContactForceCost", "LINK_SHAPES", "contact_force_kernel", "joint_q_from_rollout_kernel"]
 
 #: what of each link Newton collides (``ContactForceCost(link_shape=...)``)
@@ -129,15 +131,6 @@ def interior_force_kernel(
             force = stiffness * wp.length(p - closest)
             wp.atomic_add(force_out, n, h, force)
             wp.atomic_add(cost_out, n, h, alpha_c * force)
-
-
-def _sphere_points(count: int) -> np.ndarray:
-    """``count`` near-uniform points on the unit sphere (Fibonacci lattice), (count, 3)."""
-    i = np.arange(count) + 0.5
-    z = 1.0 - 2.0 * i / count
-    r = np.sqrt(1.0 - z * z)
-    phi = np.pi * (1.0 + 5.0**0.5) * i
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
 def _check_ellipsoids(robot, link_ellipsoids) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -417,7 +410,7 @@ class ContactForceCost:
                     if name not in self.link_ellipsoids:
                         continue
                     centre, axes = self.link_ellipsoids[name]
-                    points = centre + _sphere_points(points_per_link) @ axes.T
+                    points = centre + fibonacci_sphere(points_per_link) @ axes.T
                 else:
                     shapes = self.robot.collision_shapes(name)
                     if not shapes:

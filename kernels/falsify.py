@@ -38,6 +38,16 @@ wp.set_module_options({"enable_backward": False})
 __all__ = ["ball_points", "Falsifier", "FACTOR_MAX", "falsify_points_kernel", "falsify_reduce_kernel"]
 
 
+def fibonacci_sphere(count: int) -> np.ndarray:
+    """``count`` near-uniform points on the unit sphere (Fibonacci lattice), (count, 3) float64:
+    z_k = 1 - 2 (k + 1/2) / count, azimuth_k = pi (1 + sqrt 5) (k + 1/2). The one copy of it
+    (falsification points, contact-cost ellipsoid polytopes, risk-cost probes, audit probes)."""
+    k = np.arange(int(count)) + 0.5
+    polar = np.arccos(1.0 - 2.0 * k / count)
+    azimuth = math.pi * (1.0 + math.sqrt(5.0)) * k
+    return np.stack([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), np.cos(polar)], axis=1)
+
+
 def ball_points(boundary_count: int = 96, shells: tuple[float, ...] = (0.35, 0.7)) -> np.ndarray:
     """Fixed points of the closed unit ball: (1 + boundary_count + sum shell counts, 3).
 
@@ -49,13 +59,7 @@ def ball_points(boundary_count: int = 96, shells: tuple[float, ...] = (0.35, 0.7
     for radius, count in [(r, max(8, int(round(boundary_count * r * r)))) for r in shells] + [
         (1.0, boundary_count)
     ]:
-        k = np.arange(count) + 0.5
-        polar = np.arccos(1.0 - 2.0 * k / count)
-        azimuth = math.pi * (1.0 + math.sqrt(5.0)) * k
-        sphere = np.stack(
-            [np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), np.cos(polar)], axis=1
-        )
-        points.append(radius * sphere)
+        points.append(radius * fibonacci_sphere(count))
     return np.concatenate(points)
 
 

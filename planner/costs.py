@@ -23,11 +23,12 @@ the end effector, on the planner's device.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
 import torch
+
+from kernels.falsify import fibonacci_sphere
 
 from .mppi import MPPIConfig
 
@@ -208,10 +209,7 @@ class RiskContourCost:
         if probe_count <= 7:  # centre and the six ends of L's columns
             probe = torch.cat([torch.zeros(1, 3), torch.eye(3), -torch.eye(3)])
         else:  # centre and a Fibonacci sphere: c + L u is on the surface for every unit u
-            k = torch.arange(probe_count - 1, dtype=torch.float64) + 0.5
-            polar = torch.arccos(1 - 2 * k / (probe_count - 1))
-            azimuth = math.pi * (1 + math.sqrt(5)) * k
-            sphere = torch.stack([azimuth.cos() * polar.sin(), azimuth.sin() * polar.sin(), polar.cos()], -1)
+            sphere = torch.as_tensor(fibonacci_sphere(probe_count - 1))
             probe = torch.cat([torch.zeros(1, 3, dtype=torch.float64), sphere]).float()
         self.probe = probe.to(device)  # (P, 3) in the unit ball
         probe = self.probe

@@ -100,16 +100,16 @@ class MotionUncertainty:
     @staticmethod
     def from_text(text: str | None) -> MotionUncertainty:
         """From a scene-syntax distribution (None: no motion noise)."""
-        if text is None or str(text).strip().lower() in ("", "none"):
-            return MotionUncertainty(0.0, 0.0, True)
-        from scenes.distributions import DistributionError, Normal, parse_distribution
+        from scenes.distributions import DistributionError, Normal, parse_noise
 
         from .errors import InputError
 
         try:
-            d = parse_distribution(text)
+            d = parse_noise(text)
         except DistributionError as exc:
             raise InputError(f"motion noise {text!r}: {exc}") from None
+        if d is None:
+            return MotionUncertainty(0.0, 0.0, True)
         return MotionUncertainty(float(d.mean), float(d.std), isinstance(d, Normal))
 
 

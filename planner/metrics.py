@@ -14,19 +14,16 @@ are not evaluated; without bounds every point is.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from kernels.falsify import fibonacci_sphere
 
 __all__ = ["outcome_metrics", "audit_collisions", "ellipsoid_probe_points", "path_length"]
 
 
 def ellipsoid_probe_points() -> np.ndarray:
     """(P, 3) points of the unit ball: centre, 6 axis ends, a 20-point Fibonacci sphere at radii 1 and 0.5."""
-    k = np.arange(20) + 0.5
-    polar = np.arccos(1 - 2 * k / 20)
-    azimuth = math.pi * (1 + math.sqrt(5)) * k
-    sphere = np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], -1)
+    sphere = fibonacci_sphere(20)
     axes = np.concatenate([np.eye(3), -np.eye(3)])
     return np.concatenate([np.zeros((1, 3)), axes, sphere, 0.5 * sphere])
 

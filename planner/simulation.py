@@ -70,19 +70,17 @@ class NoiseSampler:
         seed: int = 0,
         what: str = "noise",
     ):
-        from scenes.distributions import DistributionError, Normal, Uniform, parse_distribution
+        from scenes.distributions import DistributionError, Normal, Uniform, parse_noise
 
         from .errors import InputError
 
-        self.text = None if text is None or str(text).strip().lower() in ("", "none") else str(text)
+        try:
+            self.distribution = parse_noise(text)
+        except DistributionError as exc:
+            raise InputError(f"{what} {text!r}: {exc}") from None
+        self.text = None if self.distribution is None else str(text)
         self.device = torch.device(device)
         self.buffer = torch.zeros(shape, dtype=dtype, device=self.device)
-        self.distribution = None
-        if self.text is not None:
-            try:
-                self.distribution = parse_distribution(self.text)
-            except DistributionError as exc:
-                raise InputError(f"{what} {self.text!r}: {exc}") from None
         self._kind = (
             type(self.distribution).__name__ if isinstance(self.distribution, (Normal, Uniform)) else "numpy"
         )

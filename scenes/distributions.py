@@ -52,6 +52,7 @@ __all__ = [
     "MOMENT_RELATIVE_ERROR",
     "monomial_moments",
     "parse_distribution",
+    "parse_noise",
     "validate_moments",
 ]
 
@@ -515,6 +516,14 @@ def _number_list(text: str, what: str) -> tuple[float, ...]:
     if not inner:
         return ()
     return tuple(_number(t, what) for t in inner.split(","))
+
+
+def parse_noise(text: str | None) -> Distribution | None:
+    """A distribution that may be absent: None, "" or "none" (any case) mean no noise (None);
+    anything else is ``parse_distribution``'s. The one reading of "no motion noise"."""
+    if text is None or str(text).strip().lower() in ("", "none"):
+        return None
+    return parse_distribution(str(text))
 
 
 def parse_distribution(text: str) -> Distribution:

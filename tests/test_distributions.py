@@ -91,3 +91,15 @@ def test_text_parses_back_to_the_same_distribution(text):
     assert again.text == first.text
     np.testing.assert_array_equal(again.raw_moments(6), first.raw_moments(6))
     assert parse_distribution("normal(0.05, 0.01)").text == "normal(0.05, 0.01)"  # short where exact
+
+
+def test_no_noise_has_one_reading():
+    from planner.gate import MotionUncertainty
+    from scenes.distributions import parse_noise
+
+    for text in (None, "", "  ", "none", "None", "NONE"):
+        assert parse_noise(text) is None
+        assert MotionUncertainty.from_text(text).std == 0.0
+    assert parse_noise("normal(0.2, 0.2)").std == pytest.approx(0.2)
+    with pytest.raises(DistributionError):
+        parse_noise("nothing")
