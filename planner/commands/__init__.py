@@ -20,27 +20,24 @@ def delta_argument(scene, value: float | None, flag: str = "--risk") -> float:
         raise InputError(str(exc)) from None
 
 
-def positive_int(text: str) -> int:
-    """argparse ``type`` for counts (samples, horizon, steps, ...): an integer >= 1."""
+def _int_at_least(text: str, low: int, what: str) -> int:
+    """An argparse ``type`` body: ``text`` as an integer >= ``low``, else ArgumentTypeError."""
     import argparse
 
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
     return value
+
+
+def positive_int(text: str) -> int:
+    """argparse ``type`` for counts (samples, horizon, steps, ...): an integer >= 1."""
+    return _int_at_least(text, 1, "a positive integer")
 
 
 def seed(text: str) -> int:
     """argparse ``type`` for seeds: an integer >= 0 (NumPy's generators refuse negative seeds)."""
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
+    return _int_at_least(text, 0, "a non-negative integer")
