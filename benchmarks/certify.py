@@ -3,7 +3,7 @@ against the two uncertain hearts of ``franka_hearts`` (Delta = 0.3), two ways in
 
 (a) the paper's way: every check a fresh SOS program (exact composition with Polynomial algebra,
     a new cvxpy problem with constant coefficients), solved by SCS, same a-posteriori check;
-(b) ours: ``planner.certify.Certifier`` (falsify -> Bernstein bound -> parametrised SOS).
+(b) ours: ``planner.safety.certify.Certifier`` (falsify -> Bernstein bound -> parametrised SOS).
 
 Prints time per ellipsoid-obstacle check, the share decided by each stage, verdict differences
 and an independent soundness audit of (b)'s certificates (dense samples of every certified
@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 def panda_path(steps: int = 15, links: int = 6) -> tuple[np.ndarray, np.ndarray, str]:
     """Link ellipsoids along a joint-space line from the scene's start through the hearts' gap."""
     try:
-        from planner.link_ellipsoids import LinkEllipsoids
+        from planner.safety.link_ellipsoids import LinkEllipsoids
         from scenes.robots import load_robot
 
         robot = load_robot("panda")
@@ -54,7 +54,7 @@ def panda_path(steps: int = 15, links: int = 6) -> tuple[np.ndarray, np.ndarray,
 def paper_way(obstacles, delta, centres, shapes, config, limit):
     """Fresh program per check; returns (certified (E, K), done (E, K), seconds per check, count,
     solver statuses {status: count})."""
-    from planner.sos import dense_coefficients, solve_fresh
+    from planner.safety.sos import dense_coefficients, solve_fresh
 
     k_obs = len(obstacles)
     certified = np.zeros((len(centres), k_obs), bool)
@@ -114,9 +114,9 @@ def main() -> int:
 
     wp.config.quiet = True
     import scenes
-    from planner.certify import STAGE_NAMES, Certifier
     from planner.device import resolve_device
-    from planner.sos import SosConfig
+    from planner.safety.certify import STAGE_NAMES, Certifier
+    from planner.safety.sos import SosConfig
 
     device = resolve_device(args.device)
     scene = scenes.load(ROOT / "scenes" / "franka_hearts.usda")

@@ -96,8 +96,8 @@ def main() -> None:
         "| touching | agree | force rel. diff |"
     )
     print("|" + " --- |" * 12, flush=True)
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
-    from planner.gate import MotionUncertainty, risk_budget
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.safety.gate import MotionUncertainty, risk_budget
 
     loop_cfg = ClosedLoopConfig()
     budget = risk_budget(scene.delta, scene.max_planning_cycles or loop_cfg.max_steps)

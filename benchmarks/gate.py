@@ -5,7 +5,7 @@
 
 Each check certifies the move of the robot's inflated link ellipsoids from q_t to
 q_{t+1} = q_t + dt u (the scene's declared motion noise, Delta_o and Delta_ell of its risk
-budget), exactly as ``planner.gate.CertificationGate.check`` does inside the closed loop:
+budget), exactly as ``planner.safety.gate.CertificationGate.check`` does inside the closed loop:
 q_t is the scene's start plus N(0, 0.05^2) rad, u uniform in half the velocity limits. Prints the
 median and the minimum per check, the certifier's own stage split (falsify, bound, sos), the
 verdicts and the device traffic per check: kernel launches, graph replays and host<->device
@@ -43,10 +43,10 @@ def main() -> None:
     args = parser.parse_args()
 
     import scenes
-    from planner.certify_adapter import scene_certifier
     from planner.device import resolve_device
-    from planner.gate import CertificationGate, MotionUncertainty, risk_budget
-    from planner.link_ellipsoids import LinkEllipsoids
+    from planner.safety.adapter import scene_certifier
+    from planner.safety.gate import CertificationGate, MotionUncertainty, risk_budget
+    from planner.safety.link_ellipsoids import LinkEllipsoids
     from scenes.robots import load_scene_robot
 
     device = resolve_device(args.device)

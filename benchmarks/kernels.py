@@ -58,7 +58,7 @@ def main() -> None:
     import scenes
     from kernels.contact_cost import ContactForceCost
     from planner.device import best_time_ms, resolve_device
-    from planner.link_ellipsoids import LinkEllipsoids, inflation_scale
+    from planner.safety.link_ellipsoids import LinkEllipsoids, inflation_scale
     from scenes.meshing import CONTACT_MESH_RESOLUTION, risk_contour_mesh
     from scenes.robots import load_scene_robot
 

@@ -47,9 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     import scenes
-    from planner.certify_adapter import scene_certifier
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
-    from planner.mppi import MPPIConfig
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
+    from planner.safety.adapter import scene_certifier
 
     scene = scenes.load(args.scene)
     loop = ClosedLoop(

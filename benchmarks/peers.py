@@ -16,7 +16,7 @@ Rows (median and min wall time of one iteration, device synchronised around it):
 - ``pytorch-mppi``: ``pytorch_mppi.MPPI`` (noise N(0, init_std^2 I), lambda 1, clamped to the
   velocity limits); its ``command`` rolls out and costs the H steps one by one (H calls of the
   dynamics and the cost over N states).
-- ``riskmppi MPPI``: ``planner.mppi.MPPI`` with ``IntegratorRollout`` and ``PlannerCost`` (no
+- ``riskmppi MPPI``: ``planner.mpc.mppi.MPPI`` with ``IntegratorRollout`` and ``PlannerCost`` (no
   collision term): the whole (N, H) batch at once; on CUDA also as one captured CUDA graph.
 - ``riskmppi full pipeline``: a ``ClosedLoop`` control step on the scene WITH its obstacles: MPPI
   with the collision term of ``--collision`` (auto: risk grid on the CPU, Newton contact + risk on
@@ -84,11 +84,11 @@ def main() -> None:
         sys.exit("error: pytorch-mppi is not installed (pip install -e '.[bench]')")
 
     import scenes
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
-    from planner.costs import PlannerCost, WarpEndEffector, orientation_error
+    from planner.costs.terms import PlannerCost, WarpEndEffector, orientation_error
     from planner.device import resolve_device
-    from planner.mppi import MPPI, MPPIConfig
-    from planner.rollout import IntegratorRollout
+    from planner.dynamics.rollout import IntegratorRollout
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.mpc.mppi import MPPI, MPPIConfig
     from scenes.robots import load_robot
 
     device = resolve_device(args.device)

@@ -95,9 +95,9 @@ def main() -> None:
     import torch
 
     import scenes
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
     from planner.device import resolve_device
-    from planner.mppi import MPPIConfig
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
+    from planner.mpc.mppi import MPPIConfig
 
     device = resolve_device(args.device)
     threads = args.threads if args.threads is not None else (1 if device == "cpu" else None)

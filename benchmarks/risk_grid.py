@@ -13,12 +13,12 @@ Parts (``--parts``):
   absolute error of the sampled risk against the exact Cantelli bound at 200,000 uniform points
   per obstacle box: max and mean over all, and near the contours (0.03 < exact risk < 0.5), with the
   grid's stated bound (median near the contours, and its max).
-- ``cost``: one evaluation of MPPI's risk cost (planner.costs.RiskContourCost, 26 probes per link
+- ``cost``: one evaluation of MPPI's risk cost (planner.costs.risk.RiskContourCost, 26 probes per link
   ellipsoid, one-step inflation: the closed loop's setting) for N x H states (default 15,000), the
   exact float64 field against the grid (``--cost-cells``): best of ``--repeat`` [ms]
   (link-ellipsoid posing included) and the grid kernel alone; on CUDA also as a captured CUDA graph.
   States: the scene's start + N(0, 0.3^2) rad per joint.
-- ``tasks``: ``--tasks K`` tasks of planner.tasks.generate_tasks(scene, K), each run once with
+- ``tasks``: ``--tasks K`` tasks of planner.loop.tasks.generate_tasks(scene, K), each run once with
   ``risk_field="exact"`` and once with ``"grid"`` (same seed, interleaved), N = ``--task-samples``,
   gate on: success, steps, path length, certification failures, fallbacks, optimize ms / step.
 """
@@ -72,9 +72,9 @@ def error_table(scene, cells_list: list[int]) -> None:
 def cost_table(scene, device: str, cells: int, n: int, h: int, repeat: int) -> None:
     import torch
 
-    from planner.costs import RiskContourCost
+    from planner.costs.risk import RiskContourCost
     from planner.device import best_time_ms
-    from planner.gate import MotionUncertainty, risk_budget
+    from planner.safety.gate import MotionUncertainty, risk_budget
     from scenes.robots import load_robot
 
     robot = load_robot(scene.robot)
@@ -119,9 +119,9 @@ def cost_table(scene, device: str, cells: int, n: int, h: int, repeat: int) -> N
 
 
 def task_table(scene, device: str, task_count: int, samples: int, steps: int, through: bool = False) -> None:
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
-    from planner.mppi import MPPIConfig
-    from planner.tasks import generate_tasks
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.loop.tasks import generate_tasks
+    from planner.mpc.mppi import MPPIConfig
 
     tasks = generate_tasks(scene, task_count, seed=0, through_obstacles=through, max_draws=200_000)
     print(f"\noutcomes: {task_count} tasks of generate_tasks(seed 0{', through_obstacles' if through else ''}), "

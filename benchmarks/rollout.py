@@ -32,8 +32,8 @@ def main() -> None:
     import torch
 
     from planner.device import resolve_device
-    from planner.rollout import IntegratorRollout
-    from planner.rollout_learned import LEARNED_MODELS, LearnedRollout
+    from planner.dynamics.learned import LEARNED_MODELS, LearnedRollout
+    from planner.dynamics.rollout import IntegratorRollout
     from rmdesko.checkpoint import load_weights
 
     device = resolve_device(args.device)

@@ -5,7 +5,7 @@
                                [--tasks 10] [--runs 10] [--samples N] [--horizon H] [--steps MAX]
                                [--seed S] [--through-obstacles] [--json OUT.json] [--plot OUT.png]
 
-Tasks are ``planner.tasks.generate_tasks(scene, --tasks, seed=--seed)`` (random start and goal
+Tasks are ``planner.loop.tasks.generate_tasks(scene, --tasks, seed=--seed)`` (random start and goal
 configurations outside the risk contours; the paper: 10 tasks; ``--through-obstacles`` keeps
 only tasks whose straight end-effector path crosses an obstacle). Each task is run ``--runs`` times
 (the paper: 10) per dynamics, run r of task k with seed S + 1000 k + r (MPPI sampling, motion
@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--through-obstacles",
         action="store_true",
-        help="only tasks whose straight end-effector path crosses an obstacle (planner.tasks)",
+        help="only tasks whose straight end-effector path crosses an obstacle (planner.loop.tasks)",
     )
     parser.add_argument(
         "--recovery",
@@ -154,13 +154,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     import scenes
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
     from planner.device import resolve_device
+    from planner.dynamics.learned import LEARNED_MODELS
     from planner.errors import InputError
-    from planner.loop import StartNotHoldable, refused_outcome
-    from planner.mppi import MPPIConfig
-    from planner.rollout_learned import LEARNED_MODELS
-    from planner.tasks import generate_tasks
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
+    from planner.loop.select import StartNotHoldable, refused_outcome
+    from planner.loop.tasks import generate_tasks
+    from planner.mpc.mppi import MPPIConfig
 
     try:
         dynamics = [d.strip() for d in args.dynamics.split(",") if d.strip()]

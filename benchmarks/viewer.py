@@ -26,8 +26,8 @@ def _free_port() -> int:
 
 
 def _loop(scene, args, device):
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
-    from planner.mppi import MPPIConfig
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
 
     config = ClosedLoopConfig(
         mppi=MPPIConfig(sample_count=args.samples, horizon=args.horizon), gate=False,
@@ -47,8 +47,8 @@ def main() -> None:
 
     import scenes
     from planner.device import resolve_device
-    from planner.viewer import ViewerConfig
-    from planner.viewer_feeds import attach_live_viewer
+    from planner.viewer.feeds import attach_live_viewer
+    from planner.viewer.server import ViewerConfig
 
     device = resolve_device(args.device)
     scene = scenes.load(args.scene)

@@ -36,7 +36,7 @@ graph between one packed upload and one download. The kernel runs one thread per
 Also here: ``refine_bound``, the host (NumPy) adaptive branch and bound that continues from the
 root box for the few checks the fixed levels leave (same bounds, de Casteljau splits), and
 ``WarpSymmetricPowers``, the Warp kernel for S_j(L) used by the composition in
-``planner/sos.py`` (shared by every obstacle of an ellipsoid).
+``planner/safety/sos.py`` (shared by every obstacle of an ellipsoid).
 """
 
 from __future__ import annotations
@@ -516,7 +516,7 @@ def symmetric_power_step_kernel(
 
 
 class WarpSymmetricPowers:
-    """Warp version of ``planner.sos.SymmetricPowers.compute``: S_j(M) for j = 0..degree.
+    """Warp version of ``planner.safety.sos.SymmetricPowers.compute``: S_j(M) for j = 0..degree.
 
     Built from the index tables of a ``SymmetricPowers`` (``tables``). All degrees live in one
     (capacity, total) buffer, so ``compute(matrices (E, 3, k))`` is one upload, one graph replay

@@ -16,7 +16,7 @@ minimises trace(Q').
 
 The radius comes from ``inflation_radius_kernel``: with per-joint standard deviations sigma
 (N, H, nq) and reach rho (E, nq) (a bound on how far a point of the ellipsoid's link moves per
-radian or metre of joint j, see ``planner.link_ellipsoids``),
+radian or metre of joint j, see ``planner.safety.link_ellipsoids``),
 
     r = scale * sqrt(sum_j rho_ej^2 sigma_j^2)
 

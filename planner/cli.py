@@ -51,9 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from planner.errors import user_errors
     from scenes.errors import SceneError
-
-    from .errors import user_errors
 
     parser = build_parser()
     args = parser.parse_args(argv)

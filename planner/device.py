@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .errors import InputError
+from planner.errors import InputError
 
 __all__ = ["best_time_ms", "resolve_device"]
 

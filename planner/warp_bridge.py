@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 
 import warp as wp
 
-from .errors import InputError
+from planner.errors import InputError
 
 if TYPE_CHECKING:  # torch is heavy; import it only where a tensor is actually handled
     import torch

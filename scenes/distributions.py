@@ -25,7 +25,7 @@ window). The float64 value is the rounded ``2 d`` result, so per moment::
 which is about one unit in the last place (``MOMENT_RELATIVE_ERROR`` relative, plus a floor far
 below float64's reach for moments that vanish). ``exact_moments`` returns the ``mpmath`` values
 for the consumers that need more than float64 (the parameter covariances of the variance form,
-planner/certify.py's majorant). ``validate_moments`` checks a float64 sequence before use.
+planner/safety/certify.py's majorant). ``validate_moments`` checks a float64 sequence before use.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from kernels.bounds import BernsteinBounds, bernstein_matrix, box_cells, graded_exponents
-from planner.sos import AffineComposition, dense_coefficients
+from planner.safety.sos import AffineComposition, dense_coefficients
 from scenes.distributions import parse_distribution
 from scenes.obstacle import UncertainObstacle
 from scenes.polynomial import Polynomial, parse_polynomial
@@ -168,7 +168,7 @@ def test_refinement_is_sound_and_finds_witnesses(rng):
 @pytest.mark.parametrize("variable_count", [3, 4])
 def test_warp_symmetric_powers_match_numpy(device, rng, variable_count):
     from kernels.bounds import WarpSymmetricPowers
-    from planner.sos import SymmetricPowers
+    from planner.safety.sos import SymmetricPowers
 
     tables = SymmetricPowers(variable_count, 6)
     warp_powers = WarpSymmetricPowers(tables, 4, device)
@@ -181,7 +181,7 @@ def test_repeated_batches_replay_graphs_on_fresh_inputs_and_grow(device, rng):
     """evaluate/compute launch, then capture, then replay: each call must read its own inputs
     (the same as a fresh one-shot object), and a larger batch reallocates and stays right."""
     from kernels.bounds import WarpSymmetricPowers, refine_bound
-    from planner.sos import SymmetricPowers
+    from planner.safety.sos import SymmetricPowers
 
     degree = 4
     n = math.comb(degree + 3, 3)

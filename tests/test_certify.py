@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import scenes
-from planner.certify import CERTIFIED, UNSAFE, Certifier, CertifyConfig, ellipsoid_shapes
 from planner.cli import main
 from planner.errors import InputError
-from planner.sos import SosConfig
+from planner.safety.certify import CERTIFIED, UNSAFE, Certifier, CertifyConfig, ellipsoid_shapes
+from planner.safety.sos import SosConfig
 from scenes.distributions import parse_distribution
 from scenes.obstacle import UncertainObstacle
 from scenes.polynomial import parse_polynomial
@@ -249,7 +249,7 @@ def test_oversized_sos_programs_are_skipped_not_certified(scenes_dir):
 
 @functools.cache
 def _symmetric_powers(degree: int):
-    from planner.sos import SymmetricPowers
+    from planner.safety.sos import SymmetricPowers
 
     return SymmetricPowers(3, degree)
 
@@ -259,7 +259,7 @@ def _reference_compose(model, offset: np.ndarray, matrix: np.ndarray) -> tuple[n
     shift one axis at a time on the dense cube (Pascal matrices), then S_j(M) S_j(W) per degree,
     and its error bound (gamma_K q_abs(point) doubled + the input-error majorant)."""
     from kernels.bounds import graded_exponents
-    from planner.sos import dense_coefficients
+    from planner.safety.sos import dense_coefficients
 
     comp = model.composition(3, None)
     d = model.degree
@@ -299,7 +299,7 @@ def _reference_certify_swept(certifier, centres0, shapes0, centres1, shapes1):
     alone (one-row ``BernsteinBounds``, then ``refine_bound``). Returns verdicts, margins."""
     from kernels.bounds import BernsteinBounds, refine_bound
     from kernels.falsify import ball_points
-    from planner.certify import INFLATE
+    from planner.safety.certify import INFLATE
 
     cfg, delta = certifier.config, certifier.delta
     count, k_obs = len(centres0), len(certifier.obstacles)
@@ -390,7 +390,7 @@ def test_swept_gate_path_matches_a_one_check_at_a_time_reference(device, rng):
 
 def test_moment_factors_reproduce_the_moment_polynomials(rng, scenes_dir):
     """P2 = mean . h and P1 = h^T gram h (the falsifier's factored form) equal E[o] and E[o^2]."""
-    from planner.certify import moment_factors
+    from planner.safety.certify import moment_factors
     from scenes.polynomial import Polynomial
 
     obstacles = random_scene(rng, 2) + list(scenes.load(scenes_dir / "franka_hearts.usda").obstacles)
@@ -411,7 +411,7 @@ def test_moment_factors_reproduce_the_moment_polynomials(rng, scenes_dir):
 
 
 def test_one_batch_of_poses_and_sweeps_gives_the_separate_verdicts(device, rng):
-    from planner.certify import Verdict
+    from planner.safety.certify import Verdict
 
     obstacles = random_scene(rng)
     certifier = Certifier(obstacles, 0.1, capacity=32, device=device)

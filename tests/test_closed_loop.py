@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from planner.closed_loop import ClosedLoop, ClosedLoopConfig
-from planner.metrics import audit_collisions, path_length
-from planner.mppi import MPPIConfig
-from planner.run_record import load_run, save_run
+from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+from planner.loop.metrics import audit_collisions, path_length
+from planner.loop.run_file import load_run, save_run
+from planner.mpc.mppi import MPPIConfig
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +97,7 @@ def _dense_ball(count: int, rng) -> np.ndarray:
 
 
 def test_gate_never_applies_an_uncertified_greedy_command():
-    pytest.importorskip("planner.certify")
+    pytest.importorskip("planner.safety.certify")
     from planner.loop.park import hold_command
 
     scene = _gate_scene()
@@ -131,7 +131,7 @@ def test_gate_never_applies_an_uncertified_greedy_command():
 
 
 def test_short_gated_run_on_sphere_radius_reaches_goal(sphere_scene):
-    pytest.importorskip("planner.certify")
+    pytest.importorskip("planner.safety.certify")
     cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=100), max_steps=80, audit_draws=50)
     result = ClosedLoop(sphere_scene, cfg).run()
     out = result.outcome
@@ -144,7 +144,7 @@ def test_short_gated_run_on_sphere_radius_reaches_goal(sphere_scene):
 @pytest.mark.slow
 def test_gated_run_on_franka_hearts_passes_between_the_hearts_to_the_goal(scenes_dir):
     """Issue 5 follow-up: the Panda reaches the goal behind the two hearts (N = 64, ~10-50 s here)."""
-    pytest.importorskip("planner.certify")
+    pytest.importorskip("planner.safety.certify")
     import scenes
 
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
@@ -164,7 +164,7 @@ def test_gated_run_on_franka_hearts_passes_between_the_hearts_to_the_goal(scenes
 def test_gate_prediction_of_a_learned_backend(mode, sphere_scene):
     """By default the gate certifies the nominal motion under the declared noise, not the learned
     model's (uncalibrated) spread; ``model`` passes the model's mean and spread through."""
-    pytest.importorskip("planner.rollout_learned")
+    pytest.importorskip("planner.dynamics.learned")
     cfg = ClosedLoopConfig(
         mppi=MPPIConfig(sample_count=16, horizon=5), dynamics="rmdesko", gate_prediction=mode, max_steps=1
     )

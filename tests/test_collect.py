@@ -7,9 +7,9 @@ import pytest
 
 import scenes
 from planner.cli import main
-from planner.collect import CollectConfig, collect, goal_configuration
+from planner.dynamics.collect import CollectConfig, collect, goal_configuration
 from planner.errors import InputError
-from planner.mppi import MPPIConfig
+from planner.mpc.mppi import MPPIConfig
 from rmdesko.dataset import load_dataset
 from scenes.robots import load_robot
 
@@ -79,7 +79,7 @@ def test_collect_command_and_bad_input(scene, tmp_path, capsys):
 @pytest.mark.slow
 def test_mppi_nominal_trajectory_reaches_the_goal(scene):
     """The paper's nominal: the baseline planner in the obstacle-free scene (about 5-20 s on a CPU)."""
-    from planner.collect import nominal_trajectory
+    from planner.dynamics.collect import nominal_trajectory
 
     robot = load_robot(scene.robot)
     path = nominal_trajectory(scene, robot, CollectConfig(nominal="mppi", waypoint_count=60))

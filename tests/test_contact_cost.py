@@ -286,7 +286,7 @@ def test_ellipsoid_link_shapes_touch_where_the_ellipsoid_reaches(name):
     effector's ellipsoid (inflated by 2 cm) above a wide box, the cost is positive at every state
     whose ellipsoid dips below the box top (min z = c_z - |A^T e_z|, float64 reference), zero where
     even the scaled ellipsoid A / inradius stays above it, and grows with the depth."""
-    from planner.link_ellipsoids import ellipsoid_table, inflate_axes
+    from planner.safety.link_ellipsoids import ellipsoid_table, inflate_axes
 
     robot = load_robot(name)
     link = robot.ellipsoid_links[-1]

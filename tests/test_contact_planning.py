@@ -1,4 +1,4 @@
-"""MPPI's Newton contact-force collision term (planner.costs.NewtonContactCost) and the closed
+"""MPPI's Newton contact-force collision term (planner.costs.contact.NewtonContactCost) and the closed
 loop's ``collision`` option: the adapter equals ContactForceCost, is 0 far from the risk contour
 and positive inside it, the option validates and resolves, and a contact-cost run reaches the goal."""
 
@@ -13,10 +13,12 @@ import trimesh
 import warp as wp
 
 from kernels.contact_cost import ContactForceCost
-from planner.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
-from planner.costs import CollisionSum, NewtonContactCost, RiskContourCost, obstacle_contact_meshes
+from planner.costs.collision import CollisionSum
+from planner.costs.contact import NewtonContactCost, obstacle_contact_meshes
+from planner.costs.risk import RiskContourCost
 from planner.errors import InputError
-from planner.mppi import MPPIConfig
+from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
+from planner.mpc.mppi import MPPIConfig
 from scenes.meshing import risk_contour_mesh
 from scenes.robots import load_robot
 
@@ -168,7 +170,7 @@ def test_gated_run_with_the_contact_cost_reaches_the_goal(sphere_scene):
     Recovery "retreat": with the default "detour" this contact-only run holds 30 times and stalls
     (measured 2026-12-16; "retreat" reaches the goal in 33 steps), a case the recovery modes'
     comparison on one wedge task did not cover."""
-    pytest.importorskip("planner.certify")
+    pytest.importorskip("planner.safety.certify")
     cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64, horizon=8), collision="contact",
                            max_steps=80, audit_draws=50, recovery="retreat")  # fmt: skip
     loop = ClosedLoop(sphere_scene, cfg)
@@ -215,7 +217,7 @@ def test_contact_cost_in_a_captured_cuda_graph(device, sphere_scene):
 def test_contact_term_collides_the_gates_inflated_ellipsoids(sphere_scene):
     """contact_shapes="ellipsoids": the Newton model holds one ellipsoid per link, those of
     ``step_inflated_table`` for the loop's noise, Delta_ell and margin; "links" (default) keeps the hulls."""
-    from planner.link_ellipsoids import step_inflated_table
+    from planner.safety.link_ellipsoids import step_inflated_table
 
     small = dict(mppi=MPPIConfig(sample_count=4, horizon=2), gate=False, collision="contact",
                  contact_mesh_resolution=RESOLUTION)  # fmt: skip

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from planner.costs import PlannerCost, RejectionPenalty, orientation_error
-from planner.mppi import MPPI, MPPIConfig
-from planner.rollout import IntegratorRollout
+from planner.costs.rejection import RejectionPenalty
+from planner.costs.terms import PlannerCost, orientation_error
+from planner.dynamics.rollout import IntegratorRollout
+from planner.mpc.mppi import MPPI, MPPIConfig
 
 L1, L2 = 0.5, 0.4
 
@@ -122,7 +123,7 @@ def test_mppi_with_cost_reaches_a_cartesian_goal():
 def test_warp_end_effector_matches_float64_fk(device, rng):
     from scipy.spatial.transform import Rotation
 
-    from planner.costs import WarpEndEffector, quaternion_to_matrix
+    from planner.costs.terms import WarpEndEffector, quaternion_to_matrix
     from scenes.robots import load_robot
 
     robot = load_robot("panda")
@@ -143,8 +144,9 @@ def test_full_planner_iteration_cuda_graph_capture(device, scenes_dir):
     if not device.startswith("cuda"):
         pytest.skip("CUDA graph capture needs a CUDA device")
     import scenes
-    from planner.costs import RiskContourCost, WarpEndEffector
-    from planner.gate import MotionUncertainty
+    from planner.costs.risk import RiskContourCost
+    from planner.costs.terms import WarpEndEffector
+    from planner.safety.gate import MotionUncertainty
     from scenes.robots import load_robot
 
     scene = scenes.load(scenes_dir / "sphere_radius.usda")
@@ -177,9 +179,9 @@ def test_full_planner_iteration_cuda_graph_capture(device, scenes_dir):
 
 def test_risk_contour_cost_matches_float64_reference(scenes_dir, rng):
     import scenes
-    from planner.costs import RiskContourCost
-    from planner.gate import MotionUncertainty
-    from planner.link_ellipsoids import LinkEllipsoids, inflate_axes, inflation_scale
+    from planner.costs.risk import RiskContourCost
+    from planner.safety.gate import MotionUncertainty
+    from planner.safety.link_ellipsoids import LinkEllipsoids, inflate_axes, inflation_scale
     from scenes.robots import load_robot
 
     scene = scenes.load(scenes_dir / "sphere_radius.usda")
@@ -214,9 +216,9 @@ def test_risk_contour_cost_step_inflation_is_the_gates_one_step_rule(scenes_dir,
     """inflation="step": every horizon step is inflated by the gate's one-step std dt std(w), so the
     cost of a state no longer depends on its horizon index h beyond the drift offset."""
     import scenes
-    from planner.costs import RiskContourCost
-    from planner.gate import MotionUncertainty
-    from planner.link_ellipsoids import LinkEllipsoids, inflate_axes, inflation_scale
+    from planner.costs.risk import RiskContourCost
+    from planner.safety.gate import MotionUncertainty
+    from planner.safety.link_ellipsoids import LinkEllipsoids, inflate_axes, inflation_scale
     from scenes.robots import load_robot
 
     scene = scenes.load(scenes_dir / "sphere_radius.usda")
@@ -256,8 +258,8 @@ def test_risk_contour_cost_on_an_endless_obstacle_uses_the_exact_field(scenes_di
     """An endless pole (no finite grid box holds its risk) used to raise from the grid build;
     the cost now evaluates the exact field and agrees with field='exact'."""
     import scenes
-    from planner.costs import RiskContourCost
-    from planner.gate import MotionUncertainty
+    from planner.costs.risk import RiskContourCost
+    from planner.safety.gate import MotionUncertainty
     from scenes.robots import load_robot
 
     text = (scenes_dir / "sphere_radius.usda").read_text().replace("x**2 + y**2 + z**2 - w**2", "x**2 + y**2 - w**2")

@@ -94,7 +94,7 @@ def test_text_parses_back_to_the_same_distribution(text):
 
 
 def test_no_noise_has_one_reading():
-    from planner.gate import MotionUncertainty
+    from planner.safety.gate import MotionUncertainty
     from scenes.distributions import parse_noise
 
     for text in (None, "", "  ", "none", "None", "NONE"):

@@ -1,4 +1,4 @@
-"""planner/experiments.py and friends: spec validation, the paper's grids, resumable results,
+"""planner/experiments/spec.py and friends: spec validation, the paper's grids, resumable results,
 Ray == serial, and the generated report (~2-3 min on the 2-core CPU, most of it the one Ray test)."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from conftest import ROOT
 
 from planner.cli import main
 from planner.errors import InputError
-from planner.experiment_report import summarise, write_report
-from planner.experiments import (
+from planner.experiments.report import summarise, write_report
+from planner.experiments.spec import (
     TIMING_FIELDS,
     append_result,
     expand_runs,
@@ -183,8 +183,8 @@ def test_serial_grid_appends_every_run_once_and_resumes(serial_results, capsys):
 def test_ray_grid_on_the_cpu_equals_the_serial_run(serial_results, tmp_path):
     pytest.importorskip("ray")
     import scenes
-    from planner.experiment_pool import run_ray
-    from planner.experiments import make_tasks
+    from planner.experiments.pool import run_ray
+    from planner.experiments.spec import make_tasks
 
     spec_path, results, _ = serial_results
     spec = load_spec(spec_path)
@@ -252,7 +252,7 @@ def test_a_start_that_cannot_be_held_is_a_refused_run_not_a_crash(tmp_path):
     from test_loop_select import READY, _ball_scene
 
     import scenes
-    from planner.experiments import execute_run
+    from planner.experiments.spec import execute_run
 
     hand = np.array([0.31, 0.0, 0.49])  # the ready pose's hand: the ball grazes it
     path = scenes.save(_ball_scene([hand + [0.08, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", hand + [0.4, 0, 0]),

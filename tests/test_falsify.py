@@ -51,7 +51,7 @@ def two_parameter_obstacle(rng, name: str) -> UncertainObstacle:
 @pytest.mark.parametrize("factored", [False, True])
 def test_falsifier_matches_numpy_reference(device, rng, factored):
     """Expanded P1, or P1 = h^T gram h from o's parameter monomials (``moment_factors``)."""
-    from planner.certify import moment_factors
+    from planner.safety.certify import moment_factors
 
     obstacles = [random_ball_obstacle(rng, f"/o{i}") for i in range(2)] + [two_parameter_obstacle(rng, "/o2")]
     delta = 0.2

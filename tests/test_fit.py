@@ -253,7 +253,7 @@ def _capsule_scene(tmp_path, monkeypatch) -> str:
 
 
 def test_viewer_geometry_and_certificate_of_a_fitted_obstacle(tmp_path, monkeypatch, capsys):
-    from planner.viewer_geometry import mean_surface_mesh
+    from planner.viewer.geometry import mean_surface_mesh
     from scenes.meshing import risk_contour_mesh
 
     scene = scenes.load(_capsule_scene(tmp_path, monkeypatch))

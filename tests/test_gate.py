@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planner.errors import InputError
-from planner.gate import CertificationGate, MotionUncertainty, risk_budget
+from planner.safety.gate import CertificationGate, MotionUncertainty, risk_budget
 
 
 @pytest.mark.parametrize(
@@ -37,7 +37,7 @@ def test_motion_uncertainty_from_scene_text():
 def test_gate_ellipsoids_contain_the_noisy_next_links(rng):
     """Monte Carlo: under q' = q + dt (u + w), w ~ N(0.2, 0.2), every link ellipsoid point of the
     realised q' lies in the gate's inflated ellipsoids in >= 1 - Delta_ell of the draws."""
-    from planner.link_ellipsoids import LinkEllipsoids, contains
+    from planner.safety.link_ellipsoids import LinkEllipsoids, contains
     from scenes.robots import load_robot
 
     robot = load_robot("panda")
@@ -63,8 +63,8 @@ def test_refine_budget_only_trades_certificates_for_rejections(rng):
     with a budget of 0 boxes are a subset of those with 250, which are a subset of those with 4000
     (a smaller budget never certifies more), and the refinement decides some checks."""
     import scenes
-    from planner.certify_adapter import scene_certifier
-    from planner.link_ellipsoids import LinkEllipsoids
+    from planner.safety.adapter import scene_certifier
+    from planner.safety.link_ellipsoids import LinkEllipsoids
     from scenes.robots import load_robot
 
     scene = scenes.load("scenes/franka_hearts.usda")
@@ -87,6 +87,6 @@ def test_refine_budget_only_trades_certificates_for_rejections(rng):
     assert np.all(some[none]) and np.all(many[some])
     assert many.sum() > none.sum() and 0 < none.sum() < len(none)
     with pytest.raises(InputError, match="gate_refine_budget"):
-        from planner.closed_loop import ClosedLoopConfig
+        from planner.loop.closed_loop import ClosedLoopConfig
 
         ClosedLoopConfig(gate_refine_budget=-1)

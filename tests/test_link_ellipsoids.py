@@ -8,7 +8,7 @@ import pytest
 import warp as wp
 
 from planner.errors import InputError
-from planner.link_ellipsoids import (
+from planner.safety.link_ellipsoids import (
     LinkEllipsoids,
     contains,
     ellipsoid_table,
@@ -292,7 +292,7 @@ def test_step_inflated_table_poses_to_the_gates_ellipsoids(name, distribution, r
     """The link-frame table the contact cost collides, posed at q, is the ellipsoid
     ``LinkEllipsoids.inflate`` gives the gate at mean q (same shape matrix A A^T); a margin grows
     every semi-axis by at least the margin."""
-    from planner.link_ellipsoids import step_inflated_table
+    from planner.safety.link_ellipsoids import step_inflated_table
 
     robot = load_robot(name)
     links = LinkEllipsoids(robot)

@@ -10,12 +10,13 @@ import pytest
 import torch
 from scipy.stats import chi2
 
-from planner.closed_loop import ClosedLoop, ClosedLoopConfig
 from planner.errors import InputError
-from planner.loop import HoldModel, StartNotHoldable, hold_command
-from planner.mppi import MPPIConfig
+from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+from planner.loop.park import HoldModel, hold_command
+from planner.loop.select import StartNotHoldable
+from planner.mpc.mppi import MPPIConfig
 
-pytest.importorskip("planner.certify")
+pytest.importorskip("planner.safety.certify")
 
 READY = [0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398]
 
@@ -67,7 +68,7 @@ def _dense_ball(count: int, rng) -> np.ndarray:
 
 def _hold_radius(loop, std: float) -> np.ndarray:
     """R_e of the hold ellipsoids from the definition, written out again (planner/loop/park.py)."""
-    from planner.link_ellipsoids import joint_reach
+    from planner.safety.link_ellipsoids import joint_reach
 
     rho, nq = joint_reach(loop.robot), loop.robot.nq
     sigma = loop.config.mppi.dt * std
@@ -99,8 +100,8 @@ def _recertify(loop, scene, result, rng) -> int:
     hold ellipsoids of each park (recomputed here from the definition) and on each plan step's
     swept motion, plus a NumPy Cantelli check of dense points of those ellipsoids and of the links
     along the step. Returns the number of commands checked."""
-    from planner.certify_adapter import scene_certifier
-    from planner.link_ellipsoids import inflate_axes
+    from planner.safety.adapter import scene_certifier
+    from planner.safety.link_ellipsoids import inflate_axes
 
     a, dt = result.arrays, loop.config.mppi.dt
     mean, std = loop.motion.mean, loop.motion.std
@@ -180,7 +181,7 @@ def test_every_applied_command_is_certified_over_random_scenes_seeds_and_noise()
 def test_hold_ellipsoids_contain_the_links_everywhere_in_the_hold_set(rng):
     """Configurations sampled on and near the boundary of S(park) (plus the eps box): every hull
     vertex of every link lies in its hold ellipsoid."""
-    from planner.link_ellipsoids import LinkEllipsoids, contains, joint_reach
+    from planner.safety.link_ellipsoids import LinkEllipsoids, contains, joint_reach
     from scenes.robots import load_robot
 
     robot = load_robot("panda")
@@ -207,9 +208,9 @@ def test_one_hold_step_stays_in_the_hold_set_with_probability_at_least_1_minus_d
     """Monte Carlo through the simulator: from points sampled in S(park), one hold step under the
     sampled motion noise lands in S(park) with frequency >= 1 - Delta_ell (Delta_ell = 0.02 here
     to make the frequency measurable; exact for normal noise, Markov-conservative otherwise)."""
-    from planner.gate import MotionUncertainty
-    from planner.link_ellipsoids import LinkEllipsoids, joint_reach
-    from planner.simulation import ArmSimulation, SimulationConfig
+    from planner.dynamics.simulation import ArmSimulation, SimulationConfig
+    from planner.safety.gate import MotionUncertainty
+    from planner.safety.link_ellipsoids import LinkEllipsoids, joint_reach
     from scenes.robots import load_robot
 
     robot = load_robot("panda")
@@ -259,9 +260,9 @@ def test_wedge_case_of_docs_benchmarks_ends_without_uncertified_commands(scenes_
     N = 100, 150 steps. Before the park invariant: 103 of 113 fallbacks uncertified (integrator)
     and, with RM-DeSKO, the audit found the path inside a heart in every draw. Minutes on a CPU."""
     if dynamics != "integrator":
-        pytest.importorskip("planner.rollout_learned")
+        pytest.importorskip("planner.dynamics.learned")
     import scenes
-    from planner.tasks import generate_tasks
+    from planner.loop.tasks import generate_tasks
 
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
     task = generate_tasks(scene, 1, seed=0, through_obstacles=True, max_draws=200_000)[0]
@@ -280,7 +281,7 @@ def test_a_tube_exit_reparks_where_the_arm_is_and_stops_when_nothing_can_be_cert
     ball nothing is certified and it stops instead of moving."""
     import torch
 
-    from planner.loop import DecisionKind
+    from planner.loop.select import DecisionKind
 
     hand = np.array([0.31, 0.0, 0.49])
     scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", hand + [0.45, 0, 0])

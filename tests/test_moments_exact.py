@@ -14,7 +14,7 @@ import pytest
 from test_certify import ellipsoid_samples, monte_carlo_audit
 
 from kernels.risk_field import RiskField, risk_polynomials
-from planner.certify import CERTIFIED, Certifier, ellipsoid_shapes
+from planner.safety.certify import CERTIFIED, Certifier, ellipsoid_shapes
 from scenes.distributions import (
     MOMENT_RELATIVE_ERROR,
     DistributionError,

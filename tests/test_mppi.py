@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
+from planner.dynamics.rollout import IntegratorRollout
 from planner.errors import InputError
-from planner.mppi import MPPI, MPPIConfig
-from planner.rollout import IntegratorRollout
+from planner.mpc.mppi import MPPI, MPPIConfig
 
 
 class IdentityRollout:

@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from planner.cli import main
-from planner.closed_loop import ClosedLoop, ClosedLoopConfig
-from planner.mppi import MPPI, MPPIConfig
-from planner.rollout import IntegratorRollout
+from planner.dynamics.rollout import IntegratorRollout
+from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+from planner.mpc.mppi import MPPI, MPPIConfig
 
 
 def test_risk_takes_points_with_negative_coordinates(capsys, scenes_dir):

@@ -1,5 +1,5 @@
 """The precomputed risk grid (kernels/risk_grid.py) against the exact Cantelli risk and a NumPy
-float64 trilinear reference; the planner's risk cost with it (planner/costs.py)."""
+float64 trilinear reference; the planner's risk cost with it (planner/costs/risk.py)."""
 
 import numpy as np
 import pytest
@@ -165,8 +165,8 @@ def test_margin_clip_and_certain_obstacle():
 def test_risk_cost_grid_matches_exact_field(scenes_dir, rng):
     """RiskContourCost with field="grid" against field="exact" on states near the hearts: the
     per-state cost differs by at most the grid's stated bound summed over the probes."""
-    from planner.costs import RiskContourCost
-    from planner.gate import MotionUncertainty
+    from planner.costs.risk import RiskContourCost
+    from planner.safety.gate import MotionUncertainty
     from scenes.robots import load_robot
 
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
@@ -188,8 +188,8 @@ def test_risk_cost_grid_matches_exact_field(scenes_dir, rng):
     assert np.corrcoef(value.sum(1), reference.sum(1))[0, 1] > 0.99
     with pytest.raises(ValueError, match="field"):
         RiskContourCost(robot, scene.obstacles, delta_o, motion, 0.02, 3e-4, field="volume", **kwargs)
-    from planner.closed_loop import ClosedLoopConfig
     from planner.errors import InputError
+    from planner.loop.closed_loop import ClosedLoopConfig
 
     with pytest.raises(InputError, match="risk_field"):
         ClosedLoopConfig(risk_field="volume")
@@ -198,8 +198,8 @@ def test_risk_cost_grid_matches_exact_field(scenes_dir, rng):
 def test_risk_cost_grid_cuda_graph_capture(scenes_dir, device):
     if not device.startswith("cuda"):
         pytest.skip("CUDA graph capture needs a CUDA device")
-    from planner.costs import RiskContourCost
-    from planner.gate import MotionUncertainty
+    from planner.costs.risk import RiskContourCost
+    from planner.safety.gate import MotionUncertainty
     from scenes.robots import load_robot
 
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
@@ -233,8 +233,8 @@ def test_risk_cost_grid_cuda_graph_capture(scenes_dir, device):
 
 def test_planner_with_grid_field_reaches_the_goal(scenes_dir):
     """The README's main job at small N with the grid risk cost (the default): goal, gate clean."""
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
-    from planner.mppi import MPPIConfig
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
 
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
     cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=48), max_steps=60, audit_draws=20)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
+from planner.dynamics.rollout import IntegratorRollout, Rollout, make_rollout
 from planner.errors import InputError
-from planner.rollout import IntegratorRollout, Rollout, make_rollout
 
 
 def test_integrator_matches_stepwise_reference(device, rng):
@@ -62,7 +62,7 @@ def test_factory_and_bad_names():
 @pytest.mark.slow
 def test_newton_rollout_tracks_the_commands():
     """Newton's velocity servo follows constant commands closely and smooth ones within ~0.1 rad."""
-    from planner.rollout_newton import NewtonRollout
+    from planner.dynamics.newton import NewtonRollout
     from scenes.robots import load_robot
 
     robot = load_robot("panda")

@@ -7,10 +7,10 @@ import pytest
 import torch
 
 import scenes
-from planner.collect import CollectConfig, collect
+from planner.dynamics.collect import CollectConfig, collect
+from planner.dynamics.learned import LEARNED_MODELS, WEIGHTS_DIR, LearnedRollout, make_learned_rollout
+from planner.dynamics.rollout import IntegratorRollout, Rollout
 from planner.errors import InputError
-from planner.rollout import IntegratorRollout, Rollout
-from planner.rollout_learned import LEARNED_MODELS, WEIGHTS_DIR, LearnedRollout, make_learned_rollout
 from rmdesko.models import build_model, default_config
 from tests.rmdesko_systems import one_thread  # noqa: F401
 

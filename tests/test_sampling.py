@@ -8,7 +8,7 @@ import torch
 from scipy.interpolate import BSpline
 from scipy.stats import qmc
 
-from planner.sampling import HaltonSplineSampler, bspline_basis, halton
+from planner.mpc.sampling import HaltonSplineSampler, bspline_basis, halton
 
 
 def test_halton_radical_inverse_values():

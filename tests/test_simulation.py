@@ -7,8 +7,8 @@ import pytest
 import torch
 from scipy import stats
 
+from planner.dynamics.simulation import ArmSimulation, NoiseSampler, SimulationConfig
 from planner.errors import InputError
-from planner.simulation import ArmSimulation, NoiseSampler, SimulationConfig
 
 
 def test_integrator_without_noise_is_exact(device, rng):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from kernels.bounds import graded_exponents
-from planner.sos import (
+from planner.safety.sos import (
     AffineComposition,
     SosConfig,
     SosProgram,

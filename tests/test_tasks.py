@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.metrics import ellipsoid_probe_points
-from planner.tasks import generate_tasks
+from planner.loop.metrics import ellipsoid_probe_points
+from planner.loop.tasks import generate_tasks
 
 
 def test_tasks_are_deterministic_and_valid(scenes_dir):
     import scenes
-    from planner.link_ellipsoids import LinkEllipsoids, inflate_axes
+    from planner.safety.link_ellipsoids import LinkEllipsoids, inflate_axes
     from scenes.robots import load_robot
 
     scene = scenes.load(scenes_dir / "franka_hearts.usda")

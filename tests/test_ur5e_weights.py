@@ -7,9 +7,9 @@ import numpy as np
 import torch
 
 import scenes
-from planner.collect import CollectConfig, collect
-from planner.rollout import IntegratorRollout, make_rollout
-from planner.rollout_learned import WEIGHTS_DIR
+from planner.dynamics.collect import CollectConfig, collect
+from planner.dynamics.learned import WEIGHTS_DIR
+from planner.dynamics.rollout import IntegratorRollout, make_rollout
 from scenes.robots import load_robot
 
 

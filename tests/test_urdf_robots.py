@@ -205,7 +205,7 @@ def test_toy_urdf_loads_with_defaults(toy_urdf, rng):
     ours = robot.kinematic_chain().forward_numpy(q)
     for l, link in enumerate(robot.kinematic_chain().link_names):
         np.testing.assert_allclose(ours[:, l], reference[link], atol=1e-5, err_msg=link)
-    from planner.viewer_geometry import robot_link_meshes
+    from planner.viewer.geometry import robot_link_meshes
 
     meshes = robot_link_meshes(robot)
     np.testing.assert_allclose(meshes["base"].bounds, [[-0.05, -0.05, 0.0], [0.05, 0.05, 0.04]], atol=1e-9)
@@ -290,7 +290,7 @@ def test_toy_ellipsoids_contain_the_geometry_and_are_cached(toy_urdf, tmp_path, 
     (points on the analytic capsule, sphere and box surfaces, the mesh vertices)."""
     import trimesh
 
-    from planner.link_ellipsoids import contains, ellipsoid_table
+    from planner.safety.link_ellipsoids import contains, ellipsoid_table
 
     robot = load_robot(toy_urdf)
     cache = tmp_path / "cache"
@@ -465,8 +465,8 @@ def _reach_scene(robot_path: str, start, joint_offset: float):
 def test_gated_closed_loop_reaches_the_goal_on_the_cpu(robot_path, start, toy_urdf, tmp_path):
     """Two arms of example-robot-data and the toy URDF (primitives, a transmission and a mimic
     joint) plan with the safety gate on: every step certified, the goal reached."""
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
-    from planner.mppi import MPPIConfig
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
 
     path = str(toy_urdf) if robot_path == "toy" else str(_arm(robot_path))
     scene = _reach_scene(path, start, 0.4)
@@ -479,7 +479,7 @@ def test_gated_closed_loop_reaches_the_goal_on_the_cpu(robot_path, start, toy_ur
 def test_newton_arm_drives_a_urdf_arm_with_a_locked_gripper_and_a_mimic_joint(toy_urdf):
     """SO-101 (transmissions, gripper locked at 0.3 rad): Newton's servo tracks q0 + t u on the
     planned joints and holds the gripper. The toy's finger follows its planned elbow."""
-    from planner.newton_arm import NewtonArm
+    from planner.dynamics.newton_arm import NewtonArm
 
     robot = load_robot(_arm("so_arm_description/urdf/so101.urdf"), locked_joints={"gripper": 0.3})
     arm = NewtonArm(robot, 2, 0.02)
@@ -518,7 +518,7 @@ def _newton_builder(robot):
 def test_every_arm_gets_link_ellipsoids_that_contain_its_collision_geometry(relative, tmp_path, rng):
     """First-use ellipsoids of every arm (computed into a fresh cache) contain every collision
     vertex of their links at random configurations (posed by our FK, checked in the world)."""
-    from planner.link_ellipsoids import LinkEllipsoids, contains, ellipsoid_table
+    from planner.safety.link_ellipsoids import LinkEllipsoids, contains, ellipsoid_table
 
     robot = load_robot(_arm(relative))
     table = ellipsoid_table(robot, cache_dir=tmp_path)
@@ -552,7 +552,7 @@ def test_collect_rollouts_of_a_urdf_arm_with_newton():
     """``collect`` (the training data of a learned model) on an xArm7 scene with the Newton
     simulator: (N, H + 1, 2 nq) finite rollouts whose realised joint velocities follow the
     commands (Newton's servo lags, as on the Panda: correlation, not equality)."""
-    from planner.collect import CollectConfig, collect
+    from planner.dynamics.collect import CollectConfig, collect
 
     scene = _reach_scene(str(_arm("xarm_description/urdf/xarm7.urdf")), [0, -0.5, 0, 0.8, 0, 1.0, 0], 0.4)
     cfg = CollectConfig(waypoint_count=60, samples_per_waypoint=3, horizon=4, backend="newton", seed=1)

@@ -27,7 +27,7 @@ def _free_port() -> int:
 
 @pytest.fixture(scope="module")
 def run_record(tmp_path_factory, scenes_dir):
-    """A real run record of the planner (integrator, gate off: planner/certify.py is issue 3)."""
+    """A real run record of the planner (integrator, gate off: planner/safety/certify.py is issue 3)."""
     out = tmp_path_factory.mktemp("run") / "RUN"
     argv = ["plan", str(scenes_dir / "sphere_radius.usda"), "--samples", "48", "--horizon", "10"]
     assert main([*argv, "--no-gate", "--steps", "40", "--json", "--out", str(out)]) == 0
@@ -45,7 +45,7 @@ def _copy_record(src, dst):
 def test_ellipsoid_pose_reproduces_the_shape_matrix(rng):
     from scipy.spatial.transform import Rotation
 
-    from planner.viewer_geometry import ellipsoid_pose
+    from planner.viewer.geometry import ellipsoid_pose
 
     for _ in range(20):
         L = rng.normal(size=(3, 3))
@@ -56,7 +56,7 @@ def test_ellipsoid_pose_reproduces_the_shape_matrix(rng):
 
 
 def test_mean_surface_of_an_uncertain_ball_has_the_rms_radius():
-    from planner.viewer_geometry import mean_surface_mesh
+    from planner.viewer.geometry import mean_surface_mesh
     from scenes.distributions import parse_distribution
     from scenes.obstacle import UncertainObstacle
     from scenes.polynomial import parse_polynomial
@@ -149,7 +149,7 @@ def test_view_command_serves_and_prints_the_url(run_record, capsys):
 
 
 def test_record_frames_follow_the_record(run_record):
-    from planner.viewer_feeds import RecordFrames, load_run_checked
+    from planner.viewer.feeds import RecordFrames, load_run_checked
     from scenes.robots import load_robot
 
     arrays, doc = load_run_checked(run_record)
@@ -183,8 +183,8 @@ def _tree_prefixes(viewer) -> set[str]:
 def test_replay_controls_and_headless_browser(run_record, tmp_path):
     from scipy.spatial.transform import Rotation
 
-    from planner.viewer import ViewerConfig
-    from planner.viewer_feeds import load_run_checked, open_replay
+    from planner.viewer.feeds import load_run_checked, open_replay
+    from planner.viewer.server import ViewerConfig
 
     arrays, _ = load_run_checked(run_record)
     config = ViewerConfig(port=_free_port(), geometry="collision", light_rendering=True)
@@ -213,7 +213,7 @@ def test_replay_controls_and_headless_browser(run_record, tmp_path):
         np.testing.assert_allclose(viewer.chosen_node.points[0, 0], arrays["rollouts_ee"][t, 0, 0], atol=1e-6)
 
         # ellipsoids: posed on the unit sphere and coloured by their own verdicts
-        from planner.viewer import VERDICT_COLOURS, StepInfo
+        from planner.viewer.server import VERDICT_COLOURS, StepInfo
 
         info = viewer._last_info
         centres, axes = info.ellipsoids
@@ -284,10 +284,10 @@ def _browser_screenshot(url: str, path) -> None:
 
 def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir, device):
     import scenes
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
-    from planner.mppi import MPPIConfig
-    from planner.viewer import ViewerConfig
-    from planner.viewer_feeds import attach_live_viewer, finish_live_view
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
+    from planner.viewer.feeds import attach_live_viewer, finish_live_view
+    from planner.viewer.server import ViewerConfig
 
     scene = scenes.load(str(scenes_dir / "sphere_radius.usda"))
     config = ClosedLoopConfig(
@@ -344,14 +344,14 @@ def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir, device):
 
 def test_planning_without_view_does_not_import_viser():
     code = (
-        "import sys, planner.cli, planner.closed_loop, planner.commands.plan, planner.viewer, planner.viewer_feeds; "
+        "import sys, planner.cli, planner.loop.closed_loop, planner.commands.plan, planner.viewer.server, planner.viewer.feeds; "
         "planner.cli.build_parser(); assert 'viser' not in sys.modules, 'viser imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
 def test_record_frames_colour_a_fallback_by_its_own_check(run_record):
-    from planner.viewer_feeds import RecordFrames, load_run_checked
+    from planner.viewer.feeds import RecordFrames, load_run_checked
     from scenes.robots import load_robot
 
     arrays, doc = load_run_checked(run_record)
@@ -368,11 +368,11 @@ def test_record_frames_colour_a_fallback_by_its_own_check(run_record):
 
 def test_live_ellipsoids_take_the_certifiers_verdicts(scenes_dir):
     import scenes
-    from planner.certify import VERDICT_NAMES
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
-    from planner.mppi import MPPIConfig
-    from planner.viewer import VERDICT_COLOURS, ViewerConfig
-    from planner.viewer_feeds import attach_live_viewer
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
+    from planner.safety.certify import VERDICT_NAMES
+    from planner.viewer.feeds import attach_live_viewer
+    from planner.viewer.server import VERDICT_COLOURS, ViewerConfig
 
     scene = scenes.load(str(scenes_dir / "sphere_radius.usda"))
     config = ClosedLoopConfig(
@@ -383,7 +383,7 @@ def test_live_ellipsoids_take_the_certifiers_verdicts(scenes_dir):
     try:
         loop.run()
         viewer.flush()
-        last = loop.gate.certify.last  # planner/certify_adapter.py keeps the last Certification
+        last = loop.gate.certify.last  # planner/safety/adapter.py keeps the last Certification
         order = {"unsafe": 0, "undecided": 1, "certified": 2}
         worst = [min((VERDICT_NAMES[int(v)] for v in row), key=order.get) for row in last.verdict]
         assert viewer._last_info.ellipsoid_verdicts == worst

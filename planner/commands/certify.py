@@ -76,10 +76,10 @@ def run(args) -> int:
     import numpy as np
 
     import scenes
-    from planner.certify import STAGE_NAMES, VERDICT_NAMES, Certifier, CertifyConfig, ellipsoid_shapes
     from planner.commands import delta_argument
     from planner.device import resolve_device
-    from planner.sos import SosConfig
+    from planner.safety.certify import STAGE_NAMES, VERDICT_NAMES, Certifier, CertifyConfig, ellipsoid_shapes
+    from planner.safety.sos import SosConfig
 
     start = [parse_ellipsoid(t) for t in args.ellipsoid]
     end = None

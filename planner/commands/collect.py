@@ -11,7 +11,7 @@ HELP = "collect a training dataset of noisy rollouts around a nominal trajectory
 
 
 def add_arguments(parser) -> None:
-    from planner.collect import CollectConfig
+    from planner.dynamics.collect import CollectConfig
 
     d = CollectConfig()
     parser.add_argument("scene", help="scene file (.usda / .usd); its obstacles are ignored")
@@ -38,8 +38,8 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     import scenes
-    from planner.collect import CollectConfig, collect
     from planner.device import resolve_device
+    from planner.dynamics.collect import CollectConfig, collect
 
     config = CollectConfig(
         horizon=args.horizon,

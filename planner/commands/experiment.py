@@ -1,4 +1,4 @@
-"""``riskmppi experiment SPEC``: run a declared grid of closed-loop runs (planner/experiments.py).
+"""``riskmppi experiment SPEC``: run a declared grid of closed-loop runs (planner/experiments/spec.py).
 
     riskmppi experiment experiments/specs/table2.toml [--results FILE.jsonl] [--device D]
                         [--serial | --address ADDR] [--workers K] [--cpus C] [--gpus-per-run F]
@@ -8,7 +8,7 @@
 Runs append to ``--results`` (default ``experiments/results/<spec name>.jsonl``) as they finish;
 a rerun skips the runs already there. ``--dynamics`` / ``--task-sets`` / ``--limit`` run part of
 the grid (the run ids do not change, so parts add up to the whole). Without ``--serial`` the runs
-go to Ray (a local cluster, or ``--address``'s; planner/experiment_pool.py); without the ``ray``
+go to Ray (a local cluster, or ``--address``'s; planner/experiments/pool.py); without the ``ray``
 package they run serially, with the same results.
 ``report`` writes the markdown report and its figures from any number of results files.
 Exit status: 0 when every run finished, 1 if some run raised (the others are kept), 2 for bad input.
@@ -64,7 +64,7 @@ def run(args) -> int:
 
 
 def _report(args) -> int:
-    from planner.experiment_report import write_report
+    from planner.experiments.report import write_report
 
     if len(args.target) < 2:
         raise InputError("report: expected one or more results files")
@@ -91,8 +91,8 @@ def _resolve_device(name: str, address: str | None) -> str:
 
 def _experiment(args) -> int:
     import scenes
-    from planner.experiment_pool import Progress, ray_available, run_ray, run_serial
-    from planner.experiments import (
+    from planner.experiments.pool import Progress, ray_available, run_ray, run_serial
+    from planner.experiments.spec import (
         append_result,
         check_weights,
         expand_runs,

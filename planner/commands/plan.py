@@ -25,9 +25,9 @@ the obstacle meshes), ``risk`` (risk of the inflated link ellipsoids), ``both`` 
 picks what the contact term collides (``links``: the link hulls; ``ellipsoids``: the gate's
 inflated link ellipsoids, which ``--collision contact`` alone needs to plan without rejections).
 
-``--out RUN`` writes RUN.npz and RUN.json (planner/run_record.py). Progress goes to stderr
+``--out RUN`` writes RUN.npz and RUN.json (planner/loop/run_file.py). Progress goes to stderr
 unless ``--json``. ``--task K`` replaces the scene's start and goal by task K of the scene's
-deterministic task list (planner/tasks.py, seeded by ``--seed``).
+deterministic task list (planner/loop/tasks.py, seeded by ``--seed``).
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--out", default=None, metavar="RUN", help="write RUN.npz and RUN.json")
-    from planner.viewer_feeds import add_view_arguments  # no viser import unless --view
+    from planner.viewer.feeds import add_view_arguments  # no viser import unless --view
 
     add_view_arguments(parser)
 
@@ -163,14 +163,14 @@ def _check_goal_in_reach(scene, goal) -> None:
 
 def run(args) -> int:
     import scenes
-    from planner.closed_loop import ClosedLoop, ClosedLoopConfig
     from planner.device import resolve_device
-    from planner.mppi import MPPIConfig
-    from planner.simulation import SimulationConfig
+    from planner.dynamics.simulation import SimulationConfig
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
 
     if args.risk is not None and not (math.isfinite(args.risk) and 0.0 < args.risk < 1.0):
         raise InputError(f"--risk {args.risk}: expected a number in (0, 1)")
-    from planner.rollout_learned import LEARNED_MODELS
+    from planner.dynamics.learned import LEARNED_MODELS
 
     if args.dynamics not in ("integrator", "newton", *LEARNED_MODELS):
         raise InputError(
@@ -180,7 +180,7 @@ def run(args) -> int:
         raise InputError(f"--dt {args.dt}: expected a positive step [s]")
     if args.simulator not in ("integrator", "newton"):
         raise InputError(f"--simulator {args.simulator!r}: expected integrator or newton")
-    from planner.closed_loop import COLLISION_COSTS
+    from planner.loop.closed_loop import COLLISION_COSTS
 
     if args.collision not in COLLISION_COSTS:
         raise InputError(f"--collision {args.collision!r}: expected {', '.join(COLLISION_COSTS)}")
@@ -220,7 +220,7 @@ def run(args) -> int:
     )
     start = goal = None
     if args.task is not None:
-        from planner.tasks import generate_tasks
+        from planner.loop.tasks import generate_tasks
 
         if args.task < 0:
             raise InputError(f"--task {args.task}: expected a task index >= 0")
@@ -241,7 +241,7 @@ def run(args) -> int:
     loop = ClosedLoop(
         scene, config, device=device, progress=None if args.json else progress, start=start, goal=goal
     )
-    from planner.viewer_feeds import finish_live_view, live_viewer_from_args
+    from planner.viewer.feeds import finish_live_view, live_viewer_from_args
 
     viewer = live_viewer_from_args(args, loop)  # --view: serve the live view, print its URL
     result = loop.run()
@@ -257,7 +257,7 @@ def run(args) -> int:
     }
     result.outcome = outcome
     if args.out:
-        from planner.run_record import save_run
+        from planner.loop.run_file import save_run
 
         save_run(args.out, result, scene_path=str(args.scene), robot=loop.robot.name)
     if args.json:

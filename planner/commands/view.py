@@ -18,7 +18,7 @@ HELP = "replay a run record (RUN.npz / RUN.json) in the browser (viser)"
 
 def add_arguments(parser) -> None:
     parser.add_argument("run", metavar="RUN", help="run record written by `riskmppi plan --out RUN`")
-    from planner.viewer_feeds import add_server_arguments
+    from planner.viewer.feeds import add_server_arguments
 
     add_server_arguments(parser)
     parser.add_argument("--scene", default=None, metavar="SCENE", help="scene file (default: the record's)")
@@ -34,8 +34,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from planner.viewer import ViewerConfig
-    from planner.viewer_feeds import open_replay
+    from planner.viewer.feeds import open_replay
+    from planner.viewer.server import ViewerConfig
 
     if not 0 <= args.port <= 65535:
         raise InputError(f"--port {args.port}: expected a TCP port in 0..65535")

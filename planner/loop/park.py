@@ -1,7 +1,7 @@
 """Always a certified place to stop: the hold set of a park and the backup policy (DESIGN.md 1).
 
 The simulated arm moves as q' = q + dt (u + w), w ~ D iid per joint with mean m and std s
-[rad/s] (planner/simulation.py). The backup policy toward a park p (``hold_command``) is
+[rad/s] (planner/dynamics/simulation.py). The backup policy toward a park p (``hold_command``) is
 
     u_hold(q) = clip((p - q) / dt - m, -v_max, v_max)
 
@@ -12,14 +12,14 @@ one-step noise set around p,
 
 with probability >= 1 - Delta_ell, r = ``inflation_scale(Delta_ell, nq, D)`` (the chi-square
 quantile for normal D, Markov's bound otherwise: the same event K as the gate's inflation,
-planner/link_ellipsoids.py). eps (``tolerance``, 1e-5 rad) absorbs float32 rounding of the
+planner/safety/link_ellipsoids.py). eps (``tolerance``, 1e-5 rad) absorbs float32 rounding of the
 simulated state and makes S(p) a small box when there is no motion noise.
 
 Hold ellipsoids (``HoldSet.ellipsoids``): the nominal link ellipsoids at p inflated by
 R_e = r sqrt(sum_j rho_ej^2 sigma_j^2) + eps sum_j rho_ej. For q = q1 + delta with q1 in K and
 |delta|_inf <= eps, a point of link e moves from its pose at p by at most
 sum_j rho_ej |q1_j - p_j| + sum_j rho_ej |delta_j| <= R_e (the reach argument of
-planner/link_ellipsoids.py), so every link at every q in S(p) lies in its hold ellipsoid. S(p) is
+planner/safety/link_ellipsoids.py), so every link at every q in S(p) lies in its hold ellipsoid. S(p) is
 convex, so the straight joint path of a step between two points of S(p) stays in S(p): the swept
 motion of a hold step is inside the hold ellipsoids too. Certifying them once against every
 obstacle at Delta_o therefore certifies every later hold step from inside S(p) (the step leaves
@@ -38,7 +38,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ..link_ellipsoids import inflate_axes, inflation_scale
+from planner.safety.link_ellipsoids import inflate_axes, inflation_scale
 
 __all__ = ["HoldSet", "HoldModel", "hold_command", "HOLD_TOLERANCE"]
 
@@ -96,7 +96,7 @@ class HoldModel:
         return self.scale * self.sigma * np.sqrt((rho**2).sum(axis=1)) + self.tolerance * rho.sum(axis=1)
 
     def at(self, park: np.ndarray, links) -> HoldSet:
-        """The hold set S(park) with its hold ellipsoids; links: planner.link_ellipsoids.LinkEllipsoids."""
+        """The hold set S(park) with its hold ellipsoids; links: planner.safety.link_ellipsoids.LinkEllipsoids."""
         park = np.asarray(park, dtype=np.float64).reshape(self.nq).copy()
         centres, axes = links.nominal(park)
         return HoldSet(park, self, centres, inflate_axes(axes, self.radius))

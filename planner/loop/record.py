@@ -1,4 +1,4 @@
-"""One record per control step, feeding the run arrays (planner/run_record.py) and the progress
+"""One record per control step, feeding the run arrays (planner/loop/run_file.py) and the progress
 callback (the CLI's progress lines, the live viewer)."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .select import Decision, DecisionKind
+from planner.loop.select import Decision, DecisionKind
 
 __all__ = ["StepRecord", "RunRecorder", "STAGES"]
 
@@ -32,7 +32,7 @@ class StepRecord:
     rollouts_ee: np.ndarray
 
     def info(self) -> dict:
-        """The progress callback's dict (planner/viewer_feeds.py reads it)."""
+        """The progress callback's dict (planner/viewer/feeds.py reads it)."""
         d = self.decision
         return {
             "goal_distance_m": self.goal_distance,
@@ -74,7 +74,7 @@ class RunRecorder:
         self.state(record.q_true, record.q_observed, record.ee, record.goal_distance)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The arrays of planner/run_record.py."""
+        """The arrays of planner/loop/run_file.py."""
         nq, steps = self.nq, len(self.steps)
         decisions = [r.decision for r in self.steps]
         hold = np.array([d.kind is DecisionKind.HOLD for d in decisions], dtype=bool)

@@ -39,9 +39,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ..errors import InputError
-from ..gate import CertificationGate, GateVerdict
-from .park import HoldModel, HoldSet, hold_command
+from planner.errors import InputError
+from planner.loop.park import HoldModel, HoldSet, hold_command
+from planner.safety.gate import CertificationGate, GateVerdict
 
 __all__ = [
     "DecisionKind",
@@ -191,7 +191,7 @@ class StageTimer:
 class CommandSelector:
     """Chooses each step's command (module docstring).
 
-    gate: CertificationGate or None (ablation). mppi: planner.mppi.MPPI. cost: the PlannerCost
+    gate: CertificationGate or None (ablation). mppi: planner.mpc.mppi.MPPI. cost: the PlannerCost
     (its ``rejection`` penalty and ``goal_position``). predict: Predictor. hold_model: HoldModel.
     velocity_limit: (nq,) [rad/s] of the hold command (None: unclipped). kinematics: end-effector
     FK for ``subgoal``.

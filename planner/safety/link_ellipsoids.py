@@ -56,9 +56,8 @@ import warp as wp
 
 from kernels.ellipsoids import pose_ellipsoids
 from kernels.kinematics import BatchedKinematics
+from planner.errors import InputError
 from scenes.robots import JOINT_PRISMATIC, JOINT_REVOLUTE, ROBOTS_DIR, RobotDescription
-
-from .errors import InputError
 
 __all__ = [
     "LinkEllipsoids",

@@ -4,7 +4,7 @@ Ray (``ray`` from PyPI; optional at run time): ``address=None`` starts a local c
 machine's CPUs and GPUs, else joins the cluster at ``address`` (``auto`` or ``host:port``; its
 nodes need the project installed at the same commit; each record says which commit ran it).
 Workers are actors, so a worker builds the collision term and certifier once and reuses them for
-every run it gets (planner.experiments.execute_run's cache):
+every run it gets (planner.experiments.spec.execute_run's cache):
 
 - CUDA runs: one worker per ``gpus_per_run`` of a GPU (1: one per card; 0.25: four runs share a
   card, for runs that do not fill one, e.g. N = 200), each ``cpus_per_run`` CPUs;
@@ -23,8 +23,8 @@ import time
 import traceback
 from collections.abc import Callable
 
-from .errors import InputError
-from .experiments import execute_run
+from planner.errors import InputError
+from planner.experiments.spec import execute_run
 
 __all__ = ["ray_available", "run_serial", "run_ray", "Progress"]
 

@@ -11,13 +11,13 @@ inside the obstacles' Delta_o-safe sets, so
 The gate's input for a command u* at the observed state x_t = (q_t, qd_t):
 - the predicted next joint positions q_{t+1} and their uncertainty. A learned backend gives a
   spread; a nominal one (integrator, Newton) does not know the motion noise, so the gate uses the
-  scene's declared motion-noise distribution D of w [rad/s] (planner/simulation.py applies
+  scene's declared motion-noise distribution D of w [rad/s] (planner/dynamics/simulation.py applies
   q' = q + dt (u + w)): mean q_{t+1} + dt E[w], std dt std(w) per joint, independent joints.
   ``LinkEllipsoids.inflate`` turns that into ellipsoids that contain every link with
   probability >= 1 - Delta_ell (chi-square scale when D is normal, Markov's otherwise).
 - the swept motion from the ellipsoids at q_t to those at q_{t+1}.
 
-The certifier (issue 3, ``planner/certify.py`` through planner/certify_adapter.py) is injected
+The certifier (issue 3, ``planner/safety/certify.py`` through planner/safety/adapter.py) is injected
 as ``certify(centres, axes, start, delta_o) -> verdicts``; a command is applied only if every
 ellipsoid is ``certified`` against every obstacle. This module does not decide soundness; it routes the inputs and the verdicts.
 """
@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .link_ellipsoids import inflate_axes
+from planner.safety.link_ellipsoids import inflate_axes
 
 __all__ = ["RiskBudget", "risk_budget", "GateVerdict", "CertificationGate", "MotionUncertainty", "Certifier"]
 
@@ -43,7 +43,7 @@ Certifier = Callable[[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | No
 @functools.lru_cache(maxsize=64)
 def _inflation_scale(delta_ell: float, nq: int, distribution: str) -> float:
     """``inflation_scale`` (a chi-square quantile: ~0.2 ms) once per (Delta_ell, nq, distribution)."""
-    from .link_ellipsoids import inflation_scale
+    from planner.safety.link_ellipsoids import inflation_scale
 
     return inflation_scale(delta_ell, nq, distribution)
 
@@ -68,7 +68,7 @@ class RiskBudget:
 
 def risk_budget(delta: float, zbar: int, ellipsoid_share: float = 0.5) -> RiskBudget:
     """Delta_o = (1 - share) Delta, Delta_ell = share Delta / zbar (so Delta_o + zbar Delta_ell = Delta)."""
-    from .errors import InputError
+    from planner.errors import InputError
 
     if not 0.0 < delta < 1.0:
         raise InputError(f"risk tolerance Delta must lie in (0, 1), got {delta}")
@@ -100,9 +100,8 @@ class MotionUncertainty:
     @staticmethod
     def from_text(text: str | None) -> MotionUncertainty:
         """From a scene-syntax distribution (None: no motion noise)."""
+        from planner.errors import InputError
         from scenes.distributions import DistributionError, Normal, parse_noise
-
-        from .errors import InputError
 
         try:
             d = parse_noise(text)
@@ -131,7 +130,7 @@ class GateVerdict:
 class CertificationGate:
     """Certify the motion q_t -> q_{t+1} of the robot's link ellipsoids at Delta_o.
 
-    link_ellipsoids: planner.link_ellipsoids.LinkEllipsoids. certify: a Certifier.
+    link_ellipsoids: planner.safety.link_ellipsoids.LinkEllipsoids. certify: a Certifier.
     budget: RiskBudget. motion: MotionUncertainty of the nominal model. dt: step [s].
     swept: also certify the motion between the two poses (else only the pose at q_{t+1}).
     """

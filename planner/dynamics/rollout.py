@@ -12,8 +12,8 @@ Backends:
 - ``integrator``: q_{h+1} = q_h + dt u_h, qd_{h+1} = u_h (STORM's integral model; exact for
   the integrator simulator without noise).
 - ``newton``: the arm simulated by Newton under velocity control, nominal and without the
-  motion noise (the paper's baseline); lives in ``planner/rollout_newton.py``.
-- learned (``rmdesko``, ``lstm``, ``transformer``, ...): planner/rollout_learned.py.
+  motion noise (the paper's baseline); lives in ``planner/dynamics/newton.py``.
+- learned (``rmdesko``, ``lstm``, ``transformer``, ...): planner/dynamics/learned.py.
 """
 
 from __future__ import annotations
@@ -97,11 +97,11 @@ def make_rollout(
     robot=None,
     weights=None,
 ) -> Rollout:
-    """Backend by name: ``integrator`` | ``newton`` | a learned model (planner/rollout_learned.py,
+    """Backend by name: ``integrator`` | ``newton`` | a learned model (planner/dynamics/learned.py,
     ``weights`` file or the shipped one). ``robot`` (RobotDescription) is needed by all but the
     integrator."""
-    from .errors import InputError
-    from .rollout_learned import LEARNED_MODELS, make_learned_rollout
+    from planner.dynamics.learned import LEARNED_MODELS, make_learned_rollout
+    from planner.errors import InputError
 
     if name in LEARNED_MODELS:
         return make_learned_rollout(name, dof=dof, dt=dt, sample_count=sample_count, horizon=horizon,
@@ -109,7 +109,7 @@ def make_rollout(
     if name == "integrator":
         return IntegratorRollout(dof, dt, sample_count=sample_count, horizon=horizon, device=device)
     if name == "newton":
-        from .rollout_newton import NewtonRollout
+        from planner.dynamics.newton import NewtonRollout
 
         return NewtonRollout(robot, dt, sample_count=sample_count, horizon=horizon, device=device)
     raise InputError(f"--dynamics {name!r}: expected one of integrator, newton, {', '.join(LEARNED_MODELS)}")

@@ -1,11 +1,11 @@
 """Where the viewer's frames come from: a run record (replay) or the running closed loop (live).
 
-Replay: ``load_run_checked(RUN)`` reads and validates RUN.npz / RUN.json (planner/run_record.py),
+Replay: ``load_run_checked(RUN)`` reads and validates RUN.npz / RUN.json (planner/loop/run_file.py),
 ``RecordFrames`` turns frame t (the state q_true[t] and the decision step t took from it) into a
 StepInfo; ``open_replay`` starts a LiveViewer on it.
 
 Live: ``attach_live_viewer(loop)`` starts a LiveViewer and chains it onto the loop's
-``progress(step, info)`` callback (planner/closed_loop.py), which the loop calls after each step.
+``progress(step, info)`` callback (planner/loop/closed_loop.py), which the loop calls after each step.
 Only steps the viewer will draw (throttle) pay for reading the loop's state. The ellipsoids are
 the gate's last checked ones (``CertificationGate.last_ellipsoids``); per-ellipsoid verdicts and
 the shown rollouts are taken from ``info["verdicts"]`` / ``info["rollouts_ee"]`` when the loop
@@ -20,8 +20,8 @@ import zipfile
 
 import numpy as np
 
-from .errors import InputError
-from .viewer import LiveViewer, StepInfo, ViewerConfig
+from planner.errors import InputError
+from planner.viewer.server import LiveViewer, StepInfo, ViewerConfig
 
 __all__ = [
     "load_run_checked",
@@ -45,7 +45,7 @@ def load_run_checked(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], d
     rollouts_ee (T, R, H, 3), verdict / certified / fallback / gate_attempts (T,), stage_ms (T, 4),
     time (T+1,), goal (3,).
     """
-    from .run_record import _paths, load_run
+    from planner.loop.run_file import _paths, load_run
 
     npz_path, json_path = _paths(path)
     try:
@@ -135,7 +135,7 @@ class RecordFrames:
     """
 
     def __init__(self, arrays: dict[str, np.ndarray], doc: dict, robot):
-        from .link_ellipsoids import LinkEllipsoids
+        from planner.safety.link_ellipsoids import LinkEllipsoids
 
         self.arrays, self.doc, self.robot = arrays, doc, robot
         self.frames = len(arrays["q_true"])
@@ -152,7 +152,7 @@ class RecordFrames:
         self.links = LinkEllipsoids(robot)
         self.gate = None
         if self.delta_ell > 0:
-            from .gate import CertificationGate, MotionUncertainty, RiskBudget
+            from planner.safety.gate import CertificationGate, MotionUncertainty, RiskBudget
 
             budget = RiskBudget(
                 float(risk["delta"]), int(risk.get("zbar", 1)), float(risk["delta_o"]), self.delta_ell
@@ -234,7 +234,7 @@ def open_replay(
 
 
 def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
-    """Serve a LiveViewer of ``loop`` (planner.closed_loop.ClosedLoop) and chain it onto
+    """Serve a LiveViewer of ``loop`` (planner.loop.closed_loop.ClosedLoop) and chain it onto
     ``loop.progress``; the previous callback (e.g. the CLI's progress printer) still runs first.
 
     Per step the loop's ``info`` dict is read for ``certified``, ``fallback``, ``stage_ms``,
@@ -316,7 +316,7 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
 def _ellipsoid_verdicts(loop, info: dict, ellipsoids, n_obstacles: int) -> list[str] | None:
     """(E,) worst verdict over the obstacles per ellipsoid of the gate's last check, from
     ``info["verdicts"]`` (ellipsoid-major (E * K,) names) or else the certifier's last
-    ``Certification`` (``certify.last.verdict`` (E, K), planner/certify_adapter.py); None if neither."""
+    ``Certification`` (``certify.last.verdict`` (E, K), planner/safety/adapter.py); None if neither."""
     if ellipsoids is None:
         return None
     count = len(ellipsoids[0])
@@ -324,7 +324,7 @@ def _ellipsoid_verdicts(loop, info: dict, ellipsoids, n_obstacles: int) -> list[
     if names is None and loop.gate is not None:
         last = getattr(loop.gate.certify, "last", None)
         if last is not None:
-            from .certify import VERDICT_NAMES
+            from planner.safety.certify import VERDICT_NAMES
 
             names = [VERDICT_NAMES[int(v)] for v in np.asarray(last.verdict).ravel()]
     if not names or len(names) != count * n_obstacles:

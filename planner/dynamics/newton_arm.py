@@ -8,8 +8,8 @@ it internally) and each joint is a stiff servo on an integrated velocity target
 
 with substeps of h = dt / substeps, Featherstone's articulated-body solver (pure Warp, works on
 Warp's CPU and CUDA devices; measured tracking error ~3 mrad after 0.5 s at 0.5 rad/s). Newton's
-own joint limits apply. Used by the ``newton`` rollout (planner/rollout_newton.py, N worlds) and
-the ``newton`` simulator (planner/simulation.py, B worlds).
+own joint limits apply. Used by the ``newton`` rollout (planner/dynamics/newton.py, N worlds) and
+the ``newton`` simulator (planner/dynamics/simulation.py, B worlds).
 
 All buffers are made in ``__init__``; ``reset``/``step`` launch kernels only.
 """
@@ -44,7 +44,7 @@ class NewtonArm:
         import newton
         import warp as wp
 
-        from .warp_bridge import to_warp
+        from planner.warp_bridge import to_warp
 
         self.robot, self.world_count, self.dt, self.substeps = (
             robot,
@@ -57,7 +57,7 @@ class NewtonArm:
         arm.add_urdf(**robot.newton_urdf_arguments(collisions=False))  # no contacts here
         source, scale, offset = robot.newton_coordinates(arm)
         self.dof_count = arm.joint_dof_count
-        from .errors import InputError
+        from planner.errors import InputError
 
         if len(source) != self.dof_count:
             raise InputError(
@@ -107,8 +107,7 @@ class NewtonArm:
         import warp as wp
 
         from kernels.velocity_drive import load_state
-
-        from .warp_bridge import to_warp, torch_stream
+        from planner.warp_bridge import to_warp, torch_stream
 
         q = q.reshape(-1, self.robot.nq).to(torch.float32).contiguous()
         qd = (
@@ -160,8 +159,7 @@ class NewtonArm:
         import warp as wp
 
         from kernels.velocity_drive import drive_targets, read_state
-
-        from .warp_bridge import to_warp, torch_stream
+        from planner.warp_bridge import to_warp, torch_stream
 
         velocity = velocity.to(torch.float32).contiguous()
         velocity_wp = to_warp(velocity, wp.float32, "velocity")

@@ -49,11 +49,10 @@ import numpy as np
 from kernels.bounds import MAX_DEGREE as BOUND_MAX_DEGREE
 from kernels.bounds import BernsteinBounds, WarpSymmetricPowers, refine_bound
 from kernels.falsify import Falsifier, ball_points
+from planner.errors import InputError
+from planner.safety.sos import AffineComposition, SosConfig, SosProgram, SymmetricPowers, compose_batch
 from scenes.obstacle import COEFFICIENT_RELATIVE_ERROR, UncertainObstacle
 from scenes.polynomial import Polynomial
-
-from .errors import InputError
-from .sos import AffineComposition, SosConfig, SosProgram, SymmetricPowers, compose_batch
 
 __all__ = [
     "CertifyConfig",

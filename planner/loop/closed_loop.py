@@ -20,11 +20,11 @@ uncertified and the outcome says so (``gate: "off (UNSAFE)"``, ``uncertified_com
 
 MPPI's collision term (``ClosedLoopConfig.collision``, reported as the outcome's ``collision``):
 ``contact`` alpha_c times Newton's contact force against each obstacle's scanned mesh, else its
-risk-contour boundary at Delta_o (the paper's cost; planner.costs.NewtonContactCost), the robot
+risk-contour boundary at Delta_o (the paper's cost; planner.costs.contact.NewtonContactCost), the robot
 being its links' convex hulls (``contact_shapes="links"``, default) or polytopes around the link
 ellipsoids the gate certifies after one step plus ``contact_margin`` (``"ellipsoids"``); ``risk``
 alpha_c times the Cantelli risk at probe points of those inflated ellipsoids
-(planner.costs.RiskContourCost); ``both`` their sum; ``none`` without a term (``risk_cost``
+(planner.costs.risk.RiskContourCost); ``both`` their sum; ``none`` without a term (``risk_cost``
 False, or a scene without obstacles). ``auto`` is ``both`` on CUDA and ``risk`` on the CPU, where
 Newton's collision over N H worlds is slow (2-core CPU, N = 200, H = 15: 0.1-1.4 s per iteration).
 
@@ -46,14 +46,13 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
+from planner.dynamics.simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
+from planner.loop.park import HOLD_TOLERANCE, HoldModel
+from planner.loop.record import STAGES, RunRecorder, StepRecord
+from planner.loop.select import CommandSelector, DecisionKind, Recovery, SelectConfig, StageTimer
+from planner.mpc.mppi import MPPI, MPPIConfig
+from planner.safety.gate import CertificationGate, MotionUncertainty, RiskBudget, risk_budget
 from scenes.meshing import CONTACT_MESH_RESOLUTION
-
-from .gate import CertificationGate, MotionUncertainty, RiskBudget, risk_budget
-from .loop.park import HOLD_TOLERANCE, HoldModel
-from .loop.record import STAGES, RunRecorder, StepRecord
-from .loop.select import CommandSelector, DecisionKind, Recovery, SelectConfig, StageTimer
-from .mppi import MPPI, MPPIConfig
-from .simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
 
 __all__ = ["ClosedLoopConfig", "ClosedLoop", "RunResult", "STAGES", "COLLISION_COSTS", "resolve_collision"]
 COLLISION_COSTS = ("auto", "risk", "contact", "both")
@@ -63,7 +62,7 @@ def resolve_collision(collision: str, device: str) -> str:
     """``risk`` | ``contact`` | ``both`` for a ``ClosedLoopConfig.collision`` value on ``device``
     (``auto``: ``both`` on CUDA, ``risk`` on the CPU). Raises InputError for other values."""
     if collision not in COLLISION_COSTS:
-        from .errors import InputError
+        from planner.errors import InputError
 
         raise InputError(f"collision {collision!r}: expected one of {', '.join(COLLISION_COSTS)}")
     if collision == "auto":
@@ -167,32 +166,32 @@ class ClosedLoopConfig:
     def __post_init__(self):
         resolve_collision(self.collision, "cpu")  # raises InputError naming the option
         if self.risk_field not in ("grid", "exact"):
-            from .errors import InputError
+            from planner.errors import InputError
 
             raise InputError(f"risk_field {self.risk_field!r}: expected 'grid' or 'exact'")
         self.select_config()  # raises InputError naming a bad recovery setting
         if not (np.isfinite(self.hold_tolerance) and self.hold_tolerance > 0):
-            from .errors import InputError
+            from planner.errors import InputError
 
             raise InputError(f"hold_tolerance {self.hold_tolerance}: expected a finite value > 0 [rad]")
         if self.contact_shapes not in ("ellipsoids", "links"):
-            from .errors import InputError
+            from planner.errors import InputError
 
             raise InputError(f"contact_shapes {self.contact_shapes!r}: expected 'ellipsoids' or 'links'")
         if not (np.isfinite(self.contact_margin) and self.contact_margin >= 0):
-            from .errors import InputError
+            from planner.errors import InputError
 
             raise InputError(f"contact_margin {self.contact_margin}: expected a finite value >= 0 [m]")
         if self.gate_refine_budget is not None and int(self.gate_refine_budget) < 0:
-            from .errors import InputError
+            from planner.errors import InputError
 
             raise InputError(f"gate_refine_budget {self.gate_refine_budget}: expected >= 0 boxes")
         if self.contact_triangle_pairs is not None and int(self.contact_triangle_pairs) < 1:
-            from .errors import InputError
+            from planner.errors import InputError
 
             raise InputError(f"contact_triangle_pairs {self.contact_triangle_pairs}: expected >= 1 per state")
         if int(self.contact_mesh_resolution) < 4:
-            from .errors import InputError
+            from planner.errors import InputError
 
             raise InputError(f"contact_mesh_resolution {self.contact_mesh_resolution}: expected >= 4 cells")
 
@@ -210,7 +209,7 @@ class ClosedLoopConfig:
 
 @dataclass
 class RunResult:
-    """Arrays of one run (see planner/run_record.py for the file layout) and the outcome."""
+    """Arrays of one run (see planner/loop/run_file.py for the file layout) and the outcome."""
 
     arrays: dict[str, np.ndarray]
     outcome: dict
@@ -222,7 +221,7 @@ class ClosedLoop:
     """Everything of one planning problem wired together (see the module docstring).
 
     scene: scenes.scene.Scene. config: ClosedLoopConfig. device: ``cpu`` | ``cuda:K``.
-    certify: the gate's Certifier (default: planner.certify on the scene, at Delta_o).
+    certify: the gate's Certifier (default: planner.safety.certify on the scene, at Delta_o).
     contact: optional ContactCost for the MPPI cost, replacing the one ``config.collision`` names
     (its ``name`` attribute, else ``custom``, is reported as ``collision``; share one between runs
     of the same scene and sizes to build it once, see ``collision_cost``).
@@ -241,10 +240,9 @@ class ClosedLoop:
         start=None,
         goal=None,
     ):
+        from planner.costs.terms import PlannerCost, WarpEndEffector
+        from planner.dynamics.rollout import make_rollout
         from scenes.robots import load_scene_robot
-
-        from .costs import PlannerCost, WarpEndEffector
-        from .rollout import make_rollout
 
         self.scene, self.config, self.device, self.progress = (
             scene,
@@ -260,7 +258,7 @@ class ClosedLoop:
         self.start = np.asarray(scene.start if start is None else start, dtype=np.float64)
         self.goal = np.asarray(scene.goal_position if goal is None else goal, dtype=np.float64)
         if self.start.shape != (nq,):
-            from .errors import InputError
+            from planner.errors import InputError
 
             raise InputError(f"start: the robot {self.robot.name} has {nq} joints, got {self.start.shape}")
         delta = scene.delta if cfg.delta is None else cfg.delta
@@ -300,10 +298,10 @@ class ClosedLoop:
         self.simulation = ArmSimulation(nq, 1, sim_cfg, robot=self.robot, device=device)
         self.gate = None
         if cfg.gate:
-            from .link_ellipsoids import LinkEllipsoids
+            from planner.safety.link_ellipsoids import LinkEllipsoids
 
             if certify is None:
-                from .certify_adapter import scene_certifier
+                from planner.safety.adapter import scene_certifier
 
                 certify = scene_certifier(
                     scene, device=device, use_sos=cfg.certify_sos, refine_budget=cfg.gate_refine_budget
@@ -316,7 +314,7 @@ class ClosedLoop:
                 mcfg.dt,
                 swept=cfg.swept,
             )
-        from .link_ellipsoids import joint_reach
+        from planner.safety.link_ellipsoids import joint_reach
 
         self.hold_model = HoldModel(
             mcfg.dt, motion.mean, motion.std, self.budget.delta_ell, motion.distribution, nq,
@@ -331,7 +329,7 @@ class ClosedLoop:
     def contact_ellipsoids(robot, cfg: ClosedLoopConfig, budget: RiskBudget, motion) -> dict:
         """{link: (centre, axes)} in the link frames [m] that ``contact_shapes="ellipsoids"``
         collides: the gate's one-step inflation for ``motion`` at Delta_ell, plus ``contact_margin``."""
-        from .link_ellipsoids import step_inflated_table
+        from planner.safety.link_ellipsoids import step_inflated_table
 
         std = np.full(robot.nq, cfg.mppi.dt * motion.std)
         return step_inflated_table(robot, std, budget.delta_ell, motion.distribution, cfg.contact_margin)
@@ -344,7 +342,7 @@ class ClosedLoop:
             return None
         mcfg, terms = cfg.mppi, []
         if mode in ("risk", "both"):
-            from .costs import RiskContourCost
+            from planner.costs.risk import RiskContourCost
 
             terms.append(RiskContourCost(
                 robot, scene.obstacles, budget.delta_o, motion, mcfg.dt, budget.delta_ell,
@@ -352,7 +350,7 @@ class ClosedLoop:
                 probe_count=cfg.risk_probe_points, inflation=cfg.risk_inflation, field=cfg.risk_field,
             ))  # fmt: skip
         if mode in ("contact", "both"):
-            from .costs import NewtonContactCost
+            from planner.costs.contact import NewtonContactCost
 
             options = {}
             if cfg.contact_shapes == "ellipsoids":
@@ -367,7 +365,7 @@ class ClosedLoop:
             ))  # fmt: skip
         if len(terms) == 1:
             return terms[0]
-        from .costs import CollisionSum
+        from planner.costs.collision import CollisionSum
 
         return CollisionSum(*terms)
 
@@ -390,7 +388,7 @@ class ClosedLoop:
         """Drive the arm from the start until success, the step budget or a STOP; returns RunResult.
 
         Raises StartNotHoldable (an InputError) if the gate cannot certify the start for holding."""
-        from .metrics import audit_collisions, outcome_metrics
+        from planner.loop.metrics import audit_collisions, outcome_metrics
 
         cfg, nq = self.config, self.robot.nq
         steps_budget = int(max_steps or cfg.max_steps)

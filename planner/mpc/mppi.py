@@ -28,8 +28,8 @@ from dataclasses import asdict, dataclass
 
 import torch
 
-from .rollout import Rollout
-from .sampling import HaltonSplineSampler
+from planner.dynamics.rollout import Rollout
+from planner.mpc.sampling import HaltonSplineSampler
 
 __all__ = ["MPPIConfig", "MPPI", "CostFunction"]
 
@@ -108,7 +108,7 @@ class MPPIConfig:
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
-            from .errors import InputError
+            from planner.errors import InputError
 
             values = ", ".join(f"{name}={getattr(self, name)!r}" for name in bad)
             raise InputError(f"MPPIConfig: invalid {values} (see the field docstrings for the valid ranges)")
@@ -120,7 +120,7 @@ class MPPIConfig:
 class MPPI:
     """Sampling-based MPC over joint velocities with injected sampler, rollout and cost.
 
-    config: MPPIConfig. rollout: a Rollout (planner/rollout.py). cost: CostFunction.
+    config: MPPIConfig. rollout: a Rollout (planner/dynamics/rollout.py). cost: CostFunction.
     velocity_limit: (nq,) [rad/s] clamp of every sampled command, as given (the caller applies
         ``config.velocity_limit_scale``; None: no clamp).
     sampler: defaults to HaltonSplineSampler(N, H, nq) on the rollout's device.

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import InputError
+from planner.errors import InputError
 
 __all__ = [
     "robot_link_meshes",

@@ -9,8 +9,8 @@
 2. Around each waypoint (q_i, qdot_i), ``samples_per_waypoint`` starts
        q = q_i + U[-q_offset, q_offset]^nq,   qdot = qdot_i + U[-qd_offset, qd_offset]^nq
    (paper: 0.2 rad, 0.05 rad/s), each rolled out ``horizon`` (H = 15) steps in the simulator
-   (planner/simulation.py) with motion noise w_d, under Halton-spline joint-velocity commands
-   around the nominal velocity (planner/sampling.py; std ``control_std`` [rad/s]).
+   (planner/dynamics/simulation.py) with motion noise w_d, under Halton-spline joint-velocity commands
+   around the nominal velocity (planner/mpc/sampling.py; std ``control_std`` [rad/s]).
 3. The rollouts are saved as an ``rmdesko.dataset`` file.
 """
 
@@ -23,8 +23,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from .errors import InputError
-from .mppi import MPPIConfig
+from planner.errors import InputError
+from planner.mpc.mppi import MPPIConfig
 
 __all__ = ["CollectConfig", "collect", "goal_configuration", "nominal_trajectory"]
 
@@ -109,8 +109,8 @@ def nominal_trajectory(
         goal = goal_configuration(robot, start, scene.goal_position, seed=config.seed)
         s = np.linspace(0.0, 1.0, config.waypoint_count + 1)[:, None]
         return start + s * (goal - start)
-    from .closed_loop import ClosedLoop, ClosedLoopConfig
-    from .simulation import SimulationConfig
+    from planner.dynamics.simulation import SimulationConfig
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
 
     free = dataclasses.replace(scene, obstacles=[])
     loop_config = ClosedLoopConfig(
@@ -135,11 +135,10 @@ def collect(
 
     States (M, H+1, 2nq) [rad, rad/s] and actions (M, H, nq) [rad/s] with M = (waypoints) x N.
     """
+    from planner.dynamics.simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
+    from planner.mpc.sampling import HaltonSplineSampler
     from rmdesko.dataset import TrajectoryDataset
     from scenes.robots import load_scene_robot
-
-    from .sampling import HaltonSplineSampler
-    from .simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
 
     config = config or CollectConfig()
     started = time.monotonic()

@@ -57,12 +57,11 @@ def generate_tasks(
     clearance: float = 0.05,
 ) -> list[Task]:
     """``count`` tasks for ``scene`` (see the module docstring). Raises InputError if too few fit."""
+    from planner.errors import InputError
+    from planner.loop.metrics import ellipsoid_probe_points
+    from planner.safety.gate import risk_budget
+    from planner.safety.link_ellipsoids import LinkEllipsoids, inflate_axes
     from scenes.robots import load_scene_robot
-
-    from .errors import InputError
-    from .gate import risk_budget
-    from .link_ellipsoids import LinkEllipsoids, inflate_axes
-    from .metrics import ellipsoid_probe_points
 
     robot = load_scene_robot(scene)
     links = LinkEllipsoids(robot)

@@ -4,11 +4,11 @@ A spec (TOML or JSON; experiments/specs/) declares a grid::
 
     scene x dynamics x task sets x tasks x runs x parameter values
 
-Every run is one ClosedLoop from a task's start to its goal (planner/closed_loop.py). Run r of
+Every run is one ClosedLoop from a task's start to its goal (planner/loop/closed_loop.py). Run r of
 task k has seed ``seed + 1000 k + r`` (MPPI sampling, motion noise and the audit draws), the
 same for every dynamics and parameter value, so the rows of a table differ only in what they
 name (common random numbers). Task sets: ``scene`` (the scene's own start and goal, one task),
-``random`` and ``through_obstacles`` (planner/tasks.py; generated once by the driver).
+``random`` and ``through_obstacles`` (planner/loop/tasks.py; generated once by the driver).
 
 Parameters (each a value or a list of values; the grid is their product; missing = default):
 
@@ -21,9 +21,9 @@ Results: one JSON object per line, appended (and flushed) as each run finishes; 
 the file and skips the runs already in it (matched by ``id``, a hash of everything that defines
 the run), so an interrupted grid resumes where it stopped. Each record carries the run's key, the
 closed loop's ``outcome`` dict as it reported it, and where it ran (``commit``, ``dirty``,
-``device``, ``card``, ``host``, versions). planner/experiment_report.py reads them.
+``device``, ``card``, ``host``, versions). planner/experiments/report.py reads them.
 
-Execution (planner/experiment_pool.py): serially in this process, or on Ray.
+Execution (planner/experiments/pool.py): serially in this process, or on Ray.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ import subprocess
 import time
 from collections.abc import Iterable
 
-from .errors import InputError
+from planner.errors import InputError
 
 __all__ = [
     "ExperimentSpec",
@@ -56,7 +56,7 @@ __all__ = [
     "TIMING_FIELDS",
 ]
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 TASK_SETS = ("scene", "random", "through_obstacles")
 DYNAMICS = ("integrator", "newton", "rmdesko", "rmdesko-n", "rmdesko-a", "dku", "lstm", "mlp", "transformer")
 TABLES = ("table2", "table3", "table4", "table5", "ur5e", "none")
@@ -159,8 +159,8 @@ def _check_number(source: str, key: str, value, low: float, high: float, *, open
 
 
 def _check_parameters(source: str, raw) -> dict[str, list]:
-    from .closed_loop import COLLISION_COSTS
-    from .gate import MotionUncertainty
+    from planner.loop.closed_loop import COLLISION_COSTS
+    from planner.safety.gate import MotionUncertainty
 
     if not isinstance(raw, dict):
         raise _fail(source, "[parameters] must be a table")
@@ -293,7 +293,7 @@ def load_spec(path: str | os.PathLike) -> ExperimentSpec:
 
 def check_weights(spec: ExperimentSpec, robot: str) -> None:
     """InputError if a learned dynamics of ``spec`` has no shipped weights for ``robot``."""
-    from .rollout_learned import LEARNED_MODELS, shipped_weights
+    from planner.dynamics.learned import LEARNED_MODELS, shipped_weights
 
     for name in spec.dynamics:
         if name in LEARNED_MODELS:
@@ -305,7 +305,7 @@ def check_weights(spec: ExperimentSpec, robot: str) -> None:
 
 def make_tasks(spec: ExperimentSpec, scene) -> dict[str, list[dict]]:
     """Task set name -> tasks as {index, start, goal_position} (lists, JSON-ready)."""
-    from .tasks import generate_tasks
+    from planner.loop.tasks import generate_tasks
 
     out: dict[str, list[dict]] = {}
     for name in spec.task_sets:
@@ -339,7 +339,7 @@ def expand_runs(spec: ExperimentSpec, tasks: dict[str, list[dict]], device: str)
     """Every run of the grid, in a fixed order (dynamics, parameters, task set, task, run).
 
     A run's id leaves out the task count and the run count: task k of a seed is the same in a list
-    of any length (planner/tasks.py draws in order), so a grid grown to more tasks or runs keeps
+    of any length (planner/loop/tasks.py draws in order), so a grid grown to more tasks or runs keeps
     the records it has."""
     axes = list(spec.parameters)
     combos = list(itertools.product(*(spec.parameters[a] for a in axes))) or [()]
@@ -481,11 +481,10 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
     import torch
 
     import scenes
-
-    from .closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
-    from .loop import StartNotHoldable, refused_outcome
-    from .mppi import MPPIConfig
-    from .simulation import SimulationConfig
+    from planner.dynamics.simulation import SimulationConfig
+    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
+    from planner.loop.select import StartNotHoldable, refused_outcome
+    from planner.mpc.mppi import MPPIConfig
 
     if threads:
         torch.set_num_threads(int(threads))

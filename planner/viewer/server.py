@@ -38,8 +38,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError
-from .viewer_geometry import (
+from planner.errors import InputError
+from planner.viewer.geometry import (
     ellipsoid_pose,
     mean_surface_mesh,
     polyline_segments,
@@ -446,7 +446,7 @@ class LiveViewer:
             return
         if info.ellipsoids is None:
             if self._links is None:
-                from .link_ellipsoids import LinkEllipsoids
+                from planner.safety.link_ellipsoids import LinkEllipsoids
 
                 self._links = LinkEllipsoids(self.robot)
             centres, axes = self._links.nominal(np.asarray(info.q, dtype=np.float64))

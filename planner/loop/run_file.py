@@ -52,7 +52,7 @@ def save_run(
     out: str | pathlib.Path, result, *, scene_path: str | None, robot: str
 ) -> tuple[pathlib.Path, pathlib.Path]:
     """Write ``OUT.npz`` and ``OUT.json`` (OUT may end in .npz/.json; the suffix is replaced)."""
-    from .loop.record import STAGES
+    from planner.loop.record import STAGES
 
     npz_path, json_path = _paths(out)
     npz_path.parent.mkdir(parents=True, exist_ok=True)
@@ -83,7 +83,7 @@ def _jsonable(value):
 
 def load_run(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], dict]:
     """Read a run record back: (arrays, json document). Raises InputError on a malformed record."""
-    from .errors import InputError
+    from planner.errors import InputError
 
     npz_path, json_path = _paths(path)
     for p in (npz_path, json_path):

@@ -1,10 +1,10 @@
-"""Adapter from the gate's ``Certifier`` signature to planner/certify.py (issue 3).
+"""Adapter from the gate's ``Certifier`` signature to planner/safety/certify.py (issue 3).
 
     certify(centres (E, 3), axes (E, 3, 3), start, delta_o) -> verdicts, one per (ellipsoid, obstacle)
 
 ``start`` is (centres, axes) at q_t for the swept check (``Certifier.certify_swept`` from the
 start poses to the given ones), or None for the poses only (``Certifier.certify``). One
-``planner.certify.Certifier`` is built per Delta_o (its SOS programs and Warp buffers are reused).
+``planner.safety.certify.Certifier`` is built per Delta_o (its SOS programs and Warp buffers are reused).
 A scene without obstacles certifies everything (there is nothing to collide with).
 """
 
@@ -22,7 +22,7 @@ def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True, refine_
     (``CertifyConfig.refine_budget``; None: its default). A smaller budget only turns some
     certificates into "undecided" (rejections), never the other way: it cannot make the gate unsound.
     """
-    from .certify import CERTIFIED, UNSAFE, Certifier, CertifyConfig
+    from planner.safety.certify import CERTIFIED, UNSAFE, Certifier, CertifyConfig
 
     certifiers: dict[tuple[float, bool], Certifier] = {}
     budget = {} if refine_budget is None else {"refine_budget": int(refine_budget)}
@@ -48,7 +48,7 @@ def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True, refine_
         if use_sos and not np.any(result.verdict == UNSAFE) and not np.all(result.verdict == CERTIFIED):
             result = run(certifier_for(delta_o, True, len(centres)), centres, axes, start)
         certify.last = result
-        return result.verdicts()  # planner.certify.Verdict, a str enum
+        return result.verdicts()  # planner.safety.certify.Verdict, a str enum
 
     certify.last = None
     return certify

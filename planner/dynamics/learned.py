@@ -1,5 +1,5 @@
 """Learned rollout backends (``rmdesko``, ``rmdesko-n``, ``rmdesko-a``, ``dku``, ``lstm``, ``mlp``,
-``transformer``) behind the ``Rollout`` protocol of planner/rollout.py.
+``transformer``) behind the ``Rollout`` protocol of planner/dynamics/rollout.py.
 
     X (N, H, 2nq) = model.predict(x_t repeated N times, U (N, H, nq))      mean prediction
 
@@ -25,12 +25,12 @@ import pathlib
 
 import torch
 
-from .errors import InputError
+from planner.errors import InputError
 
 __all__ = ["LEARNED_MODELS", "LearnedRollout", "make_learned_rollout", "shipped_weights"]
 
 LEARNED_MODELS = ("rmdesko", "rmdesko-n", "rmdesko-a", "dku", "lstm", "mlp", "transformer")
-WEIGHTS_DIR = pathlib.Path(__file__).resolve().parents[1] / "rmdesko" / "weights"
+WEIGHTS_DIR = pathlib.Path(__file__).resolve().parents[2] / "rmdesko" / "weights"
 
 
 def shipped_weights(model: str, robot: str) -> pathlib.Path:

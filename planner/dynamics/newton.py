@@ -2,14 +2,14 @@
 
 The paper's baseline (MPPI with IsaacGym rollouts): nominal physics, no knowledge of the motion
 noise. Every call resets the N worlds to x_t and steps them H times with U[:, h]; X[:, h] is the
-state after step h (planner/rollout.py's convention). See planner/newton_arm.py for the servo.
+state after step h (planner/dynamics/rollout.py's convention). See planner/dynamics/newton_arm.py for the servo.
 """
 
 from __future__ import annotations
 
 import torch
 
-from .newton_arm import NewtonArm
+from planner.dynamics.newton_arm import NewtonArm
 
 __all__ = ["NewtonRollout"]
 
@@ -21,7 +21,7 @@ class NewtonRollout:
         self, robot, dt: float, *, sample_count: int, horizon: int, device: str = "cpu", substeps: int = 10
     ):
         if robot is None:
-            from .errors import InputError
+            from planner.errors import InputError
 
             raise InputError("the newton rollout needs a robot description")
         self.dof, self.dt, self.device = robot.nq, float(dt), torch.device(device)

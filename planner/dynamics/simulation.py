@@ -11,7 +11,7 @@ So with the default the arm drifts by E[w] dt = 0.004 rad per joint per 0.02 s s
 bias, as an uncompensated payload gives) plus jitter of std 0.2 dt; a nominal model that predicts
 q + dt u cannot know either. ``motion_noise=None`` (or ``"none"``) makes the simulator exact.
 The ``newton`` backend applies the same qd' as the joint velocity target of a Newton simulation
-of the arm (planner/newton_arm.py; Newton's joint limits apply instead of the clip); the integrator backend is the formula above.
+of the arm (planner/dynamics/newton_arm.py; Newton's joint limits apply instead of the clip); the integrator backend is the formula above.
 
 Observation noise (off by default): ``observe()`` returns q + v with v ~ D_obs iid [rad] and the
 realised qd' unchanged. The planner sees only ``observe()``; audits use the true ``q``.
@@ -70,9 +70,8 @@ class NoiseSampler:
         seed: int = 0,
         what: str = "noise",
     ):
+        from planner.errors import InputError
         from scenes.distributions import DistributionError, Normal, Uniform, parse_noise
-
-        from .errors import InputError
 
         try:
             self.distribution = parse_noise(text)
@@ -130,7 +129,7 @@ class ArmSimulation:
         upper=None,
         device: str = "cpu",
     ):
-        from .errors import InputError
+        from planner.errors import InputError
 
         self.config = config or SimulationConfig()
         if self.config.dt <= 0:
@@ -161,7 +160,7 @@ class ArmSimulation:
         self.time = 0.0
         self.backend = self.config.backend
         if self.backend == "newton":
-            from .newton_arm import NewtonArm
+            from planner.dynamics.newton_arm import NewtonArm
 
             if robot is None:
                 raise InputError("the newton simulation backend needs a robot description")
@@ -170,7 +169,7 @@ class ArmSimulation:
             raise InputError(f"simulation backend {self.backend!r}: expected integrator or newton")
 
     def _batch(self, value, name: str) -> torch.Tensor:
-        from .errors import InputError
+        from planner.errors import InputError
 
         t = torch.as_tensor(value, dtype=torch.float32, device=self.device)
         if t.shape == (self.dof,):

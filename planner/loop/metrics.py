@@ -50,7 +50,7 @@ def audit_collisions(
 
     Returns {"draws", "collision_frequency" (union), "per_obstacle": {name: frequency}, "points"}.
     """
-    from .link_ellipsoids import LinkEllipsoids
+    from planner.safety.link_ellipsoids import LinkEllipsoids
 
     result = {"draws": int(draws), "collision_frequency": 0.0, "per_obstacle": {}, "points": 0}
     if draws <= 0 or not scene.obstacles or len(q_true) == 0:
@@ -92,7 +92,7 @@ def outcome_metrics(
     """The run's outcome object (the ``--json`` output); keys are stable (docs/cli.md)."""
     steps = int(len(arrays["u"]))
     stage_ms = arrays["stage_ms"]
-    from .loop.record import STAGES
+    from planner.loop.record import STAGES
 
     dt = float(arrays["time"][1] - arrays["time"][0]) if len(arrays["time"]) > 1 else 0.0
     planning_s = float(stage_ms[:, :3].sum()) / 1000.0 if steps else 0.0

@@ -1,0 +1,57 @@
+"""The penalty on commands the gate rejected this step (Algorithm 1, line 11): after a rejection
+of u*, sequences that start near u* cost more, so re-optimisation moves away from it::
+
+    cost_n = alpha_rejection sum_m exp(-|u_n0 - r_m|^2 / (2 s^2))
+"""
+
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["RejectionPenalty"]
+
+
+class RejectionPenalty:
+    """Commands the safety gate rejected in this control step, and their cost (see module doc).
+
+    capacity: how many rejections are remembered (oldest overwritten). radius: s [rad/s].
+    """
+
+    def __init__(
+        self,
+        dof: int,
+        *,
+        capacity: int = 8,
+        weight: float = 1000.0,
+        radius: float = 0.05,
+        device: str = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ):
+        self.weight, self.radius = float(weight), float(radius)
+        self.commands = torch.zeros(capacity, dof, dtype=dtype, device=device)
+        self.active = torch.zeros(capacity, dtype=dtype, device=device)  # 1 where a rejection is stored
+        self._next = 0
+
+    def reject(self, command: torch.Tensor) -> None:
+        """Remember a rejected first command u* (nq,) [rad/s]."""
+        slot = self._next % len(self.active)
+        self.commands[slot].copy_(command)
+        self.active[slot] = 1.0
+        self._next += 1
+
+    def clear(self) -> None:
+        """Forget every rejection (a new control step starts from a new state)."""
+        self.active.zero_()
+        self._next = 0
+
+    @property
+    def count(self) -> int:
+        return min(self._next, len(self.active))
+
+    def __call__(self, controls: torch.Tensor) -> torch.Tensor:
+        """Penalty of each sequence's first command, (N,), from U (N, H, nq)."""
+        first = controls[:, 0, :]  # (N, nq)
+        distance_sq = torch.cdist(first, self.commands).square()  # (N, M)
+        kernel = torch.exp(-distance_sq / (2.0 * self.radius**2)) * self.active
+        return self.weight * kernel.sum(dim=1)

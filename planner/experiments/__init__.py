@@ -1,0 +1,2 @@
+"""The experiment harness (``riskmppi experiment``): specs and runs (``spec``), serial and Ray
+execution (``pool``), and the generated report (``report``)."""
