@@ -188,7 +188,8 @@ def test_risk_contour_cost_matches_float64_reference(scenes_dir, rng):
     robot = load_robot("panda")
     n, h, dt, delta_o, delta_ell = 3, 4, 0.02, 0.05, 2.5e-4
     motion = MotionUncertainty(0.2, 0.2, True)
-    cost = RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, sample_count=n, horizon=h)
+    cost = RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, sample_count=n, horizon=h,
+                           probe_count=7, inflation="accumulated")  # fmt: skip
     q = np.asarray(scene.start) + rng.normal(0, 0.4, size=(n, h, 7))
     q[0, 0] = scene.start  # near the sphere: a positive cost is expected somewhere
     states = torch.tensor(np.concatenate([q, np.zeros_like(q)], axis=-1), dtype=torch.float32)
@@ -225,9 +226,9 @@ def test_risk_contour_cost_step_inflation_is_the_gates_one_step_rule(scenes_dir,
     robot = load_robot("panda")
     n, h, dt, delta_o, delta_ell = 3, 4, 0.02, 0.05, 2.5e-4
     motion = MotionUncertainty(0.0, 0.2, True)  # no drift: h enters only through the inflation
-    kwargs = dict(sample_count=n, horizon=h)
+    kwargs = dict(sample_count=n, horizon=h, probe_count=7)
     step = RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, inflation="step", **kwargs)
-    grown = RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, **kwargs)
+    grown = RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, inflation="accumulated", **kwargs)
     links = LinkEllipsoids(robot)
     radius = inflation_scale(delta_ell, 7, "gaussian") * dt * 0.2 * np.sqrt((links.reach**2).sum(axis=1))
     probe = np.concatenate([np.zeros((1, 3)), np.eye(3), -np.eye(3)])
@@ -252,6 +253,32 @@ def test_risk_contour_cost_step_inflation_is_the_gates_one_step_rule(scenes_dir,
     assert np.abs(value_grown[:, -1] - value[:, -1]).max() > 1.0
     with pytest.raises(ValueError, match="inflation"):
         RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, inflation="open", **kwargs)
+
+
+def test_risk_contour_cost_defaults_are_the_closed_loops(scenes_dir):
+    """One source of truth for the risk term's probes and inflation: a RiskContourCost built with
+    no options probes 26 points per ellipsoid with the one-step inflation, the same as the closed
+    loop's defaults (they used to be 7 and accumulated, the closed loop's 26 and step)."""
+    import scenes
+    from planner.costs.risk import INFLATION, PROBE_COUNT, RiskContourCost
+    from planner.errors import InputError
+    from planner.loop.closed_loop import ClosedLoopConfig
+    from planner.safety.gate import MotionUncertainty
+    from scenes.robots import load_robot
+
+    scene = scenes.load(scenes_dir / "sphere_radius.usda")
+    motion = MotionUncertainty(0.0, 0.2, True)
+    cost = RiskContourCost(load_robot("panda"), scene.obstacles, 0.05, motion, 0.02, 2.5e-4,
+                           sample_count=2, horizon=3)  # fmt: skip
+    assert (PROBE_COUNT, INFLATION) == (26, "step")
+    assert cost.probe.shape == (PROBE_COUNT, 3) and cost.inflation == INFLATION
+    # step inflation: the same std at every horizon step
+    assert torch.equal(cost.joint_std[:, 0], cost.joint_std[:, -1])
+    loop = ClosedLoopConfig()
+    assert (loop.risk_probe_points, loop.risk_inflation) == (PROBE_COUNT, INFLATION)
+    with pytest.raises(InputError, match="probe_count"):
+        RiskContourCost(load_robot("panda"), scene.obstacles, 0.05, motion, 0.02, 2.5e-4,
+                        sample_count=2, horizon=3, probe_count=0)  # fmt: skip
 
 
 def test_risk_contour_cost_on_an_endless_obstacle_uses_the_exact_field(scenes_dir, tmp_path, rng):

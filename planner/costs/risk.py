@@ -6,10 +6,24 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+import warp as wp
 
 from kernels.falsify import fibonacci_sphere
+from kernels.risk_field import RiskField, risk_polynomials
+from kernels.risk_grid import RiskGrid, UnboundedRiskError, build_risk_grid
+from planner.errors import InputError
+from planner.safety.link_ellipsoids import LinkEllipsoids, inflation_scale
+from planner.warp_bridge import to_torch, to_warp, torch_stream
 
-__all__ = ["RiskContourCost"]
+__all__ = ["RiskContourCost", "PROBE_COUNT", "INFLATION", "INFLATIONS", "FIELDS"]
+
+#: probe points per link ellipsoid (the centre and a Fibonacci sphere of 25): thin ellipsoids
+#: such as the Panda hand slip between the 7 points of the centre and column ends
+PROBE_COUNT = 26
+#: the gate's one-step inflation (``RiskContourCost``): "accumulated" blocks narrow passages
+INFLATION = "step"
+INFLATIONS = ("step", "accumulated")
+FIELDS = ("grid", "exact")
 
 
 class RiskContourCost:
@@ -22,8 +36,10 @@ class RiskContourCost:
     ``"accumulated"`` sqrt(h + 1) dt std(w), the open-loop spread after h + 1 steps (equal for
     h = 0; planner/safety/gate.py). The accumulated rule grows the Panda's forearm ellipsoid past the
     ~0.23 m gap between franka_hearts' Delta_o contours by h ~ 5, so every plan through the gap
-    looks like a collision and MPPI stays put. The ellipsoids are probed at P points (``probe_count`` = 7: the centre and the ends
-    of L's columns; more: the centre and a Fibonacci sphere of P - 1 surface points)::
+    looks like a collision and MPPI stays put, hence ``step`` is the default (``INFLATION``). The
+    ellipsoids are probed at P points (``probe_count``: 7 or fewer, the centre and the ends of L's
+    columns; more, the centre and a Fibonacci sphere of P - 1 surface points; default
+    ``PROBE_COUNT`` = 26)::
 
         cost[n, h] = sum_{e, p, i} relu(risk_i(x_{e,p}) - margin * Delta_o) / Delta_o
 
@@ -61,23 +77,18 @@ class RiskContourCost:
         horizon: int,
         device: str = "cpu",
         margin: float = 0.5,
-        probe_count: int = 7,
-        inflation: str = "accumulated",
+        probe_count: int = PROBE_COUNT,
+        inflation: str = INFLATION,
         field: str = "grid",
         grid_cells: int = 96,
     ):
-        import warp as wp
-
-        from kernels.risk_field import RiskField, risk_polynomials
-        from kernels.risk_grid import RiskGrid, UnboundedRiskError, build_risk_grid
-        from planner.safety.link_ellipsoids import LinkEllipsoids, inflation_scale
-        from planner.warp_bridge import to_torch, to_warp
-
         n, h, nq = int(sample_count), int(horizon), robot.nq
-        if inflation not in ("step", "accumulated"):
-            raise ValueError(f"inflation must be 'step' or 'accumulated', got {inflation!r}")
-        if field not in ("grid", "exact"):
-            raise ValueError(f"field must be 'grid' or 'exact', got {field!r}")
+        if inflation not in INFLATIONS:
+            raise InputError(f"inflation must be one of {', '.join(INFLATIONS)}, got {inflation!r}")
+        if field not in FIELDS:
+            raise InputError(f"field must be one of {', '.join(FIELDS)}, got {field!r}")
+        if int(probe_count) < 1:
+            raise InputError(f"probe_count must be >= 1, got {probe_count!r}")
         self.inflation, self.field_mode = inflation, field
         self.delta_o, self.margin, self.device = float(delta_o), float(margin), device
         self.links = LinkEllipsoids(robot, (n, h), device)
@@ -133,8 +144,6 @@ class RiskContourCost:
 
         With the grid field the result is the cost's own buffer: the next call overwrites it.
         """
-        from planner.warp_bridge import torch_stream
-
         nq = self.q.shape[-1]
         n, h = self.q.shape[:2]
         torch.add(states[..., :nq], self.offset, out=self.q)
