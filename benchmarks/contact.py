@@ -71,7 +71,7 @@ def main() -> None:
     import warp as wp
 
     import scenes
-    from kernels.contact_cost import ContactForceCost
+    from planner.costs.contact import ContactForceCost
     from planner.device import best_time_ms, resolve_device
     from scenes.meshing import risk_contour_mesh
     from scenes.robots import load_scene_robot

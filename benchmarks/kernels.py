@@ -56,7 +56,7 @@ def main() -> None:
     import warp as wp
 
     import scenes
-    from kernels.contact_cost import ContactForceCost
+    from planner.costs.contact import ContactForceCost
     from planner.device import best_time_ms, resolve_device
     from planner.safety.link_ellipsoids import LinkEllipsoids, inflation_scale
     from scenes.meshing import CONTACT_MESH_RESOLUTION, risk_contour_mesh

@@ -9,7 +9,7 @@ import torch
 import trimesh
 import warp as wp
 
-from kernels.contact_cost import ContactForceCost
+from planner.costs.contact import ContactForceCost
 from planner.warp_bridge import to_torch, to_warp
 from scenes.robots import load_robot
 
@@ -345,3 +345,43 @@ def test_ellipsoid_link_shape_arguments():
             link_shape="ellipsoid",
             link_ellipsoids={link: (np.zeros(3), np.zeros((3, 3)))},
         )
+
+
+def test_contact_force_launchers_match_numpy(rng):
+    """kernels.contact_cost's launchers on fresh random inputs against a float64 NumPy reference:
+    joint coordinates from a rollout, and contact penalty forces summed per world (obstacles in
+    world -1, separated contacts and those past the count ignored)."""
+    from kernels.contact_cost import launch_contact_forces, launch_joint_q
+
+    n, h, nq, coords = 3, 4, 5, 6
+    q = rng.normal(size=(n, h, nq)).astype(np.float32)
+    source = np.array([0, 2, -1, 4, 1, 3], np.int32)
+    scale = rng.uniform(0.5, 2.0, coords).astype(np.float32)
+    offset = rng.normal(size=coords).astype(np.float32)
+    joint_q = wp.zeros(n * h * coords, dtype=wp.float32, device="cpu")
+    as_wp = lambda a, dtype: wp.array(a, dtype=dtype, device="cpu")  # noqa: E731
+    launch_joint_q(as_wp(source, wp.int32), as_wp(scale, wp.float32), as_wp(offset, wp.float32),
+                   as_wp(q, wp.float32), joint_q, "cpu")  # fmt: skip
+    expected = np.where(source >= 0, scale * q.reshape(n * h, nq)[:, np.maximum(source, 0)] + offset, offset)
+    np.testing.assert_allclose(joint_q.numpy().reshape(n * h, coords), expected, rtol=1e-6, atol=1e-6)
+
+    worlds, contacts, stiffness, alpha = n * h, 40, 1.0e4, 0.3
+    shape_world = np.concatenate([np.arange(worlds), [-1, -1]]).astype(np.int32)  # robot shapes, 2 obstacles
+    shape0 = rng.integers(0, worlds, contacts).astype(np.int32)
+    shape1 = rng.integers(worlds, worlds + 2, contacts).astype(np.int32)
+    swap = rng.random(contacts) < 0.5
+    shape0[swap], shape1[swap] = shape1[swap], shape0[swap].copy()
+    distance = rng.normal(0.0, 0.01, contacts)
+    count = 33  # contacts past it are stale
+    force = wp.zeros((n, h), dtype=float, device="cpu")
+    cost = wp.zeros((n, h), dtype=float, device="cpu")
+    launch_contact_forces(as_wp(shape_world, wp.int32), stiffness, alpha, as_wp([count], wp.int32),
+                          as_wp(shape0, wp.int32), as_wp(shape1, wp.int32), as_wp(distance, float),
+                          force, cost, "cpu")  # fmt: skip
+    reference = np.zeros(worlds)
+    for c in range(count):
+        world = max(shape_world[shape0[c]], shape_world[shape1[c]])
+        reference[world] += stiffness * max(0.0, -distance[c])
+    assert reference.max() > 0
+    np.testing.assert_allclose(force.numpy().ravel(), reference, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(cost.numpy().ravel(), alpha * reference, rtol=1e-5, atol=1e-6)

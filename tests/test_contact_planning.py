@@ -12,9 +12,8 @@ import torch
 import trimesh
 import warp as wp
 
-from kernels.contact_cost import ContactForceCost
 from planner.costs.collision import CollisionSum
-from planner.costs.contact import NewtonContactCost, obstacle_contact_meshes
+from planner.costs.contact import ContactForceCost, NewtonContactCost, obstacle_contact_meshes
 from planner.costs.risk import RiskContourCost
 from planner.errors import InputError
 from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision

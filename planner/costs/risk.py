@@ -46,7 +46,7 @@ class RiskContourCost:
     risk_i is obstacle i's Cantelli bound (1 inside the mean obstacle; kernels/risk_field.py).
     So the cost is 0 while every probe point is well inside the Delta_o-safe set and grows to
     ~1/Delta_o per point inside an obstacle. It is the planner's stand-in for the paper's contact
-    force against the risk-contour meshes (kernels/contact_cost.py, pass it as ``contact``
+    force against the risk-contour meshes (planner/costs/contact.py, pass it as ``contact``
     instead); unlike the mesh force it also covers the inflation the gate adds.
 
     ``field`` picks how risk_i is evaluated: ``"grid"`` (default) samples the precomputed margin
