@@ -17,13 +17,13 @@ from __future__ import annotations
 import argparse
 import math
 import pathlib
-import sys
 import time
 
 import numpy as np
 
+from planner.errors import exit_with_user_errors
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def panda_path(steps: int = 15, links: int = 6) -> tuple[np.ndarray, np.ndarray, str]:
@@ -177,4 +177,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_with_user_errors(main)

@@ -24,14 +24,13 @@ from __future__ import annotations
 import argparse
 import pathlib
 import platform
-import sys
 import time
 
 import numpy as np
 
+from planner.errors import InputError, exit_with_user_errors
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-# benchmarks/kernels.py would shadow the ``kernels`` package when this runs as a script
-sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
 
 DEFAULT_VARIANTS = (
     "64:convex_hull,32:convex_hull,24:convex_hull,24:ellipsoid,64:sphere,32:sphere,"
@@ -45,7 +44,7 @@ def _parse(variant: str) -> dict:
     options = {p for p in parts[1:] if p}
     unknown = options - {"sdf", "noreduce", "nointerior"}
     if unknown or not resolution.isdigit():
-        raise SystemExit(f"variant {variant!r}: expected RESOLUTION:LINK_SHAPE[+sdf][+noreduce][+nointerior]")
+        raise InputError(f"--variants {variant!r}: expected RESOLUTION:LINK_SHAPE[+sdf][+noreduce][+nointerior]")
     return {
         "resolution": int(resolution),
         "link_shape": parts[0] or "convex_hull",
@@ -72,7 +71,8 @@ def main() -> None:
 
     import scenes
     from planner.costs.contact import ContactForceCost
-    from planner.device import best_time_ms, resolve_device
+    from planner.device import resolve_device
+    from planner.timing import best_time_ms
     from scenes.meshing import risk_contour_mesh
     from scenes.robots import load_scene_robot
 
@@ -148,10 +148,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from planner.errors import InputError
-    from scenes.errors import SceneError
-
-    try:
-        main()
-    except (InputError, SceneError) as error:  # bad scene file or option: one line, no traceback
-        sys.exit(f"error: {error}")
+    exit_with_user_errors(main)

@@ -12,15 +12,23 @@ and the wall time [s]. Then the same at --split-degree with the k-means split al
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import pathlib
 import platform
-import sys
 import tempfile
 import time
 
+from planner.errors import exit_with_user_errors
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path[:] = [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
-sys.path.insert(0, str(ROOT))
+
+
+def _scan_meshes():
+    """tests/scan_meshes.py (the test meshes), loaded from its file: tests/ is not an installed package."""
+    spec = importlib.util.spec_from_file_location("scan_meshes", ROOT / "tests" / "scan_meshes.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _mm(value) -> str:
@@ -30,7 +38,8 @@ def _mm(value) -> str:
 def main() -> None:
     from scenes.fitting import FitConfig, fit_scan
     from scenes.scan import read_scan
-    from tests import scan_meshes
+
+    scan_meshes = _scan_meshes()
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--degrees", type=int, nargs="+", default=[2, 4, 6, 8])
@@ -84,4 +93,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    exit_with_user_errors(main)

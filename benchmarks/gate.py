@@ -8,10 +8,9 @@ q_{t+1} = q_t + dt u (the scene's declared motion noise, Delta_o and Delta_ell o
 budget), exactly as ``planner.safety.gate.CertificationGate.check`` does inside the closed loop:
 q_t is the scene's start plus N(0, 0.05^2) rad, u uniform in half the velocity limits. Prints the
 median and the minimum per check, the certifier's own stage split (falsify, bound, sos), the
-verdicts and the device traffic per check: kernel launches, graph replays and host<->device
-transfers as they are on CUDA (``HostMirror`` uploads/downloads and any ``wp.array.numpy()``/
-``assign``, counted on the CPU device too, where they cost no copy); ``--profile`` adds the 20
-functions with the most own time (cProfile).
+verdicts and, on CUDA, the device traffic per check: kernel launches, graph replays and
+host<->device copies as Warp's activity timing (``wp.timing_begin``) records them; ``--profile``
+adds the 20 functions with the most own time (cProfile).
 """
 
 from __future__ import annotations
@@ -22,14 +21,13 @@ import pathlib
 import platform
 import pstats
 import statistics
-import sys
-import time
 
 import numpy as np
 
+from planner.errors import exit_with_user_errors
+from planner.timing import timed_call
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-# benchmarks/kernels.py would shadow the ``kernels`` package when this runs as a script
-sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
 
 
 def main() -> None:
@@ -70,14 +68,13 @@ def main() -> None:
     def run_all() -> tuple[list[float], list, list[dict]]:
         times, verdicts, stages = [], [], []
         for q_now, q_next in moves:
-            start = time.perf_counter()
-            verdict = gate.check(q_now, q_next)
-            times.append(1e3 * (time.perf_counter() - start))
+            verdict, ms = timed_call(lambda a=q_now, b=q_next: gate.check(a, b), device)
+            times.append(ms)
             verdicts.append(verdict.summary)
             stages.append(dict(gate.certify.last.seconds))
         return times, verdicts, stages
 
-    counts = _count_device_calls(lambda: run_all())
+    counts = _count_device_calls(lambda: run_all(), device)
     times, verdicts, stages = run_all()
     hardware = (
         __import__("warp").get_device(device).name if device != "cpu" else platform.processor() or "CPU"
@@ -96,11 +93,10 @@ def main() -> None:
         print(f"| certifier {key} | {statistics.median(values):.2f} | {min(values):.2f} |")
     print()
     print("verdicts: " + ", ".join(f"{v} {verdicts.count(v)}" for v in sorted(set(verdicts))))
-    print(
-        "per check: "
-        + ", ".join(f"{name} {value / len(moves):.1f}" for name, value in counts.items())
-        + " (transfers: as on CUDA)"
-    )
+    if counts is None:
+        print("per check: device traffic is counted on CUDA only (Warp's activity timing)")
+    else:
+        print("per check: " + ", ".join(f"{name} {value / len(moves):.1f}" for name, value in counts.items()))
     if args.profile:
         profile = cProfile.Profile()
         profile.enable()
@@ -109,45 +105,25 @@ def main() -> None:
         pstats.Stats(profile).sort_stats("tottime").print_stats(20)
 
 
-def _count_device_calls(run) -> dict[str, int]:
-    """Run ``run()`` with Warp's launch, graph-replay and copy entry points counted."""
+def _count_device_calls(run, device: str) -> dict[str, int] | None:
+    """Run ``run()`` under Warp's CUDA activity timing (``wp.timing_begin``) and count its kernel
+    launches, graph replays and host<->device copies; None on the CPU (nothing recorded there)."""
     import warp as wp
 
-    import kernels.staging as staging
-
-    counts = {"kernel launches": 0, "graph replays": 0, "uploads": 0, "downloads": 0, "other copies": 0}
-    originals = {
-        (wp, "launch"): "kernel launches",
-        (wp, "capture_launch"): "graph replays",
-        (staging.HostMirror, "upload"): "uploads",
-        (staging.HostMirror, "download"): "downloads",
-        (wp.array, "numpy"): "other copies",
-        (wp.array, "assign"): "other copies",
-    }
-    saved = {key: getattr(*key) for key in originals}
-
-    def counted(function, name):
-        def wrapper(*args, **kwargs):
-            counts[name] += 1
-            return function(*args, **kwargs)
-
-        return wrapper
-
-    for (owner, attribute), name in originals.items():
-        setattr(owner, attribute, counted(saved[(owner, attribute)], name))
+    if not str(device).startswith("cuda"):
+        run()
+        return None
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_GRAPH | wp.TIMING_MEMCPY)
     try:
         run()
     finally:
-        for (owner, attribute), function in saved.items():
-            setattr(owner, attribute, function)
+        results = wp.timing_end()
+    names = {wp.TIMING_KERNEL: "kernel launches", wp.TIMING_GRAPH: "graph replays", wp.TIMING_MEMCPY: "copies"}
+    counts = dict.fromkeys(names.values(), 0)
+    for result in results:
+        if result.filter in names:
+            counts[names[result.filter]] += 1
     return counts
 
-
 if __name__ == "__main__":
-    from planner.errors import InputError
-    from scenes.errors import SceneError
-
-    try:
-        main()
-    except (InputError, SceneError) as error:  # bad scene file or option: one line, no traceback
-        sys.exit(f"error: {error}")
+    exit_with_user_errors(main)

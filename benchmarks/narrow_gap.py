@@ -20,9 +20,9 @@ import dataclasses
 import pathlib
 import sys
 
+from planner.errors import exit_with_user_errors
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-# benchmarks/kernels.py would shadow the ``kernels`` package when this runs as a script
-sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
 
 
 def shifted(scene, offset: float):
@@ -86,4 +86,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_with_user_errors(main)

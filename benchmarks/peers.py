@@ -33,30 +33,20 @@ import pathlib
 import platform
 import statistics
 import sys
-import time
+
+from planner.errors import exit_with_user_errors
+from planner.timing import timed_call
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-# benchmarks/kernels.py would shadow the ``kernels`` package when this runs as a script
-sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
-
-
-def _sync(device: str) -> None:
-    import torch
-
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
 
 
 def _timed_loop(step, apply, iterations: int, warmup: int, device: str) -> list[float]:
     """Run ``warmup + iterations`` control steps; returns the timed steps' wall times [ms]."""
     times = []
     for k in range(warmup + iterations):
-        _sync(device)
-        start = time.perf_counter()
-        command = step()
-        _sync(device)
+        command, ms = timed_call(step, device)
         if k >= warmup:
-            times.append(1e3 * (time.perf_counter() - start))
+            times.append(ms)
         apply(command)
     return times
 
@@ -209,10 +199,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from planner.errors import InputError
-    from scenes.errors import SceneError
-
-    try:
-        main()
-    except (InputError, SceneError) as error:  # bad scene file or option: one line, no traceback
-        sys.exit(f"error: {error}")
+    exit_with_user_errors(main)

@@ -23,24 +23,15 @@ import argparse
 import pathlib
 import platform
 import statistics
-import sys
-import time
+
+from planner.errors import exit_with_user_errors
+from planner.timing import timed_call
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-# benchmarks/kernels.py would shadow the ``kernels`` package when this runs as a script
-sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
 
 
 def _timed(fn, device: str) -> float:
-    import torch
-
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-    start = time.perf_counter()
-    fn()
-    if device.startswith("cuda"):
-        torch.cuda.synchronize()
-    return 1000.0 * (time.perf_counter() - start)
+    return timed_call(fn, device)[1]
 
 
 def _profiled(mppi, parts: dict, device: str):
@@ -144,10 +135,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from planner.errors import InputError
-    from scenes.errors import SceneError
-
-    try:
-        main()
-    except (InputError, SceneError) as error:  # bad scene file or option: one line, no traceback
-        sys.exit(f"error: {error}")
+    exit_with_user_errors(main)

@@ -11,16 +11,14 @@ from __future__ import annotations
 import argparse
 import pathlib
 import platform
-import sys
 import time
 
 import numpy as np
 
+from planner.errors import exit_with_user_errors
+from planner.timing import best_time_ms
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-# `python benchmarks/x.py` puts benchmarks/ first on sys.path, where benchmarks/kernels.py would
-# shadow the kernels package: import from the project root instead.
-sys.path[:] = [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
-sys.path.insert(0, str(ROOT))
 
 
 def main() -> None:
@@ -60,14 +58,7 @@ def main() -> None:
     )
     print(f"{'points':>10} {'ms / launch':>12} {'points / s':>14}")
     for n in args.points:
-        times = []
-        for _ in range(args.repeat):
-            wp.synchronize_device(device)
-            t0 = time.perf_counter()
-            field.launch(points, n, scene.delta)
-            wp.synchronize_device(device)
-            times.append(time.perf_counter() - t0)
-        best = min(times)
+        best = 1e-3 * best_time_ms(lambda n=n: field.launch(points, n, scene.delta), args.repeat, device)
         print(f"{n:>10} {best * 1e3:>12.3f} {n / best:>14.3e}")
     n = min(args.points)
     t0 = time.perf_counter()
@@ -77,4 +68,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    exit_with_user_errors(main)

@@ -29,12 +29,11 @@ import argparse
 import pathlib
 import platform
 import statistics
-import sys
 import time
 
+from planner.errors import exit_with_user_errors
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-# benchmarks/kernels.py would shadow the ``kernels`` package when this runs as a script
-sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
 
 
 def error_table(scene, cells_list: list[int]) -> None:
@@ -73,8 +72,8 @@ def cost_table(scene, device: str, cells: int, n: int, h: int, repeat: int) -> N
     import torch
 
     from planner.costs.risk import RiskContourCost
-    from planner.device import best_time_ms
     from planner.safety.gate import MotionUncertainty, risk_budget
+    from planner.timing import best_time_ms
     from scenes.robots import load_robot
 
     robot = load_robot(scene.robot)
@@ -190,10 +189,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from planner.errors import InputError
-    from scenes.errors import SceneError
-
-    try:
-        main()
-    except (InputError, SceneError) as error:  # bad scene file or option: one line, no traceback
-        sys.exit(f"error: {error}")
+    exit_with_user_errors(main)

@@ -14,7 +14,9 @@ import argparse
 import pathlib
 import platform
 import statistics
-import time
+
+from planner.errors import exit_with_user_errors
+from planner.timing import call_times_ms
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -51,10 +53,6 @@ def main() -> None:
             model, _ = load_weights(path, model=name, nq=nq, device=device)
             backends[name] = LearnedRollout(model, model.config.dt, sample_count=n, horizon=h, device=device)
 
-    def sync():
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-
     gpu = (
         torch.cuda.get_device_name(0)
         if device.startswith("cuda")
@@ -66,15 +64,7 @@ def main() -> None:
     print("| backend | spread | median [ms] | min [ms] |")
     print("| --- | --- | --- | --- |")
     for name, rollout in backends.items():
-        for _ in range(3):
-            rollout(state, controls)
-        times = []
-        for _ in range(args.repeat):
-            sync()
-            start = time.perf_counter()
-            rollout(state, controls)
-            sync()
-            times.append(1e3 * (time.perf_counter() - start))
+        times = call_times_ms(lambda r=rollout: r(state, controls), args.repeat, device, warmup=3)
         model = getattr(rollout, "model", None)
         if getattr(rollout, "exact_spread", False):
             spread = "exact"
@@ -86,4 +76,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    exit_with_user_errors(main)

@@ -16,7 +16,7 @@ run() {
   echo "--- $name took $(( $(date +%s) - start )) s (exit ${PIPESTATUS[0]})"
 }
 run risk_field benchmarks/risk_field.py --device "$device"
-run kernels benchmarks/kernels.py --device "$device" $([ "$device" = cuda ] && echo --graph)
+run warp_kernels benchmarks/warp_kernels.py --device "$device" $([ "$device" = cuda ] && echo --graph)
 run rollout benchmarks/rollout.py --device "$device"
 run certify benchmarks/certify.py --device "$device" --baseline-checks 12 --repeat 3
 run contact benchmarks/contact.py --device "$device" $([ "$device" = cpu ] && echo --samples 20 --horizon 5 --repeat 1)

@@ -32,11 +32,10 @@ import statistics
 import sys
 import time
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-# benchmarks/kernels.py would shadow the ``kernels`` package when this runs as a script
-sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
+from planner.commands import positive_int as _positive_int
+from planner.errors import exit_with_user_errors
 
-from planner.commands import positive_int as _positive_int  # noqa: E402 (needs the path above)
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def summarise(outcomes: list[dict]) -> dict:
@@ -270,4 +269,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_with_user_errors(main)

@@ -12,11 +12,11 @@ from __future__ import annotations
 import argparse
 import pathlib
 import socket
-import sys
 import time
 
+from planner.errors import exit_with_user_errors
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def _free_port() -> int:
@@ -104,4 +104,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    exit_with_user_errors(main)

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import warp as wp
+
+import kernels  # noqa: F401  (sets Warp's log level before init)
 from planner.errors import InputError
 
-__all__ = ["best_time_ms", "resolve_device"]
+__all__ = ["resolve_device"]
 
 
 def resolve_device(name: str | None = "cpu") -> str:
@@ -12,10 +15,6 @@ def resolve_device(name: str | None = "cpu") -> str:
 
     Raises InputError when CUDA is asked for and Warp sees no CUDA device.
     """
-    import warp as wp
-
-    import kernels  # noqa: F401  (sets Warp's log level before init)
-
     wp.init()
     name = (name or "cpu").strip().lower()
     if name == "cpu":
@@ -34,19 +33,3 @@ def resolve_device(name: str | None = "cpu") -> str:
         return f"cuda:{index}"
     raise InputError(f"--device {name!r}: expected cpu, cuda or cuda:N")
 
-
-def best_time_ms(function, repeat: int, device: str) -> float:
-    """Best of ``repeat`` wall times [ms] of ``function()``, the device synchronised before and
-    after each call (for benchmarks: kernel launches are asynchronous on CUDA)."""
-    import time
-
-    import warp as wp
-
-    best = float("inf")
-    for _ in range(max(int(repeat), 1)):
-        wp.synchronize_device(device)
-        start = time.perf_counter()
-        function()
-        wp.synchronize_device(device)
-        best = min(best, time.perf_counter() - start)
-    return 1e3 * best

@@ -49,9 +49,10 @@ import torch
 from planner.dynamics.simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
 from planner.loop.park import HOLD_TOLERANCE, HoldModel
 from planner.loop.record import STAGES, RunRecorder, StepRecord
-from planner.loop.select import CommandSelector, DecisionKind, Recovery, SelectConfig, StageTimer
+from planner.loop.select import CommandSelector, DecisionKind, Recovery, SelectConfig
 from planner.mpc.mppi import MPPI, MPPIConfig
 from planner.safety.gate import CertificationGate, MotionUncertainty, RiskBudget, risk_budget
+from planner.timing import StageTimer
 from scenes.meshing import CONTACT_MESH_RESOLUTION
 
 __all__ = ["ClosedLoopConfig", "ClosedLoop", "RunResult", "STAGES", "COLLISION_COSTS", "resolve_collision"]

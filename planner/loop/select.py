@@ -34,7 +34,7 @@ import enum
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -42,6 +42,7 @@ import torch
 from planner.errors import InputError
 from planner.loop.park import HoldModel, HoldSet, hold_command
 from planner.safety.gate import CertificationGate, GateVerdict
+from planner.timing import StageTimer
 
 __all__ = [
     "DecisionKind",
@@ -50,7 +51,6 @@ __all__ = [
     "SelectConfig",
     "CommandSelector",
     "StartNotHoldable",
-    "StageTimer",
     "refused_outcome",
 ]
 
@@ -173,19 +173,6 @@ class Decision:
 
 #: predict(state (2 nq,), command (nq,)) -> (q_next (nq,) [rad], spread (nq,) [rad] or None)
 Predictor = Callable[[torch.Tensor, torch.Tensor], tuple[np.ndarray, np.ndarray | None]]
-
-
-@dataclass
-class StageTimer:
-    """Seconds per stage of one control step (CUDA synchronised before reading the clock)."""
-
-    seconds: dict[str, float] = field(default_factory=dict)
-
-    def add(self, stage: str, start: float, device: str = "cpu") -> None:
-        """Add perf_counter() - start to ``stage``."""
-        if str(device).startswith("cuda"):
-            torch.cuda.synchronize()
-        self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - start
 
 
 class CommandSelector:

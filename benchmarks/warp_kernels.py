@@ -1,6 +1,6 @@
 """Milliseconds per MPPI iteration of the robot kernels: FK, link ellipsoids, contact-force cost.
 
-    python benchmarks/kernels.py [--device cpu|cuda] [--scene SCENE] [--samples 1000] [--horizon 15]
+    python benchmarks/warp_kernels.py [--device cpu|cuda] [--scene SCENE] [--samples 1000] [--horizon 15]
                                  [--contact-samples N] [--repeat 5] [--mesh-resolution 24] [--graph]
 
 One "iteration" evaluates all N x H predicted states once. The scene gives the robot, its start and
@@ -16,14 +16,13 @@ from __future__ import annotations
 import argparse
 import pathlib
 import platform
-import sys
 import time
 
 import numpy as np
 
+from planner.errors import exit_with_user_errors
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-# This file is named like the `kernels` package: keep its own folder off the import path.
-sys.path = [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
 
 
 def _graph_time(function, repeat: int, device: str) -> float:
@@ -31,7 +30,7 @@ def _graph_time(function, repeat: int, device: str) -> float:
 
     with wp.ScopedCapture(device) as capture:
         function()
-    from planner.device import best_time_ms
+    from planner.timing import best_time_ms
 
     return best_time_ms(lambda: wp.capture_launch(capture.graph), repeat, device)
 
@@ -57,8 +56,9 @@ def main() -> None:
 
     import scenes
     from planner.costs.contact import ContactForceCost
-    from planner.device import best_time_ms, resolve_device
+    from planner.device import resolve_device
     from planner.safety.link_ellipsoids import LinkEllipsoids, inflation_scale
+    from planner.timing import best_time_ms
     from scenes.meshing import CONTACT_MESH_RESOLUTION, risk_contour_mesh
     from scenes.robots import load_scene_robot
 
@@ -131,4 +131,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    exit_with_user_errors(main)
