@@ -1,10 +1,13 @@
-"""Monomials of x, y, z and a sound upper bound of a polynomial over triangles (Bernstein).
+"""Monomials of x, y, z and sound upper bounds of a polynomial over triangles and tetrahedra
+(Bernstein).
 
 On a triangle, a degree-D polynomial restricted to it is a degree-D form in the barycentric
 coordinates; its Bernstein coefficients (interpolation at the (D+1)(D+2)/2 lattice points
 alpha / D) bound it above, since the Bernstein basis is non-negative and sums to one. Triangles
-whose bound is loose are split in four. scenes/fitting.py proves with it that a fitted obstacle
-contains every triangle of a scan.
+whose bound is loose are split in four. The same holds on a tetrahedron with four barycentric
+coordinates (lattice (D+1)(D+2)(D+3)/6; loose ones are bisected at their longest edge).
+scenes/fitting.py proves with them that a fitted obstacle contains every triangle of a scan and,
+for a point cloud, its whole convex hull.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ __all__ = [
     "monomial_gradients",
     "evaluate_xyz",
     "surface_upper_bound",
+    "tetrahedra_upper_bound",
 ]
 
 XYZ = ("x", "y", "z")
@@ -124,3 +128,61 @@ def surface_upper_bound(
             ]
         )
     return bound, sampled
+
+
+def _simplex_inverse(degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Tetrahedron lattice (L, 4) alpha / D and the inverse of its collocation matrix."""
+    lattice = np.array(
+        [
+            (i, j, k, degree - i - j - k)
+            for i in range(degree + 1)
+            for j in range(degree + 1 - i)
+            for k in range(degree + 1 - i - j)
+        ]
+    )
+    lam = lattice / degree
+    fact = np.array([math.factorial(degree) / math.prod(math.factorial(int(v)) for v in a) for a in lattice])
+    C = fact[None, :] * np.prod(lam[:, None, :] ** lattice[None, :, :], axis=-1)
+    return lam, np.linalg.inv(C)
+
+
+def tetrahedra_upper_bound(
+    polynomial: Polynomial, tetrahedra: np.ndarray, levels: int = 6, max_tetrahedra: int = 200_000
+) -> float:
+    """Sound upper bound of a polynomial in x, y, z over the union of (T, 4, 3) tetrahedra.
+
+    Bernstein coefficients on each tetrahedron bound it above; a tetrahedron whose bound is above
+    the largest lattice value by more than 1 % of the spread is bisected at the midpoint of its
+    longest edge, ``levels`` times at most. Rounding pad as in ``surface_upper_bound``.
+    """
+    degree = max(1, polynomial.degree)
+    lam, inverse = _simplex_inverse(degree)
+    exps, coefs = polynomial.to_arrays(XYZ)
+    abs_poly = Polynomial(XYZ, {tuple(e): abs(c) for e, c in zip(exps.tolist(), coefs)})
+    pad_factor = 1e-12 * len(coefs) * float(np.abs(inverse).sum(axis=1).max())
+    bound, sampled = -np.inf, -np.inf
+    todo = np.asarray(tetrahedra, dtype=np.float64).reshape(-1, 4, 3)
+    edges = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+    for level in range(levels + 1):
+        if len(todo) == 0:
+            break
+        points = np.einsum("lk,tkd->tld", lam, todo).reshape(-1, 3)
+        values = evaluate_xyz(polynomial, points).reshape(len(todo), -1)
+        pad = pad_factor * evaluate_xyz(abs_poly, points).reshape(len(todo), -1).max(axis=1)
+        upper = (values @ inverse.T).max(axis=1) + pad
+        sampled = max(sampled, float(values.max()))
+        loose = upper > sampled + 0.01 * (float(np.ptp(values)) + 1e-300)
+        if level == levels or 2 * loose.sum() > max_tetrahedra:
+            return max(bound, float(upper.max()))
+        bound = max(bound, float(upper[~loose].max(initial=-np.inf)))
+        t = todo[loose]
+        length = np.stack([np.linalg.norm(t[:, i] - t[:, j], axis=1) for i, j in edges], 1)
+        longest = np.argmax(length, axis=1)
+        first, second = t.copy(), t.copy()
+        for e, (i, j) in enumerate(edges):
+            sel = longest == e
+            mid = 0.5 * (t[sel, i] + t[sel, j])
+            first[sel, j] = mid
+            second[sel, i] = mid
+        todo = np.concatenate([first, second])
+    return bound

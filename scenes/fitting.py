@@ -16,18 +16,24 @@ Two fits, both in the normalised frame, both scaled so that |grad o| has median 
 
 - ``gradient-one`` (Tasdizen, Tarel, Cooper 2000, "Improving the stability of algebraic curves"):
   ridge least squares  sum_i o(p_i)^2 + mu |grad o(p_i) - n_i|^2  on surface samples p_i with
-  outward normals n_i, plus distance targets at off-surface points (signed for a closed mesh,
-  unsigned minus a thickness for an open scan or point cloud), with the leading form fixed to
+  outward normals n_i, plus signed distance targets at off-surface points (minus a thickness for
+  an open scan or point cloud), with the leading form fixed to
   c |u|^E, c > 0, so that {o <= 0} is bounded by construction.
 - ``christoffel`` (Lasserre and Pauwels 2019, "The empirical Christoffel function"):
   Lambda(u) = v(u)^T M^-1 v(u),  M = mean of v v^T over the samples (+ Tikhonov), v the monomials
-  of degree D // 2; samples are the surface and, for a closed mesh, its inside. Lambda's leading
+  of degree D // 2; samples are the surface and the solid's inside. Lambda's leading
   form is positive definite, so {Lambda <= gamma} is always bounded.
+
+Both fits see the scan's solid, not only its surface (scenes/solid.py: the inside of a mesh by
+its winding number, a point cloud's convex hull): inside samples get negative distance targets
+(gradient-one) or join the Christoffel samples. A fit to the surface alone is a thin shell whose
+inside reads as safe.
 
 Soundness where it matters: after the fit, the constant of o is lowered until a Bernstein bound
 proves P2(p) = E[o(p - t) - l] <= -margin on every triangle of the scan (for a point cloud: at
-every point; scenes/bernstein.py). So the whole scanned surface lies in the mean obstacle
-{P2 <= 0} and its risk bound there is 1.
+every point; scenes/bernstein.py) and on the solid: proven on every tetrahedron of a point
+cloud's hull, checked at the inside samples of a mesh. So the scanned surface and the solid lie
+in the mean obstacle {P2 <= 0}, whose risk bound is 1.
 """
 
 from __future__ import annotations
@@ -45,12 +51,14 @@ from .bernstein import (
     monomial_exponents,
     monomial_gradients,
     surface_upper_bound,
+    tetrahedra_upper_bound,
 )
 from .distributions import parse_distribution
 from .errors import SceneError
 from .obstacle import UncertainObstacle
 from .polynomial import Polynomial, parse_polynomial
 from .scan import Scan
+from .solid import hull_tetrahedra, solid_samples
 
 __all__ = [
     "FIT_METHODS",
@@ -130,14 +138,18 @@ class ScanFit:
 
 
 # ----------------------------------------------------------------------------- fits
-def _distance_targets(query: np.ndarray, tree, surface: np.ndarray, normals, closed: bool) -> np.ndarray:
-    """Distance of points to the sampled surface; signed (negative inside) for a closed surface,
-    the sign from the normal of the nearest sample."""
-    dist, index = tree.query(query)
-    if not closed:
+def _distance_targets(query: np.ndarray, region: _Region, closed: bool) -> np.ndarray:
+    """Distance of points to the sampled surface, signed (negative inside): for a closed surface
+    by the normal of the nearest sample; otherwise a point is inside when an inside sample of the
+    solid (scenes/solid.py) is nearer than the surface; unsigned when the scan bounds no solid."""
+    dist, index = region.tree.query(query)
+    if closed:
+        side = np.einsum("ij,ij->i", query - region.dense[index], region.dense_normals[index])
+        return np.where(side < 0, -dist, dist)
+    if region.inside_tree is None:
         return dist
-    side = np.einsum("ij,ij->i", query - surface[index], normals[index])
-    return np.where(side < 0, -dist, dist)
+    inner, _ = region.inside_tree.query(query)
+    return np.where(inner < dist, -dist, dist)
 
 
 def _fit_gradient_one(region: _Region, exps: np.ndarray, rng, shell_weight: float) -> np.ndarray:
@@ -157,7 +169,7 @@ def _fit_gradient_one(region: _Region, exps: np.ndarray, rng, shell_weight: floa
     shell = rng.standard_normal((len(u) // 4, 3))
     shell *= rng.uniform(1.5, 4.0, len(shell))[:, None] / np.linalg.norm(shell, axis=1, keepdims=True)
     query = np.concatenate(near + [box, shell])
-    d = _distance_targets(query, region.tree, region.dense, region.dense_normals, closed) - thickness
+    d = _distance_targets(query, region, closed) - thickness
     growth = np.maximum(np.linalg.norm(query, axis=1) / 1.5, 1.0) ** (int(exps.sum(axis=1).max()) - 1)
     d = d * growth
     # near targets are distances; far ones (the shell, 1.5..4 radii) grow like |u|^D as a degree-D
@@ -247,22 +259,26 @@ class _Region:
     triangles: np.ndarray | None  # (F, 3, 3) or None (point cloud)
     points: np.ndarray  # (V, 3) the part's scan points (vertices), normalised
     closed: bool
-    inside: np.ndarray | None  # (k, 3) points inside a closed scan
+    inside: np.ndarray | None  # (k, 3) points inside the scan's solid (scenes/solid.py)
+    tetrahedra: np.ndarray | None  # (T, 4, 3) cover of the solid (a point cloud's hull) or None
     volume: float | None  # [m^3] of a closed scan
     world_vertices: np.ndarray
     world_faces: np.ndarray | None
     tree: object = None
     world_tree: object = None
+    inside_tree: object = None
 
     def __post_init__(self):
         from scipy.spatial import cKDTree
 
         self.tree = cKDTree(self.dense)
         self.world_tree = cKDTree(self.dense * self.scale + self.centre)
+        if self.inside is not None:
+            self.inside_tree = cKDTree(self.inside)
 
 
 def _make_region(
-    scan: Scan, faces: np.ndarray | None, vertex_mask, inside_world, closed, config, rng
+    scan: Scan, faces: np.ndarray | None, vertex_mask, inside_world, closed, config, rng, tetrahedra=None
 ) -> _Region:
     verts_world = scan.vertices
     if faces is not None:
@@ -293,6 +309,7 @@ def _make_region(
         points=u(part_vertices),
         closed=closed,
         inside=None if inside_world is None or len(inside_world) == 0 else u(inside_world),
+        tetrahedra=None if tetrahedra is None or len(tetrahedra) == 0 else u(tetrahedra),
         volume=scan.volume() if closed else None,
         world_vertices=part_vertices,
         world_faces=part_faces,
@@ -371,6 +388,16 @@ def _surface_bound(polynomial: Polynomial, region: _Region) -> tuple[float, bool
     return float(evaluate_xyz(polynomial, region.points).max()), False
 
 
+def _inside_bound(polynomial: Polynomial, region: _Region) -> tuple[float, str]:
+    """(upper bound of the polynomial on the scan's solid, what it holds on): proven on every
+    tetrahedron of a point cloud's hull, checked at the inside samples of a mesh."""
+    if region.tetrahedra is not None:
+        return tetrahedra_upper_bound(polynomial, region.tetrahedra), "every tetrahedron of the hull"
+    if region.inside is not None:
+        return float(evaluate_xyz(polynomial, region.inside).max()), f"{len(region.inside)} inside samples"
+    return -math.inf, "nothing (the scan bounds no solid)"
+
+
 def _metrics(obstacle: UncertainObstacle, region: _Region, cells: int, pad: float, scan_tree=None) -> dict:
     """Over-approximation of the mean obstacle {P2 <= 0} on a grid over the part's box + pad:
     its volume, and the one-sided Hausdorff distance [m] of its zero set (marching cubes) to the
@@ -441,9 +468,11 @@ def _fit_region(region: _Region, name: str, config: FitConfig, rng, scan_tree=No
         level_std = float(np.std(monomial_design(region.surface, exps) @ coefs))
         fit_seconds = time.perf_counter() - t0
         obstacle, bound, proven = None, math.inf, False
-        for _ in range(4):  # lower the constant until P2 <= -margin is proven (rounding: rarely twice)
+        for _ in range(4):  # lower the constant until P2 <= -margin holds (rounding: rarely twice)
             obstacle = _build_obstacle(name, exps, coefs, region, config, level_std)
             bound, proven = _surface_bound(obstacle.mean_polynomial, region)
+            inside_bound, inside_on = _inside_bound(obstacle.mean_polynomial, region)
+            bound = max(bound, inside_bound)
             if bound <= -0.5 * config.margin:
                 break
             coefs = coefs.copy()
@@ -456,6 +485,7 @@ def _fit_region(region: _Region, name: str, config: FitConfig, rng, scan_tree=No
             "degree": int(obstacle.mean_polynomial.degree),
             "certified_margin": -bound,
             "margin_proven_on": "every triangle" if proven else "every point",
+            "inside_on": inside_on,
             "margin_m": _distance_margin(p2, region),
             "level_std": level_std,
             "coefficient_max_abs": float(np.abs(coefs).max()),
@@ -496,17 +526,20 @@ def _distance_margin(p2: Polynomial, region: _Region) -> float:
 
 
 # ----------------------------------------------------------------------------- split
-def _split_regions(scan: Scan, k: int, config: FitConfig, rng, inside_world) -> list[_Region] | None:
-    """k regions by k-means of surface samples; faces (or points) go to their nearest centre."""
+def _split_regions(
+    scan: Scan, k: int, config: FitConfig, rng, inside_world, tetrahedra
+) -> list[_Region] | None:
+    """k regions by k-means of surface samples; faces (or points), inside samples and hull
+    tetrahedra go to their nearest centre, so that the parts together cover the solid."""
     from scipy.cluster.vq import kmeans2
 
     samples, _ = scan.sample_surface(20 * config.surface_samples // 4, rng)
     centres, _ = kmeans2(samples, k, seed=int(rng.integers(2**31)), minit="++")
     items = scan.triangles().mean(axis=1) if scan.is_mesh else scan.vertices
     label = np.argmin(((items[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
-    inside_label = None
-    if inside_world is not None:
-        inside_label = np.argmin(((inside_world[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
+    nearest = lambda p: np.argmin(((p[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)  # noqa: E731
+    inside_label = None if inside_world is None else nearest(inside_world)
+    tet_label = None if tetrahedra is None else nearest(tetrahedra.mean(axis=1))
     regions = []
     for j in range(k):
         mask = label == j
@@ -514,7 +547,8 @@ def _split_regions(scan: Scan, k: int, config: FitConfig, rng, inside_world) -> 
             return None
         faces = scan.faces[mask] if scan.is_mesh else None
         inside = None if inside_label is None else inside_world[inside_label == j]
-        regions.append(_make_region(scan, faces, mask, inside, False, config, rng))
+        tets = None if tet_label is None else tetrahedra[tet_label == j]
+        regions.append(_make_region(scan, faces, mask, inside, False, config, rng, tets))
     return regions
 
 
@@ -531,15 +565,20 @@ def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") ->
         raise SceneError(f"obstacle name {name!r} must be an identifier (letters, digits, _)")
     t0 = time.perf_counter()
     rng = np.random.default_rng(config.seed)
-    inside = _inside_points(scan, config.surface_samples, rng) if scan.closed else None
-    whole = _make_region(scan, scan.faces, None, inside, scan.closed, config, rng)
+    if scan.closed:
+        inside = _inside_points(scan, config.surface_samples, rng)
+    else:
+        inside = solid_samples(scan, config.surface_samples, rng)
+    inside = inside if len(inside) else None
+    tetrahedra = None if scan.is_mesh else hull_tetrahedra(scan.vertices)
+    whole = _make_region(scan, scan.faces, None, inside, scan.closed, config, rng, tetrahedra)
     single = _fit_region(whole, f"/World/Obstacles/{name}", config, rng)
     radius = whole.scale
     best_parts, best_worst = [single], single.report["hausdorff_m"]
     tried = [{"parts": 1, "hausdorff_m": best_worst}]
     k = 2
     while best_worst > config.split_tolerance * radius and k <= config.max_parts:
-        regions = _split_regions(scan, k, config, rng, inside)
+        regions = _split_regions(scan, k, config, rng, inside, tetrahedra)
         if regions is not None:
             parts = [
                 _fit_region(r, f"/World/Obstacles/{name}_{j + 1}", config, rng) for j, r in enumerate(regions)

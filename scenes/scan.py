@@ -167,6 +167,9 @@ def _closed(vertices: np.ndarray, faces: np.ndarray | None) -> tuple[np.ndarray,
     if len(faces) == 0:
         return vertices, None, False
     if not mesh.is_watertight or not mesh.is_winding_consistent:
+        if not mesh.is_winding_consistent:  # the winding number of an open scan needs one winding
+            trimesh.repair.fix_winding(mesh)
+            faces = np.asarray(mesh.faces, np.int64)
         return vertices, faces, False
     volume = float(mesh.volume)
     if abs(volume) < 1e-15:

@@ -9,7 +9,7 @@ With ``--json`` it prints exactly one object::
 
     {"scene": path written, "obstacles": [prim paths], "scan", "vertices", "faces", "closed",
      "degree", "pose_std_m", "split", "tried": [{"parts", "hausdorff_m"}],
-     "parts": [{"name", "method", "degree", "certified_margin", "margin_proven_on", "margin_m",
+     "parts": [{"name", "method", "degree", "certified_margin", "margin_proven_on", "inside_on", "margin_m",
                 "level_std", "hausdorff_m", "mean_distance_m", "volume_m3", "volume_ratio",
                 "bounded_in_box", "seconds", "compared": {method: {...}}, ...}],
      "seconds"}
@@ -130,7 +130,7 @@ def run(args) -> int:
                 if m != part["method"]
             )
             + f"), Hausdorff {part['hausdorff_m'] * 1000:.1f} mm, margin {part['margin_m'] * 1000:.2f} mm "
-            f"(proven on {part['margin_proven_on']})"
+            f"(proven on {part['margin_proven_on']}; inside: {part['inside_on']})"
             + ("" if ratio is None else f", volume ratio {ratio:.2f}")
         )
     return 0

@@ -1,0 +1,102 @@
+"""The solid a scan bounds: which points are inside it, samples of its inside, and a cover of it by
+tetrahedra.
+
+A fitted obstacle must contain the object, not only its scanned surface: a polynomial that is
+<= 0 only near the surface leaves the object's inside reading as safe. What counts as inside:
+
+- a mesh (closed or open): the points of generalised winding number |w(p)| >= 1/2 (Jacobson,
+  Kavan and Sorkine-Hornung 2013, "Robust inside-outside segmentation using generalized winding
+  numbers")::
+
+      w(p) = (1 / 4 pi) sum_f Omega_f(p),   Omega_f the signed solid angle of triangle f at p
+
+  w is 1 inside a closed outward-wound mesh and 0 outside; for a scan with holes it is close to
+  1 inside and falls to 1/2 across a hole. A surface patch that bounds nothing (a height field)
+  has |w| < 1/2 off the patch except close to it in its troughs, where it wraps more than half
+  of the directions: its inside is that thin layer.
+- a point cloud: its convex hull. Assumption (stated in docs/scenes.md): the points sample the
+  object's whole outer surface, so the object lies in their hull. A non-convex object is then
+  over-approximated by its hull; give a mesh to fit it tighter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .scan import Scan
+
+__all__ = ["winding_number", "inside_solid", "solid_samples", "hull_tetrahedra"]
+
+
+def winding_number(points: np.ndarray, triangles: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
+    """Generalised winding number w at (n, 3) points of (F, 3, 3) triangles (float64, (n,)).
+
+    Omega_f = 2 atan2(a . (b x c), |a||b||c| + (a . b)|c| + (b . c)|a| + (c . a)|b|) with a, b, c
+    the corners relative to p (Van Oosterom and Strackee 1983).
+    """
+    points = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    triangles = np.asarray(triangles, dtype=np.float64)
+    out = np.zeros(len(points))
+    step = max(1, chunk // max(len(triangles), 1))
+    t0, t1, t2 = (triangles[None, :, k, :] for k in range(3))  # (1, F, 3)
+    for s in range(0, len(points), step):
+        p = points[s : s + step, None, :]
+        a, b, c = t0 - p, t1 - p, t2 - p  # (n, F, 3)
+        ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+        bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+        cx, cy, cz = c[..., 0], c[..., 1], c[..., 2]
+        la, lb, lc = (
+            np.sqrt(ax * ax + ay * ay + az * az),
+            np.sqrt(bx * bx + by * by + bz * bz),
+            np.sqrt(cx * cx + cy * cy + cz * cz),
+        )
+        det = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+        den = (
+            la * lb * lc
+            + (ax * bx + ay * by + az * bz) * lc
+            + (bx * cx + by * cy + bz * cz) * la
+            + (cx * ax + cy * ay + cz * az) * lb
+        )
+        out[s : s + step] = np.arctan2(det, den).sum(axis=1) / (2.0 * np.pi)
+    return out
+
+
+def inside_solid(scan: Scan, points: np.ndarray) -> np.ndarray:
+    """(n,) bool: whether (n, 3) world points lie in the solid of ``scan`` (module docstring)."""
+    points = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    if scan.is_mesh:
+        return np.abs(winding_number(points, scan.triangles())) >= 0.5
+    from scipy.spatial import Delaunay
+
+    return Delaunay(_hull_points(scan.vertices)).find_simplex(points) >= 0
+
+
+def solid_samples(scan: Scan, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Up to ``count`` points uniform in the solid of ``scan`` (world, (k, 3)) by rejection from its
+    bounding box; none for a scan whose solid is empty (an open patch)."""
+    lo, hi = scan.vertices.min(0), scan.vertices.max(0)
+    found, total = [], 0
+    for _ in range(8):
+        q = rng.uniform(lo, hi, size=(2 * count, 3))
+        q = q[inside_solid(scan, q)]
+        found.append(q)
+        total += len(q)
+        if total >= count or len(q) < 0.02 * count:  # done, or the solid is empty or a sliver
+            break
+    return np.concatenate(found)[:count] if found else np.zeros((0, 3))
+
+
+def _hull_points(vertices: np.ndarray) -> np.ndarray:
+    from scipy.spatial import ConvexHull
+
+    return vertices[ConvexHull(vertices).vertices]
+
+
+def hull_tetrahedra(vertices: np.ndarray) -> np.ndarray:
+    """(T, 4, 3) tetrahedra whose union is the convex hull of (n, 3) points (a Delaunay
+    tetrahedralisation of the hull's vertices)."""
+    from scipy.spatial import Delaunay
+
+    hull = _hull_points(np.asarray(vertices, dtype=np.float64))
+    tri = Delaunay(hull)
+    return hull[tri.simplices]
