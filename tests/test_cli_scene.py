@@ -30,12 +30,13 @@ def test_risk_json_is_one_object_matching_the_reference(scenes_dir, capsys):
     assert main(["risk", str(path), *points, "--json", "--risk", "0.25"]) == 0
     out = capsys.readouterr().out
     data = json.loads(out)  # exactly one JSON document on stdout
-    assert set(data) == {"delta", "obstacles", "points", "risk", "safe"}
+    assert set(data) == {"delta", "obstacles", "points", "risk", "max_risk", "safe"}
     assert data["delta"] == 0.25
     assert data["obstacles"] == ["/World/Obstacles/Heart1", "/World/Obstacles/Heart2"]
     scene = scenes.load(path)
     pts = np.array(data["points"])
     np.testing.assert_allclose(data["risk"], scene.risk(pts), rtol=1e-9)
+    np.testing.assert_allclose(data["max_risk"], scene.risk(pts).max(axis=1), rtol=1e-9)
     assert data["safe"] == scene.safe(pts, 0.25).tolist()
     assert data["safe"][1] is False  # the centre of Heart1
 

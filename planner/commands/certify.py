@@ -12,7 +12,8 @@ object::
 
 (swept entries also carry "end_center" and "end_radii"). ``margin`` is in q units: the proved
 lower bound of q = P2^2 - (1 - D) P1 over the set when certified, the minimum of q found when
-unsafe (null when not finite).
+unsafe (null when not finite). A scene without obstacles certifies every ellipsoid (nothing to
+collide with; ``obstacles`` is empty), as ``riskmppi risk`` gives it risk 0 everywhere.
 """
 
 from __future__ import annotations
@@ -78,8 +79,7 @@ def run(args) -> int:
     import scenes
     from planner.commands import delta_argument
     from planner.device import resolve_device
-    from planner.safety.certify import STAGE_NAMES, VERDICT_NAMES, Certifier, CertifyConfig, ellipsoid_shapes
-    from planner.safety.sos import SosConfig
+    from planner.safety.certify import STAGE_NAMES, VERDICT_NAMES, ellipsoid_shapes
 
     start = [parse_ellipsoid(t) for t in args.ellipsoid]
     end = None
@@ -91,23 +91,18 @@ def run(args) -> int:
         end = [parse_ellipsoid(t, "--swept") for t in args.swept]
     scene = scenes.load(args.scene)
     delta = delta_argument(scene, args.risk)
-    if not scene.obstacles:
-        raise InputError(f"{args.scene}: the scene has no obstacles under /World/Obstacles")
     device = resolve_device(args.device)
     t0 = time.perf_counter()
-    certifier = Certifier(
-        scene.obstacles,
-        delta,
-        capacity=max(1, len(start)),
-        device=device,
-        config=CertifyConfig(sos=SosConfig(solver=args.solver)),
-    )
     centres = np.array([c for c, _ in start])
     radii = np.array([r for _, r in start])
-    if end is None:
-        result = certifier.certify(centres, ellipsoid_shapes(radii))
+    if not scene.obstacles:  # nothing to collide with (the gate's adapter agrees)
+        result = None
+    elif end is None:
+        result = _certifier(scene, delta, len(start), device, args.solver).certify(
+            centres, ellipsoid_shapes(radii)
+        )
     else:
-        result = certifier.certify_swept(
+        result = _certifier(scene, delta, len(start), device, args.solver).certify_swept(
             centres,
             ellipsoid_shapes(radii),
             np.array([c for c, _ in end]),
@@ -116,7 +111,7 @@ def run(args) -> int:
     seconds = time.perf_counter() - t0
     entries = []
     for e, (centre, r) in enumerate(start):
-        entry = {"center": centre, "radii": r, "certified": bool(result.certified[e])}
+        entry = {"center": centre, "radii": r, "certified": result is None or bool(result.certified[e])}
         if end is not None:
             entry["end_center"], entry["end_radii"] = end[e]
         entry["obstacles"] = [
@@ -126,7 +121,7 @@ def run(args) -> int:
                 "stage": STAGE_NAMES[int(result.stage[e, k])],
                 "margin": _finite(result.margin[e, k]),
             }
-            for k, name in enumerate(result.obstacle_names)
+            for k, name in enumerate([] if result is None else result.obstacle_names)
         ]
         entries.append(entry)
     if args.json:
@@ -134,14 +129,31 @@ def run(args) -> int:
         return 0
     kind = "swept tube" if end is not None else "ellipsoid"
     print(f"Delta = {delta:g}, {len(entries)} {kind}(s), {seconds:.3f} s")
+    if result is None:
+        print("the scene has no obstacles: every ellipsoid is certified")
     for entry in entries:
         c, r = entry["center"], entry["radii"]
         head = f"centre ({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) radii ({r[0]:.4g}, {r[1]:.4g}, {r[2]:.4g})"
         if "end_center" in entry:  # a tube: say where it ends, not only where it starts
             c, r = entry["end_center"], entry["end_radii"]
-            head += f" to centre ({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) radii ({r[0]:.4g}, {r[1]:.4g}, {r[2]:.4g})"
+            head += (
+                f" to centre ({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) radii ({r[0]:.4g}, {r[1]:.4g}, {r[2]:.4g})"
+            )
         print(f"{head}: {'CERTIFIED' if entry['certified'] else 'not certified'}")
         for ob in entry["obstacles"]:
             m = "n/a" if ob["margin"] is None else f"{ob['margin']:.4g}"
             print(f"    {ob['name']}: {ob['verdict']} ({ob['stage']}, margin {m})")
     return 0
+
+
+def _certifier(scene, delta: float, count: int, device: str, solver: str):
+    from planner.safety.certify import Certifier, CertifyConfig
+    from planner.safety.sos import SosConfig
+
+    return Certifier(
+        scene.obstacles,
+        delta,
+        capacity=max(1, count),
+        device=device,
+        config=CertifyConfig(sos=SosConfig(solver=solver)),
+    )

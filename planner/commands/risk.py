@@ -3,7 +3,11 @@
 With ``--json`` it prints exactly one object::
 
     {"delta": D, "obstacles": [prim paths], "points": [[x, y, z], ...],
-     "risk": [[bound per obstacle] per point], "safe": [bool per point]}
+     "risk": [[bound per obstacle] per point], "max_risk": [largest bound per point],
+     "safe": [bool per point]}
+
+A scene without obstacles has risk 0 everywhere (``max_risk`` 0, every point safe), as
+``riskmppi certify`` certifies every ellipsoid of it.
 """
 
 from __future__ import annotations
@@ -50,15 +54,19 @@ def run(args) -> int:
     scene = scenes.load(args.scene)
     delta = delta_argument(scene, args.risk)
     device = resolve_device(args.device)
-    field = RiskField(
-        [risk_polynomials(ob) for ob in scene.obstacles],
-        np.array([ob.world_to_local for ob in scene.obstacles]).reshape(-1, 4, 4),
-        capacity=len(points),
-        device=device,
-        eps=COEFFICIENT_RELATIVE_ERROR,  # never below the exact moments' bound
-    )
-    out = field.evaluate(points, delta)
     names = [ob.name for ob in scene.obstacles]
+    if scene.obstacles:
+        field = RiskField(
+            [risk_polynomials(ob) for ob in scene.obstacles],
+            np.array([ob.world_to_local for ob in scene.obstacles]).reshape(-1, 4, 4),
+            capacity=len(points),
+            device=device,
+            eps=COEFFICIENT_RELATIVE_ERROR,  # never below the exact moments' bound
+        )
+        out = field.evaluate(points, delta)
+    else:  # nothing to collide with: risk 0, every point safe (certify agrees)
+        out = {"risk": np.zeros((len(points), 0)), "safe": np.ones(len(points), dtype=bool)}
+    worst = np.max(out["risk"], axis=1, initial=0.0)
     if args.json:
         print(
             json.dumps(
@@ -67,6 +75,7 @@ def run(args) -> int:
                     "obstacles": names,
                     "points": points.tolist(),
                     "risk": out["risk"].tolist(),
+                    "max_risk": worst.tolist(),
                     "safe": [bool(s) for s in out["safe"]],
                 }
             )
@@ -75,11 +84,11 @@ def run(args) -> int:
     print(
         f"Delta = {delta:g}   (risk = Cantelli bound on the collision probability, 1 inside the mean obstacle)"
     )
-    header = (
-        "point (world, m)".ljust(28) + "".join(n.rsplit("/", 1)[-1][:14].rjust(15) for n in names) + "   safe"
-    )
-    print(header)
-    for p, r, s in zip(points, out["risk"], out["safe"]):
+    if not names:
+        print("the scene has no obstacles: risk 0 at every point")
+    columns = "".join(n.rsplit("/", 1)[-1][:14].rjust(15) for n in names)
+    print("point (world, m)".ljust(28) + columns + "max".rjust(15) + "   safe")
+    for p, r, m, s in zip(points, out["risk"], worst, out["safe"]):
         label = "({:.3f}, {:.3f}, {:.3f})".format(*p).ljust(28)
-        print(label + "".join(f"{v:15.4g}" for v in r) + ("   yes" if s else "   NO"))
+        print(label + "".join(f"{v:15.4g}" for v in r) + f"{m:15.4g}" + ("   yes" if s else "   NO"))
     return 0
