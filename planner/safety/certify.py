@@ -27,7 +27,9 @@ Verdicts are ``Verdict`` (a str enum) in every output; the arrays hold their int
 One pipeline (``certify_checks``) runs a batch of pose and swept checks through the three
 stages together: each stage is one launch sequence for the whole batch, so that a control step's
 checks (the command's step, its hold set) cost one pass. ``certify`` and ``certify_swept`` are
-batches of one kind.
+batches of one kind. The stages live in their own modules behind one interface
+(planner/safety/checks.py): falsify_stage.py, bound_stage.py, sos_stage.py; this module is the
+pipeline, the verdicts and the result.
 
 Swept certification (``certify_swept``): the tube {c0 + tau (c1 - c0) + L(tau) u}, tau in [0, 1],
 L(tau) = (1 - tau) L0 + tau L1, is contained in {c(tau) + L u} with L = s L0 enlarged to contain
@@ -46,12 +48,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from kernels.bounds import MAX_DEGREE as BOUND_MAX_DEGREE
-from kernels.bounds import BernsteinBounds, WarpSymmetricPowers, refine_bound
+from kernels.bounds import WarpSymmetricPowers
 from kernels.falsify import Falsifier, ball_points
 from planner.errors import InputError
-from planner.safety.sos import AffineComposition, SosConfig, SosProgram, SymmetricPowers, compose_batch
-from scenes.obstacle import COEFFICIENT_RELATIVE_ERROR, UncertainObstacle
+from planner.safety.bound_stage import BoundStage
+from planner.safety.checks import CertifyStage, Checks, ObstacleModel, StageOutcome, p2_tolerance
+from planner.safety.falsify_stage import FalsifyStage
+from planner.safety.sos import SosConfig, SosProgram, SymmetricPowers
+from planner.safety.sos_stage import SosStage
+from scenes.obstacle import UncertainObstacle
 from scenes.polynomial import Polynomial
 
 __all__ = [
@@ -202,45 +207,6 @@ def moment_factors(obstacle: UncertainObstacle):
     return parts, mean, gram
 
 
-class _ObstacleModel:
-    """One obstacle: q in its local frame, the world-to-local map, and an error majorant."""
-
-    def __init__(self, obstacle: UncertainObstacle, delta: float):
-        self.name = obstacle.name
-        xyz = ("x", "y", "z")
-        q = obstacle.safety_polynomial(delta)
-        # q = Delta P2^2 - (1 - Delta) V from exact moments (scenes/obstacle.py): its coefficients
-        # err by at most COEFFICIENT_RELATIVE_ERROR times the majorant's, which replaces every
-        # coefficient and moment by a magnitude bound (the moments' stated error included).
-        majorant = obstacle.safety_majorant(delta)
-        self.degree = max(1, q.degree)
-        self.exponents, self.coefficients = q.to_arrays(xyz)
-        self.majorant = majorant.to_arrays(xyz)
-        self.world_to_local = np.asarray(obstacle.world_to_local, dtype=np.float64)
-        self.p2_abs = obstacle.magnitude_polynomials[0]
-        self._p2_abs_arrays = self.p2_abs.to_arrays(xyz)
-        self.compositions: dict[int, AffineComposition] = {}
-
-    def composition(self, variable_count: int, powers: SymmetricPowers) -> AffineComposition:
-        if variable_count not in self.compositions:
-            self.compositions[variable_count] = AffineComposition(
-                self.exponents,
-                self.coefficients,
-                self.degree,
-                variable_count,
-                majorant=self.majorant,
-                relative_error=COEFFICIENT_RELATIVE_ERROR,
-                powers=powers,
-                pre_map=self.world_to_local[:3, :3],
-            )
-        return self.compositions[variable_count]
-
-    def local_offsets(self, centres: np.ndarray) -> np.ndarray:
-        """(E, 3) world centres -> local frame. Its rounding (< 1e-15 |c| m) is absorbed by the
-        INFLATE factor on the shapes (valid for semi-axes above ~1e-5 m)."""
-        return centres @ self.world_to_local[:3, :3].T + self.world_to_local[:3, 3]
-
-
 @functools.cache
 def _blas_thread_setter():
     """OpenBLAS's per-thread thread-count setter of NumPy's bundled OpenBLAS, or None."""
@@ -280,7 +246,9 @@ MIN_SEMI_AXIS = 1e-5  # [m]
 
 
 class Certifier:
-    """Batched certification of ellipsoids against the obstacles of a scene at one Delta.
+    """Batched certification of ellipsoids against the obstacles of a scene at one Delta: one
+    pipeline (``certify_checks``) over a batch of checks through the stages (falsify, bound,
+    SOS; planner/safety/checks.py gives their interface).
 
     Args:
         obstacles: the scene's uncertain obstacles (polynomials in their local frames).
@@ -303,59 +271,41 @@ class Certifier:
             raise InputError(f"risk tolerance delta must be in (0, 1), got {delta!r}")
         if not obstacles:
             raise InputError("the scene has no obstacles to certify against")
-        self.config = config or CertifyConfig()
+        self.config = cfg = config or CertifyConfig()
         self.delta = float(delta)
         self.device = device
         self.capacity = int(capacity)
         self.obstacles = list(obstacles)
         self.names = [o.name for o in self.obstacles]
-        self.models = [_ObstacleModel(o, self.delta) for o in self.obstacles]
+        self.models = [ObstacleModel(o, self.delta) for o in self.obstacles]
         moments = [
             (o.mean_polynomial.to_arrays(), o.second_moment_polynomial.to_arrays()) for o in self.obstacles
         ]
         transforms = np.stack([o.world_to_local for o in self.obstacles])
-        points = ball_points(self.config.boundary_points, tuple(self.config.shells))
+        points = ball_points(cfg.boundary_points, tuple(cfg.shells))
         factors = [moment_factors(o) for o in self.obstacles]
-        self.falsifier = Falsifier(moments, transforms, self.capacity, device, points, factors)
-        self.max_degree = max(m.degree for m in self.models)
-        self._powers = {3: SymmetricPowers(3, self.max_degree)}
+        falsifier = Falsifier(moments, transforms, self.capacity, device, points, factors)
+        powers = SymmetricPowers(3, max(m.degree for m in self.models))
         # S_j(L) of the world-frame shapes, shared by all obstacles (valid until the next call)
-        self._warp_powers = WarpSymmetricPowers(self._powers[3], self.capacity, device)
-        self._bounds: dict[int, BernsteinBounds] = {}
-        self._programs: dict[tuple[int, bool], SosProgram] = {}
-
-    # ------------------------------------------------------------------------ pieces
-    def _bounder(self, degree: int) -> BernsteinBounds | None:
-        if degree > BOUND_MAX_DEGREE:
-            return None
-        if degree not in self._bounds:
-            count = sum(1 for m in self.models if m.degree == degree)
-            self._bounds[degree] = BernsteinBounds(
-                degree, self.capacity * count, self.device, tuple(self.config.bound_levels)
-            )
-        return self._bounds[degree]
+        warp_powers = WarpSymmetricPowers(powers, self.capacity, device)
+        self.stages: list[CertifyStage] = [FalsifyStage(falsifier, self.models, self.delta)]
+        if cfg.use_bounds:
+            self.stages.append(BoundStage(
+                self.models, powers, warp_powers, capacity=self.capacity, device=device,
+                levels=tuple(cfg.bound_levels), refine_budget=cfg.refine_budget, inflate=INFLATE,
+            ))  # fmt: skip
+        self._sos = SosStage(self.models, powers, warp_powers, config=cfg.sos, max_gram=cfg.sos_max_gram,
+                             inflate=INFLATE)  # fmt: skip
+        if cfg.use_sos:
+            self.stages.append(self._sos)
 
     def program(self, degree: int, swept: bool = False) -> SosProgram:
         """The SOS program of one degree, built on first use and reused."""
-        key = (degree, swept)
-        if key not in self._programs:
-            self._programs[key] = SosProgram(degree, swept, self.config.sos)
-        return self._programs[key]
-
-    def _program_within_limit(self, degree: int, swept: bool) -> SosProgram | None:
-        half = (degree + degree % 2) // 2
-        gram = math.comb(half + (4 if swept else 3), 4 if swept else 3)
-        return self.program(degree, swept) if gram <= self.config.sos_max_gram else None
+        return self._sos.program(degree, swept)
 
     def _p2_tolerance(self, centres: np.ndarray) -> np.ndarray:
         """(E, K) rounding allowance for the sign check of P2 at the centres."""
-        out = np.zeros((len(centres), len(self.models)))
-        for k, m in enumerate(self.models):
-            exponents, coefficients = m._p2_abs_arrays
-            local = np.abs(m.local_offsets(centres))
-            magnitude = np.prod(local[:, None, :] ** exponents[None], axis=2) @ coefficients
-            out[:, k] = COEFFICIENT_RELATIVE_ERROR * (1.0 + magnitude)
-        return out
+        return p2_tolerance(self.models, centres)
 
     @staticmethod
     def _validate(centres: np.ndarray, shapes: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
@@ -372,60 +322,6 @@ class Certifier:
                 f"{what} shape matrices must be non-singular with semi-axes >= {MIN_SEMI_AXIS:g} m"
             )
         return centres, shapes
-
-    def _bound_stage(
-        self,
-        centres: np.ndarray,
-        shapes: np.ndarray,
-        todo: np.ndarray,
-        shape_index: np.ndarray | None = None,
-        powers: list[np.ndarray] | None = None,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(E, K) proved lower bounds of q over each ellipsoid (-inf where not computed), and
-        (E, K) bool: the refinement found a point of the ellipsoid with q < 0 (value in bound).
-
-        centres (E, 3) [m]; shapes (S, 3, 3) [m], ellipsoid e has shape ``shapes[shape_index[e]]``
-        (None: S == E); todo (E, K) bool; powers: S_j of ``shapes * INFLATE`` if already computed.
-        """
-        count, k_obs = todo.shape
-        bound = np.full((count, k_obs), -math.inf)
-        witness = np.zeros((count, k_obs), bool)
-        rows = np.nonzero(todo.any(axis=1))[0]
-        if len(rows) == 0:
-            return bound, witness
-        index = np.arange(count) if shape_index is None else np.asarray(shape_index, dtype=np.int64)
-        inflated = shapes * INFLATE
-        if powers is None:
-            powers = self._warp_powers.compute(inflated)
-        for degree in sorted({m.degree for m in self.models}):
-            bounder = self._bounder(degree)
-            if bounder is None:
-                continue
-            ks = [k for k, m in enumerate(self.models) if m.degree == degree]
-            # every obstacle of this degree and every ellipsoid in one composition and one launch
-            coefs, errors = compose_batch(
-                [self.models[k].composition(3, self._powers[3]) for k in ks],
-                np.stack([self.models[k].local_offsets(centres[rows]) for k in ks]),
-                inflated,
-                powers[: degree + 1],
-                index[rows],
-            )
-            active = todo[rows][:, ks].T  # (K_d, R)
-            values = bounder.evaluate(
-                coefs.reshape(-1, coefs.shape[2]), errors.reshape(-1), active.reshape(-1)
-            ).reshape(len(ks), len(rows))
-            for i, k in enumerate(ks):
-                bound[rows, k] = np.where(active[i], values[i], -math.inf)
-                if self.config.refine_budget <= 0:
-                    continue
-                for j in np.nonzero(active[i] & (values[i] <= 0))[0]:
-                    verdict, value = refine_bound(
-                        coefs[i, j], errors[i, j], degree, self.config.refine_budget
-                    )
-                    if verdict != 0:
-                        bound[rows[j], k] = value
-                        witness[rows[j], k] = verdict < 0
-        return bound, witness
 
     # ------------------------------------------------------------------------ public
     def certify(self, centres: np.ndarray, shapes: np.ndarray) -> Certification:
@@ -450,21 +346,21 @@ class Certifier:
                 parts.append(self._pose_checks(*poses))
             if sweeps is not None:
                 parts.append(self._swept_checks(*sweeps))
-            return self._run(_Checks.concatenate(parts))
+            return self._run(Checks.concatenate(parts))
 
     # ------------------------------------------------------------------------ the batch
-    def _pose_checks(self, centres: np.ndarray, shapes: np.ndarray) -> _Checks:
+    def _pose_checks(self, centres: np.ndarray, shapes: np.ndarray) -> Checks:
         """A pose check falsifies its ellipsoid, bounds it, and composes q over it (3 variables)."""
         centres, shapes = self._validate(centres, shapes, "ellipsoid")
         index = np.arange(len(centres))
-        return _Checks(
+        return Checks(
             swept=np.zeros(len(centres), bool),
             falsify_centres=centres, falsify_shapes=shapes, falsify_owner=index, sign_index=index,
             cover_centres=centres, cover_shapes=shapes, cover_shape_index=index, cover_owner=index,
             centres=centres, shapes=shapes, motion=np.zeros_like(centres),
         )  # fmt: skip
 
-    def _swept_checks(self, centres0, shapes0, centres1, shapes1) -> _Checks:
+    def _swept_checks(self, centres0, shapes0, centres1, shapes1) -> Checks:
         """A swept check falsifies poses of the interpolated tube, bounds the enlarged cover of
         ``_swept_cover`` (whose negative points are not points of the tube: no witness) and
         composes q over (tau, u) (4 variables)."""
@@ -481,7 +377,7 @@ class Certifier:
         # stage 1 on poses of the interpolated tube (points of the swept set itself); tau = 0 first
         taus = np.linspace(0.0, 1.0, max(2, self.config.swept_falsify_steps))
         owner, cover_centres, cover_shapes = self._swept_cover(centres0, motion, shapes)
-        return _Checks(
+        return Checks(
             swept=np.ones(count, bool),
             falsify_centres=np.concatenate([centres0 + t * motion for t in taus]),
             falsify_shapes=np.concatenate([(1 - t) * shapes0 + t * shapes1 for t in taus]),
@@ -489,82 +385,6 @@ class Certifier:
             cover_centres=cover_centres, cover_shapes=cover_shapes, cover_shape_index=owner, cover_owner=owner,
             centres=centres0, shapes=shapes, motion=motion,
         )  # fmt: skip
-
-    def _run(self, checks: _Checks) -> Certification:
-        """The hierarchy over a batch: falsify -> bound -> SOS, each deciding what is left."""
-        t0 = time.perf_counter()
-        cfg = self.config
-        count, k_obs = checks.count, len(self.models)
-        verdict, stage, margin, seconds, status = _blank_result(count, k_obs)
-        if count == 0:
-            return Certification(self.names, verdict, stage, margin, {**seconds, "total": 0.0}, status)
-        # stage 1 (falsify); the cover's S_j(L) are computed while it runs (asynchronous on CUDA)
-        submitted = self.falsifier.submit(checks.falsify_centres, checks.falsify_shapes, self.delta)
-        cover_powers = self._warp_powers.compute(checks.cover_shapes * INFLATE) if cfg.use_bounds else None
-        f = self.falsifier.collect(submitted)
-        unsafe = np.zeros((count, k_obs), bool)
-        min_q = np.full((count, k_obs), math.inf)
-        min_p2 = np.full((count, k_obs), math.inf)
-        np.logical_or.at(unsafe, checks.falsify_owner, f["violated"])
-        np.minimum.at(min_q, checks.falsify_owner, f["min_q"])
-        np.minimum.at(min_p2, checks.falsify_owner, f["min_p2"])
-        verdict[unsafe] = UNSAFE
-        margin[unsafe] = np.where(min_q < 0, min_q, min_p2)[unsafe]
-        sign_ok = f["centre_p2"][checks.sign_index] > self._p2_tolerance(checks.centres)
-        todo = ~unsafe & sign_ok
-        seconds["falsify"] = time.perf_counter() - t0
-        if cfg.use_bounds:
-            t1 = time.perf_counter()
-            owner = checks.cover_owner
-            cover_bound, cover_witness = self._bound_stage(
-                checks.cover_centres, checks.cover_shapes, todo[owner], checks.cover_shape_index, cover_powers
-            )
-            bound = np.full((count, k_obs), math.inf)
-            np.minimum.at(bound, owner, cover_bound)
-            witness = np.zeros((count, k_obs), bool)
-            np.logical_or.at(witness, owner, cover_witness & ~checks.swept[owner][:, None])
-            stage[todo] = 1
-            good = todo & (bound > 0)
-            verdict[good] = CERTIFIED
-            verdict[todo & witness] = UNSAFE
-            margin[todo] = bound[todo]
-            todo = todo & ~good & ~witness
-            seconds["bound"] = time.perf_counter() - t1
-        if cfg.use_sos and todo.any():
-            t2 = time.perf_counter()
-            self._sos_stage(checks, todo, verdict, stage, margin, status)
-            seconds["sos"] = time.perf_counter() - t2
-        seconds["total"] = time.perf_counter() - t0
-        return Certification(self.names, verdict, stage, margin, seconds, status)
-
-    def _sos_stage(self, checks: _Checks, todo, verdict, stage, margin, status) -> None:
-        """Theorem 1 for every (check, obstacle) still undecided: pose checks compose q(c + L u)
-        (3 variables), swept ones q(c0 + tau m + L u) (4 variables), one program per degree."""
-        if 4 not in self._powers and checks.swept.any():
-            self._powers[4] = SymmetricPowers(4, self.max_degree)
-        pose_rows = np.nonzero(todo.any(axis=1) & ~checks.swept)[0]
-        powers = self._warp_powers.compute(checks.shapes[pose_rows] * INFLATE) if len(pose_rows) else []
-        for k, model in enumerate(self.models):
-            for swept in (False, True):
-                sel = np.nonzero(todo[:, k] & (checks.swept == swept))[0]
-                if len(sel) == 0:
-                    continue
-                program = self._program_within_limit(model.degree, swept)
-                if program is None:
-                    for e in sel:
-                        status[(int(e), k)] = "skipped: Gram matrix above sos_max_gram"
-                        stage[e, k] = 2
-                    continue
-                offsets = model.local_offsets(checks.centres[sel])
-                if swept:
-                    matrices = np.concatenate([checks.motion[sel, :, None], checks.shapes[sel]], axis=2)
-                    coefs, errors = model.composition(4, self._powers[4]).compose(offsets, matrices * INFLATE)
-                else:
-                    local_rows = np.searchsorted(pose_rows, sel)
-                    coefs, errors = model.composition(3, self._powers[3]).compose(
-                        offsets, checks.shapes[sel] * INFLATE, [p[local_rows] for p in powers[: model.degree + 1]]
-                    )
-                _record_sos(program, coefs, errors, sel, k, verdict, stage, margin, status)
 
     def _swept_cover(
         self, centres0: np.ndarray, motion: np.ndarray, shapes: np.ndarray
@@ -583,78 +403,41 @@ class Certifier:
         centres = centres0[owner] + step[:, None] * motion[owner]
         return owner, centres, shapes * stretch[:, None, None]
 
+    def _run(self, checks: Checks) -> Certification:
+        """The hierarchy over a batch: every stage decides what the earlier ones left.
 
-@dataclass
-class _Checks:
-    """A batch of E checks in the form every stage reads (``Certifier._pose_checks``,
-    ``_swept_checks``). Falsified ellipsoids (F,), cover ellipsoids (C,) and checks (E,) are
-    linked by the ``*_owner`` indices; the reductions take the worst over what a check owns.
-
-    swept (E,) bool; falsify_centres (F, 3), falsify_shapes (F, 3, 3), falsify_owner (F,);
-    sign_index (E,): the falsified ellipsoid whose centre gives the check's P2 sign;
-    cover_centres (C, 3), cover_shapes (S, 3, 3), cover_shape_index (C,) into them, cover_owner (C,);
-    centres (E, 3), shapes (E, 3, 3), motion (E, 3) [m]: what the SOS stage composes over.
-    """
-
-    swept: np.ndarray
-    falsify_centres: np.ndarray
-    falsify_shapes: np.ndarray
-    falsify_owner: np.ndarray
-    sign_index: np.ndarray
-    cover_centres: np.ndarray
-    cover_shapes: np.ndarray
-    cover_shape_index: np.ndarray
-    cover_owner: np.ndarray
-    centres: np.ndarray
-    shapes: np.ndarray
-    motion: np.ndarray
-
-    @property
-    def count(self) -> int:
-        return len(self.swept)
-
-    @staticmethod
-    def concatenate(parts: list[_Checks]) -> _Checks:
-        """One batch from several, in order (the indices shifted to the joined arrays)."""
-        if len(parts) == 1:
-            return parts[0]
-        if not parts:
-            empty = np.zeros((0, 3))
-            index = np.zeros(0, np.int64)
-            return _Checks(np.zeros(0, bool), empty, np.zeros((0, 3, 3)), index, index, empty,
-                           np.zeros((0, 3, 3)), index, index, empty, np.zeros((0, 3, 3)), empty)  # fmt: skip
-        checks = np.cumsum([0] + [p.count for p in parts])
-        falsified = np.cumsum([0] + [len(p.falsify_centres) for p in parts])
-        covers = np.cumsum([0] + [len(p.cover_shapes) for p in parts])
-
-        def join(name, offsets=None):
-            arrays = [getattr(p, name) for p in parts]
-            if offsets is not None:
-                arrays = [a + o for a, o in zip(arrays, offsets)]
-            return np.concatenate(arrays)
-
-        return _Checks(
-            swept=join("swept"),
-            falsify_centres=join("falsify_centres"), falsify_shapes=join("falsify_shapes"),
-            falsify_owner=join("falsify_owner", checks), sign_index=join("sign_index", falsified),
-            cover_centres=join("cover_centres"), cover_shapes=join("cover_shapes"),
-            cover_shape_index=join("cover_shape_index", covers), cover_owner=join("cover_owner", checks),
-            centres=join("centres"), shapes=join("shapes"), motion=join("motion"),
-        )  # fmt: skip
+        All stages ``prepare`` first (stage 1's launches and stage 2's S_j(L) run together on
+        CUDA), then each ``decide``s the pairs still undecided, in order; the first always runs,
+        a later one only while something is left."""
+        t0 = time.perf_counter()
+        count, k_obs = checks.count, len(self.models)
+        verdict, stage, margin, seconds, status = _blank_result(count, k_obs)
+        if count == 0:
+            return Certification(self.names, verdict, stage, margin, {**seconds, "total": 0.0}, status)
+        prepared = [s.prepare(checks) for s in self.stages]
+        todo = np.ones((count, k_obs), bool)
+        for i, (current, ready) in enumerate(zip(self.stages, prepared)):
+            if i and not todo.any():
+                break
+            start = t0 if i == 0 else time.perf_counter()
+            outcome = current.decide(checks, ready, todo)
+            todo = _fold(outcome, STAGE_NAMES.index(current.name), todo, verdict, stage, margin, status)
+            seconds[current.name] = time.perf_counter() - start
+        seconds["total"] = time.perf_counter() - t0
+        return Certification(self.names, verdict, stage, margin, seconds, status)
 
 
-def _record_sos(program, coefs, errors, rows, k, verdict, stage, margin, status) -> None:
-    """Solve the SOS program for each selected ellipsoid ``rows`` against obstacle ``k`` and
-    record the outcome in place: only an accepted certificate changes the verdict."""
-    for i, e in enumerate(rows):
-        result = program.solve(coefs[i], float(errors[i]))
-        status[(int(e), k)] = result.status
-        stage[e, k] = 2
-        if result.certified:
-            verdict[e, k] = CERTIFIED
-            margin[e, k] = result.lower_bound
-        else:
-            margin[e, k] = max(margin[e, k], result.lower_bound)
+def _fold(outcome: StageOutcome, index: int, todo, verdict, stage, margin, status) -> np.ndarray:
+    """Write one stage's outcome into the result arrays (in place); returns what is left to do.
+    A decided pair takes the stage's margin, a tried undecided one the best lower bound known."""
+    stage[outcome.tried] = index
+    decided = outcome.certified | outcome.unsafe
+    verdict[outcome.certified] = CERTIFIED
+    verdict[outcome.unsafe] = UNSAFE
+    margin[:] = np.where(decided, outcome.margin, np.where(outcome.tried, np.fmax(margin, outcome.margin), margin))
+    status.update(outcome.status)
+    left = todo & ~decided
+    return left if outcome.dropped is None else left & ~outcome.dropped
 
 
 def _blank_result(count: int, obstacle_count: int):

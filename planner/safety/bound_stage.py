@@ -1,0 +1,126 @@
+"""Stage 2 of the certifier: sound Bernstein lower bounds of q over every set.
+
+g(u) = q(c + L u) is composed (``AffineComposition``, NumPy, with a rigorous error bound) and
+bounded below over the ball by Bernstein forms: fixed subdivision levels in Warp
+(``kernels.bounds.BernsteinBounds``), then, for what they leave, adaptive branch and bound on the
+host (``refine_bound``), which may also find a point of the set with q < 0 (``unsafe``; pose
+checks only: a swept check's cover is larger than its tube). Bound > 0 => ``certified`` with the
+proved bound as margin. Swept checks are bounded over their cover ellipsoids, the worst of which
+decides. The stage interface is planner/safety/checks.py's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from kernels.bounds import MAX_DEGREE as BOUND_MAX_DEGREE
+from kernels.bounds import BernsteinBounds, WarpSymmetricPowers, refine_bound
+from planner.safety.checks import Checks, ObstacleModel, StageOutcome
+from planner.safety.sos import SymmetricPowers, compose_batch
+
+__all__ = ["BoundStage"]
+
+
+class BoundStage:
+    """models: the obstacles; powers / warp_powers: S_j(L) tables (3 variables) on the host and
+    on ``device``; capacity: ellipsoids per device batch; levels: Bernstein subdivision levels;
+    refine_budget: boxes of the host refinement per check (0: off); inflate: the factor the
+    shapes are scaled by (``certify.INFLATE``)."""
+
+    name = "bound"
+
+    def __init__(
+        self,
+        models: list[ObstacleModel],
+        powers: SymmetricPowers,
+        warp_powers: WarpSymmetricPowers,
+        *,
+        capacity: int,
+        device: str,
+        levels: tuple[int, ...],
+        refine_budget: int,
+        inflate: float,
+    ):
+        self.models, self.powers, self.warp_powers = models, powers, warp_powers
+        self.capacity, self.device, self.levels = int(capacity), device, tuple(levels)
+        self.refine_budget, self.inflate = int(refine_budget), float(inflate)
+        self._bounds: dict[int, BernsteinBounds] = {}
+
+    def prepare(self, checks: Checks) -> list[np.ndarray]:
+        """S_j of the inflated cover shapes (on the device, while stage 1 runs)."""
+        return self.warp_powers.compute(checks.cover_shapes * self.inflate)
+
+    def decide(self, checks: Checks, prepared, todo: np.ndarray) -> StageOutcome:
+        """The worst cover ellipsoid of each check decides it (module docstring)."""
+        count, k_obs = todo.shape
+        owner = checks.cover_owner
+        cover_bound, cover_witness = self.bound(
+            checks.cover_centres, checks.cover_shapes, todo[owner], checks.cover_shape_index, prepared
+        )
+        bound = np.full((count, k_obs), math.inf)
+        np.minimum.at(bound, owner, cover_bound)
+        witness = np.zeros((count, k_obs), bool)
+        np.logical_or.at(witness, owner, cover_witness & ~checks.swept[owner][:, None])
+        return StageOutcome(tried=todo.copy(), certified=todo & (bound > 0), unsafe=todo & witness, margin=bound)
+
+    def _bounder(self, degree: int) -> BernsteinBounds | None:
+        if degree > BOUND_MAX_DEGREE:
+            return None
+        if degree not in self._bounds:
+            count = sum(1 for m in self.models if m.degree == degree)
+            self._bounds[degree] = BernsteinBounds(degree, self.capacity * count, self.device, self.levels)
+        return self._bounds[degree]
+
+    def bound(
+        self,
+        centres: np.ndarray,
+        shapes: np.ndarray,
+        todo: np.ndarray,
+        shape_index: np.ndarray | None = None,
+        powers: list[np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(E, K) proved lower bounds of q over each ellipsoid (-inf where not computed), and
+        (E, K) bool: the refinement found a point of the ellipsoid with q < 0 (value in bound).
+
+        centres (E, 3) [m]; shapes (S, 3, 3) [m], ellipsoid e has shape ``shapes[shape_index[e]]``
+        (None: S == E); todo (E, K) bool; powers: S_j of ``shapes * inflate`` if already computed.
+        """
+        count, k_obs = todo.shape
+        bound = np.full((count, k_obs), -math.inf)
+        witness = np.zeros((count, k_obs), bool)
+        rows = np.nonzero(todo.any(axis=1))[0]
+        if len(rows) == 0:
+            return bound, witness
+        index = np.arange(count) if shape_index is None else np.asarray(shape_index, dtype=np.int64)
+        inflated = shapes * self.inflate
+        if powers is None:
+            powers = self.warp_powers.compute(inflated)
+        for degree in sorted({m.degree for m in self.models}):
+            bounder = self._bounder(degree)
+            if bounder is None:
+                continue
+            ks = [k for k, m in enumerate(self.models) if m.degree == degree]
+            # every obstacle of this degree and every ellipsoid in one composition and one launch
+            coefs, errors = compose_batch(
+                [self.models[k].composition(3, self.powers) for k in ks],
+                np.stack([self.models[k].local_offsets(centres[rows]) for k in ks]),
+                inflated,
+                powers[: degree + 1],
+                index[rows],
+            )
+            active = todo[rows][:, ks].T  # (K_d, R)
+            values = bounder.evaluate(
+                coefs.reshape(-1, coefs.shape[2]), errors.reshape(-1), active.reshape(-1)
+            ).reshape(len(ks), len(rows))
+            for i, k in enumerate(ks):
+                bound[rows, k] = np.where(active[i], values[i], -math.inf)
+                if self.refine_budget <= 0:
+                    continue
+                for j in np.nonzero(active[i] & (values[i] <= 0))[0]:
+                    verdict, value = refine_bound(coefs[i, j], errors[i, j], degree, self.refine_budget)
+                    if verdict != 0:
+                        bound[rows[j], k] = value
+                        witness[rows[j], k] = verdict < 0
+        return bound, witness
