@@ -89,7 +89,7 @@ def main() -> None:
                     viewer._draw(info)
                 draw_ms = 1000.0 * (time.perf_counter() - t0) / 20
                 t0 = time.perf_counter()
-                viewer._mesh_contours(0.5 * viewer.contour_delta)
+                viewer._mesh_contours(0.5 * viewer.drawing.contour_delta)
                 mesh_ms = 1000.0 * (time.perf_counter() - t0)
             viewer.close()
 

@@ -197,23 +197,24 @@ def test_replay_controls_and_headless_browser(run_record, tmp_path):
 
         # time slider: the robot is posed at q_true[t] (quaternion and position of every link)
         t = 3
-        viewer.time_slider.value = t
-        assert viewer._last_info.step == t and "**step** 3" in viewer.status.content
-        links = viewer.chain.forward_numpy(arrays["q_true"][t])
-        for link, node in viewer.robot_nodes.items():
-            T = links[viewer.chain.link_index(link)]
+        viewer.controls.time_slider.value = t
+        assert viewer._last_info.step == t and "**step** 3" in viewer.controls.status.content
+        links = viewer.drawing.chain.forward_numpy(arrays["q_true"][t])
+        for link, node in viewer.drawing.robot_nodes.items():
+            T = links[viewer.drawing.chain.link_index(link)]
             np.testing.assert_allclose(node.position, T[:3, 3], atol=1e-6)
             w, x, y, z = node.wxyz
             np.testing.assert_allclose(Rotation.from_quat([x, y, z, w]).as_matrix(), T[:3, :3], atol=1e-6)
 
         # rollouts slider: k rollouts of H points -> k (H - 1) segments
         H = arrays["rollouts_ee"].shape[2]
-        viewer.rollout_slider.value = 3
-        assert viewer.rollout_node.points.shape == (3 * (H - 1), 2, 3)
-        np.testing.assert_allclose(viewer.chosen_node.points[0, 0], arrays["rollouts_ee"][t, 0, 0], atol=1e-6)
+        viewer.controls.rollout_slider.value = 3
+        assert viewer.drawing.rollout_node.points.shape == (3 * (H - 1), 2, 3)
+        np.testing.assert_allclose(viewer.drawing.chosen_node.points[0, 0], arrays["rollouts_ee"][t, 0, 0], atol=1e-6)
 
         # ellipsoids: posed on the unit sphere and coloured by their own verdicts
-        from planner.viewer.server import VERDICT_COLOURS, StepInfo
+        from planner.viewer.scene import VERDICT_COLOURS
+        from planner.viewer.server import StepInfo
 
         info = viewer._last_info
         centres, axes = info.ellipsoids
@@ -222,37 +223,37 @@ def test_replay_controls_and_headless_browser(run_record, tmp_path):
             StepInfo(step=t, q=info.q, ellipsoids=(centres, axes), ellipsoid_verdicts=verdicts), force=True
         )
         viewer.flush()
-        for k, node in enumerate(viewer.ellipsoid_nodes.values()):
+        for k, node in enumerate(viewer.drawing.ellipsoid_nodes.values()):
             assert tuple(node.color) == VERDICT_COLOURS[verdicts[k]] and node.visible
             w, x, y, z = node.wxyz
             M = Rotation.from_quat([x, y, z, w]).as_matrix() @ np.diag(node.scale)
             np.testing.assert_allclose(M @ M.T, axes[k] @ axes[k].T, atol=1e-6)
             np.testing.assert_allclose(node.position, centres[k], atol=1e-6)
-        assert not viewer.rollout_node.visible  # that StepInfo has no rollouts
-        viewer.ellipsoid_checkbox.value = False
-        assert not any(node.visible for node in viewer.ellipsoid_nodes.values())
-        viewer.ellipsoid_checkbox.value = True
-        viewer.time_slider.value = t
+        assert not viewer.drawing.rollout_node.visible  # that StepInfo has no rollouts
+        viewer.controls.ellipsoid_checkbox.value = False
+        assert not any(node.visible for node in viewer.drawing.ellipsoid_nodes.values())
+        viewer.controls.ellipsoid_checkbox.value = True
+        viewer.controls.time_slider.value = t
 
         # step button: next frame
         viewer.step()
         assert viewer._last_info.step == t + 1
 
         # Delta slider re-meshes: a smaller Delta means a larger unsafe region
-        extent = np.ptp(viewer.contour_nodes["Sphere"].vertices, axis=0).max()
-        viewer.delta_slider.value = 0.01
-        assert viewer.contour_delta == pytest.approx(0.01)
-        assert np.ptp(viewer.contour_nodes["Sphere"].vertices, axis=0).max() > extent + 0.01
+        extent = np.ptp(viewer.drawing.contour_nodes["Sphere"].vertices, axis=0).max()
+        viewer.controls.delta_slider.value = 0.01
+        assert viewer.drawing.contour_delta == pytest.approx(0.01)
+        assert np.ptp(viewer.drawing.contour_nodes["Sphere"].vertices, axis=0).max() > extent + 0.01
 
         # play runs the frames to the end, then stops
-        viewer.speed_slider.value = 60
+        viewer.controls.speed_slider.value = 60
         viewer.toggle_pause()
         deadline = time.monotonic() + 10
         while not viewer.paused and time.monotonic() < deadline:
             time.sleep(0.05)
         assert viewer.paused and viewer._last_info.step == len(arrays["q_true"]) - 1
 
-        viewer.time_slider.value = 3
+        viewer.controls.time_slider.value = 3
         _browser_screenshot(viewer.url, tmp_path / "view.png")
     finally:
         viewer.close()
@@ -311,13 +312,13 @@ def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir, device):
         wait_for(1)
         assert seen == [0], "the loop must wait in its callback while paused"
         viewer.flush()
-        assert viewer._last_info.step == 0 and "paused" in viewer.status.content
+        assert viewer._last_info.step == 0 and "paused" in viewer.controls.status.content
         np.testing.assert_allclose(viewer._last_info.q, loop.simulation.q[0].double().cpu().numpy())
         # the drawn rollouts: the viewer's float64 FK of the handed-over joint paths must match the
         # planner's own (Warp) end-effector paths of its lowest-cost rollouts
-        expected = loop._shown_rollouts()[: int(viewer.rollout_slider.value)]
-        drawn = viewer.rollout_node.points
-        assert viewer.rollout_node.visible and drawn.shape == (
+        expected = loop._shown_rollouts()[: int(viewer.controls.rollout_slider.value)]
+        drawn = viewer.drawing.rollout_node.points
+        assert viewer.drawing.rollout_node.visible and drawn.shape == (
             expected.shape[0] * (expected.shape[1] - 1),
             2,
             3,
@@ -336,7 +337,7 @@ def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir, device):
         port = viewer.server.get_port()
         replay = finish_live_view(viewer, loop, result["r"], block=False)
         viewer = replay
-        assert replay.server.get_port() == port and replay.time_slider.max == steps
+        assert replay.server.get_port() == port and replay.controls.time_slider.max == steps
         np.testing.assert_array_equal(replay._last_info.q, result["r"].arrays["q_true"][-1])
     finally:
         viewer.close()
@@ -372,7 +373,8 @@ def test_live_ellipsoids_take_the_certifiers_verdicts(scenes_dir):
     from planner.mpc.mppi import MPPIConfig
     from planner.safety.certify import VERDICT_NAMES
     from planner.viewer.feeds import attach_live_viewer
-    from planner.viewer.server import VERDICT_COLOURS, ViewerConfig
+    from planner.viewer.scene import VERDICT_COLOURS
+    from planner.viewer.server import ViewerConfig
 
     scene = scenes.load(str(scenes_dir / "sphere_radius.usda"))
     config = ClosedLoopConfig(
@@ -391,9 +393,9 @@ def test_live_ellipsoids_take_the_certifiers_verdicts(scenes_dir):
         # the committed park is drawn at its end effector
         park = loop.robot.kinematic_chain().forward_numpy(loop.selector.hold.park)
         ee = park[loop.robot.kinematic_chain().link_index(loop.robot.end_effector_link), :3, 3]
-        assert viewer.park_node.visible
-        np.testing.assert_allclose(viewer.park_node.position, ee, atol=1e-6)
-        for k, node in enumerate(viewer.ellipsoid_nodes.values()):
+        assert viewer.drawing.park_node.visible
+        np.testing.assert_allclose(viewer.drawing.park_node.position, ee, atol=1e-6)
+        for k, node in enumerate(viewer.drawing.ellipsoid_nodes.values()):
             assert tuple(node.color) == VERDICT_COLOURS[worst[k]]
             np.testing.assert_allclose(node.position, centres[k], atol=1e-6)
     finally:
