@@ -13,7 +13,7 @@ import numpy as np
 from .errors import SceneError
 from .obstacle import UncertainObstacle
 
-__all__ = ["CONTACT_MESH_RESOLUTION", "risk_contour_mesh", "unsafe_bounds"]
+__all__ = ["CONTACT_MESH_RESOLUTION", "contour_bounding_box", "risk_contour_mesh", "unsafe_bounds"]
 
 #: Marching-cubes cells (longest side) of the risk-contour meshes the Newton contact cost collides
 #: with. Newton's collide time grows with the triangles: on an H100, 15,000 Panda states against
@@ -106,3 +106,24 @@ def risk_contour_mesh(
     if np.linalg.det(obstacle.local_to_world[:3, :3]) < 0:  # a mirroring transform flips the winding
         faces = faces[:, ::-1]
     return obstacle.to_world(local), np.ascontiguousarray(faces)
+
+
+def contour_bounding_box(
+    obstacle: UncertainObstacle, delta: float, cells: int = 32
+) -> tuple[np.ndarray, np.ndarray, bool] | None:
+    """World axis-aligned box ((3,) min, (3,) max) [m] around U(Delta) = {risk > Delta} and
+    whether U(Delta) reaches the faces of its local box (``riskmppi:bounds`` cut it: meshes and
+    the box stop there), or None when the region is empty in its box. The unsafe grid points of a
+    ``cells``-cell grid over ``unsafe_bounds``, padded by one cell: the box holds U(Delta) up to
+    features thinner than a cell (a summary for people, not a certificate)."""
+    lo, hi = (np.asarray(v, dtype=np.float64) for v in unsafe_bounds(obstacle, delta))
+    axes = [np.linspace(lo[k], hi[k], cells + 1) for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    unsafe = grid[_local_risk(obstacle, grid) > delta]
+    if len(unsafe) == 0:
+        return None
+    cut = bool(np.any(np.isclose(unsafe, lo) | np.isclose(unsafe, hi)))
+    pad = (hi - lo) / cells
+    corners = np.array(np.meshgrid(*zip(unsafe.min(0) - pad, unsafe.max(0) + pad), indexing="ij"))
+    world = obstacle.to_world(corners.reshape(3, -1).T)  # the 8 corners: any affine transform
+    return world.min(0), world.max(0), cut

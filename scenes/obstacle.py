@@ -301,14 +301,39 @@ class UncertainObstacle:
             hits[start : start + chunk] = (self.evaluate(local[start : start + chunk], w) <= 0).mean(axis=1)
         return hits
 
-    def describe(self) -> str:
+    def describe(self, max_chars: int = 240) -> str:
+        """Readable lines: the polynomial (cut at ``max_chars``), its type, each parameter's
+        distribution with mean and std, the local-to-world transform and the scanned mesh."""
+        text = self.expression or str(self.polynomial)
+        if len(text) > max_chars:
+            text = text[:max_chars].rstrip() + f" ... ({len(self.polynomial.terms)} terms)"
+        spatial = self.mean_polynomial.degree
         lines = [
-            f"{self.name}: o(x, y, z, {', '.join(self.parameters)}) = {self.expression or self.polynomial}"
+            f"{self.name}: o(x, y, z{''.join(', ' + p for p in self.parameters)}) = {text}",
+            f"    type: polynomial of degree {spatial} in x, y, z (local) with {len(self.parameters)} "
+            f"uncertain parameter(s)"
+            + ("" if self.mesh is None else f"; scanned mesh of {len(self.mesh[1])} faces"),
         ]
         for name, dist in zip(self.parameters, self.distributions):
-            lines.append(f"    {name} ~ {dist.text}")
+            lines.append(f"    {name} ~ {dist.text}   (mean {dist.mean:.4g}, std {dist.std:.4g})")
         t = self.local_to_world[:3, 3]
-        lines.append(f"    origin (world) = ({t[0]:.4g}, {t[1]:.4g}, {t[2]:.4g}) m")
+        linear = self.local_to_world[:3, :3]
+        frame = f"    origin (world) = ({t[0]:.4g}, {t[1]:.4g}, {t[2]:.4g}) m"
+        if not np.allclose(linear, np.eye(3)):
+            scale = np.abs(np.linalg.det(linear)) ** (1 / 3)
+            if np.allclose(linear, scale * np.eye(3)):
+                frame += f", local units scaled by {scale:.4g}"
+            else:
+                rows = "; ".join(" ".join(f"{v:.4g}" for v in row) for row in linear)
+                frame += f", linear part [{rows}]"
+        lines.append(frame)
+        if self.bounds is not None:
+            lo, hi = self.bounds
+            lines.append(
+                "    riskmppi:bounds (local) = ({:.4g}, {:.4g}, {:.4g}) .. ({:.4g}, {:.4g}, {:.4g})".format(
+                    *lo, *hi
+                )
+            )
         return "\n".join(lines)
 
 

@@ -8,6 +8,7 @@ import numpy as np
 
 from .distributions import Distribution, parse_distribution
 from .errors import SceneError
+from .meshing import contour_bounding_box
 from .obstacle import UncertainObstacle
 
 __all__ = ["Scene", "check_delta"]
@@ -96,10 +97,37 @@ class Scene:
         delta = self.delta if delta is None else check_delta(delta)
         return np.all(self.risk(points_world) <= delta, axis=-1)
 
+    def goal_risk(self, goal: np.ndarray | None = None) -> np.ndarray:
+        """(n_obstacles,) Cantelli bounds at the goal point (world [m]; default the scene's goal)."""
+        goal = self.goal_position if goal is None else np.asarray(goal, dtype=np.float64).reshape(3)
+        return self.risk(goal[None])[0]
+
+    def goal_blocked(self, goal: np.ndarray | None = None, delta: float | None = None) -> str | None:
+        """One line naming the obstacle whose Delta contour holds the goal point, with the risk
+        there, or None when the goal is safe. The certifier never certifies a point whose bound
+        exceeds Delta, so no certified motion can bring the end effector to such a goal."""
+        goal = self.goal_position if goal is None else np.asarray(goal, dtype=np.float64).reshape(3)
+        delta = self.delta if delta is None else check_delta(delta)
+        risk = self.goal_risk(goal)
+        bad = np.flatnonzero(risk > delta)
+        if len(bad) == 0:
+            return None
+        worst = int(bad[np.argmax(risk[bad])])
+        where = "({:.4g}, {:.4g}, {:.4g})".format(*goal)
+        fix = "move the goal" if risk[worst] >= 1.0 else "move the goal or raise riskmppi:riskTolerance"
+        more = f" and {len(bad) - 1} more obstacle(s)" if len(bad) > 1 else ""
+        return (
+            f"goal {where} lies inside the Delta = {delta:g} contour of {self.obstacles[worst].name}"
+            f"{more}: risk {risk[worst]:.3g} > {delta:g} there; no certified motion can reach it: {fix}"
+        )
+
     def summary(self) -> str:
+        """What a user checks before planning: the robot, start, goal (and its risk), Delta, and
+        per obstacle its polynomial, type, parameter distributions, frame and the world box of
+        its Delta contour."""
         lines = [
             f"scene: {self.path or '(in memory)'}",
-            f"robot: {self.robot}",
+            f"robot: {self.robot}" + _robot_details(self),
             *([f"end effector: {self.end_effector}"] if self.end_effector else []),
             *([f"planned joints: {', '.join(self.joints)}"] if self.joints else []),
             *(
@@ -109,13 +137,49 @@ class Scene:
             ),
             "start: [" + ", ".join(f"{v:.4g}" for v in self.start) + "] rad",
             "goal: ({:.4g}, {:.4g}, {:.4g}) m, radius {:.4g} m".format(*self.goal_position, self.goal_radius),
-            f"risk tolerance Delta: {self.delta:g}",
         ]
+        if self.obstacles:
+            blocked = self.goal_blocked()
+            risk = float(self.goal_risk().max())
+            lines.append(
+                f"  risk at the goal: {risk:.3g}" + ("" if blocked is None else f"  PROBLEM: {blocked}")
+            )
+        lines.append(f"risk tolerance Delta: {self.delta:g}")
         if self.max_planning_cycles is not None:
             lines.append(f"max planning cycles (zbar): {self.max_planning_cycles}")
         if self.motion_noise is not None:
             lines.append(f"motion noise w_d: {self.motion_noise}")
-        lines.append(f"obstacles: {len(self.obstacles)}")
+        lines.append(
+            f"obstacles: {len(self.obstacles)}" + ("" if self.obstacles else " (every point is safe)")
+        )
         for ob in self.obstacles:
             lines.append("  " + ob.describe().replace("\n", "\n  "))
+            lines.append("      " + _contour_line(ob, self.delta))
         return "\n".join(lines)
+
+
+def _robot_details(scene: Scene) -> str:
+    """', N planned joints, end effector LINK, reach <= R m' (empty if the robot cannot be read:
+    the planner reports that error itself)."""
+    from .robots import load_scene_robot
+
+    try:
+        robot = load_scene_robot(scene)
+    except SceneError:
+        return ""
+    return f" ({robot.nq} planned joints, end effector {robot.end_effector_link}, reach <= {robot.reach():.3g} m)"
+
+
+def _contour_line(obstacle: UncertainObstacle, delta: float) -> str:
+    try:
+        box = contour_bounding_box(obstacle, delta)
+    except SceneError as exc:
+        return f"Delta contour: {exc}"
+    if box is None:
+        return f"Delta = {delta:g} contour: empty (risk <= Delta everywhere)"
+    lo, hi, cut = box
+    return (
+        f"Delta = {delta:g} contour, world box: x {lo[0]:.3f}..{hi[0]:.3f}, y {lo[1]:.3f}..{hi[1]:.3f}, "
+        f"z {lo[2]:.3f}..{hi[2]:.3f} m"
+        + ("  (WARNING: it reaches riskmppi:bounds, which cut it: widen them)" if cut else "")
+    )

@@ -14,6 +14,7 @@ import numpy as np
 import scenes
 from planner.cli import main
 from scenes.shipped import PANDA_READY
+from tests.conftest import SCENES
 
 
 def _empty_scene(tmp_path) -> str:
@@ -41,3 +42,75 @@ def test_empty_scene_risk_and_certify_agree(tmp_path, capsys):
     assert "no obstacles: risk 0" in capsys.readouterr().out
     assert main(argv) == 0
     assert "no obstacles: every ellipsoid is certified" in capsys.readouterr().out
+
+
+def _sphere_scene_with_goal(tmp_path, goal) -> str:
+    scene = scenes.load(str(SCENES / "sphere_radius.usda"))
+    scene.goal_position = np.asarray(goal, dtype=np.float64)
+    path = tmp_path / "goal.usda"
+    scenes.save(scene, path)
+    return str(path)
+
+
+def _sphere_contour_radius(delta: float) -> float:
+    """Analytic Delta contour of x^2 + y^2 + z^2 - w^2, w ~ uniform(0.1, 0.12): risk > Delta
+    where P2^2 < V (1 - Delta) / Delta, P2 = |p|^2 - E[w^2], V = Var(w^2)."""
+    a, b = 0.1, 0.12
+    m2 = (b**3 - a**3) / (3 * (b - a))
+    m4 = (b**5 - a**5) / (5 * (b - a))
+    return float(np.sqrt(m2 + np.sqrt((m4 - m2**2) * (1 - delta) / delta)))
+
+
+def test_plan_refuses_a_goal_inside_an_obstacle(tmp_path, capsys):
+    centre = np.array([0.56, 0.0, 0.62])  # the sphere of sphere_radius.usda
+    edge = _sphere_contour_radius(0.1)
+    # inside the mean obstacle (Monte Carlo: always hit), and outside it but inside the Delta
+    # contour (never hit, yet no certificate can end there: the bound exceeds Delta)
+    for goal, needle in ((centre, "risk 1 >"), (centre + [0.5 * (0.12 + edge), 0, 0], "risk 0.")):
+        path = _sphere_scene_with_goal(tmp_path, goal)
+        scene = scenes.load(path)
+        assert scene.goal_risk()[0] > scene.delta
+        assert main(["plan", path, "--samples", "8", "--horizon", "4", "--steps", "2", "--json"]) == 2
+        captured = capsys.readouterr()
+        lines = captured.err.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in captured.err and captured.out == ""
+        assert "/World/Obstacles/Sphere" in lines[0] and needle in lines[0] and "Delta = 0.1" in lines[0]
+        # riskmppi scene reports the same problem
+        assert main(["scene", path]) == 0
+        assert "PROBLEM: goal" in capsys.readouterr().out
+    hits = scene.obstacles[0].collision_frequency(centre[None], np.random.default_rng(0), 1000)
+    assert hits[0] == 1.0
+    # a goal just outside the contour is not refused by the check
+    assert scenes.load(_sphere_scene_with_goal(tmp_path, centre + [edge + 0.01, 0, 0])).goal_blocked() is None
+
+
+def test_scene_summary_shows_what_a_user_needs(capsys):
+    assert main(["scene", str(SCENES / "sphere_radius.usda")]) == 0
+    out = capsys.readouterr().out
+    for text in (
+        "robot: panda (7 planned joints, end effector",
+        "goal: (0.5, 0.2, 0.35) m, radius 0.1 m",
+        "risk at the goal:",
+        "risk tolerance Delta: 0.1",
+        "type: polynomial of degree 2 in x, y, z (local) with 1 uncertain parameter(s)",
+        "w ~ uniform(0.1, 0.12)   (mean 0.11, std 0.005774)",  # std = 0.02 / sqrt(12)
+        "origin (world) = (0.56, 0, 0.62) m",
+    ):
+        assert text in out, text
+    # the contour's world box against the analytic contour radius, to within the grid's cells
+    line = next(t for t in out.splitlines() if "contour, world box" in t)
+    values = [
+        float(v)
+        for part in line.split("box:")[1].replace("m", "").split(",")
+        for v in part.split()[1].split("..")
+    ]
+    lo, hi = np.array(values[0::2]), np.array(values[1::2])
+    radius = _sphere_contour_radius(0.1)
+    centre = np.array([0.56, 0.0, 0.62])
+    assert np.all(hi - centre >= radius - 1e-3) and np.all(centre - lo >= radius - 1e-3)
+    assert np.all(hi - centre <= radius + 0.04) and np.all(centre - lo <= radius + 0.04)
+    # the goal's risk against the analytic Cantelli bound V / (V + P2^2) (printed to 3 digits)
+    risk = float(next(t for t in out.splitlines() if "risk at the goal" in t).split(":")[1])
+    m2, m4 = (0.12**3 - 0.1**3) / 0.06, (0.12**5 - 0.1**5) / 0.1
+    p2 = float(np.sum((np.array([0.5, 0.2, 0.35]) - centre) ** 2)) - m2
+    assert abs(risk - (m4 - m2**2) / (m4 - m2**2 + p2**2)) <= 5e-3 * risk

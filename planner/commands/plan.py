@@ -227,6 +227,9 @@ def run(args) -> int:
         task = generate_tasks(scene, args.task + 1, seed=args.seed)[args.task]
         start, goal = task.start, task.goal_position
     _check_goal_in_reach(scene, scene.goal_position if goal is None else goal)
+    blocked = scene.goal_blocked(goal)  # a goal inside an obstacle's Delta contour (scenes/scene.py)
+    if blocked is not None:
+        raise InputError(blocked)
 
     def progress(step: int, info: dict) -> None:
         if step % 10 == 0:
