@@ -114,3 +114,26 @@ def test_scene_summary_shows_what_a_user_needs(capsys):
     m2, m4 = (0.12**3 - 0.1**3) / 0.06, (0.12**5 - 0.1**5) / 0.1
     p2 = float(np.sum((np.array([0.5, 0.2, 0.35]) - centre) ** 2)) - m2
     assert abs(risk - (m4 - m2**2) / (m4 - m2**2 + p2**2)) <= 5e-3 * risk
+
+
+def test_fit_warns_when_the_scan_sits_on_the_goal(tmp_path, capsys, monkeypatch):
+    from tests import scan_meshes
+
+    monkeypatch.setattr(scan_meshes, "CENTRE", np.array([0.5, 0.2, 0.35]))  # fit's default goal
+    scan = tmp_path / "ongoal.obj"
+    scan_meshes.write(scan, *scan_meshes.bumpy_sphere(radius=0.05, bump=0.005))
+    out = tmp_path / "g.usda"
+    argv = ["fit", str(scan), "--out", str(out), "--max-parts", "1"]
+    assert main([*argv, "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert "/World/Obstacles/Scan" in doc["goal_problem"] and "risk 1 >" in doc["goal_problem"]
+    assert main(argv) == 0
+    assert "warning:" in capsys.readouterr().err
+    # and plan refuses the scene it wrote, with the same line
+    assert main(["plan", str(out), "--samples", "8", "--horizon", "4", "--steps", "2"]) == 2
+    assert doc["goal_problem"] in capsys.readouterr().err
+    # a scan away from the goal: no problem
+    monkeypatch.setattr(scan_meshes, "CENTRE", np.array([0.5, -0.3, 0.6]))
+    scan_meshes.write(scan, *scan_meshes.bumpy_sphere(radius=0.05, bump=0.005))
+    assert main([*argv, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["goal_problem"] is None

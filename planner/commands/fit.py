@@ -12,9 +12,11 @@ With ``--json`` it prints exactly one object::
      "parts": [{"name", "method", "degree", "certified_margin", "margin_proven_on", "inside_on", "margin_m",
                 "level_std", "hausdorff_m", "mean_distance_m", "volume_m3", "volume_ratio",
                 "bounded_in_box", "seconds", "compared": {method: {...}}, ...}],
-     "seconds"}
+     "seconds", "goal_problem"}
 
-(infinite distances are written as null).
+(infinite distances are written as null). ``goal_problem`` is null, or the line ``riskmppi plan``
+would refuse the written scene with because its goal lies inside an obstacle's Delta contour
+(the scan sits on the goal: move the goal, or the scan); the text output prints it as a warning.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import sys
 
 from planner.errors import InputError
 
@@ -107,7 +110,7 @@ def run(args) -> int:
     scenes.save(scene, out, comment=f"riskmppi fit {args.scan}: {len(fit.obstacles)} obstacle(s) from a scan")
     written = scenes.load(out)  # what the planner will read: the text must parse again
     names = [ob.name for ob in written.obstacles[-len(fit.obstacles) :]]
-    report = dict(scene=str(out), obstacles=names, **fit.report)
+    report = dict(scene=str(out), obstacles=names, **fit.report, goal_problem=written.goal_blocked())
     if args.json:
         print(json.dumps(_finite(report)))
         return 0
@@ -133,4 +136,6 @@ def run(args) -> int:
             f"(proven on {part['margin_proven_on']}; inside: {part['inside_on']})"
             + ("" if ratio is None else f", volume ratio {ratio:.2f}")
         )
+    if report["goal_problem"] is not None:
+        print(f"warning: {out}: {report['goal_problem']}", file=sys.stderr)
     return 0
