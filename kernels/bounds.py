@@ -227,8 +227,8 @@ class BernsteinBounds:
         levels: subdivision levels, powers of two, tried in order (later levels only for checks
             the earlier ones did not certify).
         host: ``evaluate`` computes the same bounds with NumPy (three BLAS contractions) instead
-            of the Warp kernels; None: on the CPU device, where that is ~3x faster than Warp's
-            scalar loops. ``launch`` (device buffers, graph-capturable) always runs the kernels.
+            of the Warp kernels; None: on the CPU device, where that is faster than Warp's
+            scalar loops (docs/benchmarks.md, "Safety gate check"). ``launch`` (device buffers, graph-capturable) always runs the kernels.
     """
 
     def __init__(

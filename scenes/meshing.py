@@ -16,10 +16,9 @@ from .obstacle import UncertainObstacle
 __all__ = ["CONTACT_MESH_RESOLUTION", "contour_bounding_box", "risk_contour_mesh", "unsafe_bounds"]
 
 #: Marching-cubes cells (longest side) of the risk-contour meshes the Newton contact cost collides
-#: with. Newton's collide time grows with the triangles: on an H100, 15,000 Panda states against
-#: franka_hearts' two contours took 14.1 ms at 64 cells (48k triangles), 4.8 ms at 32 and 3.3 ms at
-#: 24 (6.9k triangles) with 99.8 % of the states classified touching/free alike
-#: (benchmarks/contact.py, docs/benchmarks.md). At 24 cells a heart's mesh lies within 9.6 mm of
+#: with. Newton's collide time grows with the triangles; 24 cells (6.9k triangles for
+#: franka_hearts' two contours) classify the states touching/free as 64 cells do at a fraction of
+#: the time (benchmarks/contact.py; figures in docs/benchmarks.md, "Contact-cost variants"). At 24 cells a heart's mesh lies within 9.6 mm of
 #: its 128-cell surface and misses at most 2.9 mm of it: a cost term, not the guarantee (the
 #: gate certifies against the exact polynomial contour).
 CONTACT_MESH_RESOLUTION = 24

@@ -154,8 +154,8 @@ class UncertainObstacle:
     @cached_property
     def second_moment_polynomial(self) -> Polynomial:
         """P1(p) = E[o(p, w)^2] = V + P2^2 in local coordinates (the falsifier's form; prefer V for
-        bounds). Formed from V and P2, not by expanding o^2 in every variable (20 s for a fitted
-        degree-8 scan with four parameters, against 0.1 s)."""
+        bounds). Formed from V and P2, not by expanding o^2 in every variable (far slower for a fitted
+        degree-8 scan with four parameters; docs/benchmarks.md, "Figures moved from the code")."""
         p2 = self.mean_polynomial
         return self.variance_polynomial + p2 * p2
 

@@ -69,7 +69,7 @@ class ViewerConfig:
     delta: float | None = None
     """Initial Delta of the drawn contours (None: Delta_o of the run's risk budget)."""
     light_rendering: bool = False
-    """No shadows and no environment map: 3x faster drawing for browsers without a GPU."""
+    """No shadows and no environment map: faster drawing for browsers without a GPU (docs/viewer.md)."""
 
 
 @dataclass
