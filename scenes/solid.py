@@ -28,7 +28,51 @@ from .scan import Scan
 __all__ = ["winding_number", "inside_solid", "solid_samples", "hull_tetrahedra"]
 
 
-def winding_number(points: np.ndarray, triangles: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
+def winding_number(points: np.ndarray, triangles: np.ndarray, exact_below: int = 4_000_000) -> np.ndarray:
+    """Generalised winding number w at (n, 3) points of (F, 3, 3) triangles (float64, (n,)).
+
+    Exact (``_winding_exact``) when n F < ``exact_below``; otherwise the triangles are grouped in
+    grid cells and each cell farther than ``FAR_FACTOR`` times its radius from a point counts as
+    its dipole (Barill et al. 2018, "Fast winding numbers for soups and clouds", first order)::
+
+        Omega_cell(p) ~ N . (c - p) / |c - p|^3,   N = sum_f A_f n_f,  c = area-weighted centroid
+
+    whose error falls like (radius / distance)^2; near cells are summed exactly.
+    """
+    points = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    triangles = np.asarray(triangles, dtype=np.float64)
+    if len(points) * len(triangles) < exact_below:
+        return _winding_exact(points, triangles)
+    cross = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])  # 2 A n
+    centroid = triangles.mean(axis=1)
+    lo = centroid.min(0)
+    cells = max(2, int(round((len(triangles) / 40) ** 0.5)))  # about 40 triangles per surface cell
+    key = np.floor((centroid - lo) / (np.ptp(centroid, axis=0).max() / cells + 1e-300)).astype(np.int64)
+    _, label = np.unique(key, axis=0, return_inverse=True)
+    label = label.ravel()
+    out = np.zeros(len(points))
+    for c in range(int(label.max()) + 1):
+        members = np.flatnonzero(label == c)
+        tri = triangles[members]
+        area = 0.5 * np.linalg.norm(cross[members], axis=1)
+        centre = (centroid[members] * area[:, None]).sum(0) / max(area.sum(), 1e-300)
+        radius = float(np.linalg.norm(tri - centre, axis=-1).max())
+        rel = centre - points
+        dist = np.linalg.norm(rel, axis=1)
+        near = dist <= FAR_FACTOR * radius
+        far = ~near
+        normal_area = 0.5 * cross[members].sum(0)
+        out[far] += (rel[far] @ normal_area) / dist[far] ** 3 / (4.0 * np.pi)
+        if near.any():
+            out[near] += _winding_exact(points[near], tri)
+    return out
+
+
+#: A grid cell of triangles counts as its dipole beyond this many of its radii (Barill's beta = 2).
+FAR_FACTOR = 2.5
+
+
+def _winding_exact(points: np.ndarray, triangles: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
     """Generalised winding number w at (n, 3) points of (F, 3, 3) triangles (float64, (n,)).
 
     Omega_f = 2 atan2(a . (b x c), |a||b||c| + (a . b)|c| + (b . c)|a| + (c . a)|b|) with a, b, c

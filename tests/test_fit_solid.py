@@ -163,3 +163,18 @@ def test_tetrahedra_bound_is_an_upper_bound_and_tight():
     corners = evaluate_xyz(poly, tets.reshape(-1, 3)).max()
     top = max(sampled, corners)
     assert top <= bound <= top + 0.05 * abs(top) + 1e-9
+
+
+def test_fast_winding_number_agrees_with_the_exact_sum():
+    import trimesh
+
+    from scenes.solid import _winding_exact
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.1)  # 5120 triangles
+    rng = np.random.default_rng(2)
+    triangles = np.asarray(sphere.vertices)[np.asarray(sphere.faces)[rng.random(5120) > 0.03]]
+    q = rng.uniform(-0.15, 0.15, (1500, 3))
+    fast = winding_number(q, triangles)  # 1500 x ~5000 pairs: the clustered path
+    exact = _winding_exact(q, triangles)
+    assert np.abs(fast - exact).max() < 0.02
+    assert np.array_equal(np.abs(fast) >= 0.5, np.abs(exact) >= 0.5)
