@@ -96,11 +96,12 @@ def main() -> None:
         "| touching | agree | force rel. diff |"
     )
     print("|" + " --- |" * 12, flush=True)
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig
     from planner.safety.gate import MotionUncertainty, risk_budget
 
     loop_cfg = ClosedLoopConfig()
-    budget = risk_budget(scene.delta, scene.max_planning_cycles or loop_cfg.max_steps)
+    budget = risk_budget(scene.delta, scene.max_planning_cycles or loop_cfg.run.max_steps)
     gate_ellipsoids = ClosedLoop.contact_ellipsoids(
         robot, loop_cfg, budget, MotionUncertainty.from_text(scene.motion_noise)
     )

@@ -47,13 +47,15 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     import scenes
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, RunConfig
     from planner.mpc.mppi import MPPIConfig
     from planner.safety.adapter import scene_certifier
 
     scene = scenes.load(args.scene)
     loop = ClosedLoop(
-        scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=args.samples), max_steps=120, audit_draws=0)
+        scene,
+        ClosedLoopConfig(mppi=MPPIConfig(sample_count=args.samples), run=RunConfig(max_steps=120, audit_draws=0)),
     )
     result = loop.run()
     a = result.arrays

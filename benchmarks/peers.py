@@ -75,9 +75,11 @@ def main() -> None:
 
     import scenes
     from planner.costs.terms import PlannerCost, WarpEndEffector, orientation_error
+    from planner.costs.weights import CostWeights
     from planner.device import resolve_device
     from planner.dynamics.rollout import IntegratorRollout
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, CollisionConfig, RunConfig
     from planner.mpc.mppi import MPPI, MPPIConfig
     from scenes.robots import load_robot
 
@@ -88,7 +90,7 @@ def main() -> None:
     scene = scenes.load(args.scene)
     robot = load_robot(scene.robot)
     n, h, nq = args.samples, args.horizon, robot.nq
-    cfg = MPPIConfig(sample_count=n, horizon=h)
+    cfg, weights = MPPIConfig(sample_count=n, horizon=h), CostWeights()
     fk = WarpEndEffector(robot, device=device)
     start = torch.tensor(scene.start, dtype=torch.float32, device=device)
     goal = torch.tensor(scene.goal_position, dtype=torch.float32, device=device)
@@ -113,10 +115,10 @@ def main() -> None:
     def peer_cost(state, action):  # the same terms as PlannerCost, one step of N states
         q = state[:, :nq]
         position, rotation = fk(q)
-        cost = cfg.alpha_p * (position - goal).norm(dim=-1)
-        cost = cost + cfg.alpha_o * orientation_error(rotation, start_rotation[0])
-        cost = cost + cfg.alpha_limits * (torch.relu(q - upper) + torch.relu(lower - q)).sum(-1)
-        return cost + cfg.alpha_limits * torch.relu(action.abs() - velocity).sum(-1)
+        cost = weights.alpha_p * (position - goal).norm(dim=-1)
+        cost = cost + weights.alpha_o * orientation_error(rotation, start_rotation[0])
+        cost = cost + weights.alpha_limits * (torch.relu(q - upper) + torch.relu(lower - q)).sum(-1)
+        return cost + weights.alpha_limits * torch.relu(action.abs() - velocity).sum(-1)
 
     peer = PeerMPPI(peer_dynamics, peer_cost, 2 * nq, cfg.init_std**2 * torch.eye(nq, device=device),
                     num_samples=n, horizon=h, device=device, lambda_=cfg.temperature, u_min=-velocity,
@@ -132,7 +134,7 @@ def main() -> None:
     # -- riskmppi MPPI ---------------------------------------------------------------------------
     def make_ours():
         rollout = IntegratorRollout(nq, cfg.dt, sample_count=n, horizon=h, device=device)
-        cost = PlannerCost(cfg, fk, goal, dof=nq, goal_rotation=start_rotation[0], lower=robot.lower,
+        cost = PlannerCost(weights, fk, goal, dof=nq, goal_rotation=start_rotation[0], lower=robot.lower,
                            upper=robot.upper, velocity_limit=velocity, device=device)  # fmt: skip
         mppi = MPPI(cfg, rollout, cost, velocity_limit=velocity)
         mppi.state.copy_(torch.cat([start, torch.zeros_like(start)]))
@@ -178,8 +180,8 @@ def main() -> None:
 
     # -- riskmppi full pipeline ------------------------------------------------------------------------
     if not args.no_pipeline:
-        loop_cfg = ClosedLoopConfig(mppi=cfg, audit_draws=0, max_steps=args.warmup + args.iterations,
-                                    collision=args.collision)  # fmt: skip
+        loop_cfg = ClosedLoopConfig(mppi=cfg, collision=CollisionConfig(term=args.collision),
+                                    run=RunConfig(audit_draws=0, max_steps=args.warmup + args.iterations))  # fmt: skip
         loop = ClosedLoop(scene, loop_cfg, device=device)
         loop.run(max_steps=args.warmup)  # compiles the kernels
         result = loop.run(max_steps=args.iterations)

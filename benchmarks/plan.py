@@ -68,11 +68,11 @@ def main() -> None:
         help="MPPI's collision term: auto | risk | contact | both (default auto)",
     )
     parser.add_argument(
-        "--contact-shapes", default=None, help="ellipsoids | links (ClosedLoopConfig.contact_shapes)"
+        "--contact-shapes", default=None, help="ellipsoids | links (CollisionConfig.contact_shapes)"
     )
     parser.add_argument("--contact-resolution", type=int, default=None, help="cells of the contact meshes")
     parser.add_argument(
-        "--risk-field", default="grid", choices=("grid", "exact"), help="risk cost's field (ClosedLoopConfig.risk_field)"
+        "--risk-field", default="grid", choices=("grid", "exact"), help="risk cost's field (CollisionConfig.risk_field)"
     )
     parser.add_argument(
         "--threads", type=int, default=None, help="torch threads (default 1 on the CPU, as riskmppi plan)"
@@ -87,19 +87,20 @@ def main() -> None:
 
     import scenes
     from planner.device import resolve_device
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, CollisionConfig, DynamicsConfig, RunConfig
     from planner.mpc.mppi import MPPIConfig
 
     device = resolve_device(args.device)
     threads = args.threads if args.threads is not None else (1 if device == "cpu" else None)
     if threads is not None:
         torch.set_num_threads(threads)
-    collision = "none" if args.no_risk_cost else resolve_collision(args.collision, device)
+    collision = "none" if args.no_risk_cost else CollisionConfig(term=args.collision).resolved(device)
     scene = scenes.load(args.scene)
     name = torch.cuda.get_device_name(0) if device.startswith("cuda") else f"{platform.processor() or 'cpu'}"
     print(
         f"scene {pathlib.Path(args.scene).name}, dynamics {args.dynamics}, H = {args.horizon}, device {device} ({name}), "
-        f"collision cost {collision} (contact shapes {args.contact_shapes or ClosedLoopConfig.contact_shapes}, "
+        f"collision cost {collision} (contact shapes {args.contact_shapes or CollisionConfig.contact_shapes}, "
         f"{args.contact_resolution or 'default'} cells, {args.contact_pairs or 'default'} pairs/state), "
         f"risk field {args.risk_field}, torch threads {torch.get_num_threads()}"
         + (f" (--collision {args.collision})" if args.collision == "auto" else "")
@@ -113,9 +114,11 @@ def main() -> None:
         contact = {name: value for name, value in (("contact_shapes", args.contact_shapes),
                    ("contact_mesh_resolution", args.contact_resolution),
                    ("contact_triangle_pairs", args.contact_pairs)) if value is not None}  # fmt: skip
-        cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=count, horizon=args.horizon), dynamics=args.dynamics,
-                               max_steps=args.steps + 2, audit_draws=0, risk_cost=not args.no_risk_cost,
-                               collision=args.collision, risk_field=args.risk_field, **contact)  # fmt: skip
+        cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=count, horizon=args.horizon),
+                               dynamics=DynamicsConfig(backend=args.dynamics),
+                               collision=CollisionConfig(term=args.collision, enabled=not args.no_risk_cost,
+                                                         risk_field=args.risk_field, **contact),
+                               run=RunConfig(max_steps=args.steps + 2, audit_draws=0))  # fmt: skip
         loop = ClosedLoop(scene, cfg, device=device)
         mppi = loop.mppi
         parts = {k: [] for k in ("sample", "rollout", "cost", "update")}

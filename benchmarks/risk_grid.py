@@ -118,7 +118,8 @@ def cost_table(scene, device: str, cells: int, n: int, h: int, repeat: int) -> N
 
 
 def task_table(scene, device: str, task_count: int, samples: int, steps: int, through: bool = False) -> None:
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, CollisionConfig, RunConfig
     from planner.loop.tasks import generate_tasks
     from planner.mpc.mppi import MPPIConfig
 
@@ -130,9 +131,8 @@ def task_table(scene, device: str, task_count: int, samples: int, steps: int, th
     totals = {"exact": [], "grid": []}
     for task in tasks:
         for field in ("exact", "grid"):
-            cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=samples, seed=task.index), max_steps=steps,
-                                   audit_draws=50, risk_field=field, seed=task.index)  # fmt: skip
-            cfg.simulation.seed = task.index
+            cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=samples), collision=CollisionConfig(risk_field=field),
+                                   run=RunConfig(max_steps=steps, audit_draws=50)).seeded(task.index)  # fmt: skip
             loop = ClosedLoop(scene, cfg, device=device, start=task.start, goal=task.goal_position)
             result = loop.run()
             o = result.outcome

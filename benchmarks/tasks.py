@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         "--recovery",
         default=None,
         help="how a held arm leaves a wedge: none | persist | repel | explore | retreat | subgoal | detour "
-        "(default: ClosedLoopConfig's)",
+        "(default: SelectConfig's)",
     )
     parser.add_argument("--json", default=None, metavar="OUT", help="write every run's outcome as JSON")
     parser.add_argument("--plot", default=None, metavar="OUT.png", help="write a success / TTG figure")
@@ -156,8 +156,9 @@ def main(argv: list[str] | None = None) -> int:
     from planner.device import resolve_device
     from planner.dynamics.learned import LEARNED_MODELS
     from planner.errors import InputError
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
-    from planner.loop.select import StartNotHoldable, refused_outcome
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, CollisionConfig, DynamicsConfig, RunConfig
+    from planner.loop.select import SelectConfig, StartNotHoldable, refused_outcome
     from planner.loop.tasks import generate_tasks
     from planner.mpc.mppi import MPPIConfig
 
@@ -171,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         if not dynamics:
             raise InputError("--dynamics: expected at least one rollout model")
         device = resolve_device(args.device)
-        collision = resolve_collision(args.collision, device)
+        collision = CollisionConfig(term=args.collision).resolved(device)
         scene = scenes.load(args.scene)
         tasks = generate_tasks(
             scene, args.tasks, seed=args.seed, through_obstacles=args.through_obstacles, max_draws=200_000
@@ -181,20 +182,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     def config(name: str, seed: int) -> ClosedLoopConfig:
-        mppi = MPPIConfig(seed=seed)
-        for field, value in (("sample_count", args.samples), ("horizon", args.horizon)):
-            if value is not None:
-                setattr(mppi, field, value)
-        mppi.__post_init__()
-        cfg = ClosedLoopConfig(
-            mppi=mppi, dynamics=name, collision=args.collision, contact_shapes=args.contact_shapes, seed=seed
-        )
-        cfg.simulation.seed = seed
-        cfg.max_steps = args.steps or cfg.max_steps
-        if args.recovery is not None:
-            cfg.recovery = args.recovery
-            cfg.__post_init__()
-        return cfg
+        sizes = {field: value for field, value in (("sample_count", args.samples), ("horizon", args.horizon))
+                 if value is not None}  # fmt: skip
+        return ClosedLoopConfig(
+            mppi=MPPIConfig(**sizes),
+            dynamics=DynamicsConfig(backend=name),
+            collision=CollisionConfig(term=args.collision, contact_shapes=args.contact_shapes),
+            select=SelectConfig() if args.recovery is None else SelectConfig(recovery=args.recovery),
+            run=RunConfig(max_steps=args.steps or RunConfig.max_steps),
+        ).seeded(seed)
 
     import torch
 
@@ -203,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"scene {pathlib.Path(args.scene).name}, {len(tasks)} tasks x {args.runs} runs, dynamics {', '.join(dynamics)}, "
         f"collision cost {collision} (--collision {args.collision}), N = {probe.mppi.sample_count}, "
-        f"H = {probe.mppi.horizon}, {probe.max_steps} steps, device {device} ({hardware})",
+        f"H = {probe.mppi.horizon}, {probe.run.max_steps} steps, device {device} ({hardware})",
         flush=True,
     )
     shared: dict = {}  # the collision term and certifier, built by the first ClosedLoop
@@ -254,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
             "collision": collision,
             "samples": probe.mppi.sample_count,
             "horizon": probe.mppi.horizon,
-            "max_steps": probe.max_steps,
+            "max_steps": probe.run.max_steps,
             "seed": args.seed,
             "tasks": [t.to_dict() for t in tasks],
             "summary": summary,

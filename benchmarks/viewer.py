@@ -26,12 +26,13 @@ def _free_port() -> int:
 
 
 def _loop(scene, args, device):
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, GateConfig, RunConfig
     from planner.mpc.mppi import MPPIConfig
 
     config = ClosedLoopConfig(
-        mppi=MPPIConfig(sample_count=args.samples, horizon=args.horizon), gate=False,
-        max_steps=args.steps, audit_draws=1,
+        mppi=MPPIConfig(sample_count=args.samples, horizon=args.horizon), gate=GateConfig(enabled=False),
+        run=RunConfig(max_steps=args.steps, audit_draws=1),
     )  # fmt: skip
     return ClosedLoop(scene, config, device=device)
 

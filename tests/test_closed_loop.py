@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+from planner.errors import InputError
+from planner.loop.closed_loop import ClosedLoop
+from planner.loop.config import ClosedLoopConfig, CollisionConfig, DynamicsConfig, GateConfig, RunConfig
 from planner.loop.metrics import audit_collisions, path_length
 from planner.loop.run_file import load_run, save_run
 from planner.mpc.mppi import MPPIConfig
@@ -22,7 +24,11 @@ def sphere_scene(scenes_dir):
 
 
 def test_short_run_without_gate_reaches_goal_and_record_round_trips(sphere_scene, tmp_path):
-    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64), gate=False, max_steps=60, audit_draws=50)
+    cfg = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=64),
+        gate=GateConfig(enabled=False),
+        run=RunConfig(max_steps=60, audit_draws=50),
+    )
     result = ClosedLoop(sphere_scene, cfg).run()
     out = result.outcome
     assert out["success"] and out["steps"] <= 60
@@ -44,6 +50,10 @@ def test_short_run_without_gate_reaches_goal_and_record_round_trips(sphere_scene
     np.testing.assert_array_equal(arrays["q_true"], a["q_true"])
     assert doc["outcome"]["success"] and doc["robot"] == "panda"
     assert doc["config"]["closed_loop"]["mppi"]["sample_count"] == 64
+    assert (
+        doc["config"]["start"] == sphere_scene.start.tolist()
+        and doc["config"]["closed_loop"]["gate"]["enabled"] is False
+    )
     json.dumps(doc)
 
 
@@ -101,7 +111,11 @@ def test_gate_never_applies_an_uncertified_greedy_command():
     from planner.loop.park import hold_command
 
     scene = _gate_scene()
-    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64), risk_cost=False, max_steps=40, audit_draws=20)
+    cfg = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=64),
+        collision=CollisionConfig(enabled=False),
+        run=RunConfig(max_steps=40, audit_draws=20),
+    )
     loop = ClosedLoop(scene, cfg)
     result = loop.run()
     a, out = result.arrays, result.outcome
@@ -132,7 +146,7 @@ def test_gate_never_applies_an_uncertified_greedy_command():
 
 def test_short_gated_run_on_sphere_radius_reaches_goal(sphere_scene):
     pytest.importorskip("planner.safety.certify")
-    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=100), max_steps=80, audit_draws=50)
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=100), run=RunConfig(max_steps=80, audit_draws=50))
     result = ClosedLoop(sphere_scene, cfg).run()
     out = result.outcome
     assert out["success"], out
@@ -148,7 +162,7 @@ def test_gated_run_on_franka_hearts_passes_between_the_hearts_to_the_goal(scenes
     import scenes
 
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
-    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64), max_steps=120, audit_draws=100)
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64), run=RunConfig(max_steps=120, audit_draws=100))
     result = ClosedLoop(scene, cfg).run()
     out, a = result.outcome, result.arrays
     assert out["success"], out
@@ -166,7 +180,9 @@ def test_gate_prediction_of_a_learned_backend(mode, sphere_scene):
     model's (uncalibrated) spread; ``model`` passes the model's mean and spread through."""
     pytest.importorskip("planner.dynamics.learned")
     cfg = ClosedLoopConfig(
-        mppi=MPPIConfig(sample_count=16, horizon=5), dynamics="rmdesko", gate_prediction=mode, max_steps=1
+        mppi=MPPIConfig(sample_count=16, horizon=5),
+        dynamics=DynamicsConfig(backend="rmdesko", gate_prediction=mode),
+        run=RunConfig(max_steps=1),
     )
     loop = ClosedLoop(sphere_scene, cfg)
     state = torch.zeros(14)
@@ -180,6 +196,8 @@ def test_gate_prediction_of_a_learned_backend(mode, sphere_scene):
         assert spread is not None and spread.shape == (7,) and np.all(spread > 0)
 
 
-def test_bad_gate_prediction_is_refused(sphere_scene):
-    with pytest.raises(ValueError, match="gate_prediction"):
-        ClosedLoop(sphere_scene, ClosedLoopConfig(gate_prediction="guess"))
+def test_bad_gate_prediction_is_refused():
+    with pytest.raises(
+        InputError, match=r"dynamics.gate_prediction = 'guess': expected one of declared, model"
+    ):
+        DynamicsConfig(gate_prediction="guess")

@@ -16,7 +16,9 @@ from planner.costs.collision import CollisionSum
 from planner.costs.contact import ContactForceCost, NewtonContactCost, obstacle_contact_meshes
 from planner.costs.risk import RiskContourCost
 from planner.errors import InputError
-from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
+from planner.loop.closed_loop import ClosedLoop
+from planner.loop.config import ClosedLoopConfig, CollisionConfig, GateConfig, RunConfig
+from planner.loop.select import SelectConfig
 from planner.mpc.mppi import MPPIConfig
 from scenes.meshing import risk_contour_mesh
 from scenes.robots import load_robot
@@ -106,35 +108,49 @@ def test_obstacle_contact_meshes_prefers_the_scanned_mesh(sphere_scene):
 
 
 def test_collision_option_validates_and_resolves(sphere_scene):
-    assert resolve_collision("auto", "cpu") == "risk"
-    assert resolve_collision("auto", "cuda:0") == "both"
+    assert CollisionConfig(term="auto").resolved("cpu") == "risk"
+    assert CollisionConfig(term="auto").resolved("cuda:0") == "both"
     for mode in ("risk", "contact", "both"):
-        assert resolve_collision(mode, "cpu") == mode == resolve_collision(mode, "cuda:0")
-    with pytest.raises(InputError, match="collision 'mesh'"):
-        ClosedLoopConfig(collision="mesh")
+        assert (
+            CollisionConfig(term=mode).resolved("cpu")
+            == mode
+            == CollisionConfig(term=mode).resolved("cuda:0")
+        )
+    with pytest.raises(
+        InputError, match="collision.term = 'mesh': expected one of auto, risk, contact, both"
+    ):
+        CollisionConfig(term="mesh")
     with pytest.raises(InputError, match="contact_mesh_resolution"):
-        ClosedLoopConfig(contact_mesh_resolution=2)
-    with pytest.raises(InputError, match="contact_shapes 'spheres'"):
-        ClosedLoopConfig(contact_shapes="spheres")
+        CollisionConfig(contact_mesh_resolution=2)
+    with pytest.raises(InputError, match="collision.contact_shapes = 'spheres'"):
+        CollisionConfig(contact_shapes="spheres")
     with pytest.raises(InputError, match="contact_margin"):
-        ClosedLoopConfig(contact_margin=float("nan"))
-    small = dict(mppi=MPPIConfig(sample_count=4, horizon=3), gate=False, contact_mesh_resolution=RESOLUTION)
-    auto = ClosedLoop(sphere_scene, ClosedLoopConfig(**small))  # CPU: auto is the risk term
+        CollisionConfig(contact_margin=float("nan"))
+
+    def small(**collision) -> ClosedLoopConfig:
+        return ClosedLoopConfig(
+            mppi=MPPIConfig(sample_count=4, horizon=3),
+            gate=GateConfig(enabled=False),
+            collision=CollisionConfig(contact_mesh_resolution=RESOLUTION, **collision),
+        )
+
+    auto = ClosedLoop(sphere_scene, small())  # CPU: auto is the risk term
     assert auto.collision == "risk" and isinstance(auto.contact, RiskContourCost)
-    both = ClosedLoop(sphere_scene, ClosedLoopConfig(collision="both", **small))
+    both = ClosedLoop(sphere_scene, small(term="both"))
     assert both.collision == "both" and isinstance(both.contact, CollisionSum)
     risk_term, contact_term = both.contact.terms
     states = torch.zeros(4, 3, 14)
     states[..., :7] = torch.tensor(sphere_scene.start, dtype=torch.float32)
     torch.testing.assert_close(both.contact(states), risk_term(states) + contact_term(states))
-    off = ClosedLoop(sphere_scene, ClosedLoopConfig(collision="contact", risk_cost=False, **small))
+    off = ClosedLoop(sphere_scene, small(term="contact", enabled=False))
     assert off.collision == "none" and off.contact is None
 
 
 def test_auto_collision_on_each_device_runs_and_is_reported(sphere_scene, device):
     """``auto`` is the contact term on CUDA and the risk term on the CPU; a few steps run on either."""
-    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), gate=False, max_steps=3,
-                           audit_draws=10, contact_mesh_resolution=RESOLUTION)  # fmt: skip
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), gate=GateConfig(enabled=False),
+                           collision=CollisionConfig(contact_mesh_resolution=RESOLUTION),
+                           run=RunConfig(max_steps=3, audit_draws=10))  # fmt: skip
     loop = ClosedLoop(sphere_scene, cfg, device=device)
     expected = "both" if device.startswith("cuda") else "risk"
     assert loop.collision == expected
@@ -170,8 +186,9 @@ def test_gated_run_with_the_contact_cost_reaches_the_goal(sphere_scene):
     (measured 2026-12-16; "retreat" reaches the goal in 33 steps), a case the recovery modes'
     comparison on one wedge task did not cover."""
     pytest.importorskip("planner.safety.certify")
-    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64, horizon=8), collision="contact",
-                           max_steps=80, audit_draws=50, recovery="retreat")  # fmt: skip
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64, horizon=8), collision=CollisionConfig(term="contact"),
+                           select=SelectConfig(recovery="retreat"),
+                           run=RunConfig(max_steps=80, audit_draws=50))  # fmt: skip
     loop = ClosedLoop(sphere_scene, cfg)
     assert isinstance(loop.contact, NewtonContactCost)
     out = loop.run().outcome
@@ -218,11 +235,14 @@ def test_contact_term_collides_the_gates_inflated_ellipsoids(sphere_scene):
     ``step_inflated_table`` for the loop's noise, Delta_ell and margin; "links" (default) keeps the hulls."""
     from planner.safety.link_ellipsoids import step_inflated_table
 
-    small = dict(mppi=MPPIConfig(sample_count=4, horizon=2), gate=False, collision="contact",
-                 contact_mesh_resolution=RESOLUTION)  # fmt: skip
-    loop = ClosedLoop(
-        sphere_scene, ClosedLoopConfig(contact_shapes="ellipsoids", contact_margin=0.02, **small)
-    )
+    def small(**collision) -> ClosedLoopConfig:
+        return ClosedLoopConfig(
+            mppi=MPPIConfig(sample_count=4, horizon=2),
+            gate=GateConfig(enabled=False),
+            collision=CollisionConfig(term="contact", contact_mesh_resolution=RESOLUTION, **collision),
+        )
+
+    loop = ClosedLoop(sphere_scene, small(contact_shapes="ellipsoids", contact_margin=0.02))
     model = loop.contact.contact
     robot = loop.robot
     assert model.link_ellipsoids is not None
@@ -234,7 +254,7 @@ def test_contact_term_collides_the_gates_inflated_ellipsoids(sphere_scene):
     for link, (centre, axes) in expected.items():
         np.testing.assert_allclose(model.link_ellipsoids[link][0], centre)
         np.testing.assert_allclose(model.link_ellipsoids[link][1], axes)
-    hulls = ClosedLoop(sphere_scene, ClosedLoopConfig(**small))
+    hulls = ClosedLoop(sphere_scene, small())
     assert hulls.contact.contact.link_ellipsoids is None
 
 
@@ -248,10 +268,8 @@ def test_franka_hearts_with_the_contact_term_needs_no_fallback():
     scene = scenes.load("scenes/franka_hearts.usda")
     cfg = ClosedLoopConfig(
         mppi=MPPIConfig(sample_count=100),
-        collision="contact",
-        contact_shapes="ellipsoids",
-        max_steps=60,
-        audit_draws=100,
+        collision=CollisionConfig(term="contact", contact_shapes="ellipsoids"),
+        run=RunConfig(max_steps=60, audit_draws=100),
     )
     out = ClosedLoop(scene, cfg).run().outcome
     assert out["success"] and out["steps"] <= 30, out

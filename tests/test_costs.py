@@ -10,6 +10,7 @@ import torch
 
 from planner.costs.rejection import RejectionPenalty
 from planner.costs.terms import PlannerCost, orientation_error
+from planner.costs.weights import CostWeights
 from planner.dynamics.rollout import IntegratorRollout
 from planner.mpc.mppi import MPPI, MPPIConfig
 
@@ -40,7 +41,7 @@ def test_orientation_error_is_one_minus_cos_angle():
 
 
 def test_composite_cost_matches_numpy_reference(rng):
-    cfg = MPPIConfig(alpha_p=10.0, alpha_o=0.1, alpha_limits=100.0, alpha_c=10.0)
+    cfg = CostWeights(alpha_p=10.0, alpha_o=0.1, alpha_limits=100.0, alpha_c=10.0)
     goal = np.array([0.3, 0.6, 0.0])
     lower, upper, vmax = np.array([-2.0, -2.0]), np.array([2.0, 1.0]), np.array([1.0, 0.5])
     contact = lambda states: states[..., 0].abs()  # noqa: E731  a stand-in force field [N]
@@ -95,22 +96,22 @@ def test_rejection_penalty_is_local_to_rejected_commands():
 
 def test_rejection_moves_the_plan_away_from_a_rejected_command():
     """The gate's re-optimisation: after rejecting u*, MPPI's new u* is farther from it."""
-    cfg = MPPIConfig(sample_count=256, horizon=10, temperature=0.05, rejection_radius=0.2)
+    cfg, weights = MPPIConfig(sample_count=256, horizon=10, temperature=0.05), CostWeights(rejection_radius=0.2)
     goal = planar_fk(torch.tensor([[0.8, 0.4]]))[0][0]
-    cost = PlannerCost(cfg, planar_fk, goal, dof=2)
+    cost = PlannerCost(weights, planar_fk, goal, dof=2)
     mppi = MPPI(cfg, IntegratorRollout(2, cfg.dt, sample_count=256, horizon=10), cost)
     state = torch.zeros(4)
     u_star = mppi.optimize(state, iterations=10).clone()
     cost.rejection.reject(u_star)
     u_new = mppi.optimize(state, iterations=10).clone()
-    assert (u_new - u_star).norm().item() > cfg.rejection_radius
+    assert (u_new - u_star).norm().item() > weights.rejection_radius
     assert "rejection" in cost.terms
 
 
 def test_mppi_with_cost_reaches_a_cartesian_goal():
     cfg = MPPIConfig(sample_count=200, horizon=15, temperature=0.1)
     goal = planar_fk(torch.tensor([[1.0, -0.6]]))[0][0]
-    cost = PlannerCost(cfg, planar_fk, goal, dof=2, velocity_limit=[1.0, 1.0])
+    cost = PlannerCost(CostWeights(), planar_fk, goal, dof=2, velocity_limit=[1.0, 1.0])
     mppi = MPPI(cfg, IntegratorRollout(2, cfg.dt, sample_count=200, horizon=15), cost)
     state = torch.zeros(4)
     for _ in range(80):
@@ -154,7 +155,7 @@ def test_full_planner_iteration_cuda_graph_capture(device, scenes_dir):
     cfg = MPPIConfig(sample_count=128, horizon=15)
     contact = RiskContourCost(robot, scene.obstacles, 0.05, MotionUncertainty(0.2, 0.2, True), cfg.dt, 2.5e-4,
                               sample_count=128, horizon=15, device=device)  # fmt: skip
-    cost = PlannerCost(cfg, WarpEndEffector(robot, device=device), scene.goal_position, dof=7,
+    cost = PlannerCost(CostWeights(), WarpEndEffector(robot, device=device), scene.goal_position, dof=7,
                        lower=robot.lower, upper=robot.upper, contact=contact, device=device)  # fmt: skip
     mppi = MPPI(cfg, IntegratorRollout(7, cfg.dt, sample_count=128, horizon=15, device=device), cost)
     mppi.state[:7] = torch.tensor(scene.start, dtype=torch.float32, device=device)
@@ -262,7 +263,7 @@ def test_risk_contour_cost_defaults_are_the_closed_loops(scenes_dir):
     import scenes
     from planner.costs.risk import INFLATION, PROBE_COUNT, RiskContourCost
     from planner.errors import InputError
-    from planner.loop.closed_loop import ClosedLoopConfig
+    from planner.loop.config import CollisionConfig
     from planner.safety.gate import MotionUncertainty
     from scenes.robots import load_robot
 
@@ -274,7 +275,7 @@ def test_risk_contour_cost_defaults_are_the_closed_loops(scenes_dir):
     assert cost.probe.shape == (PROBE_COUNT, 3) and cost.inflation == INFLATION
     # step inflation: the same std at every horizon step
     assert torch.equal(cost.joint_std[:, 0], cost.joint_std[:, -1])
-    loop = ClosedLoopConfig()
+    loop = CollisionConfig()
     assert (loop.risk_probe_points, loop.risk_inflation) == (PROBE_COUNT, INFLATION)
     with pytest.raises(InputError, match="probe_count"):
         RiskContourCost(load_robot("panda"), scene.obstacles, 0.05, motion, 0.02, 2.5e-4,

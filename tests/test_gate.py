@@ -59,7 +59,7 @@ def test_gate_ellipsoids_contain_the_noisy_next_links(rng):
 
 
 def test_refine_budget_only_trades_certificates_for_rejections(rng):
-    """The loop's gate_refine_budget: over moves near franka_hearts' hearts, the commands certified
+    """The loop's GateConfig.refine_budget: over moves near franka_hearts' hearts, the commands certified
     with a budget of 0 boxes are a subset of those with 250, which are a subset of those with 4000
     (a smaller budget never certifies more), and the refinement decides some checks."""
     import scenes
@@ -86,7 +86,7 @@ def test_refine_budget_only_trades_certificates_for_rejections(rng):
     none, some, many = (np.array(certified[b]) for b in (0, 250, 4000))
     assert np.all(some[none]) and np.all(many[some])
     assert many.sum() > none.sum() and 0 < none.sum() < len(none)
-    with pytest.raises(InputError, match="gate_refine_budget"):
-        from planner.loop.closed_loop import ClosedLoopConfig
+    with pytest.raises(InputError, match="gate.refine_budget = -1"):
+        from planner.loop.config import GateConfig
 
-        ClosedLoopConfig(gate_refine_budget=-1)
+        GateConfig(refine_budget=-1)

@@ -11,9 +11,10 @@ import torch
 from scipy.stats import chi2
 
 from planner.errors import InputError
-from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+from planner.loop.closed_loop import ClosedLoop
+from planner.loop.config import ClosedLoopConfig, CollisionConfig, DynamicsConfig, RunConfig
 from planner.loop.park import HoldModel, hold_command
-from planner.loop.select import StartNotHoldable
+from planner.loop.select import SelectConfig, StartNotHoldable
 from planner.mpc.mppi import MPPIConfig
 
 pytest.importorskip("planner.safety.certify")
@@ -78,12 +79,12 @@ def _hold_radius(loop, std: float) -> np.ndarray:
         scale = math.sqrt(chi2.ppf(1 - loop.budget.delta_ell, nq))
     else:
         scale = math.sqrt(nq / loop.budget.delta_ell)
-    return scale * sigma * np.sqrt((rho**2).sum(1)) + loop.config.hold_tolerance * rho.sum(1)
+    return scale * sigma * np.sqrt((rho**2).sum(1)) + loop.config.gate.hold_tolerance * rho.sum(1)
 
 
 def _in_hold_set(q, park, loop) -> bool:
     """q in S(park): sum_j (max(|q_j - p_j| - eps, 0) / (dt s))^2 <= r^2 (own arithmetic)."""
-    eps, sigma = loop.config.hold_tolerance, loop.config.mppi.dt * loop.motion.std
+    eps, sigma = loop.config.gate.hold_tolerance, loop.config.mppi.dt * loop.motion.std
     d = np.maximum(np.abs(q - park) - eps, 0.0)
     if sigma == 0:
         return not np.any(d > 0)
@@ -138,7 +139,10 @@ def _recertify(loop, scene, result, rng) -> int:
             centres0, axes0 = links.nominal(q_t)
             centres1, axes1 = links.nominal(park)
             # the gate inflates the start pose like the step's end, without the eps of the hold set
-            start = (centres0, inflate_axes(axes0, radius - loop.config.hold_tolerance * links.reach.sum(1)))
+            start = (
+                centres0,
+                inflate_axes(axes0, radius - loop.config.gate.hold_tolerance * links.reach.sum(1)),
+            )
             verdicts = fresh(centres1, inflate_axes(axes1, radius), start, delta_o)
             assert all(v == "certified" for v in verdicts), f"step {t}: the swept step is not certified"
             # the links along the nominal step and at landing points in S(park) are in the safe set
@@ -159,11 +163,11 @@ def test_every_applied_command_is_certified_over_random_scenes_seeds_and_noise()
     while trial < 6:
         scene = _random_scene(rng)
         cfg = ClosedLoopConfig(
-            mppi=MPPIConfig(sample_count=32, horizon=8, seed=trial, temperature=0.05, init_std=0.8),
-            risk_cost=trial % 3 == 2, max_steps=30, audit_draws=100, seed=trial, risk_probe_points=7,
-            max_reoptimizations=1, alternatives=2,
-        )  # fmt: skip
-        cfg.simulation.seed = trial
+            mppi=MPPIConfig(sample_count=32, horizon=8, temperature=0.05, init_std=0.8),
+            collision=CollisionConfig(enabled=trial % 3 == 2, risk_probe_points=7),
+            select=SelectConfig(max_reoptimizations=1, alternatives=2),
+            run=RunConfig(max_steps=30, audit_draws=100),
+        ).seeded(trial)
         loop = ClosedLoop(scene, cfg)
         try:
             result = loop.run()
@@ -242,7 +246,9 @@ def test_one_hold_step_stays_in_the_hold_set_with_probability_at_least_1_minus_d
 def test_a_start_that_cannot_be_held_is_refused_naming_the_obstacle_and_margin():
     hand = np.array([0.31, 0.0, 0.49])  # the ready pose's hand: the ball grazes it
     scene = _ball_scene([hand + [0.08, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", hand + [0.4, 0, 0])
-    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), max_steps=5))
+    loop = ClosedLoop(
+        scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), run=RunConfig(max_steps=5))
+    )
     with pytest.raises(StartNotHoldable, match=r"/World/Obstacles/Ball0.*margin -?[0-9.e+-]+") as error:
         loop.run()
     assert isinstance(error.value, InputError) and "\n" not in str(error.value)
@@ -250,7 +256,7 @@ def test_a_start_that_cannot_be_held_is_refused_naming_the_obstacle_and_margin()
 
 def test_bad_recovery_is_refused():
     with pytest.raises(InputError, match="recovery 'brake'"):
-        ClosedLoopConfig(recovery="brake")
+        SelectConfig(recovery="brake")
 
 
 @pytest.mark.slow
@@ -267,7 +273,9 @@ def test_wedge_case_of_docs_benchmarks_ends_without_uncertified_commands(scenes_
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
     task = generate_tasks(scene, 1, seed=0, through_obstacles=True, max_draws=200_000)[0]
     cfg = ClosedLoopConfig(
-        mppi=MPPIConfig(sample_count=100), dynamics=dynamics, max_steps=150, audit_draws=200
+        mppi=MPPIConfig(sample_count=100),
+        dynamics=DynamicsConfig(backend=dynamics),
+        run=RunConfig(max_steps=150, audit_draws=200),
     )
     result = ClosedLoop(scene, cfg, start=task.start, goal=task.goal_position).run()
     out = result.outcome
@@ -285,7 +293,12 @@ def test_a_tube_exit_reparks_where_the_arm_is_and_stops_when_nothing_can_be_cert
 
     hand = np.array([0.31, 0.0, 0.49])
     scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", hand + [0.45, 0, 0])
-    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), risk_cost=False))
+    loop = ClosedLoop(
+        scene,
+        ClosedLoopConfig(
+            mppi=MPPIConfig(sample_count=16, horizon=4), collision=CollisionConfig(enabled=False)
+        ),
+    )
     selector, start = loop.selector, np.array(READY)
 
     def select(q):
@@ -318,7 +331,10 @@ def test_detour_aims_beside_the_wedge_for_a_while_then_restores_the_goal():
     hand = np.array([0.31, 0.0, 0.49])
     goal = hand + [0.45, 0, 0]
     scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", goal)
-    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), recovery="detour"))
+    loop = ClosedLoop(
+        scene,
+        ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=SelectConfig(recovery="detour")),
+    )
     selector, start = loop.selector, np.array(READY)
     selector.reset(start)
     selector.hold_streak = selector.config.recover_after

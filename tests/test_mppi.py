@@ -156,9 +156,12 @@ def test_non_finite_costs_get_zero_weight():
 def test_config_rejects_bad_values():
     with pytest.raises(InputError, match="temperature"):
         MPPIConfig(temperature=0.0)
-    with pytest.raises(InputError, match="covariance"):
+    with pytest.raises(InputError, match="MPPIConfig.covariance = 'full': expected one of joint, joint_step"):
         MPPIConfig(covariance="full")
-    assert MPPIConfig().to_dict()["sample_count"] == 1000
+    with pytest.raises(InputError, match="MPPIConfig.shift_fill = 'mean': expected one of zero, last"):
+        MPPIConfig(shift_fill="mean")
+    with pytest.raises(InputError, match="knot_count"):
+        MPPIConfig(knot_count=3)
 
 
 @pytest.mark.cuda

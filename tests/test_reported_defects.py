@@ -10,8 +10,11 @@ import pytest
 import torch
 
 from planner.cli import main
+from planner.config_io import config_to_dict
+from planner.costs.weights import CostWeights
 from planner.dynamics.rollout import IntegratorRollout
-from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+from planner.loop.closed_loop import ClosedLoop
+from planner.loop.config import ClosedLoopConfig, RunConfig
 from planner.mpc.mppi import MPPI, MPPIConfig
 
 
@@ -50,27 +53,31 @@ def test_velocity_limit_scale_is_applied_once(scenes_dir):
 
     scene = scenes.load(scenes_dir / "sphere_radius.usda")
     scale = 0.5
-    mppi_cfg = MPPIConfig(sample_count=8, horizon=3, iterations=1, velocity_limit_scale=scale)
-    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=mppi_cfg, max_steps=1))
+    config = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=8, horizon=3, iterations=1),
+        costs=CostWeights(velocity_limit_scale=scale),
+        run=RunConfig(max_steps=1),
+    )
+    loop = ClosedLoop(scene, config)
     expected = torch.as_tensor(loop.robot.velocity_limits, dtype=torch.float32) * scale
     torch.testing.assert_close(loop.mppi.velocity_limit.cpu().float(), expected)
     torch.testing.assert_close(loop.cost.velocity_limit.cpu().float(), expected)
 
 
 def test_mppi_clamps_at_the_limit_it_is_given():
-    cfg = MPPIConfig(sample_count=32, horizon=4, init_std=2.0, velocity_limit_scale=0.25)
+    cfg = MPPIConfig(sample_count=32, horizon=4, init_std=2.0)
     limit = torch.tensor([0.4, 0.8])
     mppi = MPPI(cfg, IntegratorRollout(2, cfg.dt, sample_count=32, horizon=4), lambda x, u: -x[..., 0],
                 velocity_limit=limit)  # fmt: skip
     mppi.optimize(torch.zeros(4))
-    # the samples reach the given limit (not a further 0.25 of it)
+    # the samples reach the given limit (no scale applied on top: that is the closed loop's job)
     assert float(mppi.controls[..., 1].abs().max()) == pytest.approx(0.8, abs=1e-6)
     assert bool((mppi.controls.abs() <= limit + 1e-6).all())
 
 
 def test_success_radius_is_the_scenes_goal_radius():
     # MPPIConfig had a success_radius nobody read: success is the scene's goal sphere radius
-    assert "success_radius" not in MPPIConfig().to_dict()
+    assert "success_radius" not in config_to_dict(MPPIConfig())
 
 
 def test_certify_text_names_both_ends_of_a_swept_tube(capsys, scenes_dir):

@@ -189,10 +189,10 @@ def test_risk_cost_grid_matches_exact_field(scenes_dir, rng):
     with pytest.raises(ValueError, match="field"):
         RiskContourCost(robot, scene.obstacles, delta_o, motion, 0.02, 3e-4, field="volume", **kwargs)
     from planner.errors import InputError
-    from planner.loop.closed_loop import ClosedLoopConfig
+    from planner.loop.config import CollisionConfig
 
-    with pytest.raises(InputError, match="risk_field"):
-        ClosedLoopConfig(risk_field="volume")
+    with pytest.raises(InputError, match="collision.risk_field = 'volume': expected one of grid, exact"):
+        CollisionConfig(risk_field="volume")
 
 
 def test_risk_cost_grid_cuda_graph_capture(scenes_dir, device):
@@ -233,11 +233,12 @@ def test_risk_cost_grid_cuda_graph_capture(scenes_dir, device):
 
 def test_planner_with_grid_field_reaches_the_goal(scenes_dir):
     """The README's main job at small N with the grid risk cost (the default): goal, gate clean."""
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, RunConfig
     from planner.mpc.mppi import MPPIConfig
 
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
-    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=48), max_steps=60, audit_draws=20)
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=48), run=RunConfig(max_steps=60, audit_draws=20))
     loop = ClosedLoop(scene, cfg)
     assert loop.contact.field_mode == "grid"
     result = loop.run()

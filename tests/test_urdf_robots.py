@@ -465,12 +465,13 @@ def _reach_scene(robot_path: str, start, joint_offset: float):
 def test_gated_closed_loop_reaches_the_goal_on_the_cpu(robot_path, start, toy_urdf, tmp_path):
     """Two arms of example-robot-data and the toy URDF (primitives, a transmission and a mimic
     joint) plan with the safety gate on: every step certified, the goal reached."""
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, RunConfig
     from planner.mpc.mppi import MPPIConfig
 
     path = str(toy_urdf) if robot_path == "toy" else str(_arm(robot_path))
     scene = _reach_scene(path, start, 0.4)
-    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=32), max_steps=40, audit_draws=10)
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=32), run=RunConfig(max_steps=40, audit_draws=10))
     out = ClosedLoop(scene, cfg).run().outcome
     assert out["success"], out
     assert out["certified_steps"] == out["steps"] and out["uncertified_commands"] == 0

@@ -285,14 +285,17 @@ def _browser_screenshot(url: str, path) -> None:
 
 def test_live_viewer_holds_the_closed_loop_while_paused(scenes_dir, device):
     import scenes
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, GateConfig, RunConfig
     from planner.mpc.mppi import MPPIConfig
     from planner.viewer.feeds import attach_live_viewer, finish_live_view
     from planner.viewer.server import ViewerConfig
 
     scene = scenes.load(str(scenes_dir / "sphere_radius.usda"))
     config = ClosedLoopConfig(
-        mppi=MPPIConfig(sample_count=32, horizon=8), gate=False, max_steps=6, audit_draws=10
+        mppi=MPPIConfig(sample_count=32, horizon=8),
+        gate=GateConfig(enabled=False),
+        run=RunConfig(max_steps=6, audit_draws=10),
     )
     seen = []
     loop = ClosedLoop(scene, config, device=device, progress=lambda step, info: seen.append(step))
@@ -369,7 +372,8 @@ def test_record_frames_colour_a_fallback_by_its_own_check(run_record):
 
 def test_live_ellipsoids_take_the_certifiers_verdicts(scenes_dir):
     import scenes
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, GateConfig, RunConfig
     from planner.mpc.mppi import MPPIConfig
     from planner.safety.certify import VERDICT_NAMES
     from planner.viewer.feeds import attach_live_viewer
@@ -378,7 +382,9 @@ def test_live_ellipsoids_take_the_certifiers_verdicts(scenes_dir):
 
     scene = scenes.load(str(scenes_dir / "sphere_radius.usda"))
     config = ClosedLoopConfig(
-        mppi=MPPIConfig(sample_count=32, horizon=8), max_steps=3, audit_draws=10, certify_sos=False
+        mppi=MPPIConfig(sample_count=32, horizon=8),
+        gate=GateConfig(certify_sos=False),
+        run=RunConfig(max_steps=3, audit_draws=10),
     )
     loop = ClosedLoop(scene, config)
     viewer = attach_live_viewer(loop, ViewerConfig(port=_free_port(), geometry="collision", max_rate_hz=1e9))

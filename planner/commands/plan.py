@@ -25,7 +25,12 @@ the obstacle meshes), ``risk`` (risk of the inflated link ellipsoids), ``both`` 
 picks what the contact term collides (``links``: the link hulls; ``ellipsoids``: the gate's
 inflated link ellipsoids, which ``--collision contact`` alone needs to plan without rejections).
 
-``--out RUN`` writes RUN.npz and RUN.json (planner/loop/run_file.py). Progress goes to stderr
+``--out RUN`` writes RUN.npz and RUN.json (planner/loop/run_file.py); RUN.json records the whole
+nested ClosedLoopConfig (planner/loop/config.py) with the start and goal, and ``plan --config
+RUN.json`` reruns it: the recorded scene, start and goal unless a SCENE is given (then its own
+start and goal), every option given on the command line overriding the file's value (``--seed``
+sets all three seeds: sampler, noise, audit). The command line only fills the configs; their
+``__post_init__`` checks the values (an error names the option). Progress goes to stderr
 unless ``--json``. ``--task K`` replaces the scene's start and goal by task K of the scene's
 deterministic task list (planner/loop/tasks.py, seeded by ``--seed``).
 """
@@ -33,7 +38,6 @@ deterministic task list (planner/loop/tasks.py, seeded by ``--seed``).
 from __future__ import annotations
 
 import json
-import math
 import sys
 
 from planner.commands import positive_int as _positive_int
@@ -44,10 +48,19 @@ HELP = "plan and execute a risk-bounded trajectory from the scene's start to its
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("scene", help="scene file (.usda / .usd)")
+    parser.add_argument(
+        "scene", nargs="?", default=None, help="scene file (.usda / .usd; default: the --config run's scene)"
+    )
+    parser.add_argument(
+        "--config",
+        default=None,
+        metavar="RUN.json",
+        help="rerun the configuration a run record holds (its scene, start and goal too, unless given); "
+        "the options below override the file's values",
+    )
     parser.add_argument(
         "--dynamics",
-        default="integrator",
+        default=None,
         help="rollout model: integrator | newton | rmdesko | rmdesko-n | rmdesko-a | dku | lstm | mlp | transformer "
         "(default integrator)",
     )
@@ -78,13 +91,13 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:K (default cpu)")
     parser.add_argument(
-        "--seed", type=seed_type, default=0, metavar="S", help="seed of sampling and noise (default 0)"
+        "--seed", type=seed_type, default=None, metavar="S", help="seed of sampling and noise (default 0)"
     )
     parser.add_argument(
         "--steps", type=_positive_int, default=None, metavar="MAX", help="step budget (default 400)"
     )
     parser.add_argument(
-        "--simulator", default="integrator", help="the 'real' robot: integrator | newton (default integrator)"
+        "--simulator", default=None, help="the 'real' robot: integrator | newton (default integrator)"
     )
     parser.add_argument(
         "--motion-noise",
@@ -100,23 +113,24 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument(
         "--collision",
-        default="auto",
+        default=None,
         metavar="COST",
         help="MPPI's collision term: auto | risk | contact | both (default auto: both, the Newton contact "
         "force against the obstacle meshes plus the risk of the inflated link ellipsoids, on CUDA; risk on the CPU)",
     )
     parser.add_argument(
         "--contact-shapes",
-        choices=("links", "ellipsoids"),
-        default="links",
-        help="what the contact term collides: the links' hulls (default) or the gate's inflated link ellipsoids",
+        default=None,
+        metavar="SHAPES",
+        help="what the contact term collides: links (the links' hulls, default) | ellipsoids (the gate's "
+        "inflated link ellipsoids)",
     )
     parser.add_argument(
         "--risk-field",
-        choices=("grid", "exact"),
-        default="grid",
-        help="how the risk cost evaluates the Cantelli risk: a per-scene grid sampled trilinearly (default) "
-        "or the exact moment polynomials at every probe point; the gate is exact either way",
+        default=None,
+        metavar="FIELD",
+        help="how the risk cost evaluates the Cantelli risk: grid (a per-scene grid sampled trilinearly, "
+        "default) | exact (the moment polynomials at every probe point); the gate is exact either way",
     )
     parser.add_argument(
         "--threads",
@@ -129,10 +143,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-gate", action="store_true", help="ablation: apply u* without certification")
     parser.add_argument(
         "--gate-prediction",
-        choices=("declared", "model"),
-        default="declared",
-        help="what the gate certifies for a learned --dynamics: the nominal motion under the declared "
-        "noise (default; the proved containment bound) or the model's own mean and spread (the paper)",
+        default=None,
+        metavar="WHAT",
+        help="what the gate certifies for a learned --dynamics: declared (the nominal motion under the "
+        "declared noise, default; the proved containment bound) | model (the model's own mean and spread, "
+        "the paper's)",
     )
     parser.add_argument(
         "--task", type=int, default=None, metavar="K", help="use task K of the scene's task list"
@@ -142,6 +157,108 @@ def add_arguments(parser) -> None:
     from planner.viewer.feeds import add_view_arguments  # no viser import unless --view
 
     add_view_arguments(parser)
+
+
+#: flag -> (component of ClosedLoopConfig, its field) that the flag sets when given
+FLAGS = {
+    "--dynamics": ("dynamics", "backend", "dynamics"),
+    "--weights": ("dynamics", "weights", "weights"),
+    "--gate-prediction": ("dynamics", "gate_prediction", "gate_prediction"),
+    "--dt": ("mppi", "dt", "dt"),
+    "--samples": ("mppi", "sample_count", "samples"),
+    "--horizon": ("mppi", "horizon", "horizon"),
+    "--iterations": ("mppi", "iterations", "iterations"),
+    "--risk": ("gate", "delta", "risk"),
+    "--collision": ("collision", "term", "collision"),
+    "--contact-shapes": ("collision", "contact_shapes", "contact_shapes"),
+    "--risk-field": ("collision", "risk_field", "risk_field"),
+    "--steps": ("run", "max_steps", "steps"),
+}
+#: flag -> SimulationConfig field (RunConfig.simulation)
+SIMULATION_FLAGS = {
+    "--simulator": ("backend", "simulator"),
+    "--motion-noise": ("motion_noise", "motion_noise"),
+    "--observation-noise": ("observation_noise", "observation_noise"),
+}
+
+
+def read_recorded_run(path) -> dict:
+    """The JSON document of a run record (``RUN.json``, planner/loop/run_file.py) for ``--config``;
+    InputError names the file when it is missing, not JSON or not a run record with a config."""
+    import pathlib
+
+    from planner.loop.run_file import FORMAT
+
+    path = pathlib.Path(path)
+    if path.suffix != ".json":
+        path = path.with_name(path.name + ".json") if path.suffix != ".npz" else path.with_suffix(".json")
+    if not path.is_file():
+        raise InputError(f"--config {path}: no such run record")
+    try:
+        doc = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"--config {path}: not JSON ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+        raise InputError(f"--config {path}: not a riskmppi run record (format {found!r}, expected {FORMAT})")
+    config = doc.get("config")
+    if not isinstance(config, dict) or not isinstance(config.get("closed_loop"), dict):
+        raise InputError(f"--config {path}: the record holds no config.closed_loop table")
+    doc["path"] = path
+    return doc
+
+
+def build_config(args, recorded: dict | None = None):
+    """The ClosedLoopConfig of ``riskmppi plan``: the recorded run's (``--config``) or the defaults,
+    then every flag given on the command line. InputError names the flag or the file's key path."""
+    import dataclasses
+
+    from planner.config_io import config_from_dict
+    from planner.loop.config import ClosedLoopConfig
+
+    if recorded is None:
+        config = ClosedLoopConfig()
+    else:
+        try:
+            config = config_from_dict(
+                ClosedLoopConfig, recorded["config"]["closed_loop"], "config.closed_loop"
+            )
+        except InputError as exc:
+            raise InputError(f"--config {recorded['path']}: {exc}") from None
+    if args.seed is not None:
+        config = config.seeded(args.seed)
+    for flag, (component, name, dest) in FLAGS.items():
+        value = getattr(args, dest)
+        if value is not None:
+            try:
+                setattr(config, component, dataclasses.replace(getattr(config, component), **{name: value}))
+            except InputError as exc:
+                raise InputError(f"{flag}: {exc}") from None
+    if args.no_gate:
+        config.gate = dataclasses.replace(config.gate, enabled=False)
+    simulation = {name: getattr(args, dest) for name, dest in SIMULATION_FLAGS.values()}
+    simulation = {name: value for name, value in simulation.items() if value is not None}
+    if simulation:
+        try:
+            run = config.run
+            config.run = dataclasses.replace(
+                run, simulation=dataclasses.replace(run.simulation, **simulation)
+            )
+        except InputError as exc:
+            flags = ", ".join(f for f, (name, _) in SIMULATION_FLAGS.items() if name in simulation)
+            raise InputError(f"{flags}: {exc}") from None
+    return config
+
+
+def _recorded_scene(recorded: dict) -> str:
+    """The recorded scene path, as written or (a relative one) beside the run record."""
+    import pathlib
+
+    path = pathlib.Path(recorded["scene"])
+    beside = recorded["path"].parent / path
+    if not path.is_file() and not path.is_absolute() and beside.is_file():
+        return str(beside)
+    return str(path)
 
 
 def _check_goal_in_reach(scene, goal) -> None:
@@ -162,74 +279,43 @@ def _check_goal_in_reach(scene, goal) -> None:
 
 
 def run(args) -> int:
+    import numpy as np
+
     import scenes
     from planner.device import resolve_device
-    from planner.dynamics.simulation import SimulationConfig
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
-    from planner.mpc.mppi import MPPIConfig
+    from planner.loop.closed_loop import ClosedLoop
 
-    if args.risk is not None and not (math.isfinite(args.risk) and 0.0 < args.risk < 1.0):
-        raise InputError(f"--risk {args.risk}: expected a number in (0, 1)")
-    from planner.dynamics.learned import LEARNED_MODELS
-
-    if args.dynamics not in ("integrator", "newton", *LEARNED_MODELS):
-        raise InputError(
-            f"--dynamics {args.dynamics!r}: expected integrator, newton or {', '.join(LEARNED_MODELS)}"
-        )
-    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
-        raise InputError(f"--dt {args.dt}: expected a positive step [s]")
-    if args.simulator not in ("integrator", "newton"):
-        raise InputError(f"--simulator {args.simulator!r}: expected integrator or newton")
-    from planner.loop.closed_loop import COLLISION_COSTS
-
-    if args.collision not in COLLISION_COSTS:
-        raise InputError(f"--collision {args.collision!r}: expected {', '.join(COLLISION_COSTS)}")
+    recorded = None if args.config is None else read_recorded_run(args.config)
+    config = build_config(args, recorded)
+    scene_path = args.scene
+    if scene_path is None:
+        if recorded is None or not recorded.get("scene"):
+            raise InputError("plan: give a SCENE file, or --config RUN.json of a run that recorded its scene")
+        scene_path = _recorded_scene(recorded)
     device = resolve_device(args.device)
     threads = args.threads if args.threads is not None else (1 if device == "cpu" else None)
     if threads is not None:
         import torch
 
         torch.set_num_threads(threads)
-    scene = scenes.load(args.scene)
-    mppi = MPPIConfig(seed=args.seed, **({} if args.dt is None else {"dt": args.dt}))
-    for name, value in (
-        ("sample_count", args.samples),
-        ("horizon", args.horizon),
-        ("iterations", args.iterations),
-    ):
-        if value is not None:
-            setattr(mppi, name, value)
-    mppi.__post_init__()
-    sim = SimulationConfig(backend=args.simulator, seed=args.seed,
-                           motion_noise=args.motion_noise if args.motion_noise is not None else scene.motion_noise
-                           or SimulationConfig().motion_noise,
-                           observation_noise=args.observation_noise)  # fmt: skip
-    config = ClosedLoopConfig(
-        mppi=mppi,
-        simulation=sim,
-        dynamics=args.dynamics,
-        weights=args.weights,
-        delta=args.risk,
-        gate=not args.no_gate,
-        gate_prediction=args.gate_prediction,
-        collision=args.collision,
-        contact_shapes=args.contact_shapes,
-        risk_field=args.risk_field,
-        seed=args.seed,
-        max_steps=args.steps or ClosedLoopConfig.max_steps,
-    )
+    scene = scenes.load(scene_path)
     start = goal = None
     if args.task is not None:
         from planner.loop.tasks import generate_tasks
 
         if args.task < 0:
             raise InputError(f"--task {args.task}: expected a task index >= 0")
-        task = generate_tasks(scene, args.task + 1, seed=args.seed)[args.task]
+        task = generate_tasks(scene, args.task + 1, seed=config.mppi.seed)[args.task]
         start, goal = task.start, task.goal_position
+    elif recorded is not None and args.scene is None:
+        problem = recorded["config"]
+        start = None if problem.get("start") is None else np.asarray(problem["start"], dtype=np.float64)
+        goal = None if problem.get("goal") is None else np.asarray(problem["goal"], dtype=np.float64)
     _check_goal_in_reach(scene, scene.goal_position if goal is None else goal)
     blocked = scene.goal_blocked(goal)  # a goal inside an obstacle's Delta contour (scenes/scene.py)
     if blocked is not None:
         raise InputError(blocked)
+    mppi = config.mppi
 
     def progress(step: int, info: dict) -> None:
         if step % 10 == 0:
@@ -250,19 +336,19 @@ def run(args) -> int:
     result = loop.run()
     outcome = {
         **result.outcome,
-        "scene": str(args.scene),
+        "scene": str(scene_path),
         "robot": loop.robot.name,
-        "dynamics": args.dynamics,
+        "dynamics": config.dynamics.backend,
         "device": device,
         "samples": mppi.sample_count,
         "horizon": mppi.horizon,
-        "seed": args.seed,
+        "seed": mppi.seed,
     }
     result.outcome = outcome
     if args.out:
         from planner.loop.run_file import save_run
 
-        save_run(args.out, result, scene_path=str(args.scene), robot=loop.robot.name)
+        save_run(args.out, result, scene_path=str(scene_path), robot=loop.robot.name)
     if args.json:
         print(json.dumps(outcome))
         finish_live_view(viewer, loop, result)  # --view: replay until Ctrl+C

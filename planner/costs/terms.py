@@ -28,7 +28,7 @@ from collections.abc import Callable
 import torch
 
 from planner.costs.rejection import RejectionPenalty
-from planner.mpc.mppi import MPPIConfig
+from planner.costs.weights import CostWeights
 
 __all__ = [
     "PlannerCost",
@@ -120,7 +120,7 @@ class WarpEndEffector:
 class PlannerCost:
     """The composite per-step cost, a ``CostFunction`` for planner.mpc.mppi.MPPI.
 
-    config: weights (alpha_p, alpha_o, alpha_limits, alpha_c, alpha_rejection, rejection_radius).
+    config: CostWeights (alpha_p, alpha_o, alpha_limits, alpha_c, alpha_rejection, rejection_radius).
     kinematics: end-effector FK (see module doc). goal_position: (3,) [m]. dof: nq.
     goal_rotation: (3, 3) target orientation (None: no orientation term; the closed loop passes
     the start pose's orientation). lower, upper: (nq,) [rad]; velocity_limit: (nq,) [rad/s].
@@ -129,7 +129,7 @@ class PlannerCost:
 
     def __init__(
         self,
-        config: MPPIConfig,
+        config: CostWeights,
         kinematics: Kinematics,
         goal_position,
         *,

@@ -110,17 +110,17 @@ def nominal_trajectory(
         s = np.linspace(0.0, 1.0, config.waypoint_count + 1)[:, None]
         return start + s * (goal - start)
     from planner.dynamics.simulation import SimulationConfig
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, GateConfig, RunConfig
 
     free = dataclasses.replace(scene, obstacles=[])
     loop_config = ClosedLoopConfig(
-        mppi=MPPIConfig(dt=config.dt, seed=config.seed),
-        simulation=SimulationConfig(dt=config.dt, motion_noise=None, seed=config.seed),
-        dynamics="integrator",
-        gate=False,
-        max_steps=config.waypoint_count,
-        seed=config.seed,
-    )
+        mppi=MPPIConfig(dt=config.dt),
+        gate=GateConfig(enabled=False),
+        run=RunConfig(
+            max_steps=config.waypoint_count, simulation=SimulationConfig(dt=config.dt, motion_noise=None)
+        ),
+    ).seeded(config.seed)
     result = ClosedLoop(free, loop_config).run()
     q = np.asarray(result.arrays["q_true"], dtype=np.float64)
     if log:

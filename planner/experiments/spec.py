@@ -159,7 +159,8 @@ def _check_number(source: str, key: str, value, low: float, high: float, *, open
 
 
 def _check_parameters(source: str, raw) -> dict[str, list]:
-    from planner.loop.closed_loop import COLLISION_COSTS
+    from planner.config_io import parse_mode
+    from planner.loop.config import CollisionTerm
     from planner.safety.gate import MotionUncertainty
 
     if not isinstance(raw, dict):
@@ -193,11 +194,10 @@ def _check_parameters(source: str, raw) -> dict[str, list]:
                 elif key == "dt":
                     _check_number(source, "parameters.dt", v, 0.0, 10.0)
                 elif key == "collision":
-                    if v not in COLLISION_COSTS:
-                        raise _fail(
-                            source,
-                            f"parameters.collision = {v!r}: expected one of {', '.join(COLLISION_COSTS)}",
-                        )
+                    try:
+                        parse_mode(CollisionTerm, v, "parameters.collision")
+                    except InputError as exc:
+                        raise _fail(source, str(exc)) from None
                 elif key == "motion_noise":
                     if not isinstance(v, str):
                         raise _fail(
@@ -481,8 +481,10 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
     import torch
 
     import scenes
+    from planner.costs.weights import CostWeights
     from planner.dynamics.simulation import SimulationConfig
-    from planner.loop.closed_loop import ClosedLoop, ClosedLoopConfig, resolve_collision
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, CollisionConfig, DynamicsConfig, GateConfig, RunConfig
     from planner.loop.select import StartNotHoldable, refused_outcome
     from planner.mpc.mppi import MPPIConfig
 
@@ -497,27 +499,26 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
     if "motion_noise" in p:
         scene = dc.replace(scene, motion_noise=p["motion_noise"])
     seed = int(run["seed"])
-    mppi_fields = {"seed": seed}
+    mppi_fields = {}
     for name, field in (("samples", "sample_count"), ("horizon", "horizon"), ("dt", "dt")):
         if name in p:
             mppi_fields[field] = p[name]
+    weights = {}
     if "cost_weights" in p:
-        mppi_fields["alpha_p"], mppi_fields["alpha_o"] = (float(v) for v in p["cost_weights"])
-    mppi = MPPIConfig(**mppi_fields)
+        weights["alpha_p"], weights["alpha_o"] = (float(v) for v in p["cost_weights"])
+    simulation = SimulationConfig(motion_noise=scene.motion_noise or SimulationConfig().motion_noise)
     config = ClosedLoopConfig(
-        mppi=mppi,
-        simulation=SimulationConfig(
-            motion_noise=scene.motion_noise or SimulationConfig().motion_noise, seed=seed
-        ),
-        dynamics=run["dynamics"],
-        collision=p.get("collision", "auto"),
-        delta=p.get("delta"),
-        seed=seed,
-    )
-    config.max_steps = int(p.get("max_steps", config.max_steps))
+        mppi=MPPIConfig(**mppi_fields),
+        costs=CostWeights(**weights),
+        dynamics=DynamicsConfig(backend=run["dynamics"]),
+        gate=GateConfig(delta=p.get("delta")),
+        collision=CollisionConfig(term=p.get("collision", "auto")),
+        run=RunConfig(max_steps=int(p.get("max_steps", RunConfig.max_steps)), simulation=simulation),
+    ).seeded(seed)
+    mppi = config.mppi
     shared_key = json.dumps([run["scene_path"], scene.motion_noise, p.get("delta"), mppi.sample_count,
-                             mppi.horizon, mppi.dt, resolve_collision(config.collision, device),
-                             config.max_steps, device])  # fmt: skip
+                             mppi.horizon, mppi.dt, config.collision.resolved(device).value,
+                             config.run.max_steps, device])  # fmt: skip
     shared = cache.setdefault("shared", {}).get(shared_key, {})
     wall = time.perf_counter()
     loop = ClosedLoop(scene, config, device=device, start=run["start"], goal=run["goal_position"], **shared)
@@ -539,7 +540,7 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
         dt=mppi.dt,
         samples=mppi.sample_count,
         horizon=mppi.horizon,
-        max_steps=config.max_steps,
+        max_steps=config.run.max_steps,
         motion_noise=scene.motion_noise,
         delta=loop.budget.delta,
         outcome=outcome,

@@ -15,16 +15,17 @@ execute -> record::
 
 The loop always holds a committed park certified for holding (DESIGN.md, "Always a certified
 place to stop"); the start must be one, else ``run`` raises StartNotHoldable (an InputError naming
-the link, the obstacle and the margin). With ``gate=False`` (ablation) every u* is applied
+the link, the obstacle and the margin). With ``GateConfig.enabled=False`` (ablation) every u* is applied
 uncertified and the outcome says so (``gate: "off (UNSAFE)"``, ``uncertified_commands``).
+The settings are planner/loop/config.py's ClosedLoopConfig, one dataclass per component.
 
-MPPI's collision term (``ClosedLoopConfig.collision``, reported as the outcome's ``collision``):
+MPPI's collision term (``CollisionConfig.term``, reported as the outcome's ``collision``):
 ``contact`` alpha_c times Newton's contact force against each obstacle's scanned mesh, else its
 risk-contour boundary at Delta_o (the paper's cost; planner.costs.contact.NewtonContactCost), the robot
 being its links' convex hulls (``contact_shapes="links"``, default) or polytopes around the link
 ellipsoids the gate certifies after one step plus ``contact_margin`` (``"ellipsoids"``); ``risk``
 alpha_c times the Cantelli risk at probe points of those inflated ellipsoids
-(planner.costs.risk.RiskContourCost); ``both`` their sum; ``none`` without a term (``risk_cost``
+(planner.costs.risk.RiskContourCost); ``both`` their sum; ``none`` without a term (``CollisionConfig.enabled``
 False, or a scene without obstacles). ``auto`` is ``both`` on CUDA and ``risk`` on the CPU, where
 Newton's collision over N H worlds is slow (2-core CPU, N = 200, H = 15: 0.1-1.4 s per iteration).
 
@@ -41,171 +42,32 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from planner.config_io import config_to_dict
+from planner.costs.collision import CollisionSum
+from planner.costs.contact import NewtonContactCost
+from planner.costs.risk import RiskContourCost
+from planner.costs.terms import PlannerCost, WarpEndEffector
+from planner.dynamics.rollout import make_rollout
 from planner.dynamics.simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
-from planner.loop.park import HOLD_TOLERANCE, HoldModel
+from planner.errors import InputError
+from planner.loop.config import ClosedLoopConfig, CollisionTerm, ContactShapes, GatePrediction
+from planner.loop.metrics import audit_collisions, outcome_metrics
+from planner.loop.park import HoldModel
 from planner.loop.record import STAGES, RunRecorder, StepRecord
-from planner.loop.select import CommandSelector, DecisionKind, Recovery, SelectConfig
-from planner.mpc.mppi import MPPI, MPPIConfig
+from planner.loop.select import CommandSelector, DecisionKind
+from planner.mpc.mppi import MPPI
+from planner.safety.adapter import scene_certifier
 from planner.safety.gate import CertificationGate, MotionUncertainty, RiskBudget, risk_budget
+from planner.safety.link_ellipsoids import LinkEllipsoids, joint_reach, step_inflated_table
 from planner.timing import StageTimer
-from scenes.meshing import CONTACT_MESH_RESOLUTION
+from scenes.robots import load_scene_robot
 
-__all__ = ["ClosedLoopConfig", "ClosedLoop", "RunResult", "STAGES", "COLLISION_COSTS", "resolve_collision"]
-COLLISION_COSTS = ("auto", "risk", "contact", "both")
-
-
-def resolve_collision(collision: str, device: str) -> str:
-    """``risk`` | ``contact`` | ``both`` for a ``ClosedLoopConfig.collision`` value on ``device``
-    (``auto``: ``both`` on CUDA, ``risk`` on the CPU). Raises InputError for other values."""
-    if collision not in COLLISION_COSTS:
-        from planner.errors import InputError
-
-        raise InputError(f"collision {collision!r}: expected one of {', '.join(COLLISION_COSTS)}")
-    if collision == "auto":
-        return "both" if str(device).startswith("cuda") else "risk"
-    return collision
-
-
-@dataclass
-class ClosedLoopConfig:
-    """Settings of one closed-loop run; ``mppi.dt`` is also the simulator's control period."""
-
-    mppi: MPPIConfig = field(default_factory=MPPIConfig)
-    simulation: SimulationConfig = field(default_factory=SimulationConfig)
-    dynamics: str = "integrator"
-    """Rollout backend of the planner: ``integrator`` | ``newton`` | a learned model name."""
-    weights: str | None = None
-    """Weights file of a learned backend (None: the shipped one)."""
-    gate_prediction: str = "declared"
-    """What the safety gate certifies for a learned backend: ``declared`` (the nominal next pose
-    q + dt u under the scene's declared motion-noise distribution, the model the Delta_ell
-    containment bound is proved for) or ``model`` (the learned model's own mean and spread, the
-    paper's Algorithm 1 line 9; RM-DeSKO's spread is not calibrated, docs/learned_dynamics.md, so
-    the containment bound then rests on the model). Nominal backends always use the declared noise."""
-    max_steps: int = 400
-    """Step budget; success must happen within it."""
-    delta: float | None = None
-    """Risk tolerance Delta (None: the scene's)."""
-    zbar: int | None = None
-    """Planning-cycle bound of the risk budget (None: the scene's maxPlanningCycles, else max_steps)."""
-    ellipsoid_share: float = 0.5
-    """Share of Delta spent on ellipsoid containment: zbar Delta_ell = share Delta."""
-    gate: bool = True
-    """Run the safety gate (False only for ablations: every u* is then applied uncertified)."""
-    swept: bool = True
-    """Certify the swept motion between the poses, not only the next pose."""
-    collision: str = "auto"
-    """MPPI's collision term (module docstring): ``contact`` (Newton contact force against the
-    obstacle meshes, the paper's), ``risk`` (risk of the inflated link ellipsoids), ``both`` (their
-    sum) or ``auto`` (``both`` on CUDA, ``risk`` on the CPU)."""
-    contact_shapes: str = "links"
-    """What of the robot the ``contact`` term collides: ``links`` (the links' convex collision
-    hulls, the paper's) or ``ellipsoids`` (polytopes around the link ellipsoids the gate certifies
-    after one step, inflated for the motion noise, plus ``contact_margin``: zero exactly where the
-    gate has room to certify, so ``collision="contact"`` alone plans without rejections, but 14x
-    dearer on an H100; module docstring)."""
-    contact_margin: float = 0.015
-    """Clearance [m] added to the ``ellipsoids`` of the contact term: the gate's Bernstein bounds
-    need a little room to certify, and the 24-cell contour misses up to 3 mm of the surface."""
-    contact_triangle_pairs: int | None = None
-    """Newton's mesh triangle-pair buffer per predicted state of the contact term (None: its
-    default, 256); pairs beyond it are dropped (with Newton's warning), which lowers the force of
-    states deep in an obstacle but keeps it positive."""
-    contact_mesh_resolution: int = CONTACT_MESH_RESOLUTION
-    """Marching-cubes cells along the longest side of an obstacle's risk-contour mesh (obstacles
-    without a scanned mesh) for the ``contact`` term (default: scenes.meshing's, chosen for speed)."""
-    risk_cost: bool = True
-    """False: no collision term in MPPI's cost at all, whatever ``collision`` says (ablations)."""
-    risk_inflation: str = "step"
-    """Link-ellipsoid inflation of the risk cost at horizon step h: ``step`` (the gate's one-step
-    noise, what the closed loop will have to certify there) or ``accumulated`` (open-loop spread
-    after h + 1 steps; blocks narrow passages such as franka_hearts' gap)."""
-    risk_probe_points: int = 26
-    """Points per link ellipsoid of the risk cost: 7 (centre, column ends) or more (centre + sphere);
-    thin ellipsoids (the Panda hand) need more to be seen near an obstacle."""
-    risk_field: str = "grid"
-    """How the risk cost evaluates the Cantelli risk: ``grid`` (a per-scene grid of the margin
-    P2 / std(o), sampled trilinearly in float32: kernels/risk_grid.py) or ``exact`` (the moment
-    polynomials in float64 at every probe). The gate is exact either way."""
-    certify_sos: bool = False
-    """Let the gate's certifier run its SOS stage on checks the sound bounds leave undecided
-    (seconds per program on a CPU; off: undecided counts as not certified)."""
-    gate_refine_budget: int | None = None
-    """Boxes of the certifier's host-side Bernstein refinement per undecided check in the gate
-    (None: ``CertifyConfig.refine_budget``, 4000). Near an obstacle it decides the checks the fixed
-    Bernstein levels leave, at ~30 ms per check on the 2-core CPU; a smaller budget is faster and
-    only rejects more, never certifies more. What it costs depends on how close the plans come:
-    250 boxes left franka_hearts' gated runs unchanged, but sphere_radius with the bare link
-    hulls as the only collision term (plans that graze the contour) then failed (592 rejections
-    in 80 steps, against 159 and the goal in 38 steps with 4000)."""
-    max_reoptimizations: int = 3
-    """Re-optimisations after a rejection before the alternatives (Algorithm 1, lines 10-12)."""
-    alternatives: int = 4
-    """After the re-optimisations: first commands of this many lowest-cost samples tried by the
-    gate before the arm holds."""
-    reoptimize_iterations: int = 1
-    """MPPI iterations per re-optimisation."""
-    recovery: str = "detour"
-    """How the command choice leaves a wedge after ``recover_after`` hold steps in a row:
-    ``none`` | ``persist`` | ``repel`` | ``explore`` | ``retreat`` | ``subgoal`` | ``detour`` (planner/loop/select.py;
-    measured in docs/benchmarks.md)."""
-    recover_after: int = 3
-    """Hold steps in a row before the recovery acts."""
-    hold_tolerance: float = HOLD_TOLERANCE
-    """eps [rad] of the hold sets (planner/loop/park.py): float32 rounding of the simulated state."""
-    shown_rollouts: int = 8
-    """Lowest-cost rollouts recorded per step (end-effector paths) for the viewer."""
-    audit_draws: int = 200
-    """Obstacle realisations drawn for the collision-frequency audit of the executed path."""
-    seed: int = 0
-
-    def __post_init__(self):
-        resolve_collision(self.collision, "cpu")  # raises InputError naming the option
-        if self.risk_field not in ("grid", "exact"):
-            from planner.errors import InputError
-
-            raise InputError(f"risk_field {self.risk_field!r}: expected 'grid' or 'exact'")
-        self.select_config()  # raises InputError naming a bad recovery setting
-        if not (np.isfinite(self.hold_tolerance) and self.hold_tolerance > 0):
-            from planner.errors import InputError
-
-            raise InputError(f"hold_tolerance {self.hold_tolerance}: expected a finite value > 0 [rad]")
-        if self.contact_shapes not in ("ellipsoids", "links"):
-            from planner.errors import InputError
-
-            raise InputError(f"contact_shapes {self.contact_shapes!r}: expected 'ellipsoids' or 'links'")
-        if not (np.isfinite(self.contact_margin) and self.contact_margin >= 0):
-            from planner.errors import InputError
-
-            raise InputError(f"contact_margin {self.contact_margin}: expected a finite value >= 0 [m]")
-        if self.gate_refine_budget is not None and int(self.gate_refine_budget) < 0:
-            from planner.errors import InputError
-
-            raise InputError(f"gate_refine_budget {self.gate_refine_budget}: expected >= 0 boxes")
-        if self.contact_triangle_pairs is not None and int(self.contact_triangle_pairs) < 1:
-            from planner.errors import InputError
-
-            raise InputError(f"contact_triangle_pairs {self.contact_triangle_pairs}: expected >= 1 per state")
-        if int(self.contact_mesh_resolution) < 4:
-            from planner.errors import InputError
-
-            raise InputError(f"contact_mesh_resolution {self.contact_mesh_resolution}: expected >= 4 cells")
-
-    def select_config(self) -> SelectConfig:
-        """The command choice's settings."""
-        return SelectConfig(
-            max_reoptimizations=self.max_reoptimizations, alternatives=self.alternatives,
-            reoptimize_iterations=self.reoptimize_iterations, recovery=Recovery.parse(self.recovery),
-            recover_after=self.recover_after,
-        )  # fmt: skip
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+__all__ = ["ClosedLoop", "RunResult", "STAGES"]
 
 
 @dataclass
@@ -223,7 +85,7 @@ class ClosedLoop:
 
     scene: scenes.scene.Scene. config: ClosedLoopConfig. device: ``cpu`` | ``cuda:K``.
     certify: the gate's Certifier (default: planner.safety.certify on the scene, at Delta_o).
-    contact: optional ContactCost for the MPPI cost, replacing the one ``config.collision`` names
+    contact: optional ContactCost for the MPPI cost, replacing the one ``config.collision`` builds
     (its ``name`` attribute, else ``custom``, is reported as ``collision``; share one between runs
     of the same scene and sizes to build it once, see ``collision_cost``).
     progress: called as progress(step, info dict) after every step.
@@ -241,10 +103,6 @@ class ClosedLoop:
         start=None,
         goal=None,
     ):
-        from planner.costs.terms import PlannerCost, WarpEndEffector
-        from planner.dynamics.rollout import make_rollout
-        from scenes.robots import load_scene_robot
-
         self.scene, self.config, self.device, self.progress = (
             scene,
             config or ClosedLoopConfig(),
@@ -252,26 +110,22 @@ class ClosedLoop:
             progress,
         )
         cfg = self.config
-        if cfg.gate_prediction not in ("declared", "model"):
-            raise ValueError(f"gate_prediction {cfg.gate_prediction!r}: expected 'declared' or 'model'")
         self.robot = load_scene_robot(scene)
         nq = self.robot.nq
         self.start = np.asarray(scene.start if start is None else start, dtype=np.float64)
         self.goal = np.asarray(scene.goal_position if goal is None else goal, dtype=np.float64)
         if self.start.shape != (nq,):
-            from planner.errors import InputError
-
             raise InputError(f"start: the robot {self.robot.name} has {nq} joints, got {self.start.shape}")
-        delta = scene.delta if cfg.delta is None else cfg.delta
-        zbar = cfg.zbar or scene.max_planning_cycles or cfg.max_steps
-        self.budget = risk_budget(delta, zbar, cfg.ellipsoid_share)
-        mcfg = cfg.mppi
+        gcfg, mcfg = cfg.gate, cfg.mppi
+        delta = scene.delta if gcfg.delta is None else gcfg.delta
+        zbar = gcfg.zbar or scene.max_planning_cycles or cfg.run.max_steps
+        self.budget = risk_budget(delta, zbar, gcfg.ellipsoid_share)
         self.fk = WarpEndEffector(self.robot, device=device)
         _, start_rotation = self.fk(torch.tensor(self.start[None], dtype=torch.float32, device=device))
         velocity_limit = (
-            torch.as_tensor(self.robot.velocity_limits, dtype=torch.float32) * mcfg.velocity_limit_scale
+            torch.as_tensor(self.robot.velocity_limits, dtype=torch.float32) * cfg.costs.velocity_limit_scale
         )
-        sim_cfg = SimulationConfig(**{**cfg.simulation.to_dict(), "dt": mcfg.dt})
+        sim_cfg = SimulationConfig(**{**config_to_dict(cfg.run.simulation), "dt": mcfg.dt})
         if sim_cfg.motion_noise == DEFAULT_MOTION_NOISE and scene.motion_noise is not None:
             sim_cfg.motion_noise = scene.motion_noise
         self.simulation_config = sim_cfg
@@ -282,30 +136,26 @@ class ClosedLoop:
         self.collision = "none" if contact is None else getattr(contact, "name", "custom")
         self.contact = contact
         self.cost = PlannerCost(
-            mcfg, self.fk, self.goal, dof=nq, goal_rotation=start_rotation[0], lower=self.robot.lower,
+            cfg.costs, self.fk, self.goal, dof=nq, goal_rotation=start_rotation[0], lower=self.robot.lower,
             upper=self.robot.upper, velocity_limit=velocity_limit, contact=contact, device=device,
         )  # fmt: skip
         self.rollout = make_rollout(
-            cfg.dynamics,
+            cfg.dynamics.backend,
             dof=nq,
             dt=mcfg.dt,
             sample_count=mcfg.sample_count,
             horizon=mcfg.horizon,
             device=device,
             robot=self.robot,
-            weights=cfg.weights,
+            weights=cfg.dynamics.weights,
         )
         self.mppi = MPPI(mcfg, self.rollout, self.cost, velocity_limit=velocity_limit.to(device))
         self.simulation = ArmSimulation(nq, 1, sim_cfg, robot=self.robot, device=device)
         self.gate = None
-        if cfg.gate:
-            from planner.safety.link_ellipsoids import LinkEllipsoids
-
+        if gcfg.enabled:
             if certify is None:
-                from planner.safety.adapter import scene_certifier
-
                 certify = scene_certifier(
-                    scene, device=device, use_sos=cfg.certify_sos, refine_budget=cfg.gate_refine_budget
+                    scene, device=device, use_sos=gcfg.certify_sos, refine_budget=gcfg.refine_budget
                 )
             self.gate = CertificationGate(
                 LinkEllipsoids(self.robot),
@@ -313,16 +163,14 @@ class ClosedLoop:
                 self.budget,
                 motion,
                 mcfg.dt,
-                swept=cfg.swept,
+                swept=gcfg.swept,
             )
-        from planner.safety.link_ellipsoids import joint_reach
-
         self.hold_model = HoldModel(
             mcfg.dt, motion.mean, motion.std, self.budget.delta_ell, motion.distribution, nq,
-            joint_reach(self.robot), cfg.hold_tolerance,
+            joint_reach(self.robot), gcfg.hold_tolerance,
         )  # fmt: skip
         self.selector = CommandSelector(
-            self.gate, self.mppi, self.cost, self._predict, self.hold_model, cfg.select_config(),
+            self.gate, self.mppi, self.cost, self._predict, self.hold_model, cfg.select,
             velocity_limit=velocity_limit.double().numpy(), device=device,
         )  # fmt: skip
 
@@ -330,44 +178,38 @@ class ClosedLoop:
     def contact_ellipsoids(robot, cfg: ClosedLoopConfig, budget: RiskBudget, motion) -> dict:
         """{link: (centre, axes)} in the link frames [m] that ``contact_shapes="ellipsoids"``
         collides: the gate's one-step inflation for ``motion`` at Delta_ell, plus ``contact_margin``."""
-        from planner.safety.link_ellipsoids import step_inflated_table
-
         std = np.full(robot.nq, cfg.mppi.dt * motion.std)
-        return step_inflated_table(robot, std, budget.delta_ell, motion.distribution, cfg.contact_margin)
+        return step_inflated_table(
+            robot, std, budget.delta_ell, motion.distribution, cfg.collision.contact_margin
+        )
 
     @staticmethod
     def collision_cost(scene, cfg: ClosedLoopConfig, robot, budget: RiskBudget, motion, device: str):
-        """The ContactCost ``cfg.collision`` names on ``device`` (None: no collision term)."""
-        mode = resolve_collision(cfg.collision, device)
-        if not cfg.risk_cost or not scene.obstacles:
+        """The ContactCost ``cfg.collision`` describes on ``device`` (None: no collision term)."""
+        ccfg, mcfg, terms = cfg.collision, cfg.mppi, []
+        mode = ccfg.resolved(device)
+        if not ccfg.enabled or not scene.obstacles:
             return None
-        mcfg, terms = cfg.mppi, []
-        if mode in ("risk", "both"):
-            from planner.costs.risk import RiskContourCost
-
+        if mode in (CollisionTerm.RISK, CollisionTerm.BOTH):
             terms.append(RiskContourCost(
                 robot, scene.obstacles, budget.delta_o, motion, mcfg.dt, budget.delta_ell,
                 sample_count=mcfg.sample_count, horizon=mcfg.horizon, device=device,
-                probe_count=cfg.risk_probe_points, inflation=cfg.risk_inflation, field=cfg.risk_field,
+                probe_count=ccfg.risk_probe_points, inflation=str(ccfg.risk_inflation), field=str(ccfg.risk_field),
             ))  # fmt: skip
-        if mode in ("contact", "both"):
-            from planner.costs.contact import NewtonContactCost
-
+        if mode in (CollisionTerm.CONTACT, CollisionTerm.BOTH):
             options = {}
-            if cfg.contact_shapes == "ellipsoids":
+            if ccfg.contact_shapes is ContactShapes.ELLIPSOIDS:
                 options = dict(link_shape="ellipsoid", link_ellipsoids=ClosedLoop.contact_ellipsoids(
                     robot, cfg, budget, motion))  # fmt: skip
-            if cfg.contact_triangle_pairs is not None:
-                options["triangle_pairs_per_state"] = int(cfg.contact_triangle_pairs)
+            if ccfg.contact_triangle_pairs is not None:
+                options["triangle_pairs_per_state"] = int(ccfg.contact_triangle_pairs)
             terms.append(NewtonContactCost.from_scene(
                 robot, scene.obstacles, budget.delta_o, sample_count=mcfg.sample_count,
-                horizon=mcfg.horizon, device=device, mesh_resolution=cfg.contact_mesh_resolution,
+                horizon=mcfg.horizon, device=device, mesh_resolution=ccfg.contact_mesh_resolution,
                 **options,
             ))  # fmt: skip
         if len(terms) == 1:
             return terms[0]
-        from planner.costs.collision import CollisionSum
-
         return CollisionSum(*terms)
 
     # -- one step -----------------------------------------------------------------------------
@@ -377,7 +219,7 @@ class ClosedLoop:
         command = self.mppi.command if command is None else command
         nxt, spread = self.rollout.predict(state, command)
         nq = self.robot.nq
-        if spread is not None and self.config.gate_prediction == "declared":
+        if spread is not None and self.config.dynamics.gate_prediction is GatePrediction.DECLARED:
             # a learned model's spread carries no proved coverage: certify the nominal motion under
             # the declared noise instead (the gate adds dt E[w] and inflates for dt std(w))
             q_next = (state[:nq] + self.config.mppi.dt * command).double().cpu().numpy()
@@ -389,10 +231,8 @@ class ClosedLoop:
         """Drive the arm from the start until success, the step budget or a STOP; returns RunResult.
 
         Raises StartNotHoldable (an InputError) if the gate cannot certify the start for holding."""
-        from planner.loop.metrics import audit_collisions, outcome_metrics
-
         cfg, nq = self.config, self.robot.nq
-        steps_budget = int(max_steps or cfg.max_steps)
+        steps_budget = int(max_steps or cfg.run.max_steps)
         sim, mppi, selector = self.simulation, self.mppi, self.selector
         sim.reset(torch.tensor(self.start, dtype=torch.float32))
         mppi.reset()
@@ -447,7 +287,7 @@ class ClosedLoop:
         wall = time.perf_counter() - wall_start
         arrays = recorder.arrays()
         audit = audit_collisions(
-            self.scene, self.robot, arrays["q_true"], draws=cfg.audit_draws, seed=cfg.seed
+            self.scene, self.robot, arrays["q_true"], draws=cfg.run.audit_draws, seed=cfg.run.seed
         )
         outcome = outcome_metrics(arrays, success_step, self.scene.goal_radius, wall, self.budget, audit)
         outcome.update(
@@ -457,12 +297,17 @@ class ClosedLoop:
             stopped=stopped,
             stalled=bool(success_step is None and stopped is None and outcome["holds"] > 0),
         )
-        config = {"closed_loop": cfg.to_dict(), "simulation": self.simulation_config.to_dict()}
+        config = {
+            "closed_loop": config_to_dict(cfg),
+            "simulation": config_to_dict(self.simulation_config),
+            "start": self.start.tolist(),
+            "goal": self.goal.tolist(),
+        }
         return RunResult(arrays, outcome, config, self.budget)
 
     def _shown_rollouts(self) -> np.ndarray:
         """End-effector paths (R, H, 3) [m] of the R lowest-cost rollouts of the last iteration."""
-        count = min(self.config.shown_rollouts, self.mppi.config.sample_count)
+        count = min(self.config.run.shown_rollouts, self.mppi.config.sample_count)
         if count == 0:
             return np.zeros((0, self.mppi.config.horizon, 3))
         index = torch.topk(-self.mppi.total_costs, count).indices

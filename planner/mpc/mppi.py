@@ -23,23 +23,41 @@ a capturable rollout and cost it can be captured in a CUDA graph (see tests/test
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 
+from planner.config_io import parse_mode
 from planner.dynamics.rollout import Rollout
+from planner.errors import InputError
 from planner.mpc.sampling import HaltonSplineSampler
 
-__all__ = ["MPPIConfig", "MPPI", "CostFunction"]
+__all__ = ["MPPIConfig", "Covariance", "ShiftFill", "MPPI", "CostFunction"]
 
 #: cost(X (N, H, 2 nq), U (N, H, nq)) -> c (N, H), per-step costs before discounting
 CostFunction = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
+class Covariance(enum.StrEnum):
+    """How Eq. (10)'s diagonal covariance is shared (module docstring)."""
+
+    JOINT = "joint"  # one variance per joint, averaged over the horizon (STORM's diag_AxA)
+    JOINT_STEP = "joint_step"  # one variance per (step, joint), as Eq. (10) writes it
+
+
+class ShiftFill(enum.StrEnum):
+    """What ``MPPI.shift`` appends at the end of the plan."""
+
+    ZERO = "zero"
+    LAST = "last"  # repeat the last command
+
+
 @dataclass
 class MPPIConfig:
-    """Every MPPI and cost parameter; defaults reproduce the paper where it gives them."""
+    """The optimiser's settings (the cost weights are planner.costs.weights.CostWeights);
+    defaults reproduce the paper where it gives them."""
 
     sample_count: int = 1000
     """N, control sequences per iteration (paper: 1000)."""
@@ -66,31 +84,18 @@ class MPPIConfig:
     """Lower clamp of the standard deviation [rad/s]: keeps exploring."""
     max_std: float = 1.0
     """Upper clamp of the standard deviation [rad/s]."""
-    covariance: str = "joint"
+    covariance: Covariance = Covariance.JOINT
     """``joint``: one variance per joint; ``joint_step``: one per (step, joint)."""
     knot_count: int | None = None
-    """B-spline control points per joint; None: max(4, H // 3)."""
-    shift_fill: str = "zero"
+    """B-spline control points per joint (>= 4, cubic); None: max(4, H // 3)."""
+    shift_fill: ShiftFill = ShiftFill.ZERO
     """What ``shift`` appends at the end of the plan: ``zero`` or ``last``."""
-    velocity_limit_scale: float = 1.0
-    """The closed loop clamps sampled commands to this fraction of the robot's velocity limits
-    (and the limit cost penalises above it); MPPI itself clamps at the ``velocity_limit`` given."""
-    alpha_p: float = 10.0
-    """Weight of the end-effector distance to the goal [1/m] (paper: 10)."""
-    alpha_o: float = 0.1
-    """Weight of the end-effector orientation error (paper: 0.1)."""
-    alpha_c: float = 10.0
-    """Weight of the contact force against the risk-contour meshes [1/N] (paper: 10)."""
-    alpha_limits: float = 100.0
-    """Weight of joint position and velocity limit violations [1/rad, s/rad]."""
-    alpha_rejection: float = 1000.0
-    """Penalty for sequences whose first command is near a command the certifier rejected."""
-    rejection_radius: float = 0.05
-    """Length scale [rad/s] of that penalty around each rejected command."""
     seed: int = 0
     """Seeds the sampler."""
 
     def __post_init__(self):
+        self.covariance = parse_mode(Covariance, self.covariance, "MPPIConfig.covariance")
+        self.shift_fill = parse_mode(ShiftFill, self.shift_fill, "MPPIConfig.shift_fill")
         checks = {
             "sample_count": self.sample_count >= 3,
             "horizon": self.horizon >= 1,
@@ -102,27 +107,20 @@ class MPPIConfig:
             "alpha_sigma": 0.0 <= self.alpha_sigma <= 1.0,
             "init_std": self.init_std > 0,
             "min_std": 0 < self.min_std <= self.max_std,
-            "covariance": self.covariance in ("joint", "joint_step"),
-            "shift_fill": self.shift_fill in ("zero", "last"),
-            "velocity_limit_scale": self.velocity_limit_scale > 0,
+            "knot_count": self.knot_count is None or self.knot_count >= 4,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
-            from planner.errors import InputError
-
             values = ", ".join(f"{name}={getattr(self, name)!r}" for name in bad)
             raise InputError(f"MPPIConfig: invalid {values} (see the field docstrings for the valid ranges)")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 class MPPI:
     """Sampling-based MPC over joint velocities with injected sampler, rollout and cost.
 
     config: MPPIConfig. rollout: a Rollout (planner/dynamics/rollout.py). cost: CostFunction.
-    velocity_limit: (nq,) [rad/s] clamp of every sampled command, as given (the caller applies
-        ``config.velocity_limit_scale``; None: no clamp).
+    velocity_limit: (nq,) [rad/s] clamp of every sampled command, as given (the closed loop
+        applies ``CostWeights.velocity_limit_scale``; None: no clamp).
     sampler: defaults to HaltonSplineSampler(N, H, nq) on the rollout's device.
     """
 
@@ -185,11 +183,11 @@ class MPPI:
         """
         last = self.mean[-1].clone()
         self.mean[:-1] = self.mean[1:].clone()
-        if self.config.shift_fill == "zero":
+        if self.config.shift_fill is ShiftFill.ZERO:
             self.mean[-1].zero_()
         else:
             self.mean[-1] = last
-        if self.config.covariance == "joint_step":
+        if self.config.covariance is Covariance.JOINT_STEP:
             self.variance[:-1] = self.variance[1:].clone()
             self.variance[-1].fill_(self.config.init_std**2)
             self.std.copy_(self.variance.sqrt())
@@ -217,7 +215,7 @@ class MPPI:
         new_mean = (weights * controls).sum(dim=0)
         deviation_sq = (controls - self.mean).square_()
         new_variance = (weights * deviation_sq).sum(dim=0)  # (H, nq)
-        if cfg.covariance == "joint":
+        if cfg.covariance is Covariance.JOINT:
             new_variance = new_variance.mean(dim=0, keepdim=True).expand_as(new_variance)
         self.mean.mul_(1.0 - cfg.alpha_mu).add_(new_mean, alpha=cfg.alpha_mu)
         self.variance.mul_(1.0 - cfg.alpha_sigma).add_(new_variance, alpha=cfg.alpha_sigma)
