@@ -110,9 +110,14 @@ def inside_solid(scan: Scan, points: np.ndarray) -> np.ndarray:
     points = np.atleast_2d(np.asarray(points, dtype=np.float64))
     if scan.is_mesh:
         return np.abs(winding_number(points, scan.triangles())) >= 0.5
-    from scipy.spatial import Delaunay
+    from scipy.spatial import ConvexHull
 
-    return Delaunay(_hull_points(scan.vertices)).find_simplex(points) >= 0
+    hull = ConvexHull(scan.vertices)  # facets n . p + d <= 0 inside (qhull's outward normals)
+    inside = np.ones(len(points), dtype=bool)
+    for s in range(0, len(hull.equations), 2048):
+        eq = hull.equations[s : s + 2048]
+        inside &= np.all(points @ eq[:, :3].T + eq[:, 3] <= 0.0, axis=1)
+    return inside
 
 
 def solid_samples(scan: Scan, count: int, rng: np.random.Generator) -> np.ndarray:
