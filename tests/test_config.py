@@ -310,3 +310,33 @@ def test_plan_config_errors_are_one_line_naming_the_file_and_key(scenes_dir, tmp
         assert main(["plan", *argv]) == 2, argv
         err = capsys.readouterr().err.strip()
         assert needle in err and "\n" not in err and "Traceback" not in err, (argv, err)
+
+
+def test_experiment_parameters_fill_and_are_checked_by_the_configs(tmp_path):
+    """A spec's grid values fill ClosedLoopConfig fields and are checked there, naming the file."""
+    from planner.experiments.spec import PARAMETER_FIELDS, PARAMETERS, _check_parameters, _fill
+
+    data = {}
+    for key, value in (("samples", 24), ("horizon", 6), ("dt", 0.05), ("max_steps", 9), ("delta", 0.2),
+                       ("collision", "risk"), ("cost_weights", [5, 0.3])):  # fmt: skip
+        _fill(data, key, value)
+    config = config_from_dict(ClosedLoopConfig, data)
+    assert (config.mppi.sample_count, config.mppi.horizon, config.mppi.dt) == (24, 6, 0.05)
+    assert (config.run.max_steps, config.gate.delta, config.collision.term) == (9, 0.2, CollisionTerm.RISK)
+    assert (config.costs.alpha_p, config.costs.alpha_o) == (5.0, 0.3)
+    assert set(PARAMETER_FIELDS) | {"motion_noise"} == set(
+        __import__("planner.experiments.spec").experiments.spec.PARAMETERS
+    )
+    for raw, needle in (
+        (
+            {"collision": "mesh"},
+            "spec.toml: parameters.collision = 'mesh': collision.term = 'mesh': expected one of",
+        ),
+        ({"samples": 2}, "parameters.samples = 2: MPPIConfig: invalid sample_count=2"),
+        ({"horizon": 4.5}, "parameters.horizon = 4.5: mppi.horizon = 4.5: expected an integer"),
+        ({"cost_weights": [[10, -1]]}, "parameters.cost_weights = [10, -1]: CostWeights.alpha_o = -1.0"),
+        ({"cost_weights": 3}, "parameters.cost_weights: 3 is not an (alpha_p, alpha_o) pair"),
+    ):
+        with pytest.raises(InputError) as error:
+            _check_parameters("spec.toml", raw)
+        assert needle in str(error.value), str(error.value)

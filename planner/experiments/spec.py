@@ -17,6 +17,9 @@ Parameters (each a value or a list of values; the grid is their product; missing
     cost_weights   (alpha_p, alpha_o) pairs         max_steps   step budget (400)
     collision      auto | risk | contact | both     dt          control period [s] (0.02)
 
+Each value fills its ClosedLoopConfig field (``PARAMETER_FIELDS``: samples -> mppi.sample_count,
+cost_weights -> costs.alpha_p / alpha_o, ...) and is checked there (planner/loop/config.py).
+
 Results: one JSON object per line, appended (and flushed) as each run finishes; a rerun reads
 the file and skips the runs already in it (matched by ``id``, a hash of everything that defines
 the run), so an interrupted grid resumes where it stopped. Each record carries the run's key, the
@@ -158,9 +161,43 @@ def _check_number(source: str, key: str, value, low: float, high: float, *, open
     return float(value)
 
 
+#: spec parameter -> the ClosedLoopConfig fields it fills (component, field) per value element
+PARAMETER_FIELDS = {
+    "samples": (("mppi", "sample_count"),),
+    "horizon": (("mppi", "horizon"),),
+    "dt": (("mppi", "dt"),),
+    "max_steps": (("run", "max_steps"),),
+    "delta": (("gate", "delta"),),
+    "collision": (("collision", "term"),),
+    "cost_weights": (("costs", "alpha_p"), ("costs", "alpha_o")),
+}
+
+
+def _fill(data: dict[str, dict], key: str, value) -> dict[str, dict]:
+    """``data`` (a partial ClosedLoopConfig dict) with parameter ``key``'s value filled in."""
+    fields = PARAMETER_FIELDS[key]
+    parts = value if len(fields) > 1 else [value]
+    for (component, name), part in zip(fields, parts, strict=True):
+        data.setdefault(component, {})[name] = part
+    return data
+
+
+def _check_parameter(source: str, key: str, value) -> None:
+    """One grid value checked by the config it fills (planner/loop/config.py): the configs'
+    ``__post_init__`` are the one place the ranges and modes live."""
+    from planner.config_io import config_from_dict
+    from planner.loop.config import ClosedLoopConfig
+
+    if len(PARAMETER_FIELDS[key]) > 1 and not (isinstance(value, list) and len(value) == 2):
+        raise _fail(source, f"parameters.{key}: {value!r} is not an (alpha_p, alpha_o) pair")
+    data = _fill({}, key, value)
+    try:
+        config_from_dict(ClosedLoopConfig, data)
+    except InputError as exc:
+        raise _fail(source, f"parameters.{key} = {value!r}: {exc}") from None
+
+
 def _check_parameters(source: str, raw) -> dict[str, list]:
-    from planner.config_io import parse_mode
-    from planner.loop.config import CollisionTerm
     from planner.safety.gate import MotionUncertainty
 
     if not isinstance(raw, dict):
@@ -171,45 +208,27 @@ def _check_parameters(source: str, raw) -> dict[str, list]:
     out: dict[str, list] = {}
     for key, value in raw.items():
         if key == "cost_weights":
-            pairs = [value] if value and not isinstance(value[0], list) else value
-            values = []
-            for pair in pairs:
-                if not (isinstance(pair, list) and len(pair) == 2):
-                    raise _fail(
-                        source, f"parameters.cost_weights: {pair!r} is not an (alpha_p, alpha_o) pair"
-                    )
-                values.append([_check_number(source, "parameters.cost_weights", v, 0, 1e6, open_low=False)
-                               for v in pair])  # fmt: skip
+            nested = isinstance(value, list) and value and isinstance(value[0], list)
+            values = value if nested else [value]
         else:
             values = _as_list(value)
-            if not values:
-                raise _fail(source, f"parameters.{key}: empty list")
-            for v in values:
-                if key in ("samples", "horizon", "max_steps"):
-                    _check_int(source, f"parameters.{key}", v, 3 if key == "samples" else 1)
-                elif key == "delta":
-                    _check_number(source, "parameters.delta", v, 0.0, 1.0)
-                    if v >= 1.0:
-                        raise _fail(source, f"parameters.delta = {v!r}: expected a value in (0, 1)")
-                elif key == "dt":
-                    _check_number(source, "parameters.dt", v, 0.0, 10.0)
-                elif key == "collision":
-                    try:
-                        parse_mode(CollisionTerm, v, "parameters.collision")
-                    except InputError as exc:
-                        raise _fail(source, str(exc)) from None
-                elif key == "motion_noise":
-                    if not isinstance(v, str):
-                        raise _fail(
-                            source,
-                            f"parameters.motion_noise = {v!r}: expected a distribution, e.g. 'normal(0.2, 0.2)'",
-                        )
-                    try:
-                        MotionUncertainty.from_text(v)
-                    except InputError as exc:
-                        raise _fail(source, f"parameters.{exc}") from None
-            if len({json.dumps(v) for v in values}) != len(values):
-                raise _fail(source, f"parameters.{key}: repeated values {values!r}")
+        if not values:
+            raise _fail(source, f"parameters.{key}: empty list")
+        for v in values:
+            if key == "motion_noise":
+                if not isinstance(v, str):
+                    raise _fail(
+                        source,
+                        f"parameters.motion_noise = {v!r}: expected a distribution, e.g. 'normal(0.2, 0.2)'",
+                    )
+                try:
+                    MotionUncertainty.from_text(v)
+                except InputError as exc:
+                    raise _fail(source, f"parameters.{exc}") from None
+            else:
+                _check_parameter(source, key, v)
+        if len({json.dumps(v) for v in values}) != len(values):
+            raise _fail(source, f"parameters.{key}: repeated values {values!r}")
         out[key] = values
     return out
 
@@ -481,12 +500,11 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
     import torch
 
     import scenes
-    from planner.costs.weights import CostWeights
+    from planner.config_io import config_from_dict
     from planner.dynamics.simulation import SimulationConfig
     from planner.loop.closed_loop import ClosedLoop
-    from planner.loop.config import ClosedLoopConfig, CollisionConfig, DynamicsConfig, GateConfig, RunConfig
+    from planner.loop.config import ClosedLoopConfig
     from planner.loop.select import StartNotHoldable, refused_outcome
-    from planner.mpc.mppi import MPPIConfig
 
     if threads:
         torch.set_num_threads(int(threads))
@@ -499,22 +517,14 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
     if "motion_noise" in p:
         scene = dc.replace(scene, motion_noise=p["motion_noise"])
     seed = int(run["seed"])
-    mppi_fields = {}
-    for name, field in (("samples", "sample_count"), ("horizon", "horizon"), ("dt", "dt")):
-        if name in p:
-            mppi_fields[field] = p[name]
-    weights = {}
-    if "cost_weights" in p:
-        weights["alpha_p"], weights["alpha_o"] = (float(v) for v in p["cost_weights"])
-    simulation = SimulationConfig(motion_noise=scene.motion_noise or SimulationConfig().motion_noise)
-    config = ClosedLoopConfig(
-        mppi=MPPIConfig(**mppi_fields),
-        costs=CostWeights(**weights),
-        dynamics=DynamicsConfig(backend=run["dynamics"]),
-        gate=GateConfig(delta=p.get("delta")),
-        collision=CollisionConfig(term=p.get("collision", "auto")),
-        run=RunConfig(max_steps=int(p.get("max_steps", RunConfig.max_steps)), simulation=simulation),
-    ).seeded(seed)
+    data = {
+        "dynamics": {"backend": run["dynamics"]},
+        "run": {"simulation": {"motion_noise": scene.motion_noise or SimulationConfig().motion_noise}},
+    }
+    for key in PARAMETER_FIELDS:
+        if key in p:
+            _fill(data, key, p[key])
+    config = config_from_dict(ClosedLoopConfig, data).seeded(seed)
     mppi = config.mppi
     shared_key = json.dumps([run["scene_path"], scene.motion_noise, p.get("delta"), mppi.sample_count,
                              mppi.horizon, mppi.dt, config.collision.resolved(device).value,
