@@ -324,9 +324,7 @@ def test_experiment_parameters_fill_and_are_checked_by_the_configs(tmp_path):
     assert (config.mppi.sample_count, config.mppi.horizon, config.mppi.dt) == (24, 6, 0.05)
     assert (config.run.max_steps, config.gate.delta, config.collision.term) == (9, 0.2, CollisionTerm.RISK)
     assert (config.costs.alpha_p, config.costs.alpha_o) == (5.0, 0.3)
-    assert set(PARAMETER_FIELDS) | {"motion_noise"} == set(
-        __import__("planner.experiments.spec").experiments.spec.PARAMETERS
-    )
+    assert set(PARAMETER_FIELDS) | {"motion_noise"} == set(PARAMETERS)
     for raw, needle in (
         (
             {"collision": "mesh"},
