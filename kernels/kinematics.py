@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 import warp as wp
+from scipy.spatial.transform import Rotation
 
 __all__ = ["BatchedKinematics", "forward_kinematics_kernel", "matrix_to_transform"]
 
@@ -68,8 +69,6 @@ def forward_kinematics_kernel(
 
 def matrix_to_transform(T: np.ndarray) -> np.ndarray:
     """(..., 4, 4) rigid transforms -> (..., 7) [px, py, pz, qx, qy, qz, qw] (Warp's layout)."""
-    from scipy.spatial.transform import Rotation
-
     T = np.asarray(T, dtype=np.float64)
     flat = T.reshape(-1, 4, 4)
     out = np.zeros((len(flat), 7))

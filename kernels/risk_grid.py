@@ -38,10 +38,12 @@ and ``ellipsoid_cost`` the risk cost of probed link ellipsoids, one launch each,
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
+from scipy.ndimage import maximum_filter
 
 __all__ = [
     "Z_MAX",
@@ -142,8 +144,6 @@ def _find_box(p2_poly, variance_poly, lo, hi, floor: float, search_cells: int = 
 def _cell_max(values: np.ndarray, ring: int = 0) -> np.ndarray:
     """Max over the 8 corner nodes of every cell and ``ring`` layers of nodes around them:
     (nx, ny, nz) -> (nx-1, ny-1, nz-1)."""
-    from scipy.ndimage import maximum_filter
-
     size = 2 + 2 * ring  # nodes i - ring .. i + 1 + ring of cell i
     return maximum_filter(values, size=size, mode="nearest", origin=-1)[:-1, :-1, :-1]
 
@@ -252,8 +252,6 @@ def build_risk_grid(
     axis). bounds: optional per-obstacle local (min (3,), max (3,)) to start the box search from
     (default a 0.25 m cube about the local origin). Results are cached per process by content.
     """
-    import time
-
     if not 0.0 < floor < 1.0:
         raise ValueError(f"floor must lie in (0, 1), got {floor!r}")
     if int(cells) < 4:

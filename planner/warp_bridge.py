@@ -20,14 +20,11 @@ Typical use (no host round trip)::
 from __future__ import annotations
 
 import contextlib
-from typing import TYPE_CHECKING
 
+import torch
 import warp as wp
 
 from planner.errors import InputError
-
-if TYPE_CHECKING:  # torch is heavy; import it only where a tensor is actually handled
-    import torch
 
 __all__ = ["BridgeError", "to_torch", "to_warp", "torch_device", "torch_stream", "warp_device"]
 
@@ -101,8 +98,6 @@ def torch_stream(device: str):
     if not str(device).startswith("cuda"):
         yield
         return
-    import torch
-
     torch_device = torch.device(device)
     stream = wp.stream_from_torch(torch.cuda.current_stream(torch_device))
     # While torch captures a CUDA graph, the stream synchronisation that ScopedStream does on

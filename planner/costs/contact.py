@@ -60,8 +60,8 @@ def _ellipsoid_polytope(
 def _replace_by_ellipsoids(builder, link_ellipsoids) -> None:
     """Turn off the collisions of the builder's (one robot's) shapes and add, per given link, a
     convex polytope containing its ellipsoid (``_ellipsoid_polytope``). Newton's smooth ellipsoid
-    shape needs many GJK iterations per triangle: about 100x slower against the 24-cell contours
-    than polytopes of this size (docs/benchmarks.md)."""
+    shape needs many GJK iterations per triangle: far slower against the 24-cell contours than
+    polytopes of this size (docs/benchmarks.md, "GPU session of 2026-12-13")."""
     import newton
     from newton import ShapeFlags
 

@@ -26,6 +26,9 @@ import pathlib
 import torch
 
 from planner.errors import InputError
+from rmdesko.checkpoint import load_weights
+from rmdesko.errors import WeightsError
+from rmdesko.koopman import RMDeSKO
 
 __all__ = ["LEARNED_MODELS", "LearnedRollout", "make_learned_rollout", "shipped_weights"]
 
@@ -66,8 +69,6 @@ class LearnedRollout:
         sampled_rollout_spread: bool = False,
         seed: int = 0,
     ):
-        from rmdesko.koopman import RMDeSKO
-
         trained_dt = float(getattr(model.config, "dt", 0.0) or 0.0)
         if trained_dt and abs(trained_dt - dt) > 1e-9:
             raise InputError(
@@ -146,9 +147,6 @@ def make_learned_rollout(
     weights: str | pathlib.Path | None = None,
 ) -> LearnedRollout:
     """``make_rollout``'s learned branch: load ``weights`` (or the shipped file for ``robot``)."""
-    from rmdesko.checkpoint import load_weights
-    from rmdesko.errors import WeightsError
-
     key = name.strip().lower()
     if key not in LEARNED_MODELS:
         raise InputError(f"--dynamics {name!r}: expected one of {', '.join(LEARNED_MODELS)}")

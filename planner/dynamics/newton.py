@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 
 from planner.dynamics.newton_arm import NewtonArm
+from planner.errors import InputError
 
 __all__ = ["NewtonRollout"]
 
@@ -21,8 +22,6 @@ class NewtonRollout:
         self, robot, dt: float, *, sample_count: int, horizon: int, device: str = "cpu", substeps: int = 10
     ):
         if robot is None:
-            from planner.errors import InputError
-
             raise InputError("the newton rollout needs a robot description")
         self.dof, self.dt, self.device = robot.nq, float(dt), torch.device(device)
         self.spread = None

@@ -7,7 +7,7 @@ it internally) and each joint is a stiff servo on an integrated velocity target
     tau = ke (target_q - q) + kd (target_qd - qd),   target_q += h u,  target_qd = u
 
 with substeps of h = dt / substeps, Featherstone's articulated-body solver (pure Warp, works on
-Warp's CPU and CUDA devices; measured tracking error ~3 mrad after 0.5 s at 0.5 rad/s). Newton's
+Warp's CPU and CUDA devices; its tracking error is in docs/benchmarks.md). Newton's
 own joint limits apply. Used by the ``newton`` rollout (planner/dynamics/newton.py, N worlds) and
 the ``newton`` simulator (planner/dynamics/simulation.py, B worlds).
 
@@ -18,6 +18,11 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+import warp as wp
+
+from kernels.velocity_drive import drive_targets, follow_mimics, load_state, read_state
+from planner.errors import InputError
+from planner.warp_bridge import to_warp, torch_stream
 
 __all__ = ["NewtonArm"]
 
@@ -42,9 +47,6 @@ class NewtonArm:
         armature: float = 0.1,
     ):
         import newton
-        import warp as wp
-
-        from planner.warp_bridge import to_warp
 
         self.robot, self.world_count, self.dt, self.substeps = (
             robot,
@@ -57,7 +59,6 @@ class NewtonArm:
         arm.add_urdf(**robot.newton_urdf_arguments(collisions=False))  # no contacts here
         source, scale, offset = robot.newton_coordinates(arm)
         self.dof_count = arm.joint_dof_count
-        from planner.errors import InputError
 
         if len(source) != self.dof_count:
             raise InputError(
@@ -104,11 +105,6 @@ class NewtonArm:
 
     def reset(self, q: torch.Tensor, qd: torch.Tensor | None = None) -> None:
         """Every world to q, qd: (1 or B, nq) or (nq,) [rad], [rad/s] float32 on ``device``."""
-        import warp as wp
-
-        from kernels.velocity_drive import load_state
-        from planner.warp_bridge import to_warp, torch_stream
-
         q = q.reshape(-1, self.robot.nq).to(torch.float32).contiguous()
         qd = (
             torch.zeros_like(q)
@@ -137,8 +133,6 @@ class NewtonArm:
         self.qd.copy_(qd.expand_as(self.qd))
 
     def _follow_mimics(self, with_state: bool) -> None:
-        from kernels.velocity_drive import follow_mimics
-
         follow_mimics(
             self.mimic_dof,
             self.mimic_source,
@@ -156,11 +150,6 @@ class NewtonArm:
 
     def step(self, velocity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Drive every world with velocity (B, nq) [rad/s] for dt; returns (q, qd) (B, nq)."""
-        import warp as wp
-
-        from kernels.velocity_drive import drive_targets, read_state
-        from planner.warp_bridge import to_warp, torch_stream
-
         velocity = velocity.to(torch.float32).contiguous()
         velocity_wp = to_warp(velocity, wp.float32, "velocity")
         h = self.dt / self.substeps

@@ -22,6 +22,10 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
+from planner.dynamics.learned import LEARNED_MODELS, make_learned_rollout
+from planner.dynamics.newton import NewtonRollout
+from planner.errors import InputError
+
 __all__ = ["Rollout", "IntegratorRollout", "make_rollout"]
 
 
@@ -100,16 +104,11 @@ def make_rollout(
     """Backend by name: ``integrator`` | ``newton`` | a learned model (planner/dynamics/learned.py,
     ``weights`` file or the shipped one). ``robot`` (RobotDescription) is needed by all but the
     integrator."""
-    from planner.dynamics.learned import LEARNED_MODELS, make_learned_rollout
-    from planner.errors import InputError
-
     if name in LEARNED_MODELS:
         return make_learned_rollout(name, dof=dof, dt=dt, sample_count=sample_count, horizon=horizon,
                                     device=device, robot=robot, weights=weights)  # fmt: skip
     if name == "integrator":
         return IntegratorRollout(dof, dt, sample_count=sample_count, horizon=horizon, device=device)
     if name == "newton":
-        from planner.dynamics.newton import NewtonRollout
-
         return NewtonRollout(robot, dt, sample_count=sample_count, horizon=horizon, device=device)
     raise InputError(f"--dynamics {name!r}: expected one of integrator, newton, {', '.join(LEARNED_MODELS)}")

@@ -27,6 +27,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from planner.dynamics.newton_arm import NewtonArm
+from planner.errors import InputError
+from scenes.distributions import DistributionError, Normal, Uniform, parse_noise
+
 __all__ = ["SimulationConfig", "NoiseSampler", "ArmSimulation", "DEFAULT_MOTION_NOISE"]
 
 DEFAULT_MOTION_NOISE = "normal(0.2, 0.2)"
@@ -70,9 +74,6 @@ class NoiseSampler:
         seed: int = 0,
         what: str = "noise",
     ):
-        from planner.errors import InputError
-        from scenes.distributions import DistributionError, Normal, Uniform, parse_noise
-
         try:
             self.distribution = parse_noise(text)
         except DistributionError as exc:
@@ -129,8 +130,6 @@ class ArmSimulation:
         upper=None,
         device: str = "cpu",
     ):
-        from planner.errors import InputError
-
         self.config = config or SimulationConfig()
         if self.config.dt <= 0:
             raise InputError(f"simulation dt must be > 0 [s], got {self.config.dt}")
@@ -160,8 +159,6 @@ class ArmSimulation:
         self.time = 0.0
         self.backend = self.config.backend
         if self.backend == "newton":
-            from planner.dynamics.newton_arm import NewtonArm
-
             if robot is None:
                 raise InputError("the newton simulation backend needs a robot description")
             self._newton = NewtonArm(robot, batch_count, self.config.dt, device=device)
@@ -169,8 +166,6 @@ class ArmSimulation:
             raise InputError(f"simulation backend {self.backend!r}: expected integrator or newton")
 
     def _batch(self, value, name: str) -> torch.Tensor:
-        from planner.errors import InputError
-
         t = torch.as_tensor(value, dtype=torch.float32, device=self.device)
         if t.shape == (self.dof,):
             t = t.expand(self.batch_count, self.dof)

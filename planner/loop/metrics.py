@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from kernels.falsify import fibonacci_sphere
+from planner.loop.record import STAGES
+from planner.safety.link_ellipsoids import LinkEllipsoids
 
 __all__ = ["outcome_metrics", "audit_collisions", "ellipsoid_probe_points", "path_length"]
 
@@ -50,8 +52,6 @@ def audit_collisions(
 
     Returns {"draws", "collision_frequency" (union), "per_obstacle": {name: frequency}, "points"}.
     """
-    from planner.safety.link_ellipsoids import LinkEllipsoids
-
     result = {"draws": int(draws), "collision_frequency": 0.0, "per_obstacle": {}, "points": 0}
     if draws <= 0 or not scene.obstacles or len(q_true) == 0:
         return result
@@ -92,7 +92,6 @@ def outcome_metrics(
     """The run's outcome object (the ``--json`` output); keys are stable (docs/cli.md)."""
     steps = int(len(arrays["u"]))
     stage_ms = arrays["stage_ms"]
-    from planner.loop.record import STAGES
 
     dt = float(arrays["time"][1] - arrays["time"][0]) if len(arrays["time"]) > 1 else 0.0
     planning_s = float(stage_ms[:, :3].sum()) / 1000.0 if steps else 0.0

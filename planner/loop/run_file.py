@@ -35,6 +35,9 @@ import pathlib
 
 import numpy as np
 
+from planner.errors import InputError
+from planner.loop.record import STAGES
+
 __all__ = ["save_run", "load_run", "FORMAT", "REQUIRED_ARRAYS"]
 
 FORMAT = "riskmppi-run/1"
@@ -52,8 +55,6 @@ def save_run(
     out: str | pathlib.Path, result, *, scene_path: str | None, robot: str
 ) -> tuple[pathlib.Path, pathlib.Path]:
     """Write ``OUT.npz`` and ``OUT.json`` (OUT may end in .npz/.json; the suffix is replaced)."""
-    from planner.loop.record import STAGES
-
     npz_path, json_path = _paths(out)
     npz_path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(npz_path, **result.arrays)
@@ -83,8 +84,6 @@ def _jsonable(value):
 
 def load_run(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], dict]:
     """Read a run record back: (arrays, json document). Raises InputError on a malformed record."""
-    from planner.errors import InputError
-
     npz_path, json_path = _paths(path)
     for p in (npz_path, json_path):
         if not p.is_file():

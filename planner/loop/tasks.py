@@ -23,6 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.errors import InputError
+from planner.loop.metrics import ellipsoid_probe_points
+from planner.safety.gate import risk_budget
+from planner.safety.link_ellipsoids import LinkEllipsoids, inflate_axes
+from scenes.robots import load_scene_robot
+
 __all__ = ["Task", "generate_tasks"]
 
 
@@ -57,12 +63,6 @@ def generate_tasks(
     clearance: float = 0.05,
 ) -> list[Task]:
     """``count`` tasks for ``scene`` (see the module docstring). Raises InputError if too few fit."""
-    from planner.errors import InputError
-    from planner.loop.metrics import ellipsoid_probe_points
-    from planner.safety.gate import risk_budget
-    from planner.safety.link_ellipsoids import LinkEllipsoids, inflate_axes
-    from scenes.robots import load_scene_robot
-
     robot = load_scene_robot(scene)
     links = LinkEllipsoids(robot)
     chain = robot.kinematic_chain()

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.safety.certify import CERTIFIED, UNSAFE, Certifier, CertifyConfig
+
 __all__ = ["scene_certifier"]
 
 
@@ -22,8 +24,6 @@ def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True, refine_
     (``CertifyConfig.refine_budget``; None: its default). A smaller budget only turns some
     certificates into "undecided" (rejections), never the other way: it cannot make the gate unsound.
     """
-    from planner.safety.certify import CERTIFIED, UNSAFE, Certifier, CertifyConfig
-
     certifiers: dict[tuple[float, bool], Certifier] = {}
     budget = {} if refine_budget is None else {"refine_budget": int(refine_budget)}
 

@@ -40,9 +40,12 @@ the interpolated tube itself.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import enum
 import functools
+import glob
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -109,7 +112,7 @@ class CertifyConfig:
         in stage 2; between them, as many as keep the enlargement factor <= 1 + swept_stretch.
     swept_stretch: largest enlargement of the covering ellipsoids (relative).
     sos_max_gram: largest Gram matrix stage 3 attempts; bigger programs (e.g. the swept degree-12
-        heart: 210 x 210, ~14 s to build and seconds per inaccurate solve) are skipped
+        heart: 210 x 210, slow to build and to solve; docs/benchmarks.md) are skipped
         (undecided, status "skipped"), so the planner never stalls on them.
     swept_falsify_steps: interpolated poses falsified along a swept tube.
     """
@@ -210,10 +213,6 @@ def moment_factors(obstacle: UncertainObstacle):
 @functools.cache
 def _blas_thread_setter():
     """OpenBLAS's per-thread thread-count setter of NumPy's bundled OpenBLAS, or None."""
-    import ctypes
-    import glob
-    import os
-
     for path in glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs", "*openblas*")):
         try:
             setter = ctypes.CDLL(path).openblas_set_num_threads_local
@@ -227,8 +226,8 @@ def _blas_thread_setter():
 @contextlib.contextmanager
 def _single_threaded_blas():
     """The check's matrix products are small (<= 455 x 455): BLAS threads cost more than they
-    save, and on a busy host their spinning starves the Warp kernels (measured on 2 cores: 41 ms
-    per gate check with 2 threads under load vs 24 ms with 1). Only this thread is affected."""
+    save, and on a busy host their spinning starves the Warp kernels (docs/benchmarks.md, "Figures
+    moved from the code"). Only this thread is affected."""
     setter = _blas_thread_setter()
     previous = setter(1) if setter is not None else None
     try:

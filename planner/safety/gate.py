@@ -31,7 +31,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from planner.safety.link_ellipsoids import inflate_axes
+from planner.errors import InputError
+from planner.safety.link_ellipsoids import inflate_axes, inflation_scale
+from scenes.distributions import DistributionError, Normal, parse_noise
 
 __all__ = ["RiskBudget", "risk_budget", "GateVerdict", "CertificationGate", "MotionUncertainty", "Certifier"]
 
@@ -42,9 +44,7 @@ Certifier = Callable[[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | No
 
 @functools.lru_cache(maxsize=64)
 def _inflation_scale(delta_ell: float, nq: int, distribution: str) -> float:
-    """``inflation_scale`` (a chi-square quantile: ~0.2 ms) once per (Delta_ell, nq, distribution)."""
-    from planner.safety.link_ellipsoids import inflation_scale
-
+    """``inflation_scale`` (a chi-square quantile, costly per call) once per (Delta_ell, nq, distribution)."""
     return inflation_scale(delta_ell, nq, distribution)
 
 
@@ -68,8 +68,6 @@ class RiskBudget:
 
 def risk_budget(delta: float, zbar: int, ellipsoid_share: float = 0.5) -> RiskBudget:
     """Delta_o = (1 - share) Delta, Delta_ell = share Delta / zbar (so Delta_o + zbar Delta_ell = Delta)."""
-    from planner.errors import InputError
-
     if not 0.0 < delta < 1.0:
         raise InputError(f"risk tolerance Delta must lie in (0, 1), got {delta}")
     if int(zbar) < 1:
@@ -100,9 +98,6 @@ class MotionUncertainty:
     @staticmethod
     def from_text(text: str | None) -> MotionUncertainty:
         """From a scene-syntax distribution (None: no motion noise)."""
-        from planner.errors import InputError
-        from scenes.distributions import DistributionError, Normal, parse_noise
-
         try:
             d = parse_noise(text)
         except DistributionError as exc:

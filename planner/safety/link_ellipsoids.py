@@ -53,6 +53,8 @@ import pathlib
 
 import numpy as np
 import warp as wp
+from scipy.spatial import ConvexHull
+from scipy.stats import chi2
 
 from kernels.ellipsoids import pose_ellipsoids
 from kernels.kinematics import BatchedKinematics
@@ -88,8 +90,6 @@ def minimum_volume_ellipsoid(
     points left outside, repeat. Returns centre c (3,) and shape A (3, 3) with
     (p - c)^T A (p - c) <= 1 for every point, guaranteed by a final rescaling over all points.
     """
-    from scipy.spatial import ConvexHull
-
     every = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(every) < 4 or not np.all(np.isfinite(every)):
         raise InputError(f"points: need at least 4 finite 3-D points, got {every.shape}")
@@ -290,8 +290,6 @@ def inflation_scale(delta_ell: float, nq: int, distribution: str = "gaussian") -
     if not (0.0 < float(delta_ell) < 1.0):
         raise InputError(f"delta_ell must lie in (0, 1), got {delta_ell!r}")
     if distribution == "gaussian":
-        from scipy.stats import chi2
-
         return float(math.sqrt(chi2.ppf(1.0 - delta_ell, nq)))
     if distribution == "any":
         return float(math.sqrt(nq / delta_ell))
@@ -466,8 +464,6 @@ class LinkEllipsoids:
         If no margin passes, falls back to ``inflate`` (Gaussian, sound without sampling).
         Returns centres (E, 3), axes (E, 3, 3) and info {method, margin, validation_count}.
         """
-        from scipy.spatial import ConvexHull
-
         nq = self.robot.nq
         mean = np.asarray(mean, dtype=np.float64).reshape(-1)
         if mean.shape != (nq,):

@@ -16,12 +16,21 @@ from __future__ import annotations
 
 import json
 import pathlib
+import sys
+import time
 import zipfile
 
 import numpy as np
+import torch
 
+import scenes
 from planner.errors import InputError
+from planner.loop.run_file import _paths, load_run
+from planner.safety.certify import VERDICT_NAMES
+from planner.safety.gate import CertificationGate, MotionUncertainty, RiskBudget
+from planner.safety.link_ellipsoids import LinkEllipsoids
 from planner.viewer.server import LiveViewer, StepInfo, ViewerConfig
+from scenes.robots import load_scene_robot
 
 __all__ = [
     "load_run_checked",
@@ -45,8 +54,6 @@ def load_run_checked(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], d
     rollouts_ee (T, R, H, 3), verdict / certified / fallback / gate_attempts (T,), stage_ms (T, 4),
     time (T+1,), goal (3,).
     """
-    from planner.loop.run_file import _paths, load_run
-
     npz_path, json_path = _paths(path)
     try:
         arrays, doc = load_run(path)
@@ -106,8 +113,6 @@ def load_run_checked(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], d
 
 
 def _resolve_scene(doc: dict, run_path: pathlib.Path, scene: str | None):
-    import scenes
-
     if scene is not None:
         return scenes.load(scene)
     text = doc.get("scene")
@@ -135,8 +140,6 @@ class RecordFrames:
     """
 
     def __init__(self, arrays: dict[str, np.ndarray], doc: dict, robot):
-        from planner.safety.link_ellipsoids import LinkEllipsoids
-
         self.arrays, self.doc, self.robot = arrays, doc, robot
         self.frames = len(arrays["q_true"])
         self.steps = self.frames - 1
@@ -152,8 +155,6 @@ class RecordFrames:
         self.links = LinkEllipsoids(robot)
         self.gate = None
         if self.delta_ell > 0:
-            from planner.safety.gate import CertificationGate, MotionUncertainty, RiskBudget
-
             budget = RiskBudget(
                 float(risk["delta"]), int(risk.get("zbar", 1)), float(risk["delta_o"]), self.delta_ell
             )
@@ -221,8 +222,6 @@ def open_replay(
     run: str | pathlib.Path, config: ViewerConfig | None = None, scene: str | None = None
 ) -> LiveViewer:
     """Validate RUN, load its scene and robot, and serve a replay viewer (frame 0 shown, paused)."""
-    from scenes.robots import load_scene_robot
-
     arrays, doc = load_run_checked(run)
     run_path = pathlib.Path(run)
     scene_obj = _resolve_scene(doc, run_path, scene)
@@ -243,15 +242,13 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
     Without ``rollouts_ee`` the joint paths of the lowest-cost rollouts of the last MPPI iteration
     (``mppi.total_costs``, ``mppi.states``) are handed over and the viewer's thread does their FK.
     """
-    import torch
-
     cfg = config or ViewerConfig()
-    cfg.shown_rollouts = min(cfg.shown_rollouts, max(loop.config.run.shown_rollouts, 1))
+    cfg.shown_rollouts = min(cfg.shown_rollouts, max(loop.config.shown_rollouts, 1))
     viewer = LiveViewer(loop.scene, loop.robot, loop.budget.to_dict(), cfg)
     previous = loop.progress
     totals = {"certified": 0, "fallbacks": 0, "rejections": 0, "tube_exits": 0}
     gate = "on" if loop.gate is not None else "off (UNSAFE: commands applied without certificate)"
-    count = min(loop.config.run.shown_rollouts, loop.mppi.config.sample_count)
+    count = min(loop.config.shown_rollouts, loop.mppi.config.sample_count)
     n_obstacles = max(len(loop.scene.obstacles), 1)
 
     def progress(step: int, info: dict) -> None:
@@ -324,8 +321,6 @@ def _ellipsoid_verdicts(loop, info: dict, ellipsoids, n_obstacles: int) -> list[
     if names is None and loop.gate is not None:
         last = getattr(loop.gate.certify, "last", None)
         if last is not None:
-            from planner.safety.certify import VERDICT_NAMES
-
             names = [VERDICT_NAMES[int(v)] for v in np.asarray(last.verdict).ravel()]
     if not names or len(names) != count * n_obstacles:
         return None
@@ -360,7 +355,6 @@ def live_viewer_from_args(args, loop) -> LiveViewer | None:
     """The plan command's hook: with ``--view``, attach a live viewer to ``loop`` and print its URL."""
     if not getattr(args, "view", False):
         return None
-    import sys
 
     viewer = attach_live_viewer(loop, ViewerConfig(host=args.host, port=args.port))
     print(f"viewer: {viewer.url}", file=sys.stderr, flush=True)
@@ -373,8 +367,6 @@ def finish_live_view(viewer: LiveViewer | None, loop, result, *, block: bool = T
     stop; else return the replay viewer. No-op (None) when ``viewer`` is None."""
     if viewer is None:
         return None
-    import sys
-    import time
 
     config, scene, robot = viewer.config, viewer.scene, viewer.robot
     config.port = viewer.server.get_port()

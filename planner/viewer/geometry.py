@@ -4,8 +4,12 @@ surfaces and polyline segments. NumPy / trimesh / scikit-image only (no viser)."
 from __future__ import annotations
 
 import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
+from skimage.measure import marching_cubes
 
 from planner.errors import InputError
+from scenes.meshing import unsafe_bounds
 
 __all__ = [
     "robot_link_meshes",
@@ -21,8 +25,6 @@ ROBOT_COLOUR = (200, 200, 210)
 def _geometry_mesh(shape):
     """A coloured trimesh of one URDF geometry (``scenes.urdf.GeometryShape``) in its link's frame,
     or None when its mesh file is missing (any format trimesh reads: STL, DAE, OBJ, ...)."""
-    import trimesh
-
     mesh = shape.trimesh()
     if mesh is None:
         return None
@@ -38,8 +40,6 @@ def robot_link_meshes(robot, geometry: str = "visual") -> dict[str, object]:
     geometry ``visual``: the link's <visual> elements, else its <collision> ones; ``collision``:
     only <collision>. Links without geometry are left out.
     """
-    import trimesh
-
     if geometry not in ("visual", "collision"):
         raise InputError(f"geometry {geometry!r}: expected visual or collision")
     model = robot.urdf
@@ -56,8 +56,6 @@ def robot_link_meshes(robot, geometry: str = "visual") -> dict[str, object]:
 
 def quaternions_wxyz(rotation: np.ndarray) -> np.ndarray:
     """Unit quaternions (..., 4) as (w, x, y, z) of rotation matrices (..., 3, 3)."""
-    from scipy.spatial.transform import Rotation
-
     rotation = np.asarray(rotation, dtype=np.float64)
     xyzw = Rotation.from_matrix(rotation.reshape(-1, 3, 3)).as_quat()
     return xyzw[:, [3, 0, 1, 2]].reshape(rotation.shape[:-2] + (4,))
@@ -81,10 +79,6 @@ def mean_surface_mesh(obstacle, delta: float, resolution: int = 48) -> tuple[np.
     Marching cubes of P2 over the local box that holds U(delta) (which contains { P2 <= 0 }).
     Empty arrays when P2 does not change sign in the box.
     """
-    from skimage.measure import marching_cubes
-
-    from scenes.meshing import unsafe_bounds
-
     lo, hi = (np.asarray(b, dtype=np.float64) for b in unsafe_bounds(obstacle, delta))
     step = float(np.max(hi - lo)) / resolution
     axes = [np.arange(lo[k], hi[k] + 0.5 * step, step) for k in range(3)]
