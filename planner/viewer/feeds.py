@@ -243,12 +243,12 @@ def attach_live_viewer(loop, config: ViewerConfig | None = None) -> LiveViewer:
     (``mppi.total_costs``, ``mppi.states``) are handed over and the viewer's thread does their FK.
     """
     cfg = config or ViewerConfig()
-    cfg.shown_rollouts = min(cfg.shown_rollouts, max(loop.config.shown_rollouts, 1))
+    cfg.shown_rollouts = min(cfg.shown_rollouts, max(loop.config.run.shown_rollouts, 1))
     viewer = LiveViewer(loop.scene, loop.robot, loop.budget.to_dict(), cfg)
     previous = loop.progress
     totals = {"certified": 0, "fallbacks": 0, "rejections": 0, "tube_exits": 0}
     gate = "on" if loop.gate is not None else "off (UNSAFE: commands applied without certificate)"
-    count = min(loop.config.shown_rollouts, loop.mppi.config.sample_count)
+    count = min(loop.config.run.shown_rollouts, loop.mppi.config.sample_count)
     n_obstacles = max(len(loop.scene.obstacles), 1)
 
     def progress(step: int, info: dict) -> None:
