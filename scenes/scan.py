@@ -16,7 +16,15 @@ import numpy as np
 
 from .errors import SceneError
 
-__all__ = ["Scan", "read_scan", "MAX_SCAN_BYTES", "MAX_SCAN_VERTICES", "MAX_COORDINATE"]
+__all__ = [
+    "Scan",
+    "read_scan",
+    "MAX_SCAN_BYTES",
+    "MAX_SCAN_VERTICES",
+    "MAX_COORDINATE",
+    "MAX_EXTENT",
+    "UNITS",
+]
 
 #: Larger files are refused before they are read (a phone scan is tens of MB).
 MAX_SCAN_BYTES = 512 * 1024 * 1024
@@ -24,6 +32,11 @@ MAX_SCAN_BYTES = 512 * 1024 * 1024
 MAX_SCAN_VERTICES = 2_000_000
 #: Coordinates beyond this many metres are refused (millimetre files read as metres, garbage).
 MAX_COORDINATE = 1.0e4
+#: Scans wider than this many metres are refused: an arm reaches about a metre, and a scan in
+#: millimetres read as metres (a 20 cm object as 200 m) lands here. Pass ``units`` instead.
+MAX_EXTENT = 10.0
+#: Length units a scan file may be in, in metres.
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
@@ -177,8 +190,14 @@ def _closed(vertices: np.ndarray, faces: np.ndarray | None) -> tuple[np.ndarray,
     return vertices, (faces if volume > 0 else faces[:, ::-1].copy()), True
 
 
-def read_scan(path: str | os.PathLike) -> Scan:
-    """Read and validate a scan file. Raises SceneError naming the file and the problem."""
+def read_scan(path: str | os.PathLike, units: str = "m", translate: np.ndarray | None = None) -> Scan:
+    """Read and validate a scan file. Raises SceneError naming the file and the problem.
+
+    units: the file's length unit (``UNITS``: m, cm, mm); translate: (3,) world offset [m] added
+    to every vertex after the conversion (a scan made in its own frame, placed in the scene).
+    """
+    if units not in UNITS:
+        raise SceneError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
     path = pathlib.Path(path)
     if not path.exists():
         raise _fail(path, "no such file")
@@ -201,7 +220,7 @@ def read_scan(path: str | os.PathLike) -> Scan:
             "a scan may have: decimate it first",
         )
     vertices, faces = _read_usd(path) if suffix in USD_SUFFIXES else _read_trimesh(path)
-    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3) * UNITS[units]
     if len(vertices) == 0:
         raise _fail(path, "the file holds no vertices")
     if len(vertices) > MAX_SCAN_VERTICES:
@@ -229,5 +248,12 @@ def read_scan(path: str | os.PathLike) -> Scan:
     extent = np.ptp(vertices_used, axis=0).max()
     if not extent > 1e-6:
         raise _fail(path, f"the scan spans {extent:.3g} m: too small to fit")
+    if extent > MAX_EXTENT:
+        hint = "; is it in millimetres? (riskmppi fit --units mm)" if units == "m" else ""
+        raise _fail(
+            path, f"the scan spans {extent:.3g} m, more than the {MAX_EXTENT:g} m a scene obstacle may{hint}"
+        )
+    if translate is not None:
+        vertices = vertices + np.asarray(translate, dtype=np.float64).reshape(3)
     vertices, faces, closed = _closed(vertices, faces)
     return Scan(vertices=vertices, faces=faces, closed=closed, path=str(path))

@@ -137,3 +137,32 @@ def test_fit_warns_when_the_scan_sits_on_the_goal(tmp_path, capsys, monkeypatch)
     scan_meshes.write(scan, *scan_meshes.bumpy_sphere(radius=0.05, bump=0.005))
     assert main([*argv, "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["goal_problem"] is None
+
+
+def test_fit_reads_units_and_places_the_scan(tmp_path, capsys, monkeypatch):
+    from tests import scan_meshes
+
+    monkeypatch.setattr(scan_meshes, "CENTRE", np.zeros(3))  # a scan made in its own frame
+    vertices, faces = scan_meshes.bumpy_sphere()
+    metres, millimetres = tmp_path / "m.obj", tmp_path / "mm.obj"
+    scan_meshes.write(metres, vertices, faces)
+    scan_meshes.write(millimetres, vertices * 1000.0, faces)
+    out = tmp_path / "s.usda"
+    # a millimetre file read as metres is a 224 m object: refused with the hint
+    assert main(["fit", str(millimetres), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "spans 224 m" in err and "--units mm" in err and len(err.strip().splitlines()) == 1
+    offset = np.array([0.55, -0.3, 0.6])
+    common = ["--max-parts", "1", "--translate", ",".join(map(str, offset)), "--json"]
+    obstacles = []
+    for path, units in ((metres, "m"), (millimetres, "mm")):
+        assert main(["fit", str(path), "--out", str(out), "--units", units, *common]) == 0
+        capsys.readouterr()
+        obstacles.append(scenes.load(out).obstacles[0])
+    for ob in obstacles:
+        # the scan's vertices, moved by the offset, are where the written obstacle holds them
+        np.testing.assert_allclose(ob.mesh[0].mean(0), vertices.mean(0) + offset, atol=1e-9)
+        assert ob.risk(vertices + offset).min() >= 1.0 - 1e-12
+    np.testing.assert_allclose(obstacles[0].local_to_world, obstacles[1].local_to_world, atol=1e-9)
+    assert main(["fit", str(metres), "--out", str(out), "--translate", "1,2"]) == 2
+    assert "--translate" in capsys.readouterr().err

@@ -60,6 +60,15 @@ def add_arguments(parser) -> None:
         metavar="K",
         help="split into at most K obstacles (default 4; 1: never)",
     )
+    parser.add_argument(
+        "--units", default="m", choices=("m", "cm", "mm"), help="length unit of the scan file (default m)"
+    )
+    parser.add_argument(
+        "--translate",
+        default=None,
+        metavar="DX,DY,DZ",
+        help="world offset [m] added to the scan (after --units): place a scan made in its own frame",
+    )
     parser.add_argument("--json", action="store_true", help="print the fit report as one JSON object")
 
 
@@ -71,6 +80,19 @@ def _finite(value):
     if isinstance(value, list):
         return [_finite(v) for v in value]
     return value
+
+
+def _offset(text: str) -> list[float]:
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise InputError(
+            f"--translate {text!r}: expected DX,DY,DZ (three finite comma-separated numbers [m])"
+        )
+    return values
 
 
 def run(args) -> int:
@@ -100,7 +122,8 @@ def run(args) -> int:
             raise InputError(
                 f"--into {args.into}: it already has an obstacle {clash[0]}; pass another --name"
             )
-    scan = read_scan(args.scan)
+    translate = None if args.translate is None else _offset(args.translate)
+    scan = read_scan(args.scan, units=args.units, translate=translate)
     fit = fit_scan(scan, config, name=args.name)
     if scene is None:
         scene = scenes.Scene(
