@@ -8,8 +8,9 @@ For each N: a ClosedLoop on the scene (gate on, collision term ``--collision``: 
 contact force on CUDA, the risk-contour cost on the CPU) is built and warmed up
 (kernels compiled, 2 steps); then ``--steps`` control steps are timed. Columns:
 
-- sample / rollout / cost / update: one MPPI iteration split into its parts (median over the
-  steps, CUDA synchronised around each part; the cost includes the Warp FK and the collision
+- sample / rollout / cost / update: one MPPI iteration split into its parts, timed after the
+  run from the state it ended in (median over ``--steps`` iterations, CUDA synchronised around
+  each part; the cost includes the Warp FK and the collision
   term: risk of the inflated link ellipsoids and/or Newton contact forces);
 - gate: predict + certify of the chosen command, including re-optimisations after rejections;
 - step: the whole control step (optimize + gate + simulate) and replan Hz = 1000 / step;
@@ -30,27 +31,24 @@ from planner.timing import timed_call
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def _timed(fn, device: str) -> float:
-    return timed_call(fn, device)[1]
-
-
-def _profiled(mppi, parts: dict, device: str):
-    """MPPI.iterate split into timed parts (same work, CUDA synchronised between the parts)."""
+def _iteration_parts(mppi, repeat: int, device: str) -> dict[str, list[float]]:
+    """One MPPI iteration split into its parts [ms]: the calls ``MPPI.iterate`` makes, on the
+    loop's own sampler, rollout, cost and update from its current state, each timed with the device
+    synchronised around it (``timed_call``); ``repeat`` iterations. Nothing of the MPPI is replaced."""
     import torch
 
-    def iterate() -> None:
-        controls = mppi.sampler.controls
-        parts["sample"].append(_timed(lambda: mppi.sampler.sample(mppi.mean, mppi.std), device))
+    parts = {k: [] for k in ("sample", "rollout", "cost", "update")}
+    for _ in range(repeat):
+        controls, ms = timed_call(lambda: mppi.sampler.sample(mppi.mean, mppi.std), device)
+        parts["sample"].append(ms)
         if mppi.velocity_limit is not None:
             torch.clamp(controls, -mppi.velocity_limit, mppi.velocity_limit, out=controls)
-        holder = {}
-        parts["rollout"].append(_timed(lambda: holder.update(x=mppi.rollout(mppi.state, controls)), device))
-        mppi.states.copy_(holder["x"])
-        parts["cost"].append(_timed(lambda: holder.update(c=mppi.cost(holder["x"], controls)), device))
-        mppi.step_costs.copy_(holder["c"])
-        parts["update"].append(_timed(lambda: mppi.update(controls, mppi.step_costs), device))
-
-    return iterate
+        states, ms = timed_call(lambda c=controls: mppi.rollout(mppi.state, c), device)
+        parts["rollout"].append(ms)
+        costs, ms = timed_call(lambda s=states, c=controls: mppi.cost(s, c), device)
+        parts["cost"].append(ms)
+        parts["update"].append(timed_call(lambda c=controls, k=costs: mppi.update(c, k), device)[1])
+    return parts
 
 
 def main() -> None:
@@ -120,14 +118,9 @@ def main() -> None:
                                                          risk_field=args.risk_field, **contact),
                                run=RunConfig(max_steps=args.steps + 2, audit_draws=0))  # fmt: skip
         loop = ClosedLoop(scene, cfg, device=device)
-        mppi = loop.mppi
-        parts = {k: [] for k in ("sample", "rollout", "cost", "update")}
-
-        mppi.iterate = _profiled(mppi, parts, device)  # the loop's own step, split into timed parts
         loop.run(max_steps=2)  # warm-up: compile kernels
-        for values in parts.values():
-            values.clear()
         result = loop.run(max_steps=args.steps)
+        parts = _iteration_parts(loop.mppi, args.steps, device)  # from the state the run ended in
         stage = result.arrays["stage_ms"]  # (T, 4): optimize, predict, certify, simulate
         med = {k: statistics.median(v) for k, v in parts.items() if v}
         gate = float(np.median(stage[:, 1] + stage[:, 2]))
