@@ -50,4 +50,8 @@ def test_task_protocol_bad_arguments_give_one_line_errors():
     done = _run("--dynamics", "magic", "--scene", str(ROOT / "scenes" / "sphere_radius.usda"))
     assert done.returncode == 2 and "--dynamics 'magic'" in done.stderr and "Traceback" not in done.stderr
     done = _run("--collision", "mesh", "--scene", str(ROOT / "scenes" / "sphere_radius.usda"))
-    assert done.returncode == 2 and "collision 'mesh'" in done.stderr and "Traceback" not in done.stderr
+    assert (
+        done.returncode == 2
+        and "collision.term = 'mesh': expected one of auto" in done.stderr
+        and "Traceback" not in done.stderr
+    )
