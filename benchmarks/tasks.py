@@ -6,8 +6,9 @@
                                [--seed S] [--through-obstacles] [--json OUT.json] [--plot OUT.png]
 
 Tasks are ``planner.loop.tasks.generate_tasks(scene, --tasks, seed=--seed)`` (random start and goal
-configurations outside the risk contours; the paper: 10 tasks; ``--through-obstacles`` keeps
-only tasks whose straight end-effector path crosses an obstacle). Each task is run ``--runs`` times
+configurations outside the risk contours, starts the gate certifies for holding; the paper: 10
+tasks; ``--through-obstacles`` keeps only tasks whose straight end-effector path crosses an
+obstacle). Each task is run ``--runs`` times
 (the paper: 10) per dynamics, run r of task k with seed S + 1000 k + r (MPPI sampling, motion
 noise and the audit draws all differ between runs). Every run is a ClosedLoop from the task's
 start to its goal with the paper's defaults (N = 1000, H = 15, alpha_p = 10, alpha_o = 0.1,
@@ -174,9 +175,6 @@ def main(argv: list[str] | None = None) -> int:
         device = resolve_device(args.device)
         collision = CollisionConfig(term=args.collision).resolved(device)
         scene = scenes.load(args.scene)
-        tasks = generate_tasks(
-            scene, args.tasks, seed=args.seed, through_obstacles=args.through_obstacles, max_draws=200_000
-        )
     except (InputError, ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -196,13 +194,24 @@ def main(argv: list[str] | None = None) -> int:
 
     hardware = torch.cuda.get_device_name(0) if device.startswith("cuda") else platform.processor() or "cpu"
     probe = config(dynamics[0], args.seed)
+    # a start the loop would refuse (not certifiable for holding) is redrawn by the gate's own hold
+    # check (planner/loop/tasks.py); this first loop's collision term and certifier serve every run
+    first = ClosedLoop(scene, probe, device=device)
+    shared: dict = {"contact": first.contact}
+    if first.gate is not None:
+        shared["certify"] = first.gate.certify
+    try:
+        tasks = generate_tasks(scene, args.tasks, seed=args.seed, through_obstacles=args.through_obstacles,
+                               max_draws=200_000, holdable=None if first.gate is None else first.selector.holdable)  # fmt: skip
+    except InputError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     print(
         f"scene {pathlib.Path(args.scene).name}, {len(tasks)} tasks x {args.runs} runs, dynamics {', '.join(dynamics)}, "
         f"collision cost {collision} (--collision {args.collision}), N = {probe.mppi.sample_count}, "
         f"H = {probe.mppi.horizon}, {probe.run.max_steps} steps, device {device} ({hardware})",
         flush=True,
     )
-    shared: dict = {}  # the collision term and certifier, built by the first ClosedLoop
     results: dict[str, list[dict]] = {}
     for name in dynamics:
         results[name] = []
@@ -212,10 +221,6 @@ def main(argv: list[str] | None = None) -> int:
                 wall = time.perf_counter()
                 loop = ClosedLoop(scene, config(name, seed), device=device, start=task.start,
                                   goal=task.goal_position, **shared)  # fmt: skip
-                if not shared:
-                    shared = {"contact": loop.contact}
-                    if loop.gate is not None:
-                        shared["certify"] = loop.gate.certify
                 try:
                     outcome = loop.run().outcome
                 except StartNotHoldable as refusal:  # counted as a stop, not a crash of the table

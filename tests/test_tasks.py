@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from planner.loop.metrics import ellipsoid_probe_points
 from planner.loop.tasks import generate_tasks
@@ -64,3 +65,58 @@ def test_tasks_through_obstacles_cross_an_unsafe_set(scenes_dir):
     assert all(crosses(t) for t in crossing)
     default = generate_tasks(scene, 10, seed=1)
     assert sum(crosses(t) for t in default) < 5
+
+
+def test_tasks_redraw_starts_the_predicate_refuses(scenes_dir):
+    """holdable: a refused start is redrawn; the tasks before the first refusal are unchanged
+    (the predicate draws no random numbers) and every start satisfies the predicate."""
+    import scenes
+
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    plain = generate_tasks(scene, 6, seed=3)
+    refused = plain[2].start
+    calls = []
+
+    def holdable(q):
+        calls.append(q.copy())
+        return not np.array_equal(q, refused)
+
+    tasks = generate_tasks(scene, 6, seed=3, holdable=holdable)
+    assert len(tasks) == 6 and len(calls) == 7
+    for a, b in zip(tasks[:2], plain[:2]):
+        np.testing.assert_array_equal(a.start, b.start)
+    assert not any(np.array_equal(t.start, refused) for t in tasks)
+    np.testing.assert_array_equal(tasks[2].start, plain[3].start)  # the next accepted draw
+
+
+def test_tasks_refusing_every_start_name_the_cause(scenes_dir):
+    import scenes
+    from planner.errors import InputError
+
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    with pytest.raises(InputError, match="not certifiable for holding"):
+        generate_tasks(scene, 2, seed=0, max_draws=50, holdable=lambda q: False)
+
+
+@pytest.mark.slow  # ~1 min on the 2-core CPU: two gates and a through-obstacles draw
+def test_narrow_scene_tasks_start_where_the_gate_can_hold(scenes_dir):
+    """On franka_hearts_narrow the probe screen alone accepts starts the gate cannot certify for
+    holding (the loop refused 2 of 3, docs/benchmarks.md); with the gate's own hold check as the
+    predicate every start is certified, re-checked here by a separate closed loop's selector."""
+    import scenes
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, CollisionConfig
+    from planner.mpc.mppi import MPPIConfig
+
+    scene = scenes.load(scenes_dir / "franka_hearts_narrow.usda")
+    config = ClosedLoopConfig(mppi=MPPIConfig(sample_count=8, horizon=2),
+                              collision=CollisionConfig(enabled=False))  # fmt: skip
+    gate_loop = ClosedLoop(scene, config)
+    plain = generate_tasks(scene, 3, seed=0, through_obstacles=True, max_draws=200_000)
+    tasks = generate_tasks(scene, 3, seed=0, through_obstacles=True, max_draws=200_000,
+                           holdable=gate_loop.selector.holdable)  # fmt: skip
+    checker = ClosedLoop(scene, config)
+    assert [checker.selector.holdable(t.start) for t in plain] != [True] * 3  # the screen lets some through
+    for task in tasks:
+        decision = checker.selector.reset(task.start)  # raises StartNotHoldable if not certified
+        assert decision.certified

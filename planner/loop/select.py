@@ -220,6 +220,10 @@ class CommandSelector:
         verdicts = list(self.gate.certify(hold.centres, hold.axes, None, self.gate.budget.delta_o))
         return GateVerdict(all(v == "certified" for v in verdicts), verdicts, time.perf_counter() - start)
 
+    def holdable(self, q: np.ndarray) -> bool:
+        """Whether the gate certifies q (nq,) [rad] for holding (what ``reset`` requires of a start)."""
+        return self.certify_hold(self.hold_set(q)).certified
+
     def check_command(self, state: torch.Tensor, q_now: np.ndarray, command: torch.Tensor, timer: StageTimer):
         """(GateVerdict, HoldSet of the next park) of a candidate command (module docstring)."""
         t0 = time.perf_counter()

@@ -15,10 +15,18 @@ seed and the scene.
 cross an obstacle's unsafe set (risk bound > Delta at one of 64 points along it), so that every
 task has to go around an obstacle (the uniform draws of (1)-(3) mostly stay clear of the
 obstacles, and then the table measures reaching, not avoiding).
+
+``holdable``: a predicate on start configurations, e.g. ``CommandSelector.holdable`` of a closed
+loop on the scene: (5) the gate certifies the start for holding. (1) is a probe-point screen; the
+gate's certificate is stricter near an obstacle (franka_hearts_narrow: two of three screened
+starts could not be certified, and the loop refuses such a start), so a task's start is redrawn
+until the gate would accept it. The predicate draws no random numbers: the tasks before the first
+refused start are the same with and without it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,6 +69,7 @@ def generate_tasks(
     max_draws: int = 20_000,
     through_obstacles: bool = False,
     clearance: float = 0.05,
+    holdable: Callable[[np.ndarray], bool] | None = None,
 ) -> list[Task]:
     """``count`` tasks for ``scene`` (see the module docstring). Raises InputError if too few fit."""
     robot = load_scene_robot(scene)
@@ -84,6 +93,7 @@ def generate_tasks(
         return True, position
 
     tasks: list[Task] = []
+    refused = 0
     for _ in range(max_draws):
         if len(tasks) == count:
             break
@@ -96,12 +106,16 @@ def generate_tasks(
             segment = p_start + np.linspace(0.0, 1.0, 64)[:, None] * (p_goal - p_start)
             if not (scene.obstacles and np.any(scene.risk(segment) > scene.delta)):
                 continue
+        if holdable is not None and not holdable(q_start):
+            refused += 1
+            continue
         tasks.append(Task(len(tasks), q_start, p_goal, q_goal))
     if len(tasks) < count:
         raise InputError(
             f"only {len(tasks)} of {count} tasks fit the scene in {max_draws} draws "
             "(obstacles too close to everything, or limits too tight"
             + ("; or no start-goal segment crosses an obstacle" if through_obstacles else "")
+            + (f"; {refused} starts not certifiable for holding" if refused else "")
             + ")"
         )
     return tasks
