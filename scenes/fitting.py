@@ -316,23 +316,6 @@ def _make_region(
     )
 
 
-def _inside_points(scan: Scan, count: int, rng) -> np.ndarray:
-    """Uniform points inside a closed scan (world), by the side of the nearest surface sample."""
-    from scipy.spatial import cKDTree
-
-    dense, normals = scan.sample_surface(max(20 * count, 40_000), rng)
-    tree = cKDTree(dense)
-    lo, hi = scan.vertices.min(0), scan.vertices.max(0)
-    found = []
-    for _ in range(20):
-        q = rng.uniform(lo, hi, size=(4 * count, 3))
-        _, k = tree.query(q)
-        found.append(q[np.einsum("ij,ij->i", q - dense[k], normals[k]) < 0])
-        if sum(len(f) for f in found) >= count:
-            break
-    return np.concatenate(found)[:count]
-
-
 # ----------------------------------------------------------------------------- obstacles
 def _factor(var: str, param: str, power: int, translated: bool) -> str:
     if power == 0:
@@ -565,10 +548,7 @@ def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") ->
         raise SceneError(f"obstacle name {name!r} must be an identifier (letters, digits, _)")
     t0 = time.perf_counter()
     rng = np.random.default_rng(config.seed)
-    if scan.closed:
-        inside = _inside_points(scan, config.surface_samples, rng)
-    else:
-        inside = solid_samples(scan, config.surface_samples, rng)
+    inside = solid_samples(scan, config.surface_samples, rng)  # winding number: exact for a closed mesh
     inside = inside if len(inside) else None
     tetrahedra = None if scan.is_mesh else hull_tetrahedra(scan.vertices)
     whole = _make_region(scan, scan.faces, None, inside, scan.closed, config, rng, tetrahedra)
