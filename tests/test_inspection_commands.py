@@ -78,6 +78,10 @@ def test_plan_refuses_a_goal_inside_an_obstacle(tmp_path, capsys):
         # riskmppi scene reports the same problem
         assert main(["scene", path]) == 0
         assert "PROBLEM: goal" in capsys.readouterr().out
+    # the last goal's risk (0.15) is below a Delta given on the command line: plan runs
+    small = ["--samples", "8", "--horizon", "4", "--steps", "2", "--json"]
+    assert main(["plan", path, "--risk", "0.2", *small]) == 0
+    assert json.loads(capsys.readouterr().out)["risk"]["delta"] == 0.2
     hits = scene.obstacles[0].collision_frequency(centre[None], np.random.default_rng(0), 1000)
     assert hits[0] == 1.0
     # a goal just outside the contour is not refused by the check

@@ -312,7 +312,7 @@ def run(args) -> int:
         start = None if problem.get("start") is None else np.asarray(problem["start"], dtype=np.float64)
         goal = None if problem.get("goal") is None else np.asarray(problem["goal"], dtype=np.float64)
     _check_goal_in_reach(scene, scene.goal_position if goal is None else goal)
-    blocked = scene.goal_blocked(goal)  # a goal inside an obstacle's Delta contour (scenes/scene.py)
+    blocked = scene.goal_blocked(goal, config.gate.delta)  # inside an obstacle's Delta contour (scenes/)
     if blocked is not None:
         raise InputError(blocked)
     mppi = config.mppi
