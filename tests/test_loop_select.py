@@ -346,3 +346,66 @@ def test_detour_aims_beside_the_wedge_for_a_while_then_restores_the_goal():
     for _ in range(selector.config.subgoal_steps):
         selector.begin_step()
     np.testing.assert_allclose(loop.cost.goal_position.double().numpy(), goal, atol=1e-6)
+
+
+def test_a_stall_without_holding_weakens_the_collision_term_and_a_held_stall_detours():
+    """The goal distance has not dropped by ``stall_progress`` over ``stall_steps`` steps: while
+    every command is certified (no hold) the collision weight is multiplied by
+    ``stall_collision_scale`` (the cost's contact term with it); while holding the recovery aims
+    beside the wedge instead. Steps that make progress never count as a stall."""
+    hand = np.array([0.31, 0.0, 0.49])
+    goal = hand + [0.45, 0, 0]
+    scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", goal)
+    select_config = SelectConfig(stall_steps=5, stall_progress=0.02, stall_collision_scale=0.1)
+    loop = ClosedLoop(
+        scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select_config)
+    )
+    selector, start = loop.selector, np.array(READY)
+    chain = loop.robot.kinematic_chain()
+    link = chain.link_index(loop.robot.end_effector_link)
+
+    def toward(q, target, step):  # one pseudo-inverse IK step of ``step`` m toward target
+        e = chain.forward_numpy(q)[link, :3, 3] - target
+        jac = np.stack([(chain.forward_numpy(q + 1e-6 * np.eye(7)[j])[link, :3, 3]
+                         - chain.forward_numpy(q)[link, :3, 3]) / 1e-6 for j in range(7)], 1)  # fmt: skip
+        return q - np.linalg.pinv(jac) @ (step * e / np.linalg.norm(e))
+
+    state = torch.cat([torch.tensor(start, dtype=torch.float32), torch.zeros(7)])
+    near = start.copy()
+    for _ in range(5):  # the hand 15 cm closer to the ball, where the collision term is on
+        near = toward(near, hand + [0.22, 0.0, 0.0], 0.03)
+    states = torch.cat([torch.tensor(near, dtype=torch.float32), torch.zeros(7)]).expand(16, 4, 14).clone()
+    selector.reset(start)
+    loop.mppi.optimize(state)
+    for step in range(5):  # five observations: not yet a window of stall_steps steps
+        selector.select(state, start)
+        assert loop.cost.collision_scale == 1.0 and selector.stalls == 0, step
+    loop.cost(states, torch.zeros(16, 4, 7))
+    before = loop.cost.terms["contact"].clone()
+    assert before.abs().sum() > 0
+    selector.select(state, start)
+    assert selector.stalls == 1 and loop.cost.collision_scale == pytest.approx(0.1)
+    loop.cost(states, torch.zeros(16, 4, 7))
+    torch.testing.assert_close(loop.cost.terms["contact"], 0.1 * before)
+    # a held stall: the detour aims 0.2 m beside the hand, the collision weight stays
+    selector.hold_streak = 1  # what a step after a hold sees before its own choice
+    for _ in range(6):
+        selector._watch_progress(start)
+    assert selector.stalls == 2 and loop.cost.collision_scale == pytest.approx(0.1)
+    ee = loop.fk(torch.tensor(start[None], dtype=torch.float32))[0][0].double().numpy()
+    assert np.linalg.norm(loop.cost.goal_position.double().numpy() - ee) == pytest.approx(0.2, abs=1e-5)
+    # progress toward the goal: no stall, whatever the window
+    selector.reset(start)
+    assert loop.cost.collision_scale == 1.0
+    q = start.copy()
+    for _ in range(12):
+        q = toward(q, goal, 0.03)  # 3 cm closer per step
+        selector.select(torch.cat([torch.tensor(q, dtype=torch.float32), torch.zeros(7)]), q)
+    assert selector.stalls == 0 and loop.cost.collision_scale == 1.0
+
+
+def test_bad_stall_settings_are_refused():
+    with pytest.raises(InputError, match="stall_collision_scale"):
+        SelectConfig(stall_collision_scale=0.0)
+    with pytest.raises(InputError, match="stall_progress"):
+        SelectConfig(stall_progress=-1.0)

@@ -158,6 +158,7 @@ class PlannerCost:
             dtype=dtype,
         )
         self.terms: dict[str, torch.Tensor] = {}  # the last call's weighted terms, (N, H) each
+        self.collision_scale = 1.0  # multiplies alpha_c (the command choice relaxes it on a stall)
 
     def end_effector(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """FK of every predicted state: (..., 2 nq) -> p (..., 3) [m], R (..., 3, 3)."""
@@ -183,7 +184,7 @@ class PlannerCost:
                 controls.abs() - self.velocity_limit
             ).sum(-1)
         if self.contact is not None and cfg.alpha_c > 0:
-            terms["contact"] = cfg.alpha_c * self.contact(states)
+            terms["contact"] = (cfg.alpha_c * self.collision_scale) * self.contact(states)
         if self.rejection.count:
             penalty = torch.zeros_like(terms["goal"])
             penalty[:, 0] = self.rejection(controls)

@@ -55,6 +55,10 @@ __all__ = [
 ]
 
 
+MIN_COLLISION_SCALE = 1e-3
+"""Floor of the collision term's stall relaxation (``SelectConfig.stall_collision_scale``)."""
+
+
 class DecisionKind(enum.Enum):
     """What a control step applies."""
 
@@ -123,6 +127,17 @@ class SelectConfig:
     """``subgoal`` / ``detour``: control steps the goal term aims at the temporary goal."""
     detour_distance: float = 0.2
     """``detour``: distance [m] of the temporary goal from the end effector, across the goal line."""
+    stall_steps: int = 20
+    """Control steps over which the end effector must come ``stall_progress`` closer to the goal;
+    if it does not (a minimum of goal + collision cost in front of an obstacle, where no command is
+    rejected and the arm never holds) the recovery acts as after a hold streak (0: off)."""
+    stall_progress: float = 0.02
+    """Progress [m] toward the goal expected within ``stall_steps`` control steps."""
+    stall_collision_scale: float = 0.1
+    """On each stall without holding the collision term's weight is multiplied by this (for the
+    rest of the run, down to ``MIN_COLLISION_SCALE``; a stall while holding runs the recovery): the Cantelli far field of an uncertain obstacle (risk
+    0.01-0.05 half a metre away on ur5e_rebar) outweighs the goal term over a wide band the gate
+    can certify, and MPPI settles in it; the gate, not the cost, keeps every command safe (1: off)."""
 
     def __post_init__(self):
         self.recovery = Recovery.parse(self.recovery)
@@ -132,6 +147,7 @@ class SelectConfig:
             "recover_after",
             "retreat_parks",
             "subgoal_steps",
+            "stall_steps",
         ):
             if int(getattr(self, name)) < 0:
                 raise InputError(f"{name} {getattr(self, name)}: expected >= 0")
@@ -141,6 +157,10 @@ class SelectConfig:
             raise InputError(f"repel_scale {self.repel_scale}: expected >= 1")
         if not (np.isfinite(self.explore_std) and self.explore_std > 0):
             raise InputError(f"explore_std {self.explore_std}: expected > 0 [rad/s]")
+        if not (np.isfinite(self.stall_progress) and self.stall_progress >= 0):
+            raise InputError(f"stall_progress {self.stall_progress}: expected >= 0 [m]")
+        if not (np.isfinite(self.stall_collision_scale) and 0 < self.stall_collision_scale <= 1):
+            raise InputError(f"stall_collision_scale {self.stall_collision_scale}: expected in (0, 1]")
 
 
 @dataclass
@@ -209,6 +229,8 @@ class CommandSelector:
         self._subgoal_left = 0
         self._radius = float(cost.rejection.radius)
         self._rng = np.random.default_rng(int(getattr(mppi.config, "seed", 0)))
+        self._progress: deque[float] = deque(maxlen=self.config.stall_steps + 1)
+        self.stalls = 0
 
     # -- certificates ---------------------------------------------------------------------------
     def hold_set(self, park: np.ndarray) -> HoldSet:
@@ -250,8 +272,10 @@ class CommandSelector:
         """Commit the start as the first park; with the gate on it must be certified for holding,
         else StartNotHoldable names the obstacle and the margin."""
         q_start = np.asarray(q_start, dtype=np.float64)
-        self.hold_streak, self.tube_exits, self._subgoal_left = 0, 0, 0
+        self.hold_streak, self.tube_exits, self._subgoal_left, self.stalls = 0, 0, 0, 0
         self.parks.clear()
+        self._progress.clear()
+        self.cost.collision_scale = 1.0
         self._end_subgoal()
         self.cost.rejection.radius = self._radius
         if self.gate is None:
@@ -283,6 +307,7 @@ class CommandSelector:
         after ``mppi.optimize(state)``; see the module docstring."""
         timer = timer or StageTimer()
         mppi, cfg = self.mppi, self.config
+        self._watch_progress(q_now)
         if self.gate is None:
             return Decision(DecisionKind.PLAN, mppi.command.clone(), False, None, np.asarray(q_now, float))
         q_now = np.asarray(q_now, dtype=np.float64)
@@ -373,8 +398,29 @@ class CommandSelector:
             if self._subgoal_left == 0:
                 self._end_subgoal()
 
+    def _watch_progress(self, q_now: np.ndarray) -> None:
+        """Stall detection: the true goal's distance over the last ``stall_steps`` steps (not
+        while a temporary goal is aimed at); no progress of ``stall_progress`` -> recover."""
+        cfg = self.config
+        if cfg.stall_steps == 0 or self._subgoal_left > 0:
+            self._progress.clear()
+            return
+        here = torch.as_tensor(np.asarray(q_now)[None], dtype=torch.float32, device=self.device)
+        position, _ = self.cost.kinematics(here)
+        goal = self._goal if self._goal is not None else self.cost.goal_position
+        self._progress.append(float((position[0] - goal.to(position.dtype)).norm()))
+        if len(self._progress) == self._progress.maxlen:
+            if self._progress[0] - min(self._progress) < cfg.stall_progress:
+                self.stalls += 1
+                self._progress.clear()
+                if self.hold_streak > 0:  # a wedge: the recovery's action
+                    self._act(np.asarray(q_now, dtype=np.float64))
+                else:  # a cost minimum with every command certified: weaken the collision term
+                    self.cost.collision_scale = max(self.cost.collision_scale * cfg.stall_collision_scale,
+                                                    MIN_COLLISION_SCALE)  # fmt: skip
+
     def _recover(self, q_now: np.ndarray) -> None:
-        cfg, mppi = self.config, self.mppi
+        cfg = self.config
         if cfg.recovery in (Recovery.NONE, Recovery.PERSIST) or cfg.recover_after == 0:
             return
         if cfg.recovery is Recovery.REPEL:
@@ -383,16 +429,21 @@ class CommandSelector:
             return
         if self.hold_streak % cfg.recover_after != 0:
             return
+        self._act(q_now)
+
+    def _act(self, q_now: np.ndarray) -> None:
+        """The recovery's one action (a hold streak of ``recover_after`` or a stall)."""
+        cfg, mppi = self.config, self.mppi
         if cfg.recovery is Recovery.EXPLORE:
             mppi.reset()
             mppi.variance.fill_(cfg.explore_std**2)
             mppi.std.fill_(cfg.explore_std)
-        elif cfg.recovery is Recovery.RETREAT:
+        elif cfg.recovery is Recovery.RETREAT and self.parks:
             target = self.parks[0]
             steps = mppi.config.horizon
             velocity = (target - q_now) / (steps * self.model.dt) - self.model.noise_mean
             mppi.reset(np.broadcast_to(velocity, mppi.mean.shape).copy())
-        elif cfg.recovery is Recovery.SUBGOAL and self._subgoal_left == 0:
+        elif cfg.recovery is Recovery.SUBGOAL and self._subgoal_left == 0 and self.parks:
             target = torch.as_tensor(self.parks[0][None], dtype=torch.float32, device=self.device)
             position, _ = self.cost.kinematics(target)
             self._aim(position[0])
