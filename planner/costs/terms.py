@@ -12,7 +12,7 @@ With p_ee, R_ee the end-effector position [m] and rotation of the predicted stat
 hi/lo are the position limits shrunk by ``limit_margin``. The collision term is injected as a
 callable ``contact(states (N, H, 2 nq)) -> (N, H)``; without one it is absent. Three are here:
 ``NewtonContactCost`` (the paper's: Newton's penalty contact force [N] of the robot's collision
-shapes against the obstacle meshes, kernels/contact_cost.py), ``RiskContourCost`` (the Cantelli
+shapes against the obstacle meshes, planner/costs/contact.py), ``RiskContourCost`` (the Cantelli
 risk of the inflated link ellipsoids, what the gate certifies) and ``CollisionSum`` (both added). The rejection term makes
 Algorithm 1's line 11 concrete: after the gate rejects u*, sequences that start near u* cost more,
 so re-optimisation moves away from it.

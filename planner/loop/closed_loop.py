@@ -27,15 +27,13 @@ ellipsoids the gate certifies after one step plus ``contact_margin`` (``"ellipso
 alpha_c times the Cantelli risk at probe points of those inflated ellipsoids
 (planner.costs.risk.RiskContourCost); ``both`` their sum; ``none`` without a term (``CollisionConfig.enabled``
 False, or a scene without obstacles). ``auto`` is ``both`` on CUDA and ``risk`` on the CPU, where
-Newton's collision over N H worlds is slow (2-core CPU, N = 200, H = 15: 0.1-1.4 s per iteration).
+Newton's collision over N H worlds is slow on the CPU (docs/benchmarks.md).
 
 Why ``both``: the gate rejects any command whose inflated ellipsoids it cannot certify, and the
 contact force of the bare links is zero right up to the contour, so ``contact`` alone with link
-hulls drives MPPI into commands the gate rejects (franka_hearts, N = 64, CPU: 595 rejections, 73
-fallbacks); the risk term sees the inflation (0 rejections). Contact with the inflated ellipsoids
-fixes that too (0 rejections) but on an H100 at N = 1000, H = 15 it costs 50 ms per iteration
-against 3.6 ms for the link hulls: ``both`` replans at 58.7 Hz there, ``contact`` with
-ellipsoids at 16 Hz (docs/benchmarks.md).
+hulls drives MPPI into commands the gate rejects; the risk term sees the inflation. Contact with
+the inflated ellipsoids fixes that too but costs an order of magnitude more than the link hulls
+on a GPU (figures: docs/benchmarks.md, "Figures moved from the code").
 """
 
 from __future__ import annotations

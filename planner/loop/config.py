@@ -133,11 +133,9 @@ class GateConfig:
     refine_budget: int | None = None
     """Boxes of the certifier's host-side Bernstein refinement per undecided check in the gate
     (None: ``CertifyConfig.refine_budget``, 4000). Near an obstacle it decides the checks the fixed
-    Bernstein levels leave, at ~30 ms per check on the 2-core CPU; a smaller budget is faster and
-    only rejects more, never certifies more. What it costs depends on how close the plans come:
-    250 boxes left franka_hearts' gated runs unchanged, but sphere_radius with the bare link
-    hulls as the only collision term (plans that graze the contour) then failed (592 rejections
-    in 80 steps, against 159 and the goal in 38 steps with 4000)."""
+    Bernstein levels leave; a smaller budget is faster and only rejects more, never certifies
+    more. Too small a budget fails plans that graze a contour (docs/benchmarks.md, "Figures
+    moved from the code")."""
     hold_tolerance: float = HOLD_TOLERANCE
     """eps [rad] of the hold sets (planner/loop/park.py): float32 rounding of the simulated state."""
 

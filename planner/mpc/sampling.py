@@ -160,7 +160,7 @@ class HaltonSplineSampler:
         if draw:
             self.draw_noise()
         # mul + add rather than addcmul(mean, std, noise, out=): the broadcasting addcmul takes a
-        # slow path on the CPU (~40 ms vs ~0.1 ms for N = 1000)
+        # slow path on the CPU (docs/benchmarks.md, "Figures moved from the code")
         torch.mul(self.noise, std, out=self.controls).add_(mean)
         self.controls[1].zero_()
         return self.controls
