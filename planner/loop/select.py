@@ -26,6 +26,15 @@ the modes on the wedge task (franka_hearts, the first --through-obstacles task, 
 ``detour`` (the default) reached the goal (108 steps, 25 holds); ``retreat`` ended 0.13 m from
 it, ``subgoal`` 0.28 m, ``none`` and ``repel`` stayed wedged at 0.40 m. While holding, the rejected commands stay penalised (the arm is
 still where they were rejected) in every mode except ``none``.
+
+Leaving a cost minimum (``SelectConfig.stall_steps``): when the end effector has not come
+``stall_progress`` closer to the goal over ``stall_steps`` control steps, the selector acts
+although nothing was rejected. On ur5e_rebar the failures of the through-obstacles tasks held 0
+times: the Cantelli bound of the forearms' normal(0, 0.02) centres is still 0.01-0.05 half a metre
+away, so the collision term (from 0.5 Delta_o) outweighs alpha_p |p - g| over a wide band that the
+gate can certify, and MPPI settles in it (0.09-0.63 m from the goal, with the gate off too). A
+stall without holding multiplies the collision weight by ``stall_collision_scale`` (the gate, not
+the cost, keeps every applied command certified); a stall while holding runs the recovery's action.
 """
 
 from __future__ import annotations
