@@ -90,3 +90,39 @@ def test_refine_budget_only_trades_certificates_for_rejections(rng):
         from planner.loop.config import GateConfig
 
         GateConfig(refine_budget=-1)
+
+
+@pytest.mark.parametrize("use_sos", [False, True])
+def test_check_many_gives_the_one_at_a_time_verdicts(rng, use_sos):
+    """CertificationGate.check_many (the command choice's batch of alternatives, issue 16): over
+    sets of candidate steps near franka_hearts' hearts, each candidate's verdicts equal those of
+    check(q_now, None, end=...) on a fresh gate, with and without the SOS pass, and the sets mix
+    certified and rejected candidates (so the batch really holds both)."""
+    import scenes
+    from planner.safety.adapter import scene_certifier
+    from planner.safety.link_ellipsoids import LinkEllipsoids
+    from scenes.robots import load_robot
+
+    scene = scenes.load("scenes/franka_hearts.usda")
+    robot = load_robot(scene.robot)
+    budget, motion = risk_budget(scene.delta, 400), MotionUncertainty.from_text(scene.motion_noise)
+    links = LinkEllipsoids(robot)
+
+    def gate():
+        return CertificationGate(links, scene_certifier(scene, use_sos=use_sos), budget, motion, 0.02)
+
+    batched, single = gate(), gate()
+    outcomes = []
+    for _ in range(4 if use_sos else 12):
+        q_now = scene.start + rng.normal(0.0, 0.3, robot.nq)
+        ends = []
+        for _ in range(4):
+            q_next = q_now + 0.02 * rng.uniform(-1.5, 1.5, robot.nq)
+            ends.append(batched.ellipsoids(q_next, None))
+        many = batched.check_many(q_now, ends)
+        for end, verdict in zip(ends, many):
+            alone = single.check(q_now, None, end=end)
+            assert verdict.verdicts == alone.verdicts and verdict.certified == alone.certified
+            outcomes.append(verdict.certified)
+    if not use_sos:
+        assert 0 < sum(outcomes) < len(outcomes)

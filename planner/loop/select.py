@@ -347,20 +347,47 @@ class CommandSelector:
             timer.add("optimize", t0, self.device)
             candidate = mppi.command
         if cfg.alternatives > 0:
-            order = torch.argsort(mppi.total_costs)[: cfg.alternatives + 2].tolist()
-            checked = 0
-            for index in order:
-                alternative = mppi.controls[index, 0]
-                if torch.allclose(alternative, mppi.command):
-                    continue
-                verdict, hold = self.check_command(state, q_now, alternative, timer)
-                checked += 1
+            alternatives = self._alternatives(cfg.alternatives)
+            for alternative, (verdict, hold) in zip(
+                alternatives, self.check_commands(state, q_now, alternatives, timer)
+            ):
                 if verdict.certified:
                     return self._plan(alternative, verdict, hold, rejected, tube_exit)
                 rejected += 1
-                if checked >= cfg.alternatives:
-                    break
         return self._hold(state, q_now, rejected, tube_exit, hold_reaches, timer)
+
+    def _alternatives(self, count: int) -> list[torch.Tensor]:
+        """First commands of the ``count`` lowest-cost samples of the last iteration, skipping
+        those equal to u* (already rejected)."""
+        mppi, out = self.mppi, []
+        for index in torch.argsort(mppi.total_costs)[: count + 2].tolist():
+            alternative = mppi.controls[index, 0]
+            if torch.allclose(alternative, mppi.command):
+                continue
+            out.append(alternative)
+            if len(out) >= count:
+                break
+        return out
+
+    def check_commands(self, state, q_now: np.ndarray, commands: list[torch.Tensor], timer: StageTimer):
+        """``check_command`` for several candidates, in order, as far as one certifier batch goes
+        (CertificationGate.check_many): the verdicts are those of one-at-a-time checks. Yields
+        (GateVerdict, HoldSet); a learned model's own spread falls back to one check each."""
+        if not commands:
+            return
+        t0 = time.perf_counter()
+        predicted = [self.predict(state, command) for command in commands]
+        timer.add("predict", t0, self.device)
+        if any(spread is not None for _, spread in predicted):
+            for command in commands:
+                yield self.check_command(state, q_now, command, timer)
+            return
+        t0 = time.perf_counter()
+        dt, mean = self.model.dt, self.model.noise_mean
+        holds = [self.hold_set(q_next + dt * mean) for q_next, _ in predicted]
+        verdicts = self.gate.check_many(q_now, [hold.ellipsoids for hold in holds])
+        timer.add("certify", t0)
+        yield from zip(verdicts, holds)
 
     def _plan(self, command, verdict, hold, rejected, tube_exit) -> Decision:
         self._commit(hold, verdict)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.safety.certify import CERTIFIED, UNSAFE, Certifier, CertifyConfig
+from planner.safety.certify import CERTIFIED, UNSAFE, VERDICT_NAMES, Certifier, CertifyConfig
 
 __all__ = ["scene_certifier"]
 
@@ -39,16 +39,31 @@ def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True, refine_
             return certifier.certify(centres, axes)
         return certifier.certify_swept(start[0], start[1], centres, axes)
 
-    def certify(centres: np.ndarray, axes: np.ndarray, start, delta_o: float) -> list:
+    def certify(centres: np.ndarray, axes: np.ndarray, start, delta_o: float, groups: int = 1) -> list:
+        """Verdicts, ellipsoid-major (E * K,). groups: the batch holds this many candidates of
+        E / groups ellipsoids each (CertificationGate.check_many); each gets the SOS pass exactly
+        when it would alone."""
         if not scene.obstacles:
             return []
-        # Two passes: the sound Warp stages first; SOS (seconds per program) only when nothing was
-        # falsified, since one unsafe check already rejects the command.
+        # Two passes: the sound Warp stages first; SOS (seconds per program) only for a candidate
+        # where nothing was falsified, since one unsafe check already rejects it.
         result = run(certifier_for(delta_o, False, len(centres)), centres, axes, start)
-        if use_sos and not np.any(result.verdict == UNSAFE) and not np.all(result.verdict == CERTIFIED):
-            result = run(certifier_for(delta_o, True, len(centres)), centres, axes, start)
+        verdict = np.array(result.verdict)  # (E, K)
         certify.last = result
-        return result.verdicts()  # planner.safety.certify.Verdict, a str enum
+        if use_sos:
+            rows = verdict.reshape(groups, -1)
+            redo = ~np.any(rows == UNSAFE, axis=1) & ~np.all(rows == CERTIFIED, axis=1)  # (groups,)
+            if np.any(redo):
+                pick = np.repeat(redo, len(centres) // groups)
+                sub_start = None if start is None else (start[0][pick], start[1][pick])
+                again = run(
+                    certifier_for(delta_o, True, int(pick.sum())), centres[pick], axes[pick], sub_start
+                )
+                verdict[pick] = again.verdict
+                if groups == 1:
+                    certify.last = again
+        return [VERDICT_NAMES[int(v)] for v in verdict.ravel()]  # planner.safety.certify.Verdict, a str enum
 
+    certify.batched = True
     certify.last = None
     return certify

@@ -206,3 +206,40 @@ class CertificationGate:
         verdicts = list(self.certify(centres, axes, origin, self.budget.delta_o))
         certified = all(v == "certified" for v in verdicts)  # no obstacle: nothing to collide with
         return GateVerdict(certified, verdicts, time.perf_counter() - start)
+
+    def check_many(self, q_now: np.ndarray, ends: list[tuple[np.ndarray, np.ndarray]]) -> list[GateVerdict]:
+        """``check(q_now, None, end=ends[i])`` for several candidate steps under the declared noise,
+        as one batch: their checks go through the certifier's stages together (one launch
+        sequence per stage instead of one per candidate), and verdict i is the one that
+        ``check`` gives for ends[i] alone (the certifier's batch contract, and the adapter's SOS
+        pass runs per candidate). Every end must have the same ellipsoid count E.
+
+        ends: [(centres (E, 3), axes (E, 3, 3)) [m], ...]. A certify callable without the
+        batch interface (``groups``) gets one call per candidate instead.
+        """
+        if not ends:
+            return []
+        if not getattr(self.certify, "batched", False):
+            return [self.check(q_now, None, end=end) for end in ends]
+        start = time.perf_counter()
+        centres = np.concatenate([np.asarray(end[0], dtype=np.float64) for end in ends])
+        axes = np.concatenate([np.asarray(end[1], dtype=np.float64) for end in ends])
+        count = len(ends)
+        origin = None
+        if self.swept:  # the same start pose for every candidate: check()'s, tiled
+            centres0, axes0 = self.links.nominal(np.asarray(q_now, dtype=np.float64))
+            radius = self._inflation_radius(None, len(q_now))
+            axes0 = inflate_axes(axes0, radius) if radius is not None else axes0
+            origin = (np.tile(centres0, (count, 1)), np.tile(axes0, (count, 1, 1)))
+        verdicts = list(self.certify(centres, axes, origin, self.budget.delta_o, groups=count))
+        seconds = (time.perf_counter() - start) / count
+        size = len(verdicts) // count
+        out = []
+        for i in range(count):
+            mine = verdicts[i * size : (i + 1) * size]
+            out.append(GateVerdict(all(v == "certified" for v in mine), mine, seconds))
+        self.last_ellipsoids = (
+            np.asarray(ends[-1][0], dtype=np.float64),
+            np.asarray(ends[-1][1], dtype=np.float64),
+        )
+        return out
