@@ -23,8 +23,14 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from planner.dynamics.simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
 from planner.errors import InputError
+from planner.loop.closed_loop import ClosedLoop
+from planner.loop.config import ClosedLoopConfig, GateConfig, RunConfig
 from planner.mpc.mppi import MPPIConfig
+from planner.mpc.sampling import HaltonSplineSampler
+from rmdesko.dataset import TrajectoryDataset
+from scenes.robots import load_scene_robot
 
 __all__ = ["CollectConfig", "collect", "goal_configuration", "nominal_trajectory"]
 
@@ -109,9 +115,6 @@ def nominal_trajectory(
         goal = goal_configuration(robot, start, scene.goal_position, seed=config.seed)
         s = np.linspace(0.0, 1.0, config.waypoint_count + 1)[:, None]
         return start + s * (goal - start)
-    from planner.dynamics.simulation import SimulationConfig
-    from planner.loop.closed_loop import ClosedLoop
-    from planner.loop.config import ClosedLoopConfig, GateConfig, RunConfig
 
     free = dataclasses.replace(scene, obstacles=[])
     loop_config = ClosedLoopConfig(
@@ -135,10 +138,6 @@ def collect(
 
     States (M, H+1, 2nq) [rad, rad/s] and actions (M, H, nq) [rad/s] with M = (waypoints) x N.
     """
-    from planner.dynamics.simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
-    from planner.mpc.sampling import HaltonSplineSampler
-    from rmdesko.dataset import TrajectoryDataset
-    from scenes.robots import load_scene_robot
 
     config = config or CollectConfig()
     started = time.monotonic()

@@ -292,6 +292,7 @@ class ClosedLoop:
             collision=self.collision,
             gate="on" if self.gate is not None else "off (UNSAFE: commands applied without certificate)",
             tube_exits=selector.tube_exits,
+            stalls=selector.stalls,
             stopped=stopped,
             stalled=bool(success_step is None and stopped is None and outcome["holds"] > 0),
         )
