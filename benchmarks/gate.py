@@ -1,7 +1,7 @@
 """Milliseconds per safety-gate check (Algorithm 1 line 10) and where they go.
 
     python benchmarks/gate.py [--device cpu|cuda] [--scene scenes/franka_hearts.usda] [--checks 50]
-                              [--no-swept] [--profile]
+                              [--no-swept] [--profile] [--batch K]
 
 Each check certifies the move of the robot's inflated link ellipsoids from q_t to
 q_{t+1} = q_t + dt u (the scene's declared motion noise, Delta_o and Delta_ell of its risk
@@ -10,7 +10,9 @@ q_t is the scene's start plus N(0, 0.05^2) rad, u uniform in half the velocity l
 median and the minimum per check, the certifier's own stage split (falsify, bound, sos), the
 verdicts and, on CUDA, the device traffic per check: kernel launches, graph replays and
 host<->device copies as Warp's activity timing (``wp.timing_begin``) records them; ``--profile``
-adds the 20 functions with the most own time (cProfile).
+adds the 20 functions with the most own time (cProfile). ``--batch K`` adds the command choice's
+alternatives: K candidate steps from one q_t checked one at a time (``check``) against one batch
+(``check_many``), side by side in the same run, with the ratio (the verdicts must agree).
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ def main() -> None:
     parser.add_argument("--dt", type=float, default=0.02)
     parser.add_argument("--no-swept", action="store_true", help="certify the next pose only")
     parser.add_argument("--profile", action="store_true", help="print the top 20 functions by own time")
+    parser.add_argument(
+        "--batch", type=int, default=0, help="K: also time K alternatives one by one vs batched"
+    )
     args = parser.parse_args()
 
     import scenes
@@ -97,12 +102,42 @@ def main() -> None:
         print("per check: device traffic is counted on CUDA only (Warp's activity timing)")
     else:
         print("per check: " + ", ".join(f"{name} {value / len(moves):.1f}" for name, value in counts.items()))
+    if args.batch > 0:
+        _batch_table(gate, moves, args.batch, args.dt, robot, rng, device)
     if args.profile:
         profile = cProfile.Profile()
         profile.enable()
         run_all()
         profile.disable()
         pstats.Stats(profile).sort_stats("tottime").print_stats(20)
+
+
+def _batch_table(gate, moves, count: int, dt: float, robot, rng, device: str) -> None:
+    """K alternatives per q_t: one check each against one check_many (module docstring)."""
+    limits = np.asarray(robot.velocity_limits)
+    sets = []
+    for q_now, _ in moves:
+        ends = [
+            gate.ellipsoids(q_now + dt * rng.uniform(-0.5, 0.5, robot.nq) * limits, None)
+            for _ in range(count)
+        ]
+        sets.append((q_now, ends))
+    gate.check_many(*sets[0])  # warm-up: the batch's buffers grow
+    one, many, agree = [], [], True
+    for q_now, ends in sets:
+        singles, ms_one = timed_call(lambda q=q_now, s=ends: [gate.check(q, None, end=e) for e in s], device)
+        batch, ms_many = timed_call(lambda q=q_now, s=ends: gate.check_many(q, s), device)
+        agree &= all(a.verdicts == b.verdicts for a, b in zip(singles, batch))
+        one.append(ms_one)
+        many.append(ms_many)
+    print()
+    print(f"| {count} alternatives per q_t | median ms | min ms |")
+    print("| --- | ---: | ---: |")
+    print(f"| one check each | {statistics.median(one):.2f} | {min(one):.2f} |")
+    print(f"| one batch (check_many) | {statistics.median(many):.2f} | {min(many):.2f} |")
+    ratio = statistics.median(o / m for o, m in zip(one, many))
+    print(f"| ratio one-by-one / batch (median of pairs) | {ratio:.2f} | |")
+    print(f"verdicts of the batch equal the one-by-one checks: {agree}")
 
 
 def _count_device_calls(run, device: str) -> dict[str, int] | None:
@@ -118,12 +153,17 @@ def _count_device_calls(run, device: str) -> dict[str, int] | None:
         run()
     finally:
         results = wp.timing_end()
-    names = {wp.TIMING_KERNEL: "kernel launches", wp.TIMING_GRAPH: "graph replays", wp.TIMING_MEMCPY: "copies"}
+    names = {
+        wp.TIMING_KERNEL: "kernel launches",
+        wp.TIMING_GRAPH: "graph replays",
+        wp.TIMING_MEMCPY: "copies",
+    }
     counts = dict.fromkeys(names.values(), 0)
     for result in results:
         if result.filter in names:
             counts[names[result.filter]] += 1
     return counts
+
 
 if __name__ == "__main__":
     exit_with_user_errors(main)
