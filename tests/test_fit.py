@@ -109,7 +109,9 @@ def test_split_into_several_obstacles(tmp_path, capsys):
     scan = tmp_path / "frame.stl"
     scan_meshes.write(scan, vertices, faces)
     out = tmp_path / "frame.usda"
-    rc = main(["fit", str(scan), "--out", str(out), "--name", "Frame", "--max-parts", "3", "--json"])
+    # a frame splits into its four bars (docs/benchmarks.md, "Scan fitting"); since the fits see the
+    # solid, two or three L/U-shaped parts no longer beat the single fit
+    rc = main(["fit", str(scan), "--out", str(out), "--name", "Frame", "--max-parts", "4", "--json"])
     assert rc == 0
     report = json.loads(capsys.readouterr().out)
     worst = {t["parts"]: t["hausdorff_m"] for t in report["tried"]}
