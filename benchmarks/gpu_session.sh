@@ -5,10 +5,17 @@
 #     export PYTHONPATH=/tmp/site:$PWD && bash benchmarks/gpu_session.sh PART
 #
 # Logs go to $OUT/<part>-<step>.log (default ./gpu-logs); each step's last lines are printed.
-# Parts: speed (issues 11 and 16: replanning rate, risk cost, peers, CUDA tests), tasks (issue 11:
-# the through-obstacles protocol), table2 (issue 14: the experiment harness, resumable).
+# Parts: quick (the minimum when device time is short: the replanning rate at N = 1000, H = 15 with
+# contact + risk + gate, and the risk cost for 15,000 states), speed (issues 11 and 16: replanning
+# rate, risk cost, peers, CUDA tests), tasks (issue 11: the through-obstacles protocol), table2
+# (issue 14: the experiment harness, resumable).
+#
+# Run it from a committed snapshot, not the live working tree (others edit it while a call runs):
+# carry `git archive --format=tar.gz -o .devcarry/d/repo.tar.gz HEAD` in the fourth call and
+#     mkdir -p /tmp/repo && tar xzf .devcarry/d/repo.tar.gz -C /tmp/repo && cd /tmp/repo &&
+#     export PYTHONPATH=/tmp/site:/tmp/repo && bash benchmarks/gpu_session.sh quick
 set -uo pipefail
-part=${1:?part: speed | tasks | table2}
+part=${1:?part: quick | speed | tasks | table2}
 out=${OUT:-gpu-logs}
 mkdir -p "$out"
 py=python3
@@ -23,6 +30,12 @@ step() {  # step NAME SECONDS COMMAND...: run with a time limit, log, print the 
 }
 
 case $part in
+quick)
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+  # plan.py warms up (kernels compile, 2 steps) before it times: no separate warm-up here
+  step plan-1000 "${PLAN_LIMIT:-380}" $py benchmarks/plan.py --device cuda --samples 1000 --steps 20 --collision both
+  step risk-cost 60 $py benchmarks/risk_grid.py --device cuda --parts cost --samples 1000 --horizon 15 --repeat 20
+  ;;
 speed)
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
   # warm-up: compiles Warp's and Newton's kernels (minutes on a fresh machine); not timed
@@ -46,7 +59,7 @@ table2)
     --serial --results "$out/table2.jsonl" ${TABLE_ARGS:-}
   ;;
 *)
-  echo "unknown part $part: speed | tasks | table2" >&2
+  echo "unknown part $part: quick | speed | tasks | table2" >&2
   exit 2
   ;;
 esac
