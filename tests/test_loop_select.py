@@ -409,3 +409,25 @@ def test_bad_stall_settings_are_refused():
         SelectConfig(stall_collision_scale=0.0)
     with pytest.raises(InputError, match="stall_progress"):
         SelectConfig(stall_progress=-1.0)
+
+
+def test_joints_too_slow_to_cancel_the_noise_mean_are_named():
+    """A joint whose velocity limit does not exceed |E[w]| is clipped by the hold command even at
+    the park (u = -E[w]), so no park can be held: plan refuses the start naming exactly those
+    joints (the Panda's joints 1-4 at 2.175 rad/s against a mean of 2.4; 5-7 are at 2.61)."""
+    from scenes.robots import load_robot
+
+    hand = np.array([0.31, 0.0, 0.49])
+    scene = _ball_scene([hand + [0.0, 0.6, 0.0]], [0.05], "normal(2.4, 0.1)", hand + [0.2, 0, 0])
+    limits = np.asarray(load_robot(scene.robot).velocity_limits)
+    names = load_robot(scene.robot).joint_names
+    weak = [n for n, v in zip(names, limits) if v <= 2.4]
+    assert 0 < len(weak) < len(names)  # the case has both kinds
+    loop = ClosedLoop(
+        scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), run=RunConfig(max_steps=5))
+    )
+    with pytest.raises(StartNotHoldable, match="velocity limit of") as error:
+        loop.run()
+    message = str(error.value)
+    assert all(n in message for n in weak) and not any(n in message for n in names if n not in weak)
+    assert not loop.selector.holdable(np.array(READY))

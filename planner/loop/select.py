@@ -253,7 +253,25 @@ class CommandSelector:
 
     def holdable(self, q: np.ndarray) -> bool:
         """Whether the gate certifies q (nq,) [rad] for holding (what ``reset`` requires of a start)."""
-        return self.certify_hold(self.hold_set(q)).certified
+        return not self._weak_joints() and self.certify_hold(self.hold_set(q)).certified
+
+    def _weak_joints(self) -> str | None:
+        """Why no park can be held, or None: the hold command at the park itself is u = -E[w], so a
+        joint whose velocity limit does not exceed |E[w]| is clipped there and drifts out of every
+        hold set (the park certificate assumes an unclipped hold command)."""
+        if self.velocity_limit is None:
+            return None
+        mean = abs(float(self.model.noise_mean))
+        weak = np.flatnonzero(self.velocity_limit <= mean)
+        if not len(weak):
+            return None
+        names = getattr(getattr(self.gate.links, "robot", None), "joint_names", None)
+        joints = ", ".join(
+            f"{names[j] if names is not None else f'joint {j}'} ({self.velocity_limit[j]:.3g})" for j in weak
+        )
+        return (f"no configuration can be certified for holding: the velocity limit of {joints} does not "
+                f"exceed the motion noise's mean |E[w]| = {mean:.3g} [rad/s or m/s], so the hold command "
+                "cannot cancel the drift; lower the scene's motion noise or use a robot whose limits exceed it")  # fmt: skip
 
     def check_command(self, state: torch.Tensor, q_now: np.ndarray, command: torch.Tensor, timer: StageTimer):
         """(GateVerdict, HoldSet of the next park) of a candidate command (module docstring)."""
@@ -290,6 +308,9 @@ class CommandSelector:
         if self.gate is None:
             self.hold, self.hold_verdict = None, None
             return Decision(DecisionKind.HOLD, None, False, None, q_start.copy())
+        weak = self._weak_joints()
+        if weak:
+            raise StartNotHoldable(weak)
         hold = self.hold_set(q_start)
         verdict = self.certify_hold(hold)
         if not verdict.certified:
