@@ -278,6 +278,10 @@ class CommandSelector:
         t0 = time.perf_counter()
         q_next, spread = self.predict(state, command)
         timer.add("predict", t0, self.device)
+        return self._check_predicted(q_now, command, q_next, spread, timer)
+
+    def _check_predicted(self, q_now, command, q_next, spread, timer: StageTimer):
+        """``check_command`` after the prediction (q_next (nq,) [rad], spread (nq,) or None)."""
         t0 = time.perf_counter()
         dt, mean = self.model.dt, self.model.noise_mean
         if spread is None:
@@ -391,21 +395,26 @@ class CommandSelector:
         return out
 
     def check_commands(self, state, q_now: np.ndarray, commands: list[torch.Tensor], timer: StageTimer):
-        """``check_command`` for several candidates, in order, as far as one certifier batch goes
+        """``check_command`` for several candidates, in order, as one certifier batch
         (CertificationGate.check_many): the verdicts are those of one-at-a-time checks. Yields
-        (GateVerdict, HoldSet); a learned model's own spread falls back to one check each."""
+        (GateVerdict, HoldSet). A model with its own spread is checked one candidate at a time,
+        predicted lazily as before (a sampled spread draws from the model's generator)."""
         if not commands:
             return
         t0 = time.perf_counter()
-        predicted = [self.predict(state, command) for command in commands]
+        q_next, spread = self.predict(state, commands[0])
         timer.add("predict", t0, self.device)
-        if any(spread is not None for _, spread in predicted):
-            for command in commands:
+        if spread is not None:
+            yield self._check_predicted(q_now, commands[0], q_next, spread, timer)
+            for command in commands[1:]:
                 yield self.check_command(state, q_now, command, timer)
             return
         t0 = time.perf_counter()
+        q_nexts = [q_next] + [self.predict(state, command)[0] for command in commands[1:]]
+        timer.add("predict", t0, self.device)
+        t0 = time.perf_counter()
         dt, mean = self.model.dt, self.model.noise_mean
-        holds = [self.hold_set(q_next + dt * mean) for q_next, _ in predicted]
+        holds = [self.hold_set(q + dt * mean) for q in q_nexts]
         verdicts = self.gate.check_many(q_now, [hold.ellipsoids for hold in holds])
         timer.add("certify", t0)
         yield from zip(verdicts, holds)

@@ -174,6 +174,15 @@ class CertificationGate:
         scale = _inflation_scale(self.budget.delta_ell, nq, distribution)
         return scale * np.sqrt(np.einsum("ej,j,ej->e", self.links.reach, std**2, self.links.reach))
 
+    def _start_pose(self, q_now: np.ndarray, spread: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The swept check's start ellipsoids at q_now, inflated as the end pose is: that only adds
+        volume (the links at q_t are inside either way), and two alike ellipsoids let the certifier
+        cover the tube with a shape barely larger than theirs (a thin nominal start and a round
+        inflated end would make it ~2x longer)."""
+        centres0, axes0 = self.links.nominal(np.asarray(q_now, dtype=np.float64))
+        radius = self._inflation_radius(spread, len(q_now))
+        return (centres0, inflate_axes(axes0, radius)) if radius is not None else (centres0, axes0)
+
     def check(
         self,
         q_now: np.ndarray,
@@ -194,15 +203,7 @@ class CertificationGate:
         else:
             centres, axes = (np.asarray(a, dtype=np.float64) for a in end)
         self.last_ellipsoids = (centres, axes)
-        origin = None
-        if self.swept:
-            # The start pose gets the same inflation as the end pose: it only adds volume (the
-            # links at q_t are inside either way), and two alike ellipsoids let the certifier
-            # cover the tube with a shape barely larger than theirs (a thin nominal start and a
-            # round inflated end would make it ~2x longer).
-            centres0, axes0 = self.links.nominal(np.asarray(q_now, dtype=np.float64))
-            radius = self._inflation_radius(spread, len(q_now))
-            origin = (centres0, inflate_axes(axes0, radius)) if radius is not None else (centres0, axes0)
+        origin = self._start_pose(q_now, spread) if self.swept else None
         verdicts = list(self.certify(centres, axes, origin, self.budget.delta_o))
         certified = all(v == "certified" for v in verdicts)  # no obstacle: nothing to collide with
         return GateVerdict(certified, verdicts, time.perf_counter() - start)
@@ -227,9 +228,7 @@ class CertificationGate:
         count = len(ends)
         origin = None
         if self.swept:  # the same start pose for every candidate: check()'s, tiled
-            centres0, axes0 = self.links.nominal(np.asarray(q_now, dtype=np.float64))
-            radius = self._inflation_radius(None, len(q_now))
-            axes0 = inflate_axes(axes0, radius) if radius is not None else axes0
+            centres0, axes0 = self._start_pose(q_now, None)
             origin = (np.tile(centres0, (count, 1)), np.tile(axes0, (count, 1, 1)))
         verdicts = list(self.certify(centres, axes, origin, self.budget.delta_o, groups=count))
         seconds = (time.perf_counter() - start) / count
