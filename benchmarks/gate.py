@@ -26,6 +26,7 @@ import statistics
 
 import numpy as np
 
+from planner.commands import non_negative_int
 from planner.errors import exit_with_user_errors
 from planner.timing import timed_call
 
@@ -41,7 +42,7 @@ def main() -> None:
     parser.add_argument("--no-swept", action="store_true", help="certify the next pose only")
     parser.add_argument("--profile", action="store_true", help="print the top 20 functions by own time")
     parser.add_argument(
-        "--batch", type=int, default=0, help="K: also time K alternatives one by one vs batched"
+        "--batch", type=non_negative_int, default=0, help="K: also time K alternatives one by one vs batched"
     )
     args = parser.parse_args()
 

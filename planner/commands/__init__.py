@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["delta_argument", "positive_int", "seed"]
+__all__ = ["delta_argument", "non_negative_int", "positive_int", "seed"]
 
 
 def delta_argument(scene, value: float | None, flag: str = "--risk") -> float:
@@ -36,6 +36,11 @@ def _int_at_least(text: str, low: int, what: str) -> int:
 def positive_int(text: str) -> int:
     """argparse ``type`` for counts (samples, horizon, steps, ...): an integer >= 1."""
     return _int_at_least(text, 1, "a positive integer")
+
+
+def non_negative_int(text: str) -> int:
+    """argparse ``type`` for counts that may be 0 (an optional part's size): an integer >= 0."""
+    return _int_at_least(text, 0, "a non-negative integer")
 
 
 def seed(text: str) -> int:
