@@ -75,14 +75,20 @@ def evaluate_xyz(polynomial: Polynomial, u: np.ndarray, chunk: int = 200_000) ->
     return out
 
 
-def _bernstein_inverse(degree: int) -> tuple[np.ndarray, np.ndarray]:
-    """Lattice (L, 3) barycentric points alpha / D and the inverse (L, L) of the collocation matrix
-    C[i, j] = B_j(lattice_i), so that Bernstein coefficients = values @ inverse.T."""
-    lattice = np.array([(i, j, degree - i - j) for i in range(degree + 1) for j in range(degree + 1 - i)])
+def _collocation_inverse(lattice: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Barycentric points alpha / D of a simplex lattice (L, n) of degree D and the inverse (L, L)
+    of its collocation matrix C[i, j] = B_j(lattice_i) (a triangle: n = 3; a tetrahedron: n = 4)."""
     lam = lattice / degree
     fact = np.array([math.factorial(degree) / math.prod(math.factorial(int(v)) for v in a) for a in lattice])
     C = fact[None, :] * np.prod(lam[:, None, :] ** lattice[None, :, :], axis=-1)
     return lam, np.linalg.inv(C)
+
+
+def _bernstein_inverse(degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Lattice (L, 3) barycentric points alpha / D and the inverse (L, L) of the collocation matrix
+    C[i, j] = B_j(lattice_i), so that Bernstein coefficients = values @ inverse.T."""
+    lattice = np.array([(i, j, degree - i - j) for i in range(degree + 1) for j in range(degree + 1 - i)])
+    return _collocation_inverse(lattice, degree)
 
 
 def surface_upper_bound(
@@ -140,10 +146,7 @@ def _simplex_inverse(degree: int) -> tuple[np.ndarray, np.ndarray]:
             for k in range(degree + 1 - i - j)
         ]
     )
-    lam = lattice / degree
-    fact = np.array([math.factorial(degree) / math.prod(math.factorial(int(v)) for v in a) for a in lattice])
-    C = fact[None, :] * np.prod(lam[:, None, :] ** lattice[None, :, :], axis=-1)
-    return lam, np.linalg.inv(C)
+    return _collocation_inverse(lattice, degree)
 
 
 def tetrahedra_upper_bound(
