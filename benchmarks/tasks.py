@@ -34,7 +34,7 @@ import sys
 import time
 
 from planner.commands import positive_int as _positive_int
-from planner.errors import exit_with_user_errors
+from planner.errors import InputError, exit_with_user_errors
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -121,6 +121,50 @@ def plot(path: str, results: dict[str, list[dict]], task_count: int) -> None:
     plt.close(fig)
 
 
+def parse_overrides(items: list[str]) -> dict[str, dict[str, object]]:
+    """``--set COMPONENT.FIELD=VALUE`` items as {component: {field: value}} (VALUE as JSON, else
+    the string); InputError names a malformed item."""
+    out: dict[str, dict[str, object]] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        component, dot, name = key.strip().partition(".")
+        if not sep or not dot or not component or not name or "." in name:
+            raise InputError(
+                f"--set {item!r}: expected COMPONENT.FIELD=VALUE, e.g. select.detour_distance=0.3"
+            )
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out.setdefault(component, {})[name] = value
+    return out
+
+
+def apply_overrides(config, overrides: dict[str, dict[str, object]]):
+    """``config`` (a ClosedLoopConfig) with the ``--set`` fields replaced; the components'
+    ``__post_init__`` check the values; InputError names an unknown component or field."""
+    import dataclasses
+
+    components = {f.name for f in dataclasses.fields(config)}
+    for component, values in overrides.items():
+        if component not in components:
+            raise InputError(
+                f"--set {component}.*: unknown component (expected {', '.join(sorted(components))})"
+            )
+        part = getattr(config, component)
+        fields = {f.name for f in dataclasses.fields(part) if f.init}
+        unknown = sorted(set(values) - fields)
+        if unknown:
+            raise InputError(
+                f"--set {component}.{unknown[0]}: unknown field (expected {', '.join(sorted(fields))})"
+            )
+        try:
+            setattr(config, component, dataclasses.replace(part, **values))
+        except InputError as error:
+            raise InputError(f"--set {component}: {error}") from None
+    return config
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", default=str(ROOT / "scenes" / "franka_hearts.usda"))
@@ -149,6 +193,26 @@ def main(argv: list[str] | None = None) -> int:
         help="how a held arm leaves a wedge: none | persist | repel | explore | retreat | subgoal | detour "
         "(default: SelectConfig's)",
     )
+    parser.add_argument(
+        "--risk-margin",
+        type=float,
+        default=None,
+        help="fraction of Delta_o from which the risk cost counts, in [0, 1] (default: CollisionConfig's)",
+    )
+    parser.add_argument(
+        "--only",
+        default=None,
+        metavar="K[,K...]",
+        help="run only these task indices of the --tasks list (diagnosis of single tasks)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="COMPONENT.FIELD=VALUE",
+        help="override one field of a ClosedLoopConfig component, e.g. select.detour_distance=0.3 "
+        "(VALUE as JSON, else a string; repeatable; applied after the other options)",
+    )
     parser.add_argument("--json", default=None, metavar="OUT", help="write every run's outcome as JSON")
     parser.add_argument("--plot", default=None, metavar="OUT.png", help="write a success / TTG figure")
     args = parser.parse_args(argv)
@@ -173,7 +237,18 @@ def main(argv: list[str] | None = None) -> int:
         if not dynamics:
             raise InputError("--dynamics: expected at least one rollout model")
         device = resolve_device(args.device)
-        collision = CollisionConfig(term=args.collision).resolved(device)
+        collision_options = {} if args.risk_margin is None else {"risk_margin": args.risk_margin}
+        collision = CollisionConfig(term=args.collision, **collision_options).resolved(device)
+        only = None
+        if args.only is not None:
+            try:
+                only = {int(k) for k in args.only.split(",") if k.strip()}
+            except ValueError:
+                raise InputError(f"--only {args.only!r}: expected task indices, e.g. 0,3") from None
+            bad = sorted(k for k in only if not 0 <= k < args.tasks)
+            if bad or not only:
+                raise InputError(f"--only {args.only!r}: expected indices in 0..{args.tasks - 1}")
+        overrides = parse_overrides(args.set)
         scene = scenes.load(args.scene)
     except (InputError, ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
@@ -182,18 +257,25 @@ def main(argv: list[str] | None = None) -> int:
     def config(name: str, seed: int) -> ClosedLoopConfig:
         sizes = {field: value for field, value in (("sample_count", args.samples), ("horizon", args.horizon))
                  if value is not None}  # fmt: skip
-        return ClosedLoopConfig(
+        out = ClosedLoopConfig(
             mppi=MPPIConfig(**sizes),
             dynamics=DynamicsConfig(backend=name),
-            collision=CollisionConfig(term=args.collision, contact_shapes=args.contact_shapes),
+            collision=CollisionConfig(
+                term=args.collision, contact_shapes=args.contact_shapes, **collision_options
+            ),
             select=SelectConfig() if args.recovery is None else SelectConfig(recovery=args.recovery),
             run=RunConfig(max_steps=args.steps or RunConfig.max_steps),
-        ).seeded(seed)
+        )
+        return apply_overrides(out, overrides).seeded(seed)
 
     import torch
 
     hardware = torch.cuda.get_device_name(0) if device.startswith("cuda") else platform.processor() or "cpu"
-    probe = config(dynamics[0], args.seed)
+    try:
+        probe = config(dynamics[0], args.seed)
+    except InputError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     # a start the loop would refuse (not certifiable for holding) is redrawn by the gate's own hold
     # check (planner/loop/tasks.py); this first loop's collision term and certifier serve every run
     first = ClosedLoop(scene, probe, device=device)
@@ -216,6 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in dynamics:
         results[name] = []
         for task in tasks:
+            if only is not None and task.index not in only:
+                continue
             for run in range(args.runs):
                 seed = args.seed + 1000 * task.index + run
                 wall = time.perf_counter()
@@ -257,6 +341,9 @@ def main(argv: list[str] | None = None) -> int:
             "horizon": probe.mppi.horizon,
             "max_steps": probe.run.max_steps,
             "seed": args.seed,
+            "risk_margin": probe.collision.risk_margin,
+            "overrides": overrides,
+            "only": None if only is None else sorted(only),
             "tasks": [t.to_dict() for t in tasks],
             "summary": summary,
             "runs": [r for runs in results.values() for r in runs],

@@ -55,3 +55,32 @@ def test_task_protocol_bad_arguments_give_one_line_errors():
         and "collision.term = 'mesh': expected one of auto" in done.stderr
         and "Traceback" not in done.stderr
     )
+
+
+def test_task_protocol_runs_only_the_named_tasks_with_the_overrides(tmp_path):
+    """--only K runs task K of the same task list; --risk-margin and --set reach the configs."""
+    out = tmp_path / "runs.json"
+    done = _run("--scene", str(ROOT / "scenes" / "sphere_radius.usda"), "--samples", "16", "--horizon", "4",
+                "--runs", "1", "--tasks", "2", "--only", "1", "--steps", "8", "--risk-margin", "0.8",
+                "--set", "select.detour_distance=0.3", "--set", "select.recovery=retreat", "--json", str(out))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    doc = json.loads(out.read_text())
+    assert [(r["task"], r["run"], r["seed"]) for r in doc["runs"]] == [(1, 0, 1000)]
+    assert [t["index"] for t in doc["tasks"]] == [0, 1] and doc["only"] == [1]
+    assert doc["risk_margin"] == 0.8
+    assert doc["overrides"] == {"select": {"detour_distance": 0.3, "recovery": "retreat"}}
+
+
+def test_task_protocol_bad_overrides_give_one_line_errors():
+    scene = str(ROOT / "scenes" / "sphere_radius.usda")
+    for argv, needle in (
+        (["--risk-margin", "1.5"], "collision.risk_margin = 1.5: expected a fraction of Delta_o in [0, 1]"),
+        (["--only", "3", "--tasks", "2"], "--only '3': expected indices in 0..1"),
+        (["--only", "a"], "--only 'a': expected task indices"),
+        (["--set", "select.detour=0.3"], "--set select.detour: unknown field"),
+        (["--set", "brake.on=1"], "--set brake.*: unknown component"),
+        (["--set", "select.detour_distance"], "expected COMPONENT.FIELD=VALUE"),
+        (["--set", "select.recovery=brake"], "recovery 'brake': expected one of"),
+    ):
+        done = _run("--scene", scene, *argv)
+        assert done.returncode == 2 and needle in done.stderr and "Traceback" not in done.stderr, (argv, done.stderr)

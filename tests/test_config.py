@@ -66,6 +66,7 @@ def _non_default() -> ClosedLoopConfig:
             risk_inflation="accumulated",
             risk_probe_points=7,
             risk_field="exact",
+            risk_margin=0.8,
         ),  # fmt: skip
         select=SelectConfig(max_reoptimizations=1, alternatives=2, recovery="retreat", recover_after=5),
         run=RunConfig(
@@ -117,7 +118,7 @@ def test_defaults_are_the_flat_configs_of_the_fixture_commit():
     k = c.collision
     assert (k.term, k.enabled, k.contact_shapes, k.contact_margin, k.contact_triangle_pairs) == (
         "auto", True, "links", 0.015, None)  # fmt: skip
-    assert (k.risk_inflation, k.risk_probe_points, k.risk_field) == ("step", 26, "grid")
+    assert (k.risk_inflation, k.risk_probe_points, k.risk_field, k.risk_margin) == ("step", 26, "grid", 0.5)
     s = c.select
     assert (s.max_reoptimizations, s.alternatives, s.reoptimize_iterations, s.recovery, s.recover_after) == (
         3, 4, 1, Recovery.DETOUR, 3)  # fmt: skip
@@ -183,6 +184,9 @@ def test_every_mode_is_a_str_enum_and_every_field_has_a_docstring():
         (lambda: CollisionConfig(contact_shapes="spheres"), "collision.contact_shapes = 'spheres': expected one of links, ellipsoids"),
         (lambda: CollisionConfig(risk_inflation="open"), "collision.risk_inflation = 'open': expected one of step, accumulated"),
         (lambda: CollisionConfig(risk_field="volume"), "collision.risk_field = 'volume': expected one of grid, exact"),
+        (lambda: CollisionConfig(risk_margin=1.5), "collision.risk_margin = 1.5: expected a fraction of Delta_o in [0, 1]"),
+        (lambda: CollisionConfig(risk_margin=-0.1), "collision.risk_margin = -0.1: expected a fraction of Delta_o in [0, 1]"),
+        (lambda: CollisionConfig(risk_margin=float("nan")), "collision.risk_margin = nan"),
         (lambda: GateConfig(delta=1.5), "gate.delta = 1.5: expected a value in (0, 1)"),
         (lambda: GateConfig(hold_tolerance=0.0), "gate.hold_tolerance = 0.0"),
         (lambda: CostWeights(alpha_p=-1.0), "CostWeights.alpha_p = -1.0"),

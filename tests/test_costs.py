@@ -303,3 +303,43 @@ def test_risk_contour_cost_on_an_endless_obstacle_uses_the_exact_field(scenes_di
     value = gridded(states)
     assert value.max().item() > 0.0
     torch.testing.assert_close(value, exact(states))
+
+
+def test_risk_margin_sets_where_the_closed_loops_risk_cost_starts(scenes_dir, rng):
+    """CollisionConfig.risk_margin reaches the closed loop's RiskContourCost: each probe adds
+    relu(risk - margin Delta_o) / Delta_o, so the cost falls as the margin rises, the grid agrees
+    with the exact field at every margin, and margin 1 leaves only risk beyond Delta_o."""
+    import dataclasses
+
+    import scenes
+    from planner.costs.risk import RiskContourCost
+    from planner.errors import InputError
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, CollisionConfig
+    from planner.mpc.mppi import MPPIConfig
+    from planner.safety.gate import MotionUncertainty, risk_budget
+    from scenes.robots import load_robot
+
+    scene = scenes.load(scenes_dir / "sphere_radius.usda")
+    robot = load_robot("panda")
+    budget = risk_budget(scene.delta, 50)
+    motion = MotionUncertainty(0.0, 0.2, True)
+    q = np.asarray(scene.start) + rng.normal(0, 0.6, size=(64, 2, 7))
+    states = torch.tensor(np.concatenate([q, np.zeros_like(q)], axis=-1), dtype=torch.float32)
+    base = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64, horizon=2))
+    costs = {}
+    for margin in (0.0, 0.5, 1.0):
+        cfg = dataclasses.replace(base, collision=CollisionConfig(term="risk", risk_margin=margin, risk_probe_points=7))
+        cost = ClosedLoop.collision_cost(scene, cfg, robot, budget, motion, "cpu")
+        assert isinstance(cost, RiskContourCost) and cost.margin == margin
+        assert cost.field_mode == ("exact" if margin == 0 else "grid")  # no finite grid holds margin 0
+        costs[margin] = cost(states).double().numpy().copy()
+        exact = RiskContourCost(robot, scene.obstacles, budget.delta_o, motion, cfg.mppi.dt, budget.delta_ell,
+                                sample_count=64, horizon=2, probe_count=7, field="exact", margin=margin)  # fmt: skip
+        np.testing.assert_allclose(costs[margin], exact(states).double().numpy(), rtol=5e-3, atol=5e-3)
+    assert np.all(costs[0.0] >= costs[0.5] - 1e-6) and np.all(costs[0.5] >= costs[1.0] - 1e-6)
+    far = (costs[0.0] > 0.05) & (costs[1.0] == 0)  # the far field: counted from 0, not from Delta_o
+    assert far.any() and (costs[0.0] > costs[0.5] + 1e-3).any()
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(InputError, match="margin"):
+            RiskContourCost(robot, scene.obstacles, 0.05, motion, 0.02, 2.5e-4, sample_count=2, horizon=2, margin=bad)

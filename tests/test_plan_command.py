@@ -54,6 +54,7 @@ def test_plan_bad_arguments_give_one_line_errors(scenes_dir, capsys):
     scene = str(scenes_dir / "sphere_radius.usda")
     for argv, needle in (
         (["--risk", "1.5"], "--risk"),
+        (["--risk-margin", "2"], "--risk-margin: collision.risk_margin = 2.0"),
         (["--dynamics", "magic"], "--dynamics"),
         (["--motion-noise", "gauss(1)"], "motion noise"),
         (["--device", "tpu"], "--device"),

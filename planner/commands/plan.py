@@ -135,6 +135,14 @@ def add_arguments(parser) -> None:
         "default) | exact (the moment polynomials at every probe point); the gate is exact either way",
     )
     parser.add_argument(
+        "--risk-margin",
+        type=float,
+        default=None,
+        metavar="M",
+        help="fraction of Delta_o from which the risk cost counts, in [0, 1] (default 0.5): each probe point "
+        "adds relu(risk - M Delta_o) / Delta_o",
+    )
+    parser.add_argument(
         "--threads",
         type=_positive_int,
         default=None,
@@ -174,6 +182,7 @@ FLAGS = {
     "--collision": ("collision", "term", "collision"),
     "--contact-shapes": ("collision", "contact_shapes", "contact_shapes"),
     "--risk-field": ("collision", "risk_field", "risk_field"),
+    "--risk-margin": ("collision", "risk_margin", "risk_margin"),
     "--steps": ("run", "max_steps", "steps"),
 }
 #: flag -> SimulationConfig field (RunConfig.simulation)

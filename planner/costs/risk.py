@@ -15,11 +15,13 @@ from planner.errors import InputError
 from planner.safety.link_ellipsoids import LinkEllipsoids, inflation_scale
 from planner.warp_bridge import to_torch, to_warp, torch_stream
 
-__all__ = ["RiskContourCost", "PROBE_COUNT", "INFLATION", "INFLATIONS", "FIELDS"]
+__all__ = ["RiskContourCost", "PROBE_COUNT", "RISK_MARGIN", "INFLATION", "INFLATIONS", "FIELDS"]
 
 #: probe points per link ellipsoid (the centre and a Fibonacci sphere of 25): thin ellipsoids
 #: such as the Panda hand slip between the 7 points of the centre and column ends
 PROBE_COUNT = 26
+#: the fraction of Delta_o from which the cost counts (``RiskContourCost``'s ``margin``)
+RISK_MARGIN = 0.5
 #: the gate's one-step inflation (``RiskContourCost``): "accumulated" blocks narrow passages
 INFLATION = "step"
 INFLATIONS = ("step", "accumulated")
@@ -55,8 +57,11 @@ class RiskContourCost:
     moment polynomials in float64 at every probe point (kernels/risk_field.py). The cost only steers
     MPPI; the gate certifies against the exact polynomials either way (docs/benchmarks.md compares
     the two: error near the contours, time per iteration, planning outcomes). A scene with an
-    obstacle no finite grid holds (a floor plane, an endless pole) gets the exact field
-    (``field_mode`` says which is used).
+    obstacle no finite grid holds (a floor plane, an endless pole) gets the exact field, and so
+    does ``margin`` 0 (every nonzero risk counts; ``field_mode`` says which is used).
+
+    ``margin`` (``CollisionConfig.risk_margin``, in [0, 1]) is the fraction of Delta_o from which
+    the cost counts: below 1 it also penalises the Cantelli far field that the gate certifies.
 
     robot; obstacles (scenes' UncertainObstacle list); delta_o; motion (gate.MotionUncertainty);
     dt [s]; delta_ell for the inflation scale; sample_count N, horizon H; device.
@@ -76,7 +81,7 @@ class RiskContourCost:
         sample_count: int,
         horizon: int,
         device: str = "cpu",
-        margin: float = 0.5,
+        margin: float = RISK_MARGIN,
         probe_count: int = PROBE_COUNT,
         inflation: str = INFLATION,
         field: str = "grid",
@@ -87,6 +92,8 @@ class RiskContourCost:
             raise InputError(f"inflation must be one of {', '.join(INFLATIONS)}, got {inflation!r}")
         if field not in FIELDS:
             raise InputError(f"field must be one of {', '.join(FIELDS)}, got {field!r}")
+        if not (np.isfinite(margin) and 0 <= margin <= 1):
+            raise InputError(f"margin must be a fraction of delta_o in [0, 1], got {margin!r}")
         if int(probe_count) < 1:
             raise InputError(f"probe_count must be >= 1, got {probe_count!r}")
         self.inflation, self.field_mode = inflation, field
@@ -113,9 +120,11 @@ class RiskContourCost:
         probe = self.probe
         self.obstacle_count = len(obstacles)
         model = None
-        if field == "grid":
+        if field == "grid" and self.margin == 0:  # every nonzero risk counts: no finite box holds it
+            self.field_mode = "exact"
+        if self.field_mode == "grid":
             # the grid's box holds every risk above floor; below the cost's threshold nothing is lost
-            floor = min(0.01, 0.5 * self.margin * self.delta_o) if self.margin > 0 else 0.01
+            floor = min(0.01, 0.5 * self.margin * self.delta_o)
             moments = [(o.mean_polynomial.to_arrays(), o.variance_polynomial.to_arrays()) for o in obstacles]
             transforms = np.array([o.world_to_local for o in obstacles]).reshape(-1, 4, 4)
             try:

@@ -193,6 +193,7 @@ class ClosedLoop:
                 robot, scene.obstacles, budget.delta_o, motion, mcfg.dt, budget.delta_ell,
                 sample_count=mcfg.sample_count, horizon=mcfg.horizon, device=device,
                 probe_count=ccfg.risk_probe_points, inflation=str(ccfg.risk_inflation), field=str(ccfg.risk_field),
+                margin=ccfg.risk_margin,
             ))  # fmt: skip
         if mode in (CollisionTerm.CONTACT, CollisionTerm.BOTH):
             options = {}

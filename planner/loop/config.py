@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass, field
 
 from planner.config_io import parse_mode
-from planner.costs.risk import INFLATION, PROBE_COUNT
+from planner.costs.risk import INFLATION, PROBE_COUNT, RISK_MARGIN
 from planner.costs.weights import CostWeights
 from planner.dynamics.learned import LEARNED_MODELS
 from planner.dynamics.simulation import SimulationConfig
@@ -194,6 +194,12 @@ class CollisionConfig:
     """How the risk cost evaluates the Cantelli risk: ``grid`` (a per-scene grid of the margin
     P2 / std(o), sampled trilinearly in float32: kernels/risk_grid.py) or ``exact`` (the moment
     polynomials in float64 at every probe). The gate is exact either way."""
+    risk_margin: float = RISK_MARGIN
+    """Fraction of Delta_o from which the risk cost counts, in [0, 1]: each probe point adds
+    relu(risk - risk_margin Delta_o) / Delta_o. 0 penalises every nonzero risk; 1 only risk beyond
+    what the gate can certify. Below 1 the cost also covers the Cantelli far field of obstacles
+    with uncertain centres (risk 0.01-0.05 half a metre from ur5e_rebar's rebar at Delta_o =
+    0.05), a band the gate certifies but MPPI avoids (docs/benchmarks.md)."""
 
     def __post_init__(self):
         self.term = parse_mode(CollisionTerm, self.term, "collision.term")
@@ -210,6 +216,8 @@ class CollisionConfig:
         _require(
             int(self.risk_probe_points) >= 1, "collision.risk_probe_points", self.risk_probe_points, ">= 1"
         )
+        _require(math.isfinite(self.risk_margin) and 0 <= self.risk_margin <= 1, "collision.risk_margin",
+                 self.risk_margin, "a fraction of Delta_o in [0, 1]")  # fmt: skip
 
     def resolved(self, device: str) -> CollisionTerm:
         """``risk`` | ``contact`` | ``both``: ``term`` with ``auto`` resolved for ``device``."""
