@@ -39,6 +39,10 @@ class ModelConfig:
         lift_state: RM-DeSKO family only: psi's mean is [x, lambda(x)] instead of lambda(x), so the
             lift contains the state exactly (as DKU's does) and C starts as the selection [I 0].
             Off reproduces the paper's architecture.
+        affine: ``rmdesko`` only: the latent step has a bias, psi_{k+1} = A psi_k + B u_k + b (a
+            constant observable, the Koopman eigenfunction of eigenvalue 1). Needed by the linear
+            prior (``rmdesko.train.TrainConfig.linear_prior``): in normalised coordinates even the
+            integrator q' = q + dt (u + E[w]) has a constant term. Off reproduces the paper's.
         layers: recurrent layers (LSTM: 4) or encoder layers (Transformer: 2).
         width: feature width of LSTM hidden state / Transformer embeddings (64).
         heads: attention heads (Transformer).
@@ -56,6 +60,7 @@ class ModelConfig:
     heads: int = 4
     max_horizon: int = 64
     lift_state: bool = False
+    affine: bool = False
     robot: str = ""
     dt: float = 0.0
 

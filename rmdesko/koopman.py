@@ -13,6 +13,12 @@ map of (psi_0, u_0..u_{H-1}):
 
 which ``RMDeSKO`` evaluates with one einsum (Markov parameters) instead of H dependent steps.
 
+With ``affine`` the step is psi_{k+1} = A psi_k + B u_k + b (a constant observable; the einsum
+treats b as the column of a constant input 1). ``RMDeSKO.init_linear_prior`` starts the state's
+rows of [A B b] at the least-squares one-step fit of the training data (DMD with control),
+x_{k+1} ~ A_x x_k + B_x u_k + b_x, with the observables' couplings into x at zero: training
+starts from the best linear model of the state and the observables learn what it misses.
+
 RM-DeSKO-N:  psi_{k+1} = A psi_k + b(x_k, u_k)       b: MLP, one hidden layer of 64
 RM-DeSKO-A:  psi_{k+1} = A psi_k + B(x_k) u_k        B(x): MLP, one hidden layer of 64, -> (L, nq)
 with x_k = C psi_k, so these step one at a time.
@@ -32,7 +38,7 @@ from torch.nn import functional as F
 
 from .base import DynamicsModel, ModelConfig, mlp
 
-__all__ = ["RMDeSKO", "RMDeSKOControlNet", "RMDeSKOStateInput", "DKU", "gaussian_entropy"]
+__all__ = ["RMDeSKO", "RMDeSKOControlNet", "RMDeSKOStateInput", "DKU", "fit_linear_prior", "gaussian_entropy"]
 
 
 def gaussian_entropy(sigma: torch.Tensor) -> torch.Tensor:
@@ -62,6 +68,28 @@ def markov_rollout(
     toeplitz = cab[lag.clamp_min(0)] * mask[:, :, None, None]  # (H, H, nx, nq)
     forced = torch.einsum("kjxn,bjn->bkx", toeplitz, u)
     return free + forced
+
+
+@torch.no_grad()
+def fit_linear_prior(
+    states_n: torch.Tensor, actions_n: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Least-squares affine one-step model x_{k+1} = A x_k + B u_k + b of normalised rollouts.
+
+    states_n (M, H+1, nx), actions_n (M, H, nq), every transition of every rollout; returns
+    A (nx, nx), B (nx, nq), b (nx,) and the std of the one-step residual per entry (nx,), in
+    float64. Rank-deficient data (a joint that never moves) get the minimum-norm solution.
+    """
+    nx, nq = states_n.shape[-1], actions_n.shape[-1]
+    x = states_n[:, :-1].reshape(-1, nx).double().cpu()
+    y = states_n[:, 1:].reshape(-1, nx).double().cpu()
+    u = actions_n.reshape(-1, nq).double().cpu()
+    if x.shape[0] < nx + nq + 1:
+        raise ValueError(f"linear prior: {x.shape[0]} transitions cannot fit {nx + nq + 1} unknowns per entry")
+    features = torch.cat([x, u, torch.ones(x.shape[0], 1, dtype=torch.float64)], dim=1)
+    theta = torch.linalg.lstsq(features, y, driver="gelsd").solution  # (nx + nq + 1, nx)
+    residual = (y - features @ theta).std(0)
+    return theta[:nx].T.contiguous(), theta[nx : nx + nq].T.contiguous(), theta[-1].contiguous(), residual
 
 
 class _StochasticEncoder(nn.Module):
@@ -137,12 +165,44 @@ class RMDeSKO(_KoopmanBase):
     def __init__(self, config: ModelConfig):
         super().__init__(config)
         self.B = nn.Linear(config.nq, self.lifted, bias=False)
+        self.bias = nn.Parameter(torch.zeros(self.lifted)) if config.affine else None
 
     def latent_step(self, psi, u_n):
-        return self.A(psi) + self.B(u_n)
+        step = self.A(psi) + self.B(u_n)
+        return step if self.bias is None else step + self.bias
 
     def _rollout(self, x0_n, u_n, eps):
-        return markov_rollout(self.A.weight, self.B.weight, self.C.weight, self.lift(x0_n, eps), u_n)
+        B = self.B.weight
+        if self.bias is not None:  # b is the column of a constant input 1
+            B = torch.cat([B, self.bias[:, None]], dim=1)
+            u_n = torch.cat([u_n, torch.ones_like(u_n[..., :1])], dim=-1)
+        return markov_rollout(self.A.weight, B, self.C.weight, self.lift(x0_n, eps), u_n)
+
+    @torch.no_grad()
+    def init_linear_prior(self, states_n: torch.Tensor, actions_n: torch.Tensor) -> None:
+        """Start the state's rows of A, B and b at ``fit_linear_prior`` of normalised training
+        rollouts (module docstring); needs ``lift_state`` and ``affine``. The mean prediction is
+        then exactly that linear model's until training moves it, and sigma(x) starts constant:
+        the fit's one-step residual std on the state's entries (a calibrated one-step spread) and
+        1 on the observables, which do not reach x yet (their entropy meets DeSKO's target)."""
+        if not (self.config.lift_state and self.config.affine):
+            raise ValueError("linear prior: needs a model with lift_state and affine")
+        A_x, B_x, b_x, residual = fit_linear_prior(states_n, actions_n)
+        nx = A_x.shape[0]
+        weight = self.A.weight
+        weight[:nx].zero_()
+        weight[:nx, :nx] = A_x.to(weight)
+        weight[nx:, :nx].zero_()  # the observables start as a free, slowly varying lift
+        self.B.weight[:nx] = B_x.to(weight)
+        self.bias.zero_()
+        self.bias[:nx] = b_x.to(weight)
+        self.C.weight.zero_()
+        self.C.weight[:, :nx] = torch.eye(nx, dtype=weight.dtype, device=weight.device)
+        head = self.encoder.std[-1]  # the last Linear before softplus
+        sigma = torch.ones(self.lifted, dtype=torch.float64)
+        sigma[:nx] = residual.clamp_min(1e-4)
+        head.weight.zero_()
+        head.bias.copy_(torch.log(torch.expm1(sigma - 1e-6)).to(head.bias))  # softplus^-1
 
 
 class RMDeSKOControlNet(_KoopmanBase):

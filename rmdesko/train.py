@@ -57,6 +57,9 @@ class TrainConfig:
         initial_alpha: starting multiplier alpha.
         position_weight: weight w of the joint-position entries in the loss (1: plain MSE).
         grad_clip: max gradient norm (A^H amplifies gradients early in training).
+        linear_prior: ``rmdesko`` only: build it with ``lift_state`` and ``affine`` and start the
+            state's rows of its linear map at the least-squares one-step fit of the training split
+            (``RMDeSKO.init_linear_prior``). Off: the paper's near-identity random start.
         max_seconds: stop after this wall time (the best weights so far are kept); None = no limit.
         log_every: print a progress line every this many epochs (0 = never).
         device: torch device for training.
@@ -72,6 +75,7 @@ class TrainConfig:
     initial_alpha: float = 0.01
     position_weight: float = 1.0
     grad_clip: float = 10.0
+    linear_prior: bool = False
     max_seconds: float | None = None
     log_every: int = 10
     device: str = "cpu"
@@ -141,12 +145,18 @@ def train(
     x_val, u_val = _tensors(val_data, device)
 
     meta = data.metadata
+    if config.linear_prior:
+        if model_name.strip().lower() != "rmdesko":
+            raise ValueError(f"linear_prior: only for the rmdesko model, not {model_name!r}")
+        model_overrides = {**model_overrides, "lift_state": True, "affine": True}
     model = build_model(
         default_config(
             model_name, data.nq, robot=str(meta.get("robot", "")), dt=float(meta["dt"]), **model_overrides
         )
     )
     model.fit_normalization(x_train.cpu(), u_train.cpu())
+    if config.linear_prior:
+        model.init_linear_prior(model.normalize_state(x_train.cpu()), model.normalize_action(u_train.cpu()))
     model.to(device).train()
 
     log_alpha = torch.tensor(math.log(config.initial_alpha), device=device, requires_grad=True)
@@ -174,6 +184,7 @@ def train(
         "multiplier_learning_rate": config.multiplier_learning_rate,
         "entropy_target": target,
         "position_weight": config.position_weight,
+        "linear_prior": config.linear_prior,
         "train_rollouts": train_data.trajectory_count,
         "validation_rollouts": val_data.trajectory_count,
     }

@@ -31,6 +31,12 @@ def add_arguments(parser) -> None:
         action="store_true",
         help="RM-DeSKO family: lift psi = [x, lambda(x)] (the paper's lift is lambda(x) alone)",
     )
+    parser.add_argument(
+        "--linear-prior",
+        action="store_true",
+        help="rmdesko: lift the state, add a constant observable and start the linear map at the "
+        "least-squares one-step fit of the data (implies --lift-state)",
+    )
     parser.add_argument("--hidden", default=None, help="override hidden widths, e.g. 64,128,64")
     parser.add_argument(
         "--position-weight",
@@ -98,6 +104,7 @@ def run(args) -> int:
         seed=args.seed,
         entropy_target=args.entropy_target,
         position_weight=args.position_weight,
+        linear_prior=args.linear_prior,
         max_seconds=args.max_seconds,
         log_every=args.log_every,
         device=resolve_device(args.device),
@@ -108,5 +115,7 @@ def run(args) -> int:
         if not args.model.strip().lower().startswith("rmdesko"):
             raise InputError("--lift-state: only for the rmdesko models")
         overrides["lift_state"] = True
+    if args.linear_prior and args.model.strip().lower() != "rmdesko":
+        raise InputError(f"--linear-prior: only for --model rmdesko, not {args.model!r}")
     train(data, args.model, config, out=args.out, **overrides)
     return 0
