@@ -12,7 +12,7 @@ import torch
 
 from rmdesko.dataset import TrajectoryDataset
 
-__all__ = ["linear_noisy_dataset", "one_thread"]
+__all__ = ["linear_noisy_dataset", "mean_q_errors", "one_thread"]
 
 
 def linear_noisy_dataset(
@@ -47,3 +47,19 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+def mean_q_errors(data: TrajectoryDataset, *rollouts, stride: int = 2) -> list[float]:
+    """Mean absolute joint-position error [rad] of each planner rollout (``Rollout``: x (2nq,),
+    U (1, H, nq) -> X (1, H, 2nq)) on every ``stride``-th rollout of ``data``, and last that of
+    "the arm stays where it is"."""
+    nq = data.nq
+    errors = [[] for _ in range(len(rollouts) + 1)]
+    for i in range(0, data.trajectory_count, stride):
+        x = torch.as_tensor(data.states[i])
+        u = torch.as_tensor(data.actions[i : i + 1])
+        truth = x[1:, :nq]
+        for k, rollout in enumerate(rollouts):
+            errors[k].append(float((rollout(x[0], u)[0, :, :nq] - truth).abs().mean()))
+        errors[-1].append(float((x[0, :nq] - truth).abs().mean()))
+    return [float(np.mean(e)) for e in errors]

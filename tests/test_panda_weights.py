@@ -4,13 +4,11 @@ trained around (~20 s)."""
 
 from __future__ import annotations
 
-import numpy as np
-import torch
-
 import scenes
 from planner.dynamics.collect import CollectConfig, collect
 from planner.dynamics.rollout import IntegratorRollout, make_rollout
 from scenes.robots import load_robot
+from tests.rmdesko_systems import mean_q_errors
 
 
 def test_shipped_panda_rmdesko_beats_the_integrator_off_its_training_path(scenes_dir):
@@ -23,14 +21,7 @@ def test_shipped_panda_rmdesko_beats_the_integrator_off_its_training_path(scenes
     data = collect(scene, CollectConfig(waypoint_count=30, samples_per_waypoint=3, nominal="mppi", seed=4243),
                    log=None)  # fmt: skip
     integrator = IntegratorRollout(7, 0.02, sample_count=1, horizon=15)
-    learned, nominal = [], []
-    for i in range(0, data.trajectory_count, 2):
-        x = torch.as_tensor(data.states[i])
-        u = torch.as_tensor(data.actions[i : i + 1])
-        truth = x[1:, :7]
-        learned.append(float((rollout(x[0], u)[0, :, :7] - truth).abs().mean()))
-        nominal.append(float((integrator(x[0], u)[0, :, :7] - truth).abs().mean()))
-    learned, nominal = np.mean(learned), np.mean(nominal)
+    learned, nominal, _ = mean_q_errors(data, rollout, integrator)
     # w_d ~ N(0.2, 0.2) drifts every joint by dt E[w] = 4 mrad a step, which the integrator misses
     # and a model of the noisy arm must have learned (the earlier weights were worse than it here)
     print(f"q error [rad]: learned {learned:.4f}, integrator {nominal:.4f}")

@@ -3,14 +3,12 @@ picked by ``--dynamics rmdesko`` for the UR5e, and a real model of its motion on
 
 from __future__ import annotations
 
-import numpy as np
-import torch
-
 import scenes
 from planner.dynamics.collect import CollectConfig, collect
 from planner.dynamics.learned import WEIGHTS_DIR
 from planner.dynamics.rollout import IntegratorRollout, make_rollout
 from scenes.robots import load_robot
+from tests.rmdesko_systems import mean_q_errors
 
 
 def test_rmdesko_on_the_ur5e_uses_the_shipped_ur5e_weights_and_predicts_its_motion(scenes_dir):
@@ -25,15 +23,7 @@ def test_rmdesko_on_the_ur5e_uses_the_shipped_ur5e_weights_and_predicts_its_moti
     data = collect(scene, CollectConfig(waypoint_count=40, samples_per_waypoint=3, q_offset=0.1, qd_offset=0.1,
                                         nominal="mppi", seed=4242), log=None)  # fmt: skip
     integrator = IntegratorRollout(6, 0.02, sample_count=1, horizon=15)
-    learned, nominal, still = [], [], []
-    for i in range(0, data.trajectory_count, 2):
-        x = torch.as_tensor(data.states[i])
-        u = torch.as_tensor(data.actions[i : i + 1])
-        truth = x[1:, :6]
-        learned.append(float((rollout(x[0], u)[0, :, :6] - truth).abs().mean()))
-        nominal.append(float((integrator(x[0], u)[0, :, :6] - truth).abs().mean()))
-        still.append(float((x[0, :6] - truth).abs().mean()))
-    learned, nominal, still = np.mean(learned), np.mean(nominal), np.mean(still)
+    learned, nominal, still = mean_q_errors(data, rollout, integrator)
     # the scene's noise N(0, 0.15) has zero mean, so the integrator is the best mean predictor of q
     # here (the learned model cannot beat it, unlike the Panda's drifting N(0.2, 0.2)); the model
     # must still have learned the motion: far better than "the arm stays", near the integrator
