@@ -246,6 +246,19 @@ def test_without_ray_the_grid_runs_serially_and_filters_name_the_spec(tmp_path, 
     assert "--dynamics 'newton': the spec has integrator" in capsys.readouterr().err
 
 
+def test_runs_option_takes_the_first_runs_of_every_task_with_the_grids_ids(tmp_path, capsys):
+    spec = _spec(tmp_path, TINY.replace("runs = 1", "runs = 3"))
+    argv = ["experiment", str(spec), "--results", str(tmp_path / "r.jsonl"), "--dry-run", "--serial"]
+    assert main(argv) == 0 and "12 runs in the grid" in capsys.readouterr().out
+    assert main([*argv, "--runs", "2"]) == 0 and "8 runs in the grid" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_info:  # argparse's usage error
+        main([*argv, "--runs", "0"])
+    assert exit_info.value.code == 2 and "--runs: expected a positive integer" in capsys.readouterr().err
+    full = expand_runs(load_spec(spec), _fake_tasks(load_spec(spec), 1), "cpu")
+    one = expand_runs(load_spec(_spec(tmp_path, TINY, "one.toml")), _fake_tasks(load_spec(spec), 1), "cpu")
+    assert {r["id"] for r in one} == {r["id"] for r in full if r["run"] == 0}  # a slice resumes into the grid
+
+
 def test_a_start_that_cannot_be_held_is_a_refused_run_not_a_crash(tmp_path):
     """A grid point whose start the gate cannot certify for holding is recorded as a stop."""
     import numpy as np

@@ -2,12 +2,14 @@
 
     riskmppi experiment experiments/specs/table2.toml [--results FILE.jsonl] [--device D]
                         [--serial | --address ADDR] [--workers K] [--cpus C] [--gpus-per-run F]
-                        [--threads T] [--dynamics A,B] [--task-sets S,T] [--limit K] [--dry-run]
+                        [--threads T] [--dynamics A,B] [--task-sets S,T] [--runs R] [--limit K]
+                        [--dry-run]
     riskmppi experiment report RESULTS.jsonl... [--out docs/experiments.md] [--figures docs]
 
 Runs append to ``--results`` (default ``experiments/results/<spec name>.jsonl``) as they finish;
-a rerun skips the runs already there. ``--dynamics`` / ``--task-sets`` / ``--limit`` run part of
-the grid (the run ids do not change, so parts add up to the whole). Without ``--serial`` the runs
+a rerun skips the runs already there. ``--dynamics`` / ``--task-sets`` / ``--runs`` / ``--limit``
+run part of the grid (the run ids do not change, so parts add up to the whole): ``--runs 1`` runs
+the first run of every task, a breadth-first slice of a grid too large for one session. Without ``--serial`` the runs
 go to Ray (a local cluster, or ``--address``'s; planner/experiments/pool.py); without the ``ray``
 package they run serially, with the same results.
 ``report`` writes the markdown report and its figures from any number of results files.
@@ -45,6 +47,10 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "--task-sets", default=None, help="run only these of the spec's task sets (comma list)"
     )
+    parser.add_argument(
+        "--runs", type=_positive_int, default=None,
+        help="run only the first R runs of each task (default: all of the spec's)",
+    )  # fmt: skip
     parser.add_argument(
         "--limit", type=_positive_int, default=None, help="run at most this many pending runs"
     )
@@ -127,6 +133,8 @@ def _experiment(args) -> int:
                     f"--{option.replace('_', '-')} {chosen!r}: the spec has {', '.join(allowed)}"
                 )
             grid = [r for r in grid if r[field] in names]
+    if args.runs:
+        grid = [r for r in grid if r["run"] < args.runs]
     done = {r["id"] for r in read_results(results)}
     pending = [r for r in grid if r["id"] not in done]
     if args.limit:
