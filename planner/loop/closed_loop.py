@@ -170,6 +170,7 @@ class ClosedLoop:
         self.selector = CommandSelector(
             self.gate, self.mppi, self.cost, self._predict, self.hold_model, cfg.select,
             velocity_limit=velocity_limit.double().numpy(), device=device,
+            risk=(lambda points: scene.risk(points).max(axis=-1)) if scene.obstacles else None,
         )  # fmt: skip
 
     @staticmethod
@@ -294,6 +295,7 @@ class ClosedLoop:
             gate="on" if self.gate is not None else "off (UNSAFE: commands applied without certificate)",
             tube_exits=selector.tube_exits,
             stalls=selector.stalls,
+            waypoints=selector.waypoints,
             stopped=stopped,
             stalled=bool(success_step is None and stopped is None and outcome["holds"] > 0),
         )

@@ -50,6 +50,7 @@ import torch
 
 from planner.errors import InputError
 from planner.loop.park import HoldModel, HoldSet, hold_command
+from planner.loop.waypoint import RiskField, find_waypoint
 from planner.safety.gate import CertificationGate, GateVerdict
 from planner.timing import StageTimer
 
@@ -86,6 +87,7 @@ class Recovery(enum.Enum):
     RETREAT = "retreat"  # persist + warm-start the plan back toward an earlier park
     SUBGOAL = "subgoal"  # persist + aim the goal term at an earlier park's end effector for a while
     DETOUR = "detour"  # persist + aim the goal term beside the wedge (random, across the goal line)
+    WAYPOINT = "waypoint"  # persist + aim at a waypoint with clear straight ways (planner/loop/waypoint.py)
 
     @classmethod
     def parse(cls, value) -> Recovery:
@@ -142,6 +144,17 @@ class SelectConfig:
     rejected and the arm never holds) the recovery acts as after a hold streak (0: off)."""
     stall_progress: float = 0.02
     """Progress [m] toward the goal expected within ``stall_steps`` control steps."""
+    waypoint_reach: float = 0.6
+    """``waypoint``: the farthest [m] a waypoint candidate lies from the end effector."""
+    waypoint_clearance: float = 0.05
+    """``waypoint``: clearance [m] of the straight ways ee -> waypoint -> goal from the Delta_o contours."""
+    waypoint_candidates: int = 256
+    """``waypoint``: random candidates drawn per search."""
+    waypoint_steps: int = 40
+    """``waypoint``: the most control steps the goal term aims at a waypoint."""
+    waypoint_radius: float = 0.05
+    """``waypoint``: the end effector within this distance [m] of the waypoint has reached it (the
+    goal term aims at the goal again)."""
     stall_collision_scale: float = 0.1
     """On each stall without holding the collision term's weight is multiplied by this (for the
     rest of the run, down to ``MIN_COLLISION_SCALE``; a stall while holding runs the recovery): the Cantelli far field of an uncertain obstacle (risk
@@ -157,6 +170,7 @@ class SelectConfig:
             "retreat_parks",
             "subgoal_steps",
             "stall_steps",
+            "waypoint_steps",
         ):
             if int(getattr(self, name)) < 0:
                 raise InputError(f"{name} {getattr(self, name)}: expected >= 0")
@@ -168,6 +182,13 @@ class SelectConfig:
             raise InputError(f"explore_std {self.explore_std}: expected > 0 [rad/s]")
         if not (np.isfinite(self.stall_progress) and self.stall_progress >= 0):
             raise InputError(f"stall_progress {self.stall_progress}: expected >= 0 [m]")
+        for name in ("waypoint_reach", "waypoint_radius"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise InputError(f"{name} {getattr(self, name)}: expected > 0 [m]")
+        if not (np.isfinite(self.waypoint_clearance) and self.waypoint_clearance >= 0):
+            raise InputError(f"waypoint_clearance {self.waypoint_clearance}: expected >= 0 [m]")
+        if int(self.waypoint_candidates) < 1:
+            raise InputError(f"waypoint_candidates {self.waypoint_candidates}: expected >= 1")
         if not (np.isfinite(self.stall_collision_scale) and 0 < self.stall_collision_scale <= 1):
             raise InputError(f"stall_collision_scale {self.stall_collision_scale}: expected in (0, 1]")
 
@@ -209,8 +230,9 @@ class CommandSelector:
 
     gate: CertificationGate or None (ablation). mppi: planner.mpc.mppi.MPPI. cost: the PlannerCost
     (its ``rejection`` penalty and ``goal_position``). predict: Predictor. hold_model: HoldModel.
-    velocity_limit: (nq,) [rad/s] of the hold command (None: unclipped). kinematics: end-effector
-    FK for ``subgoal``.
+    velocity_limit: (nq,) [rad/s] of the hold command (None: unclipped). risk: (n, 3) world
+    points [m] -> (n,) largest risk bound over the obstacles, for ``waypoint`` (None: it falls back
+    to ``detour``).
     """
 
     def __init__(
@@ -224,8 +246,10 @@ class CommandSelector:
         *,
         velocity_limit: np.ndarray | None = None,
         device: str = "cpu",
+        risk: RiskField | None = None,
     ):
         self.gate, self.mppi, self.cost, self.predict = gate, mppi, cost, predict
+        self.risk = risk
         self.model, self.config = hold_model, config or SelectConfig()
         self.velocity_limit = None if velocity_limit is None else np.asarray(velocity_limit, dtype=np.float64)
         self.device = device
@@ -240,6 +264,8 @@ class CommandSelector:
         self._rng = np.random.default_rng(int(getattr(mppi.config, "seed", 0)))
         self._progress: deque[float] = deque(maxlen=self.config.stall_steps + 1)
         self.stalls = 0
+        self.waypoint: np.ndarray | None = None  # the waypoint aimed at, (3,) [m]
+        self.waypoints = 0  # waypoints aimed at in this run
 
     # -- certificates ---------------------------------------------------------------------------
     def hold_set(self, park: np.ndarray) -> HoldSet:
@@ -304,6 +330,7 @@ class CommandSelector:
         else StartNotHoldable names the obstacle and the margin."""
         q_start = np.asarray(q_start, dtype=np.float64)
         self.hold_streak, self.tube_exits, self._subgoal_left, self.stalls = 0, 0, 0, 0
+        self.waypoints = 0
         self.parks.clear()
         self._progress.clear()
         self.cost.collision_scale = 1.0
@@ -468,6 +495,11 @@ class CommandSelector:
         """Stall detection: the true goal's distance over the last ``stall_steps`` steps (not
         while a temporary goal is aimed at); no progress of ``stall_progress`` -> recover."""
         cfg = self.config
+        if self.waypoint is not None:
+            here = torch.as_tensor(np.asarray(q_now)[None], dtype=torch.float32, device=self.device)
+            ee = self.cost.kinematics(here)[0][0].double().cpu().numpy()
+            if np.linalg.norm(ee - self.waypoint) <= cfg.waypoint_radius:
+                self._end_subgoal()  # reached: aim at the goal again
         if cfg.stall_steps == 0 or self._subgoal_left > 0:
             self._progress.clear()
             return
@@ -481,6 +513,8 @@ class CommandSelector:
                 self._progress.clear()
                 if self.hold_streak > 0:  # a wedge: the recovery's action
                     self._act(np.asarray(q_now, dtype=np.float64))
+                elif cfg.recovery is Recovery.WAYPOINT and self._aim_waypoint(np.asarray(q_now, dtype=np.float64)):
+                    pass  # a cost minimum in front of an obstacle: go around it
                 else:  # a cost minimum with every command certified: weaken the collision term
                     self.cost.collision_scale = max(self.cost.collision_scale * cfg.stall_collision_scale,
                                                     MIN_COLLISION_SCALE)  # fmt: skip
@@ -513,26 +547,56 @@ class CommandSelector:
             target = torch.as_tensor(self.parks[0][None], dtype=torch.float32, device=self.device)
             position, _ = self.cost.kinematics(target)
             self._aim(position[0])
+        elif cfg.recovery is Recovery.WAYPOINT and self._subgoal_left == 0:
+            if not self._aim_waypoint(q_now):
+                self._detour(q_now)
         elif cfg.recovery is Recovery.DETOUR and self._subgoal_left == 0:
-            here = torch.as_tensor(q_now[None], dtype=torch.float32, device=self.device)
-            position, _ = self.cost.kinematics(here)
-            ee = position[0].double().cpu().numpy()
-            goal = (self._goal if self._goal is not None else self.cost.goal_position).double().cpu().numpy()
-            line = (goal - ee) / max(np.linalg.norm(goal - ee), 1e-9)
-            side = self._rng.normal(size=3)
-            side -= side.dot(line) * line
-            side /= max(np.linalg.norm(side), 1e-9)
-            self._aim(torch.as_tensor(ee + cfg.detour_distance * side, device=self.device))
+            self._detour(q_now)
 
-    def _aim(self, target: torch.Tensor) -> None:
-        """Aim the goal term at ``target`` (3,) [m] for ``subgoal_steps`` steps and forget the plan."""
+    def _aim_waypoint(self, q_now: np.ndarray) -> bool:
+        """Aim the goal term at ``find_waypoint``'s waypoint (planner/loop/waypoint.py) for up to
+        ``waypoint_steps`` steps; False (nothing aimed at) when there is none."""
+        cfg = self.config
+        if self.risk is None or self.gate is None:
+            return False
+        here = torch.as_tensor(q_now[None], dtype=torch.float32, device=self.device)
+        ee = self.cost.kinematics(here)[0][0].double().cpu().numpy()
+        goal = (self._goal if self._goal is not None else self.cost.goal_position).double().cpu().numpy()
+        target = find_waypoint(self.risk, ee, goal, self.gate.budget.delta_o, self._rng,
+                               candidates=cfg.waypoint_candidates, reach=cfg.waypoint_reach,
+                               clearance=cfg.waypoint_clearance)  # fmt: skip
+        if target is None:
+            return False
+        self._aim(torch.as_tensor(target, device=self.device), cfg.waypoint_steps)
+        self.waypoint = target
+        self.waypoints += 1
+        return True
+
+    def _detour(self, q_now: np.ndarray) -> None:
+        """Aim the goal term ``detour_distance`` beside the end effector, across the goal line."""
+        cfg = self.config
+        here = torch.as_tensor(q_now[None], dtype=torch.float32, device=self.device)
+        position, _ = self.cost.kinematics(here)
+        ee = position[0].double().cpu().numpy()
+        goal = (self._goal if self._goal is not None else self.cost.goal_position).double().cpu().numpy()
+        line = (goal - ee) / max(np.linalg.norm(goal - ee), 1e-9)
+        side = self._rng.normal(size=3)
+        side -= side.dot(line) * line
+        side /= max(np.linalg.norm(side), 1e-9)
+        self._aim(torch.as_tensor(ee + cfg.detour_distance * side, device=self.device))
+
+    def _aim(self, target: torch.Tensor, steps: int | None = None) -> None:
+        """Aim the goal term at ``target`` (3,) [m] for ``steps`` (default ``subgoal_steps``)
+        steps and forget the plan."""
         if self._goal is None:
             self._goal = self.cost.goal_position.clone()
         self.cost.goal_position.copy_(target.to(self.cost.goal_position.dtype))
-        self._subgoal_left = self.config.subgoal_steps
+        self._subgoal_left = self.config.subgoal_steps if steps is None else int(steps)
+        self.waypoint = None
         self.mppi.reset()
 
     def _end_subgoal(self) -> None:
+        self.waypoint = None
         if self._goal is not None:
             self.cost.goal_position.copy_(self._goal)
             self._goal = None
