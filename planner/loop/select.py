@@ -24,7 +24,10 @@ Leaving a wedge (``Recovery``): after ``recover_after`` hold steps in a row the 
 the optimiser out of the state where every candidate is rejected; docs/benchmarks.md measures
 the modes on the wedge task (franka_hearts, the first --through-obstacles task, N = 100): only
 ``detour`` (the default) reached the goal (108 steps, 25 holds); ``retreat`` ended 0.13 m from
-it, ``subgoal`` 0.28 m, ``none`` and ``repel`` stayed wedged at 0.40 m. While holding, the rejected commands stay penalised (the arm is
+it, ``subgoal`` 0.28 m, ``none`` and ``repel`` stayed wedged at 0.40 m. ``waypoint`` (aim at a
+point from which the end effector's straight way to the goal is clear, planner/loop/waypoint.py)
+reached franka_hearts' through-obstacles task 8, which ``detour`` does not, but lost tasks 0 and 2
+(N = 200, one seed each; docs/benchmarks.md): an option, not the default. While holding, the rejected commands stay penalised (the arm is
 still where they were rejected) in every mode except ``none``.
 
 Leaving a cost minimum (``SelectConfig.stall_steps``): when the end effector has not come
