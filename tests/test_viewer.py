@@ -4,6 +4,7 @@ controls, the live hook (pause / step hold the real closed loop) and a real head
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import socket
 import subprocess
@@ -414,7 +415,8 @@ def test_plan_with_view_serves_live_then_replay_until_interrupted(scenes_dir):
     port = _free_port()
     cmd = [sys.executable, "-m", "planner.cli", "plan", str(scenes_dir / "sphere_radius.usda"), "--samples", "32",
            "--horizon", "8", "--steps", "4", "--no-gate", "--view", "--port", str(port)]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    env = {**os.environ, "PYTHONFAULTHANDLER": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     lines = []
     try:
         deadline = time.monotonic() + 120
@@ -432,7 +434,12 @@ def test_plan_with_view_serves_live_then_replay_until_interrupted(scenes_dir):
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as page:  # still serving
             assert page.status == 200 and b"<html" in page.read(4096).lower()
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
+        try:
+            out, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:  # say where it hangs (seen in full fresh-clone runs only)
+            proc.send_signal(signal.SIGABRT)  # PYTHONFAULTHANDLER: every thread's stack on stderr
+            out, err = proc.communicate(timeout=30)
+            raise AssertionError(f"plan --view did not exit after Ctrl+C; stderr tail:\n{err[-3000:]}") from None
         assert proc.returncode == 0, err
         assert "reached the goal" in out or "did NOT reach the goal" in out
     finally:
