@@ -439,7 +439,8 @@ def test_plan_with_view_serves_live_then_replay_until_interrupted(scenes_dir):
         except subprocess.TimeoutExpired:  # say where it hangs (seen in full fresh-clone runs only)
             proc.send_signal(signal.SIGABRT)  # PYTHONFAULTHANDLER: every thread's stack on stderr
             out, err = proc.communicate(timeout=30)
-            raise AssertionError(f"plan --view did not exit after Ctrl+C; stderr tail:\n{err[-3000:]}") from None
+            stacks = err.split("Extension modules")[0]  # faulthandler's list of modules comes last
+            raise AssertionError(f"plan --view did not exit after Ctrl+C; its threads:\n{stacks[-6000:]}") from None
         assert proc.returncode == 0, err
         assert "reached the goal" in out or "did NOT reach the goal" in out
     finally:
