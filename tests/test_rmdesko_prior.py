@@ -114,3 +114,13 @@ def test_cli_refuses_the_prior_for_other_models(tmp_path, capsys):
     code = main(["train", str(path), "--model", "lstm", "--out", str(tmp_path / "w.pt"), "--linear-prior"])
     assert code == 2 and "--linear-prior: only for --model rmdesko" in capsys.readouterr().err
     assert not (tmp_path / "w.pt").exists()
+
+
+def test_cli_refuses_the_prior_on_too_few_transitions(tmp_path, capsys):
+    data = linear_noisy_dataset(m=2, horizon=2, nq=2, seed=4, dt=DT)  # 4 transitions, 7 unknowns
+    path = tmp_path / "tiny.npz"
+    data.save(path)
+    code = main(["train", str(path), "--model", "rmdesko", "--out", str(tmp_path / "w.pt"), "--linear-prior",
+                 "--validation-fraction", "0.5"])  # fmt: skip
+    assert code == 2 and "4 transitions, too few" in capsys.readouterr().err
+    assert not (tmp_path / "w.pt").exists()

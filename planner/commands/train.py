@@ -117,5 +117,11 @@ def run(args) -> int:
         overrides["lift_state"] = True
     if args.linear_prior and args.model.strip().lower() != "rmdesko":
         raise InputError(f"--linear-prior: only for --model rmdesko, not {args.model!r}")
+    unknowns = 3 * data.nq + 1  # per state entry: A's row (2 nq), B's row (nq) and b
+    if args.linear_prior and data.trajectory_count * data.horizon < unknowns:
+        raise InputError(
+            f"--linear-prior: {args.data} has {data.trajectory_count * data.horizon} transitions, too few to "
+            f"fit the {unknowns} coefficients per state entry of the linear prior (collect more rollouts)"
+        )
     train(data, args.model, config, out=args.out, **overrides)
     return 0
