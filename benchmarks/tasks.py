@@ -190,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--recovery",
         default=None,
-        help="how a held arm leaves a wedge: none | persist | repel | explore | retreat | subgoal | detour "
+        help="how a held arm leaves a wedge: none | persist | repel | explore | retreat | subgoal | detour | waypoint "
+        "| configuration "
         "(default: SelectConfig's)",
     )
     parser.add_argument(

@@ -8,6 +8,7 @@ With p_ee, R_ee the end-effector position [m] and rotation of the predicted stat
       + alpha_limits sum_j relu(|u_j| - v_j)                         velocity limits
       + alpha_c F_contact(x)                                         collision term (see below)
       + alpha_rejection [h = 0] sum_m exp(-|u_0 - r_m|^2 / (2 s^2))   certifier-rejected commands
+      + w_j |q - q_goal|                                               joint target [rad], only while set
 
 hi/lo are the position limits shrunk by ``limit_margin``. The collision term is injected as a
 callable ``contact(states (N, H, 2 nq)) -> (N, H)``; without one it is absent. Three are here:
@@ -15,7 +16,8 @@ callable ``contact(states (N, H, 2 nq)) -> (N, H)``; without one it is absent. T
 shapes against the obstacle meshes, planner/costs/contact.py), ``RiskContourCost`` (the Cantelli
 risk of the inflated link ellipsoids, what the gate certifies) and ``CollisionSum`` (both added). The rejection term makes
 Algorithm 1's line 11 concrete: after the gate rejects u*, sequences that start near u* cost more,
-so re-optimisation moves away from it.
+so re-optimisation moves away from it. The joint target is the ``configuration`` recovery's
+(planner/loop/select.py, planner/loop/ik_goal.py): absent unless ``joint_goal`` is set.
 
 Forward kinematics is injected: ``kinematics(q (M, nq)) -> (p (M, 3) [m], R (M, 3, 3))`` for
 the end effector, on the planner's device.
@@ -159,6 +161,8 @@ class PlannerCost:
         )
         self.terms: dict[str, torch.Tensor] = {}  # the last call's weighted terms, (N, H) each
         self.collision_scale = 1.0  # multiplies alpha_c (the command choice relaxes it on a stall)
+        self.joint_goal: torch.Tensor | None = None  # (nq,) [rad]: the ``configuration`` recovery's target
+        self.joint_weight = 0.0  # w_j: weight of |q - joint_goal| [rad] while joint_goal is set
 
     def end_effector(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """FK of every predicted state: (..., 2 nq) -> p (..., 3) [m], R (..., 3, 3)."""
@@ -185,6 +189,8 @@ class PlannerCost:
             ).sum(-1)
         if self.contact is not None and cfg.alpha_c > 0:
             terms["contact"] = (cfg.alpha_c * self.collision_scale) * self.contact(states)
+        if self.joint_goal is not None and self.joint_weight > 0:
+            terms["joint_goal"] = self.joint_weight * (q - self.joint_goal.to(q.dtype)).norm(dim=-1)
         if self.rejection.count:
             penalty = torch.zeros_like(terms["goal"])
             penalty[:, 0] = self.rejection(controls)

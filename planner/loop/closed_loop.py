@@ -296,6 +296,7 @@ class ClosedLoop:
             tube_exits=selector.tube_exits,
             stalls=selector.stalls,
             waypoints=selector.waypoints,
+            configurations=selector.configurations,
             stopped=stopped,
             stalled=bool(success_step is None and stopped is None and outcome["holds"] > 0),
         )

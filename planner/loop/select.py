@@ -52,6 +52,7 @@ import numpy as np
 import torch
 
 from planner.errors import InputError
+from planner.loop.ik_goal import find_goal_configuration
 from planner.loop.park import HoldModel, HoldSet, hold_command
 from planner.loop.waypoint import RiskField, find_waypoint
 from planner.safety.gate import CertificationGate, GateVerdict
@@ -91,6 +92,9 @@ class Recovery(enum.Enum):
     SUBGOAL = "subgoal"  # persist + aim the goal term at an earlier park's end effector for a while
     DETOUR = "detour"  # persist + aim the goal term beside the wedge (random, across the goal line)
     WAYPOINT = "waypoint"  # persist + aim at a waypoint with clear straight ways (planner/loop/waypoint.py)
+    CONFIGURATION = (
+        "configuration"  # persist + pull the joints toward an IK goal configuration (planner/loop/ik_goal.py)
+    )
 
     @classmethod
     def parse(cls, value) -> Recovery:
@@ -158,6 +162,20 @@ class SelectConfig:
     waypoint_radius: float = 0.05
     """``waypoint``: the end effector within this distance [m] of the waypoint has reached it (the
     goal term aims at the goal again)."""
+    configuration_steps: int = 40
+    """``configuration``: the most control steps the joint target of an IK goal configuration is
+    kept (it ends earlier once every joint is within ``configuration_radius`` of it)."""
+    configuration_weight: float = 10.0
+    """``configuration``: w_j of the joint-target term w_j |q - q_goal| [1/rad] (alpha_p's scale)."""
+    configuration_seeds: int = 32
+    """``configuration``: IK seeds (q_t and q_t + N(0, ``configuration_spread``^2) per joint)."""
+    configuration_spread: float = 1.0
+    """``configuration``: std [rad] of the IK seeds around q_t."""
+    configuration_radius: float = 0.05
+    """``configuration``: every joint within this [rad] of the target has reached it."""
+    configuration_speed: float = 0.5
+    """``configuration``: the plan is warm-started toward the target at most this fraction of the
+    velocity limits."""
     stall_collision_scale: float = 0.1
     """On each stall without holding the collision term's weight is multiplied by this (for the
     rest of the run, down to ``MIN_COLLISION_SCALE``; a stall while holding runs the recovery): the Cantelli far field of an uncertain obstacle (risk
@@ -174,6 +192,7 @@ class SelectConfig:
             "subgoal_steps",
             "stall_steps",
             "waypoint_steps",
+            "configuration_steps",
         ):
             if int(getattr(self, name)) < 0:
                 raise InputError(f"{name} {getattr(self, name)}: expected >= 0")
@@ -190,6 +209,13 @@ class SelectConfig:
                 raise InputError(f"{name} {getattr(self, name)}: expected > 0 [m]")
         if not (np.isfinite(self.waypoint_clearance) and self.waypoint_clearance >= 0):
             raise InputError(f"waypoint_clearance {self.waypoint_clearance}: expected >= 0 [m]")
+        for name in ("configuration_weight", "configuration_spread", "configuration_radius"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise InputError(f"{name} {getattr(self, name)}: expected > 0")
+        if int(self.configuration_seeds) < 1:
+            raise InputError(f"configuration_seeds {self.configuration_seeds}: expected >= 1")
+        if not (np.isfinite(self.configuration_speed) and 0 < self.configuration_speed <= 1):
+            raise InputError(f"configuration_speed {self.configuration_speed}: expected in (0, 1]")
         if int(self.waypoint_candidates) < 1:
             raise InputError(f"waypoint_candidates {self.waypoint_candidates}: expected >= 1")
         if not (np.isfinite(self.stall_collision_scale) and 0 < self.stall_collision_scale <= 1):
@@ -269,6 +295,8 @@ class CommandSelector:
         self.stalls = 0
         self.waypoint: np.ndarray | None = None  # the waypoint aimed at, (3,) [m]
         self.waypoints = 0  # waypoints aimed at in this run
+        self.configuration: np.ndarray | None = None  # the IK goal configuration aimed at, (nq,) [rad]
+        self.configurations = 0  # IK goal configurations aimed at in this run
 
     # -- certificates ---------------------------------------------------------------------------
     def hold_set(self, park: np.ndarray) -> HoldSet:
@@ -333,7 +361,7 @@ class CommandSelector:
         else StartNotHoldable names the obstacle and the margin."""
         q_start = np.asarray(q_start, dtype=np.float64)
         self.hold_streak, self.tube_exits, self._subgoal_left, self.stalls = 0, 0, 0, 0
-        self.waypoints = 0
+        self.waypoints, self.configurations = 0, 0
         self.parks.clear()
         self._progress.clear()
         self.cost.collision_scale = 1.0
@@ -503,6 +531,12 @@ class CommandSelector:
             ee = self.cost.kinematics(here)[0][0].double().cpu().numpy()
             if np.linalg.norm(ee - self.waypoint) <= cfg.waypoint_radius:
                 self._end_subgoal()  # reached: aim at the goal again
+        if self.configuration is not None:
+            if (
+                np.max(np.abs(np.asarray(q_now, dtype=np.float64) - self.configuration))
+                <= cfg.configuration_radius
+            ):
+                self._end_subgoal()  # reached: the goal term alone from here
         if cfg.stall_steps == 0 or self._subgoal_left > 0:
             self._progress.clear()
             return
@@ -516,8 +550,14 @@ class CommandSelector:
                 self._progress.clear()
                 if self.hold_streak > 0:  # a wedge: the recovery's action
                     self._act(np.asarray(q_now, dtype=np.float64))
-                elif cfg.recovery is Recovery.WAYPOINT and self._aim_waypoint(np.asarray(q_now, dtype=np.float64)):
+                elif cfg.recovery is Recovery.WAYPOINT and self._aim_waypoint(
+                    np.asarray(q_now, dtype=np.float64)
+                ):
                     pass  # a cost minimum in front of an obstacle: go around it
+                elif cfg.recovery is Recovery.CONFIGURATION and self._aim_configuration(
+                    np.asarray(q_now, dtype=np.float64)
+                ):
+                    pass  # a cost minimum (a weak goal gradient near a singularity): a joint-space target
                 else:  # a cost minimum with every command certified: weaken the collision term
                     self.cost.collision_scale = max(self.cost.collision_scale * cfg.stall_collision_scale,
                                                     MIN_COLLISION_SCALE)  # fmt: skip
@@ -553,8 +593,41 @@ class CommandSelector:
         elif cfg.recovery is Recovery.WAYPOINT and self._subgoal_left == 0:
             if not self._aim_waypoint(q_now):
                 self._detour(q_now)
+        elif cfg.recovery is Recovery.CONFIGURATION and self._subgoal_left == 0:
+            if not self._aim_configuration(q_now):
+                self._detour(q_now)
         elif cfg.recovery is Recovery.DETOUR and self._subgoal_left == 0:
             self._detour(q_now)
+
+    def _aim_configuration(self, q_now: np.ndarray) -> bool:
+        """Pull the joints toward ``find_goal_configuration``'s IK solution (planner/loop/ik_goal.py)
+        for up to ``configuration_steps`` steps, with the plan warm-started toward it; False
+        (nothing aimed at) when there is none."""
+        cfg, mppi = self.config, self.mppi
+        if self.risk is None or self.gate is None:
+            return False
+        robot = self.gate.links.robot
+        goal = (self._goal if self._goal is not None else self.cost.goal_position).double().cpu().numpy()
+        target = find_goal_configuration(
+            self.gate.links, self.risk, goal, q_now, robot.lower, robot.upper, self.gate.budget.delta_o,
+            self._rng, seeds=cfg.configuration_seeds, spread=cfg.configuration_spread,
+        )  # fmt: skip
+        if target is None:
+            return False
+        self._end_subgoal()
+        self.cost.joint_goal = torch.as_tensor(
+            target, dtype=self.cost.goal_position.dtype, device=self.device
+        )
+        self.cost.joint_weight = cfg.configuration_weight
+        self._subgoal_left = cfg.configuration_steps
+        self.configuration = target
+        self.configurations += 1
+        velocity = (target - q_now) / (mppi.config.horizon * self.model.dt) - self.model.noise_mean
+        if self.velocity_limit is not None:
+            limit = cfg.configuration_speed * self.velocity_limit
+            velocity = np.clip(velocity, -limit, limit)
+        mppi.reset(np.broadcast_to(velocity, mppi.mean.shape).copy())
+        return True
 
     def _aim_waypoint(self, q_now: np.ndarray) -> bool:
         """Aim the goal term at ``find_waypoint``'s waypoint (planner/loop/waypoint.py) for up to
@@ -595,11 +668,16 @@ class CommandSelector:
             self._goal = self.cost.goal_position.clone()
         self.cost.goal_position.copy_(target.to(self.cost.goal_position.dtype))
         self._subgoal_left = self.config.subgoal_steps if steps is None else int(steps)
-        self.waypoint = None
+        self.waypoint, self.configuration = None, None
+        self.cost.joint_goal, self.cost.joint_weight = None, 0.0
         self.mppi.reset()
 
     def _end_subgoal(self) -> None:
         self.waypoint = None
+        if self.configuration is not None:
+            self.cost.joint_goal, self.cost.joint_weight = None, 0.0
+            self.configuration = None
+            self._subgoal_left = 0
         if self._goal is not None:
             self.cost.goal_position.copy_(self._goal)
             self._goal = None

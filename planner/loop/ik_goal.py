@@ -1,0 +1,97 @@
+"""A goal configuration from inverse kinematics: the ``configuration`` recovery's joint target.
+
+The goal term alpha_p |p_ee(q) - g| pulls on the joints through the position Jacobian J(q). Near
+a singularity (ur5e_rebar: the folded elbow, q3 = 2.92 rad, smallest singular value 0.069) the
+pull in the direction the arm must move is weak, and MPPI's short horizon of small noisy samples
+does not find the large joint motion the goal needs: the run stalls in front of the goal with
+nothing rejected. A joint-space target does not have that problem. ``find_goal_configuration``
+looks for one::
+
+    seeds       q_now, and q_now + N(0, spread^2) per joint, clipped to the limits
+    solve       damped least squares on the position, S seeds at once (float64, host):
+                q <- clip(q + J^T (J J^T + lambda^2 I)^-1 (g - p(q)), lower, upper)
+    keep        |p(q) - g| <= tolerance and the straight joint path q_now -> q clear: at
+                ``points`` points of it, the risk at every link ellipsoid's centre and the ends of
+                its three semi-axes is <= threshold (planner/loop/waypoint.py's RiskField)
+    choose      the kept solution nearest q_now in joint space (None when none is kept)
+
+The target only steers the cost (planner/loop/select.py adds alpha_p |q - q_goal| for a while);
+the gate still certifies every command, so a path that is clear only at the probes costs
+rejections, never safety.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.loop.waypoint import RiskField
+
+__all__ = ["solve_positions", "find_goal_configuration", "joint_path_clear"]
+
+_SIGNS = np.array([[0.0], [1.0], [-1.0]])  # the centre and the two ends of a semi-axis
+
+
+def _end_effector(links, q: np.ndarray) -> np.ndarray:
+    """(..., 3) world position [m] of the end-effector link for q (..., nq) (float64, host)."""
+    chain = links.chain
+    pose = links.base @ chain.forward_numpy(q)[..., chain.link_index(links.robot.end_effector_link), :, :]
+    return pose[..., :3, 3]
+
+
+def solve_positions(
+    links, goal: np.ndarray, seeds: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+    *, iterations: int = 80, damping: float = 0.05, step: float = 0.5, eps: float = 1e-6,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Damped least squares from every seed (S, nq) [rad] toward the end-effector position goal
+    (3,) [m], within [lower, upper]: (q (S, nq), |p(q) - goal| (S,) [m]). The Jacobian is a central
+    difference of the float64 host FK; each step is at most ``step`` rad per joint."""
+    q = np.clip(np.array(seeds, dtype=np.float64), lower, upper)
+    S, nq = q.shape
+    goal = np.asarray(goal, dtype=np.float64).reshape(3)
+    offsets = np.concatenate([np.eye(nq), -np.eye(nq)]) * eps  # (2 nq, nq)
+    for _ in range(int(iterations)):
+        error = goal - _end_effector(links, q)  # (S, 3)
+        p = _end_effector(links, q[:, None, :] + offsets[None])  # (S, 2 nq, 3)
+        J = ((p[:, :nq] - p[:, nq:]) / (2 * eps)).transpose(0, 2, 1)  # (S, 3, nq)
+        JJt = J @ J.transpose(0, 2, 1) + damping**2 * np.eye(3)
+        dq = np.einsum("sij,sj->si", J.transpose(0, 2, 1), np.linalg.solve(JJt, error[..., None])[..., 0])
+        dq = np.clip(dq, -step, step)
+        q = np.clip(q + dq, lower, upper)
+    return q, np.linalg.norm(_end_effector(links, q) - goal, axis=-1)
+
+
+def joint_path_clear(
+    links, risk: RiskField, q_from: np.ndarray, q_to: np.ndarray, threshold: float, points: int = 12
+) -> np.ndarray:
+    """(S,) bool: the straight joint paths q_from (nq,) -> q_to (S, nq) keep every link ellipsoid's
+    centre and semi-axis ends at risk <= threshold at ``points`` points after the start."""
+    q_to = np.atleast_2d(np.asarray(q_to, dtype=np.float64))
+    t = np.linspace(0.0, 1.0, int(points) + 1)[1:]  # the start is where the arm is (certified)
+    q = q_from[None, None, :] + t[None, :, None] * (q_to - q_from)[:, None, :]  # (S, P, nq)
+    centres, axes = links.nominal(q)  # (S, P, E, 3), (S, P, E, 3, 3)
+    ends = axes.swapaxes(-1, -2)  # (S, P, E, 3 axes, 3): each semi-axis as a row
+    probes = centres[..., None, None, :] + _SIGNS[None, None, None, None] * ends[..., :, None, :]
+    values = np.asarray(risk(probes.reshape(-1, 3)), dtype=np.float64).reshape(len(q_to), -1)
+    return np.all(values <= threshold, axis=1)
+
+
+def find_goal_configuration(
+    links, risk: RiskField, goal: np.ndarray, q_now: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+    threshold: float, rng: np.random.Generator,
+    *, seeds: int = 32, spread: float = 1.0, tolerance: float = 0.01, points: int = 12, iterations: int = 80,
+) -> np.ndarray | None:  # fmt: skip
+    """A joint configuration (nq,) [rad] whose end effector is within ``tolerance`` [m] of goal
+    and whose straight joint path from q_now is clear (module docstring), or None."""
+    q_now = np.asarray(q_now, dtype=np.float64)
+    lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    starts = q_now + spread * rng.normal(size=(max(int(seeds), 1), q_now.size))
+    starts[0] = q_now
+    q, error = solve_positions(links, goal, starts, lower, upper, iterations=iterations)
+    reached = np.flatnonzero(error <= tolerance)
+    if not len(reached):
+        return None
+    order = reached[np.argsort(np.linalg.norm(q[reached] - q_now, axis=1))]
+    clear = joint_path_clear(links, risk, q_now, q[order], threshold, points)
+    if not clear.any():
+        return None
+    return q[order[int(np.argmax(clear))]].copy()

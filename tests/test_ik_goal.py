@@ -1,0 +1,159 @@
+"""planner/loop/ik_goal.py: the ``configuration`` recovery's IK goal configuration reaches the goal
+(checked with pytorch-kinematics), its straight joint path keeps the links out of the risk contour
+(checked on a dense path), and the command choice pulls the joints toward it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_kinematics import _pk_link_matrices
+
+from planner.errors import InputError
+from planner.loop.ik_goal import find_goal_configuration, joint_path_clear, solve_positions
+from planner.loop.select import Recovery, SelectConfig
+from planner.safety.link_ellipsoids import LinkEllipsoids
+from scenes.robots import load_robot
+
+
+def _ball_risk(centre, radius):
+    """A ball's Cantelli-like risk: 1 inside, decaying as (r / d)^4 outside."""
+
+    def risk(points):
+        d = np.linalg.norm(np.asarray(points) - centre, axis=-1)
+        return np.where(d <= radius, 1.0, (radius / np.maximum(d, 1e-9)) ** 4)
+
+    return risk
+
+
+def _random_q(robot, rng, count):
+    return rng.uniform(
+        np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi), size=(count, robot.nq)
+    )
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5e"])
+def test_damped_least_squares_reaches_reachable_goals(name):
+    """Goals are the end effector of random configurations (so reachable); from other random
+    seeds the solution's end effector, by pytorch-kinematics, is within 1 mm for most seeds, and
+    every solution is inside the joint limits."""
+    robot = load_robot(name)
+    links = LinkEllipsoids(robot)
+    rng = np.random.default_rng(3)
+    hits = 0
+    for target in _random_q(robot, rng, 4):
+        goal = _pk_link_matrices(robot, target[None])[robot.end_effector_link][0, :3, 3]
+        seeds = _random_q(robot, rng, 8)
+        q, error = solve_positions(links, goal, seeds, robot.lower, robot.upper, iterations=150)
+        assert np.all(q >= robot.lower - 1e-12) and np.all(q <= robot.upper + 1e-12)
+        reached = _pk_link_matrices(robot, q)[robot.end_effector_link][:, :3, 3]
+        np.testing.assert_allclose(np.linalg.norm(reached - goal, axis=1), error, atol=1e-6)
+        hits += int(np.sum(error <= 1e-3))
+    assert hits >= 24  # of 32 solves
+
+
+def test_a_path_through_a_ball_is_not_clear_and_one_beside_it_is():
+    """The straight joint path swings a link through a ball placed at that link's centre halfway
+    along: not clear. The same ball 1 m away from every link on the path: clear. Checked against a
+    dense path (200 points, centre and semi-axis ends) by brute force."""
+    robot = load_robot("panda")
+    links = LinkEllipsoids(robot)
+    a = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    b = a + np.array([1.2, 0.3, 0.0, 0.4, 0.0, -0.2, 0.0])
+    centres, _ = links.nominal(0.5 * (a + b))
+    ball = _ball_risk(centres[-1], 0.05)
+    threshold = 0.1
+    assert not joint_path_clear(links, ball, a, b[None], threshold)[0]
+    far = _ball_risk(np.array([2.0, 2.0, 2.0]), 0.05)
+    assert joint_path_clear(links, far, a, b[None], threshold)[0]
+
+    def brute(risk):
+        q = a + np.linspace(0, 1, 201)[1:, None] * (b - a)
+        c, L = links.nominal(q)
+        ends = np.swapaxes(L, -1, -2)
+        probes = np.concatenate([c[..., None, :], c[..., None, :] + ends, c[..., None, :] - ends], axis=-2)
+        return risk(probes.reshape(-1, 3)).max() <= threshold
+
+    assert not brute(ball) and brute(far)
+
+
+def test_the_goal_configuration_reaches_the_goal_on_a_clear_path_or_is_none():
+    """Around a ball beside the arm: the returned configuration's end effector is within the
+    tolerance of the goal (pytorch-kinematics) and a dense check of its straight path from q_now
+    finds no probe above the threshold; a goal inside the ball gives None."""
+    robot = load_robot("panda")
+    links = LinkEllipsoids(robot)
+    q_now = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    ee = _pk_link_matrices(robot, q_now[None])[robot.end_effector_link][0, :3, 3]
+    goal = ee + np.array([0.0, 0.35, -0.1])
+    ball = _ball_risk(ee + np.array([0.0, 0.3, 0.3]), 0.08)  # blocks most straight paths to the IK solutions
+    threshold = 0.05
+    q = find_goal_configuration(links, ball, goal, q_now, robot.lower, robot.upper, threshold,
+                                np.random.default_rng(0))  # fmt: skip
+    assert q is not None
+    reached = _pk_link_matrices(robot, q[None])[robot.end_effector_link][0, :3, 3]
+    assert np.linalg.norm(reached - goal) <= 0.01
+    dense = q_now + np.linspace(0, 1, 100)[1:, None] * (q - q_now)
+    c, L = links.nominal(dense)
+    ends = np.swapaxes(L, -1, -2)
+    probes = np.concatenate([c[..., None, :], c[..., None, :] + ends, c[..., None, :] - ends], axis=-2)
+    assert ball(probes.reshape(-1, 3)).max() <= threshold * 1.5  # 12 checked points, 99 here
+    inside = _ball_risk(goal, 0.08)
+    assert find_goal_configuration(links, inside, goal, q_now, robot.lower, robot.upper, threshold,
+                                   np.random.default_rng(0)) is None  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "field, value, needle",
+    [("configuration_weight", 0.0, "configuration_weight"), ("configuration_spread", float("nan"), "configuration_spread"),
+     ("configuration_radius", -1.0, "configuration_radius"), ("configuration_seeds", 0, "configuration_seeds"),
+     ("configuration_steps", -1, "configuration_steps"), ("configuration_speed", 1.5, "configuration_speed")],
+)  # fmt: skip
+def test_bad_configuration_settings_are_refused(field, value, needle):
+    with pytest.raises(InputError, match=needle):
+        SelectConfig(**{field: value})
+    assert SelectConfig(recovery="configuration").recovery is Recovery.CONFIGURATION
+
+
+def test_the_selector_pulls_the_joints_toward_the_goal_configuration_until_reached():
+    """A held stall with ``configuration``: the cost gains the joint-target term toward an IK
+    solution of the goal, the plan is warm-started toward it within the speed limit, and the term
+    is gone once every joint is within ``configuration_radius`` of it."""
+    from test_loop_select import READY, _ball_scene
+
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
+
+    hand = np.array([0.31, 0.0, 0.49])
+    goal = hand + [0.0, 0.3, -0.1]
+    scene = _ball_scene([hand + [0.0, 0.6, 0.3]], [0.05], "normal(0.2, 0.2)", goal)
+    select = SelectConfig(recovery="configuration")
+    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select))
+    selector, start = loop.selector, np.array(READY)
+    selector.reset(start)
+    selector.hold_streak = select.recover_after
+    selector._recover(start)
+    assert selector.configurations == 1 and loop.cost.joint_goal is not None
+    target = selector.configuration
+    np.testing.assert_allclose(loop.cost.joint_goal.double().numpy(), target, atol=1e-6)
+    reached = _pk_link_matrices(loop.robot, target[None])[loop.robot.end_effector_link][0, :3, 3]
+    assert np.linalg.norm(reached - goal) <= 0.01
+    limit = select.configuration_speed * selector.velocity_limit
+    assert np.all(np.abs(loop.mppi.mean.double().numpy()) <= limit + 1e-6)
+    # the term is in the cost: states at the target cost less than states at the start by ~w |dq|
+    states = torch.zeros(16, 4, 2 * loop.robot.nq)  # the planner's (N, H): the risk cost's buffers
+    states[:, :, :7] = torch.as_tensor(start)
+    states[1, :, :7] = torch.as_tensor(target)
+    loop.cost(states, torch.zeros(16, 4, 7))
+    term = loop.cost.terms["joint_goal"][:, 0]
+    assert float(term[1]) == pytest.approx(0.0, abs=1e-5)
+    assert float(term[0]) == pytest.approx(
+        select.configuration_weight * np.linalg.norm(target - start), rel=1e-4
+    )
+    selector._watch_progress(start)  # not there yet
+    assert loop.cost.joint_goal is not None
+    selector._watch_progress(target + 0.5 * select.configuration_radius)
+    assert selector.configuration is None and loop.cost.joint_goal is None
+    loop.cost(states, torch.zeros(16, 4, 7))
+    assert "joint_goal" not in loop.cost.terms
