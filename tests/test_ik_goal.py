@@ -106,7 +106,8 @@ def test_the_goal_configuration_reaches_the_goal_on_a_clear_path_or_is_none():
 @pytest.mark.parametrize(
     "field, value, needle",
     [("configuration_weight", 0.0, "configuration_weight"), ("configuration_spread", float("nan"), "configuration_spread"),
-     ("configuration_radius", -1.0, "configuration_radius"), ("configuration_seeds", 0, "configuration_seeds"),
+     ("configuration_collision_scale", 0.0, "configuration_collision_scale"),
+     ("configuration_collision_scale", 1.5, "configuration_collision_scale"), ("configuration_seeds", 0, "configuration_seeds"),
      ("configuration_steps", -1, "configuration_steps"), ("configuration_speed", 1.5, "configuration_speed")],
 )  # fmt: skip
 def test_bad_configuration_settings_are_refused(field, value, needle):
@@ -115,10 +116,11 @@ def test_bad_configuration_settings_are_refused(field, value, needle):
     assert SelectConfig(recovery="configuration").recovery is Recovery.CONFIGURATION
 
 
-def test_the_selector_pulls_the_joints_toward_the_goal_configuration_until_reached():
+def test_the_selector_pulls_the_joints_toward_the_goal_configuration_for_its_steps():
     """A held stall with ``configuration``: the cost gains the joint-target term toward an IK
-    solution of the goal, the plan is warm-started toward it within the speed limit, and the term
-    is gone once every joint is within ``configuration_radius`` of it."""
+    solution of the goal, the collision weight drops to ``configuration_collision_scale`` while it
+    is aimed at, the plan is warm-started toward it within the speed limit, and after
+    ``configuration_steps`` steps the term is gone and the collision weight is back."""
     from test_loop_select import READY, _ball_scene
 
     from planner.loop.closed_loop import ClosedLoop
@@ -133,8 +135,10 @@ def test_the_selector_pulls_the_joints_toward_the_goal_configuration_until_reach
     selector, start = loop.selector, np.array(READY)
     selector.reset(start)
     selector.hold_streak = select.recover_after
+    assert loop.cost.collision_scale == 1.0
     selector._recover(start)
     assert selector.configurations == 1 and loop.cost.joint_goal is not None
+    assert loop.cost.collision_scale == pytest.approx(select.configuration_collision_scale)
     target = selector.configuration
     np.testing.assert_allclose(loop.cost.joint_goal.double().numpy(), target, atol=1e-6)
     reached = _pk_link_matrices(loop.robot, target[None])[loop.robot.end_effector_link][0, :3, 3]
@@ -152,8 +156,13 @@ def test_the_selector_pulls_the_joints_toward_the_goal_configuration_until_reach
         select.configuration_weight * np.linalg.norm(target - start), rel=1e-4
     )
     selector._watch_progress(start)  # not there yet
+    selector._watch_progress(target)  # there: the target stays (the goal term alone drifts off)
+    assert loop.cost.joint_goal is not None and selector.configuration is not None
+    for _ in range(select.configuration_steps - 1):
+        selector.begin_step()
     assert loop.cost.joint_goal is not None
-    selector._watch_progress(target + 0.5 * select.configuration_radius)
+    selector.begin_step()
     assert selector.configuration is None and loop.cost.joint_goal is None
+    assert loop.cost.collision_scale == pytest.approx(1.0)
     loop.cost(states, torch.zeros(16, 4, 7))
     assert "joint_goal" not in loop.cost.terms

@@ -162,20 +162,21 @@ class SelectConfig:
     waypoint_radius: float = 0.05
     """``waypoint``: the end effector within this distance [m] of the waypoint has reached it (the
     goal term aims at the goal again)."""
-    configuration_steps: int = 40
-    """``configuration``: the most control steps the joint target of an IK goal configuration is
-    kept (it ends earlier once every joint is within ``configuration_radius`` of it)."""
+    configuration_steps: int = 60
+    """``configuration``: the control steps the joint target of an IK goal configuration is kept
+    (its end effector is at the goal: reaching it ends the run; a hold streak aims anew)."""
     configuration_weight: float = 10.0
     """``configuration``: w_j of the joint-target term w_j |q - q_goal| [1/rad] (alpha_p's scale)."""
     configuration_seeds: int = 32
     """``configuration``: IK seeds (q_t and q_t + N(0, ``configuration_spread``^2) per joint)."""
     configuration_spread: float = 1.0
     """``configuration``: std [rad] of the IK seeds around q_t."""
-    configuration_radius: float = 0.05
-    """``configuration``: every joint within this [rad] of the target has reached it."""
     configuration_speed: float = 0.5
     """``configuration``: the plan is warm-started toward the target at most this fraction of the
     velocity limits."""
+    configuration_collision_scale: float = 0.1
+    """``configuration``: the collision term's weight is multiplied by this while the target is aimed at
+    (restored after): the target's joint path is clear at Delta_o, where the risk cost already counts."""
     stall_collision_scale: float = 0.1
     """On each stall without holding the collision term's weight is multiplied by this (for the
     rest of the run, down to ``MIN_COLLISION_SCALE``; a stall while holding runs the recovery): the Cantelli far field of an uncertain obstacle (risk
@@ -209,7 +210,7 @@ class SelectConfig:
                 raise InputError(f"{name} {getattr(self, name)}: expected > 0 [m]")
         if not (np.isfinite(self.waypoint_clearance) and self.waypoint_clearance >= 0):
             raise InputError(f"waypoint_clearance {self.waypoint_clearance}: expected >= 0 [m]")
-        for name in ("configuration_weight", "configuration_spread", "configuration_radius"):
+        for name in ("configuration_weight", "configuration_spread"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise InputError(f"{name} {getattr(self, name)}: expected > 0")
         if int(self.configuration_seeds) < 1:
@@ -218,8 +219,10 @@ class SelectConfig:
             raise InputError(f"configuration_speed {self.configuration_speed}: expected in (0, 1]")
         if int(self.waypoint_candidates) < 1:
             raise InputError(f"waypoint_candidates {self.waypoint_candidates}: expected >= 1")
-        if not (np.isfinite(self.stall_collision_scale) and 0 < self.stall_collision_scale <= 1):
-            raise InputError(f"stall_collision_scale {self.stall_collision_scale}: expected in (0, 1]")
+        for name in ("stall_collision_scale", "configuration_collision_scale"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and 0 < value <= 1):
+                raise InputError(f"{name} {value}: expected in (0, 1]")
 
 
 @dataclass
@@ -297,6 +300,7 @@ class CommandSelector:
         self.waypoints = 0  # waypoints aimed at in this run
         self.configuration: np.ndarray | None = None  # the IK goal configuration aimed at, (nq,) [rad]
         self.configurations = 0  # IK goal configurations aimed at in this run
+        self._collision_scale_before = 1.0  # the collision weight to restore when the target ends
 
     # -- certificates ---------------------------------------------------------------------------
     def hold_set(self, park: np.ndarray) -> HoldSet:
@@ -364,8 +368,8 @@ class CommandSelector:
         self.waypoints, self.configurations = 0, 0
         self.parks.clear()
         self._progress.clear()
-        self.cost.collision_scale = 1.0
         self._end_subgoal()
+        self.cost.collision_scale = 1.0
         self.cost.rejection.radius = self._radius
         if self.gate is None:
             self.hold, self.hold_verdict = None, None
@@ -531,12 +535,6 @@ class CommandSelector:
             ee = self.cost.kinematics(here)[0][0].double().cpu().numpy()
             if np.linalg.norm(ee - self.waypoint) <= cfg.waypoint_radius:
                 self._end_subgoal()  # reached: aim at the goal again
-        if self.configuration is not None:
-            if (
-                np.max(np.abs(np.asarray(q_now, dtype=np.float64) - self.configuration))
-                <= cfg.configuration_radius
-            ):
-                self._end_subgoal()  # reached: the goal term alone from here
         if cfg.stall_steps == 0 or self._subgoal_left > 0:
             self._progress.clear()
             return
@@ -619,6 +617,9 @@ class CommandSelector:
             target, dtype=self.cost.goal_position.dtype, device=self.device
         )
         self.cost.joint_weight = cfg.configuration_weight
+        self._collision_scale_before = self.cost.collision_scale
+        self.cost.collision_scale = max(self.cost.collision_scale * cfg.configuration_collision_scale,
+                                        MIN_COLLISION_SCALE)  # fmt: skip
         self._subgoal_left = cfg.configuration_steps
         self.configuration = target
         self.configurations += 1
@@ -668,15 +669,21 @@ class CommandSelector:
             self._goal = self.cost.goal_position.clone()
         self.cost.goal_position.copy_(target.to(self.cost.goal_position.dtype))
         self._subgoal_left = self.config.subgoal_steps if steps is None else int(steps)
-        self.waypoint, self.configuration = None, None
-        self.cost.joint_goal, self.cost.joint_weight = None, 0.0
+        self.waypoint = None
+        self._drop_configuration()
         self.mppi.reset()
+
+    def _drop_configuration(self) -> None:
+        """Forget the joint target and give the collision term back its weight."""
+        if self.configuration is not None:
+            self.cost.collision_scale = self._collision_scale_before
+        self.cost.joint_goal, self.cost.joint_weight = None, 0.0
+        self.configuration = None
 
     def _end_subgoal(self) -> None:
         self.waypoint = None
         if self.configuration is not None:
-            self.cost.joint_goal, self.cost.joint_weight = None, 0.0
-            self.configuration = None
+            self._drop_configuration()
             self._subgoal_left = 0
         if self._goal is not None:
             self.cost.goal_position.copy_(self._goal)
