@@ -10,7 +10,7 @@ import torch
 from test_kinematics import _pk_link_matrices
 
 from planner.errors import InputError
-from planner.loop.ik_goal import find_goal_configuration, joint_path_clear, solve_positions
+from planner.loop.ik_goal import find_goal_configuration, find_goal_path, joint_path_clear, solve_positions
 from planner.loop.select import Recovery, SelectConfig
 from planner.safety.link_ellipsoids import LinkEllipsoids
 from scenes.robots import load_robot
@@ -103,12 +103,52 @@ def test_the_goal_configuration_reaches_the_goal_on_a_clear_path_or_is_none():
                                    np.random.default_rng(0)) is None  # fmt: skip
 
 
+def _dense_clear(links, risk, a, b, threshold):
+    """Brute force: 100 points of the straight joint path a -> b, centre and semi-axis ends."""
+    q = a + np.linspace(0, 1, 100)[:, None] * (b - a)
+    c, L = links.nominal(q)
+    ends = np.swapaxes(L, -1, -2)
+    probes = np.concatenate([c[..., None, :], c[..., None, :] + ends, c[..., None, :] - ends], axis=-2)
+    return risk(probes.reshape(-1, 3)).max() <= threshold
+
+
+def test_a_blocked_straight_path_is_replaced_by_a_clear_path_through_a_via():
+    """One IK seed (q_now), a ball at the hand's place halfway along its straight joint path: that
+    path is not clear (no straight answer with vias=0), and ``find_goal_path`` returns [q_v, q]
+    whose two segments a dense check finds clear and whose end reaches the goal
+    (pytorch-kinematics)."""
+    robot = load_robot("panda")
+    links = LinkEllipsoids(robot)
+    q_now = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    ee = _pk_link_matrices(robot, q_now[None])[robot.end_effector_link][0, :3, 3]
+    goal = ee + np.array([0.0, 0.4, -0.1])
+    q, _ = solve_positions(links, goal, q_now[None], robot.lower, robot.upper)
+    centres, _ = links.nominal(0.5 * (q[0] + q_now))
+    ball, threshold = _ball_risk(centres[-1], 0.03), 0.05
+    assert _dense_clear(links, ball, q_now, q_now, threshold)  # the start is clear
+    assert not _dense_clear(links, ball, q_now, q[0], threshold)
+    args = (links, ball, goal, q_now, robot.lower, robot.upper, threshold)
+    assert find_goal_path(*args, np.random.default_rng(0), seeds=1, vias=0) is None
+    path = find_goal_path(*args, np.random.default_rng(0), seeds=1)
+    assert path is not None and len(path) == 2
+    via, end = path
+    assert _dense_clear(links, ball, q_now, via, threshold)
+    assert _dense_clear(links, ball, via, end, threshold)
+    reached = _pk_link_matrices(robot, end[None])[robot.end_effector_link][0, :3, 3]
+    assert np.linalg.norm(reached - goal) <= 0.01
+    assert np.all(via >= robot.lower) and np.all(via <= robot.upper)
+    inside = _ball_risk(goal, 0.08)  # the goal itself in the risk: no path at all
+    assert find_goal_path(links, inside, goal, q_now, robot.lower, robot.upper, threshold,
+                          np.random.default_rng(0)) is None  # fmt: skip
+
+
 @pytest.mark.parametrize(
     "field, value, needle",
     [("configuration_weight", 0.0, "configuration_weight"), ("configuration_spread", float("nan"), "configuration_spread"),
      ("configuration_collision_scale", 0.0, "configuration_collision_scale"),
      ("configuration_collision_scale", 1.5, "configuration_collision_scale"), ("configuration_seeds", 0, "configuration_seeds"),
-     ("configuration_steps", -1, "configuration_steps"), ("configuration_speed", 1.5, "configuration_speed")],
+     ("configuration_steps", -1, "configuration_steps"), ("configuration_speed", 1.5, "configuration_speed"),
+     ("configuration_vias", -1, "configuration_vias"), ("configuration_via_radius", 0.0, "configuration_via_radius")],
 )  # fmt: skip
 def test_bad_configuration_settings_are_refused(field, value, needle):
     with pytest.raises(InputError, match=needle):
@@ -166,3 +206,75 @@ def test_the_selector_pulls_the_joints_toward_the_goal_configuration_for_its_ste
     assert loop.cost.collision_scale == pytest.approx(1.0)
     loop.cost(states, torch.zeros(16, 4, 7))
     assert "joint_goal" not in loop.cost.terms
+
+
+def test_the_selector_aims_at_the_goal_configuration_once_the_via_is_reached():
+    """A two-segment path [q_v, q]: the joint target is q_v until every joint is within
+    ``configuration_via_radius`` of it, then q with a fresh ``configuration_steps``; the collision
+    weight stays scaled until the path ends."""
+    from test_loop_select import READY, _ball_scene
+
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
+
+    hand = np.array([0.31, 0.0, 0.49])
+    scene = _ball_scene([hand + [0.0, 0.6, 0.3]], [0.05], "normal(0.2, 0.2)", hand + [0.0, 0.3, -0.1])
+    select = SelectConfig(recovery="configuration")
+    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select))
+    selector, start = loop.selector, np.array(READY)
+    selector.reset(start)
+    selector.hold_streak = select.recover_after
+    selector._recover(start)
+    final = selector.configuration.copy()
+    via = 0.5 * (start + final)
+    selector._pull_toward(via, start)  # as _aim_configuration does for [q_v, q]
+    selector._configuration_next = [final]
+    for _ in range(5):
+        selector.begin_step()
+    selector._watch_progress(via + 2 * select.configuration_via_radius)  # not there yet
+    np.testing.assert_allclose(loop.cost.joint_goal.double().numpy(), via, atol=1e-6)
+    selector._watch_progress(via + 0.5 * select.configuration_via_radius)
+    np.testing.assert_allclose(loop.cost.joint_goal.double().numpy(), final, atol=1e-6)
+    assert selector._subgoal_left == select.configuration_steps and not selector._configuration_next
+    assert loop.cost.collision_scale == pytest.approx(select.configuration_collision_scale)
+    for _ in range(select.configuration_steps):
+        selector.begin_step()
+    assert selector.configuration is None and loop.cost.collision_scale == pytest.approx(1.0)
+
+
+def test_stall_configuration_gives_the_default_recovery_a_joint_target_on_a_stall_without_holding():
+    """``detour`` with ``stall_configuration``: a stall while nothing is held aims at an IK goal
+    configuration (the goal reached, by pytorch-kinematics) instead of weakening the collision term
+    for good; a held stall after the target ended still detours."""
+    from test_loop_select import READY, _ball_scene
+
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
+
+    hand = np.array([0.31, 0.0, 0.49])
+    goal = hand + [0.0, 0.3, -0.1]
+    scene = _ball_scene([hand + [0.0, 0.6, 0.3]], [0.05], "normal(0.2, 0.2)", goal)
+    select = SelectConfig(stall_steps=5, stall_configuration=True, configuration_steps=3)
+    assert select.recovery is Recovery.DETOUR
+    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select))
+    selector, start = loop.selector, np.array(READY)
+    selector.reset(start)
+    for _ in range(6):  # no progress, no hold
+        selector._watch_progress(start)
+    assert selector.stalls == 1 and selector.configurations == 1 and loop.cost.joint_goal is not None
+    reached = _pk_link_matrices(loop.robot, selector.configuration[None])[loop.robot.end_effector_link][0, :3, 3]
+    assert np.linalg.norm(reached - goal) <= 0.01
+    assert loop.cost.collision_scale == pytest.approx(select.configuration_collision_scale)
+    for _ in range(3):
+        selector.begin_step()
+    assert selector.configuration is None and loop.cost.collision_scale == pytest.approx(1.0)
+    selector.hold_streak = 1
+    for _ in range(6):
+        selector._watch_progress(start)
+    assert selector.stalls == 2 and selector.configurations == 1  # the held stall: a detour
+    ee = loop.fk(torch.tensor(start[None], dtype=torch.float32))[0][0].double().numpy()
+    assert np.linalg.norm(loop.cost.goal_position.double().numpy() - ee) == pytest.approx(
+        select.detour_distance, abs=1e-5
+    )

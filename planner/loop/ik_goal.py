@@ -11,9 +11,17 @@ looks for one::
     solve       damped least squares on the position, S seeds at once (float64, host):
                 q <- clip(q + J^T (J J^T + lambda^2 I)^-1 (g - p(q)), lower, upper)
     keep        |p(q) - g| <= tolerance and the straight joint path q_now -> q clear: at
-                ``points`` points of it, the risk at every link ellipsoid's centre and the ends of
+                ``points`` points of it (more on a long path: at most 0.05 rad apart), the risk at every link ellipsoid's centre and the ends of
                 its three semi-axes is <= threshold (planner/loop/waypoint.py's RiskField)
     choose      the kept solution nearest q_now in joint space (None when none is kept)
+
+When no solution has a clear straight path, ``find_goal_path`` looks for one via configuration
+q_v (a two-segment joint path, the smallest roadmap there is)::
+
+    vias        q_now + N(0, spread^2), and points on the straight paths to the nearest solutions
+                pushed off them by N(0, (spread / 2)^2), clipped to the limits
+    keep        q_now -> q_v clear and q_v -> q clear for one of the ``targets`` nearest solutions q
+    choose      the shortest q_now -> q_v -> q in joint space: [q_v, q] (None when none is kept)
 
 The target only steers the cost (planner/loop/select.py adds alpha_p |q - q_goal| for a while);
 the gate still certifies every command, so a path that is clear only at the probes costs
@@ -26,7 +34,7 @@ import numpy as np
 
 from planner.loop.waypoint import RiskField
 
-__all__ = ["solve_positions", "find_goal_configuration", "joint_path_clear"]
+__all__ = ["solve_positions", "find_goal_configuration", "find_goal_path", "joint_path_clear"]
 
 _SIGNS = np.array([[0.0], [1.0], [-1.0]])  # the centre and the two ends of a semi-axis
 
@@ -61,18 +69,31 @@ def solve_positions(
 
 
 def joint_path_clear(
-    links, risk: RiskField, q_from: np.ndarray, q_to: np.ndarray, threshold: float, points: int = 12
-) -> np.ndarray:
+    links, risk: RiskField, q_from: np.ndarray, q_to: np.ndarray, threshold: float, points: int = 12,
+    resolution: float = 0.05,
+) -> np.ndarray:  # fmt: skip
     """(S,) bool: the straight joint paths q_from (nq,) -> q_to (S, nq) keep every link ellipsoid's
-    centre and semi-axis ends at risk <= threshold at ``points`` points after the start."""
+    centre and semi-axis ends at risk <= threshold at ``points`` points after the start, or more:
+    no joint moves more than ``resolution`` [rad] between two checked points."""
     q_to = np.atleast_2d(np.asarray(q_to, dtype=np.float64))
-    t = np.linspace(0.0, 1.0, int(points) + 1)[1:]  # the start is where the arm is (certified)
+    longest = float(np.max(np.abs(q_to - q_from))) if q_to.size else 0.0
+    points = max(int(points), int(np.ceil(longest / resolution)))
+    t = np.linspace(0.0, 1.0, points + 1)[1:]  # the start is where the arm is (certified)
     q = q_from[None, None, :] + t[None, :, None] * (q_to - q_from)[:, None, :]  # (S, P, nq)
     centres, axes = links.nominal(q)  # (S, P, E, 3), (S, P, E, 3, 3)
     ends = axes.swapaxes(-1, -2)  # (S, P, E, 3 axes, 3): each semi-axis as a row
     probes = centres[..., None, None, :] + _SIGNS[None, None, None, None] * ends[..., :, None, :]
     values = np.asarray(risk(probes.reshape(-1, 3)), dtype=np.float64).reshape(len(q_to), -1)
     return np.all(values <= threshold, axis=1)
+
+
+def _solutions(links, goal, q_now, lower, upper, rng, seeds, spread, tolerance, iterations) -> np.ndarray:
+    """The IK solutions (K, nq) within ``tolerance`` of goal, nearest q_now first."""
+    starts = q_now + spread * rng.normal(size=(max(int(seeds), 1), q_now.size))
+    starts[0] = q_now
+    q, error = solve_positions(links, goal, starts, lower, upper, iterations=iterations)
+    reached = np.flatnonzero(error <= tolerance)
+    return q[reached[np.argsort(np.linalg.norm(q[reached] - q_now, axis=1))]]
 
 
 def find_goal_configuration(
@@ -82,16 +103,52 @@ def find_goal_configuration(
 ) -> np.ndarray | None:  # fmt: skip
     """A joint configuration (nq,) [rad] whose end effector is within ``tolerance`` [m] of goal
     and whose straight joint path from q_now is clear (module docstring), or None."""
+    path = find_goal_path(links, risk, goal, q_now, lower, upper, threshold, rng, seeds=seeds, spread=spread,
+                          tolerance=tolerance, points=points, iterations=iterations, vias=0)  # fmt: skip
+    return None if path is None else path[0]
+
+
+def find_goal_path(
+    links, risk: RiskField, goal: np.ndarray, q_now: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+    threshold: float, rng: np.random.Generator,
+    *, seeds: int = 32, spread: float = 1.0, tolerance: float = 0.01, points: int = 12, iterations: int = 80,
+    vias: int = 64, targets: int = 4,
+) -> list[np.ndarray] | None:  # fmt: skip
+    """The joint configurations to aim at in turn, ending at one whose end effector is within
+    ``tolerance`` [m] of goal: [q] on a clear straight path from q_now, else [q_v, q] through one of
+    ``vias`` sampled via configurations (module docstring); None when neither is found."""
     q_now = np.asarray(q_now, dtype=np.float64)
     lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
-    starts = q_now + spread * rng.normal(size=(max(int(seeds), 1), q_now.size))
-    starts[0] = q_now
-    q, error = solve_positions(links, goal, starts, lower, upper, iterations=iterations)
-    reached = np.flatnonzero(error <= tolerance)
-    if not len(reached):
+    solutions = _solutions(links, goal, q_now, lower, upper, rng, seeds, spread, tolerance, iterations)
+    if not len(solutions):
         return None
-    order = reached[np.argsort(np.linalg.norm(q[reached] - q_now, axis=1))]
-    clear = joint_path_clear(links, risk, q_now, q[order], threshold, points)
-    if not clear.any():
+    clear = joint_path_clear(links, risk, q_now, solutions, threshold, points)
+    if clear.any():
+        return [solutions[int(np.argmax(clear))].copy()]
+    if int(vias) < 1:
         return None
-    return q[order[int(np.argmax(clear))]].copy()
+    ends = solutions[: max(int(targets), 1)]
+    ends = ends[[joint_path_clear(links, risk, end, end[None], threshold, 1)[0] for end in ends]]
+    if not len(ends):  # every near solution itself is in the risk
+        return None
+    n_line = int(vias) // 2
+    t = rng.uniform(0.2, 0.8, size=(n_line, 1))
+    along = q_now + t * (ends[rng.integers(len(ends), size=n_line)] - q_now)
+    candidates = np.concatenate([
+        q_now + spread * rng.normal(size=(int(vias) - n_line, q_now.size)),
+        along + 0.5 * spread * rng.normal(size=along.shape),
+    ])  # fmt: skip
+    candidates = np.clip(candidates, lower, upper)
+    first = joint_path_clear(links, risk, q_now, candidates, threshold, points)
+    if not first.any():
+        return None
+    candidates = candidates[first]
+    best, best_length = None, np.inf
+    for end in ends:  # the second segments end -> via (the same straight path, reversed)
+        second = joint_path_clear(links, risk, end, candidates, threshold, points)
+        lengths = np.linalg.norm(candidates - q_now, axis=1) + np.linalg.norm(candidates - end, axis=1)
+        lengths[~second] = np.inf
+        k = int(np.argmin(lengths))
+        if lengths[k] < best_length:
+            best, best_length = [candidates[k].copy(), end.copy()], lengths[k]
+    return best

@@ -52,7 +52,7 @@ import numpy as np
 import torch
 
 from planner.errors import InputError
-from planner.loop.ik_goal import find_goal_configuration
+from planner.loop.ik_goal import find_goal_path
 from planner.loop.park import HoldModel, HoldSet, hold_command
 from planner.loop.waypoint import RiskField, find_waypoint
 from planner.safety.gate import CertificationGate, GateVerdict
@@ -171,12 +171,22 @@ class SelectConfig:
     """``configuration``: IK seeds (q_t and q_t + N(0, ``configuration_spread``^2) per joint)."""
     configuration_spread: float = 1.0
     """``configuration``: std [rad] of the IK seeds around q_t."""
+    configuration_vias: int = 64
+    """``configuration``: via configurations sampled when no IK solution has a clear straight joint
+    path (0: the straight paths only; planner/loop/ik_goal.py)."""
+    configuration_via_radius: float = 0.1
+    """``configuration``: every joint within this [rad] of the via has reached it (then the goal
+    configuration is aimed at)."""
     configuration_speed: float = 0.5
     """``configuration``: the plan is warm-started toward the target at most this fraction of the
     velocity limits."""
     configuration_collision_scale: float = 0.1
     """``configuration``: the collision term's weight is multiplied by this while the target is aimed at
     (restored after): the target's joint path is clear at Delta_o, where the risk cost already counts."""
+    stall_configuration: bool = False
+    """A stall without holding aims at an IK goal configuration (the ``configuration`` recovery's
+    joint target, planner/loop/ik_goal.py) whatever the recovery; the collision term is weakened
+    only when there is none. ``configuration`` does this always."""
     stall_collision_scale: float = 0.1
     """On each stall without holding the collision term's weight is multiplied by this (for the
     rest of the run, down to ``MIN_COLLISION_SCALE``; a stall while holding runs the recovery): the Cantelli far field of an uncertain obstacle (risk
@@ -210,9 +220,11 @@ class SelectConfig:
                 raise InputError(f"{name} {getattr(self, name)}: expected > 0 [m]")
         if not (np.isfinite(self.waypoint_clearance) and self.waypoint_clearance >= 0):
             raise InputError(f"waypoint_clearance {self.waypoint_clearance}: expected >= 0 [m]")
-        for name in ("configuration_weight", "configuration_spread"):
+        for name in ("configuration_weight", "configuration_spread", "configuration_via_radius"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise InputError(f"{name} {getattr(self, name)}: expected > 0")
+        if int(self.configuration_vias) < 0:
+            raise InputError(f"configuration_vias {self.configuration_vias}: expected >= 0")
         if int(self.configuration_seeds) < 1:
             raise InputError(f"configuration_seeds {self.configuration_seeds}: expected >= 1")
         if not (np.isfinite(self.configuration_speed) and 0 < self.configuration_speed <= 1):
@@ -300,6 +312,7 @@ class CommandSelector:
         self.waypoints = 0  # waypoints aimed at in this run
         self.configuration: np.ndarray | None = None  # the IK goal configuration aimed at, (nq,) [rad]
         self.configurations = 0  # IK goal configurations aimed at in this run
+        self._configuration_next: list[np.ndarray] = []  # the goal configuration after the via aimed at
         self._collision_scale_before = 1.0  # the collision weight to restore when the target ends
 
     # -- certificates ---------------------------------------------------------------------------
@@ -535,6 +548,13 @@ class CommandSelector:
             ee = self.cost.kinematics(here)[0][0].double().cpu().numpy()
             if np.linalg.norm(ee - self.waypoint) <= cfg.waypoint_radius:
                 self._end_subgoal()  # reached: aim at the goal again
+        if self._configuration_next and (
+            np.max(np.abs(np.asarray(q_now, dtype=np.float64) - self.configuration))
+            <= cfg.configuration_via_radius
+        ):
+            self._pull_toward(
+                self._configuration_next.pop(0), np.asarray(q_now, dtype=np.float64)
+            )  # via reached
         if cfg.stall_steps == 0 or self._subgoal_left > 0:
             self._progress.clear()
             return
@@ -552,9 +572,9 @@ class CommandSelector:
                     np.asarray(q_now, dtype=np.float64)
                 ):
                     pass  # a cost minimum in front of an obstacle: go around it
-                elif cfg.recovery is Recovery.CONFIGURATION and self._aim_configuration(
-                    np.asarray(q_now, dtype=np.float64)
-                ):
+                elif (
+                    cfg.recovery is Recovery.CONFIGURATION or cfg.stall_configuration
+                ) and self._aim_configuration(np.asarray(q_now, dtype=np.float64)):
                     pass  # a cost minimum (a weak goal gradient near a singularity): a joint-space target
                 else:  # a cost minimum with every command certified: weaken the collision term
                     self.cost.collision_scale = max(self.cost.collision_scale * cfg.stall_collision_scale,
@@ -598,37 +618,44 @@ class CommandSelector:
             self._detour(q_now)
 
     def _aim_configuration(self, q_now: np.ndarray) -> bool:
-        """Pull the joints toward ``find_goal_configuration``'s IK solution (planner/loop/ik_goal.py)
-        for up to ``configuration_steps`` steps, with the plan warm-started toward it; False
-        (nothing aimed at) when there is none."""
-        cfg, mppi = self.config, self.mppi
+        """Pull the joints toward ``find_goal_path``'s IK solution (planner/loop/ik_goal.py),
+        through its via configuration first when it has one, for up to ``configuration_steps``
+        steps each, with the plan warm-started toward it; False (nothing aimed at) when there is none."""
+        cfg = self.config
         if self.risk is None or self.gate is None:
             return False
         robot = self.gate.links.robot
         goal = (self._goal if self._goal is not None else self.cost.goal_position).double().cpu().numpy()
-        target = find_goal_configuration(
+        path = find_goal_path(
             self.gate.links, self.risk, goal, q_now, robot.lower, robot.upper, self.gate.budget.delta_o,
             self._rng, seeds=cfg.configuration_seeds, spread=cfg.configuration_spread,
+            vias=cfg.configuration_vias,
         )  # fmt: skip
-        if target is None:
+        if path is None:
             return False
         self._end_subgoal()
-        self.cost.joint_goal = torch.as_tensor(
-            target, dtype=self.cost.goal_position.dtype, device=self.device
-        )
-        self.cost.joint_weight = cfg.configuration_weight
         self._collision_scale_before = self.cost.collision_scale
         self.cost.collision_scale = max(self.cost.collision_scale * cfg.configuration_collision_scale,
                                         MIN_COLLISION_SCALE)  # fmt: skip
+        self.cost.joint_weight = cfg.configuration_weight
+        self.configurations += 1
+        self._pull_toward(path[0], q_now)
+        self._configuration_next = path[1:]
+        return True
+
+    def _pull_toward(self, target: np.ndarray, q_now: np.ndarray) -> None:
+        """Aim the joint-target term at target (nq,) [rad] for ``configuration_steps`` steps."""
+        cfg, mppi = self.config, self.mppi
+        self.cost.joint_goal = torch.as_tensor(
+            target, dtype=self.cost.goal_position.dtype, device=self.device
+        )
         self._subgoal_left = cfg.configuration_steps
         self.configuration = target
-        self.configurations += 1
         velocity = (target - q_now) / (mppi.config.horizon * self.model.dt) - self.model.noise_mean
         if self.velocity_limit is not None:
             limit = cfg.configuration_speed * self.velocity_limit
             velocity = np.clip(velocity, -limit, limit)
         mppi.reset(np.broadcast_to(velocity, mppi.mean.shape).copy())
-        return True
 
     def _aim_waypoint(self, q_now: np.ndarray) -> bool:
         """Aim the goal term at ``find_waypoint``'s waypoint (planner/loop/waypoint.py) for up to
@@ -678,7 +705,7 @@ class CommandSelector:
         if self.configuration is not None:
             self.cost.collision_scale = self._collision_scale_before
         self.cost.joint_goal, self.cost.joint_weight = None, 0.0
-        self.configuration = None
+        self.configuration, self._configuration_next = None, []
 
     def _end_subgoal(self) -> None:
         self.waypoint = None
