@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         "--recovery",
         default=None,
         help="how a held arm leaves a wedge: none | persist | repel | explore | retreat | subgoal | detour | waypoint "
-        "| configuration "
+        "| configuration | alternate "
         "(default: SelectConfig's)",
     )
     parser.add_argument(

@@ -278,3 +278,40 @@ def test_stall_configuration_gives_the_default_recovery_a_joint_target_on_a_stal
     assert np.linalg.norm(loop.cost.goal_position.double().numpy() - ee) == pytest.approx(
         select.detour_distance, abs=1e-5
     )
+
+
+def test_alternate_aims_at_a_goal_configuration_then_detours_on_the_next_wedge():
+    """``alternate``: the first held-wedge action pulls toward an IK goal configuration (its end
+    effector at the goal, pytorch-kinematics), the next one, after it ended, aims beside the hand
+    (the detour), the third at a configuration again."""
+    from test_loop_select import READY, _ball_scene
+
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
+
+    hand = np.array([0.31, 0.0, 0.49])
+    goal = hand + [0.0, 0.3, -0.1]
+    scene = _ball_scene([hand + [0.0, 0.6, 0.3]], [0.05], "normal(0.2, 0.2)", goal)
+    select = SelectConfig(recovery="alternate", configuration_steps=2, subgoal_steps=2)
+    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select))
+    selector, start = loop.selector, np.array(READY)
+    selector.reset(start)
+    selector.hold_streak = select.recover_after
+    selector._recover(start)
+    assert selector.configurations == 1 and selector.configuration is not None
+    reached = _pk_link_matrices(loop.robot, selector.configuration[None])[loop.robot.end_effector_link][0, :3, 3]
+    assert np.linalg.norm(reached - goal) <= 0.01
+    for _ in range(2):
+        selector.begin_step()
+    assert selector.configuration is None
+    selector._recover(start)
+    assert selector.configurations == 1 and selector.configuration is None
+    ee = loop.fk(torch.tensor(start[None], dtype=torch.float32))[0][0].double().numpy()
+    assert np.linalg.norm(loop.cost.goal_position.double().numpy() - ee) == pytest.approx(
+        select.detour_distance, abs=1e-5
+    )
+    for _ in range(2):
+        selector.begin_step()
+    selector._recover(start)
+    assert selector.configurations == 2 and selector.configuration is not None

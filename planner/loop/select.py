@@ -95,6 +95,7 @@ class Recovery(enum.Enum):
     CONFIGURATION = (
         "configuration"  # persist + pull the joints toward an IK goal configuration (planner/loop/ik_goal.py)
     )
+    ALTERNATE = "alternate"  # persist + configuration and detour in turn, one per wedge action
 
     @classmethod
     def parse(cls, value) -> Recovery:
@@ -313,6 +314,7 @@ class CommandSelector:
         self.configuration: np.ndarray | None = None  # the IK goal configuration aimed at, (nq,) [rad]
         self.configurations = 0  # IK goal configurations aimed at in this run
         self._configuration_next: list[np.ndarray] = []  # the goal configuration after the via aimed at
+        self._wedge_actions = 0  # ``alternate``: wedge actions taken in this run
         self._collision_scale_before = 1.0  # the collision weight to restore when the target ends
 
     # -- certificates ---------------------------------------------------------------------------
@@ -378,7 +380,7 @@ class CommandSelector:
         else StartNotHoldable names the obstacle and the margin."""
         q_start = np.asarray(q_start, dtype=np.float64)
         self.hold_streak, self.tube_exits, self._subgoal_left, self.stalls = 0, 0, 0, 0
-        self.waypoints, self.configurations = 0, 0
+        self.waypoints, self.configurations, self._wedge_actions = 0, 0, 0
         self.parks.clear()
         self._progress.clear()
         self._end_subgoal()
@@ -573,7 +575,7 @@ class CommandSelector:
                 ):
                     pass  # a cost minimum in front of an obstacle: go around it
                 elif (
-                    cfg.recovery is Recovery.CONFIGURATION or cfg.stall_configuration
+                    cfg.recovery in (Recovery.CONFIGURATION, Recovery.ALTERNATE) or cfg.stall_configuration
                 ) and self._aim_configuration(np.asarray(q_now, dtype=np.float64)):
                     pass  # a cost minimum (a weak goal gradient near a singularity): a joint-space target
                 else:  # a cost minimum with every command certified: weaken the collision term
@@ -613,6 +615,10 @@ class CommandSelector:
                 self._detour(q_now)
         elif cfg.recovery is Recovery.CONFIGURATION and self._subgoal_left == 0:
             if not self._aim_configuration(q_now):
+                self._detour(q_now)
+        elif cfg.recovery is Recovery.ALTERNATE and self._subgoal_left == 0:
+            self._wedge_actions += 1
+            if self._wedge_actions % 2 == 0 or not self._aim_configuration(q_now):
                 self._detour(q_now)
         elif cfg.recovery is Recovery.DETOUR and self._subgoal_left == 0:
             self._detour(q_now)
