@@ -350,13 +350,16 @@ def test_detour_aims_beside_the_wedge_for_a_while_then_restores_the_goal():
 
 def test_a_stall_without_holding_weakens_the_collision_term_and_a_held_stall_detours():
     """The goal distance has not dropped by ``stall_progress`` over ``stall_steps`` steps: while
-    every command is certified (no hold) the collision weight is multiplied by
+    every command is certified (no hold; without ``stall_configuration``'s IK target, which
+    tests/test_ik_goal.py covers) the collision weight is multiplied by
     ``stall_collision_scale`` (the cost's contact term with it); while holding the recovery aims
     beside the wedge instead. Steps that make progress never count as a stall."""
     hand = np.array([0.31, 0.0, 0.49])
     goal = hand + [0.45, 0, 0]
     scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", goal)
-    select_config = SelectConfig(stall_steps=5, stall_progress=0.02, stall_collision_scale=0.1)
+    select_config = SelectConfig(
+        stall_steps=5, stall_progress=0.02, stall_collision_scale=0.1, stall_configuration=False
+    )
     loop = ClosedLoop(
         scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select_config)
     )

@@ -184,10 +184,10 @@ class SelectConfig:
     configuration_collision_scale: float = 0.1
     """``configuration``: the collision term's weight is multiplied by this while the target is aimed at
     (restored after): the target's joint path is clear at Delta_o, where the risk cost already counts."""
-    stall_configuration: bool = False
+    stall_configuration: bool = True
     """A stall without holding aims at an IK goal configuration (the ``configuration`` recovery's
     joint target, planner/loop/ik_goal.py) whatever the recovery; the collision term is weakened
-    only when there is none. ``configuration`` does this always."""
+    only when there is none (False: always weakened, as before 2026-12-21; docs/benchmarks.md)."""
     stall_collision_scale: float = 0.1
     """On each stall without holding the collision term's weight is multiplied by this (for the
     rest of the run, down to ``MIN_COLLISION_SCALE``; a stall while holding runs the recovery): the Cantelli far field of an uncertain obstacle (risk
