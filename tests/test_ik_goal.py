@@ -315,3 +315,36 @@ def test_alternate_aims_at_a_goal_configuration_then_detours_on_the_next_wedge()
         selector.begin_step()
     selector._recover(start)
     assert selector.configurations == 2 and selector.configuration is not None
+
+
+def test_configuration_drops_a_target_the_gate_keeps_blocking_for_a_detour():
+    """``configuration``: ``configuration_hold_limit`` holds in a row while the goal configuration
+    is aimed at drop it (the collision weight back) and aim beside the hand instead."""
+    from test_loop_select import READY, _ball_scene
+
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
+
+    hand = np.array([0.31, 0.0, 0.49])
+    scene = _ball_scene([hand + [0.0, 0.6, 0.3]], [0.05], "normal(0.2, 0.2)", hand + [0.0, 0.3, -0.1])
+    select = SelectConfig(recovery="configuration", configuration_hold_limit=6)
+    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select))
+    selector, start = loop.selector, np.array(READY)
+    selector.reset(start)
+    selector.hold_streak = select.recover_after
+    selector._recover(start)
+    assert selector.configuration is not None
+    selector.hold_streak = 2 * select.recover_after - 1
+    selector._recover(start)  # not a multiple of recover_after: nothing
+    assert selector.configuration is not None
+    selector.hold_streak = select.configuration_hold_limit
+    selector._recover(start)
+    assert selector.configuration is None and loop.cost.joint_goal is None
+    assert loop.cost.collision_scale == pytest.approx(1.0)
+    ee = loop.fk(torch.tensor(start[None], dtype=torch.float32))[0][0].double().numpy()
+    assert np.linalg.norm(loop.cost.goal_position.double().numpy() - ee) == pytest.approx(
+        select.detour_distance, abs=1e-5
+    )
+    with pytest.raises(InputError, match="configuration_hold_limit"):
+        SelectConfig(configuration_hold_limit=0)

@@ -178,6 +178,9 @@ class SelectConfig:
     configuration_via_radius: float = 0.1
     """``configuration``: every joint within this [rad] of the via has reached it (then the goal
     configuration is aimed at)."""
+    configuration_hold_limit: int = 6
+    """``configuration``, ``alternate``: this many hold steps in a row while a goal configuration
+    is aimed at drop it for a detour (its joint path is clear at the probes, not at the gate)."""
     configuration_speed: float = 0.5
     """``configuration``: the plan is warm-started toward the target at most this fraction of the
     velocity limits."""
@@ -224,6 +227,8 @@ class SelectConfig:
         for name in ("configuration_weight", "configuration_spread", "configuration_via_radius"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
                 raise InputError(f"{name} {getattr(self, name)}: expected > 0")
+        if int(self.configuration_hold_limit) < 1:
+            raise InputError(f"configuration_hold_limit {self.configuration_hold_limit}: expected >= 1")
         if int(self.configuration_vias) < 0:
             raise InputError(f"configuration_vias {self.configuration_vias}: expected >= 0")
         if int(self.configuration_seeds) < 1:
@@ -613,6 +618,12 @@ class CommandSelector:
         elif cfg.recovery is Recovery.WAYPOINT and self._subgoal_left == 0:
             if not self._aim_waypoint(q_now):
                 self._detour(q_now)
+        elif (
+            cfg.recovery in (Recovery.CONFIGURATION, Recovery.ALTERNATE)
+            and self.configuration is not None
+            and self.hold_streak >= cfg.configuration_hold_limit
+        ):
+            self._detour(q_now)  # the target's way is blocked where the gate checks: drop it
         elif cfg.recovery is Recovery.CONFIGURATION and self._subgoal_left == 0:
             if not self._aim_configuration(q_now):
                 self._detour(q_now)
