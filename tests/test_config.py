@@ -121,7 +121,7 @@ def test_defaults_are_the_flat_configs_of_the_fixture_commit():
     assert (k.risk_inflation, k.risk_probe_points, k.risk_field, k.risk_margin) == ("step", 26, "grid", 0.5)
     s = c.select
     assert (s.max_reoptimizations, s.alternatives, s.reoptimize_iterations, s.recovery, s.recover_after) == (
-        3, 4, 1, Recovery.DETOUR, 3)  # fmt: skip
+        3, 4, 1, Recovery.CONFIGURATION, 3)  # fmt: skip
     assert (c.run.max_steps, c.run.shown_rollouts, c.run.audit_draws, c.run.seed) == (400, 8, 200, 0)
 
 

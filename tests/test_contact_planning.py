@@ -182,7 +182,7 @@ def test_plan_command_rejects_a_bad_collision_option(scenes_dir, capsys):
 
 def test_gated_run_with_the_contact_cost_reaches_the_goal(sphere_scene):
     """collision="contact" on the CPU (N = 64, H = 8, the default 24-cell contour mesh): ~15 s here.
-    Recovery "retreat": with the default "detour" this contact-only run holds 30 times and stalls
+    Recovery "retreat": with "detour" (then the default) this contact-only run holds 30 times and stalls
     (measured 2026-12-16; "retreat" reaches the goal in 33 steps), a case the recovery modes'
     comparison on one wedge task did not cover."""
     pytest.importorskip("planner.safety.certify")

@@ -244,7 +244,7 @@ def test_the_selector_aims_at_the_goal_configuration_once_the_via_is_reached():
 
 
 def test_stall_configuration_gives_the_default_recovery_a_joint_target_on_a_stall_without_holding():
-    """``detour`` with ``stall_configuration`` (the defaults): a stall while nothing is held aims at an IK goal
+    """``detour`` with ``stall_configuration`` (the default): a stall while nothing is held aims at an IK goal
     configuration (the goal reached, by pytorch-kinematics) instead of weakening the collision term
     for good; a held stall after the target ended still detours."""
     from test_loop_select import READY, _ball_scene
@@ -256,8 +256,8 @@ def test_stall_configuration_gives_the_default_recovery_a_joint_target_on_a_stal
     hand = np.array([0.31, 0.0, 0.49])
     goal = hand + [0.0, 0.3, -0.1]
     scene = _ball_scene([hand + [0.0, 0.6, 0.3]], [0.05], "normal(0.2, 0.2)", goal)
-    select = SelectConfig(stall_steps=5, configuration_steps=3)
-    assert select.recovery is Recovery.DETOUR and select.stall_configuration  # the defaults
+    select = SelectConfig(recovery="detour", stall_steps=5, configuration_steps=3)
+    assert select.stall_configuration  # the default
     loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select))
     selector, start = loop.selector, np.array(READY)
     selector.reset(start)

@@ -358,7 +358,7 @@ def test_a_stall_without_holding_weakens_the_collision_term_and_a_held_stall_det
     goal = hand + [0.45, 0, 0]
     scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", goal)
     select_config = SelectConfig(
-        stall_steps=5, stall_progress=0.02, stall_collision_scale=0.1, stall_configuration=False
+        recovery="detour", stall_steps=5, stall_progress=0.02, stall_collision_scale=0.1, stall_configuration=False
     )
     loop = ClosedLoop(
         scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select_config)

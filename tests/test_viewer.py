@@ -416,7 +416,10 @@ def test_plan_with_view_serves_live_then_replay_until_interrupted(scenes_dir):
     cmd = [sys.executable, "-m", "planner.cli", "plan", str(scenes_dir / "sphere_radius.usda"), "--samples", "32",
            "--horizon", "8", "--steps", "4", "--no-gate", "--view", "--port", str(port)]  # fmt: skip
     env = {**os.environ, "PYTHONFAULTHANDLER": "1"}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    # a shell without job control starts background commands with SIGINT ignored, and Python then
+    # installs no KeyboardInterrupt handler (so Ctrl+C would do nothing): give the child the default
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     lines = []
     try:
         deadline = time.monotonic() + 120
@@ -436,7 +439,7 @@ def test_plan_with_view_serves_live_then_replay_until_interrupted(scenes_dir):
         proc.send_signal(signal.SIGINT)
         try:
             out, err = proc.communicate(timeout=60)
-        except subprocess.TimeoutExpired:  # say where it hangs (seen in full fresh-clone runs only)
+        except subprocess.TimeoutExpired:  # say where it hangs
             proc.send_signal(signal.SIGABRT)  # PYTHONFAULTHANDLER: every thread's stack on stderr
             out, err = proc.communicate(timeout=30)
             stacks = err.split("Extension modules")[0]  # faulthandler's list of modules comes last

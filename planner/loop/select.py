@@ -23,7 +23,7 @@ applied as PLAN with ``certified=False``.
 Leaving a wedge (``Recovery``): after ``recover_after`` hold steps in a row the selector helps
 the optimiser out of the state where every candidate is rejected; docs/benchmarks.md measures
 the modes on the wedge task (franka_hearts, the first --through-obstacles task, N = 100): only
-``detour`` (the default) reached the goal (108 steps, 25 holds); ``retreat`` ended 0.13 m from
+``detour`` (the default until 2026-12-21) reached the goal (108 steps, 25 holds); ``retreat`` ended 0.13 m from
 it, ``subgoal`` 0.28 m, ``none`` and ``repel`` stayed wedged at 0.40 m. ``waypoint`` (aim at a
 point from which the end effector's straight way to the goal is clear, planner/loop/waypoint.py)
 reached franka_hearts' through-obstacles task 8, which ``detour`` does not, but lost tasks 0 and 2
@@ -36,8 +36,19 @@ although nothing was rejected. On ur5e_rebar the failures of the through-obstacl
 times: the Cantelli bound of the forearms' normal(0, 0.02) centres is still 0.01-0.05 half a metre
 away, so the collision term (from 0.5 Delta_o) outweighs alpha_p |p - g| over a wide band that the
 gate can certify, and MPPI settles in it (0.09-0.63 m from the goal, with the gate off too). A
-stall without holding multiplies the collision weight by ``stall_collision_scale`` (the gate, not
-the cost, keeps every applied command certified); a stall while holding runs the recovery's action.
+stall without holding aims at an IK goal configuration with a clear joint path
+(``stall_configuration``, planner/loop/ik_goal.py: the ur5e_rebar stalls are a weak goal gradient
+near the folded-elbow singularity, which a joint-space target does not have; the collision weight
+is ``configuration_collision_scale`` while it is aimed at), and multiplies the collision weight by
+``stall_collision_scale`` when there is none (the gate, not the cost, keeps every applied command
+certified); a stall while holding runs the recovery's action. Measured (docs/benchmarks.md,
+through-obstacles tasks, N = 200, 10 x 1, CPU): ur5e_rebar 6/10 -> 9/10, sphere_radius 9/10 ->
+10/10, franka_hearts 7/10 unchanged (its failures are held wedges). As the wedge recovery,
+``configuration`` (the default since 2026-12-21: its target through a via configuration when no
+straight joint path is clear, dropped for a detour after ``configuration_hold_limit`` holds in a
+row) takes franka_hearts to 9/10 (``detour``: 7/10) and keeps sphere_radius at 10/10 and
+ur5e_rebar at 9/10; without the hold limit it held its way into sphere_radius (0/3 of its first
+tasks).
 """
 
 from __future__ import annotations
@@ -132,7 +143,7 @@ class SelectConfig:
     """First commands of this many lowest-cost samples tried after the re-optimisations."""
     reoptimize_iterations: int = 1
     """MPPI iterations per re-optimisation."""
-    recovery: Recovery = Recovery.DETOUR
+    recovery: Recovery = Recovery.CONFIGURATION
     """How to leave a wedge (module docstring; docs/benchmarks.md measures the modes)."""
     recover_after: int = 3
     """Hold steps in a row before the recovery acts (``explore``, ``retreat``, ``subgoal``)."""
