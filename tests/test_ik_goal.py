@@ -156,11 +156,9 @@ def test_bad_configuration_settings_are_refused(field, value, needle):
     assert SelectConfig(recovery="configuration").recovery is Recovery.CONFIGURATION
 
 
-def test_the_selector_pulls_the_joints_toward_the_goal_configuration_for_its_steps():
-    """A held stall with ``configuration``: the cost gains the joint-target term toward an IK
-    solution of the goal, the collision weight drops to ``configuration_collision_scale`` while it
-    is aimed at, the plan is warm-started toward it within the speed limit, and after
-    ``configuration_steps`` steps the term is gone and the collision weight is back."""
+def _ball_selector(select: SelectConfig):
+    """A closed loop (N = 16, H = 4) on a ball scene beside the Panda's ready pose whose goal is
+    0.3 m beside the hand; its selector reset at the start: (loop, selector, start, goal)."""
     from test_loop_select import READY, _ball_scene
 
     from planner.loop.closed_loop import ClosedLoop
@@ -170,10 +168,19 @@ def test_the_selector_pulls_the_joints_toward_the_goal_configuration_for_its_ste
     hand = np.array([0.31, 0.0, 0.49])
     goal = hand + [0.0, 0.3, -0.1]
     scene = _ball_scene([hand + [0.0, 0.6, 0.3]], [0.05], "normal(0.2, 0.2)", goal)
-    select = SelectConfig(recovery="configuration")
     loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select))
-    selector, start = loop.selector, np.array(READY)
-    selector.reset(start)
+    start = np.array(READY)
+    loop.selector.reset(start)
+    return loop, loop.selector, start, goal
+
+
+def test_the_selector_pulls_the_joints_toward_the_goal_configuration_for_its_steps():
+    """A held stall with ``configuration``: the cost gains the joint-target term toward an IK
+    solution of the goal, the collision weight drops to ``configuration_collision_scale`` while it
+    is aimed at, the plan is warm-started toward it within the speed limit, and after
+    ``configuration_steps`` steps the term is gone and the collision weight is back."""
+    select = SelectConfig(recovery="configuration")
+    loop, selector, start, goal = _ball_selector(select)
     selector.hold_streak = select.recover_after
     assert loop.cost.collision_scale == 1.0
     selector._recover(start)
@@ -212,18 +219,8 @@ def test_the_selector_aims_at_the_goal_configuration_once_the_via_is_reached():
     """A two-segment path [q_v, q]: the joint target is q_v until every joint is within
     ``configuration_via_radius`` of it, then q with a fresh ``configuration_steps``; the collision
     weight stays scaled until the path ends."""
-    from test_loop_select import READY, _ball_scene
-
-    from planner.loop.closed_loop import ClosedLoop
-    from planner.loop.config import ClosedLoopConfig
-    from planner.mpc.mppi import MPPIConfig
-
-    hand = np.array([0.31, 0.0, 0.49])
-    scene = _ball_scene([hand + [0.0, 0.6, 0.3]], [0.05], "normal(0.2, 0.2)", hand + [0.0, 0.3, -0.1])
     select = SelectConfig(recovery="configuration")
-    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select))
-    selector, start = loop.selector, np.array(READY)
-    selector.reset(start)
+    loop, selector, start, _ = _ball_selector(select)
     selector.hold_streak = select.recover_after
     selector._recover(start)
     final = selector.configuration.copy()
@@ -247,20 +244,9 @@ def test_stall_configuration_gives_the_default_recovery_a_joint_target_on_a_stal
     """``detour`` with ``stall_configuration`` (the default): a stall while nothing is held aims at an IK goal
     configuration (the goal reached, by pytorch-kinematics) instead of weakening the collision term
     for good; a held stall after the target ended still detours."""
-    from test_loop_select import READY, _ball_scene
-
-    from planner.loop.closed_loop import ClosedLoop
-    from planner.loop.config import ClosedLoopConfig
-    from planner.mpc.mppi import MPPIConfig
-
-    hand = np.array([0.31, 0.0, 0.49])
-    goal = hand + [0.0, 0.3, -0.1]
-    scene = _ball_scene([hand + [0.0, 0.6, 0.3]], [0.05], "normal(0.2, 0.2)", goal)
     select = SelectConfig(recovery="detour", stall_steps=5, configuration_steps=3)
     assert select.stall_configuration  # the default
-    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select))
-    selector, start = loop.selector, np.array(READY)
-    selector.reset(start)
+    loop, selector, start, goal = _ball_selector(select)
     for _ in range(6):  # no progress, no hold
         selector._watch_progress(start)
     assert selector.stalls == 1 and selector.configurations == 1 and loop.cost.joint_goal is not None
@@ -284,19 +270,8 @@ def test_alternate_aims_at_a_goal_configuration_then_detours_on_the_next_wedge()
     """``alternate``: the first held-wedge action pulls toward an IK goal configuration (its end
     effector at the goal, pytorch-kinematics), the next one, after it ended, aims beside the hand
     (the detour), the third at a configuration again."""
-    from test_loop_select import READY, _ball_scene
-
-    from planner.loop.closed_loop import ClosedLoop
-    from planner.loop.config import ClosedLoopConfig
-    from planner.mpc.mppi import MPPIConfig
-
-    hand = np.array([0.31, 0.0, 0.49])
-    goal = hand + [0.0, 0.3, -0.1]
-    scene = _ball_scene([hand + [0.0, 0.6, 0.3]], [0.05], "normal(0.2, 0.2)", goal)
     select = SelectConfig(recovery="alternate", configuration_steps=2, subgoal_steps=2)
-    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select))
-    selector, start = loop.selector, np.array(READY)
-    selector.reset(start)
+    loop, selector, start, goal = _ball_selector(select)
     selector.hold_streak = select.recover_after
     selector._recover(start)
     assert selector.configurations == 1 and selector.configuration is not None
@@ -320,18 +295,8 @@ def test_alternate_aims_at_a_goal_configuration_then_detours_on_the_next_wedge()
 def test_configuration_drops_a_target_the_gate_keeps_blocking_for_a_detour():
     """``configuration``: ``configuration_hold_limit`` holds in a row while the goal configuration
     is aimed at drop it (the collision weight back) and aim beside the hand instead."""
-    from test_loop_select import READY, _ball_scene
-
-    from planner.loop.closed_loop import ClosedLoop
-    from planner.loop.config import ClosedLoopConfig
-    from planner.mpc.mppi import MPPIConfig
-
-    hand = np.array([0.31, 0.0, 0.49])
-    scene = _ball_scene([hand + [0.0, 0.6, 0.3]], [0.05], "normal(0.2, 0.2)", hand + [0.0, 0.3, -0.1])
     select = SelectConfig(recovery="configuration", configuration_hold_limit=6)
-    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select))
-    selector, start = loop.selector, np.array(READY)
-    selector.reset(start)
+    loop, selector, start, _ = _ball_selector(select)
     selector.hold_streak = select.recover_after
     selector._recover(start)
     assert selector.configuration is not None
