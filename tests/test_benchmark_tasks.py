@@ -44,6 +44,22 @@ def test_task_protocol_smoke_run_writes_consistent_json_and_a_figure(tmp_path):
     wins = [o["time_to_goal_s"] for o in outcomes if o["success"]]
     assert row["time_to_goal_mean_s"] == (statistics.fmean(wins) if wins else None)
     assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # benchmarks/compare_tasks.py reads the same file: its row counts the runs' own outcomes
+    compare = tmp_path / "compare.png"
+    done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "compare_tasks.py"), f"a={out}",
+                           "--png", str(compare)], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    reached = sum(o["success"] for o in outcomes)
+    row = next(line for line in done.stdout.splitlines() if line.startswith("| sphere_radius | a |"))
+    assert f"| {reached}/2 |" in row
+    assert f"{int(outcomes[0]['success'])}/1 ({outcomes[0]['holds']:.0f} h)" in row
+    assert compare.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "compare_tasks.py"), f"a={bad}"],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 2 and "not a benchmarks/tasks.py --json file" in done.stderr
+    assert "Traceback" not in done.stderr
 
 
 def test_task_protocol_bad_arguments_give_one_line_errors():
