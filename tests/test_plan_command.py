@@ -50,11 +50,23 @@ def test_plan_json_and_record(scenes_dir, tmp_path, capsys):
     assert (tmp_path / "RUN.npz").is_file() and (tmp_path / "RUN.json").is_file()
 
 
+def test_plan_recovery_reaches_the_recorded_configuration(scenes_dir, tmp_path, capsys):
+    """--recovery sets SelectConfig.recovery: the run record holds it (and the default, otherwise)."""
+    scene = str(scenes_dir / "sphere_radius.usda")
+    for argv, expected in (([], "configuration"), (["--recovery", "detour"], "detour")):
+        out = tmp_path / f"run_{expected}"
+        assert main(["plan", scene, "--samples", "8", "--horizon", "2", "--steps", "2", "--out", str(out), *argv]) == 0
+        capsys.readouterr()
+        recorded = json.loads(out.with_suffix(".json").read_text())["config"]["closed_loop"]["select"]["recovery"]
+        assert recorded == expected
+
+
 def test_plan_bad_arguments_give_one_line_errors(scenes_dir, capsys):
     scene = str(scenes_dir / "sphere_radius.usda")
     for argv, needle in (
         (["--risk", "1.5"], "--risk"),
         (["--risk-margin", "2"], "--risk-margin: collision.risk_margin = 2.0"),
+        (["--recovery", "brake"], "--recovery: recovery 'brake': expected one of none"),
         (["--dynamics", "magic"], "--dynamics"),
         (["--motion-noise", "gauss(1)"], "motion noise"),
         (["--device", "tpu"], "--device"),

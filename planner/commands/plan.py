@@ -143,6 +143,14 @@ def add_arguments(parser) -> None:
         "adds relu(risk - M Delta_o) / Delta_o",
     )
     parser.add_argument(
+        "--recovery",
+        default=None,
+        metavar="MODE",
+        help="how a held arm leaves a wedge: configuration (an IK goal configuration with a clear joint path, "
+        "default) | detour | waypoint | alternate | retreat | subgoal | explore | repel | persist | none "
+        "(planner/loop/select.py)",
+    )
+    parser.add_argument(
         "--threads",
         type=_positive_int,
         default=None,
@@ -183,6 +191,7 @@ FLAGS = {
     "--contact-shapes": ("collision", "contact_shapes", "contact_shapes"),
     "--risk-field": ("collision", "risk_field", "risk_field"),
     "--risk-margin": ("collision", "risk_margin", "risk_margin"),
+    "--recovery": ("select", "recovery", "recovery"),
     "--steps": ("run", "max_steps", "steps"),
 }
 #: flag -> SimulationConfig field (RunConfig.simulation)
