@@ -32,16 +32,19 @@ def load(item: str) -> tuple[str, str, dict[int, tuple[int, int, float]]]:
         raise InputError(f"{item!r}: expected LABEL=RUNS.json")
     try:
         doc = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except json.JSONDecodeError as error:
+    except OSError as error:
+        raise InputError(f"{path}: cannot read ({error.strerror or error})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise InputError(f"{path}: not JSON ({error})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("runs"), list) or "scene" not in doc:
         raise InputError(f"{path}: not a benchmarks/tasks.py --json file (no 'scene' and 'runs')")
     cells: dict[int, list] = defaultdict(list)
-    for run in doc["runs"]:
-        outcome = run["outcome"]
-        cells[int(run["task"])].append((bool(outcome["success"]), float(outcome.get("holds", 0))))
+    for k, run in enumerate(doc["runs"]):
+        try:
+            outcome = run["outcome"]
+            cells[int(run["task"])].append((bool(outcome["success"]), float(outcome.get("holds", 0))))
+        except (KeyError, TypeError, ValueError):
+            raise InputError(f"{path}: run {k} is not a task run (expected 'task' and 'outcome.success')") from None
     table = {
         task: (sum(s for s, _ in runs), len(runs), float(np.mean([h for _, h in runs])))
         for task, runs in cells.items()

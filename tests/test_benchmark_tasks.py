@@ -60,6 +60,11 @@ def test_task_protocol_smoke_run_writes_consistent_json_and_a_figure(tmp_path):
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 2 and "not a benchmarks/tasks.py --json file" in done.stderr
     assert "Traceback" not in done.stderr
+    bad.write_text('{"scene": "s.usda", "runs": [{"task": 0}]}')
+    for target, needle in ((bad, "run 0 is not a task run"), (tmp_path, "cannot read")):
+        done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "compare_tasks.py"), f"a={target}"],
+                              capture_output=True, text=True, timeout=120)  # fmt: skip
+        assert done.returncode == 2 and needle in done.stderr and "Traceback" not in done.stderr
 
 
 def test_task_protocol_bad_arguments_give_one_line_errors():

@@ -210,48 +210,37 @@ class SelectConfig:
 
     def __post_init__(self):
         self.recovery = Recovery.parse(self.recovery)
-        for name in (
-            "max_reoptimizations",
-            "alternatives",
-            "recover_after",
-            "retreat_parks",
-            "subgoal_steps",
-            "stall_steps",
-            "waypoint_steps",
-            "configuration_steps",
-        ):
-            if int(getattr(self, name)) < 0:
-                raise InputError(f"{name} {getattr(self, name)}: expected >= 0")
-        if int(self.reoptimize_iterations) < 1:
-            raise InputError(f"reoptimize_iterations {self.reoptimize_iterations}: expected >= 1")
-        if not (np.isfinite(self.repel_scale) and self.repel_scale >= 1):
-            raise InputError(f"repel_scale {self.repel_scale}: expected >= 1")
-        if not (np.isfinite(self.explore_std) and self.explore_std > 0):
-            raise InputError(f"explore_std {self.explore_std}: expected > 0 [rad/s]")
-        if not (np.isfinite(self.stall_progress) and self.stall_progress >= 0):
-            raise InputError(f"stall_progress {self.stall_progress}: expected >= 0 [m]")
-        for name in ("waypoint_reach", "waypoint_radius"):
-            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise InputError(f"{name} {getattr(self, name)}: expected > 0 [m]")
-        if not (np.isfinite(self.waypoint_clearance) and self.waypoint_clearance >= 0):
-            raise InputError(f"waypoint_clearance {self.waypoint_clearance}: expected >= 0 [m]")
-        for name in ("configuration_weight", "configuration_spread", "configuration_via_radius"):
-            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise InputError(f"{name} {getattr(self, name)}: expected > 0")
-        if int(self.configuration_hold_limit) < 1:
-            raise InputError(f"configuration_hold_limit {self.configuration_hold_limit}: expected >= 1")
-        if int(self.configuration_vias) < 0:
-            raise InputError(f"configuration_vias {self.configuration_vias}: expected >= 0")
-        if int(self.configuration_seeds) < 1:
-            raise InputError(f"configuration_seeds {self.configuration_seeds}: expected >= 1")
-        if not (np.isfinite(self.configuration_speed) and 0 < self.configuration_speed <= 1):
-            raise InputError(f"configuration_speed {self.configuration_speed}: expected in (0, 1]")
-        if int(self.waypoint_candidates) < 1:
-            raise InputError(f"waypoint_candidates {self.waypoint_candidates}: expected >= 1")
-        for name in ("stall_collision_scale", "configuration_collision_scale"):
+        for name, low in _INTEGER_MINIMUMS.items():
             value = getattr(self, name)
-            if not (np.isfinite(value) and 0 < value <= 1):
-                raise InputError(f"{name} {value}: expected in (0, 1]")
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise InputError(f"{name} {value!r}: expected an integer >= {low}")
+        if not isinstance(self.stall_configuration, (bool, np.bool_)):
+            raise InputError(f"stall_configuration {self.stall_configuration!r}: expected true or false")
+        for name, (low, high, low_open, unit) in _REAL_RANGES.items():
+            value = getattr(self, name)
+            real = not isinstance(value, bool) and isinstance(value, (int, float, np.number))
+            if not (real and np.isfinite(value) and (value > low if low_open else value >= low) and value <= high):
+                bound = f"in ({low}, {high}]" if high < np.inf else f"{'>' if low_open else '>='} {low}"
+                raise InputError(f"{name} {value!r}: expected {bound}{unit}")
+
+
+_INTEGER_MINIMUMS = {
+    "max_reoptimizations": 0, "alternatives": 0, "recover_after": 0, "retreat_parks": 0, "subgoal_steps": 0,
+    "stall_steps": 0, "waypoint_steps": 0, "configuration_steps": 0, "reoptimize_iterations": 1,
+    "configuration_hold_limit": 1, "configuration_vias": 0, "configuration_seeds": 1, "waypoint_candidates": 1,
+}  # fmt: skip
+"""SelectConfig's integer fields and their smallest allowed value."""
+
+_REAL_RANGES = {
+    "repel_scale": (1.0, np.inf, False, ""), "explore_std": (0.0, np.inf, True, " [rad/s]"),
+    "detour_distance": (0.0, np.inf, True, " [m]"), "stall_progress": (0.0, np.inf, False, " [m]"),
+    "waypoint_reach": (0.0, np.inf, True, " [m]"),
+    "waypoint_radius": (0.0, np.inf, True, " [m]"), "waypoint_clearance": (0.0, np.inf, False, " [m]"),
+    "configuration_weight": (0.0, np.inf, True, ""), "configuration_spread": (0.0, np.inf, True, ""),
+    "configuration_via_radius": (0.0, np.inf, True, ""), "configuration_speed": (0.0, 1.0, True, ""),
+    "stall_collision_scale": (0.0, 1.0, True, ""), "configuration_collision_scale": (0.0, 1.0, True, ""),
+}  # fmt: skip
+"""SelectConfig's real fields: (low, high, low excluded, unit); high is included."""
 
 
 @dataclass
