@@ -162,6 +162,9 @@ def apply_overrides(config, overrides: dict[str, dict[str, object]]):
             setattr(config, component, dataclasses.replace(part, **values))
         except InputError as error:
             raise InputError(f"--set {component}: {error}") from None
+        except (TypeError, ValueError) as error:  # a value of the wrong type, e.g. a string for a count
+            given = ", ".join(f"{component}.{k}={v!r}" for k, v in values.items())
+            raise InputError(f"--set {given}: not a valid value ({error})") from None
     return config
 
 
