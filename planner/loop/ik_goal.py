@@ -11,8 +11,9 @@ looks for one::
     solve       damped least squares on the position, S seeds at once (float64, host):
                 q <- clip(q + J^T (J J^T + lambda^2 I)^-1 (g - p(q)), lower, upper)
     keep        |p(q) - g| <= tolerance and the straight joint path q_now -> q clear: at
-                ``points`` points of it (more on a long path: at most 0.05 rad apart), the risk at every link ellipsoid's centre and the ends of
-                its three semi-axes is <= threshold (planner/loop/waypoint.py's RiskField)
+                ``points`` points of it (more on a long path: at most 0.05 rad apart), the risk
+                at every link ellipsoid's centre and the ends of its three semi-axes is
+                <= threshold (planner/loop/waypoint.py's RiskField)
     choose      the kept solution nearest q_now in joint space (None when none is kept)
 
 When no solution has a clear straight path, ``find_goal_path`` looks for one via configuration
@@ -34,7 +35,13 @@ import numpy as np
 
 from planner.loop.waypoint import RiskField
 
-__all__ = ["solve_positions", "find_goal_configuration", "find_goal_path", "joint_path_clear"]
+__all__ = [
+    "solve_positions",
+    "find_goal_configuration",
+    "find_goal_path",
+    "joint_path_clear",
+    "configurations_clear",
+]
 
 _SIGNS = np.array([[0.0], [1.0], [-1.0]])  # the centre and the two ends of a semi-axis
 
@@ -80,11 +87,17 @@ def joint_path_clear(
     points = max(int(points), int(np.ceil(longest / resolution)))
     t = np.linspace(0.0, 1.0, points + 1)[1:]  # the start is where the arm is (certified)
     q = q_from[None, None, :] + t[None, :, None] * (q_to - q_from)[:, None, :]  # (S, P, nq)
-    centres, axes = links.nominal(q)  # (S, P, E, 3), (S, P, E, 3, 3)
-    ends = axes.swapaxes(-1, -2)  # (S, P, E, 3 axes, 3): each semi-axis as a row
-    probes = centres[..., None, None, :] + _SIGNS[None, None, None, None] * ends[..., :, None, :]
-    values = np.asarray(risk(probes.reshape(-1, 3)), dtype=np.float64).reshape(len(q_to), -1)
-    return np.all(values <= threshold, axis=1)
+    return np.all(configurations_clear(links, risk, q, threshold), axis=1)
+
+
+def configurations_clear(links, risk: RiskField, q: np.ndarray, threshold: float) -> np.ndarray:
+    """(...) bool: configurations q (..., nq) keep every link ellipsoid's centre and semi-axis
+    ends at risk <= threshold."""
+    centres, axes = links.nominal(q)  # (..., E, 3), (..., E, 3, 3)
+    ends = axes.swapaxes(-1, -2)  # (..., E, 3 axes, 3): each semi-axis as a row
+    probes = centres[..., None, None, :] + _SIGNS * ends[..., :, None, :]  # (..., E, 3, 3 signs, 3)
+    values = np.asarray(risk(probes.reshape(-1, 3)), dtype=np.float64).reshape(*q.shape[:-1], -1)
+    return np.all(values <= threshold, axis=-1)
 
 
 def _solutions(links, goal, q_now, lower, upper, rng, seeds, spread, tolerance, iterations) -> np.ndarray:
@@ -128,7 +141,7 @@ def find_goal_path(
     if int(vias) < 1:
         return None
     ends = solutions[: max(int(targets), 1)]
-    ends = ends[[joint_path_clear(links, risk, end, end[None], threshold, 1)[0] for end in ends]]
+    ends = ends[configurations_clear(links, risk, ends, threshold)]
     if not len(ends):  # every near solution itself is in the risk
         return None
     n_line = int(vias) // 2

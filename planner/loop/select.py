@@ -219,7 +219,9 @@ class SelectConfig:
         for name, (low, high, low_open, unit) in _REAL_RANGES.items():
             value = getattr(self, name)
             real = not isinstance(value, bool) and isinstance(value, (int, float, np.number))
-            if not (real and np.isfinite(value) and (value > low if low_open else value >= low) and value <= high):
+            if not (
+                real and np.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+            ):
                 bound = f"in ({low}, {high}]" if high < np.inf else f"{'>' if low_open else '>='} {low}"
                 raise InputError(f"{name} {value!r}: expected {bound}{unit}")
 
@@ -549,23 +551,20 @@ class CommandSelector:
     def _watch_progress(self, q_now: np.ndarray) -> None:
         """Stall detection: the true goal's distance over the last ``stall_steps`` steps (not
         while a temporary goal is aimed at); no progress of ``stall_progress`` -> recover."""
-        cfg = self.config
+        cfg, q = self.config, np.asarray(q_now, dtype=np.float64)
+        here = torch.as_tensor(q[None], dtype=torch.float32, device=self.device)
         if self.waypoint is not None:
-            here = torch.as_tensor(np.asarray(q_now)[None], dtype=torch.float32, device=self.device)
             ee = self.cost.kinematics(here)[0][0].double().cpu().numpy()
             if np.linalg.norm(ee - self.waypoint) <= cfg.waypoint_radius:
                 self._end_subgoal()  # reached: aim at the goal again
-        if self._configuration_next and (
-            np.max(np.abs(np.asarray(q_now, dtype=np.float64) - self.configuration))
-            <= cfg.configuration_via_radius
+        if (
+            self._configuration_next
+            and np.max(np.abs(q - self.configuration)) <= cfg.configuration_via_radius
         ):
-            self._pull_toward(
-                self._configuration_next.pop(0), np.asarray(q_now, dtype=np.float64)
-            )  # via reached
+            self._pull_toward(self._configuration_next.pop(0), q)  # the via reached: the goal configuration
         if cfg.stall_steps == 0 or self._subgoal_left > 0:
             self._progress.clear()
             return
-        here = torch.as_tensor(np.asarray(q_now)[None], dtype=torch.float32, device=self.device)
         position, _ = self.cost.kinematics(here)
         goal = self._goal if self._goal is not None else self.cost.goal_position
         self._progress.append(float((position[0] - goal.to(position.dtype)).norm()))
@@ -574,14 +573,12 @@ class CommandSelector:
                 self.stalls += 1
                 self._progress.clear()
                 if self.hold_streak > 0:  # a wedge: the recovery's action
-                    self._act(np.asarray(q_now, dtype=np.float64))
-                elif cfg.recovery is Recovery.WAYPOINT and self._aim_waypoint(
-                    np.asarray(q_now, dtype=np.float64)
-                ):
+                    self._act(q)
+                elif cfg.recovery is Recovery.WAYPOINT and self._aim_waypoint(q):
                     pass  # a cost minimum in front of an obstacle: go around it
                 elif (
                     cfg.recovery in (Recovery.CONFIGURATION, Recovery.ALTERNATE) or cfg.stall_configuration
-                ) and self._aim_configuration(np.asarray(q_now, dtype=np.float64)):
+                ) and self._aim_configuration(q):
                     pass  # a cost minimum (a weak goal gradient near a singularity): a joint-space target
                 else:  # a cost minimum with every command certified: weaken the collision term
                     self.cost.collision_scale = max(self.cost.collision_scale * cfg.stall_collision_scale,
