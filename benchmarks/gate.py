@@ -12,7 +12,8 @@ verdicts and, on CUDA, the device traffic per check: kernel launches, graph repl
 host<->device copies as Warp's activity timing (``wp.timing_begin``) records them; ``--profile``
 adds the 20 functions with the most own time (cProfile). ``--batch K`` adds the command choice's
 alternatives: K candidate steps from one q_t checked one at a time (``check``) against one batch
-(``check_many``), side by side in the same run, with the ratio (the verdicts must agree).
+(``check_many``), side by side in the same run, with the ratio (both must pick the same first
+certified candidate).
 """
 
 from __future__ import annotations
@@ -128,7 +129,7 @@ def _batch_table(gate, moves, count: int, dt: float, robot, rng, device: str) ->
     for q_now, ends in sets:
         singles, ms_one = timed_call(lambda q=q_now, s=ends: [gate.check(q, None, end=e) for e in s], device)
         batch, ms_many = timed_call(lambda q=q_now, s=ends: gate.check_many(q, s), device)
-        agree &= all(a.verdicts == b.verdicts for a, b in zip(singles, batch))
+        agree &= _first_certified(singles) == _first_certified(batch)
         one.append(ms_one)
         many.append(ms_many)
     print()
@@ -138,7 +139,12 @@ def _batch_table(gate, moves, count: int, dt: float, robot, rng, device: str) ->
     print(f"| one batch (check_many) | {statistics.median(many):.2f} | {min(many):.2f} |")
     ratio = statistics.median(o / m for o, m in zip(one, many))
     print(f"| ratio one-by-one / batch (median of pairs) | {ratio:.2f} | |")
-    print(f"verdicts of the batch equal the one-by-one checks: {agree}")
+    print(f"the batch picks the one-by-one checks' first certified candidate: {agree}")
+
+
+def _first_certified(verdicts) -> int | None:
+    """Index of the first certified verdict (what the command choice takes), or None."""
+    return next((i for i, v in enumerate(verdicts) if v.certified), None)
 
 
 def _count_device_calls(run, device: str) -> dict[str, int] | None:

@@ -434,3 +434,34 @@ def test_one_batch_of_poses_and_sweeps_gives_the_separate_verdicts(device, rng):
     assert {str(v) for v in names} <= {"certified", "unsafe", "undecided"}
     assert [v.code for v in names] == both.verdict.ravel().tolist()
     assert (both.verdict == CERTIFIED).any() and (both.verdict != CERTIFIED).any()
+
+
+def test_candidates_are_certified_in_full_as_alone(device, rng):
+    """``certify_checks(candidates=G)`` (the gate's batches): candidate g is certified in full
+    exactly when its checks alone are, every pair it certifies is certified alone, and with
+    ``first_certified`` the first candidate certified in full is the same; a count that does not
+    split the checks evenly is refused by name."""
+    obstacles = random_scene(rng, 3)
+    certifier = Certifier(obstacles, 0.1, capacity=64, device=device, config=CertifyConfig(use_sos=False))
+    per, groups = 3, 6
+    alone_full, seen = [], set()
+    for _ in range(4):
+        centres = rng.uniform(-0.5, 0.5, size=(per * groups, 3))
+        shapes = ellipsoid_shapes(rng.uniform(0.03, 0.1, size=(per * groups, 3)), random_rotations(rng, per * groups))
+        alone = [certifier.certify(centres[g * per : (g + 1) * per], shapes[g * per : (g + 1) * per])
+                 for g in range(groups)]  # fmt: skip
+        full = [bool(np.all(a.verdict == CERTIFIED)) for a in alone]
+        both = certifier.certify_checks(poses=(centres, shapes), candidates=groups)
+        first = certifier.certify_checks(poses=(centres, shapes), candidates=groups, first_certified=True)
+        rows = both.verdict.reshape(groups, -1)
+        assert [bool(np.all(r == CERTIFIED)) for r in rows] == full
+        reference = np.concatenate([a.verdict for a in alone])
+        assert not np.any((both.verdict == CERTIFIED) & (reference != CERTIFIED))
+        assert not np.any((both.verdict == UNSAFE) & (reference != UNSAFE))
+        done = [bool(np.all(r == CERTIFIED)) for r in first.verdict.reshape(groups, -1)]
+        assert (done.index(True) if True in done else None) == (full.index(True) if True in full else None)
+        alone_full += full
+        seen |= set(both.verdict.ravel().tolist())
+    assert 0 < sum(alone_full) < len(alone_full) and UNSAFE in seen
+    with pytest.raises(InputError, match="candidates of equal size"):
+        certifier.certify_checks(poses=(centres, shapes), candidates=5)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from planner.errors import InputError
+from planner.safety.certify import CERTIFIED, Certifier
 from planner.safety.gate import CertificationGate, MotionUncertainty, risk_budget
 
 
@@ -92,17 +93,35 @@ def test_refine_budget_only_trades_certificates_for_rejections(rng):
         GateConfig(refine_budget=-1)
 
 
+def _first(verdicts) -> int | None:
+    return next((i for i, v in enumerate(verdicts) if v.certified), None)
+
+
 @pytest.mark.parametrize("use_sos", [False, True])
-def test_check_many_gives_the_one_at_a_time_verdicts(rng, use_sos):
-    """CertificationGate.check_many (the command choice's batch of alternatives, issue 16): over
-    sets of candidate steps near franka_hearts' hearts, each candidate's verdicts equal those of
-    check(q_now, None, end=...) on a fresh gate, with and without the SOS pass, and the sets mix
-    certified and rejected candidates (so the batch really holds both)."""
+def test_check_many_certifies_what_one_at_a_time_checks_certify(rng, use_sos, monkeypatch):
+    """CertificationGate.check_many (the command choice's batch of alternatives, issues 11 and
+    16): over sets of candidate steps near franka_hearts' hearts, a candidate is certified in
+    the batch exactly when check(q_now, None, end=...) on a fresh gate certifies it, up to the
+    first certified one (``first=True``, what the choice takes) and for all of them with
+    ``first=False``. The gate's certificates are the full certifier's: a reference that works
+    out every (ellipsoid, obstacle) pair without the candidate shortcut (no SOS) certifies every
+    pair the gate does, and rejects a candidate exactly when the gate does, with no more
+    host refinements spent by the gate. The sets mix certified and rejected candidates."""
+    import planner.safety.bound_stage as bound_stage
     import scenes
     from planner.safety.adapter import scene_certifier
+    from planner.safety.certify import CertifyConfig
     from planner.safety.link_ellipsoids import LinkEllipsoids
     from scenes.robots import load_robot
 
+    refinements = [0]
+    original = bound_stage.refine_bound
+
+    def counted(*args, **kwargs):
+        refinements[0] += 1
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(bound_stage, "refine_bound", counted)
     scene = scenes.load("scenes/franka_hearts.usda")
     robot = load_robot(scene.robot)
     budget, motion = risk_budget(scene.delta, 400), MotionUncertainty.from_text(scene.motion_noise)
@@ -112,17 +131,32 @@ def test_check_many_gives_the_one_at_a_time_verdicts(rng, use_sos):
         return CertificationGate(links, scene_certifier(scene, use_sos=use_sos), budget, motion, 0.02)
 
     batched, single = gate(), gate()
-    outcomes = []
+    reference = Certifier(scene.obstacles, budget.delta_o, capacity=64, config=CertifyConfig(use_sos=False))
+    outcomes, spent = [], {"gate": 0, "reference": 0}
     for _ in range(4 if use_sos else 12):
         q_now = scene.start + rng.normal(0.0, 0.3, robot.nq)
-        ends = []
-        for _ in range(4):
-            q_next = q_now + 0.02 * rng.uniform(-1.5, 1.5, robot.nq)
-            ends.append(batched.ellipsoids(q_next, None))
+        ends = [batched.ellipsoids(q_now + 0.02 * rng.uniform(-1.5, 1.5, robot.nq), None) for _ in range(4)]
         many = batched.check_many(q_now, ends)
-        for end, verdict in zip(ends, many):
-            alone = single.check(q_now, None, end=end)
-            assert verdict.verdicts == alone.verdicts and verdict.certified == alone.certified
-            outcomes.append(verdict.certified)
+        every = batched.check_many(q_now, ends, first=False)
+        refinements[0] = 0
+        alone = [single.check(q_now, None, end=end) for end in ends]
+        spent["gate"] += refinements[0]
+        assert [v.certified for v in every] == [v.certified for v in alone]
+        first = _first(alone)
+        assert _first(many) == first
+        upto = len(ends) if first is None else first + 1
+        assert [v.certified for v in many[:upto]] == [v.certified for v in alone[:upto]]
+        outcomes += [v.certified for v in alone]
+        if use_sos:
+            continue
+        start = batched._start_pose(q_now, None)
+        for end, verdict in zip(ends, alone):
+            refinements[0] = 0
+            full = reference.certify_swept(start[0], start[1], end[0], end[1])
+            spent["reference"] += refinements[0]
+            assert verdict.certified == bool(np.all(full.verdict == CERTIFIED))
+            gate_pairs = np.array([v == "certified" for v in verdict.verdicts]).reshape(full.verdict.shape)
+            assert not np.any(gate_pairs & (full.verdict != CERTIFIED))
+    assert 0 < sum(outcomes) < len(outcomes)
     if not use_sos:
-        assert 0 < sum(outcomes) < len(outcomes)
+        assert 0 < spent["gate"] < spent["reference"], spent

@@ -480,7 +480,8 @@ class CommandSelector:
 
     def check_commands(self, state, q_now: np.ndarray, commands: list[torch.Tensor], timer: StageTimer):
         """``check_command`` for several candidates, in order, as one certifier batch
-        (CertificationGate.check_many): the verdicts are those of one-at-a-time checks. Yields
+        (CertificationGate.check_many): up to the first certified candidate, each is certified
+        exactly when a one-at-a-time check certifies it (the later ones are not worked on). Yields
         (GateVerdict, HoldSet). A model with its own spread is checked one candidate at a time,
         predicted lazily as before (a sampled spread draws from the model's generator)."""
         if not commands:

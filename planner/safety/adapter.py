@@ -34,31 +34,41 @@ def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True, refine_
                                         config=CertifyConfig(use_sos=sos, **budget))  # fmt: skip
         return certifiers[key]
 
-    def run(certifier: Certifier, centres, axes, start):
+    def run(certifier: Certifier, centres, axes, start, groups: int, first: bool):
+        # the gate needs only whether each candidate is certified in full (Checks.candidate)
         if start is None:
-            return certifier.certify(centres, axes)
-        return certifier.certify_swept(start[0], start[1], centres, axes)
+            return certifier.certify_checks(poses=(centres, axes), candidates=groups, first_certified=first)
+        sweeps = (start[0], start[1], centres, axes)
+        return certifier.certify_checks(sweeps=sweeps, candidates=groups, first_certified=first)
 
-    def certify(centres: np.ndarray, axes: np.ndarray, start, delta_o: float, groups: int = 1) -> list:
+    def certify(
+        centres: np.ndarray, axes: np.ndarray, start, delta_o: float, groups: int = 1, first: bool = False
+    ) -> list:
         """Verdicts, ellipsoid-major (E * K,). groups: the batch holds this many candidates of
         E / groups ellipsoids each (CertificationGate.check_many); each gets the SOS pass exactly
-        when it would alone."""
+        when it would alone. Only whether a candidate is certified in full is computed exactly:
+        once one of its checks fails, its others may stay "undecided". first: candidates after
+        the first one certified in full are not worked on (their verdicts say "undecided")."""
         if not scene.obstacles:
             return []
         # Two passes: the sound Warp stages first; SOS (seconds per program) only for a candidate
         # where nothing was falsified, since one unsafe check already rejects it.
-        result = run(certifier_for(delta_o, False, len(centres)), centres, axes, start)
+        result = run(certifier_for(delta_o, False, len(centres)), centres, axes, start, groups, first)
         verdict = np.array(result.verdict)  # (E, K)
         certify.last = result
         if use_sos:
             rows = verdict.reshape(groups, -1)
             redo = ~np.any(rows == UNSAFE, axis=1) & ~np.all(rows == CERTIFIED, axis=1)  # (groups,)
+            done = np.all(rows == CERTIFIED, axis=1)
+            if first and done.any():  # nothing after the first certified candidate matters
+                redo[np.argmax(done) :] = False
             if np.any(redo):
                 pick = np.repeat(redo, len(centres) // groups)
                 sub_start = None if start is None else (start[0][pick], start[1][pick])
                 again = run(
-                    certifier_for(delta_o, True, int(pick.sum())), centres[pick], axes[pick], sub_start
-                )
+                    certifier_for(delta_o, True, int(pick.sum())), centres[pick], axes[pick], sub_start,
+                    int(redo.sum()), first,
+                )  # fmt: skip
                 verdict[pick] = again.verdict
                 if groups == 1:
                     certify.last = again

@@ -47,6 +47,9 @@ class BoundStage:
         self.capacity, self.device, self.levels = int(capacity), device, tuple(levels)
         self.refine_budget, self.inflate = int(refine_budget), float(inflate)
         self._bounds: dict[int, BernsteinBounds] = {}
+        #: no later stage follows (the Certifier's SOS stage is off): a pair this stage leaves
+        #: undecided stays so, and a candidate with one is not certified (``Checks.candidate``)
+        self.final = True
 
     def prepare(self, checks: Checks) -> list[np.ndarray]:
         """S_j of the inflated cover shapes (on the device, while stage 1 runs)."""
@@ -57,8 +60,10 @@ class BoundStage:
         count, k_obs = todo.shape
         owner = checks.cover_owner
         cover_bound, cover_witness = self.bound(
-            checks.cover_centres, checks.cover_shapes, todo[owner], checks.cover_shape_index, prepared
-        )
+            checks.cover_centres, checks.cover_shapes, todo[owner], checks.cover_shape_index, prepared,
+            groups=checks.pair_groups(k_obs)[owner], first=checks.first_certified,
+            skip_failed=checks.candidate is None or self.final,
+        )  # fmt: skip
         bound = np.full((count, k_obs), math.inf)
         np.minimum.at(bound, owner, cover_bound)
         witness = np.zeros((count, k_obs), bool)
@@ -80,12 +85,23 @@ class BoundStage:
         todo: np.ndarray,
         shape_index: np.ndarray | None = None,
         powers: list[np.ndarray] | None = None,
+        *,
+        groups: np.ndarray | None = None,
+        first: bool = False,
+        skip_failed: bool = True,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(E, K) proved lower bounds of q over each ellipsoid (-inf where not computed), and
         (E, K) bool: the refinement found a point of the ellipsoid with q < 0 (value in bound).
 
         centres (E, 3) [m]; shapes (S, 3, 3) [m], ellipsoid e has shape ``shapes[shape_index[e]]``
         (None: S == E); todo (E, K) bool; powers: S_j of ``shapes * inflate`` if already computed.
+        groups (E, K) int (None: every pair its own): whose verdict each (ellipsoid, obstacle)
+        serves (``Checks.pair_groups``); skip_failed: once one refinement of a group fails, the
+        group's other refinements are skipped (their bound stays the fixed levels' one, <= 0;
+        right when nothing later could still certify the failed pair, or when every group is one
+        pair: the worst cover ellipsoid decides it). first: groups
+        are candidates in order of preference, and the refinement stops at the first group whose
+        every pair is proved (the later ones keep the fixed levels' bounds).
         """
         count, k_obs = todo.shape
         bound = np.full((count, k_obs), -math.inf)
@@ -94,6 +110,7 @@ class BoundStage:
         if len(rows) == 0:
             return bound, witness
         index = np.arange(count) if shape_index is None else np.asarray(shape_index, dtype=np.int64)
+        jobs: list[tuple] = []  # (ellipsoid, obstacle, fixed-level bound, coefficients, error, degree)
         inflated = shapes * self.inflate
         if powers is None:
             powers = self.warp_powers.compute(inflated)
@@ -116,11 +133,40 @@ class BoundStage:
             ).reshape(len(ks), len(rows))
             for i, k in enumerate(ks):
                 bound[rows, k] = np.where(active[i], values[i], -math.inf)
-                if self.refine_budget <= 0:
-                    continue
                 for j in np.nonzero(active[i] & (values[i] <= 0))[0]:
-                    verdict, value = refine_bound(coefs[i, j], errors[i, j], degree, self.refine_budget)
-                    if verdict != 0:
-                        bound[rows[j], k] = value
-                        witness[rows[j], k] = verdict < 0
+                    jobs.append((rows[j], k, values[i, j], coefs[i, j], errors[i, j], degree))
+        if self.refine_budget > 0 and jobs:
+            if groups is None:
+                groups = np.arange(count * k_obs).reshape(count, k_obs)
+            self._refine(jobs, todo, groups, first, skip_failed, bound, witness)
         return bound, witness
+
+    def _refine(self, jobs: list, todo, groups, first: bool, skip_failed: bool, bound, witness) -> None:
+        """Host refinement of the pairs the fixed levels left (``bound``'s docstring): group by
+        group in ascending order, within a group the lowest bound first (the likeliest to fail).
+        skip_failed: a failed refinement ends its group. Writes ``bound`` and ``witness``."""
+        job_group = np.array([groups[e, k] for e, k, *_ in jobs])
+        left = groups[todo & (bound <= 0)]  # pairs to refine, and those of degrees not bounded here
+        # groups that cannot be proved here whatever the refinement finds (a degree not bounded)
+        stuck = set(np.setdiff1d(left, job_group).tolist())
+        proved = np.setdiff1d(groups[todo], left) if first else np.zeros(0, np.int64)
+        stop = proved.min() if len(proved) else math.inf  # the first group proved in full so far
+        for group in np.unique(job_group):  # ascending
+            if group > stop:
+                break
+            if skip_failed and group in stuck:
+                continue
+            mine = np.flatnonzero(job_group == group)
+            ok = group not in stuck
+            for n in mine[np.argsort([jobs[m][2] for m in mine], kind="stable")]:
+                e, k, _, coefficients, error, degree = jobs[n]
+                verdict, value = refine_bound(coefficients, error, degree, self.refine_budget)
+                if verdict != 0:
+                    bound[e, k] = value
+                    witness[e, k] = verdict < 0
+                if verdict != 1:
+                    ok = False
+                    if skip_failed:
+                        break
+            if first and ok:
+                stop = group

@@ -297,6 +297,9 @@ class Certifier:
                              inflate=INFLATE)  # fmt: skip
         if cfg.use_sos:
             self.stages.append(self._sos)
+        for current in self.stages[:-1]:
+            if hasattr(current, "final"):
+                current.final = False
 
     def program(self, degree: int, swept: bool = False) -> SosProgram:
         """The SOS program of one degree, built on first use and reused."""
@@ -333,19 +336,36 @@ class Certifier:
         """Certify the tubes swept by E ellipsoids moving linearly from pose 0 to pose 1 (module doc)."""
         return self.certify_checks(sweeps=(centres0, shapes0, centres1, shapes1))
 
-    def certify_checks(self, poses=None, sweeps=None) -> Certification:
+    def certify_checks(
+        self, poses=None, sweeps=None, *, candidates: int | None = None, first_certified: bool = False
+    ) -> Certification:
         """One pipeline over a batch of checks: ``poses`` (centres (P, 3), shapes (P, 3, 3)) and
         ``sweeps`` (centres0, shapes0, centres1, shapes1, each (S, ...)) [m] go through the
         stages together, each stage one launch sequence for the whole batch. The result has the
         P pose checks first, then the S swept ones (``Certification.rows`` splits it); the
-        verdicts are those of separate ``certify`` / ``certify_swept`` calls."""
+        verdicts are those of separate ``certify`` / ``certify_swept`` calls.
+
+        candidates: the checks are this many candidates of equal size, in order (the gate's
+        commands), and only whether each is certified in full against every obstacle matters:
+        work on a candidate stops once one of its pairs fails, and its other pairs may stay
+        undecided (``Checks.candidate``). first_certified: stop at the first candidate
+        certified in full as well. Either way a candidate is certified in full exactly when it
+        is in a batch of its own, and so is the first such one; only the others' verdicts (and
+        the time) change."""
         with _single_threaded_blas():
             parts = []
             if poses is not None:
                 parts.append(self._pose_checks(*poses))
             if sweeps is not None:
                 parts.append(self._swept_checks(*sweeps))
-            return self._run(Checks.concatenate(parts))
+            checks = Checks.concatenate(parts)
+            if candidates is not None:
+                candidates = int(candidates)
+                if candidates < 1 or checks.count % candidates:
+                    raise InputError(f"{checks.count} checks cannot form {candidates} candidates of equal size")
+                checks.candidate = np.repeat(np.arange(candidates), checks.count // candidates)
+                checks.first_certified = bool(first_certified)
+            return self._run(checks)
 
     # ------------------------------------------------------------------------ the batch
     def _pose_checks(self, centres: np.ndarray, shapes: np.ndarray) -> Checks:
@@ -421,6 +441,8 @@ class Certifier:
             start = t0 if i == 0 else time.perf_counter()
             outcome = current.decide(checks, ready, todo)
             todo = _fold(outcome, STAGE_NAMES.index(current.name), todo, verdict, stage, margin, status)
+            if checks.candidate is not None:
+                todo = _candidates_left(checks, todo, verdict)
             seconds[current.name] = time.perf_counter() - start
         seconds["total"] = time.perf_counter() - t0
         return Certification(self.names, verdict, stage, margin, seconds, status)
@@ -437,6 +459,23 @@ def _fold(outcome: StageOutcome, index: int, todo, verdict, stage, margin, statu
     status.update(outcome.status)
     left = todo & ~decided
     return left if outcome.dropped is None else left & ~outcome.dropped
+
+
+def _candidates_left(checks: Checks, todo: np.ndarray, verdict: np.ndarray) -> np.ndarray:
+    """``todo`` without the pairs of candidates that already failed (a pair neither certified
+    nor left to a later stage) and, with ``first_certified``, of those after the first
+    candidate certified in full (``Checks.candidate``)."""
+    candidate = np.asarray(checks.candidate)
+    count = int(candidate[-1]) + 1 if len(candidate) else 0
+    failed = np.zeros(count, bool)
+    np.logical_or.at(failed, candidate, np.any((verdict != CERTIFIED) & ~todo, axis=1))
+    left = todo & ~failed[candidate][:, None]
+    if checks.first_certified:
+        done = np.ones(count, bool)
+        np.logical_and.at(done, candidate, np.all(verdict == CERTIFIED, axis=1))
+        if done.any():
+            left &= (candidate <= np.argmax(done))[:, None]
+    return left
 
 
 def _blank_result(count: int, obstacle_count: int):

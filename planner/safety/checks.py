@@ -35,6 +35,15 @@ class Checks:
     sign_index (E,): the falsified ellipsoid whose centre gives the check's P2 sign;
     cover_centres (C, 3), cover_shapes (S, 3, 3), cover_shape_index (C,) into them, cover_owner (C,);
     centres (E, 3), shapes (E, 3, 3), motion (E, 3) [m]: what the SOS stage composes over.
+
+    candidate (E,) int, non-decreasing, or None: the batch is candidates (e.g. the gate's
+    alternative commands, in order of preference) of which the caller needs only whether each
+    is certified in full (every check against every obstacle). Then the stages stop working on
+    a candidate once one of its pairs cannot be certified; its other pairs stay undecided.
+    first_certified: moreover stop at the first candidate certified in full (the later ones are
+    not worked on). A candidate certified in full is certified exactly as in a batch of its own,
+    so ``candidate`` changes only how much is computed for the ones that are not
+    (``Certifier.certify_checks``).
     """
 
     swept: np.ndarray
@@ -49,10 +58,20 @@ class Checks:
     centres: np.ndarray
     shapes: np.ndarray
     motion: np.ndarray
+    candidate: np.ndarray | None = None
+    first_certified: bool = False
 
     @property
     def count(self) -> int:
         return len(self.swept)
+
+    def pair_groups(self, obstacle_count: int) -> np.ndarray:
+        """(E, K) int: the group whose verdict a (check, obstacle) pair serves; a pair of a group
+        that already failed need not be worked on. Without candidates every pair is its own group
+        (a swept pair is decided by the worst of its cover ellipsoids); with them, the candidate."""
+        if self.candidate is None:
+            return np.arange(self.count * obstacle_count).reshape(self.count, obstacle_count)
+        return np.repeat(np.asarray(self.candidate, dtype=np.int64)[:, None], obstacle_count, axis=1)
 
     @staticmethod
     def concatenate(parts: list[Checks]) -> Checks:

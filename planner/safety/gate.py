@@ -208,12 +208,17 @@ class CertificationGate:
         certified = all(v == "certified" for v in verdicts)  # no obstacle: nothing to collide with
         return GateVerdict(certified, verdicts, time.perf_counter() - start)
 
-    def check_many(self, q_now: np.ndarray, ends: list[tuple[np.ndarray, np.ndarray]]) -> list[GateVerdict]:
+    def check_many(
+        self, q_now: np.ndarray, ends: list[tuple[np.ndarray, np.ndarray]], *, first: bool = True
+    ) -> list[GateVerdict]:
         """``check(q_now, None, end=ends[i])`` for several candidate steps under the declared noise,
-        as one batch: their checks go through the certifier's stages together (one launch
-        sequence per stage instead of one per candidate), and verdict i is the one that
-        ``check`` gives for ends[i] alone (the certifier's batch contract, and the adapter's SOS
-        pass runs per candidate). Every end must have the same ellipsoid count E.
+        in order of preference, as one batch: their checks go through the certifier's stages
+        together (one launch sequence per stage instead of one per candidate). Verdict i is
+        ``certified`` exactly when ``check`` certifies ends[i] alone (the certifier's candidate
+        contract, ``Certifier.certify_checks``; the adapter's SOS pass runs per candidate).
+        first: the caller takes the first certified candidate, so the candidates after it are
+        not worked on (not certified here, whatever they would be alone). Every end must have
+        the same ellipsoid count E.
 
         ends: [(centres (E, 3), axes (E, 3, 3)) [m], ...]. A certify callable without the
         batch interface (``groups``) gets one call per candidate instead.
@@ -230,7 +235,7 @@ class CertificationGate:
         if self.swept:  # the same start pose for every candidate: check()'s, tiled
             centres0, axes0 = self._start_pose(q_now, None)
             origin = (np.tile(centres0, (count, 1)), np.tile(axes0, (count, 1, 1)))
-        verdicts = list(self.certify(centres, axes, origin, self.budget.delta_o, groups=count))
+        verdicts = list(self.certify(centres, axes, origin, self.budget.delta_o, groups=count, first=first))
         seconds = (time.perf_counter() - start) / count
         size = len(verdicts) // count
         out = []
