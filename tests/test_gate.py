@@ -160,3 +160,47 @@ def test_check_many_certifies_what_one_at_a_time_checks_certify(rng, use_sos, mo
     assert 0 < sum(outcomes) < len(outcomes)
     if not use_sos:
         assert 0 < spent["gate"] < spent["reference"], spent
+
+
+def test_threaded_refinement_gives_the_one_thread_result(rng, monkeypatch):
+    """The host refinement on a thread pool (CertifyConfig.refine_threads) reads its results in
+    the one-thread loop's order: verdicts and margins are identical for one and four threads,
+    with and without candidates, on swept arm motions near franka_hearts' hearts that need
+    refinement (some certified by it, some not)."""
+    import planner.safety.bound_stage as bound_stage
+    import scenes
+    from planner.safety.certify import CertifyConfig
+    from planner.safety.link_ellipsoids import LinkEllipsoids
+    from scenes.robots import load_robot
+
+    outcomes = []
+    original = bound_stage.refine_bound
+
+    def recorded(*args, **kwargs):
+        result = original(*args, **kwargs)
+        outcomes.append(result[0])
+        return result
+
+    monkeypatch.setattr(bound_stage, "refine_bound", recorded)
+    scene = scenes.load("scenes/franka_hearts.usda")
+    robot = load_robot(scene.robot)
+    budget, motion = risk_budget(scene.delta, 400), MotionUncertainty.from_text(scene.motion_noise)
+    gate = CertificationGate(LinkEllipsoids(robot), None, budget, motion, 0.02)
+    certifiers = [
+        Certifier(scene.obstacles, budget.delta_o, capacity=64, config=CertifyConfig(use_sos=False, refine_threads=n))
+        for n in (1, 4)
+    ]
+    for _ in range(6):
+        q_now = scene.start + rng.normal(0.0, 0.3, robot.nq)
+        starts, ends = [], []
+        for _ in range(4):
+            start = gate._start_pose(q_now, None)
+            end = gate.ellipsoids(q_now + 0.02 * rng.uniform(-1.5, 1.5, robot.nq), None)
+            starts.append(start)
+            ends.append(end)
+        sweeps = tuple(np.concatenate([part[i] for part in pair]) for pair in (starts, ends) for i in (0, 1))
+        for options in ({}, {"candidates": 4}, {"candidates": 4, "first_certified": True}):
+            one, four = (c.certify_checks(sweeps=sweeps, **options) for c in certifiers)
+            np.testing.assert_array_equal(one.verdict, four.verdict)
+            np.testing.assert_array_equal(one.margin, four.margin)
+    assert 1 in outcomes and (0 in outcomes or -1 in outcomes)

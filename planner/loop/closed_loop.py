@@ -153,7 +153,8 @@ class ClosedLoop:
         if gcfg.enabled:
             if certify is None:
                 certify = scene_certifier(
-                    scene, device=device, use_sos=gcfg.certify_sos, refine_budget=gcfg.refine_budget
+                    scene, device=device, use_sos=gcfg.certify_sos, refine_budget=gcfg.refine_budget,
+                    refine_threads=gcfg.refine_threads,
                 )
             self.gate = CertificationGate(
                 LinkEllipsoids(self.robot),
