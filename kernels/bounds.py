@@ -44,7 +44,6 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from collections.abc import Callable
 
 import numpy as np
 import warp as wp
@@ -420,11 +419,7 @@ _CHILD_OFFSETS = np.array(list(itertools.product((0.0, 1.0), repeat=3)))
 
 
 def refine_bound(
-    coefficients: np.ndarray,
-    coefficient_error: float,
-    degree: int,
-    budget: int = 4000,
-    stop: Callable[[], bool] | None = None,
+    coefficients: np.ndarray, coefficient_error: float, degree: int, budget: int = 4000
 ) -> tuple[int, float]:
     """Host-side adaptive continuation of stage 2 for one check the fixed levels left undecided.
 
@@ -438,9 +433,7 @@ def refine_bound(
     absolute-value majorant of the root conversion). Boxes are split along x, y, z in turn.
 
     Returns (verdict, value): (1, lower bound > 0) certified, (-1, g at the witness) negative,
-    (0, best lower bound) when more than ``budget`` boxes would be needed. stop: asked before
-    every split; True ends the search undecided, (0, -inf) (for a caller that no longer needs
-    the answer, e.g. a thread of the certifier's refinement pool).
+    (0, best lower bound) when more than ``budget`` boxes would be needed.
     """
     d = int(degree)
     exps, m, mu = _root_tables(d)
@@ -459,8 +452,6 @@ def refine_bound(
     halves = _half_matrices(d).reshape(2 * (d + 1), d + 1)
     # one axis per step (x, y, z, x, ...): every box of a step has the same widths
     for splits in range(3 * 40):
-        if stop is not None and stop():
-            return 0, -math.inf
         nearest = np.clip(0.0, lo, lo + width)
         keep = np.linalg.norm(nearest, axis=1) <= 1.0
         lo, bern = lo[keep], bern[keep]

@@ -153,8 +153,7 @@ class ClosedLoop:
         if gcfg.enabled:
             if certify is None:
                 certify = scene_certifier(
-                    scene, device=device, use_sos=gcfg.certify_sos, refine_budget=gcfg.refine_budget,
-                    refine_threads=gcfg.refine_threads,
+                    scene, device=device, use_sos=gcfg.certify_sos, refine_budget=gcfg.refine_budget
                 )
             self.gate = CertificationGate(
                 LinkEllipsoids(self.robot),

@@ -136,9 +136,6 @@ class GateConfig:
     Bernstein levels leave; a smaller budget is faster and only rejects more, never certifies
     more. Too small a budget fails plans that graze a contour (docs/benchmarks.md, "Figures
     moved from the code")."""
-    refine_threads: int | None = None
-    """Threads of that refinement (None: ``CertifyConfig.refine_threads``, this process's cores up
-    to 8 and OMP_NUM_THREADS). The verdicts do not depend on it; only the time does."""
     hold_tolerance: float = HOLD_TOLERANCE
     """eps [rad] of the hold sets (planner/loop/park.py): float32 rounding of the simulated state."""
 
@@ -156,8 +153,6 @@ class GateConfig:
                  self.ellipsoid_share, "a share in (0, 1)")  # fmt: skip
         if self.refine_budget is not None:
             _require(int(self.refine_budget) >= 0, "gate.refine_budget", self.refine_budget, ">= 0 boxes")
-        if self.refine_threads is not None:
-            _require(int(self.refine_threads) >= 1, "gate.refine_threads", self.refine_threads, ">= 1 threads")
         _require(math.isfinite(self.hold_tolerance) and self.hold_tolerance > 0, "gate.hold_tolerance",
                  self.hold_tolerance, "a finite value > 0 [rad]")  # fmt: skip
 

@@ -11,9 +11,7 @@ decides. The stage interface is planner/safety/checks.py's.
 
 from __future__ import annotations
 
-import concurrent.futures
 import math
-import threading
 
 import numpy as np
 
@@ -29,7 +27,7 @@ class BoundStage:
     """models: the obstacles; powers / warp_powers: S_j(L) tables (3 variables) on the host and
     on ``device``; capacity: ellipsoids per device batch; levels: Bernstein subdivision levels;
     refine_budget: boxes of the host refinement per check (0: off); inflate: the factor the
-    shapes are scaled by (``certify.INFLATE``); refine_threads: threads of the host refinement."""
+    shapes are scaled by (``certify.INFLATE``)."""
 
     name = "bound"
 
@@ -44,12 +42,10 @@ class BoundStage:
         levels: tuple[int, ...],
         refine_budget: int,
         inflate: float,
-        refine_threads: int = 1,
     ):
         self.models, self.powers, self.warp_powers = models, powers, warp_powers
         self.capacity, self.device, self.levels = int(capacity), device, tuple(levels)
         self.refine_budget, self.inflate = int(refine_budget), float(inflate)
-        self.refine_threads, self._executor = max(1, int(refine_threads)), None
         self._bounds: dict[int, BernsteinBounds] = {}
         #: no later stage follows (the Certifier's SOS stage is off): a pair this stage leaves
         #: undecided stays so, and a candidate with one is not certified (``Checks.candidate``)
@@ -148,72 +144,29 @@ class BoundStage:
     def _refine(self, jobs: list, todo, groups, first: bool, skip_failed: bool, bound, witness) -> None:
         """Host refinement of the pairs the fixed levels left (``bound``'s docstring): group by
         group in ascending order, within a group the lowest bound first (the likeliest to fail).
-        skip_failed: a failed refinement ends its group. Writes ``bound`` and ``witness``.
-
-        With ``refine_threads`` > 1 the jobs run on a thread pool (NumPy releases the GIL in its
-        products), submitted in that order and speculatively ahead: the results are read in
-        order and applied exactly as the one-thread loop applies them, and the jobs that loop
-        would not run are told to stop (``refine_bound``'s ``stop``). The verdicts and bounds do
-        not depend on the thread count or the timing."""
+        skip_failed: a failed refinement ends its group. Writes ``bound`` and ``witness``."""
         job_group = np.array([groups[e, k] for e, k, *_ in jobs])
         left = groups[todo & (bound <= 0)]  # pairs to refine, and those of degrees not bounded here
         # groups that cannot be proved here whatever the refinement finds (a degree not bounded)
         stuck = set(np.setdiff1d(left, job_group).tolist())
         proved = np.setdiff1d(groups[todo], left) if first else np.zeros(0, np.int64)
         stop = proved.min() if len(proved) else math.inf  # the first group proved in full so far
-        work = [int(g) for g in np.unique(job_group) if g < stop and not (skip_failed and g in stuck)]
-        order = {g: [] for g in work}
-        for n in np.lexsort((np.array([job[2] for job in jobs]), job_group)):
-            if int(job_group[n]) in order:
-                order[int(job_group[n])].append(int(n))
-        ended = {g: threading.Event() for g in work}  # the group's outcome is known
-        found = threading.Event()  # ``first``: a group is proved in full, the later ones are moot
-        pool = self._pool()
-
-        def start(n: int, group: int):
-            c, err, d = jobs[n][3], jobs[n][4], jobs[n][5]
-            halt = ended[group].is_set if not first else (lambda g=group: ended[g].is_set() or found.is_set())
-            if pool is None:  # run when read: the one-thread loop
-                return lambda: refine_bound(c, err, d, self.refine_budget)
-            return pool.submit(refine_bound, c, err, d, self.refine_budget, halt).result
-
-        pending = {g: [(n, start(n, g)) for n in order[g]] for g in work}
-        try:
-            for group in work:
-                ok = group not in stuck
-                for n, result in pending[group]:
-                    e, k = jobs[n][0], jobs[n][1]
-                    verdict, value = result()
-                    if verdict != 0:
-                        bound[e, k] = value
-                        witness[e, k] = verdict < 0
-                    if verdict != 1:
-                        ok = False
-                        if skip_failed:
-                            break
-                ended[group].set()
-                if first and ok:
-                    break
-        finally:  # whatever is still running returns at its next split
-            found.set()
-            for event in ended.values():
-                event.set()
-
-    def _pool(self) -> concurrent.futures.ThreadPoolExecutor | None:
-        """The refinement's thread pool (None: one thread), built on first use."""
-        if self.refine_threads <= 1:
-            return None
-        if self._executor is None:
-            self._executor = concurrent.futures.ThreadPoolExecutor(
-                self.refine_threads, thread_name_prefix="refine", initializer=_one_blas_thread
-            )
-        return self._executor
-
-
-def _one_blas_thread() -> None:
-    """A refinement thread keeps OpenBLAS to itself (``certify._single_threaded_blas``)."""
-    from planner.safety.certify import _blas_thread_setter
-
-    setter = _blas_thread_setter()
-    if setter is not None:
-        setter(1)
+        for group in np.unique(job_group):  # ascending
+            if group > stop:
+                break
+            if skip_failed and group in stuck:
+                continue
+            mine = np.flatnonzero(job_group == group)
+            ok = group not in stuck
+            for n in mine[np.argsort([jobs[m][2] for m in mine], kind="stable")]:
+                e, k, _, coefficients, error, degree = jobs[n]
+                verdict, value = refine_bound(coefficients, error, degree, self.refine_budget)
+                if verdict != 0:
+                    bound[e, k] = value
+                    witness[e, k] = verdict < 0
+                if verdict != 1:
+                    ok = False
+                    if skip_failed:
+                        break
+            if first and ok:
+                stop = group

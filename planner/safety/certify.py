@@ -115,8 +115,6 @@ class CertifyConfig:
         heart: 210 x 210, slow to build and to solve; docs/benchmarks.md) are skipped
         (undecided, status "skipped"), so the planner never stalls on them.
     swept_falsify_steps: interpolated poses falsified along a swept tube.
-    refine_threads: threads of the host refinement (0: this process's cores, at most 8 and at
-        most OMP_NUM_THREADS where set; the verdicts do not depend on it).
     """
 
     boundary_points: int = 96
@@ -131,7 +129,6 @@ class CertifyConfig:
     swept_stretch: float = 0.25
     sos_max_gram: int = 120
     swept_falsify_steps: int = 9
-    refine_threads: int = 0
 
 
 @dataclass
@@ -211,19 +208,6 @@ def moment_factors(obstacle: UncertainObstacle):
     mean = np.array([moment(a) for a in monomials])
     gram = np.array([[moment(np.add(a, b)) for b in monomials] for a in monomials])
     return parts, mean, gram
-
-
-def _available_cores(cap: int) -> int:
-    """Cores this process may run on (its affinity, and OMP_NUM_THREADS where set, as a job
-    scheduler such as Ray sets it per worker), at most ``cap``."""
-    try:
-        count = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        count = os.cpu_count() or 1
-    limit = os.environ.get("OMP_NUM_THREADS", "")
-    if limit.isdigit() and int(limit) > 0:
-        count = min(count, int(limit))
-    return max(1, min(int(cap), count))
 
 
 @functools.cache
@@ -308,7 +292,6 @@ class Certifier:
             self.stages.append(BoundStage(
                 self.models, powers, warp_powers, capacity=self.capacity, device=device,
                 levels=tuple(cfg.bound_levels), refine_budget=cfg.refine_budget, inflate=INFLATE,
-                refine_threads=cfg.refine_threads or _available_cores(8),
             ))  # fmt: skip
         self._sos = SosStage(self.models, powers, warp_powers, config=cfg.sos, max_gram=cfg.sos_max_gram,
                              inflate=INFLATE)  # fmt: skip
