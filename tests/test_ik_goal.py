@@ -315,3 +315,61 @@ def test_configuration_drops_a_target_the_gate_keeps_blocking_for_a_detour():
     )
     with pytest.raises(InputError, match="configuration_hold_limit"):
         SelectConfig(configuration_hold_limit=0)
+
+
+def _ur5e_with_forearms_at(y: float, tmp_path):
+    """ur5e_rebar with its forearms' centres at y = +-y [m] (the shipped scene has +-0.28)."""
+    import pathlib
+
+    text = pathlib.Path("scenes/ur5e_rebar.usda").read_text()
+    assert "(0.68, 0.28, 0.35, 1)" in text and "(0.68, -0.28, 0.35, 1)" in text
+    text = text.replace("(0.68, 0.28, 0.35, 1)", f"(0.68, {y}, 0.35, 1)")
+    text = text.replace("(0.68, -0.28, 0.35, 1)", f"(0.68, {-y}, 0.35, 1)")
+    path = tmp_path / f"ur5e_forearms_{y}.usda"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("name", ["franka_hearts", "franka_hearts_narrow", "sphere_radius", "ur5e_rebar"])
+def test_every_shipped_goal_has_a_configuration_the_gate_certifies_for_holding(name):
+    """Each shipped scene's own task can end at its goal: the selector finds a configuration
+    whose end effector (by pytorch-kinematics) is in the goal sphere and whose hold set an
+    independent certifier (a fresh one, poses only, no candidate shortcut) certifies against
+    every obstacle."""
+    import scenes
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.safety.certify import CERTIFIED, Certifier, CertifyConfig
+
+    scene = scenes.load(f"scenes/{name}.usda")
+    loop = ClosedLoop(scene, device="cpu")
+    q, found, clear = loop.selector.goal_configuration(loop.start, scene.goal_radius)
+    assert q is not None, (found, clear)
+    robot = loop.selector.gate.links.robot
+    reached = _pk_link_matrices(robot, q[None])[robot.end_effector_link][0, :3, 3]
+    assert np.linalg.norm(reached - scene.goal_position) <= scene.goal_radius
+    hold = loop.selector.hold_set(q)
+    reference = Certifier(scene.obstacles, loop.selector.gate.budget.delta_o, config=CertifyConfig(use_sos=False))
+    assert np.all(reference.certify(hold.centres, hold.axes).verdict == CERTIFIED)
+
+
+def test_a_goal_between_obstacles_too_close_for_the_certified_hand_is_reported(tmp_path, capsys):
+    """ur5e_rebar's earlier layout (forearms at +-0.2 m): no configuration at the goal can be
+    certified for holding (each one tried is refused by the gate, so no run could end there),
+    and ``riskmppi plan`` says so on stderr and in its JSON (goal_certifiable false); the
+    shipped layout reports true."""
+    import json
+
+    import scenes
+    from planner.cli import main
+    from planner.loop.closed_loop import ClosedLoop
+
+    path = _ur5e_with_forearms_at(0.2, tmp_path)
+    loop = ClosedLoop(scenes.load(str(path)), device="cpu")
+    q, found, clear = loop.selector.goal_configuration(loop.start, loop.scene.goal_radius, limit=64)
+    assert q is None and found > 0 and clear > 0
+    assert main(["plan", str(path), "--samples", "20", "--steps", "2", "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "could be certified for holding" in captured.err
+    assert json.loads(captured.out.strip().splitlines()[-1])["goal_certifiable"] is False
+    assert main(["plan", "scenes/ur5e_rebar.usda", "--samples", "20", "--steps", "2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["goal_certifiable"] is True

@@ -298,6 +298,26 @@ def _check_goal_in_reach(scene, goal) -> None:
         )
 
 
+def _check_goal_certifiable(loop) -> bool | None:
+    """Whether some configuration with the end effector in the goal sphere can be certified for
+    holding (``CommandSelector.goal_configuration``; None with the gate off). When none of the
+    IK solutions tried can, warn on stderr: the run can then only end short of the goal."""
+    if loop.gate is None:
+        return None
+    radius = loop.scene.goal_radius
+    q, found, clear = loop.selector.goal_configuration(loop.start, radius)
+    if q is None:
+        print(
+            f"WARNING: none of {clear} configurations with the end effector within {radius:g} m of the goal "
+            f"and clear of the risk contours ({found} IK solutions) could be certified for holding: the goal "
+            "is likely outside the certified set (obstacles closer than the inflated links fit); the run will "
+            "probably end short of it. Move the goal or the obstacles, or lower the motion noise.",
+            file=sys.stderr,
+            flush=True,
+        )
+    return q is not None
+
+
 def run(args) -> int:
     import numpy as np
 
@@ -353,9 +373,11 @@ def run(args) -> int:
     from planner.viewer.feeds import finish_live_view, live_viewer_from_args
 
     viewer = live_viewer_from_args(args, loop)  # --view: serve the live view, print its URL
+    goal_certifiable = _check_goal_certifiable(loop)
     result = loop.run()
     outcome = {
         **result.outcome,
+        "goal_certifiable": goal_certifiable,
         "scene": str(scene_path),
         "robot": loop.robot.name,
         "dynamics": config.dynamics.backend,

@@ -31,6 +31,8 @@ rejections, never safety.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from planner.loop.waypoint import RiskField
@@ -165,3 +167,24 @@ def find_goal_path(
         if lengths[k] < best_length:
             best, best_length = [candidates[k].copy(), end.copy()], lengths[k]
     return best
+
+
+def holdable_goal_configuration(
+    links, risk: RiskField, goal: np.ndarray, q_now: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+    threshold: float, holdable: Callable[[np.ndarray], bool], rng: np.random.Generator,
+    *, tolerance: float, seeds: int = 64, spread: float = 1.5, limit: int = 8, iterations: int = 120,
+) -> tuple[np.ndarray | None, int, int]:  # fmt: skip
+    """A configuration (nq,) [rad] with the end effector within ``tolerance`` [m] of goal that
+    ``holdable`` accepts (the gate certifies it for holding), or None; with the counts of IK
+    solutions found and of those clear of the risk contours (``configurations_clear``), of
+    which at most ``limit``, nearest q_now first, are tried. None does not prove that no such
+    configuration exists (the IK is sampled): it says the goal is likely out of the certified
+    set (e.g. between obstacles closer than the inflated links fit)."""
+    q_now = np.asarray(q_now, dtype=np.float64)
+    lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    solutions = _solutions(links, goal, q_now, lower, upper, rng, seeds, spread, tolerance, iterations)
+    clear = solutions[configurations_clear(links, risk, solutions, threshold)] if len(solutions) else solutions
+    for q in clear[: max(int(limit), 0)]:
+        if holdable(q):
+            return q.copy(), len(solutions), len(clear)
+    return None, len(solutions), len(clear)

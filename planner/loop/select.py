@@ -63,7 +63,7 @@ import numpy as np
 import torch
 
 from planner.errors import InputError
-from planner.loop.ik_goal import find_goal_path
+from planner.loop.ik_goal import find_goal_path, holdable_goal_configuration
 from planner.loop.park import HoldModel, HoldSet, hold_command
 from planner.loop.waypoint import RiskField, find_waypoint
 from planner.safety.gate import CertificationGate, GateVerdict
@@ -337,6 +337,20 @@ class CommandSelector:
     def holdable(self, q: np.ndarray) -> bool:
         """Whether the gate certifies q (nq,) [rad] for holding (what ``reset`` requires of a start)."""
         return not self._weak_joints() and self.certify_hold(self.hold_set(q)).certified
+
+    def goal_configuration(self, q_start: np.ndarray, radius: float, *, seeds: int = 64, limit: int = 8,
+                           seed: int = 0):  # fmt: skip
+        """``holdable_goal_configuration`` for this selector's goal, IK seeded around q_start
+        (nq,) [rad]: (configuration or None, IK solutions, clear ones). Without a gate or a risk
+        field: (None, 0, 0)."""
+        if self.gate is None or self.risk is None:
+            return None, 0, 0
+        robot = self.gate.links.robot
+        goal = (self._goal if self._goal is not None else self.cost.goal_position).double().cpu().numpy()
+        return holdable_goal_configuration(
+            self.gate.links, self.risk, goal, q_start, robot.lower, robot.upper, self.gate.budget.delta_o,
+            self.holdable, np.random.default_rng(seed), tolerance=float(radius), seeds=seeds, limit=limit,
+        )  # fmt: skip
 
     def _weak_joints(self) -> str | None:
         """Why no park can be held, or None: the hold command at the park itself is u = -E[w], so a
