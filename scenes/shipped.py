@@ -12,6 +12,11 @@ How we read the paper where it is ambiguous (also written into each file's docum
   the Panda's start and goal with a gap the arm can pass through (or go around).
 - The UR5e worker's forearms are ellipsoids with normally distributed centres (std 2 cm per axis)
   and the nozzle goal between the hands; sizes are a typical adult forearm.
+- The forearms' distance is not given either. With their centres at y = +-0.2 m no UR5e
+  configuration with the nozzle at the goal can be certified for holding (so no run can reach
+  it); the least distance that allows one is +-0.24 m at the scene's noise N(0, 0.15) and
+  +-0.26 m at the study's largest, N(0, 0.25) (docs/benchmarks.md, "The UR5e study's goal").
+  They stand at +-0.28 m: that distance plus 2 cm, as for franka_hearts_narrow.
 """
 
 from __future__ import annotations
@@ -101,6 +106,10 @@ def franka_hearts_narrow() -> Scene:
     return _franka_hearts(NARROW_HEART_OFFSET)
 
 
+#: y [m] of the forearms' centres in ur5e_rebar (the module docstring says why)
+UR5E_FOREARM_Y = 0.28
+
+
 def _forearm(cx: str, cy: str, cz: str) -> str:
     return f"((x - {cx})/0.13)**2 + ((y - {cy})/0.045)**2 + ((z - {cz})/0.045)**2 - 1"
 
@@ -117,8 +126,8 @@ def ur5e_rebar() -> Scene:
         goal_position=[0.52, 0.0, 0.35],
         goal_radius=0.05,
         obstacles=[
-            _obstacle("LeftForearm", _forearm(*params), params, noise, _pose([0.68, 0.2, 0.35]), box),
-            _obstacle("RightForearm", _forearm(*params), params, noise, _pose([0.68, -0.2, 0.35]), box),
+            _obstacle("LeftForearm", _forearm(*params), params, noise, _pose([0.68, UR5E_FOREARM_Y, 0.35]), box),
+            _obstacle("RightForearm", _forearm(*params), params, noise, _pose([0.68, -UR5E_FOREARM_Y, 0.35]), box),
         ],
         max_planning_cycles=300,
         motion_noise="normal(0, 0.15)",

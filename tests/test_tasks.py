@@ -120,3 +120,62 @@ def test_narrow_scene_tasks_start_where_the_gate_can_hold(scenes_dir):
     for task in tasks:
         decision = checker.selector.reset(task.start)  # raises StartNotHoldable if not certified
         assert decision.certified
+
+
+def _one_draw_at_a_time(scene, count, seed, through_obstacles):
+    """The generator as it was before the draws were screened in batches (commit 5b0d90c):
+    one start/goal pair per draw, each screened alone; the reference for the batched one."""
+    from planner.loop.metrics import ellipsoid_probe_points
+    from planner.safety.gate import risk_budget
+    from planner.safety.link_ellipsoids import LinkEllipsoids, inflate_axes
+    from scenes.robots import load_scene_robot
+
+    robot = load_scene_robot(scene)
+    links, chain = LinkEllipsoids(robot), robot.kinematic_chain()
+    ee = chain.link_index(robot.end_effector_link)
+    lower, upper = robot.lower + 0.2, robot.upper - 0.2
+    probe, rng = ellipsoid_probe_points(), np.random.default_rng(seed)
+    delta_o = risk_budget(scene.delta, 1).delta_o
+
+    def acceptable(q):
+        position = chain.forward_numpy(q)[ee, :3, 3]
+        if position[2] < 0.1:
+            return False, position
+        centres, axes = links.nominal(q)
+        axes = inflate_axes(axes, np.full(len(axes), 0.05))
+        points = (centres[:, None, :] + np.einsum("eij,pj->epi", axes, probe)).reshape(-1, 3)
+        return not (scene.obstacles and np.any(scene.risk(points) > delta_o)), position
+
+    out = []
+    while len(out) < count:
+        q_start, q_goal = rng.uniform(lower, upper), rng.uniform(lower, upper)
+        (ok_s, p_s), (ok_g, p_g) = acceptable(q_start), acceptable(q_goal)
+        if not (ok_s and ok_g and np.linalg.norm(p_s - p_g) >= 0.3):
+            continue
+        if through_obstacles:
+            segment = p_s + np.linspace(0.0, 1.0, 64)[:, None] * (p_g - p_s)
+            if not (scene.obstacles and np.any(scene.risk(segment) > scene.delta)):
+                continue
+        out.append((q_start, p_g, q_goal))
+    return out
+
+
+@pytest.mark.parametrize(
+    "name",  # the one-at-a-time reference takes ~25 s per scene on the 2-core CPU: two are slow
+    ["franka_hearts", pytest.param("ur5e_rebar", marks=pytest.mark.slow), pytest.param("sphere_radius", marks=pytest.mark.slow)],
+)
+def test_batched_screening_draws_the_one_at_a_time_tasks(scenes_dir, name):
+    """The draws are screened 256 at a time, in the order they were drawn one at a time: the task
+    lists (random and through the obstacles, two seeds) equal the one-at-a-time generator's, so
+    task k of a seed is the same task as in earlier results."""
+    import scenes
+
+    scene = scenes.load(scenes_dir / f"{name}.usda")
+    for seed in (0, 7):
+        for through in (False, True):
+            tasks = generate_tasks(scene, 3, seed=seed, through_obstacles=through, max_draws=200_000)
+            reference = _one_draw_at_a_time(scene, 3, seed, through)
+            for task, (q_start, p_goal, q_goal) in zip(tasks, reference, strict=True):
+                np.testing.assert_array_equal(task.start, q_start)
+                np.testing.assert_array_equal(task.goal_position, p_goal)
+                np.testing.assert_array_equal(task.goal_configuration, q_goal)

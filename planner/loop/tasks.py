@@ -81,35 +81,41 @@ def generate_tasks(
     rng = np.random.default_rng(seed)
     delta_o = risk_budget(scene.delta, 1).delta_o  # the closed loop's default split of Delta
 
-    def acceptable(q: np.ndarray) -> tuple[bool, np.ndarray]:
-        position = chain.forward_numpy(q)[ee, :3, 3]
-        if position[2] < min_height:
-            return False, position
-        centres, axes = links.nominal(q)
-        axes = inflate_axes(axes, np.full(len(axes), clearance)) if clearance > 0 else axes
-        points = (centres[:, None, :] + np.einsum("eij,pj->epi", axes, probe)).reshape(-1, 3)
-        if scene.obstacles and np.any(scene.risk(points) > delta_o):
-            return False, position
-        return True, position
+    def acceptable(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B,) bool and (B, 3) end-effector positions [m] for configurations q (B, nq): (1)-(2)."""
+        positions = chain.forward_numpy(q)[:, ee, :3, 3]
+        ok = positions[:, 2] >= min_height
+        centres, axes = links.nominal(q)  # (B, E, 3), (B, E, 3, 3)
+        if clearance > 0:
+            axes = inflate_axes(axes, np.full(axes.shape[:2], clearance))
+        if scene.obstacles:
+            points = centres[:, :, None, :] + np.einsum("beij,pj->bepi", axes, probe)
+            risk = scene.risk(points.reshape(-1, 3)).reshape(len(q), -1)
+            ok &= ~np.any(risk > delta_o, axis=1)
+        return ok, positions
 
     tasks: list[Task] = []
     refused = 0
-    for _ in range(max_draws):
+    batch = 256  # draws screened at once; drawn in the same order as one at a time
+    for first in range(0, max_draws, batch):
         if len(tasks) == count:
             break
-        q_start, q_goal = rng.uniform(lower, upper), rng.uniform(lower, upper)
-        ok_start, p_start = acceptable(q_start)
-        ok_goal, p_goal = acceptable(q_goal)
-        if not (ok_start and ok_goal and np.linalg.norm(p_start - p_goal) >= min_distance):
-            continue
-        if through_obstacles:
-            segment = p_start + np.linspace(0.0, 1.0, 64)[:, None] * (p_goal - p_start)
-            if not (scene.obstacles and np.any(scene.risk(segment) > scene.delta)):
+        draws = rng.uniform(lower, upper, size=(min(batch, max_draws - first), 2, robot.nq))  # (start, goal)
+        ok, positions = acceptable(draws.reshape(-1, robot.nq))
+        ok, positions = ok.reshape(-1, 2), positions.reshape(-1, 2, 3)
+        ok = ok[:, 0] & ok[:, 1] & (np.linalg.norm(positions[:, 0] - positions[:, 1], axis=1) >= min_distance)
+        for i in np.flatnonzero(ok):
+            if len(tasks) == count:
+                break
+            (q_start, q_goal), (p_start, p_goal) = draws[i], positions[i]
+            if through_obstacles:
+                segment = p_start + np.linspace(0.0, 1.0, 64)[:, None] * (p_goal - p_start)
+                if not (scene.obstacles and np.any(scene.risk(segment) > scene.delta)):
+                    continue
+            if holdable is not None and not holdable(q_start):
+                refused += 1
                 continue
-        if holdable is not None and not holdable(q_start):
-            refused += 1
-            continue
-        tasks.append(Task(len(tasks), q_start, p_goal, q_goal))
+            tasks.append(Task(len(tasks), q_start.copy(), p_goal.copy(), q_goal.copy()))
     if len(tasks) < count:
         raise InputError(
             f"only {len(tasks)} of {count} tasks fit the scene in {max_draws} draws "
