@@ -277,3 +277,28 @@ def test_a_start_that_cannot_be_held_is_a_refused_run_not_a_crash(tmp_path):
     outcome = record["outcome"]
     assert outcome["stopped"].startswith("refused: ") and "/World/Obstacles/Ball0" in outcome["stopped"]
     assert outcome["steps"] == 0 and outcome["uncertified_commands"] == 0 and not outcome["success"]
+
+
+def test_report_rows_follow_the_grid_not_the_finish_order(tmp_path):
+    """A Ray sweep appends runs as its workers finish: the report of the shipped Table III results
+    with the lines shuffled (in a folder of the same name) equals the report of the file as
+    written, tables, per-task lines and all."""
+    import random
+
+    from planner.experiments.report import write_report
+
+    source = pathlib.Path("experiments/results/table3_cpu_reduced.jsonl")
+    lines = source.read_text().splitlines()
+    shuffled = lines[:]
+    random.Random(3).shuffle(shuffled)
+    assert shuffled != lines
+    texts = []
+    for folder, content in (("a", lines), ("b", shuffled)):
+        path = tmp_path / folder / "results.jsonl"
+        path.parent.mkdir()
+        path.write_text("\n".join(content) + "\n")
+        out = tmp_path / folder / "report.md"
+        write_report([str(path)], str(out))
+        texts.append(out.read_text().split("\n## ", 1)[1])
+    assert texts[0] == texts[1]
+    assert texts[0].index("normal(0.2, 0.2)") < texts[0].index("normal(0.22, 0.22)") < texts[0].index("normal(0.25, 0.25)")

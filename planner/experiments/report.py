@@ -32,7 +32,7 @@ import statistics
 from collections import defaultdict
 
 from planner.errors import InputError
-from planner.experiments.spec import ROOT, read_results
+from planner.experiments.spec import ROOT, load_spec, read_results
 
 __all__ = ["write_report", "summarise", "PAPER"]
 
@@ -367,6 +367,40 @@ def _sort_key(value: str | None):
     return numbers, value or ""
 
 
+def _grid_order(name: str, records: list[dict]) -> list[dict]:
+    """The records in the order of their spec's grid (dynamics as listed, then the swept values
+    as listed, task set, task, run), not in the order they finished (a Ray sweep appends them as
+    its workers finish); a spec not shipped: dynamics by name, values by ``_sort_key``."""
+    path = ROOT / "experiments" / "specs" / f"{name}.toml"
+    dynamics, values = [], []
+    sweep = records[-1]["experiment"].get("sweep")
+    if path.is_file():
+        try:
+            spec = load_spec(path)
+        except InputError:
+            spec = None
+        if spec is not None:
+            dynamics = list(spec.dynamics)
+            values = [_canonical(v) for v in spec.parameters.get(sweep, [])] if sweep else []
+
+    def rank(items: list, item, fallback):
+        return (0, items.index(item), "") if item in items else (1, 0, fallback)
+
+    sets = ["through_obstacles", "random", "scene"]
+
+    def key(r: dict):
+        value = _canonical(r["parameters"].get(sweep)) if sweep else None
+        return (
+            rank(dynamics, r["dynamics"], r["dynamics"]),
+            rank(values, value, _sort_key(value)),
+            rank(sets, r["task_set"], r["task_set"]),
+            r.get("task", 0),
+            r.get("run", 0),
+        )
+
+    return sorted(records, key=key)
+
+
 def write_report(results: list[str], out: str, figures: str | None = None) -> list[str]:
     """Write the markdown report ``out`` (and its PNGs into ``figures``, default out's folder)
     from the results files; returns the figure paths. InputError for a missing or empty file."""
@@ -389,7 +423,7 @@ def write_report(results: list[str], out: str, figures: str | None = None) -> li
         lines += [f"Not in these results yet (no run recorded): {', '.join(f'`{m}`' for m in missing)}.", ""]
     made: list[str] = []
     for name, group in records.items():
-        lines += _experiment_section(name, group, figures_dir, out_path.parent, made)
+        lines += _experiment_section(name, _grid_order(name, group), figures_dir, out_path.parent, made)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text("\n".join(lines).rstrip() + "\n")
     return made
