@@ -201,7 +201,8 @@ class SelectConfig:
     stall_configuration: bool = True
     """A stall without holding aims at an IK goal configuration (the ``configuration`` recovery's
     joint target, planner/loop/ik_goal.py) whatever the recovery; the collision term is weakened
-    only when there is none (False: always weakened, as before 2026-12-21; docs/benchmarks.md)."""
+    only when there is none. False: weakened instead, as before 2026-12-21 (docs/benchmarks.md),
+    except under the ``configuration`` and ``alternate`` recoveries, which always aim at one."""
     stall_collision_scale: float = 0.1
     """On each stall without holding the collision term's weight is multiplied by this (for the
     rest of the run, down to ``MIN_COLLISION_SCALE``; a stall while holding runs the recovery): the Cantelli far field of an uncertain obstacle (risk
