@@ -103,7 +103,7 @@ def test_task_protocol_bad_overrides_give_one_line_errors():
         (["--set", "select.detour_distance"], "expected COMPONENT.FIELD=VALUE"),
         (["--set", "select.recovery=brake"], "recovery 'brake': expected one of"),
         (["--set", 'run.max_steps="a"'], "--set run.max_steps='a': not a valid value"),
-        (["--set", 'select.configuration_hold_limit="a"'], "configuration_hold_limit 'a': expected an integer"),
+        (["--set", 'select.configuration_hold_limit="a"'], "select.configuration_hold_limit = 'a': expected an integer"),
     ):
         done = _run("--scene", scene, *argv)
         assert done.returncode == 2 and needle in done.stderr and "Traceback" not in done.stderr, (argv, done.stderr)

@@ -149,8 +149,8 @@ def test_a_blocked_straight_path_is_replaced_by_a_clear_path_through_a_via():
      ("configuration_collision_scale", 1.5, "configuration_collision_scale"), ("configuration_seeds", 0, "configuration_seeds"),
      ("configuration_steps", -1, "configuration_steps"), ("configuration_speed", 1.5, "configuration_speed"),
      ("configuration_vias", -1, "configuration_vias"), ("configuration_via_radius", 0.0, "configuration_via_radius"),
-     ("configuration_hold_limit", "a", "configuration_hold_limit 'a': expected an integer"),
-     ("stall_configuration", "yes", "stall_configuration 'yes': expected true or false")],
+     ("configuration_hold_limit", "a", "select.configuration_hold_limit = 'a': expected an integer"),
+     ("stall_configuration", "yes", "select.stall_configuration = 'yes': expected true or false")],
 )  # fmt: skip
 def test_bad_configuration_settings_are_refused(field, value, needle):
     with pytest.raises(InputError, match=needle):

@@ -44,6 +44,7 @@ import time
 from collections.abc import Iterable
 
 from planner.errors import InputError
+from planner.validate import check_integer, check_real
 
 __all__ = [
     "ExperimentSpec",
@@ -143,22 +144,6 @@ def _read_document(path: pathlib.Path) -> dict:
 
 def _as_list(value) -> list:
     return list(value) if isinstance(value, list) else [value]
-
-
-def _check_int(source: str, key: str, value, low: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise _fail(source, f"{key} = {value!r}: expected an integer >= {low}")
-    return value
-
-
-def _check_number(source: str, key: str, value, low: float, high: float, *, open_low=True) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise _fail(source, f"{key} = {value!r}: expected a number")
-    if (value <= low if open_low else value < low) or value > high:
-        raise _fail(
-            source, f"{key} = {value!r}: expected a value in {'(' if open_low else '['}{low}, {high}]"
-        )
-    return float(value)
 
 
 #: spec parameter -> the ClosedLoopConfig fields it fills (component, field) per value element
@@ -293,15 +278,15 @@ def load_spec(path: str | os.PathLike) -> ExperimentSpec:
         table=table,
         sweep=sweep,
         device=device,
-        runs=_check_int(source, "runs", doc.get("runs", 10)),
-        seed=_check_int(source, "seed", doc.get("seed", 0), 0),
-        task_count=_check_int(source, "tasks.count", tasks.get("count", 10)),
-        task_seed=_check_int(source, "tasks.seed", tasks.get("seed", 0), 0),
-        gpus_per_run=_check_number(
-            source, "resources.gpus_per_run", resources.get("gpus_per_run", 1.0), 0, 1
+        runs=check_integer("runs", doc.get("runs", 10), 1, where=source),
+        seed=check_integer("seed", doc.get("seed", 0), 0, where=source),
+        task_count=check_integer("tasks.count", tasks.get("count", 10), 1, where=source),
+        task_seed=check_integer("tasks.seed", tasks.get("seed", 0), 0, where=source),
+        gpus_per_run=check_real(
+            "resources.gpus_per_run", resources.get("gpus_per_run", 1.0), 0, 1, low_open=True, where=source
         ),
-        cpus_per_run=_check_number(
-            source, "resources.cpus_per_run", resources.get("cpus_per_run", 1.0), 0, 1024
+        cpus_per_run=check_real(
+            "resources.cpus_per_run", resources.get("cpus_per_run", 1.0), 0, 1024, low_open=True, where=source
         ),
         source=source,
     )

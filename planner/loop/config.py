@@ -27,10 +27,10 @@ from planner.costs.risk import INFLATION, PROBE_COUNT, RISK_MARGIN
 from planner.costs.weights import CostWeights
 from planner.dynamics.learned import LEARNED_MODELS
 from planner.dynamics.simulation import SimulationConfig
-from planner.errors import InputError
 from planner.loop.park import HOLD_TOLERANCE
 from planner.loop.select import SelectConfig
 from planner.mpc.mppi import MPPIConfig
+from planner.validate import require
 from scenes.meshing import CONTACT_MESH_RESOLUTION
 
 __all__ = [
@@ -87,11 +87,6 @@ class RiskFieldMode(enum.StrEnum):
     EXACT = "exact"  # the moment polynomials in float64 at every probe
 
 
-def _require(ok: bool, name: str, value, expected: str) -> None:
-    if not ok:
-        raise InputError(f"{name} = {value!r}: expected {expected}")
-
-
 @dataclass
 class DynamicsConfig:
     """The planner's rollout model."""
@@ -108,7 +103,7 @@ class DynamicsConfig:
     the containment bound then rests on the model). Nominal backends always use the declared noise."""
 
     def __post_init__(self):
-        _require(self.backend in DYNAMICS_BACKENDS, "dynamics.backend", self.backend,
+        require(self.backend in DYNAMICS_BACKENDS, "dynamics.backend", self.backend,
                  "one of " + ", ".join(DYNAMICS_BACKENDS))  # fmt: skip
         self.gate_prediction = parse_mode(GatePrediction, self.gate_prediction, "dynamics.gate_prediction")
 
@@ -141,19 +136,19 @@ class GateConfig:
 
     def __post_init__(self):
         if self.delta is not None:
-            _require(
+            require(
                 math.isfinite(self.delta) and 0 < self.delta < 1,
                 "gate.delta",
                 self.delta,
                 "a value in (0, 1)",
             )
         if self.zbar is not None:
-            _require(int(self.zbar) >= 1, "gate.zbar", self.zbar, ">= 1 planning cycles")
-        _require(math.isfinite(self.ellipsoid_share) and 0 < self.ellipsoid_share < 1, "gate.ellipsoid_share",
+            require(int(self.zbar) >= 1, "gate.zbar", self.zbar, ">= 1 planning cycles")
+        require(math.isfinite(self.ellipsoid_share) and 0 < self.ellipsoid_share < 1, "gate.ellipsoid_share",
                  self.ellipsoid_share, "a share in (0, 1)")  # fmt: skip
         if self.refine_budget is not None:
-            _require(int(self.refine_budget) >= 0, "gate.refine_budget", self.refine_budget, ">= 0 boxes")
-        _require(math.isfinite(self.hold_tolerance) and self.hold_tolerance > 0, "gate.hold_tolerance",
+            require(int(self.refine_budget) >= 0, "gate.refine_budget", self.refine_budget, ">= 0 boxes")
+        require(math.isfinite(self.hold_tolerance) and self.hold_tolerance > 0, "gate.hold_tolerance",
                  self.hold_tolerance, "a finite value > 0 [rad]")  # fmt: skip
 
 
@@ -206,17 +201,17 @@ class CollisionConfig:
         self.contact_shapes = parse_mode(ContactShapes, self.contact_shapes, "collision.contact_shapes")
         self.risk_inflation = parse_mode(RiskInflation, self.risk_inflation, "collision.risk_inflation")
         self.risk_field = parse_mode(RiskFieldMode, self.risk_field, "collision.risk_field")
-        _require(math.isfinite(self.contact_margin) and self.contact_margin >= 0, "collision.contact_margin",
+        require(math.isfinite(self.contact_margin) and self.contact_margin >= 0, "collision.contact_margin",
                  self.contact_margin, "a finite value >= 0 [m]")  # fmt: skip
         if self.contact_triangle_pairs is not None:
-            _require(int(self.contact_triangle_pairs) >= 1, "collision.contact_triangle_pairs",
+            require(int(self.contact_triangle_pairs) >= 1, "collision.contact_triangle_pairs",
                      self.contact_triangle_pairs, ">= 1 per state")  # fmt: skip
-        _require(int(self.contact_mesh_resolution) >= 4, "collision.contact_mesh_resolution",
+        require(int(self.contact_mesh_resolution) >= 4, "collision.contact_mesh_resolution",
                  self.contact_mesh_resolution, ">= 4 cells")  # fmt: skip
-        _require(
+        require(
             int(self.risk_probe_points) >= 1, "collision.risk_probe_points", self.risk_probe_points, ">= 1"
         )
-        _require(math.isfinite(self.risk_margin) and 0 <= self.risk_margin <= 1, "collision.risk_margin",
+        require(math.isfinite(self.risk_margin) and 0 <= self.risk_margin <= 1, "collision.risk_margin",
                  self.risk_margin, "a fraction of Delta_o in [0, 1]")  # fmt: skip
 
     def resolved(self, device: str) -> CollisionTerm:
@@ -243,10 +238,10 @@ class RunConfig:
     default motion noise by the scene's."""
 
     def __post_init__(self):
-        _require(int(self.max_steps) >= 1, "run.max_steps", self.max_steps, ">= 1")
-        _require(int(self.shown_rollouts) >= 0, "run.shown_rollouts", self.shown_rollouts, ">= 0")
-        _require(int(self.audit_draws) >= 0, "run.audit_draws", self.audit_draws, ">= 0")
-        _require(self.simulation.backend in SIMULATORS, "run.simulation.backend", self.simulation.backend,
+        require(int(self.max_steps) >= 1, "run.max_steps", self.max_steps, ">= 1")
+        require(int(self.shown_rollouts) >= 0, "run.shown_rollouts", self.shown_rollouts, ">= 0")
+        require(int(self.audit_draws) >= 0, "run.audit_draws", self.audit_draws, ">= 0")
+        require(self.simulation.backend in SIMULATORS, "run.simulation.backend", self.simulation.backend,
                  "one of " + ", ".join(SIMULATORS))  # fmt: skip
 
 

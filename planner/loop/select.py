@@ -68,6 +68,7 @@ from planner.loop.park import HoldModel, HoldSet, hold_command
 from planner.loop.waypoint import RiskField, find_waypoint
 from planner.safety.gate import CertificationGate, GateVerdict
 from planner.timing import StageTimer
+from planner.validate import check_integer, check_real, require
 
 __all__ = [
     "DecisionKind",
@@ -212,19 +213,11 @@ class SelectConfig:
     def __post_init__(self):
         self.recovery = Recovery.parse(self.recovery)
         for name, low in _INTEGER_MINIMUMS.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-                raise InputError(f"{name} {value!r}: expected an integer >= {low}")
-        if not isinstance(self.stall_configuration, (bool, np.bool_)):
-            raise InputError(f"stall_configuration {self.stall_configuration!r}: expected true or false")
+            check_integer(f"select.{name}", getattr(self, name), low)
+        require(isinstance(self.stall_configuration, (bool, np.bool_)), "select.stall_configuration",
+                self.stall_configuration, "true or false")  # fmt: skip
         for name, (low, high, low_open, unit) in _REAL_RANGES.items():
-            value = getattr(self, name)
-            real = not isinstance(value, bool) and isinstance(value, (int, float, np.number))
-            if not (
-                real and np.isfinite(value) and (value > low if low_open else value >= low) and value <= high
-            ):
-                bound = f"in ({low}, {high}]" if high < np.inf else f"{'>' if low_open else '>='} {low}"
-                raise InputError(f"{name} {value!r}: expected {bound}{unit}")
+            check_real(f"select.{name}", getattr(self, name), low, high, low_open=low_open, unit=unit)
 
 
 _INTEGER_MINIMUMS = {
