@@ -6,7 +6,7 @@
 #
 # Logs go to $OUT/<part>-<step>.log (default ./gpu-logs); each step's last lines are printed.
 # Parts: quick (the minimum when device time is short: the replanning rate at N = 1000, H = 15 with
-# contact + risk + gate, and the risk cost for 15,000 states), speed (issues 11 and 16: replanning
+# contact + risk + gate, the risk cost for 15,000 states, the refinement on the device), speed (issues 11 and 16: replanning
 # rate, risk cost, peers, CUDA tests), tasks (issue 11: the through-obstacles protocol), table2
 # (issue 14: the experiment harness, resumable).
 #
@@ -35,6 +35,8 @@ quick)
   # plan.py warms up (kernels compile, 2 steps) before it times: no separate warm-up here
   step plan-1000 "${PLAN_LIMIT:-380}" $py benchmarks/plan.py --device cuda --samples 1000 --steps 20 --collision both
   step risk-cost 60 $py benchmarks/risk_grid.py --device cuda --parts cost --samples 1000 --horizon 15 --repeat 20
+  # the refinement continued on the GPU against the host (GateConfig.refine_on_device's default)
+  step refine 120 $py benchmarks/refine.py --device cuda --steps 40
   ;;
 speed)
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader

@@ -61,6 +61,7 @@ __all__ = [
     "bernstein_slab_kernel",
     "level_reduce_kernel",
     "refine_bound",
+    "HostOps",
     "WarpSymmetricPowers",
     "symmetric_power_step_kernel",
 ]
@@ -418,8 +419,44 @@ def _split_all(bern: np.ndarray) -> np.ndarray:
 _CHILD_OFFSETS = np.array(list(itertools.product((0.0, 1.0), repeat=3)))
 
 
+class HostOps:
+    """The array operations of ``refine_bound``'s search on the host (NumPy). A caller may pass
+    another namespace with the same members (e.g. torch on a GPU, planner/safety/refine_device.py)
+    for the search to continue on once it holds more than ``handoff`` boxes."""
+
+    @staticmethod
+    def put(array):
+        return array
+
+    @staticmethod
+    def nearest_to_origin(lo, hi):
+        return np.clip(0.0, lo, hi)
+
+    @staticmethod
+    def row_norm(x):
+        return np.linalg.norm(x, axis=-1)
+
+    @staticmethod
+    def row_min(x):
+        return x.min(axis=1)
+
+    moveaxis = staticmethod(np.moveaxis)
+    stack = staticmethod(np.stack)
+    copy = staticmethod(np.copy)
+
+    @staticmethod
+    def count(x) -> int:
+        return len(x)
+
+
 def refine_bound(
-    coefficients: np.ndarray, coefficient_error: float, degree: int, budget: int = 4000
+    coefficients: np.ndarray,
+    coefficient_error: float,
+    degree: int,
+    budget: int = 4000,
+    *,
+    ops=None,
+    handoff: int = 256,
 ) -> tuple[int, float]:
     """Host-side adaptive continuation of stage 2 for one check the fixed levels left undecided.
 
@@ -430,7 +467,11 @@ def refine_bound(
     g < 0 inside the ball. Soundness: as in the module docstring, plus de Casteljau at 1/2 is a
     convex combination with exact dyadic weights (``_half_matrices``), so after s one-axis splits
     every coefficient is within (d + 2) s u max|B| of its exact value (max|B| <= A, the
-    absolute-value majorant of the root conversion). Boxes are split along x, y, z in turn.
+    absolute-value majorant of the root conversion), whatever the order of the d + 1 products'
+    sum (so on any device). Boxes are split along x, y, z in turn.
+
+    ops: where the search continues once more than ``handoff`` boxes are open (``HostOps``'s
+    members; None: on the host throughout). Small searches, most of them, never leave the host.
 
     Returns (verdict, value): (1, lower bound > 0) certified, (-1, g at the witness) negative,
     (0, best lower bound) when more than ``budget`` boxes would be needed.
@@ -443,47 +484,53 @@ def refine_bound(
     majorant = float(np.einsum("a,b,c,abc->", mu, mu, mu, np.abs(cube), optimize=True))
     k = 8 * d + 40
     base = 2.0 * k * _U / (1.0 - k * _U) * majorant * 1.01 + coefficient_error
+    xp = HostOps
     lo = np.full((1, 3), -1.0)
     bern = root[None]
     width = np.full(3, 2.0)
     lowest = math.inf
     processed = 0
     corner_index = np.array(list(itertools.product((0, -1), repeat=3)))
+    upper_corner = corner_index[None] == -1
     halves = _half_matrices(d).reshape(2 * (d + 1), d + 1)
     # one axis per step (x, y, z, x, ...): every box of a step has the same widths
     for splits in range(3 * 40):
-        nearest = np.clip(0.0, lo, lo + width)
-        keep = np.linalg.norm(nearest, axis=1) <= 1.0
+        if ops is not None and xp is HostOps and len(lo) > handoff:  # continue on the device
+            xp = ops
+            lo, bern, halves = xp.put(lo), xp.put(bern), xp.put(halves)
+            corner_index, upper_corner = xp.put(corner_index), xp.put(upper_corner)
+        span = xp.put(width)
+        keep = xp.row_norm(xp.nearest_to_origin(lo, lo + span)) <= 1.0
         lo, bern = lo[keep], bern[keep]
-        if len(lo) == 0:
+        if xp.count(lo) == 0:
             return 1, lowest
         allowance = base + ((d + 2) * splits + 3) * 2.0 * _U * majorant
-        low = bern.reshape(len(lo), -1).min(axis=1) - allowance
+        low = xp.row_min(bern.reshape(xp.count(lo), -1)) - allowance
         done = low > 0.0
         if done.any():
             lowest = min(lowest, float(low[done].min()))
         lo, bern, low = lo[~done], bern[~done], low[~done]
-        if len(lo) == 0:
+        if xp.count(lo) == 0:
             return 1, lowest
         values = bern[:, corner_index[:, 0], corner_index[:, 1], corner_index[:, 2]]  # (n, 8)
-        points = lo[:, None, :] + width * (corner_index[None] == -1)
-        inside = np.linalg.norm(points, axis=2) <= 1.0 - 1e-8
+        points = lo[:, None, :] + span * upper_corner
+        inside = xp.row_norm(points) <= 1.0 - 1e-8
         witness = inside & (values < -allowance)
         if witness.any():
             return -1, float(values[witness].min())
-        processed += len(lo)
-        if processed + 2 * len(lo) > budget:
+        count, size = xp.count(lo), d + 1
+        processed += count
+        if processed + 2 * count > budget:
             return 0, min(lowest, float(low.min()))
         axis = splits % 3
-        count, size = len(lo), d + 1
-        moved = np.moveaxis(bern, axis + 1, 1).reshape(count, size, size * size)
-        split = np.matmul(halves, moved).reshape(count, 2, size, size, size)
-        bern = np.moveaxis(split, 2, axis + 2).reshape(2 * count, size, size, size)
+        moved = xp.moveaxis(bern, axis + 1, 1).reshape(count, size, size * size)
+        split = (halves @ moved).reshape(count, 2, size, size, size)
+        bern = xp.moveaxis(split, 2, axis + 2).reshape(2 * count, size, size, size)
         width = width.copy()
         width[axis] *= 0.5
-        upper = lo.copy()
-        upper[:, axis] += width[axis]
-        lo = np.stack([lo, upper], axis=1).reshape(-1, 3)
+        upper = xp.copy(lo)
+        upper[:, axis] += float(width[axis])
+        lo = xp.stack([lo, upper], 1).reshape(-1, 3)
     return 0, min(lowest, float(low.min()))
 
 

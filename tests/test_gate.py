@@ -160,3 +160,47 @@ def test_check_many_certifies_what_one_at_a_time_checks_certify(rng, use_sos, mo
     assert 0 < sum(outcomes) < len(outcomes)
     if not use_sos:
         assert 0 < spent["gate"] < spent["reference"], spent
+
+
+def test_refinement_continued_on_a_torch_device_gives_the_host_verdicts(rng, monkeypatch):
+    """CertifyConfig.refine_device (planner/safety/refine_device.py): a search with more open boxes
+    than ``refine_handoff`` continues with torch (here on the CPU, the same code as on a GPU) and
+    gives the host's verdicts, margins to 1e-8, on swept arm motions near franka_hearts' hearts;
+    some searches really move (the handoff is counted) and the batch mixes verdicts. (Its speed
+    is measured by benchmarks/refine.py, on a GPU.)"""
+    import planner.safety.refine_device as refine_device
+    import scenes
+    from planner.safety.certify import CertifyConfig
+    from planner.safety.link_ellipsoids import LinkEllipsoids
+    from scenes.robots import load_robot
+
+    moved = [0]
+    original = refine_device.TorchOps.put
+
+    def counted(self, array):
+        moved[0] += 1
+        return original(self, array)
+
+    monkeypatch.setattr(refine_device.TorchOps, "put", counted)
+    scene = scenes.load("scenes/franka_hearts.usda")
+    robot = load_robot(scene.robot)
+    budget, motion = risk_budget(scene.delta, 400), MotionUncertainty.from_text(scene.motion_noise)
+    gate = CertificationGate(LinkEllipsoids(robot), None, budget, motion, 0.02)
+    host, device = (
+        Certifier(scene.obstacles, budget.delta_o, capacity=64,
+                  config=CertifyConfig(use_sos=False, refine_device=where, refine_handoff=8))
+        for where in (None, "cpu")
+    )  # fmt: skip
+    verdicts = set()
+    for _ in range(8):
+        q_now = scene.start + rng.normal(0.0, 0.3, robot.nq)
+        start = gate._start_pose(q_now, None)
+        ends = [gate.ellipsoids(q_now + 0.02 * rng.uniform(-1.5, 1.5, robot.nq), None) for _ in range(4)]
+        sweeps = (np.tile(start[0], (4, 1)), np.tile(start[1], (4, 1, 1)),
+                  np.concatenate([e[0] for e in ends]), np.concatenate([e[1] for e in ends]))  # fmt: skip
+        one, two = (c.certify_swept(*sweeps) for c in (host, device))
+        np.testing.assert_array_equal(one.verdict, two.verdict)
+        finite = np.isfinite(one.margin)
+        np.testing.assert_allclose(one.margin[finite], two.margin[finite], rtol=1e-8, atol=1e-15)
+        verdicts |= set(one.verdict.ravel().tolist())
+    assert moved[0] > 0 and CERTIFIED in verdicts and len(verdicts) > 1

@@ -152,9 +152,11 @@ class ClosedLoop:
         self.gate = None
         if gcfg.enabled:
             if certify is None:
+                on_device = gcfg.refine_on_device and str(device).startswith("cuda")
                 certify = scene_certifier(
-                    scene, device=device, use_sos=gcfg.certify_sos, refine_budget=gcfg.refine_budget
-                )
+                    scene, device=device, use_sos=gcfg.certify_sos, refine_budget=gcfg.refine_budget,
+                    refine_device=device if on_device else None,
+                )  # fmt: skip
             self.gate = CertificationGate(
                 LinkEllipsoids(self.robot),
                 certify,

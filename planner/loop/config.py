@@ -131,6 +131,10 @@ class GateConfig:
     Bernstein levels leave; a smaller budget is faster and only rejects more, never certifies
     more. Too small a budget fails plans that graze a contour (docs/benchmarks.md, "Figures
     moved from the code")."""
+    refine_on_device: bool = False
+    """On a CUDA device: continue that refinement on the GPU once a search holds more than 256
+    boxes (``CertifyConfig.refine_device``; the small searches stay on the host). Off until
+    benchmarks/refine.py has measured it on a GPU; the verdicts' soundness does not depend on it."""
     hold_tolerance: float = HOLD_TOLERANCE
     """eps [rad] of the hold sets (planner/loop/park.py): float32 rounding of the simulated state."""
 
@@ -148,6 +152,8 @@ class GateConfig:
                  self.ellipsoid_share, "a share in (0, 1)")  # fmt: skip
         if self.refine_budget is not None:
             require(int(self.refine_budget) >= 0, "gate.refine_budget", self.refine_budget, ">= 0 boxes")
+        require(isinstance(self.refine_on_device, bool), "gate.refine_on_device", self.refine_on_device,
+                "true or false")  # fmt: skip
         require(math.isfinite(self.hold_tolerance) and self.hold_tolerance > 0, "gate.hold_tolerance",
                  self.hold_tolerance, "a finite value > 0 [rad]")  # fmt: skip
 

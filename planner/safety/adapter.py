@@ -17,15 +17,25 @@ from planner.safety.certify import CERTIFIED, UNSAFE, VERDICT_NAMES, Certifier, 
 __all__ = ["scene_certifier"]
 
 
-def scene_certifier(scene, *, device: str = "cpu", use_sos: bool = True, refine_budget: int | None = None):
+def scene_certifier(
+    scene,
+    *,
+    device: str = "cpu",
+    use_sos: bool = True,
+    refine_budget: int | None = None,
+    refine_device: str | None = None,
+):
     """A gate Certifier over every obstacle of ``scene`` (see the module docstring).
 
     refine_budget: boxes of the host-side Bernstein refinement per undecided check
     (``CertifyConfig.refine_budget``; None: its default). A smaller budget only turns some
     certificates into "undecided" (rejections), never the other way: it cannot make the gate unsound.
+    refine_device: a torch device for the large refinements (``CertifyConfig.refine_device``).
     """
     certifiers: dict[tuple[float, bool], Certifier] = {}
     budget = {} if refine_budget is None else {"refine_budget": int(refine_budget)}
+    if refine_device is not None:
+        budget["refine_device"] = str(refine_device)
 
     def certifier_for(delta_o: float, sos: bool, count: int) -> Certifier:
         key = (delta_o, sos)

@@ -27,7 +27,8 @@ class BoundStage:
     """models: the obstacles; powers / warp_powers: S_j(L) tables (3 variables) on the host and
     on ``device``; capacity: ellipsoids per device batch; levels: Bernstein subdivision levels;
     refine_budget: boxes of the host refinement per check (0: off); inflate: the factor the
-    shapes are scaled by (``certify.INFLATE``)."""
+    shapes are scaled by (``certify.INFLATE``); refine_ops, refine_handoff: where a refinement
+    with more open boxes than that continues (``kernels.bounds.refine_bound``; None: the host)."""
 
     name = "bound"
 
@@ -42,10 +43,13 @@ class BoundStage:
         levels: tuple[int, ...],
         refine_budget: int,
         inflate: float,
+        refine_ops=None,
+        refine_handoff: int = 256,
     ):
         self.models, self.powers, self.warp_powers = models, powers, warp_powers
         self.capacity, self.device, self.levels = int(capacity), device, tuple(levels)
         self.refine_budget, self.inflate = int(refine_budget), float(inflate)
+        self.refine_ops, self.refine_handoff = refine_ops, int(refine_handoff)
         self._bounds: dict[int, BernsteinBounds] = {}
         #: no later stage follows (the Certifier's SOS stage is off): a pair this stage leaves
         #: undecided stays so, and a candidate with one is not certified (``Checks.candidate``)
@@ -160,7 +164,8 @@ class BoundStage:
             ok = group not in stuck
             for n in mine[np.argsort([jobs[m][2] for m in mine], kind="stable")]:
                 e, k, _, coefficients, error, degree = jobs[n]
-                verdict, value = refine_bound(coefficients, error, degree, self.refine_budget)
+                verdict, value = refine_bound(coefficients, error, degree, self.refine_budget,
+                                              ops=self.refine_ops, handoff=self.refine_handoff)  # fmt: skip
                 if verdict != 0:
                     bound[e, k] = value
                     witness[e, k] = verdict < 0

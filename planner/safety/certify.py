@@ -115,6 +115,8 @@ class CertifyConfig:
         heart: 210 x 210, slow to build and to solve; docs/benchmarks.md) are skipped
         (undecided, status "skipped"), so the planner never stalls on them.
     swept_falsify_steps: interpolated poses falsified along a swept tube.
+    refine_device: a torch device (e.g. ``cuda:0``) to continue a host refinement on once it has
+        more than ``refine_handoff`` boxes open (planner/safety/refine_device.py); None: the host.
     """
 
     boundary_points: int = 96
@@ -129,6 +131,8 @@ class CertifyConfig:
     swept_stretch: float = 0.25
     sos_max_gram: int = 120
     swept_falsify_steps: int = 9
+    refine_device: str | None = None
+    refine_handoff: int = 256
 
 
 @dataclass
@@ -208,6 +212,15 @@ def moment_factors(obstacle: UncertainObstacle):
     mean = np.array([moment(a) for a in monomials])
     gram = np.array([[moment(np.add(a, b)) for b in monomials] for a in monomials])
     return parts, mean, gram
+
+
+def _refine_ops(device: str | None):
+    """The array operations a large refinement continues with (None: the host's)."""
+    if device is None:
+        return None
+    from planner.safety.refine_device import TorchOps
+
+    return TorchOps(device)
 
 
 @functools.cache
@@ -292,6 +305,7 @@ class Certifier:
             self.stages.append(BoundStage(
                 self.models, powers, warp_powers, capacity=self.capacity, device=device,
                 levels=tuple(cfg.bound_levels), refine_budget=cfg.refine_budget, inflate=INFLATE,
+                refine_ops=_refine_ops(cfg.refine_device), refine_handoff=cfg.refine_handoff,
             ))  # fmt: skip
         self._sos = SosStage(self.models, powers, warp_powers, config=cfg.sos, max_gram=cfg.sos_max_gram,
                              inflate=INFLATE)  # fmt: skip
