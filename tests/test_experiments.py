@@ -175,7 +175,7 @@ def test_serial_grid_appends_every_run_once_and_resumes(serial_results, capsys):
         assert (
             r["commit"] and r["device"] == "cpu" and r["card"] and r["samples"] == r["parameters"]["samples"]
         )
-        assert o["steps"] <= 40 and isinstance(o["success"], bool)
+        assert o["steps"] <= 40 and isinstance(o["success"], bool) and isinstance(o["goal_certifiable"], bool)
         assert o["success"] == (o["final_goal_distance_m"] <= o["goal_radius_m"])
         assert r["seed"] == 1000 * r["task"] + r["run"]
 
@@ -302,3 +302,26 @@ def test_report_rows_follow_the_grid_not_the_finish_order(tmp_path):
         texts.append(out.read_text().split("\n## ", 1)[1])
     assert texts[0] == texts[1]
     assert texts[0].index("normal(0.2, 0.2)") < texts[0].index("normal(0.22, 0.22)") < texts[0].index("normal(0.25, 0.25)")
+
+
+def test_a_goal_that_cannot_be_held_is_recorded_and_reported(tmp_path):
+    """ur5e_rebar's old layout (forearms at +-0.2 m, no configuration at the goal can be held):
+    the grid's record says goal_certifiable false, and the report says so under its table."""
+    from test_ik_goal import _ur5e_with_forearms_at
+
+    from planner.cli import main
+    from planner.experiments.report import write_report
+
+    path = _ur5e_with_forearms_at(0.2, tmp_path)
+    spec = tmp_path / "blocked.toml"
+    spec.write_text(
+        f'name = "blocked"\ntitle = "blocked goal"\nscene = "{path.name}"\ndevice = "cpu"\n'
+        'dynamics = ["integrator"]\nruns = 1\n[tasks]\nsets = ["scene"]\n'
+        "[parameters]\nsamples = 16\nhorizon = 4\nmax_steps = 3\n"
+    )
+    results = tmp_path / "blocked.jsonl"
+    assert main(["experiment", str(spec), "--serial", "--results", str(results)]) == 0
+    assert [r["outcome"]["goal_certifiable"] for r in read_results(results)] == [False]
+    out = tmp_path / "report.md"
+    write_report([str(results)], str(out))
+    assert "**goal not certifiable**" in out.read_text() and "for task(s) 0" in out.read_text()

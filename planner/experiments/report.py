@@ -254,6 +254,13 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
                 counts[r["task"]][1] += 1
             text = " ".join(f"{k}:{s}/{n}" for k, (s, n) in sorted(counts.items()))
             lines.append(f"- success per task, {_group_label(dynamics, sweep, value)}: {text}")
+        blocked = sorted({r["task"] for r in records if r["task_set"] == task_set
+                          and r["outcome"].get("goal_certifiable") is False})  # fmt: skip
+        if blocked:
+            lines.append(
+                f"- **goal not certifiable** (no configuration in the goal sphere could be certified for holding, "
+                f"`riskmppi plan`'s check) for task(s) {', '.join(map(str, blocked))}: those runs could only end short of it"
+            )
         lines.append("")
     for path in _plots(name, records, groups, sweep, table, figures_dir):
         figures.append(str(path))

@@ -522,10 +522,18 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
         if loop.gate is not None:
             shared["certify"] = loop.gate.certify
         cache["shared"][shared_key] = shared
+    # plan's check (planner/commands/plan.py): can a configuration in the goal sphere be held at
+    # all? A "no" explains a run that ends short of the goal; once per goal and setting
+    goal_key = json.dumps([shared_key, [float(v) for v in run["goal_position"]]])
+    goals = cache.setdefault("goal_certifiable", {})
+    if goal_key not in goals:
+        q_goal = loop.selector.goal_configuration(loop.start, scene.goal_radius)[0] if loop.gate else None
+        goals[goal_key] = None if loop.gate is None else q_goal is not None
     try:
         outcome = loop.run().outcome
     except StartNotHoldable as refusal:  # a stop of this run, recorded like any other outcome
         outcome = refused_outcome(str(refusal))
+    outcome["goal_certifiable"] = goals[goal_key]
     wall = time.perf_counter() - wall
     if "environment" not in cache:
         cache["environment"] = environment(device)
