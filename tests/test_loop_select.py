@@ -434,3 +434,49 @@ def test_joints_too_slow_to_cancel_the_noise_mean_are_named():
     message = str(error.value)
     assert all(n in message for n in weak) and not any(n in message for n in names if n not in weak)
     assert not loop.selector.holdable(np.array(READY))
+
+
+def test_held_reoptimizations_shortens_the_cascade_only_after_a_hold():
+    """SelectConfig.held_reoptimizations = 0: a step that follows a hold checks u* once (no
+    re-optimisations; alternatives off here), the other steps up to 1 + max_reoptimizations
+    times, and every applied command is still certified (random ball scenes where the arm holds,
+    as in the property test above)."""
+    rng = np.random.default_rng(20261216)
+    calls, after_hold, other = [], [], []
+    seen_hold = 0
+    trial = 0
+    while trial < 3:
+        scene = _random_scene(rng)
+        cfg = ClosedLoopConfig(
+            mppi=MPPIConfig(sample_count=32, horizon=8, temperature=0.05, init_std=0.8),
+            collision=CollisionConfig(enabled=False),
+            select=SelectConfig(max_reoptimizations=3, alternatives=0, held_reoptimizations=0),
+            run=RunConfig(max_steps=30, audit_draws=50),
+        ).seeded(trial)
+        loop = ClosedLoop(scene, cfg)
+        selector = loop.selector
+        check, select = selector.check_command, selector.select
+
+        def counting_check(*args, **kwargs):
+            calls[-1] += 1
+            return check(*args, **kwargs)
+
+        def counting_select(*args, **kwargs):
+            streak = selector.hold_streak
+            calls.append(0)
+            decision = select(*args, **kwargs)
+            (after_hold if streak > 0 else other).append(calls[-1])
+            return decision
+
+        selector.check_command, selector.select = counting_check, counting_select
+        try:
+            result = loop.run()
+        except StartNotHoldable:
+            continue
+        trial += 1
+        assert result.outcome["uncertified_commands"] == 0
+        seen_hold += result.outcome["holds"]
+    assert seen_hold > 0 and after_hold and max(after_hold) <= 1
+    assert max(other) <= 4 and max(other) > 1  # the full cascade still runs when not held
+    with pytest.raises(InputError, match="select.held_reoptimizations = -1"):
+        SelectConfig(held_reoptimizations=-1)

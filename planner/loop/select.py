@@ -140,6 +140,10 @@ class SelectConfig:
 
     max_reoptimizations: int = 3
     """Re-optimisations after a rejection before the alternatives (Algorithm 1, lines 10-12)."""
+    held_reoptimizations: int | None = None
+    """Re-optimisations when the previous step held (None: ``max_reoptimizations``): after a hold
+    the cascade rarely finds a certified command (docs/benchmarks.md, "Where a held step's
+    candidates go"), and each rejected candidate may cost a whole refinement budget."""
     alternatives: int = 4
     """First commands of this many lowest-cost samples tried after the re-optimisations."""
     reoptimize_iterations: int = 1
@@ -214,6 +218,8 @@ class SelectConfig:
         self.recovery = Recovery.parse(self.recovery)
         for name, low in _INTEGER_MINIMUMS.items():
             check_integer(f"select.{name}", getattr(self, name), low)
+        if self.held_reoptimizations is not None:
+            check_integer("select.held_reoptimizations", self.held_reoptimizations, 0)
         require(isinstance(self.stall_configuration, (bool, np.bool_)), "select.stall_configuration",
                 self.stall_configuration, "true or false")  # fmt: skip
         for name, (low, high, low_open, unit) in _REAL_RANGES.items():
@@ -451,12 +457,15 @@ class CommandSelector:
                 hold_reaches = True
         rejected = 0
         candidate = mppi.command
-        for attempt in range(cfg.max_reoptimizations + 1):
+        tries = cfg.max_reoptimizations
+        if self.hold_streak > 0 and cfg.held_reoptimizations is not None:
+            tries = cfg.held_reoptimizations
+        for attempt in range(tries + 1):
             verdict, hold = self.check_command(state, q_now, candidate, timer)
             if verdict.certified:
                 return self._plan(candidate, verdict, hold, rejected, tube_exit)
             rejected += 1
-            if attempt == cfg.max_reoptimizations:
+            if attempt == tries:
                 break
             rejection.reject(candidate)
             t0 = time.perf_counter()
