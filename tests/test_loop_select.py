@@ -457,14 +457,14 @@ def test_held_reoptimizations_shortens_the_cascade_only_after_a_hold():
         selector = loop.selector
         check, select = selector.check_command, selector.select
 
-        def counting_check(*args, **kwargs):
+        def counting_check(*args, _check=check, **kwargs):
             calls[-1] += 1
-            return check(*args, **kwargs)
+            return _check(*args, **kwargs)
 
-        def counting_select(*args, **kwargs):
-            streak = selector.hold_streak
+        def counting_select(*args, _selector=selector, _select=select, **kwargs):
+            streak = _selector.hold_streak
             calls.append(0)
-            decision = select(*args, **kwargs)
+            decision = _select(*args, **kwargs)
             (after_hold if streak > 0 else other).append(calls[-1])
             return decision
 
