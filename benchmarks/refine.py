@@ -22,6 +22,8 @@ import platform
 import statistics
 import time
 
+from planner.commands import non_negative_int, positive_int
+from planner.device import resolve_device
 from planner.errors import exit_with_user_errors
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -59,11 +61,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu", help="torch device of the continuation (cpu | cuda | cuda:K)")
     parser.add_argument("--scene", default=str(ROOT / "scenes" / "franka_hearts.usda"))
-    parser.add_argument("--samples", type=int, default=50)
-    parser.add_argument("--steps", type=int, default=40)
-    parser.add_argument("--handoff", type=int, default=256, help="open boxes before a search moves")
-    parser.add_argument("--repeat", type=int, default=1, help="timed passes over the recorded searches")
+    parser.add_argument("--samples", type=positive_int, default=50)
+    parser.add_argument("--steps", type=positive_int, default=40)
+    parser.add_argument("--handoff", type=non_negative_int, default=256, help="open boxes before a search moves")
+    parser.add_argument("--repeat", type=positive_int, default=1, help="timed passes over the recorded searches")
     args = parser.parse_args()
+    args.device = resolve_device(args.device)  # an InputError naming a device that is not there
 
     import torch
 
@@ -78,7 +81,7 @@ def main() -> None:
         refine_bound(c, e, d, b, ops=ops, handoff=0)
     per = {v: ([], []) for v in NAMES}
     agree = True
-    for _ in range(max(1, args.repeat)):
+    for _ in range(args.repeat):
         for c, e, d, b in jobs:
             t = time.perf_counter()
             host = refine_bound(c, e, d, b)
