@@ -300,15 +300,15 @@ def _check_goal_in_reach(scene, goal) -> None:
 
 def _check_goal_certifiable(loop) -> bool | None:
     """Whether some configuration with the end effector in the goal sphere can be certified for
-    holding (``CommandSelector.goal_configuration``; None with the gate off). When none of the
+    holding (``ClosedLoop.goal_check``; None with the gate off). When none of the
     IK solutions tried can, warn on stderr: the run can then only end short of the goal."""
-    if loop.gate is None:
+    check = loop.goal_check()
+    if check is None:
         return None
-    radius = loop.scene.goal_radius
-    q, found, clear = loop.selector.goal_configuration(loop.start, radius)
+    q, found, clear = check
     if q is None:
         print(
-            f"WARNING: none of {clear} configurations with the end effector within {radius:g} m of the goal "
+            f"WARNING: none of {clear} configurations with the end effector within {loop.scene.goal_radius:g} m of the goal "
             f"and clear of the risk contours ({found} IK solutions) could be certified for holding: the goal "
             "is likely outside the certified set (obstacles closer than the inflated links fit); the run will "
             "probably end short of it. Move the goal or the obstacles, or lower the motion noise.",

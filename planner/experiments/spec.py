@@ -527,8 +527,8 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
     goal_key = json.dumps([shared_key, [float(v) for v in run["goal_position"]]])
     goals = cache.setdefault("goal_certifiable", {})
     if goal_key not in goals:
-        q_goal = loop.selector.goal_configuration(loop.start, scene.goal_radius)[0] if loop.gate else None
-        goals[goal_key] = None if loop.gate is None else q_goal is not None
+        check = loop.goal_check()
+        goals[goal_key] = None if check is None else check[0] is not None
     try:
         outcome = loop.run().outcome
     except StartNotHoldable as refusal:  # a stop of this run, recorded like any other outcome

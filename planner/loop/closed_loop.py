@@ -229,6 +229,15 @@ class ClosedLoop:
         q_next = nxt[:nq].double().cpu().numpy()
         return q_next, None if spread is None else spread.double().cpu().numpy()
 
+    def goal_check(self) -> tuple[np.ndarray | None, int, int] | None:
+        """Before a run: can a configuration with the end effector in the goal sphere be certified
+        for holding? ``CommandSelector.goal_configuration`` from the start: (configuration or
+        None, IK solutions, clear ones); None with the gate off (``riskmppi plan`` warns on a None
+        configuration, the experiment records report it)."""
+        if self.gate is None:
+            return None
+        return self.selector.goal_configuration(self.start, self.scene.goal_radius)
+
     def run(self, max_steps: int | None = None) -> RunResult:
         """Drive the arm from the start until success, the step budget or a STOP; returns RunResult.
 

@@ -346,11 +346,15 @@ class CommandSelector:
         if self.gate is None or self.risk is None:
             return None, 0, 0
         robot = self.gate.links.robot
-        goal = (self._goal if self._goal is not None else self.cost.goal_position).double().cpu().numpy()
+        goal = self._final_goal().double().cpu().numpy()
         return holdable_goal_configuration(
             self.gate.links, self.risk, goal, q_start, robot.lower, robot.upper, self.gate.budget.delta_o,
             self.holdable, np.random.default_rng(seed), tolerance=float(radius), seeds=seeds, limit=limit,
         )  # fmt: skip
+
+    def _final_goal(self) -> torch.Tensor:
+        """(3,) the task's goal position [m]: the cost's, or the one a sub-goal has set aside."""
+        return self._goal if self._goal is not None else self.cost.goal_position
 
     def _weak_joints(self) -> str | None:
         """Why no park can be held, or None: the hold command at the park itself is u = -E[w], so a
@@ -584,7 +588,7 @@ class CommandSelector:
             self._progress.clear()
             return
         position, _ = self.cost.kinematics(here)
-        goal = self._goal if self._goal is not None else self.cost.goal_position
+        goal = self._final_goal()
         self._progress.append(float((position[0] - goal.to(position.dtype)).norm()))
         if len(self._progress) == self._progress.maxlen:
             if self._progress[0] - min(self._progress) < cfg.stall_progress:
@@ -657,7 +661,7 @@ class CommandSelector:
         if self.risk is None or self.gate is None:
             return False
         robot = self.gate.links.robot
-        goal = (self._goal if self._goal is not None else self.cost.goal_position).double().cpu().numpy()
+        goal = self._final_goal().double().cpu().numpy()
         path = find_goal_path(
             self.gate.links, self.risk, goal, q_now, robot.lower, robot.upper, self.gate.budget.delta_o,
             self._rng, seeds=cfg.configuration_seeds, spread=cfg.configuration_spread,
@@ -697,7 +701,7 @@ class CommandSelector:
             return False
         here = torch.as_tensor(q_now[None], dtype=torch.float32, device=self.device)
         ee = self.cost.kinematics(here)[0][0].double().cpu().numpy()
-        goal = (self._goal if self._goal is not None else self.cost.goal_position).double().cpu().numpy()
+        goal = self._final_goal().double().cpu().numpy()
         target = find_waypoint(self.risk, ee, goal, self.gate.budget.delta_o, self._rng,
                                candidates=cfg.waypoint_candidates, reach=cfg.waypoint_reach,
                                clearance=cfg.waypoint_clearance)  # fmt: skip
@@ -714,7 +718,7 @@ class CommandSelector:
         here = torch.as_tensor(q_now[None], dtype=torch.float32, device=self.device)
         position, _ = self.cost.kinematics(here)
         ee = position[0].double().cpu().numpy()
-        goal = (self._goal if self._goal is not None else self.cost.goal_position).double().cpu().numpy()
+        goal = self._final_goal().double().cpu().numpy()
         line = (goal - ee) / max(np.linalg.norm(goal - ee), 1e-9)
         side = self._rng.normal(size=3)
         side -= side.dot(line) * line
