@@ -46,10 +46,9 @@ def scene_certifier(
 
     def run(certifier: Certifier, centres, axes, start, groups: int, first: bool):
         # the gate needs only whether each candidate is certified in full (Checks.candidate)
-        if start is None:
-            return certifier.certify_checks(poses=(centres, axes), candidates=groups, first_certified=first)
-        sweeps = (start[0], start[1], centres, axes)
-        return certifier.certify_checks(sweeps=sweeps, candidates=groups, first_certified=first)
+        poses = (centres, axes) if start is None else None
+        sweeps = None if start is None else (start[0], start[1], centres, axes)
+        return certifier.certify_checks(poses=poses, sweeps=sweeps, candidates=groups, first_certified=first)
 
     def certify(
         centres: np.ndarray, axes: np.ndarray, start, delta_o: float, groups: int = 1, first: bool = False
