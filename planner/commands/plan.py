@@ -305,11 +305,14 @@ def _check_goal_certifiable(loop) -> bool | None:
     check = loop.goal_check()
     if check is None:
         return None
+    from planner.loop.select import GOAL_CHECK_TRIES
+
     q, found, clear = check
     if q is None:
         print(
-            f"WARNING: none of {clear} configurations with the end effector within {loop.scene.goal_radius:g} m of the goal "
-            f"and clear of the risk contours ({found} IK solutions) could be certified for holding: the goal "
+            f"WARNING: none of the {min(clear, GOAL_CHECK_TRIES)} configurations tried (of {clear} with the end "
+            f"effector within {loop.scene.goal_radius:g} m of the goal and clear of the risk contours, {found} IK "
+            "solutions) could be certified for holding: the goal "
             "is likely outside the certified set (obstacles closer than the inflated links fit); the run will "
             "probably end short of it. Move the goal or the obstacles, or lower the motion noise.",
             file=sys.stderr,

@@ -226,6 +226,9 @@ class SelectConfig:
             check_real(f"select.{name}", getattr(self, name), low, high, low_open=low_open, unit=unit)
 
 
+#: clear IK configurations at the goal that ``CommandSelector.goal_configuration`` tries for holding
+GOAL_CHECK_TRIES = 8
+
 _INTEGER_MINIMUMS = {
     "max_reoptimizations": 0, "alternatives": 0, "recover_after": 0, "retreat_parks": 0, "subgoal_steps": 0,
     "stall_steps": 0, "waypoint_steps": 0, "configuration_steps": 0, "reoptimize_iterations": 1,
@@ -338,8 +341,8 @@ class CommandSelector:
         """Whether the gate certifies q (nq,) [rad] for holding (what ``reset`` requires of a start)."""
         return not self._weak_joints() and self.certify_hold(self.hold_set(q)).certified
 
-    def goal_configuration(self, q_start: np.ndarray, radius: float, *, seeds: int = 64, limit: int = 8,
-                           seed: int = 0):  # fmt: skip
+    def goal_configuration(self, q_start: np.ndarray, radius: float, *, seeds: int = 64,
+                           limit: int = GOAL_CHECK_TRIES, seed: int = 0):  # fmt: skip
         """``holdable_goal_configuration`` for this selector's goal, IK seeded around q_start
         (nq,) [rad]: (configuration or None, IK solutions, clear ones). Without a gate or a risk
         field: (None, 0, 0)."""
