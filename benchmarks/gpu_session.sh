@@ -8,7 +8,8 @@
 # Parts: quick (the minimum when device time is short: the replanning rate at N = 1000, H = 15 with
 # contact + risk + gate, the risk cost for 15,000 states, the refinement on the device), speed (issues 11 and 16: replanning
 # rate, risk cost, peers, CUDA tests), tasks (issue 11: the through-obstacles protocol), table2
-# (issue 14: the experiment harness, resumable).
+# (issue 14: the experiment harness, resumable), units (issue 11's protocol at N = 1000 with R runs
+# per task, as parallel processes over (scene, dynamics, tasks) units; resumable on a warm machine).
 #
 # Run it from a committed snapshot, not the live working tree (others edit it while a call runs):
 # carry `git archive --format=tar.gz -o .devcarry/d/repo.tar.gz HEAD` in the fourth call and
@@ -60,8 +61,41 @@ table2)
   step table2 "${TABLE_LIMIT:-540}" $py -m planner.cli experiment experiments/specs/table2.toml --device cuda \
     --serial --results "$out/table2.jsonl" ${TABLE_ARGS:-}
   ;;
+units)
+  # issue 11: 4 scenes x {integrator, rmdesko} x 10 through-obstacles tasks x ${RUNS:-3} runs, as
+  # units of a few tasks each, ${JOBS:-14} processes at once (one thread each); a unit's JSON lands
+  # in $RESULTS (kept on the warm machine: a later call skips finished units) and is copied to $out
+  results=${RESULTS:-/tmp/units}
+  mkdir -p "$results"
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+  list=()
+  for scene in franka_hearts_narrow franka_hearts; do  # the wedging scenes first: they take longest
+    for dyn in integrator rmdesko; do
+      for only in 0,1 2,3 4,5 6,7 8,9; do list+=("$scene $dyn $only"); done
+    done
+  done
+  for scene in ur5e_rebar sphere_radius; do
+    for dyn in integrator rmdesko; do list+=("$scene $dyn 0,1,2,3,4" "$scene $dyn 5,6,7,8,9"); done
+  done
+  unit() {  # unit SCENE DYNAMICS TASKS
+    local name="$1-$2-${3//,/_}"
+    [ -f "$results/$name.json" ] && return 0
+    OMP_NUM_THREADS=1 $py benchmarks/tasks.py --scene "scenes/$1.usda" --device "$device" --dynamics "$2" \
+      --through-obstacles --tasks 10 --runs "${RUNS:-3}" --samples "${SAMPLES:-1000}" --steps "${STEPS:-200}" --only "$3" \
+      --json "$results/$name.json.part" >"$results/$name.log" 2>&1 && mv "$results/$name.json.part" "$results/$name.json"
+  }
+  export -f unit
+  device=${DEVICE:-cuda}
+  export results py device RUNS SAMPLES STEPS OMP_NUM_THREADS
+  printf '%s\n' "${list[@]}" | timeout "${UNITS_LIMIT:-540}" xargs -P "${JOBS:-14}" -L 1 bash -c 'unit $0 $1 $2'
+  echo "exit $? after $SECONDS s; finished units: $(ls "$results"/*.json 2>/dev/null | wc -l) of ${#list[@]}"
+  cp "$results"/*.json "$results"/*.log "$out"/ 2>/dev/null
+  for log in "$results"/*.log; do  # per unit: runs reached, failed
+    echo "$(basename "$log" .log): $(grep -c ': reached in' "$log") reached, $(grep -c ': FAILED' "$log") failed"
+  done
+  ;;
 *)
-  echo "unknown part $part: quick | speed | tasks | table2" >&2
+  echo "unknown part $part: quick | speed | tasks | table2 | units" >&2
   exit 2
   ;;
 esac
