@@ -174,14 +174,19 @@ def test_gated_run_on_franka_hearts_passes_between_the_hearts_to_the_goal(scenes
     assert a["ee"][:, 0].max() >= hearts_x and abs(a["ee"][crossing, 1]) < 0.1
 
 
-@pytest.mark.parametrize("mode", ["declared", "model"])
-def test_gate_prediction_of_a_learned_backend(mode, sphere_scene):
+@pytest.mark.parametrize(
+    "backend, mode",
+    [("rmdesko", "declared"), ("rmdesko", "model"), ("lstm", "declared"), ("transformer", "declared")],
+)
+def test_gate_prediction_of_a_learned_backend(backend, mode, sphere_scene):
     """By default the gate certifies the nominal motion under the declared noise, not the learned
-    model's (uncalibrated) spread; ``model`` passes the model's mean and spread through."""
-    pytest.importorskip("planner.dynamics.learned")
+    model's prediction: neither its (uncalibrated) spread nor, for a deterministic model (LSTM,
+    Transformer: no spread), its mean (the GPU Table II run of 2026-12-21 found 183-487 tube exits
+    per 10 runs with those two when their mean was certified); ``model`` passes RM-DeSKO's mean
+    and spread through."""
     cfg = ClosedLoopConfig(
         mppi=MPPIConfig(sample_count=16, horizon=5),
-        dynamics=DynamicsConfig(backend="rmdesko", gate_prediction=mode),
+        dynamics=DynamicsConfig(backend=backend, gate_prediction=mode),
         run=RunConfig(max_steps=1),
     )
     loop = ClosedLoop(sphere_scene, cfg)
@@ -201,3 +206,17 @@ def test_bad_gate_prediction_is_refused():
         InputError, match=r"dynamics.gate_prediction = 'guess': expected one of declared, model"
     ):
         DynamicsConfig(gate_prediction="guess")
+
+
+def test_deterministic_learned_backend_stays_in_its_tube(sphere_scene):
+    """Closed loop with the LSTM backend (no spread): the observed state stays inside the hold set
+    the gate certified (a tube exit has probability <= Delta_ell per step, ~1e-4 here), where
+    certifying the model's mean instead left it on most steps."""
+    cfg = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=32, horizon=5),
+        dynamics=DynamicsConfig(backend="lstm"),
+        run=RunConfig(max_steps=25, audit_draws=0),
+    )
+    out = ClosedLoop(sphere_scene, cfg).run().outcome
+    assert out["steps"] >= 10 and out["uncertified_commands"] == 0, out
+    assert out["tube_exits"] == 0, out

@@ -50,6 +50,7 @@ from planner.costs.collision import CollisionSum
 from planner.costs.contact import NewtonContactCost
 from planner.costs.risk import RiskContourCost
 from planner.costs.terms import PlannerCost, WarpEndEffector
+from planner.dynamics.learned import LEARNED_MODELS
 from planner.dynamics.rollout import make_rollout
 from planner.dynamics.simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
 from planner.errors import InputError
@@ -147,6 +148,8 @@ class ClosedLoop:
             robot=self.robot,
             weights=cfg.dynamics.weights,
         )
+        #: a learned rollout model: the gate certifies the declared motion, not its prediction (``_predict``)
+        self.learned = cfg.dynamics.backend.strip().lower() in LEARNED_MODELS
         self.mppi = MPPI(mcfg, self.rollout, self.cost, velocity_limit=velocity_limit.to(device))
         self.simulation = ArmSimulation(nq, 1, sim_cfg, robot=self.robot, device=device)
         self.gate = None
@@ -221,9 +224,11 @@ class ClosedLoop:
         command = self.mppi.command if command is None else command
         nxt, spread = self.rollout.predict(state, command)
         nq = self.robot.nq
-        if spread is not None and self.config.dynamics.gate_prediction is GatePrediction.DECLARED:
-            # a learned model's spread carries no proved coverage: certify the nominal motion under
-            # the declared noise instead (the gate adds dt E[w] and inflates for dt std(w))
+        if self.learned and self.config.dynamics.gate_prediction is GatePrediction.DECLARED:
+            # a learned model's mean and spread carry no proved coverage (a deterministic one, e.g.
+            # the LSTM or the Transformer, has no spread at all, but its mean is no better): certify
+            # the nominal motion under the declared noise instead (the gate adds dt E[w] and
+            # inflates for dt std(w)), the model the Delta_ell containment bound is proved for
             q_next = (state[:nq] + self.config.mppi.dt * command).double().cpu().numpy()
             return q_next, None
         q_next = nxt[:nq].double().cpu().numpy()
