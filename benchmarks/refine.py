@@ -4,7 +4,7 @@
                                 [--repeat 1] [--scene scenes/franka_hearts.usda]
 
 The refinements (``kernels.bounds.refine_bound``: the branch and bound of the pairs the fixed
-Bernstein levels leave) are recorded from a closed loop on the CPU that wedges: the scene's first
+Bernstein levels leave) are recorded from a closed loop on ``--device`` that wedges: the scene's first
 through-obstacles task (``generate_tasks(..., through_obstacles=True)``, seed 0), ``--samples`` N,
 ``--steps`` control steps, the gate as in ``riskmppi plan``. Each recorded search then runs twice
 in this process: on the host, and with ``ops=TorchOps(--device)`` (planner/safety/refine_device.py),
@@ -30,8 +30,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 NAMES = {1: "certified", -1: "witness (q < 0)", 0: "undecided (budget)"}
 
 
-def record(scene_path: str, samples: int, steps: int) -> list[tuple]:
-    """(coefficients, error, degree, budget) of every refinement of the wedging run."""
+def record(scene_path: str, samples: int, steps: int, device: str) -> list[tuple]:
+    """(coefficients, error, degree, budget) of every refinement of the wedging run, the closed
+    loop on ``device`` (the benchmark's: a GPU machine may have no CPU compiler for Warp)."""
     import planner.safety.bound_stage as bound_stage
     import scenes
     from planner.loop.closed_loop import ClosedLoop
@@ -51,7 +52,7 @@ def record(scene_path: str, samples: int, steps: int) -> list[tuple]:
 
     bound_stage.refine_bound = recorded
     try:
-        ClosedLoop(scene, config, device="cpu", start=task.start, goal=task.goal_position).run()
+        ClosedLoop(scene, config, device=device, start=task.start, goal=task.goal_position).run()
     finally:
         bound_stage.refine_bound = original
     return jobs
@@ -74,7 +75,7 @@ def main() -> None:
     from planner.safety.refine_device import TorchOps
 
     t0 = time.perf_counter()
-    jobs = record(args.scene, args.samples, args.steps)
+    jobs = record(args.scene, args.samples, args.steps, args.device)
     recorded_s = time.perf_counter() - t0
     ops = TorchOps(args.device)
     for c, e, d, b in jobs[:3]:  # warm-up: the device's context and kernels
@@ -94,7 +95,7 @@ def main() -> None:
     hardware = torch.cuda.get_device_name(0) if args.device.startswith("cuda") else platform.processor() or "cpu"
     print(
         f"scene {pathlib.Path(args.scene).name}, first through-obstacles task, N = {args.samples}, {args.steps} steps "
-        f"(recorded on the CPU in {recorded_s:.1f} s): {len(jobs)} refinements; continuation on {args.device} "
+        f"(recorded on {args.device} in {recorded_s:.1f} s): {len(jobs)} refinements; continuation on {args.device} "
         f"({hardware}) past {args.handoff} boxes; torch {torch.__version__}"
     )
     print()
