@@ -64,7 +64,9 @@ table2)
 units)
   # issue 11: 4 scenes x {integrator, rmdesko} x 10 through-obstacles tasks x ${RUNS:-3} runs, as
   # units of a few tasks each, ${JOBS:-14} processes at once (one thread each); a unit's JSON lands
-  # in $RESULTS (kept on the warm machine: a later call skips finished units) and is copied to $out
+  # in $RESULTS (kept on the warm machine: a later call skips finished units; a unit cut off by the time
+  # limit starts again from its first run), all of them in $out/units.tar.gz; merge them with
+  # benchmarks/merge_tasks.py
   results=${RESULTS:-/tmp/units}
   mkdir -p "$results"
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
@@ -89,7 +91,7 @@ units)
   export results py device RUNS SAMPLES STEPS OMP_NUM_THREADS
   printf '%s\n' "${list[@]}" | timeout "${UNITS_LIMIT:-540}" xargs -P "${JOBS:-14}" -L 1 bash -c 'unit $0 $1 $2'
   echo "exit $? after $SECONDS s; finished units: $(ls "$results"/*.json 2>/dev/null | wc -l) of ${#list[@]}"
-  cp "$results"/*.json "$results"/*.log "$out"/ 2>/dev/null
+  tar czf "$out/units.tar.gz" -C "$results" .  # one file: the device tool returns only a few files per call
   for log in "$results"/*.log; do  # per unit: runs reached, failed
     echo "$(basename "$log" .log): $(grep -c ': reached in' "$log") reached, $(grep -c ': FAILED' "$log") failed"
   done
