@@ -220,3 +220,26 @@ def test_deterministic_learned_backend_stays_in_its_tube(sphere_scene):
     out = ClosedLoop(sphere_scene, cfg).run().outcome
     assert out["steps"] >= 10 and out["uncertified_commands"] == 0, out
     assert out["tube_exits"] == 0, out
+
+
+def test_newton_rollouts_certify_the_simulated_robots_motion(sphere_scene):
+    """With Newton rollouts and the (default) integrator robot the gate certifies q + dt u, the
+    robot's nominal step, not Newton's velocity-drive response (which lags it: the H100 Table II
+    run of 2026-12-21 had 3 tube exits in 28 steps that way); the observed state stays in its
+    certified hold set."""
+    cfg = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=16, horizon=4),
+        dynamics=DynamicsConfig(backend="newton"),
+        run=RunConfig(max_steps=12, audit_draws=0),
+    )
+    loop = ClosedLoop(sphere_scene, cfg)
+    state = torch.zeros(14)
+    state[:7] = torch.tensor(sphere_scene.start, dtype=torch.float32)
+    command = torch.full((7,), 0.3)
+    q_next, spread = loop._predict(state, command)
+    assert spread is None
+    np.testing.assert_allclose(q_next, sphere_scene.start + cfg.mppi.dt * 0.3, atol=1e-6)
+    newton_q = loop.rollout.predict(state, command)[0][:7].double().numpy()
+    assert np.abs(newton_q - q_next).max() > 1e-4  # the two models differ: the test can tell them apart
+    out = loop.run().outcome
+    assert out["uncertified_commands"] == 0 and out["tube_exits"] == 0, out

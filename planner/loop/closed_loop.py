@@ -221,18 +221,24 @@ class ClosedLoop:
     def _predict(
         self, state: torch.Tensor, command: torch.Tensor | None = None
     ) -> tuple[np.ndarray, np.ndarray | None]:
+        """What the gate certifies the next step for: (q_next (nq,) [rad], spread (nq,) or None).
+
+        The nominal motion of the simulated robot (``run.simulation.backend``) under the declared
+        noise, the model the Delta_ell containment bound is proved for: q + dt u for the integrator
+        robot, whatever the rollout model (a learned model's mean and spread carry no proved
+        coverage, and a deterministic one, e.g. the LSTM or the Transformer, has no spread but its
+        mean is no better; Newton rollouts lag a velocity step that the integrator robot does not);
+        the Newton rollout's own step for a Newton robot. ``dynamics.gate_prediction = model`` with a
+        learned backend: the model's mean and spread (the paper's Algorithm 1, line 9). The gate
+        adds dt E[w] and inflates for dt std(w)."""
         command = self.mppi.command if command is None else command
-        nxt, spread = self.rollout.predict(state, command)
         nq = self.robot.nq
-        if self.learned and self.config.dynamics.gate_prediction is GatePrediction.DECLARED:
-            # a learned model's mean and spread carry no proved coverage (a deterministic one, e.g.
-            # the LSTM or the Transformer, has no spread at all, but its mean is no better): certify
-            # the nominal motion under the declared noise instead (the gate adds dt E[w] and
-            # inflates for dt std(w)), the model the Delta_ell containment bound is proved for
-            q_next = (state[:nq] + self.config.mppi.dt * command).double().cpu().numpy()
-            return q_next, None
-        q_next = nxt[:nq].double().cpu().numpy()
-        return q_next, None if spread is None else spread.double().cpu().numpy()
+        if self.learned and self.config.dynamics.gate_prediction is GatePrediction.MODEL:
+            nxt, spread = self.rollout.predict(state, command)
+            return nxt[:nq].double().cpu().numpy(), None if spread is None else spread.double().cpu().numpy()
+        if not self.learned and self.simulation_config.backend == "newton":
+            return self.rollout.predict(state, command)[0][:nq].double().cpu().numpy(), None
+        return (state[:nq] + self.config.mppi.dt * command).double().cpu().numpy(), None
 
     def goal_check(self) -> tuple[np.ndarray | None, int, int] | None:
         """Before a run: can a configuration with the end effector in the goal sphere be certified

@@ -100,7 +100,8 @@ class DynamicsConfig:
     q + dt u under the scene's declared motion-noise distribution, the model the Delta_ell
     containment bound is proved for) or ``model`` (the learned model's own mean and spread, the
     paper's Algorithm 1 line 9; RM-DeSKO's spread is not calibrated, docs/learned_dynamics.md, so
-    the containment bound then rests on the model). Nominal backends always use the declared noise."""
+    the containment bound then rests on the model). Nominal backends always use the declared noise
+    (the simulated robot's nominal step: ``ClosedLoop._predict``)."""
 
     def __post_init__(self):
         require(self.backend in DYNAMICS_BACKENDS, "dynamics.backend", self.backend,
