@@ -8,7 +8,7 @@
 # Parts: quick (the minimum when device time is short: the replanning rate at N = 1000, H = 15 with
 # contact + risk + gate, the risk cost for 15,000 states, the refinement on the device), speed (issues 11 and 16: replanning
 # rate, risk cost, peers, CUDA tests), tasks (issue 11: the through-obstacles protocol), table2
-# (issue 14: the experiment harness, resumable), units (issue 11's protocol at N = 1000 with R runs
+# (issue 14: an experiment grid in parallel shards, resumable), units (issue 11's protocol at N = 1000 with R runs
 # per task, as parallel processes over (scene, dynamics, tasks) units; resumable on a warm machine).
 #
 # Run it from a committed snapshot, not the live working tree (others edit it while a call runs):
@@ -57,9 +57,25 @@ tasks)
   done
   ;;
 table2)
-  [ -f experiments/results/table2.jsonl ] && cp experiments/results/table2.jsonl "$out/table2.jsonl"
-  step table2 "${TABLE_LIMIT:-540}" $py -m planner.cli experiment experiments/specs/table2.toml --device cuda \
-    --serial --results "$out/table2.jsonl" ${TABLE_ARGS:-}
+  # issue 14: a spec's grid (SPEC, default table2) in ${JOBS:-14} shards at once (--shard I/N, one
+  # thread each; no Ray on the device), resuming from the committed results file and from what
+  # earlier calls on this warm machine left in $RESULTS; every shard's file in $out/SPEC.tar.gz.
+  # Back here: cat them onto experiments/results/SPEC.jsonl (the runs' ids are unique).
+  spec=${SPEC:-table2}
+  results=${RESULTS:-/tmp/$spec}
+  jobs=${JOBS:-14}
+  mkdir -p "$results"
+  skip=()
+  [ -f "experiments/results/$spec.jsonl" ] && skip=(--skip "experiments/results/$spec.jsonl")
+  for ((i = 0; i < jobs; i++)); do
+    OMP_NUM_THREADS=1 timeout "${TABLE_LIMIT:-540}" $py -m planner.cli experiment "experiments/specs/$spec.toml" \
+      --device "${DEVICE:-cuda}" --serial --threads 1 --shard "$i/$jobs" --results "$results/$spec-$i.jsonl" "${skip[@]}" \
+      ${TABLE_ARGS:-} >"$results/$spec-$i.log" 2>&1 &
+  done
+  wait
+  echo "after $SECONDS s: $(cat "$results"/*.jsonl 2>/dev/null | wc -l) runs in $results"
+  tail -qn 1 "$results"/*.log
+  tar czf "$out/$spec.tar.gz" -C "$results" .
   ;;
 units)
   # issue 11: 4 scenes x {integrator, rmdesko} x 10 through-obstacles tasks x ${RUNS:-3} runs, as
@@ -83,7 +99,7 @@ units)
     local name="$1-$2-${3//,/_}"
     [ -f "$results/$name.json" ] && return 0
     OMP_NUM_THREADS=1 $py benchmarks/tasks.py --scene "scenes/$1.usda" --device "$device" --dynamics "$2" \
-      --through-obstacles --tasks 10 --runs "${RUNS:-3}" --samples "${SAMPLES:-1000}" --steps "${STEPS:-200}" --only "$3" \
+      --through-obstacles --tasks 10 --runs "${RUNS:-3}" --samples "${SAMPLES:-1000}" --steps "${STEPS:-400}" --only "$3" \
       --json "$results/$name.json.part" >"$results/$name.log" 2>&1 && mv "$results/$name.json.part" "$results/$name.json"
   }
   export -f unit

@@ -201,6 +201,34 @@ def test_ray_grid_on_the_cpu_equals_the_serial_run(serial_results, tmp_path):
         assert a == b, r["id"]
 
 
+def test_shards_partition_the_grid_and_add_up_to_the_serial_run(serial_results, tmp_path, capsys):
+    """``--shard I/N`` (N processes without Ray, the GPU machine's way): the parts are disjoint,
+    cover the grid, and their runs equal the serial run's; ``--skip`` counts another file's runs
+    as done, so a shard resumes from a committed results file."""
+    spec, results, _ = serial_results
+    serial = {r["id"]: r for r in read_results(results)}
+    argv = ["experiment", str(spec), "--serial", "--threads", "1"]
+    shards = [tmp_path / f"shard-{i}.jsonl" for i in range(3)]
+    for i, path in enumerate(shards):
+        assert main([*argv, "--shard", f"{i}/3", "--results", str(path)]) == 0
+    parts = [[r["id"] for r in read_results(path)] for path in shards]
+    assert sorted(sum(parts, [])) == sorted(serial) and all(parts[1:])  # disjoint, all of it
+    for path in shards:
+        for r in read_results(path):
+            a = {k: v for k, v in serial[r["id"]]["outcome"].items() if k not in TIMING_FIELDS}
+            assert a == {k: v for k, v in r["outcome"].items() if k not in TIMING_FIELDS}, r["id"]
+    capsys.readouterr()
+    extra = tmp_path / "again.jsonl"
+    assert main([*argv, "--shard", "0/3", "--results", str(extra), "--skip", str(results), "--dry-run"]) == 0
+    assert "(part 0 of 3)" in (out := capsys.readouterr().out) and ", 0 to run" in out
+    assert main([*argv, "--results", str(extra), "--skip", str(tmp_path / "none.jsonl")]) == 2
+    assert "--skip" in capsys.readouterr().err and not extra.exists()
+    for bad in ("3/3", "1", "a/b", "0/0"):
+        with pytest.raises(SystemExit) as exit_info:
+            main([*argv, "--shard", bad, "--dry-run"])
+        assert exit_info.value.code == 2 and "expected I/N" in capsys.readouterr().err
+
+
 def test_report_tables_and_figures_follow_the_records(serial_results, tmp_path):
     _, results, _ = serial_results
     records = read_results(results)

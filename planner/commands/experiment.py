@@ -3,7 +3,7 @@
     riskmppi experiment experiments/specs/table2.toml [--results FILE.jsonl] [--device D]
                         [--serial | --address ADDR] [--workers K] [--cpus C] [--gpus-per-run F]
                         [--threads T] [--dynamics A,B] [--task-sets S,T] [--runs R] [--limit K]
-                        [--dry-run]
+                        [--shard I/N] [--skip DONE.jsonl ...] [--dry-run]
     riskmppi experiment report RESULTS.jsonl... [--out docs/experiments.md] [--figures docs]
 
 Runs append to ``--results`` (default ``experiments/results/<spec name>.jsonl``) as they finish;
@@ -12,7 +12,11 @@ run part of the grid (the run ids do not change, so parts add up to the whole): 
 the first run of every task, a breadth-first slice of a grid too large for one session. Without ``--serial`` the runs
 go to Ray (a local cluster, or ``--address``'s; planner/experiments/pool.py); without the ``ray``
 package they run serially, with the same results.
-``report`` writes the markdown report and its figures from any number of results files.
+``--shard I/N`` runs the I-th of N interleaved parts of the grid (runs whose position in the grid
+is I mod N), for N processes on one machine without Ray, each with its own ``--results``;
+``--skip`` names more results files whose runs count as done (e.g. the committed one, while the
+shards write elsewhere). ``report`` writes the markdown report and its figures from any number
+of results files.
 Exit status: 0 when every run finished, 1 if some run raised (the others are kept), 2 for bad input.
 """
 
@@ -55,10 +59,32 @@ def add_arguments(parser) -> None:
         "--limit", type=_positive_int, default=None, help="run at most this many pending runs"
     )
     parser.add_argument(
+        "--shard", type=_shard, default=None, metavar="I/N",
+        help="run only part I of N of the grid (runs at positions I mod N; N processes without Ray)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--skip", action="append", default=[], metavar="DONE.jsonl",
+        help="a results file whose runs count as done too (repeatable)",
+    )  # fmt: skip
+    parser.add_argument(
         "--dry-run", action="store_true", help="list the grid and what is pending; run nothing"
     )
     parser.add_argument("--out", default="docs/experiments.md", help="report: markdown file to write")
     parser.add_argument("--figures", default=None, help="report: folder of the PNGs (default: beside --out)")
+
+
+def _shard(text: str) -> tuple[int, int]:
+    """``I/N`` -> (I, N) with 0 <= I < N; argparse reports the ValueError's message."""
+    import argparse
+
+    index, sep, count = str(text).partition("/")
+    try:
+        i, n = int(index), int(count)
+    except ValueError:
+        i, n = -1, 0
+    if not sep or n < 1 or not 0 <= i < n:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected I/N with 0 <= I < N, e.g. 0/4")
+    return i, n
 
 
 def run(args) -> int:
@@ -135,7 +161,13 @@ def _experiment(args) -> int:
             grid = [r for r in grid if r[field] in names]
     if args.runs:
         grid = [r for r in grid if r["run"] < args.runs]
+    if args.shard:
+        grid = grid[args.shard[0] :: args.shard[1]]
     done = {r["id"] for r in read_results(results)}
+    for path in args.skip:
+        if not pathlib.Path(path).is_file():
+            raise InputError(f"--skip {path}: no such results file")
+        done |= {r["id"] for r in read_results(path)}
     pending = [r for r in grid if r["id"] not in done]
     if args.limit:
         pending = pending[: args.limit]
@@ -143,8 +175,10 @@ def _experiment(args) -> int:
     if args.address and not ray_available():
         raise InputError("--address: the ray package is not installed (pip install ray, or use --serial)")
     mode = "ray" + (f" at {args.address}" if args.address else " (local)") if use_ray else "serial"
-    print(f"{len(grid)} runs in the grid, {len(grid) - sum(r['id'] not in done for r in grid)} already in "
-          f"{results}, {len(pending)} to run ({mode}"
+    where = ", ".join(map(str, [results, *args.skip]))
+    part = f" (part {args.shard[0]} of {args.shard[1]})" if args.shard else ""
+    print(f"{len(grid)} runs in the grid{part}, {len(grid) - sum(r['id'] not in done for r in grid)} already in "
+          f"{where}, {len(pending)} to run ({mode}"
           f"{'' if use_ray or args.serial else '; ray is not installed'})", flush=True)  # fmt: skip
     if args.dry_run or not pending:
         return 0
