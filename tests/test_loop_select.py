@@ -243,6 +243,41 @@ def test_one_hold_step_stays_in_the_hold_set_with_probability_at_least_1_minus_d
         assert inside <= 1 - delta_ell + 4 * math.sqrt(delta_ell * (1 - delta_ell) / count), inside
 
 
+def test_a_plan_step_past_a_joint_limit_lands_in_the_clipped_park():
+    """Monte Carlo through the simulator, which clips q to the limits: a command that would carry
+    joint 4 past its upper limit lands at the limit; the park is clipped there too, so the landing
+    points lie in its hold set with frequency >= 1 - Delta_ell (the unclipped park misses them:
+    the test can tell the two apart). ClosedLoop builds its HoldModel with the limits."""
+    from planner.dynamics.simulation import ArmSimulation, SimulationConfig
+    from planner.safety.gate import MotionUncertainty
+    from planner.safety.link_ellipsoids import LinkEllipsoids, joint_reach
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    noise, delta_ell, dt, count = "normal(0.2, 0.2)", 0.02, 0.02, 20_000
+    motion = MotionUncertainty.from_text(noise)
+    args = (dt, motion.mean, motion.std, delta_ell, motion.distribution, robot.nq, joint_reach(robot))
+    clipped = HoldModel(*args, lower=np.asarray(robot.lower), upper=np.asarray(robot.upper))
+    q = np.array(READY)
+    q[3] = robot.upper[3] - 0.005
+    u = np.zeros(robot.nq)
+    u[3] = 1.5  # 0.03 rad in one step: 0.025 rad past the limit
+    target = q + dt * (u + motion.mean)
+    links = LinkEllipsoids(robot)
+    hold, naive = clipped.at(target, links), HoldModel(*args).at(target, links)
+    assert hold.park[3] == robot.upper[3] and naive.park[3] > robot.upper[3]
+    sim = ArmSimulation(robot.nq, count, SimulationConfig(dt=dt, motion_noise=noise, seed=5), robot=robot)
+    sim.reset(np.tile(q, (count, 1)))
+    sim.step(np.tile(u, (count, 1)))
+    landed = sim.q.double().numpy()
+    inside = np.mean([hold.contains(x) for x in landed])
+    assert inside >= 1 - delta_ell - 4 * math.sqrt(delta_ell * (1 - delta_ell) / count), inside
+    assert np.mean([naive.contains(x) for x in landed]) < 0.01
+    loop = ClosedLoop(_ball_scene([[0.5, 0.4, 0.3]], [0.05], noise, [0.4, 0.0, 0.5]),
+                      ClosedLoopConfig(mppi=MPPIConfig(sample_count=8, horizon=3)))  # fmt: skip
+    np.testing.assert_array_equal(loop.hold_model.upper, robot.upper)
+
+
 def test_a_start_that_cannot_be_held_is_refused_naming_the_obstacle_and_margin():
     hand = np.array([0.31, 0.0, 0.49])  # the ready pose's hand: the ball grazes it
     scene = _ball_scene([hand + [0.08, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", hand + [0.4, 0, 0])

@@ -168,9 +168,13 @@ class ClosedLoop:
                 mcfg.dt,
                 swept=gcfg.swept,
             )
+        # the simulated robot clips q to the limits (the integrator one; Newton's limits are its own)
+        clips = sim_cfg.clip_to_limits and sim_cfg.backend == "integrator"
         self.hold_model = HoldModel(
             mcfg.dt, motion.mean, motion.std, self.budget.delta_ell, motion.distribution, nq,
             joint_reach(self.robot), gcfg.hold_tolerance,
+            lower=np.asarray(self.robot.lower, np.float64) if clips else None,
+            upper=np.asarray(self.robot.upper, np.float64) if clips else None,
         )  # fmt: skip
         self.selector = CommandSelector(
             self.gate, self.mppi, self.cost, self._predict, self.hold_model, cfg.select,

@@ -29,6 +29,11 @@ the arm in S(p) when p is within the limits (it only shrinks |q_j - p_j|).
 A step of a plan command u from q lands in S(q + dt (u + m)): that is the next park, and the
 step check certifies the swept motion from q into its hold ellipsoids (``CertificationGate.check``
 with ``end=``), so one certifier call certifies both the step and the next park.
+
+A robot that clips q to its position limits (the simulated one does) lands at clip(x), x the
+unclipped landing point; a park outside the limits would then miss every landing. So parks are
+clipped too (``HoldModel`` with ``lower``/``upper``): clipping is a projection, per joint
+|clip(x)_j - clip(p)_j| <= |x_j - p_j|, so x in S(p) gives clip(x) in S(clip(p)).
 """
 
 from __future__ import annotations
@@ -65,7 +70,9 @@ class HoldModel:
     """What the hold sets of one run share: the declared motion noise and the risk budget.
 
     dt [s]; noise_mean m and noise_std s [rad/s] per joint; delta_ell; distribution ``gaussian`` |
-    ``any``; nq joints; tolerance eps [rad]; reach (E, nq) rho of the link ellipsoids.
+    ``any``; nq joints; tolerance eps [rad]; reach (E, nq) rho of the link ellipsoids; lower,
+    upper (nq,) [rad]: the position limits the robot clips q to (None: it does not clip), which
+    every park is clipped to (module docstring).
     """
 
     dt: float
@@ -76,6 +83,8 @@ class HoldModel:
     nq: int
     reach: np.ndarray
     tolerance: float = HOLD_TOLERANCE
+    lower: np.ndarray | None = None
+    upper: np.ndarray | None = None
 
     @property
     def sigma(self) -> float:
@@ -98,6 +107,10 @@ class HoldModel:
     def at(self, park: np.ndarray, links) -> HoldSet:
         """The hold set S(park) with its hold ellipsoids; links: planner.safety.link_ellipsoids.LinkEllipsoids."""
         park = np.asarray(park, dtype=np.float64).reshape(self.nq).copy()
+        if self.lower is not None:
+            park = np.maximum(park, self.lower)
+        if self.upper is not None:
+            park = np.minimum(park, self.upper)
         centres, axes = links.nominal(park)
         return HoldSet(park, self, centres, inflate_axes(axes, self.radius))
 
