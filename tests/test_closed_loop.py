@@ -243,3 +243,22 @@ def test_newton_rollouts_certify_the_simulated_robots_motion(sphere_scene):
     assert np.abs(newton_q - q_next).max() > 1e-4  # the two models differ: the test can tell them apart
     out = loop.run().outcome
     assert out["uncertified_commands"] == 0 and out["tube_exits"] == 0, out
+
+
+def test_observation_noise_with_the_gate_on_is_refused_with_the_reason(sphere_scene):
+    """The certificates assume the planner sees the true q; observation noise made them miss the
+    arm (tube exits on half the steps), so the combination is refused, naming the way to simulate
+    it (the gate-off ablation), and "none" still means no noise."""
+    from planner.dynamics.simulation import SimulationConfig
+
+    def config(noise, gate=True):
+        return ClosedLoopConfig(
+            mppi=MPPIConfig(sample_count=8, horizon=3), gate=GateConfig(enabled=gate),
+            run=RunConfig(max_steps=2, audit_draws=0, simulation=SimulationConfig(observation_noise=noise)),
+        )  # fmt: skip
+
+    with pytest.raises(InputError, match=r"observation noise 'normal\(0, 0.005\)' with the safety gate on.*--no-gate"):
+        ClosedLoop(sphere_scene, config("normal(0, 0.005)"))
+    ClosedLoop(sphere_scene, config("none"))
+    out = ClosedLoop(sphere_scene, config("normal(0, 0.005)", gate=False)).run().outcome
+    assert out["gate"] != "on"

@@ -111,7 +111,7 @@ def add_arguments(parser) -> None:
         "--observation-noise",
         default=None,
         metavar="DIST",
-        help="observation noise on q [rad] (default none)",
+        help="observation noise on q [rad] (default none; only with --no-gate: the certificates cover motion noise only)",
     )
     parser.add_argument(
         "--collision",

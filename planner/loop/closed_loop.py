@@ -64,6 +64,7 @@ from planner.safety.adapter import scene_certifier
 from planner.safety.gate import CertificationGate, MotionUncertainty, RiskBudget, risk_budget
 from planner.safety.link_ellipsoids import LinkEllipsoids, joint_reach, step_inflated_table
 from planner.timing import StageTimer
+from scenes.distributions import parse_noise
 from scenes.robots import load_scene_robot
 
 __all__ = ["ClosedLoop", "RunResult", "STAGES"]
@@ -128,6 +129,14 @@ class ClosedLoop:
         if sim_cfg.motion_noise == DEFAULT_MOTION_NOISE and scene.motion_noise is not None:
             sim_cfg.motion_noise = scene.motion_noise
         self.simulation_config = sim_cfg
+        if gcfg.enabled and parse_noise(sim_cfg.observation_noise) is not None:
+            # the hold sets and the swept checks assume the planner sees the true q (planner/loop/park.py):
+            # 5 mrad of observation noise gave 7 tube exits in 15 steps on sphere_radius
+            raise InputError(
+                f"observation noise {sim_cfg.observation_noise!r} with the safety gate on: the gate's "
+                "certificates cover the motion noise only, not an error in the observed joint positions; "
+                "simulate observation noise with the gate off (--no-gate, an ablation labelled unsafe)"
+            )
         motion = MotionUncertainty.from_text(sim_cfg.motion_noise)
         self.motion = motion
         if contact is None:
