@@ -419,6 +419,45 @@ def _split_all(bern: np.ndarray) -> np.ndarray:
 _CHILD_OFFSETS = np.array(list(itertools.product((0.0, 1.0), repeat=3)))
 
 
+def ball_multiplier_bound(
+    lo: np.ndarray, width: np.ndarray, bern: np.ndarray, allowance: float, degree: int
+) -> np.ndarray:
+    """Sound lower bounds of g over box ∩ unit ball, for boxes that reach outside the ball.
+
+    lo (n, 3), width (3,): the boxes [lo, lo + width]; bern (n, m) their computed Bernstein
+    coefficients of g (m = (d+1)^3, within ``allowance`` of the exact ones). Returns (n,) numbers
+    <= min of the exact g over box ∩ {|u| <= 1} (-inf where no multiplier helps).
+
+    For any lam >= 0, h = g + lam (|u|^2 - 1) <= g on the ball (there |u|^2 - 1 <= 0), so a lower
+    bound of h over the whole box bounds g over its part in the ball: the multiplier discounts the
+    part outside, where g may be negative although it is positive on the ball (a pair tangent to
+    the contour from outside: its minimum sits on the sphere, and the plain bound needs boxes too
+    small for the budget). The Bernstein coefficients of |u|^2 - 1 in degree d are sums of one
+    per axis (sum_j b_j = 1): u_a^2 on [l, l + w] has b_k = l^2 + 2 l w k/d + w^2 k(k-1)/(d(d-1)),
+    computed within eps_q = 256 u of the exact ones (|l| <= 1, w <= 2; a few roundings of terms
+    <= 4). lam is the middle of the interval where every coefficient of h exceeds the allowance
+    (0 if that is empty), and the bound is min(B_g + lam B_q - 4u (|B_g| + lam |B_q|)) - allowance
+    - lam eps_q: the exact coefficients of h are at least that (input errors plus the two
+    roundings of the sum), and h >= its least Bernstein coefficient on the box.
+    """
+    d = int(degree)
+    n = len(lo)
+    k = np.arange(d + 1)
+    one, two = k / d, k * (k - 1) / (d * (d - 1))
+    sq = [lo[:, a, None] ** 2 + 2.0 * lo[:, a, None] * width[a] * one + width[a] ** 2 * two for a in range(3)]
+    q = (sq[0][:, :, None, None] + sq[1][:, None, :, None] + sq[2][:, None, None, :] - 1.0).reshape(n, -1)
+    slack = bern - allowance
+    up, down = q > 0.0, q < 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        need = np.where(up, -slack / np.where(up, q, 1.0), -np.inf).max(axis=1)  # lam >= need
+        room = np.where(down, slack / np.where(down, -q, 1.0), np.inf).min(axis=1)  # lam <= room
+    need = np.maximum(need, 0.0)
+    lam = np.where(np.isfinite(room) & (room > need), 0.5 * (need + room), need)
+    lam = np.where(np.isfinite(lam), lam, 0.0)[:, None]
+    h = bern + lam * q - 4.0 * _U * (np.abs(bern) + lam * np.abs(q))
+    return h.min(axis=1) - allowance - lam[:, 0] * 256.0 * _U
+
+
 class HostOps:
     """The array operations of ``refine_bound``'s search on the host (NumPy). A caller may pass
     another namespace with the same members (e.g. torch on a GPU, planner/safety/refine_device.py)
@@ -431,6 +470,14 @@ class HostOps:
     @staticmethod
     def nearest_to_origin(lo, hi):
         return np.clip(0.0, lo, hi)
+
+    @staticmethod
+    def farthest_from_origin(lo, hi):
+        return np.maximum(np.abs(lo), np.abs(hi))
+
+    @staticmethod
+    def nonzero(mask):
+        return np.flatnonzero(mask)
 
     @staticmethod
     def row_norm(x):
@@ -448,6 +495,8 @@ class HostOps:
     def count(x) -> int:
         return len(x)
 
+    ball_multiplier_bound = staticmethod(ball_multiplier_bound)
+
 
 def refine_bound(
     coefficients: np.ndarray,
@@ -457,12 +506,14 @@ def refine_bound(
     *,
     ops=None,
     handoff: int = 256,
+    ball_multiplier: bool = True,
 ) -> tuple[int, float]:
     """Host-side adaptive continuation of stage 2 for one check the fixed levels left undecided.
 
     Branch and bound on the Bernstein form of g over [-1, 1]^3, all open boxes at once: a box is
-    done when its minimum coefficient minus the error allowance is > 0 or it misses the unit
-    ball; otherwise it is halved by de Casteljau. A box corner inside the ball (|u| <= 1 - 1e-8)
+    done when its minimum coefficient minus the error allowance is > 0, when it reaches outside
+    the ball and ``ball_multiplier_bound`` proves g > 0 on its part in the ball, or when it misses
+    the unit ball; otherwise it is halved by de Casteljau. A box corner inside the ball (|u| <= 1 - 1e-8)
     whose Bernstein coefficient (the exact value of g there) is below -allowance is a witness that
     g < 0 inside the ball. Soundness: as in the module docstring, plus de Casteljau at 1/2 is a
     convex combination with exact dyadic weights (``_half_matrices``), so after s one-axis splits
@@ -472,6 +523,8 @@ def refine_bound(
 
     ops: where the search continues once more than ``handoff`` boxes are open (``HostOps``'s
     members; None: on the host throughout). Small searches, most of them, never leave the host.
+    ball_multiplier: use ``ball_multiplier_bound`` on boxes reaching outside the ball (False: the
+    plain box bounds only, as before 2026-12-21; for comparisons and recorded runs).
 
     Returns (verdict, value): (1, lower bound > 0) certified, (-1, g at the witness) negative,
     (0, best lower bound) when more than ``budget`` boxes would be needed.
@@ -505,8 +558,16 @@ def refine_bound(
         if xp.count(lo) == 0:
             return 1, lowest
         allowance = base + ((d + 2) * splits + 3) * 2.0 * _U * majorant
-        low = xp.row_min(bern.reshape(xp.count(lo), -1)) - allowance
+        flat = bern.reshape(xp.count(lo), -1)
+        low = xp.row_min(flat) - allowance
         done = low > 0.0
+        # boxes reaching outside the ball: the bound of g over their part in it (ball_multiplier_bound)
+        beyond = ~done & (xp.row_norm(xp.farthest_from_origin(lo, lo + span)) > 1.0)
+        if ball_multiplier and beyond.any():
+            rows = xp.nonzero(beyond)
+            inner = xp.ball_multiplier_bound(lo[rows], width, flat[rows], allowance, d)
+            low[rows] = inner
+            done = low > 0.0
         if done.any():
             lowest = min(lowest, float(low[done].min()))
         lo, bern, low = lo[~done], bern[~done], low[~done]

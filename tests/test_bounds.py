@@ -165,6 +165,56 @@ def test_refinement_is_sound_and_finds_witnesses(rng):
     assert {1, -1} <= outcomes
 
 
+def _coefficients(poly, degree: int) -> np.ndarray:
+    """A scenes.polynomial.Polynomial in (a, b, c) as coefficients in graded_exponents(3, degree)."""
+    exps = graded_exponents(3, degree)
+    index = {tuple(int(x) for x in e): i for i, e in enumerate(exps)}
+    out = np.zeros(len(exps))
+    for e, c in poly.terms.items():
+        out[index[tuple(e)]] += c
+    return out
+
+
+def _tangent_from_outside(offset: float, rng, degree: int = 4) -> np.ndarray:
+    """offset + (1 - |u|^2) p(u), p >= 0.4 on the ball: min over the ball = offset, on the sphere,
+    and negative just outside it (an ellipsoid touching an obstacle's contour from outside)."""
+    from scenes.polynomial import parse_polynomial
+
+    tilt = rng.uniform(-0.2, 0.2, size=3)
+    text = f"{offset} + (1 - a**2 - b**2 - c**2) * (1 + {tilt[0]} * a + {tilt[1]} * b + {tilt[2]} * c**2)"
+    return _coefficients(parse_polynomial(text, ("a", "b", "c")), degree)
+
+
+def test_refinement_certifies_minima_on_the_sphere_and_stays_sound(rng, monkeypatch):
+    """A pair tangent from outside (positive on the ball, its minimum on the sphere, negative just
+    beyond): the ball multiplier (``ball_multiplier_bound``) certifies it with a bound below the
+    brute-force minimum, where the plain box bounds run out of budget; the same shape dipping
+    below zero on the sphere is never certified; random such polynomials stay sound."""
+    import kernels.bounds as kb
+
+    u = ball_samples(rng, 40000)
+    for _ in range(5):
+        coefs = _tangent_from_outside(0.01, rng)
+        verdict, value = kb.refine_bound(coefs, 1e-12, 4, budget=3000)
+        assert verdict == 1 and 0 < value <= values(coefs, 4, u).min() + 1e-12
+        below = _tangent_from_outside(-0.01, rng)
+        assert kb.refine_bound(below, 1e-12, 4, budget=3000)[0] != 1
+    outcomes = set()
+    for _ in range(40):
+        coefs = _tangent_from_outside(rng.uniform(-0.05, 0.05), rng) + rng.normal(size=35) * 0.003
+        verdict, value = kb.refine_bound(coefs, 1e-12, 4, budget=3000)
+        true_min = values(coefs, 4, u).min()
+        outcomes.add(verdict)
+        if verdict == 1:
+            assert 0 < value <= true_min + 1e-12
+        elif verdict == -1:
+            assert true_min < 0 and value < 0
+    assert 1 in outcomes
+    # without the multiplier the tangent case is left undecided: the test can tell the two apart
+    monkeypatch.setattr(kb.HostOps, "ball_multiplier_bound", staticmethod(lambda lo, *_: np.full(len(lo), -np.inf)))
+    assert kb.refine_bound(_tangent_from_outside(0.01, rng), 1e-12, 4, budget=3000)[0] == 0
+
+
 @pytest.mark.parametrize("variable_count", [3, 4])
 def test_warp_symmetric_powers_match_numpy(device, rng, variable_count):
     from kernels.bounds import WarpSymmetricPowers

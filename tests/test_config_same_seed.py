@@ -29,6 +29,8 @@ RECORDED = {run["name"]: run for run in json.loads(FIXTURE.read_text())["runs"]}
 #: settings added after the fixture's commit whose defaults change what a run does, set to what
 #: that commit did (only those SelectConfig has)
 LATER_KNOBS_OFF = {"stall_steps": 0}
+#: the same for GateConfig
+LATER_GATE_KNOBS_OFF = {"ball_multiplier": False}
 
 
 def _select(**fields) -> SelectConfig:
@@ -59,6 +61,8 @@ def _config(name: str) -> ClosedLoopConfig:
             run=RunConfig(max_steps=40),
         )
     config.run.audit_draws = 20
+    for key, value in LATER_GATE_KNOBS_OFF.items():
+        setattr(config.gate, key, value)
     return config.seeded(RECORDED[name]["seed"])
 
 

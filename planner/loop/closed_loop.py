@@ -167,7 +167,7 @@ class ClosedLoop:
                 on_device = gcfg.refine_on_device and str(device).startswith("cuda")
                 certify = scene_certifier(
                     scene, device=device, use_sos=gcfg.certify_sos, refine_budget=gcfg.refine_budget,
-                    refine_device=device if on_device else None,
+                    refine_device=device if on_device else None, ball_multiplier=gcfg.ball_multiplier,
                 )  # fmt: skip
             self.gate = CertificationGate(
                 LinkEllipsoids(self.robot),

@@ -136,6 +136,11 @@ class GateConfig:
     """On a CUDA device: continue that refinement on the GPU once a search holds more than 256
     boxes (``CertifyConfig.refine_device``; the small searches stay on the host). Off until
     benchmarks/refine.py has measured it on a GPU; the verdicts' soundness does not depend on it."""
+    ball_multiplier: bool = True
+    """The certifier's refinement bounds g + lam (|u|^2 - 1) on boxes that reach outside an
+    ellipsoid's ball (``kernels.bounds.ball_multiplier_bound``): it certifies the pairs that touch
+    a contour from outside, which the plain box bounds left undecided. False: as before 2026-12-21
+    (fewer certificates, never more; for comparisons)."""
     hold_tolerance: float = HOLD_TOLERANCE
     """eps [rad] of the hold sets (planner/loop/park.py): float32 rounding of the simulated state."""
 
@@ -154,6 +159,8 @@ class GateConfig:
         if self.refine_budget is not None:
             require(int(self.refine_budget) >= 0, "gate.refine_budget", self.refine_budget, ">= 0 boxes")
         require(isinstance(self.refine_on_device, bool), "gate.refine_on_device", self.refine_on_device,
+                "true or false")  # fmt: skip
+        require(isinstance(self.ball_multiplier, bool), "gate.ball_multiplier", self.ball_multiplier,
                 "true or false")  # fmt: skip
         require(math.isfinite(self.hold_tolerance) and self.hold_tolerance > 0, "gate.hold_tolerance",
                  self.hold_tolerance, "a finite value > 0 [rad]")  # fmt: skip

@@ -28,7 +28,8 @@ class BoundStage:
     on ``device``; capacity: ellipsoids per device batch; levels: Bernstein subdivision levels;
     refine_budget: boxes of the host refinement per check (0: off); inflate: the factor the
     shapes are scaled by (``certify.INFLATE``); refine_ops, refine_handoff: where a refinement
-    with more open boxes than that continues (``kernels.bounds.refine_bound``; None: the host)."""
+    with more open boxes than that continues (``kernels.bounds.refine_bound``; None: the host);
+    ball_multiplier: the refinement's bound for boxes on the sphere (``refine_bound``)."""
 
     name = "bound"
 
@@ -45,11 +46,13 @@ class BoundStage:
         inflate: float,
         refine_ops=None,
         refine_handoff: int = 256,
+        ball_multiplier: bool = True,
     ):
         self.models, self.powers, self.warp_powers = models, powers, warp_powers
         self.capacity, self.device, self.levels = int(capacity), device, tuple(levels)
         self.refine_budget, self.inflate = int(refine_budget), float(inflate)
         self.refine_ops, self.refine_handoff = refine_ops, int(refine_handoff)
+        self.ball_multiplier = bool(ball_multiplier)
         self._bounds: dict[int, BernsteinBounds] = {}
         #: no later stage follows (the Certifier's SOS stage is off): a pair this stage leaves
         #: undecided stays so, and a candidate with one is not certified (``Checks.candidate``)
@@ -165,7 +168,8 @@ class BoundStage:
             for n in mine[np.argsort([jobs[m][2] for m in mine], kind="stable")]:
                 e, k, _, coefficients, error, degree = jobs[n]
                 verdict, value = refine_bound(coefficients, error, degree, self.refine_budget,
-                                              ops=self.refine_ops, handoff=self.refine_handoff)  # fmt: skip
+                                              ops=self.refine_ops, handoff=self.refine_handoff,
+                                              ball_multiplier=self.ball_multiplier)  # fmt: skip
                 if verdict != 0:
                     bound[e, k] = value
                     witness[e, k] = verdict < 0

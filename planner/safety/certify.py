@@ -117,6 +117,8 @@ class CertifyConfig:
     swept_falsify_steps: interpolated poses falsified along a swept tube.
     refine_device: a torch device (e.g. ``cuda:0``) to continue a host refinement on once it has
         more than ``refine_handoff`` boxes open (planner/safety/refine_device.py); None: the host.
+    ball_multiplier: the refinement bounds g + lam (|u|^2 - 1) on boxes reaching outside the ball
+        (``kernels.bounds.ball_multiplier_bound``; False: the plain box bounds, as before).
     """
 
     boundary_points: int = 96
@@ -133,6 +135,7 @@ class CertifyConfig:
     swept_falsify_steps: int = 9
     refine_device: str | None = None
     refine_handoff: int = 256
+    ball_multiplier: bool = True
 
 
 @dataclass
@@ -306,6 +309,7 @@ class Certifier:
                 self.models, powers, warp_powers, capacity=self.capacity, device=device,
                 levels=tuple(cfg.bound_levels), refine_budget=cfg.refine_budget, inflate=INFLATE,
                 refine_ops=_refine_ops(cfg.refine_device), refine_handoff=cfg.refine_handoff,
+                ball_multiplier=cfg.ball_multiplier,
             ))  # fmt: skip
         self._sos = SosStage(self.models, powers, warp_powers, config=cfg.sos, max_gram=cfg.sos_max_gram,
                              inflate=INFLATE)  # fmt: skip

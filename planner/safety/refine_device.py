@@ -36,6 +36,22 @@ class TorchOps:
         return torch.clamp(torch.zeros_like(lo), min=lo, max=hi)
 
     @staticmethod
+    def farthest_from_origin(lo, hi):
+        return torch.maximum(lo.abs(), hi.abs())
+
+    @staticmethod
+    def nonzero(mask):
+        return torch.nonzero(mask).flatten()
+
+    def ball_multiplier_bound(self, lo, width, bern, allowance: float, degree: int):
+        """``kernels.bounds.ball_multiplier_bound`` on the host: the few boxes on the sphere go
+        there and back (the same arithmetic as a host search, so the same verdicts)."""
+        from kernels.bounds import ball_multiplier_bound
+
+        out = ball_multiplier_bound(lo.cpu().numpy(), np.asarray(width), bern.cpu().numpy(), allowance, degree)
+        return self.put(out)
+
+    @staticmethod
     def row_norm(x):
         return torch.linalg.vector_norm(x, dim=-1)
 
