@@ -136,11 +136,14 @@ class GateConfig:
     """On a CUDA device: continue that refinement on the GPU once a search holds more than 256
     boxes (``CertifyConfig.refine_device``; the small searches stay on the host). Off until
     benchmarks/refine.py has measured it on a GPU; the verdicts' soundness does not depend on it."""
-    ball_multiplier: bool = True
-    """The certifier's refinement bounds g + lam (|u|^2 - 1) on boxes that reach outside an
-    ellipsoid's ball (``kernels.bounds.ball_multiplier_bound``): it certifies the pairs that touch
-    a contour from outside, which the plain box bounds left undecided. False: as before 2026-12-21
-    (fewer certificates, never more; for comparisons)."""
+    ball_multiplier: bool = False
+    """Let the certifier's refinement bound g + lam (|u|^2 - 1) on boxes that reach outside an
+    ellipsoid's ball (``kernels.bounds.ball_multiplier_bound``): it certifies pairs that touch a
+    contour from outside, which the plain box bounds leave undecided (sound either way). Off in
+    the gate: on the CPU task protocol (franka_hearts and its narrow variant, 10 tasks, N = 200) it
+    left success unchanged (9/10 both ways on both) but held 33-37 % more and took 1.4-2.3x the
+    time per step (docs/benchmarks.md, "A ball multiplier"): certified closer to a contour, the arm
+    wedges deeper. ``riskmppi certify`` (``CertifyConfig``) uses it."""
     hold_tolerance: float = HOLD_TOLERANCE
     """eps [rad] of the hold sets (planner/loop/park.py): float32 rounding of the simulated state."""
 

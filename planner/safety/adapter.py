@@ -24,7 +24,7 @@ def scene_certifier(
     use_sos: bool = True,
     refine_budget: int | None = None,
     refine_device: str | None = None,
-    ball_multiplier: bool = True,
+    ball_multiplier: bool = False,
 ):
     """A gate Certifier over every obstacle of ``scene`` (see the module docstring).
 
@@ -32,7 +32,7 @@ def scene_certifier(
     (``CertifyConfig.refine_budget``; None: its default). A smaller budget only turns some
     certificates into "undecided" (rejections), never the other way: it cannot make the gate unsound.
     refine_device: a torch device for the large refinements (``CertifyConfig.refine_device``).
-    ball_multiplier: ``CertifyConfig.ball_multiplier``.
+    ball_multiplier: ``CertifyConfig.ball_multiplier`` (off by default here: ``GateConfig.ball_multiplier``).
     """
     certifiers: dict[tuple[float, bool], Certifier] = {}
     budget = {} if refine_budget is None else {"refine_budget": int(refine_budget)}
