@@ -122,3 +122,31 @@ def test_refine_benchmark_records_a_wedge_and_compares_the_device_continuation()
     assert "every verdict agrees with the host's: True" in done.stdout
     count = int(done.stdout.split(" refinements;")[0].rsplit(": ", 1)[1])
     assert count > 0
+
+
+def test_merge_tasks_joins_units_and_refuses_overlaps(tmp_path):
+    """benchmarks/merge_tasks.py: two --only units of one protocol make one row with every run;
+    the same unit twice (a (task, run) met twice) and a file that is not a task file are errors."""
+    scene = str(ROOT / "scenes" / "sphere_radius.usda")
+    parts = []
+    for only in ("0", "1"):
+        out = tmp_path / f"unit-{only}.json"
+        done = _run("--scene", scene, "--samples", "16", "--horizon", "4", "--runs", "1", "--tasks", "2",
+                    "--steps", "20", "--only", only, "--json", str(out))  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        parts.append(out)
+    merge = [sys.executable, str(ROOT / "benchmarks" / "merge_tasks.py")]
+    done = subprocess.run([*merge, *map(str, parts), "--plot", str(tmp_path / "m.png")],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    outcomes = [r["outcome"] for p in parts for r in json.loads(p.read_text())["runs"]]
+    row = next(line for line in done.stdout.splitlines() if line.startswith("| sphere_radius | integrator |"))
+    assert f"| {sum(o['success'] for o in outcomes)}/2 |" in row
+    assert f"| {sum(o['uncertified_commands'] for o in outcomes)} |" in row
+    assert (tmp_path / "m.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    done = subprocess.run([*merge, str(parts[0]), str(parts[0])], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "task 0 run 0" in done.stderr and "two files" in done.stderr
+    bad = tmp_path / "bad.json"
+    bad.write_text("[]")
+    done = subprocess.run([*merge, str(bad)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "not a benchmarks/tasks.py JSON file" in done.stderr
