@@ -27,6 +27,23 @@ from tasks import _fmt, print_table, summarise  # noqa: E402  (benchmarks/tasks.
 from planner.errors import InputError, exit_with_user_errors  # noqa: E402
 
 SETTINGS = ("samples", "horizon", "max_steps", "collision", "hardware")
+#: what a run record and its outcome must hold for the table (benchmarks/tasks.py's summarise)
+RUN_KEYS = ("dynamics", "task", "run", "outcome")
+OUTCOME_KEYS = ("success", "steps", "time_to_goal_s", "path_length_m", "certification_failures", "fallbacks",
+                "uncertified_fallbacks", "audit", "replan_hz")  # fmt: skip
+
+
+def _check_run(path: str, number: int, run) -> None:
+    """InputError naming the file and the run when a record lacks what the table needs."""
+    missing = [k for k in RUN_KEYS if not isinstance(run, dict) or k not in run]
+    if not missing and isinstance(run["outcome"], dict):
+        missing = [f"outcome.{k}" for k in OUTCOME_KEYS if k not in run["outcome"]]
+        if not missing and not isinstance(run["outcome"]["audit"], dict):
+            missing = ["outcome.audit.collision_frequency"]
+    elif not missing:
+        missing = ["outcome (an object)"]
+    if missing:
+        raise InputError(f"{path}: run {number} lacks {', '.join(missing)} (not a benchmarks/tasks.py run record)")
 
 
 def merge(paths: list[str]) -> dict[tuple[str, str], dict]:
@@ -40,7 +57,10 @@ def merge(paths: list[str]) -> dict[tuple[str, str], dict]:
         if not isinstance(document, dict) or "runs" not in document or "scene" not in document:
             raise InputError(f"{path}: not a benchmarks/tasks.py JSON file (no 'scene' and 'runs')")
         settings = {k: document.get(k) for k in SETTINGS}
-        for run in document["runs"]:
+        if not isinstance(document["runs"], list):
+            raise InputError(f"{path}: 'runs' is not a list of run records")
+        for number, run in enumerate(document["runs"]):
+            _check_run(path, number, run)
             key = (Path(document["scene"]).stem, run["dynamics"])
             group = groups.setdefault(key, {"settings": settings, "runs": [], "files": []})
             if group["settings"] != settings:

@@ -416,9 +416,6 @@ def _split_all(bern: np.ndarray) -> np.ndarray:
     return out
 
 
-_CHILD_OFFSETS = np.array(list(itertools.product((0.0, 1.0), repeat=3)))
-
-
 def ball_multiplier_bound(
     lo: np.ndarray, width: np.ndarray, bern: np.ndarray, allowance: float, degree: int
 ) -> np.ndarray:
@@ -426,7 +423,8 @@ def ball_multiplier_bound(
 
     lo (n, 3), width (3,): the boxes [lo, lo + width]; bern (n, m) their computed Bernstein
     coefficients of g (m = (d+1)^3, within ``allowance`` of the exact ones). Returns (n,) numbers
-    <= min of the exact g over box ∩ {|u| <= 1} (-inf where no multiplier helps).
+    <= min of the exact g over box ∩ {|u| <= 1} (with lam = 0, the plain bound, where no
+    multiplier helps).
 
     For any lam >= 0, h = g + lam (|u|^2 - 1) <= g on the ball (there |u|^2 - 1 <= 0), so a lower
     bound of h over the whole box bounds g over its part in the ball: the multiplier discounts the
@@ -452,8 +450,7 @@ def ball_multiplier_bound(
         need = np.where(up, -slack / np.where(up, q, 1.0), -np.inf).max(axis=1)  # lam >= need
         room = np.where(down, slack / np.where(down, -q, 1.0), np.inf).min(axis=1)  # lam <= room
     need = np.maximum(need, 0.0)
-    lam = np.where(np.isfinite(room) & (room > need), 0.5 * (need + room), need)
-    lam = np.where(np.isfinite(lam), lam, 0.0)[:, None]
+    lam = np.where(np.isfinite(room) & (room > need), 0.5 * (need + room), need)[:, None]
     h = bern + lam * q - 4.0 * _U * (np.abs(bern) + lam * np.abs(q))
     return h.min(axis=1) - allowance - lam[:, 0] * 256.0 * _U
 
@@ -561,13 +558,12 @@ def refine_bound(
         flat = bern.reshape(xp.count(lo), -1)
         low = xp.row_min(flat) - allowance
         done = low > 0.0
-        # boxes reaching outside the ball: the bound of g over their part in it (ball_multiplier_bound)
-        beyond = ~done & (xp.row_norm(xp.farthest_from_origin(lo, lo + span)) > 1.0)
-        if ball_multiplier and beyond.any():
-            rows = xp.nonzero(beyond)
-            inner = xp.ball_multiplier_bound(lo[rows], width, flat[rows], allowance, d)
-            low[rows] = inner
-            done = low > 0.0
+        if ball_multiplier:  # boxes reaching outside the ball: g over their part in it
+            beyond = ~done & (xp.row_norm(xp.farthest_from_origin(lo, lo + span)) > 1.0)
+            if beyond.any():
+                rows = xp.nonzero(beyond)
+                low[rows] = xp.ball_multiplier_bound(lo[rows], width, flat[rows], allowance, d)
+                done = low > 0.0
         if done.any():
             lowest = min(lowest, float(low[done].min()))
         lo, bern, low = lo[~done], bern[~done], low[~done]

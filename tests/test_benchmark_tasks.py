@@ -150,3 +150,6 @@ def test_merge_tasks_joins_units_and_refuses_overlaps(tmp_path):
     bad.write_text("[]")
     done = subprocess.run([*merge, str(bad)], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "not a benchmarks/tasks.py JSON file" in done.stderr
+    bad.write_text('{"scene": "s.usda", "runs": [{"dynamics": "integrator", "task": 0, "run": 0, "outcome": {}}]}')
+    done = subprocess.run([*merge, str(bad)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "run 0 lacks outcome.success" in done.stderr and "Traceback" not in done.stderr
