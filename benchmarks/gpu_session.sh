@@ -79,21 +79,18 @@ table2)
   ;;
 units)
   # issue 11: 4 scenes x {integrator, rmdesko} x 10 through-obstacles tasks x ${RUNS:-3} runs, as
-  # units of a few tasks each, ${JOBS:-14} processes at once (one thread each); a unit's JSON lands
+  # units of one task each, ${JOBS:-14} processes at once (one thread each); a unit's JSON lands
   # in $RESULTS (kept on the warm machine: a later call skips finished units; a unit cut off by the time
   # limit starts again from its first run), all of them in $out/units.tar.gz; merge them with
   # benchmarks/merge_tasks.py
   results=${RESULTS:-/tmp/units}
   mkdir -p "$results"
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
-  list=()
-  for scene in franka_hearts_narrow franka_hearts; do  # the wedging scenes first: they take longest
-    for dyn in integrator rmdesko; do
-      for only in 0,1 2,3 4,5 6,7 8,9; do list+=("$scene $dyn $only"); done
+  list=()  # one task per unit (units of 2-5 tasks outlast a call's limit at 400 steps)
+  for scene in franka_hearts_narrow franka_hearts ur5e_rebar sphere_radius; do  # the wedging scenes first
+    for only in 0 1 2 3 4 5 6 7 8 9; do
+      for dyn in integrator rmdesko; do list+=("$scene $dyn $only"); done
     done
-  done
-  for scene in ur5e_rebar sphere_radius; do
-    for dyn in integrator rmdesko; do list+=("$scene $dyn 0,1,2,3,4" "$scene $dyn 5,6,7,8,9"); done
   done
   unit() {  # unit SCENE DYNAMICS TASKS
     local name="$1-$2-${3//,/_}"
