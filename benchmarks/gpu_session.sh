@@ -14,12 +14,18 @@
 # Run it from a committed snapshot, not the live working tree (others edit it while a call runs):
 # carry `git archive --format=tar.gz -o .devcarry/d/repo.tar.gz HEAD` in the fourth call and
 #     mkdir -p /tmp/repo && tar xzf .devcarry/d/repo.tar.gz -C /tmp/repo && cd /tmp/repo &&
-#     export PYTHONPATH=/tmp/site:/tmp/repo && bash benchmarks/gpu_session.sh quick
+#     echo HASH > COMMIT && export PYTHONPATH=/tmp/site:/tmp/repo && bash benchmarks/gpu_session.sh quick
+# (HASH: `git rev-parse HEAD` here; the results then carry it as their commit)
 set -uo pipefail
 part=${1:?part: quick | speed | tasks | table2}
 out=${OUT:-gpu-logs}
 mkdir -p "$out"
 py=python3
+# a snapshot without .git (git archive): the results name its commit from ./COMMIT, if the caller left one
+if [ -z "${RISKMPPI_COMMIT:-}" ] && [ -f COMMIT ] && ! git rev-parse HEAD >/dev/null 2>&1; then
+  RISKMPPI_COMMIT=$(cat COMMIT)
+  export RISKMPPI_COMMIT
+fi
 
 step() {  # step NAME SECONDS COMMAND...: run with a time limit, log, print the tail
   local name=$1 limit=$2

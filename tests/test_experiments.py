@@ -3,6 +3,7 @@ Ray == serial, and the generated report (~2-3 min on the 2-core CPU, most of it 
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import pathlib
@@ -305,6 +306,65 @@ def test_a_start_that_cannot_be_held_is_a_refused_run_not_a_crash(tmp_path):
     outcome = record["outcome"]
     assert outcome["stopped"].startswith("refused: ") and "/World/Obstacles/Ball0" in outcome["stopped"]
     assert outcome["steps"] == 0 and outcome["uncertified_commands"] == 0 and not outcome["success"]
+
+
+def test_generated_starts_are_ones_the_loop_accepts_and_a_refusal_names_the_link():
+    """Table II's through-obstacles list as drawn before the starts' hold check held a start (task 3)
+    whose hand hold set reaches into Heart1 (brute force: dense samples of the ellipsoid reach risk
+    above Delta_o), and 10 of 10 runs were refused. The refusal names the hand and its margin (it
+    named an unchecked pair, panda_link1 at margin -inf); make_tasks redraws that start and keeps
+    the tasks before it; every start it returns is one the loop accepts."""
+    import numpy as np
+
+    import scenes
+    from planner.experiments.spec import make_tasks, run_config
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.select import StartNotHoldable
+    from planner.loop.tasks import generate_tasks
+
+    spec = load_spec(SPECS / "table2.toml")
+    spec = dataclasses.replace(spec, task_sets=["through_obstacles"])
+    scene = scenes.load(spec.scene_path)
+    drawn = generate_tasks(scene, 10, seed=0, through_obstacles=True, max_draws=200_000)
+    parameters = {k: v[0] for k, v in spec.parameters.items()}
+    probe_scene, config = run_config(scene, "integrator", {**parameters, "samples": 8, "horizon": 2,
+                                                            "collision": "risk"}, 0)  # fmt: skip
+    loop = ClosedLoop(probe_scene, config, device="cpu")
+    selector = loop.selector
+    with pytest.raises(StartNotHoldable) as refusal:
+        selector.reset(drawn[3].start)
+    message = str(refusal.value)
+    assert "link panda_hand against obstacle /World/Obstacles/Heart1 is unsafe" in message
+    margin = float(message.split("(margin ")[1].split()[0])
+    assert -0.05 < margin < 0
+    hold = selector.hold_set(drawn[3].start)
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(100_000, 3))
+    u *= rng.uniform(size=(len(u), 1)) ** (1 / 3) / np.linalg.norm(u, axis=1, keepdims=True)
+    hand = list(selector.gate.links.links).index("panda_hand")
+    points = np.asarray(hold.centres)[hand] + u @ np.asarray(hold.axes)[hand].T
+    assert np.asarray(probe_scene.risk(points)).reshape(len(points), -1)[:, 0].max() > selector.gate.budget.delta_o
+
+    tasks = make_tasks(spec, scene, "cpu")["through_obstacles"]
+    assert len(tasks) == 10
+    assert all(np.allclose(tasks[k]["start"], drawn[k].start) for k in range(3))
+    assert not any(np.allclose(t["start"], drawn[3].start) for t in tasks)
+    for t in tasks:
+        selector.reset(np.array(t["start"]))  # raises if the loop would refuse it
+
+
+def test_a_record_of_another_task_list_is_rerun_not_skipped(serial_results, tmp_path, capsys):
+    """Records carry their task's start and goal; one whose id matches but whose start does not
+    (a task list drawn otherwise) is not a finished run."""
+    spec, results, _ = serial_results
+    records = read_results(results)
+    assert all(len(r["start"]) == 7 and len(r["goal_position"]) == 3 for r in records)
+    moved = tmp_path / "moved.jsonl"
+    records[0]["start"] = [v + 0.1 for v in records[0]["start"]]
+    moved.write_text("".join(json.dumps(r) + "\n" for r in records))
+    assert main(["experiment", str(spec), "--serial", "--results", str(moved), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "3 already in" in out and "(1 of another task list, rerun), 1 to run" in out
 
 
 def test_report_rows_follow_the_grid_not_the_finish_order(tmp_path):

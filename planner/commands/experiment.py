@@ -131,6 +131,7 @@ def _experiment(args) -> int:
         load_spec,
         make_tasks,
         read_results,
+        same_task,
     )
 
     spec = load_spec(args.target[0])
@@ -141,7 +142,8 @@ def _experiment(args) -> int:
     scene = scenes.load(spec.scene_path)
     check_weights(spec, scene.robot)
     t0 = time.perf_counter()
-    tasks = make_tasks(spec, scene)
+    # the starts' hold check runs here: on the run device, or on the CPU for a cluster's driver
+    tasks = make_tasks(spec, scene, "cpu" if args.address else device)
     print(f"experiment {spec.name}{f' ({spec.label})' if spec.label else ''}: {spec.scene_path.name}, "
           f"tasks {', '.join(f'{k} {len(v)}' for k, v in tasks.items())} ({time.perf_counter() - t0:.1f} s), "
           f"dynamics {', '.join(spec.dynamics)}, {spec.runs} runs per task, device {device}", flush=True)  # fmt: skip
@@ -163,11 +165,16 @@ def _experiment(args) -> int:
         grid = [r for r in grid if r["run"] < args.runs]
     if args.shard:
         grid = grid[args.shard[0] :: args.shard[1]]
-    done = {r["id"] for r in read_results(results)}
+    records = read_results(results)
     for path in args.skip:
         if not pathlib.Path(path).is_file():
             raise InputError(f"--skip {path}: no such results file")
-        done |= {r["id"] for r in read_results(path)}
+        records += read_results(path)
+    finished = {r["id"]: r for r in records}
+    # a record of the same id but another task (a task list drawn before the starts' hold check)
+    # is not this run
+    done = {r["id"] for r in grid if r["id"] in finished and same_task(finished[r["id"]], r)}
+    stale = sum(r["id"] in finished for r in grid) - len(done)
     pending = [r for r in grid if r["id"] not in done]
     if args.limit:
         pending = pending[: args.limit]
@@ -178,7 +185,7 @@ def _experiment(args) -> int:
     where = ", ".join(map(str, [results, *args.skip]))
     part = f" (part {args.shard[0]} of {args.shard[1]})" if args.shard else ""
     print(f"{len(grid)} runs in the grid{part}, {len(grid) - sum(r['id'] not in done for r in grid)} already in "
-          f"{where}, {len(pending)} to run ({mode}"
+          f"{where}{f' ({stale} of another task list, rerun)' if stale else ''}, {len(pending)} to run ({mode}"
           f"{'' if use_ray or args.serial else '; ray is not installed'})", flush=True)  # fmt: skip
     if args.dry_run or not pending:
         return 0

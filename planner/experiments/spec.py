@@ -8,7 +8,10 @@ Every run is one ClosedLoop from a task's start to its goal (planner/loop/closed
 task k has seed ``seed + 1000 k + r`` (MPPI sampling, motion noise and the audit draws), the
 same for every dynamics and parameter value, so the rows of a table differ only in what they
 name (common random numbers). Task sets: ``scene`` (the scene's own start and goal, one task),
-``random`` and ``through_obstacles`` (planner/loop/tasks.py; generated once by the driver).
+``random`` and ``through_obstacles`` (planner/loop/tasks.py; generated once by the driver, each
+start certified for holding by the gate under every parameter setting of the grid, as
+``riskmppi plan`` requires of a start: a start the loop would refuse is redrawn, so no row counts
+a task no planner could begin).
 
 Parameters (each a value or a list of values; the grid is their product; missing = default):
 
@@ -22,7 +25,8 @@ cost_weights -> costs.alpha_p / alpha_o, ...) and is checked there (planner/loop
 
 Results: one JSON object per line, appended (and flushed) as each run finishes; a rerun reads
 the file and skips the runs already in it (matched by ``id``, a hash of everything that defines
-the run), so an interrupted grid resumes where it stopped. Each record carries the run's key, the
+the run, and by the task's start and goal the record carries: a record of another task list is
+not a finished run of this one), so an interrupted grid resumes where it stopped. Each record carries the run's key, its start and goal, the
 closed loop's ``outcome`` dict as it reported it, and where it ran (``commit``, ``dirty``,
 ``device``, ``card``, ``host``, versions). planner/experiments/report.py reads them.
 
@@ -307,18 +311,63 @@ def check_weights(spec: ExperimentSpec, robot: str) -> None:
                 raise _fail(spec.source, str(exc)) from None
 
 
-def make_tasks(spec: ExperimentSpec, scene) -> dict[str, list[dict]]:
-    """Task set name -> tasks as {index, start, goal_position} (lists, JSON-ready)."""
+def run_config(scene, dynamics: str, parameters: dict, seed: int):
+    """(scene with the run's motion noise, ClosedLoopConfig) of one grid point."""
+    from planner.config_io import config_from_dict
+    from planner.dynamics.simulation import SimulationConfig
+    from planner.loop.config import ClosedLoopConfig
+
+    if "motion_noise" in parameters:
+        scene = dataclasses.replace(scene, motion_noise=parameters["motion_noise"])
+    data = {
+        "dynamics": {"backend": dynamics},
+        "run": {"simulation": {"motion_noise": scene.motion_noise or SimulationConfig().motion_noise}},
+    }
+    for key in PARAMETER_FIELDS:
+        if key in parameters:
+            _fill(data, key, parameters[key])
+    return scene, config_from_dict(ClosedLoopConfig, data).seeded(int(seed))
+
+
+def hold_check(spec: ExperimentSpec, scene, device: str):
+    """Predicate on start configurations (nq,): the gate certifies it for holding under every
+    parameter setting of the grid (the hold set depends on the motion noise, Delta, dt and the step
+    budget, not on N, H, the dynamics or the seed: one small integrator loop per distinct setting)."""
+    from planner.loop.closed_loop import ClosedLoop
+
+    axes = list(spec.parameters)
+    loops, seen = [], set()
+    for combo in itertools.product(*(spec.parameters[a] for a in axes)):
+        parameters = {a: v for a, v in zip(axes, combo) if a not in ("samples", "horizon", "cost_weights", "collision")}
+        key = json.dumps(parameters, sort_keys=True, default=str)
+        if key in seen:
+            continue
+        seen.add(key)
+        probe_scene, config = run_config(scene, "integrator", {**parameters, "samples": 8, "horizon": 2,
+                                                                "collision": "risk"}, 0)  # fmt: skip
+        loop = ClosedLoop(probe_scene, config, device=device)
+        if loop.gate is None:
+            return None
+        loops.append(loop)
+    return lambda q: all(loop.selector.holdable(q) for loop in loops)
+
+
+def make_tasks(spec: ExperimentSpec, scene, device: str = "cpu") -> dict[str, list[dict]]:
+    """Task set name -> tasks as {index, start, goal_position} (lists, JSON-ready); generated
+    starts pass ``hold_check`` on ``device``."""
     from planner.loop.tasks import generate_tasks
 
     out: dict[str, list[dict]] = {}
+    holdable = None
     for name in spec.task_sets:
         if name == "scene":
             out[name] = [
                 {"index": 0, "start": scene.start.tolist(), "goal_position": scene.goal_position.tolist()}
             ]
             continue
-        tasks = generate_tasks(scene, spec.task_count, seed=spec.task_seed,
+        if holdable is None:
+            holdable = hold_check(spec, scene, device) or (lambda q: True)
+        tasks = generate_tasks(scene, spec.task_count, seed=spec.task_seed, holdable=holdable,
                                through_obstacles=name == "through_obstacles", max_draws=200_000)  # fmt: skip
         out[name] = [{"index": t.index, "start": t.start.tolist(), "goal_position": t.goal_position.tolist()}
                      for t in tasks]  # fmt: skip
@@ -412,9 +461,21 @@ def append_result(path: str | os.PathLike, record: dict) -> None:
         os.fsync(file.fileno())
 
 
+def same_task(record: dict, run: dict, tolerance: float = 1e-9) -> bool:
+    """Whether a results record ran ``run``'s task: its start and goal match (a record without them,
+    written before records carried them, is taken at its id)."""
+    for key in ("start", "goal_position"):
+        if key in record:
+            a, b = record[key], run[key]
+            if len(a) != len(b) or any(abs(float(x) - float(y)) > tolerance for x, y in zip(a, b)):
+                return False
+    return True
+
+
 def pending_runs(runs: Iterable[dict], results_path) -> list[dict]:
-    done = {r["id"] for r in read_results(results_path)}
-    return [r for r in runs if r["id"] not in done]
+    """The runs without a finished record (same id and same task) in ``results_path``."""
+    done = {r["id"]: r for r in read_results(results_path)}
+    return [r for r in runs if r["id"] not in done or not same_task(done[r["id"]], r)]
 
 
 def _plain(value):
@@ -480,15 +541,11 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
     between runs that can share them (they depend on the scene, noise, Delta, N, H and the
     collision term, never on the seed), and the environment record.
     """
-    import dataclasses as dc
 
     import torch
 
     import scenes
-    from planner.config_io import config_from_dict
-    from planner.dynamics.simulation import SimulationConfig
     from planner.loop.closed_loop import ClosedLoop
-    from planner.loop.config import ClosedLoopConfig
     from planner.loop.select import StartNotHoldable, refused_outcome
 
     if threads:
@@ -498,18 +555,7 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
     scenes_cache = cache.setdefault("scenes", {})
     if run["scene_path"] not in scenes_cache:
         scenes_cache[run["scene_path"]] = scenes.load(run["scene_path"])
-    scene = scenes_cache[run["scene_path"]]
-    if "motion_noise" in p:
-        scene = dc.replace(scene, motion_noise=p["motion_noise"])
-    seed = int(run["seed"])
-    data = {
-        "dynamics": {"backend": run["dynamics"]},
-        "run": {"simulation": {"motion_noise": scene.motion_noise or SimulationConfig().motion_noise}},
-    }
-    for key in PARAMETER_FIELDS:
-        if key in p:
-            _fill(data, key, p[key])
-    config = config_from_dict(ClosedLoopConfig, data).seeded(seed)
+    scene, config = run_config(scenes_cache[run["scene_path"]], run["dynamics"], p, run["seed"])
     mppi = config.mppi
     shared_key = json.dumps([run["scene_path"], scene.motion_noise, p.get("delta"), mppi.sample_count,
                              mppi.horizon, mppi.dt, config.collision.resolved(device).value,
@@ -537,7 +583,7 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
     wall = time.perf_counter() - wall
     if "environment" not in cache:
         cache["environment"] = environment(device)
-    record = {k: v for k, v in run.items() if k not in ("start", "goal_position", "scene_path", "device")}
+    record = {k: v for k, v in run.items() if k not in ("scene_path", "device")}
     record.update(
         robot=scene.robot,
         dt=mppi.dt,

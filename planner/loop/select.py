@@ -66,6 +66,7 @@ from planner.errors import InputError
 from planner.loop.ik_goal import find_goal_path, holdable_goal_configuration
 from planner.loop.park import HoldModel, HoldSet, hold_command
 from planner.loop.waypoint import RiskField, find_waypoint
+from planner.safety.certify import CERTIFIED, UNSAFE
 from planner.safety.gate import CertificationGate, GateVerdict
 from planner.timing import StageTimer
 from planner.validate import check_integer, check_real, require
@@ -432,9 +433,14 @@ class CommandSelector:
         last = getattr(self.gate.certify, "last", None)
         links = self.gate.links.links
         if last is not None and getattr(last, "verdict", None) is not None and last.verdict.size:
-            bad = np.argwhere(last.verdict != 1)
+            # the pair that failed: an unsafe one first, else the undecided one of least margin; a
+            # pair the certifier left unchecked after an unsafe one has margin -inf and is not it
+            bad = np.argwhere(last.verdict == UNSAFE)
+            if not len(bad):
+                bad = np.argwhere(last.verdict != CERTIFIED)
             margins = last.margin[tuple(bad.T)]
-            e, k = bad[int(np.argmin(margins))]
+            finite = np.isfinite(margins)
+            e, k = bad[int(np.argmin(np.where(finite, margins, np.inf)))] if finite.any() else bad[0]
             return (f"the start cannot be certified for holding: link {links[e]} against obstacle "
                     f"{last.obstacle_names[k]} is {verdict.summary} (margin {last.margin[e, k]:.3g} in q "
                     f"units, needs > 0); move the start away from the obstacle")  # fmt: skip
