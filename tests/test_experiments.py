@@ -343,7 +343,9 @@ def test_generated_starts_are_ones_the_loop_accepts_and_a_refusal_names_the_link
     u *= rng.uniform(size=(len(u), 1)) ** (1 / 3) / np.linalg.norm(u, axis=1, keepdims=True)
     hand = list(selector.gate.links.links).index("panda_hand")
     points = np.asarray(hold.centres)[hand] + u @ np.asarray(hold.axes)[hand].T
-    assert np.asarray(probe_scene.risk(points)).reshape(len(points), -1)[:, 0].max() > selector.gate.budget.delta_o
+    heart1 = [o.name for o in probe_scene.obstacles].index("/World/Obstacles/Heart1")
+    risk = np.asarray(probe_scene.risk(points)).reshape(len(points), -1)[:, heart1]
+    assert risk.max() > selector.gate.budget.delta_o
 
     tasks = make_tasks(spec, scene, "cpu")["through_obstacles"]
     assert len(tasks) == 10

@@ -130,8 +130,8 @@ def _experiment(args) -> int:
         expand_runs,
         load_spec,
         make_tasks,
+        pending_runs,
         read_results,
-        same_task,
     )
 
     spec = load_spec(args.target[0])
@@ -170,12 +170,12 @@ def _experiment(args) -> int:
         if not pathlib.Path(path).is_file():
             raise InputError(f"--skip {path}: no such results file")
         records += read_results(path)
-    finished = {r["id"]: r for r in records}
     # a record of the same id but another task (a task list drawn before the starts' hold check)
-    # is not this run
-    done = {r["id"] for r in grid if r["id"] in finished and same_task(finished[r["id"]], r)}
-    stale = sum(r["id"] in finished for r in grid) - len(done)
-    pending = [r for r in grid if r["id"] not in done]
+    # is not a finished run: it is rerun
+    pending = pending_runs(grid, records)
+    finished = {r["id"] for r in records}
+    stale = sum(r["id"] in finished for r in pending)
+    done = {r["id"] for r in grid} - {r["id"] for r in pending}
     if args.limit:
         pending = pending[: args.limit]
     use_ray = not args.serial and ray_available()

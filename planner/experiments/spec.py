@@ -26,9 +26,10 @@ cost_weights -> costs.alpha_p / alpha_o, ...) and is checked there (planner/loop
 Results: one JSON object per line, appended (and flushed) as each run finishes; a rerun reads
 the file and skips the runs already in it (matched by ``id``, a hash of everything that defines
 the run, and by the task's start and goal the record carries: a record of another task list is
-not a finished run of this one), so an interrupted grid resumes where it stopped. Each record carries the run's key, its start and goal, the
-closed loop's ``outcome`` dict as it reported it, and where it ran (``commit``, ``dirty``,
-``device``, ``card``, ``host``, versions). planner/experiments/report.py reads them.
+not a finished run of this one), so an interrupted grid resumes where it stopped. Each record
+carries the run's key, its start and goal, the closed loop's ``outcome`` dict as it reported it,
+and where it ran (``commit``, ``dirty``, ``device``, ``card``, ``host``, versions).
+planner/experiments/report.py reads them.
 
 Execution (planner/experiments/pool.py): serially in this process, or on Ray.
 """
@@ -329,6 +330,10 @@ def run_config(scene, dynamics: str, parameters: dict, seed: int):
     return scene, config_from_dict(ClosedLoopConfig, data).seeded(int(seed))
 
 
+#: parameters the hold check of a start does not depend on
+UNHELD_PARAMETERS = ("samples", "horizon", "cost_weights", "collision")
+
+
 def hold_check(spec: ExperimentSpec, scene, device: str):
     """Predicate on start configurations (nq,): the gate certifies it for holding under every
     parameter setting of the grid (the hold set depends on the motion noise, Delta, dt and the step
@@ -338,7 +343,7 @@ def hold_check(spec: ExperimentSpec, scene, device: str):
     axes = list(spec.parameters)
     loops, seen = [], set()
     for combo in itertools.product(*(spec.parameters[a] for a in axes)):
-        parameters = {a: v for a, v in zip(axes, combo) if a not in ("samples", "horizon", "cost_weights", "collision")}
+        parameters = {a: v for a, v in zip(axes, combo) if a not in UNHELD_PARAMETERS}
         key = json.dumps(parameters, sort_keys=True, default=str)
         if key in seen:
             continue
@@ -472,9 +477,10 @@ def same_task(record: dict, run: dict, tolerance: float = 1e-9) -> bool:
     return True
 
 
-def pending_runs(runs: Iterable[dict], results_path) -> list[dict]:
-    """The runs without a finished record (same id and same task) in ``results_path``."""
-    done = {r["id"]: r for r in read_results(results_path)}
+def pending_runs(runs: Iterable[dict], records: Iterable[dict]) -> list[dict]:
+    """The runs without a finished record among ``records`` (``read_results``): none of the same id
+    and the same task."""
+    done = {r["id"]: r for r in records}
     return [r for r in runs if r["id"] not in done or not same_task(done[r["id"]], r)]
 
 
@@ -541,7 +547,6 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
     between runs that can share them (they depend on the scene, noise, Delta, N, H and the
     collision term, never on the seed), and the environment record.
     """
-
     import torch
 
     import scenes
