@@ -262,3 +262,26 @@ def test_observation_noise_with_the_gate_on_is_refused_with_the_reason(sphere_sc
     ClosedLoop(sphere_scene, config("none"))
     out = ClosedLoop(sphere_scene, config("normal(0, 0.005)", gate=False)).run().outcome
     assert out["gate"] != "on"
+
+
+def test_a_contact_buffer_that_fills_grows_between_steps(scenes_dir):
+    """Newton's contact term with one contact per state against a box around the start's hand
+    (every sample touches it) fills its buffer; the loop doubles it after each step's optimisation
+    (1 -> 2 -> 4 -> 8 here) and counts it; the gate certifies every command as ever."""
+    import trimesh
+
+    import scenes
+    from planner.costs.contact import NewtonContactCost
+
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), run=RunConfig(max_steps=3, audit_draws=20))
+    robot = ClosedLoop(scene, cfg).robot
+    chain = robot.kinematic_chain()
+    hand = chain.forward_numpy(np.asarray(scene.start)[None])[0, chain.link_index(robot.end_effector_link), :3, 3]
+    box = trimesh.creation.box(extents=[0.3, 0.3, 0.3])
+    box.apply_translation(hand)
+    contact = NewtonContactCost(robot, [(np.asarray(box.vertices), np.asarray(box.faces))], sample_count=16,
+                                horizon=4, device="cpu", contacts_per_state=1)  # fmt: skip
+    out = ClosedLoop(scene, cfg, contact=contact).run().outcome
+    assert out["steps"] == 3 and out["uncertified_commands"] == 0
+    assert out["contact_buffer_growths"] == 3 and contact.contact.contacts_per_state == 8

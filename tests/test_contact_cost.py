@@ -385,3 +385,27 @@ def test_contact_force_launchers_match_numpy(rng):
     assert reference.max() > 0
     np.testing.assert_allclose(force.numpy().ravel(), reference, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(cost.numpy().ravel(), alpha * reference, rtol=1e-5, atol=1e-6)
+
+
+def test_an_overflowed_buffer_grows_and_then_matches_a_large_one():
+    """One contact per state cannot hold the hand sunk 4 cm into a box: the cost drops contacts and
+    says so; ``grow_if_overflowed`` doubles the buffer until the cost equals that of a buffer of 64
+    per state (the reference), and then leaves it."""
+    robot = load_robot("panda")
+    start, states = _descent(robot, np.linspace(0.03, 0.04, 3))
+    top = _lowest_point(robot, states[0], start[:2, 3]) + 0.03
+    box = _box([start[0, 3], start[1, 3], top - 0.1], [0.14, 0.14, 0.2])
+    q = wp.array(states[None].astype(np.float32), dtype=wp.float32)
+    reference = ContactForceCost(robot, [box], 1, len(states), "cpu", contacts_per_state=64)
+    expected = reference.evaluate(q).numpy().copy()
+    assert not reference.overflowed() and reference.contact_count() > 2 * len(states)
+    cost = ContactForceCost(robot, [box], 1, len(states), "cpu", contacts_per_state=1)
+    first = cost.evaluate(q).numpy().copy()
+    assert cost.overflowed() and np.all(first <= expected * (1 + 1e-5)) and first.sum() < expected.sum()
+    grown = 0
+    while cost.grow_if_overflowed(limit=64):
+        grown += 1
+        cost.evaluate(q)
+    assert grown >= 1 and not cost.overflowed() and cost.contacts_per_state <= 64
+    np.testing.assert_allclose(cost.evaluate(q).numpy(), expected, rtol=1e-5)
+    assert not cost.grow_if_overflowed(limit=64)

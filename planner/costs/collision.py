@@ -27,3 +27,8 @@ class CollisionSum:
         for term in self.terms[1:]:
             total = total + term(states)
         return total
+
+    def grow_if_overflowed(self, limit: int = 256) -> bool:
+        """Every term's ``grow_if_overflowed``, where it has one; whether any grew."""
+        grown = [term.grow_if_overflowed(limit) for term in self.terms if hasattr(term, "grow_if_overflowed")]
+        return any(grown)

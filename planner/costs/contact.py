@@ -154,7 +154,8 @@ class ContactForceCost:
         contact_stiffness: k of the penalty contact force F = k * depth [N/m].
         base: (4, 4) world pose of the robot's root link (identity when None).
         contacts_per_state: contact buffer size per world; contacts beyond
-            contacts_per_state * N * H in one evaluation are dropped (see ``overflowed``).
+            contacts_per_state * N * H in one evaluation are dropped (see ``overflowed``;
+            ``grow_if_overflowed`` doubles the buffer for the next evaluations).
         interior_points_per_link: hull points per link tested for being inside an obstacle
             (0 disables the interior term). max_depth: deepest interior point counted [m].
         link_shape: what of each link Newton collides: ``convex_hull`` (default; volumetric
@@ -277,23 +278,48 @@ class ContactForceCost:
         is_obstacle = self.model.shape_world.numpy() == -1
         keep = is_obstacle[pairs[:, 0]] ^ is_obstacle[pairs[:, 1]] if len(pairs) else np.zeros(0, bool)
         self.pair_count = int(keep.sum())
-        self.rigid_contact_max = int(contacts_per_state) * worlds
+        self.worlds = worlds
         self.pipeline = None
+        self._pipeline_options = dict(
+            reduce_contacts=bool(reduce_contacts), max_triangle_pairs=int(triangle_pairs_per_state) * worlds
+        )
         if self.pair_count:
             self.pairs = wp.array(pairs[keep].astype(np.int32), dtype=wp.vec2i, device=device)
-            self.pipeline = newton.CollisionPipeline(
-                self.model,
-                broad_phase="explicit",
-                reduce_contacts=bool(reduce_contacts),
-                shape_pairs_filtered=self.pairs,
-                rigid_contact_max=self.rigid_contact_max,
-                max_triangle_pairs=int(triangle_pairs_per_state) * worlds,
-            )
-            self.contacts = self.pipeline.contacts()
-            self.distance = wp.zeros(self.contacts.rigid_contact_max, dtype=float, device=device)
+        self._build_pipeline(int(contacts_per_state))
         self.cost = wp.zeros((self.sample_count, self.horizon), dtype=float, device=device)
         self.force = wp.zeros((self.sample_count, self.horizon), dtype=float, device=device)
         self._setup_interior(meshes, int(interior_points_per_link), float(max_depth), base)
+
+    def _build_pipeline(self, contacts_per_state: int) -> None:
+        """Newton's collision pipeline and contact buffers for ``contacts_per_state`` per world."""
+        import newton
+
+        self.rigid_contact_max = int(contacts_per_state) * self.worlds
+        if not self.pair_count:
+            return
+        self.pipeline = newton.CollisionPipeline(
+            self.model,
+            broad_phase="explicit",
+            shape_pairs_filtered=self.pairs,
+            rigid_contact_max=self.rigid_contact_max,
+            **self._pipeline_options,
+        )
+        self.contacts = self.pipeline.contacts()
+        self.distance = wp.zeros(self.contacts.rigid_contact_max, dtype=float, device=self.device)
+
+    @property
+    def contacts_per_state(self) -> int:
+        return self.rigid_contact_max // self.worlds
+
+    def grow_if_overflowed(self, limit: int = 256) -> bool:
+        """After an ``evaluate``: if it found more contacts than the buffer holds (those beyond it
+        were dropped from the cost), double the buffer per world, up to ``limit``, for the next
+        evaluations. One host read. Returns whether it grew. New buffers: a CUDA graph captured
+        over ``evaluate`` before must be captured again."""
+        if self.pipeline is None or self.contacts_per_state >= limit or not self.overflowed():
+            return False
+        self._build_pipeline(min(int(limit), 2 * self.contacts_per_state))
+        return True
 
     def _setup_interior(self, meshes, points_per_link: int, max_depth: float, base) -> None:
         chain = self.robot.kinematic_chain()
@@ -409,8 +435,11 @@ class ContactForceCost:
         return 0 if self.pipeline is None else int(self.contacts.rigid_contact_count.numpy()[0])
 
     def overflowed(self) -> bool:
-        """True when the last ``evaluate`` found more contacts than the buffer holds (host read)."""
-        return self.contact_count() > self.rigid_contact_max
+        """True when the last ``evaluate`` filled the contact buffer, so that contacts beyond it may
+        have been dropped (host read). Newton's count stops at the buffer's size on some paths
+        (1 contact per world, the hand 3-4 cm into a box: count 3 of 3 while 26 exist), so a full
+        buffer counts: one that is exactly full by chance only costs a needless growth."""
+        return self.pipeline is not None and self.contact_count() >= self.rigid_contact_max
 
 
 def obstacle_contact_meshes(
@@ -508,3 +537,7 @@ class NewtonContactCost:
         with torch_stream(self.device):
             self.contact.evaluate(self._q_wp)
         return self.force if states.dtype == torch.float32 else self.force.to(states.dtype)
+
+    def grow_if_overflowed(self, limit: int = 256) -> bool:
+        """``ContactForceCost.grow_if_overflowed`` of the last call (one host read)."""
+        return self.contact.grow_if_overflowed(limit)

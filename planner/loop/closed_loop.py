@@ -274,6 +274,7 @@ class ClosedLoop:
         recorder = RunRecorder(nq, mppi.config.dt, mppi.config.horizon, self.goal)
         wall_start = time.perf_counter()
         success_step, stopped = None, None
+        grow_contacts, contact_growths = getattr(self.contact, "grow_if_overflowed", None), 0
 
         def observed_state(q_t: torch.Tensor, q_o: torch.Tensor) -> tuple[np.ndarray, ...]:
             position, _ = self.fk(q_t.float())
@@ -301,6 +302,9 @@ class ClosedLoop:
             t0 = time.perf_counter()
             mppi.optimize(state)  # optimize
             timer.add("optimize", t0, self.device)
+            # Newton's contact buffer: contacts beyond it were dropped from the cost; larger from now on
+            if grow_contacts is not None and grow_contacts():
+                contact_growths += 1
             decision = selector.select(state, q_o[0].double().cpu().numpy(), timer)  # select
             if decision.kind is DecisionKind.STOP:
                 stopped = f"step {step}: {decision.reason}"
@@ -334,6 +338,7 @@ class ClosedLoop:
             configurations=selector.configurations,
             stopped=stopped,
             stalled=bool(success_step is None and stopped is None and outcome["holds"] > 0),
+            contact_buffer_growths=contact_growths,
         )
         config = {
             "closed_loop": config_to_dict(cfg),
