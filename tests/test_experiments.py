@@ -414,4 +414,4 @@ def test_a_goal_that_cannot_be_held_is_recorded_and_reported(tmp_path):
     assert [r["outcome"]["goal_certifiable"] for r in read_results(results)] == [False]
     out = tmp_path / "report.md"
     write_report([str(results)], str(out))
-    assert "**goal not certifiable**" in out.read_text() and "for task(s) 0" in out.read_text()
+    assert "**goal likely not certifiable**" in out.read_text() and "for task(s) 0 (0/1 reached)" in out.read_text()

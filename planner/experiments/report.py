@@ -254,12 +254,17 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
                 counts[r["task"]][1] += 1
             text = " ".join(f"{k}:{s}/{n}" for k, (s, n) in sorted(counts.items()))
             lines.append(f"- success per task, {_group_label(dynamics, sweep, value)}: {text}")
-        blocked = sorted({r["task"] for r in records if r["task_set"] == task_set
-                          and r["outcome"].get("goal_certifiable") is False})  # fmt: skip
+        blocked = defaultdict(lambda: [0, 0])  # task -> [reached, runs] where the goal check said no
+        for r in records:
+            if r["task_set"] == task_set and r["outcome"].get("goal_certifiable") is False:
+                blocked[r["task"]][0] += bool(r["outcome"]["success"])
+                blocked[r["task"]][1] += 1
         if blocked:
+            reached = ", ".join(f"{k} ({s}/{n} reached)" for k, (s, n) in sorted(blocked.items()))
             lines.append(
-                f"- **goal not certifiable** (no configuration in the goal sphere could be certified for holding, "
-                f"`riskmppi plan`'s check) for task(s) {', '.join(map(str, blocked))}: those runs could only end short of it"
+                "- **goal likely not certifiable** (`riskmppi plan`'s check: none of the IK configurations it "
+                "tried in the goal sphere could be certified for holding, so a run may end short of it; a "
+                f"search, not a proof) for task(s) {reached}"
             )
         lines.append("")
     for path in _plots(name, records, groups, sweep, table, figures_dir):
