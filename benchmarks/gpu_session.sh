@@ -88,7 +88,8 @@ units)
   # units of one task each, ${JOBS:-14} processes at once (one thread each); a unit's JSON lands
   # in $RESULTS (kept on the warm machine: a later call skips finished units; a unit cut off by the time
   # limit starts again from its first run), all of them in $out/units.tar.gz; merge them with
-  # benchmarks/merge_tasks.py
+  # benchmarks/merge_tasks.py. TASK_ARGS: more tasks.py options for every unit (e.g. "--set
+  # gate.refine_budget=1000"; give such a variant its own RESULTS folder)
   results=${RESULTS:-/tmp/units}
   mkdir -p "$results"
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
@@ -103,11 +104,11 @@ units)
     [ -f "$results/$name.json" ] && return 0
     OMP_NUM_THREADS=1 $py benchmarks/tasks.py --scene "scenes/$1.usda" --device "$device" --dynamics "$2" \
       --through-obstacles --tasks 10 --runs "${RUNS:-3}" --samples "${SAMPLES:-1000}" --steps "${STEPS:-400}" --only "$3" \
-      --json "$results/$name.json.part" >"$results/$name.log" 2>&1 && mv "$results/$name.json.part" "$results/$name.json"
+      ${TASK_ARGS:-} --json "$results/$name.json.part" >"$results/$name.log" 2>&1 && mv "$results/$name.json.part" "$results/$name.json"
   }
   export -f unit
   device=${DEVICE:-cuda}
-  export results py device RUNS SAMPLES STEPS OMP_NUM_THREADS
+  export results py device RUNS SAMPLES STEPS TASK_ARGS OMP_NUM_THREADS
   printf '%s\n' "${list[@]}" | timeout "${UNITS_LIMIT:-540}" xargs -P "${JOBS:-14}" -L 1 bash -c 'unit $0 $1 $2'
   echo "exit $? after $SECONDS s; finished units: $(ls "$results"/*.json 2>/dev/null | wc -l) of ${#list[@]}"
   tar czf "$out/units.tar.gz" -C "$results" .  # one file: the device tool returns only a few files per call
