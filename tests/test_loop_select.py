@@ -154,19 +154,20 @@ def _recertify(loop, scene, result, rng) -> int:
     return len(a["applied"])
 
 
-def test_every_applied_command_is_certified_over_random_scenes_seeds_and_noise():
-    """Property test (N = 32, H = 8, integrator, 6 runs x 30 steps, ~40 s of CPU here): random balls
-    across the straight path, random normal/uniform motion noise, mostly without MPPI's collision
-    term so that greedy commands run into the gate and the arm holds."""
-    rng = np.random.default_rng(20261216)
+def _property_runs(runs: int, steps: int, seed: int) -> tuple[int, int]:
+    """``runs`` closed loops of ``steps`` steps on random scenes (N = 32, H = 8, integrator): random
+    balls across the straight path, random normal/uniform motion noise, mostly without MPPI's
+    collision term so that greedy commands run into the gate and the arm holds. Every applied
+    command is re-certified independently (``_recertify``). Returns (commands checked, holds)."""
+    rng = np.random.default_rng(seed)
     checked = holds = trial = 0
-    while trial < 6:
+    while trial < runs:
         scene = _random_scene(rng)
         cfg = ClosedLoopConfig(
             mppi=MPPIConfig(sample_count=32, horizon=8, temperature=0.05, init_std=0.8),
             collision=CollisionConfig(enabled=trial % 3 == 2, risk_probe_points=7),
             select=SelectConfig(max_reoptimizations=1, alternatives=2),
-            run=RunConfig(max_steps=30, audit_draws=100),
+            run=RunConfig(max_steps=steps, audit_draws=100),
         ).seeded(trial)
         loop = ClosedLoop(scene, cfg)
         try:
@@ -179,7 +180,21 @@ def test_every_applied_command_is_certified_over_random_scenes_seeds_and_noise()
         assert out["audit"]["collision_frequency"] <= scene.delta
         checked += _recertify(loop, scene, result, rng)
         holds += out["holds"]
+    return checked, holds
+
+
+def test_every_applied_command_is_certified_over_random_scenes_seeds_and_noise():
+    """Property test, 6 runs x 30 steps (~40 s of CPU here)."""
+    checked, holds = _property_runs(6, 30, 20261216)
     assert checked >= 120 and holds > 0  # the scenes did make the arm hold
+
+
+@pytest.mark.slow
+def test_every_applied_command_is_certified_over_thousands_of_steps():
+    """The property test at issue 11's scale: 40 runs x 60 steps on other random scenes (2026-12-22:
+    2,317 applied commands re-certified, 1,119 of them holds; ~3 min of CPU)."""
+    checked, holds = _property_runs(40, 60, 20261222)
+    assert checked >= 1500 and holds > 0
 
 
 def test_hold_ellipsoids_contain_the_links_everywhere_in_the_hold_set(rng):
