@@ -148,6 +148,10 @@ def test_results_file_survives_a_cut_line_and_refuses_garbage(tmp_path):
     path.write_text('{"id": "a", "outcome": {}}\nnot json\n{"id": "c", "outcome": {}}\n')
     with pytest.raises(InputError, match=r"r.jsonl:2"):
         read_results(path)
+    for bad in ('"start": null', '"start": [0.1, "x"]', '"goal_position": [NaN, 0, 0]', '"start": [true]'):
+        path.write_text('{"id": "a", "outcome": {}}\n{"id": "b", "outcome": {}, ' + bad + "}\n")
+        with pytest.raises(InputError, match=r"r.jsonl:2: '(start|goal_position)' is not a list of finite numbers"):
+            read_results(path)
 
 
 @pytest.fixture(scope="module")

@@ -449,6 +449,12 @@ def read_results(path: str | os.PathLike) -> list[dict]:
             raise InputError(f"{path}:{number}: not a JSON results record") from None
         if not isinstance(record, dict) or "id" not in record or "outcome" not in record:
             raise InputError(f"{path}:{number}: not a results record (needs 'id' and 'outcome')")
+        for key in ("start", "goal_position"):  # optional (older records lack them); numbers if there
+            value = record.get(key, [])
+            if not isinstance(value, list) or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value
+            ):
+                raise InputError(f"{path}:{number}: '{key}' is not a list of finite numbers: {value!r}"[:300])
         records.append(record)
     return records
 
@@ -467,12 +473,13 @@ def append_result(path: str | os.PathLike, record: dict) -> None:
 
 
 def same_task(record: dict, run: dict, tolerance: float = 1e-9) -> bool:
-    """Whether a results record ran ``run``'s task: its start and goal match (a record without them,
-    written before records carried them, is taken at its id)."""
+    """Whether a results record (``read_results``: start and goal checked as numbers) ran ``run``'s
+    task: its start and goal match (a record without them, written before records carried them, is
+    taken at its id)."""
     for key in ("start", "goal_position"):
         if key in record:
             a, b = record[key], run[key]
-            if len(a) != len(b) or any(abs(float(x) - float(y)) > tolerance for x, y in zip(a, b)):
+            if len(a) != len(b) or any(abs(x - y) > tolerance for x, y in zip(a, b)):
                 return False
     return True
 
