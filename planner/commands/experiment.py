@@ -175,7 +175,7 @@ def _experiment(args) -> int:
     pending = pending_runs(grid, records)
     finished = {r["id"] for r in records}
     stale = sum(r["id"] in finished for r in pending)
-    done = {r["id"] for r in grid} - {r["id"] for r in pending}
+    already = len(grid) - len(pending)
     if args.limit:
         pending = pending[: args.limit]
     use_ray = not args.serial and ray_available()
@@ -184,7 +184,7 @@ def _experiment(args) -> int:
     mode = "ray" + (f" at {args.address}" if args.address else " (local)") if use_ray else "serial"
     where = ", ".join(map(str, [results, *args.skip]))
     part = f" (part {args.shard[0]} of {args.shard[1]})" if args.shard else ""
-    print(f"{len(grid)} runs in the grid{part}, {len(grid) - sum(r['id'] not in done for r in grid)} already in "
+    print(f"{len(grid)} runs in the grid{part}, {already} already in "
           f"{where}{f' ({stale} of another task list, rerun)' if stale else ''}, {len(pending)} to run ({mode}"
           f"{'' if use_ray or args.serial else '; ray is not installed'})", flush=True)  # fmt: skip
     if args.dry_run or not pending:

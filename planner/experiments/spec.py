@@ -350,10 +350,7 @@ def hold_check(spec: ExperimentSpec, scene, device: str):
         seen.add(key)
         probe_scene, config = run_config(scene, "integrator", {**parameters, "samples": 8, "horizon": 2,
                                                                 "collision": "risk"}, 0)  # fmt: skip
-        loop = ClosedLoop(probe_scene, config, device=device)
-        if loop.gate is None:
-            return None
-        loops.append(loop)
+        loops.append(ClosedLoop(probe_scene, config, device=device))  # gate on: no spec parameter disables it
     return lambda q: all(loop.selector.holdable(q) for loop in loops)
 
 
@@ -363,15 +360,13 @@ def make_tasks(spec: ExperimentSpec, scene, device: str = "cpu") -> dict[str, li
     from planner.loop.tasks import generate_tasks
 
     out: dict[str, list[dict]] = {}
-    holdable = None
+    holdable = hold_check(spec, scene, device) if set(spec.task_sets) - {"scene"} else None
     for name in spec.task_sets:
         if name == "scene":
             out[name] = [
                 {"index": 0, "start": scene.start.tolist(), "goal_position": scene.goal_position.tolist()}
             ]
             continue
-        if holdable is None:
-            holdable = hold_check(spec, scene, device) or (lambda q: True)
         tasks = generate_tasks(scene, spec.task_count, seed=spec.task_seed, holdable=holdable,
                                through_obstacles=name == "through_obstacles", max_draws=200_000)  # fmt: skip
         out[name] = [{"index": t.index, "start": t.start.tolist(), "goal_position": t.goal_position.tolist()}
