@@ -7,7 +7,7 @@
 # Logs go to $OUT/<part>-<step>.log (default ./gpu-logs); each step's last lines are printed.
 # Parts: quick (the minimum when device time is short: the replanning rate at N = 1000, H = 15 with
 # contact + risk + gate, the risk cost for 15,000 states, the refinement on the device), speed (issues 11 and 16: replanning
-# rate, risk cost, peers, CUDA tests), tasks (issue 11: the through-obstacles protocol), table2
+# rate, risk cost, peers, CUDA tests), gate and gate2 (issue 16: the refinement on the GPU against the host, a cProfile), tasks (issue 11: the through-obstacles protocol), table2
 # (issue 14: an experiment grid in parallel shards, resumable), units (issue 11's protocol at N = 1000 with R runs
 # per task, as parallel processes over (scene, dynamics, tasks) units; resumable on a warm machine).
 #
@@ -17,7 +17,7 @@
 #     echo HASH > COMMIT && export PYTHONPATH=/tmp/site:/tmp/repo && bash benchmarks/gpu_session.sh quick
 # (HASH: `git rev-parse HEAD` here; the results then carry it as their commit)
 set -uo pipefail
-part=${1:?part: quick | speed | tasks | table2}
+part=${1:?part: quick | speed | gate | gate2 | tasks | table2 | units}
 out=${OUT:-gpu-logs}
 mkdir -p "$out"
 py=python3
@@ -42,8 +42,23 @@ quick)
   # plan.py warms up (kernels compile, 2 steps) before it times: no separate warm-up here
   step plan-1000 "${PLAN_LIMIT:-380}" $py benchmarks/plan.py --device cuda --samples 1000 --steps 20 --collision both
   step risk-cost 60 $py benchmarks/risk_grid.py --device cuda --parts cost --samples 1000 --horizon 15 --repeat 20
-  # the refinement continued on the GPU against the host (GateConfig.refine_on_device's default)
+  # the refinement's searches on the GPU against the host (GateConfig.refine_on_device's default)
   step refine 120 $py benchmarks/refine.py --device cuda --steps 40
+  ;;
+gate)
+  # issue 16: the gate's refinement on the GPU (kernels/refine.py) against the host, side by side:
+  # its CUDA tests and the replanning rate both ways; gate2: the recorded searches both ways, and
+  # a cProfile of the device way's run ($out/gate.prof; read it with pstats)
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+  step cuda-tests 240 $py -m pytest -q -x -p no:cacheprovider -k cuda tests/test_refine.py tests/test_gate.py
+  step plan "${PLAN_LIMIT:-400}" $py benchmarks/plan.py --device cuda --samples 1000 --steps 20 --collision both \
+    --refine host,device
+  ;;
+gate2)
+  # the rest of issue 16's gate part (one call each): the recorded searches both ways, a cProfile
+  step refine 240 $py benchmarks/refine.py --device cuda --steps 40
+  step profile 240 $py -m cProfile -o "$out/gate.prof" benchmarks/plan.py --device cuda --samples 1000 --steps 20 \
+    --collision both --refine device
   ;;
 speed)
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
@@ -117,7 +132,7 @@ units)
   done
   ;;
 *)
-  echo "unknown part $part: quick | speed | tasks | table2 | units" >&2
+  echo "unknown part $part: quick | speed | gate | gate2 | tasks | table2 | units" >&2
   exit 2
   ;;
 esac

@@ -12,6 +12,8 @@ contact force on CUDA, the risk-contour cost on the CPU) is built and warmed up
   run from the state it ended in (median over ``--steps`` iterations, CUDA synchronised around
   each part; the cost includes the Warp FK and the collision
   term: risk of the inflated link ellipsoids and/or Newton contact forces);
+- refine: where the gate's refinement searched (``--refine``: the host's NumPy search, or the
+  Warp search of kernels/refine.py on ``--device``; rows side by side in one process);
 - gate: predict + certify of the chosen command, including re-optimisations after rejections;
 - step: the whole control step (optimize + gate + simulate) and replan Hz = 1000 / step;
 - holds, uncert, exits: the timed run's hold steps, uncertified commands (0 with the gate on) and
@@ -25,7 +27,7 @@ import pathlib
 import platform
 import statistics
 
-from planner.errors import exit_with_user_errors
+from planner.errors import InputError, exit_with_user_errors
 from planner.timing import timed_call
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -78,6 +80,10 @@ def main() -> None:
     parser.add_argument(
         "--contact-pairs", type=int, default=None, help="triangle pairs per state (contact term)"
     )
+    parser.add_argument(
+        "--refine", default="host,device", help="where the gate's refinement searches: host | device, "
+        "comma-separated for rows side by side (GateConfig.refine_on_device)",
+    )
     args = parser.parse_args()
 
     import numpy as np
@@ -86,7 +92,7 @@ def main() -> None:
     import scenes
     from planner.device import resolve_device
     from planner.loop.closed_loop import ClosedLoop
-    from planner.loop.config import ClosedLoopConfig, CollisionConfig, DynamicsConfig, RunConfig
+    from planner.loop.config import ClosedLoopConfig, CollisionConfig, DynamicsConfig, GateConfig, RunConfig
     from planner.mpc.mppi import MPPIConfig
 
     device = resolve_device(args.device)
@@ -104,11 +110,14 @@ def main() -> None:
         + (f" (--collision {args.collision})" if args.collision == "auto" else "")
     )
     header = (
-        f"{'N':>6} {'sample':>8} {'rollout':>8} {'cost':>8} {'update':>8} {'gate':>8} {'step':>8} {'Hz':>7}"
+        f"{'N':>6} {'refine':>7} {'sample':>8} {'rollout':>8} {'cost':>8} {'update':>8} {'gate':>8} {'step':>8} {'Hz':>7}"
         f" {'holds':>6} {'uncert':>6} {'exits':>6}"
     )
     print(header + "   [ms, median; holds, uncertified commands, tube exits over the timed steps]")
-    for count in [int(v) for v in args.samples.split(",")]:
+    places = [p.strip() for p in args.refine.split(",")]
+    if not places or any(p not in ("host", "device") for p in places):
+        raise InputError(f"--refine {args.refine!r}: expected host, device or both, comma-separated")
+    for count, place in [(int(v), p) for v in args.samples.split(",") for p in places]:
         contact = {name: value for name, value in (("contact_shapes", args.contact_shapes),
                    ("contact_mesh_resolution", args.contact_resolution),
                    ("contact_triangle_pairs", args.contact_pairs)) if value is not None}  # fmt: skip
@@ -116,6 +125,7 @@ def main() -> None:
                                dynamics=DynamicsConfig(backend=args.dynamics),
                                collision=CollisionConfig(term=args.collision, enabled=not args.no_risk_cost,
                                                          risk_field=args.risk_field, **contact),
+                               gate=GateConfig(refine_on_device=place == "device"),
                                run=RunConfig(max_steps=args.steps + 2, audit_draws=0))  # fmt: skip
         loop = ClosedLoop(scene, cfg, device=device)
         loop.run(max_steps=2)  # warm-up: compile kernels
@@ -125,7 +135,7 @@ def main() -> None:
         med = {k: statistics.median(v) for k, v in parts.items() if v}
         gate = float(np.median(stage[:, 1] + stage[:, 2]))
         step = float(np.median(stage.sum(axis=1)))
-        print(f"{count:>6} {med['sample']:8.2f} {med['rollout']:8.2f} {med['cost']:8.2f} {med['update']:8.2f} "
+        print(f"{count:>6} {place:>7} {med['sample']:8.2f} {med['rollout']:8.2f} {med['cost']:8.2f} {med['update']:8.2f} "
               f"{gate:8.2f} {step:8.2f} {1000.0 / step:7.1f} {result.outcome['holds']:>6} "
               f"{result.outcome['uncertified_commands']:>6} {result.outcome['tube_exits']:>6}")  # fmt: skip
 

@@ -61,7 +61,7 @@ __all__ = [
     "bernstein_slab_kernel",
     "level_reduce_kernel",
     "refine_bound",
-    "HostOps",
+    "refine_start",
     "WarpSymmetricPowers",
     "symmetric_power_step_kernel",
 ]
@@ -455,44 +455,27 @@ def ball_multiplier_bound(
     return h.min(axis=1) - allowance - lam[:, 0] * 256.0 * _U
 
 
-class HostOps:
-    """The array operations of ``refine_bound``'s search on the host (NumPy). A caller may pass
-    another namespace with the same members (e.g. torch on a GPU, planner/safety/refine_device.py)
-    for the search to continue on once it holds more than ``handoff`` boxes."""
+def refine_start(coefficients: np.ndarray, coefficient_error: float, degree: int) -> tuple[np.ndarray, float, float]:
+    """The root box of ``refine_bound``'s search: (B (d+1, d+1, d+1) the Bernstein coefficients of g
+    over [-1, 1]^3, A the absolute-value majorant of that conversion, the allowance before any
+    split: 2 gamma_K A 1.01 + the coefficient error, K = 8 d + 40)."""
+    d = int(degree)
+    exps, m, mu = _root_tables(d)
+    cube = np.zeros((d + 1,) * 3)
+    cube[exps[:, 0], exps[:, 1], exps[:, 2]] = coefficients
+    root = np.einsum("kc,ijc->ijk", m, np.einsum("jb,ibc->ijc", m, np.einsum("ia,abc->ibc", m, cube)))
+    majorant = float(np.einsum("a,b,c,abc->", mu, mu, mu, np.abs(cube), optimize=_majorant_path(d)))
+    k = 8 * d + 40
+    base = 2.0 * k * _U / (1.0 - k * _U) * majorant * 1.01 + coefficient_error
+    return root, majorant, base
 
-    @staticmethod
-    def put(array):
-        return array
 
-    @staticmethod
-    def nearest_to_origin(lo, hi):
-        return np.clip(0.0, lo, hi)
-
-    @staticmethod
-    def farthest_from_origin(lo, hi):
-        return np.maximum(np.abs(lo), np.abs(hi))
-
-    @staticmethod
-    def nonzero(mask):
-        return np.flatnonzero(mask)
-
-    @staticmethod
-    def row_norm(x):
-        return np.linalg.norm(x, axis=-1)
-
-    @staticmethod
-    def row_min(x):
-        return x.min(axis=1)
-
-    moveaxis = staticmethod(np.moveaxis)
-    stack = staticmethod(np.stack)
-    copy = staticmethod(np.copy)
-
-    @staticmethod
-    def count(x) -> int:
-        return len(x)
-
-    ball_multiplier_bound = staticmethod(ball_multiplier_bound)
+@functools.lru_cache(maxsize=8)
+def _majorant_path(degree: int) -> list:
+    """``np.einsum``'s optimal contraction order for the majorant, found once per degree (the
+    search costs more than the contraction; the same order as ``optimize=True`` gives)."""
+    mu = np.ones(degree + 1)
+    return np.einsum_path("a,b,c,abc->", mu, mu, mu, np.ones((degree + 1,) * 3), optimize=True)[0]
 
 
 def refine_bound(
@@ -501,8 +484,6 @@ def refine_bound(
     degree: int,
     budget: int = 4000,
     *,
-    ops=None,
-    handoff: int = 256,
     ball_multiplier: bool = True,
 ) -> tuple[int, float]:
     """Host-side adaptive continuation of stage 2 for one check the fixed levels left undecided.
@@ -516,10 +497,9 @@ def refine_bound(
     convex combination with exact dyadic weights (``_half_matrices``), so after s one-axis splits
     every coefficient is within (d + 2) s u max|B| of its exact value (max|B| <= A, the
     absolute-value majorant of the root conversion), whatever the order of the d + 1 products'
-    sum (so on any device). Boxes are split along x, y, z in turn.
+    sum (so on any device). Boxes are split along x, y, z in turn. ``kernels.refine.WarpRefiner``
+    runs the same search for many checks at once on a device.
 
-    ops: where the search continues once more than ``handoff`` boxes are open (``HostOps``'s
-    members; None: on the host throughout). Small searches, most of them, never leave the host.
     ball_multiplier: use ``ball_multiplier_bound`` on boxes reaching outside the ball (False: the
     plain box bounds only, as before 2026-12-21; for comparisons and recorded runs).
 
@@ -527,14 +507,7 @@ def refine_bound(
     (0, best lower bound) when more than ``budget`` boxes would be needed.
     """
     d = int(degree)
-    exps, m, mu = _root_tables(d)
-    cube = np.zeros((d + 1,) * 3)
-    cube[exps[:, 0], exps[:, 1], exps[:, 2]] = coefficients
-    root = np.einsum("kc,ijc->ijk", m, np.einsum("jb,ibc->ijc", m, np.einsum("ia,abc->ibc", m, cube)))
-    majorant = float(np.einsum("a,b,c,abc->", mu, mu, mu, np.abs(cube), optimize=True))
-    k = 8 * d + 40
-    base = 2.0 * k * _U / (1.0 - k * _U) * majorant * 1.01 + coefficient_error
-    xp = HostOps
+    root, majorant, base = refine_start(coefficients, coefficient_error, d)
     lo = np.full((1, 3), -1.0)
     bern = root[None]
     width = np.full(3, 2.0)
@@ -543,51 +516,48 @@ def refine_bound(
     corner_index = np.array(list(itertools.product((0, -1), repeat=3)))
     upper_corner = corner_index[None] == -1
     halves = _half_matrices(d).reshape(2 * (d + 1), d + 1)
+    # the multiplier needs |u|^2 - 1 in degree d
+    ball_multiplier = ball_multiplier and d >= 2
     # one axis per step (x, y, z, x, ...): every box of a step has the same widths
     for splits in range(3 * 40):
-        if ops is not None and xp is HostOps and len(lo) > handoff:  # continue on the device
-            xp = ops
-            lo, bern, halves = xp.put(lo), xp.put(bern), xp.put(halves)
-            corner_index, upper_corner = xp.put(corner_index), xp.put(upper_corner)
-        span = xp.put(width)
-        keep = xp.row_norm(xp.nearest_to_origin(lo, lo + span)) <= 1.0
+        keep = np.linalg.norm(np.clip(0.0, lo, lo + width), axis=-1) <= 1.0
         lo, bern = lo[keep], bern[keep]
-        if xp.count(lo) == 0:
+        if len(lo) == 0:
             return 1, lowest
         allowance = base + ((d + 2) * splits + 3) * 2.0 * _U * majorant
-        flat = bern.reshape(xp.count(lo), -1)
-        low = xp.row_min(flat) - allowance
+        flat = bern.reshape(len(lo), -1)
+        low = flat.min(axis=1) - allowance
         done = low > 0.0
         if ball_multiplier:  # boxes reaching outside the ball: g over their part in it
-            beyond = ~done & (xp.row_norm(xp.farthest_from_origin(lo, lo + span)) > 1.0)
+            beyond = ~done & (np.linalg.norm(np.maximum(np.abs(lo), np.abs(lo + width)), axis=-1) > 1.0)
             if beyond.any():
-                rows = xp.nonzero(beyond)
-                low[rows] = xp.ball_multiplier_bound(lo[rows], width, flat[rows], allowance, d)
+                rows = np.flatnonzero(beyond)
+                low[rows] = ball_multiplier_bound(lo[rows], width, flat[rows], allowance, d)
                 done = low > 0.0
         if done.any():
             lowest = min(lowest, float(low[done].min()))
         lo, bern, low = lo[~done], bern[~done], low[~done]
-        if xp.count(lo) == 0:
+        if len(lo) == 0:
             return 1, lowest
         values = bern[:, corner_index[:, 0], corner_index[:, 1], corner_index[:, 2]]  # (n, 8)
-        points = lo[:, None, :] + span * upper_corner
-        inside = xp.row_norm(points) <= 1.0 - 1e-8
+        points = lo[:, None, :] + width * upper_corner
+        inside = np.linalg.norm(points, axis=-1) <= 1.0 - 1e-8
         witness = inside & (values < -allowance)
         if witness.any():
             return -1, float(values[witness].min())
-        count, size = xp.count(lo), d + 1
+        count, size = len(lo), d + 1
         processed += count
         if processed + 2 * count > budget:
             return 0, min(lowest, float(low.min()))
         axis = splits % 3
-        moved = xp.moveaxis(bern, axis + 1, 1).reshape(count, size, size * size)
+        moved = np.moveaxis(bern, axis + 1, 1).reshape(count, size, size * size)
         split = (halves @ moved).reshape(count, 2, size, size, size)
-        bern = xp.moveaxis(split, 2, axis + 2).reshape(2 * count, size, size, size)
+        bern = np.moveaxis(split, 2, axis + 2).reshape(2 * count, size, size, size)
         width = width.copy()
         width[axis] *= 0.5
-        upper = xp.copy(lo)
+        upper = lo.copy()
         upper[:, axis] += float(width[axis])
-        lo = xp.stack([lo, upper], 1).reshape(-1, 3)
+        lo = np.stack([lo, upper], 1).reshape(-1, 3)
     return 0, min(lowest, float(low.min()))
 
 

@@ -109,18 +109,18 @@ def test_task_protocol_bad_overrides_give_one_line_errors():
         assert done.returncode == 2 and needle in done.stderr and "Traceback" not in done.stderr, (argv, done.stderr)
 
 
-def test_refine_benchmark_records_a_wedge_and_compares_the_device_continuation():
-    """benchmarks/refine.py on the CPU (torch's CPU device as the continuation): it records the
+def test_refine_benchmark_records_a_wedge_and_compares_the_device_search():
+    """benchmarks/refine.py on the CPU (Warp's CPU device for the batched search): it records the
     refinements of a short wedging run, times both ways, prints its table and finds every
     verdict equal to the host's."""
     done = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "refine.py"), "--steps", "12", "--samples", "20", "--handoff", "32"],
+        [sys.executable, str(ROOT / "benchmarks" / "refine.py"), "--steps", "12", "--samples", "20", "--wave", "3"],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
-    assert "| host verdict | count |" in done.stdout
+    assert "| host verdict | searches |" in done.stdout and "| all |" in done.stdout
     assert "every verdict agrees with the host's: True" in done.stdout
-    count = int(done.stdout.split(" refinements;")[0].rsplit(": ", 1)[1])
+    count = int(done.stdout.split(" searches;")[0].rsplit(" with ", 1)[1])
     assert count > 0
 
 

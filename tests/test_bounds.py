@@ -211,7 +211,7 @@ def test_refinement_certifies_minima_on_the_sphere_and_stays_sound(rng, monkeypa
             assert true_min < 0 and value < 0
     assert 1 in outcomes
     # without the multiplier the tangent case is left undecided: the test can tell the two apart
-    monkeypatch.setattr(kb.HostOps, "ball_multiplier_bound", staticmethod(lambda lo, *_: np.full(len(lo), -np.inf)))
+    monkeypatch.setattr(kb, "ball_multiplier_bound", lambda lo, *_: np.full(len(lo), -np.inf))
     assert kb.refine_bound(_tangent_from_outside(0.01, rng), 1e-12, 4, budget=3000)[0] == 0
 
 

@@ -162,34 +162,33 @@ def test_check_many_certifies_what_one_at_a_time_checks_certify(rng, use_sos, mo
         assert 0 < spent["gate"] < spent["reference"], spent
 
 
-def test_refinement_continued_on_a_torch_device_gives_the_host_verdicts(rng, monkeypatch):
-    """CertifyConfig.refine_device (planner/safety/refine_device.py): a search with more open boxes
-    than ``refine_handoff`` continues with torch (here on the CPU, the same code as on a GPU) and
-    gives the host's verdicts, margins to 1e-8, on swept arm motions near franka_hearts' hearts;
-    some searches really move (the handoff is counted) and the batch mixes verdicts. (Its speed
-    is measured by benchmarks/refine.py, on a GPU.)"""
-    import planner.safety.refine_device as refine_device
+def test_refinement_on_a_device_gives_the_host_verdicts(device, rng, monkeypatch):
+    """CertifyConfig.refine_device (kernels/refine.py): the refinement's searches in waves on a
+    Warp device give the host's verdicts, margins to 1e-8, on swept arm motions near
+    franka_hearts' hearts (degree 12); the device really searched, in waves of 3, and the batch
+    mixes verdicts. (Its speed is measured by benchmarks/refine.py and benchmarks/plan.py.)"""
+    import kernels.refine
     import scenes
     from planner.safety.certify import CertifyConfig
     from planner.safety.link_ellipsoids import LinkEllipsoids
     from scenes.robots import load_robot
 
-    moved = [0]
-    original = refine_device.TorchOps.put
+    waves = []
+    original = kernels.refine.WarpRefiner._wave
 
-    def counted(self, array):
-        moved[0] += 1
-        return original(self, array)
+    def counted(self, checks):
+        waves.append(len(checks))
+        return original(self, checks)
 
-    monkeypatch.setattr(refine_device.TorchOps, "put", counted)
+    monkeypatch.setattr(kernels.refine.WarpRefiner, "_wave", counted)
     scene = scenes.load("scenes/franka_hearts.usda")
     robot = load_robot(scene.robot)
     budget, motion = risk_budget(scene.delta, 400), MotionUncertainty.from_text(scene.motion_noise)
     gate = CertificationGate(LinkEllipsoids(robot), None, budget, motion, 0.02)
-    host, device = (
-        Certifier(scene.obstacles, budget.delta_o, capacity=64,
-                  config=CertifyConfig(use_sos=False, refine_device=where, refine_handoff=8))
-        for where in (None, "cpu")
+    host, on_device = (
+        Certifier(scene.obstacles, budget.delta_o, capacity=64, device=device,
+                  config=CertifyConfig(use_sos=False, refine_device=where, refine_wave=3, refine_budget=1000))
+        for where in (None, device)
     )  # fmt: skip
     verdicts = set()
     for _ in range(8):
@@ -198,9 +197,36 @@ def test_refinement_continued_on_a_torch_device_gives_the_host_verdicts(rng, mon
         ends = [gate.ellipsoids(q_now + 0.02 * rng.uniform(-1.5, 1.5, robot.nq), None) for _ in range(4)]
         sweeps = (np.tile(start[0], (4, 1)), np.tile(start[1], (4, 1, 1)),
                   np.concatenate([e[0] for e in ends]), np.concatenate([e[1] for e in ends]))  # fmt: skip
-        one, two = (c.certify_swept(*sweeps) for c in (host, device))
+        one, two = (c.certify_swept(*sweeps) for c in (host, on_device))
         np.testing.assert_array_equal(one.verdict, two.verdict)
         finite = np.isfinite(one.margin)
         np.testing.assert_allclose(one.margin[finite], two.margin[finite], rtol=1e-8, atol=1e-15)
         verdicts |= set(one.verdict.ravel().tolist())
-    assert moved[0] > 0 and CERTIFIED in verdicts and len(verdicts) > 1
+    assert waves and max(waves) <= 3 and CERTIFIED in verdicts and len(verdicts) > 1
+
+
+def test_a_run_with_the_device_search_is_the_host_run(monkeypatch):
+    """GateConfig.refine_on_device: the closed loop on franka_hearts' first through-obstacles task
+    (it wedges: the refinement certifies, finds witnesses and runs out of its 1000 boxes) takes the same
+    decisions step for step with the searches on the host and in Warp (here the CPU device)."""
+    import kernels.refine
+    import scenes
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig, GateConfig, RunConfig
+    from planner.loop.tasks import generate_tasks
+    from planner.mpc.mppi import MPPIConfig
+
+    waves = []
+    original = kernels.refine.WarpRefiner._wave
+    monkeypatch.setattr(kernels.refine.WarpRefiner, "_wave", lambda self, c: waves.append(len(c)) or original(self, c))
+    scene = scenes.load("scenes/franka_hearts.usda")
+    task = generate_tasks(scene, 1, seed=0, through_obstacles=True, max_draws=200_000)[0]
+    runs = []
+    for on_device in (False, True):
+        cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=32), gate=GateConfig(refine_on_device=on_device, refine_budget=1000),
+                               run=RunConfig(max_steps=20, audit_draws=0))  # fmt: skip
+        runs.append(ClosedLoop(scene, cfg, start=task.start, goal=task.goal_position).run())
+    host, device = runs
+    for key in ("q_true", "u", "certified"):
+        np.testing.assert_array_equal(host.arrays[key], device.arrays[key])
+    assert host.outcome["holds"] == device.outcome["holds"] > 0 and waves

@@ -164,10 +164,9 @@ class ClosedLoop:
         self.gate = None
         if gcfg.enabled:
             if certify is None:
-                on_device = gcfg.refine_on_device and str(device).startswith("cuda")
                 certify = scene_certifier(
                     scene, device=device, use_sos=gcfg.certify_sos, refine_budget=gcfg.refine_budget,
-                    refine_device=device if on_device else None, ball_multiplier=gcfg.ball_multiplier,
+                    refine_device=device if gcfg.refines_on_device(device) else None, ball_multiplier=gcfg.ball_multiplier,
                 )  # fmt: skip
             self.gate = CertificationGate(
                 LinkEllipsoids(self.robot),

@@ -132,10 +132,13 @@ class GateConfig:
     Bernstein levels leave; a smaller budget is faster and only rejects more, never certifies
     more. Too small a budget fails plans that graze a contour (docs/benchmarks.md, "Figures
     moved from the code")."""
-    refine_on_device: bool = False
-    """On a CUDA device: continue that refinement on the GPU once a search holds more than 256
-    boxes (``CertifyConfig.refine_device``; the small searches stay on the host). Off until
-    benchmarks/refine.py has measured it on a GPU; the verdicts' soundness does not depend on it."""
+    refine_on_device: bool | None = None
+    """Run that refinement's searches in Warp on the loop's device, a wave of up to 8 checks at a
+    time with every level decided on the device (``CertifyConfig.refine_device``,
+    kernels/refine.py: the host's search and verdicts), else one at a time on the host (NumPy).
+    None: on a CUDA device, on the host on the CPU (where the compiled search runs on one thread
+    and is slower than NumPy's: docs/benchmarks.md, "The refinement on the device"). The
+    verdicts and their soundness do not depend on it."""
     ball_multiplier: bool = False
     """Let the certifier's refinement bound g + lam (|u|^2 - 1) on boxes that reach outside an
     ellipsoid's ball (``kernels.bounds.ball_multiplier_bound``): it certifies pairs that touch a
@@ -161,12 +164,18 @@ class GateConfig:
                  self.ellipsoid_share, "a share in (0, 1)")  # fmt: skip
         if self.refine_budget is not None:
             require(int(self.refine_budget) >= 0, "gate.refine_budget", self.refine_budget, ">= 0 boxes")
-        require(isinstance(self.refine_on_device, bool), "gate.refine_on_device", self.refine_on_device,
-                "true or false")  # fmt: skip
+        require(self.refine_on_device is None or isinstance(self.refine_on_device, bool), "gate.refine_on_device",
+                self.refine_on_device, "true, false or unset (the device's default)")  # fmt: skip
         require(isinstance(self.ball_multiplier, bool), "gate.ball_multiplier", self.ball_multiplier,
                 "true or false")  # fmt: skip
         require(math.isfinite(self.hold_tolerance) and self.hold_tolerance > 0, "gate.hold_tolerance",
                  self.hold_tolerance, "a finite value > 0 [rad]")  # fmt: skip
+
+    def refines_on_device(self, device: str) -> bool:
+        """``refine_on_device`` resolved for the loop's ``device``."""
+        if self.refine_on_device is None:
+            return str(device).startswith("cuda")
+        return self.refine_on_device
 
 
 @dataclass

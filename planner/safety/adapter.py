@@ -31,7 +31,7 @@ def scene_certifier(
     refine_budget: boxes of the host-side Bernstein refinement per undecided check
     (``CertifyConfig.refine_budget``; None: its default). A smaller budget only turns some
     certificates into "undecided" (rejections), never the other way: it cannot make the gate unsound.
-    refine_device: a torch device for the large refinements (``CertifyConfig.refine_device``).
+    refine_device: a Warp device for the refinement's searches (``CertifyConfig.refine_device``).
     ball_multiplier: ``CertifyConfig.ball_multiplier`` (off by default here: ``GateConfig.ball_multiplier``).
     """
     certifiers: dict[tuple[float, bool], Certifier] = {}

@@ -3,8 +3,9 @@
 g(u) = q(c + L u) is composed (``AffineComposition``, NumPy, with a rigorous error bound) and
 bounded below over the ball by Bernstein forms: fixed subdivision levels in Warp
 (``kernels.bounds.BernsteinBounds``), then, for what they leave, adaptive branch and bound on the
-host (``refine_bound``), which may also find a point of the set with q < 0 (``unsafe``; pose
-checks only: a swept check's cover is larger than its tube). Bound > 0 => ``certified`` with the
+host (``refine_bound``) or, with ``refine_device``, on a device for a wave of checks at once
+(``kernels.refine.WarpRefiner``, the same search and verdicts), which may also find a point of
+the set with q < 0 (``unsafe``; pose checks only: a swept check's cover is larger than its tube). Bound > 0 => ``certified`` with the
 proved bound as margin. Swept checks are bounded over their cover ellipsoids, the worst of which
 decides. The stage interface is planner/safety/checks.py's.
 """
@@ -17,6 +18,7 @@ import numpy as np
 
 from kernels.bounds import MAX_DEGREE as BOUND_MAX_DEGREE
 from kernels.bounds import BernsteinBounds, WarpSymmetricPowers, refine_bound
+from kernels.refine import WarpRefiner
 from planner.safety.checks import Checks, ObstacleModel, StageOutcome
 from planner.safety.sos import SymmetricPowers, compose_batch
 
@@ -27,9 +29,10 @@ class BoundStage:
     """models: the obstacles; powers / warp_powers: S_j(L) tables (3 variables) on the host and
     on ``device``; capacity: ellipsoids per device batch; levels: Bernstein subdivision levels;
     refine_budget: boxes of the host refinement per check (0: off); inflate: the factor the
-    shapes are scaled by (``certify.INFLATE``); refine_ops, refine_handoff: where a refinement
-    with more open boxes than that continues (``kernels.bounds.refine_bound``; None: the host);
-    ball_multiplier: the refinement's bound for boxes on the sphere (``refine_bound``)."""
+    shapes are scaled by (``certify.INFLATE``); refine_device: where the refinement searches
+    (None: the host's ``refine_bound``, one check at a time; a Warp device: ``WarpRefiner``, up to
+    ``refine_wave`` checks at once); ball_multiplier: the refinement's bound for boxes on the
+    sphere (``refine_bound``)."""
 
     name = "bound"
 
@@ -44,16 +47,17 @@ class BoundStage:
         levels: tuple[int, ...],
         refine_budget: int,
         inflate: float,
-        refine_ops=None,
-        refine_handoff: int = 256,
+        refine_device: str | None = None,
+        refine_wave: int = 8,
         ball_multiplier: bool = True,
     ):
         self.models, self.powers, self.warp_powers = models, powers, warp_powers
         self.capacity, self.device, self.levels = int(capacity), device, tuple(levels)
         self.refine_budget, self.inflate = int(refine_budget), float(inflate)
-        self.refine_ops, self.refine_handoff = refine_ops, int(refine_handoff)
+        self.refine_device, self.refine_wave = refine_device, int(refine_wave)
         self.ball_multiplier = bool(ball_multiplier)
         self._bounds: dict[int, BernsteinBounds] = {}
+        self._refiners: dict[int, WarpRefiner] = {}
         #: no later stage follows (the Certifier's SOS stage is off): a pair this stage leaves
         #: undecided stays so, and a candidate with one is not certified (``Checks.candidate``)
         self.final = True
@@ -149,27 +153,55 @@ class BoundStage:
         return bound, witness
 
     def _refine(self, jobs: list, todo, groups, first: bool, skip_failed: bool, bound, witness) -> None:
-        """Host refinement of the pairs the fixed levels left (``bound``'s docstring): group by
-        group in ascending order, within a group the lowest bound first (the likeliest to fail).
-        skip_failed: a failed refinement ends its group. Writes ``bound`` and ``witness``."""
+        """Refinement of the pairs the fixed levels left (``bound``'s docstring): group by group in
+        ascending order, within a group the lowest bound first (the likeliest to fail).
+        skip_failed: a failed refinement ends its group. Writes ``bound`` and ``witness``.
+
+        On a device the searches run in waves: the first search this order asks for brings the
+        next ``refine_wave`` of the same degree with it (the rest of its group, then the next
+        groups'). A search's verdict does not depend on its wave, and only those this order asks
+        for are written, so the outcome is the one-at-a-time one; a wave may search pairs the
+        order then skips (after a failure, or past the first group proved)."""
         job_group = np.array([groups[e, k] for e, k, *_ in jobs])
         left = groups[todo & (bound <= 0)]  # pairs to refine, and those of degrees not bounded here
         # groups that cannot be proved here whatever the refinement finds (a degree not bounded)
         stuck = set(np.setdiff1d(left, job_group).tolist())
         proved = np.setdiff1d(groups[todo], left) if first else np.zeros(0, np.int64)
         stop = proved.min() if len(proved) else math.inf  # the first group proved in full so far
+        order = []  # the jobs in the order asked for, as far as nothing fails
         for group in np.unique(job_group):  # ascending
+            if not (skip_failed and group in stuck):
+                mine = np.flatnonzero(job_group == group)
+                order.extend((group, n) for n in mine[np.argsort([jobs[m][2] for m in mine], kind="stable")])
+        searched: dict[int, tuple[int, float]] = {}
+
+        def search(position: int) -> tuple[int, float]:
+            n = order[position][1]
+            if n not in searched:
+                if self.refine_device is None:
+                    _, _, _, coefficients, error, degree = jobs[n]
+                    searched[n] = refine_bound(coefficients, error, degree, self.refine_budget,
+                                               ball_multiplier=self.ball_multiplier)  # fmt: skip
+                else:
+                    degree = jobs[n][5]
+                    wave = [m for _, m in order[position:] if m not in searched and jobs[m][5] == degree]
+                    wave = wave[: self.refine_wave]
+                    results = self._refiner(degree).refine([(jobs[m][3], jobs[m][4]) for m in wave])
+                    searched.update(zip(wave, results))
+            return searched[n]
+
+        position = 0
+        while position < len(order):
+            group = order[position][0]
             if group > stop:
                 break
-            if skip_failed and group in stuck:
-                continue
-            mine = np.flatnonzero(job_group == group)
             ok = group not in stuck
-            for n in mine[np.argsort([jobs[m][2] for m in mine], kind="stable")]:
-                e, k, _, coefficients, error, degree = jobs[n]
-                verdict, value = refine_bound(coefficients, error, degree, self.refine_budget,
-                                              ops=self.refine_ops, handoff=self.refine_handoff,
-                                              ball_multiplier=self.ball_multiplier)  # fmt: skip
+            end = position
+            while end < len(order) and order[end][0] == group:
+                end += 1
+            for at in range(position, end):
+                e, k = jobs[order[at][1]][:2]
+                verdict, value = search(at)
                 if verdict != 0:
                     bound[e, k] = value
                     witness[e, k] = verdict < 0
@@ -179,3 +211,10 @@ class BoundStage:
                         break
             if first and ok:
                 stop = group
+            position = end
+
+    def _refiner(self, degree: int) -> WarpRefiner:
+        if degree not in self._refiners:
+            self._refiners[degree] = WarpRefiner.shared(degree, self.refine_device, budget=self.refine_budget,
+                                                        pairs=self.refine_wave, ball_multiplier=self.ball_multiplier)  # fmt: skip
+        return self._refiners[degree]

@@ -115,8 +115,9 @@ class CertifyConfig:
         heart: 210 x 210, slow to build and to solve; docs/benchmarks.md) are skipped
         (undecided, status "skipped"), so the planner never stalls on them.
     swept_falsify_steps: interpolated poses falsified along a swept tube.
-    refine_device: a torch device (e.g. ``cuda:0``) to continue a host refinement on once it has
-        more than ``refine_handoff`` boxes open (planner/safety/refine_device.py); None: the host.
+    refine_device: a Warp device (e.g. ``cuda:0``) that runs the refinement's searches, up to
+        ``refine_wave`` checks at once (``kernels.refine.WarpRefiner``: the host's search and
+        verdicts, every level's decisions on the device); None: the host, one check at a time.
     ball_multiplier: the refinement bounds g + lam (|u|^2 - 1) on boxes reaching outside the ball
         (``kernels.bounds.ball_multiplier_bound``; False: the plain box bounds, as before).
     """
@@ -134,7 +135,7 @@ class CertifyConfig:
     sos_max_gram: int = 120
     swept_falsify_steps: int = 9
     refine_device: str | None = None
-    refine_handoff: int = 256
+    refine_wave: int = 8
     ball_multiplier: bool = True
 
 
@@ -215,15 +216,6 @@ def moment_factors(obstacle: UncertainObstacle):
     mean = np.array([moment(a) for a in monomials])
     gram = np.array([[moment(np.add(a, b)) for b in monomials] for a in monomials])
     return parts, mean, gram
-
-
-def _refine_ops(device: str | None):
-    """The array operations a large refinement continues with (None: the host's)."""
-    if device is None:
-        return None
-    from planner.safety.refine_device import TorchOps
-
-    return TorchOps(device)
 
 
 @functools.cache
@@ -308,7 +300,7 @@ class Certifier:
             self.stages.append(BoundStage(
                 self.models, powers, warp_powers, capacity=self.capacity, device=device,
                 levels=tuple(cfg.bound_levels), refine_budget=cfg.refine_budget, inflate=INFLATE,
-                refine_ops=_refine_ops(cfg.refine_device), refine_handoff=cfg.refine_handoff,
+                refine_device=cfg.refine_device, refine_wave=cfg.refine_wave,
                 ball_multiplier=cfg.ball_multiplier,
             ))  # fmt: skip
         self._sos = SosStage(self.models, powers, warp_powers, config=cfg.sos, max_gram=cfg.sos_max_gram,
