@@ -79,3 +79,22 @@ def test_newton_rollout_tracks_the_commands():
     nxt, spread = rollout.predict(state, controls[5, 0])
     torch.testing.assert_close(nxt, states[5, 0], atol=1e-5, rtol=0)
     assert spread is None
+
+
+def test_newton_rollout_graph_replays_the_direct_rollouts(device, rng):
+    """On CUDA the Newton rollout is captured once as a CUDA graph (its third call) and replayed:
+    on fresh states and controls every call equals the rollout launched directly (on the CPU
+    there is no graph and the option changes nothing)."""
+    from planner.dynamics.newton import NewtonRollout
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    graphed, direct = (NewtonRollout(robot, 0.05, sample_count=6, horizon=4, device=device, graph=g) for g in (True, False))
+    q0 = torch.tensor([0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398], dtype=torch.float32)
+    for _ in range(5):
+        state = torch.cat([q0 + torch.as_tensor(rng.normal(0, 0.1, 7), dtype=torch.float32), torch.zeros(7)])
+        controls = torch.as_tensor(rng.uniform(-0.5, 0.5, (6, 4, 7)), dtype=torch.float32)
+        one = graphed(state.to(device), controls.to(device)).clone()
+        two = direct(state.to(device), controls.to(device))
+        torch.testing.assert_close(one, two, atol=1e-5, rtol=0)
+    assert (graphed.graph is not None) == device.startswith("cuda") and direct.graph is None

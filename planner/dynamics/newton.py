@@ -3,9 +3,18 @@
 The paper's baseline (MPPI with IsaacGym rollouts): nominal physics, no knowledge of the motion
 noise. Every call resets the N worlds to x_t and steps them H times with U[:, h]; X[:, h] is the
 state after step h (planner/dynamics/rollout.py's convention). See planner/dynamics/newton_arm.py for the servo.
+
+One call is H x substeps Featherstone steps: 3,167 Warp launches at H = 15 and 10 substeps. On
+CUDA their launch cost, not the arithmetic, is the rollout's time, and with several processes on
+one GPU (an experiment's shards) the launches of all of them queue for it: 14 Table II shards
+finished no Newton run in 13 minutes (docs/benchmarks.md). So on CUDA the call is captured once
+as a CUDA graph (``graph=True``) and replayed: x_t and U are copied into fixed buffers first, and
+the graph reads those (the third call captures, the first two run directly, loading the kernels).
 """
 
 from __future__ import annotations
+
+import warnings
 
 import torch
 
@@ -16,10 +25,20 @@ __all__ = ["NewtonRollout"]
 
 
 class NewtonRollout:
-    """robot: RobotDescription. dt [s]. sample_count N, horizon H. substeps per step."""
+    """robot: RobotDescription. dt [s]. sample_count N, horizon H. substeps per step. graph: on
+    CUDA, replay one captured CUDA graph per call (module docstring; a capture that fails falls
+    back to direct launches for good)."""
 
     def __init__(
-        self, robot, dt: float, *, sample_count: int, horizon: int, device: str = "cpu", substeps: int = 10
+        self,
+        robot,
+        dt: float,
+        *,
+        sample_count: int,
+        horizon: int,
+        device: str = "cpu",
+        substeps: int = 10,
+        graph: bool = True,
     ):
         if robot is None:
             raise InputError("the newton rollout needs a robot description")
@@ -28,16 +47,44 @@ class NewtonRollout:
         self.arm = NewtonArm(robot, sample_count, dt, substeps=substeps, device=device)
         self.single = NewtonArm(robot, 1, dt, substeps=substeps, device=device)
         self.states = torch.zeros(sample_count, horizon, 2 * robot.nq, device=self.device)
+        self.graph_enabled = bool(graph) and self.device.type == "cuda"
+        self.graph = None  # torch.cuda.CUDAGraph of one call, once captured
+        self._calls = 0
+        if self.graph_enabled:  # the graph's inputs: x_t (2 nq,) and U as (H, N, nq), step-major
+            self._state = torch.zeros(2 * robot.nq, device=self.device)
+            self._controls = torch.zeros(horizon, sample_count, robot.nq, device=self.device)
 
     def __call__(self, state: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
-        nq = self.dof
         if controls.shape[:2] != self.states.shape[:2]:
             raise ValueError(
                 f"newton rollout: controls must be {tuple(self.states.shape[:2])} x nq, got {tuple(controls.shape)}"
             )
+        if not self.graph_enabled:
+            return self._roll(state, [controls[:, h].contiguous() for h in range(controls.shape[1])])
+        self._state.copy_(state.reshape(-1))
+        self._controls.copy_(controls.transpose(0, 1))
+        self._calls += 1
+        if self.graph is None and self._calls >= 3:
+            try:
+                graph = torch.cuda.CUDAGraph()
+                with torch.cuda.graph(graph):
+                    self._roll(self._state, self._controls)
+                self.graph = graph
+            except Exception as error:  # capture unsupported here: direct launches from now on
+                warnings.warn(f"newton rollout: CUDA graph capture failed ({error}); launching directly", stacklevel=2)
+                self.graph_enabled = False
+                return self(state, controls)
+        if self.graph is None:
+            return self._roll(self._state, self._controls)
+        self.graph.replay()
+        return self.states
+
+    def _roll(self, state: torch.Tensor, controls_by_step) -> torch.Tensor:
+        """Reset to state (2 nq,), step with controls_by_step[h] (N, nq) contiguous; into ``states``."""
+        nq = self.dof
         self.arm.reset(state[:nq].reshape(1, nq), state[nq:].reshape(1, nq))
-        for h in range(controls.shape[1]):
-            q, qd = self.arm.step(controls[:, h].contiguous())
+        for h in range(self.states.shape[1]):
+            q, qd = self.arm.step(controls_by_step[h])
             self.states[:, h, :nq].copy_(q)
             self.states[:, h, nq:].copy_(qd)
         return self.states
