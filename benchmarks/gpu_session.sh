@@ -7,7 +7,8 @@
 # Logs go to $OUT/<part>-<step>.log (default ./gpu-logs); each step's last lines are printed.
 # Parts: quick (the minimum when device time is short: the replanning rate at N = 1000, H = 15 with
 # contact + risk + gate, the risk cost for 15,000 states, the refinement on the device), speed (issues 11 and 16: replanning
-# rate, risk cost, peers, CUDA tests), gate and gate2 (issue 16: the refinement on the GPU against the host, a cProfile), tasks (issue 11: the through-obstacles protocol), table2
+# rate, risk cost, peers, CUDA tests), gate and gate2 (issue 16: the refinement on the GPU against the host, a cProfile), rollouts
+# (issue 14: the Newton rollout's CUDA graph against direct launches, every backend's time), tasks (issue 11: the through-obstacles protocol), table2
 # (issue 14: an experiment grid in parallel shards, resumable), units (issue 11's protocol at N = 1000 with R runs
 # per task, as parallel processes over (scene, dynamics, tasks) units; resumable on a warm machine).
 #
@@ -17,7 +18,7 @@
 #     echo HASH > COMMIT && export PYTHONPATH=/tmp/site:/tmp/repo && bash benchmarks/gpu_session.sh quick
 # (HASH: `git rev-parse HEAD` here; the results then carry it as their commit)
 set -uo pipefail
-part=${1:?part: quick | speed | gate | gate2 | tasks | table2 | units}
+part=${1:?part: quick | speed | gate | gate2 | rollouts | tasks | table2 | units}
 out=${OUT:-gpu-logs}
 mkdir -p "$out"
 py=python3
@@ -70,6 +71,13 @@ speed)
   step peers 120 $py benchmarks/peers.py --device cuda --samples 1000 --horizon 15 --iterations 50
   step cuda-tests 200 $py -m pytest -q -x -p no:cacheprovider -k cuda tests/test_risk_grid.py tests/test_costs.py \
     tests/test_bounds.py tests/test_falsify.py tests/test_mppi.py tests/test_link_ellipsoids.py
+  ;;
+rollouts)
+  # issue 14: the Newton rollout as one CUDA graph (planner/dynamics/newton.py) against its direct
+  # launches, every rollout backend's time at N = 1000, H = 15; run it before Table II's Newton row
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+  step cuda-tests 240 $py -m pytest -q -x -p no:cacheprovider -k cuda tests/test_rollout.py
+  step rollout 300 $py benchmarks/rollout.py --device cuda --newton --repeat 10
   ;;
 tasks)
   for scene in franka_hearts sphere_radius ur5e_rebar; do
@@ -132,7 +140,7 @@ units)
   done
   ;;
 *)
-  echo "unknown part $part: quick | speed | gate | gate2 | tasks | table2 | units" >&2
+  echo "unknown part $part: quick | speed | gate | gate2 | rollouts | tasks | table2 | units" >&2
   exit 2
   ;;
 esac

@@ -3,7 +3,8 @@
     python benchmarks/rollout.py [--device cpu|cuda] [--samples 1000] [--horizon 15] [--repeat 20]
                                  [--threads T] [--weights-dir rmdesko/weights]
 
-One row per backend: the integrator and each shipped learned model (``panda_<model>.pt``), timed
+One row per backend: the integrator, Newton (``--newton``: launched directly and, on CUDA, replayed
+as one captured graph, planner/dynamics/newton.py) and each shipped learned model (``panda_<model>.pt``), timed
 through the planner's Rollout interface (mean prediction plus, for RM-DeSKO models, the spread),
 median and min of ``repeat`` calls after 3 warm-up calls, with CUDA synchronised around each.
 """
@@ -29,6 +30,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=20)
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--weights-dir", default=str(ROOT / "rmdesko" / "weights"))
+    parser.add_argument("--newton", action="store_true", help="also time the Newton rollout (direct and graph)")
     args = parser.parse_args()
 
     import torch
@@ -47,6 +49,14 @@ def main() -> None:
     state = torch.tensor([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785] + [0.0] * nq, device=device)
 
     backends = {"integrator": IntegratorRollout(nq, 0.02, sample_count=n, horizon=h, device=device)}
+    if args.newton:
+        from planner.dynamics.newton import NewtonRollout
+        from scenes.robots import load_robot
+
+        panda = load_robot("panda")
+        backends["newton (direct)"] = NewtonRollout(panda, 0.02, sample_count=n, horizon=h, device=device, graph=False)
+        if device.startswith("cuda"):
+            backends["newton (graph)"] = NewtonRollout(panda, 0.02, sample_count=n, horizon=h, device=device)
     for name in LEARNED_MODELS:
         path = pathlib.Path(args.weights_dir) / f"panda_{name}.pt"
         if path.is_file():
@@ -66,7 +76,9 @@ def main() -> None:
     for name, rollout in backends.items():
         times = call_times_ms(lambda r=rollout: r(state, controls), args.repeat, device, warmup=3)
         model = getattr(rollout, "model", None)
-        if getattr(rollout, "exact_spread", False):
+        if getattr(rollout, "spread", None) is None and not hasattr(rollout, "spread_samples"):
+            spread = "none"
+        elif getattr(rollout, "exact_spread", False):
             spread = "exact"
         elif rollout.spread is not None:
             spread = f"{rollout.spread_samples} samples"

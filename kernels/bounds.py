@@ -460,22 +460,18 @@ def refine_start(coefficients: np.ndarray, coefficient_error: float, degree: int
     over [-1, 1]^3, A the absolute-value majorant of that conversion, the allowance before any
     split: 2 gamma_K A 1.01 + the coefficient error, K = 8 d + 40)."""
     d = int(degree)
+    size = d + 1
     exps, m, mu = _root_tables(d)
-    cube = np.zeros((d + 1,) * 3)
+    cube = np.zeros((size,) * 3)
     cube[exps[:, 0], exps[:, 1], exps[:, 2]] = coefficients
-    root = np.einsum("kc,ijc->ijk", m, np.einsum("jb,ibc->ijc", m, np.einsum("ia,abc->ibc", m, cube)))
-    majorant = float(np.einsum("a,b,c,abc->", mu, mu, mu, np.abs(cube), optimize=_majorant_path(d)))
+    # B_ijk = sum_abc M_ia M_jb M_kc b_abc as three matrix products (any order of each sum: the
+    # rounding bound below counts <= K roundings on every path)
+    root = np.matmul(m, (m @ cube.reshape(size, size * size)).reshape(size, size, size)) @ m.T
+    # A = sum_abc mu_a mu_b mu_c |b_abc| (an upper bound; its own rounding is covered by the 1.01)
+    majorant = float(((np.abs(cube) @ mu) @ mu) @ mu)
     k = 8 * d + 40
     base = 2.0 * k * _U / (1.0 - k * _U) * majorant * 1.01 + coefficient_error
     return root, majorant, base
-
-
-@functools.lru_cache(maxsize=8)
-def _majorant_path(degree: int) -> list:
-    """``np.einsum``'s optimal contraction order for the majorant, found once per degree (the
-    search costs more than the contraction; the same order as ``optimize=True`` gives)."""
-    mu = np.ones(degree + 1)
-    return np.einsum_path("a,b,c,abc->", mu, mu, mu, np.ones((degree + 1,) * 3), optimize=True)[0]
 
 
 def refine_bound(

@@ -373,6 +373,42 @@ def test_a_tube_exit_reparks_where_the_arm_is_and_stops_when_nothing_can_be_cert
     decision = select(inside)
     assert decision.kind is DecisionKind.STOP and decision.command is None and not decision.certified
     assert decision.tube_exit and selector.tube_exits == 2 and "no certified command" in decision.reason
+    assert "nor a step toward an earlier park" in decision.reason and selector.retreats == 0
+
+
+def test_a_retreat_steps_toward_an_earlier_park_with_its_own_certificate():
+    """``SelectConfig.retreat_before_stop``'s step: toward the latest earlier committed park other
+    than the current one, certified (the swept step and the park it lands in) like any command:
+    its hold set contains where the nominal step lands, and an independent certification of the
+    same step agrees."""
+    import torch
+
+    from planner.timing import StageTimer
+
+    hand = np.array([0.31, 0.0, 0.49])
+    scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", hand + [0.45, 0, 0])
+    loop = ClosedLoop(
+        scene,
+        ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), collision=CollisionConfig(enabled=False)),
+    )
+    selector, start = loop.selector, np.array(READY)
+    selector.reset(start)
+    moved = start + np.array([0.0, 0.0, 0.0, 0.0, 0.04, 0.0, 0.0])
+    later = selector.hold_set(moved)
+    verdict = selector.certify_hold(later)
+    assert verdict.certified
+    selector._commit(later, verdict)  # the loop moved on: its park is now ``moved``
+    q_now = start + np.array([0.0, 0.0, 0.0, 0.0, 0.02, 0.0, 0.0])
+    state = torch.cat([torch.tensor(q_now, dtype=torch.float32), torch.zeros(7)])
+    command, verdict, hold = selector._retreat(state, q_now, StageTimer())
+    u, _ = hold_command(q_now, start, loop.mppi.config.dt, selector.model.noise_mean, selector.velocity_limit)
+    np.testing.assert_allclose(command.double().numpy(), u, atol=1e-6)  # toward the start, not ``moved``
+    assert verdict.certified and hold.contains(q_now + loop.mppi.config.dt * (u + selector.model.noise_mean))
+    again, _ = selector.check_command(state, q_now, command, StageTimer())
+    assert again.certified
+    selector.parks.clear()
+    selector.parks.append(later.park)  # no earlier park: nothing to retreat to
+    assert selector._retreat(state, q_now, StageTimer()) is None
 
 
 def test_detour_aims_beside_the_wedge_for_a_while_then_restores_the_goal():

@@ -19,6 +19,7 @@ KEYS = {
     "uncertified_commands",
     "holds",
     "tube_exits",
+    "retreats",
     "stalls",
     "stalled",
     "stopped",

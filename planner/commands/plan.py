@@ -4,7 +4,7 @@ With ``--json`` it prints exactly one object (stable keys)::
 
     {"success", "time_to_goal_s", "wall_time_s", "path_length_m", "steps", "final_goal_distance_m",
      "goal_radius_m", "certification_failures", "fallbacks", "uncertified_fallbacks",
-     "uncertified_commands", "holds", "tube_exits", "stalls", "stalled", "stopped", "gate",
+     "uncertified_commands", "holds", "tube_exits", "retreats", "stalls", "stalled", "stopped", "gate",
      "certified_steps", "replan_hz", "stage_ms": {optimize, predict, certify, simulate},
      "risk": {delta, zbar, delta_o, delta_ell, total}, "audit": {...}, "collision", "scene",
      "robot", "dynamics", "device", "samples", "horizon", "seed"}
@@ -12,7 +12,8 @@ With ``--json`` it prints exactly one object (stable keys)::
 Never an uncertified command (planner/loop/select.py): ``uncertified_commands`` is 0 with the
 gate on; ``holds`` counts steps that applied the hold command toward the committed park,
 ``tube_exits`` steps that found the arm outside the park's hold set (motion noise beyond the
-inflation), ``stalls`` how often the command choice saw no progress toward the goal for
+inflation), ``retreats`` steps toward an earlier park taken where nothing else was certified
+(instead of a stop, ``SelectConfig.retreat_before_stop``), ``stalls`` how often the command choice saw no progress toward the goal for
 ``SelectConfig.stall_steps`` steps and acted (planner/loop/select.py), ``stalled`` a run whose
 step budget ended without the goal after holding,
 ``stopped`` the reason a run ended because nothing could be certified (else null). ``gate`` is

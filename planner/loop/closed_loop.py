@@ -332,6 +332,7 @@ class ClosedLoop:
             collision=self.collision,
             gate="on" if self.gate is not None else "off (UNSAFE: commands applied without certificate)",
             tube_exits=selector.tube_exits,
+            retreats=selector.retreats,
             stalls=selector.stalls,
             waypoints=selector.waypoints,
             configurations=selector.configurations,

@@ -14,7 +14,8 @@ Given the observed joint positions q_t and the optimiser after ``MPPI.optimize``
     try the first commands of the ``alternatives`` lowest-cost samples the same way
     HOLD: u = hold_command(q_t, park), certified by the park's certificate while q_t is in S(park)
         and the velocity limits do not clip it; otherwise (after a tube exit without a new park)
-        only if its own step into S(park) is certified
+        only if its own step into S(park) is certified; else a certified step toward an earlier
+        committed park (``retreat_before_stop``)
     STOP when not even that is certified: the loop ends with ``Decision.reason``
 
 No other command is ever applied with the gate on; with the gate off (ablation) every u* is
@@ -158,7 +159,12 @@ class SelectConfig:
     explore_std: float = 1.0
     """``explore``: MPPI's sampling std [rad/s] after the reset."""
     retreat_parks: int = 5
-    """``retreat`` / ``subgoal``: how many committed parks back the target lies."""
+    """``retreat`` / ``subgoal``: how many committed parks back the target lies; also how many
+    earlier parks ``retreat_before_stop`` tries."""
+    retreat_before_stop: bool = True
+    """When nothing is certified at q_t (after a tube exit: no new park, no plan step, no hold step
+    toward the committed park), try a certified step toward each earlier committed park (the last
+    ``retreat_parks``, the latest first) before stopping (False: stop, as before 2026-12-22)."""
     subgoal_steps: int = 10
     """``subgoal`` / ``detour``: control steps the goal term aims at the temporary goal."""
     detour_distance: float = 0.2
@@ -223,6 +229,8 @@ class SelectConfig:
             check_integer("select.held_reoptimizations", self.held_reoptimizations, 0)
         require(isinstance(self.stall_configuration, (bool, np.bool_)), "select.stall_configuration",
                 self.stall_configuration, "true or false")  # fmt: skip
+        require(isinstance(self.retreat_before_stop, (bool, np.bool_)), "select.retreat_before_stop",
+                self.retreat_before_stop, "true or false")  # fmt: skip
         for name, (low, high, low_open, unit) in _REAL_RANGES.items():
             check_real(f"select.{name}", getattr(self, name), low, high, low_open=low_open, unit=unit)
 
@@ -313,6 +321,7 @@ class CommandSelector:
         self.hold_verdict: GateVerdict | None = None
         self.hold_streak = 0
         self.tube_exits = 0
+        self.retreats = 0  # steps toward an earlier park instead of a STOP (``retreat_before_stop``)
         self.parks: deque[np.ndarray] = deque(maxlen=max(self.config.retreat_parks, 1) + 1)
         self._goal: torch.Tensor | None = None
         self._subgoal_left = 0
@@ -409,6 +418,7 @@ class CommandSelector:
         else StartNotHoldable names the obstacle and the margin."""
         q_start = np.asarray(q_start, dtype=np.float64)
         self.hold_streak, self.tube_exits, self._subgoal_left, self.stalls = 0, 0, 0, 0
+        self.retreats = 0
         self.waypoints, self.configurations, self._wedge_actions = 0, 0, 0
         self.parks.clear()
         self._progress.clear()
@@ -557,16 +567,38 @@ class CommandSelector:
             # outside the hold set (or clipped): the hold step needs its own certificate
             verdict, hold = self.check_command(state, q_now, command, timer)
             if not verdict.certified:
-                return Decision(DecisionKind.STOP, None, False, verdict, self.hold.park, rejected + 1,
-                                None, tube_exit,
-                                f"no certified command at q_t (tube exit {tube_exit}): neither a new park "
-                                "nor a plan step nor the hold step toward the park could be certified")  # fmt: skip
+                retreat = self._retreat(state, q_now, timer) if self.config.retreat_before_stop else None
+                if retreat is None:
+                    tried = " nor a step toward an earlier park" if self.config.retreat_before_stop else ""
+                    return Decision(DecisionKind.STOP, None, False, verdict, self.hold.park, rejected + 1,
+                                    None, tube_exit,
+                                    f"no certified command at q_t (tube exit {tube_exit}): neither a new park "
+                                    f"nor a plan step nor the hold step toward the park{tried} could be certified")  # fmt: skip
+                command, verdict, hold = retreat
+                self.retreats += 1
             self._commit(hold, verdict)
             decision = Decision(DecisionKind.HOLD, command, True, verdict, hold.park, rejected,
                                 hold.ellipsoids, tube_exit)  # fmt: skip
         self.hold_streak += 1
         self._recover(q_now)
         return decision
+
+    def _retreat(self, state, q_now, timer):
+        """(command, verdict, hold set) of the first certified step toward an earlier committed
+        park (the latest first, each certified for holding when it was committed; the step and
+        the park it lands in get their own certificate here), or None."""
+        dt, mean = self.model.dt, self.model.noise_mean
+        targets: list[np.ndarray] = []
+        for park in reversed(self.parks):
+            if all(np.max(np.abs(park - p)) > 1e-9 for p in [self.hold.park, *targets]):
+                targets.append(park)
+        like = self.mppi.command
+        commands = [torch.as_tensor(hold_command(q_now, park, dt, mean, self.velocity_limit)[0], dtype=like.dtype,
+                                    device=like.device) for park in targets]  # fmt: skip
+        for command, (verdict, hold) in zip(commands, self.check_commands(state, q_now, commands, timer)):
+            if verdict.certified:
+                return command, verdict, hold
+        return None
 
     # -- leaving a wedge -------------------------------------------------------------------------
     def begin_step(self) -> None:
