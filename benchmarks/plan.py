@@ -14,6 +14,8 @@ contact force on CUDA, the risk-contour cost on the CPU) is built and warmed up
   term: risk of the inflated link ellipsoids and/or Newton contact forces);
 - refine: where the gate's refinement searched (``--refine``: the host's NumPy search, or the
   Warp search of kernels/refine.py on ``--device``; rows side by side in one process);
+- graph: whether MPPI's iteration replayed as one CUDA graph (``--mppi-graph``, MPPIConfig.graph);
+  the sample/rollout/cost/update split is timed outside it, part by part;
 - gate: predict + certify of the chosen command, including re-optimisations after rejections;
 - step: the whole control step (optimize + gate + simulate) and replan Hz = 1000 / step;
 - holds, uncert, exits: the timed run's hold steps, uncertified commands (0 with the gate on) and
@@ -81,6 +83,10 @@ def main() -> None:
         "--contact-pairs", type=int, default=None, help="triangle pairs per state (contact term)"
     )
     parser.add_argument(
+        "--mppi-graph", default="off", help="MPPI's iteration as a CUDA graph: off | on, comma-separated "
+        "for rows side by side (MPPIConfig.graph)",
+    )
+    parser.add_argument(
         "--refine", default="host,device", help="where the gate's refinement searches: host | device, "
         "comma-separated for rows side by side (GateConfig.refine_on_device)",
     )
@@ -110,18 +116,22 @@ def main() -> None:
         + (f" (--collision {args.collision})" if args.collision == "auto" else "")
     )
     header = (
-        f"{'N':>6} {'refine':>7} {'sample':>8} {'rollout':>8} {'cost':>8} {'update':>8} {'gate':>8} {'step':>8} {'Hz':>7}"
+        f"{'N':>6} {'refine':>7} {'graph':>6} {'sample':>8} {'rollout':>8} {'cost':>8} {'update':>8} {'gate':>8} {'step':>8} {'Hz':>7}"
         f" {'holds':>6} {'uncert':>6} {'exits':>6}"
     )
     print(header + "   [ms, median; holds, uncertified commands, tube exits over the timed steps]")
     places = [p.strip() for p in args.refine.split(",")]
     if not places or any(p not in ("host", "device") for p in places):
         raise InputError(f"--refine {args.refine!r}: expected host, device or both, comma-separated")
-    for count, place in [(int(v), p) for v in args.samples.split(",") for p in places]:
+    graphs = [g.strip() for g in args.mppi_graph.split(",")]
+    if not graphs or any(g not in ("off", "on") for g in graphs):
+        raise InputError(f"--mppi-graph {args.mppi_graph!r}: expected off, on or both, comma-separated")
+    rows = [(int(v), p, g) for v in args.samples.split(",") for p in places for g in graphs]
+    for count, place, graph in rows:
         contact = {name: value for name, value in (("contact_shapes", args.contact_shapes),
                    ("contact_mesh_resolution", args.contact_resolution),
                    ("contact_triangle_pairs", args.contact_pairs)) if value is not None}  # fmt: skip
-        cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=count, horizon=args.horizon),
+        cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=count, horizon=args.horizon, graph=graph == "on"),
                                dynamics=DynamicsConfig(backend=args.dynamics),
                                collision=CollisionConfig(term=args.collision, enabled=not args.no_risk_cost,
                                                          risk_field=args.risk_field, **contact),
@@ -135,7 +145,7 @@ def main() -> None:
         med = {k: statistics.median(v) for k, v in parts.items() if v}
         gate = float(np.median(stage[:, 1] + stage[:, 2]))
         step = float(np.median(stage.sum(axis=1)))
-        print(f"{count:>6} {place:>7} {med['sample']:8.2f} {med['rollout']:8.2f} {med['cost']:8.2f} {med['update']:8.2f} "
+        print(f"{count:>6} {place:>7} {graph:>6} {med['sample']:8.2f} {med['rollout']:8.2f} {med['cost']:8.2f} {med['update']:8.2f} "
               f"{gate:8.2f} {step:8.2f} {1000.0 / step:7.1f} {result.outcome['holds']:>6} "
               f"{result.outcome['uncertified_commands']:>6} {result.outcome['tube_exits']:>6}")  # fmt: skip
 

@@ -73,6 +73,32 @@ def _axis_width(level: int, axis: int) -> wp.float64:
     return w
 
 
+@wp.func
+def _ball_coefficient(
+    c: int,
+    size: int,
+    l0: wp.float64,
+    l1: wp.float64,
+    l2: wp.float64,
+    w0: wp.float64,
+    w1: wp.float64,
+    w2: wp.float64,
+    one: wp.array(dtype=wp.float64),
+    two: wp.array(dtype=wp.float64),
+) -> wp.float64:
+    """Bernstein coefficient c = (i, j, k) of |u|^2 - 1 on the box [l, l + w] (degree size - 1):
+    one term per axis, l^2 + 2 l w k/d + w^2 k(k-1)/(d(d-1)), as ``ball_multiplier_bound`` sums them."""
+    i = c // (size * size)
+    j = (c // size) % size
+    k = c % size
+    return (
+        (l0 * l0 + wp.float64(2.0) * l0 * w0 * one[i] + w0 * w0 * two[i])
+        + (l1 * l1 + wp.float64(2.0) * l1 * w1 * one[j] + w1 * w1 * two[j])
+        + (l2 * l2 + wp.float64(2.0) * l2 * w2 * one[k] + w2 * w2 * two[k])
+        - wp.float64(1.0)
+    )
+
+
 @wp.kernel
 def refine_test_kernel(
     # model
@@ -132,15 +158,7 @@ def refine_test_kernel(
                     need = -_INF
                     room = _INF
                     for c in range(n):
-                        i = c // (size * size)
-                        j = (c // size) % size
-                        k = c % size
-                        q = (
-                            (l0 * l0 + wp.float64(2.0) * l0 * w0 * one[i] + w0 * w0 * two[i])
-                            + (l1 * l1 + wp.float64(2.0) * l1 * w1 * one[j] + w1 * w1 * two[j])
-                            + (l2 * l2 + wp.float64(2.0) * l2 * w2 * one[k] + w2 * w2 * two[k])
-                            - wp.float64(1.0)
-                        )
+                        q = _ball_coefficient(c, size, l0, l1, l2, w0, w1, w2, one, two)
                         slack = box_bern[row, c] - allowance
                         if q > wp.float64(0.0):
                             need = wp.max(need, -slack / q)
@@ -152,15 +170,7 @@ def refine_test_kernel(
                         lam = wp.float64(0.5) * (need + room)
                     lowest_h = _INF
                     for c in range(n):
-                        i = c // (size * size)
-                        j = (c // size) % size
-                        k = c % size
-                        q = (
-                            (l0 * l0 + wp.float64(2.0) * l0 * w0 * one[i] + w0 * w0 * two[i])
-                            + (l1 * l1 + wp.float64(2.0) * l1 * w1 * one[j] + w1 * w1 * two[j])
-                            + (l2 * l2 + wp.float64(2.0) * l2 * w2 * one[k] + w2 * w2 * two[k])
-                            - wp.float64(1.0)
-                        )
+                        q = _ball_coefficient(c, size, l0, l1, l2, w0, w1, w2, one, two)
                         bern = box_bern[row, c]
                         h = bern + lam * q - wp.float64(4.0) * _U64 * (wp.abs(bern) + lam * wp.abs(q))
                         lowest_h = wp.min(lowest_h, h)

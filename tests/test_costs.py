@@ -343,3 +343,51 @@ def test_risk_margin_sets_where_the_closed_loops_risk_cost_starts(scenes_dir, rn
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(InputError, match="margin"):
             RiskContourCost(robot, scene.obstacles, 0.05, motion, 0.02, 2.5e-4, sample_count=2, horizon=2, margin=bad)
+
+
+def test_capturable_cost_adds_the_same_terms(device, rng):
+    """PlannerCost.capturable (every term on every call, tensor weights: what a captured CUDA graph
+    needs) gives exactly the direct cost under each setting the command choice changes: rejected
+    commands and their radius, the collision scale, a joint goal set and unset, a moved goal."""
+    weights = CostWeights(alpha_p=10.0, alpha_o=0.1)
+
+    def contact(states):  # a stand-in collision term of the states (N, H)
+        return states[..., 0].abs() + 0.1
+
+    def kinematics(q):
+        p, r = planar_fk(q[:, :2])
+        return p, r
+
+    def make():
+        return PlannerCost(weights, kinematics, [0.3, 0.4, 0.0], dof=2, goal_rotation=rz(0.3),
+                           lower=[-2.0, -2.0], upper=[2.0, 2.0], velocity_limit=[1.0, 1.0], contact=contact,
+                           device=device)  # fmt: skip
+
+    direct, captured = make(), make()
+    captured.capturable = True
+    states = torch.as_tensor(rng.normal(0.0, 1.0, (16, 5, 4)), dtype=torch.float32, device=device)
+    controls = torch.as_tensor(rng.normal(0.0, 0.5, (16, 5, 2)), dtype=torch.float32, device=device)
+
+    def same():
+        assert torch.equal(direct(states, controls), captured(states, controls))
+
+    same()
+    for cost in (direct, captured):
+        cost.rejection.reject(controls[3, 0])
+        cost.rejection.reject(controls[7, 0] + 0.01)
+    same()
+    for cost in (direct, captured):
+        cost.rejection.radius = 0.2
+        cost.collision_scale = 0.1
+    same()
+    for cost in (direct, captured):
+        cost.joint_goal = torch.tensor([0.5, -0.2], device=device)
+        cost.joint_weight = 10.0
+    same()
+    assert captured.terms["joint_goal"].abs().sum() > 0
+    for cost in (direct, captured):
+        cost.joint_goal, cost.joint_weight = None, 0.0
+        cost.rejection.clear()
+        cost.goal_position.copy_(torch.tensor([0.1, 0.6, 0.0], device=device))
+    same()
+    assert captured.terms["joint_goal"].abs().sum() == 0 and captured.terms["rejection"].abs().sum() == 0

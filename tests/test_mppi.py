@@ -188,3 +188,34 @@ def test_iteration_cuda_graph_capture(device):
     torch.cuda.synchronize()
     assert torch.isfinite(mppi.mean).all()
     assert mppi.mean.abs().sum().item() > 0 and before > 0
+
+
+def test_graph_option_replays_the_direct_iterations(device):
+    """MPPIConfig.graph: on CUDA the iteration is captured (third call) and replayed; with the
+    same seed every plan equals the directly launched MPPI's while the command choice changes the
+    cost between calls (a rejected command, a joint goal, a moved goal); on the CPU nothing is
+    captured and the option changes nothing."""
+    from planner.costs.terms import PlannerCost, WarpEndEffector
+    from planner.costs.weights import CostWeights
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    ready = torch.tensor([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398])
+    mppis = []
+    for graph in (True, False):
+        cfg = MPPIConfig(sample_count=64, horizon=8, graph=graph)
+        cost = PlannerCost(CostWeights(), WarpEndEffector(robot, device=device), [0.5, 0.1, 0.4], dof=7,
+                           lower=robot.lower, upper=robot.upper, device=device)  # fmt: skip
+        mppis.append(MPPI(cfg, IntegratorRollout(7, cfg.dt, sample_count=64, horizon=8, device=device), cost))
+    state = torch.cat([ready, torch.zeros(7)]).to(device)
+    for step in range(7):
+        for mppi in mppis:
+            if step == 4:
+                mppi.cost.rejection.reject(mppi.command.clone())
+            if step == 5:
+                mppi.cost.joint_goal, mppi.cost.joint_weight = ready.to(device) + 0.2, 10.0
+            if step == 6:
+                mppi.cost.goal_position.copy_(torch.tensor([0.4, -0.2, 0.5], device=device))
+            mppi.optimize(state)
+        torch.testing.assert_close(mppis[0].mean, mppis[1].mean, atol=1e-5, rtol=0)
+    assert (mppis[0]._graph is not None) == device.startswith("cuda") and mppis[1]._graph is None

@@ -28,7 +28,9 @@ class RejectionPenalty:
         device: str = "cpu",
         dtype: torch.dtype = torch.float32,
     ):
-        self.weight, self.radius = float(weight), float(radius)
+        self.weight = float(weight)
+        self._two_s2 = torch.ones((), dtype=dtype, device=device)  # 2 s^2, read by the penalty
+        self.radius = radius
         self.commands = torch.zeros(capacity, dof, dtype=dtype, device=device)
         self.active = torch.zeros(capacity, dtype=dtype, device=device)  # 1 where a rejection is stored
         self._next = 0
@@ -46,6 +48,16 @@ class RejectionPenalty:
         self._next = 0
 
     @property
+    def radius(self) -> float:
+        """s [rad/s] (a tensor too, so that a captured CUDA graph reads the current one)."""
+        return self._radius
+
+    @radius.setter
+    def radius(self, value: float) -> None:
+        self._radius = float(value)
+        self._two_s2.fill_(2.0 * self._radius**2)
+
+    @property
     def count(self) -> int:
         return min(self._next, len(self.active))
 
@@ -53,5 +65,5 @@ class RejectionPenalty:
         """Penalty of each sequence's first command, (N,), from U (N, H, nq)."""
         first = controls[:, 0, :]  # (N, nq)
         distance_sq = torch.cdist(first, self.commands).square()  # (N, M)
-        kernel = torch.exp(-distance_sq / (2.0 * self.radius**2)) * self.active
+        kernel = torch.exp(-distance_sq / self._two_s2) * self.active
         return self.weight * kernel.sum(dim=1)

@@ -160,9 +160,50 @@ class PlannerCost:
             dtype=dtype,
         )
         self.terms: dict[str, torch.Tensor] = {}  # the last call's weighted terms, (N, H) each
+        # the settings the command choice changes between calls, kept in tensors too so that a
+        # captured CUDA graph of a call reads their current values (``capturable``)
+        self._contact_weight = torch.zeros((), dtype=dtype, device=device)  # alpha_c collision_scale
+        self._joint_goal = torch.zeros(dof, dtype=dtype, device=device)
+        self._joint_weight = torch.zeros((), dtype=dtype, device=device)
+        self._joint_goal_set = False
         self.collision_scale = 1.0  # multiplies alpha_c (the command choice relaxes it on a stall)
-        self.joint_goal: torch.Tensor | None = None  # (nq,) [rad]: the ``configuration`` recovery's target
+        self.joint_goal = None  # (nq,) [rad]: the ``configuration`` recovery's target
         self.joint_weight = 0.0  # w_j: weight of |q - joint_goal| [rad] while joint_goal is set
+        #: every term computed on every call with tensor weights (no branch on the settings above),
+        #: so that one CUDA graph of a call serves all of them (``MPPIConfig.graph``); the sums are
+        #: the same (an unset term adds exact zeros)
+        self.capturable = False
+
+    @property
+    def collision_scale(self) -> float:
+        return self._collision_scale
+
+    @collision_scale.setter
+    def collision_scale(self, value: float) -> None:
+        self._collision_scale = float(value)
+        self._contact_weight.fill_(self.config.alpha_c * self._collision_scale)
+
+    @property
+    def joint_goal(self) -> torch.Tensor | None:
+        return self._joint_goal if self._joint_goal_set else None
+
+    @joint_goal.setter
+    def joint_goal(self, value) -> None:
+        self._joint_goal_set = value is not None
+        if value is None:
+            self._joint_goal.zero_()
+        else:
+            self._joint_goal.copy_(torch.as_tensor(value, dtype=self._joint_goal.dtype).reshape(-1))
+        self._joint_weight.fill_(self._joint_weight_value if self._joint_goal_set else 0.0)
+
+    @property
+    def joint_weight(self) -> float:
+        return self._joint_weight_value
+
+    @joint_weight.setter
+    def joint_weight(self, value: float) -> None:
+        self._joint_weight_value = float(value)
+        self._joint_weight.fill_(self._joint_weight_value if self._joint_goal_set else 0.0)
 
     def end_effector(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """FK of every predicted state: (..., 2 nq) -> p (..., 3) [m], R (..., 3, 3)."""
@@ -188,10 +229,15 @@ class PlannerCost:
                 controls.abs() - self.velocity_limit
             ).sum(-1)
         if self.contact is not None and cfg.alpha_c > 0:
-            terms["contact"] = (cfg.alpha_c * self.collision_scale) * self.contact(states)
-        if self.joint_goal is not None and self.joint_weight > 0:
+            if self.capturable:
+                terms["contact"] = self._contact_weight.to(q.dtype) * self.contact(states)
+            else:
+                terms["contact"] = (cfg.alpha_c * self.collision_scale) * self.contact(states)
+        if self.capturable:
+            terms["joint_goal"] = self._joint_weight.to(q.dtype) * (q - self._joint_goal.to(q.dtype)).norm(dim=-1)
+        elif self.joint_goal is not None and self.joint_weight > 0:
             terms["joint_goal"] = self.joint_weight * (q - self.joint_goal.to(q.dtype)).norm(dim=-1)
-        if self.rejection.count:
+        if self.capturable or self.rejection.count:
             penalty = torch.zeros_like(terms["goal"])
             penalty[:, 0] = self.rejection(controls)
             terms["rejection"] = penalty

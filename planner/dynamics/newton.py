@@ -59,7 +59,7 @@ class NewtonRollout:
             raise ValueError(
                 f"newton rollout: controls must be {tuple(self.states.shape[:2])} x nq, got {tuple(controls.shape)}"
             )
-        if not self.graph_enabled:
+        if not self.graph_enabled or torch.cuda.is_current_stream_capturing():  # (inside MPPI's own graph)
             return self._roll(state, [controls[:, h].contiguous() for h in range(controls.shape[1])])
         self._state.copy_(state.reshape(-1))
         self._controls.copy_(controls.transpose(0, 1))

@@ -304,6 +304,7 @@ class ClosedLoop:
             # Newton's contact buffer: contacts beyond it were dropped from the cost; larger from now on
             if grow_contacts is not None and grow_contacts():
                 contact_growths += 1
+                mppi.invalidate_graph()  # the cost's buffers moved
             decision = selector.select(state, q_o[0].double().cpu().numpy(), timer)  # select
             if decision.kind is DecisionKind.STOP:
                 stopped = f"step {step}: {decision.reason}"

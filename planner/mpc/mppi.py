@@ -24,6 +24,7 @@ a capturable rollout and cost it can be captured in a CUDA graph (see tests/test
 from __future__ import annotations
 
 import enum
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -92,6 +93,11 @@ class MPPIConfig:
     """What ``shift`` appends at the end of the plan: ``zero`` or ``last``."""
     seed: int = 0
     """Seeds the sampler."""
+    graph: bool = False
+    """On CUDA: replay each iteration as one captured CUDA graph (captured on the third iteration;
+    the cost's ``capturable`` is switched on, the rollout must launch without host syncs; a failed
+    capture falls back to direct launches for good). Off until benchmarks/plan.py (``--mppi-graph``)
+    has measured it on a GPU."""
 
     def __post_init__(self):
         self.covariance = parse_mode(Covariance, self.covariance, "MPPIConfig.covariance")
@@ -110,6 +116,8 @@ class MPPIConfig:
             "knot_count": self.knot_count is None or self.knot_count >= 4,
         }
         bad = [name for name, ok in checks.items() if not ok]
+        if not isinstance(self.graph, bool):
+            bad.append("graph")
         if bad:
             values = ", ".join(f"{name}={getattr(self, name)!r}" for name in bad)
             raise InputError(f"MPPIConfig: invalid {values} (see the field docstrings for the valid ranges)")
@@ -150,6 +158,11 @@ class MPPI:
         self.step_costs = torch.zeros(n, h, dtype=dtype, device=self.device)
         self.controls = self.sampler.controls  # (N, H, nq), the last samples
         self.states = torch.zeros(n, h, 2 * nq, dtype=dtype, device=self.device)  # the last rollouts
+        self._graph_enabled = bool(config.graph) and self.device.type == "cuda"
+        self._graph = None  # torch.cuda.CUDAGraph of one iteration, once captured
+        self._iterations = 0
+        if self._graph_enabled and hasattr(cost, "capturable"):
+            cost.capturable = True
         if velocity_limit is not None:
             limit = torch.as_tensor(velocity_limit, dtype=dtype, device=self.device)
             if limit.shape != (nq,) or not bool((limit > 0).all()):
@@ -193,6 +206,36 @@ class MPPI:
             self.std.copy_(self.variance.sqrt())
 
     # -- one iteration --------------------------------------------------------------------------
+    def _step(self) -> None:
+        """One iteration: ``iterate`` directly, or (``MPPIConfig.graph`` on CUDA) its captured graph."""
+        if not self._graph_enabled:
+            self.iterate()
+            return
+        if self._graph is None:
+            self._iterations += 1
+            if self._iterations < 3:  # the first iterations load the kernels and size the buffers
+                self.iterate()
+                return
+            graph = torch.cuda.CUDAGraph()
+            if hasattr(graph, "register_generator_state"):  # fresh samples on every replay
+                graph.register_generator_state(self.sampler.generator)
+            try:
+                with torch.cuda.graph(graph):
+                    self.iterate()
+            except Exception as error:  # a part that syncs or allocates: direct launches from now on
+                warnings.warn(f"MPPI: CUDA graph capture failed ({error}); launching directly", stacklevel=3)
+                self._graph_enabled = False
+                self.iterate()
+                return
+            self._graph = graph
+        self._graph.replay()
+
+    def invalidate_graph(self) -> None:
+        """Capture again at the next iteration (a part reallocated its buffers, e.g. a contact
+        buffer that grew: planner/costs/contact.py)."""
+        self._graph = None
+        self._iterations = 2
+
     def iterate(self) -> None:
         """One sample / roll out / cost / update from ``self.state``; no host sync."""
         controls = self.sampler.sample(self.mean, self.std)
@@ -226,7 +269,7 @@ class MPPI:
         """K iterations from x_t (2 nq,) (Algorithm 1, lines 3-8); returns u* (nq,) [rad/s]."""
         self.state.copy_(torch.as_tensor(state, dtype=self.state.dtype, device=self.device))
         for _ in range(self.config.iterations if iterations is None else iterations):
-            self.iterate()
+            self._step()
         return self.command
 
     def best_index(self) -> torch.Tensor:
