@@ -48,14 +48,15 @@ quick)
   ;;
 gate)
   # issue 16: the gate's refinement on the GPU (kernels/refine.py) against the host, side by side:
-  # its CUDA tests and the replanning rate both ways (and with MPPI's iteration as a CUDA graph,
-  # MPPIConfig.graph: REFINE=device MPPI_GRAPH=off,on for those rows only); gate2: the recorded searches both ways, and
+  # its CUDA tests and the replanning rate with MPPI's iteration as a CUDA graph or not
+  # (MPPIConfig.graph) and with the next step's MPPI beside the gate or not (RunConfig.speculate);
+  # REFINE=host,device adds the host search's rows; gate2: the recorded searches both ways, and
   # a cProfile of the device way's run ($out/gate.prof; read it with pstats)
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
   step cuda-tests 240 $py -m pytest -q -x -p no:cacheprovider -k cuda tests/test_refine.py tests/test_gate.py \
-    tests/test_mppi.py tests/test_costs.py
+    tests/test_mppi.py tests/test_costs.py tests/test_closed_loop.py
   step plan "${PLAN_LIMIT:-400}" $py benchmarks/plan.py --device cuda --samples 1000 --steps 20 --collision both \
-    --refine "${REFINE:-host,device}" --mppi-graph "${MPPI_GRAPH:-off,on}"
+    --refine "${REFINE:-device}" --mppi-graph "${MPPI_GRAPH:-off,on}" --speculate "${SPECULATE:-off,on}"
   ;;
 gate2)
   # the rest of issue 16's gate part (one call each): the recorded searches both ways, a cProfile

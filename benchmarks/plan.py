@@ -16,6 +16,8 @@ contact force on CUDA, the risk-contour cost on the CPU) is built and warmed up
   Warp search of kernels/refine.py on ``--device``; rows side by side in one process);
 - graph: whether MPPI's iteration replayed as one CUDA graph (``--mppi-graph``, MPPIConfig.graph);
   the sample/rollout/cost/update split is timed outside it, part by part;
+- spec: whether the next step's MPPI ran beside the gate (``--speculate``, RunConfig.speculate;
+  its optimize time is then the adoption of the plan; adopted: steps whose plan was adopted);
 - gate: predict + certify of the chosen command, including re-optimisations after rejections;
 - step: the whole control step (optimize + gate + simulate) and replan Hz = 1000 / step;
 - holds, uncert, exits: the timed run's hold steps, uncertified commands (0 with the gate on) and
@@ -87,6 +89,10 @@ def main() -> None:
         "for rows side by side (MPPIConfig.graph)",
     )
     parser.add_argument(
+        "--speculate", default="off", help="the next step's MPPI beside the gate: off | on, comma-separated "
+        "for rows side by side (RunConfig.speculate, planner/loop/speculate.py)",
+    )
+    parser.add_argument(
         "--refine", default="host,device", help="where the gate's refinement searches: host | device, "
         "comma-separated for rows side by side (GateConfig.refine_on_device)",
     )
@@ -116,8 +122,8 @@ def main() -> None:
         + (f" (--collision {args.collision})" if args.collision == "auto" else "")
     )
     header = (
-        f"{'N':>6} {'refine':>7} {'graph':>6} {'sample':>8} {'rollout':>8} {'cost':>8} {'update':>8} {'gate':>8} {'step':>8} {'Hz':>7}"
-        f" {'holds':>6} {'uncert':>6} {'exits':>6}"
+        f"{'N':>6} {'refine':>7} {'graph':>6} {'spec':>5} {'sample':>8} {'rollout':>8} {'cost':>8} {'update':>8} {'gate':>8} {'step':>8} {'Hz':>7}"
+        f" {'holds':>6} {'uncert':>6} {'exits':>6} {'adopted':>7}"
     )
     print(header + "   [ms, median; holds, uncertified commands, tube exits over the timed steps]")
     places = [p.strip() for p in args.refine.split(",")]
@@ -126,8 +132,11 @@ def main() -> None:
     graphs = [g.strip() for g in args.mppi_graph.split(",")]
     if not graphs or any(g not in ("off", "on") for g in graphs):
         raise InputError(f"--mppi-graph {args.mppi_graph!r}: expected off, on or both, comma-separated")
-    rows = [(int(v), p, g) for v in args.samples.split(",") for p in places for g in graphs]
-    for count, place, graph in rows:
+    speculate = [g.strip() for g in args.speculate.split(",")]
+    if not speculate or any(g not in ("off", "on") for g in speculate):
+        raise InputError(f"--speculate {args.speculate!r}: expected off, on or both, comma-separated")
+    rows = [(int(v), p, g, a) for v in args.samples.split(",") for p in places for g in graphs for a in speculate]
+    for count, place, graph, ahead in rows:
         contact = {name: value for name, value in (("contact_shapes", args.contact_shapes),
                    ("contact_mesh_resolution", args.contact_resolution),
                    ("contact_triangle_pairs", args.contact_pairs)) if value is not None}  # fmt: skip
@@ -136,7 +145,7 @@ def main() -> None:
                                collision=CollisionConfig(term=args.collision, enabled=not args.no_risk_cost,
                                                          risk_field=args.risk_field, **contact),
                                gate=GateConfig(refine_on_device=place == "device"),
-                               run=RunConfig(max_steps=args.steps + 2, audit_draws=0))  # fmt: skip
+                               run=RunConfig(max_steps=args.steps + 2, audit_draws=0, speculate=ahead == "on"))  # fmt: skip
         loop = ClosedLoop(scene, cfg, device=device)
         loop.run(max_steps=2)  # warm-up: compile kernels
         result = loop.run(max_steps=args.steps)
@@ -145,9 +154,10 @@ def main() -> None:
         med = {k: statistics.median(v) for k, v in parts.items() if v}
         gate = float(np.median(stage[:, 1] + stage[:, 2]))
         step = float(np.median(stage.sum(axis=1)))
-        print(f"{count:>6} {place:>7} {graph:>6} {med['sample']:8.2f} {med['rollout']:8.2f} {med['cost']:8.2f} {med['update']:8.2f} "
+        print(f"{count:>6} {place:>7} {graph:>6} {ahead:>5} {med['sample']:8.2f} {med['rollout']:8.2f} {med['cost']:8.2f} {med['update']:8.2f} "
               f"{gate:8.2f} {step:8.2f} {1000.0 / step:7.1f} {result.outcome['holds']:>6} "
-              f"{result.outcome['uncertified_commands']:>6} {result.outcome['tube_exits']:>6}")  # fmt: skip
+              f"{result.outcome['uncertified_commands']:>6} {result.outcome['tube_exits']:>6} "
+              f"{result.outcome['speculated_steps']:>7}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -54,8 +54,14 @@ class StageTimer:
     ``start = time.perf_counter()``, the device synchronised first (``synchronize``)."""
 
     seconds: dict[str, float] = field(default_factory=dict)
+    #: wait for torch's current stream only, not the whole device: work on another stream (the
+    #: next step's speculative MPPI, planner/loop/speculate.py) goes on while a stage is timed
+    stream_only: bool = False
 
     def add(self, stage: str, start: float, device: str = "cpu") -> None:
         """Add perf_counter() - start [s] to ``stage``."""
-        synchronize(device)
+        if self.stream_only and str(device).startswith("cuda"):
+            torch.cuda.current_stream(device).synchronize()
+        else:
+            synchronize(device)
         self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - start

@@ -285,3 +285,30 @@ def test_a_contact_buffer_that_fills_grows_between_steps(scenes_dir):
     out = ClosedLoop(scene, cfg, contact=contact).run().outcome
     assert out["steps"] == 3 and out["uncertified_commands"] == 0
     assert out["contact_buffer_growths"] == 3 and contact.contact.contacts_per_state == 8
+
+
+def test_speculation_adopts_plans_and_every_command_stays_certified(scenes_dir, device):
+    """RunConfig.speculate (planner/loop/speculate.py): on franka_hearts' first through-obstacles
+    task (rejections and holds) the next step's plan, optimised from the predicted state while
+    the gate works, is adopted on clean steps and dropped after a rejection or a hold; every
+    applied command is certified and the audit stays within Delta."""
+    import scenes
+    from planner.loop.tasks import generate_tasks
+
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    task = generate_tasks(scene, 1, seed=0, through_obstacles=True, max_draws=200_000)[0]
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=48), collision=CollisionConfig(term="risk"),
+                           run=RunConfig(max_steps=40, audit_draws=100, speculate=True))  # fmt: skip
+    result = ClosedLoop(scene, cfg, device=device, start=task.start, goal=task.goal_position).run()
+    out = result.outcome
+    assert out["uncertified_commands"] == 0 and np.all(result.arrays["certified"])
+    assert out["audit"]["collision_frequency"] <= scene.delta
+    assert 0 < out["speculated_steps"] < out["steps"] and out["holds"] > 0, out
+
+
+def test_speculation_with_a_custom_collision_term_is_refused(sphere_scene):
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16), run=RunConfig(speculate=True))
+    with pytest.raises(InputError, match="run.speculate"):
+        ClosedLoop(sphere_scene, cfg, contact=lambda states: states[..., 0] * 0.0)
+    with pytest.raises(InputError, match="run.speculate"):
+        RunConfig(speculate="yes")

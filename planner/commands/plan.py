@@ -5,7 +5,7 @@ With ``--json`` it prints exactly one object (stable keys)::
     {"success", "time_to_goal_s", "wall_time_s", "path_length_m", "steps", "final_goal_distance_m",
      "goal_radius_m", "certification_failures", "fallbacks", "uncertified_fallbacks",
      "uncertified_commands", "holds", "tube_exits", "retreats", "stalls", "stalled", "stopped", "gate",
-     "certified_steps", "replan_hz", "stage_ms": {optimize, predict, certify, simulate},
+     "certified_steps", "replan_hz", "speculated_steps", "stage_ms": {optimize, predict, certify, simulate},
      "risk": {delta, zbar, delta_o, delta_ell, total}, "audit": {...}, "collision", "scene",
      "robot", "dynamics", "device", "samples", "horizon", "seed"}
 

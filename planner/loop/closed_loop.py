@@ -59,6 +59,7 @@ from planner.loop.metrics import audit_collisions, outcome_metrics
 from planner.loop.park import HoldModel
 from planner.loop.record import STAGES, RunRecorder, StepRecord
 from planner.loop.select import CommandSelector, DecisionKind
+from planner.loop.speculate import Speculation
 from planner.mpc.mppi import MPPI
 from planner.safety.adapter import scene_certifier
 from planner.safety.gate import CertificationGate, MotionUncertainty, RiskBudget, risk_budget
@@ -143,23 +144,35 @@ class ClosedLoop:
             contact = self.collision_cost(scene, cfg, self.robot, self.budget, motion, device)
         self.collision = "none" if contact is None else getattr(contact, "name", "custom")
         self.contact = contact
-        self.cost = PlannerCost(
-            cfg.costs, self.fk, self.goal, dof=nq, goal_rotation=start_rotation[0], lower=self.robot.lower,
-            upper=self.robot.upper, velocity_limit=velocity_limit, contact=contact, device=device,
-        )  # fmt: skip
-        self.rollout = make_rollout(
-            cfg.dynamics.backend,
-            dof=nq,
-            dt=mcfg.dt,
-            sample_count=mcfg.sample_count,
-            horizon=mcfg.horizon,
-            device=device,
-            robot=self.robot,
-            weights=cfg.dynamics.weights,
-        )
+
+        def optimiser(contact):  # MPPI with its own rollout and cost
+            cost = PlannerCost(
+                cfg.costs, self.fk, self.goal, dof=nq, goal_rotation=start_rotation[0], lower=self.robot.lower,
+                upper=self.robot.upper, velocity_limit=velocity_limit, contact=contact, device=device,
+            )  # fmt: skip
+            rollout = make_rollout(
+                cfg.dynamics.backend,
+                dof=nq,
+                dt=mcfg.dt,
+                sample_count=mcfg.sample_count,
+                horizon=mcfg.horizon,
+                device=device,
+                robot=self.robot,
+                weights=cfg.dynamics.weights,
+            )
+            return MPPI(mcfg, rollout, cost, velocity_limit=velocity_limit.to(device))
+
+        self.mppi = optimiser(contact)
+        self.cost, self.rollout = self.mppi.cost, self.mppi.rollout
         #: a learned rollout model: the gate certifies the declared motion, not its prediction (``_predict``)
         self.learned = cfg.dynamics.backend.strip().lower() in LEARNED_MODELS
-        self.mppi = MPPI(mcfg, self.rollout, self.cost, velocity_limit=velocity_limit.to(device))
+        self.speculation = None
+        if cfg.run.speculate and gcfg.enabled:
+            if contact is not None and not isinstance(contact, (RiskContourCost, NewtonContactCost, CollisionSum)):
+                raise InputError("run.speculate needs a second collision term: it builds the loop's own, "
+                                 "not a custom one (pass contact=None)")  # fmt: skip
+            spare_contact = self.collision_cost(scene, cfg, self.robot, self.budget, motion, device)
+            self.speculation = Speculation(optimiser(spare_contact), mcfg.dt, motion.mean)
         self.simulation = ArmSimulation(nq, 1, sim_cfg, robot=self.robot, device=device)
         self.gate = None
         if gcfg.enabled:
@@ -289,23 +302,35 @@ class ClosedLoop:
         recorder.state(*observed_state(sim.q, q_o))
         selector.reset(q_o[0].double().cpu().numpy())
         dist = recorder.goal_distance[-1]
+        speculation, adopt = self.speculation, False
         for step in range(steps_budget):
             if dist <= self.scene.goal_radius:
                 success_step = step
                 break
-            timer = StageTimer(dict.fromkeys(STAGES, 0.0))
+            timer = StageTimer(dict.fromkeys(STAGES, 0.0), stream_only=speculation is not None)
             state = torch.cat([q_o[0], qd_o[0]])
-            if step > 0:
+            if step > 0 and not adopt:
                 mppi.shift()
             selector.begin_step()
             t0 = time.perf_counter()
-            mppi.optimize(state)  # optimize
+            if adopt:  # the plan optimised from the predicted state while the gate worked (speculate.py)
+                speculation.adopt(mppi)
+            else:
+                mppi.optimize(state)  # optimize
             timer.add("optimize", t0, self.device)
             # Newton's contact buffer: contacts beyond it were dropped from the cost; larger from now on
             if grow_contacts is not None and grow_contacts():
                 contact_growths += 1
                 mppi.invalidate_graph()  # the cost's buffers moved
+            if speculation is not None:  # its host time counts as optimising (the GPU's work overlaps the gate)
+                t0 = time.perf_counter()
+                speculation.launch(mppi, state)
+                timer.add("optimize", t0)
             decision = selector.select(state, q_o[0].double().cpu().numpy(), timer)  # select
+            if speculation is not None:
+                adopt = decision.kind is DecisionKind.PLAN and speculation.usable(mppi, decision)
+                if not adopt:
+                    speculation.drop()
             if decision.kind is DecisionKind.STOP:
                 stopped = f"step {step}: {decision.reason}"
                 break
@@ -340,6 +365,7 @@ class ClosedLoop:
             stopped=stopped,
             stalled=bool(success_step is None and stopped is None and outcome["holds"] > 0),
             contact_buffer_growths=contact_growths,
+            speculated_steps=0 if speculation is None else speculation.adopted,
         )
         config = {
             "closed_loop": config_to_dict(cfg),

@@ -262,6 +262,10 @@ class RunConfig:
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     """The 'real' robot; its ``dt`` is replaced by ``MPPIConfig.dt`` (the control period) and its
     default motion noise by the scene's."""
+    speculate: bool = False
+    """Optimise the next step's plan from the predicted state on a second MPPI while the gate
+    certifies this step's command (planner/loop/speculate.py; every command is still certified
+    from the observed state). Off until benchmarks/plan.py (``--speculate``) has measured it on a GPU."""
 
     def __post_init__(self):
         require(int(self.max_steps) >= 1, "run.max_steps", self.max_steps, ">= 1")
@@ -269,6 +273,7 @@ class RunConfig:
         require(int(self.audit_draws) >= 0, "run.audit_draws", self.audit_draws, ">= 0")
         require(self.simulation.backend in SIMULATORS, "run.simulation.backend", self.simulation.backend,
                  "one of " + ", ".join(SIMULATORS))  # fmt: skip
+        require(isinstance(self.speculate, bool), "run.speculate", self.speculate, "true or false")
 
 
 @dataclass

@@ -1,0 +1,109 @@
+"""MPPI for the next control step, started before the gate has certified this one.
+
+A control step is MPPI (on the GPU, ~6 ms at N = 1000, H = 15 on an H100) and then the gate (on
+the host, ~7.6 ms); one after the other they cap the loop near 70 Hz. With ``RunConfig.speculate``
+the loop starts the next step's optimisation as soon as u*_t is known, from the state the gate
+predicts it leads to, on a second MPPI (its own rollout, cost and buffers, on its own CUDA stream)
+while the host certifies u*_t::
+
+    x^_{t+1} = (q_t + dt (u*_t + E[w]), u*_t + E[w])     the nominal next state
+    spare.mean = shift(mppi.mean); spare.optimize(x^_{t+1})   launched, not waited for
+    decision = CommandSelector.select(x_t)                    the gate, unchanged
+    next step: if the decision applied u*_t itself (PLAN, nothing rejected) and the command
+        choice changed no cost setting meanwhile, the spare's plan is adopted (copied into the
+        loop's MPPI) instead of optimising from x_{t+1}; otherwise it is dropped and MPPI
+        optimises from x_{t+1} as without speculation.
+
+Safety does not depend on it: every command is still certified by the gate from the observed
+state x_{t+1}; only the plan MPPI proposes was optimised from x^_{t+1}, which differs from x_{t+1}
+by one step's motion noise (the warm start of a delay-compensated MPC). On the CPU the spare runs
+in turn (no gain; it is for tests). Off by default until benchmarks/plan.py has measured it on a GPU.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from planner.mpc.mppi import MPPI
+
+__all__ = ["Speculation"]
+
+
+def _settings(cost) -> tuple:
+    """What the command choice changes in MPPI's cost (planner/loop/select.py), as host values."""
+    goal = cost.joint_goal
+    return (
+        tuple(cost.goal_position.tolist()),
+        cost.collision_scale,
+        None if goal is None else tuple(goal.tolist()),
+        cost.joint_weight,
+        cost.rejection.radius,
+    )
+
+
+class Speculation:
+    """spare: a second MPPI like the loop's (same config, its own rollout and cost). dt [s];
+    noise_mean: E[w] (nq,) [rad/s] of the declared motion noise."""
+
+    def __init__(self, spare: MPPI, dt: float, noise_mean: np.ndarray):
+        self.spare, self.dt = spare, float(dt)
+        self.noise_mean = torch.as_tensor(noise_mean, dtype=spare.mean.dtype, device=spare.device)
+        self.cuda = spare.device.type == "cuda"
+        self.stream = torch.cuda.Stream(device=spare.device) if self.cuda else None
+        self._command: torch.Tensor | None = None
+        self._settings: tuple | None = None
+        self.launched = self.adopted = 0
+
+    def launch(self, mppi: MPPI, state: torch.Tensor) -> None:
+        """Start the spare on x^_{t+1} from ``mppi``'s plan (after ``mppi.optimize(state)``)."""
+        spare, cost = self.spare, mppi.cost
+        command = mppi.command.clone()
+        nq = command.shape[0]
+        velocity = command + self.noise_mean
+        guess = torch.cat([state[:nq].to(command.dtype) + self.dt * velocity, velocity])
+        self._command, self._settings = command, _settings(cost)
+        spare.cost.goal_position.copy_(cost.goal_position)
+        spare.cost.collision_scale = cost.collision_scale
+        spare.cost.joint_goal, spare.cost.joint_weight = cost.joint_goal, cost.joint_weight
+        spare.cost.rejection.radius = cost.rejection.radius
+        spare.cost.rejection.clear()  # a PLAN step clears the rejections (CommandSelector.begin_step)
+        if self.cuda:
+            self.stream.wait_stream(torch.cuda.current_stream(spare.device))
+        with torch.cuda.stream(self.stream) if self.cuda else _nothing():
+            for name in ("mean", "variance", "std"):
+                getattr(spare, name).copy_(getattr(mppi, name))
+            spare.shift()
+            spare.optimize(guess)
+        self.launched += 1
+
+    def usable(self, mppi: MPPI, decision) -> bool:
+        """Whether the spare's plan may be adopted at the next step: ``decision`` applied the
+        command it was launched for, and the cost settings are those it was launched with."""
+        if self._command is None or decision.command is None or decision.rejections != 0:
+            return False
+        return bool(torch.equal(decision.command, self._command)) and _settings(mppi.cost) == self._settings
+
+    def adopt(self, mppi: MPPI) -> None:
+        """The spare's plan and last iteration become ``mppi``'s (as if it had optimised)."""
+        spare = self.spare
+        if self.cuda:
+            torch.cuda.current_stream(spare.device).wait_stream(self.stream)
+        for name in ("mean", "variance", "std", "controls", "states", "total_costs", "step_costs", "weights"):
+            getattr(mppi, name).copy_(getattr(spare, name))
+        self.adopted += 1
+        self._command = None
+
+    def drop(self) -> None:
+        """Forget the launched plan (the loop optimises from the observed state instead)."""
+        if self.cuda:
+            torch.cuda.current_stream(self.spare.device).wait_stream(self.stream)
+        self._command = None
+
+
+class _nothing:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
