@@ -145,9 +145,9 @@ class ClosedLoop:
         self.collision = "none" if contact is None else getattr(contact, "name", "custom")
         self.contact = contact
 
-        def optimiser(contact):  # MPPI with its own rollout and cost
+        def optimiser(contact, fk):  # MPPI with its own rollout and cost (FK buffers: ``fk``'s)
             cost = PlannerCost(
-                cfg.costs, self.fk, self.goal, dof=nq, goal_rotation=start_rotation[0], lower=self.robot.lower,
+                cfg.costs, fk, self.goal, dof=nq, goal_rotation=start_rotation[0], lower=self.robot.lower,
                 upper=self.robot.upper, velocity_limit=velocity_limit, contact=contact, device=device,
             )  # fmt: skip
             rollout = make_rollout(
@@ -162,7 +162,7 @@ class ClosedLoop:
             )
             return MPPI(mcfg, rollout, cost, velocity_limit=velocity_limit.to(device))
 
-        self.mppi = optimiser(contact)
+        self.mppi = optimiser(contact, self.fk)
         self.cost, self.rollout = self.mppi.cost, self.mppi.rollout
         #: a learned rollout model: the gate certifies the declared motion, not its prediction (``_predict``)
         self.learned = cfg.dynamics.backend.strip().lower() in LEARNED_MODELS
@@ -172,7 +172,9 @@ class ClosedLoop:
                 raise InputError("run.speculate needs a second collision term: it builds the loop's own, "
                                  "not a custom one (pass contact=None)")  # fmt: skip
             spare_contact = self.collision_cost(scene, cfg, self.robot, self.budget, motion, device)
-            self.speculation = Speculation(optimiser(spare_contact), mcfg.dt, motion.mean)
+            # its own FK too: the two optimisers may run at once on two CUDA streams
+            spare = optimiser(spare_contact, WarpEndEffector(self.robot, device=device))
+            self.speculation = Speculation(spare, mcfg.dt, motion.mean)
         self.simulation = ArmSimulation(nq, 1, sim_cfg, robot=self.robot, device=device)
         self.gate = None
         if gcfg.enabled:
@@ -322,6 +324,8 @@ class ClosedLoop:
             if grow_contacts is not None and grow_contacts():
                 contact_growths += 1
                 mppi.invalidate_graph()  # the cost's buffers moved
+            if speculation is not None and step > 0 and speculation.grow_contacts():
+                contact_growths += 1
             if speculation is not None:  # its host time counts as optimising (the GPU's work overlaps the gate)
                 t0 = time.perf_counter()
                 speculation.launch(mppi, state)

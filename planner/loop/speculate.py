@@ -94,6 +94,15 @@ class Speculation:
         self.adopted += 1
         self._command = None
 
+    def grow_contacts(self) -> bool:
+        """The spare's Newton contact buffer doubled if its last optimisation filled it (as the
+        loop's own, ``ContactForceCost.grow_if_overflowed``; read after ``adopt`` or ``drop``)."""
+        grow = getattr(self.spare.cost.contact, "grow_if_overflowed", None)
+        if grow is None or not grow():
+            return False
+        self.spare.invalidate_graph()
+        return True
+
     def drop(self) -> None:
         """Forget the launched plan (the loop optimises from the observed state instead)."""
         if self.cuda:
