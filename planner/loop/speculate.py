@@ -22,6 +22,8 @@ in turn (no gain; it is for tests). Off by default until benchmarks/plan.py has 
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import torch
 
@@ -70,7 +72,7 @@ class Speculation:
         spare.cost.rejection.clear()  # a PLAN step clears the rejections (CommandSelector.begin_step)
         if self.cuda:
             self.stream.wait_stream(torch.cuda.current_stream(spare.device))
-        with torch.cuda.stream(self.stream) if self.cuda else _nothing():
+        with torch.cuda.stream(self.stream) if self.cuda else contextlib.nullcontext():
             for name in ("mean", "variance", "std"):
                 getattr(spare, name).copy_(getattr(mppi, name))
             spare.shift()
@@ -109,10 +111,3 @@ class Speculation:
             torch.cuda.current_stream(self.spare.device).wait_stream(self.stream)
         self._command = None
 
-
-class _nothing:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
