@@ -31,6 +31,7 @@ import pathlib
 import platform
 import statistics
 
+from planner.commands import positive_int
 from planner.errors import InputError, exit_with_user_errors
 from planner.timing import timed_call
 
@@ -57,13 +58,22 @@ def _iteration_parts(mppi, repeat: int, device: str) -> dict[str, list[float]]:
     return parts
 
 
+def _items(option: str, text: str, allowed: tuple[str, ...] | None) -> list[str]:
+    """A comma-separated option's items; an InputError naming the option if one is not ``allowed``."""
+    items = [item.strip() for item in str(text).split(",")]
+    if not items or any(not item or (allowed is not None and item not in allowed) for item in items):
+        expected = "a comma-separated list" if allowed is None else " or ".join(allowed) + ", comma-separated"
+        raise InputError(f"{option} {text!r}: expected {expected}")
+    return items
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--scene", default=str(ROOT / "scenes" / "franka_hearts.usda"))
     parser.add_argument("--samples", default="200,500,1000")
-    parser.add_argument("--horizon", type=int, default=15)
-    parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument("--horizon", type=positive_int, default=15)
+    parser.add_argument("--steps", type=positive_int, default=10)
     parser.add_argument("--dynamics", default="integrator")
     parser.add_argument("--no-risk-cost", action="store_true", help="drop MPPI's collision term entirely")
     parser.add_argument(
@@ -97,6 +107,15 @@ def main() -> None:
         "comma-separated for rows side by side (GateConfig.refine_on_device)",
     )
     args = parser.parse_args()
+    # every row's settings checked before anything is built or printed
+    try:
+        counts = [positive_int(v) for v in _items("--samples", args.samples, None)]
+    except argparse.ArgumentTypeError as error:
+        raise InputError(f"--samples {args.samples!r}: {error}") from None
+    places = _items("--refine", args.refine, ("host", "device"))
+    graphs = _items("--mppi-graph", args.mppi_graph, ("off", "on"))
+    speculate = _items("--speculate", args.speculate, ("off", "on"))
+    rows = [(n, p, g, a) for n in counts for p in places for g in graphs for a in speculate]
 
     import numpy as np
     import torch
@@ -126,16 +145,6 @@ def main() -> None:
         f" {'holds':>6} {'uncert':>6} {'exits':>6} {'adopted':>7}"
     )
     print(header + "   [ms, median; holds, uncertified commands, tube exits over the timed steps]")
-    places = [p.strip() for p in args.refine.split(",")]
-    if not places or any(p not in ("host", "device") for p in places):
-        raise InputError(f"--refine {args.refine!r}: expected host, device or both, comma-separated")
-    graphs = [g.strip() for g in args.mppi_graph.split(",")]
-    if not graphs or any(g not in ("off", "on") for g in graphs):
-        raise InputError(f"--mppi-graph {args.mppi_graph!r}: expected off, on or both, comma-separated")
-    speculate = [g.strip() for g in args.speculate.split(",")]
-    if not speculate or any(g not in ("off", "on") for g in speculate):
-        raise InputError(f"--speculate {args.speculate!r}: expected off, on or both, comma-separated")
-    rows = [(int(v), p, g, a) for v in args.samples.split(",") for p in places for g in graphs for a in speculate]
     for count, place, graph, ahead in rows:
         contact = {name: value for name, value in (("contact_shapes", args.contact_shapes),
                    ("contact_mesh_resolution", args.contact_resolution),
