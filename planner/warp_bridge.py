@@ -20,13 +20,14 @@ Typical use (no host round trip)::
 from __future__ import annotations
 
 import contextlib
+import warnings
 
 import torch
 import warp as wp
 
 from planner.errors import InputError
 
-__all__ = ["BridgeError", "to_torch", "to_warp", "torch_device", "torch_stream", "warp_device"]
+__all__ = ["BridgeError", "CapturedCall", "to_torch", "to_warp", "torch_device", "torch_stream", "warp_device"]
 
 
 class BridgeError(InputError):
@@ -108,3 +109,46 @@ def torch_stream(device: str):
         capturing = torch.cuda.is_current_stream_capturing()
     with wp.ScopedStream(stream, sync_enter=not capturing, sync_exit=not capturing):
         yield
+
+
+class CapturedCall:
+    """``function()`` (torch and Warp work on torch's stream, no host sync, fixed buffers) replayed
+    as one captured CUDA graph: the first ``warm_calls`` calls run it directly (kernels load,
+    buffers size), the next one captures it, later ones replay. A capture that fails (a part that
+    syncs or allocates outside torch) warns and runs directly from then on. ``enabled`` False
+    (e.g. on the CPU): always direct. generator: a torch Generator whose draws advance on every
+    replay. Used by the MPPI iteration and the Newton rollout."""
+
+    def __init__(self, function, *, enabled: bool, name: str, warm_calls: int = 2, generator=None):
+        self.function, self.enabled, self.name = function, bool(enabled), name
+        self.warm_calls, self.generator = int(warm_calls), generator
+        self.graph = None  # torch.cuda.CUDAGraph, once captured
+        self._calls = 0
+
+    def __call__(self) -> None:
+        if not self.enabled:
+            self.function()
+            return
+        if self.graph is None:
+            self._calls += 1
+            if self._calls <= self.warm_calls:
+                self.function()
+                return
+            graph = torch.cuda.CUDAGraph()
+            if self.generator is not None and hasattr(graph, "register_generator_state"):
+                graph.register_generator_state(self.generator)
+            try:
+                with torch.cuda.graph(graph):
+                    self.function()
+            except Exception as error:
+                warnings.warn(f"{self.name}: CUDA graph capture failed ({error}); launching directly", stacklevel=3)
+                self.enabled = False
+                self.function()
+                return
+            self.graph = graph
+        self.graph.replay()
+
+    def invalidate(self) -> None:
+        """Capture again at the next call (a part reallocated its buffers)."""
+        self.graph = None
+        self._calls = self.warm_calls

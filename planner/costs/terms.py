@@ -229,10 +229,7 @@ class PlannerCost:
                 controls.abs() - self.velocity_limit
             ).sum(-1)
         if self.contact is not None and cfg.alpha_c > 0:
-            if self.capturable:
-                terms["contact"] = self._contact_weight.to(q.dtype) * self.contact(states)
-            else:
-                terms["contact"] = (cfg.alpha_c * self.collision_scale) * self.contact(states)
+            terms["contact"] = self._contact_weight.to(q.dtype) * self.contact(states)
         if self.capturable:
             terms["joint_goal"] = self._joint_weight.to(q.dtype) * (q - self._joint_goal.to(q.dtype)).norm(dim=-1)
         elif self.joint_goal is not None and self.joint_weight > 0:

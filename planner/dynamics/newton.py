@@ -14,12 +14,11 @@ the graph reads those (the third call captures, the first two run directly, load
 
 from __future__ import annotations
 
-import warnings
-
 import torch
 
 from planner.dynamics.newton_arm import NewtonArm
 from planner.errors import InputError
+from planner.warp_bridge import CapturedCall
 
 __all__ = ["NewtonRollout"]
 
@@ -48,11 +47,16 @@ class NewtonRollout:
         self.single = NewtonArm(robot, 1, dt, substeps=substeps, device=device)
         self.states = torch.zeros(sample_count, horizon, 2 * robot.nq, device=self.device)
         self.graph_enabled = bool(graph) and self.device.type == "cuda"
-        self.graph = None  # torch.cuda.CUDAGraph of one call, once captured
-        self._calls = 0
         if self.graph_enabled:  # the graph's inputs: x_t (2 nq,) and U as (H, N, nq), step-major
             self._state = torch.zeros(2 * robot.nq, device=self.device)
             self._controls = torch.zeros(horizon, sample_count, robot.nq, device=self.device)
+        self._captured = CapturedCall(lambda: self._roll(self._state, self._controls), enabled=self.graph_enabled,
+                                      name="newton rollout")  # fmt: skip
+
+    @property
+    def graph(self):
+        """The captured CUDA graph of one call, None until captured (or on the CPU)."""
+        return self._captured.graph
 
     def __call__(self, state: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
         if controls.shape[:2] != self.states.shape[:2]:
@@ -63,20 +67,7 @@ class NewtonRollout:
             return self._roll(state, [controls[:, h].contiguous() for h in range(controls.shape[1])])
         self._state.copy_(state.reshape(-1))
         self._controls.copy_(controls.transpose(0, 1))
-        self._calls += 1
-        if self.graph is None and self._calls >= 3:
-            try:
-                graph = torch.cuda.CUDAGraph()
-                with torch.cuda.graph(graph):
-                    self._roll(self._state, self._controls)
-                self.graph = graph
-            except Exception as error:  # capture unsupported here: direct launches from now on
-                warnings.warn(f"newton rollout: CUDA graph capture failed ({error}); launching directly", stacklevel=2)
-                self.graph_enabled = False
-                return self(state, controls)
-        if self.graph is None:
-            return self._roll(self._state, self._controls)
-        self.graph.replay()
+        self._captured()
         return self.states
 
     def _roll(self, state: torch.Tensor, controls_by_step) -> torch.Tensor:

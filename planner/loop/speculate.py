@@ -33,14 +33,22 @@ __all__ = ["Speculation"]
 
 
 def _settings(cost) -> tuple:
-    """What the command choice changes in MPPI's cost (planner/loop/select.py), as host values."""
+    """What the command choice changes in MPPI's cost (planner/loop/select.py): the goal position
+    as a copy on the device (no host sync here), the rest as host values."""
     goal = cost.joint_goal
     return (
-        tuple(cost.goal_position.tolist()),
+        cost.goal_position.clone(),
         cost.collision_scale,
-        None if goal is None else tuple(goal.tolist()),
+        None if goal is None else goal.clone(),
         cost.joint_weight,
         cost.rejection.radius,
+    )
+
+
+def _same(one: tuple, two: tuple) -> bool:
+    return all(
+        (a is None and b is None) or (torch.is_tensor(a) and torch.is_tensor(b) and torch.equal(a, b)) or a == b
+        for a, b in zip(one, two)
     )
 
 
@@ -84,7 +92,7 @@ class Speculation:
         command it was launched for, and the cost settings are those it was launched with."""
         if self._command is None or decision.command is None or decision.rejections != 0:
             return False
-        return bool(torch.equal(decision.command, self._command)) and _settings(mppi.cost) == self._settings
+        return bool(torch.equal(decision.command, self._command)) and _same(_settings(mppi.cost), self._settings)
 
     def adopt(self, mppi: MPPI) -> None:
         """The spare's plan and last iteration become ``mppi``'s (as if it had optimised)."""

@@ -24,7 +24,6 @@ a capturable rollout and cost it can be captured in a CUDA graph (see tests/test
 from __future__ import annotations
 
 import enum
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -34,6 +33,7 @@ from planner.config_io import parse_mode
 from planner.dynamics.rollout import Rollout
 from planner.errors import InputError
 from planner.mpc.sampling import HaltonSplineSampler
+from planner.warp_bridge import CapturedCall
 
 __all__ = ["MPPIConfig", "Covariance", "ShiftFill", "MPPI", "CostFunction"]
 
@@ -158,10 +158,9 @@ class MPPI:
         self.step_costs = torch.zeros(n, h, dtype=dtype, device=self.device)
         self.controls = self.sampler.controls  # (N, H, nq), the last samples
         self.states = torch.zeros(n, h, 2 * nq, dtype=dtype, device=self.device)  # the last rollouts
-        self._graph_enabled = bool(config.graph) and self.device.type == "cuda"
-        self._graph = None  # torch.cuda.CUDAGraph of one iteration, once captured
-        self._iterations = 0
-        if self._graph_enabled and hasattr(cost, "capturable"):
+        graph = bool(config.graph) and self.device.type == "cuda"
+        self._captured = CapturedCall(self.iterate, enabled=graph, name="MPPI", generator=self.sampler.generator)
+        if graph and hasattr(cost, "capturable"):
             cost.capturable = True
         if velocity_limit is not None:
             limit = torch.as_tensor(velocity_limit, dtype=dtype, device=self.device)
@@ -206,35 +205,15 @@ class MPPI:
             self.std.copy_(self.variance.sqrt())
 
     # -- one iteration --------------------------------------------------------------------------
-    def _step(self) -> None:
-        """One iteration: ``iterate`` directly, or (``MPPIConfig.graph`` on CUDA) its captured graph."""
-        if not self._graph_enabled:
-            self.iterate()
-            return
-        if self._graph is None:
-            self._iterations += 1
-            if self._iterations < 3:  # the first iterations load the kernels and size the buffers
-                self.iterate()
-                return
-            graph = torch.cuda.CUDAGraph()
-            if hasattr(graph, "register_generator_state"):  # fresh samples on every replay
-                graph.register_generator_state(self.sampler.generator)
-            try:
-                with torch.cuda.graph(graph):
-                    self.iterate()
-            except Exception as error:  # a part that syncs or allocates: direct launches from now on
-                warnings.warn(f"MPPI: CUDA graph capture failed ({error}); launching directly", stacklevel=3)
-                self._graph_enabled = False
-                self.iterate()
-                return
-            self._graph = graph
-        self._graph.replay()
+    @property
+    def _graph(self):
+        """The captured CUDA graph of one iteration (``MPPIConfig.graph``), None until captured."""
+        return self._captured.graph
 
     def invalidate_graph(self) -> None:
         """Capture again at the next iteration (a part reallocated its buffers, e.g. a contact
         buffer that grew: planner/costs/contact.py)."""
-        self._graph = None
-        self._iterations = 2
+        self._captured.invalidate()
 
     def iterate(self) -> None:
         """One sample / roll out / cost / update from ``self.state``; no host sync."""
@@ -269,7 +248,7 @@ class MPPI:
         """K iterations from x_t (2 nq,) (Algorithm 1, lines 3-8); returns u* (nq,) [rad/s]."""
         self.state.copy_(torch.as_tensor(state, dtype=self.state.dtype, device=self.device))
         for _ in range(self.config.iterations if iterations is None else iterations):
-            self._step()
+            self._captured()
         return self.command
 
     def best_index(self) -> torch.Tensor:
