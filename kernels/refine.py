@@ -308,18 +308,6 @@ def refine_advance_kernel(scalars: wp.array(dtype=wp.int32)):
     scalars[_LEVEL] = scalars[_LEVEL] + 1
 
 
-class _Staged:
-    """A (pinned, on CUDA) host array whose first rows are copied into the first rows of a device array."""
-
-    def __init__(self, shape: tuple[int, ...], dtype, pinned: bool):
-        self.array = wp.empty(shape, dtype=dtype, device="cpu", pinned=pinned)
-        self.host = self.array.numpy()
-        self.row_size = int(np.prod(shape[1:])) if len(shape) > 1 else 1
-
-    def copy_to(self, target: wp.array, rows: int) -> None:
-        wp.copy(target, self.array, count=rows * self.row_size)
-
-
 class WarpRefiner:
     """``refine_bound`` for up to ``pairs`` checks of one degree at a time, on ``device``.
 
@@ -369,9 +357,9 @@ class WarpRefiner:
         self._i = HostMirror(self.check_i)
         self._s = HostMirror(self.scalars)
         # a wave's root boxes, copied into rows 0..count-1 of the level-0 buffers
-        self._roots = _Staged((self.pairs, n), wp.float64, cuda)
-        self._root_lo = _Staged((self.pairs, 3), wp.float64, cuda)
-        self._root_check = _Staged((self.pairs,), wp.int32, cuda)
+        self._roots = HostMirror(self.box_bern, rows=self.pairs)
+        self._root_lo = HostMirror(self.box_lo, rows=self.pairs)
+        self._root_check = HostMirror(self.box_check, rows=self.pairs)
         self.graphs = LaunchGraphs(dev)
 
     _shared: dict = {}
@@ -434,10 +422,10 @@ class WarpRefiner:
         lo[:count] = -1.0
         owner[:count] = np.arange(count, dtype=np.int32)
         s[:] = (0, count, 0, count)
-        self._roots.copy_to(self.box_bern, count)
-        self._root_lo.copy_to(self.box_lo, count)
-        self._root_check.copy_to(self.box_check, count)
-        for mirror, rows in ((self._f, self.pairs), (self._i, self.pairs), (self._s, 4)):
+        for mirror, rows in (
+            (self._roots, count), (self._root_lo, count), (self._root_check, count),
+            (self._f, self.pairs), (self._i, self.pairs), (self._s, 4),
+        ):  # fmt: skip
             mirror.upload(rows)
         for _ in range(math.ceil(MAX_SPLITS / self.chunk)):
             self.graphs.run("chunk", self._launch_chunk)

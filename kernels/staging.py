@@ -23,19 +23,26 @@ def launch_dim(count: int, device: str) -> int:
 
 
 class HostMirror:
-    """A host view of one device buffer, moved in one copy each way.
+    """A host view of one device buffer (or of its first ``rows`` rows), moved in one copy each way.
 
     On the CPU device the host array is the buffer itself (no copy); on CUDA it is a pinned host
-    buffer of the same shape, so an upload or a download of the first ``rows`` rows is a single
+    buffer of the same row shape, so an upload or a download of the first ``rows`` rows is a single
     transfer (``download`` waits for it).
     """
 
-    def __init__(self, array: wp.array):
+    def __init__(self, array: wp.array, rows: int | None = None):
         self.array = array
         self.cuda = array.device.is_cuda
-        host = wp.empty(array.shape, dtype=array.dtype, device="cpu", pinned=True) if self.cuda else array
+        rows = array.shape[0] if rows is None else int(rows)
+        if not 0 < rows <= array.shape[0]:
+            raise ValueError(f"rows must be in 1..{array.shape[0]}, got {rows}")
+        if self.cuda:
+            host = wp.empty((rows, *array.shape[1:]), dtype=array.dtype, device="cpu", pinned=True)
+            self.host = host.numpy()  # a view: writes go to the pinned buffer
+        else:
+            host = array
+            self.host = array.numpy()[:rows]  # the buffer's own rows
         self.host_array = host
-        self.host = host.numpy()  # a view: writes go to the (pinned) buffer
         self.row_size = int(np.prod(array.shape[1:])) if array.ndim > 1 else 1
 
     def upload(self, rows: int) -> None:
