@@ -3,8 +3,9 @@
     python benchmarks/rollout.py [--device cpu|cuda] [--samples 1000] [--horizon 15] [--repeat 20]
                                  [--threads T] [--weights-dir rmdesko/weights]
 
-One row per backend: the integrator, Newton (``--newton``: launched directly and, on CUDA, replayed
-as one captured graph, planner/dynamics/newton.py) and each shipped learned model (``panda_<model>.pt``), timed
+One row per backend: the integrator, Newton (``--newton``: exact Featherstone, its mass matrix
+formed every substep, launched directly; the rollout's default, formed once per control step,
+launched directly and, on CUDA, replayed as one captured graph; planner/dynamics/newton.py) and each shipped learned model (``panda_<model>.pt``), timed
 through the planner's Rollout interface (mean prediction plus, for RM-DeSKO models, the spread),
 median and min of ``repeat`` calls after 3 warm-up calls, with CUDA synchronised around each.
 """
@@ -30,7 +31,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=20)
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--weights-dir", default=str(ROOT / "rmdesko" / "weights"))
-    parser.add_argument("--newton", action="store_true", help="also time the Newton rollout (direct and graph)")
+    parser.add_argument("--newton", action="store_true", help="also time the Newton rollout (exact, direct, graph)")
     args = parser.parse_args()
 
     import torch
@@ -54,9 +55,11 @@ def main() -> None:
         from scenes.robots import load_robot
 
         panda = load_robot("panda")
-        backends["newton (direct)"] = NewtonRollout(panda, 0.02, sample_count=n, horizon=h, device=device, graph=False)
+        options = dict(sample_count=n, horizon=h, device=device)
+        backends["newton (exact, direct)"] = NewtonRollout(panda, 0.02, graph=False, mass_matrix_interval=1, **options)
+        backends["newton (direct)"] = NewtonRollout(panda, 0.02, graph=False, **options)
         if device.startswith("cuda"):
-            backends["newton (graph)"] = NewtonRollout(panda, 0.02, sample_count=n, horizon=h, device=device)
+            backends["newton (graph)"] = NewtonRollout(panda, 0.02, **options)
     for name in LEARNED_MODELS:
         path = pathlib.Path(args.weights_dir) / f"panda_{name}.pt"
         if path.is_file():

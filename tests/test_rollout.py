@@ -81,6 +81,31 @@ def test_newton_rollout_tracks_the_commands():
     assert spread is None
 
 
+def test_newton_rollout_mass_matrix_once_per_step_is_close_to_exact_featherstone(rng):
+    """The rollout forms Featherstone's mass matrix once per control step (not every substep):
+    against exact Featherstone (every substep) on random commands the joints stay within 0.02 rad
+    over 15 steps, far inside both models' distance to the commanded motion; an interval that
+    does not divide the substeps is refused."""
+    from planner.dynamics.newton import NewtonRollout
+    from planner.errors import InputError
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    fast = NewtonRollout(robot, 0.02, sample_count=6, horizon=15)
+    exact = NewtonRollout(robot, 0.02, sample_count=6, horizon=15, mass_matrix_interval=1)
+    assert fast.arm.mass_matrix_interval == 10 and exact.arm.mass_matrix_interval == 1
+    q0 = torch.tensor([0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398], dtype=torch.float32)
+    state = torch.cat([q0, torch.zeros(7)])
+    controls = torch.as_tensor(rng.normal(0, 0.5, (6, 15, 7)), dtype=torch.float32)
+    one, two = fast(state, controls).clone(), exact(state, controls).clone()
+    commanded = IntegratorRollout(7, 0.02, sample_count=6, horizon=15)(state, controls)
+    gap = (one[..., :7] - two[..., :7]).abs().max().item()
+    assert gap < 0.02
+    assert gap < 0.2 * (two[..., :7] - commanded[..., :7]).abs().max().item()
+    with pytest.raises(InputError, match="mass_matrix_interval must divide substeps"):
+        NewtonRollout(robot, 0.02, sample_count=2, horizon=2, mass_matrix_interval=3)
+
+
 def test_newton_rollout_graph_replays_the_direct_rollouts(device, rng):
     """On CUDA the Newton rollout is captured once as a CUDA graph (its third call) and replayed:
     on fresh states and controls every call equals the rollout launched directly (on the CPU

@@ -10,6 +10,16 @@ one GPU (an experiment's shards) the launches of all of them queue for it: 14 Ta
 finished no Newton run in 13 minutes (docs/benchmarks.md). So on CUDA the call is captured once
 as a CUDA graph (``graph=True``) and replayed: x_t and U are copied into fixed buffers first, and
 the graph reads those (the third call captures, the first two run directly, loading the kernels).
+
+The graph does not make it faster (on an H100 at N = 1000, H = 15: 1,931 ms a call against 1,941
+launched directly, docs/benchmarks.md): the time is Featherstone's arithmetic, most of it forming
+the joint-space mass matrix (``eval_dense_gemm_batched``, one thread per world) at every substep.
+So the rollout forms it once per control step (``mass_matrix_interval = substeps``; at most 2 ms
+old over the 10 substeps of a 0.02 s step): on the CPU a call is 4.6x faster, and the joints differ
+from exact Featherstone's by 5 mrad after 15 steps of random commands, against 0.25 rad between
+either and the commanded motion (tests/test_rollout.py). ``mass_matrix_interval=1`` is exact
+Featherstone. Each call runs H x substeps solver steps, so the update falls on every step's first
+substep (also in the captured graph, which replays the choice made at capture).
 """
 
 from __future__ import annotations
@@ -26,7 +36,8 @@ __all__ = ["NewtonRollout"]
 class NewtonRollout:
     """robot: RobotDescription. dt [s]. sample_count N, horizon H. substeps per step. graph: on
     CUDA, replay one captured CUDA graph per call (module docstring; a capture that fails falls
-    back to direct launches for good)."""
+    back to direct launches for good). mass_matrix_interval: substeps between the mass matrix's
+    updates (default ``substeps``: once per control step; 1: exact Featherstone)."""
 
     def __init__(
         self,
@@ -38,13 +49,19 @@ class NewtonRollout:
         device: str = "cpu",
         substeps: int = 10,
         graph: bool = True,
+        mass_matrix_interval: int | None = None,
     ):
         if robot is None:
             raise InputError("the newton rollout needs a robot description")
         self.dof, self.dt, self.device = robot.nq, float(dt), torch.device(device)
         self.spread = None
-        self.arm = NewtonArm(robot, sample_count, dt, substeps=substeps, device=device)
-        self.single = NewtonArm(robot, 1, dt, substeps=substeps, device=device)
+        interval = int(substeps if mass_matrix_interval is None else mass_matrix_interval)
+        if interval < 1 or substeps % interval:
+            raise InputError(
+                f"newton rollout: mass_matrix_interval must divide substeps ({substeps}), got {mass_matrix_interval}"
+            )
+        self.arm = NewtonArm(robot, sample_count, dt, substeps=substeps, device=device, mass_matrix_interval=interval)
+        self.single = NewtonArm(robot, 1, dt, substeps=substeps, device=device, mass_matrix_interval=interval)
         self.states = torch.zeros(sample_count, horizon, 2 * robot.nq, device=self.device)
         self.graph_enabled = bool(graph) and self.device.type == "cuda"
         if self.graph_enabled:  # the graph's inputs: x_t (2 nq,) and U as (H, N, nq), step-major

@@ -7,7 +7,10 @@ it internally) and each joint is a stiff servo on an integrated velocity target
     tau = ke (target_q - q) + kd (target_qd - qd),   target_q += h u,  target_qd = u
 
 with substeps of h = dt / substeps, Featherstone's articulated-body solver (pure Warp, works on
-Warp's CPU and CUDA devices; its tracking error is in docs/benchmarks.md). Newton's
+Warp's CPU and CUDA devices; its tracking error is in docs/benchmarks.md). ``mass_matrix_interval``
+k: the joint-space mass matrix and its Cholesky factor are formed every k-th substep (Newton's
+``update_mass_matrix_interval``; 1, every substep, is exact Featherstone; the rollout forms it once
+per control step, where it is most of the solver's work: planner/dynamics/newton.py). Newton's
 own joint limits apply. Used by the ``newton`` rollout (planner/dynamics/newton.py, N worlds) and
 the ``newton`` simulator (planner/dynamics/simulation.py, B worlds).
 
@@ -45,6 +48,7 @@ class NewtonArm:
         stiffness: float = 100.0,
         damping: float = 10.0,
         armature: float = 0.1,
+        mass_matrix_interval: int = 1,
     ):
         import newton
 
@@ -72,7 +76,10 @@ class NewtonArm:
         builder = newton.ModelBuilder(gravity=(0.0, 0.0, 0.0))
         builder.replicate(arm, self.world_count)
         self.model = builder.finalize(device=device)
-        self.solver = newton.solvers.SolverFeatherstone(self.model)
+        if int(mass_matrix_interval) < 1:
+            raise InputError(f"mass_matrix_interval must be a positive integer, got {mass_matrix_interval}")
+        self.mass_matrix_interval = int(mass_matrix_interval)
+        self.solver = newton.solvers.SolverFeatherstone(self.model, update_mass_matrix_interval=self.mass_matrix_interval)
         self.state_a, self.state_b = self.model.state(), self.model.state()
         self.control = self.model.control()
         names = robot.newton_joint_names(arm)
