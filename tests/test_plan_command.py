@@ -62,6 +62,20 @@ def test_plan_recovery_reaches_the_recorded_configuration(scenes_dir, tmp_path, 
         assert recorded == expected
 
 
+def test_plan_graph_and_speculate_flags_reach_the_recorded_config(scenes_dir, tmp_path, capsys):
+    """--graph and --speculate set MPPIConfig.graph and RunConfig.speculate (off without them); on
+    the CPU no graph is captured and the speculating loop still certifies every command."""
+    scene = str(scenes_dir / "sphere_radius.usda")
+    for argv, expected in (([], False), (["--graph", "--speculate"], True)):
+        out = tmp_path / f"run_{expected}"
+        argv = ["plan", scene, "--samples", "8", "--horizon", "2", "--steps", "3", "--json", "--out", str(out), *argv]
+        assert main(argv) == 0
+        doc = json.loads(capsys.readouterr().out)
+        assert doc["uncertified_commands"] == 0
+        recorded = json.loads(out.with_suffix(".json").read_text())["config"]["closed_loop"]
+        assert recorded["mppi"]["graph"] is expected and recorded["run"]["speculate"] is expected
+
+
 def test_plan_bad_arguments_give_one_line_errors(scenes_dir, capsys):
     scene = str(scenes_dir / "sphere_radius.usda")
     for argv, needle in (

@@ -159,6 +159,22 @@ def add_arguments(parser) -> None:
         help="torch intra-op threads (default: 1 on --device cpu, where MPPI's tensors are small and a "
         "second thread mostly waits for a core; torch's default on CUDA)",
     )
+    parser.add_argument(
+        "--graph",
+        action="store_const",
+        const=True,
+        default=None,
+        help="CUDA: replay MPPI's iteration as one captured CUDA graph (MPPIConfig.graph; the same plans as "
+        "launched directly, faster: docs/benchmarks.md)",
+    )
+    parser.add_argument(
+        "--speculate",
+        action="store_const",
+        const=True,
+        default=None,
+        help="CUDA: optimise the next step from the predicted state on a second stream while the gate "
+        "certifies this one (RunConfig.speculate; every command is still certified from the observed state)",
+    )
     parser.add_argument("--no-gate", action="store_true", help="ablation: apply u* without certification")
     parser.add_argument(
         "--gate-prediction",
@@ -187,6 +203,8 @@ FLAGS = {
     "--samples": ("mppi", "sample_count", "samples"),
     "--horizon": ("mppi", "horizon", "horizon"),
     "--iterations": ("mppi", "iterations", "iterations"),
+    "--graph": ("mppi", "graph", "graph"),
+    "--speculate": ("run", "speculate", "speculate"),
     "--risk": ("gate", "delta", "risk"),
     "--collision": ("collision", "term", "collision"),
     "--contact-shapes": ("collision", "contact_shapes", "contact_shapes"),
