@@ -8,7 +8,8 @@
 # Parts: quick (the minimum when device time is short: the replanning rate at N = 1000, H = 15 with
 # contact + risk + gate, the risk cost for 15,000 states, the refinement on the device), speed (issues 11 and 16: replanning
 # rate, risk cost, peers, CUDA tests), gate and gate2 (issue 16: the refinement on the GPU against the host, a cProfile), rollouts
-# (issue 14: the Newton rollout's CUDA graph against direct launches, every backend's time), tasks (issue 11: the through-obstacles protocol), table2
+# (issue 14: the Newton rollout's CUDA graph against direct launches, every backend's time), fast (issue 16: the
+# through-obstacles task table with MPPI's graph and speculation against the defaults), tasks (issue 11: the through-obstacles protocol), table2
 # (issue 14: an experiment grid in parallel shards, resumable), units (issue 11's protocol at N = 1000 with R runs
 # per task, as parallel processes over (scene, dynamics, tasks) units; resumable on a warm machine).
 #
@@ -18,7 +19,7 @@
 #     echo HASH > COMMIT && export PYTHONPATH=/tmp/site:/tmp/repo && bash benchmarks/gpu_session.sh quick
 # (HASH: `git rev-parse HEAD` here; the results then carry it as their commit)
 set -uo pipefail
-part=${1:?part: quick | speed | gate | gate2 | rollouts | tasks | table2 | units}
+part=${1:?part: quick | speed | gate | gate2 | rollouts | fast | tasks | table2 | units}
 out=${OUT:-gpu-logs}
 mkdir -p "$out"
 py=python3
@@ -82,6 +83,31 @@ rollouts)
   step cuda-tests 240 $py -m pytest -q -x -p no:cacheprovider -k cuda tests/test_rollout.py
   step rollout 300 $py benchmarks/rollout.py --device cuda --newton --repeat 10
   ;;
+fast)
+  # issue 16: do `plan --graph --speculate` (131 Hz) cost successes? franka_hearts' 10
+  # through-obstacles tasks x ${RUNS:-2} runs at N = 1000, 400 steps, the defaults against both
+  # options, one process per (variant, task) unit, ${JOBS:-14} at once; JSON per unit in $RESULTS,
+  # all in $out/fast.tar.gz; merge with benchmarks/merge_tasks.py per variant
+  results=${RESULTS:-/tmp/fast}
+  mkdir -p "$results"
+  fast_unit() {  # fast_unit VARIANT TASK
+    local name="$1-$2" extra=()
+    [ -f "$results/$name.json" ] && return 0
+    [ "$1" = fast ] && extra=(--set mppi.graph=true --set run.speculate=true)
+    OMP_NUM_THREADS=1 $py benchmarks/tasks.py --scene scenes/franka_hearts.usda --device cuda --through-obstacles \
+      --tasks 10 --runs "${RUNS:-2}" --samples 1000 --steps 400 --only "$2" "${extra[@]}" \
+      --json "$results/$name.json.part" >"$results/$name.log" 2>&1 && mv "$results/$name.json.part" "$results/$name.json"
+  }
+  export -f fast_unit
+  export results py RUNS
+  for only in 0 1 2 3 4 5 6 7 8 9; do printf '%s\n' "default $only" "fast $only"; done |
+    timeout "${UNITS_LIMIT:-540}" xargs -P "${JOBS:-14}" -L 1 bash -c 'fast_unit $0 $1'
+  echo "exit $? after $SECONDS s; finished units: $(ls "$results"/*.json 2>/dev/null | wc -l) of 20"
+  tar czf "$out/fast.tar.gz" -C "$results" .
+  for variant in default fast; do
+    echo "$variant: $(cat "$results"/$variant-*.log 2>/dev/null | grep -c ': reached in') reached, $(cat "$results"/$variant-*.log 2>/dev/null | grep -c ': FAILED') failed"
+  done
+  ;;
 tasks)
   for scene in franka_hearts sphere_radius ur5e_rebar; do
     step "tasks-$scene" "${TASK_LIMIT:-170}" $py benchmarks/tasks.py --scene "scenes/$scene.usda" --device cuda \
@@ -143,7 +169,7 @@ units)
   done
   ;;
 *)
-  echo "unknown part $part: quick | speed | gate | gate2 | rollouts | tasks | table2 | units" >&2
+  echo "unknown part $part: quick | speed | gate | gate2 | rollouts | fast | tasks | table2 | units" >&2
   exit 2
   ;;
 esac
