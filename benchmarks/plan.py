@@ -21,7 +21,9 @@ contact force on CUDA, the risk-contour cost on the CPU) is built and warmed up
 - gate: predict + certify of the chosen command, including re-optimisations after rejections;
 - step: the whole control step (optimize + gate + simulate) and replan Hz = 1000 / step;
 - holds, uncert, exits: the timed run's hold steps, uncertified commands (0 with the gate on) and
-  tube exits (planner/loop/select.py).
+  tube exits (planner/loop/select.py);
+- audit: the collision frequency of the timed run's path over ``--audit-draws`` obstacle draws
+  (the closed loop's audit, after the timed steps; '-' with ``--audit-draws 0``).
 """
 
 from __future__ import annotations
@@ -56,6 +58,12 @@ def _iteration_parts(mppi, repeat: int, device: str) -> dict[str, list[float]]:
         parts["cost"].append(ms)
         parts["update"].append(timed_call(lambda c=controls, k=costs: mppi.update(c, k), device)[1])
     return parts
+
+
+def _audit(outcome: dict) -> str:
+    """The audit's collision frequency of a row's path, '-' without one (``--audit-draws 0``)."""
+    audit = outcome.get("audit") or {}
+    return f"{audit['collision_frequency']:6.3f}" if audit.get("draws") else f"{'-':>6}"
 
 
 def _items(option: str, text: str, allowed: tuple[str, ...] | None) -> list[str]:
@@ -106,7 +114,13 @@ def main() -> None:
         "--refine", default="host,device", help="where the gate's refinement searches: host | device, "
         "comma-separated for rows side by side (GateConfig.refine_on_device)",
     )
+    parser.add_argument(
+        "--audit-draws", type=int, default=200, help="obstacle draws of the collision-frequency audit of each "
+        "row's timed path (RunConfig.audit_draws; 0: none), after the timed steps",
+    )
     args = parser.parse_args()
+    if args.audit_draws < 0:
+        raise InputError(f"--audit-draws {args.audit_draws}: expected 0 or more")
     # every row's settings checked before anything is built or printed
     try:
         counts = [positive_int(v) for v in _items("--samples", args.samples, None)]
@@ -142,9 +156,9 @@ def main() -> None:
     )
     header = (
         f"{'N':>6} {'refine':>7} {'graph':>6} {'spec':>5} {'sample':>8} {'rollout':>8} {'cost':>8} {'update':>8} {'gate':>8} {'step':>8} {'Hz':>7}"
-        f" {'holds':>6} {'uncert':>6} {'exits':>6} {'adopted':>7}"
+        f" {'holds':>6} {'uncert':>6} {'exits':>6} {'adopted':>7} {'audit':>6}"
     )
-    print(header + "   [ms, median; holds, uncertified commands, tube exits over the timed steps]")
+    print(header + "   [ms, median; holds, uncertified commands, tube exits, collision frequency over the timed steps]")
     for count, place, graph, ahead in rows:
         contact = {name: value for name, value in (("contact_shapes", args.contact_shapes),
                    ("contact_mesh_resolution", args.contact_resolution),
@@ -154,10 +168,11 @@ def main() -> None:
                                collision=CollisionConfig(term=args.collision, enabled=not args.no_risk_cost,
                                                          risk_field=args.risk_field, **contact),
                                gate=GateConfig(refine_on_device=place == "device"),
-                               run=RunConfig(max_steps=args.steps + 2, audit_draws=0, speculate=ahead == "on"))  # fmt: skip
+                               run=RunConfig(max_steps=args.steps + 2, audit_draws=args.audit_draws,
+                                             speculate=ahead == "on"))  # fmt: skip
         loop = ClosedLoop(scene, cfg, device=device)
         loop.run(max_steps=2)  # warm-up: compile kernels
-        result = loop.run(max_steps=args.steps)
+        result = loop.run(max_steps=args.steps)  # (its audit runs after the timed steps)
         parts = _iteration_parts(loop.mppi, args.steps, device)  # from the state the run ended in
         stage = result.arrays["stage_ms"]  # (T, 4): optimize, predict, certify, simulate
         med = {k: statistics.median(v) for k, v in parts.items() if v}
@@ -166,7 +181,7 @@ def main() -> None:
         print(f"{count:>6} {place:>7} {graph:>6} {ahead:>5} {med['sample']:8.2f} {med['rollout']:8.2f} {med['cost']:8.2f} {med['update']:8.2f} "
               f"{gate:8.2f} {step:8.2f} {1000.0 / step:7.1f} {result.outcome['holds']:>6} "
               f"{result.outcome['uncertified_commands']:>6} {result.outcome['tube_exits']:>6} "
-              f"{result.outcome['speculated_steps']:>7}")  # fmt: skip
+              f"{result.outcome['speculated_steps']:>7} {_audit(result.outcome)}")  # fmt: skip
 
 
 if __name__ == "__main__":
