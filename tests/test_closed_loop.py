@@ -306,6 +306,19 @@ def test_speculation_adopts_plans_and_every_command_stays_certified(scenes_dir, 
     assert 0 < out["speculated_steps"] < out["steps"] and out["holds"] > 0, out
 
 
+def test_speculation_spare_draws_its_own_sample_sets(sphere_scene):
+    """The spare MPPI samples from its own stream: its first sample sets differ from the loop's
+    (with the loop's seed they were the same sets, so consecutive steps' plans shared one)."""
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, seed=3), collision=CollisionConfig(term="risk"),
+                           run=RunConfig(max_steps=2, audit_draws=0, speculate=True))  # fmt: skip
+    loop = ClosedLoop(sphere_scene, cfg)
+    main, spare = loop.mppi.sampler, loop.speculation.spare.sampler
+    for _ in range(3):
+        one, two = main.draw_noise().clone(), spare.draw_noise().clone()
+        assert not torch.allclose(one[2:], two[2:])
+    assert loop.speculation.spare.config.seed != loop.mppi.config.seed
+
+
 def test_speculation_with_a_custom_collision_term_is_refused(sphere_scene):
     cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16), run=RunConfig(speculate=True))
     with pytest.raises(InputError, match="run.speculate"):

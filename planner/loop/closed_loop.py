@@ -38,6 +38,7 @@ on a GPU (figures: docs/benchmarks.md, "Figures moved from the code").
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -59,7 +60,7 @@ from planner.loop.metrics import audit_collisions, outcome_metrics
 from planner.loop.park import HoldModel
 from planner.loop.record import STAGES, RunRecorder, StepRecord
 from planner.loop.select import CommandSelector, DecisionKind
-from planner.loop.speculate import Speculation
+from planner.loop.speculate import SPARE_SEED_OFFSET, Speculation
 from planner.mpc.mppi import MPPI
 from planner.safety.adapter import scene_certifier
 from planner.safety.gate import CertificationGate, MotionUncertainty, RiskBudget, risk_budget
@@ -145,7 +146,7 @@ class ClosedLoop:
         self.collision = "none" if contact is None else getattr(contact, "name", "custom")
         self.contact = contact
 
-        def optimiser(contact, fk):  # MPPI with its own rollout and cost (FK buffers: ``fk``'s)
+        def optimiser(contact, fk, config=mcfg):  # MPPI with its own rollout and cost (FK buffers: ``fk``'s)
             cost = PlannerCost(
                 cfg.costs, fk, self.goal, dof=nq, goal_rotation=start_rotation[0], lower=self.robot.lower,
                 upper=self.robot.upper, velocity_limit=velocity_limit, contact=contact, device=device,
@@ -160,7 +161,7 @@ class ClosedLoop:
                 robot=self.robot,
                 weights=cfg.dynamics.weights,
             )
-            return MPPI(mcfg, rollout, cost, velocity_limit=velocity_limit.to(device))
+            return MPPI(config, rollout, cost, velocity_limit=velocity_limit.to(device))
 
         self.mppi = optimiser(contact, self.fk)
         self.cost, self.rollout = self.mppi.cost, self.mppi.rollout
@@ -172,8 +173,12 @@ class ClosedLoop:
                 raise InputError("run.speculate needs a second collision term: it builds the loop's own, "
                                  "not a custom one (pass contact=None)")  # fmt: skip
             spare_contact = self.collision_cost(scene, cfg, self.robot, self.budget, motion, device)
-            # its own FK too: the two optimisers may run at once on two CUDA streams
-            spare = optimiser(spare_contact, WarpEndEffector(self.robot, device=device))
+            # its own FK too: the two optimisers may run at once on two CUDA streams. And its own
+            # sample stream: with the loop's seed its k-th draw would be the loop's k-th, so an
+            # adopted plan would reuse the sample set of an earlier step (fewer distinct samples
+            # where a wedge needs them; speculate.py)
+            spare_config = dataclasses.replace(mcfg, seed=SPARE_SEED_OFFSET + int(mcfg.seed))
+            spare = optimiser(spare_contact, WarpEndEffector(self.robot, device=device), spare_config)
             self.speculation = Speculation(spare, mcfg.dt, motion.mean)
         self.simulation = ArmSimulation(nq, 1, sim_cfg, robot=self.robot, device=device)
         self.gate = None

@@ -29,7 +29,14 @@ import torch
 
 from planner.mpc.mppi import MPPI
 
-__all__ = ["Speculation"]
+__all__ = ["SPARE_SEED_OFFSET", "Speculation"]
+
+#: the spare MPPI samples with seed + this: its own Halton rotation and random stream. With the
+#: loop's seed its k-th sample set is the loop's k-th, so the plans of consecutive steps (one the
+#: loop's, one the spare's) were optimised over the same sample set (fewer distinct samples over a
+#: run: on franka_hearts' through-obstacles tasks 9/15 runs reached against 14/18 without
+#: speculation, docs/benchmarks.md)
+SPARE_SEED_OFFSET = 7_919_000
 
 
 def _settings(cost) -> tuple:
@@ -53,7 +60,8 @@ def _same(one: tuple, two: tuple) -> bool:
 
 
 class Speculation:
-    """spare: a second MPPI like the loop's (same config, its own rollout and cost). dt [s];
+    """spare: a second MPPI like the loop's (same config but its seed, ``SPARE_SEED_OFFSET``; its own
+    rollout and cost). dt [s];
     noise_mean: E[w] (nq,) [rad/s] of the declared motion noise."""
 
     def __init__(self, spare: MPPI, dt: float, noise_mean: np.ndarray):
