@@ -5,7 +5,8 @@
 
 One row per backend: the integrator, Newton (``--newton``: exact Featherstone, its mass matrix
 formed every substep, launched directly; the rollout's default, formed once per control step,
-launched directly and, on CUDA, replayed as one captured graph; planner/dynamics/newton.py) and each shipped learned model (``panda_<model>.pt``), timed
+launched directly, with Warp's tile API (``tile_gemm``) and, on CUDA, replayed as one captured
+graph; planner/dynamics/newton.py) and each shipped learned model (``panda_<model>.pt``), timed
 through the planner's Rollout interface (mean prediction plus, for RM-DeSKO models, the spread),
 median and min of ``repeat`` calls after 3 warm-up calls, with CUDA synchronised around each.
 """
@@ -58,6 +59,7 @@ def main() -> None:
         options = dict(sample_count=n, horizon=h, device=device)
         backends["newton (exact, direct)"] = NewtonRollout(panda, 0.02, graph=False, mass_matrix_interval=1, **options)
         backends["newton (direct)"] = NewtonRollout(panda, 0.02, graph=False, **options)
+        backends["newton (tile gemm, direct)"] = NewtonRollout(panda, 0.02, graph=False, tile_gemm=True, **options)
         if device.startswith("cuda"):
             backends["newton (graph)"] = NewtonRollout(panda, 0.02, **options)
     for name in LEARNED_MODELS:

@@ -106,6 +106,21 @@ def test_newton_rollout_mass_matrix_once_per_step_is_close_to_exact_featherstone
         NewtonRollout(robot, 0.02, sample_count=2, horizon=2, mass_matrix_interval=3)
 
 
+@pytest.mark.slow
+def test_newton_rollout_tile_gemm_gives_the_same_rollouts(rng):
+    """tile_gemm forms Featherstone's mass matrix with Warp's tile API: the same rollouts (float32
+    rounding) as the plain kernels."""
+    from planner.dynamics.newton import NewtonRollout
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    q0 = torch.tensor([0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398], dtype=torch.float32)
+    state = torch.cat([q0, torch.zeros(7)])
+    controls = torch.as_tensor(rng.normal(0, 0.5, (4, 15, 7)), dtype=torch.float32)
+    plain, tiled = (NewtonRollout(robot, 0.02, sample_count=4, horizon=15, tile_gemm=t) for t in (False, True))
+    torch.testing.assert_close(tiled(state, controls), plain(state, controls), atol=1e-4, rtol=0)
+
+
 def test_newton_rollout_graph_replays_the_direct_rollouts(device, rng):
     """On CUDA the Newton rollout is captured once as a CUDA graph (its third call) and replayed:
     on fresh states and controls every call equals the rollout launched directly (on the CPU

@@ -37,7 +37,8 @@ class NewtonRollout:
     """robot: RobotDescription. dt [s]. sample_count N, horizon H. substeps per step. graph: on
     CUDA, replay one captured CUDA graph per call (module docstring; a capture that fails falls
     back to direct launches for good). mass_matrix_interval: substeps between the mass matrix's
-    updates (default ``substeps``: once per control step; 1: exact Featherstone)."""
+    updates (default ``substeps``: once per control step; 1: exact Featherstone). tile_gemm: form
+    it with Warp's tile API (NewtonArm)."""
 
     def __init__(
         self,
@@ -50,6 +51,7 @@ class NewtonRollout:
         substeps: int = 10,
         graph: bool = True,
         mass_matrix_interval: int | None = None,
+        tile_gemm: bool = False,
     ):
         if robot is None:
             raise InputError("the newton rollout needs a robot description")
@@ -60,8 +62,9 @@ class NewtonRollout:
             raise InputError(
                 f"newton rollout: mass_matrix_interval must divide substeps ({substeps}), got {mass_matrix_interval}"
             )
-        self.arm = NewtonArm(robot, sample_count, dt, substeps=substeps, device=device, mass_matrix_interval=interval)
-        self.single = NewtonArm(robot, 1, dt, substeps=substeps, device=device, mass_matrix_interval=interval)
+        options = dict(substeps=substeps, device=device, mass_matrix_interval=interval, tile_gemm=tile_gemm)
+        self.arm = NewtonArm(robot, sample_count, dt, **options)
+        self.single = NewtonArm(robot, 1, dt, **options)
         self.states = torch.zeros(sample_count, horizon, 2 * robot.nq, device=self.device)
         self.graph_enabled = bool(graph) and self.device.type == "cuda"
         if self.graph_enabled:  # the graph's inputs: x_t (2 nq,) and U as (H, N, nq), step-major

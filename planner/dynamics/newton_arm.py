@@ -10,7 +10,8 @@ with substeps of h = dt / substeps, Featherstone's articulated-body solver (pure
 Warp's CPU and CUDA devices; its tracking error is in docs/benchmarks.md). ``mass_matrix_interval``
 k: the joint-space mass matrix and its Cholesky factor are formed every k-th substep (Newton's
 ``update_mass_matrix_interval``; 1, every substep, is exact Featherstone; the rollout forms it once
-per control step, where it is most of the solver's work: planner/dynamics/newton.py). Newton's
+per control step, where it is most of the solver's work: planner/dynamics/newton.py); ``tile_gemm``:
+form it with Warp's tile API, one block per world (Newton's ``use_tile_gemm``). Newton's
 own joint limits apply. Used by the ``newton`` rollout (planner/dynamics/newton.py, N worlds) and
 the ``newton`` simulator (planner/dynamics/simulation.py, B worlds).
 
@@ -49,6 +50,7 @@ class NewtonArm:
         damping: float = 10.0,
         armature: float = 0.1,
         mass_matrix_interval: int = 1,
+        tile_gemm: bool = False,
     ):
         import newton
 
@@ -79,7 +81,9 @@ class NewtonArm:
         if int(mass_matrix_interval) < 1:
             raise InputError(f"mass_matrix_interval must be a positive integer, got {mass_matrix_interval}")
         self.mass_matrix_interval = int(mass_matrix_interval)
-        self.solver = newton.solvers.SolverFeatherstone(self.model, update_mass_matrix_interval=self.mass_matrix_interval)
+        self.solver = newton.solvers.SolverFeatherstone(
+            self.model, update_mass_matrix_interval=self.mass_matrix_interval, use_tile_gemm=bool(tile_gemm)
+        )
         self.state_a, self.state_b = self.model.state(), self.model.state()
         self.control = self.model.control()
         names = robot.newton_joint_names(arm)
