@@ -219,3 +219,36 @@ def test_graph_option_replays_the_direct_iterations(device):
             mppi.optimize(state)
         torch.testing.assert_close(mppis[0].mean, mppis[1].mean, atol=1e-5, rtol=0)
     assert (mppis[0]._graph is not None) == device.startswith("cuda") and mppis[1]._graph is None
+
+
+@pytest.mark.cuda
+@pytest.mark.parametrize("backend", ["rmdesko", "transformer", "lstm", "newton"])
+def test_graph_option_with_every_rollout_backend(device, backend):
+    """MPPIConfig.graph with the learned and Newton rollouts on CUDA: each iteration is captured
+    (or, where a backend cannot be captured, falls back to direct launches) and the plans equal
+    the directly launched MPPI's, with a rejected command changing the cost between calls."""
+    if not device.startswith("cuda"):
+        pytest.skip("CUDA graph capture needs a CUDA device")
+    from planner.costs.terms import PlannerCost, WarpEndEffector
+    from planner.costs.weights import CostWeights
+    from planner.dynamics.rollout import make_rollout
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    ready = torch.tensor([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398])
+    mppis = []
+    for graph in (True, False):
+        cfg = MPPIConfig(sample_count=64, horizon=8, graph=graph)
+        cost = PlannerCost(CostWeights(), WarpEndEffector(robot, device=device), [0.5, 0.1, 0.4], dof=7,
+                           lower=robot.lower, upper=robot.upper, device=device)  # fmt: skip
+        rollout = make_rollout(backend, dof=7, dt=cfg.dt, sample_count=64, horizon=8, device=device, robot=robot)
+        mppis.append(MPPI(cfg, rollout, cost))
+    state = torch.cat([ready, torch.zeros(7)]).to(device)
+    for step in range(6):
+        for mppi in mppis:
+            if step == 4:
+                mppi.cost.rejection.reject(mppi.command.clone())
+            mppi.optimize(state)
+        torch.testing.assert_close(mppis[0].mean, mppis[1].mean, atol=1e-4, rtol=0)
+    print(backend, "captured" if mppis[0]._graph is not None else "direct launches (capture fell back)")
+
