@@ -190,23 +190,30 @@ def test_iteration_cuda_graph_capture(device):
     assert mppi.mean.abs().sum().item() > 0 and before > 0
 
 
-def test_graph_option_replays_the_direct_iterations(device):
-    """MPPIConfig.graph: on CUDA the iteration is captured (third call) and replayed; with the
-    same seed every plan equals the directly launched MPPI's while the command choice changes the
-    cost between calls (a rejected command, a joint goal, a moved goal); on the CPU nothing is
-    captured and the option changes nothing."""
+def _graphed_and_direct(device, rollout):
+    """The Panda's ready pose and two MPPIs (N = 64, H = 8, one seed) on a goal-reaching cost, with
+    MPPIConfig.graph on and off; rollout(dt, robot) builds each one's rollout."""
     from planner.costs.terms import PlannerCost, WarpEndEffector
     from planner.costs.weights import CostWeights
     from scenes.robots import load_robot
 
     robot = load_robot("panda")
-    ready = torch.tensor([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398])
     mppis = []
     for graph in (True, False):
         cfg = MPPIConfig(sample_count=64, horizon=8, graph=graph)
         cost = PlannerCost(CostWeights(), WarpEndEffector(robot, device=device), [0.5, 0.1, 0.4], dof=7,
                            lower=robot.lower, upper=robot.upper, device=device)  # fmt: skip
-        mppis.append(MPPI(cfg, IntegratorRollout(7, cfg.dt, sample_count=64, horizon=8, device=device), cost))
+        mppis.append(MPPI(cfg, rollout(cfg.dt, robot), cost))
+    return torch.tensor([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398]), mppis
+
+
+def test_graph_option_replays_the_direct_iterations(device):
+    """MPPIConfig.graph: on CUDA the iteration is captured (third call) and replayed; with the
+    same seed every plan equals the directly launched MPPI's while the command choice changes the
+    cost between calls (a rejected command, a joint goal, a moved goal); on the CPU nothing is
+    captured and the option changes nothing."""
+    ready, mppis = _graphed_and_direct(device, lambda dt, robot: IntegratorRollout(7, dt, sample_count=64, horizon=8,
+                                                                                  device=device))  # fmt: skip
     state = torch.cat([ready, torch.zeros(7)]).to(device)
     for step in range(7):
         for mppi in mppis:
@@ -229,20 +236,10 @@ def test_graph_option_with_every_rollout_backend(device, backend):
     the directly launched MPPI's, with a rejected command changing the cost between calls."""
     if not device.startswith("cuda"):
         pytest.skip("CUDA graph capture needs a CUDA device")
-    from planner.costs.terms import PlannerCost, WarpEndEffector
-    from planner.costs.weights import CostWeights
     from planner.dynamics.rollout import make_rollout
-    from scenes.robots import load_robot
 
-    robot = load_robot("panda")
-    ready = torch.tensor([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398])
-    mppis = []
-    for graph in (True, False):
-        cfg = MPPIConfig(sample_count=64, horizon=8, graph=graph)
-        cost = PlannerCost(CostWeights(), WarpEndEffector(robot, device=device), [0.5, 0.1, 0.4], dof=7,
-                           lower=robot.lower, upper=robot.upper, device=device)  # fmt: skip
-        rollout = make_rollout(backend, dof=7, dt=cfg.dt, sample_count=64, horizon=8, device=device, robot=robot)
-        mppis.append(MPPI(cfg, rollout, cost))
+    ready, mppis = _graphed_and_direct(device, lambda dt, robot: make_rollout(backend, dof=7, dt=dt, sample_count=64,
+                                       horizon=8, device=device, robot=robot))  # fmt: skip
     state = torch.cat([ready, torch.zeros(7)]).to(device)
     for step in range(6):
         for mppi in mppis:
