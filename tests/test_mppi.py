@@ -247,5 +247,3 @@ def test_graph_option_with_every_rollout_backend(device, backend):
                 mppi.cost.rejection.reject(mppi.command.clone())
             mppi.optimize(state)
         torch.testing.assert_close(mppis[0].mean, mppis[1].mean, atol=1e-4, rtol=0)
-    print(backend, "captured" if mppis[0]._graph is not None else "direct launches (capture fell back)")
-

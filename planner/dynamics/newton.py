@@ -15,9 +15,10 @@ The graph does not make it faster (on an H100 at N = 1000, H = 15: 1,931 ms a ca
 launched directly, docs/benchmarks.md): the time is Featherstone's arithmetic, most of it forming
 the joint-space mass matrix (``eval_dense_gemm_batched``, one thread per world) at every substep.
 So the rollout forms it once per control step (``mass_matrix_interval = substeps``; at most 2 ms
-old over the 10 substeps of a 0.02 s step): on the CPU a call is 4.6x faster, and the joints differ
-from exact Featherstone's by 5 mrad after 15 steps of random commands, against 0.25 rad between
-either and the commanded motion (tests/test_rollout.py). ``mass_matrix_interval=1`` is exact
+old over the 10 substeps of a 0.02 s step): on the CPU a call is 4.8x faster, and the joints differ
+from exact Featherstone's by 1.4e-4 rad after 15 steps of N(0, 0.5) commands, against 0.05 rad
+between exact Featherstone and the commanded motion (docs/benchmarks.md; tests/test_rollout.py
+pins < 0.02 rad and < 0.2 of that gap). ``mass_matrix_interval=1`` is exact
 Featherstone. Each call runs H x substeps solver steps, so the update falls on every step's first
 substep (also in the captured graph, which replays the choice made at capture).
 """
@@ -57,8 +58,8 @@ class NewtonRollout:
             raise InputError("the newton rollout needs a robot description")
         self.dof, self.dt, self.device = robot.nq, float(dt), torch.device(device)
         self.spread = None
-        interval = int(substeps if mass_matrix_interval is None else mass_matrix_interval)
-        if interval < 1 or substeps % interval:
+        interval = substeps if mass_matrix_interval is None else mass_matrix_interval
+        if not isinstance(interval, int) or interval < 1 or substeps % interval:
             raise InputError(
                 f"newton rollout: mass_matrix_interval must divide substeps ({substeps}), got {mass_matrix_interval}"
             )

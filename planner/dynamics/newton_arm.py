@@ -78,9 +78,9 @@ class NewtonArm:
         builder = newton.ModelBuilder(gravity=(0.0, 0.0, 0.0))
         builder.replicate(arm, self.world_count)
         self.model = builder.finalize(device=device)
-        if int(mass_matrix_interval) < 1:
-            raise InputError(f"mass_matrix_interval must be a positive integer, got {mass_matrix_interval}")
-        self.mass_matrix_interval = int(mass_matrix_interval)
+        if not isinstance(mass_matrix_interval, int) or mass_matrix_interval < 1:
+            raise InputError(f"mass_matrix_interval must be a positive integer, got {mass_matrix_interval!r}")
+        self.mass_matrix_interval = mass_matrix_interval
         self.solver = newton.solvers.SolverFeatherstone(
             self.model, update_mass_matrix_interval=self.mass_matrix_interval, use_tile_gemm=bool(tile_gemm)
         )

@@ -34,8 +34,8 @@ __all__ = ["SPARE_SEED_OFFSET", "Speculation"]
 #: the spare MPPI samples with seed + this: its own Halton rotation and random stream. With the
 #: loop's seed its k-th sample set is the loop's k-th, so the plans of consecutive steps (one the
 #: loop's, one the spare's) were optimised over the same sample set (fewer distinct samples over a
-#: run: on franka_hearts' through-obstacles tasks 9/15 runs reached against 14/18 without
-#: speculation, docs/benchmarks.md)
+#: run: on franka_hearts' through-obstacles tasks 0-4, 9 of 15 runs reached against 12 of the same
+#: 15 without speculation; with its own seed 26/30 against 25/30, docs/benchmarks.md)
 SPARE_SEED_OFFSET = 7_919_000
 
 
