@@ -87,7 +87,7 @@ fast)
   # issue 16: do `plan --graph --speculate` (131 Hz) cost successes? franka_hearts' 10
   # through-obstacles tasks x ${RUNS:-2} runs at N = 1000, 400 steps, the defaults against both
   # options, one process per (variant, task) unit, ${JOBS:-14} at once; JSON per unit in $RESULTS,
-  # all in $out/fast.tar.gz; merge with benchmarks/merge_tasks.py per variant
+  # all in $out/fast.tar.gz; merge with benchmarks/merge_tasks.py per variant; VARIANTS: a subset
   results=${RESULTS:-/tmp/fast}
   mkdir -p "$results"
   fast_unit() {  # fast_unit VARIANT TASK
@@ -100,11 +100,11 @@ fast)
   }
   export -f fast_unit
   export results py RUNS
-  for only in 0 1 2 3 4 5 6 7 8 9; do printf '%s\n' "default $only" "fast $only"; done |
+  for only in 0 1 2 3 4 5 6 7 8 9; do for variant in ${VARIANTS:-default fast}; do echo "$variant $only"; done; done |
     timeout "${UNITS_LIMIT:-540}" xargs -P "${JOBS:-14}" -L 1 bash -c 'fast_unit $0 $1'
-  echo "exit $? after $SECONDS s; finished units: $(ls "$results"/*.json 2>/dev/null | wc -l) of 20"
+  echo "exit $? after $SECONDS s; finished units: $(ls "$results"/*.json 2>/dev/null | wc -l)"
   tar czf "$out/fast.tar.gz" -C "$results" .
-  for variant in default fast; do
+  for variant in ${VARIANTS:-default fast}; do
     echo "$variant: $(cat "$results"/$variant-*.log 2>/dev/null | grep -c ': reached in') reached, $(cat "$results"/$variant-*.log 2>/dev/null | grep -c ': FAILED') failed"
   done
   ;;

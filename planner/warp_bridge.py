@@ -114,16 +114,42 @@ def torch_stream(device: str):
 class CapturedCall:
     """``function()`` (torch and Warp work on torch's stream, no host sync, fixed buffers) replayed
     as one captured CUDA graph: the first ``warm_calls`` calls run it directly (kernels load,
-    buffers size), the next one captures it, later ones replay. A capture that fails (a part that
-    syncs or allocates outside torch) warns and runs directly from then on. ``enabled`` False
-    (e.g. on the CPU): always direct. generator: a torch Generator whose draws advance on every
-    replay. Used by the MPPI iteration and the Newton rollout."""
+    buffers size), the next one captures it, later ones replay. The warm calls and the capture run
+    on one side stream of their own (torch's rule for capture: cuBLAS and cuDNN make their
+    per-stream workspaces on first use, which a capture cannot do), ordered with the caller's
+    stream both ways. A capture that fails (a part that syncs or allocates outside torch) warns
+    and runs directly from then on. ``enabled`` False (e.g. on the CPU): always direct.
+    generator: a torch Generator whose draws advance on every replay; after a failed capture its
+    state is put back (a failed capture leaves it marked as capturing: every later draw raises)
+    through ``renew_generator(state)``, which must give the owner a fresh generator with that
+    state. Used by the MPPI iteration and the Newton rollout."""
 
-    def __init__(self, function, *, enabled: bool, name: str, warm_calls: int = 2, generator=None):
+    def __init__(self, function, *, enabled: bool, name: str, warm_calls: int = 2, generator=None,
+                 renew_generator=None):  # fmt: skip
+        if generator is not None and renew_generator is None:
+            raise ValueError(f"{name}: a generator needs renew_generator (for a failed capture)")
         self.function, self.enabled, self.name = function, bool(enabled), name
-        self.warm_calls, self.generator = int(warm_calls), generator
+        self.warm_calls, self.generator, self.renew_generator = int(warm_calls), generator, renew_generator
         self.graph = None  # torch.cuda.CUDAGraph, once captured
+        self.stream = None  # the side stream of the warm calls and the capture
         self._calls = 0
+
+    def _on_side_stream(self, run) -> None:
+        caller = torch.cuda.current_stream()
+        if self.stream is None:
+            self.stream = torch.cuda.Stream(device=caller.device)
+        self.stream.wait_stream(caller)
+        with torch.cuda.stream(self.stream):
+            run()
+        caller.wait_stream(self.stream)
+
+    def _capture(self) -> None:
+        graph = torch.cuda.CUDAGraph()
+        if self.generator is not None and hasattr(graph, "register_generator_state"):
+            graph.register_generator_state(self.generator)
+        with torch.cuda.graph(graph, stream=self.stream):
+            self.function()
+        self.graph = graph
 
     def __call__(self) -> None:
         if not self.enabled:
@@ -132,20 +158,18 @@ class CapturedCall:
         if self.graph is None:
             self._calls += 1
             if self._calls <= self.warm_calls:
-                self.function()
+                self._on_side_stream(self.function)
                 return
-            graph = torch.cuda.CUDAGraph()
-            if self.generator is not None and hasattr(graph, "register_generator_state"):
-                graph.register_generator_state(self.generator)
+            saved = None if self.generator is None else self.generator.get_state()
             try:
-                with torch.cuda.graph(graph):
-                    self.function()
+                self._on_side_stream(self._capture)
             except Exception as error:
                 warnings.warn(f"{self.name}: CUDA graph capture failed ({error}); launching directly", stacklevel=3)
-                self.enabled = False
+                self.enabled, self.graph = False, None
+                if self.generator is not None:
+                    self.generator = self.renew_generator(saved)
                 self.function()
                 return
-            self.graph = graph
         self.graph.replay()
 
     def invalidate(self) -> None:

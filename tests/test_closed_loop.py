@@ -287,17 +287,22 @@ def test_a_contact_buffer_that_fills_grows_between_steps(scenes_dir):
     assert out["contact_buffer_growths"] == 3 and contact.contact.contacts_per_state == 8
 
 
-def test_speculation_adopts_plans_and_every_command_stays_certified(scenes_dir, device):
+@pytest.mark.parametrize("graph", [False, True], ids=["direct", "graph"])
+def test_speculation_adopts_plans_and_every_command_stays_certified(scenes_dir, device, graph):
     """RunConfig.speculate (planner/loop/speculate.py): on franka_hearts' first through-obstacles
     task (rejections and holds) the next step's plan, optimised from the predicted state while
     the gate works, is adopted on clean steps and dropped after a rejection or a hold; every
-    applied command is certified and the audit stays within Delta."""
+    applied command is certified and the audit stays within Delta. With MPPIConfig.graph on CUDA
+    too (the loop's stream then runs behind the host: the spare must not read memory the loop
+    has reused, which once gave NaN plans)."""
     import scenes
     from planner.loop.tasks import generate_tasks
 
+    if graph and not device.startswith("cuda"):
+        pytest.skip("MPPIConfig.graph captures on CUDA only")
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
     task = generate_tasks(scene, 1, seed=0, through_obstacles=True, max_draws=200_000)[0]
-    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=48), collision=CollisionConfig(term="risk"),
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=48, graph=graph), collision=CollisionConfig(term="risk"),
                            run=RunConfig(max_steps=40, audit_draws=100, speculate=True))  # fmt: skip
     result = ClosedLoop(scene, cfg, device=device, start=task.start, goal=task.goal_position).run()
     out = result.outcome

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
 import warp as wp
 
-from planner.warp_bridge import BridgeError, to_torch, to_warp, torch_stream, warp_device
+from planner.warp_bridge import BridgeError, CapturedCall, to_torch, to_warp, torch_stream, warp_device
 
 
 @wp.kernel
@@ -64,3 +66,57 @@ def test_torch_stream_orders_warp_after_torch(device):
     if device.startswith("cuda"):
         torch.cuda.synchronize()
     assert float(t.min()) == 6.0 and float(t.max()) == 6.0
+
+
+class _Drawer:
+    """A function that draws from its own generator into a fixed buffer (and optionally syncs
+    with the host, which no CUDA graph capture can contain)."""
+
+    def __init__(self, device: str, seed: int, sync: bool):
+        self.device, self.sync = device, sync
+        self.generator = torch.Generator(device=device).manual_seed(seed)
+        self.out = torch.zeros(5, device=device)
+
+    def renew(self, state: torch.Tensor) -> torch.Generator:
+        self.generator = torch.Generator(device=self.device)
+        self.generator.set_state(state)
+        return self.generator
+
+    def __call__(self) -> None:
+        self.out.uniform_(generator=self.generator)
+        if self.sync:
+            float(self.out.sum())  # a host sync
+
+
+def _reference_draws(device: str, seed: int, count: int) -> list[torch.Tensor]:
+    generator = torch.Generator(device=device).manual_seed(seed)
+    return [torch.zeros(5, device=device).uniform_(generator=generator) for _ in range(count)]
+
+
+@pytest.mark.parametrize("sync", [False, True], ids=["capturable", "syncs"])
+def test_captured_call_draws_what_direct_calls_draw(device, sync):
+    """CapturedCall: two warm calls, a capture at the third, replays after; each call's draws
+    equal direct draws from the same seed. A function that syncs with the host cannot be
+    captured: the capture fails with a warning, the generator (left marked as capturing) is
+    renewed at its state before the capture, and the calls go on directly with the same draws
+    (before the fix every later draw raised 'Offset increment outside graph capture')."""
+    cuda = device.startswith("cuda")
+    drawer = _Drawer(device, seed=11, sync=sync)
+    call = CapturedCall(drawer, enabled=cuda, name="drawer", generator=drawer.generator,
+                        renew_generator=drawer.renew)  # fmt: skip
+    draws = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for _ in range(6):
+            call()
+            draws.append(drawer.out.clone())
+    failed = [w for w in caught if "capture failed" in str(w.message)]
+    assert len(failed) == (1 if cuda and sync else 0)
+    assert (call.graph is not None) == (cuda and not sync) and call.enabled == (cuda and not sync)
+    for got, expected in zip(draws, _reference_draws(device, 11, 6)):
+        torch.testing.assert_close(got, expected, rtol=0, atol=0)
+
+
+def test_captured_call_needs_a_way_to_renew_its_generator():
+    with pytest.raises(ValueError, match="renew_generator"):
+        CapturedCall(lambda: None, enabled=False, name="x", generator=torch.Generator())

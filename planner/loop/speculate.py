@@ -69,6 +69,10 @@ class Speculation:
         self.noise_mean = torch.as_tensor(noise_mean, dtype=spare.mean.dtype, device=spare.device)
         self.cuda = spare.device.type == "cuda"
         self.stream = torch.cuda.Stream(device=spare.device) if self.cuda else None
+        # x^_{t+1}, kept: a temporary freed on the loop's stream could be reused by the loop's next
+        # allocation before the spare's stream has read it (seen with MPPIConfig.graph, where the
+        # loop's stream runs far behind the host: NaN states in the spare's plan)
+        self._guess = torch.zeros_like(spare.state)
         self._command: torch.Tensor | None = None
         self._settings: tuple | None = None
         self.launched = self.adopted = 0
@@ -79,20 +83,23 @@ class Speculation:
         command = mppi.command.clone()
         nq = command.shape[0]
         velocity = command + self.noise_mean
-        guess = torch.cat([state[:nq].to(command.dtype) + self.dt * velocity, velocity])
+        torch.add(state[:nq].to(command.dtype), velocity, alpha=self.dt, out=self._guess[:nq])
+        self._guess[nq:].copy_(velocity)
         self._command, self._settings = command, _settings(cost)
         spare.cost.goal_position.copy_(cost.goal_position)
         spare.cost.collision_scale = cost.collision_scale
         spare.cost.joint_goal, spare.cost.joint_weight = cost.joint_goal, cost.joint_weight
         spare.cost.rejection.radius = cost.rejection.radius
         spare.cost.rejection.clear()  # a PLAN step clears the rejections (CommandSelector.begin_step)
+        # the loop's plan is copied on the loop's stream, before the spare's stream forks from it: a
+        # re-optimisation after a rejection writes the loop's mean while the spare may still run
+        for name in ("mean", "variance", "std"):
+            getattr(spare, name).copy_(getattr(mppi, name))
         if self.cuda:
             self.stream.wait_stream(torch.cuda.current_stream(spare.device))
         with torch.cuda.stream(self.stream) if self.cuda else contextlib.nullcontext():
-            for name in ("mean", "variance", "std"):
-                getattr(spare, name).copy_(getattr(mppi, name))
             spare.shift()
-            spare.optimize(guess)
+            spare.optimize(self._guess)
         self.launched += 1
 
     def usable(self, mppi: MPPI, decision) -> bool:

@@ -159,7 +159,8 @@ class MPPI:
         self.controls = self.sampler.controls  # (N, H, nq), the last samples
         self.states = torch.zeros(n, h, 2 * nq, dtype=dtype, device=self.device)  # the last rollouts
         graph = bool(config.graph) and self.device.type == "cuda"
-        self._captured = CapturedCall(self.iterate, enabled=graph, name="MPPI", generator=self.sampler.generator)
+        self._captured = CapturedCall(self.iterate, enabled=graph, name="MPPI", generator=self.sampler.generator,
+                                      renew_generator=self.sampler.renew_generator)  # fmt: skip
         if graph and hasattr(cost, "capturable"):
             cost.capturable = True
         if velocity_limit is not None:

@@ -141,6 +141,14 @@ class HaltonSplineSampler:
         eps = 1e-6 if dtype == torch.float32 else 1e-12
         self._clip = (eps, 1.0 - eps)
 
+    def renew_generator(self, state: torch.Tensor) -> torch.Generator:
+        """A fresh generator at ``state`` (``Generator.get_state()``) replaces this one (after a
+        failed CUDA graph capture, planner/warp_bridge.py's CapturedCall); returns it."""
+        generator = torch.Generator(device=self.device)
+        generator.set_state(state)
+        self.generator = generator
+        return generator
+
     def draw_noise(self) -> torch.Tensor:
         """Fresh unit-variance smooth noise e (N, H, nq); rows 0 and 1 are zero. Returns self.noise."""
         self._shift.uniform_(0.0, 1.0, generator=self.generator)
