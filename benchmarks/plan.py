@@ -14,10 +14,12 @@ contact force on CUDA, the risk-contour cost on the CPU) is built and warmed up
   term: risk of the inflated link ellipsoids and/or Newton contact forces);
 - refine: where the gate's refinement searched (``--refine``: the host's NumPy search, or the
   Warp search of kernels/refine.py on ``--device``; rows side by side in one process);
-- graph: whether MPPI's iteration replayed as one CUDA graph (``--mppi-graph``, MPPIConfig.graph);
-  the sample/rollout/cost/update split is timed outside it, part by part;
-- spec: whether the next step's MPPI ran beside the gate (``--speculate``, RunConfig.speculate;
-  its optimize time is then the adoption of the plan; adopted: steps whose plan was adopted);
+- graph: whether MPPI's iteration replayed as one CUDA graph (``--mppi-graph``, MPPIConfig.graph;
+  ``auto``, the default, is the device's default: on for CUDA, off on the CPU); the
+  sample/rollout/cost/update split is timed outside it, part by part;
+- spec: whether the next step's MPPI ran beside the gate (``--speculate``, RunConfig.speculate,
+  ``auto`` likewise; its optimize time is then the adoption of the plan; adopted: steps whose plan
+  was adopted);
 - gate: predict + certify of the chosen command, including re-optimisations after rejections;
 - step: the whole control step (optimize + gate + simulate) and replan Hz = 1000 / step;
 - holds, uncert, exits: the timed run's hold steps, uncertified commands (0 with the gate on) and
@@ -103,12 +105,13 @@ def main() -> None:
         "--contact-pairs", type=int, default=None, help="triangle pairs per state (contact term)"
     )
     parser.add_argument(
-        "--mppi-graph", default="off", help="MPPI's iteration as a CUDA graph: off | on, comma-separated "
-        "for rows side by side (MPPIConfig.graph)",
+        "--mppi-graph", default="auto", help="MPPI's iteration as a CUDA graph: auto (the device's default: on "
+        "for CUDA) | off | on, comma-separated for rows side by side (MPPIConfig.graph)",
     )
     parser.add_argument(
-        "--speculate", default="off", help="the next step's MPPI beside the gate: off | on, comma-separated "
-        "for rows side by side (RunConfig.speculate, planner/loop/speculate.py)",
+        "--speculate", default="auto", help="the next step's MPPI beside the gate: auto (the device's default: "
+        "on for CUDA) | off | on, comma-separated for rows side by side (RunConfig.speculate, "
+        "planner/loop/speculate.py)",
     )
     parser.add_argument(
         "--refine", default="host,device", help="where the gate's refinement searches: host | device, "
@@ -127,8 +130,8 @@ def main() -> None:
     except argparse.ArgumentTypeError as error:
         raise InputError(f"--samples {args.samples!r}: {error}") from None
     places = _items("--refine", args.refine, ("host", "device"))
-    graphs = _items("--mppi-graph", args.mppi_graph, ("off", "on"))
-    speculate = _items("--speculate", args.speculate, ("off", "on"))
+    graphs = _items("--mppi-graph", args.mppi_graph, ("auto", "off", "on"))
+    speculate = _items("--speculate", args.speculate, ("auto", "off", "on"))
     rows = [(n, p, g, a) for n in counts for p in places for g in graphs for a in speculate]
 
     import numpy as np
@@ -141,6 +144,8 @@ def main() -> None:
     from planner.mpc.mppi import MPPIConfig
 
     device = resolve_device(args.device)
+    on_cuda = "on" if device.startswith("cuda") else "off"  # what "auto" resolves to (the configs' defaults)
+    rows = [(n, p, on_cuda if g == "auto" else g, on_cuda if a == "auto" else a) for n, p, g, a in rows]
     threads = args.threads if args.threads is not None else (1 if device == "cpu" else None)
     if threads is not None:
         torch.set_num_threads(threads)

@@ -311,6 +311,25 @@ def test_speculation_adopts_plans_and_every_command_stays_certified(scenes_dir, 
     assert 0 < out["speculated_steps"] < out["steps"] and out["holds"] > 0, out
 
 
+def test_graph_and_speculation_default_to_on_for_cuda_only(sphere_scene, device):
+    """Unset, MPPIConfig.graph and RunConfig.speculate follow the device: on for CUDA (validated
+    on an H100: the same through-obstacles outcomes, docs/benchmarks.md), off on the CPU; a custom
+    collision term gives no spare unless asked for; set either way, they are what was set."""
+    run = RunConfig()
+    assert run.speculate is None and MPPIConfig().graph is None
+    assert run.speculates("cuda:0", True) and not run.speculates("cpu", True) and not run.speculates("cuda:0", False)
+    assert RunConfig(speculate=True).speculates("cpu", True) and not RunConfig(speculate=False).speculates("cuda:0", True)
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), collision=CollisionConfig(term="risk"),
+                           run=RunConfig(max_steps=2, audit_draws=0))  # fmt: skip
+    loop = ClosedLoop(sphere_scene, cfg, device=device)
+    cuda = device.startswith("cuda")
+    assert (loop.speculation is not None) == cuda and loop.mppi._captured.enabled == cuda
+    off = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4, graph=False), collision=CollisionConfig(term="risk"),
+                           run=RunConfig(max_steps=2, audit_draws=0, speculate=False))  # fmt: skip
+    loop = ClosedLoop(sphere_scene, off, device=device)
+    assert loop.speculation is None and not loop.mppi._captured.enabled
+
+
 def test_speculation_spare_draws_its_own_sample_sets(sphere_scene):
     """The spare MPPI samples from its own stream: its first sample sets differ from the loop's
     (with the loop's seed they were the same sets, so consecutive steps' plans shared one)."""

@@ -63,10 +63,11 @@ def test_plan_recovery_reaches_the_recorded_configuration(scenes_dir, tmp_path, 
 
 
 def test_plan_graph_and_speculate_flags_reach_the_recorded_config(scenes_dir, tmp_path, capsys):
-    """--graph and --speculate set MPPIConfig.graph and RunConfig.speculate (off without them); on
-    the CPU no graph is captured and the speculating loop still certifies every command."""
+    """--graph / --no-graph and --speculate / --no-speculate set MPPIConfig.graph and
+    RunConfig.speculate (unset without them: the device's default); on the CPU no graph is
+    captured and the speculating loop still certifies every command."""
     scene = str(scenes_dir / "sphere_radius.usda")
-    for argv, expected in (([], False), (["--graph", "--speculate"], True)):
+    for argv, expected in (([], None), (["--graph", "--speculate"], True), (["--no-graph", "--no-speculate"], False)):
         out = tmp_path / f"run_{expected}"
         argv = ["plan", scene, "--samples", "8", "--horizon", "2", "--steps", "3", "--json", "--out", str(out), *argv]
         assert main(argv) == 0

@@ -40,6 +40,7 @@ deterministic task list (planner/loop/tasks.py, seeded by ``--seed``).
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 
@@ -161,19 +162,18 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument(
         "--graph",
-        action="store_const",
-        const=True,
+        action=argparse.BooleanOptionalAction,
         default=None,
         help="CUDA: replay MPPI's iteration as one captured CUDA graph (MPPIConfig.graph; the same plans as "
-        "launched directly, faster: docs/benchmarks.md)",
+        "launched directly, faster: docs/benchmarks.md); default: on for CUDA",
     )
     parser.add_argument(
         "--speculate",
-        action="store_const",
-        const=True,
+        action=argparse.BooleanOptionalAction,
         default=None,
         help="CUDA: optimise the next step from the predicted state on a second stream while the gate "
-        "certifies this one (RunConfig.speculate; every command is still certified from the observed state)",
+        "certifies this one (RunConfig.speculate; every command is still certified from the observed state); "
+        "default: on for CUDA",
     )
     parser.add_argument("--no-gate", action="store_true", help="ablation: apply u* without certification")
     parser.add_argument(

@@ -168,8 +168,9 @@ class ClosedLoop:
         #: a learned rollout model: the gate certifies the declared motion, not its prediction (``_predict``)
         self.learned = cfg.dynamics.backend.strip().lower() in LEARNED_MODELS
         self.speculation = None
-        if cfg.run.speculate and gcfg.enabled:
-            if contact is not None and not isinstance(contact, (RiskContourCost, NewtonContactCost, CollisionSum)):
+        own_collision = contact is None or isinstance(contact, (RiskContourCost, NewtonContactCost, CollisionSum))
+        if cfg.run.speculates(device, own_collision) and gcfg.enabled:
+            if not own_collision:
                 raise InputError("run.speculate needs a second collision term: it builds the loop's own, "
                                  "not a custom one (pass contact=None)")  # fmt: skip
             spare_contact = self.collision_cost(scene, cfg, self.robot, self.budget, motion, device)

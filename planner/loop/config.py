@@ -262,10 +262,13 @@ class RunConfig:
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     """The 'real' robot; its ``dt`` is replaced by ``MPPIConfig.dt`` (the control period) and its
     default motion noise by the scene's."""
-    speculate: bool = False
+    speculate: bool | None = None
     """Optimise the next step's plan from the predicted state on a second MPPI while the gate
     certifies this step's command (planner/loop/speculate.py; every command is still certified
-    from the observed state). Off until benchmarks/plan.py (``--speculate``) has measured it on a GPU."""
+    from the observed state). None: on for a CUDA device with the loop's own collision term (with
+    MPPIConfig.graph: 71.8 -> 117.9-131.0 Hz on an H100 with the full gate, and the same 20/20
+    through-obstacles runs as without, docs/benchmarks.md); off on the CPU, where the spare runs in
+    turn and only adds time."""
 
     def __post_init__(self):
         require(int(self.max_steps) >= 1, "run.max_steps", self.max_steps, ">= 1")
@@ -273,7 +276,15 @@ class RunConfig:
         require(int(self.audit_draws) >= 0, "run.audit_draws", self.audit_draws, ">= 0")
         require(self.simulation.backend in SIMULATORS, "run.simulation.backend", self.simulation.backend,
                  "one of " + ", ".join(SIMULATORS))  # fmt: skip
-        require(isinstance(self.speculate, bool), "run.speculate", self.speculate, "true or false")
+        require(self.speculate is None or isinstance(self.speculate, bool), "run.speculate", self.speculate,
+                "true, false or unset (the device's default)")  # fmt: skip
+
+    def speculates(self, device: str, own_collision: bool) -> bool:
+        """``speculate`` resolved for the loop's ``device``; unset, it needs the loop's own
+        collision term (``own_collision``: the spare builds a second one)."""
+        if self.speculate is None:
+            return str(device).startswith("cuda") and own_collision
+        return self.speculate
 
 
 @dataclass

@@ -17,7 +17,7 @@ while the host certifies u*_t::
 Safety does not depend on it: every command is still certified by the gate from the observed
 state x_{t+1}; only the plan MPPI proposes was optimised from x^_{t+1}, which differs from x_{t+1}
 by one step's motion noise (the warm start of a delay-compensated MPC). On the CPU the spare runs
-in turn (no gain; it is for tests). Off by default until benchmarks/plan.py has measured it on a GPU.
+in turn (no gain; it is for tests). On by default on CUDA (RunConfig.speculate unset), off on the CPU.
 """
 
 from __future__ import annotations

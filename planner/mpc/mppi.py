@@ -93,11 +93,12 @@ class MPPIConfig:
     """What ``shift`` appends at the end of the plan: ``zero`` or ``last``."""
     seed: int = 0
     """Seeds the sampler."""
-    graph: bool = False
+    graph: bool | None = None
     """On CUDA: replay each iteration as one captured CUDA graph (captured on the third iteration;
     the cost's ``capturable`` is switched on, the rollout must launch without host syncs; a failed
-    capture falls back to direct launches for good). Off until benchmarks/plan.py (``--mppi-graph``)
-    has measured it on a GPU."""
+    capture falls back to direct launches for good). None: on for a CUDA device (the same plans
+    as launched directly; 71.8 -> 90.5 Hz on an H100 with the full gate, docs/benchmarks.md);
+    nothing is captured on the CPU either way."""
 
     def __post_init__(self):
         self.covariance = parse_mode(Covariance, self.covariance, "MPPIConfig.covariance")
@@ -116,7 +117,7 @@ class MPPIConfig:
             "knot_count": self.knot_count is None or self.knot_count >= 4,
         }
         bad = [name for name, ok in checks.items() if not ok]
-        if not isinstance(self.graph, bool):
+        if self.graph is not None and not isinstance(self.graph, bool):
             bad.append("graph")
         if bad:
             values = ", ".join(f"{name}={getattr(self, name)!r}" for name in bad)
@@ -158,7 +159,7 @@ class MPPI:
         self.step_costs = torch.zeros(n, h, dtype=dtype, device=self.device)
         self.controls = self.sampler.controls  # (N, H, nq), the last samples
         self.states = torch.zeros(n, h, 2 * nq, dtype=dtype, device=self.device)  # the last rollouts
-        graph = bool(config.graph) and self.device.type == "cuda"
+        graph = config.graph is not False and self.device.type == "cuda"
         self._captured = CapturedCall(self.iterate, enabled=graph, name="MPPI", generator=self.sampler.generator,
                                       renew_generator=self.sampler.renew_generator)  # fmt: skip
         if graph and hasattr(cost, "capturable"):
