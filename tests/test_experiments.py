@@ -419,3 +419,31 @@ def test_a_goal_that_cannot_be_held_is_recorded_and_reported(tmp_path):
     out = tmp_path / "report.md"
     write_report([str(results)], str(out))
     assert "**goal likely not certifiable**" in out.read_text() and "for task(s) 0 (0/1 reached)" in out.read_text()
+
+
+def test_report_rows_of_two_machines_name_their_machine(tmp_path):
+    """A table whose runs come from two machines (the UR5e study: RM-DeSKO on the CPU, Newton on
+    a GPU) names each row's machine, keeps the paper's column, and says why in the reading notes;
+    a table of one machine has no brackets."""
+    from planner.experiments.report import write_report
+
+    source = pathlib.Path("experiments/results/table2_cpu_reduced.jsonl")
+    records = [json.loads(line) for line in source.read_text().splitlines()]
+    for record in records[: len(records) // 2]:
+        record["device"], record["card"] = "cuda:0", "NVIDIA H100 80GB HBM3"
+    machines = {r["dynamics"]: set() for r in records}
+    for record in records:
+        machines[record["dynamics"]].add(record["card"])
+    path = tmp_path / "mixed.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in records))
+    out = tmp_path / "report.md"
+    write_report([str(path)], str(out))
+    text = out.read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| ") and " [" in line.split("|")[1]]
+    labels = {line.split("|")[1].strip() for line in rows}
+    assert labels and all(label.endswith("[CPU]") or label.endswith("[NVIDIA H100 80GB HBM3]") for label in labels)
+    assert {label.split(" [")[0] for label in labels} == set(machines)
+    rmdesko = [line for line in rows if line.startswith("| rmdesko [")]
+    assert rmdesko and all(line.rstrip(" |").endswith("94 % / 34.59 s / 1.168") for line in rmdesko)
+    write_report([str(source)], str(out))
+    assert not [line for line in out.read_text().splitlines() if line.startswith("| ") and " [" in line.split("|")[1]]

@@ -93,7 +93,9 @@ How to read the tables:
   of a loop that replans at a few Hz, not of the arm's motion. So each row gives both: **TTG sim**,
   the simulated time (steps x dt, dt = 0.02 s here), and **TTG wall**, steps / the measured
   replanning rate of the same run on the machine that ran it. Compare the paper's TTG with TTG
-  wall, and only between rows of one machine (the "ran on" line).
+  wall, and only between rows of one machine (the "ran on" line; where a table's runs come from
+  more than one machine, each row names its own in brackets, e.g. `rmdesko [CPU]`: on the CPU the
+  collision term is `risk`, on CUDA `both`, so such rows differ in more than speed).
 - **Baseline.** The paper's baseline plans with the simulator's own dynamics (IsaacGym); here that
   is `newton` (Newton physics rollouts). `integrator` (the nominal model q + dt u) is the cheap
   nominal baseline the CPU runs use instead.
@@ -184,7 +186,7 @@ def _display(value) -> str:
 
 
 def _paper_cell(table: str, dynamics: str, value) -> str:
-    numbers = PAPER.get(table, {}).get((dynamics, _canonical(value)))
+    numbers = PAPER.get(table, {}).get((_base(dynamics), _canonical(value)))
     if numbers is None:
         return "-"
     success, ttg, length = numbers
@@ -199,8 +201,21 @@ def _machines(records: list[dict]) -> str:
     return f"ran on {'; '.join(f'{d} ({c})' for d, c in seen)}; commit {', '.join(commits)}"
 
 
+def _machine(record: dict) -> str:
+    """The kind of machine a run ran on: ``CPU`` or the card's name."""
+    device = str(record.get("device", "?"))
+    return "CPU" if device.startswith("cpu") else str(record.get("card") or device)
+
+
+def _base(dynamics: str) -> str:
+    """A row's dynamics without its machine label (``rmdesko [CPU]`` -> ``rmdesko``)."""
+    return dynamics.split(" [", 1)[0]
+
+
 def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Path, link_dir: pathlib.Path,
                         figures: list[str]) -> list[str]:  # fmt: skip
+    if len({_machine(r) for r in records}) > 1:  # rows of different machines are told apart
+        records = [{**r, "dynamics": f"{r['dynamics']} [{_machine(r)}]"} for r in records]
     header = records[-1]["experiment"]
     sweep, table = header.get("sweep"), header.get("table", "none")
     label = header.get("label") or ""
@@ -354,7 +369,7 @@ def _plots(
                              label=f"{dynamics} ({task_set})")  # fmt: skip
                 axes[1].plot(xs, [np.nan if r is None or r["ttg_wall_s"] is None else r["ttg_wall_s"] for r in rows],
                              style, label=f"{dynamics} ({task_set})")  # fmt: skip
-            paper = [PAPER.get(table, {}).get((dynamics, v)) for v in values]
+            paper = [PAPER.get(table, {}).get((_base(dynamics), v)) for v in values]
             if any(paper):
                 axes[0].plot(range(len(values)), [np.nan if p is None else p[0] for p in paper], "k:x",
                              label=f"paper {dynamics}")  # fmt: skip
