@@ -311,6 +311,25 @@ def test_speculation_adopts_plans_and_every_command_stays_certified(scenes_dir, 
     assert 0 < out["speculated_steps"] < out["steps"] and out["holds"] > 0, out
 
 
+@pytest.mark.parametrize("backend", ["rmdesko", "transformer", "lstm"])
+def test_speculation_with_learned_rollouts(scenes_dir, device, backend):
+    """The spare MPPI with a learned rollout (its own model copy): plans are adopted, every
+    command is certified. On CUDA with the device's defaults, MPPI's iteration is a CUDA graph too
+    (the combination the experiment grids run there)."""
+    import scenes
+
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=6), dynamics=DynamicsConfig(backend=backend),
+                           collision=CollisionConfig(term="risk"),
+                           run=RunConfig(max_steps=8, audit_draws=0, speculate=True))  # fmt: skip
+    loop = ClosedLoop(scene, cfg, device=device)
+    result = loop.run()
+    out = result.outcome
+    assert out["steps"] == 8 and out["uncertified_commands"] == 0 and np.all(result.arrays["certified"])
+    assert out["speculated_steps"] > 0 and torch.isfinite(loop.mppi.mean).all()
+    assert loop.speculation.spare.rollout is not loop.mppi.rollout
+
+
 def test_graph_and_speculation_default_to_on_for_cuda_only(sphere_scene, device):
     """Unset, MPPIConfig.graph and RunConfig.speculate follow the device: on for CUDA (validated
     on an H100: the same through-obstacles outcomes, docs/benchmarks.md), off on the CPU; a custom
