@@ -43,6 +43,8 @@ quick)
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
   # plan.py warms up (kernels compile, 2 steps) before it times: no separate warm-up here
   step plan-1000 "${PLAN_LIMIT:-380}" $py benchmarks/plan.py --device cuda --samples 1000 --steps 20 --collision both
+  # the loop's host work outside MPPI: torch ops per step (each a launch here), positions-only FK
+  step loop-ops 90 $py benchmarks/loop_ops.py --device cuda
   step risk-cost 60 $py benchmarks/risk_grid.py --device cuda --parts cost --samples 1000 --horizon 15 --repeat 20
   # the refinement's searches on the GPU against the host (GateConfig.refine_on_device's default)
   step refine 120 $py benchmarks/refine.py --device cuda --steps 40
@@ -58,6 +60,7 @@ gate)
     tests/test_mppi.py tests/test_costs.py tests/test_closed_loop.py
   step plan "${PLAN_LIMIT:-400}" $py benchmarks/plan.py --device cuda --samples 1000 --steps 20 --collision both \
     --refine "${REFINE:-device}" --mppi-graph "${MPPI_GRAPH:-off,on}" --speculate "${SPECULATE:-off,on}"
+  step loop-ops 90 $py benchmarks/loop_ops.py --device cuda
   ;;
 gate2)
   # the rest of issue 16's gate part (one call each): the recorded searches both ways, a cProfile

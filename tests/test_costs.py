@@ -139,6 +139,29 @@ def test_warp_end_effector_matches_float64_fk(device, rng):
     np.testing.assert_allclose(quaternion_to_matrix(torch.tensor(quat)).numpy(), ref[:, :3, :3], atol=1e-12)
 
 
+def test_position_only_kinematics_equals_the_full_call(device, rng):
+    """WarpEndEffector.position (the loop's per-step checks: no rotation matrices) is the full
+    call's position bit for bit; end_effector_position falls back to the call for a Kinematics
+    without it (a user's own); PlannerCost.end_effector_position is end_effector's position."""
+    from planner.costs.terms import PlannerCost, WarpEndEffector, end_effector_position
+    from planner.costs.weights import CostWeights
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    fk = WarpEndEffector(robot, device=device)
+    q = torch.tensor(rng.uniform(robot.lower, robot.upper, size=(6, 7)), dtype=torch.float32, device=device)
+    full, _ = fk(q)
+    assert torch.equal(fk.position(q), full)
+
+    def own(qs):  # a user's Kinematics: a call only
+        return fk(qs)
+
+    assert torch.equal(end_effector_position(own, q), full) and torch.equal(end_effector_position(fk, q), full)
+    cost = PlannerCost(CostWeights(), fk, [0.5, 0.1, 0.4], dof=7, device=device)
+    states = torch.cat([q, torch.zeros_like(q)], dim=-1).reshape(2, 3, 14)
+    torch.testing.assert_close(cost.end_effector_position(states), cost.end_effector(states)[0], rtol=0, atol=0)
+
+
 @pytest.mark.cuda
 def test_full_planner_iteration_cuda_graph_capture(device, scenes_dir):
     """Sample + integrator rollout + Warp FK + risk-contour cost + Eq. (10) update replay in a graph."""

@@ -56,6 +56,13 @@ def orientation_error(rotation: torch.Tensor, target: torch.Tensor) -> torch.Ten
     return 0.5 * (3.0 - trace)
 
 
+def end_effector_position(kinematics, q: torch.Tensor) -> torch.Tensor:
+    """p (M, 3) [m] of q (M, nq) from any ``Kinematics``: its ``position`` if it has one (no
+    rotation computed), else the first output of a call."""
+    position = getattr(kinematics, "position", None)
+    return position(q) if position is not None else kinematics(q)[0]
+
+
 def quaternion_to_matrix(quaternion: torch.Tensor) -> torch.Tensor:
     """Unit quaternions (..., 4) in Warp's (x, y, z, w) order -> rotation matrices (..., 3, 3)."""
     x, y, z, w = quaternion.unbind(-1)
@@ -104,6 +111,20 @@ class WarpEndEffector:
             _, position, quaternion = fk.forward(to_warp(q, wp.float32, "q"))
         position = to_torch(position).view(count, 3)
         return position, quaternion_to_matrix(to_torch(quaternion).view(count, 4))
+
+    def position(self, q: torch.Tensor) -> torch.Tensor:
+        """q (M, nq) [rad] -> p (M, 3) [m] only: no rotation matrices (the loop's per-step checks
+        need the position; the rotation is ~30 small tensor ops, each a kernel launch on CUDA)."""
+        import warp as wp
+
+        from planner.warp_bridge import to_torch, to_warp, torch_stream
+
+        count = q.shape[0]
+        fk = self.kinematics_for(count)
+        q = q.to(torch.float32).contiguous().view(count, 1, -1)
+        with torch_stream(self.device):
+            _, position, _ = fk.forward(to_warp(q, wp.float32, "q"))
+        return to_torch(position).view(count, 3)
 
     def link_poses(self, q: torch.Tensor) -> torch.Tensor:
         """World poses of every link for q (M, nq): (M, L, 7) [px, py, pz, qx, qy, qz, qw] (a copy)."""
@@ -247,5 +268,11 @@ class PlannerCost:
 
     def goal_distance(self, q: torch.Tensor) -> torch.Tensor:
         """|p_ee(q) - p_goal| [m] for q (..., nq)."""
-        position, _ = self.kinematics(q.reshape(-1, q.shape[-1]))
+        position = end_effector_position(self.kinematics, q.reshape(-1, q.shape[-1]))
         return (position - self.goal_position).norm(dim=-1).reshape(q.shape[:-1])
+
+    def end_effector_position(self, states: torch.Tensor) -> torch.Tensor:
+        """``end_effector``'s p (..., 3) [m] alone, for (..., 2 nq) states."""
+        nq = states.shape[-1] // 2
+        position = end_effector_position(self.kinematics, states[..., :nq].reshape(-1, nq))
+        return position.reshape(*states.shape[:-1], 3)

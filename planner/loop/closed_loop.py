@@ -297,8 +297,7 @@ class ClosedLoop:
         grow_contacts, contact_growths = getattr(self.contact, "grow_if_overflowed", None), 0
 
         def observed_state(q_t: torch.Tensor, q_o: torch.Tensor) -> tuple[np.ndarray, ...]:
-            position, _ = self.fk(q_t.float())
-            ee = position[0].double().cpu().numpy()
+            ee = self.fk.position(q_t.float())[0].double().cpu().numpy()
             return (
                 q_t[0].double().cpu().numpy(),
                 q_o[0].double().cpu().numpy(),
@@ -391,5 +390,4 @@ class ClosedLoop:
         if count == 0:
             return np.zeros((0, self.mppi.config.horizon, 3))
         index = torch.topk(-self.mppi.total_costs, count).indices
-        position, _ = self.cost.end_effector(self.mppi.states[index])
-        return position.double().cpu().numpy()
+        return self.cost.end_effector_position(self.mppi.states[index]).double().cpu().numpy()

@@ -63,6 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from planner.costs.terms import end_effector_position
 from planner.errors import InputError
 from planner.loop.ik_goal import find_goal_path, holdable_goal_configuration
 from planner.loop.park import HoldModel, HoldSet, hold_command
@@ -617,7 +618,7 @@ class CommandSelector:
         cfg, q = self.config, np.asarray(q_now, dtype=np.float64)
         here = torch.as_tensor(q[None], dtype=torch.float32, device=self.device)
         if self.waypoint is not None:
-            ee = self.cost.kinematics(here)[0][0].double().cpu().numpy()
+            ee = end_effector_position(self.cost.kinematics, here)[0].double().cpu().numpy()
             if np.linalg.norm(ee - self.waypoint) <= cfg.waypoint_radius:
                 self._end_subgoal()  # reached: aim at the goal again
         if (
@@ -628,7 +629,7 @@ class CommandSelector:
         if cfg.stall_steps == 0 or self._subgoal_left > 0:
             self._progress.clear()
             return
-        position, _ = self.cost.kinematics(here)
+        position = end_effector_position(self.cost.kinematics, here)
         goal = self._final_goal()
         self._progress.append(float((position[0] - goal.to(position.dtype)).norm()))
         if len(self._progress) == self._progress.maxlen:
@@ -673,7 +674,7 @@ class CommandSelector:
             mppi.reset(np.broadcast_to(velocity, mppi.mean.shape).copy())
         elif cfg.recovery is Recovery.SUBGOAL and self._subgoal_left == 0 and self.parks:
             target = torch.as_tensor(self.parks[0][None], dtype=torch.float32, device=self.device)
-            position, _ = self.cost.kinematics(target)
+            position = end_effector_position(self.cost.kinematics, target)
             self._aim(position[0])
         elif cfg.recovery is Recovery.WAYPOINT and self._subgoal_left == 0:
             if not self._aim_waypoint(q_now):
@@ -741,7 +742,7 @@ class CommandSelector:
         if self.risk is None or self.gate is None:
             return False
         here = torch.as_tensor(q_now[None], dtype=torch.float32, device=self.device)
-        ee = self.cost.kinematics(here)[0][0].double().cpu().numpy()
+        ee = end_effector_position(self.cost.kinematics, here)[0].double().cpu().numpy()
         goal = self._final_goal().double().cpu().numpy()
         target = find_waypoint(self.risk, ee, goal, self.gate.budget.delta_o, self._rng,
                                candidates=cfg.waypoint_candidates, reach=cfg.waypoint_reach,
@@ -757,7 +758,7 @@ class CommandSelector:
         """Aim the goal term ``detour_distance`` beside the end effector, across the goal line."""
         cfg = self.config
         here = torch.as_tensor(q_now[None], dtype=torch.float32, device=self.device)
-        position, _ = self.cost.kinematics(here)
+        position = end_effector_position(self.cost.kinematics, here)
         ee = position[0].double().cpu().numpy()
         goal = self._final_goal().double().cpu().numpy()
         line = (goal - ee) / max(np.linalg.norm(goal - ee), 1e-9)
