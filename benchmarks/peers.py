@@ -29,6 +29,7 @@ Ratios are pytorch-mppi's time over each row's time. Install the peer with
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 import platform
 import statistics
@@ -90,7 +91,9 @@ def main() -> None:
     scene = scenes.load(args.scene)
     robot = load_robot(scene.robot)
     n, h, nq = args.samples, args.horizon, robot.nq
-    cfg, weights = MPPIConfig(sample_count=n, horizon=h), CostWeights()
+    # graph=False: the bare rows call MPPI.iterate themselves (and capture it themselves below), with
+    # the lean cost (a capturable cost computes every term); the pipeline row takes the defaults
+    cfg, weights = MPPIConfig(sample_count=n, horizon=h, graph=False), CostWeights()
     fk = WarpEndEffector(robot, device=device)
     start = torch.tensor(scene.start, dtype=torch.float32, device=device)
     goal = torch.tensor(scene.goal_position, dtype=torch.float32, device=device)
@@ -180,7 +183,7 @@ def main() -> None:
 
     # -- riskmppi full pipeline ------------------------------------------------------------------------
     if not args.no_pipeline:
-        loop_cfg = ClosedLoopConfig(mppi=cfg, collision=CollisionConfig(term=args.collision),
+        loop_cfg = ClosedLoopConfig(mppi=dataclasses.replace(cfg, graph=None), collision=CollisionConfig(term=args.collision),
                                     run=RunConfig(audit_draws=0, max_steps=args.warmup + args.iterations))  # fmt: skip
         loop = ClosedLoop(scene, loop_cfg, device=device)
         loop.run(max_steps=args.warmup)  # compiles the kernels
