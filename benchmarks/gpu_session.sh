@@ -87,27 +87,29 @@ rollouts)
   step rollout 300 $py benchmarks/rollout.py --device cuda --newton --repeat 10
   ;;
 fast)
-  # issue 16: do `plan --graph --speculate` (131 Hz) cost successes? franka_hearts' 10
-  # through-obstacles tasks x ${RUNS:-2} runs at N = 1000, 400 steps, the defaults against both
-  # options, one process per (variant, task) unit, ${JOBS:-14} at once; JSON per unit in $RESULTS,
-  # all in $out/fast.tar.gz; merge with benchmarks/merge_tasks.py per variant; VARIANTS: a subset
+  # issue 16: do MPPI's CUDA graph and speculation (on by default on CUDA since 1858b6e) cost
+  # successes? franka_hearts' 10 through-obstacles tasks x ${RUNS:-2} runs at N = 1000, 400 steps:
+  # variant `off` (both off) against `fast` (both on, as the defaults now are), one process per
+  # (variant, task) unit, ${JOBS:-14} at once; JSON per unit in $RESULTS, all in $out/fast.tar.gz;
+  # merge with benchmarks/merge_tasks.py per variant; VARIANTS: a subset
   results=${RESULTS:-/tmp/fast}
   mkdir -p "$results"
   fast_unit() {  # fast_unit VARIANT TASK
     local name="$1-$2" extra=()
     [ -f "$results/$name.json" ] && return 0
-    [ "$1" = fast ] && extra=(--set mppi.graph=true --set run.speculate=true)
+    if [ "$1" = fast ]; then extra=(--set mppi.graph=true --set run.speculate=true)
+    else extra=(--set mppi.graph=false --set run.speculate=false); fi
     OMP_NUM_THREADS=1 $py benchmarks/tasks.py --scene scenes/franka_hearts.usda --device cuda --through-obstacles \
       --tasks 10 --runs "${RUNS:-2}" --samples 1000 --steps 400 --only "$2" "${extra[@]}" \
       --json "$results/$name.json.part" >"$results/$name.log" 2>&1 && mv "$results/$name.json.part" "$results/$name.json"
   }
   export -f fast_unit
   export results py RUNS
-  for only in 0 1 2 3 4 5 6 7 8 9; do for variant in ${VARIANTS:-default fast}; do echo "$variant $only"; done; done |
+  for only in 0 1 2 3 4 5 6 7 8 9; do for variant in ${VARIANTS:-off fast}; do echo "$variant $only"; done; done |
     timeout "${UNITS_LIMIT:-540}" xargs -P "${JOBS:-14}" -L 1 bash -c 'fast_unit $0 $1'
   echo "exit $? after $SECONDS s; finished units: $(ls "$results"/*.json 2>/dev/null | wc -l)"
   tar czf "$out/fast.tar.gz" -C "$results" .
-  for variant in ${VARIANTS:-default fast}; do
+  for variant in ${VARIANTS:-off fast}; do
     echo "$variant: $(cat "$results"/$variant-*.log 2>/dev/null | grep -c ': reached in') reached, $(cat "$results"/$variant-*.log 2>/dev/null | grep -c ': FAILED') failed"
   done
   ;;
