@@ -14,8 +14,10 @@ planner/loop/select.py) and the viewer's shown rollouts (M = 8 x H = 120). The f
 (``WarpEndEffector.__call__``) also builds rotation matrices from quaternions, about 30 small
 tensor ops, each a kernel launch on CUDA, which the host issues in series with the gate;
 ``WarpEndEffector.position`` skips them. For each M both ways, in one process, alternating:
-torch ops dispatched per call (torch.profiler, top-level ``aten::`` ops: on CUDA each is at least
-one launch) and the median time per call (synchronised), then the three calls of one step.
+torch ops dispatched per call (a TorchDispatchMode count: on CUDA each is at least one launch)
+and the median time per call (synchronised), then the three calls of one step.
+
+Part 3: the gate's float64 host FK (twice a gate step) and the NumPy FK at larger batches.
 """
 
 from __future__ import annotations
@@ -154,6 +156,31 @@ def main() -> None:
     full, position = per_step["full"], per_step["position"]
     print(f"| per step (2 x M = 1, 1 x M = {8 * args.horizon}) | full | {full[0]} | {full[1]:.3f} |")
     print(f"| per step | position | {position[0]} | {position[1]:.3f} ({full[1] / max(position[1], 1e-9):.2f}x) |")
+    host_fk(robot, args.repeat)
+
+
+def host_fk(robot, repeat: int) -> None:
+    """Part 3: the gate's float64 host FK (``KinematicChain.forward_numpy`` through
+    ``LinkEllipsoids.nominal``, twice a gate step) and the NumPy FK at batch sizes the viewer and
+    the task generator use; run it against two versions of the code to compare them."""
+    import numpy as np
+
+    from planner.safety.link_ellipsoids import LinkEllipsoids
+
+    chain = robot.kinematic_chain()
+    links = LinkEllipsoids(robot, (1, 1), "cpu")
+    rng = np.random.default_rng(0)
+    print()
+    print(f"# the host's float64 FK, best of 3 rounds of {repeat} calls")
+    print("| call | batch | us per call |")
+    print("| --- | ---: | ---: |")
+    rows = [("LinkEllipsoids.nominal", (robot.nq,), lambda q: links.nominal(q), repeat)]
+    rows += [("forward_numpy", shape, chain.forward_numpy, max(repeat // max(shape[0] // 20, 1), 5))
+             for shape in ((robot.nq,), (120, robot.nq), (1000, robot.nq))]  # fmt: skip
+    for name, shape, function, count in rows:
+        q = rng.uniform(robot.lower, robot.upper, size=shape)
+        best = min(_median_ms(lambda q=q, f=function: f(q), count, False) for _ in range(3))
+        print(f"| {name} | {shape[0] if len(shape) == 2 else 1} | {1000.0 * best:.1f} |")
 
 
 if __name__ == "__main__":

@@ -133,24 +133,37 @@ class KinematicChain:
         except ValueError:
             raise SceneError(f"robot has no link {name!r} (links: {', '.join(self.link_names)})") from None
 
+    @functools.cached_property
+    def _rotation_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(S, 3, 3) K and K K of each segment's axis (Rodrigues), and the (S,) revolute mask."""
+        a = self.segment_axis
+        zero = np.zeros(len(a))
+        K = np.stack([zero, -a[:, 2], a[:, 1], a[:, 2], zero, -a[:, 0], -a[:, 1], a[:, 0], zero], axis=-1)
+        K = K.reshape(-1, 3, 3)
+        return K, K @ K, self.segment_type == JOINT_REVOLUTE
+
     def forward_numpy(self, q: np.ndarray) -> np.ndarray:
-        """Reference FK in float64: q (..., nq) [rad] -> link transforms (..., L, 4, 4)."""
+        """Reference FK in float64: q (..., nq) [rad] -> link transforms (..., L, 4, 4).
+
+        Every segment's motion at once (Rodrigues' formula for a revolute joint, a translation
+        along the axis for a prismatic one), composed with its origin in one batched product;
+        then one 4 x 4 product per segment down the tree (the gate calls this twice a step)."""
         q = np.asarray(q, dtype=np.float64)
         batch = q.shape[:-1]
         S = self.segment_count
-        X = np.zeros(batch + (S, 4, 4))
+        K, KK, revolute = self._rotation_tables
+        value = self.segment_scale * q[..., np.maximum(self.segment_q_index, 0)] + self.segment_offset  # (..., S)
+        motion = np.zeros(batch + (S, 4, 4))
+        motion[..., 3, 3] = 1.0
+        sin = np.where(revolute, np.sin(value), 0.0)[..., None, None]
+        one_minus_cos = np.where(revolute, 1.0 - np.cos(value), 0.0)[..., None, None]
+        motion[..., :3, :3] = np.eye(3) + sin * K + one_minus_cos * KK
+        motion[..., :3, 3] = np.where(revolute[:, None], 0.0, value[..., None] * self.segment_axis)
+        local = self.segment_origin @ motion  # (..., S, 4, 4)
+        X = np.empty(batch + (S, 4, 4))
         X[..., 0, :, :] = np.eye(4)
         for s in range(1, S):
-            motion = np.broadcast_to(np.eye(4), batch + (4, 4)).copy()
-            value = self.segment_scale[s] * q[..., self.segment_q_index[s]] + self.segment_offset[s]
-            axis = self.segment_axis[s]
-            if self.segment_type[s] == JOINT_REVOLUTE:
-                K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-                sin, cos = np.sin(value)[..., None, None], np.cos(value)[..., None, None]
-                motion[..., :3, :3] = np.eye(3) + sin * K + (1 - cos) * (K @ K)
-            else:
-                motion[..., :3, 3] = value[..., None] * axis
-            X[..., s, :, :] = X[..., self.segment_parent[s], :, :] @ self.segment_origin[s] @ motion
+            X[..., s, :, :] = X[..., self.segment_parent[s], :, :] @ local[..., s, :, :]
         return X[..., self.link_segment, :, :] @ self.link_offset
 
 

@@ -347,15 +347,13 @@ class LinkEllipsoids:
         )
         N, H = self.kinematics.batch_shape
         E = len(self.links)
-        self.ellipsoid_link = wp.array(
-            [self.chain.link_index(n) for n in self.links], dtype=wp.int32, device=device
-        )
-        self.local_centre = wp.array(
-            np.array([self.local[n][0] for n in self.links]), dtype=wp.vec3, device=device
-        )
-        self.local_axes = wp.array(
-            np.array([self.local[n][1] for n in self.links]), dtype=wp.mat33, device=device
-        )
+        # the ellipsoids' links and local frames, for ``nominal`` (twice a gate step) and the kernels
+        self._link_rows = np.array([self.chain.link_index(n) for n in self.links], dtype=np.int64)
+        self._local_c = np.array([self.local[n][0] for n in self.links], dtype=np.float64)
+        self._local_L = np.array([self.local[n][1] for n in self.links], dtype=np.float64)
+        self.ellipsoid_link = wp.array(self._link_rows.astype(np.int32), dtype=wp.int32, device=device)
+        self.local_centre = wp.array(self._local_c, dtype=wp.vec3, device=device)
+        self.local_axes = wp.array(self._local_L, dtype=wp.mat33, device=device)
         self.reach_wp = wp.array(self.reach, dtype=wp.float32, device=device)
         self.radius = wp.zeros((N, H, E), dtype=wp.float32, device=device)
         self.centres = wp.zeros((N, H, E), dtype=wp.vec3, device=device)
@@ -392,13 +390,9 @@ class LinkEllipsoids:
         q = np.asarray(q, dtype=np.float64)
         if q.shape[-1:] != (self.robot.nq,):
             raise InputError(f"q: expected (..., {self.robot.nq}) joint values, got shape {q.shape}")
-        links = (
-            self.base @ self.chain.forward_numpy(q)[..., [self.chain.link_index(n) for n in self.links], :, :]
-        )
-        c = np.array([self.local[n][0] for n in self.links])
-        L = np.array([self.local[n][1] for n in self.links])
-        centres = np.einsum("...ij,...j->...i", links[..., :3, :3], c) + links[..., :3, 3]
-        return centres, links[..., :3, :3] @ L
+        links = self.base @ self.chain.forward_numpy(q)[..., self._link_rows, :, :]
+        centres = np.einsum("...ij,...j->...i", links[..., :3, :3], self._local_c) + links[..., :3, 3]
+        return centres, links[..., :3, :3] @ self._local_L
 
     def inflate(
         self,
