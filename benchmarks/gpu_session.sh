@@ -130,12 +130,20 @@ table2)
   mkdir -p "$results"
   skip=()
   [ -f "experiments/results/$spec.jsonl" ] && skip=(--skip "experiments/results/$spec.jsonl")
+  # the card's memory while the shards run (each run holds two MPPIs on CUDA since speculation is
+  # on by default there: lower JOBS if this nears the card's total)
+  nvidia-smi --query-gpu=memory.used,memory.total --format=csv,noheader,nounits -l 20 >"$results/gpu-memory.log" 2>&1 &
+  watcher=$!
+  shards=()
   for ((i = 0; i < jobs; i++)); do
     OMP_NUM_THREADS=1 timeout "${TABLE_LIMIT:-540}" $py -m planner.cli experiment "experiments/specs/$spec.toml" \
       --device "${DEVICE:-cuda}" --serial --threads 1 --shard "$i/$jobs" --results "$results/$spec-$i.jsonl" "${skip[@]}" \
       ${TABLE_ARGS:-} >"$results/$spec-$i.log" 2>&1 &
+    shards+=($!)
   done
-  wait
+  wait "${shards[@]}"
+  kill "$watcher" 2>/dev/null
+  echo "GPU memory, most used [MiB]: $(sort -t, -k1 -n "$results/gpu-memory.log" | tail -1)"
   echo "after $SECONDS s: $(cat "$results"/*.jsonl 2>/dev/null | wc -l) runs in $results"
   tail -qn 1 "$results"/*.log
   tar czf "$out/$spec.tar.gz" -C "$results" .
