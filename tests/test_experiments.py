@@ -292,6 +292,34 @@ def test_runs_option_takes_the_first_runs_of_every_task_with_the_grids_ids(tmp_p
     assert {r["id"] for r in one} == {r["id"] for r in full if r["run"] == 0}  # a slice resumes into the grid
 
 
+def test_where_option_takes_the_runs_of_one_parameter_value_with_the_grids_ids(tmp_path, capsys):
+    """--where NAME=VALUE: the runs of that value of a swept parameter (values of one NAME add up;
+    JSON values, lists and strings included), ids those of the whole grid; an unknown parameter
+    or value is one line naming what the spec has, before any task is drawn."""
+    from planner.commands.experiment import _where
+
+    spec_path = _spec(tmp_path, TINY.replace("runs = 1", "runs = 2"))
+    argv = ["experiment", str(spec_path), "--results", str(tmp_path / "r.jsonl"), "--dry-run", "--serial"]
+    assert main(argv) == 0 and "8 runs in the grid" in capsys.readouterr().out
+    assert main([*argv, "--where", "samples=24"]) == 0 and "4 runs in the grid" in capsys.readouterr().out
+    assert main([*argv, "--where", "samples=24", "--where", "samples=32"]) == 0
+    assert "8 runs in the grid" in capsys.readouterr().out
+    spec = load_spec(spec_path)
+    grid = expand_runs(spec, _fake_tasks(spec, 1), "cpu")
+    chosen = _where(grid, spec, ["samples=32"])
+    assert chosen == [r for r in grid if r["parameters"]["samples"] == 32] and len(chosen) == 4
+    for bad, needle in (("noise=1", "the spec's parameters are samples, horizon, max_steps"),
+                        ("samples=48", "samples takes 24; 32 in this spec"), ("samples", "expected NAME=VALUE")):  # fmt: skip
+        assert main([*argv, "--where", bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert needle in err and "\n" not in err and "Traceback" not in err
+    table5 = load_spec("experiments/specs/table5.toml")
+    rows = [{"parameters": {"cost_weights": w, "motion_noise": n}} for w in table5.parameters["cost_weights"]
+            for n in table5.parameters["motion_noise"]]  # fmt: skip
+    picked = _where(rows, table5, ["cost_weights=[10, 0.1]", f"motion_noise={table5.parameters['motion_noise'][0]}"])
+    assert [r["parameters"]["cost_weights"] for r in picked] == [[10, 0.1]]
+
+
 def test_a_start_that_cannot_be_held_is_a_refused_run_not_a_crash(tmp_path):
     """A grid point whose start the gate cannot certify for holding is recorded as a stop."""
     import numpy as np

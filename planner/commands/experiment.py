@@ -2,13 +2,15 @@
 
     riskmppi experiment experiments/specs/table2.toml [--results FILE.jsonl] [--device D]
                         [--serial | --address ADDR] [--workers K] [--cpus C] [--gpus-per-run F]
-                        [--threads T] [--dynamics A,B] [--task-sets S,T] [--runs R] [--limit K]
-                        [--shard I/N] [--skip DONE.jsonl ...] [--dry-run]
+                        [--threads T] [--dynamics A,B] [--task-sets S,T] [--where NAME=VALUE ...]
+                        [--runs R] [--limit K] [--shard I/N] [--skip DONE.jsonl ...] [--dry-run]
     riskmppi experiment report RESULTS.jsonl... [--out docs/experiments.md] [--figures docs]
 
 Runs append to ``--results`` (default ``experiments/results/<spec name>.jsonl``) as they finish;
-a rerun skips the runs already there. ``--dynamics`` / ``--task-sets`` / ``--runs`` / ``--limit``
-run part of the grid (the run ids do not change, so parts add up to the whole): ``--runs 1`` runs
+a rerun skips the runs already there. ``--dynamics`` / ``--task-sets`` / ``--where`` / ``--runs`` /
+``--limit`` run part of the grid (``--where samples=200``: only the runs of that value of a swept
+parameter; VALUE as JSON, else a string, e.g. ``--where 'cost_weights=[10, 0.1]'``; repeat it for
+more values or parameters) (the run ids do not change, so parts add up to the whole): ``--runs 1`` runs
 the first run of every task, a breadth-first slice of a grid too large for one session. Without ``--serial`` the runs
 go to Ray (a local cluster, or ``--address``'s; planner/experiments/pool.py); without the ``ray``
 package they run serially, with the same results.
@@ -52,6 +54,11 @@ def add_arguments(parser) -> None:
         "--task-sets", default=None, help="run only these of the spec's task sets (comma list)"
     )
     parser.add_argument(
+        "--where", action="append", default=[], metavar="NAME=VALUE",
+        help="run only the runs whose parameter NAME has VALUE (JSON, else a string; repeatable: values of "
+        "one NAME add up, NAMEs narrow)",
+    )  # fmt: skip
+    parser.add_argument(
         "--runs", type=_positive_int, default=None,
         help="run only the first R runs of each task (default: all of the spec's)",
     )  # fmt: skip
@@ -85,6 +92,34 @@ def _shard(text: str) -> tuple[int, int]:
     if not sep or n < 1 or not 0 <= i < n:
         raise argparse.ArgumentTypeError(f"{text!r}: expected I/N with 0 <= I < N, e.g. 0/4")
     return i, n
+
+
+def _where(grid: list[dict], spec, conditions: list[str]) -> list[dict]:
+    """The runs of ``grid`` whose parameters meet every ``NAME=VALUE`` of ``conditions`` (values of
+    one NAME are alternatives); an InputError names an unknown parameter or value."""
+    import json
+
+    def key(value) -> str:
+        return json.dumps(value, sort_keys=True)
+
+    wanted: dict[str, set[str]] = {}
+    for text in conditions:
+        name, sep, raw = str(text).partition("=")
+        name, raw = name.strip(), raw.strip()
+        if not sep or not name or not raw:
+            raise InputError(f"--where {text!r}: expected NAME=VALUE, e.g. samples=200")
+        if name not in spec.parameters:
+            raise InputError(f"--where {text!r}: the spec's parameters are {', '.join(spec.parameters)}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        values = {key(v): v for v in spec.parameters[name]}
+        if key(value) not in values:
+            choices = "; ".join(json.dumps(v) for v in spec.parameters[name])
+            raise InputError(f"--where {text!r}: {name} takes {choices} in this spec")
+        wanted.setdefault(name, set()).add(key(value))
+    return [r for r in grid if all(key(r["parameters"][n]) in keys for n, keys in wanted.items())]
 
 
 def run(args) -> int:
@@ -141,6 +176,7 @@ def _experiment(args) -> int:
     results = pathlib.Path(args.results or pathlib.Path("experiments") / "results" / f"{spec.name}.jsonl")
     scene = scenes.load(spec.scene_path)
     check_weights(spec, scene.robot)
+    _where([], spec, args.where)  # a bad --where is refused before the tasks are drawn
     t0 = time.perf_counter()
     # the starts' hold check runs here: on the run device, or on the CPU for a cluster's driver
     tasks = make_tasks(spec, scene, "cpu" if args.address else device)
@@ -161,6 +197,7 @@ def _experiment(args) -> int:
                     f"--{option.replace('_', '-')} {chosen!r}: the spec has {', '.join(allowed)}"
                 )
             grid = [r for r in grid if r[field] in names]
+    grid = _where(grid, spec, args.where)
     if args.runs:
         grid = [r for r in grid if r["run"] < args.runs]
     if args.shard:
