@@ -6,10 +6,10 @@
 #
 # Logs go to $OUT/<part>-<step>.log (default ./gpu-logs); each step's last lines are printed.
 # Parts: quick (the minimum when device time is short: the replanning rate at N = 1000, H = 15 with
-# contact + risk + gate, the risk cost for 15,000 states, the refinement on the device), speed (issues 11 and 16: replanning
+# contact + risk + gate with the device defaults, the loop's torch ops, the risk cost for 15,000 states, the refinement on the device), speed (issues 11 and 16: replanning
 # rate, risk cost, peers, CUDA tests), gate and gate2 (issue 16: the refinement on the GPU against the host, a cProfile), rollouts
 # (issue 14: the Newton rollout's CUDA graph against direct launches, every backend's time), fast (issue 16: the
-# through-obstacles task table with MPPI's graph and speculation against the defaults), tasks (issue 11: the through-obstacles protocol), table2
+# through-obstacles task table with MPPI's graph and speculation on against both off), tasks (issue 11: the through-obstacles protocol), table2
 # (issue 14: an experiment grid in parallel shards, resumable), units (issue 11's protocol at N = 1000 with R runs
 # per task, as parallel processes over (scene, dynamics, tasks) units; resumable on a warm machine).
 #
