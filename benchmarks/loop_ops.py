@@ -28,20 +28,18 @@ import os
 import pathlib
 import platform
 import statistics
-import time
 import traceback
 
 import torch
 
 from planner.errors import exit_with_user_errors
+from planner.timing import timed_call
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def loop_ops(device: str, steps: int) -> None:
     """Part 1: torch ops per control step outside MPPI.optimize, and where they come from."""
-    from torch.utils._python_dispatch import TorchDispatchMode
-
     import scenes
     from planner.loop.closed_loop import ClosedLoop
     from planner.loop.config import ClosedLoopConfig, CollisionConfig, RunConfig
@@ -63,20 +61,16 @@ def loop_ops(device: str, steps: int) -> None:
             inside[0] = False
 
     loop.mppi.optimize = counted_optimize
-    sources: collections.Counter = collections.Counter()
     ours = str(ROOT) + os.sep
 
-    class Count(TorchDispatchMode):
-        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-            if not inside[0]:
-                frames = [f for f in traceback.extract_stack() if f.filename.startswith(ours)
-                          and f.filename != __file__ and ".venv" not in f.filename]  # fmt: skip
-                line = frames[-1] if frames else None
-                sources["?" if line is None else f"{line.filename[len(ours):]}:{line.lineno} {line.name}"] += 1
-            return func(*args, **(kwargs or {}))
+    def where() -> str:
+        frames = [f for f in traceback.extract_stack() if f.filename.startswith(ours)
+                  and f.filename != __file__ and ".venv" not in f.filename]  # fmt: skip
+        return "?" if not frames else f"{frames[-1].filename[len(ours):]}:{frames[-1].lineno} {frames[-1].name}"
 
-    with Count():
+    with _DispatchCount(where, lambda: inside[0]) as count:
         result = loop.run(max_steps=steps)
+    sources = count.sources
     taken = result.outcome["steps"]
     print(f"# torch ops per control step outside MPPI.optimize on {device}: "
           f"{sum(sources.values()) / taken:.1f} ({taken} steps of franka_hearts' own task, N = 50)")  # fmt: skip
@@ -87,31 +81,42 @@ def loop_ops(device: str, steps: int) -> None:
     print()
 
 
+class _DispatchCount:
+    """Counts the torch ops dispatched inside it; ``where(...)`` (optional) names each op's
+    source, and ``skip()`` (optional) leaves ops out while it is true."""
+
+    def __init__(self, where=None, skip=None):
+        self.where, self.skip = where, skip or (lambda: False)
+        self.sources: collections.Counter = collections.Counter()
+
+    def __enter__(self):
+        from torch.utils._python_dispatch import TorchDispatchMode
+
+        counter = self
+
+        class Mode(TorchDispatchMode):
+            def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+                if not counter.skip():
+                    counter.sources[counter.where() if counter.where else "all"] += 1
+                return func(*args, **(kwargs or {}))
+
+        self._mode = Mode()
+        self._mode.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self._mode.__exit__(*exc)
+
+
 def _ops(function) -> int:
     """Torch ops that one call of ``function`` dispatches (each at least one launch on CUDA)."""
-    from torch.utils._python_dispatch import TorchDispatchMode
-
-    count = [0]
-
-    class Count(TorchDispatchMode):
-        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-            count[0] += 1
-            return func(*args, **(kwargs or {}))
-
-    with Count():
+    with _DispatchCount() as count:
         function()
-    return count[0]
+    return sum(count.sources.values())
 
 
-def _median_ms(function, repeat: int, cuda: bool) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        function()
-        if cuda:
-            torch.cuda.synchronize()
-        times.append(1000.0 * (time.perf_counter() - t0))
-    return statistics.median(times)
+def _median_ms(function, repeat: int, device: str) -> float:
+    return statistics.median(timed_call(function, device)[1] for _ in range(repeat))
 
 
 def main() -> None:
@@ -147,7 +152,7 @@ def main() -> None:
         ms = {k: [] for k in ways}
         for _ in range(3):  # alternating rounds
             for key, way in ways.items():
-                ms[key].append(_median_ms(way, args.repeat // 3, cuda))
+                ms[key].append(_median_ms(way, args.repeat // 3, device))
         for key, way in ways.items():
             ops, median = _ops(way), statistics.median(ms[key])
             per_step[key][0] += calls * ops
@@ -179,7 +184,7 @@ def host_fk(robot, repeat: int) -> None:
              for shape in ((robot.nq,), (120, robot.nq), (1000, robot.nq))]  # fmt: skip
     for name, shape, function, count in rows:
         q = rng.uniform(robot.lower, robot.upper, size=shape)
-        best = min(_median_ms(lambda q=q, f=function: f(q), count, False) for _ in range(3))
+        best = min(_median_ms(lambda q=q, f=function: f(q), count, "cpu") for _ in range(3))
         print(f"| {name} | {shape[0] if len(shape) == 2 else 1} | {1000.0 * best:.1f} |")
 
 
