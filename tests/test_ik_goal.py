@@ -142,6 +142,37 @@ def test_a_blocked_straight_path_is_replaced_by_a_clear_path_through_a_via():
                           np.random.default_rng(0)) is None  # fmt: skip
 
 
+def test_a_goal_target_the_gate_cannot_hold_is_passed_over_for_one_it_can(scenes_dir):
+    """franka_hearts' through-obstacles task 3 (the goal 0.83 m from the shoulder), where a run held
+    0.12 m short of the goal for 150 steps: from its configuration at step 300 the probe-only
+    search's target is clear at the probes but the gate cannot certify it for holding; with the
+    gate's hold check the target and three interior points of each straight segment are held by
+    the gate, and the target's end effector is at the goal (pytorch-kinematics)."""
+    pytest.importorskip("planner.safety.certify")
+    import scenes
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig
+    from planner.mpc.mppi import MPPIConfig
+
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    q_now = np.array([-0.6702, 1.4495, -0.9456, -1.2004, -1.7869, 2.0061, -0.2489])
+    goal = np.array([0.24606158, -0.79449641, 0.29663848])
+    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16)), start=q_now, goal=goal)
+    selector, gate = loop.selector, loop.selector.gate
+    robot = gate.links.robot
+    args = (gate.links, selector.risk, goal, q_now, robot.lower, robot.upper, gate.budget.delta_o)
+    probes_only = find_goal_path(*args, np.random.default_rng(0))
+    assert probes_only is not None and not selector.holdable(probes_only[-1])
+    path = find_goal_path(*args, np.random.default_rng(0), holdable=selector.holdable)
+    assert path is not None
+    reached = _pk_link_matrices(robot, path[-1][None])[robot.end_effector_link][0, :3, 3]
+    assert np.linalg.norm(reached - goal) <= 0.01
+    for a, b in zip([q_now, *path[:-1]], path):
+        assert selector.holdable(b)
+        for t in (0.25, 0.5, 0.75):
+            assert selector.holdable(a + t * (b - a)), t
+
+
 @pytest.mark.parametrize(
     "field, value, needle",
     [("configuration_weight", 0.0, "configuration_weight"), ("configuration_spread", float("nan"), "configuration_spread"),
@@ -149,6 +180,7 @@ def test_a_blocked_straight_path_is_replaced_by_a_clear_path_through_a_via():
      ("configuration_collision_scale", 1.5, "configuration_collision_scale"), ("configuration_seeds", 0, "configuration_seeds"),
      ("configuration_steps", -1, "configuration_steps"), ("configuration_speed", 1.5, "configuration_speed"),
      ("configuration_vias", -1, "configuration_vias"), ("configuration_via_radius", 0.0, "configuration_via_radius"),
+     ("configuration_hold_tries", -1, "configuration_hold_tries"), ("configuration_hold_points", 1.5, "configuration_hold_points"),
      ("configuration_hold_limit", "a", "select.configuration_hold_limit = 'a': expected an integer"),
      ("stall_configuration", "yes", "select.stall_configuration = 'yes': expected true or false")],
 )  # fmt: skip

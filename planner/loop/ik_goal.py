@@ -24,6 +24,21 @@ q_v (a two-segment joint path, the smallest roadmap there is)::
     keep        q_now -> q_v clear and q_v -> q clear for one of the ``targets`` nearest solutions q
     choose      the shortest q_now -> q_v -> q in joint space: [q_v, q] (None when none is kept)
 
+The probes are a weaker test than the gate's: seven points per ellipsoid at Delta_o, where the
+gate proves the whole inflated ellipsoid inside the safe set. Near a goal at the edge of the
+arm's reach (franka_hearts' through-obstacles task 3: the goal 0.83 m from the shoulder) most
+probe-clear IK solutions, and the straight ways to them, are not certifiable at all: the arm held
+0.11-0.12 m from the goal for 150 steps, aiming at such targets 19 times, while holdable targets
+with holdable straight ways lay 0.5-1.1 rad away (docs/benchmarks.md). Given ``holdable`` (the
+gate's hold certificate, ``CommandSelector.holdable``), ``find_goal_path`` therefore also asks::
+
+    target      holdable(q), for the ``hold_tries`` nearest probe-clear solutions q
+    way         holdable at ``hold_points`` evenly spaced interior points of each straight segment,
+                the middle first (a failure ends the check)
+
+and returns the first path that passes; only when none does, the probe-only answer (still better
+than nothing: the detour is the alternative).
+
 The target only steers the cost (planner/loop/select.py adds alpha_p |q - q_goal| for a while);
 the gate still certifies every command, so a path that is clear only at the probes costs
 rejections, never safety.
@@ -127,25 +142,64 @@ def find_goal_path(
     links, risk: RiskField, goal: np.ndarray, q_now: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     threshold: float, rng: np.random.Generator,
     *, seeds: int = 32, spread: float = 1.0, tolerance: float = 0.01, points: int = 12, iterations: int = 80,
-    vias: int = 64, targets: int = 4,
+    vias: int = 64, targets: int = 4, holdable: Callable[[np.ndarray], bool] | None = None,
+    hold_tries: int = 8, hold_points: int = 3,
 ) -> list[np.ndarray] | None:  # fmt: skip
     """The joint configurations to aim at in turn, ending at one whose end effector is within
     ``tolerance`` [m] of goal: [q] on a clear straight path from q_now, else [q_v, q] through one of
-    ``vias`` sampled via configurations (module docstring); None when neither is found."""
+    ``vias`` sampled via configurations (module docstring); None when neither is found. With
+    ``holdable``, a path whose target and ways the gate can hold (``hold_tries`` solutions, ``hold_points``
+    points per segment) comes first."""
     q_now = np.asarray(q_now, dtype=np.float64)
     lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
     solutions = _solutions(links, goal, q_now, lower, upper, rng, seeds, spread, tolerance, iterations)
     if not len(solutions):
         return None
+    solutions = solutions[configurations_clear(links, risk, solutions, threshold)]
+    if not len(solutions):  # every solution itself is in the risk
+        return None
     clear = joint_path_clear(links, risk, q_now, solutions, threshold, points)
-    if clear.any():
-        return [solutions[int(np.argmax(clear))].copy()]
+    fallback = [solutions[int(np.argmax(clear))].copy()] if clear.any() else None
+    held: list[np.ndarray] = []  # targets the gate holds
+    held_clear = None  # the nearest of them on a probe-clear straight way
+    if holdable is not None:
+        tries = np.concatenate([np.flatnonzero(clear), np.flatnonzero(~clear)])[: max(int(hold_tries), 0)]
+        for k in tries:
+            if not holdable(solutions[k]):
+                continue
+            held.append(solutions[k])
+            if clear[k]:
+                if _way_holdable(holdable, q_now, solutions[k], hold_points):
+                    return [solutions[k].copy()]
+                if held_clear is None:  # a held target on a probe-clear way beats an unheld one
+                    held_clear = solutions[k]
+        if held_clear is not None:
+            fallback = [held_clear.copy()]
+    if fallback is not None and not held:
+        return fallback
     if int(vias) < 1:
-        return None
-    ends = solutions[: max(int(targets), 1)]
-    ends = ends[configurations_clear(links, risk, ends, threshold)]
-    if not len(ends):  # every near solution itself is in the risk
-        return None
+        return fallback
+    ends = np.array(held) if held else solutions[: max(int(targets), 1)]
+    path = _via_path(links, risk, q_now, ends, lower, upper, threshold, rng, vias, spread, points,
+                     holdable, hold_tries, hold_points)  # fmt: skip
+    return path if path is not None else fallback
+
+
+def _way_holdable(holdable: Callable[[np.ndarray], bool], a: np.ndarray, b: np.ndarray, points: int) -> bool:
+    """holdable at ``points`` evenly spaced interior points of the straight joint path a -> b, the
+    middle first, then outward (a failure ends the check)."""
+    t = np.linspace(0.0, 1.0, int(points) + 2)[1:-1]
+    for u in t[np.argsort(np.abs(t - 0.5), kind="stable")]:
+        if not holdable(a + u * (b - a)):
+            return False
+    return True
+
+
+def _via_path(links, risk, q_now, ends, lower, upper, threshold, rng, vias, spread, points,
+              holdable, hold_tries, hold_points) -> list[np.ndarray] | None:  # fmt: skip
+    """[q_v, q]: the shortest two-segment path through a sampled via whose segments are clear at
+    the probes (module docstring); with ``holdable``, the shortest of those, up to ``hold_tries``,
+    whose via and ways the gate holds too, else the shortest probe-clear one. None: none clear."""
     n_line = int(vias) // 2
     t = rng.uniform(0.2, 0.8, size=(n_line, 1))
     along = q_now + t * (ends[rng.integers(len(ends), size=n_line)] - q_now)
@@ -158,15 +212,23 @@ def find_goal_path(
     if not first.any():
         return None
     candidates = candidates[first]
-    best, best_length = None, np.inf
+    options = []  # (length, via, end) for every probe-clear two-segment path
     for end in ends:  # the second segments end -> via (the same straight path, reversed)
         second = joint_path_clear(links, risk, end, candidates, threshold, points)
         lengths = np.linalg.norm(candidates - q_now, axis=1) + np.linalg.norm(candidates - end, axis=1)
-        lengths[~second] = np.inf
-        k = int(np.argmin(lengths))
-        if lengths[k] < best_length:
-            best, best_length = [candidates[k].copy(), end.copy()], lengths[k]
-    return best
+        options += [(lengths[k], k, end) for k in np.flatnonzero(second)]
+    if not options:
+        return None
+    options.sort(key=lambda o: o[0])
+    if holdable is not None:
+        for _, k, end in options[: max(int(hold_tries), 0)]:
+            via = candidates[k]
+            if holdable(via) and _way_holdable(holdable, q_now, via, hold_points) and _way_holdable(
+                holdable, via, end, hold_points
+            ):
+                return [via.copy(), end.copy()]
+    _, k, end = options[0]
+    return [candidates[k].copy(), end.copy()]
 
 
 def holdable_goal_configuration(

@@ -199,6 +199,13 @@ class SelectConfig:
     configuration_vias: int = 64
     """``configuration``: via configurations sampled when no IK solution has a clear straight joint
     path (0: the straight paths only; planner/loop/ik_goal.py)."""
+    configuration_hold_tries: int = 8
+    """``configuration``: IK solutions (and via paths) whose target (and via) the gate is asked to
+    certify for holding, nearest first; a target is aimed at first if its straight way also holds
+    at ``configuration_hold_points`` points (planner/loop/ik_goal.py; 0: the probes only, as before
+    2026-12-23)."""
+    configuration_hold_points: int = 3
+    """``configuration``: interior points of each straight joint segment the gate is asked to hold."""
     configuration_via_radius: float = 0.1
     """``configuration``: every joint within this [rad] of the via has reached it (then the goal
     configuration is aimed at)."""
@@ -242,7 +249,8 @@ GOAL_CHECK_TRIES = 8
 _INTEGER_MINIMUMS = {
     "max_reoptimizations": 0, "alternatives": 0, "recover_after": 0, "retreat_parks": 0, "subgoal_steps": 0,
     "stall_steps": 0, "waypoint_steps": 0, "configuration_steps": 0, "reoptimize_iterations": 1,
-    "configuration_hold_limit": 1, "configuration_vias": 0, "configuration_seeds": 1, "waypoint_candidates": 1,
+    "configuration_hold_limit": 1, "configuration_vias": 0, "configuration_seeds": 1,
+    "configuration_hold_tries": 0, "configuration_hold_points": 0, "waypoint_candidates": 1,
 }  # fmt: skip
 """SelectConfig's integer fields and their smallest allowed value."""
 
@@ -707,7 +715,8 @@ class CommandSelector:
         path = find_goal_path(
             self.gate.links, self.risk, goal, q_now, robot.lower, robot.upper, self.gate.budget.delta_o,
             self._rng, seeds=cfg.configuration_seeds, spread=cfg.configuration_spread,
-            vias=cfg.configuration_vias,
+            vias=cfg.configuration_vias, holdable=self.holdable if cfg.configuration_hold_tries else None,
+            hold_tries=cfg.configuration_hold_tries, hold_points=cfg.configuration_hold_points,
         )  # fmt: skip
         if path is None:
             return False
