@@ -128,8 +128,9 @@ table2)
   results=${RESULTS:-/tmp/$spec}
   jobs=${JOBS:-14}
   mkdir -p "$results"
-  skip=()
-  [ -f "experiments/results/$spec.jsonl" ] && skip=(--skip "experiments/results/$spec.jsonl")
+  skip=()  # FRESH=1: rerun what the committed file holds too (a row again at a newer commit, e.g.
+  # FRESH=1 TABLE_ARGS="--dynamics rmdesko" RESULTS=/tmp/table2-rerun; keep those shards apart)
+  [ -f "experiments/results/$spec.jsonl" ] && [ "${FRESH:-0}" != 1 ] && skip=(--skip "experiments/results/$spec.jsonl")
   # the card's memory while the shards run (each run holds two MPPIs on CUDA since speculation is
   # on by default there: lower JOBS if this nears the card's total)
   nvidia-smi --query-gpu=memory.used,memory.total --format=csv,noheader,nounits -l 20 >"$results/gpu-memory.log" 2>&1 &
