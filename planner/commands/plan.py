@@ -148,7 +148,7 @@ def add_arguments(parser) -> None:
         "--recovery",
         default=None,
         metavar="MODE",
-        help="how a held arm leaves a wedge: configuration (an IK goal configuration with a clear joint path, "
+        help="how a held arm leaves a wedge: configuration (an IK goal configuration the gate can hold, on a clear joint path, "
         "default) | detour | waypoint | alternate | retreat | subgoal | explore | repel | persist | none "
         "(planner/loop/select.py)",
     )

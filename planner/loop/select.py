@@ -49,7 +49,10 @@ through-obstacles tasks, N = 200, 10 x 1, CPU): ur5e_rebar 6/10 -> 9/10, sphere_
 straight joint path is clear, dropped for a detour after ``configuration_hold_limit`` holds in a
 row) takes franka_hearts to 9/10 (``detour``: 7/10) and keeps sphere_radius at 10/10 and
 ur5e_rebar at 9/10; without the hold limit it held its way into sphere_radius (0/3 of its first
-tasks).
+tasks). Since 2026-12-23 its targets must also pass the gate's hold certificate, at the target and
+at ``configuration_hold_points`` points of each straight way (``configuration_hold_tries``): the
+probes alone passed targets the gate could not hold near a goal at the edge of reach (franka_hearts'
+task 3); Table IV's N = 200 row on the CPU went 96/100 -> 99/100 on both task sets.
 """
 
 from __future__ import annotations
