@@ -94,13 +94,16 @@ def _shard(text: str) -> tuple[int, int]:
     return i, n
 
 
-def _where(grid: list[dict], spec, conditions: list[str]) -> list[dict]:
-    """The runs of ``grid`` whose parameters meet every ``NAME=VALUE`` of ``conditions`` (values of
-    one NAME are alternatives); an InputError names an unknown parameter or value."""
+def _key(value) -> str:
     import json
 
-    def key(value) -> str:
-        return json.dumps(value, sort_keys=True)
+    return json.dumps(value, sort_keys=True)
+
+
+def _where_keys(spec, conditions: list[str]) -> dict[str, set[str]]:
+    """``--where``'s conditions: parameter NAME -> the keys of its wanted values (values of one
+    NAME are alternatives); an InputError names an unknown parameter or value."""
+    import json
 
     wanted: dict[str, set[str]] = {}
     for text in conditions:
@@ -114,12 +117,18 @@ def _where(grid: list[dict], spec, conditions: list[str]) -> list[dict]:
             value = json.loads(raw)
         except json.JSONDecodeError:
             value = raw
-        values = {key(v): v for v in spec.parameters[name]}
-        if key(value) not in values:
+        values = {_key(v) for v in spec.parameters[name]}
+        if _key(value) not in values:
             choices = "; ".join(json.dumps(v) for v in spec.parameters[name])
             raise InputError(f"--where {text!r}: {name} takes {choices} in this spec")
-        wanted.setdefault(name, set()).add(key(value))
-    return [r for r in grid if all(key(r["parameters"][n]) in keys for n, keys in wanted.items())]
+        wanted.setdefault(name, set()).add(_key(value))
+    return wanted
+
+
+def _where(grid: list[dict], spec, conditions: list[str]) -> list[dict]:
+    """The runs of ``grid`` whose parameters meet every ``NAME=VALUE`` of ``conditions``."""
+    wanted = _where_keys(spec, conditions)
+    return [r for r in grid if all(_key(r["parameters"][n]) in keys for n, keys in wanted.items())]
 
 
 def run(args) -> int:
@@ -176,7 +185,7 @@ def _experiment(args) -> int:
     results = pathlib.Path(args.results or pathlib.Path("experiments") / "results" / f"{spec.name}.jsonl")
     scene = scenes.load(spec.scene_path)
     check_weights(spec, scene.robot)
-    _where([], spec, args.where)  # a bad --where is refused before the tasks are drawn
+    _where_keys(spec, args.where)  # a bad --where is refused before the tasks are drawn
     t0 = time.perf_counter()
     # the starts' hold check runs here: on the run device, or on the CPU for a cluster's driver
     tasks = make_tasks(spec, scene, "cpu" if args.address else device)

@@ -160,6 +160,8 @@ def find_goal_path(
         return None
     clear = joint_path_clear(links, risk, q_now, solutions, threshold, points)
     fallback = [solutions[int(np.argmax(clear))].copy()] if clear.any() else None
+    if holdable is not None:
+        holdable = _remembered(holdable)  # a via shared by several ends is certified once
     held: list[np.ndarray] = []  # targets the gate holds
     held_clear = None  # the nearest of them on a probe-clear straight way
     if holdable is not None:
@@ -183,6 +185,19 @@ def find_goal_path(
     path = _via_path(links, risk, q_now, ends, lower, upper, threshold, rng, vias, spread, points,
                      holdable, hold_tries, hold_points)  # fmt: skip
     return path if path is not None else fallback
+
+
+def _remembered(holdable: Callable[[np.ndarray], bool]) -> Callable[[np.ndarray], bool]:
+    """``holdable`` with its answers kept per configuration (one search's calls)."""
+    answers: dict[bytes, bool] = {}
+
+    def check(q: np.ndarray) -> bool:
+        key = np.asarray(q, dtype=np.float64).tobytes()
+        if key not in answers:
+            answers[key] = bool(holdable(q))
+        return answers[key]
+
+    return check
 
 
 def _way_holdable(holdable: Callable[[np.ndarray], bool], a: np.ndarray, b: np.ndarray, points: int) -> bool:
