@@ -7,6 +7,7 @@ import dataclasses
 import itertools
 import json
 import pathlib
+import re
 import statistics
 
 import pytest
@@ -475,3 +476,36 @@ def test_report_rows_of_two_machines_name_their_machine(tmp_path):
     assert rmdesko and all(line.rstrip(" |").endswith("94 % / 34.59 s / 1.168") for line in rmdesko)
     write_report([str(source)], str(out))
     assert not [line for line in out.read_text().splitlines() if line.startswith("| ") and " [" in line.split("|")[1]]
+
+
+def test_a_row_run_again_is_reported_by_its_latest_records_and_the_earlier_ones_are_named(tmp_path):
+    """Table IV's N = 200 CPU row was run twice (e08df52, then again after the gate-checked
+    recovery): given both files, the report's row equals the report of the newer file alone, and a
+    line names the superseded runs with their commit and their own success count; a GPU record of
+    one of those ids is a row of its own, not a rerun."""
+    from planner.experiments.report import write_report
+
+    old = pathlib.Path("experiments/results/table4_cpu_e08df52.jsonl")
+    new = pathlib.Path("experiments/results/table4_cpu.jsonl")
+    old_records = read_results(old)
+    assert {r["id"] for r in old_records} == {r["id"] for r in read_results(new)}
+    wins = {ts: sum(r["outcome"]["success"] for r in old_records if r["task_set"] == ts) for ts in ("through_obstacles", "random")}
+    both, alone = tmp_path / "both.md", tmp_path / "alone.md"
+    write_report([str(old), str(new)], str(both), figures=str(tmp_path / "f1"))
+    write_report([str(new)], str(alone), figures=str(tmp_path / "f2"))
+    rows = lambda path: [line for line in path.read_text().splitlines() if line.startswith("| rmdesko")]  # noqa: E731
+    assert rows(both) == rows(alone) and len(rows(both)) == 2
+    note = [line for line in both.read_text().splitlines() if line.startswith("Superseded: 200 earlier record(s)")]
+    assert len(note) == 1, both.read_text()[-2000:]
+    named = re.findall(r"rmdesko \[CPU\], (\w+), commit (\w+): (\d+)/(\d+) successful, 0 uncertified", note[0])
+    assert {c for _, c, _, _ in named} == {r["commit"][:10] for r in old_records}
+    for task_set, n in wins.items():
+        assert sum(int(s) for ts, _, s, _ in named if ts == task_set) == n
+        assert sum(int(k) for ts, _, _, k in named if ts == task_set) == 100
+    assert "Superseded" not in alone.read_text()
+    gpu = {**old_records[0], "device": "cuda:0", "card": "NVIDIA H100 80GB HBM3", "finished_utc": "2030-01-01T00:00:00Z"}
+    path = tmp_path / "gpu.jsonl"
+    path.write_text(json.dumps(gpu) + "\n")
+    write_report([str(new), str(path)], str(both), figures=str(tmp_path / "f3"))
+    text = both.read_text()
+    assert "Superseded" not in text and "rmdesko [NVIDIA H100 80GB HBM3]" in text and "rmdesko [CPU]" in text

@@ -428,6 +428,47 @@ def _grid_order(name: str, records: list[dict]) -> list[dict]:
     return sorted(records, key=key)
 
 
+def _rerun_key(record: dict) -> tuple:
+    """What makes two records the same run: its id (scene, dynamics, parameters, task, run, seed)
+    on the same kind of machine with the same budget (a CPU run and a GPU run of one id are both
+    kept: they are rows of their own)."""
+    return (record["id"], _machine(record), record.get("samples"), record.get("horizon"), record.get("max_steps"))
+
+
+def _newest(records: list[dict]) -> tuple[list[dict], list[dict]]:
+    """A run recorded more than once (a row run again at a newer commit, in a file of its own) is
+    shown by its latest record (``finished_utc``); returns (kept, superseded), kept in input order."""
+    latest: dict[tuple, int] = {}
+    for i, r in enumerate(records):
+        key = _rerun_key(r)
+        j = latest.get(key)
+        if j is None or str(r.get("finished_utc", "")) >= str(records[j].get("finished_utc", "")):
+            latest[key] = i
+    keep = set(latest.values())
+    return [r for i, r in enumerate(records) if i in keep], [r for i, r in enumerate(records) if i not in keep]
+
+
+def _superseded_note(records: list[dict]) -> list[str]:
+    """What the tables above no longer show: earlier records of runs recorded again, per row and
+    commit, with their success, so a rerun's change is visible."""
+    if not records:
+        return []
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        commit = r.get("commit", "unknown")[:10] + ("+local changes" if r.get("dirty") else "")
+        groups[(r["dynamics"], _machine(r), r["task_set"], commit)].append(r)
+    parts = [
+        f"{dynamics} [{machine}], {task_set}, commit {commit}: {sum(bool(r['outcome']['success']) for r in group)}/"
+        f"{len(group)} successful, {sum(int(r['outcome'].get('uncertified_commands') or 0) for r in group)} uncertified"
+        for (dynamics, machine, task_set, commit), group in sorted(groups.items())
+    ]
+    return [
+        f"Superseded: {len(records)} earlier record(s) of runs recorded again later (the tables show each run's "
+        f"latest record): {'; '.join(parts)}.",
+        "",
+    ]
+
+
 def write_report(results: list[str], out: str, figures: str | None = None) -> list[str]:
     """Write the markdown report ``out`` (and its PNGs into ``figures``, default out's folder)
     from the results files; returns the figure paths. InputError for a missing or empty file."""
@@ -440,6 +481,9 @@ def write_report(results: list[str], out: str, figures: str | None = None) -> li
             raise InputError(f"{path}: no results in it")
         for r in found:
             records[r["experiment"]["name"]].append(r)
+    superseded: dict[str, list[dict]] = {}
+    for name in records:
+        records[name], superseded[name] = _newest(records[name])
     out_path = pathlib.Path(out)
     figures_dir = pathlib.Path(figures) if figures else out_path.parent
     command = "riskmppi experiment report " + " ".join(results) + f" --out {out}"
@@ -451,6 +495,7 @@ def write_report(results: list[str], out: str, figures: str | None = None) -> li
     made: list[str] = []
     for name, group in records.items():
         lines += _experiment_section(name, _grid_order(name, group), figures_dir, out_path.parent, made)
+        lines += _superseded_note(superseded[name])
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text("\n".join(lines).rstrip() + "\n")
     return made
