@@ -173,6 +173,56 @@ def test_a_goal_target_the_gate_cannot_hold_is_passed_over_for_one_it_can(scenes
             assert selector.holdable(a + t * (b - a)), t
 
 
+def test_where_every_candidate_is_rejected_the_arm_walks_toward_its_target_on_a_certified_step(scenes_dir):
+    """The task-3 wedge configuration above with the configuration recovery's target aimed at and
+    the plan's command rejected (no re-optimisation, no alternatives): instead of holding, the
+    selector takes a step straight toward the target in joint space (its expected motion parallel
+    to target - q_t, the fastest joint at most ``configuration_walk`` of its velocity limit),
+    certified: an independent check of the same command agrees and its hold set contains the
+    expected landing. With ``configuration_walk = 0`` the same state holds at the park."""
+    pytest.importorskip("planner.safety.certify")
+    import scenes
+    from planner.loop.closed_loop import ClosedLoop
+    from planner.loop.config import ClosedLoopConfig
+    from planner.loop.select import DecisionKind
+    from planner.mpc.mppi import MPPIConfig
+    from planner.timing import StageTimer
+
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    q_now = np.array([-0.6702, 1.4495, -0.9456, -1.2004, -1.7869, 2.0061, -0.2489])
+    goal = np.array([0.24606158, -0.79449641, 0.29663848])
+    select = SelectConfig(max_reoptimizations=0, alternatives=0)
+    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16), select=select), start=q_now, goal=goal)
+    selector, mppi = loop.selector, loop.mppi
+    state = torch.cat([torch.tensor(q_now, dtype=torch.float32), torch.zeros(7)])
+    limit, dt, mean = selector.velocity_limit, selector.model.dt, selector.model.noise_mean
+    rejected = None
+    for signs in np.random.default_rng(0).choice([-1.0, 1.0], size=(20, 7)):  # full-speed steps
+        command = torch.tensor(signs * limit, dtype=mppi.command.dtype)
+        if not selector.check_command(state, q_now, command, StageTimer())[0].certified:
+            rejected = command
+            break
+    assert rejected is not None
+    decisions = {}
+    for walk in (0.25, 0.0):
+        selector.config.configuration_walk = walk
+        selector.reset(q_now)
+        assert selector._aim_configuration(q_now)
+        target = selector.configuration.copy()
+        mppi.mean[0] = rejected
+        decisions[walk] = (selector.select(state, q_now), target, selector.walks)
+    held, _, walks = decisions[0.0]
+    assert held.kind is DecisionKind.HOLD and walks == 0
+    decision, target, walks = decisions[0.25]
+    assert decision.kind is DecisionKind.PLAN and decision.certified and walks == 1
+    step = dt * (decision.command.double().numpy() + mean)  # the expected motion of the walk
+    way = target - q_now
+    assert step @ way / (np.linalg.norm(step) * np.linalg.norm(way)) > 0.999
+    assert np.all(np.abs(step / dt) <= 0.25 * limit + 1e-6) and np.linalg.norm(step) > 0
+    again, hold = selector.check_command(state, q_now, decision.command, StageTimer())
+    assert again.certified and hold.contains(q_now + step)
+
+
 @pytest.mark.parametrize(
     "field, value, needle",
     [("configuration_weight", 0.0, "configuration_weight"), ("configuration_spread", float("nan"), "configuration_spread"),
@@ -181,6 +231,7 @@ def test_a_goal_target_the_gate_cannot_hold_is_passed_over_for_one_it_can(scenes
      ("configuration_steps", -1, "configuration_steps"), ("configuration_speed", 1.5, "configuration_speed"),
      ("configuration_vias", -1, "configuration_vias"), ("configuration_via_radius", 0.0, "configuration_via_radius"),
      ("configuration_hold_tries", -1, "configuration_hold_tries"), ("configuration_hold_points", 1.5, "configuration_hold_points"),
+     ("configuration_walk", 1.5, "configuration_walk"), ("configuration_walk", -0.1, "configuration_walk"),
      ("configuration_hold_limit", "a", "select.configuration_hold_limit = 'a': expected an integer"),
      ("stall_configuration", "yes", "select.stall_configuration = 'yes': expected true or false")],
 )  # fmt: skip

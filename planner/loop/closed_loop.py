@@ -371,6 +371,7 @@ class ClosedLoop:
             stalls=selector.stalls,
             waypoints=selector.waypoints,
             configurations=selector.configurations,
+            walks=selector.walks,
             stopped=stopped,
             stalled=bool(success_step is None and stopped is None and outcome["holds"] > 0),
             contact_buffer_growths=contact_growths,

@@ -52,7 +52,10 @@ ur5e_rebar at 9/10; without the hold limit it held its way into sphere_radius (0
 tasks). Since 2026-12-23 its targets must also pass the gate's hold certificate, at the target and
 at ``configuration_hold_points`` points of each straight way (``configuration_hold_tries``): the
 probes alone passed targets the gate could not hold near a goal at the edge of reach (franka_hearts'
-task 3); Table IV's N = 200 row on the CPU went 96/100 -> 99/100 on both task sets.
+task 3); Table IV's N = 200 row on the CPU went 96/100 -> 99/100 on both task sets. Where the
+gate then rejects every candidate on the way to such a target (MPPI's commands toward it cut the
+corner the hold points do not cover), ``configuration_walk`` tries a step straight toward it in
+joint space before holding, certified like any command (since 2026-12-23: task 3's last wedge).
 """
 
 from __future__ import annotations
@@ -218,6 +221,12 @@ class SelectConfig:
     configuration_speed: float = 0.5
     """``configuration``: the plan is warm-started toward the target at most this fraction of the
     velocity limits."""
+    configuration_walk: float = 0.25
+    """``configuration``: when every candidate is rejected while a joint target is aimed at, a step
+    straight toward it in joint space (its way is the one ``find_goal_path`` had the gate hold at
+    points) at this fraction of the velocity limits is tried before holding, and at a quarter of
+    it; certified like any command (the step and the park it lands in), it commits that park and
+    walks the arm along the way the gate holds, where MPPI's own commands were rejected (0: off)."""
     configuration_collision_scale: float = 0.1
     """``configuration``: the collision term's weight is multiplied by this while the target is aimed at
     (restored after): the target's joint path is clear at Delta_o, where the risk cost already counts."""
@@ -264,6 +273,7 @@ _REAL_RANGES = {
     "waypoint_radius": (0.0, np.inf, True, " [m]"), "waypoint_clearance": (0.0, np.inf, False, " [m]"),
     "configuration_weight": (0.0, np.inf, True, ""), "configuration_spread": (0.0, np.inf, True, ""),
     "configuration_via_radius": (0.0, np.inf, True, ""), "configuration_speed": (0.0, 1.0, True, ""),
+    "configuration_walk": (0.0, 1.0, False, ""),
     "stall_collision_scale": (0.0, 1.0, True, ""), "configuration_collision_scale": (0.0, 1.0, True, ""),
 }  # fmt: skip
 """SelectConfig's real fields: (low, high, low excluded, unit); high is included."""
@@ -345,6 +355,7 @@ class CommandSelector:
         self.waypoints = 0  # waypoints aimed at in this run
         self.configuration: np.ndarray | None = None  # the IK goal configuration aimed at, (nq,) [rad]
         self.configurations = 0  # IK goal configurations aimed at in this run
+        self.walks = 0  # certified steps straight toward the joint target where every candidate was rejected
         self._configuration_next: list[np.ndarray] = []  # the goal configuration after the via aimed at
         self._wedge_actions = 0  # ``alternate``: wedge actions taken in this run
         self._collision_scale_before = 1.0  # the collision weight to restore when the target ends
@@ -431,7 +442,7 @@ class CommandSelector:
         q_start = np.asarray(q_start, dtype=np.float64)
         self.hold_streak, self.tube_exits, self._subgoal_left, self.stalls = 0, 0, 0, 0
         self.retreats = 0
-        self.waypoints, self.configurations, self._wedge_actions = 0, 0, 0
+        self.waypoints, self.configurations, self._wedge_actions, self.walks = 0, 0, 0, 0
         self.parks.clear()
         self._progress.clear()
         self._end_subgoal()
@@ -515,7 +526,32 @@ class CommandSelector:
                 if verdict.certified:
                     return self._plan(alternative, verdict, hold, rejected, tube_exit)
                 rejected += 1
+        if cfg.configuration_walk > 0 and self.configuration is not None:
+            walks = self._walk_commands(q_now, self.configuration)
+            for walk, (verdict, hold) in zip(walks, self.check_commands(state, q_now, walks, timer)):
+                if verdict.certified:
+                    self.walks += 1
+                    return self._plan(walk, verdict, hold, rejected, tube_exit)
+                rejected += 1
         return self._hold(state, q_now, rejected, tube_exit, hold_reaches, timer)
+
+    def _walk_commands(self, q_now: np.ndarray, target: np.ndarray) -> list[torch.Tensor]:
+        """Commands (nq,) [rad/s] whose expected step goes straight toward target (nq,) [rad], the
+        fastest joint at ``configuration_walk`` (then a quarter of it) of its velocity limit (1
+        rad/s without limits), not past the target; the mean motion noise is taken off."""
+        cfg, dt, mean = self.config, self.model.dt, self.model.noise_mean
+        way = np.asarray(target, dtype=np.float64) - q_now
+        limit = np.ones_like(way) if self.velocity_limit is None else np.asarray(self.velocity_limit, np.float64)
+        like = self.mppi.command
+        commands = []
+        for fraction in (cfg.configuration_walk, cfg.configuration_walk / 4):
+            # the largest s <= 1 with |s way / dt| <= fraction * limit per joint (the direction kept)
+            s = min(1.0, float(np.min(fraction * limit * dt / np.maximum(np.abs(way), 1e-12))))
+            u = s * way / dt - mean
+            if self.velocity_limit is not None:
+                u = np.clip(u, -limit, limit)
+            commands.append(torch.as_tensor(u, dtype=like.dtype, device=like.device))
+        return commands
 
     def _alternatives(self, count: int) -> list[torch.Tensor]:
         """First commands of the ``count`` lowest-cost samples of the last iteration, skipping
