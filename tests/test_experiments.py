@@ -509,3 +509,25 @@ def test_a_row_run_again_is_reported_by_its_latest_records_and_the_earlier_ones_
     write_report([str(new), str(path)], str(both), figures=str(tmp_path / "f3"))
     text = both.read_text()
     assert "Superseded" not in text and "rmdesko [NVIDIA H100 80GB HBM3]" in text and "rmdesko [CPU]" in text
+
+
+def test_a_declared_commit_names_the_runs_and_a_stale_checkout_does_not_claim_local_changes(monkeypatch):
+    """``$RISKMPPI_COMMIT`` (a copy of the tree on a GPU machine, whose .git may be another
+    commit's) names the records' commit and leaves ``dirty`` unknown; unset, or equal to the
+    checkout's HEAD (``git rev-parse`` here), the checkout's commit and its status are used."""
+    import subprocess
+
+    from planner.experiments.spec import environment
+
+    done = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip("not a git checkout")
+    head = done.stdout.strip()
+    monkeypatch.delenv("RISKMPPI_COMMIT", raising=False)
+    plain = environment("cpu")
+    assert plain["commit"] == head and isinstance(plain["dirty"], bool)
+    monkeypatch.setenv("RISKMPPI_COMMIT", "0123456789abcdef0123456789abcdef01234567")
+    declared = environment("cpu")
+    assert declared["commit"] == "0123456789abcdef0123456789abcdef01234567" and declared["dirty"] is None
+    monkeypatch.setenv("RISKMPPI_COMMIT", head)
+    assert environment("cpu")["dirty"] == plain["dirty"]
