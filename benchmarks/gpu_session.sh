@@ -17,7 +17,10 @@
 # carry `git archive --format=tar.gz -o .devcarry/d/repo.tar.gz HEAD` in the fourth call and
 #     mkdir -p /tmp/repo && tar xzf .devcarry/d/repo.tar.gz -C /tmp/repo && cd /tmp/repo &&
 #     echo HASH > COMMIT && export PYTHONPATH=/tmp/site:/tmp/repo && bash benchmarks/gpu_session.sh quick
-# (HASH: `git rev-parse HEAD` here; the results then carry it as their commit)
+# (HASH: `git rev-parse HEAD` here; the results then carry it as their commit). Where the tarball
+# does not fit beside the tree in one call's carry, a clean working tree is that commit: copy it
+#     mkdir -p /tmp/repo && tar cf - --exclude=./.devcarry --exclude=./.git . | tar xf - -C /tmp/repo
+# and export RISKMPPI_COMMIT=HASH (it names the commit over any .git the machine's copy holds)
 set -uo pipefail
 part=${1:?part: quick | speed | gate | gate2 | rollouts | fast | tasks | table2 | units}
 out=${OUT:-gpu-logs}
