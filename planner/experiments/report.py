@@ -19,6 +19,11 @@ task set. Columns (means over runs unless said; "successful" = reached the goal 
     audit max / mean   Monte Carlo collision frequency of the executed path over obstacle draws
     Hz                 replanning rate, mean over runs
 
+A run recorded more than once (a row run again at a newer commit, kept in a file of its own and
+given to the report beside the old one) is shown by its latest record (``finished_utc``); a line
+under the section names the superseded records per row and commit with their success. The same
+run id on another kind of machine (CPU against a GPU) or with another budget is a row of its own.
+
 ``holds``, ``uncertified_commands``, ``tube_exits`` and ``stalled`` are read with ``.get``:
 records from before the closed loop reported them show "n/a". "-": no successful run to average.
 """
