@@ -519,21 +519,27 @@ class CommandSelector:
             timer.add("optimize", t0, self.device)
             candidate = mppi.command
         if cfg.alternatives > 0:
-            alternatives = self._alternatives(cfg.alternatives)
-            for alternative, (verdict, hold) in zip(
-                alternatives, self.check_commands(state, q_now, alternatives, timer)
-            ):
-                if verdict.certified:
-                    return self._plan(alternative, verdict, hold, rejected, tube_exit)
-                rejected += 1
+            found, tried = self._first_certified(state, q_now, self._alternatives(cfg.alternatives), timer)
+            if found is not None:
+                return self._plan(*found, rejected + tried, tube_exit)
+            rejected += tried
         if cfg.configuration_walk > 0 and self.configuration is not None:
-            walks = self._walk_commands(q_now, self.configuration)
-            for walk, (verdict, hold) in zip(walks, self.check_commands(state, q_now, walks, timer)):
-                if verdict.certified:
-                    self.walks += 1
-                    return self._plan(walk, verdict, hold, rejected, tube_exit)
-                rejected += 1
+            found, tried = self._first_certified(state, q_now, self._walk_commands(q_now, self.configuration), timer)
+            if found is not None:
+                self.walks += 1
+                return self._plan(*found, rejected + tried, tube_exit)
+            rejected += tried
         return self._hold(state, q_now, rejected, tube_exit, hold_reaches, timer)
+
+    def _first_certified(self, state, q_now: np.ndarray, commands: list[torch.Tensor], timer: StageTimer):
+        """((command, verdict, hold set) of the first certified of ``commands``, or None; how many
+        were rejected before it), one ``check_commands`` batch."""
+        rejected = 0
+        for command, (verdict, hold) in zip(commands, self.check_commands(state, q_now, commands, timer)):
+            if verdict.certified:
+                return (command, verdict, hold), rejected
+            rejected += 1
+        return None, rejected
 
     def _walk_commands(self, q_now: np.ndarray, target: np.ndarray) -> list[torch.Tensor]:
         """Commands (nq,) [rad/s] whose expected step goes straight toward target (nq,) [rad], the
@@ -643,10 +649,7 @@ class CommandSelector:
         like = self.mppi.command
         commands = [torch.as_tensor(hold_command(q_now, park, dt, mean, self.velocity_limit)[0], dtype=like.dtype,
                                     device=like.device) for park in targets]  # fmt: skip
-        for command, (verdict, hold) in zip(commands, self.check_commands(state, q_now, commands, timer)):
-            if verdict.certified:
-                return command, verdict, hold
-        return None
+        return self._first_certified(state, q_now, commands, timer)[0]
 
     # -- leaving a wedge -------------------------------------------------------------------------
     def begin_step(self) -> None:
