@@ -138,6 +138,25 @@ table2)
   # on by default there: lower JOBS if this nears the card's total)
   nvidia-smi --query-gpu=memory.used,memory.total --format=csv,noheader,nounits -l 20 >"$results/gpu-memory.log" 2>&1 &
   watcher=$!
+  # MPS=1: the shards share the GPU through an MPS daemon (started here, stopped at the end; it
+  # changes no setting of the card). Without it the processes are time-sliced: their kernels never
+  # run at once, and the Newton rollout's small kernels (one thread per world) then queue behind
+  # every other process's: 5 Newton shards took 1.6-2.6 s to optimize a step, one process 0.27 s a rollout
+  # (docs/benchmarks.md). Where the daemon is not there or does not start, the shards run without.
+  mps=0
+  if [ "${MPS:-0}" = 1 ]; then
+    export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log
+    mkdir -p "$CUDA_MPS_PIPE_DIRECTORY" "$CUDA_MPS_LOG_DIRECTORY"
+    if command -v nvidia-cuda-mps-control >/dev/null && nvidia-cuda-mps-control -d && sleep 1 &&
+      $py -c "import torch; torch.zeros(1, device='cuda')" >/dev/null 2>&1; then
+      mps=1
+      echo "MPS daemon started"
+    else
+      echo "MPS=1: no MPS daemon here (nvidia-cuda-mps-control missing or failed); the shards run time-sliced"
+      echo quit | nvidia-cuda-mps-control >/dev/null 2>&1
+      unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY
+    fi
+  fi
   shards=()
   for ((i = 0; i < jobs; i++)); do
     OMP_NUM_THREADS=1 timeout "${TABLE_LIMIT:-540}" $py -m planner.cli experiment "experiments/specs/$spec.toml" \
@@ -147,6 +166,7 @@ table2)
   done
   wait "${shards[@]}"
   kill "$watcher" 2>/dev/null
+  if [ "$mps" = 1 ]; then echo quit | nvidia-cuda-mps-control && echo "MPS daemon stopped"; fi
   echo "GPU memory, most used [MiB]: $(sort -t, -k1 -n "$results/gpu-memory.log" | tail -1)"
   echo "after $SECONDS s: $(cat "$results"/*.jsonl 2>/dev/null | wc -l) runs in $results"
   tail -qn 1 "$results"/*.log

@@ -3,10 +3,10 @@
     python benchmarks/rollout.py [--device cpu|cuda] [--samples 1000] [--horizon 15] [--repeat 20]
                                  [--threads T] [--weights-dir rmdesko/weights]
 
-One row per backend: the integrator, Newton (``--newton``: exact Featherstone, its mass matrix
-formed every substep, launched directly; the rollout's default, formed once per control step,
-launched directly, with Warp's tile API (``tile_gemm``) and, on CUDA, replayed as one captured
-graph; planner/dynamics/newton.py) and each shipped learned model (``panda_<model>.pt``), timed
+One row per backend: the integrator, Newton (``--newton``: the rollout's default, 4 substeps with
+the mass matrix formed once per control step, launched directly, on CUDA replayed as one captured
+graph, and with Warp's tile API (``tile_gemm``); then 10 substeps, and exact Featherstone at 10
+substeps, its mass matrix formed every substep; planner/dynamics/newton.py) and each shipped learned model (``panda_<model>.pt``), timed
 through the planner's Rollout interface (mean prediction plus, for RM-DeSKO models, the spread),
 median and min of ``repeat`` calls after 3 warm-up calls, with CUDA synchronised around each.
 """
@@ -32,7 +32,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=20)
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--weights-dir", default=str(ROOT / "rmdesko" / "weights"))
-    parser.add_argument("--newton", action="store_true", help="also time the Newton rollout (exact, direct, graph)")
+    parser.add_argument("--newton", action="store_true", help="also time the Newton rollout (default, graph, tile gemm, 10 substeps, exact)")
     args = parser.parse_args()
 
     import torch
@@ -57,11 +57,15 @@ def main() -> None:
 
         panda = load_robot("panda")
         options = dict(sample_count=n, horizon=h, device=device)
-        backends["newton (exact, direct)"] = NewtonRollout(panda, 0.02, graph=False, mass_matrix_interval=1, **options)
+        # the default first (4 substeps, the mass matrix once per step), exact Featherstone at 10 last
         backends["newton (direct)"] = NewtonRollout(panda, 0.02, graph=False, **options)
-        backends["newton (tile gemm, direct)"] = NewtonRollout(panda, 0.02, graph=False, tile_gemm=True, **options)
         if device.startswith("cuda"):
             backends["newton (graph)"] = NewtonRollout(panda, 0.02, **options)
+        backends["newton (tile gemm, direct)"] = NewtonRollout(panda, 0.02, graph=False, tile_gemm=True, **options)
+        backends["newton (10 substeps, direct)"] = NewtonRollout(panda, 0.02, graph=False, substeps=10, **options)
+        backends["newton (exact, 10 substeps, direct)"] = NewtonRollout(
+            panda, 0.02, graph=False, substeps=10, mass_matrix_interval=1, **options
+        )
     for name in LEARNED_MODELS:
         path = pathlib.Path(args.weights_dir) / f"panda_{name}.pt"
         if path.is_file():

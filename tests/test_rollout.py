@@ -82,26 +82,32 @@ def test_newton_rollout_tracks_the_commands():
 
 
 def test_newton_rollout_mass_matrix_once_per_step_is_close_to_exact_featherstone(rng):
-    """The rollout forms Featherstone's mass matrix once per control step (not every substep):
-    against exact Featherstone (every substep) on random commands the joints stay within 0.02 rad
-    over 15 steps, far inside both models' distance to the commanded motion; an interval that
-    does not divide the substeps is refused."""
+    """The rollout forms Featherstone's mass matrix once per control step (not every substep) and
+    integrates at the newton simulator's 4 substeps (not 10): against exact Featherstone at 10
+    substeps, on random commands over 15 steps, the joints stay within 0.002 rad with the matrix
+    once per step at 10 substeps and within 0.02 rad at the default 4 (measured 1.5e-4 and 4.5e-3),
+    far inside both models' distance to the commanded motion (0.05 rad: the servo's lag); an
+    interval that does not divide the substeps is refused."""
     from planner.dynamics.newton import NewtonRollout
     from planner.errors import InputError
     from scenes.robots import load_robot
 
     robot = load_robot("panda")
     fast = NewtonRollout(robot, 0.02, sample_count=6, horizon=15)
-    exact = NewtonRollout(robot, 0.02, sample_count=6, horizon=15, mass_matrix_interval=1)
-    assert fast.arm.mass_matrix_interval == 10 and exact.arm.mass_matrix_interval == 1
+    ten = NewtonRollout(robot, 0.02, sample_count=6, horizon=15, substeps=10)
+    exact = NewtonRollout(robot, 0.02, sample_count=6, horizon=15, substeps=10, mass_matrix_interval=1)
+    assert (fast.arm.substeps, fast.arm.mass_matrix_interval) == (4, 4)
+    assert ten.arm.mass_matrix_interval == 10 and exact.arm.mass_matrix_interval == 1
     q0 = torch.tensor([0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398], dtype=torch.float32)
     state = torch.cat([q0, torch.zeros(7)])
     controls = torch.as_tensor(rng.normal(0, 0.5, (6, 15, 7)), dtype=torch.float32)
-    one, two = fast(state, controls).clone(), exact(state, controls).clone()
+    one, two, reference = fast(state, controls).clone(), ten(state, controls).clone(), exact(state, controls).clone()
     commanded = IntegratorRollout(7, 0.02, sample_count=6, horizon=15)(state, controls)
-    gap = (one[..., :7] - two[..., :7]).abs().max().item()
-    assert gap < 0.02
-    assert gap < 0.2 * (two[..., :7] - commanded[..., :7]).abs().max().item()
+    lag = (reference[..., :7] - commanded[..., :7]).abs().max().item()
+    assert lag > 0.02  # the servo's lag: what the tolerances below are measured against
+    assert (two[..., :7] - reference[..., :7]).abs().max().item() < min(0.002, 0.05 * lag)
+    assert (one[..., :7] - reference[..., :7]).abs().max().item() < min(0.02, 0.3 * lag)
+    assert torch.isfinite(one).all()
     with pytest.raises(InputError, match="mass_matrix_interval must divide substeps"):
         NewtonRollout(robot, 0.02, sample_count=2, horizon=2, mass_matrix_interval=3)
 

@@ -4,23 +4,25 @@ The paper's baseline (MPPI with IsaacGym rollouts): nominal physics, no knowledg
 noise. Every call resets the N worlds to x_t and steps them H times with U[:, h]; X[:, h] is the
 state after step h (planner/dynamics/rollout.py's convention). See planner/dynamics/newton_arm.py for the servo.
 
-One call is H x substeps Featherstone steps: 3,167 Warp launches at H = 15 and 10 substeps. On
-CUDA their launch cost, not the arithmetic, is the rollout's time, and with several processes on
-one GPU (an experiment's shards) the launches of all of them queue for it: 14 Table II shards
-finished no Newton run in 13 minutes (docs/benchmarks.md). So on CUDA the call is captured once
-as a CUDA graph (``graph=True``) and replayed: x_t and U are copied into fixed buffers first, and
-the graph reads those (the third call captures, the first two run directly, loading the kernels).
+One call is H x substeps Featherstone steps, 15 Warp launches each (Newton's solver, the servo's
+targets) and 7 more per control step (the mass matrix): 1,007 launches at H = 15 and the default
+4 substeps (h = 5 ms at dt = 0.02 s, the ``newton`` simulator's own substeps:
+planner/dynamics/simulation.py), 2,357 at 10, 3,167 exact at 10. On CUDA
+the call is captured once as a CUDA graph (``graph=True``) and replayed: x_t and U are copied into
+fixed buffers first, and the graph reads those (the third call captures, the first two run
+directly, loading the kernels). A capture that fails falls back to direct launches for good.
 
-The graph does not make it faster (on an H100 at N = 1000, H = 15: 1,931 ms a call against 1,941
-launched directly, docs/benchmarks.md): the time is Featherstone's arithmetic, most of it forming
-the joint-space mass matrix (``eval_dense_gemm_batched``, one thread per world) at every substep.
-So the rollout forms it once per control step (``mass_matrix_interval = substeps``; at most 2 ms
-old over the 10 substeps of a 0.02 s step): on the CPU a call is 4.8x faster, and the joints differ
-from exact Featherstone's by 1.4e-4 rad after 15 steps of N(0, 0.5) commands, against 0.05 rad
-between exact Featherstone and the commanded motion (docs/benchmarks.md; tests/test_rollout.py
-pins < 0.02 rad and < 0.2 of that gap). ``mass_matrix_interval=1`` is exact
-Featherstone. Each call runs H x substeps solver steps, so the update falls on every step's first
-substep (also in the captured graph, which replays the choice made at capture).
+Exact Featherstone forms the joint-space mass matrix (``eval_dense_gemm_batched``, one thread per
+world) at every substep, 78 % of a call on the CPU; on an H100 at N = 1000, H = 15 and 10 substeps
+a call took 1,942 ms exact and 269 ms with the matrix formed once per control step, which the
+rollout does (``mass_matrix_interval = substeps``; Newton's ``update_mass_matrix_interval``;
+``mass_matrix_interval=1`` is exact Featherstone; the update falls on every step's first substep,
+also in the captured graph). Every remaining kernel runs once per substep, so a call's time, on
+either device, is proportional to the substeps: the rollout takes the simulator's 4, not 10
+(docs/benchmarks.md). Against exact Featherstone at 10 substeps, on N(0, 0.5) commands over 15
+steps, the joints differ by 1.5e-4 rad (10 substeps, matrix once per step) and 4.5e-3 rad (4
+substeps), against 0.05 rad between exact Featherstone and the commanded motion (the servo's lag,
+the model error a Newton rollout is there to show); tests/test_rollout.py pins both.
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ class NewtonRollout:
         sample_count: int,
         horizon: int,
         device: str = "cpu",
-        substeps: int = 10,
+        substeps: int = 4,
         graph: bool = True,
         mass_matrix_interval: int | None = None,
         tile_gemm: bool = False,
