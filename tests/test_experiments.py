@@ -402,6 +402,48 @@ def test_a_record_of_another_task_list_is_rerun_not_skipped(serial_results, tmp_
     assert "3 already in" in out and "(1 of another task list, rerun), 1 to run" in out
 
 
+def test_another_experiments_records_of_the_same_runs_are_reused_not_rerun(serial_results, tmp_path, capsys):
+    """--reuse OTHER.jsonl: where another spec's grid holds the same run (same id: scene, dynamics,
+    parameters, task and seed; and the same task), its record is copied into this experiment's
+    results as this experiment's, marked ``reused_from``; of two records of one run the newest is
+    taken, one of another task is not reused, --dry-run writes nothing, a missing file is refused;
+    the report says which runs are reused."""
+    spec, results, _ = serial_results
+    other = _spec(tmp_path, TINY.replace('name = "tiny"', 'name = "other"').replace("[24, 32]", "[32, 40]"), "other.toml")
+    records = read_results(results)
+    shared = [r for r in records if r["parameters"]["samples"] == 32]
+    assert len(shared) == 2
+    newer = tmp_path / "newer.jsonl"  # the scene task run again later (an invented later record)
+    again = {**shared[0], "finished_utc": "2999-01-01T00:00:00Z", "commit": "later"}
+    moved = {**shared[1], "start": [v + 0.1 for v in shared[1]["start"]]}  # another task: not the run
+    newer.write_text(json.dumps(again) + "\n" + json.dumps(moved) + "\n")
+    mine = tmp_path / "other.jsonl"
+    argv = ["experiment", str(other), "--serial", "--results", str(mine), "--reuse", str(results), "--reuse", str(newer)]
+    capsys.readouterr()
+    assert main([*argv, "--dry-run"]) == 0
+    assert "0 already in" in (out := capsys.readouterr().out) and "2 to reuse from" in out and "2 to run" in out
+    assert not mine.exists()
+    assert main([*argv, "--reuse-only"]) == 0  # copies the two, runs neither of samples = 40
+    assert "2 reused from" in capsys.readouterr().out
+    copies = {r["id"]: r for r in read_results(mine)}
+    assert sorted(copies) == sorted(r["id"] for r in shared)
+    for r in shared:
+        copy = copies[r["id"]]
+        assert copy["experiment"]["name"] == "other" and copy["reused_from"]["experiment"] == "tiny"
+        assert copy["outcome"] == r["outcome"] and copy["start"] == r["start"]
+    assert copies[shared[0]["id"]]["commit"] == "later" and copies[shared[0]["id"]]["reused_from"]["file"] == str(newer)
+    assert copies[shared[1]["id"]]["commit"] == shared[1]["commit"]  # the moved record was not taken
+    assert main([*argv, "--where", "samples=32"]) == 0 and "2 already in" in capsys.readouterr().out
+    assert len(read_results(mine)) == 2  # a rerun neither runs nor copies them again
+    assert main([*argv, "--reuse", str(tmp_path / "none.jsonl"), "--dry-run"]) == 2
+    assert "--reuse" in capsys.readouterr().err
+    assert main(["experiment", str(other), "--serial", "--results", str(mine), "--reuse-only"]) == 2
+    assert "--reuse-only needs --reuse" in capsys.readouterr().err
+    out = tmp_path / "report.md"
+    write_report([str(mine)], str(out))
+    assert "Reused runs" in (text := out.read_text()) and "2 integrator (32) from `tiny`" in text
+
+
 def test_report_rows_follow_the_grid_not_the_finish_order(tmp_path):
     """A Ray sweep appends runs as its workers finish: the report of the shipped Table III results
     with the lines shuffled (in a folder of the same name) equals the report of the file as

@@ -3,7 +3,8 @@
     riskmppi experiment experiments/specs/table2.toml [--results FILE.jsonl] [--device D]
                         [--serial | --address ADDR] [--workers K] [--cpus C] [--gpus-per-run F]
                         [--threads T] [--dynamics A,B] [--task-sets S,T] [--where NAME=VALUE ...]
-                        [--runs R] [--limit K] [--shard I/N] [--skip DONE.jsonl ...] [--dry-run]
+                        [--runs R] [--limit K] [--shard I/N] [--skip DONE.jsonl ...]
+                        [--reuse OTHER.jsonl ... [--reuse-only]] [--dry-run]
     riskmppi experiment report RESULTS.jsonl... [--out docs/experiments.md] [--figures docs]
 
 Runs append to ``--results`` (default ``experiments/results/<spec name>.jsonl``) as they finish;
@@ -17,7 +18,9 @@ package they run serially, with the same results.
 ``--shard I/N`` runs the I-th of N interleaved parts of the grid (runs whose position in the grid
 is I mod N), for N processes on one machine without Ray, each with its own ``--results``;
 ``--skip`` names more results files whose runs count as done (e.g. the committed one, while the
-shards write elsewhere). ``report`` writes the markdown report and its figures from any number
+shards write elsewhere). ``--reuse OTHER.jsonl`` copies another experiment's records of runs of
+this grid (the same id and task: the same closed-loop run, e.g. Table III's N(0.2, 0.2) row is
+Table II's RM-DeSKO row) into ``--results``, marked ``reused_from``, instead of running them again (``--reuse-only``: and run nothing else). ``report`` writes the markdown report and its figures from any number
 of results files.
 Exit status: 0 when every run finished, 1 if some run raised (the others are kept), 2 for bad input.
 """
@@ -73,6 +76,14 @@ def add_arguments(parser) -> None:
         "--skip", action="append", default=[], metavar="DONE.jsonl",
         help="a results file whose runs count as done too (repeatable)",
     )  # fmt: skip
+    parser.add_argument(
+        "--reuse", action="append", default=[], metavar="OTHER.jsonl",
+        help="another experiment's results file: its records of runs of this grid (same id and task) are "
+        "copied into --results as this experiment's (repeatable)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--reuse-only", action="store_true", help="copy what --reuse finds and run nothing else"
+    )
     parser.add_argument(
         "--dry-run", action="store_true", help="list the grid and what is pending; run nothing"
     )
@@ -176,11 +187,14 @@ def _experiment(args) -> int:
         make_tasks,
         pending_runs,
         read_results,
+        reused_records,
     )
 
     spec = load_spec(args.target[0])
     if args.address and args.serial:
         raise InputError("--address and --serial exclude each other")
+    if args.reuse_only and not args.reuse:
+        raise InputError("--reuse-only needs --reuse OTHER.jsonl")
     device = _resolve_device(args.device or spec.device, args.address)
     results = pathlib.Path(args.results or pathlib.Path("experiments") / "results" / f"{spec.name}.jsonl")
     scene = scenes.load(spec.scene_path)
@@ -219,9 +233,19 @@ def _experiment(args) -> int:
     # a record of the same id but another task (a task list drawn before the starts' hold check)
     # is not a finished run: it is rerun
     pending = pending_runs(grid, records)
+    for path in args.reuse:
+        if not pathlib.Path(path).is_file():
+            raise InputError(f"--reuse {path}: no such results file")
+    copies = reused_records(pending, {str(path): read_results(path) for path in args.reuse}, spec)
+    if not args.dry_run:
+        for record in copies:
+            append_result(results, record)
+    records += copies
+    pending = pending_runs(pending, copies)
+    reused = len(copies)
     finished = {r["id"] for r in records}
     stale = sum(r["id"] in finished for r in pending)
-    already = len(grid) - len(pending)
+    already = len(grid) - len(pending) - reused
     if args.limit:
         pending = pending[: args.limit]
     use_ray = not args.serial and ray_available()
@@ -230,10 +254,11 @@ def _experiment(args) -> int:
     mode = "ray" + (f" at {args.address}" if args.address else " (local)") if use_ray else "serial"
     where = ", ".join(map(str, [results, *args.skip]))
     part = f" (part {args.shard[0]} of {args.shard[1]})" if args.shard else ""
+    shared = f", {reused} {'to reuse' if args.dry_run else 'reused'} from {', '.join(args.reuse)}" if args.reuse else ""
     print(f"{len(grid)} runs in the grid{part}, {already} already in "
-          f"{where}{f' ({stale} of another task list, rerun)' if stale else ''}, {len(pending)} to run ({mode}"
+          f"{where}{f' ({stale} of another task list, rerun)' if stale else ''}{shared}, {len(pending)} to run ({mode}"
           f"{'' if use_ray or args.serial else '; ray is not installed'})", flush=True)  # fmt: skip
-    if args.dry_run or not pending:
+    if args.dry_run or args.reuse_only or not pending:
         return 0
     varied = tuple(k for k, values in spec.parameters.items() if len(values) > 1)
     progress = Progress(len(pending), shown=varied)

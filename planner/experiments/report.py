@@ -217,6 +217,22 @@ def _base(dynamics: str) -> str:
     return dynamics.split(" [", 1)[0]
 
 
+def _reused_note(records: list[dict]) -> str:
+    """Which runs are another experiment's records (``--reuse``: the same closed-loop run)."""
+    counts: dict[tuple, int] = defaultdict(int)
+    for r in records:
+        origin = r.get("reused_from")
+        if origin:
+            counts[(origin.get("experiment", "?"), _display(r["parameters"].get(r["experiment"].get("sweep") or "", "")),
+                    r["dynamics"])] += 1  # fmt: skip
+    if not counts:
+        return ""
+    parts = [f"{n} {dynamics}" + (f" ({value})" if value else "") + f" from `{experiment}`"
+             for (experiment, value, dynamics), n in sorted(counts.items())]  # fmt: skip
+    return ("Reused runs (the same scene, dynamics, parameters, task and seed as another experiment's, so "
+            f"the same closed-loop run, recorded once; `--reuse`): {'; '.join(parts)}.")  # fmt: skip
+
+
 def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Path, link_dir: pathlib.Path,
                         figures: list[str]) -> list[str]:  # fmt: skip
     if len({_machine(r) for r in records}) > 1:  # rows of different machines are told apart
@@ -235,6 +251,9 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
     )
     if table != "none":
         lines.append(f"Paper column: the paper's {TABLE_NAMES.get(table, table)} as success / TTG / length.")
+    reused = _reused_note(records)
+    if reused:
+        lines.append(reused)
     lines.append("")
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:

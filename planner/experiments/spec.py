@@ -59,6 +59,7 @@ __all__ = [
     "read_results",
     "append_result",
     "pending_runs",
+    "reused_records",
     "environment",
     "TASK_SETS",
     "DYNAMICS",
@@ -484,6 +485,36 @@ def pending_runs(runs: Iterable[dict], records: Iterable[dict]) -> list[dict]:
     and the same task."""
     done = {r["id"]: r for r in records}
     return [r for r in runs if r["id"] not in done or not same_task(done[r["id"]], r)]
+
+
+def reused_records(runs: Iterable[dict], sources: dict[str, list[dict]], spec: ExperimentSpec) -> list[dict]:
+    """Records of other experiments that ran runs of this grid, as this experiment's records.
+
+    sources: results file -> its records (``read_results``). A run is defined by its id (scene,
+    dynamics, parameters, task set and seed, task, run, seed) and its task (start and goal): where
+    one of ``runs`` has a record with both, that record is the same closed-loop run (Table III's
+    N(0.2, 0.2) row, Table IV's N = 1000 and Table V's (10, 0.1) rows are Table II's runs). The
+    copy carries this spec's header and ``reused_from`` (the other experiment's name and its file);
+    of several records of one run (a row run again at a newer commit, in any of the files) the
+    newest is taken. Error records are never reused."""
+    wanted = {run["id"]: run for run in runs}
+    newest: dict[str, tuple[dict, str]] = {}
+    for source, records in sources.items():
+        for record in records:
+            run = wanted.get(record.get("id"))
+            if run is None or "outcome" not in record or "error" in record or not same_task(record, run):
+                continue
+            held = newest.get(run["id"])
+            if held is None or str(record.get("finished_utc", "")) >= str(held[0].get("finished_utc", "")):
+                newest[run["id"]] = (record, source)
+    copies = []
+    for run in runs:
+        if run["id"] in newest:
+            record, source = newest[run["id"]]
+            origin = record.get("experiment", {}).get("name", "unknown")
+            reused_from = {"experiment": origin, "file": source}
+            copies.append({**record, "experiment": spec.header(), "reused_from": reused_from})
+    return copies
 
 
 def _plain(value):
