@@ -72,6 +72,7 @@ def _fake_tasks(spec, count: int) -> dict:
         (TINY.replace('device = "cpu"', 'device = "tpu"'), "device 'tpu'"),
         (TINY.replace("[tasks]", "[tasks"), "not valid TOML"),
         (TINY.replace('scene = "scenes/sphere_radius.usda"', ""), "missing 'scene'"),
+        (TINY.replace("runs = 1", 'runs = 1\nreuse = "table2.jsonl"'), "reuse: expected a list of results files"),
     ],
 )
 def test_bad_specs_are_refused_naming_the_file_and_key(tmp_path, text, fragment):
@@ -439,6 +440,10 @@ def test_another_experiments_records_of_the_same_runs_are_reused_not_rerun(seria
     assert "--reuse" in capsys.readouterr().err
     assert main(["experiment", str(other), "--serial", "--results", str(mine), "--reuse-only"]) == 2
     assert "--reuse-only needs --reuse" in capsys.readouterr().err
+    declared = _spec(tmp_path, other.read_text().replace("runs = 1", f"runs = 1\nreuse = ['{results}', 'gone.jsonl']"),
+                     "declared.toml")  # the spec's own reuse list (a missing file is passed over)
+    assert main(["experiment", str(declared), "--serial", "--results", str(tmp_path / "d.jsonl"), "--dry-run"]) == 0
+    assert f"2 to reuse from {results}, 2 to run" in capsys.readouterr().out
     out = tmp_path / "report.md"
     write_report([str(mine)], str(out))
     assert "Reused runs" in (text := out.read_text()) and "2 integrator (32) from `tiny`" in text

@@ -176,6 +176,14 @@ def _resolve_device(name: str, address: str | None) -> str:
     return resolve_device(name)
 
 
+def _shown(path: pathlib.Path) -> str:
+    """A path as the user would write it: relative to the working folder where it is inside it."""
+    try:
+        return str(path.resolve().relative_to(pathlib.Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def _experiment(args) -> int:
     import scenes
     from planner.experiments.pool import Progress, ray_available, run_ray, run_serial
@@ -193,8 +201,8 @@ def _experiment(args) -> int:
     spec = load_spec(args.target[0])
     if args.address and args.serial:
         raise InputError("--address and --serial exclude each other")
-    if args.reuse_only and not args.reuse:
-        raise InputError("--reuse-only needs --reuse OTHER.jsonl")
+    if args.reuse_only and not args.reuse and not spec.reuse:
+        raise InputError("--reuse-only needs --reuse OTHER.jsonl (or the spec's reuse)")
     device = _resolve_device(args.device or spec.device, args.address)
     results = pathlib.Path(args.results or pathlib.Path("experiments") / "results" / f"{spec.name}.jsonl")
     scene = scenes.load(spec.scene_path)
@@ -236,7 +244,8 @@ def _experiment(args) -> int:
     for path in args.reuse:
         if not pathlib.Path(path).is_file():
             raise InputError(f"--reuse {path}: no such results file")
-    copies = reused_records(pending, {str(path): read_results(path) for path in args.reuse}, spec)
+    sources = [*args.reuse, *(_shown(p) for p in spec.reuse_paths())]
+    copies = reused_records(pending, {str(path): read_results(path) for path in sources}, spec)
     if not args.dry_run:
         for record in copies:
             append_result(results, record)
@@ -254,7 +263,7 @@ def _experiment(args) -> int:
     mode = "ray" + (f" at {args.address}" if args.address else " (local)") if use_ray else "serial"
     where = ", ".join(map(str, [results, *args.skip]))
     part = f" (part {args.shard[0]} of {args.shard[1]})" if args.shard else ""
-    shared = f", {reused} {'to reuse' if args.dry_run else 'reused'} from {', '.join(args.reuse)}" if args.reuse else ""
+    shared = f", {reused} {'to reuse' if args.dry_run else 'reused'} from {', '.join(sources)}" if sources else ""
     print(f"{len(grid)} runs in the grid{part}, {already} already in "
           f"{where}{f' ({stale} of another task list, rerun)' if stale else ''}{shared}, {len(pending)} to run ({mode}"
           f"{'' if use_ray or args.serial else '; ray is not installed'})", flush=True)  # fmt: skip

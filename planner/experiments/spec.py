@@ -23,6 +23,10 @@ Parameters (each a value or a list of values; the grid is their product; missing
 Each value fills its ClosedLoopConfig field (``PARAMETER_FIELDS``: samples -> mppi.sample_count,
 cost_weights -> costs.alpha_p / alpha_o, ...) and is checked there (planner/loop/config.py).
 
+``reuse = ["experiments/results/table2.jsonl", ...]``: other experiments' results files whose records
+of this grid's runs (the same id and task: the same closed-loop run) are copied in instead of run
+again (``reused_records``; the command's ``--reuse`` adds more).
+
 Results: one JSON object per line, appended (and flushed) as each run finishes; a rerun reads
 the file and skips the runs already in it (matched by ``id``, a hash of everything that defines
 the run, and by the task's start and goal the record carries: a record of another task list is
@@ -74,7 +78,7 @@ PARAMETERS = ("samples", "horizon", "motion_noise", "delta", "cost_weights", "ma
 #: outcome fields that measure the machine, not the run: they differ between executions
 TIMING_FIELDS = ("wall_time_s", "replan_hz", "stage_ms")
 _TOP_KEYS = {"name", "title", "label", "table", "sweep", "scene", "device", "dynamics", "runs", "seed",
-             "tasks", "parameters", "resources"}  # fmt: skip
+             "tasks", "parameters", "resources", "reuse"}  # fmt: skip
 _TASK_KEYS = {"sets", "count", "seed"}
 _RESOURCE_KEYS = {"gpus_per_run", "cpus_per_run"}
 
@@ -105,7 +109,20 @@ class ExperimentSpec:
     gpus_per_run: float = 1.0
     """Share of a GPU one run takes on Ray (fractional: several runs share a card)."""
     cpus_per_run: float = 1.0
+    reuse: tuple[str, ...] = ()
+    """Other experiments' results files whose records of this grid's runs are copied in, not rerun
+    (``reused_records``; paths against the working folder, then the repository)."""
     source: str = ""
+
+    def reuse_paths(self) -> list[pathlib.Path]:
+        """The ``reuse`` files that exist (a fresh clone has the committed ones)."""
+        found = []
+        for name in self.reuse:
+            for base in (pathlib.Path.cwd(), ROOT):
+                if (base / name).is_file():
+                    found.append(base / name)
+                    break
+        return found
 
     @property
     def scene_path(self) -> pathlib.Path:
@@ -270,6 +287,9 @@ def load_spec(path: str | os.PathLike) -> ExperimentSpec:
     for key in ("name", "title", "label", "device"):
         if key in doc and not isinstance(doc[key], str):
             raise _fail(source, f"{key}: expected a string")
+    reuse = doc.get("reuse", [])
+    if not isinstance(reuse, list) or not all(isinstance(v, str) and v.strip() for v in reuse):
+        raise _fail(source, f"reuse: expected a list of results files, got {reuse!r}")
     device = doc.get("device", "auto").strip().lower()
     if not (device in ("auto", "cpu", "cuda") or device.startswith("cuda:")):
         raise _fail(source, f"device {device!r}: expected auto, cpu, cuda or cuda:N")
@@ -294,6 +314,7 @@ def load_spec(path: str | os.PathLike) -> ExperimentSpec:
         cpus_per_run=check_real(
             "resources.cpus_per_run", resources.get("cpus_per_run", 1.0), 0, 1024, low_open=True, where=source
         ),
+        reuse=tuple(reuse),
         source=source,
     )
     if not spec.scene_path.is_file():
