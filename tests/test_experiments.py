@@ -133,6 +133,23 @@ def test_shipped_specs_declare_the_papers_grids():
     assert {r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 2), "cpu")} < {
         r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 3), "cpu")
     }
+    # the specs' reuse lists name committed files, and the shared rows are the same runs (ids)
+    def ids(name, **where):
+        spec = load_spec(SPECS / f"{name}.toml")
+        runs = expand_runs(spec, _fake_tasks(spec, 10), "cpu")
+        return {r["id"] for r in runs if all(r["parameters"][k] == v for k, v in where.items())}, spec
+
+    table2_ids, _ = ids("table2")
+    for name, where, other, other_where in (
+        ("table4", {"samples": 1000}, "table2", {}),
+        ("table5", {"cost_weights": [10, 0.1]}, "table2", {}),
+        ("table3", {"motion_noise": "normal(0.2, 0.2)"}, "table2", {}),
+        ("table5_cpu", {"cost_weights": [10, 0.1]}, "table4", {"samples": 200}),
+        ("table3_cpu", {"motion_noise": "normal(0.2, 0.2)"}, "table4", {"samples": 200}),
+    ):
+        shared, spec = ids(name, **where)
+        assert shared and shared <= ids(other, **other_where)[0], name
+        assert spec.reuse and len(spec.reuse_paths()) == len(spec.reuse), name
     # a run's id does not depend on the device it runs on (a CPU record is not redone on a GPU)
     assert [r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 3), "cpu")] == [
         r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 3), "cuda:0")
