@@ -595,3 +595,22 @@ def test_a_declared_commit_names_the_runs_and_a_stale_checkout_does_not_claim_lo
     assert declared["commit"] == "0123456789abcdef0123456789abcdef01234567" and declared["dirty"] is None
     monkeypatch.setenv("RISKMPPI_COMMIT", head)
     assert environment("cpu")["dirty"] == plain["dirty"]
+
+
+def test_report_says_how_much_of_a_shipped_grid_is_recorded_and_which_rows_are_short(tmp_path):
+    """The committed UR5e results against ur5e.toml's grid (2 dynamics x 3 noises x 10 runs of the
+    scene's task): the note counts the records by run id, row by row, independently of the tables."""
+    path = ROOT / "experiments" / "results" / "ur5e.jsonl"
+    records = read_results(path)
+    spec = load_spec(SPECS / "ur5e.toml")
+    grid = expand_runs(spec, _fake_tasks(spec, 1), "cpu")
+    have = {r["id"] for r in records}
+    out = tmp_path / "report.md"
+    write_report([str(path)], str(out))
+    line = next(line for line in out.read_text().splitlines() if line.startswith("Grid of `experiments/specs/ur5e.toml`"))
+    assert f"{sum(r['id'] in have for r in grid)} of {len(grid)} runs recorded" in line
+    for dynamics in spec.dynamics:
+        for noise in spec.parameters["motion_noise"]:
+            row = [r for r in grid if r["dynamics"] == dynamics and r["parameters"]["motion_noise"] == noise]
+            done = sum(r["id"] in have for r in row)
+            assert (f"{dynamics}, motion_noise = {noise} {done}/{len(row)}" in line) == (done < len(row))

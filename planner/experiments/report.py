@@ -37,7 +37,7 @@ import statistics
 from collections import defaultdict
 
 from planner.errors import InputError
-from planner.experiments.spec import ROOT, load_spec, read_results
+from planner.experiments.spec import ROOT, expand_runs, load_spec, read_results
 
 __all__ = ["write_report", "summarise", "PAPER"]
 
@@ -234,7 +234,7 @@ def _reused_note(records: list[dict]) -> str:
 
 
 def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Path, link_dir: pathlib.Path,
-                        figures: list[str]) -> list[str]:  # fmt: skip
+                        figures: list[str], coverage: str = "") -> list[str]:  # fmt: skip
     if len({_machine(r) for r in records}) > 1:  # rows of different machines are told apart
         records = [{**r, "dynamics": f"{r['dynamics']} [{_machine(r)}]"} for r in records]
     header = records[-1]["experiment"]
@@ -251,9 +251,9 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
     )
     if table != "none":
         lines.append(f"Paper column: the paper's {TABLE_NAMES.get(table, table)} as success / TTG / length.")
-    reused = _reused_note(records)
-    if reused:
-        lines.append(reused)
+    for note in (_reused_note(records), coverage):
+        if note:
+            lines.append(note)
     lines.append("")
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:
@@ -418,6 +418,33 @@ def _sort_key(value: str | None):
     return numbers, value or ""
 
 
+def _coverage_note(name: str, records: list[dict]) -> str:
+    """How much of a shipped spec's grid the records hold, and which rows are short (by the run
+    ids, which need only the task indices): what is left to run before the table is full."""
+    path = ROOT / "experiments" / "specs" / f"{name}.toml"
+    if not path.is_file():
+        return ""
+    try:
+        spec = load_spec(path)
+    except InputError:
+        return ""
+    tasks = {s: [{"index": k, "start": None, "goal_position": None} for k in range(1 if s == "scene" else spec.task_count)]
+             for s in spec.task_sets}  # fmt: skip
+    grid = expand_runs(spec, tasks, "cpu")
+    have = {r["id"] for r in records}
+    sweep = spec.sweep
+    rows: dict[str, list[int]] = {}
+    for run in grid:
+        label = _group_label(run["dynamics"], sweep, run["parameters"].get(sweep) if sweep else None)
+        count = rows.setdefault(label, [0, 0])
+        count[0] += run["id"] in have
+        count[1] += 1
+    done = sum(c[0] for c in rows.values())
+    short = [f"{label} {c[0]}/{c[1]}" for label, c in rows.items() if c[0] < c[1]]
+    text = f"Grid of `{path.relative_to(ROOT)}`: {done} of {len(grid)} runs recorded"
+    return text + (f"; still to run: {'; '.join(short)}." if short else " (complete).")
+
+
 def _grid_order(name: str, records: list[dict]) -> list[dict]:
     """The records in the order of their spec's grid (dynamics as listed, then the swept values
     as listed, task set, task, run), not in the order they finished (a Ray sweep appends them as
@@ -518,7 +545,8 @@ def write_report(results: list[str], out: str, figures: str | None = None) -> li
         lines += [f"Not in these results yet (no run recorded): {', '.join(f'`{m}`' for m in missing)}.", ""]
     made: list[str] = []
     for name, group in records.items():
-        lines += _experiment_section(name, _grid_order(name, group), figures_dir, out_path.parent, made)
+        coverage = _coverage_note(name, group)
+        lines += _experiment_section(name, _grid_order(name, group), figures_dir, out_path.parent, made, coverage)
         lines += _superseded_note(superseded[name])
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text("\n".join(lines).rstrip() + "\n")
