@@ -67,6 +67,7 @@ def _fake_tasks(spec, count: int) -> dict:
         (TINY + 'motion_noise = "gauss(0, 1)"\n', "motion noise 'gauss(0, 1)'"),
         (TINY + "cost_weights = [[10, 0.1], [5]]\n", "is not an (alpha_p, alpha_o) pair"),
         (TINY + "delta = 1.5\n", "parameters.delta = 1.5"),
+        (TINY + "hold_margin = -0.1\n", "parameters.hold_margin = -0.1"),
         (TINY.replace('"scene", "random"', '"scene", "hard"'), "tasks.sets 'hard'"),
         (TINY.replace("sphere_radius.usda", "nowhere.usda"), "scene 'scenes/nowhere.usda': no such file"),
         (TINY.replace('device = "cpu"', 'device = "tpu"'), "device 'tpu'"),
@@ -614,3 +615,26 @@ def test_report_says_how_much_of_a_shipped_grid_is_recorded_and_which_rows_are_s
             row = [r for r in grid if r["dynamics"] == dynamics and r["parameters"]["motion_noise"] == noise]
             done = sum(r["id"] in have for r in row)
             assert (f"{dynamics}, motion_noise = {noise} {done}/{len(row)}" in line) == (done < len(row))
+
+
+def test_a_hold_margin_parameter_reaches_the_gate_and_the_hold_sets():
+    """``hold_margin`` of a grid fills GateConfig.hold_margin, and the loop's hold sets then cover
+    (1 + m)^2 of the landing set's Mahalanobis radius squared."""
+    import numpy as np
+
+    import scenes
+    from planner.experiments.spec import run_config
+    from planner.loop.closed_loop import ClosedLoop
+
+    spec = load_spec(SPECS / "hold_margin_cpu.toml")
+    assert spec.parameters["hold_margin"] == [0, 0.25, 0.5] and spec.sweep == "hold_margin"
+    scene, config = run_config(scenes.load(spec.scene_path), "integrator", {"hold_margin": 0.5, "samples": 8, "horizon": 2}, 0)
+    assert config.gate.hold_margin == 0.5
+    loop = ClosedLoop(scene, config)
+    hold = loop.selector.hold_set(np.asarray(scene.start, dtype=np.float64))
+    model = hold.model
+    step = np.zeros(len(hold.park))
+    step[0] = model.tolerance + 1.4 * model.scale * model.sigma  # 1.4 r along joint 0
+    assert not hold.contains(hold.park + step) and hold.covers(hold.park + step)
+    step[0] = model.tolerance + 1.6 * model.scale * model.sigma
+    assert not hold.covers(hold.park + step)

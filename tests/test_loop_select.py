@@ -12,7 +12,7 @@ from scipy.stats import chi2
 
 from planner.errors import InputError
 from planner.loop.closed_loop import ClosedLoop
-from planner.loop.config import ClosedLoopConfig, CollisionConfig, DynamicsConfig, RunConfig
+from planner.loop.config import ClosedLoopConfig, CollisionConfig, DynamicsConfig, GateConfig, RunConfig
 from planner.loop.park import HoldModel, hold_command
 from planner.loop.select import SelectConfig, StartNotHoldable
 from planner.mpc.mppi import MPPIConfig
@@ -67,8 +67,9 @@ def _dense_ball(count: int, rng) -> np.ndarray:
     return np.concatenate([u, u * rng.uniform(0, 1, size=(count, 1)) ** (1 / 3)])
 
 
-def _hold_radius(loop, std: float) -> np.ndarray:
-    """R_e of the hold ellipsoids from the definition, written out again (planner/loop/park.py)."""
+def _hold_radius(loop, std: float, margin: float = 0.0) -> np.ndarray:
+    """R_e of the hold ellipsoids from the definition, written out again (planner/loop/park.py),
+    for the set of radius (1 + margin) r."""
     from planner.safety.link_ellipsoids import joint_reach
 
     rho, nq = joint_reach(loop.robot), loop.robot.nq
@@ -79,11 +80,12 @@ def _hold_radius(loop, std: float) -> np.ndarray:
         scale = math.sqrt(chi2.ppf(1 - loop.budget.delta_ell, nq))
     else:
         scale = math.sqrt(nq / loop.budget.delta_ell)
-    return scale * sigma * np.sqrt((rho**2).sum(1)) + loop.config.gate.hold_tolerance * rho.sum(1)
+    return (1 + margin) * scale * sigma * np.sqrt((rho**2).sum(1)) + loop.config.gate.hold_tolerance * rho.sum(1)
 
 
-def _in_hold_set(q, park, loop) -> bool:
-    """q in S(park): sum_j (max(|q_j - p_j| - eps, 0) / (dt s))^2 <= r^2 (own arithmetic)."""
+def _in_hold_set(q, park, loop, margin: float = 0.0) -> bool:
+    """q in S(park): sum_j (max(|q_j - p_j| - eps, 0) / (dt s))^2 <= r^2 (own arithmetic); with a
+    margin, in the set of radius (1 + margin) r that the park's certificate covers."""
     eps, sigma = loop.config.gate.hold_tolerance, loop.config.mppi.dt * loop.motion.std
     d = np.maximum(np.abs(q - park) - eps, 0.0)
     if sigma == 0:
@@ -93,7 +95,7 @@ def _in_hold_set(q, park, loop) -> bool:
         if loop.motion.gaussian
         else len(q) / loop.budget.delta_ell
     )
-    return float(np.sum((d / sigma) ** 2)) <= r2
+    return float(np.sum((d / sigma) ** 2)) <= r2 * (1 + margin) ** 2
 
 
 def _recertify(loop, scene, result, rng) -> int:
@@ -108,7 +110,8 @@ def _recertify(loop, scene, result, rng) -> int:
     mean, std = loop.motion.mean, loop.motion.std
     fresh = scene_certifier(scene, use_sos=False)
     delta_o = loop.budget.delta_o
-    radius = _hold_radius(loop, std)
+    margin = loop.config.gate.hold_margin
+    radius = _hold_radius(loop, std, margin)
     probe = _dense_ball(100, rng)
     links = loop.gate.links
     certified_parks: dict[bytes, bool] = {}
@@ -130,7 +133,7 @@ def _recertify(loop, scene, result, rng) -> int:
     for t, kind in enumerate(a["applied"]):
         q_t, u, park = a["q_observed"][t], a["u"][t], a["park"][t]
         assert a["certified"][t], f"step {t}: an uncertified command was applied"
-        if kind == "hold" and _in_hold_set(q_t, parks[t], loop):
+        if kind == "hold" and _in_hold_set(q_t, parks[t], loop, margin):
             expected, _ = hold_command(q_t, parks[t], dt, mean, None)
             np.testing.assert_allclose(u, expected, atol=1e-4, err_msg=f"step {t}: not the hold command")
             np.testing.assert_array_equal(park, parks[t])
@@ -141,7 +144,7 @@ def _recertify(loop, scene, result, rng) -> int:
             # the gate inflates the start pose like the step's end, without the eps of the hold set
             start = (
                 centres0,
-                inflate_axes(axes0, radius - loop.config.gate.hold_tolerance * links.reach.sum(1)),
+                inflate_axes(axes0, _hold_radius(loop, std) - loop.config.gate.hold_tolerance * links.reach.sum(1)),
             )
             verdicts = fresh(centres1, inflate_axes(axes1, radius), start, delta_o)
             assert all(v == "certified" for v in verdicts), f"step {t}: the swept step is not certified"
@@ -154,7 +157,7 @@ def _recertify(loop, scene, result, rng) -> int:
     return len(a["applied"])
 
 
-def _property_runs(runs: int, steps: int, seed: int) -> tuple[int, int]:
+def _property_runs(runs: int, steps: int, seed: int, margin: float = 0.0) -> tuple[int, int]:
     """``runs`` closed loops of ``steps`` steps on random scenes (N = 32, H = 8, integrator): random
     balls across the straight path, random normal/uniform motion noise, mostly without MPPI's
     collision term so that greedy commands run into the gate and the arm holds. Every applied
@@ -168,6 +171,7 @@ def _property_runs(runs: int, steps: int, seed: int) -> tuple[int, int]:
             collision=CollisionConfig(enabled=trial % 3 == 2, risk_probe_points=7),
             select=SelectConfig(max_reoptimizations=1, alternatives=2),
             run=RunConfig(max_steps=steps, audit_draws=100),
+            gate=GateConfig(hold_margin=margin),
         ).seeded(trial)
         loop = ClosedLoop(scene, cfg)
         try:
@@ -189,6 +193,14 @@ def test_every_applied_command_is_certified_over_random_scenes_seeds_and_noise()
     assert checked >= 120 and holds > 0  # the scenes did make the arm hold
 
 
+def test_every_applied_command_is_certified_with_a_hold_margin():
+    """The same property with hold margin 0.5 (every park certified for the set of radius 1.5 r;
+    a hold from outside S(park) but inside that set goes by the park's certificate): 3 runs x 30
+    steps, re-certified with the margin's radius written out again."""
+    checked, holds = _property_runs(3, 30, 20261224, margin=0.5)
+    assert checked >= 60 and holds > 0
+
+
 @pytest.mark.slow
 def test_every_applied_command_is_certified_over_thousands_of_steps():
     """The property test at issue 11's scale: 40 runs x 60 steps on other random scenes (2026-12-22:
@@ -197,24 +209,27 @@ def test_every_applied_command_is_certified_over_thousands_of_steps():
     assert checked >= 1500 and holds > 0
 
 
-def test_hold_ellipsoids_contain_the_links_everywhere_in_the_hold_set(rng):
-    """Configurations sampled on and near the boundary of S(park) (plus the eps box): every hull
-    vertex of every link lies in its hold ellipsoid."""
+@pytest.mark.parametrize("margin", [0.0, 0.5])
+def test_hold_ellipsoids_contain_the_links_everywhere_in_the_hold_set(rng, margin):
+    """Configurations sampled on and near the boundary of S(park) (plus the eps box), of radius
+    (1 + margin) r with a hold margin: every hull vertex of every link lies in its hold ellipsoid;
+    beyond r they are tube exits (not in S(park)) that the margin's set covers."""
     from planner.safety.link_ellipsoids import LinkEllipsoids, contains, joint_reach
     from scenes.robots import load_robot
 
     robot = load_robot("panda")
     links = LinkEllipsoids(robot)
-    model = HoldModel(0.02, 0.1, 0.2, 1e-3, "gaussian", robot.nq, joint_reach(robot))
+    model = HoldModel(0.02, 0.1, 0.2, 1e-3, "gaussian", robot.nq, joint_reach(robot), margin=margin)
     park = np.array(READY)
     hold = model.at(park, links)
     chain = robot.kinematic_chain()
     hulls = [robot.ellipsoid_hull_vertices(name) for name in links.links]
     direction = rng.normal(size=(400, robot.nq))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    q = park + model.sigma * model.scale * direction * rng.uniform(0.9, 1.0, (400, 1))
+    q = park + (1 + margin) * model.sigma * model.scale * direction * rng.uniform(0.9, 1.0, (400, 1))
     q += model.tolerance * rng.choice([-1.0, 1.0], size=q.shape)
-    assert all(hold.contains(x) for x in q)
+    assert all(hold.covers(x) for x in q)
+    assert all(hold.contains(x) for x in q) == (margin == 0)
     poses = chain.forward_numpy(q)
     for e, name in enumerate(links.links):
         T = poses[:, chain.link_index(name)]
@@ -374,6 +389,55 @@ def test_a_tube_exit_reparks_where_the_arm_is_and_stops_when_nothing_can_be_cert
     assert decision.kind is DecisionKind.STOP and decision.command is None and not decision.certified
     assert decision.tube_exit and selector.tube_exits == 2 and "no certified command" in decision.reason
     assert "nor a step toward an earlier park" in decision.reason and selector.retreats == 0
+
+
+def test_a_tube_exit_inside_the_margin_is_held_by_the_parks_certificate(rng):
+    """Hold margin 0.5: the arm observed 1.3 r out of its park's landing set (a tube exit) is still
+    in the set the park is certified for, so the hold command is applied on the park's
+    certificate, without a new check; brute force: along straight joint paths from there to
+    points of S(park) every hull vertex of every link lies in the park's hold ellipsoids. Without
+    the margin the same state is not covered."""
+    from planner.loop.select import DecisionKind
+    from planner.safety.link_ellipsoids import contains
+    from planner.timing import StageTimer
+
+    hand = np.array([0.31, 0.0, 0.49])
+    scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", hand + [0.45, 0, 0])
+    for margin in (0.5, 0.0):
+        loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4),
+                                                  collision=CollisionConfig(enabled=False),
+                                                  gate=GateConfig(hold_margin=margin)))  # fmt: skip
+        selector, start = loop.selector, np.array(READY)
+        selector.reset(start)
+        model = selector.model
+        way = rng.normal(size=7)
+        way /= np.linalg.norm(way)
+        q = start + (model.tolerance + 1.3 * model.scale * model.sigma) * way
+        assert not selector.hold.contains(q)
+        assert selector.hold.covers(q) == (margin > 0)
+        if margin == 0:
+            break
+        state = torch.cat([torch.tensor(q, dtype=torch.float32), torch.zeros(7)])
+        decision = selector._hold(state, q, 0, True, selector.hold.covers(q), StageTimer())
+        assert decision.kind is DecisionKind.HOLD and decision.certified
+        assert decision.verdict is selector.hold_verdict and np.array_equal(decision.park, start)
+        u, unclipped = hold_command(q, start, loop.mppi.config.dt, model.noise_mean, selector.velocity_limit)
+        assert unclipped
+        np.testing.assert_allclose(decision.command.double().numpy(), u, atol=1e-6)
+        # brute force: straight paths from q to landing points of S(park), links in the hold ellipsoids
+        links, chain, robot = loop.gate.links, loop.robot.kinematic_chain(), loop.robot
+        hulls = [robot.ellipsoid_hull_vertices(name) for name in links.links]
+        direction = rng.normal(size=(50, 7))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        landing = start + model.scale * model.sigma * direction * rng.uniform(0, 1, (50, 1))
+        assert all(selector.hold.contains(x) for x in landing)
+        path = (q + np.linspace(0, 1, 9)[:, None, None] * (landing - q)).reshape(-1, 7)
+        poses = chain.forward_numpy(path)
+        centres, axes = selector.hold.ellipsoids
+        for e, name in enumerate(links.links):
+            T = poses[:, chain.link_index(name)]
+            world = np.einsum("sij,vj->svi", T[:, :3, :3], hulls[e]) + T[:, None, :3, 3]
+            assert contains(centres[e], axes[e], world.reshape(-1, 3)).all(), name
 
 
 def test_a_retreat_steps_toward_an_earlier_park_with_its_own_certificate():

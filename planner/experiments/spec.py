@@ -19,6 +19,7 @@ Parameters (each a value or a list of values; the grid is their product; missing
     motion_noise   w_d, scene syntax (the scene's)  delta       Delta (the scene's)
     cost_weights   (alpha_p, alpha_o) pairs         max_steps   step budget (400)
     collision      auto | risk | contact | both     dt          control period [s] (0.02)
+    hold_margin    the gate's hold margin (0)
 
 Each value fills its ClosedLoopConfig field (``PARAMETER_FIELDS``: samples -> mppi.sample_count,
 cost_weights -> costs.alpha_p / alpha_o, ...) and is checked there (planner/loop/config.py).
@@ -74,7 +75,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 TASK_SETS = ("scene", "random", "through_obstacles")
 DYNAMICS = ("integrator", "newton", "rmdesko", "rmdesko-n", "rmdesko-a", "dku", "lstm", "mlp", "transformer")
 TABLES = ("table2", "table3", "table4", "table5", "ur5e", "none")
-PARAMETERS = ("samples", "horizon", "motion_noise", "delta", "cost_weights", "max_steps", "collision", "dt")
+PARAMETERS = ("samples", "horizon", "motion_noise", "delta", "cost_weights", "max_steps", "collision", "dt",
+              "hold_margin")
 #: outcome fields that measure the machine, not the run: they differ between executions
 TIMING_FIELDS = ("wall_time_s", "replan_hz", "stage_ms")
 _TOP_KEYS = {"name", "title", "label", "table", "sweep", "scene", "device", "dynamics", "runs", "seed",
@@ -178,6 +180,7 @@ PARAMETER_FIELDS = {
     "delta": (("gate", "delta"),),
     "collision": (("collision", "term"),),
     "cost_weights": (("costs", "alpha_p"), ("costs", "alpha_o")),
+    "hold_margin": (("gate", "hold_margin"),),
 }
 
 

@@ -201,7 +201,7 @@ class ClosedLoop:
         clips = sim_cfg.clip_to_limits and sim_cfg.backend == "integrator"
         self.hold_model = HoldModel(
             mcfg.dt, motion.mean, motion.std, self.budget.delta_ell, motion.distribution, nq,
-            joint_reach(self.robot), gcfg.hold_tolerance,
+            joint_reach(self.robot), gcfg.hold_tolerance, margin=float(gcfg.hold_margin),
             lower=np.asarray(self.robot.lower, np.float64) if clips else None,
             upper=np.asarray(self.robot.upper, np.float64) if clips else None,
         )  # fmt: skip

@@ -149,6 +149,13 @@ class GateConfig:
     wedges deeper. ``riskmppi certify`` (``CertifyConfig``) uses it."""
     hold_tolerance: float = HOLD_TOLERANCE
     """eps [rad] of the hold sets (planner/loop/park.py): float32 rounding of the simulated state."""
+    hold_margin: float = 0.0
+    """m: every park's hold ellipsoids are certified for the enlarged set S_m(park) of radius
+    (1 + m) r, not only for the landing set S(park) of radius r (planner/loop/park.py). A tube exit
+    that stays inside S_m (the noise beyond r, short of (1 + m) r) is then held by the park's own
+    certificate, where with m = 0 the hold step needs a certificate of its own, which near a
+    contour may not come (the loop stops). Costs: every hold ellipsoid is larger by m of its
+    inflation. 0: off."""
 
     def __post_init__(self):
         if self.delta is not None:
@@ -170,6 +177,9 @@ class GateConfig:
                 "true or false")  # fmt: skip
         require(math.isfinite(self.hold_tolerance) and self.hold_tolerance > 0, "gate.hold_tolerance",
                  self.hold_tolerance, "a finite value > 0 [rad]")  # fmt: skip
+        require(isinstance(self.hold_margin, (int, float)) and not isinstance(self.hold_margin, bool)
+                and math.isfinite(self.hold_margin)
+                and 0 <= self.hold_margin <= 2, "gate.hold_margin", self.hold_margin, "a value in [0, 2]")  # fmt: skip
 
     def refines_on_device(self, device: str) -> bool:
         """``refine_on_device`` resolved for the loop's ``device``."""

@@ -26,6 +26,12 @@ obstacle at Delta_o therefore certifies every later hold step from inside S(p) (
 S(p) only with probability <= Delta_ell, the gate's per-step budget). Joint-limit clipping keeps
 the arm in S(p) when p is within the limits (it only shrinks |q_j - p_j|).
 
+With a margin mu (``HoldModel.margin``) the hold ellipsoids are inflated by (1 + mu) r in place of r:
+they contain every link at every point of S_mu(p) = {sum_j (d_j / sigma_j)^2 <= ((1 + mu) r)^2},
+which holds S(p). A hold step from any q in S_mu(p) lands in S(p) (as above) along a straight
+path inside S_mu(p) (convex, S(p) inside it), so the park's certificate covers it: a tube exit
+that stays in S_mu(p) (``HoldSet.covers``) is held without a new certificate.
+
 A step of a plan command u from q lands in S(q + dt (u + m)): that is the next park, and the
 step check certifies the swept motion from q into its hold ellipsoids (``CertificationGate.check``
 with ``end=``), so one certifier call certifies both the step and the next park.
@@ -72,7 +78,8 @@ class HoldModel:
     dt [s]; noise_mean m and noise_std s [rad/s] per joint; delta_ell; distribution ``gaussian`` |
     ``any``; nq joints; tolerance eps [rad]; reach (E, nq) rho of the link ellipsoids; lower,
     upper (nq,) [rad]: the position limits the robot clips q to (None: it does not clip), which
-    every park is clipped to (module docstring).
+    every park is clipped to (module docstring); margin mu >= 0: the hold ellipsoids cover
+    S_mu(p), radius (1 + mu) r (module docstring).
     """
 
     dt: float
@@ -85,6 +92,7 @@ class HoldModel:
     tolerance: float = HOLD_TOLERANCE
     lower: np.ndarray | None = None
     upper: np.ndarray | None = None
+    margin: float = 0.0
 
     @property
     def sigma(self) -> float:
@@ -102,7 +110,8 @@ class HoldModel:
     def radius(self) -> np.ndarray:
         """(E,) R_e [m] of the hold ellipsoids (module docstring); computed once per run."""
         rho = np.asarray(self.reach, dtype=np.float64)
-        return self.scale * self.sigma * np.sqrt((rho**2).sum(axis=1)) + self.tolerance * rho.sum(axis=1)
+        scale = (1.0 + self.margin) * self.scale
+        return scale * self.sigma * np.sqrt((rho**2).sum(axis=1)) + self.tolerance * rho.sum(axis=1)
 
     def at(self, park: np.ndarray, links) -> HoldSet:
         """The hold set S(park) with its hold ellipsoids; links: planner.safety.link_ellipsoids.LinkEllipsoids."""
@@ -136,7 +145,13 @@ class HoldSet:
         return float(np.sum((d / self.model.sigma) ** 2) / self.model.scale**2)
 
     def contains(self, q: np.ndarray) -> bool:
+        """q in S(park), the landing set (outside it: a tube exit)."""
         return self.distance(q) <= 1.0
+
+    def covers(self, q: np.ndarray) -> bool:
+        """q in S_mu(park), the set the hold ellipsoids are certified for (S(park) when mu = 0):
+        a hold step from q is covered by the park's certificate (module docstring)."""
+        return self.distance(q) <= (1.0 + self.model.margin) ** 2
 
     @property
     def ellipsoids(self) -> tuple[np.ndarray, np.ndarray]:

@@ -3,8 +3,9 @@
 Given the observed joint positions q_t and the optimiser after ``MPPI.optimize``,
 ``CommandSelector.select`` returns a ``Decision``::
 
-    if q_t left the hold set S(park) (noise beyond the inflation): count a tube exit and try to
-        certify a new park at q_t
+    if q_t left the hold set S(park) (noise beyond the inflation): count a tube exit and, unless
+        the park's certificate covers q_t (a hold margin, planner/loop/park.py), try to certify a
+        new park at q_t
     u* = MPPI's command
     repeat (Algorithm 1, lines 10-12, up to ``max_reoptimizations``):
         park' = predicted q_{t+1} + dt E[w]; certify the swept step q_t -> S(park') (its hold
@@ -491,9 +492,10 @@ class CommandSelector:
         q_now = np.asarray(q_now, dtype=np.float64)
         rejection = self.cost.rejection
         tube_exit = not self.hold.contains(q_now)
-        hold_reaches = not tube_exit
+        hold_reaches = self.hold.covers(q_now)  # (with a hold margin, a tube exit may still be covered)
         if tube_exit:
             self.tube_exits += 1
+        if not hold_reaches:
             here = self.hold_set(q_now)
             t0 = time.perf_counter()
             here_verdict = self.certify_hold(here)
