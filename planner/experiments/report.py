@@ -30,6 +30,7 @@ records from before the closed loop reported them show "n/a". "-": no successful
 
 from __future__ import annotations
 
+import functools
 import math
 import pathlib
 import re
@@ -418,15 +419,23 @@ def _sort_key(value: str | None):
     return numbers, value or ""
 
 
+@functools.cache
+def _shipped_spec(name: str):
+    """experiments/specs/NAME.toml loaded, or None (not shipped, or not valid)."""
+    path = ROOT / "experiments" / "specs" / f"{name}.toml"
+    if not path.is_file():
+        return None
+    try:
+        return load_spec(path)
+    except InputError:
+        return None
+
+
 def _coverage_note(name: str, records: list[dict]) -> str:
     """How much of a shipped spec's grid the records hold, and which rows are short (by the run
     ids, which need only the task indices): what is left to run before the table is full."""
-    path = ROOT / "experiments" / "specs" / f"{name}.toml"
-    if not path.is_file():
-        return ""
-    try:
-        spec = load_spec(path)
-    except InputError:
+    spec = _shipped_spec(name)
+    if spec is None:
         return ""
     tasks = {s: [{"index": k, "start": None, "goal_position": None} for k in range(1 if s == "scene" else spec.task_count)]
              for s in spec.task_sets}  # fmt: skip
@@ -441,7 +450,7 @@ def _coverage_note(name: str, records: list[dict]) -> str:
         count[1] += 1
     done = sum(c[0] for c in rows.values())
     short = [f"{label} {c[0]}/{c[1]}" for label, c in rows.items() if c[0] < c[1]]
-    text = f"Grid of `{path.relative_to(ROOT)}`: {done} of {len(grid)} runs recorded"
+    text = f"Grid of `{pathlib.Path(spec.source).resolve().relative_to(ROOT)}`: {done} of {len(grid)} runs recorded"
     return text + (f"; still to run: {'; '.join(short)}." if short else " (complete).")
 
 
@@ -449,17 +458,12 @@ def _grid_order(name: str, records: list[dict]) -> list[dict]:
     """The records in the order of their spec's grid (dynamics as listed, then the swept values
     as listed, task set, task, run), not in the order they finished (a Ray sweep appends them as
     its workers finish); a spec not shipped: dynamics by name, values by ``_sort_key``."""
-    path = ROOT / "experiments" / "specs" / f"{name}.toml"
     dynamics, values = [], []
     sweep = records[-1]["experiment"].get("sweep")
-    if path.is_file():
-        try:
-            spec = load_spec(path)
-        except InputError:
-            spec = None
-        if spec is not None:
-            dynamics = list(spec.dynamics)
-            values = [_canonical(v) for v in spec.parameters.get(sweep, [])] if sweep else []
+    spec = _shipped_spec(name)
+    if spec is not None:
+        dynamics = list(spec.dynamics)
+        values = [_canonical(v) for v in spec.parameters.get(sweep, [])] if sweep else []
 
     def rank(items: list, item, fallback):
         return (0, items.index(item), "") if item in items else (1, 0, fallback)
