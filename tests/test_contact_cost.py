@@ -409,3 +409,36 @@ def test_an_overflowed_buffer_grows_and_then_matches_a_large_one():
     assert grown >= 1 and not cost.overflowed() and cost.contacts_per_state <= 64
     np.testing.assert_allclose(cost.evaluate(q).numpy(), expected, rtol=1e-5)
     assert not cost.grow_if_overflowed(limit=64)
+
+
+def test_dropped_triangle_pairs_are_detected_and_the_grown_buffer_matches_a_large_one():
+    """A non-convex obstacle (two overlapping boxes as one mesh) collides triangle by triangle; a
+    triangle-pair buffer of 1 per state drops pairs (Newton only prints a warning), so the cost is
+    too small. ``overflowed`` says so, and ``grow_if_overflowed`` doubles the buffer until the cost
+    equals that of a buffer of 4096 pairs per state."""
+    robot = load_robot("panda")
+    start, states = _descent(robot, np.linspace(0.0, 0.04, 4))
+    top = _lowest_point(robot, states[0], start[:2, 3]) - 0.005
+    a = trimesh.creation.box(extents=[0.14, 0.14, 0.2])
+    a.apply_translation([start[0, 3], start[1, 3], top - 0.1])
+    b = trimesh.creation.box(extents=[0.3, 0.05, 0.1])
+    b.apply_translation([start[0, 3] + 0.1, start[1, 3], top - 0.15])
+    both = trimesh.util.concatenate([a, b])
+    mesh = (np.asarray(both.vertices), np.asarray(both.faces))
+    q = wp.array(states[None].astype(np.float32), dtype=wp.float32)
+    reference = ContactForceCost(robot, [mesh], 1, len(states), "cpu", triangle_pairs_per_state=4096)
+    expected = reference.evaluate(q).numpy().copy()
+    assert reference.obstacle_convex == [False]
+    assert not reference.overflowed() and expected[0, 1:].min() > 0 and expected[0, 0] == 0
+    cost = ContactForceCost(robot, [mesh], 1, len(states), "cpu", triangle_pairs_per_state=1)
+    first = cost.evaluate(q).numpy().copy()
+    assert cost.triangle_buffer_overflowed() and cost.overflowed() and not cost.contact_buffer_full()
+    assert np.all(first <= expected * (1 + 1e-5)) and first.sum() < 0.99 * expected.sum()
+    grown = 0
+    while cost.grow_if_overflowed(triangle_limit=4096):
+        grown += 1
+        cost.evaluate(q)
+    assert grown >= 1 and not cost.overflowed() and 1 < cost.triangle_pairs_per_state <= 4096
+    assert cost.contacts_per_state == 32  # only the buffer that overflowed grew
+    np.testing.assert_allclose(cost.evaluate(q).numpy(), expected, rtol=1e-5)
+    assert not cost.grow_if_overflowed(triangle_limit=4096)

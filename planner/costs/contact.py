@@ -172,7 +172,8 @@ class ContactForceCost:
         reduce_contacts: Newton's contact reduction for mesh pairs (fewer, representative
             contacts per pair; the cost then sums the kept contacts' forces).
         triangle_pairs_per_state: Newton's mesh triangle-pair buffer per world (its automatic
-            estimate needs ~0.3 GB per 1000 worlds); pairs beyond it are dropped with a warning.
+            estimate needs ~0.3 GB per 1000 worlds); pairs beyond it are dropped with a warning
+            (``triangle_buffer_overflowed``; ``grow_if_overflowed`` doubles it).
 
     Outputs (allocated once): cost (N, H) float32; force (N, H) float32 sum |F| [N].
     """
@@ -311,14 +312,29 @@ class ContactForceCost:
     def contacts_per_state(self) -> int:
         return self.rigid_contact_max // self.worlds
 
-    def grow_if_overflowed(self, limit: int = 256) -> bool:
-        """After an ``evaluate``: if it found more contacts than the buffer holds (those beyond it
-        were dropped from the cost), double the buffer per world, up to ``limit``, for the next
-        evaluations. One host read. Returns whether it grew. New buffers: a CUDA graph captured
-        over ``evaluate`` before must be captured again."""
-        if self.pipeline is None or self.contacts_per_state >= limit or not self.overflowed():
+    @property
+    def triangle_pairs_per_state(self) -> int:
+        """Newton's mesh triangle-pair buffer per world (``triangle_pairs_per_state`` grown)."""
+        return self._pipeline_options["max_triangle_pairs"] // self.worlds
+
+    def grow_if_overflowed(self, limit: int = 256, triangle_limit: int = 8192) -> bool:
+        """After an ``evaluate``: where it dropped contacts (see ``overflowed``), double the buffer
+        that overflowed for the next evaluations: the contact buffer per world up to ``limit``,
+        the triangle-pair buffer per world (non-convex obstacle meshes) up to ``triangle_limit``.
+        A few host reads. Returns whether it grew. New buffers: a CUDA graph captured over
+        ``evaluate`` before must be captured again."""
+        if self.pipeline is None:
             return False
-        self._build_pipeline(min(int(limit), 2 * self.contacts_per_state))
+        contacts, triangles = self.contact_buffer_full(), self.triangle_buffer_overflowed()
+        grow_contacts = contacts and self.contacts_per_state < int(limit)
+        grow_triangles = triangles and self.triangle_pairs_per_state < int(triangle_limit)
+        if not (grow_contacts or grow_triangles):
+            return False
+        if grow_triangles:
+            per_state = min(int(triangle_limit), 2 * self.triangle_pairs_per_state)
+            self._pipeline_options["max_triangle_pairs"] = per_state * self.worlds
+        per_state = min(int(limit), 2 * self.contacts_per_state) if grow_contacts else self.contacts_per_state
+        self._build_pipeline(per_state)
         return True
 
     def _setup_interior(self, meshes, points_per_link: int, max_depth: float, base) -> None:
@@ -435,11 +451,34 @@ class ContactForceCost:
         return 0 if self.pipeline is None else int(self.contacts.rigid_contact_count.numpy()[0])
 
     def overflowed(self) -> bool:
+        """True when the last ``evaluate`` may have dropped contacts from the cost (host reads):
+        its contact buffer is full (``contact_buffer_full``) or Newton's narrow phase found more
+        mesh triangle pairs than its buffer holds, or its contact reduction dropped candidates
+        (``triangle_buffer_overflowed``)."""
+        return self.contact_buffer_full() or self.triangle_buffer_overflowed()
+
+    def contact_buffer_full(self) -> bool:
         """True when the last ``evaluate`` filled the contact buffer, so that contacts beyond it may
         have been dropped (host read). Newton's count stops at the buffer's size on some paths
         (1 contact per world, the hand 3-4 cm into a box: count 3 of 3 while 26 exist), so a full
         buffer counts: one that is exactly full by chance only costs a needless growth."""
         return self.pipeline is not None and self.contact_count() >= self.rigid_contact_max
+
+    def triangle_buffer_overflowed(self) -> bool:
+        """True when the last ``evaluate``'s narrow phase found more triangle pairs (link shape vs a
+        non-convex obstacle mesh) than ``triangle_pairs_per_state * worlds``, or its contact
+        reduction dropped candidates: Newton only prints a warning and goes on without them
+        (host reads of its narrow phase's counters; False where it has none, e.g. convex
+        obstacles only)."""
+        narrow = getattr(self.pipeline, "narrow_phase", None)
+        if narrow is None:
+            return False
+        found, pairs = getattr(narrow, "triangle_pairs_count", None), getattr(narrow, "triangle_pairs", None)
+        if found is not None and pairs is not None and int(found.numpy()[0]) > pairs.shape[0]:
+            return True
+        reducer = getattr(narrow, "global_contact_reducer", None)
+        dropped = getattr(reducer, "buffer_overflows", None)
+        return dropped is not None and int(dropped.numpy()[0]) > 0
 
 
 def obstacle_contact_meshes(
@@ -539,5 +578,5 @@ class NewtonContactCost:
         return self.force if states.dtype == torch.float32 else self.force.to(states.dtype)
 
     def grow_if_overflowed(self, limit: int = 256) -> bool:
-        """``ContactForceCost.grow_if_overflowed`` of the last call (one host read)."""
+        """``ContactForceCost.grow_if_overflowed`` of the last call (a few host reads)."""
         return self.contact.grow_if_overflowed(limit)
