@@ -317,11 +317,11 @@ class ContactForceCost:
         """Newton's mesh triangle-pair buffer per world (``triangle_pairs_per_state`` grown)."""
         return self._pipeline_options["max_triangle_pairs"] // self.worlds
 
-    def grow_if_overflowed(self, limit: int = 256, triangle_limit: int = 8192) -> bool:
+    def grow_if_overflowed(self, limit: int = 256, triangle_limit: int = 2048) -> bool:
         """After an ``evaluate``: where it dropped contacts (see ``overflowed``), double the buffer
         that overflowed for the next evaluations: the contact buffer per world up to ``limit``,
-        the triangle-pair buffer per world (non-convex obstacle meshes) up to ``triangle_limit``.
-        A few host reads. Returns whether it grew. New buffers: a CUDA graph captured over
+        the triangle-pair buffer per world (non-convex obstacle meshes) up to ``triangle_limit``
+        (12 bytes a pair: 2048 per world for N * H = 15,000 worlds is ~0.4 GB). A few host reads. Returns whether it grew. New buffers: a CUDA graph captured over
         ``evaluate`` before must be captured again."""
         if self.pipeline is None:
             return False
