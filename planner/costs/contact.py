@@ -321,8 +321,9 @@ class ContactForceCost:
         """After an ``evaluate``: where it dropped contacts (see ``overflowed``), double the buffer
         that overflowed for the next evaluations: the contact buffer per world up to ``limit``,
         the triangle-pair buffer per world (non-convex obstacle meshes) up to ``triangle_limit``
-        (12 bytes a pair: 2048 per world for N * H = 15,000 worlds is ~0.4 GB). A few host reads. Returns whether it grew. New buffers: a CUDA graph captured over
-        ``evaluate`` before must be captured again."""
+        (12 bytes a pair: 2048 per world for N * H = 15,000 worlds is ~0.4 GB). A few host
+        reads. Returns whether it grew. New buffers: a CUDA graph captured over ``evaluate``
+        before must be captured again."""
         if self.pipeline is None:
             return False
         contacts, triangles = self.contact_buffer_full(), self.triangle_buffer_overflowed()
