@@ -127,22 +127,22 @@ table2)
   # thread each; no Ray on the device), resuming from the committed results file and from what
   # earlier calls on this warm machine left in $RESULTS; every shard's file in $out/SPEC.tar.gz.
   # Back here: cat them onto experiments/results/SPEC.jsonl (the runs' ids are unique).
-  spec=${SPEC:-table2}
-  results=${RESULTS:-/tmp/$spec}
-  jobs=${JOBS:-14}
-  mkdir -p "$results"
-  skip=()  # FRESH=1: rerun what the committed file holds too (a row again at a newer commit, e.g.
-  # FRESH=1 TABLE_ARGS="--dynamics rmdesko" RESULTS=/tmp/table2-rerun; keep those shards apart)
-  [ -f "experiments/results/$spec.jsonl" ] && [ "${FRESH:-0}" != 1 ] && skip=(--skip "experiments/results/$spec.jsonl")
+  # GRIDS="SPEC:JOBS:ARGS;SPEC:JOBS:ARGS" runs several grids' shards side by side instead (one MPS
+  # daemon for all; ARGS as TABLE_ARGS, e.g. GRIDS="table2:4:--dynamics newton;table5:10:--dynamics
+  # newton"), each grid in /tmp/SPEC and its own $out/SPEC.tar.gz. ARGS are split at spaces (no
+  # quotes: --where cost_weights=[5,0.1], not a value with a space in it).
+  grids=${GRIDS:-${SPEC:-table2}:${JOBS:-14}:${TABLE_ARGS:-}}
   # the card's memory while the shards run (each run holds two MPPIs on CUDA since speculation is
   # on by default there: lower JOBS if this nears the card's total)
-  nvidia-smi --query-gpu=memory.used,memory.total --format=csv,noheader,nounits -l 20 >"$results/gpu-memory.log" 2>&1 &
+  mkdir -p "$out"
+  nvidia-smi --query-gpu=memory.used,memory.total --format=csv,noheader,nounits -l 20 >"$out/gpu-memory.log" 2>&1 &
   watcher=$!
   # MPS=1: the shards share the GPU through an MPS daemon (started here, stopped at the end; it
   # changes no setting of the card). Without it the processes are time-sliced: their kernels never
   # run at once, and the Newton rollout's small kernels (one thread per world) then queue behind
-  # every other process's: 5 Newton shards took 1.6-2.6 s to optimize a step, one process 0.27 s a rollout
-  # (docs/benchmarks.md). Where the daemon is not there or does not start, the shards run without.
+  # every other process's: 14 Newton shards on an H200 finished no run in 560 s and 5 took 1.6-2.6 s
+  # to optimize a step; under MPS 14 finished 176 runs in 1,541 s (docs/benchmarks.md). Where the
+  # daemon is not there or does not start, the shards run without.
   mps=0
   if [ "${MPS:-0}" = 1 ]; then
     export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log
@@ -158,19 +158,41 @@ table2)
     fi
   fi
   shards=()
-  for ((i = 0; i < jobs; i++)); do
-    OMP_NUM_THREADS=1 timeout "${TABLE_LIMIT:-540}" $py -m planner.cli experiment "experiments/specs/$spec.toml" \
-      --device "${DEVICE:-cuda}" --serial --threads 1 --shard "$i/$jobs" --results "$results/$spec-$i.jsonl" "${skip[@]}" \
-      ${TABLE_ARGS:-} >"$results/$spec-$i.log" 2>&1 &
-    shards+=($!)
+  specs=()
+  IFS=';' read -ra entries <<<"$grids"
+  for entry in "${entries[@]}"; do
+    spec=${entry%%:*}
+    rest=${entry#*:}
+    jobs=${rest%%:*}
+    args=${rest#*:}
+    [ "$rest" = "$jobs" ] && args=""
+    results=${RESULTS:-/tmp/$spec}
+    [ "${#entries[@]}" -gt 1 ] && results=/tmp/$spec
+    mkdir -p "$results"
+    specs+=("$spec")
+    skip=()  # FRESH=1: rerun what the committed file holds too (a row again at a newer commit, e.g.
+    # FRESH=1 TABLE_ARGS="--dynamics rmdesko" RESULTS=/tmp/table2-rerun; keep those shards apart)
+    [ -f "experiments/results/$spec.jsonl" ] && [ "${FRESH:-0}" != 1 ] && skip=(--skip "experiments/results/$spec.jsonl")
+    echo "$spec: $jobs shards, ${args:-no extra arguments}, results in $results"
+    for ((i = 0; i < jobs; i++)); do
+      # shellcheck disable=SC2086  # ARGS are words
+      OMP_NUM_THREADS=1 timeout "${TABLE_LIMIT:-540}" $py -m planner.cli experiment "experiments/specs/$spec.toml" \
+        --device "${DEVICE:-cuda}" --serial --threads 1 --shard "$i/$jobs" --results "$results/$spec-$i.jsonl" "${skip[@]}" \
+        $args >"$results/$spec-$i.log" 2>&1 &
+      shards+=($!)
+    done
   done
   wait "${shards[@]}"
   kill "$watcher" 2>/dev/null
   if [ "$mps" = 1 ]; then echo quit | nvidia-cuda-mps-control && echo "MPS daemon stopped"; fi
-  echo "GPU memory, most used [MiB]: $(sort -t, -k1 -n "$results/gpu-memory.log" | tail -1)"
-  echo "after $SECONDS s: $(cat "$results"/*.jsonl 2>/dev/null | wc -l) runs in $results"
-  tail -qn 1 "$results"/*.log
-  tar czf "$out/$spec.tar.gz" -C "$results" .
+  echo "GPU memory, most used [MiB]: $(sort -t, -k1 -n "$out/gpu-memory.log" | tail -1)"
+  for spec in "${specs[@]}"; do
+    results=${RESULTS:-/tmp/$spec}
+    [ "${#specs[@]}" -gt 1 ] && results=/tmp/$spec
+    echo "after $SECONDS s: $(cat "$results"/*.jsonl 2>/dev/null | wc -l) $spec runs in $results"
+    tail -qn 1 "$results"/*.log
+    tar czf "$out/$spec.tar.gz" -C "$results" .
+  done
   ;;
 units)
   # issue 11: 4 scenes x {integrator, rmdesko} x 10 through-obstacles tasks x ${RUNS:-3} runs, as
