@@ -13,6 +13,9 @@
 # (issue 14: an experiment grid in parallel shards, resumable), units (issue 11's protocol at N = 1000 with R runs
 # per task, as parallel processes over (scene, dynamics, tasks) units; resumable on a warm machine).
 #
+# The runtime's parts no longer fit beside the tracked tree in one call each: after prepare.sh, run
+# benchmarks/devcarry_repack.sh (five parts; it prints the calls).
+#
 # Run it from a committed snapshot, not the live working tree (others edit it while a call runs):
 # carry `git archive --format=tar.gz -o .devcarry/d/repo.tar.gz HEAD` in the fourth call and
 #     mkdir -p /tmp/repo && tar xzf .devcarry/d/repo.tar.gz -C /tmp/repo && cd /tmp/repo &&

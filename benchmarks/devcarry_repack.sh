@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Re-split the device runtime (../shared/device/prepare.sh's .devcarry/a-d) into five parts that
+# each fit beside the tracked tree in one device call (64 MiB in all; the tree is ~14 MiB now):
+# mujoco-core and SCS's wheel (53 MiB, in pieces) go to a fifth part, e, and scikit-image to d.
+# Calls 1-4 carry a, b, c and e (each `mkdir -p /root/stash && cp .devcarry/*/* /root/stash/`);
+# call 5 carries d and first joins the pieces:
+#     mkdir -p /root/stash && cp .devcarry/d/* /root/stash/ &&
+#     cat /root/stash/scs.whl.part.* > /root/stash/$(cat .devcarry/d/SCSNAME) && rm -f /root/stash/scs.whl.part.* &&
+#     bash .devcarry/d/setup-on-device.sh
+# (setup-on-device.sh installs every wheel in /root/stash). Idempotent; run from the repository root.
+set -euo pipefail
+c=.devcarry
+[ -d $c/a ] && [ -d $c/d ] || { echo "no $c/a-d: run ../shared/device/prepare.sh first" >&2; exit 1; }
+mkdir -p $c/e
+for f in $c/a/mujoco_core-*.whl; do [ -f "$f" ] && mv "$f" $c/e/; done
+for f in $c/c/scikit_image-*.whl; do [ -f "$f" ] && mv "$f" $c/d/; done
+for f in $c/d/scs-*.whl; do
+  [ -f "$f" ] || continue
+  basename "$f" > $c/d/SCSNAME
+  rm -f $c/e/scs.whl.part.* $c/d/scs.whl.part.*
+  split -b 27000000 "$f" $c/e/scs.whl.part.
+  mv $c/e/scs.whl.part.ab $c/d/
+  rm "$f"
+done
+tree=$(git ls-files -z | du -c --files0-from=- -k | tail -1 | cut -f1)
+for p in a b c d e; do
+  size=$(du -sk $c/$p | cut -f1)
+  echo "$c/$p: $((size / 1024)) MiB; with the tree: $(((size + tree) / 1024)) MiB of 64"
+done
