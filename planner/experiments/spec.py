@@ -629,6 +629,10 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
                              mppi.horizon, mppi.dt, config.collision.resolved(device).value,
                              config.run.max_steps, device])  # fmt: skip
     shared = cache.setdefault("shared", {}).get(shared_key, {})
+    # where it runs, read before the process's first run rather than after it: a commit made while
+    # that run went on is not the code it ran (the modules were imported before)
+    if "environment" not in cache:
+        cache["environment"] = environment(device)
     wall = time.perf_counter()
     loop = ClosedLoop(scene, config, device=device, start=run["start"], goal=run["goal_position"], **shared)
     if not shared:
@@ -649,8 +653,6 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
         outcome = refused_outcome(str(refusal))
     outcome["goal_certifiable"] = goals[goal_key]
     wall = time.perf_counter() - wall
-    if "environment" not in cache:
-        cache["environment"] = environment(device)
     record = {k: v for k, v in run.items() if k not in ("scene_path", "device")}
     record.update(
         robot=scene.robot,
