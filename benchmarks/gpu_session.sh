@@ -135,6 +135,14 @@ table2)
   # newton"), each grid in /tmp/SPEC and its own $out/SPEC.tar.gz. ARGS are split at spaces (no
   # quotes: --where cost_weights=[5,0.1], not a value with a space in it).
   grids=${GRIDS:-${SPEC:-table2}:${JOBS:-14}:${TABLE_ARGS:-}}
+  IFS=';' read -ra entries <<<"$grids"
+  for entry in "${entries[@]}"; do  # refused before anything starts
+    spec=${entry%%:*} rest=${entry#*:}
+    if ! [[ "${rest%%:*}" =~ ^[1-9][0-9]*$ ]] || [ ! -f "experiments/specs/$spec.toml" ]; then
+      echo "GRIDS entry '$entry': expected SPEC:JOBS:ARGS with experiments/specs/SPEC.toml and JOBS >= 1" >&2
+      exit 2
+    fi
+  done
   # the card's memory while the shards run (each run holds two MPPIs on CUDA since speculation is
   # on by default there: lower JOBS if this nears the card's total)
   mkdir -p "$out"
@@ -162,7 +170,6 @@ table2)
   fi
   shards=()
   specs=()
-  IFS=';' read -ra entries <<<"$grids"
   for entry in "${entries[@]}"; do
     spec=${entry%%:*}
     rest=${entry#*:}

@@ -23,6 +23,8 @@ import torch
 import warp as wp
 
 from planner.dynamics.newton_arm import NewtonArm
+from planner.errors import InputError
+from scenes.errors import SceneError
 from scenes.robots import load_robot
 
 
@@ -53,6 +55,10 @@ def main() -> None:
     args = parser.parse_args()
     if len(args.stiffness) != len(args.damping):
         parser.error("--stiffness and --damping take as many values")
+    if not math.isfinite(args.speed) or args.speed == 0:
+        parser.error(f"--speed must be a finite, non-zero joint speed [rad/s], got {args.speed}")
+    if not all(math.isfinite(v) and v > 0 for v in [*args.stiffness, *args.damping]):
+        parser.error("--stiffness and --damping must be finite and > 0")
     wp.config.quiet = True
     print(
         f"# servo tracking, Warp CPU, {platform.processor() or platform.machine()}, speed {args.speed} rad/s"
@@ -62,7 +68,10 @@ def main() -> None:
     )
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |")
     for name in args.robots:
-        robot = load_robot(name)
+        try:
+            robot = load_robot(name)
+        except (SceneError, InputError) as error:
+            parser.error(f"robot {name}: {error}")
         for ke, kd in zip(args.stiffness, args.damping):
             a, b, c, worst = tracking(robot, args.speed, ke, kd)
             print(f"| {robot.name} | {robot.nq} | {ke:g} | {kd:g} | {a:.4f} | {b:.4f} | {c:.4f} | {worst} |")
