@@ -129,7 +129,8 @@ table2)
   # issue 14: a spec's grid (SPEC, default table2) in ${JOBS:-14} shards at once (--shard I/N, one
   # thread each; no Ray on the device), resuming from the committed results file and from what
   # earlier calls on this warm machine left in $RESULTS; every shard's file in $out/SPEC.tar.gz.
-  # Back here: cat them onto experiments/results/SPEC.jsonl (the runs' ids are unique).
+  # Back here: riskmppi experiment merge experiments/results/SPEC.jsonl SPEC-*.jsonl (drops a run
+  # executed twice, comparing the two).
   # GRIDS="SPEC:JOBS:ARGS;SPEC:JOBS:ARGS" runs several grids' shards side by side instead (one MPS
   # daemon for all; ARGS as TABLE_ARGS, e.g. GRIDS="table2:4:--dynamics newton;table5:10:--dynamics
   # newton"), each grid in /tmp/SPEC and its own $out/SPEC.tar.gz. ARGS are split at spaces (no
@@ -170,6 +171,15 @@ table2)
   fi
   shards=()
   specs=()
+  # the distinct run ids in JSON lines on stdin (a line cut off by the time limit is not a run)
+  unique_ids='import json, sys
+ids = set()
+for line in sys.stdin:
+    try:
+        ids.add(json.loads(line)["id"])
+    except (ValueError, KeyError, TypeError):
+        pass
+print(len(ids))'
   for entry in "${entries[@]}"; do
     spec=${entry%%:*}
     rest=${entry#*:}
@@ -183,6 +193,9 @@ table2)
     skip=()  # FRESH=1: rerun what the committed file holds too (a row again at a newer commit, e.g.
     # FRESH=1 TABLE_ARGS="--dynamics rmdesko" RESULTS=/tmp/table2-rerun; keep those shards apart)
     [ -f "experiments/results/$spec.jsonl" ] && [ "${FRESH:-0}" != 1 ] && skip=(--skip "experiments/results/$spec.jsonl")
+    # every shard file an earlier call on this warm machine left, not only shard I's own: with
+    # another JOBS the grid splits differently (14 then 17 shards reran 26 finished runs)
+    for f in "$results/$spec"-*.jsonl; do [ -f "$f" ] && skip+=(--skip "$f"); done
     echo "$spec: $jobs shards, ${args:-no extra arguments}, results in $results"
     for ((i = 0; i < jobs; i++)); do
       # shellcheck disable=SC2086  # ARGS are words
@@ -199,7 +212,8 @@ table2)
   for spec in "${specs[@]}"; do
     results=${RESULTS:-/tmp/$spec}
     [ "${#specs[@]}" -gt 1 ] && results=/tmp/$spec
-    echo "after $SECONDS s: $(cat "$results"/*.jsonl 2>/dev/null | wc -l) $spec runs in $results"
+    runs=$(cat "$results"/*.jsonl 2>/dev/null | $py -c "$unique_ids")
+    echo "after $SECONDS s: $runs $spec runs in $results (distinct ids)"
     tail -qn 1 "$results"/*.log
     tar czf "$out/$spec.tar.gz" -C "$results" .
   done

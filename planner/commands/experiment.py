@@ -6,6 +6,7 @@
                         [--runs R] [--limit K] [--shard I/N] [--skip DONE.jsonl ...]
                         [--reuse OTHER.jsonl ... [--reuse-only]] [--dry-run]
     riskmppi experiment report RESULTS.jsonl... [--out docs/experiments.md] [--figures docs]
+    riskmppi experiment merge INTO.jsonl SHARD.jsonl...
 
 Runs append to ``--results`` (default ``experiments/results/<spec name>.jsonl``) as they finish;
 a rerun skips the runs already there. ``--dynamics`` / ``--task-sets`` / ``--where`` / ``--runs`` /
@@ -21,7 +22,9 @@ is I mod N), for N processes on one machine without Ray, each with its own ``--r
 shards write elsewhere). ``--reuse OTHER.jsonl`` copies another experiment's records of runs of
 this grid (the same id and task: the same closed-loop run, e.g. Table III's N(0.2, 0.2) row is
 Table II's RM-DeSKO row) into ``--results``, marked ``reused_from``, instead of running them again (``--reuse-only``: and run nothing else). ``report`` writes the markdown report and its figures from any number
-of results files.
+of results files. ``merge`` appends to INTO the shards' records it lacks (a run executed twice at
+one commit on one machine is kept once; the two are compared, and a disagreement beyond timings
+is printed: planner/experiments/spec.py's ``merge_results``).
 Exit status: 0 when every run finished, 1 if some run raised (the others are kept), 2 for bad input.
 """
 
@@ -34,12 +37,13 @@ import time
 from planner.commands import positive_int as _positive_int
 from planner.errors import InputError
 
-HELP = "run an experiment grid from a spec file (Tables II-V, UR5e), or `report RESULTS...`"
+HELP = "run an experiment grid from a spec file (Tables II-V, UR5e), `report RESULTS...` or `merge INTO SHARDS...`"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("target", nargs="+", metavar="SPEC | report RESULTS...",
-                        help="a spec file (.toml / .json), or 'report' and results files")  # fmt: skip
+    parser.add_argument("target", nargs="+", metavar="SPEC | report RESULTS... | merge INTO SHARDS...",
+                        help="a spec file (.toml / .json), or 'report' and results files, or 'merge', the "
+                        "results file to append to and the shards' files")  # fmt: skip
     parser.add_argument(
         "--results", default=None, help="results file (default experiments/results/<name>.jsonl)"
     )
@@ -145,6 +149,8 @@ def _where(grid: list[dict], spec, conditions: list[str]) -> list[dict]:
 def run(args) -> int:
     if args.target[0] == "report":
         return _report(args)
+    if args.target[0] == "merge":
+        return _merge(args)
     if len(args.target) != 1:
         raise InputError(f"expected one spec file, got {len(args.target)} ({' '.join(args.target)})")
     return _experiment(args)
@@ -157,6 +163,25 @@ def _report(args) -> int:
         raise InputError("report: expected one or more results files")
     figures = write_report(args.target[1:], args.out, args.figures)
     print(f"wrote {args.out}" + (f" and {len(figures)} figures" if figures else ""))
+    return 0
+
+
+def _merge(args) -> int:
+    from planner.experiments.spec import merge_results
+
+    if len(args.target) < 3:
+        raise InputError("merge: expected the results file to append to and one or more shard files")
+    into, sources = args.target[1], args.target[2:]
+    summary = merge_results(into, sources)
+    for source, counts in summary["sources"].items():
+        print(f"{source}: {counts['records']} records, {counts['added']} new, {counts['duplicates']} already held")
+    for run_id, source, fields in summary["disagreements"]:
+        print(f"warning: run {run_id} in {source} disagrees with the record kept in {', '.join(fields)}",
+              file=sys.stderr)  # fmt: skip
+    agreed = summary["duplicates"] - len(summary["disagreements"])
+    drift = f", numbers within {summary['drift']:.1e} relative" if summary["drift"] else ""
+    print(f"{summary['added']} records appended to {into}; {summary['duplicates']} duplicates dropped "
+          f"({agreed} with the same outcome{drift}; {len(summary['disagreements'])} disagreeing)")  # fmt: skip
     return 0
 
 

@@ -63,6 +63,8 @@ __all__ = [
     "execute_run",
     "read_results",
     "append_result",
+    "merge_results",
+    "outcome_differences",
     "pending_runs",
     "reused_records",
     "environment",
@@ -490,6 +492,104 @@ def append_result(path: str | os.PathLike, record: dict) -> None:
         file.write(json.dumps(_plain(record), separators=(",", ":")) + "\n")
         file.flush()
         os.fsync(file.fileno())
+
+
+def _drift(a, b) -> float:
+    """How far apart two JSON values are: 0 when equal, the largest relative difference of their
+    numbers where they have the same shape (a GPU's float sums differ in their last digits
+    between two executions of one run, and that drifts over a closed loop), inf where anything
+    else differs (a step count, success, a key)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return max((_drift(a[k], b[k]) for k in a), default=0.0) if a.keys() == b.keys() else math.inf
+    if isinstance(a, list) and isinstance(b, list):
+        return max((_drift(x, y) for x, y in zip(a, b)), default=0.0) if len(a) == len(b) else math.inf
+    if isinstance(a, float) or isinstance(b, float):
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in (a, b)):
+            return math.inf
+        if a == b:
+            return 0.0
+        return abs(a - b) / max(abs(a), abs(b)) if math.isfinite(a) and math.isfinite(b) else math.inf
+    return 0.0 if a == b else math.inf
+
+
+def outcome_differences(a: dict, b: dict, rtol: float = 1e-3) -> dict[str, float]:
+    """The outcome fields in which two records of one run differ (``TIMING_FIELDS`` aside: they
+    measure the machine), each with its ``_drift``: {} when the run did the same twice. Fields
+    over ``rtol`` disagree; those under it are float drift."""
+    x, y = a.get("outcome", {}), b.get("outcome", {})
+    keys = sorted((set(x) | set(y)) - set(TIMING_FIELDS))
+    drifts = {k: (_drift(x[k], y[k]) if k in x and k in y else math.inf) for k in keys}
+    return {k: d for k, d in drifts.items() if d > 0}
+
+
+def _execution_key(record: dict) -> tuple:
+    """Two records of this key are one run executed twice under the same conditions: the same id
+    (scene, dynamics, parameters, task, run, seed), commit and machine (card, or CPU)."""
+    device = str(record.get("device", "?"))
+    machine = "CPU" if device.startswith("cpu") else str(record.get("card") or device)
+    return record["id"], record.get("commit"), bool(record.get("dirty")), machine
+
+
+def _same_task_records(a: dict, b: dict) -> bool:
+    """``same_task`` between two records, on the fields both carry (older records lack them)."""
+    keys = [k for k in ("start", "goal_position") if k in a and k in b]
+    return same_task({k: a[k] for k in keys}, {k: b[k] for k in keys})
+
+
+def merge_results(
+    into: str | os.PathLike, sources: Iterable[str | os.PathLike], rtol: float = 1e-3
+) -> dict:
+    """Append to the results file ``into`` the records of ``sources`` (shard files of a split
+    grid, a GPU machine's results) that it does not hold yet, and return what happened.
+
+    A record is already held when ``into`` (or an earlier source) has one of the same run executed
+    under the same conditions (``_execution_key``: id, commit, machine) and the same task (start
+    and goal, ``same_task``): such a duplicate (a grid split into another number of shards on a
+    warm machine reruns finished runs) is dropped, the first kept; where the two disagree beyond
+    the machine's timings (``outcome_differences``: a discrete field, or a number by more than
+    ``rtol`` relative) it is listed under ``disagreements``, since one run should give one
+    outcome; the largest smaller relative difference is ``drift`` (GPU float sums). Records of the same id at another commit or on another
+    machine are appended: they are reruns, and the report shows each machine's latest.
+    Every file is read and checked (``read_results``) before anything is written, so bad input
+    leaves ``into`` as it was; records cut short by a crash are not runs and are left out.
+    Returns {"added", "duplicates", "disagreements": [(id, source, [fields])], "drift", "sources":
+    {source: {"records", "added", "duplicates"}}}."""
+    into = pathlib.Path(into)
+    sources = [pathlib.Path(s) for s in sources]
+    for source in sources:
+        if not source.is_file():
+            raise InputError(f"merge: {source}: no such results file")
+        if into.exists() and source.resolve() == into.resolve():
+            raise InputError(f"merge: {source} is the file merged into")
+    held: dict[tuple, list[dict]] = {}
+    for record in read_results(into):
+        held.setdefault(_execution_key(record), []).append(record)
+    loaded = [(source, read_results(source)) for source in sources]
+    summary: dict = {"added": 0, "duplicates": 0, "disagreements": [], "drift": 0.0, "sources": {}}
+    new: list[dict] = []
+    for source, records in loaded:
+        counts = {"records": len(records), "added": 0, "duplicates": 0}
+        for record in records:
+            same = held.setdefault(_execution_key(record), [])
+            first = next((r for r in same if _same_task_records(r, record)), None)
+            if first is None:
+                same.append(record)
+                new.append(record)
+                counts["added"] += 1
+                continue
+            counts["duplicates"] += 1
+            differs = outcome_differences(first, record)
+            disagree = sorted(k for k, d in differs.items() if d > rtol)
+            if disagree:
+                summary["disagreements"].append((record["id"], str(source), disagree))
+            else:
+                summary["drift"] = max(summary["drift"], *differs.values(), 0.0)
+        summary["sources"][str(source)] = counts
+        summary["added"] += counts["added"]
+        summary["duplicates"] += counts["duplicates"]
+    for record in new:
+        append_result(into, record)
+    return summary
 
 
 def same_task(record: dict, run: dict, tolerance: float = 1e-9) -> bool:
