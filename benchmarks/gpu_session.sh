@@ -169,6 +169,26 @@ table2)
       unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY
     fi
   fi
+  # WARMUP=1 (default): one short plan per grid compiles the kernels first. Shards started on a
+  # cold Warp cache each compile every module at once: a fresh H200's 14 Newton shards took
+  # 270-500 s over their first runs (20 s a step), and the call finished 8 runs against ~50 in the
+  # next, warm one. Compiled once, the modules load from Warp's cache (~/.cache/warp) in seconds.
+  if [ "${WARMUP:-1}" = 1 ]; then
+    for entry in "${entries[@]}"; do
+      spec=${entry%%:*} rest=${entry#*:}
+      args=${rest#*:}
+      [ "$rest" = "${rest%%:*}" ] && args=""
+      [ -f "/tmp/warm-$spec" ] && continue
+      scene=$($py -c "import sys, tomllib; print(tomllib.load(open(sys.argv[1], 'rb'))['scene'])" "experiments/specs/$spec.toml" 2>/dev/null)
+      case $scene in /*) ;; *) [ -f "experiments/specs/$scene" ] && scene=experiments/specs/$scene ;; esac
+      dyn=$(echo "$args" | sed -n 's/.*--dynamics[ =]\([^ ,]*\).*/\1/p')
+      echo "warm-up ($(date +%T)): riskmppi plan $scene --dynamics ${dyn:-rmdesko} --steps 3"
+      timeout "${WARMUP_LIMIT:-300}" $py -m planner.cli plan "$scene" --dynamics "${dyn:-rmdesko}" \
+        --device "${DEVICE:-cuda}" --steps 3 >"$out/warmup-$spec.log" 2>&1 &&
+        touch "/tmp/warm-$spec"
+      echo "warm-up exit $? after $SECONDS s"
+    done
+  fi
   shards=()
   specs=()
   # the distinct run ids in JSON lines on stdin (a line cut off by the time limit is not a run)
