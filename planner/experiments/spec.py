@@ -512,10 +512,10 @@ def _drift(a, b) -> float:
     return 0.0 if a == b else math.inf
 
 
-def outcome_differences(a: dict, b: dict, rtol: float = 1e-3) -> dict[str, float]:
+def outcome_differences(a: dict, b: dict) -> dict[str, float]:
     """The outcome fields in which two records of one run differ (``TIMING_FIELDS`` aside: they
-    measure the machine), each with its ``_drift``: {} when the run did the same twice. Fields
-    over ``rtol`` disagree; those under it are float drift."""
+    measure the machine), each with its ``_drift`` (inf: a count, a flag or a key differs; else
+    the numbers' largest relative difference): {} when the run did the same twice."""
     x, y = a.get("outcome", {}), b.get("outcome", {})
     keys = sorted((set(x) | set(y)) - set(TIMING_FIELDS))
     drifts = {k: (_drift(x[k], y[k]) if k in x and k in y else math.inf) for k in keys}
@@ -548,8 +548,9 @@ def merge_results(
     warm machine reruns finished runs) is dropped, the first kept; where the two disagree beyond
     the machine's timings (``outcome_differences``: a discrete field, or a number by more than
     ``rtol`` relative) it is listed under ``disagreements``, since one run should give one
-    outcome; the largest smaller relative difference is ``drift`` (GPU float sums). Records of the same id at another commit or on another
-    machine are appended: they are reruns, and the report shows each machine's latest.
+    outcome; the largest smaller relative difference is ``drift`` (GPU float sums). Records of
+    the same id at another commit or on another machine are appended: they are reruns, and the
+    report shows each machine's latest.
     Every file is read and checked (``read_results``) before anything is written, so bad input
     leaves ``into`` as it was; records cut short by a crash are not runs and are left out.
     Returns {"added", "duplicates", "disagreements": [(id, source, [fields])], "drift", "sources":
