@@ -112,7 +112,9 @@ How to read the tables:
   runs, samples and steps): they check the protocol end to end, they are not the paper's scale.
 - Reproduce (any machine; `--serial` or no `ray` package: in one process; a rerun resumes):
   `riskmppi experiment experiments/specs/NAME.toml` for NAME in table2, table3, table4, table5,
-  ur5e (N = 1000: a GPU), table2_cpu_reduced (CPU); then the report command above.
+  ur5e (N = 1000: a GPU), table2_cpu_reduced (CPU); then the report command above. Without Ray,
+  `--shard I/N --results PART_I.jsonl` splits a grid over N processes and
+  `riskmppi experiment merge experiments/results/NAME.jsonl PART_*.jsonl` joins their files.
 - Columns: see planner/experiments/report.py. holds / uncertified / stalled / tube exits are
   "n/a" in records made before the closed loop reported them.
 """
