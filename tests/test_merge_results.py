@@ -1,5 +1,5 @@
 """``riskmppi experiment merge``: shard files of a split grid appended to a results file, on the
-project's own recorded runs (experiments/results/ur5e.jsonl: 59 closed-loop runs, CPU and H200)."""
+project's own recorded runs (experiments/results/ur5e.jsonl: closed-loop runs on a CPU and an H200)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from planner.errors import InputError
 from planner.experiments.spec import merge_results, outcome_differences, read_results
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-RECORDS = read_results(ROOT / "experiments/results/ur5e.jsonl")
+# one record per run id (the file holds some runs on two machines: rows of their own)
+RECORDS = list({r["id"]: r for r in reversed(read_results(ROOT / "experiments/results/ur5e.jsonl"))}.values())[::-1]
 
 
 def _write(path: pathlib.Path, records: list[dict]) -> pathlib.Path:
