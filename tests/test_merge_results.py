@@ -87,6 +87,8 @@ def test_bad_input_names_the_file_and_leaves_the_results_as_they_were(tmp_path):
         merge_results(into, [good, tmp_path / "missing.jsonl"])
     with pytest.raises(InputError, match="is the file merged into"):
         merge_results(into, [good, into])
+    with pytest.raises(InputError, match="is not a results file"):
+        merge_results(tmp_path, [good])
     assert into.read_bytes() == before
     # a record cut short by a crash (the time limit) is not a run: left out, the rest merged
     cut = tmp_path / "cut.jsonl"

@@ -557,6 +557,8 @@ def merge_results(
     {source: {"records", "added", "duplicates"}}}."""
     into = pathlib.Path(into)
     sources = [pathlib.Path(s) for s in sources]
+    if into.exists() and not into.is_file():
+        raise InputError(f"merge: {into} is not a results file")
     for source in sources:
         if not source.is_file():
             raise InputError(f"merge: {source}: no such results file")
