@@ -254,6 +254,55 @@ def test_shards_partition_the_grid_and_add_up_to_the_serial_run(serial_results, 
         assert exit_info.value.code == 2 and "expected I/N" in capsys.readouterr().err
 
 
+def test_replay_reruns_a_recorded_run_for_the_viewer_and_matches_its_record(serial_results, tmp_path, capsys):
+    """``--replay ID --out DIR``: the run again, its arrays written for ``riskmppi view``, its outcome
+    the record's (same machine and commit: common random numbers); the results file untouched."""
+    from planner.loop.run_file import load_run
+
+    spec, results, _ = serial_results
+    records = read_results(results)
+    chosen = records[-1]
+    before = results.read_text()
+    argv = ["experiment", str(spec), "--threads", "1", "--results", str(results)]
+    capsys.readouterr()
+    assert main([*argv, "--replay", chosen["id"], "--out", str(tmp_path / "replays")]) == 0
+    out = capsys.readouterr().out
+    assert results.read_text() == before
+    assert f"{chosen['id']} (integrator {chosen['task_set']} task {chosen['task']} run 0)" in out
+    assert "the same outcome as the record" in out, out
+    arrays, doc = load_run(tmp_path / "replays" / f"{chosen['id']}.json")
+    o = chosen["outcome"]
+    assert len(arrays["u"]) == o["steps"] and doc["outcome"]["success"] == o["success"]
+    assert abs(float(arrays["goal_distance"][-1]) - o["final_goal_distance_m"]) < 1e-9
+    # a record that says otherwise is reported as such
+    other = tmp_path / "other.jsonl"
+    append_result(other, {**chosen, "outcome": {**o, "steps": o["steps"] + 5}})
+    assert main([*argv[:-2], "--results", str(other), "--replay", chosen["id"], "--out", str(tmp_path / "r2")]) == 0
+    assert "differs from the record" in (out := capsys.readouterr().out) and "steps" in out
+    for bad, needle in (([chosen["id"]], "--replay needs --out"), (["nope", "--out", str(tmp_path)], "--replay nope: not a run"),
+                        ([chosen["id"], "--out", str(results)], "not a folder")):  # fmt: skip
+        assert main([*argv, "--replay", *bad]) == 2
+        assert needle in capsys.readouterr().err
+
+
+def test_report_names_the_failed_runs_to_replay(serial_results, tmp_path):
+    from planner.experiments.report import write_report
+
+    spec, results, _ = serial_results
+    records = read_results(results)
+    path = tmp_path / "some_failed.jsonl"
+    failed = records[0]
+    for r in records:
+        if r is failed:
+            r = {**r, "outcome": {**r["outcome"], "success": False, "stalled": True, "steps": 40}}
+        append_result(path, r)
+    write_report([str(path)], str(tmp_path / "report.md"), str(tmp_path))
+    text = (tmp_path / "report.md").read_text()
+    line = next(line for line in text.splitlines() if "failed runs" in line)
+    assert f"`{failed['id']}` (task {failed['task']} run 0: stalled, 40 steps)" in line
+    assert line.startswith("  - failed runs: ") and text.count("failed runs: ") == 1 and "--replay ID" in text
+
+
 def test_report_tables_and_figures_follow_the_records(serial_results, tmp_path):
     _, results, _ = serial_results
     records = read_results(results)

@@ -5,6 +5,7 @@
                         [--threads T] [--dynamics A,B] [--task-sets S,T] [--where NAME=VALUE ...]
                         [--runs R] [--limit K] [--shard I/N] [--skip DONE.jsonl ...]
                         [--reuse OTHER.jsonl ... [--reuse-only]] [--dry-run]
+                        [--replay ID ... --out DIR]
     riskmppi experiment report RESULTS.jsonl... [--out docs/experiments.md] [--figures docs]
     riskmppi experiment merge INTO.jsonl SHARD.jsonl...
 
@@ -25,6 +26,11 @@ Table II's RM-DeSKO row) into ``--results``, marked ``reused_from``, instead of 
 of results files. ``merge`` appends to INTO the shards' records it lacks (a run executed twice at
 one commit on one machine is kept once; the two are compared, and a disagreement beyond timings
 is printed: planner/experiments/spec.py's ``merge_results``).
+``--replay ID`` runs a run of the grid again by its id (a results record's ``id``, e.g. a failure
+in the report) and writes its arrays to ``DIR/ID.npz`` + ``DIR/ID.json`` for ``riskmppi view``;
+nothing is appended to the results, and the replay's outcome is compared with the run's records in
+``--results`` and ``--skip`` files (the same on the same machine and commit: common random
+numbers; another machine or commit may differ).
 Exit status: 0 when every run finished, 1 if some run raised (the others are kept), 2 for bad input.
 """
 
@@ -91,7 +97,15 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "--dry-run", action="store_true", help="list the grid and what is pending; run nothing"
     )
-    parser.add_argument("--out", default="docs/experiments.md", help="report: markdown file to write")
+    parser.add_argument(
+        "--replay", action="append", default=[], metavar="ID",
+        help="run this run of the grid again (its record's id; repeatable) and write its arrays to --out "
+        "for `riskmppi view`; compared with its records, never appended",
+    )  # fmt: skip
+    parser.add_argument(
+        "--out", default=None, help="report: markdown file to write (default docs/experiments.md); "
+        "--replay: the folder of the replays' RUN.npz / RUN.json",
+    )  # fmt: skip
     parser.add_argument("--figures", default=None, help="report: folder of the PNGs (default: beside --out)")
 
 
@@ -161,8 +175,9 @@ def _report(args) -> int:
 
     if len(args.target) < 2:
         raise InputError("report: expected one or more results files")
-    figures = write_report(args.target[1:], args.out, args.figures)
-    print(f"wrote {args.out}" + (f" and {len(figures)} figures" if figures else ""))
+    out = args.out or "docs/experiments.md"
+    figures = write_report(args.target[1:], out, args.figures)
+    print(f"wrote {out}" + (f" and {len(figures)} figures" if figures else ""))
     return 0
 
 
@@ -182,6 +197,51 @@ def _merge(args) -> int:
     drift = f", numbers within {summary['drift']:.1e} relative" if summary["drift"] else ""
     print(f"{summary['added']} records appended to {into}; {summary['duplicates']} duplicates dropped "
           f"({agreed} with the same outcome{drift}; {len(summary['disagreements'])} disagreeing)")  # fmt: skip
+    return 0
+
+
+def _replay(args, grid: list[dict], records: list[dict]) -> int:
+    """``--replay ID...``: those runs of ``grid`` again, each written to ``--out``/ID.npz + .json and
+    compared with its latest record among ``records``; nothing appended."""
+    from planner.experiments.spec import execute_run, outcome_differences
+
+    if not args.out:
+        raise InputError("--replay needs --out DIR (the folder for the replays' RUN.npz / RUN.json)")
+    out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: not a folder")
+    by_id = {r["id"]: r for r in grid}
+    unknown = [i for i in args.replay if i not in by_id]
+    if unknown:
+        raise InputError(f"--replay {', '.join(unknown)}: not a run of this grid (with its filters; "
+                         f"--dry-run lists it, a results record's 'id' names one)")  # fmt: skip
+    latest: dict[str, dict] = {}
+    for r in records:
+        if r["id"] not in latest or str(r.get("finished_utc", "")) >= str(latest[r["id"]].get("finished_utc", "")):
+            latest[r["id"]] = r
+    cache: dict = {}
+    for run_id in dict.fromkeys(args.replay):
+        run = by_id[run_id]
+        record = execute_run(run, cache, threads=args.threads, out=out / run_id)
+        o = record["outcome"]
+        print(f"{run_id} ({run['dynamics']} {run['task_set']} task {run['task']} run {run['run']}): "
+              f"{'reached' if o['success'] else 'FAILED'} in {o['steps']} steps, "
+              f"{o['uncertified_commands']} uncertified; {out / run_id}.json "
+              f"(riskmppi view {out / run_id}.json)")  # fmt: skip
+        recorded = latest.get(run_id)
+        if recorded is None:
+            print("  no record of this run in the results files given")
+            continue
+        where = f"{recorded.get('commit', '?')[:10]} on {recorded.get('card') or recorded.get('device')}"
+        differs = outcome_differences(recorded, record)
+        large = sorted(k for k, d in differs.items() if d > 1e-3)
+        if large:
+            before = recorded["outcome"]
+            changes = ", ".join(f"{k} {before.get(k)!r} -> {o.get(k)!r}" for k in large[:4])
+            print(f"  differs from the record ({where}) in {', '.join(large)}: {changes}"[:400])
+        else:
+            drift = f" (numbers within {max(differs.values()):.1e} relative)" if differs else ""
+            print(f"  the same outcome as the record ({where}){drift}")
     return 0
 
 
@@ -263,6 +323,8 @@ def _experiment(args) -> int:
         if not pathlib.Path(path).is_file():
             raise InputError(f"--skip {path}: no such results file")
         records += read_results(path)
+    if args.replay:
+        return _replay(args, grid, records)
     # a record of the same id but another task (a task list drawn before the starts' hold check)
     # is not a finished run: it is rerun
     pending = pending_runs(grid, records)

@@ -115,6 +115,10 @@ How to read the tables:
   ur5e (N = 1000: a GPU), table2_cpu_reduced (CPU); then the report command above. Without Ray,
   `--shard I/N --results PART_I.jsonl` splits a grid over N processes and
   `riskmppi experiment merge experiments/results/NAME.jsonl PART_*.jsonl` joins their files.
+- **Failed runs** are listed by id under each row's per-task line: `riskmppi experiment
+  experiments/specs/NAME.toml --replay ID --out DIR` runs one again with its seeds (on the same
+  machine and commit: the same outcome, checked against the record) and writes `DIR/ID.json` for
+  `riskmppi view`.
 - Columns: see planner/experiments/report.py. holds / uncertified / stalled / tube exits are
   "n/a" in records made before the closed loop reported them.
 """
@@ -209,6 +213,15 @@ def _machines(records: list[dict]) -> str:
     return f"ran on {'; '.join(f'{d} ({c})' for d, c in seen)}; commit {', '.join(commits)}"
 
 
+def _why(outcome: dict) -> str:
+    """Why a run did not reach the goal, in a few words."""
+    if outcome.get("stopped"):
+        return f"stopped at step {outcome['steps']}" + (" after a tube exit" if outcome.get("tube_exits") else "")
+    if outcome.get("stalled"):
+        return f"stalled, {outcome['steps']} steps"
+    return f"{outcome.get('steps')} steps, {_fmt(outcome.get('final_goal_distance_m'), '.3f')} m short"
+
+
 def _machine(record: dict) -> str:
     """The kind of machine a run ran on: ``CPU`` or the card's name."""
     device = str(record.get("device", "?"))
@@ -296,6 +309,12 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
                 counts[r["task"]][1] += 1
             text = " ".join(f"{k}:{s}/{n}" for k, (s, n) in sorted(counts.items()))
             lines.append(f"- success per task, {_group_label(dynamics, sweep, value)}: {text}")
+            failed = [r for r in group if not r["outcome"]["success"]]
+            if failed:
+                shown = ", ".join(f"`{r['id']}` (task {r['task']} run {r['run']}: {_why(r['outcome'])})"
+                                  for r in failed[:8])  # fmt: skip
+                more = f" and {len(failed) - 8} more" if len(failed) > 8 else ""
+                lines.append(f"  - failed runs: {shown}{more}")
         blocked = defaultdict(lambda: [0, 0])  # task -> [reached, runs] where the goal check said no
         for r in records:
             if r["task_set"] == task_set and r["outcome"].get("goal_certifiable") is False:

@@ -706,8 +706,10 @@ def environment(device: str) -> dict:
 
 
 # -- one run -------------------------------------------------------------------------------------
-def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
-    """Run one grid point in this process; returns its results record.
+def execute_run(run: dict, cache: dict, *, threads: int | None = None, out: str | os.PathLike | None = None) -> dict:
+    """Run one grid point in this process; returns its results record. ``out``: also write the
+    run's arrays and document there (``OUT.npz`` + ``OUT.json``, planner/loop/run_file.py: what
+    ``riskmppi view`` replays).
 
     ``cache`` (one dict per process) keeps loaded scenes, the collision term and the certifier
     between runs that can share them (they depend on the scene, noise, Delta, N, H and the
@@ -751,9 +753,14 @@ def execute_run(run: dict, cache: dict, *, threads: int | None = None) -> dict:
         check = loop.goal_check()
         goals[goal_key] = None if check is None else check[0] is not None
     try:
-        outcome = loop.run().outcome
+        result = loop.run()
+        outcome = result.outcome
     except StartNotHoldable as refusal:  # a stop of this run, recorded like any other outcome
-        outcome = refused_outcome(str(refusal))
+        result, outcome = None, refused_outcome(str(refusal))
+    if out is not None and result is not None:
+        from planner.loop.run_file import save_run
+
+        save_run(out, result, scene_path=run["scene_path"], robot=scene.robot)
     outcome["goal_certifiable"] = goals[goal_key]
     wall = time.perf_counter() - wall
     record = {k: v for k, v in run.items() if k not in ("scene_path", "device")}
