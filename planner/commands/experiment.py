@@ -237,8 +237,9 @@ def _replay(args, grid: list[dict], records: list[dict]) -> int:
         large = sorted(k for k, d in differs.items() if d > 1e-3)
         if large:
             before = recorded["outcome"]
-            changes = ", ".join(f"{k} {before.get(k)!r} -> {o.get(k)!r}" for k in large[:4])
-            print(f"  differs from the record ({where}) in {', '.join(large)}: {changes}"[:400])
+            plain = [k for k in large if not isinstance(before.get(k), dict | list) and not isinstance(o.get(k), dict | list)]
+            changes = "; ".join(f"{k} {before.get(k)!r} -> {o.get(k)!r}" for k in plain[:6])
+            print(f"  differs from the record ({where}) in {', '.join(large)}" + (f": {changes}" if changes else ""))
         else:
             drift = f" (numbers within {max(differs.values()):.1e} relative)" if differs else ""
             print(f"  the same outcome as the record ({where}){drift}")
