@@ -11,7 +11,7 @@ import pytest
 
 from planner.cli import main
 from planner.errors import InputError
-from planner.experiments.spec import merge_results, outcome_differences, read_results
+from planner.experiments.spec import merge_results, outcome_differences, read_results, unreported_fields
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # one record per run id (the file holds some runs on two machines: rows of their own)
@@ -61,6 +61,15 @@ def test_a_run_that_did_otherwise_is_flagged_and_the_first_kept(tmp_path):
     assert summary["drift"] == pytest.approx(2e-5, rel=1e-3)
     assert read_results(into) == [record]
     assert outcome_differences(record, record) == {}
+    # a record made before the loop reported a field lacks it (or holds None): not compared, named
+    full = next(r for r in RECORDS if None not in (r["outcome"].get("walks"), r["outcome"].get("retreats")))
+    older = copy.deepcopy(full)
+    del older["outcome"]["walks"]
+    older["outcome"]["retreats"] = None
+    assert outcome_differences(older, full) == {}
+    assert unreported_fields(older, full) == ["retreats", "walks"]
+    older["outcome"]["steps"] += 1
+    assert list(outcome_differences(older, full)) == ["steps"]
 
 
 def test_reruns_at_another_commit_or_on_another_machine_are_kept(tmp_path):

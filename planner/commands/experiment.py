@@ -203,7 +203,7 @@ def _merge(args) -> int:
 def _replay(args, grid: list[dict], records: list[dict]) -> int:
     """``--replay ID...``: those runs of ``grid`` again, each written to ``--out``/ID.npz + .json and
     compared with its latest record among ``records``; nothing appended."""
-    from planner.experiments.spec import execute_run, outcome_differences
+    from planner.experiments.spec import execute_run, outcome_differences, unreported_fields
 
     if not args.out:
         raise InputError("--replay needs --out DIR (the folder for the replays' RUN.npz / RUN.json)")
@@ -235,6 +235,9 @@ def _replay(args, grid: list[dict], records: list[dict]) -> int:
         where = f"{recorded.get('commit', '?')[:10]} on {recorded.get('card') or recorded.get('device')}"
         differs = outcome_differences(recorded, record)
         large = sorted(k for k, d in differs.items() if d > 1e-3)
+        unreported = unreported_fields(recorded, record)
+        if unreported:
+            where += f"; not compared, reported by one of the two only: {', '.join(unreported)}"
         if large:
             before = recorded["outcome"]
             plain = [k for k in large if not isinstance(before.get(k), dict | list) and not isinstance(o.get(k), dict | list)]

@@ -65,6 +65,7 @@ __all__ = [
     "append_result",
     "merge_results",
     "outcome_differences",
+    "unreported_fields",
     "pending_runs",
     "reused_records",
     "environment",
@@ -515,11 +516,19 @@ def _drift(a, b) -> float:
 def outcome_differences(a: dict, b: dict) -> dict[str, float]:
     """The outcome fields in which two records of one run differ (``TIMING_FIELDS`` aside: they
     measure the machine), each with its ``_drift`` (inf: a count, a flag or a key differs; else
-    the numbers' largest relative difference): {} when the run did the same twice."""
+    the numbers' largest relative difference): {} when the run did the same twice. Only fields
+    both records report are compared: a record made before the closed loop reported a field
+    lacks it or holds None there (``unreported_fields``)."""
     x, y = a.get("outcome", {}), b.get("outcome", {})
-    keys = sorted((set(x) | set(y)) - set(TIMING_FIELDS))
-    drifts = {k: (_drift(x[k], y[k]) if k in x and k in y else math.inf) for k in keys}
+    keys = sorted(k for k in set(x) & set(y) if k not in TIMING_FIELDS and x[k] is not None and y[k] is not None)
+    drifts = {k: _drift(x[k], y[k]) for k in keys}
     return {k: d for k, d in drifts.items() if d > 0}
+
+
+def unreported_fields(a: dict, b: dict) -> list[str]:
+    """The outcome fields that only one of two records reports (missing or None in the other)."""
+    x, y = a.get("outcome", {}), b.get("outcome", {})
+    return sorted(k for k in set(x) | set(y) if k not in TIMING_FIELDS and (x.get(k) is None) != (y.get(k) is None))
 
 
 def _execution_key(record: dict) -> tuple:
