@@ -274,6 +274,14 @@ def test_replay_reruns_a_recorded_run_for_the_viewer_and_matches_its_record(seri
     o = chosen["outcome"]
     assert len(arrays["u"]) == o["steps"] and doc["outcome"]["success"] == o["success"]
     assert abs(float(arrays["goal_distance"][-1]) - o["final_goal_distance_m"]) < 1e-9
+    # a later record of the run from another machine (a GPU's) is not what a CPU replay compares with
+    gpu = tmp_path / "with_gpu.jsonl"
+    for r in records:
+        append_result(gpu, r)
+    append_result(gpu, {**chosen, "device": "cuda:0", "card": "NVIDIA H100 80GB HBM3", "finished_utc": "9999",
+                        "outcome": {**o, "steps": o["steps"] + 7}})  # fmt: skip
+    assert main([*argv[:-2], "--results", str(gpu), "--replay", chosen["id"], "--out", str(tmp_path / "r3")]) == 0
+    assert "the same outcome as the record" in capsys.readouterr().out
     # a record that says otherwise is reported as such
     other = tmp_path / "other.jsonl"
     append_result(other, {**chosen, "outcome": {**o, "steps": o["steps"] + 5}})

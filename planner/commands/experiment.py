@@ -215,20 +215,20 @@ def _replay(args, grid: list[dict], records: list[dict]) -> int:
     if unknown:
         raise InputError(f"--replay {', '.join(unknown)}: not a run of this grid (with its filters; "
                          f"--dry-run lists it, a results record's 'id' names one)")  # fmt: skip
-    latest: dict[str, dict] = {}
-    for r in records:
-        if r["id"] not in latest or str(r.get("finished_utc", "")) >= str(latest[r["id"]].get("finished_utc", "")):
-            latest[r["id"]] = r
     cache: dict = {}
     for run_id in dict.fromkeys(args.replay):
         run = by_id[run_id]
         record = execute_run(run, cache, threads=args.threads, out=out / run_id)
         o = record["outcome"]
+        # the latest record of this run, from this kind of machine where there is one (a GPU's
+        # record of it used another collision term than a CPU replay)
+        mine = [r for r in records if r["id"] == run_id]
+        same = [r for r in mine if _machine(r) == _machine(record)] or mine
+        recorded = max(same, key=lambda r: str(r.get("finished_utc", "")), default=None)
         print(f"{run_id} ({run['dynamics']} {run['task_set']} task {run['task']} run {run['run']}): "
               f"{'reached' if o['success'] else 'FAILED'} in {o['steps']} steps, "
               f"{o['uncertified_commands']} uncertified; {out / run_id}.json "
               f"(riskmppi view {out / run_id}.json)")  # fmt: skip
-        recorded = latest.get(run_id)
         if recorded is None:
             print("  no record of this run in the results files given")
             continue
@@ -247,6 +247,12 @@ def _replay(args, grid: list[dict], records: list[dict]) -> int:
             drift = f" (numbers within {max(differs.values()):.1e} relative)" if differs else ""
             print(f"  the same outcome as the record ({where}){drift}")
     return 0
+
+
+def _machine(record: dict) -> str:
+    """``CPU`` or the card's name: the kind of machine a record ran on."""
+    device = str(record.get("device", "?"))
+    return "CPU" if device.startswith("cpu") else str(record.get("card") or device)
 
 
 def _resolve_device(name: str, address: str | None) -> str:
