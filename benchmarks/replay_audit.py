@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import pathlib
 import random
 import subprocess
@@ -22,6 +21,11 @@ import sys
 import tempfile
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from planner.errors import InputError  # noqa: E402
+from planner.experiments.spec import machine_kind, read_results  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,11 +41,16 @@ def main(argv: list[str] | None = None) -> int:
     rng = random.Random(0)
     out_dir = tempfile.mkdtemp(prefix="replay_audit_")
     for path in args.results:
-        records = [json.loads(line) for line in open(path) if line.strip()]
+        try:
+            records = read_results(path)
+        except InputError as error:
+            print(f"replay_audit: {error}", file=sys.stderr)
+            return 2
         groups = collections.defaultdict(list)
         for r in records:
-            if str(r.get("device", "")).startswith("cpu") and "reused_from" not in r:
-                groups[(r["experiment"]["name"], r["commit"][:7])].append(r)
+            name = r.get("experiment", {}).get("name")
+            if machine_kind(r) == "CPU" and "reused_from" not in r and name:
+                groups[(name, str(r.get("commit", "unknown"))[:7])].append(r)
         for (name, commit), group in sorted(groups.items()):
             quick = sorted(group, key=lambda r: r["outcome"]["steps"] * r["samples"])[: max(1, len(group) // 4)]
             chosen = rng.sample(quick, min(args.per_group, len(quick)))

@@ -203,7 +203,13 @@ def _merge(args) -> int:
 def _replay(args, grid: list[dict], records: list[dict]) -> int:
     """``--replay ID...``: those runs of ``grid`` again, each written to ``--out``/ID.npz + .json and
     compared with its latest record among ``records``; nothing appended."""
-    from planner.experiments.spec import execute_run, outcome_differences, unreported_fields
+    from planner.experiments.spec import (
+        DRIFT_RTOL,
+        execute_run,
+        machine_kind,
+        outcome_differences,
+        unreported_fields,
+    )
 
     if not args.out:
         raise InputError("--replay needs --out DIR (the folder for the replays' RUN.npz / RUN.json)")
@@ -223,18 +229,18 @@ def _replay(args, grid: list[dict], records: list[dict]) -> int:
         # the latest record of this run, from this kind of machine where there is one (a GPU's
         # record of it used another collision term than a CPU replay)
         mine = [r for r in records if r["id"] == run_id]
-        same = [r for r in mine if _machine(r) == _machine(record)] or mine
+        same = [r for r in mine if machine_kind(r) == machine_kind(record)] or mine
         recorded = max(same, key=lambda r: str(r.get("finished_utc", "")), default=None)
         print(f"{run_id} ({run['dynamics']} {run['task_set']} task {run['task']} run {run['run']}): "
               f"{'reached' if o['success'] else 'FAILED'} in {o['steps']} steps, "
-              f"{o['uncertified_commands']} uncertified; {out / run_id}.json "
+              f"{o['uncertified_commands']} uncertified, audit {o['audit']['collision_frequency']:.4f}; {out / run_id}.json "
               f"(riskmppi view {out / run_id}.json)")  # fmt: skip
         if recorded is None:
             print("  no record of this run in the results files given")
             continue
         where = f"{recorded.get('commit', '?')[:10]} on {recorded.get('card') or recorded.get('device')}"
         differs = outcome_differences(recorded, record)
-        large = sorted(k for k, d in differs.items() if d > 1e-3)
+        large = sorted(k for k, d in differs.items() if d > DRIFT_RTOL)
         unreported = unreported_fields(recorded, record)
         if unreported:
             where += f"; not compared, reported by one of the two only: {', '.join(unreported)}"
@@ -247,12 +253,6 @@ def _replay(args, grid: list[dict], records: list[dict]) -> int:
             drift = f" (numbers within {max(differs.values()):.1e} relative)" if differs else ""
             print(f"  the same outcome as the record ({where}){drift}")
     return 0
-
-
-def _machine(record: dict) -> str:
-    """``CPU`` or the card's name: the kind of machine a record ran on."""
-    device = str(record.get("device", "?"))
-    return "CPU" if device.startswith("cpu") else str(record.get("card") or device)
 
 
 def _resolve_device(name: str, address: str | None) -> str:

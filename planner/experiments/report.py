@@ -38,7 +38,7 @@ import statistics
 from collections import defaultdict
 
 from planner.errors import InputError
-from planner.experiments.spec import ROOT, expand_runs, load_spec, read_results
+from planner.experiments.spec import ROOT, expand_runs, load_spec, machine_kind, read_results
 
 __all__ = ["write_report", "summarise", "PAPER"]
 
@@ -222,10 +222,6 @@ def _why(outcome: dict) -> str:
     return f"{outcome.get('steps')} steps, {_fmt(outcome.get('final_goal_distance_m'), '.3f')} m short"
 
 
-def _machine(record: dict) -> str:
-    """The kind of machine a run ran on: ``CPU`` or the card's name."""
-    device = str(record.get("device", "?"))
-    return "CPU" if device.startswith("cpu") else str(record.get("card") or device)
 
 
 def _base(dynamics: str) -> str:
@@ -251,8 +247,8 @@ def _reused_note(records: list[dict]) -> str:
 
 def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Path, link_dir: pathlib.Path,
                         figures: list[str], coverage: str = "") -> list[str]:  # fmt: skip
-    if len({_machine(r) for r in records}) > 1:  # rows of different machines are told apart
-        records = [{**r, "dynamics": f"{r['dynamics']} [{_machine(r)}]"} for r in records]
+    if len({machine_kind(r) for r in records}) > 1:  # rows of different machines are told apart
+        records = [{**r, "dynamics": f"{r['dynamics']} [{machine_kind(r)}]"} for r in records]
     header = records[-1]["experiment"]
     sweep, table = header.get("sweep"), header.get("table", "none")
     label = header.get("label") or ""
@@ -508,7 +504,7 @@ def _rerun_key(record: dict) -> tuple:
     """What makes two records the same run: its id (scene, dynamics, parameters, task, run, seed)
     on the same kind of machine with the same budget (a CPU run and a GPU run of one id are both
     kept: they are rows of their own)."""
-    return (record["id"], _machine(record), record.get("samples"), record.get("horizon"), record.get("max_steps"))
+    return (record["id"], machine_kind(record), record.get("samples"), record.get("horizon"), record.get("max_steps"))
 
 
 def _newest(records: list[dict]) -> tuple[list[dict], list[dict]]:
@@ -532,7 +528,7 @@ def _superseded_note(records: list[dict]) -> list[str]:
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:
         commit = r.get("commit", "unknown")[:10] + ("+local changes" if r.get("dirty") else "")
-        groups[(r["dynamics"], _machine(r), r["task_set"], commit)].append(r)
+        groups[(r["dynamics"], machine_kind(r), r["task_set"], commit)].append(r)
     parts = [
         f"{dynamics} [{machine}], {task_set}, commit {commit}: {sum(bool(r['outcome']['success']) for r in group)}/"
         f"{len(group)} successful, {sum(int(r['outcome'].get('uncertified_commands') or 0) for r in group)} uncertified"

@@ -66,6 +66,8 @@ __all__ = [
     "merge_results",
     "outcome_differences",
     "unreported_fields",
+    "machine_kind",
+    "DRIFT_RTOL",
     "pending_runs",
     "reused_records",
     "environment",
@@ -531,12 +533,17 @@ def unreported_fields(a: dict, b: dict) -> list[str]:
     return sorted(k for k in set(x) | set(y) if k not in TIMING_FIELDS and (x.get(k) is None) != (y.get(k) is None))
 
 
+def machine_kind(record: dict) -> str:
+    """The kind of machine a record ran on: ``CPU`` or the card's name (rows of their own: on the
+    CPU the collision term is ``risk``, on CUDA ``both``)."""
+    device = str(record.get("device", "?"))
+    return "CPU" if device.startswith("cpu") else str(record.get("card") or device)
+
+
 def _execution_key(record: dict) -> tuple:
     """Two records of this key are one run executed twice under the same conditions: the same id
-    (scene, dynamics, parameters, task, run, seed), commit and machine (card, or CPU)."""
-    device = str(record.get("device", "?"))
-    machine = "CPU" if device.startswith("cpu") else str(record.get("card") or device)
-    return record["id"], record.get("commit"), bool(record.get("dirty")), machine
+    (scene, dynamics, parameters, task, run, seed), commit and machine (``machine_kind``)."""
+    return record["id"], record.get("commit"), bool(record.get("dirty")), machine_kind(record)
 
 
 def _same_task_records(a: dict, b: dict) -> bool:
@@ -545,8 +552,13 @@ def _same_task_records(a: dict, b: dict) -> bool:
     return same_task({k: a[k] for k in keys}, {k: b[k] for k in keys})
 
 
+#: two records of one run disagree where a number differs by more than this, relative
+#: (``outcome_differences``); below it is a GPU's float drift over a closed loop (<= 4e-4 seen)
+DRIFT_RTOL = 1e-3
+
+
 def merge_results(
-    into: str | os.PathLike, sources: Iterable[str | os.PathLike], rtol: float = 1e-3
+    into: str | os.PathLike, sources: Iterable[str | os.PathLike], rtol: float = DRIFT_RTOL
 ) -> dict:
     """Append to the results file ``into`` the records of ``sources`` (shard files of a split
     grid, a GPU machine's results) that it does not hold yet, and return what happened.
