@@ -189,6 +189,15 @@ table2)
       echo "warm-up exit $? after $SECONDS s"
     done
   fi
+  # END=S: the shards stop S seconds after this script started, warm-up included, less MARGIN
+  # (default 25 s, for the tarballs), in place of a fixed TABLE_LIMIT: a call's warm-up takes
+  # 30-300 s, and a shard cut off by the call's own limit returns nothing
+  limit=${TABLE_LIMIT:-540}
+  if [ -n "${END:-}" ]; then
+    limit=$((END - SECONDS - ${MARGIN:-25}))
+    if [ "$limit" -lt 30 ]; then echo "END=$END: only $limit s left after the warm-up; no shards" >&2; exit 3; fi
+    echo "shards get $limit s (END=$END, $SECONDS s gone)"
+  fi
   shards=()
   specs=()
   # the distinct run ids in JSON lines on stdin (a line cut off by the time limit is not a run)
@@ -219,7 +228,7 @@ print(len(ids))'
     echo "$spec: $jobs shards, ${args:-no extra arguments}, results in $results"
     for ((i = 0; i < jobs; i++)); do
       # shellcheck disable=SC2086  # ARGS are words
-      OMP_NUM_THREADS=1 timeout "${TABLE_LIMIT:-540}" $py -m planner.cli experiment "experiments/specs/$spec.toml" \
+      OMP_NUM_THREADS=1 timeout "$limit" $py -m planner.cli experiment "experiments/specs/$spec.toml" \
         --device "${DEVICE:-cuda}" --serial --threads 1 --shard "$i/$jobs" --results "$results/$spec-$i.jsonl" "${skip[@]}" \
         $args >"$results/$spec-$i.log" 2>&1 &
       shards+=($!)
