@@ -3,7 +3,11 @@
 tests/data/same_seed_outcomes.json was written by the code at its ``commit`` (before the configs
 were split, flat ClosedLoopConfig / MPPIConfig fields in each case's ``mppi`` and ``loop``); each
 case here builds the same settings with today's configs and must give the same final joint
-positions (bit for bit), success, steps, holds, certification failures and uncertified commands.
+positions, success, steps, holds, certification failures and uncertified commands. The positions
+agree bit for bit on the CPU that recorded them; another CPU's vector units (AVX-512 against
+AVX2) round the float reductions differently, and after 30-80 closed-loop steps the positions
+then differ by up to 1.7e-6 rad (a 2-core AMD EPYC with AVX-512, 2026-12-24), so they are compared to
+POSITION_ATOL; the discrete outcomes must still match exactly.
 A later setting that changes the planner's behaviour by default is switched off here
 (``LATER_KNOBS_OFF``), so that the comparison stays one of the same algorithm.
 """
@@ -26,6 +30,10 @@ from planner.mpc.mppi import MPPIConfig
 
 FIXTURE = pathlib.Path(__file__).parent / "data" / "same_seed_outcomes.json"
 RECORDED = {run["name"]: run for run in json.loads(FIXTURE.read_text())["runs"]}
+#: how far the final joint positions [rad] may differ from the fixture's (float rounding across
+#: CPUs, at most 1.7e-6 here); a changed algorithm moves them by far more: alpha_p 1 % higher by
+#: 4.7e-3-0.19 rad, the next seed by 0.07-0.25 rad, on these three cases)
+POSITION_ATOL = 1e-4
 #: settings added after the fixture's commit whose defaults change what a run does, set to what
 #: that commit did (only those SelectConfig has)
 LATER_KNOBS_OFF = {"stall_steps": 0}
@@ -83,6 +91,7 @@ def test_outcome_matches_the_flat_config_run(name, scenes_dir):
     finally:
         torch.set_num_threads(threads)
     outcome = result.outcome
-    assert [float(v) for v in result.arrays["q_true"][-1]] == recorded["final_q"]
+    final_q = [float(v) for v in result.arrays["q_true"][-1]]
+    assert final_q == pytest.approx(recorded["final_q"], rel=0, abs=POSITION_ATOL)
     for key in ("success", "steps", "holds", "uncertified_commands", "certification_failures"):
         assert outcome[key] == recorded[key], key
