@@ -287,6 +287,15 @@ def test_replay_reruns_a_recorded_run_for_the_viewer_and_matches_its_record(seri
     append_result(other, {**chosen, "outcome": {**o, "steps": o["steps"] + 5}})
     assert main([*argv[:-2], "--results", str(other), "--replay", chosen["id"], "--out", str(tmp_path / "r2")]) == 0
     assert "differs from the record" in (out := capsys.readouterr().out) and "steps" in out
+    assert "vector units" not in out  # the record's CPU used this CPU's units
+    # a CPU record names the vector units torch ran on; a replay on others says why it may differ
+    import torch
+
+    assert chosen["cpu_isa"] == torch.backends.cpu.get_cpu_capability()
+    elsewhere = tmp_path / "elsewhere.jsonl"
+    append_result(elsewhere, {**chosen, "cpu_isa": "NO_AVX", "outcome": {**o, "steps": o["steps"] + 5}})
+    assert main([*argv[:-2], "--results", str(elsewhere), "--replay", chosen["id"], "--out", str(tmp_path / "r4")]) == 0
+    assert f"ran on NO_AVX vector units, this replay on {chosen['cpu_isa']}" in capsys.readouterr().out
     for bad, needle in (([chosen["id"]], "--replay needs --out"), (["nope", "--out", str(tmp_path)], "--replay nope: not a run"),
                         ([chosen["id"], "--out", str(results)], "not a folder")):  # fmt: skip
         assert main([*argv, "--replay", *bad]) == 2

@@ -249,6 +249,10 @@ def _replay(args, grid: list[dict], records: list[dict]) -> int:
             plain = [k for k in large if not isinstance(before.get(k), dict | list) and not isinstance(o.get(k), dict | list)]
             changes = "; ".join(f"{k} {before.get(k)!r} -> {o.get(k)!r}" for k in plain[:6])
             print(f"  differs from the record ({where}) in {', '.join(large)}" + (f": {changes}" if changes else ""))
+            if machine_kind(record) == "CPU" and recorded.get("cpu_isa") != record.get("cpu_isa"):
+                print(f"  the record ran on {recorded.get('cpu_isa') or 'unrecorded'} vector units, this replay on "
+                      f"{record.get('cpu_isa')}: their float rounding differs (~1e-6 rad after 30-80 steps), and a "
+                      "closed loop can then take another path")  # fmt: skip
         else:
             drift = f" (numbers within {max(differs.values()):.1e} relative)" if differs else ""
             print(f"  the same outcome as the record ({where}){drift}")

@@ -714,7 +714,7 @@ def environment(device: str) -> dict:
                     break
         except OSError:
             pass
-    return {
+    env = {
         "commit": commit or "unknown",
         "dirty": None if status is None else bool(status),
         "device": device,
@@ -724,6 +724,11 @@ def environment(device: str) -> dict:
         "python": platform.python_version(),
         "torch": torch.__version__,
     }
+    if not str(device).startswith("cuda"):
+        # the vector units torch's CPU kernels use (AVX512, AVX2, ...): two CPUs of one model name
+        # but other units round the float reductions differently, and a closed loop then drifts
+        env["cpu_isa"] = torch.backends.cpu.get_cpu_capability()
+    return env
 
 
 # -- one run -------------------------------------------------------------------------------------
