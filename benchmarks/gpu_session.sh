@@ -182,11 +182,21 @@ table2)
       scene=$($py -c "import sys, tomllib; print(tomllib.load(open(sys.argv[1], 'rb'))['scene'])" "experiments/specs/$spec.toml" 2>/dev/null)
       case $scene in /*) ;; *) [ -f "experiments/specs/$scene" ] && scene=experiments/specs/$scene ;; esac
       dyn=$(echo "$args" | sed -n 's/.*--dynamics[ =]\([^ ,]*\).*/\1/p')
-      echo "warm-up ($(date +%T)): riskmppi plan $scene --dynamics ${dyn:-rmdesko} --steps 3"
-      timeout "${WARMUP_LIMIT:-300}" $py -m planner.cli plan "$scene" --dynamics "${dyn:-rmdesko}" \
-        --device "${DEVICE:-cuda}" --steps 3 >"$out/warmup-$spec.log" 2>&1 &&
+      # benchmarks/warm_kernels.py compiles the hinted modules on every core (wp.force_load), then
+      # runs 3 steps; where it fails, a plain 3-step plan compiles them one by one
+      echo "warm-up ($(date +%T)): benchmarks/warm_kernels.py $scene --dynamics ${dyn:-rmdesko} --steps 3"
+      hints=()  # benchmarks/warm_modules.txt names a Newton loop's modules
+      [ "${dyn:-rmdesko}" = newton ] || hints=(--hints /dev/null)
+      if timeout "${WARMUP_LIMIT:-300}" $py benchmarks/warm_kernels.py "$scene" --dynamics "${dyn:-rmdesko}" \
+        --device "${DEVICE:-cuda}" "${hints[@]}" >"$out/warmup-$spec.log" 2>&1; then
         touch "/tmp/warm-$spec"
-      echo "warm-up exit $? after $SECONDS s"
+      else
+        echo "warm_kernels.py exit $? after $SECONDS s; a plain plan instead"
+        timeout "${WARMUP_LIMIT:-300}" $py -m planner.cli plan "$scene" --dynamics "${dyn:-rmdesko}" \
+          --device "${DEVICE:-cuda}" --steps 3 >>"$out/warmup-$spec.log" 2>&1 && touch "/tmp/warm-$spec"
+      fi
+      grep -v -e '^Warp ' -e 'Module ' "$out/warmup-$spec.log" | tail -n 3
+      echo "warm-up done after $SECONDS s"
     done
   fi
   # END=S: the shards stop S seconds after this script started, warm-up included, less MARGIN
