@@ -235,11 +235,16 @@ print(len(ids))'
     # every shard file an earlier call on this warm machine left, not only shard I's own: with
     # another JOBS the grid splits differently (14 then 17 shards reran 26 finished runs)
     for f in "$results/$spec"-*.jsonl; do [ -f "$f" ] && skip+=(--skip "$f"); done
+    # --deadline: a shard starts a run only where the run is likely to end before the limit (the
+    # median wall of recorded runs like it on this card); a run cut off by the limit is lost whole,
+    # and such runs took 42 % of the shards' time in a 535 s H200 call (49 runs finished, 5,279 s
+    # of their walls against 17 x 535 s)
     echo "$spec: $jobs shards, ${args:-no extra arguments}, results in $results"
     for ((i = 0; i < jobs; i++)); do
       # shellcheck disable=SC2086  # ARGS are words
       OMP_NUM_THREADS=1 timeout "$limit" $py -m planner.cli experiment "experiments/specs/$spec.toml" \
         --device "${DEVICE:-cuda}" --serial --threads 1 --shard "$i/$jobs" --results "$results/$spec-$i.jsonl" "${skip[@]}" \
+        --deadline "$((limit - 5))" \
         $args >"$results/$spec-$i.log" 2>&1 &
       shards+=($!)
     done

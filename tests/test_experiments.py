@@ -704,3 +704,55 @@ def test_a_hold_margin_parameter_reaches_the_gate_and_the_hold_sets():
     assert not hold.contains(hold.park + step) and hold.covers(hold.park + step)
     step[0] = model.tolerance + 1.6 * model.scale * model.sigma
     assert not hold.covers(hold.park + step)
+
+
+def test_deadline_starts_only_the_runs_likely_to_end_in_time(serial_results, tmp_path, capsys):
+    """``--deadline S``: a run whose expected wall (recorded runs like it on this kind of machine)
+    exceeds the time left is not started and stays pending; unknown or short ones run."""
+    spec, results, _ = serial_results
+    records = read_results(results)
+    argv = ["experiment", str(spec), "--serial", "--threads", "1"]
+
+    def prior(wall: float) -> pathlib.Path:
+        """The runs' records under other ids (so not done), each with this wall time."""
+        path = tmp_path / f"prior-{wall:g}.jsonl"
+        for r in records:
+            append_result(path, {**r, "id": f"other-{r['id']}", "run_wall_s": wall})
+        return path
+
+    slow = tmp_path / "slow.jsonl"
+    capsys.readouterr()
+    assert main([*argv, "--results", str(slow), "--skip", str(prior(1000.0)), "--deadline", "300"]) == 0
+    assert not slow.exists() and "0 runs appended" in (out := capsys.readouterr().out)
+    assert "4 left for a later call (--deadline 300 s" in out
+    quick = tmp_path / "quick.jsonl"
+    assert main([*argv, "--results", str(quick), "--skip", str(prior(0.5)), "--deadline", "300"]) == 0
+    assert sorted(r["id"] for r in read_results(quick)) == sorted(r["id"] for r in records)
+    assert "left for a later call" not in capsys.readouterr().out
+    # nothing known of these runs: they are started
+    unknown = tmp_path / "unknown.jsonl"
+    assert main([*argv, "--results", str(unknown), "--limit", "1", "--deadline", "300"]) == 0
+    assert len(read_results(unknown)) == 1
+    for bad in ("0", "-5", "nan", "soon"):
+        with pytest.raises(SystemExit):
+            main([*argv, "--results", str(unknown), "--deadline", bad])
+
+
+def test_wall_estimate_takes_the_closest_records_of_this_machine():
+    from planner.experiments.spec import WallEstimate
+
+    def rec(task, wall, weights=(10, 0.1), card="NVIDIA H200", **extra):
+        return {"dynamics": "newton", "task_set": "random", "task": task, "parameters": {"cost_weights": list(weights)},
+                "device": "cuda:0", "card": card, "run_wall_s": wall, **extra}  # fmt: skip
+
+    est = WallEstimate([rec(0, 10.0), rec(0, 30.0), rec(0, 20.0), rec(1, 100.0), rec(2, 7.0, weights=(5, 0.1)),
+                        rec(0, 999.0, card="NVIDIA H100 80GB HBM3"), rec(0, 999.0, reused_from={"experiment": "x"}),
+                        {**rec(0, 999.0), "error": "Traceback"}], "NVIDIA H200")  # fmt: skip
+    run = {k: v for k, v in rec(0, None).items() if k in ("dynamics", "task_set", "task", "parameters")}
+    assert est(run) == 20.0  # the same task and weights: median of 10, 30, 20 (others' records left out)
+    assert est({**run, "task": 5}) == 25.0  # no record of task 5: the same weights, any task (10, 20, 30, 100)
+    assert est({**run, "task": 2, "parameters": {"cost_weights": [1, 0.1]}}) == 7.0  # task 2 at other weights
+    assert est({**run, "task": 9, "parameters": {"cost_weights": [1, 0.1]}}) is None
+    assert est({**run, "dynamics": "rmdesko"}) is None
+    est.add(rec(9, 4.0, weights=(1, 0.1)))
+    assert est({**run, "task": 9, "parameters": {"cost_weights": [1, 0.1]}}) == 4.0

@@ -36,6 +36,7 @@ Exit status: 0 when every run finished, 1 if some run raised (the others are kep
 
 from __future__ import annotations
 
+import math
 import pathlib
 import sys
 import time
@@ -83,6 +84,12 @@ def add_arguments(parser) -> None:
         help="run only part I of N of the grid (runs at positions I mod N; N processes without Ray)",
     )  # fmt: skip
     parser.add_argument(
+        "--deadline", type=_positive_float, default=None, metavar="SECONDS",
+        help="serial: start a run only where it is likely to end within SECONDS of this command's start "
+        "(its expected wall: the median of recorded runs like it on this kind of machine; unknown: started); "
+        "the others are left for a later call",
+    )  # fmt: skip
+    parser.add_argument(
         "--skip", action="append", default=[], metavar="DONE.jsonl",
         help="a results file whose runs count as done too (repeatable)",
     )  # fmt: skip
@@ -107,6 +114,17 @@ def add_arguments(parser) -> None:
         "--replay: the folder of the replays' RUN.npz / RUN.json",
     )  # fmt: skip
     parser.add_argument("--figures", default=None, help="report: folder of the PNGs (default: beside --out)")
+
+
+def _positive_float(text: str) -> float:
+    """A finite number > 0; argparse reports the ValueError's message."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"expected a number of seconds > 0, got {text!r}")
+    return value
 
 
 def _shard(text: str) -> tuple[int, int]:
@@ -297,6 +315,7 @@ def _experiment(args) -> int:
         reused_records,
     )
 
+    started = time.monotonic()  # --deadline counts from here
     spec = load_spec(args.target[0])
     if args.address and args.serial:
         raise InputError("--address and --serial exclude each other")
@@ -361,6 +380,9 @@ def _experiment(args) -> int:
     use_ray = not args.serial and ray_available()
     if args.address and not ray_available():
         raise InputError("--address: the ray package is not installed (pip install ray, or use --serial)")
+    if args.deadline is not None and use_ray:
+        raise InputError("--deadline: serial runs only (add --serial; --shard I/N splits a grid over processes)")
+    deferred: list[dict] = []
     mode = "ray" + (f" at {args.address}" if args.address else " (local)") if use_ray else "serial"
     where = ", ".join(map(str, [results, *args.skip]))
     part = f" (part {args.shard[0]} of {args.shard[1]})" if args.shard else ""
@@ -392,9 +414,22 @@ def _experiment(args) -> int:
         print(f"ray: {info['workers']} workers ({info.get('gpus_per_worker', 0)} GPU, "
               f"{info.get('cpus_per_worker', 0)} CPU each)")  # fmt: skip
     else:
-        run_serial(pending, on_result, threads=args.threads)
+        deadline = estimate = None
+        if args.deadline is not None:
+            from planner.experiments.spec import WallEstimate, environment, machine_kind
+
+            deadline = started + args.deadline
+            estimate = WallEstimate(records, machine_kind(environment(device)))
+
+            def on_result(record: dict, _append=on_result) -> None:
+                _append(record)
+                estimate.add(record)
+
+        deferred = run_serial(pending, on_result, threads=args.threads, deadline=deadline, estimate=estimate)
     print(
         f"{progress.done - len(errors)} runs appended to {results}; {progress.successes} reached the goal"
         + (f"; {len(errors)} runs raised (not recorded: a rerun retries them)" if errors else "")
+        + (f"; {len(deferred)} left for a later call (--deadline {args.deadline:g} s: not likely to end "
+           "in the time left)" if deferred else "")  # fmt: skip
     )
     return 1 if errors else 0

@@ -77,11 +77,30 @@ def _safe_execute(run: dict, cache: dict, threads: int | None) -> dict:
                 "run": run["run"], "parameters": run["parameters"], "error": traceback.format_exc()}  # fmt: skip
 
 
-def run_serial(runs: list[dict], on_result: Callable[[dict], None], *, threads: int | None = None) -> None:
-    """Every run in this process, in order; ``on_result(record)`` after each."""
+def run_serial(
+    runs: list[dict],
+    on_result: Callable[[dict], None],
+    *,
+    threads: int | None = None,
+    deadline: float | None = None,
+    estimate: Callable[[dict], float | None] | None = None,
+) -> list[dict]:
+    """Every run in this process, in order; ``on_result(record)`` after each. With ``deadline`` (a
+    ``time.monotonic()`` value): a run is started only where its ``estimate(run)`` [s] (None:
+    unknown, started) fits in the time left, and none once the time is up; the runs left out
+    are returned, for a later call (a run cut off by a time limit is lost whole: its steps so far
+    are not kept)."""
     cache: dict = {}
+    deferred: list[dict] = []
     for run in runs:
+        if deadline is not None:
+            left = deadline - time.monotonic()
+            guess = estimate(run) if estimate is not None else None
+            if left <= 0 or (guess is not None and guess > left):
+                deferred.append(run)
+                continue
         on_result(_safe_execute(run, cache, threads))
+    return deferred
 
 
 class _Worker:

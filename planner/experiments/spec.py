@@ -67,6 +67,7 @@ __all__ = [
     "outcome_differences",
     "unreported_fields",
     "machine_kind",
+    "WallEstimate",
     "DRIFT_RTOL",
     "pending_runs",
     "reused_records",
@@ -538,6 +539,44 @@ def machine_kind(record: dict) -> str:
     CPU the collision term is ``risk``, on CUDA ``both``)."""
     device = str(record.get("device", "?"))
     return "CPU" if device.startswith("cpu") else str(record.get("card") or device)
+
+
+class WallEstimate:
+    """How long a run will take [s] on one kind of machine (``machine_kind``), from the
+    ``run_wall_s`` of records made there: the median over the records of the same dynamics, task
+    set, task and parameters, else of the same dynamics, task set and parameters, else of the same
+    dynamics, task set and task; None where there are none. ``add`` takes a new record in (a
+    reused copy, an error or another machine's record is left out). For ``--deadline``."""
+
+    def __init__(self, records: Iterable[dict], machine: str):
+        self.machine = machine
+        self._walls: dict[tuple, list[float]] = {}
+        for record in records:
+            self.add(record)
+
+    @staticmethod
+    def _keys(entry: dict) -> tuple[tuple, ...]:
+        params = json.dumps(entry.get("parameters", {}), sort_keys=True)
+        kind = (entry.get("dynamics"), entry.get("task_set"))
+        return ((0, *kind, entry.get("task"), params), (1, *kind, params), (2, *kind, entry.get("task")))
+
+    def add(self, record: dict) -> None:
+        wall = record.get("run_wall_s")
+        if "error" in record or "reused_from" in record or not isinstance(wall, int | float):
+            return
+        if machine_kind(record) != self.machine:
+            return
+        for key in self._keys(record):
+            self._walls.setdefault(key, []).append(float(wall))
+
+    def __call__(self, run: dict) -> float | None:
+        import statistics
+
+        for key in self._keys(run):
+            walls = self._walls.get(key)
+            if walls:
+                return statistics.median(walls)
+        return None
 
 
 def _execution_key(record: dict) -> tuple:
