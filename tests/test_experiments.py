@@ -729,6 +729,13 @@ def test_deadline_starts_only_the_runs_likely_to_end_in_time(serial_results, tmp
     assert main([*argv, "--results", str(quick), "--skip", str(prior(0.5)), "--deadline", "300"]) == 0
     assert sorted(r["id"] for r in read_results(quick)) == sorted(r["id"] for r in records)
     assert "left for a later call" not in capsys.readouterr().out
+    # the longest expected first: runs of task 0 recorded as slow come before the others
+    mixed = tmp_path / "mixed.jsonl"
+    for r in records:
+        append_result(mixed, {**r, "id": f"other-{r['id']}", "run_wall_s": 50.0 if r["task_set"] == "random" else 1.0})
+    order = tmp_path / "order.jsonl"
+    assert main([*argv, "--results", str(order), "--skip", str(mixed), "--deadline", "300"]) == 0
+    assert [r["task_set"] for r in read_results(order)] == ["random", "random", "scene", "scene"]
     # nothing known of these runs: they are started
     unknown = tmp_path / "unknown.jsonl"
     assert main([*argv, "--results", str(unknown), "--limit", "1", "--deadline", "300"]) == 0

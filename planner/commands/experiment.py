@@ -420,6 +420,9 @@ def _experiment(args) -> int:
 
             deadline = started + args.deadline
             estimate = WallEstimate(records, machine_kind(environment(device)))
+            # the longest first (unknown ones first of all): a long run fits only early in the
+            # time, and the short ones then fill what is left
+            pending.sort(key=lambda r: -(estimate(r) or math.inf))
 
             def on_result(record: dict, _append=on_result) -> None:
                 _append(record)

@@ -89,7 +89,7 @@ def run_serial(
     ``time.monotonic()`` value): a run is started only where its ``estimate(run)`` [s] (None:
     unknown, started) fits in the time left, and none once the time is up; the runs left out
     are returned, for a later call (a run cut off by a time limit is lost whole: its steps so far
-    are not kept)."""
+    are not kept; ``riskmppi experiment --deadline`` hands the runs over longest first)."""
     cache: dict = {}
     deferred: list[dict] = []
     for run in runs:
