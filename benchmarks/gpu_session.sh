@@ -126,7 +126,7 @@ tasks)
   done
   ;;
 table2)
-  # issue 14: a spec's grid (SPEC, default table2) in ${JOBS:-14} shards at once (--shard I/N, one
+  # issue 14: a spec's grid (SPEC, default table2) in ${JOBS:-14} shards at once (--shard-pending I/N, one
   # thread each; no Ray on the device), resuming from the committed results file and from what
   # earlier calls on this warm machine left in $RESULTS; every shard's file in $out/SPEC.tar.gz.
   # Back here: riskmppi experiment merge experiments/results/SPEC.jsonl SPEC-*.jsonl (drops a run
@@ -238,12 +238,14 @@ print(len(ids))'
     # --deadline: a shard starts a run only where the run is likely to end before the limit (the
     # median wall of recorded runs like it on this card); a run cut off by the limit is lost whole,
     # and such runs took 42 % of the shards' time in a 535 s H200 call (49 runs finished, 5,279 s
-    # of their walls against 17 x 535 s)
+    # of their walls against 17 x 535 s). --shard-pending: the shards split the runs still pending
+    # (longest expected first, dealt round), not the grid, so none runs dry while others hold
+    # long runs; they all read the same files (listed here, before any starts)
     echo "$spec: $jobs shards, ${args:-no extra arguments}, results in $results"
     for ((i = 0; i < jobs; i++)); do
       # shellcheck disable=SC2086  # ARGS are words
       OMP_NUM_THREADS=1 timeout "$limit" $py -m planner.cli experiment "experiments/specs/$spec.toml" \
-        --device "${DEVICE:-cuda}" --serial --threads 1 --shard "$i/$jobs" --results "$results/$spec-$i.jsonl" "${skip[@]}" \
+        --device "${DEVICE:-cuda}" --serial --threads 1 --shard-pending "$i/$jobs" --results "$results/$spec-$i.jsonl" "${skip[@]}" \
         --deadline "$((limit - 5))" \
         $args >"$results/$spec-$i.log" 2>&1 &
       shards+=($!)

@@ -763,3 +763,24 @@ def test_wall_estimate_takes_the_closest_records_of_this_machine():
     assert est({**run, "dynamics": "rmdesko"}) is None
     est.add(rec(9, 4.0, weights=(1, 0.1)))
     assert est({**run, "task": 9, "parameters": {"cost_weights": [1, 0.1]}}) == 4.0
+
+
+def test_shard_pending_splits_what_is_left_evenly(serial_results, tmp_path, capsys):
+    """``--shard-pending I/N``: N processes that see the same finished runs each take 1/N of the
+    runs still pending (not of the grid), disjoint, together all of them."""
+    spec, results, _ = serial_results
+    records = read_results(results)
+    done = tmp_path / "done.jsonl"
+    for r in records[:2]:  # two runs finished already
+        append_result(done, r)
+    argv = ["experiment", str(spec), "--serial", "--threads", "1", "--skip", str(done)]
+    parts = []
+    for i in range(2):
+        part = tmp_path / f"part-{i}.jsonl"
+        assert main([*argv, "--results", str(part), "--shard-pending", f"{i}/2"]) == 0
+        assert f"(part {i} of 2 of the pending runs), 2 already in" in capsys.readouterr().out
+        parts.append([r["id"] for r in read_results(part)])
+    assert [len(p) for p in parts] == [1, 1]  # one each of the two pending runs
+    assert sorted(parts[0] + parts[1]) == sorted(r["id"] for r in records[2:])
+    assert main([*argv, "--results", str(tmp_path / "x.jsonl"), "--shard", "0/2", "--shard-pending", "0/2"]) == 2
+    assert "--shard and --shard-pending exclude each other" in capsys.readouterr().err

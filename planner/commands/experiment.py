@@ -90,6 +90,12 @@ def add_arguments(parser) -> None:
         "the others are left for a later call",
     )  # fmt: skip
     parser.add_argument(
+        "--shard-pending", type=_shard, default=None, metavar="I/N",
+        help="run only part I of N of the runs still pending (with --deadline: of them longest expected first), "
+        "so that N processes share what is left evenly; every process must see the same finished runs "
+        "(the same --skip files, its own --results among them), or they run some runs twice",
+    )  # fmt: skip
+    parser.add_argument(
         "--skip", action="append", default=[], metavar="DONE.jsonl",
         help="a results file whose runs count as done too (repeatable)",
     )  # fmt: skip
@@ -319,6 +325,8 @@ def _experiment(args) -> int:
     spec = load_spec(args.target[0])
     if args.address and args.serial:
         raise InputError("--address and --serial exclude each other")
+    if args.shard and args.shard_pending:
+        raise InputError("--shard and --shard-pending exclude each other")
     if args.reuse_only and not args.reuse and not spec.reuse:
         raise InputError("--reuse-only needs --reuse OTHER.jsonl (or the spec's reuse)")
     device = _resolve_device(args.device or spec.device, args.address)
@@ -361,6 +369,17 @@ def _experiment(args) -> int:
     # a record of the same id but another task (a task list drawn before the starts' hold check)
     # is not a finished run: it is rerun
     pending = pending_runs(grid, records)
+    estimate = None
+    if args.deadline is not None:
+        from planner.experiments.spec import WallEstimate, environment, machine_kind
+
+        estimate = WallEstimate(records, machine_kind(environment(device)))
+        # the longest first (unknown ones first of all): a long run fits only early in the time,
+        # and the short ones then fill what is left
+        pending.sort(key=lambda r: -(estimate(r) or math.inf))
+    already = len(grid) - len(pending)
+    if args.shard_pending:
+        pending = pending[args.shard_pending[0] :: args.shard_pending[1]]
     for path in args.reuse:
         if not pathlib.Path(path).is_file():
             raise InputError(f"--reuse {path}: no such results file")
@@ -374,7 +393,6 @@ def _experiment(args) -> int:
     reused = len(copies)
     finished = {r["id"] for r in records}
     stale = sum(r["id"] in finished for r in pending)
-    already = len(grid) - len(pending) - reused
     if args.limit:
         pending = pending[: args.limit]
     use_ray = not args.serial and ray_available()
@@ -386,6 +404,8 @@ def _experiment(args) -> int:
     mode = "ray" + (f" at {args.address}" if args.address else " (local)") if use_ray else "serial"
     where = ", ".join(map(str, [results, *args.skip]))
     part = f" (part {args.shard[0]} of {args.shard[1]})" if args.shard else ""
+    if args.shard_pending:
+        part = f" (part {args.shard_pending[0]} of {args.shard_pending[1]} of the pending runs)"
     shared = f", {reused} {'to reuse' if args.dry_run else 'reused'} from {', '.join(sources)}" if sources else ""
     print(f"{len(grid)} runs in the grid{part}, {already} already in "
           f"{where}{f' ({stale} of another task list, rerun)' if stale else ''}{shared}, {len(pending)} to run ({mode}"
@@ -414,15 +434,10 @@ def _experiment(args) -> int:
         print(f"ray: {info['workers']} workers ({info.get('gpus_per_worker', 0)} GPU, "
               f"{info.get('cpus_per_worker', 0)} CPU each)")  # fmt: skip
     else:
-        deadline = estimate = None
-        if args.deadline is not None:
-            from planner.experiments.spec import WallEstimate, environment, machine_kind
-
+        deadline = None
+        if estimate is not None:
             deadline = started + args.deadline
-            estimate = WallEstimate(records, machine_kind(environment(device)))
-            # the longest first (unknown ones first of all): a long run fits only early in the
-            # time, and the short ones then fill what is left
-            pending.sort(key=lambda r: -(estimate(r) or math.inf))
+            pending.sort(key=lambda r: -(estimate(r) or math.inf))  # reused copies came in between
 
             def on_result(record: dict, _append=on_result) -> None:
                 _append(record)
