@@ -743,6 +743,13 @@ def test_deadline_starts_only_the_runs_likely_to_end_in_time(serial_results, tmp
     for bad in ("0", "-5", "nan", "soon"):
         with pytest.raises(SystemExit):
             main([*argv, "--results", str(unknown), "--deadline", bad])
+    from planner.experiments.pool import ray_available
+
+    if ray_available():  # on Ray it is refused before anything is read or written
+        capsys.readouterr()
+        ray_results = tmp_path / "ray.jsonl"
+        assert main(["experiment", str(spec), "--results", str(ray_results), "--deadline", "300"]) == 2
+        assert "--deadline: serial runs only" in capsys.readouterr().err and not ray_results.exists()
 
 
 def test_wall_estimate_takes_the_closest_records_of_this_machine():

@@ -327,6 +327,8 @@ def _experiment(args) -> int:
         raise InputError("--address and --serial exclude each other")
     if args.shard and args.shard_pending:
         raise InputError("--shard and --shard-pending exclude each other")
+    if args.deadline is not None and not args.serial and ray_available():
+        raise InputError("--deadline: serial runs only (add --serial; --shard-pending I/N splits the runs over processes)")
     if args.reuse_only and not args.reuse and not spec.reuse:
         raise InputError("--reuse-only needs --reuse OTHER.jsonl (or the spec's reuse)")
     device = _resolve_device(args.device or spec.device, args.address)
@@ -398,8 +400,6 @@ def _experiment(args) -> int:
     use_ray = not args.serial and ray_available()
     if args.address and not ray_available():
         raise InputError("--address: the ray package is not installed (pip install ray, or use --serial)")
-    if args.deadline is not None and use_ray:
-        raise InputError("--deadline: serial runs only (add --serial; --shard I/N splits a grid over processes)")
     deferred: list[dict] = []
     mode = "ray" + (f" at {args.address}" if args.address else " (local)") if use_ray else "serial"
     where = ", ".join(map(str, [results, *args.skip]))
