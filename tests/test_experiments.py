@@ -770,6 +770,12 @@ def test_wall_estimate_takes_the_closest_records_of_this_machine():
     assert est({**run, "dynamics": "rmdesko"}) is None
     est.add(rec(9, 4.0, weights=(1, 0.1)))
     assert est({**run, "task": 9, "parameters": {"cost_weights": [1, 0.1]}}) == 4.0
+    # a card without records of its own takes other cards' (never the CPU's), a CPU only the CPU's
+    h100 = WallEstimate([rec(0, 50.0), rec(0, 5000.0, card="AMD EPYC", device="cpu")], "NVIDIA H100 80GB HBM3")
+    assert h100(run) == 50.0
+    assert WallEstimate([rec(0, 50.0)], "CPU")(run) is None
+    cpu = WallEstimate([rec(0, 50.0), rec(0, 5000.0, card="AMD EPYC", device="cpu")], "CPU")
+    assert cpu(run) == 5000.0
 
 
 def test_shard_pending_splits_what_is_left_evenly(serial_results, tmp_path, capsys):

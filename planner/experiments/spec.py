@@ -545,12 +545,15 @@ class WallEstimate:
     """How long a run will take [s] on one kind of machine (``machine_kind``), from the
     ``run_wall_s`` of records made there: the median over the records of the same dynamics, task
     set, task and parameters, else of the same dynamics, task set and parameters, else of the same
-    dynamics, task set and task; None where there are none. ``add`` takes a new record in (a
-    reused copy, an error or another machine's record is left out). For ``--deadline``."""
+    dynamics, task set and task; where this card has none, the same from other cards' records (a
+    GPU's estimate never comes from CPU records, nor a CPU's from a GPU's); None where there are
+    none. ``add`` takes a new record in (a reused copy or an error is left out). For
+    ``--deadline``."""
 
     def __init__(self, records: Iterable[dict], machine: str):
         self.machine = machine
         self._walls: dict[tuple, list[float]] = {}
+        self._other: dict[tuple, list[float]] = {}  # other cards' (GPU) records
         for record in records:
             self.add(record)
 
@@ -564,18 +567,24 @@ class WallEstimate:
         wall = record.get("run_wall_s")
         if "error" in record or "reused_from" in record or not isinstance(wall, int | float):
             return
-        if machine_kind(record) != self.machine:
+        kind = machine_kind(record)
+        if kind == self.machine:
+            into = self._walls
+        elif kind != "CPU" and self.machine != "CPU":
+            into = self._other
+        else:
             return
         for key in self._keys(record):
-            self._walls.setdefault(key, []).append(float(wall))
+            into.setdefault(key, []).append(float(wall))
 
     def __call__(self, run: dict) -> float | None:
         import statistics
 
-        for key in self._keys(run):
-            walls = self._walls.get(key)
-            if walls:
-                return statistics.median(walls)
+        for walls_by_key in (self._walls, self._other):
+            for key in self._keys(run):
+                walls = walls_by_key.get(key)
+                if walls:
+                    return statistics.median(walls)
         return None
 
 
