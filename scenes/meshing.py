@@ -13,7 +13,13 @@ import numpy as np
 from .errors import SceneError
 from .obstacle import UncertainObstacle
 
-__all__ = ["CONTACT_MESH_RESOLUTION", "contour_bounding_box", "risk_contour_mesh", "unsafe_bounds"]
+__all__ = [
+    "CONTACT_MESH_RESOLUTION",
+    "contour_bounding_box",
+    "risk_contour_mesh",
+    "unsafe_bounds",
+    "widen_bounds_to_contour",
+]
 
 #: Marching-cubes cells (longest side) of the risk-contour meshes the Newton contact cost collides
 #: with. Newton's collide time grows with the triangles; 24 cells (6.9k triangles for
@@ -126,3 +132,66 @@ def contour_bounding_box(
     corners = np.array(np.meshgrid(*zip(unsafe.min(0) - pad, unsafe.max(0) + pad), indexing="ij"))
     world = obstacle.to_world(corners.reshape(3, -1).T)  # the 8 corners: any affine transform
     return world.min(0), world.max(0), cut
+
+
+def widen_bounds_to_contour(obstacle: UncertainObstacle, delta: float, max_growth: float = 1.0) -> bool:
+    """Grow ``obstacle.bounds`` (local) to hold U(Delta) = {risk > Delta} where it reaches their
+    faces, so that the contour's meshes (contacts, display) are not cut there: the union of the
+    bounds and the contour's box found without them (``unsafe_bounds``, padded by one cell), by
+    at most ``max_growth`` times the bounds' size per side. Returns whether they grew. Bounds None, an empty contour, or one no finite box holds
+    (SceneError from ``unsafe_bounds``) are left as they are."""
+    if obstacle.bounds is None:
+        return False
+    box = contour_bounding_box(obstacle, delta)
+    if box is None or not box[2]:
+        return False
+    fitted = tuple(np.asarray(b, dtype=np.float64) for b in obstacle.bounds)
+    obstacle.bounds = None
+    try:
+        free = contour_bounding_box(obstacle, delta)
+    except SceneError:
+        free = None
+    finally:
+        obstacle.bounds = fitted
+    if free is None:
+        return False
+    lo_w, hi_w = free[0], free[1]
+    corners = np.array(np.meshgrid(*zip(lo_w, hi_w), indexing="ij")).reshape(3, -1).T
+    local = obstacle.to_local(corners)  # the world box's 8 corners: any affine frame
+    # at most the bounds' own size further per side: a far-off piece of the contour (a fit's
+    # spurious lobe) stays out of the meshes (the gate still certifies against all of it)
+    reach = max_growth * (fitted[1] - fitted[0])
+    floor, ceiling = fitted[0] - reach, fitted[1] + reach
+    lo = np.maximum(np.minimum(fitted[0], local.min(0)), floor)
+    hi = np.minimum(np.maximum(fitted[1], local.max(0)), ceiling)
+    # the grid's box can stop short of a contour thinner than a cell: push out each face on which
+    # the risk (a 65 x 65 grid of it) is still above Delta, a tenth of the box at a time
+    for _ in range(20):
+        pushed = False
+        for axis, side in _faces_above(obstacle, delta, lo, hi):
+            step = 0.1 * (hi[axis] - lo[axis])
+            if side < 0 and lo[axis] > floor[axis]:
+                lo[axis], pushed = max(lo[axis] - step, floor[axis]), True
+            elif side > 0 and hi[axis] < ceiling[axis]:
+                hi[axis], pushed = min(hi[axis] + step, ceiling[axis]), True
+        if not pushed:
+            break
+    obstacle.bounds = (lo, hi)
+    return bool(np.any(lo < fitted[0]) or np.any(hi > fitted[1]))
+
+
+def _faces_above(obstacle: UncertainObstacle, delta: float, lo: np.ndarray, hi: np.ndarray, n: int = 65):
+    """The faces (axis, -1 | +1) of the local box [lo, hi] where the risk on an n x n grid exceeds Delta."""
+    s = np.linspace(0.0, 1.0, n)
+    a, b = (g.ravel() for g in np.meshgrid(s, s, indexing="ij"))
+    above = []
+    for axis in range(3):
+        u, v = [k for k in range(3) if k != axis]
+        for side, value in ((-1, lo[axis]), (1, hi[axis])):
+            face = np.empty((a.size, 3))
+            face[:, axis] = value
+            face[:, u] = lo[u] + a * (hi[u] - lo[u])
+            face[:, v] = lo[v] + b * (hi[v] - lo[v])
+            if float(_local_risk(obstacle, face).max()) > delta:
+                above.append((axis, side))
+    return above

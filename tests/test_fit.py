@@ -313,3 +313,30 @@ def test_contact_cost_plans_against_the_scan_mesh(tmp_path, monkeypatch, capsys)
     assert main(argv) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["collision"] == "contact" and doc["uncertified_commands"] == 0
+
+
+def test_written_bounds_hold_the_scene_delta_contour(tmp_path, capsys):
+    """The fit's box (where its over-approximation was measured) is too small for the Delta
+    contour of an open patch; the written ``riskmppi:bounds`` are grown until the risk on their
+    faces is at most Delta (checked at random points of each face), so meshes are not cut."""
+    vertices, faces = scan_meshes.open_patch()
+    scan = tmp_path / "patch.obj"
+    scan_meshes.write(scan, vertices, faces)
+    out = tmp_path / "patch.usda"
+    assert main(["fit", str(scan), "--out", str(out), "--max-parts", "1", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["parts"][0]["bounds_widened_to_contour"] is True
+    scene = scenes.load(out)
+    (ob,) = scene.obstacles
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in ob.bounds)
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for axis in range(3):  # 20,000 random points on each face (the fit's check uses a grid)
+        for side in (lo[axis], hi[axis]):
+            face = lo + rng.random((20000, 3)) * (hi - lo)
+            face[:, axis] = side
+            worst = max(worst, float(ob.risk_local(face).max()))
+    assert worst <= scene.delta, worst
+    # the scan itself lies well inside them
+    local = ob.to_local(vertices)
+    assert np.all(local > lo) and np.all(local < hi)

@@ -11,10 +11,12 @@ With ``--json`` it prints exactly one object::
      "degree", "pose_std_m", "split", "tried": [{"parts", "hausdorff_m"}],
      "parts": [{"name", "method", "degree", "certified_margin", "margin_proven_on", "inside_on", "margin_m",
                 "level_std", "hausdorff_m", "mean_distance_m", "volume_m3", "volume_ratio",
-                "bounded_in_box", "seconds", "compared": {method: {...}}, ...}],
+                "bounded_in_box", "bounds_widened_to_contour", "seconds", "compared": {method: {...}}, ...}],
      "seconds", "goal_problem"}
 
-(infinite distances are written as null). ``goal_problem`` is null, or the line ``riskmppi plan``
+(infinite distances are written as null). ``bounds_widened_to_contour``: the part's
+``riskmppi:bounds`` (the box its fit was measured in) were grown to hold the scene's Delta contour
+(``scenes.meshing.widen_bounds_to_contour``), which the contact and display meshes stop at. ``goal_problem`` is null, or the line ``riskmppi plan``
 would refuse the written scene with because its goal lies inside an obstacle's Delta contour
 (the scan sits on the goal: move the goal, or the scan); the text output prints it as a warning.
 """
@@ -129,11 +131,19 @@ def run(args) -> int:
         scene = scenes.Scene(
             robot="panda", start=PANDA_READY, delta=0.1, goal_position=DEFAULT_GOAL, goal_radius=0.1
         )
+    # the fit's bounds are the box its over-approximation was measured in; the scene's Delta
+    # contour often reaches past them (9 of 11 fitted parts of tests/scan_meshes.py at Delta 0.1),
+    # and the meshes for contacts and display would stop there
+    from scenes.meshing import widen_bounds_to_contour
+
+    widened = [widen_bounds_to_contour(ob, scene.delta) for ob in fit.obstacles]
     scene.obstacles = list(scene.obstacles) + fit.obstacles
     scenes.save(scene, out, comment=f"riskmppi fit {args.scan}: {len(fit.obstacles)} obstacle(s) from a scan")
     written = scenes.load(out)  # what the planner will read: the text must parse again
     names = [ob.name for ob in written.obstacles[-len(fit.obstacles) :]]
     report = dict(scene=str(out), obstacles=names, **fit.report, goal_problem=written.goal_blocked())
+    for part, grew in zip(report["parts"], widened):
+        part["bounds_widened_to_contour"] = grew
     if args.json:
         print(json.dumps(_finite(report)))
         return 0
@@ -158,6 +168,7 @@ def run(args) -> int:
             + f"), Hausdorff {part['hausdorff_m'] * 1000:.1f} mm, margin {part['margin_m'] * 1000:.2f} mm "
             f"(proven on {part['margin_proven_on']}; inside: {part['inside_on']})"
             + ("" if ratio is None else f", volume ratio {ratio:.2f}")
+            + (f"; riskmppi:bounds widened to hold the Delta = {scene.delta:g} contour" if part["bounds_widened_to_contour"] else "")
         )
     if report["goal_problem"] is not None:
         print(f"warning: {out}: {report['goal_problem']}", file=sys.stderr)
