@@ -20,7 +20,6 @@ in the last calls), runs vary around their medians, and the call's start-up and 
 from __future__ import annotations
 
 import argparse
-import math
 import pathlib
 import sys
 
@@ -28,7 +27,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from planner.commands import positive_int  # noqa: E402
+from planner.commands import positive_int, positive_seconds  # noqa: E402
 from planner.errors import InputError, exit_with_user_errors  # noqa: E402
 from planner.experiments.spec import (  # noqa: E402
     WallEstimate,
@@ -47,7 +46,7 @@ def simulate(grid, pending, estimate, shards: int, limit: float, unknown: float,
     while left and len(per_call) < 50:
         ids = {r["id"] for r in left}
         if pending_split:
-            ordered = sorted(left, key=lambda r: -(estimate(r) or math.inf))
+            ordered = estimate.longest_first(left)  # as riskmppi experiment --deadline deals them
             parts = [ordered[i::shards] for i in range(shards)]
         else:
             parts = [[r for r in grid[i::shards] if r["id"] in ids] for i in range(shards)]
@@ -77,11 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dynamics", default="newton")
     parser.add_argument("--machine", default="NVIDIA H200", help="a card's name, or CPU")
     parser.add_argument("--shards", type=positive_int, default=17)
-    parser.add_argument("--limit", type=float, default=530.0, help="seconds of shard time per call")
-    parser.add_argument("--unknown", type=float, default=120.0, help="seconds for a run with no estimate")
+    parser.add_argument("--limit", type=positive_seconds, default=530.0, help="seconds of shard time per call")
+    parser.add_argument("--unknown", type=positive_seconds, default=120.0, help="seconds for a run with no estimate")
     args = parser.parse_args(argv)
     spec = load_spec(args.spec)
     paths = args.results or [ROOT / "experiments" / "results" / f"{spec.name}.jsonl"]
+    for path in paths:
+        if not pathlib.Path(path).is_file():
+            raise InputError(f"--results {path}: no such results file")
     records = [r for p in paths for r in read_results(p)]
     mine = [r for r in records if machine_kind(r) == args.machine and r.get("dynamics") == args.dynamics]
     # the tasks as the records drew them (a run's id and task define it; drawing them anew would

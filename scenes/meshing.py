@@ -43,18 +43,7 @@ def unsafe_bounds(
     """
     if obstacle.bounds is not None:
         return obstacle.bounds
-    s = np.linspace(-1.0, 1.0, 33)
-    a, b = np.meshgrid(s, s, indexing="ij")
-    faces = []
-    for axis in range(3):
-        for sign in (-1.0, 1.0):
-            pts = np.zeros(a.shape + (3,))
-            others = [k for k in range(3) if k != axis]
-            pts[..., axis] = sign
-            pts[..., others[0]] = a
-            pts[..., others[1]] = b
-            faces.append(pts.reshape(-1, 3))
-    surface = np.concatenate(faces)
+    surface = np.concatenate([face for _, _, face in _box_faces(-np.ones(3), np.ones(3), 33)])
     half = start_half_size
     while half <= max_half_size:
         if np.all(_local_risk(obstacle, surface * half) <= delta):
@@ -138,8 +127,9 @@ def widen_bounds_to_contour(obstacle: UncertainObstacle, delta: float, max_growt
     """Grow ``obstacle.bounds`` (local) to hold U(Delta) = {risk > Delta} where it reaches their
     faces, so that the contour's meshes (contacts, display) are not cut there: the union of the
     bounds and the contour's box found without them (``unsafe_bounds``, padded by one cell), by
-    at most ``max_growth`` times the bounds' size per side. Returns whether they grew. Bounds None, an empty contour, or one no finite box holds
-    (SceneError from ``unsafe_bounds``) are left as they are."""
+    at most ``max_growth`` times the bounds' size per side. Returns whether they grew. Bounds
+    None, an empty contour, or one no finite box holds (SceneError from ``unsafe_bounds``) are
+    left as they are."""
     if obstacle.bounds is None:
         return False
     box = contour_bounding_box(obstacle, delta)
@@ -180,11 +170,10 @@ def widen_bounds_to_contour(obstacle: UncertainObstacle, delta: float, max_growt
     return bool(np.any(lo < fitted[0]) or np.any(hi > fitted[1]))
 
 
-def _faces_above(obstacle: UncertainObstacle, delta: float, lo: np.ndarray, hi: np.ndarray, n: int = 65):
-    """The faces (axis, -1 | +1) of the local box [lo, hi] where the risk on an n x n grid exceeds Delta."""
+def _box_faces(lo: np.ndarray, hi: np.ndarray, n: int):
+    """The six faces of the box [lo, hi] as (axis, side -1 | +1, (n * n, 3) grid points)."""
     s = np.linspace(0.0, 1.0, n)
     a, b = (g.ravel() for g in np.meshgrid(s, s, indexing="ij"))
-    above = []
     for axis in range(3):
         u, v = [k for k in range(3) if k != axis]
         for side, value in ((-1, lo[axis]), (1, hi[axis])):
@@ -192,6 +181,9 @@ def _faces_above(obstacle: UncertainObstacle, delta: float, lo: np.ndarray, hi: 
             face[:, axis] = value
             face[:, u] = lo[u] + a * (hi[u] - lo[u])
             face[:, v] = lo[v] + b * (hi[v] - lo[v])
-            if float(_local_risk(obstacle, face).max()) > delta:
-                above.append((axis, side))
-    return above
+            yield axis, side, face
+
+
+def _faces_above(obstacle: UncertainObstacle, delta: float, lo: np.ndarray, hi: np.ndarray, n: int = 65):
+    """The faces (axis, -1 | +1) of the local box [lo, hi] where the risk on an n x n grid exceeds Delta."""
+    return [(axis, side) for axis, side, face in _box_faces(lo, hi, n) if float(_local_risk(obstacle, face).max()) > delta]

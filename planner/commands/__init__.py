@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["delta_argument", "non_negative_int", "positive_int", "seed"]
+__all__ = ["delta_argument", "non_negative_int", "positive_int", "positive_seconds", "seed"]
 
 
 def delta_argument(scene, value: float | None, flag: str = "--risk") -> float:
@@ -46,3 +46,17 @@ def non_negative_int(text: str) -> int:
 def seed(text: str) -> int:
     """argparse ``type`` for seeds: an integer >= 0 (NumPy's generators refuse negative seeds)."""
     return _int_at_least(text, 0, "a non-negative integer")
+
+
+def positive_seconds(text: str) -> float:
+    """argparse ``type`` for durations: a finite number of seconds > 0."""
+    import argparse
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}")
+    return value

@@ -36,12 +36,12 @@ Exit status: 0 when every run finished, 1 if some run raised (the others are kep
 
 from __future__ import annotations
 
-import math
 import pathlib
 import sys
 import time
 
 from planner.commands import positive_int as _positive_int
+from planner.commands import positive_seconds
 from planner.errors import InputError
 
 HELP = "run an experiment grid from a spec file (Tables II-V, UR5e), `report RESULTS...` or `merge INTO SHARDS...`"
@@ -84,7 +84,7 @@ def add_arguments(parser) -> None:
         help="run only part I of N of the grid (runs at positions I mod N; N processes without Ray)",
     )  # fmt: skip
     parser.add_argument(
-        "--deadline", type=_positive_float, default=None, metavar="SECONDS",
+        "--deadline", type=positive_seconds, default=None, metavar="SECONDS",
         help="serial: start a run only where it is likely to end within SECONDS of this command's start "
         "(its expected wall: the median of recorded runs like it on this kind of machine; unknown: started); "
         "the others are left for a later call",
@@ -120,17 +120,6 @@ def add_arguments(parser) -> None:
         "--replay: the folder of the replays' RUN.npz / RUN.json",
     )  # fmt: skip
     parser.add_argument("--figures", default=None, help="report: folder of the PNGs (default: beside --out)")
-
-
-def _positive_float(text: str) -> float:
-    """A finite number > 0; argparse reports the ValueError's message."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"expected a number of seconds > 0, got {text!r}")
-    return value
 
 
 def _shard(text: str) -> tuple[int, int]:
@@ -376,9 +365,7 @@ def _experiment(args) -> int:
         from planner.experiments.spec import WallEstimate, environment, machine_kind
 
         estimate = WallEstimate(records, machine_kind(environment(device)))
-        # the longest first (unknown ones first of all): a long run fits only early in the time,
-        # and the short ones then fill what is left
-        pending.sort(key=lambda r: -(estimate(r) or math.inf))
+        pending = estimate.longest_first(pending)
     already = len(grid) - len(pending)
     if args.shard_pending:
         pending = pending[args.shard_pending[0] :: args.shard_pending[1]]
@@ -422,6 +409,8 @@ def _experiment(args) -> int:
             print(record["error"], file=sys.stderr, flush=True)
         else:
             append_result(results, record)
+            if estimate is not None:  # --deadline: this run's wall informs the next estimates
+                estimate.add(record)
         progress.update(record)
 
     if use_ray:
@@ -434,15 +423,7 @@ def _experiment(args) -> int:
         print(f"ray: {info['workers']} workers ({info.get('gpus_per_worker', 0)} GPU, "
               f"{info.get('cpus_per_worker', 0)} CPU each)")  # fmt: skip
     else:
-        deadline = None
-        if estimate is not None:
-            deadline = started + args.deadline
-            pending.sort(key=lambda r: -(estimate(r) or math.inf))  # reused copies came in between
-
-            def on_result(record: dict, _append=on_result) -> None:
-                _append(record)
-                estimate.add(record)
-
+        deadline = None if args.deadline is None else started + args.deadline
         deferred = run_serial(pending, on_result, threads=args.threads, deadline=deadline, estimate=estimate)
     print(
         f"{progress.done - len(errors)} runs appended to {results}; {progress.successes} reached the goal"

@@ -587,6 +587,11 @@ class WallEstimate:
                     return statistics.median(walls)
         return None
 
+    def longest_first(self, runs: Iterable[dict]) -> list[dict]:
+        """``runs`` by expected wall, longest first, unknown ones first of all (stable): a long run
+        fits only early in a limited time, and the short ones then fill what is left."""
+        return sorted(runs, key=lambda r: -(self(r) or math.inf))
+
 
 def _execution_key(record: dict) -> tuple:
     """Two records of this key are one run executed twice under the same conditions: the same id
