@@ -107,16 +107,16 @@ def main(argv: list[str] | None = None) -> int:
     load_hinted()
     loop = ClosedLoop(scenes.load(args.scene), config, device=device)
     load_hinted()
-    t2 = time.perf_counter()
+    t1 = time.perf_counter()
     skipped = [name for name in hints if name not in registry]
     how = f"hinted modules compiled before + after building it: {' + '.join(hows)} on {args.workers} threads"
     hinted = _loaded_on(wp_device)
     result = loop.run(max_steps=args.steps)
-    t3 = time.perf_counter()
+    t2 = time.perf_counter()
     after = _loaded_on(wp_device)
     missed = sorted(after - hinted)
-    print(f"{device}: loop built in {t2 - t0:.1f} s ({how}); {result.outcome['steps']} steps "
-          f"in {t3 - t2:.1f} s; {len(after)} modules loaded in all")  # fmt: skip
+    print(f"{device}: loop built in {t1 - t0:.1f} s ({how}); {result.outcome['steps']} steps "
+          f"in {t2 - t1:.1f} s; {len(after)} modules loaded in all")  # fmt: skip
     if skipped:
         print(f"hints naming no module here ({len(skipped)}): {', '.join(skipped)}")
     if missed:
