@@ -44,7 +44,9 @@ def load(item: str) -> tuple[str, str, dict[int, tuple[int, int, float]]]:
             outcome = run["outcome"]
             cells[int(run["task"])].append((bool(outcome["success"]), float(outcome.get("holds", 0))))
         except (KeyError, TypeError, ValueError):
-            raise InputError(f"{path}: run {k} is not a task run (expected 'task' and 'outcome.success')") from None
+            raise InputError(
+                f"{path}: run {k} is not a task run (expected 'task' and 'outcome.success')"
+            ) from None
     table = {
         task: (sum(s for s, _ in runs), len(runs), float(np.mean([h for _, h in runs])))
         for task, runs in cells.items()
@@ -59,9 +61,7 @@ def markdown(rows: list[tuple[str, str, dict]]) -> str:
     for label, scene, table in rows:
         reached = sum(r for r, _, _ in table.values())
         runs = sum(n for _, n, _ in table.values())
-        cells = [
-            f"{table[t][0]}/{table[t][1]} ({table[t][2]:.0f} h)" if t in table else "" for t in tasks
-        ]
+        cells = [f"{table[t][0]}/{table[t][1]} ({table[t][2]:.0f} h)" if t in table else "" for t in tasks]
         lines.append(f"| {scene} | {label} | {reached}/{runs} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

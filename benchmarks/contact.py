@@ -44,7 +44,9 @@ def _parse(variant: str) -> dict:
     options = {p for p in parts[1:] if p}
     unknown = options - {"sdf", "noreduce", "nointerior"}
     if unknown or not resolution.isdigit():
-        raise InputError(f"--variants {variant!r}: expected RESOLUTION:LINK_SHAPE[+sdf][+noreduce][+nointerior]")
+        raise InputError(
+            f"--variants {variant!r}: expected RESOLUTION:LINK_SHAPE[+sdf][+noreduce][+nointerior]"
+        )
     return {
         "resolution": int(resolution),
         "link_shape": parts[0] or "convex_hull",

@@ -66,7 +66,9 @@ def loop_ops(device: str, steps: int) -> None:
     def where() -> str:
         frames = [f for f in traceback.extract_stack() if f.filename.startswith(ours)
                   and f.filename != __file__ and ".venv" not in f.filename]  # fmt: skip
-        return "?" if not frames else f"{frames[-1].filename[len(ours):]}:{frames[-1].lineno} {frames[-1].name}"
+        return (
+            "?" if not frames else f"{frames[-1].filename[len(ours) :]}:{frames[-1].lineno} {frames[-1].name}"
+        )
 
     with _DispatchCount(where, lambda: inside[0]) as count:
         result = loop.run(max_steps=steps)
@@ -160,7 +162,9 @@ def main() -> None:
             print(f"| {count} | {key} | {ops} | {median:.3f} |")
     full, position = per_step["full"], per_step["position"]
     print(f"| per step (2 x M = 1, 1 x M = {8 * args.horizon}) | full | {full[0]} | {full[1]:.3f} |")
-    print(f"| per step | position | {position[0]} | {position[1]:.3f} ({full[1] / max(position[1], 1e-9):.2f}x) |")
+    print(
+        f"| per step | position | {position[0]} | {position[1]:.3f} ({full[1] / max(position[1], 1e-9):.2f}x) |"
+    )
     host_fk(robot, args.repeat)
 
 

@@ -43,7 +43,9 @@ def _check_run(path: str, number: int, run) -> None:
     elif not missing:
         missing = ["outcome (an object)"]
     if missing:
-        raise InputError(f"{path}: run {number} lacks {', '.join(missing)} (not a benchmarks/tasks.py run record)")
+        raise InputError(
+            f"{path}: run {number} lacks {', '.join(missing)} (not a benchmarks/tasks.py run record)"
+        )
 
 
 def merge(paths: list[str]) -> dict[tuple[str, str], dict]:

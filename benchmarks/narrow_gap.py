@@ -55,7 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     scene = scenes.load(args.scene)
     loop = ClosedLoop(
         scene,
-        ClosedLoopConfig(mppi=MPPIConfig(sample_count=args.samples), run=RunConfig(max_steps=120, audit_draws=0)),
+        ClosedLoopConfig(
+            mppi=MPPIConfig(sample_count=args.samples), run=RunConfig(max_steps=120, audit_draws=0)
+        ),
     )
     result = loop.run()
     a = result.arrays

@@ -131,7 +131,9 @@ def main() -> None:
     def peer_apply(u):
         state["x"] = torch.cat([state["x"][:nq] + cfg.dt * u, u])
 
-    peer_times = _timed_loop(lambda: peer.command(state["x"]), peer_apply, args.iterations, args.warmup, device)
+    peer_times = _timed_loop(
+        lambda: peer.command(state["x"]), peer_apply, args.iterations, args.warmup, device
+    )
     rows.append(("pytorch-mppi 0.9", "per-step rollout + cost", peer_times, goal_distance(state["x"][:nq])))
 
     # -- riskmppi MPPI ---------------------------------------------------------------------------
@@ -193,7 +195,9 @@ def main() -> None:
         rows.append(("riskmppi full pipeline", what, step_ms, float(result.outcome["final_goal_distance_m"])))
 
     peer_median = statistics.median(peer_times)
-    print(f"{'planner':<24} {'how':<34} {'median ms':>10} {'min ms':>8} {'Hz':>8} {'vs peer':>8} {'goal dist m':>12}")
+    print(
+        f"{'planner':<24} {'how':<34} {'median ms':>10} {'min ms':>8} {'Hz':>8} {'vs peer':>8} {'goal dist m':>12}"
+    )
     for label, how, values, distance in rows:
         med = statistics.median(values)
         print(f"{label:<24} {how:<34} {med:10.2f} {min(values):8.2f} {1e3 / med:8.1f} {peer_median / med:7.2f}x "

@@ -96,7 +96,10 @@ def main() -> None:
     )
     parser.add_argument("--contact-resolution", type=int, default=None, help="cells of the contact meshes")
     parser.add_argument(
-        "--risk-field", default="grid", choices=("grid", "exact"), help="risk cost's field (CollisionConfig.risk_field)"
+        "--risk-field",
+        default="grid",
+        choices=("grid", "exact"),
+        help="risk cost's field (CollisionConfig.risk_field)",
     )
     parser.add_argument(
         "--threads", type=int, default=None, help="torch threads (default 1 on the CPU, as riskmppi plan)"
@@ -105,20 +108,29 @@ def main() -> None:
         "--contact-pairs", type=int, default=None, help="triangle pairs per state (contact term)"
     )
     parser.add_argument(
-        "--mppi-graph", default="auto", help="MPPI's iteration as a CUDA graph: auto (the device's default: on "
+        "--mppi-graph",
+        default="auto",
+        help="MPPI's iteration as a CUDA graph: auto (the device's default: on "
         "for CUDA) | off | on, comma-separated for rows side by side (MPPIConfig.graph)",
     )
     parser.add_argument(
-        "--speculate", default="auto", help="the next step's MPPI beside the gate: auto (the device's default: "
+        "--speculate",
+        default="auto",
+        help="the next step's MPPI beside the gate: auto (the device's default: "
         "on for CUDA) | off | on, comma-separated for rows side by side (RunConfig.speculate, "
         "planner/loop/speculate.py)",
     )
     parser.add_argument(
-        "--refine", default="host,device", help="where the gate's refinement searches: host | device, "
+        "--refine",
+        default="host,device",
+        help="where the gate's refinement searches: host | device, "
         "comma-separated for rows side by side (GateConfig.refine_on_device)",
     )
     parser.add_argument(
-        "--audit-draws", type=int, default=200, help="obstacle draws of the collision-frequency audit of each "
+        "--audit-draws",
+        type=int,
+        default=200,
+        help="obstacle draws of the collision-frequency audit of each "
         "row's timed path (RunConfig.audit_draws; 0: none), after the timed steps",
     )
     args = parser.parse_args()
@@ -163,7 +175,10 @@ def main() -> None:
         f"{'N':>6} {'refine':>7} {'graph':>6} {'spec':>5} {'sample':>8} {'rollout':>8} {'cost':>8} {'update':>8} {'gate':>8} {'step':>8} {'Hz':>7}"
         f" {'holds':>6} {'uncert':>6} {'exits':>6} {'adopted':>7} {'audit':>6}"
     )
-    print(header + "   [ms, median; holds, uncertified commands, tube exits, collision frequency over the timed steps]")
+    print(
+        header
+        + "   [ms, median; holds, uncertified commands, tube exits, collision frequency over the timed steps]"
+    )
     for count, place, graph, ahead in rows:
         contact = {name: value for name, value in (("contact_shapes", args.contact_shapes),
                    ("contact_mesh_resolution", args.contact_resolution),

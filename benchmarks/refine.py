@@ -58,7 +58,9 @@ def record(scene_path: str, samples: int, steps: int, device: str) -> list[list[
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--device", default="cpu", help="Warp device of the batched search (cpu | cuda | cuda:K)")
+    parser.add_argument(
+        "--device", default="cpu", help="Warp device of the batched search (cpu | cuda | cuda:K)"
+    )
     parser.add_argument("--scene", default=str(ROOT / "scenes" / "franka_hearts.usda"))
     parser.add_argument("--samples", type=positive_int, default=50)
     parser.add_argument("--steps", type=positive_int, default=40)
@@ -110,7 +112,9 @@ def main() -> None:
             row[2] += end - middle
             for verdict, _ in host:
                 per[verdict] += 1
-    hardware = wp.get_device(args.device).name if args.device.startswith("cuda") else platform.processor() or "cpu"
+    hardware = (
+        wp.get_device(args.device).name if args.device.startswith("cuda") else platform.processor() or "cpu"
+    )
     searches = sum(len(c) for c in calls)
     print(
         f"scene {pathlib.Path(args.scene).name}, first through-obstacles task, N = {args.samples}, {args.steps} steps "
@@ -130,7 +134,9 @@ def main() -> None:
         if size in by_size:
             n, a, b = by_size[size]
             print(f"| {size} | {n // args.repeat} | {a:.3f} | {b:.3f} | {a / max(b, 1e-12):.2f}x |")
-    print(f"| all | {len(calls)} | {totals[0]:.3f} | {totals[1]:.3f} | {totals[0] / max(totals[1], 1e-12):.2f}x |")
+    print(
+        f"| all | {len(calls)} | {totals[0]:.3f} | {totals[1]:.3f} | {totals[0] / max(totals[1], 1e-12):.2f}x |"
+    )
     print()
     print(f"every verdict agrees with the host's: {agree}")
 

@@ -52,7 +52,9 @@ def main(argv: list[str] | None = None) -> int:
             if machine_kind(r) == "CPU" and "reused_from" not in r and name:
                 groups[(name, str(r.get("commit", "unknown"))[:7])].append(r)
         for (name, commit), group in sorted(groups.items()):
-            quick = sorted(group, key=lambda r: r["outcome"]["steps"] * r["samples"])[: max(1, len(group) // 4)]
+            quick = sorted(group, key=lambda r: r["outcome"]["steps"] * r["samples"])[
+                : max(1, len(group) // 4)
+            ]
             chosen = rng.sample(quick, min(args.per_group, len(quick)))
             command = [sys.executable, "-m", "planner.cli", "experiment", str(ROOT / f"experiments/specs/{name}.toml"),
                        "--device", "cpu", "--threads", "1", "--results", path, "--out", out_dir,

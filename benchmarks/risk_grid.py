@@ -44,14 +44,18 @@ def error_table(scene, cells_list: list[int]) -> None:
 
     moments = [(o.mean_polynomial.to_arrays(), o.variance_polynomial.to_arrays()) for o in scene.obstacles]
     transforms = np.array([o.world_to_local for o in scene.obstacles])
-    print("\nfield error (risk, absolute) at 200,000 uniform points per obstacle box; near = 0.03 < risk < 0.5")
+    print(
+        "\nfield error (risk, absolute) at 200,000 uniform points per obstacle box; near = 0.03 < risk < 0.5"
+    )
     print(f"{'cells':>6} {'build s':>8} {'obstacle':<28} {'nodes':>15} {'max':>7} {'mean':>8} {'near max':>9} "
           f"{'near mean':>10} {'bound near med':>15} {'bound max':>10}")  # fmt: skip
     rng = np.random.default_rng(0)
     for cells in cells_list:
         risk_grid._CACHE.clear()
         start = time.perf_counter()
-        model = build_risk_grid(moments, transforms, floor=0.01, cells=cells, bounds=[o.bounds for o in scene.obstacles])
+        model = build_risk_grid(
+            moments, transforms, floor=0.01, cells=cells, bounds=[o.bounds for o in scene.obstacles]
+        )
         build = time.perf_counter() - start
         grid = RiskGrid(model, "cpu")
         for i, obstacle in enumerate(scene.obstacles):
@@ -124,8 +128,10 @@ def task_table(scene, device: str, task_count: int, samples: int, steps: int, th
     from planner.mpc.mppi import MPPIConfig
 
     tasks = generate_tasks(scene, task_count, seed=0, through_obstacles=through, max_draws=200_000)
-    print(f"\noutcomes: {task_count} tasks of generate_tasks(seed 0{', through_obstacles' if through else ''}), "
-          f"N = {samples}, H = 15, <= {steps} steps, gate on")
+    print(
+        f"\noutcomes: {task_count} tasks of generate_tasks(seed 0{', through_obstacles' if through else ''}), "
+        f"N = {samples}, H = 15, <= {steps} steps, gate on"
+    )
     print(f"{'task':>4} {'field':<6} {'success':>7} {'steps':>6} {'path m':>7} {'final m':>8} {'cert fail':>9} "
           f"{'fallbacks':>9} {'audit':>6} {'optimize ms':>11}")  # fmt: skip
     totals = {"exact": [], "grid": []}
@@ -161,7 +167,9 @@ def main() -> None:
     parser.add_argument("--tasks", type=int, default=0)
     parser.add_argument("--task-samples", type=int, default=64)
     parser.add_argument("--task-steps", type=int, default=100)
-    parser.add_argument("--through-obstacles", action="store_true", help="tasks whose straight path crosses a heart")
+    parser.add_argument(
+        "--through-obstacles", action="store_true", help="tasks whose straight path crosses a heart"
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default 1 on the CPU)")
     parser.add_argument("--parts", default="error,cost,tasks")
     args = parser.parse_args()
@@ -178,7 +186,9 @@ def main() -> None:
     scene = scenes.load(args.scene)
     cells = [int(c) for c in args.cells.split(",")]
     name = torch.cuda.get_device_name(0) if device.startswith("cuda") else (platform.processor() or "cpu")
-    print(f"scene {pathlib.Path(args.scene).name}, device {device} ({name}), torch threads {torch.get_num_threads()}")
+    print(
+        f"scene {pathlib.Path(args.scene).name}, device {device} ({name}), torch threads {torch.get_num_threads()}"
+    )
     parts = set(args.parts.split(","))
     if "error" in parts:
         error_table(scene, cells)

@@ -32,7 +32,11 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=20)
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--weights-dir", default=str(ROOT / "rmdesko" / "weights"))
-    parser.add_argument("--newton", action="store_true", help="also time the Newton rollout (default, graph, tile gemm, 10 substeps, exact)")
+    parser.add_argument(
+        "--newton",
+        action="store_true",
+        help="also time the Newton rollout (default, graph, tile gemm, 10 substeps, exact)",
+    )
     args = parser.parse_args()
 
     import torch
@@ -61,8 +65,12 @@ def main() -> None:
         backends["newton (direct)"] = NewtonRollout(panda, 0.02, graph=False, **options)
         if device.startswith("cuda"):
             backends["newton (graph)"] = NewtonRollout(panda, 0.02, **options)
-        backends["newton (tile gemm, direct)"] = NewtonRollout(panda, 0.02, graph=False, tile_gemm=True, **options)
-        backends["newton (10 substeps, direct)"] = NewtonRollout(panda, 0.02, graph=False, substeps=10, **options)
+        backends["newton (tile gemm, direct)"] = NewtonRollout(
+            panda, 0.02, graph=False, tile_gemm=True, **options
+        )
+        backends["newton (10 substeps, direct)"] = NewtonRollout(
+            panda, 0.02, graph=False, substeps=10, **options
+        )
         backends["newton (exact, 10 substeps, direct)"] = NewtonRollout(
             panda, 0.02, graph=False, substeps=10, mass_matrix_interval=1, **options
         )

@@ -76,8 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dynamics", default="newton")
     parser.add_argument("--machine", default="NVIDIA H200", help="a card's name, or CPU")
     parser.add_argument("--shards", type=positive_int, default=17)
-    parser.add_argument("--limit", type=positive_seconds, default=530.0, help="seconds of shard time per call")
-    parser.add_argument("--unknown", type=positive_seconds, default=120.0, help="seconds for a run with no estimate")
+    parser.add_argument(
+        "--limit", type=positive_seconds, default=530.0, help="seconds of shard time per call"
+    )
+    parser.add_argument(
+        "--unknown", type=positive_seconds, default=120.0, help="seconds for a run with no estimate"
+    )
     args = parser.parse_args(argv)
     spec = load_spec(args.spec)
     paths = args.results or [ROOT / "experiments" / "results" / f"{spec.name}.jsonl"]
@@ -91,7 +95,9 @@ def main(argv: list[str] | None = None) -> int:
     drawn: dict[str, dict[int, dict]] = {s: {} for s in spec.task_sets}
     for r in records:
         if r.get("task_set") in drawn and "start" in r:
-            drawn[r["task_set"]].setdefault(r["task"], {"index": r["task"], "start": r["start"], "goal_position": r["goal_position"]})
+            drawn[r["task_set"]].setdefault(
+                r["task"], {"index": r["task"], "start": r["start"], "goal_position": r["goal_position"]}
+            )
     tasks = {s: [by_task[k] for k in sorted(by_task)] for s, by_task in drawn.items()}
     grid = [r for r in expand_runs(spec, tasks, "cuda") if r["dynamics"] == args.dynamics]
     pending = pending_runs(grid, mine)

@@ -60,7 +60,9 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     plan.add_arguments(parser)
-    parser.add_argument("--hints", type=pathlib.Path, default=HINTS, help="module names to compile in parallel")
+    parser.add_argument(
+        "--hints", type=pathlib.Path, default=HINTS, help="module names to compile in parallel"
+    )
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="compile threads")
     parser.add_argument("--record", type=pathlib.Path, help="write the modules the run loaded here")
     parser.set_defaults(steps=3)

@@ -17,7 +17,9 @@ __all__ = ["main", "COMMANDS"]
 #: A number or comma-separated numbers with a leading minus sign (``-0.1,0.2,0.3``): an
 #: argument, not an option. argparse only knows single negative numbers; every parser of the CLI
 #: gets this matcher so that coordinate lists with negative entries work in every documented form.
-NEGATIVE_NUMBERS = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?)*$")
+NEGATIVE_NUMBERS = re.compile(
+    r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?(,\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?)*$"
+)
 
 #: subcommand name -> module under planner.commands
 COMMANDS: dict[str, str] = {

@@ -32,4 +32,3 @@ def resolve_device(name: str | None = "cpu") -> str:
             raise InputError(f"--device {name}: only {count} CUDA device(s) present")
         return f"cuda:{index}"
     raise InputError(f"--device {name!r}: expected cpu, cuda or cuda:N")
-

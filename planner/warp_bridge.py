@@ -27,7 +27,15 @@ import warp as wp
 
 from planner.errors import InputError
 
-__all__ = ["BridgeError", "CapturedCall", "to_torch", "to_warp", "torch_device", "torch_stream", "warp_device"]
+__all__ = [
+    "BridgeError",
+    "CapturedCall",
+    "to_torch",
+    "to_warp",
+    "torch_device",
+    "torch_stream",
+    "warp_device",
+]
 
 
 class BridgeError(InputError):
@@ -164,7 +172,9 @@ class CapturedCall:
             try:
                 self._on_side_stream(self._capture)
             except Exception as error:
-                warnings.warn(f"{self.name}: CUDA graph capture failed ({error}); launching directly", stacklevel=3)
+                warnings.warn(
+                    f"{self.name}: CUDA graph capture failed ({error}); launching directly", stacklevel=3
+                )
                 self.enabled, self.graph = False, None
                 if self.generator is not None:
                     self.generator = self.renew_generator(saved)

@@ -451,7 +451,9 @@ class TruncNormal(Distribution):
 
     @property
     def text(self) -> str:
-        return f"truncnormal({_exact(self.mean_)}, {_exact(self.std_)}, {_exact(self.low)}, {_exact(self.high)})"
+        return (
+            f"truncnormal({_exact(self.mean_)}, {_exact(self.std_)}, {_exact(self.low)}, {_exact(self.high)})"
+        )
 
 
 @dataclass(frozen=True)

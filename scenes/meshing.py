@@ -186,4 +186,8 @@ def _box_faces(lo: np.ndarray, hi: np.ndarray, n: int):
 
 def _faces_above(obstacle: UncertainObstacle, delta: float, lo: np.ndarray, hi: np.ndarray, n: int = 65):
     """The faces (axis, -1 | +1) of the local box [lo, hi] where the risk on an n x n grid exceeds Delta."""
-    return [(axis, side) for axis, side, face in _box_faces(lo, hi, n) if float(_local_risk(obstacle, face).max()) > delta]
+    return [
+        (axis, side)
+        for axis, side, face in _box_faces(lo, hi, n)
+        if float(_local_risk(obstacle, face).max()) > delta
+    ]

@@ -152,7 +152,9 @@ class KinematicChain:
         batch = q.shape[:-1]
         S = self.segment_count
         K, KK, revolute = self._rotation_tables
-        value = self.segment_scale * q[..., np.maximum(self.segment_q_index, 0)] + self.segment_offset  # (..., S)
+        value = (
+            self.segment_scale * q[..., np.maximum(self.segment_q_index, 0)] + self.segment_offset
+        )  # (..., S)
         motion = np.zeros(batch + (S, 4, 4))
         motion[..., 3, 3] = 1.0
         sin = np.where(revolute, np.sin(value), 0.0)[..., None, None]
@@ -305,7 +307,10 @@ class RobotDescription:
             total += float(np.linalg.norm(chain.segment_origin[s][:3, 3]))
             if chain.segment_type[s] == JOINT_PRISMATIC:
                 i = int(chain.segment_q_index[s])
-                ends = chain.segment_scale[s] * np.array([self.lower[i], self.upper[i]]) + chain.segment_offset[s]
+                ends = (
+                    chain.segment_scale[s] * np.array([self.lower[i], self.upper[i]])
+                    + chain.segment_offset[s]
+                )
                 total += float(np.abs(ends).max())
             s = int(chain.segment_parent[s])
         return total

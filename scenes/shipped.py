@@ -126,8 +126,12 @@ def ur5e_rebar() -> Scene:
         goal_position=[0.52, 0.0, 0.35],
         goal_radius=0.05,
         obstacles=[
-            _obstacle("LeftForearm", _forearm(*params), params, noise, _pose([0.68, UR5E_FOREARM_Y, 0.35]), box),
-            _obstacle("RightForearm", _forearm(*params), params, noise, _pose([0.68, -UR5E_FOREARM_Y, 0.35]), box),
+            _obstacle(
+                "LeftForearm", _forearm(*params), params, noise, _pose([0.68, UR5E_FOREARM_Y, 0.35]), box
+            ),
+            _obstacle(
+                "RightForearm", _forearm(*params), params, noise, _pose([0.68, -UR5E_FOREARM_Y, 0.35]), box
+            ),
         ],
         max_planning_cycles=300,
         motion_noise="normal(0, 0.15)",

@@ -103,10 +103,16 @@ def test_task_protocol_bad_overrides_give_one_line_errors():
         (["--set", "select.detour_distance"], "expected COMPONENT.FIELD=VALUE"),
         (["--set", "select.recovery=brake"], "recovery 'brake': expected one of"),
         (["--set", 'run.max_steps="a"'], "--set run.max_steps='a': not a valid value"),
-        (["--set", 'select.configuration_hold_limit="a"'], "select.configuration_hold_limit = 'a': expected an integer"),
+        (
+            ["--set", 'select.configuration_hold_limit="a"'],
+            "select.configuration_hold_limit = 'a': expected an integer",
+        ),
     ):
         done = _run("--scene", scene, *argv)
-        assert done.returncode == 2 and needle in done.stderr and "Traceback" not in done.stderr, (argv, done.stderr)
+        assert done.returncode == 2 and needle in done.stderr and "Traceback" not in done.stderr, (
+            argv,
+            done.stderr,
+        )
 
 
 def test_refine_benchmark_records_a_wedge_and_compares_the_device_search():
@@ -150,6 +156,12 @@ def test_merge_tasks_joins_units_and_refuses_overlaps(tmp_path):
     bad.write_text("[]")
     done = subprocess.run([*merge, str(bad)], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "not a benchmarks/tasks.py JSON file" in done.stderr
-    bad.write_text('{"scene": "s.usda", "runs": [{"dynamics": "integrator", "task": 0, "run": 0, "outcome": {}}]}')
+    bad.write_text(
+        '{"scene": "s.usda", "runs": [{"dynamics": "integrator", "task": 0, "run": 0, "outcome": {}}]}'
+    )
     done = subprocess.run([*merge, str(bad)], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 2 and "run 0 lacks outcome.success" in done.stderr and "Traceback" not in done.stderr
+    assert (
+        done.returncode == 2
+        and "run 0 lacks outcome.success" in done.stderr
+        and "Traceback" not in done.stderr
+    )

@@ -447,7 +447,9 @@ def test_candidates_are_certified_in_full_as_alone(device, rng):
     alone_full, seen = [], set()
     for _ in range(4):
         centres = rng.uniform(-0.5, 0.5, size=(per * groups, 3))
-        shapes = ellipsoid_shapes(rng.uniform(0.03, 0.1, size=(per * groups, 3)), random_rotations(rng, per * groups))
+        shapes = ellipsoid_shapes(
+            rng.uniform(0.03, 0.1, size=(per * groups, 3)), random_rotations(rng, per * groups)
+        )
         alone = [certifier.certify(centres[g * per : (g + 1) * per], shapes[g * per : (g + 1) * per])
                  for g in range(groups)]  # fmt: skip
         full = [bool(np.all(a.verdict == CERTIFIED)) for a in alone]

@@ -257,7 +257,9 @@ def test_observation_noise_with_the_gate_on_is_refused_with_the_reason(sphere_sc
             run=RunConfig(max_steps=2, audit_draws=0, simulation=SimulationConfig(observation_noise=noise)),
         )  # fmt: skip
 
-    with pytest.raises(InputError, match=r"observation noise 'normal\(0, 0.005\)' with the safety gate on.*--no-gate"):
+    with pytest.raises(
+        InputError, match=r"observation noise 'normal\(0, 0.005\)' with the safety gate on.*--no-gate"
+    ):
         ClosedLoop(sphere_scene, config("normal(0, 0.005)"))
     ClosedLoop(sphere_scene, config("none"))
     out = ClosedLoop(sphere_scene, config("normal(0, 0.005)", gate=False)).run().outcome
@@ -274,10 +276,14 @@ def test_a_contact_buffer_that_fills_grows_between_steps(scenes_dir):
     from planner.costs.contact import NewtonContactCost
 
     scene = scenes.load(scenes_dir / "franka_hearts.usda")
-    cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), run=RunConfig(max_steps=3, audit_draws=20))
+    cfg = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=16, horizon=4), run=RunConfig(max_steps=3, audit_draws=20)
+    )
     robot = ClosedLoop(scene, cfg).robot
     chain = robot.kinematic_chain()
-    hand = chain.forward_numpy(np.asarray(scene.start)[None])[0, chain.link_index(robot.end_effector_link), :3, 3]
+    hand = chain.forward_numpy(np.asarray(scene.start)[None])[
+        0, chain.link_index(robot.end_effector_link), :3, 3
+    ]
     box = trimesh.creation.box(extents=[0.3, 0.3, 0.3])
     box.apply_translation(hand)
     contact = NewtonContactCost(robot, [(np.asarray(box.vertices), np.asarray(box.faces))], sample_count=16,
@@ -336,8 +342,14 @@ def test_graph_and_speculation_default_to_on_for_cuda_only(sphere_scene, device)
     collision term gives no spare unless asked for; set either way, they are what was set."""
     run = RunConfig()
     assert run.speculate is None and MPPIConfig().graph is None
-    assert run.speculates("cuda:0", True) and not run.speculates("cpu", True) and not run.speculates("cuda:0", False)
-    assert RunConfig(speculate=True).speculates("cpu", True) and not RunConfig(speculate=False).speculates("cuda:0", True)
+    assert (
+        run.speculates("cuda:0", True)
+        and not run.speculates("cpu", True)
+        and not run.speculates("cuda:0", False)
+    )
+    assert RunConfig(speculate=True).speculates("cpu", True) and not RunConfig(speculate=False).speculates(
+        "cuda:0", True
+    )
     cfg = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), collision=CollisionConfig(term="risk"),
                            run=RunConfig(max_steps=2, audit_draws=0))  # fmt: skip
     loop = ClosedLoop(sphere_scene, cfg, device=device)

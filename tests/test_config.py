@@ -347,8 +347,14 @@ def test_experiment_parameters_fill_and_are_checked_by_the_configs(tmp_path):
 @pytest.mark.parametrize(
     "call, message",
     [
-        (lambda v: v.check_integer("select.alternatives", -1, 0), "select.alternatives = -1: expected an integer >= 0"),
-        (lambda v: v.check_integer("runs", True, 1, where="x.toml"), "x.toml: runs = True: expected an integer >= 1"),
+        (
+            lambda v: v.check_integer("select.alternatives", -1, 0),
+            "select.alternatives = -1: expected an integer >= 0",
+        ),
+        (
+            lambda v: v.check_integer("runs", True, 1, where="x.toml"),
+            "x.toml: runs = True: expected an integer >= 1",
+        ),
         (lambda v: v.check_integer("runs", 2.0, 1), "runs = 2.0: expected an integer >= 1"),
         (lambda v: v.check_real("d", float("nan"), 0, 1), "d = nan: expected a number"),
         (lambda v: v.check_real("d", 0.0, 0, 1, low_open=True), r"d = 0.0: expected a value in \(0, 1\]"),
@@ -365,5 +371,7 @@ def test_the_one_value_checker_names_setting_value_and_expectation(call, message
 
     with pytest.raises(InputError, match=message):
         call(validate)
-    assert validate.check_integer("n", np.int64(3), 1) == 3 and isinstance(validate.check_integer("n", 3), int)
+    assert validate.check_integer("n", np.int64(3), 1) == 3 and isinstance(
+        validate.check_integer("n", 3), int
+    )
     assert validate.check_real("x", 1, 0, 1) == 1.0 and validate.check_real("x", 0.0, 0, 1) == 0.0

@@ -96,7 +96,10 @@ def test_rejection_penalty_is_local_to_rejected_commands():
 
 def test_rejection_moves_the_plan_away_from_a_rejected_command():
     """The gate's re-optimisation: after rejecting u*, MPPI's new u* is farther from it."""
-    cfg, weights = MPPIConfig(sample_count=256, horizon=10, temperature=0.05), CostWeights(rejection_radius=0.2)
+    cfg, weights = (
+        MPPIConfig(sample_count=256, horizon=10, temperature=0.05),
+        CostWeights(rejection_radius=0.2),
+    )
     goal = planar_fk(torch.tensor([[0.8, 0.4]]))[0][0]
     cost = PlannerCost(weights, planar_fk, goal, dof=2)
     mppi = MPPI(cfg, IntegratorRollout(2, cfg.dt, sample_count=256, horizon=10), cost)
@@ -156,10 +159,14 @@ def test_position_only_kinematics_equals_the_full_call(device, rng):
     def own(qs):  # a user's Kinematics: a call only
         return fk(qs)
 
-    assert torch.equal(end_effector_position(own, q), full) and torch.equal(end_effector_position(fk, q), full)
+    assert torch.equal(end_effector_position(own, q), full) and torch.equal(
+        end_effector_position(fk, q), full
+    )
     cost = PlannerCost(CostWeights(), fk, [0.5, 0.1, 0.4], dof=7, device=device)
     states = torch.cat([q, torch.zeros_like(q)], dim=-1).reshape(2, 3, 14)
-    torch.testing.assert_close(cost.end_effector_position(states), cost.end_effector(states)[0], rtol=0, atol=0)
+    torch.testing.assert_close(
+        cost.end_effector_position(states), cost.end_effector(states)[0], rtol=0, atol=0
+    )
 
 
 @pytest.mark.cuda
@@ -252,7 +259,9 @@ def test_risk_contour_cost_step_inflation_is_the_gates_one_step_rule(scenes_dir,
     motion = MotionUncertainty(0.0, 0.2, True)  # no drift: h enters only through the inflation
     kwargs = dict(sample_count=n, horizon=h, probe_count=7)
     step = RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, inflation="step", **kwargs)
-    grown = RiskContourCost(robot, scene.obstacles, delta_o, motion, dt, delta_ell, inflation="accumulated", **kwargs)
+    grown = RiskContourCost(
+        robot, scene.obstacles, delta_o, motion, dt, delta_ell, inflation="accumulated", **kwargs
+    )
     links = LinkEllipsoids(robot)
     radius = inflation_scale(delta_ell, 7, "gaussian") * dt * 0.2 * np.sqrt((links.reach**2).sum(axis=1))
     probe = np.concatenate([np.zeros((1, 3)), np.eye(3), -np.eye(3)])
@@ -313,7 +322,11 @@ def test_risk_contour_cost_on_an_endless_obstacle_uses_the_exact_field(scenes_di
     from planner.safety.gate import MotionUncertainty
     from scenes.robots import load_robot
 
-    text = (scenes_dir / "sphere_radius.usda").read_text().replace("x**2 + y**2 + z**2 - w**2", "x**2 + y**2 - w**2")
+    text = (
+        (scenes_dir / "sphere_radius.usda")
+        .read_text()
+        .replace("x**2 + y**2 + z**2 - w**2", "x**2 + y**2 - w**2")
+    )
     (tmp_path / "pole.usda").write_text(text)
     scene = scenes.load(tmp_path / "pole.usda")
     robot = load_robot("panda")
@@ -352,7 +365,9 @@ def test_risk_margin_sets_where_the_closed_loops_risk_cost_starts(scenes_dir, rn
     base = ClosedLoopConfig(mppi=MPPIConfig(sample_count=64, horizon=2))
     costs = {}
     for margin in (0.0, 0.5, 1.0):
-        cfg = dataclasses.replace(base, collision=CollisionConfig(term="risk", risk_margin=margin, risk_probe_points=7))
+        cfg = dataclasses.replace(
+            base, collision=CollisionConfig(term="risk", risk_margin=margin, risk_probe_points=7)
+        )
         cost = ClosedLoop.collision_cost(scene, cfg, robot, budget, motion, "cpu")
         assert isinstance(cost, RiskContourCost) and cost.margin == margin
         assert cost.field_mode == ("exact" if margin == 0 else "grid")  # no finite grid holds margin 0
@@ -365,7 +380,9 @@ def test_risk_margin_sets_where_the_closed_loops_risk_cost_starts(scenes_dir, rn
     assert far.any() and (costs[0.0] > costs[0.5] + 1e-3).any()
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(InputError, match="margin"):
-            RiskContourCost(robot, scene.obstacles, 0.05, motion, 0.02, 2.5e-4, sample_count=2, horizon=2, margin=bad)
+            RiskContourCost(
+                robot, scene.obstacles, 0.05, motion, 0.02, 2.5e-4, sample_count=2, horizon=2, margin=bad
+            )
 
 
 def test_capturable_cost_adds_the_same_terms(device, rng):

@@ -73,7 +73,10 @@ def _fake_tasks(spec, count: int) -> dict:
         (TINY.replace('device = "cpu"', 'device = "tpu"'), "device 'tpu'"),
         (TINY.replace("[tasks]", "[tasks"), "not valid TOML"),
         (TINY.replace('scene = "scenes/sphere_radius.usda"', ""), "missing 'scene'"),
-        (TINY.replace("runs = 1", 'runs = 1\nreuse = "table2.jsonl"'), "reuse: expected a list of results files"),
+        (
+            TINY.replace("runs = 1", 'runs = 1\nreuse = "table2.jsonl"'),
+            "reuse: expected a list of results files",
+        ),
     ],
 )
 def test_bad_specs_are_refused_naming_the_file_and_key(tmp_path, text, fragment):
@@ -134,6 +137,7 @@ def test_shipped_specs_declare_the_papers_grids():
     assert {r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 2), "cpu")} < {
         r["id"] for r in expand_runs(reduced, _fake_tasks(reduced, 3), "cpu")
     }
+
     # the specs' reuse lists name committed files, and the shared rows are the same runs (ids)
     def ids(name, **where):
         spec = load_spec(SPECS / f"{name}.toml")
@@ -170,7 +174,9 @@ def test_results_file_survives_a_cut_line_and_refuses_garbage(tmp_path):
         read_results(path)
     for bad in ('"start": null', '"start": [0.1, "x"]', '"goal_position": [NaN, 0, 0]', '"start": [true]'):
         path.write_text('{"id": "a", "outcome": {}}\n{"id": "b", "outcome": {}, ' + bad + "}\n")
-        with pytest.raises(InputError, match=r"r.jsonl:2: '(start|goal_position)' is not a list of finite numbers"):
+        with pytest.raises(
+            InputError, match=r"r.jsonl:2: '(start|goal_position)' is not a list of finite numbers"
+        ):
             read_results(path)
 
 
@@ -280,12 +286,18 @@ def test_replay_reruns_a_recorded_run_for_the_viewer_and_matches_its_record(seri
         append_result(gpu, r)
     append_result(gpu, {**chosen, "device": "cuda:0", "card": "NVIDIA H100 80GB HBM3", "finished_utc": "9999",
                         "outcome": {**o, "steps": o["steps"] + 7}})  # fmt: skip
-    assert main([*argv[:-2], "--results", str(gpu), "--replay", chosen["id"], "--out", str(tmp_path / "r3")]) == 0
+    assert (
+        main([*argv[:-2], "--results", str(gpu), "--replay", chosen["id"], "--out", str(tmp_path / "r3")])
+        == 0
+    )
     assert "the same outcome as the record" in capsys.readouterr().out
     # a record that says otherwise is reported as such
     other = tmp_path / "other.jsonl"
     append_result(other, {**chosen, "outcome": {**o, "steps": o["steps"] + 5}})
-    assert main([*argv[:-2], "--results", str(other), "--replay", chosen["id"], "--out", str(tmp_path / "r2")]) == 0
+    assert (
+        main([*argv[:-2], "--results", str(other), "--replay", chosen["id"], "--out", str(tmp_path / "r2")])
+        == 0
+    )
     assert "differs from the record" in (out := capsys.readouterr().out) and "steps" in out
     assert "vector units" not in out  # the record's CPU used this CPU's units
     # a CPU record names the vector units torch ran on; a replay on others says why it may differ
@@ -294,7 +306,12 @@ def test_replay_reruns_a_recorded_run_for_the_viewer_and_matches_its_record(seri
     assert chosen["cpu_isa"] == torch.backends.cpu.get_cpu_capability()
     elsewhere = tmp_path / "elsewhere.jsonl"
     append_result(elsewhere, {**chosen, "cpu_isa": "NO_AVX", "outcome": {**o, "steps": o["steps"] + 5}})
-    assert main([*argv[:-2], "--results", str(elsewhere), "--replay", chosen["id"], "--out", str(tmp_path / "r4")]) == 0
+    assert (
+        main(
+            [*argv[:-2], "--results", str(elsewhere), "--replay", chosen["id"], "--out", str(tmp_path / "r4")]
+        )
+        == 0
+    )
     assert f"ran on NO_AVX vector units, this replay on {chosen['cpu_isa']}" in capsys.readouterr().out
     for bad, needle in (([chosen["id"]], "--replay needs --out"), (["nope", "--out", str(tmp_path)], "--replay nope: not a run"),
                         ([chosen["id"], "--out", str(results)], "not a folder")):  # fmt: skip
@@ -402,7 +419,9 @@ def test_where_option_takes_the_runs_of_one_parameter_value_with_the_grids_ids(t
     table5 = load_spec("experiments/specs/table5.toml")
     rows = [{"parameters": {"cost_weights": w, "motion_noise": n}} for w in table5.parameters["cost_weights"]
             for n in table5.parameters["motion_noise"]]  # fmt: skip
-    picked = _where(rows, table5, ["cost_weights=[10, 0.1]", f"motion_noise={table5.parameters['motion_noise'][0]}"])
+    picked = _where(
+        rows, table5, ["cost_weights=[10, 0.1]", f"motion_noise={table5.parameters['motion_noise'][0]}"]
+    )
     assert [r["parameters"]["cost_weights"] for r in picked] == [[10, 0.1]]
 
 
@@ -494,7 +513,11 @@ def test_another_experiments_records_of_the_same_runs_are_reused_not_rerun(seria
     taken, one of another task is not reused, --dry-run writes nothing, a missing file is refused;
     the report says which runs are reused."""
     spec, results, _ = serial_results
-    other = _spec(tmp_path, TINY.replace('name = "tiny"', 'name = "other"').replace("[24, 32]", "[32, 40]"), "other.toml")
+    other = _spec(
+        tmp_path,
+        TINY.replace('name = "tiny"', 'name = "other"').replace("[24, 32]", "[32, 40]"),
+        "other.toml",
+    )
     records = read_results(results)
     shared = [r for r in records if r["parameters"]["samples"] == 32]
     assert len(shared) == 2
@@ -503,10 +526,22 @@ def test_another_experiments_records_of_the_same_runs_are_reused_not_rerun(seria
     moved = {**shared[1], "start": [v + 0.1 for v in shared[1]["start"]]}  # another task: not the run
     newer.write_text(json.dumps(again) + "\n" + json.dumps(moved) + "\n")
     mine = tmp_path / "other.jsonl"
-    argv = ["experiment", str(other), "--serial", "--results", str(mine), "--reuse", str(results), "--reuse", str(newer)]
+    argv = [
+        "experiment",
+        str(other),
+        "--serial",
+        "--results",
+        str(mine),
+        "--reuse",
+        str(results),
+        "--reuse",
+        str(newer),
+    ]
     capsys.readouterr()
     assert main([*argv, "--dry-run"]) == 0
-    assert "0 already in" in (out := capsys.readouterr().out) and "2 to reuse from" in out and "2 to run" in out
+    assert (
+        "0 already in" in (out := capsys.readouterr().out) and "2 to reuse from" in out and "2 to run" in out
+    )
     assert not mine.exists()
     assert main([*argv, "--reuse-only"]) == 0  # copies the two, runs neither of samples = 40
     assert "2 reused from" in capsys.readouterr().out
@@ -516,7 +551,9 @@ def test_another_experiments_records_of_the_same_runs_are_reused_not_rerun(seria
         copy = copies[r["id"]]
         assert copy["experiment"]["name"] == "other" and copy["reused_from"]["experiment"] == "tiny"
         assert copy["outcome"] == r["outcome"] and copy["start"] == r["start"]
-    assert copies[shared[0]["id"]]["commit"] == "later" and copies[shared[0]["id"]]["reused_from"]["file"] == str(newer)
+    assert copies[shared[0]["id"]]["commit"] == "later" and copies[shared[0]["id"]]["reused_from"][
+        "file"
+    ] == str(newer)
     assert copies[shared[1]["id"]]["commit"] == shared[1]["commit"]  # the moved record was not taken
     assert main([*argv, "--where", "samples=32"]) == 0 and "2 already in" in capsys.readouterr().out
     assert len(read_results(mine)) == 2  # a rerun neither runs nor copies them again
@@ -524,9 +561,15 @@ def test_another_experiments_records_of_the_same_runs_are_reused_not_rerun(seria
     assert "--reuse" in capsys.readouterr().err
     assert main(["experiment", str(other), "--serial", "--results", str(mine), "--reuse-only"]) == 2
     assert "--reuse-only needs --reuse" in capsys.readouterr().err
-    declared = _spec(tmp_path, other.read_text().replace("runs = 1", f"runs = 1\nreuse = ['{results}', 'gone.jsonl']"),
-                     "declared.toml")  # the spec's own reuse list (a missing file is passed over)
-    assert main(["experiment", str(declared), "--serial", "--results", str(tmp_path / "d.jsonl"), "--dry-run"]) == 0
+    declared = _spec(
+        tmp_path,
+        other.read_text().replace("runs = 1", f"runs = 1\nreuse = ['{results}', 'gone.jsonl']"),
+        "declared.toml",
+    )  # the spec's own reuse list (a missing file is passed over)
+    assert (
+        main(["experiment", str(declared), "--serial", "--results", str(tmp_path / "d.jsonl"), "--dry-run"])
+        == 0
+    )
     assert f"2 to reuse from {results}, 2 to run" in capsys.readouterr().out
     out = tmp_path / "report.md"
     write_report([str(mine)], str(out))
@@ -555,7 +598,11 @@ def test_report_rows_follow_the_grid_not_the_finish_order(tmp_path):
         write_report([str(path)], str(out))
         texts.append(out.read_text().split("\n## ", 1)[1])
     assert texts[0] == texts[1]
-    assert texts[0].index("normal(0.2, 0.2)") < texts[0].index("normal(0.22, 0.22)") < texts[0].index("normal(0.25, 0.25)")
+    assert (
+        texts[0].index("normal(0.2, 0.2)")
+        < texts[0].index("normal(0.22, 0.22)")
+        < texts[0].index("normal(0.25, 0.25)")
+    )
 
 
 def test_a_goal_that_cannot_be_held_is_recorded_and_reported(tmp_path):
@@ -578,7 +625,10 @@ def test_a_goal_that_cannot_be_held_is_recorded_and_reported(tmp_path):
     assert [r["outcome"]["goal_certifiable"] for r in read_results(results)] == [False]
     out = tmp_path / "report.md"
     write_report([str(results)], str(out))
-    assert "**goal likely not certifiable**" in out.read_text() and "for task(s) 0 (0/1 reached)" in out.read_text()
+    assert (
+        "**goal likely not certifiable**" in out.read_text()
+        and "for task(s) 0 (0/1 reached)" in out.read_text()
+    )
 
 
 def test_report_rows_of_two_machines_name_their_machine(tmp_path):
@@ -601,12 +651,16 @@ def test_report_rows_of_two_machines_name_their_machine(tmp_path):
     text = out.read_text()
     rows = [line for line in text.splitlines() if line.startswith("| ") and " [" in line.split("|")[1]]
     labels = {line.split("|")[1].strip() for line in rows}
-    assert labels and all(label.endswith("[CPU]") or label.endswith("[NVIDIA H100 80GB HBM3]") for label in labels)
+    assert labels and all(
+        label.endswith("[CPU]") or label.endswith("[NVIDIA H100 80GB HBM3]") for label in labels
+    )
     assert {label.split(" [")[0] for label in labels} == set(machines)
     rmdesko = [line for line in rows if line.startswith("| rmdesko [")]
     assert rmdesko and all(line.rstrip(" |").endswith("94 % / 34.59 s / 1.168") for line in rmdesko)
     write_report([str(source)], str(out))
-    assert not [line for line in out.read_text().splitlines() if line.startswith("| ") and " [" in line.split("|")[1]]
+    assert not [
+        line for line in out.read_text().splitlines() if line.startswith("| ") and " [" in line.split("|")[1]
+    ]
 
 
 def test_a_row_run_again_is_reported_by_its_latest_records_and_the_earlier_ones_are_named(tmp_path):
@@ -620,21 +674,33 @@ def test_a_row_run_again_is_reported_by_its_latest_records_and_the_earlier_ones_
     new = pathlib.Path("experiments/results/table4_cpu.jsonl")
     old_records = read_results(old)
     assert {r["id"] for r in old_records} == {r["id"] for r in read_results(new)}
-    wins = {ts: sum(r["outcome"]["success"] for r in old_records if r["task_set"] == ts) for ts in ("through_obstacles", "random")}
+    wins = {
+        ts: sum(r["outcome"]["success"] for r in old_records if r["task_set"] == ts)
+        for ts in ("through_obstacles", "random")
+    }
     both, alone = tmp_path / "both.md", tmp_path / "alone.md"
     write_report([str(old), str(new)], str(both), figures=str(tmp_path / "f1"))
     write_report([str(new)], str(alone), figures=str(tmp_path / "f2"))
     rows = lambda path: [line for line in path.read_text().splitlines() if line.startswith("| rmdesko")]  # noqa: E731
     assert rows(both) == rows(alone) and len(rows(both)) == 2
-    note = [line for line in both.read_text().splitlines() if line.startswith("Superseded: 200 earlier record(s)")]
+    note = [
+        line for line in both.read_text().splitlines() if line.startswith("Superseded: 200 earlier record(s)")
+    ]
     assert len(note) == 1, both.read_text()[-2000:]
-    named = re.findall(r"rmdesko \[CPU\], (\w+), commit (\w+): (\d+)/(\d+) successful, 0 uncertified", note[0])
+    named = re.findall(
+        r"rmdesko \[CPU\], (\w+), commit (\w+): (\d+)/(\d+) successful, 0 uncertified", note[0]
+    )
     assert {c for _, c, _, _ in named} == {r["commit"][:10] for r in old_records}
     for task_set, n in wins.items():
         assert sum(int(s) for ts, _, s, _ in named if ts == task_set) == n
         assert sum(int(k) for ts, _, _, k in named if ts == task_set) == 100
     assert "Superseded" not in alone.read_text()
-    gpu = {**old_records[0], "device": "cuda:0", "card": "NVIDIA H100 80GB HBM3", "finished_utc": "2030-01-01T00:00:00Z"}
+    gpu = {
+        **old_records[0],
+        "device": "cuda:0",
+        "card": "NVIDIA H100 80GB HBM3",
+        "finished_utc": "2030-01-01T00:00:00Z",
+    }
     path = tmp_path / "gpu.jsonl"
     path.write_text(json.dumps(gpu) + "\n")
     write_report([str(new), str(path)], str(both), figures=str(tmp_path / "f3"))
@@ -674,7 +740,11 @@ def test_report_says_how_much_of_a_shipped_grid_is_recorded_and_which_rows_are_s
     have = {r["id"] for r in records}
     out = tmp_path / "report.md"
     write_report([str(path)], str(out))
-    line = next(line for line in out.read_text().splitlines() if line.startswith("Grid of `experiments/specs/ur5e.toml`"))
+    line = next(
+        line
+        for line in out.read_text().splitlines()
+        if line.startswith("Grid of `experiments/specs/ur5e.toml`")
+    )
     assert f"{sum(r['id'] in have for r in grid)} of {len(grid)} runs recorded" in line
     for dynamics in spec.dynamics:
         for noise in spec.parameters["motion_noise"]:
@@ -694,7 +764,9 @@ def test_a_hold_margin_parameter_reaches_the_gate_and_the_hold_sets():
 
     spec = load_spec(SPECS / "hold_margin_cpu.toml")
     assert spec.parameters["hold_margin"] == [0, 0.25, 0.5] and spec.sweep == "hold_margin"
-    scene, config = run_config(scenes.load(spec.scene_path), "integrator", {"hold_margin": 0.5, "samples": 8, "horizon": 2}, 0)
+    scene, config = run_config(
+        scenes.load(spec.scene_path), "integrator", {"hold_margin": 0.5, "samples": 8, "horizon": 2}, 0
+    )
     assert config.gate.hold_margin == 0.5
     loop = ClosedLoop(scene, config)
     hold = loop.selector.hold_set(np.asarray(scene.start, dtype=np.float64))
@@ -732,7 +804,9 @@ def test_deadline_starts_only_the_runs_likely_to_end_in_time(serial_results, tmp
     # the longest expected first: runs of task 0 recorded as slow come before the others
     mixed = tmp_path / "mixed.jsonl"
     for r in records:
-        append_result(mixed, {**r, "id": f"other-{r['id']}", "run_wall_s": 50.0 if r["task_set"] == "random" else 1.0})
+        append_result(
+            mixed, {**r, "id": f"other-{r['id']}", "run_wall_s": 50.0 if r["task_set"] == "random" else 1.0}
+        )
     order = tmp_path / "order.jsonl"
     assert main([*argv, "--results", str(order), "--skip", str(mixed), "--deadline", "300"]) == 0
     assert [r["task_set"] for r in read_results(order)] == ["random", "random", "scene", "scene"]
@@ -764,14 +838,18 @@ def test_wall_estimate_takes_the_closest_records_of_this_machine():
                         {**rec(0, 999.0), "error": "Traceback"}], "NVIDIA H200")  # fmt: skip
     run = {k: v for k, v in rec(0, None).items() if k in ("dynamics", "task_set", "task", "parameters")}
     assert est(run) == 20.0  # the same task and weights: median of 10, 30, 20 (others' records left out)
-    assert est({**run, "task": 5}) == 25.0  # no record of task 5: the same weights, any task (10, 20, 30, 100)
+    assert (
+        est({**run, "task": 5}) == 25.0
+    )  # no record of task 5: the same weights, any task (10, 20, 30, 100)
     assert est({**run, "task": 2, "parameters": {"cost_weights": [1, 0.1]}}) == 7.0  # task 2 at other weights
     assert est({**run, "task": 9, "parameters": {"cost_weights": [1, 0.1]}}) is None
     assert est({**run, "dynamics": "rmdesko"}) is None
     est.add(rec(9, 4.0, weights=(1, 0.1)))
     assert est({**run, "task": 9, "parameters": {"cost_weights": [1, 0.1]}}) == 4.0
     # a card without records of its own takes other cards' (never the CPU's), a CPU only the CPU's
-    h100 = WallEstimate([rec(0, 50.0), rec(0, 5000.0, card="AMD EPYC", device="cpu")], "NVIDIA H100 80GB HBM3")
+    h100 = WallEstimate(
+        [rec(0, 50.0), rec(0, 5000.0, card="AMD EPYC", device="cpu")], "NVIDIA H100 80GB HBM3"
+    )
     assert h100(run) == 50.0
     assert WallEstimate([rec(0, 50.0)], "CPU")(run) is None
     cpu = WallEstimate([rec(0, 50.0), rec(0, 5000.0, card="AMD EPYC", device="cpu")], "CPU")
@@ -795,5 +873,7 @@ def test_shard_pending_splits_what_is_left_evenly(serial_results, tmp_path, caps
         parts.append([r["id"] for r in read_results(part)])
     assert [len(p) for p in parts] == [1, 1]  # one each of the two pending runs
     assert sorted(parts[0] + parts[1]) == sorted(r["id"] for r in records[2:])
-    assert main([*argv, "--results", str(tmp_path / "x.jsonl"), "--shard", "0/2", "--shard-pending", "0/2"]) == 2
+    assert (
+        main([*argv, "--results", str(tmp_path / "x.jsonl"), "--shard", "0/2", "--shard-pending", "0/2"]) == 2
+    )
     assert "--shard and --shard-pending exclude each other" in capsys.readouterr().err

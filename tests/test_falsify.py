@@ -151,7 +151,9 @@ def test_fibonacci_sphere_is_on_the_unit_sphere_and_spread():
 
     points = fibonacci_sphere(200)
     np.testing.assert_allclose(np.linalg.norm(points, axis=1), 1.0, atol=1e-12)
-    np.testing.assert_allclose(np.sort(points[:, 2])[::-1], 1.0 - 2.0 * (np.arange(200) + 0.5) / 200, atol=1e-12)
+    np.testing.assert_allclose(
+        np.sort(points[:, 2])[::-1], 1.0 - 2.0 * (np.arange(200) + 0.5) / 200, atol=1e-12
+    )
     # near-uniform: every point's nearest neighbour is within a small factor of the ideal spacing
     distances = np.linalg.norm(points[:, None] - points[None], axis=-1) + 10 * np.eye(200)
     nearest = distances.min(axis=1)

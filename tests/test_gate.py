@@ -218,7 +218,9 @@ def test_a_run_with_the_device_search_is_the_host_run(monkeypatch):
 
     waves = []
     original = kernels.refine.WarpRefiner._wave
-    monkeypatch.setattr(kernels.refine.WarpRefiner, "_wave", lambda self, c: waves.append(len(c)) or original(self, c))
+    monkeypatch.setattr(
+        kernels.refine.WarpRefiner, "_wave", lambda self, c: waves.append(len(c)) or original(self, c)
+    )
     scene = scenes.load("scenes/franka_hearts.usda")
     task = generate_tasks(scene, 1, seed=0, through_obstacles=True, max_draws=200_000)[0]
     runs = []

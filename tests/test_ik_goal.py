@@ -192,7 +192,9 @@ def test_where_every_candidate_is_rejected_the_arm_walks_toward_its_target_on_a_
     q_now = np.array([-0.6702, 1.4495, -0.9456, -1.2004, -1.7869, 2.0061, -0.2489])
     goal = np.array([0.24606158, -0.79449641, 0.29663848])
     select = SelectConfig(max_reoptimizations=0, alternatives=0)
-    loop = ClosedLoop(scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16), select=select), start=q_now, goal=goal)
+    loop = ClosedLoop(
+        scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16), select=select), start=q_now, goal=goal
+    )
     selector, mppi = loop.selector, loop.mppi
     state = torch.cat([torch.tensor(q_now, dtype=torch.float32), torch.zeros(7)])
     limit, dt, mean = selector.velocity_limit, selector.model.dt, selector.model.noise_mean
@@ -335,7 +337,9 @@ def test_stall_configuration_gives_the_default_recovery_a_joint_target_on_a_stal
     for _ in range(6):  # no progress, no hold
         selector._watch_progress(start)
     assert selector.stalls == 1 and selector.configurations == 1 and loop.cost.joint_goal is not None
-    reached = _pk_link_matrices(loop.robot, selector.configuration[None])[loop.robot.end_effector_link][0, :3, 3]
+    reached = _pk_link_matrices(loop.robot, selector.configuration[None])[loop.robot.end_effector_link][
+        0, :3, 3
+    ]
     assert np.linalg.norm(reached - goal) <= 0.01
     assert loop.cost.collision_scale == pytest.approx(select.configuration_collision_scale)
     for _ in range(3):
@@ -360,7 +364,9 @@ def test_alternate_aims_at_a_goal_configuration_then_detours_on_the_next_wedge()
     selector.hold_streak = select.recover_after
     selector._recover(start)
     assert selector.configurations == 1 and selector.configuration is not None
-    reached = _pk_link_matrices(loop.robot, selector.configuration[None])[loop.robot.end_effector_link][0, :3, 3]
+    reached = _pk_link_matrices(loop.robot, selector.configuration[None])[loop.robot.end_effector_link][
+        0, :3, 3
+    ]
     assert np.linalg.norm(reached - goal) <= 0.01
     for _ in range(2):
         selector.begin_step()
@@ -431,7 +437,9 @@ def test_every_shipped_goal_has_a_configuration_the_gate_certifies_for_holding(n
     reached = _pk_link_matrices(robot, q[None])[robot.end_effector_link][0, :3, 3]
     assert np.linalg.norm(reached - scene.goal_position) <= scene.goal_radius
     hold = loop.selector.hold_set(q)
-    reference = Certifier(scene.obstacles, loop.selector.gate.budget.delta_o, config=CertifyConfig(use_sos=False))
+    reference = Certifier(
+        scene.obstacles, loop.selector.gate.budget.delta_o, config=CertifyConfig(use_sos=False)
+    )
     assert np.all(reference.certify(hold.centres, hold.axes).verdict == CERTIFIED)
 
 

@@ -209,4 +209,6 @@ def test_collision_urdf_text_has_no_visuals_and_absolute_meshes():
     assert not list(root.iter("visual"))
     meshes = [m.get("filename") for m in root.iter("mesh")]
     assert meshes and all(__import__("os").path.isfile(m) for m in meshes)
-    assert len(list(root.iter("collision"))) == len(list(ET.parse(robot.urdf_path).getroot().iter("collision")))
+    assert len(list(root.iter("collision"))) == len(
+        list(ET.parse(robot.urdf_path).getroot().iter("collision"))
+    )

@@ -80,7 +80,9 @@ def _hold_radius(loop, std: float, margin: float = 0.0) -> np.ndarray:
         scale = math.sqrt(chi2.ppf(1 - loop.budget.delta_ell, nq))
     else:
         scale = math.sqrt(nq / loop.budget.delta_ell)
-    return (1 + margin) * scale * sigma * np.sqrt((rho**2).sum(1)) + loop.config.gate.hold_tolerance * rho.sum(1)
+    return (1 + margin) * scale * sigma * np.sqrt(
+        (rho**2).sum(1)
+    ) + loop.config.gate.hold_tolerance * rho.sum(1)
 
 
 def _in_hold_set(q, park, loop, margin: float = 0.0) -> bool:
@@ -144,7 +146,9 @@ def _recertify(loop, scene, result, rng) -> int:
             # the gate inflates the start pose like the step's end, without the eps of the hold set
             start = (
                 centres0,
-                inflate_axes(axes0, _hold_radius(loop, std) - loop.config.gate.hold_tolerance * links.reach.sum(1)),
+                inflate_axes(
+                    axes0, _hold_radius(loop, std) - loop.config.gate.hold_tolerance * links.reach.sum(1)
+                ),
             )
             verdicts = fresh(centres1, inflate_axes(axes1, radius), start, delta_o)
             assert all(v == "certified" for v in verdicts), f"step {t}: the swept step is not certified"
@@ -453,7 +457,9 @@ def test_a_retreat_steps_toward_an_earlier_park_with_its_own_certificate():
     scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", hand + [0.45, 0, 0])
     loop = ClosedLoop(
         scene,
-        ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), collision=CollisionConfig(enabled=False)),
+        ClosedLoopConfig(
+            mppi=MPPIConfig(sample_count=16, horizon=4), collision=CollisionConfig(enabled=False)
+        ),
     )
     selector, start = loop.selector, np.array(READY)
     selector.reset(start)
@@ -508,7 +514,11 @@ def test_a_stall_without_holding_weakens_the_collision_term_and_a_held_stall_det
     goal = hand + [0.45, 0, 0]
     scene = _ball_scene([hand + [0.22, 0.0, 0.0]], [0.05], "normal(0.2, 0.2)", goal)
     select_config = SelectConfig(
-        recovery="detour", stall_steps=5, stall_progress=0.02, stall_collision_scale=0.1, stall_configuration=False
+        recovery="detour",
+        stall_steps=5,
+        stall_progress=0.02,
+        stall_collision_scale=0.1,
+        stall_configuration=False,
     )
     loop = ClosedLoop(
         scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=select_config)

@@ -15,7 +15,9 @@ from planner.experiments.spec import merge_results, outcome_differences, read_re
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # one record per run id (the file holds some runs on two machines: rows of their own)
-RECORDS = list({r["id"]: r for r in reversed(read_results(ROOT / "experiments/results/ur5e.jsonl"))}.values())[::-1]
+RECORDS = list(
+    {r["id"]: r for r in reversed(read_results(ROOT / "experiments/results/ur5e.jsonl"))}.values()
+)[::-1]
 
 
 def _write(path: pathlib.Path, records: list[dict]) -> pathlib.Path:

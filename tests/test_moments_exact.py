@@ -73,7 +73,9 @@ def quadrature_moments(dist, orders, digits: int = 50) -> list:
         scale = mpmath.mpf(dist._scale())
         mass = mpmath.quad(density, interval, method=method)
         return [
-            mpmath.quad(lambda u, n=n: (u / scale) ** n * density(u), interval, method=method) / mass * scale**n
+            mpmath.quad(lambda u, n=n: (u / scale) ** n * density(u), interval, method=method)
+            / mass
+            * scale**n
             for n in orders
         ]
 

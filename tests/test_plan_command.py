@@ -56,9 +56,16 @@ def test_plan_recovery_reaches_the_recorded_configuration(scenes_dir, tmp_path, 
     scene = str(scenes_dir / "sphere_radius.usda")
     for argv, expected in (([], "configuration"), (["--recovery", "detour"], "detour")):
         out = tmp_path / f"run_{expected}"
-        assert main(["plan", scene, "--samples", "8", "--horizon", "2", "--steps", "2", "--out", str(out), *argv]) == 0
+        assert (
+            main(
+                ["plan", scene, "--samples", "8", "--horizon", "2", "--steps", "2", "--out", str(out), *argv]
+            )
+            == 0
+        )
         capsys.readouterr()
-        recorded = json.loads(out.with_suffix(".json").read_text())["config"]["closed_loop"]["select"]["recovery"]
+        recorded = json.loads(out.with_suffix(".json").read_text())["config"]["closed_loop"]["select"][
+            "recovery"
+        ]
         assert recorded == expected
 
 
@@ -67,9 +74,26 @@ def test_plan_graph_and_speculate_flags_reach_the_recorded_config(scenes_dir, tm
     RunConfig.speculate (unset without them: the device's default); on the CPU no graph is
     captured and the speculating loop still certifies every command."""
     scene = str(scenes_dir / "sphere_radius.usda")
-    for argv, expected in (([], None), (["--graph", "--speculate"], True), (["--no-graph", "--no-speculate"], False)):
+    for argv, expected in (
+        ([], None),
+        (["--graph", "--speculate"], True),
+        (["--no-graph", "--no-speculate"], False),
+    ):
         out = tmp_path / f"run_{expected}"
-        argv = ["plan", scene, "--samples", "8", "--horizon", "2", "--steps", "3", "--json", "--out", str(out), *argv]
+        argv = [
+            "plan",
+            scene,
+            "--samples",
+            "8",
+            "--horizon",
+            "2",
+            "--steps",
+            "3",
+            "--json",
+            "--out",
+            str(out),
+            *argv,
+        ]
         assert main(argv) == 0
         doc = json.loads(capsys.readouterr().out)
         assert doc["uncertified_commands"] == 0
@@ -123,7 +147,21 @@ def test_plan_refuses_a_goal_beyond_the_arms_reach(scenes_dir, tmp_path, capsys)
     text = (scenes_dir / "sphere_radius.usda").read_text().replace("(0.5, 0.2, 0.35)", "(3, 0.2, 0.35)")
     assert "(3, 0.2, 0.35)" in text
     (tmp_path / "far.usda").write_text(text)
-    assert main(["plan", str(tmp_path / "far.usda"), "--samples", "8", "--horizon", "2", "--out", str(tmp_path / "run")]) == 2
+    assert (
+        main(
+            [
+                "plan",
+                str(tmp_path / "far.usda"),
+                "--samples",
+                "8",
+                "--horizon",
+                "2",
+                "--out",
+                str(tmp_path / "run"),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err.strip()
     assert "beyond its reach" in err and "\n" not in err
     assert not list(tmp_path.glob("run*"))
@@ -132,7 +170,11 @@ def test_plan_refuses_a_goal_beyond_the_arms_reach(scenes_dir, tmp_path, capsys)
 def test_a_scene_error_raised_past_the_loader_names_the_scene_file(scenes_dir, tmp_path, capsys):
     """An endless pole without riskmppi:bounds has no contact mesh; meshing (after loading) raised
     a SceneError that named the prim and attribute but not the file."""
-    text = (scenes_dir / "sphere_radius.usda").read_text().replace("x**2 + y**2 + z**2 - w**2", "x**2 + y**2 - w**2")
+    text = (
+        (scenes_dir / "sphere_radius.usda")
+        .read_text()
+        .replace("x**2 + y**2 + z**2 - w**2", "x**2 + y**2 - w**2")
+    )
     path = tmp_path / "pole.usda"
     path.write_text(text)
     argv = ["plan", str(path), "--collision", "contact", "--samples", "4", "--horizon", "2", "--steps", "1"]

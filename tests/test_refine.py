@@ -21,7 +21,10 @@ def _cases(rng, degree: int, count: int) -> list[np.ndarray]:
         coefs[0] += rng.uniform(0.0, 2.5)
         out.append(coefs)
     if degree == 4:  # tangent from outside: minima on the sphere, the ball multiplier's case
-        out += [_tangent_from_outside(rng.uniform(-0.05, 0.05), rng) + rng.normal(size=n) * 0.003 for _ in range(count)]
+        out += [
+            _tangent_from_outside(rng.uniform(-0.05, 0.05), rng) + rng.normal(size=n) * 0.003
+            for _ in range(count)
+        ]
     return out
 
 

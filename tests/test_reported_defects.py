@@ -84,4 +84,7 @@ def test_certify_text_names_both_ends_of_a_swept_tube(capsys, scenes_dir):
     args = ["--ellipsoid", "-0.3,0.2,0.3,0.05,0.05,0.05", "--swept", "-0.3,-0.2,0.3,0.04,0.04,0.04"]
     assert main(["certify", str(scenes_dir / "sphere_radius.usda"), *args]) == 0
     out = capsys.readouterr().out
-    assert "centre (-0.3, 0.2, 0.3) radii (0.05, 0.05, 0.05) to centre (-0.3, -0.2, 0.3) radii (0.04, 0.04, 0.04)" in out
+    assert (
+        "centre (-0.3, 0.2, 0.3) radii (0.05, 0.05, 0.05) to centre (-0.3, -0.2, 0.3) radii (0.04, 0.04, 0.04)"
+        in out
+    )

@@ -20,7 +20,9 @@ SCENES = ["franka_hearts", "ur5e_rebar", "sphere_radius"]
 def grid_model(scene, floor=0.01, cells=48):
     moments = [(o.mean_polynomial.to_arrays(), o.variance_polynomial.to_arrays()) for o in scene.obstacles]
     transforms = np.array([o.world_to_local for o in scene.obstacles])
-    return build_risk_grid(moments, transforms, floor=floor, cells=cells, bounds=[o.bounds for o in scene.obstacles])
+    return build_risk_grid(
+        moments, transforms, floor=floor, cells=cells, bounds=[o.bounds for o in scene.obstacles]
+    )
 
 
 def box_points(model, i, rng, count, pad=0.0):
@@ -158,7 +160,9 @@ def test_margin_clip_and_certain_obstacle():
     no_variance = (np.zeros((0, 3), np.int32), np.zeros(0))
     model = build_risk_grid([((e2, c2), no_variance)], np.eye(4)[None], floor=0.01, cells=16)
     grid = RiskGrid(model, "cpu")
-    risk = grid.evaluate(np.array([[0.0, 0.0, 0.0], [0.02, -0.03, 0.01], [0.3, 0.0, 0.0], [0.0, 0.2, 0.2]]))[:, 0]
+    risk = grid.evaluate(np.array([[0.0, 0.0, 0.0], [0.02, -0.03, 0.01], [0.3, 0.0, 0.0], [0.0, 0.2, 0.2]]))[
+        :, 0
+    ]
     np.testing.assert_allclose(risk, [1.0, 1.0, 1.0 / (1.0 + Z_MAX**2), 1.0 / (1.0 + Z_MAX**2)], rtol=1e-5)
 
 

@@ -29,7 +29,9 @@ def _true_mean_rollout(x0: np.ndarray, u: np.ndarray, nq: int) -> np.ndarray:
 
 def _prior_model(data, latent_dim: int = 6):
     torch.manual_seed(0)
-    model = build_model(default_config("rmdesko", data.nq, lift_state=True, affine=True, latent_dim=latent_dim))
+    model = build_model(
+        default_config("rmdesko", data.nq, lift_state=True, affine=True, latent_dim=latent_dim)
+    )
     states, actions = torch.as_tensor(data.states), torch.as_tensor(data.actions)
     model.fit_normalization(states, actions)
     model.init_linear_prior(model.normalize_state(states), model.normalize_action(actions))
@@ -97,7 +99,9 @@ def test_train_with_the_prior_is_at_least_as_good_as_the_linear_fit():
     x0 = np.concatenate([rng.uniform(-1, 1, (32, 2)), rng.uniform(-0.5, 0.5, (32, 2))], axis=1)
     u = rng.uniform(-1, 1, (32, 6, 2))
     with torch.no_grad():
-        X = result.model.predict(torch.as_tensor(x0, dtype=torch.float32), torch.as_tensor(u, dtype=torch.float32))
+        X = result.model.predict(
+            torch.as_tensor(x0, dtype=torch.float32), torch.as_tensor(u, dtype=torch.float32)
+        )
     assert np.abs(X.numpy() - _true_mean_rollout(x0, u, 2)).max() < 5e-3
     with pytest.raises(ValueError, match="only for the rmdesko model"):
         train(data, "dku", config, log=None)

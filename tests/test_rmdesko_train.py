@@ -120,7 +120,8 @@ def test_a_file_that_is_not_a_weights_file_is_refused_in_one_line(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "argv", [["--lr", "nan"], ["--lr", "-1"], ["--latent-dim", "0"], ["--max-seconds", "-1"], ["--threads", "0"]]
+    "argv",
+    [["--lr", "nan"], ["--lr", "-1"], ["--latent-dim", "0"], ["--max-seconds", "-1"], ["--threads", "0"]],
 )
 def test_train_refuses_bad_numbers_before_writing_weights(argv, data, tmp_path, capsys):
     """A nan learning rate used to 'train' and save the initial model; latent dim 0 a degenerate one."""

@@ -101,7 +101,11 @@ def test_newton_rollout_mass_matrix_once_per_step_is_close_to_exact_featherstone
     q0 = torch.tensor([0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398], dtype=torch.float32)
     state = torch.cat([q0, torch.zeros(7)])
     controls = torch.as_tensor(rng.normal(0, 0.5, (6, 15, 7)), dtype=torch.float32)
-    one, two, reference = fast(state, controls).clone(), ten(state, controls).clone(), exact(state, controls).clone()
+    one, two, reference = (
+        fast(state, controls).clone(),
+        ten(state, controls).clone(),
+        exact(state, controls).clone(),
+    )
     commanded = IntegratorRollout(7, 0.02, sample_count=6, horizon=15)(state, controls)
     lag = (reference[..., :7] - commanded[..., :7]).abs().max().item()
     assert lag > 0.02  # the servo's lag: what the tolerances below are measured against
@@ -123,7 +127,9 @@ def test_newton_rollout_tile_gemm_gives_the_same_rollouts(rng):
     q0 = torch.tensor([0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398], dtype=torch.float32)
     state = torch.cat([q0, torch.zeros(7)])
     controls = torch.as_tensor(rng.normal(0, 0.5, (4, 15, 7)), dtype=torch.float32)
-    plain, tiled = (NewtonRollout(robot, 0.02, sample_count=4, horizon=15, tile_gemm=t) for t in (False, True))
+    plain, tiled = (
+        NewtonRollout(robot, 0.02, sample_count=4, horizon=15, tile_gemm=t) for t in (False, True)
+    )
     torch.testing.assert_close(tiled(state, controls), plain(state, controls), atol=1e-4, rtol=0)
 
 
@@ -135,7 +141,9 @@ def test_newton_rollout_graph_replays_the_direct_rollouts(device, rng):
     from scenes.robots import load_robot
 
     robot = load_robot("panda")
-    graphed, direct = (NewtonRollout(robot, 0.05, sample_count=6, horizon=4, device=device, graph=g) for g in (True, False))
+    graphed, direct = (
+        NewtonRollout(robot, 0.05, sample_count=6, horizon=4, device=device, graph=g) for g in (True, False)
+    )
     q0 = torch.tensor([0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398], dtype=torch.float32)
     for _ in range(5):
         state = torch.cat([q0 + torch.as_tensor(rng.normal(0, 0.1, 7), dtype=torch.float32), torch.zeros(7)])

@@ -162,7 +162,11 @@ def _one_draw_at_a_time(scene, count, seed, through_obstacles):
 
 @pytest.mark.parametrize(
     "name",  # the one-at-a-time reference takes ~25 s per scene on the 2-core CPU: two are slow
-    ["franka_hearts", pytest.param("ur5e_rebar", marks=pytest.mark.slow), pytest.param("sphere_radius", marks=pytest.mark.slow)],
+    [
+        "franka_hearts",
+        pytest.param("ur5e_rebar", marks=pytest.mark.slow),
+        pytest.param("sphere_radius", marks=pytest.mark.slow),
+    ],
 )
 def test_batched_screening_draws_the_one_at_a_time_tasks(scenes_dir, name):
     """The draws are screened 256 at a time, in the order they were drawn one at a time: the task

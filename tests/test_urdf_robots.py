@@ -220,7 +220,9 @@ def test_reach_bounds_the_end_effector_distance_from_the_base(arm, toy_urdf, rng
     chain = robot.kinematic_chain()
     q = rng.uniform(robot.lower, robot.upper, (4000, robot.nq))
     q[:, -1] = np.where(rng.random(4000) < 0.5, robot.lower[-1], robot.upper[-1])
-    distance = np.linalg.norm(chain.forward_numpy(q)[:, chain.link_index(robot.end_effector_link), :3, 3], axis=1)
+    distance = np.linalg.norm(
+        chain.forward_numpy(q)[:, chain.link_index(robot.end_effector_link), :3, 3], axis=1
+    )
     assert distance.max() <= robot.reach() < 2.0 * distance.max()
 
 

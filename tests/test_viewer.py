@@ -211,7 +211,9 @@ def test_replay_controls_and_headless_browser(run_record, tmp_path):
         H = arrays["rollouts_ee"].shape[2]
         viewer.controls.rollout_slider.value = 3
         assert viewer.drawing.rollout_node.points.shape == (3 * (H - 1), 2, 3)
-        np.testing.assert_allclose(viewer.drawing.chosen_node.points[0, 0], arrays["rollouts_ee"][t, 0, 0], atol=1e-6)
+        np.testing.assert_allclose(
+            viewer.drawing.chosen_node.points[0, 0], arrays["rollouts_ee"][t, 0, 0], atol=1e-6
+        )
 
         # ellipsoids: posed on the unit sphere and coloured by their own verdicts
         from planner.viewer.scene import VERDICT_COLOURS
@@ -443,7 +445,9 @@ def test_plan_with_view_serves_live_then_replay_until_interrupted(scenes_dir):
             proc.send_signal(signal.SIGABRT)  # PYTHONFAULTHANDLER: every thread's stack on stderr
             out, err = proc.communicate(timeout=30)
             stacks = err.split("Extension modules")[0]  # faulthandler's list of modules comes last
-            raise AssertionError(f"plan --view did not exit after Ctrl+C; its threads:\n{stacks[-6000:]}") from None
+            raise AssertionError(
+                f"plan --view did not exit after Ctrl+C; its threads:\n{stacks[-6000:]}"
+            ) from None
         assert proc.returncode == 0, err
         assert "reached the goal" in out or "did NOT reach the goal" in out
     finally:

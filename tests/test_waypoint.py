@@ -29,10 +29,12 @@ def test_the_waypoint_leads_around_the_ball_with_the_clearance():
     """ee and goal on either side of the ball: both segments via the waypoint keep the threshold
     contour (d = r threshold^(-1/4)) plus the clearance away, at least length; None when clear."""
     threshold, clearance = 0.3, 0.05
-    contour = RADIUS * threshold ** -0.25
+    contour = RADIUS * threshold**-0.25
     ee, goal = np.array([-0.5, 0.0, 0.5]), np.array([0.5, 0.0, 0.5])
     assert not segments_clear(ball_risk, ee, goal, threshold, clearance, 16)[0]
-    w = find_waypoint(ball_risk, ee, goal, threshold, np.random.default_rng(0), reach=0.8, clearance=clearance)
+    w = find_waypoint(
+        ball_risk, ee, goal, threshold, np.random.default_rng(0), reach=0.8, clearance=clearance
+    )
     assert w is not None and w[2] >= 0.1
     for a, b in ((ee, w), (w, goal)):
         samples = a + np.linspace(0, 1, 200)[:, None] * (b - a)
@@ -42,11 +44,18 @@ def test_the_waypoint_leads_around_the_ball_with_the_clearance():
     r = contour + clearance
     h = r * 0.5 / np.sqrt(0.25 - r**2)
     around = 2 * np.sqrt(0.25 + h**2)
-    assert 0.97 * around <= np.linalg.norm(w - ee) + np.linalg.norm(goal - w) <= 1.1 * around  # 16 points a segment
+    assert (
+        0.97 * around <= np.linalg.norm(w - ee) + np.linalg.norm(goal - w) <= 1.1 * around
+    )  # 16 points a segment
     # the ball off the straight way: nothing to go around
-    assert find_waypoint(ball_risk, ee + [0, 0.6, 0], goal + [0, 0.6, 0], threshold, np.random.default_rng(0)) is None
+    assert (
+        find_waypoint(ball_risk, ee + [0, 0.6, 0], goal + [0, 0.6, 0], threshold, np.random.default_rng(0))
+        is None
+    )
     # same seed, same waypoint
-    again = find_waypoint(ball_risk, ee, goal, threshold, np.random.default_rng(0), reach=0.8, clearance=clearance)
+    again = find_waypoint(
+        ball_risk, ee, goal, threshold, np.random.default_rng(0), reach=0.8, clearance=clearance
+    )
     np.testing.assert_array_equal(w, again)
 
 
@@ -54,12 +63,17 @@ def test_a_way_clear_only_at_the_small_clearance_is_widened():
     """The straight way passes 0.08 m outside the contour: clear at clearance 0.05, so only the
     widened search (0.1, 0.15) finds a waypoint; with widen=1 there is none."""
     threshold, clearance = 0.3, 0.05
-    contour = RADIUS * threshold ** -0.25
+    contour = RADIUS * threshold**-0.25
     offset = np.array([0.0, contour + 0.08, 0.0])
     ee, goal = np.array([-0.5, 0.0, 0.5]) + offset, np.array([0.5, 0.0, 0.5]) + offset
     assert segments_clear(ball_risk, ee, goal, threshold, clearance, 16)[0]
-    assert find_waypoint(ball_risk, ee, goal, threshold, np.random.default_rng(1), clearance=clearance, widen=1) is None
-    w = find_waypoint(ball_risk, ee, goal, threshold, np.random.default_rng(1), reach=0.8, clearance=clearance)
+    assert (
+        find_waypoint(ball_risk, ee, goal, threshold, np.random.default_rng(1), clearance=clearance, widen=1)
+        is None
+    )
+    w = find_waypoint(
+        ball_risk, ee, goal, threshold, np.random.default_rng(1), reach=0.8, clearance=clearance
+    )
     assert w is not None
     assert min(_distance_to_segment(CENTRE, ee, w), _distance_to_segment(CENTRE, w, goal)) >= contour + 0.08
 
@@ -68,7 +82,7 @@ def test_the_clearance_tapers_at_the_ends():
     """An end effector next to the contour still has a clear way out (the taper), not with the
     full clearance at its start."""
     threshold = 0.3
-    contour = RADIUS * threshold ** -0.25
+    contour = RADIUS * threshold**-0.25
     ee = CENTRE + [0, 0, contour + 0.01]  # 1 cm above the contour
     up = ee + [0, 0, 0.3]
     assert segments_clear(ball_risk, ee, up, threshold, 0.05, 16)[0]
@@ -100,7 +114,9 @@ def test_the_selector_aims_at_the_waypoint_until_it_is_reached():
     hand = np.array([0.31, 0.0, 0.49])
     goal = hand + [0.6, 0, 0]
     scene = _ball_scene([hand + [0.3, 0.0, 0.0]], [0.08], "normal(0.2, 0.2)", goal)
-    config = ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), select=SelectConfig(recovery="waypoint"))
+    config = ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=16, horizon=4), select=SelectConfig(recovery="waypoint")
+    )
     loop = ClosedLoop(scene, config)
     selector, start = loop.selector, np.array(READY)
     selector.reset(start)

@@ -202,7 +202,9 @@ def _merge(args) -> int:
     into, sources = args.target[1], args.target[2:]
     summary = merge_results(into, sources)
     for source, counts in summary["sources"].items():
-        print(f"{source}: {counts['records']} records, {counts['added']} new, {counts['duplicates']} already held")
+        print(
+            f"{source}: {counts['records']} records, {counts['added']} new, {counts['duplicates']} already held"
+        )
     for run_id, source, fields in summary["disagreements"]:
         print(f"warning: run {run_id} in {source} disagrees with the record kept in {', '.join(fields)}",
               file=sys.stderr)  # fmt: skip
@@ -259,9 +261,16 @@ def _replay(args, grid: list[dict], records: list[dict]) -> int:
             where += f"; not compared, reported by one of the two only: {', '.join(unreported)}"
         if large:
             before = recorded["outcome"]
-            plain = [k for k in large if not isinstance(before.get(k), dict | list) and not isinstance(o.get(k), dict | list)]
+            plain = [
+                k
+                for k in large
+                if not isinstance(before.get(k), dict | list) and not isinstance(o.get(k), dict | list)
+            ]
             changes = "; ".join(f"{k} {before.get(k)!r} -> {o.get(k)!r}" for k in plain[:6])
-            print(f"  differs from the record ({where}) in {', '.join(large)}" + (f": {changes}" if changes else ""))
+            print(
+                f"  differs from the record ({where}) in {', '.join(large)}"
+                + (f": {changes}" if changes else "")
+            )
             if machine_kind(record) == "CPU" and recorded.get("cpu_isa") != record.get("cpu_isa"):
                 print(f"  the record ran on {recorded.get('cpu_isa') or 'unrecorded'} vector units, this replay on "
                       f"{record.get('cpu_isa')}: their float rounding differs (~1e-6 rad after 30-80 steps), and a "
@@ -317,7 +326,9 @@ def _experiment(args) -> int:
     if args.shard and args.shard_pending:
         raise InputError("--shard and --shard-pending exclude each other")
     if args.deadline is not None and not args.serial and ray_available():
-        raise InputError("--deadline: serial runs only (add --serial; --shard-pending I/N splits the runs over processes)")
+        raise InputError(
+            "--deadline: serial runs only (add --serial; --shard-pending I/N splits the runs over processes)"
+        )
     if args.reuse_only and not args.reuse and not spec.reuse:
         raise InputError("--reuse-only needs --reuse OTHER.jsonl (or the spec's reuse)")
     device = _resolve_device(args.device or spec.device, args.address)
@@ -393,7 +404,9 @@ def _experiment(args) -> int:
     part = f" (part {args.shard[0]} of {args.shard[1]})" if args.shard else ""
     if args.shard_pending:
         part = f" (part {args.shard_pending[0]} of {args.shard_pending[1]} of the pending runs)"
-    shared = f", {reused} {'to reuse' if args.dry_run else 'reused'} from {', '.join(sources)}" if sources else ""
+    shared = (
+        f", {reused} {'to reuse' if args.dry_run else 'reused'} from {', '.join(sources)}" if sources else ""
+    )
     print(f"{len(grid)} runs in the grid{part}, {already} already in "
           f"{where}{f' ({stale} of another task list, rerun)' if stale else ''}{shared}, {len(pending)} to run ({mode}"
           f"{'' if use_ray or args.serial else '; ray is not installed'})", flush=True)  # fmt: skip
@@ -428,7 +441,11 @@ def _experiment(args) -> int:
     print(
         f"{progress.done - len(errors)} runs appended to {results}; {progress.successes} reached the goal"
         + (f"; {len(errors)} runs raised (not recorded: a rerun retries them)" if errors else "")
-        + (f"; {len(deferred)} left for a later call (--deadline {args.deadline:g} s: not likely to end "
-           "in the time left)" if deferred else "")  # fmt: skip
+        + (
+            f"; {len(deferred)} left for a later call (--deadline {args.deadline:g} s: not likely to end "
+            "in the time left)"
+            if deferred
+            else ""
+        )  # fmt: skip
     )
     return 1 if errors else 0

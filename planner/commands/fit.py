@@ -168,7 +168,11 @@ def run(args) -> int:
             + f"), Hausdorff {part['hausdorff_m'] * 1000:.1f} mm, margin {part['margin_m'] * 1000:.2f} mm "
             f"(proven on {part['margin_proven_on']}; inside: {part['inside_on']})"
             + ("" if ratio is None else f", volume ratio {ratio:.2f}")
-            + (f"; riskmppi:bounds widened to hold the Delta = {scene.delta:g} contour" if part["bounds_widened_to_contour"] else "")
+            + (
+                f"; riskmppi:bounds widened to hold the Delta = {scene.delta:g} contour"
+                if part["bounds_widened_to_contour"]
+                else ""
+            )
         )
     if report["goal_problem"] is not None:
         print(f"warning: {out}: {report['goal_problem']}", file=sys.stderr)

@@ -1,6 +1,5 @@
 """The sum of collision terms (risk + contact), itself a ``ContactCost``."""
 
-
 from __future__ import annotations
 
 import torch

@@ -4,7 +4,6 @@ of u*, sequences that start near u* cost more, so re-optimisation moves away fro
     cost_n = alpha_rejection sum_m exp(-|u_n0 - r_m|^2 / (2 s^2))
 """
 
-
 from __future__ import annotations
 
 import torch

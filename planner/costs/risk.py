@@ -1,7 +1,6 @@
 """The risk-contour collision term: the Cantelli risk of the inflated link ellipsoids, what the
 gate certifies, as a smooth MPPI cost (sampled from the risk grid or the exact polynomials)."""
 
-
 from __future__ import annotations
 
 import numpy as np
@@ -135,7 +134,9 @@ class RiskContourCost:
         if model is not None:
             self.grid = RiskGrid(model, device)
             self._probe_wp = to_warp(probe.float().contiguous(), wp.vec3, "probes")
-            self.ellipsoid_costs = torch.zeros(n, h, self.centres.shape[2], dtype=torch.float32, device=device)
+            self.ellipsoid_costs = torch.zeros(
+                n, h, self.centres.shape[2], dtype=torch.float32, device=device
+            )
             self._ellipsoid_costs_wp = to_warp(self.ellipsoid_costs, wp.float32, "ellipsoid_costs")
             self.total = torch.zeros(n, h, dtype=torch.float32, device=device)  # (N, H), the result buffer
             return

@@ -252,7 +252,9 @@ class PlannerCost:
         if self.contact is not None and cfg.alpha_c > 0:
             terms["contact"] = self._contact_weight.to(q.dtype) * self.contact(states)
         if self.capturable:
-            terms["joint_goal"] = self._joint_weight.to(q.dtype) * (q - self._joint_goal.to(q.dtype)).norm(dim=-1)
+            terms["joint_goal"] = self._joint_weight.to(q.dtype) * (q - self._joint_goal.to(q.dtype)).norm(
+                dim=-1
+            )
         elif self.joint_goal is not None and self.joint_weight > 0:
             terms["joint_goal"] = self.joint_weight * (q - self.joint_goal.to(q.dtype)).norm(dim=-1)
         if self.capturable or self.rejection.count:

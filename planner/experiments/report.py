@@ -216,12 +216,12 @@ def _machines(records: list[dict]) -> str:
 def _why(outcome: dict) -> str:
     """Why a run did not reach the goal, in a few words."""
     if outcome.get("stopped"):
-        return f"stopped at step {outcome['steps']}" + (" after a tube exit" if outcome.get("tube_exits") else "")
+        return f"stopped at step {outcome['steps']}" + (
+            " after a tube exit" if outcome.get("tube_exits") else ""
+        )
     if outcome.get("stalled"):
         return f"stalled, {outcome['steps']} steps"
     return f"{outcome.get('steps')} steps, {_fmt(outcome.get('final_goal_distance_m'), '.3f')} m short"
-
-
 
 
 def _base(dynamics: str) -> str:
@@ -504,7 +504,13 @@ def _rerun_key(record: dict) -> tuple:
     """What makes two records the same run: its id (scene, dynamics, parameters, task, run, seed)
     on the same kind of machine with the same budget (a CPU run and a GPU run of one id are both
     kept: they are rows of their own)."""
-    return (record["id"], machine_kind(record), record.get("samples"), record.get("horizon"), record.get("max_steps"))
+    return (
+        record["id"],
+        machine_kind(record),
+        record.get("samples"),
+        record.get("horizon"),
+        record.get("max_steps"),
+    )
 
 
 def _newest(records: list[dict]) -> tuple[list[dict], list[dict]]:
@@ -517,7 +523,9 @@ def _newest(records: list[dict]) -> tuple[list[dict], list[dict]]:
         if j is None or str(r.get("finished_utc", "")) >= str(records[j].get("finished_utc", "")):
             latest[key] = i
     keep = set(latest.values())
-    return [r for i, r in enumerate(records) if i in keep], [r for i, r in enumerate(records) if i not in keep]
+    return [r for i, r in enumerate(records) if i in keep], [
+        r for i, r in enumerate(records) if i not in keep
+    ]
 
 
 def _superseded_note(records: list[dict]) -> list[str]:
@@ -567,7 +575,9 @@ def write_report(results: list[str], out: str, figures: str | None = None) -> li
     made: list[str] = []
     for name, group in records.items():
         coverage = _coverage_note(name, group)
-        lines += _experiment_section(name, _grid_order(name, group), figures_dir, out_path.parent, made, coverage)
+        lines += _experiment_section(
+            name, _grid_order(name, group), figures_dir, out_path.parent, made, coverage
+        )
         lines += _superseded_note(superseded[name])
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text("\n".join(lines).rstrip() + "\n")

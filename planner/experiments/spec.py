@@ -81,8 +81,17 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 TASK_SETS = ("scene", "random", "through_obstacles")
 DYNAMICS = ("integrator", "newton", "rmdesko", "rmdesko-n", "rmdesko-a", "dku", "lstm", "mlp", "transformer")
 TABLES = ("table2", "table3", "table4", "table5", "ur5e", "none")
-PARAMETERS = ("samples", "horizon", "motion_noise", "delta", "cost_weights", "max_steps", "collision", "dt",
-              "hold_margin")
+PARAMETERS = (
+    "samples",
+    "horizon",
+    "motion_noise",
+    "delta",
+    "cost_weights",
+    "max_steps",
+    "collision",
+    "dt",
+    "hold_margin",
+)
 #: outcome fields that measure the machine, not the run: they differ between executions
 TIMING_FIELDS = ("wall_time_s", "replan_hz", "stage_ms")
 _TOP_KEYS = {"name", "title", "label", "table", "sweep", "scene", "device", "dynamics", "runs", "seed",
@@ -523,7 +532,9 @@ def outcome_differences(a: dict, b: dict) -> dict[str, float]:
     both records report are compared: a record made before the closed loop reported a field
     lacks it or holds None there (``unreported_fields``)."""
     x, y = a.get("outcome", {}), b.get("outcome", {})
-    keys = sorted(k for k in set(x) & set(y) if k not in TIMING_FIELDS and x[k] is not None and y[k] is not None)
+    keys = sorted(
+        k for k in set(x) & set(y) if k not in TIMING_FIELDS and x[k] is not None and y[k] is not None
+    )
     drifts = {k: _drift(x[k], y[k]) for k in keys}
     return {k: d for k, d in drifts.items() if d > 0}
 
@@ -531,7 +542,9 @@ def outcome_differences(a: dict, b: dict) -> dict[str, float]:
 def unreported_fields(a: dict, b: dict) -> list[str]:
     """The outcome fields that only one of two records reports (missing or None in the other)."""
     x, y = a.get("outcome", {}), b.get("outcome", {})
-    return sorted(k for k in set(x) | set(y) if k not in TIMING_FIELDS and (x.get(k) is None) != (y.get(k) is None))
+    return sorted(
+        k for k in set(x) | set(y) if k not in TIMING_FIELDS and (x.get(k) is None) != (y.get(k) is None)
+    )
 
 
 def machine_kind(record: dict) -> str:
@@ -785,7 +798,9 @@ def environment(device: str) -> dict:
 
 
 # -- one run -------------------------------------------------------------------------------------
-def execute_run(run: dict, cache: dict, *, threads: int | None = None, out: str | os.PathLike | None = None) -> dict:
+def execute_run(
+    run: dict, cache: dict, *, threads: int | None = None, out: str | os.PathLike | None = None
+) -> dict:
     """Run one grid point in this process; returns its results record. ``out``: also write the
     run's arrays and document there (``OUT.npz`` + ``OUT.json``, planner/loop/run_file.py: what
     ``riskmppi view`` replays).

@@ -168,7 +168,9 @@ class ClosedLoop:
         #: a learned rollout model: the gate certifies the declared motion, not its prediction (``_predict``)
         self.learned = cfg.dynamics.backend.strip().lower() in LEARNED_MODELS
         self.speculation = None
-        own_collision = contact is None or isinstance(contact, (RiskContourCost, NewtonContactCost, CollisionSum))
+        own_collision = contact is None or isinstance(
+            contact, (RiskContourCost, NewtonContactCost, CollisionSum)
+        )
         if cfg.run.speculates(device, own_collision) and gcfg.enabled:
             if not own_collision:
                 raise InputError("run.speculate needs a second collision term: it builds the loop's own, "
@@ -331,7 +333,9 @@ class ClosedLoop:
                 mppi.invalidate_graph()  # the cost's buffers moved
             if speculation is not None and step > 0 and speculation.grow_contacts():
                 contact_growths += 1
-            if speculation is not None:  # its host time counts as optimising (the GPU's work overlaps the gate)
+            if (
+                speculation is not None
+            ):  # its host time counts as optimising (the GPU's work overlaps the gate)
                 t0 = time.perf_counter()
                 speculation.launch(mppi, state)
                 timer.add("optimize", t0)

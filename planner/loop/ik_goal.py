@@ -238,8 +238,10 @@ def _via_path(links, risk, q_now, ends, lower, upper, threshold, rng, vias, spre
     if holdable is not None:
         for _, k, end in options[: max(int(hold_tries), 0)]:
             via = candidates[k]
-            if holdable(via) and _way_holdable(holdable, q_now, via, hold_points) and _way_holdable(
-                holdable, via, end, hold_points
+            if (
+                holdable(via)
+                and _way_holdable(holdable, q_now, via, hold_points)
+                and _way_holdable(holdable, via, end, hold_points)
             ):
                 return [via.copy(), end.copy()]
     _, k, end = options[0]
@@ -260,7 +262,9 @@ def holdable_goal_configuration(
     q_now = np.asarray(q_now, dtype=np.float64)
     lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
     solutions = _solutions(links, goal, q_now, lower, upper, rng, seeds, spread, tolerance, iterations)
-    clear = solutions[configurations_clear(links, risk, solutions, threshold)] if len(solutions) else solutions
+    clear = (
+        solutions[configurations_clear(links, risk, solutions, threshold)] if len(solutions) else solutions
+    )
     for q in clear[: max(int(limit), 0)]:
         if holdable(q):
             return q.copy(), len(solutions), len(clear)

@@ -526,7 +526,9 @@ class CommandSelector:
                 return self._plan(*found, rejected + tried, tube_exit)
             rejected += tried
         if cfg.configuration_walk > 0 and self.configuration is not None:
-            found, tried = self._first_certified(state, q_now, self._walk_commands(q_now, self.configuration), timer)
+            found, tried = self._first_certified(
+                state, q_now, self._walk_commands(q_now, self.configuration), timer
+            )
             if found is not None:
                 self.walks += 1
                 return self._plan(*found, rejected + tried, tube_exit)
@@ -549,7 +551,9 @@ class CommandSelector:
         rad/s without limits), not past the target; the mean motion noise is taken off."""
         cfg, dt, mean = self.config, self.model.dt, self.model.noise_mean
         way = np.asarray(target, dtype=np.float64) - q_now
-        limit = np.ones_like(way) if self.velocity_limit is None else np.asarray(self.velocity_limit, np.float64)
+        limit = (
+            np.ones_like(way) if self.velocity_limit is None else np.asarray(self.velocity_limit, np.float64)
+        )
         like = self.mppi.command
         commands = []
         for fraction in (cfg.configuration_walk, cfg.configuration_walk / 4):

@@ -54,7 +54,9 @@ def _settings(cost) -> tuple:
 
 def _same(one: tuple, two: tuple) -> bool:
     return all(
-        (a is None and b is None) or (torch.is_tensor(a) and torch.is_tensor(b) and torch.equal(a, b)) or a == b
+        (a is None and b is None)
+        or (torch.is_tensor(a) and torch.is_tensor(b) and torch.equal(a, b))
+        or a == b
         for a, b in zip(one, two)
     )
 
@@ -107,7 +109,9 @@ class Speculation:
         command it was launched for, and the cost settings are those it was launched with."""
         if self._command is None or decision.command is None or decision.rejections != 0:
             return False
-        return bool(torch.equal(decision.command, self._command)) and _same(_settings(mppi.cost), self._settings)
+        return bool(torch.equal(decision.command, self._command)) and _same(
+            _settings(mppi.cost), self._settings
+        )
 
     def adopt(self, mppi: MPPI) -> None:
         """The spare's plan and last iteration become ``mppi``'s (as if it had optimised)."""
@@ -133,4 +137,3 @@ class Speculation:
         if self.cuda:
             torch.cuda.current_stream(self.spare.device).wait_stream(self.stream)
         self._command = None
-

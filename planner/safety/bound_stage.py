@@ -79,7 +79,9 @@ class BoundStage:
         np.minimum.at(bound, owner, cover_bound)
         witness = np.zeros((count, k_obs), bool)
         np.logical_or.at(witness, owner, cover_witness & ~checks.swept[owner][:, None])
-        return StageOutcome(tried=todo.copy(), certified=todo & (bound > 0), unsafe=todo & witness, margin=bound)
+        return StageOutcome(
+            tried=todo.copy(), certified=todo & (bound > 0), unsafe=todo & witness, margin=bound
+        )
 
     def _bounder(self, degree: int) -> BernsteinBounds | None:
         if degree > BOUND_MAX_DEGREE:

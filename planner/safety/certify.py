@@ -372,7 +372,9 @@ class Certifier:
             if candidates is not None:
                 candidates = int(candidates)
                 if candidates < 1 or checks.count % candidates:
-                    raise InputError(f"{checks.count} checks cannot form {candidates} candidates of equal size")
+                    raise InputError(
+                        f"{checks.count} checks cannot form {candidates} candidates of equal size"
+                    )
                 checks.candidate = np.repeat(np.arange(candidates), checks.count // candidates)
                 checks.first_certified = bool(first_certified)
             return self._run(checks)
@@ -465,7 +467,9 @@ def _fold(outcome: StageOutcome, index: int, todo, verdict, stage, margin, statu
     decided = outcome.certified | outcome.unsafe
     verdict[outcome.certified] = CERTIFIED
     verdict[outcome.unsafe] = UNSAFE
-    margin[:] = np.where(decided, outcome.margin, np.where(outcome.tried, np.fmax(margin, outcome.margin), margin))
+    margin[:] = np.where(
+        decided, outcome.margin, np.where(outcome.tried, np.fmax(margin, outcome.margin), margin)
+    )
     status.update(outcome.status)
     left = todo & ~decided
     return left if outcome.dropped is None else left & ~outcome.dropped

@@ -84,11 +84,15 @@ class SosStage:
                 offsets = model.local_offsets(checks.centres[sel])
                 if swept:
                     matrices = np.concatenate([checks.motion[sel, :, None], checks.shapes[sel]], axis=2)
-                    coefs, errors = model.composition(4, self._powers[4]).compose(offsets, matrices * self.inflate)
+                    coefs, errors = model.composition(4, self._powers[4]).compose(
+                        offsets, matrices * self.inflate
+                    )
                 else:
                     local_rows = np.searchsorted(pose_rows, sel)
                     coefs, errors = model.composition(3, self._powers[3]).compose(
-                        offsets, checks.shapes[sel] * self.inflate, [p[local_rows] for p in powers[: model.degree + 1]]
+                        offsets,
+                        checks.shapes[sel] * self.inflate,
+                        [p[local_rows] for p in powers[: model.degree + 1]],
                     )
                 for i, e in enumerate(sel):
                     result = program.solve(coefs[i], float(errors[i]))

@@ -52,7 +52,9 @@ class ViewerControls:
         )
         self.time_slider = self.speed_slider = None
         if not self.live:
-            self.time_slider = gui.add_slider("time step", min=0, max=max(frames - 1, 1), step=1, initial_value=0)
+            self.time_slider = gui.add_slider(
+                "time step", min=0, max=max(frames - 1, 1), step=1, initial_value=0
+            )
             self.speed_slider = gui.add_slider("play [steps/s]", min=1, max=60, step=1, initial_value=10)
             self.time_slider.on_update(lambda _: frame(int(self.time_slider.value)))
             self.resume.clear()  # a replay starts paused

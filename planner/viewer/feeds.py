@@ -379,7 +379,9 @@ def finish_live_view(viewer: LiveViewer | None, loop, result, *, block: bool = T
         return replay
     try:  # the line is inside: a Ctrl+C while it is written must still close the server (its
         # threads would keep the process alive) and exit 0
-        print(f"viewer: planning finished; replay at {replay.url} (Ctrl+C to stop)", file=sys.stderr, flush=True)
+        print(
+            f"viewer: planning finished; replay at {replay.url} (Ctrl+C to stop)", file=sys.stderr, flush=True
+        )
         while True:
             time.sleep(0.2)
     except KeyboardInterrupt:

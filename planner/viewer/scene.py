@@ -94,7 +94,8 @@ class ViewerScene:
         if not 0.0 < delta < 1.0:
             raise InputError(f"Delta {delta}: expected a number in (0, 1)")
         meshes = {
-            _node_name(o.name): risk_contour_mesh(o, delta, self.contour_resolution) for o in self.scene.obstacles
+            _node_name(o.name): risk_contour_mesh(o, delta, self.contour_resolution)
+            for o in self.scene.obstacles
         }
         with self.server.atomic():
             for name, (vertices, faces) in meshes.items():
@@ -125,7 +126,11 @@ class ViewerScene:
         _set_segments(
             self.chosen_node, polyline_segments(chosen[None]) if chosen is not None else None, CHOSEN_COLOUR
         )
-        trail = None if info.trail is None or len(info.trail) < 2 else polyline_segments(np.asarray(info.trail)[None])
+        trail = (
+            None
+            if info.trail is None or len(info.trail) < 2
+            else polyline_segments(np.asarray(info.trail)[None])
+        )
         _set_segments(self.trail_node, trail, TRAIL_COLOUR)
         if info.park is not None:
             park = self.chain.forward_numpy(np.asarray(info.park, dtype=np.float64))[self._ee_index]
