@@ -37,4 +37,8 @@ if [ -z "${GRIDS:-}" ]; then
   esac
 fi
 export GRIDS
+# .devcarry/d/kernels-sm90.tar.xz, where the carry has it: the CUDA modules compiled here on the CPU
+# (`python benchmarks/warm_kernels.py scenes/franka_hearts.usda --dynamics newton --device cpu
+# --pack .devcarry/d/kernels-sm90.tar.xz`), unpacked before the warm-up in place of compiling them
+[ -f /root/stash/kernels-sm90.tar.xz ] && export KERNELS=/root/stash/kernels-sm90.tar.xz
 END=$((${END:-575} - SECONDS)) MPS=${MPS:-1} bash benchmarks/gpu_session.sh table2

@@ -187,8 +187,12 @@ table2)
       echo "warm-up ($(date +%T)): benchmarks/warm_kernels.py $scene --dynamics ${dyn:-rmdesko} --steps 3"
       hints=()  # benchmarks/warm_modules.txt names a Newton loop's modules
       [ "${dyn:-rmdesko}" = newton ] || hints=(--hints /dev/null)
+      # KERNELS=FILE: a pack of the CUDA modules compiled where no GPU is (warm_kernels.py --pack),
+      # unpacked into Warp's cache first; the log says how many loaded modules it held
+      pack=()
+      [ -n "${KERNELS:-}" ] && [ -f "$KERNELS" ] && pack=(--unpack "$KERNELS")
       if timeout "${WARMUP_LIMIT:-300}" $py benchmarks/warm_kernels.py "$scene" --dynamics "${dyn:-rmdesko}" \
-        --device "${DEVICE:-cuda}" "${hints[@]}" >"$out/warmup-$spec.log" 2>&1; then
+        --device "${DEVICE:-cuda}" "${hints[@]}" "${pack[@]}" >"$out/warmup-$spec.log" 2>&1; then
         touch "/tmp/warm-$spec"
       else
         echo "warm_kernels.py exit $? after $SECONDS s; a plain plan instead"

@@ -1,7 +1,7 @@
 """Compile the Warp modules a closed loop uses, in parallel, before timed or sharded runs.
 
     python benchmarks/warm_kernels.py SCENE [riskmppi plan's flags] [--hints FILE] [--workers N]
-                                      [--record FILE]
+                                      [--record FILE] [--pack FILE [--pack-arch N]] [--unpack FILE]
 
 A closed loop compiles its Warp modules (ours, Newton's contact pipeline and Featherstone solver)
 on first use, one after another: on a fresh GPU machine the first three steps of a Newton plan
@@ -16,6 +16,13 @@ Compiled modules land in Warp's kernel cache, where later processes load them in
 list: rerun on the CPU with ``--collision both`` after a Newton upgrade renames its kernels). A
 hint that names no module is skipped, and a failed parallel load falls back to loading on use:
 the hints only change how soon the modules are ready, never what runs.
+
+``--pack FILE`` then compiles every module the run loaded for CUDA architecture ``--pack-arch``
+(default 90: H100 and H200) into a ``.tar.xz`` (benchmarks/kernel_pack.py), on a machine with no
+GPU: run here on the CPU with a Newton loop, it holds what a fresh GPU would spend its first
+minutes compiling. ``--unpack FILE`` puts such a pack into Warp's kernel cache before the run and
+then says how many of the modules the run loaded were in it (a module whose code or Warp differs
+has another hash and compiles as before).
 """
 
 from __future__ import annotations
@@ -28,6 +35,8 @@ import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+import kernel_pack  # noqa: E402  (benchmarks/, beside this script)
 
 from planner.commands import positive_int  # noqa: E402
 from planner.errors import InputError, exit_with_user_errors  # noqa: E402
@@ -65,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1, help="compile threads")
     parser.add_argument("--record", type=pathlib.Path, help="write the modules the run loaded here")
+    parser.add_argument("--pack", type=pathlib.Path, help="write the loaded modules, compiled for CUDA, here")
+    parser.add_argument("--pack-arch", type=positive_int, default=90, help="CUDA architecture of --pack")
+    parser.add_argument("--unpack", type=pathlib.Path, help="put this pack in Warp's kernel cache first")
     parser.set_defaults(steps=3)
     args = parser.parse_args(argv)
     hints = read_hints(args.hints) if args.hints else []
@@ -80,6 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     device = resolve_device(args.device)
     config = plan.build_config(args)
     wp_device = wp.get_device(device)
+    wp.init()
+    cache_dir = pathlib.Path(wp.config.kernel_cache_dir)
+    packed = kernel_pack.unpack(args.unpack, cache_dir) if args.unpack else None
     registry = _modules()
     hows = []
 
@@ -126,6 +141,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.record:
         args.record.write_text("".join(f"{name}\n" for name in sorted(after)))
         print(f"wrote {len(after)} module names to {args.record}")
+    if packed is not None:
+        ids = {name: registry[name].get_module_identifier() for name in after}
+        absent = sorted(name for name, ident in ids.items() if ident not in packed)
+        print(f"{len(ids) - len(absent)} of the {len(ids)} modules loaded were in {args.unpack}"
+              + (f"; not in it: {', '.join(absent)}" if absent else ""))  # fmt: skip
+    if args.pack:
+        t3 = time.perf_counter()
+        files, skipped = kernel_pack.compile_for_arch(
+            [registry[n] for n in sorted(after)], args.pack_arch, args.workers
+        )
+        count = kernel_pack.pack(files, cache_dir, args.pack)
+        print(f"packed {count} files for sm_{args.pack_arch} into {args.pack} in {time.perf_counter() - t3:.1f} s"
+              + (f"; not compiled: {'; '.join(skipped)}" if skipped else ""))  # fmt: skip
     return 0
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 from conftest import ROOT
 
 SCRIPT = ROOT / "benchmarks" / "warm_kernels.py"
@@ -32,3 +33,95 @@ def test_recorded_modules_cover_the_next_run_and_unknown_hints_are_named(tmp_pat
     assert "hints naming no module here (1): no_such_module_abc" in done.stdout
     missing = _run("--hints", str(tmp_path / "absent.txt"))
     assert missing.returncode == 2 and "--hints" in missing.stderr and "absent.txt" in missing.stderr
+
+
+def _kernel_pack():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import kernel_pack
+
+    return kernel_pack
+
+
+def _sm90_or_skip():
+    import warp as wp
+
+    wp.init()
+    from warp._src.context import runtime
+
+    if 90 not in (runtime.nvrtc_supported_archs or ()):
+        pytest.skip("this Warp's NVRTC cannot compile for sm_90")
+    return wp
+
+
+def test_a_pack_holds_real_cuda_binaries_and_a_later_run_finds_them(tmp_path):
+    """Compiled for sm_90 without a GPU, packed, unpacked: the next process's run finds the module.
+
+    The module's cache directory is named by its content hash; that a separate process (loading on
+    the CPU) reports the packed module as found shows the pack lands where a fresh machine looks.
+    """
+    wp = _sm90_or_skip()
+    kernel_pack = _kernel_pack()
+    import kernels.kinematics
+
+    module = wp.get_module(kernels.kinematics.__name__)
+    files, skipped = kernel_pack.compile_for_arch([module], 90)
+    assert not skipped
+    kinds = sorted(f.name.split(".", 2)[-1] if ".sm90." in f.name else "meta" for f in files)
+    assert any(k.endswith("sm90.cubin") for k in kinds) and any(k.endswith("sm90.ptx") for k in kinds)
+    cubin = next(f for f in files if f.name.endswith(".sm90.cubin"))
+    ptx = next(f for f in files if f.name.endswith(".sm90.ptx"))
+    assert cubin.read_bytes()[:4] == b"\x7fELF"  # a CUDA binary is an ELF file
+    assert ".target sm_90" in ptx.read_text()
+    out = tmp_path / "kernels-sm90.tar.xz"
+    assert kernel_pack.pack(files, wp.config.kernel_cache_dir, out) == len(files)
+    cache = tmp_path / "cache"
+    dirs = kernel_pack.unpack(out, cache)
+    assert dirs == {module.get_module_identifier()}
+    for f in files:  # byte for byte
+        assert (cache / f.parent.name / f.name).read_bytes() == f.read_bytes()
+    done = _run("--steps", "1", "--hints", "/dev/null", "--unpack", str(out))
+    assert done.returncode == 0, done.stderr
+    line = next(line for line in done.stdout.splitlines() if f"were in {out}" in line)
+    assert line.startswith("1 of the ") and "kernels.kinematics" not in line, line
+
+
+def test_a_bad_pack_is_refused_whole(tmp_path):
+    import io
+    import tarfile
+
+    from planner.errors import InputError
+
+    kernel_pack = _kernel_pack()
+    good = "wp_kernels.x_abc1234/wp_kernels.x_abc1234.sm90.cubin"
+
+    def tar(path, members, link=False):
+        with tarfile.open(path, "w:xz") as t:
+            for name in members:
+                info = tarfile.TarInfo(name)
+                info.size = 3
+                t.addfile(info, io.BytesIO(b"abc"))
+            if link:
+                info = tarfile.TarInfo("wp_kernels.y_abc1234/wp_kernels.y_abc1234.meta")
+                info.type, info.linkname = tarfile.SYMTYPE, "/etc/passwd"
+                t.addfile(info)
+        return path
+
+    cache = tmp_path / "cache"
+    cases = {
+        "dotdot": tar(tmp_path / "a.tar.xz", [good, "../evil.cubin"]),
+        "absolute": tar(tmp_path / "b.tar.xz", [good, "/tmp/wp_x/wp_x.meta"]),
+        "other file": tar(tmp_path / "c.tar.xz", [good, "wp_kernels.x_abc1234/run.sh"]),
+        "link": tar(tmp_path / "d.tar.xz", [good], link=True),
+        "empty": tar(tmp_path / "e.tar.xz", []),
+    }
+    (tmp_path / "f.tar.xz").write_bytes(b"not a tarball")
+    cases["not a tar"] = tmp_path / "f.tar.xz"
+    cases["missing"] = tmp_path / "absent.tar.xz"
+    for why, path in cases.items():
+        with pytest.raises(InputError, match=path.name):
+            kernel_pack.unpack(path, cache)
+        assert not cache.exists(), why  # nothing written
+    assert kernel_pack.unpack(tar(tmp_path / "ok.tar.xz", [good]), cache) == {"wp_kernels.x_abc1234"}
+    assert (cache / good).read_bytes() == b"abc"
+    bad = _run("--steps", "1", "--unpack", str(cases["dotdot"]))
+    assert bad.returncode == 2 and "a.tar.xz" in bad.stderr and "Traceback" not in bad.stderr
