@@ -184,6 +184,8 @@ class RobotDescription:
     planned nor follows a planned joint (mimic joints of locked joints included).
     mimic_joints: joint name -> (planned joint, multiplier, offset) of the joints that follow a
     planned joint.
+    collision_from_visual: links without ``<collision>`` take their ``<visual>`` shapes as their
+    collision geometry (the scene's ``riskmppi:collisionFromVisual``; see ``scenes.urdf.parse_urdf``).
     """
 
     name: str
@@ -198,6 +200,7 @@ class RobotDescription:
     ellipsoid_links: tuple[str, ...]
     locked_joints: dict[str, float] = field(default_factory=dict)
     mimic_joints: dict[str, tuple[str, float, float]] = field(default_factory=dict)
+    collision_from_visual: bool = False
 
     @property
     def nq(self) -> int:
@@ -206,7 +209,7 @@ class RobotDescription:
     @property
     def urdf(self) -> UrdfModel:
         """The parsed URDF (cached)."""
-        return parse_urdf(self.urdf_path, self.package_dirs)
+        return parse_urdf(self.urdf_path, self.package_dirs, self.collision_from_visual)
 
     def newton_urdf_arguments(self, collisions: bool = True) -> dict:
         """Keyword arguments for ``newton.ModelBuilder.add_urdf(**args)``: a fixed-base arm from
@@ -232,6 +235,11 @@ class RobotDescription:
         for element in root.findall("transmission"):
             root.remove(element)
         for link in root.findall("link"):
+            if collisions and link.get("name") in model.collision_from_visual:
+                for element in link.findall("visual"):  # its visual shapes are its collisions
+                    element.tag = "collision"
+                    for material in element.findall("material"):
+                        element.remove(material)
             for element in link.findall("visual") + ([] if collisions else link.findall("collision")):
                 link.remove(element)
             shapes = iter(model.collisions.get(link.get("name"), ()))
@@ -433,9 +441,10 @@ def _describe(
     joints=None,
     locked: dict[str, float] | None = None,
     ellipsoid_links=None,
+    collision_from_visual: bool = False,
 ) -> RobotDescription:
     """Resolve the planned joints, locked joints, mimic joints and ellipsoid links of a URDF."""
-    model = parse_urdf(urdf, package_dirs)
+    model = parse_urdf(urdf, package_dirs, collision_from_visual)
     file = str(urdf)
     movable = [j for j in model.joints.values() if j.type in MOVABLE_TYPES]
     if not movable:
@@ -521,6 +530,7 @@ def _describe(
         ellipsoid_links=(),
         locked_joints=values,
         mimic_joints=mimic,
+        collision_from_visual=bool(collision_from_visual),
     )
     chain = robot.kinematic_chain()
     if ellipsoid_links is None:
@@ -542,16 +552,18 @@ def load_robot(
     end_effector: str | None = None,
     joints=None,
     locked_joints: dict[str, float] | None = None,
+    collision_from_visual: bool = False,
 ) -> RobotDescription:
     """Resolve ``panda``, ``ur5e`` or a URDF path (relative paths against ``base_dir``, e.g. the
-    scene file's folder) to a ``RobotDescription``. ``end_effector``, ``joints`` and
-    ``locked_joints`` (see the module docstring) apply to URDF paths. Raises SceneError naming
-    what is wrong."""
+    scene file's folder) to a ``RobotDescription``. ``end_effector``, ``joints``,
+    ``locked_joints`` and ``collision_from_visual`` (see the module docstring) apply to URDF
+    paths. Raises SceneError naming what is wrong."""
     text = str(name_or_path).strip()
     if text.lower() in BUILTIN_ROBOTS:
-        if end_effector is not None or joints is not None or locked_joints:
+        if end_effector is not None or joints is not None or locked_joints or collision_from_visual:
             raise SceneError(
-                f"robot {text.lower()}: endEffector, joints and lockedJoints apply to URDF robots only "
+                f"robot {text.lower()}: endEffector, joints, lockedJoints and collisionFromVisual apply "
+                "to URDF robots only "
                 "(give the URDF path to choose them)"
             )
     if text.lower() == "panda":
@@ -598,17 +610,49 @@ def load_robot(
         share = [example_robot_data_share()]
     except SceneError:
         pass
-    model = parse_urdf(path, share)
-    return _describe(model.name, path, model.package_dirs, end_effector, joints, locked_joints)
+    model = parse_urdf(path, share, collision_from_visual)
+    return _describe(
+        model.name,
+        path,
+        model.package_dirs,
+        end_effector,
+        joints,
+        locked_joints,
+        collision_from_visual=collision_from_visual,
+    )
 
 
-def load_scene_robot(scene) -> RobotDescription:
-    """The robot of a ``scenes.Scene`` with its ``end_effector``, ``joints`` and ``locked_joints``."""
+def load_scene_robot(scene, check_geometry: bool = True) -> RobotDescription:
+    """The robot of a ``scenes.Scene`` with its ``end_effector``, ``joints``, ``locked_joints`` and
+    ``collision_from_visual``. Raises SceneError (``geometry_problem``, unless ``check_geometry``
+    is False) where the scene has obstacles and no link the planned joints move has collision
+    geometry."""
     base_dir = None if scene.path is None else pathlib.Path(scene.path).parent
-    return load_robot(
+    robot = load_robot(
         scene.robot,
         base_dir,
         end_effector=getattr(scene, "end_effector", None),
         joints=getattr(scene, "joints", None),
         locked_joints=getattr(scene, "locked_joints", None),
+        collision_from_visual=bool(getattr(scene, "collision_from_visual", False)),
     )
+    problem = geometry_problem(robot, scene) if check_geometry else None
+    if problem is not None:
+        raise SceneError(problem, file=str(robot.urdf_path))
+    return robot
+
+
+def geometry_problem(robot: RobotDescription, scene) -> str | None:
+    """Why ``robot`` cannot plan among ``scene``'s obstacles, or None: no link that its planned
+    joints move has collision geometry, so no part of the arm could be kept off them (every
+    certificate would hold of nothing). Without obstacles there is nothing to keep off."""
+    if robot.ellipsoid_links or not getattr(scene, "obstacles", None):
+        return None
+    if robot.collision_from_visual:
+        fix = "nor <visual> shapes: add <collision> elements to the URDF"
+    else:
+        fix = (
+            "geometry: add <collision> elements to the URDF, or set riskmppi:collisionFromVisual = true "
+            "in the scene to use their <visual> shapes"
+        )
+    return f"no link that the planned joints ({', '.join(robot.joint_names)}) move has <collision> {fix}"

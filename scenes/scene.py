@@ -41,6 +41,8 @@ class Scene:
     joints: planned joints of a URDF robot in q order, or None for the default (the movable
     joints on the path from the root to the end effector).
     locked_joints: {joint: value [rad | m]} of a URDF robot's joints locked at other values than 0.
+    collision_from_visual: a URDF robot's links without ``<collision>`` take their ``<visual>``
+    shapes as collision geometry.
     """
 
     robot: str
@@ -55,6 +57,7 @@ class Scene:
     end_effector: str | None = None
     joints: tuple[str, ...] | None = None
     locked_joints: dict[str, float] | None = None
+    collision_from_visual: bool = False
 
     def __post_init__(self):
         self.start = np.asarray(self.start, dtype=np.float64).reshape(-1)
@@ -135,6 +138,11 @@ class Scene:
                 if self.locked_joints
                 else []
             ),
+            *(
+                ["collision geometry: the <visual> shapes of links without <collision>"]
+                if self.collision_from_visual
+                else []
+            ),
             "start: [" + ", ".join(f"{v:.4g}" for v in self.start) + "] rad",
             "goal: ({:.4g}, {:.4g}, {:.4g}) m, radius {:.4g} m".format(*self.goal_position, self.goal_radius),
         ]
@@ -161,13 +169,17 @@ class Scene:
 def _robot_details(scene: Scene) -> str:
     """', N planned joints, end effector LINK, reach <= R m' (empty if the robot cannot be read:
     the planner reports that error itself)."""
-    from .robots import load_scene_robot
+    from .robots import geometry_problem, load_scene_robot
 
     try:
-        robot = load_scene_robot(scene)
+        robot = load_scene_robot(scene, check_geometry=False)
     except SceneError:
         return ""
-    return f" ({robot.nq} planned joints, end effector {robot.end_effector_link}, reach <= {robot.reach():.3g} m)"
+    problem = geometry_problem(robot, scene)
+    return (
+        f" ({robot.nq} planned joints, end effector {robot.end_effector_link}, reach <= {robot.reach():.3g} m)"
+        + ("" if problem is None else f"  PROBLEM: {problem}")
+    )
 
 
 def _contour_line(obstacle: UncertainObstacle, delta: float) -> str:

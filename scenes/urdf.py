@@ -185,7 +185,8 @@ class UrdfJoint:
 class UrdfModel:
     """A parsed, checked URDF. links: names in document order; root: the link no joint moves;
     joints: {name: UrdfJoint}; parent_joint: {child link: joint name}; collisions / visuals:
-    {link: (GeometryShape, ...)}; package_dirs: the folders that resolved ``package://`` URIs."""
+    {link: (GeometryShape, ...)}; package_dirs: the folders that resolved ``package://`` URIs;
+    collision_from_visual: links whose collisions are their visual shapes (``parse_urdf``'s option)."""
 
     path: pathlib.Path
     name: str
@@ -196,6 +197,7 @@ class UrdfModel:
     collisions: dict[str, tuple[GeometryShape, ...]]
     visuals: dict[str, tuple[GeometryShape, ...]]
     package_dirs: tuple[pathlib.Path, ...]
+    collision_from_visual: tuple[str, ...] = ()
 
     def topological_links(self) -> tuple[str, ...]:
         """Links breadth-first from the root (every parent before its children)."""
@@ -228,18 +230,25 @@ class UrdfModel:
         return joint, multiplier, offset
 
 
-def parse_urdf(path: str | pathlib.Path, package_dirs=()) -> UrdfModel:
-    """Parse and check a URDF (cached per path, modification time and package dirs)."""
+def parse_urdf(path: str | pathlib.Path, package_dirs=(), collision_from_visual: bool = False) -> UrdfModel:
+    """Parse and check a URDF (cached per path, modification time and package dirs).
+
+    ``collision_from_visual``: a link without ``<collision>`` elements takes its ``<visual>``
+    shapes as its collision geometry (their meshes are then required); its name is in the model's
+    ``collision_from_visual``. For URDFs written for rendering (converted from MJCF, say), whose
+    links carry no collision geometry."""
     path = pathlib.Path(path)
     try:
         stamp = path.stat().st_mtime_ns
     except OSError:
         raise SceneError("URDF file cannot be read", file=str(path)) from None
-    return _parse_cached(str(path), stamp, tuple(str(d) for d in package_dirs))
+    return _parse_cached(str(path), stamp, tuple(str(d) for d in package_dirs), bool(collision_from_visual))
 
 
 @functools.lru_cache(maxsize=32)
-def _parse_cached(path: str, stamp: int, package_dirs: tuple[str, ...]) -> UrdfModel:
+def _parse_cached(
+    path: str, stamp: int, package_dirs: tuple[str, ...], collision_from_visual: bool
+) -> UrdfModel:
     from pytorch_kinematics.urdf_parser_py import urdf as urdf_parser
     from pytorch_kinematics.urdf_parser_py.xml_reflection import core as xml_core
 
@@ -330,13 +339,22 @@ def _parse_cached(path: str, stamp: int, package_dirs: tuple[str, ...]) -> UrdfM
     roots = [name for name in links if name not in parent_joint]
     if len(roots) != 1:
         raise SceneError(f"URDF must be one tree with one root link, found roots {roots}", file=file)
-    collisions, visuals = {}, {}
+    collisions, visuals, from_visual = {}, {}, []
     for link in robot.links:
         collisions[link.name] = tuple(
             _geometry(c, f"link {link.name!r} collision", resolver, file, required=True)
             for c in link.collisions
             if c.geometry is not None
         )
+        if collision_from_visual and not link.collisions:
+            collisions[link.name] = tuple(
+                _geometry(
+                    v, f"link {link.name!r} visual (its collision geometry)", resolver, file, required=True
+                )
+                for v in link.visuals
+                if v.geometry is not None
+            )
+            from_visual += [link.name] if collisions[link.name] else []
         visuals[link.name] = tuple(
             _geometry(v, f"link {link.name!r} visual", resolver, file, required=False)
             for v in link.visuals
@@ -352,6 +370,7 @@ def _parse_cached(path: str, stamp: int, package_dirs: tuple[str, ...]) -> UrdfM
         collisions=collisions,
         visuals=visuals,
         package_dirs=tuple(resolver.used),
+        collision_from_visual=tuple(from_visual),
     )
     if len(model.topological_links()) != len(links):
         raise SceneError("URDF joints form a cycle", file=file)

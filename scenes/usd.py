@@ -11,6 +11,8 @@ Schema::
         string   riskmppi:endEffector          optional, URDF robots: end-effector link
         string[] riskmppi:joints               optional, URDF robots: planned joints in q order
         string[] riskmppi:lockedJoints         optional, URDF robots: ["joint=value", ...] [rad | m]
+        bool     riskmppi:collisionFromVisual  optional, URDF robots: links without <collision> use
+                                               their <visual> shapes (default false)
     /World/Goal            Sphere: its world translation is the goal, its radius the success distance
     /World/Obstacles/<X>   one uncertain obstacle each
         string   riskmppi:polynomial       o(p, w) in local x, y, z and the parameter names
@@ -86,6 +88,10 @@ class _Reader:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise self.error(f"expected a number, got {type(value).__name__}", prim, full)
             return float(value)
+        if kind == "bool":
+            if not isinstance(value, bool):
+                raise self.error(f"expected a bool (true or false), got {type(value).__name__}", prim, full)
+            return value
         if kind == "int":
             if isinstance(value, bool) or not isinstance(value, int):
                 raise self.error(f"expected an int, got {type(value).__name__}", prim, full)
@@ -144,6 +150,7 @@ class _Reader:
             "end_effector": None if end_effector is None else end_effector.strip(),
             "joints": None if joints is None else tuple(j.strip() for j in joints),
             "locked_joints": locked,
+            "collision_from_visual": bool(self.typed(world, "collisionFromVisual", "bool", required=False)),
         }
         start = self.typed(world, "start", "double[]")
         if start.size == 0 or not np.all(np.isfinite(start)):
@@ -208,11 +215,13 @@ class _Reader:
         planned joint, within the joint limits."""
         from .robots import load_robot
 
+        from_visual = bool((options or {}).get("collision_from_visual"))
         try:
-            description = load_robot(robot)
+            description = load_robot(robot, collision_from_visual=from_visual)
         except SceneError as exc:
-            raise self.error(f"cannot load robot {robot!r}: {exc}", world, _NS + "robot") from None
-        given = {}
+            attribute = "collisionFromVisual" if from_visual else "robot"
+            raise self.error(f"cannot load robot {robot!r}: {exc}", world, _NS + attribute) from None
+        given = {"collision_from_visual": from_visual}
         for key, attribute in (
             ("end_effector", "endEffector"),
             ("joints", "joints"),
@@ -418,6 +427,8 @@ def save(scene: Scene, path: str | os.PathLike, comment: str = "") -> pathlib.Pa
         world.CreateAttribute(_NS + "lockedJoints", Sdf.ValueTypeNames.StringArray).Set(
             Vt.StringArray([f"{name}={value!r}" for name, value in scene.locked_joints.items()])
         )
+    if scene.collision_from_visual:
+        world.CreateAttribute(_NS + "collisionFromVisual", Sdf.ValueTypeNames.Bool).Set(True)
 
     goal = UsdGeom.Sphere.Define(stage, "/World/Goal")
     goal.CreateRadiusAttr(float(scene.goal_radius))

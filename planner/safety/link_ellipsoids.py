@@ -188,6 +188,8 @@ def _fingerprint(robot: RobotDescription) -> str:
     digest.update(json.dumps([list(robot.ellipsoid_links), sorted(robot.locked_joints.items())]).encode())
     if robot.mimic_joints:  # only when present, so that the committed built-in tables still match
         digest.update(json.dumps(sorted(robot.mimic_joints.items())).encode())
+    if robot.collision_from_visual:  # likewise: the visual shapes stand for missing collisions
+        digest.update(json.dumps(["collision_from_visual", list(robot.urdf.collision_from_visual)]).encode())
     for link in robot.kinematic_chain().link_names:
         for shape in robot.collision_shapes(link):
             if shape.mesh_path is not None:
@@ -349,8 +351,10 @@ class LinkEllipsoids:
         E = len(self.links)
         # the ellipsoids' links and local frames, for ``nominal`` (twice a gate step) and the kernels
         self._link_rows = np.array([self.chain.link_index(n) for n in self.links], dtype=np.int64)
-        self._local_c = np.array([self.local[n][0] for n in self.links], dtype=np.float64)
-        self._local_L = np.array([self.local[n][1] for n in self.links], dtype=np.float64)
+        # (E, 3) and (E, 3, 3) also for E = 0: a robot without collision geometry in a scene
+        # without obstacles (scenes.robots.geometry_problem refuses it among obstacles)
+        self._local_c = np.array([self.local[n][0] for n in self.links], dtype=np.float64).reshape(E, 3)
+        self._local_L = np.array([self.local[n][1] for n in self.links], dtype=np.float64).reshape(E, 3, 3)
         self.ellipsoid_link = wp.array(self._link_rows.astype(np.int32), dtype=wp.int32, device=device)
         self.local_centre = wp.array(self._local_c, dtype=wp.vec3, device=device)
         self.local_axes = wp.array(self._local_L, dtype=wp.mat33, device=device)
