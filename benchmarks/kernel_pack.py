@@ -25,6 +25,20 @@ from planner.errors import InputError
 _MEMBER = re.compile(r"wp_[A-Za-z0-9_.\-]+/wp_[A-Za-z0-9_.\-]+\.(?:sm\d+\.(?:cubin|ptx)|meta)")
 
 
+def check_target(out: pathlib.Path, arch: int) -> None:
+    """Raise InputError unless ``out``'s folder exists and this Warp's NVRTC compiles for ``arch``."""
+    from warp._src.context import runtime
+
+    if not pathlib.Path(out).parent.is_dir():
+        raise InputError(f"--pack {out}: the folder {pathlib.Path(out).parent} does not exist")
+    archs = sorted(runtime.nvrtc_supported_archs or ())
+    if arch not in archs:
+        raise InputError(
+            f"--pack-arch {arch}: this Warp's NVRTC compiles for {', '.join(map(str, archs)) or 'no CUDA arch'}"
+            " (90: H100 and H200)"
+        )
+
+
 def compile_for_arch(modules, arch: int, workers: int = 1) -> tuple[list[pathlib.Path], list[str]]:
     """Compile ``modules`` for CUDA ``arch`` (CUBIN and PTX) into Warp's kernel cache.
 

@@ -94,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     wp_device = wp.get_device(device)
     wp.init()
     cache_dir = pathlib.Path(wp.config.kernel_cache_dir)
+    if args.pack:  # before minutes of steps and compiling, not after
+        kernel_pack.check_target(args.pack, args.pack_arch)
     packed = kernel_pack.unpack(args.unpack, cache_dir) if args.unpack else None
     registry = _modules()
     hows = []

@@ -125,3 +125,10 @@ def test_a_bad_pack_is_refused_whole(tmp_path):
     assert (cache / good).read_bytes() == b"abc"
     bad = _run("--steps", "1", "--unpack", str(cases["dotdot"]))
     assert bad.returncode == 2 and "a.tar.xz" in bad.stderr and "Traceback" not in bad.stderr
+    for argv, fragment in (
+        (["--pack", str(tmp_path / "no_such_dir" / "k.tar.xz")], "does not exist"),
+        (["--pack", str(tmp_path / "k.tar.xz"), "--pack-arch", "12"], "--pack-arch 12"),
+    ):
+        bad = _run("--steps", "1", *argv)
+        assert bad.returncode == 2 and fragment in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
+        assert "steps in" not in bad.stdout  # refused before the run
