@@ -642,6 +642,32 @@ def load_scene_robot(scene, check_geometry: bool = True) -> RobotDescription:
     return robot
 
 
+def visual_only_links(robot: RobotDescription) -> tuple[str, ...]:
+    """Links that the planned joints move which have ``<visual>`` shapes but no ``<collision>``
+    ones: drawn, yet not kept off the obstacles (no ellipsoid covers them). Empty with
+    ``collision_from_visual``, which gives them their visual shapes. Links with no geometry at
+    all (frames, the placeholder bodies of converted models) are not listed."""
+    model, chain = robot.urdf, robot.kinematic_chain()
+    return tuple(
+        link
+        for link in chain.link_names
+        if chain.link_segment[chain.link_index(link)] != 0
+        and model.visuals.get(link)
+        and not model.collisions.get(link)
+    )
+
+
+def visual_only_note(robot: RobotDescription) -> str | None:
+    """One line about ``visual_only_links``, or None where there are none."""
+    links = visual_only_links(robot)
+    if not links:
+        return None
+    return (
+        f"link(s) {', '.join(links)} of {robot.name} have <visual> but no <collision> shapes: they are not kept "
+        "off the obstacles (riskmppi:collisionFromVisual = true uses their visual shapes)"
+    )
+
+
 def geometry_problem(robot: RobotDescription, scene) -> str | None:
     """Why ``robot`` cannot plan among ``scene``'s obstacles, or None: no link that its planned
     joints move has collision geometry, so no part of the arm could be kept off them (every

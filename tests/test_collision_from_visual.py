@@ -213,3 +213,37 @@ def test_a_bad_attribute_is_named(tmp_path, robot, extra, fragment):
     with pytest.raises(SceneError) as info:
         scenes.load(path)
     assert "riskmppi:collisionFromVisual" in str(info.value) and fragment in str(info.value)
+
+
+def test_links_drawn_but_not_guarded_are_named(tmp_path):
+    """link1 has a visual box and no collision: among obstacles, `riskmppi scene` and `riskmppi
+    plan` name it; with the flag, or without obstacles, nothing is said. Of example-robot-data's
+    arms, the SO-100's gripper and jaw are such links."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    import scenes
+    from scenes.robots import example_robot_data_share, visual_only_links
+
+    urdf = _urdf(tmp_path)
+    assert visual_only_links(load_robot(urdf)) == ("link1",)
+    assert visual_only_links(load_robot(urdf, collision_from_visual=True)) == ()
+    so100 = example_robot_data_share() / "example-robot-data/robots/so_arm_description/urdf/so100.urdf"
+    assert visual_only_links(load_robot(so100)) == ("gripper", "jaw")
+    path = tmp_path / "scene.usda"
+    path.write_text(SCENE.format(robot=urdf.name, extra=OBSTACLE))
+    assert (
+        "note: link(s) link1 of visual_only have <visual> but no <collision>" in scenes.load(path).summary()
+    )
+    done = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "plan", str(path), "--samples", "8", "--steps", "2"],
+        capture_output=True, text=True, cwd=ROOT, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0 and "warning: link(s) link1 of visual_only" in done.stderr, done.stderr
+    flagged = "    custom bool riskmppi:collisionFromVisual = true\n" + OBSTACLE
+    path.write_text(SCENE.format(robot=urdf.name, extra=flagged))
+    assert "note:" not in scenes.load(path).summary()
+    path.write_text(SCENE.format(robot=urdf.name, extra=""))
+    assert "note:" not in scenes.load(path).summary()
