@@ -35,13 +35,18 @@ def _local_risk(obstacle: UncertainObstacle, local: np.ndarray) -> np.ndarray:
 
 
 def unsafe_bounds(
-    obstacle: UncertainObstacle, delta: float, start_half_size: float = 0.125, max_half_size: float = 16.0
+    obstacle: UncertainObstacle,
+    delta: float,
+    start_half_size: float = 0.125,
+    max_half_size: float = 16.0,
+    use_bounds: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """A local box that contains U(Delta): grow a cube around the local origin until the risk on
-    its surface (sampled on a 33 x 33 grid per face) is at most Delta. Raises SceneError if the
-    unsafe region reaches ``max_half_size`` (e.g. a half-space obstacle): give riskmppi:bounds then.
+    """A local box that contains U(Delta): the obstacle's ``riskmppi:bounds`` where it has them
+    (and ``use_bounds``), else a cube around the local origin grown until the risk on its surface
+    (sampled on a 33 x 33 grid per face) is at most Delta. Raises SceneError if the unsafe region
+    reaches ``max_half_size`` (e.g. a half-space obstacle): give riskmppi:bounds then.
     """
-    if obstacle.bounds is not None:
+    if obstacle.bounds is not None and use_bounds:
         return obstacle.bounds
     surface = np.concatenate([face for _, _, face in _box_faces(-np.ones(3), np.ones(3), 33)])
     half = start_half_size
@@ -103,14 +108,15 @@ def risk_contour_mesh(
 
 
 def contour_bounding_box(
-    obstacle: UncertainObstacle, delta: float, cells: int = 32
+    obstacle: UncertainObstacle, delta: float, cells: int = 32, use_bounds: bool = True
 ) -> tuple[np.ndarray, np.ndarray, bool] | None:
     """World axis-aligned box ((3,) min, (3,) max) [m] around U(Delta) = {risk > Delta} and
     whether U(Delta) reaches the faces of its local box (``riskmppi:bounds`` cut it: meshes and
     the box stop there), or None when the region is empty in its box. The unsafe grid points of a
     ``cells``-cell grid over ``unsafe_bounds``, padded by one cell: the box holds U(Delta) up to
-    features thinner than a cell (a summary for people, not a certificate)."""
-    lo, hi = (np.asarray(v, dtype=np.float64) for v in unsafe_bounds(obstacle, delta))
+    features thinner than a cell (a summary for people, not a certificate). ``use_bounds=False``:
+    the box ``unsafe_bounds`` finds without the obstacle's bounds."""
+    lo, hi = (np.asarray(v, dtype=np.float64) for v in unsafe_bounds(obstacle, delta, use_bounds=use_bounds))
     axes = [np.linspace(lo[k], hi[k], cells + 1) for k in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     unsafe = grid[_local_risk(obstacle, grid) > delta]
@@ -136,13 +142,10 @@ def widen_bounds_to_contour(obstacle: UncertainObstacle, delta: float, max_growt
     if box is None or not box[2]:
         return False
     fitted = tuple(np.asarray(b, dtype=np.float64) for b in obstacle.bounds)
-    obstacle.bounds = None
     try:
-        free = contour_bounding_box(obstacle, delta)
+        free = contour_bounding_box(obstacle, delta, use_bounds=False)
     except SceneError:
         free = None
-    finally:
-        obstacle.bounds = fitted
     if free is None:
         return False
     lo_w, hi_w = free[0], free[1]

@@ -78,13 +78,18 @@ def test_bernstein_bound_is_an_upper_bound_and_tight(rng):
     assert best <= bound and bound - best < 0.05 * (1 + abs(best))
 
 
+def _fit_one_part(tmp_path, capsys, name: str, vertices, faces):
+    """``riskmppi fit NAME.obj --out NAME.usda --max-parts 1 --json`` on a written scan: the scene
+    path and the JSON report."""
+    scan, out = tmp_path / f"{name}.obj", tmp_path / f"{name}.usda"
+    scan_meshes.write(scan, vertices, faces)
+    assert main(["fit", str(scan), "--out", str(out), "--max-parts", "1", "--json"]) == 0
+    return out, json.loads(capsys.readouterr().out)
+
+
 def test_risk_command_above_delta_on_the_surface_and_safe_far_away(tmp_path, capsys):
     vertices, faces = scan_meshes.noisy_capsule()
-    scan = tmp_path / "capsule.obj"
-    scan_meshes.write(scan, vertices, faces)
-    out = tmp_path / "capsule.usda"
-    assert main(["fit", str(scan), "--out", str(out), "--max-parts", "1", "--json"]) == 0
-    report = json.loads(capsys.readouterr().out)
+    out, report = _fit_one_part(tmp_path, capsys, "capsule", vertices, faces)
     assert (
         report["obstacles"] == ["/World/Obstacles/Scan"]
         and report["parts"][0]["margin_proven_on"] == "every triangle"
@@ -320,11 +325,7 @@ def test_written_bounds_hold_the_scene_delta_contour(tmp_path, capsys):
     contour of an open patch; the written ``riskmppi:bounds`` are grown until the risk on their
     faces is at most Delta (checked at random points of each face), so meshes are not cut."""
     vertices, faces = scan_meshes.open_patch()
-    scan = tmp_path / "patch.obj"
-    scan_meshes.write(scan, vertices, faces)
-    out = tmp_path / "patch.usda"
-    assert main(["fit", str(scan), "--out", str(out), "--max-parts", "1", "--json"]) == 0
-    report = json.loads(capsys.readouterr().out)
+    out, report = _fit_one_part(tmp_path, capsys, "patch", vertices, faces)
     assert report["parts"][0]["bounds_widened_to_contour"] is True
     scene = scenes.load(out)
     (ob,) = scene.obstacles
