@@ -300,24 +300,21 @@ def _recorded_scene(recorded: dict) -> str:
     return str(path)
 
 
-def _warn_visual_only_links(scene) -> None:
+def _warn_visual_only_links(scene, robot) -> None:
     """Warn on stderr where links the planned joints move are drawn but not guarded
     (``scenes.robots.visual_only_links``): the certificates do not cover them."""
-    from scenes.robots import load_scene_robot, visual_only_note
+    from scenes.robots import visual_only_note
 
-    note = visual_only_note(load_scene_robot(scene)) if scene.obstacles else None
+    note = visual_only_note(robot) if scene.obstacles else None
     if note is not None:
         print(f"warning: {note}", file=sys.stderr)
 
 
-def _check_goal_in_reach(scene, goal) -> None:
+def _check_goal_in_reach(scene, robot, goal) -> None:
     """Refuse a goal sphere that lies entirely beyond the arm's reach (``RobotDescription.reach``,
     an upper bound from the base at the world origin): planning could only run out of steps."""
     import numpy as np
 
-    from scenes.robots import load_scene_robot
-
-    robot = load_scene_robot(scene)
     distance, reach = float(np.linalg.norm(goal)), robot.reach()
     if distance - scene.goal_radius > reach:
         where = ", ".join(f"{v:g}" for v in np.asarray(goal, dtype=float))
@@ -383,8 +380,11 @@ def run(args) -> int:
         problem = recorded["config"]
         start = None if problem.get("start") is None else np.asarray(problem["start"], dtype=np.float64)
         goal = None if problem.get("goal") is None else np.asarray(problem["goal"], dtype=np.float64)
-    _warn_visual_only_links(scene)
-    _check_goal_in_reach(scene, scene.goal_position if goal is None else goal)
+    from scenes.robots import load_scene_robot
+
+    robot = load_scene_robot(scene)
+    _warn_visual_only_links(scene, robot)
+    _check_goal_in_reach(scene, robot, scene.goal_position if goal is None else goal)
     blocked = scene.goal_blocked(goal, config.gate.delta)  # inside an obstacle's Delta contour (scenes/)
     if blocked is not None:
         raise InputError(blocked)
