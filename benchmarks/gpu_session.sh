@@ -191,7 +191,8 @@ table2)
       # unpacked into Warp's cache first; the log says how many loaded modules it held
       pack=()
       [ -n "${KERNELS:-}" ] && [ -f "$KERNELS" ] && pack=(--unpack "$KERNELS")
-      if timeout "${WARMUP_LIMIT:-300}" $py benchmarks/warm_kernels.py "$scene" --dynamics "${dyn:-rmdesko}" \
+      # -u: what it printed survives the timeout (a buffered log was lost whole, 2026-12-24)
+      if timeout "${WARMUP_LIMIT:-300}" $py -u benchmarks/warm_kernels.py "$scene" --dynamics "${dyn:-rmdesko}" \
         --device "${DEVICE:-cuda}" "${hints[@]}" "${pack[@]}" >"$out/warmup-$spec.log" 2>&1; then
         touch "/tmp/warm-$spec"
       else
@@ -208,7 +209,9 @@ table2)
   # 30-300 s, and a shard cut off by the call's own limit returns nothing
   limit=${TABLE_LIMIT:-540}
   if [ -n "${END:-}" ]; then
-    limit=$((END - SECONDS - ${MARGIN:-25}))
+    margin=${MARGIN:-25}  # the first call on a machine also packs its kernel cache (below): 15 s more
+    [ -z "${MARGIN:-}" ] && [ ! -f /tmp/kernels-saved ] && [ "${SAVE_KERNELS:-1}" = 1 ] && margin=40
+    limit=$((END - SECONDS - margin))
     if [ "$limit" -lt 30 ]; then echo "END=$END: only $limit s left after the warm-up; no shards" >&2; exit 3; fi
     echo "shards get $limit s (END=$END, $SECONDS s gone)"
   fi
@@ -267,6 +270,11 @@ print(len(ids))'
     tail -qn 1 "$results"/*.log
     tar czf "$out/$spec.tar.gz" -C "$results" .
   done
+  # once per machine, after its first shards: every CUDA module this machine compiled (the warm-up's
+  # and the shards'), for the next fresh machine's KERNELS (carry it as .devcarry/d/kernels-sm90.tar.xz)
+  if [ ! -f /tmp/kernels-saved ] && [ "${SAVE_KERNELS:-1}" = 1 ]; then
+    $py benchmarks/kernel_pack.py save "$out/kernels-cuda.tar.xz" && touch /tmp/kernels-saved
+  fi
   ;;
 units)
   # issue 11: 4 scenes x {integrator, rmdesko} x 10 through-obstacles tasks x ${RUNS:-3} runs, as

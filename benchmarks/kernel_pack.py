@@ -8,10 +8,17 @@ files to a ``.tar.xz`` whose paths are those of Warp's kernel cache; ``unpack`` 
 GPU machine's cache, where the first load finds them. A module's cache directory is named by its
 content hash, so a pack built from other code or another Warp is never loaded by mistake: its
 directories are just not looked up. ``benchmarks/warm_kernels.py --pack/--unpack`` drive both.
+
+A pack built here holds only the modules whose code is the same on the CPU and on CUDA: Newton's
+contact pipeline generates other kernels for a CUDA device (block and tile sizes, a split GJK/MPR
+phase), which the GPU compiles on its first session. ``python benchmarks/kernel_pack.py save OUT``
+run on the GPU machine packs every CUDA module in its kernel cache (``gpu_session.sh`` does it
+after a session's first shards): carried into the next fresh machine, it holds those too.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import pathlib
 import re
@@ -19,7 +26,12 @@ import tarfile
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 
-from planner.errors import InputError
+if __name__ == "__main__":  # run as a script: the repository's packages
+    import sys
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+
+from planner.errors import InputError, exit_with_user_errors  # noqa: E402
 
 # a member: <module directory>/<file>, both Warp's names (wp_<module>_<hash>), nothing else
 _MEMBER = re.compile(r"wp_[A-Za-z0-9_.\-]+/wp_[A-Za-z0-9_.\-]+\.(?:sm\d+\.(?:cubin|ptx)|meta)")
@@ -77,11 +89,30 @@ def pack(files: list[pathlib.Path], cache_dir: pathlib.Path, out: pathlib.Path) 
         names.append(name)
     out = pathlib.Path(out)
     tmp = out.with_name(f".{out.name}.tmp")
-    with tarfile.open(tmp, "w:xz") as tar:
+    # xz preset 1: 20 MiB of binaries in about 2 s to 3.1 MB (the default, 6: 12 s to 2.3 MB)
+    with tarfile.open(tmp, "w:xz", preset=1) as tar:
         for name in sorted(names):
             tar.add(cache_dir / name, arcname=name, recursive=False)
     os.replace(tmp, out)
     return len(names)
+
+
+def cuda_cache_files(cache_dir: pathlib.Path) -> list[pathlib.Path]:
+    """The CUDA binaries in a Warp kernel cache, each with its module's ``.meta`` (CPU objects,
+    sources and a module with no CUDA binary or no ``.meta`` left out)."""
+    cache_dir = pathlib.Path(cache_dir)
+    files = []
+    for module_dir in sorted(p for p in cache_dir.glob("wp_*") if p.is_dir()):
+        meta = module_dir / f"{module_dir.name}.meta"
+        binaries = [
+            f
+            for f in sorted(module_dir.iterdir())
+            if f.is_file() and not f.is_symlink() and f.suffix in (".cubin", ".ptx")
+            and _MEMBER.fullmatch(f"{module_dir.name}/{f.name}")
+        ]  # fmt: skip
+        if binaries and meta.is_file():
+            files += [*binaries, meta]
+    return files
 
 
 def unpack(path: pathlib.Path, cache_dir: pathlib.Path) -> set[str]:
@@ -111,3 +142,34 @@ def unpack(path: pathlib.Path, cache_dir: pathlib.Path) -> set[str]:
             f.write(data)
         os.replace(tmp, target)
     return {name.split("/")[0] for name in contents}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="pack the CUDA modules in a Warp kernel cache")
+    sub = parser.add_subparsers(dest="command", required=True)
+    save = sub.add_parser("save", help="write the cache's CUDA binaries and .meta files to OUT (.tar.xz)")
+    save.add_argument("out", type=pathlib.Path)
+    save.add_argument("--cache", type=pathlib.Path, help="the kernel cache (default: this Warp's)")
+    args = parser.parse_args(argv)
+    cache_dir = args.cache
+    if cache_dir is None:
+        import warp as wp
+
+        wp.init()
+        cache_dir = pathlib.Path(wp.config.kernel_cache_dir)
+    if not cache_dir.is_dir():
+        raise InputError(f"--cache {cache_dir}: no such folder")
+    if not args.out.parent.is_dir():
+        raise InputError(f"{args.out}: the folder {args.out.parent} does not exist")
+    files = cuda_cache_files(cache_dir)
+    if not files:
+        raise InputError(f"{cache_dir}: no CUDA module in this kernel cache")
+    count = pack(files, cache_dir, args.out)
+    modules = len({f.parent.name for f in files})
+    print(f"packed {count} files of {modules} CUDA modules from {cache_dir} into {args.out} "
+          f"({args.out.stat().st_size / 1e6:.1f} MB)")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    exit_with_user_errors(main)

@@ -97,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.pack:  # before minutes of steps and compiling, not after
         kernel_pack.check_target(args.pack, args.pack_arch)
     packed = kernel_pack.unpack(args.unpack, cache_dir) if args.unpack else None
+    if packed is not None:  # now, not after the steps: a run cut off by a time limit still says it
+        print(f"unpacked {len(packed)} module directories from {args.unpack} into {cache_dir}", flush=True)
     registry = _modules()
     hows = []
 

@@ -81,8 +81,42 @@ def test_a_pack_holds_real_cuda_binaries_and_a_later_run_finds_them(tmp_path):
         assert (cache / f.parent.name / f.name).read_bytes() == f.read_bytes()
     done = _run("--steps", "1", "--hints", "/dev/null", "--unpack", str(out))
     assert done.returncode == 0, done.stderr
+    assert f"unpacked 1 module directories from {out}" in done.stdout
     line = next(line for line in done.stdout.splitlines() if f"were in {out}" in line)
     assert line.startswith("1 of the ") and "kernels.kinematics" not in line, line
+
+    # `kernel_pack.py save`, as the GPU machine runs it on its cache: the CUDA binaries and their
+    # .meta, not a CPU object, a stray file or a module with no .meta; the pack unpacks the same
+    ident = module.get_module_identifier()
+    (cache / ident / f"{ident}.o").write_bytes(b"cpu object")
+    (cache / ident / "notes.txt").write_text("stray")
+    (cache / "wp_other_abc1234").mkdir()
+    (cache / "wp_other_abc1234" / "wp_other_abc1234.sm90.cubin").write_bytes(b"no meta beside it")
+    saved = tmp_path / "saved.tar.xz"
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "kernel_pack.py"), "save", str(saved), "--cache", str(cache)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert f"packed {len(files)} files of 1 CUDA modules" in done.stdout, done.stdout
+    again = tmp_path / "again"
+    assert kernel_pack.unpack(saved, again) == {ident}
+    assert sorted(p.name for p in (again / ident).iterdir()) == sorted(f.name for f in files)
+    for f in files:
+        assert (again / ident / f.name).read_bytes() == f.read_bytes()
+    for argv, fragment in (
+        (["save", str(tmp_path / "x.tar.xz"), "--cache", str(tmp_path / "no_cache")], "no such folder"),
+        (["save", str(tmp_path / "x.tar.xz"), "--cache", str(tmp_path)], "no CUDA module"),
+        (["save", str(tmp_path / "no_dir" / "x.tar.xz"), "--cache", str(cache)], "does not exist"),
+    ):
+        bad = subprocess.run(
+            [sys.executable, str(ROOT / "benchmarks" / "kernel_pack.py"), *argv],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert bad.returncode == 2 and fragment in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
+    assert not (tmp_path / "x.tar.xz").exists()
 
 
 def test_a_bad_pack_is_refused_whole(tmp_path):
