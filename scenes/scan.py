@@ -24,6 +24,7 @@ __all__ = [
     "MAX_COORDINATE",
     "MAX_EXTENT",
     "UNITS",
+    "UP_AXES",
 ]
 
 #: Larger files are refused before they are read (a phone scan is tens of MB).
@@ -37,6 +38,9 @@ MAX_COORDINATE = 1.0e4
 MAX_EXTENT = 10.0
 #: Length units a scan file may be in, in metres.
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+#: A scan file's up axis: the rotation that turns it to the scene's (z up). y up: +90 degrees
+#: about x, (x, y, z) -> (x, -z, y).
+UP_AXES = {"z": np.eye(3), "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])}
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
@@ -190,14 +194,31 @@ def _closed(vertices: np.ndarray, faces: np.ndarray | None) -> tuple[np.ndarray,
     return vertices, (faces if volume > 0 else faces[:, ::-1].copy()), True
 
 
-def read_scan(path: str | os.PathLike, units: str = "m", translate: np.ndarray | None = None) -> Scan:
+def read_scan(
+    path: str | os.PathLike,
+    units: str = "m",
+    translate: np.ndarray | None = None,
+    scale: float = 1.0,
+    up: str = "z",
+) -> Scan:
     """Read and validate a scan file. Raises SceneError naming the file and the problem.
 
-    units: the file's length unit (``UNITS``: m, cm, mm); translate: (3,) world offset [m] added
-    to every vertex after the conversion (a scan made in its own frame, placed in the scene).
+    units: the file's length unit (``UNITS``: m, cm, mm); scale: a factor after it (a graphics
+    mesh in no unit at all, sized for the scene); up: the file's up axis, ``"z"`` (the scene's)
+    or ``"y"`` (glTF's by its specification, and most graphics tools'), turned to z up by a
+    rotation of +90 degrees about x; translate: (3,) world offset [m] added to every vertex after
+    those (a scan made in its own frame, placed in the scene). The size checks see the result.
     """
     if units not in UNITS:
         raise SceneError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
+    if up not in UP_AXES:
+        raise SceneError(f"up must be one of {', '.join(UP_AXES)}, got {up!r}")
+    try:
+        scale = float(scale)
+    except (TypeError, ValueError):
+        raise SceneError(f"scale must be a number, got {scale!r}") from None
+    if not (np.isfinite(scale) and scale > 0):
+        raise SceneError(f"scale must be a finite number > 0, got {scale!r}")
     path = pathlib.Path(path)
     if not path.exists():
         raise _fail(path, "no such file")
@@ -220,7 +241,8 @@ def read_scan(path: str | os.PathLike, units: str = "m", translate: np.ndarray |
             "a scan may have: decimate it first",
         )
     vertices, faces = _read_usd(path) if suffix in USD_SUFFIXES else _read_trimesh(path)
-    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3) * UNITS[units]
+    vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3) * (UNITS[units] * scale)
+    vertices = vertices @ UP_AXES[up].T  # a rotation: the faces keep their orientation
     if len(vertices) == 0:
         raise _fail(path, "the file holds no vertices")
     if len(vertices) > MAX_SCAN_VERTICES:
@@ -249,7 +271,9 @@ def read_scan(path: str | os.PathLike, units: str = "m", translate: np.ndarray |
     if not extent > 1e-6:
         raise _fail(path, f"the scan spans {extent:.3g} m: too small to fit")
     if extent > MAX_EXTENT:
-        hint = "; is it in millimetres? (riskmppi fit --units mm)" if units == "m" else ""
+        hint = ""
+        if units == "m" and scale == 1.0:
+            hint = "; is it in millimetres? (riskmppi fit --units mm; --scale S sizes a mesh in no unit)"
         raise _fail(
             path, f"the scan spans {extent:.3g} m, more than the {MAX_EXTENT:g} m a scene obstacle may{hint}"
         )

@@ -211,6 +211,15 @@ def test_bad_files_are_refused_with_one_clear_line(tmp_path, capsys):
         assert needle in err and len(err.strip().splitlines()) == 1
     assert main(["fit", str(ok), "--out", str(tmp_path / "out.txt")]) == 2
     assert "--out" in capsys.readouterr().err
+    # the library call refuses what the command line cannot pass
+    for kwargs, needle in (
+        ({"up": "x"}, "up must be one of z, y"),
+        ({"scale": "big"}, "scale must be a number"),
+        ({"scale": 0.0}, "scale must be a finite number > 0"),
+        ({"scale": float("nan")}, "scale must be a finite number > 0"),
+    ):
+        with pytest.raises(scenes.SceneError, match=needle):
+            read_scan(ok, **kwargs)
 
 
 def test_plan_around_a_fitted_obstacle_on_the_cpu(tmp_path, capsys, monkeypatch):

@@ -170,3 +170,19 @@ def test_fit_reads_units_and_places_the_scan(tmp_path, capsys, monkeypatch):
     np.testing.assert_allclose(obstacles[0].local_to_world, obstacles[1].local_to_world, atol=1e-9)
     assert main(["fit", str(metres), "--out", str(out), "--translate", "1,2"]) == 2
     assert "--translate" in capsys.readouterr().err
+
+    # the same scan as a graphics tool writes it: y up and in decimetres (no unit the file says);
+    # --scale 0.1 --up y puts every vertex where the metre file's is, so a wrong turn (or none)
+    # moves the bumps, which an elementwise check sees
+    turn = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # z up -> y up
+    graphics = tmp_path / "yup.obj"
+    scan_meshes.write(graphics, 10.0 * vertices @ turn.T, faces)
+    assert main(["fit", str(graphics), "--out", str(out), "--scale", "0.1", "--up", "y", *common]) == 0
+    capsys.readouterr()
+    ob = scenes.load(out).obstacles[0]
+    np.testing.assert_allclose(ob.mesh[0], vertices + offset, atol=1e-9)
+    assert ob.risk(vertices + offset).min() >= 1.0 - 1e-12
+    for bad in ("0", "-2", "nan", "inf"):
+        assert main(["fit", str(metres), "--out", str(out), "--scale", bad]) == 2
+        err = capsys.readouterr().err
+        assert f"--scale {float(bad)}" in err and "Traceback" not in err, err

@@ -66,10 +66,23 @@ def add_arguments(parser) -> None:
         "--units", default="m", choices=("m", "cm", "mm"), help="length unit of the scan file (default m)"
     )
     parser.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="size factor after --units (a graphics mesh in no unit, sized for the scene; default 1)",
+    )
+    parser.add_argument(
+        "--up",
+        default="z",
+        choices=("z", "y"),
+        help="the scan file's up axis (default z; y: glTF and most graphics tools), turned to z up",
+    )
+    parser.add_argument(
         "--translate",
         default=None,
         metavar="DX,DY,DZ",
-        help="world offset [m] added to the scan (after --units): place a scan made in its own frame",
+        help="world offset [m] added to the scan (after --units, --scale, --up): place a scan made in its own frame",
     )
     parser.add_argument("--json", action="store_true", help="print the fit report as one JSON object")
 
@@ -125,7 +138,9 @@ def run(args) -> int:
                 f"--into {args.into}: it already has an obstacle {clash[0]}; pass another --name"
             )
     translate = None if args.translate is None else _offset(args.translate)
-    scan = read_scan(args.scan, units=args.units, translate=translate)
+    if not (math.isfinite(args.scale) and args.scale > 0):
+        raise InputError(f"--scale {args.scale}: expected a finite number > 0")
+    scan = read_scan(args.scan, units=args.units, translate=translate, scale=args.scale, up=args.up)
     fit = fit_scan(scan, config, name=args.name)
     if scene is None:
         scene = scenes.Scene(
