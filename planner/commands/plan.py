@@ -327,7 +327,9 @@ def _check_goal_in_reach(scene, robot, goal) -> None:
 def _check_goal_certifiable(loop) -> bool | None:
     """Whether some configuration with the end effector in the goal sphere can be certified for
     holding (``ClosedLoop.goal_check``; None with the gate off). When none of the
-    IK solutions tried can, warn on stderr: the run can then only end short of the goal."""
+    IK solutions tried can, warn on stderr. It is a search, not a proof, and a run may still
+    enter the goal sphere while moving (Table V's Newton runs with this warning at tasks 1 and 9:
+    138 of 141 reached by 2026-12-24, docs/experiments.md); what it cannot do is stop there certified."""
     check = loop.goal_check()
     if check is None:
         return None
@@ -339,8 +341,9 @@ def _check_goal_certifiable(loop) -> bool | None:
             f"WARNING: none of the {min(clear, GOAL_CHECK_TRIES)} configurations tried (of {clear} with the end "
             f"effector within {loop.scene.goal_radius:g} m of the goal and clear of the risk contours, {found} IK "
             "solutions) could be certified for holding: the goal "
-            "is likely outside the certified set (obstacles closer than the inflated links fit); the run will "
-            "probably end short of it. Move the goal or the obstacles, or lower the motion noise.",
+            "may lie outside the certified set (obstacles closer than the inflated links fit). A run can still "
+            "pass through the goal sphere, but not stop there under a certificate, and may end short of it: "
+            "then move the goal or the obstacles, or lower the motion noise.",
             file=sys.stderr,
             flush=True,
         )
