@@ -8,6 +8,9 @@
 #     cat /root/stash/scs.whl.part.* > /root/stash/$(cat .devcarry/d/SCSNAME) && rm -f /root/stash/scs.whl.part.* &&
 #     bash .devcarry/d/setup-on-device.sh
 # (setup-on-device.sh installs every wheel in /root/stash). Idempotent; run from the repository root.
+# KERNELS=FILE: a kernel pack (an earlier GPU session's $OUT/kernels-cuda.tar.xz, or warm_kernels.py
+# --pack's) goes to e as kernels-sm90.tar.xz, where device_first_call.sh finds it in /root/stash
+# (e has the most room: the tree plus d is within 7 MiB of the limit)
 set -euo pipefail
 c=.devcarry
 [ -d $c/a ] && [ -d $c/d ] || { echo "no $c/a-d: run ../shared/device/prepare.sh first" >&2; exit 1; }
@@ -22,8 +25,17 @@ for f in $c/d/scs-*.whl; do
   mv $c/e/scs.whl.part.ab $c/d/
   rm "$f"
 done
+if [ -n "${KERNELS:-}" ]; then
+  [ -f "$KERNELS" ] || { echo "KERNELS=$KERNELS: no such file" >&2; exit 1; }
+  tmp=$c/e/.kernels-sm90.tar.xz.tmp
+  cp "$KERNELS" "$tmp"
+  rm -f $c/*/kernels-sm90.tar.xz
+  mv "$tmp" $c/e/kernels-sm90.tar.xz
+fi
 tree=$(git ls-files -z | du -c --files0-from=- -k | tail -1 | cut -f1)
 for p in a b c d e; do
   size=$(du -sk $c/$p | cut -f1)
-  echo "$c/$p: $((size / 1024)) MiB; with the tree: $(((size + tree) / 1024)) MiB of 64"
+  over=""
+  [ $((size + tree)) -gt $((64 * 1024)) ] && over=" (too much for one call)"
+  echo "$c/$p: $((size / 1024)) MiB; with the tree: $(((size + tree) / 1024)) MiB of 64$over"
 done

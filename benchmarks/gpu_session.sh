@@ -271,7 +271,7 @@ print(len(ids))'
     tar czf "$out/$spec.tar.gz" -C "$results" .
   done
   # once per machine, after its first shards: every CUDA module this machine compiled (the warm-up's
-  # and the shards'), for the next fresh machine's KERNELS (carry it as .devcarry/d/kernels-sm90.tar.xz)
+  # and the shards'), for the next fresh machine's KERNELS (`KERNELS=FILE bash benchmarks/devcarry_repack.sh`)
   if [ ! -f /tmp/kernels-saved ] && [ "${SAVE_KERNELS:-1}" = 1 ]; then
     $py benchmarks/kernel_pack.py save "$out/kernels-cuda.tar.xz" && touch /tmp/kernels-saved
   fi
