@@ -856,6 +856,38 @@ def test_wall_estimate_takes_the_closest_records_of_this_machine():
     assert cpu(run) == 5000.0
 
 
+def test_shards_agree_when_handed_their_own_file_twice(serial_results, tmp_path, capsys):
+    """gpu_session.sh passes every shard file as --skip, the shard's own (its --results) too. Read
+    twice, a shard's own records weighed double in its wall estimates, so shards ordered the
+    pending runs differently and dealt some to two shards (4 of 84 H200 runs ran twice,
+    2026-12-24). Each file is read once: the shards see the same records and split them
+    disjointly. Here the other-id records only set the estimates (medians per task and weights)."""
+    spec, results, _ = serial_results
+    records = read_results(results)
+    done = tmp_path / "done.jsonl"
+    for r in records[:2]:
+        append_result(done, r)
+    p1, p2 = records[2], records[3]
+    own = [tmp_path / "part-0.jsonl", tmp_path / "part-1.jsonl"]
+    append_result(own[0], {**p2, "id": "x0", "run_wall_s": 1000.0})
+    append_result(own[1], {**p2, "id": "x1", "run_wall_s": 1.0})
+    append_result(own[1], {**p1, "id": "x2", "run_wall_s": 500.0})
+    # the shards run at once: each reads the others' files as they were before any started (a
+    # copy taken now) and its own as its --results and a --skip, as gpu_session.sh passes them
+    before = []
+    for path in own:
+        before.append(tmp_path / f"before-{path.name}")
+        before[-1].write_text(path.read_text())
+    argv = ["experiment", str(spec), "--serial", "--threads", "1", "--deadline", "3000", "--skip", str(done)]
+    taken = []
+    for i in range(2):
+        skips = [arg for k in range(2) for arg in ("--skip", str(own[k] if k == i else before[k]))]
+        assert main([*argv, *skips, "--results", str(own[i]), "--shard-pending", f"{i}/2"]) == 0
+        capsys.readouterr()
+        taken.append([r["id"] for r in read_results(own[i]) if not r["id"].startswith("x")])
+    assert sorted(taken[0] + taken[1]) == sorted([p1["id"], p2["id"]]), taken
+
+
 def test_shard_pending_splits_what_is_left_evenly(serial_results, tmp_path, capsys):
     """``--shard-pending I/N``: N processes that see the same finished runs each take 1/N of the
     runs still pending (not of the grid), disjoint, together all of them."""

@@ -362,9 +362,16 @@ def _experiment(args) -> int:
     if args.shard:
         grid = grid[args.shard[0] :: args.shard[1]]
     records = read_results(results)
+    # each file once: a shard handed its own --results as a --skip too (gpu_session.sh passes
+    # every shard's) weighed its records double in --deadline's estimates, ordered the pending
+    # runs unlike the other shards and dealt some runs to two of them
+    read = {pathlib.Path(results).resolve()}
     for path in args.skip:
         if not pathlib.Path(path).is_file():
             raise InputError(f"--skip {path}: no such results file")
+        if pathlib.Path(path).resolve() in read:
+            continue
+        read.add(pathlib.Path(path).resolve())
         records += read_results(path)
     if args.replay:
         return _replay(args, grid, records)
