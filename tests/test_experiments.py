@@ -888,6 +888,36 @@ def test_shards_agree_when_handed_their_own_file_twice(serial_results, tmp_path,
     assert sorted(taken[0] + taken[1]) == sorted([p1["id"], p2["id"]]), taken
 
 
+def test_shards_deal_alike_while_a_peer_writes_its_reused_copies(serial_results, tmp_path, capsys):
+    """A shard appends its reused copies (--reuse) to its file as it starts; a peer starting a
+    moment later reads them. Were they finished runs to it, its pending list would be shorter
+    and its deal shifted: two shards would take one run and none another. The split ignores
+    reused copies (every shard derives them from the same sources); a copy already held is not
+    appended again on a later call."""
+    spec, results, _ = serial_results
+    records = read_results(results)
+    done, other = tmp_path / "done.jsonl", tmp_path / "other.jsonl"
+    append_result(done, records[0])
+    append_result(other, records[1])  # the same run, recorded elsewhere: shard 0's part reuses it
+    own = [tmp_path / "part-0.jsonl", tmp_path / "part-1.jsonl"]
+    argv = ["experiment", str(spec), "--serial", "--threads", "1", "--reuse", str(other), "--skip", str(done)]
+    assert main([*argv, "--results", str(own[0]), "--shard-pending", "0/2"]) == 0
+    # shard 1 started while shard 0 held only its copy (its run not finished yet)
+    early = tmp_path / "part-0-early.jsonl"
+    early.write_text(
+        "".join(line + "\n" for line in own[0].read_text().splitlines() if '"reused_from"' in line)
+    )
+    assert early.read_text()
+    assert main([*argv, "--skip", str(early), "--results", str(own[1]), "--shard-pending", "1/2"]) == 0
+    ran = [[r["id"] for r in read_results(path) if "reused_from" not in r] for path in own]
+    assert sorted(ran[0] + ran[1]) == sorted(r["id"] for r in records[2:]), ran
+    # a later call of shard 0: nothing left, and its copy is not written twice
+    assert main([*argv, "--skip", str(own[1]), "--results", str(own[0]), "--shard-pending", "0/2"]) == 0
+    copies = [r["id"] for r in read_results(own[0]) if "reused_from" in r]
+    assert copies == [records[1]["id"]]
+    capsys.readouterr()
+
+
 def test_shard_pending_splits_what_is_left_evenly(serial_results, tmp_path, capsys):
     """``--shard-pending I/N``: N processes that see the same finished runs each take 1/N of the
     runs still pending (not of the grid), disjoint, together all of them."""

@@ -317,6 +317,7 @@ def _experiment(args) -> int:
         pending_runs,
         read_results,
         reused_records,
+        same_task,
     )
 
     started = time.monotonic()  # --deadline counts from here
@@ -377,14 +378,18 @@ def _experiment(args) -> int:
         return _replay(args, grid, records)
     # a record of the same id but another task (a task list drawn before the starts' hold check)
     # is not a finished run: it is rerun
-    pending = pending_runs(grid, records)
+    # the split ignores reused copies: a peer shard writes its own as it starts, and one that
+    # read them would deal the rest otherwise (two shards taking one run); every shard derives
+    # them from the same sources below, and a copy already held is not written again
+    held_copies = [r for r in records if "reused_from" in r]
+    pending = pending_runs(grid, [r for r in records if "reused_from" not in r])
     estimate = None
     if args.deadline is not None:
         from planner.experiments.spec import WallEstimate, environment, machine_kind
 
         estimate = WallEstimate(records, machine_kind(environment(device)))
         pending = estimate.longest_first(pending)
-    already = len(grid) - len(pending)
+    already = len(grid) - len(pending_runs(pending, held_copies))  # held copies are runs done
     if args.shard_pending:
         pending = pending[args.shard_pending[0] :: args.shard_pending[1]]
     for path in args.reuse:
@@ -392,12 +397,14 @@ def _experiment(args) -> int:
             raise InputError(f"--reuse {path}: no such results file")
     sources = [*args.reuse, *(_shown(p) for p in spec.reuse_paths())]
     copies = reused_records(pending, {str(path): read_results(path) for path in sources}, spec)
+    held = {r["id"]: r for r in held_copies}
+    fresh = [c for c in copies if c["id"] not in held or not same_task(held[c["id"]], c)]
     if not args.dry_run:
-        for record in copies:
+        for record in fresh:
             append_result(results, record)
-    records += copies
-    pending = pending_runs(pending, copies)
-    reused = len(copies)
+    records += fresh
+    pending = pending_runs(pending_runs(pending, copies), held_copies)
+    reused = len(fresh)
     finished = {r["id"] for r in records}
     stale = sum(r["id"] in finished for r in pending)
     if args.limit:
