@@ -273,7 +273,9 @@ print(len(ids))'
   # once per machine, after its first shards: every CUDA module this machine compiled (the warm-up's
   # and the shards'), for the next fresh machine's KERNELS (`KERNELS=FILE bash benchmarks/devcarry_repack.sh`)
   if [ ! -f /tmp/kernels-saved ] && [ "${SAVE_KERNELS:-1}" = 1 ]; then
-    $py benchmarks/kernel_pack.py save "$out/kernels-cuda.tar.xz" && touch /tmp/kernels-saved
+    # no GPU needed to read the cache (and the MPS daemon is gone, its pipe still exported)
+    CUDA_VISIBLE_DEVICES="" timeout 60 $py benchmarks/kernel_pack.py save "$out/kernels-cuda.tar.xz" 2>&1 |
+      grep -v -e '^Warp ' -e '^   ' && touch /tmp/kernels-saved
   fi
   ;;
 units)
