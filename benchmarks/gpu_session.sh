@@ -240,19 +240,25 @@ print(len(ids))'
     # FRESH=1 TABLE_ARGS="--dynamics rmdesko" RESULTS=/tmp/table2-rerun; keep those shards apart)
     [ -f "experiments/results/$spec.jsonl" ] && [ "${FRESH:-0}" != 1 ] && skip=(--skip "experiments/results/$spec.jsonl")
     # every shard file an earlier call on this warm machine left, not only shard I's own: with
-    # another JOBS the grid splits differently (14 then 17 shards reran 26 finished runs)
-    for f in "$results/$spec"-*.jsonl; do [ -f "$f" ] && skip+=(--skip "$f"); done
+    # another JOBS the grid splits differently (14 then 17 shards reran 26 finished runs). The
+    # shards read copies taken now and write files of this call's own: a shard that read a peer's
+    # live file once the peer had written to it (its reused copies, a short run) would see other
+    # runs pending and deal them otherwise, and two shards would take one run (4 of 84, H200)
+    snap=/tmp/$spec-done-$$
+    stamp=$(date +%H%M%S)
+    mkdir -p "$snap"
+    for f in "$results/$spec"-*.jsonl; do [ -f "$f" ] && cp "$f" "$snap/" && skip+=(--skip "$snap/${f##*/}"); done
     # --deadline: a shard starts a run only where the run is likely to end before the limit (the
     # median wall of recorded runs like it on this card); a run cut off by the limit is lost whole,
     # and such runs took 42 % of the shards' time in a 535 s H200 call (49 runs finished, 5,279 s
     # of their walls against 17 x 535 s). --shard-pending: the shards split the runs still pending
     # (longest expected first, dealt round), not the grid, so none runs dry while others hold
-    # long runs; they all read the same files (listed here, before any starts)
+    # long runs; they all read the same copies (above)
     echo "$spec: $jobs shards, ${args:-no extra arguments}, results in $results"
     for ((i = 0; i < jobs; i++)); do
       # shellcheck disable=SC2086  # ARGS are words
       OMP_NUM_THREADS=1 timeout "$limit" $py -m planner.cli experiment "experiments/specs/$spec.toml" \
-        --device "${DEVICE:-cuda}" --serial --threads 1 --shard-pending "$i/$jobs" --results "$results/$spec-$i.jsonl" "${skip[@]}" \
+        --device "${DEVICE:-cuda}" --serial --threads 1 --shard-pending "$i/$jobs" --results "$results/$spec-$i-$stamp.jsonl" "${skip[@]}" \
         --deadline "$((limit - 5))" \
         $args >"$results/$spec-$i.log" 2>&1 &
       shards+=($!)
