@@ -217,6 +217,7 @@ table2)
   fi
   shards=()
   specs=()
+  snaps=()
   # the distinct run ids in JSON lines on stdin (a line cut off by the time limit is not a run)
   unique_ids='import json, sys
 ids = set()
@@ -244,7 +245,8 @@ print(len(ids))'
     # shards read copies taken now and write files of this call's own: a shard that read a peer's
     # live file once the peer had written to it (its reused copies, a short run) would see other
     # runs pending and deal them otherwise, and two shards would take one run (4 of 84, H200)
-    snap=/tmp/$spec-done-$$
+    snap=${TMPDIR:-/tmp}/$spec-done-$$
+    snaps+=("$snap")
     stamp=$(date +%H%M%S)
     mkdir -p "$snap"
     for f in "$results/$spec"-*.jsonl; do [ -f "$f" ] && cp "$f" "$snap/" && skip+=(--skip "$snap/${f##*/}"); done
@@ -265,6 +267,7 @@ print(len(ids))'
     done
   done
   wait "${shards[@]}"
+  rm -rf "${snaps[@]}"
   kill "$watcher" 2>/dev/null
   if [ "$mps" = 1 ]; then echo quit | nvidia-cuda-mps-control && echo "MPS daemon stopped"; fi
   echo "GPU memory, most used [MiB]: $(sort -t, -k1 -n "$out/gpu-memory.log" | tail -1)"
