@@ -249,7 +249,13 @@ print(len(ids))'
     snaps+=("$snap")
     stamp=$(date +%H%M%S)
     mkdir -p "$snap"
-    for f in "$results/$spec"-*.jsonl; do [ -f "$f" ] && cp "$f" "$snap/" && skip+=(--skip "$snap/${f##*/}"); done
+    for f in "$results/$spec"-*.jsonl; do
+      [ -f "$f" ] || continue
+      cp "$f" "$snap/" && skip+=(--skip "$snap/${f##*/}")
+      # the runs a call's limit cut off (SIGTERM from timeout; riskmppi experiment notes them):
+      # --deadline holds them back where they cannot end in the time left among as many shards
+      if [ -f "$f.attempts" ]; then cp "$f.attempts" "$snap/"; fi
+    done
     # --deadline: a shard starts a run only where the run is likely to end before the limit (the
     # median wall of recorded runs like it on this card); a run cut off by the limit is lost whole,
     # and such runs took 42 % of the shards' time in a 535 s H200 call (49 runs finished, 5,279 s

@@ -19,8 +19,10 @@ from planner.experiments.report import summarise, write_report
 from planner.experiments.spec import (
     TIMING_FIELDS,
     append_result,
+    attempts_path,
     expand_runs,
     load_spec,
+    read_attempts,
     read_results,
 )
 
@@ -826,6 +828,46 @@ def test_deadline_starts_only_the_runs_likely_to_end_in_time(serial_results, tmp
         assert "--deadline: serial runs only" in capsys.readouterr().err and not ray_results.exists()
 
 
+def test_a_run_cut_off_by_a_time_limit_is_noted_and_then_held_back(tmp_path):
+    """SIGTERM (``timeout``'s signal at a device call's limit) during a run: the run in flight is
+    written beside the results file (``.attempts``: id, seconds it had run, shards, machine) and
+    the process exits 143. A later ``--deadline`` call among as many shards or more holds a run
+    back where its cut-off time does not fit the time left; among fewer shards it runs it."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    spec = _spec(tmp_path, TINY.replace("runs = 1", "runs = 3").replace("max_steps = 40", "max_steps = 60"))
+    results = tmp_path / "cut.jsonl"
+    argv = [sys.executable, "-m", "planner.cli", "experiment", str(spec), "--serial", "--threads", "1",
+            "--results", str(results), "--shard-pending", "0/1"]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    t0 = time.monotonic()
+    while not (results.exists() and results.read_text().strip()) and time.monotonic() - t0 < 240:
+        time.sleep(0.2)  # a run has finished: the next is in flight
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 143, out
+    cut = read_attempts(results)
+    assert len(cut) == 1, out
+    (entry,) = cut
+    finished = {r["id"] for r in read_results(results)}
+    assert entry["id"] not in finished and entry["shards"] == 1 and entry["machine"] == "CPU"
+    assert 0 < entry["after_s"] < time.monotonic() - t0 and f"run {entry['id']}: noted in" in out
+
+    # say that run was cut off after over an hour among 3 shards: a 3-shard call of 300 s holds
+    # it back, a 1-shard call runs it (fewer processes: it may run faster)
+    attempts_path(results).write_text(json.dumps({**entry, "after_s": 5000.0, "shards": 3}) + "\nnot json\n")
+    base = ["experiment", str(spec), "--serial", "--threads", "1", "--skip", str(results)]
+    base += ["--deadline", "300"]
+    held, alone = tmp_path / "held.jsonl", tmp_path / "alone.jsonl"
+    assert main([*base, "--results", str(held), "--shard-pending", "0/3"]) == 0
+    assert entry["id"] not in {r["id"] for r in read_results(held)}  # dealt first, held back
+    assert main([*base, "--results", str(alone), "--shard-pending", "0/1"]) == 0
+    assert entry["id"] in {r["id"] for r in read_results(alone)}
+
+
 def test_wall_estimate_takes_the_closest_records_of_this_machine():
     from planner.experiments.spec import WallEstimate
 
@@ -854,6 +896,18 @@ def test_wall_estimate_takes_the_closest_records_of_this_machine():
     assert WallEstimate([rec(0, 50.0)], "CPU")(run) is None
     cpu = WallEstimate([rec(0, 50.0), rec(0, 5000.0, card="AMD EPYC", device="cpu")], "CPU")
     assert cpu(run) == 5000.0
+    # runs a time limit cut off: at least the time they had run, where as many processes or more
+    # share the machine now; the longest cut of a run counts, other machines' are left out
+    cut = [{"id": "r", "after_s": 600.0, "shards": 17, "machine": "NVIDIA H200"},
+           {"id": "r", "after_s": 400.0, "shards": 5, "machine": "NVIDIA H200"},
+           {"id": "r", "after_s": 9000.0, "shards": 1, "machine": "NVIDIA H100 80GB HBM3"},
+           {"id": "q", "after_s": 5.0, "shards": 1, "machine": "NVIDIA H200"}]  # fmt: skip
+    records = [rec(0, 10.0), rec(0, 30.0), rec(0, 20.0)]
+    assert WallEstimate(records, "NVIDIA H200", cut, shards=17)({**run, "id": "r"}) == 600.0
+    assert WallEstimate(records, "NVIDIA H200", cut, shards=8)({**run, "id": "r"}) == 400.0
+    assert WallEstimate(records, "NVIDIA H200", cut, shards=4)({**run, "id": "r"}) == 20.0  # the median
+    assert WallEstimate(records, "NVIDIA H200", cut, shards=17)({**run, "id": "q"}) == 20.0  # cut short early
+    assert WallEstimate([], "NVIDIA H200", cut, shards=17)({**run, "id": "q"}) == 5.0
 
 
 def test_shards_agree_when_handed_their_own_file_twice(serial_results, tmp_path, capsys):

@@ -1,5 +1,6 @@
 """benchmarks/gpu_session.sh's table2 part, run on the CPU over experiments/specs/smoke.toml: the
-shards of two calls on one machine resume each other's work and run every run once."""
+shards of three calls on one machine resume each other's work, hold back a run an earlier call's
+limit cut off until fewer shards share the machine, and run every run once."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from conftest import ROOT
 
 
 @pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
-def test_two_calls_of_sharded_runs_finish_the_grid_with_no_run_twice(tmp_path):
+def test_sharded_calls_finish_the_grid_once_and_hold_back_a_cut_off_run(tmp_path):
     results, out = tmp_path / "results", tmp_path / "out"
     env = {
         **os.environ,
@@ -29,10 +30,11 @@ def test_two_calls_of_sharded_runs_finish_the_grid_with_no_run_twice(tmp_path):
         "TMPDIR": str(tmp_path),
     }
 
-    def call(grid_args: str) -> str:
+    def call(grid_args: str, jobs: int = 2) -> str:
         done = subprocess.run(
             ["bash", "benchmarks/gpu_session.sh", "table2"],
-            cwd=ROOT, env={**env, "GRIDS": f"smoke:2:{grid_args}"}, capture_output=True, text=True, timeout=600,
+            cwd=ROOT, env={**env, "GRIDS": f"smoke:{jobs}:{grid_args}"}, capture_output=True, text=True,
+            timeout=600,
         )  # fmt: skip
         assert done.returncode == 0, done.stdout + done.stderr
         return done.stdout
@@ -46,8 +48,23 @@ def test_two_calls_of_sharded_runs_finish_the_grid_with_no_run_twice(tmp_path):
 
     call("--limit 1")  # a call cut short: one run per shard
     assert len(ids()) == 2 and len(set(ids())) == 2
+    # one pending run was cut off by an earlier call's limit after an hour among 2 shards (the
+    # note `riskmppi experiment` leaves on SIGTERM, beside a shard's file): held back in a
+    # 2-shard call, run in a 1-shard one
+    import scenes
+    from planner.experiments.spec import attempts_path, expand_runs, load_spec, make_tasks
+
+    spec = load_spec(ROOT / "experiments" / "specs" / "smoke.toml")
+    grid = [r["id"] for r in expand_runs(spec, make_tasks(spec, scenes.load(spec.scene_path), "cpu"), "cpu")]
+    long_run = next(i for i in grid if i not in ids())
+    first_file = sorted(results.glob("smoke-*.jsonl"))[0]
+    entry = {"id": long_run, "after_s": 3600.0, "shards": 2, "machine": "CPU"}
+    attempts_path(first_file).write_text(json.dumps(entry) + "\n")
     second = call("")  # the next call on the warm machine: the rest, split between the shards
-    assert len(ids()) == 8 and len(set(ids())) == 8, ids()  # the whole grid, no run twice
-    assert "8 smoke runs" in second and (out / "smoke.tar.gz").is_file()
+    assert len(ids()) == 7 and len(set(ids())) == 7 and long_run not in ids()
+    assert "left for a later call" in second
     assert len(list(results.glob("smoke-*.jsonl"))) == 4  # a file per shard and call
+    call("", jobs=1)
+    assert len(ids()) == 8 and len(set(ids())) == 8, ids()  # the whole grid, no run twice
+    assert sorted(ids()) == sorted(grid) and (out / "smoke.tar.gz").is_file()
     assert not list(tmp_path.glob("smoke-done-*"))  # the copies the shards read are gone

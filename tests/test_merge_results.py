@@ -117,3 +117,22 @@ def test_command(tmp_path, capsys):
     assert len(read_results(into)) == 5
     assert main(["experiment", "merge", str(into)]) == 2
     assert "expected the results file to append to" in capsys.readouterr().err
+
+
+def test_the_shards_cut_off_runs_go_beside_the_merged_file_once(tmp_path, capsys):
+    from planner.experiments.spec import attempts_path, read_attempts
+
+    into = _write(tmp_path / "into.jsonl", RECORDS[:2])
+    shards = [_write(tmp_path / f"s{i}.jsonl", RECORDS[2 + i : 3 + i]) for i in range(2)]
+    cut = [
+        {"id": RECORDS[5 + i]["id"], "after_s": 500.0 + i, "shards": 17, "machine": "NVIDIA H200"}
+        for i in range(2)
+    ]
+    attempts_path(shards[0]).write_text(json.dumps(cut[0]) + "\n" + json.dumps(cut[1]) + "\n")
+    attempts_path(shards[1]).write_text(json.dumps(cut[1]) + "\n{cut short\n")  # one also in s0
+    assert main(["experiment", "merge", str(into), *map(str, shards)]) == 0
+    assert (
+        "2 records appended" in (out := capsys.readouterr().out) and "2 cut-off runs noted beside it" in out
+    )
+    assert read_attempts(into) == cut
+    assert merge_results(into, shards)["attempts"] == 0 and read_attempts(into) == cut  # merged once

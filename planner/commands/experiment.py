@@ -36,6 +36,7 @@ Exit status: 0 when every run finished, 1 if some run raised (the others are kep
 
 from __future__ import annotations
 
+import os
 import pathlib
 import sys
 import time
@@ -211,7 +212,8 @@ def _merge(args) -> int:
     agreed = summary["duplicates"] - len(summary["disagreements"])
     drift = f", numbers within {summary['drift']:.1e} relative" if summary["drift"] else ""
     print(f"{summary['added']} records appended to {into}; {summary['duplicates']} duplicates dropped "
-          f"({agreed} with the same outcome{drift}; {len(summary['disagreements'])} disagreeing)")  # fmt: skip
+          f"({agreed} with the same outcome{drift}; {len(summary['disagreements'])} disagreeing)"
+          + (f"; {summary['attempts']} cut-off runs noted beside it" if summary["attempts"] else ""))  # fmt: skip
     return 0
 
 
@@ -305,6 +307,38 @@ def _shown(path: pathlib.Path) -> str:
         return str(path)
 
 
+def _record_cut_off_runs(results, device: str, shards: int):
+    """An ``on_start`` for ``run_serial`` that remembers the run in flight, and a SIGTERM handler
+    (``timeout``'s signal: a device call's limit) that writes it, with how long it had run, beside
+    ``results`` (``attempts_path``) before the process exits 143. A later ``--deadline`` then
+    holds such a run back where it cannot end in the time left (``WallEstimate``)."""
+    import signal
+    from datetime import UTC, datetime
+
+    from planner.experiments.spec import append_result, attempts_path, environment, machine_kind
+
+    env = environment(device)
+    current: dict = {}
+
+    def on_start(run: dict) -> None:
+        current.update(id=run["id"], t0=time.monotonic())
+
+    def on_term(signum, frame) -> None:
+        if current:
+            append_result(attempts_path(results), {
+                "id": current["id"], "after_s": round(time.monotonic() - current["t0"], 1), "shards": shards,
+                "machine": machine_kind(env), "commit": env.get("commit"),
+                "utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            })  # fmt: skip
+            print(f"cut off (signal {signum}) after {time.monotonic() - current['t0']:.0f} s of run "
+                  f"{current['id']}: noted in {attempts_path(results)}", flush=True)  # fmt: skip
+        sys.stdout.flush()
+        os._exit(128 + signum)
+
+    signal.signal(signal.SIGTERM, on_term)
+    return on_start
+
+
 def _experiment(args) -> int:
     import scenes
     from planner.experiments.pool import Progress, ray_available, run_ray, run_serial
@@ -315,6 +349,7 @@ def _experiment(args) -> int:
         load_spec,
         make_tasks,
         pending_runs,
+        read_attempts,
         read_results,
         reused_records,
         same_task,
@@ -363,6 +398,7 @@ def _experiment(args) -> int:
     if args.shard:
         grid = grid[args.shard[0] :: args.shard[1]]
     records = read_results(results)
+    attempts = read_attempts(results)  # the runs a time limit cut off (beside each file)
     # each file once: a shard handed its own --results as a --skip too (gpu_session.sh passes
     # every shard's) weighed its records double in --deadline's estimates, ordered the pending
     # runs unlike the other shards and dealt some runs to two of them
@@ -374,6 +410,7 @@ def _experiment(args) -> int:
             continue
         read.add(pathlib.Path(path).resolve())
         records += read_results(path)
+        attempts += read_attempts(path)
     if args.replay:
         return _replay(args, grid, records)
     # a record of the same id but another task (a task list drawn before the starts' hold check)
@@ -387,7 +424,8 @@ def _experiment(args) -> int:
     if args.deadline is not None:
         from planner.experiments.spec import WallEstimate, environment, machine_kind
 
-        estimate = WallEstimate(records, machine_kind(environment(device)))
+        shards = args.shard_pending[1] if args.shard_pending else 1
+        estimate = WallEstimate(records, machine_kind(environment(device)), attempts, shards)
         pending = estimate.longest_first(pending)
     already = len(grid) - len(pending_runs(pending, held_copies))  # held copies are runs done
     if args.shard_pending:
@@ -451,7 +489,10 @@ def _experiment(args) -> int:
               f"{info.get('cpus_per_worker', 0)} CPU each)")  # fmt: skip
     else:
         deadline = None if args.deadline is None else started + args.deadline
-        deferred = run_serial(pending, on_result, threads=args.threads, deadline=deadline, estimate=estimate)
+        on_start = _record_cut_off_runs(results, device, args.shard_pending[1] if args.shard_pending else 1)
+        deferred = run_serial(
+            pending, on_result, threads=args.threads, deadline=deadline, estimate=estimate, on_start=on_start
+        )
     print(
         f"{progress.done - len(errors)} runs appended to {results}; {progress.successes} reached the goal"
         + (f"; {len(errors)} runs raised (not recorded: a rerun retries them)" if errors else "")

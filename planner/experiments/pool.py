@@ -84,12 +84,14 @@ def run_serial(
     threads: int | None = None,
     deadline: float | None = None,
     estimate: Callable[[dict], float | None] | None = None,
+    on_start: Callable[[dict], None] | None = None,
 ) -> list[dict]:
     """Every run in this process, in order; ``on_result(record)`` after each. With ``deadline`` (a
     ``time.monotonic()`` value): a run is started only where its ``estimate(run)`` [s] (None:
     unknown, started) fits in the time left, and none once the time is up; the runs left out
     are returned, for a later call (a run cut off by a time limit is lost whole: its steps so far
-    are not kept; ``riskmppi experiment --deadline`` hands the runs over longest first)."""
+    are not kept; ``riskmppi experiment --deadline`` hands the runs over longest first).
+    ``on_start(run)`` before each run that is started."""
     cache: dict = {}
     deferred: list[dict] = []
     for run in runs:
@@ -99,6 +101,8 @@ def run_serial(
             if left <= 0 or (guess is not None and guess > left):
                 deferred.append(run)
                 continue
+        if on_start is not None:
+            on_start(run)
         on_result(_safe_execute(run, cache, threads))
     return deferred
 

@@ -494,6 +494,40 @@ def read_results(path: str | os.PathLike) -> list[dict]:
     return records
 
 
+#: beside a results file, the runs a time limit cut off (``riskmppi experiment`` on SIGTERM): one
+#: JSON line each, ``{"id", "after_s", "shards", "machine", "commit", "utc"}``
+ATTEMPTS_SUFFIX = ".attempts"
+
+
+def attempts_path(results: str | os.PathLike) -> pathlib.Path:
+    """Where the cut-off runs of the results file ``results`` are written (``ATTEMPTS_SUFFIX``)."""
+    return pathlib.Path(f"{results}{ATTEMPTS_SUFFIX}")
+
+
+def read_attempts(results: str | os.PathLike) -> list[dict]:
+    """The cut-off runs beside ``results`` ([] without the file). A line that is not such an entry
+    (cut short, edited) is skipped: the entries only delay runs, they never mark one done."""
+    path = attempts_path(results)
+    if not path.is_file():
+        return []
+    entries = []
+    for line in path.read_text().splitlines():
+        try:
+            entry = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if not isinstance(entry, dict):
+            continue
+        after, shards = entry.get("after_s"), entry.get("shards")
+        if (
+            isinstance(entry.get("id"), str)
+            and isinstance(after, int | float) and not isinstance(after, bool) and math.isfinite(after) and after > 0
+            and isinstance(shards, int) and not isinstance(shards, bool) and shards >= 1
+        ):  # fmt: skip
+            entries.append(entry)
+    return entries
+
+
 def append_result(path: str | os.PathLike, record: dict) -> None:
     """Append one record as a JSON line and flush it to disk (the file survives a crash)."""
     path = pathlib.Path(path)
@@ -561,14 +595,24 @@ class WallEstimate:
     dynamics, task set and task; where this card has none, the same from other cards' records (a
     GPU's estimate never comes from CPU records, nor a CPU's from a GPU's); None where there are
     none. ``add`` takes a new record in (a reused copy or an error is left out). For
-    ``--deadline``."""
+    ``--deadline``.
 
-    def __init__(self, records: Iterable[dict], machine: str):
+    ``attempts`` (``read_attempts``): runs a time limit cut off. A run cut off after T s on this
+    kind of machine among ``shards`` processes or fewer needs more than T among ``shards``: its
+    estimate is at least T (the median of its like says nothing of it: 5 of 17 H200 shards spent
+    a whole call on such runs, 2026-12-24). Cut off among more processes than now, it may run
+    faster now, so it is not raised: a call of fewer shards is how such runs finish."""
+
+    def __init__(self, records: Iterable[dict], machine: str, attempts: Iterable[dict] = (), shards: int = 1):
         self.machine = machine
         self._walls: dict[tuple, list[float]] = {}
         self._other: dict[tuple, list[float]] = {}  # other cards' (GPU) records
         for record in records:
             self.add(record)
+        self._cut: dict[str, float] = {}
+        for entry in attempts:
+            if entry.get("machine") == machine and entry["shards"] <= shards:
+                self._cut[entry["id"]] = max(self._cut.get(entry["id"], 0.0), float(entry["after_s"]))
 
     @staticmethod
     def _keys(entry: dict) -> tuple[tuple, ...]:
@@ -591,6 +635,11 @@ class WallEstimate:
             into.setdefault(key, []).append(float(wall))
 
     def __call__(self, run: dict) -> float | None:
+        median = self._median(run)
+        cut = self._cut.get(run.get("id"))
+        return median if cut is None else max(cut, median or 0.0)
+
+    def _median(self, run: dict) -> float | None:
         import statistics
 
         for walls_by_key in (self._walls, self._other):
@@ -640,8 +689,9 @@ def merge_results(
     report shows each machine's latest.
     Every file is read and checked (``read_results``) before anything is written, so bad input
     leaves ``into`` as it was; records cut short by a crash are not runs and are left out.
+    The sources' cut-off runs (``.attempts`` beside them) are appended beside ``into``, each once.
     Returns {"added", "duplicates", "disagreements": [(id, source, [fields])], "drift", "sources":
-    {source: {"records", "added", "duplicates"}}}."""
+    {source: {"records", "added", "duplicates"}}, "attempts"}."""
     into = pathlib.Path(into)
     sources = [pathlib.Path(s) for s in sources]
     if into.exists() and not into.is_file():
@@ -679,6 +729,17 @@ def merge_results(
         summary["duplicates"] += counts["duplicates"]
     for record in new:
         append_result(into, record)
+    # the sources' cut-off runs (``read_attempts``) go beside ``into``, each once: a later
+    # --deadline call holds such a run back where it cannot end in its time
+    seen = {json.dumps(e, sort_keys=True) for e in read_attempts(into)}
+    summary["attempts"] = 0
+    for source in sources:
+        for entry in read_attempts(source):
+            key = json.dumps(entry, sort_keys=True)
+            if key not in seen:
+                seen.add(key)
+                append_result(attempts_path(into), entry)
+                summary["attempts"] += 1
     return summary
 
 
