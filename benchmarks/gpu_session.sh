@@ -192,12 +192,14 @@ table2)
       pack=()
       [ -n "${KERNELS:-}" ] && [ -f "$KERNELS" ] && pack=(--unpack "$KERNELS")
       # -u: what it printed survives the timeout (a buffered log was lost whole, 2026-12-24)
-      if timeout "${WARMUP_LIMIT:-300}" $py -u benchmarks/warm_kernels.py "$scene" --dynamics "${dyn:-rmdesko}" \
+      # 400 s: a fresh H200 took 289 s once and was cut off at 300 s the next time (2026-12-24),
+      # after which the plain plan below spent 51 s more on what was by then compiled
+      if timeout "${WARMUP_LIMIT:-400}" $py -u benchmarks/warm_kernels.py "$scene" --dynamics "${dyn:-rmdesko}" \
         --device "${DEVICE:-cuda}" "${hints[@]}" "${pack[@]}" >"$out/warmup-$spec.log" 2>&1; then
         touch "/tmp/warm-$spec"
       else
         echo "warm_kernels.py exit $? after $SECONDS s; a plain plan instead"
-        timeout "${WARMUP_LIMIT:-300}" $py -m planner.cli plan "$scene" --dynamics "${dyn:-rmdesko}" \
+        timeout "${WARMUP_LIMIT:-400}" $py -m planner.cli plan "$scene" --dynamics "${dyn:-rmdesko}" \
           --device "${DEVICE:-cuda}" --steps 3 >>"$out/warmup-$spec.log" 2>&1 && touch "/tmp/warm-$spec"
       fi
       grep -v -e '^Warp ' -e 'Module ' "$out/warmup-$spec.log" | tail -n 3
