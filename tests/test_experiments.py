@@ -862,7 +862,9 @@ def test_a_run_cut_off_by_a_time_limit_is_noted_and_then_held_back(tmp_path):
     base = ["experiment", str(spec), "--serial", "--threads", "1", "--skip", str(results)]
     base += ["--deadline", "300"]
     held, alone = tmp_path / "held.jsonl", tmp_path / "alone.jsonl"
+    handler = signal.getsignal(signal.SIGTERM)
     assert main([*base, "--results", str(held), "--shard-pending", "0/3"]) == 0
+    assert signal.getsignal(signal.SIGTERM) == handler  # put back after the runs
     assert entry["id"] not in {r["id"] for r in read_results(held)}  # dealt first, held back
     assert main([*base, "--results", str(alone), "--shard-pending", "0/1"]) == 0
     assert entry["id"] in {r["id"] for r in read_results(alone)}

@@ -36,6 +36,7 @@ Exit status: 0 when every run finished, 1 if some run raised (the others are kep
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pathlib
 import sys
@@ -307,11 +308,13 @@ def _shown(path: pathlib.Path) -> str:
         return str(path)
 
 
+@contextlib.contextmanager
 def _record_cut_off_runs(results, device: str, shards: int):
-    """An ``on_start`` for ``run_serial`` that remembers the run in flight, and a SIGTERM handler
-    (``timeout``'s signal: a device call's limit) that writes it, with how long it had run, beside
-    ``results`` (``attempts_path``) before the process exits 143. A later ``--deadline`` then
-    holds such a run back where it cannot end in the time left (``WallEstimate``)."""
+    """Yields an ``on_start`` for ``run_serial`` that remembers the run in flight; meanwhile a
+    SIGTERM handler (``timeout``'s signal: a device call's limit) writes it, with how long it had
+    run, beside ``results`` (``attempts_path``) and exits 143. A later ``--deadline`` then holds
+    such a run back where it cannot end in the time left (``WallEstimate``). The handler before
+    is put back on leaving."""
     import signal
     from datetime import UTC, datetime
 
@@ -335,8 +338,11 @@ def _record_cut_off_runs(results, device: str, shards: int):
         sys.stdout.flush()
         os._exit(128 + signum)
 
-    signal.signal(signal.SIGTERM, on_term)
-    return on_start
+    before = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield on_start
+    finally:
+        signal.signal(signal.SIGTERM, before)
 
 
 def _experiment(args) -> int:
@@ -421,10 +427,10 @@ def _experiment(args) -> int:
     held_copies = [r for r in records if "reused_from" in r]
     pending = pending_runs(grid, [r for r in records if "reused_from" not in r])
     estimate = None
+    shards = args.shard_pending[1] if args.shard_pending else 1  # processes sharing the machine
     if args.deadline is not None:
         from planner.experiments.spec import WallEstimate, environment, machine_kind
 
-        shards = args.shard_pending[1] if args.shard_pending else 1
         estimate = WallEstimate(records, machine_kind(environment(device)), attempts, shards)
         pending = estimate.longest_first(pending)
     already = len(grid) - len(pending_runs(pending, held_copies))  # held copies are runs done
@@ -489,10 +495,9 @@ def _experiment(args) -> int:
               f"{info.get('cpus_per_worker', 0)} CPU each)")  # fmt: skip
     else:
         deadline = None if args.deadline is None else started + args.deadline
-        on_start = _record_cut_off_runs(results, device, args.shard_pending[1] if args.shard_pending else 1)
-        deferred = run_serial(
-            pending, on_result, threads=args.threads, deadline=deadline, estimate=estimate, on_start=on_start
-        )
+        with _record_cut_off_runs(results, device, shards) as on_start:
+            deferred = run_serial(pending, on_result, threads=args.threads, deadline=deadline,
+                                  estimate=estimate, on_start=on_start)  # fmt: skip
     print(
         f"{progress.done - len(errors)} runs appended to {results}; {progress.successes} reached the goal"
         + (f"; {len(errors)} runs raised (not recorded: a rerun retries them)" if errors else "")
