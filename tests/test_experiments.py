@@ -845,7 +845,8 @@ def test_a_run_cut_off_by_a_time_limit_is_noted_and_then_held_back(tmp_path):
     proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     t0 = time.monotonic()
     while not (results.exists() and results.read_text().strip()) and time.monotonic() - t0 < 240:
-        time.sleep(0.2)  # a run has finished: the next is in flight
+        time.sleep(0.2)
+    time.sleep(0.3)  # a run has finished and the next (about 1 s) is in flight
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 143, out

@@ -310,8 +310,8 @@ def _shown(path: pathlib.Path) -> str:
 
 @contextlib.contextmanager
 def _record_cut_off_runs(results, device: str, shards: int):
-    """Yields an ``on_start`` for ``run_serial`` that remembers the run in flight; meanwhile a
-    SIGTERM handler (``timeout``'s signal: a device call's limit) writes it, with how long it had
+    """Yields ``current``, the run in flight (``run_serial``'s ``on_start`` fills it, its
+    ``on_result`` empties it: ``current.clear()``); meanwhile a SIGTERM handler (``timeout``'s signal: a device call's limit) writes it, with how long it had
     run, beside ``results`` (``attempts_path``) and exits 143. A later ``--deadline`` then holds
     such a run back where it cannot end in the time left (``WallEstimate``). The handler before
     is put back on leaving."""
@@ -322,9 +322,6 @@ def _record_cut_off_runs(results, device: str, shards: int):
 
     env = environment(device)
     current: dict = {}
-
-    def on_start(run: dict) -> None:
-        current.update(id=run["id"], t0=time.monotonic())
 
     def on_term(signum, frame) -> None:
         if current:
@@ -340,7 +337,7 @@ def _record_cut_off_runs(results, device: str, shards: int):
 
     before = signal.signal(signal.SIGTERM, on_term)
     try:
-        yield on_start
+        yield current
     finally:
         signal.signal(signal.SIGTERM, before)
 
@@ -495,9 +492,17 @@ def _experiment(args) -> int:
               f"{info.get('cpus_per_worker', 0)} CPU each)")  # fmt: skip
     else:
         deadline = None if args.deadline is None else started + args.deadline
-        with _record_cut_off_runs(results, device, shards) as on_start:
-            deferred = run_serial(pending, on_result, threads=args.threads, deadline=deadline,
-                                  estimate=estimate, on_start=on_start)  # fmt: skip
+        with _record_cut_off_runs(results, device, shards) as current:
+
+            def started_run(run: dict) -> None:
+                current.update(id=run["id"], t0=time.monotonic())
+
+            def finished_run(record: dict) -> None:
+                current.clear()  # recorded (or raised): no longer in flight
+                on_result(record)
+
+            deferred = run_serial(pending, finished_run, threads=args.threads, deadline=deadline,
+                                  estimate=estimate, on_start=started_run)  # fmt: skip
     print(
         f"{progress.done - len(errors)} runs appended to {results}; {progress.successes} reached the goal"
         + (f"; {len(errors)} runs raised (not recorded: a rerun retries them)" if errors else "")
