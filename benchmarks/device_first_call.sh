@@ -42,7 +42,7 @@ export GRIDS
 # --pack .devcarry/d/kernels-sm90.tar.xz`), unpacked before the warm-up in place of compiling them.
 # Better: the kernels-cuda.tar.xz an earlier GPU session's first call returned (gpu_session.sh packs
 # the machine's cache after its first shards), placed by `KERNELS=FILE bash benchmarks/devcarry_repack.sh`
-# (into .devcarry/e, carried by call 4: any part lands in /root/stash): it also
+# (into .devcarry/e, or a part f of its own; it prints the carry calls; any part lands in /root/stash): it also
 # holds the Newton modules that differ on CUDA, which a CPU-built pack cannot (same commit's
 # kernels/ and the same Newton and Warp: a module whose code changed has another hash, compiles)
 [ -f /root/stash/kernels-sm90.tar.xz ] && export KERNELS=/root/stash/kernels-sm90.tar.xz
