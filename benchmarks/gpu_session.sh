@@ -136,11 +136,12 @@ table2)
   # newton"), each grid in /tmp/SPEC and its own $out/SPEC.tar.gz. ARGS are split at spaces (no
   # quotes: --where cost_weights=[5,0.1], not a value with a space in it).
   grids=${GRIDS:-${SPEC:-table2}:${JOBS:-14}:${TABLE_ARGS:-}}
+  specs_dir=${SPECS_DIR:-experiments/specs}  # SPECS_DIR: spec files elsewhere (tests/data: a CPU check)
   IFS=';' read -ra entries <<<"$grids"
   for entry in "${entries[@]}"; do  # refused before anything starts
     spec=${entry%%:*} rest=${entry#*:}
-    if ! [[ "${rest%%:*}" =~ ^[1-9][0-9]*$ ]] || [ ! -f "experiments/specs/$spec.toml" ]; then
-      echo "GRIDS entry '$entry': expected SPEC:JOBS:ARGS with experiments/specs/SPEC.toml and JOBS >= 1" >&2
+    if ! [[ "${rest%%:*}" =~ ^[1-9][0-9]*$ ]] || [ ! -f "$specs_dir/$spec.toml" ]; then
+      echo "GRIDS entry '$entry': expected SPEC:JOBS:ARGS with $specs_dir/SPEC.toml and JOBS >= 1" >&2
       exit 2
     fi
   done
@@ -179,8 +180,8 @@ table2)
       args=${rest#*:}
       [ "$rest" = "${rest%%:*}" ] && args=""
       [ -f "/tmp/warm-$spec" ] && continue
-      scene=$($py -c "import sys, tomllib; print(tomllib.load(open(sys.argv[1], 'rb'))['scene'])" "experiments/specs/$spec.toml" 2>/dev/null)
-      case $scene in /*) ;; *) [ -f "experiments/specs/$scene" ] && scene=experiments/specs/$scene ;; esac
+      scene=$($py -c "import sys, tomllib; print(tomllib.load(open(sys.argv[1], 'rb'))['scene'])" "$specs_dir/$spec.toml" 2>/dev/null)
+      case $scene in /*) ;; *) [ -f "$specs_dir/$scene" ] && scene=$specs_dir/$scene ;; esac
       dyn=$(echo "$args" | sed -n 's/.*--dynamics[ =]\([^ ,]*\).*/\1/p')
       # benchmarks/warm_kernels.py compiles the hinted modules on every core (wp.force_load), then
       # runs 3 steps; where it fails, a plain 3-step plan compiles them one by one
@@ -267,7 +268,7 @@ print(len(ids))'
     echo "$spec: $jobs shards, ${args:-no extra arguments}, results in $results"
     for ((i = 0; i < jobs; i++)); do
       # shellcheck disable=SC2086  # ARGS are words
-      OMP_NUM_THREADS=1 timeout "$limit" $py -m planner.cli experiment "experiments/specs/$spec.toml" \
+      OMP_NUM_THREADS=1 timeout "$limit" $py -m planner.cli experiment "$specs_dir/$spec.toml" \
         --device "${DEVICE:-cuda}" --serial --threads 1 --shard-pending "$i/$jobs" --results "$results/$spec-$i-$stamp.jsonl" "${skip[@]}" \
         --deadline "$((limit - 5))" \
         $args >"$results/$spec-$i.log" 2>&1 &

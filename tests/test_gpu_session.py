@@ -1,4 +1,4 @@
-"""benchmarks/gpu_session.sh's table2 part, run on the CPU over experiments/specs/smoke.toml: the
+"""benchmarks/gpu_session.sh's table2 part, run on the CPU over tests/data/smoke.toml: the
 shards of three calls on one machine resume each other's work, hold back a run an earlier call's
 limit cut off until fewer shards share the machine, and run every run once."""
 
@@ -28,6 +28,7 @@ def test_sharded_calls_finish_the_grid_once_and_hold_back_a_cut_off_run(tmp_path
         "OUT": str(out),
         "RESULTS": str(results),
         "TMPDIR": str(tmp_path),
+        "SPECS_DIR": "tests/data",
     }
 
     def call(grid_args: str, jobs: int = 2) -> str:
@@ -54,7 +55,7 @@ def test_sharded_calls_finish_the_grid_once_and_hold_back_a_cut_off_run(tmp_path
     import scenes
     from planner.experiments.spec import attempts_path, expand_runs, load_spec, make_tasks
 
-    spec = load_spec(ROOT / "experiments" / "specs" / "smoke.toml")
+    spec = load_spec(ROOT / "tests" / "data" / "smoke.toml")
     grid = [r["id"] for r in expand_runs(spec, make_tasks(spec, scenes.load(spec.scene_path), "cpu"), "cpu")]
     long_run = next(i for i in grid if i not in ids())
     first_file = sorted(results.glob("smoke-*.jsonl"))[0]
