@@ -755,6 +755,39 @@ def test_report_says_how_much_of_a_shipped_grid_is_recorded_and_which_rows_are_s
             assert (f"{dynamics}, motion_noise = {noise} {done}/{len(row)}" in line) == (done < len(row))
 
 
+def test_report_says_how_many_runs_left_a_calls_limit_cut_off(tmp_path):
+    """Table V's committed results (not complete) copied, with a note beside them that a call's
+    limit cut off two of the runs left (and one of a finished run, which is not counted)."""
+    import shutil
+
+    path = tmp_path / "table5.jsonl"
+    shutil.copy(ROOT / "experiments" / "results" / "table5.jsonl", path)
+    spec = load_spec(SPECS / "table5.toml")
+    have = {r["id"] for r in read_results(path)}
+    grid = [r["id"] for r in expand_runs(spec, _fake_tasks(spec, spec.task_count), "cpu")]
+    left = [i for i in grid if i not in have][:2]
+    done = next(i for i in grid if i in have)
+    notes = [
+        {"id": i, "after_s": s, "shards": 17, "machine": "NVIDIA H200"}
+        for i, s in zip([*left, done], [480.5, 300, 900])
+    ]
+    attempts_path(path).write_text("".join(json.dumps(n) + "\n" for n in notes))
+    out = tmp_path / "report.md"
+    write_report([str(path)], str(out))
+    line = next(
+        line
+        for line in out.read_text().splitlines()
+        if line.startswith("Grid of `experiments/specs/table5.toml`")
+    )
+    assert (
+        "2 of the runs left were cut off by a call's time limit (the longest after 480 s among 17 shards on NVIDIA H200)"
+        in line
+    )
+    attempts_path(path).unlink()
+    write_report([str(path)], str(out))
+    assert "cut off by a call's time limit" not in out.read_text()
+
+
 def test_a_hold_margin_parameter_reaches_the_gate_and_the_hold_sets():
     """``hold_margin`` of a grid fills GateConfig.hold_margin, and the loop's hold sets then cover
     (1 + m)^2 of the landing set's Mahalanobis radius squared."""

@@ -38,7 +38,7 @@ import statistics
 from collections import defaultdict
 
 from planner.errors import InputError
-from planner.experiments.spec import ROOT, expand_runs, load_spec, machine_kind, read_results
+from planner.experiments.spec import ROOT, expand_runs, load_spec, machine_kind, read_attempts, read_results
 
 __all__ = ["write_report", "summarise", "PAPER"]
 
@@ -448,9 +448,10 @@ def _shipped_spec(name: str):
         return None
 
 
-def _coverage_note(name: str, records: list[dict]) -> str:
+def _coverage_note(name: str, records: list[dict], attempts: list[dict] = ()) -> str:
     """How much of a shipped spec's grid the records hold, and which rows are short (by the run
-    ids, which need only the task indices): what is left to run before the table is full."""
+    ids, which need only the task indices): what is left to run before the table is full; and how
+    many of the runs left a call's limit cut off (``attempts``, ``read_attempts``)."""
     spec = _shipped_spec(name)
     if spec is None:
         return ""
@@ -468,7 +469,15 @@ def _coverage_note(name: str, records: list[dict]) -> str:
     done = sum(c[0] for c in rows.values())
     short = [f"{label} {c[0]}/{c[1]}" for label, c in rows.items() if c[0] < c[1]]
     text = f"Grid of `{pathlib.Path(spec.source).resolve().relative_to(ROOT)}`: {done} of {len(grid)} runs recorded"
-    return text + (f"; still to run: {'; '.join(short)}." if short else " (complete).")
+    text += f"; still to run: {'; '.join(short)}." if short else " (complete)."
+    left = {run["id"] for run in grid} - have
+    cut = [a for a in attempts if a["id"] in left]
+    if cut:
+        longest = max(cut, key=lambda a: a["after_s"])
+        text += (f" {len({a['id'] for a in cut})} of the runs left were cut off by a call's time limit (the longest "
+                 f"after {longest['after_s']:.0f} s among {longest['shards']} shards on {longest.get('machine', '?')}): "
+                 "`--deadline` holds such a run back among as many shards or more; run them among fewer.")  # fmt: skip
+    return text
 
 
 def _grid_order(name: str, records: list[dict]) -> list[dict]:
@@ -553,6 +562,7 @@ def write_report(results: list[str], out: str, figures: str | None = None) -> li
     """Write the markdown report ``out`` (and its PNGs into ``figures``, default out's folder)
     from the results files; returns the figure paths. InputError for a missing or empty file."""
     records: dict[str, list[dict]] = defaultdict(list)
+    attempts = [entry for path in results for entry in read_attempts(path)]  # runs cut off (.attempts)
     for path in results:
         if not pathlib.Path(path).is_file():
             raise InputError(f"{path}: no such results file")
@@ -574,7 +584,7 @@ def write_report(results: list[str], out: str, figures: str | None = None) -> li
         lines += [f"Not in these results yet (no run recorded): {', '.join(f'`{m}`' for m in missing)}.", ""]
     made: list[str] = []
     for name, group in records.items():
-        coverage = _coverage_note(name, group)
+        coverage = _coverage_note(name, group, attempts)
         lines += _experiment_section(
             name, _grid_order(name, group), figures_dir, out_path.parent, made, coverage
         )
