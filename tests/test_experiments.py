@@ -732,6 +732,16 @@ def test_a_declared_commit_names_the_runs_and_a_stale_checkout_does_not_claim_lo
     assert environment("cpu")["dirty"] == plain["dirty"]
 
 
+def _grid_line(path, out, spec: str) -> str:
+    """The report's note of how much of the shipped spec's grid the results file holds."""
+    write_report([str(path)], str(out))
+    return next(
+        line
+        for line in out.read_text().splitlines()
+        if line.startswith(f"Grid of `experiments/specs/{spec}.toml`")
+    )
+
+
 def test_report_says_how_much_of_a_shipped_grid_is_recorded_and_which_rows_are_short(tmp_path):
     """The committed UR5e results against ur5e.toml's grid (2 dynamics x 3 noises x 10 runs of the
     scene's task): the note counts the records by run id, row by row, independently of the tables."""
@@ -740,13 +750,7 @@ def test_report_says_how_much_of_a_shipped_grid_is_recorded_and_which_rows_are_s
     spec = load_spec(SPECS / "ur5e.toml")
     grid = expand_runs(spec, _fake_tasks(spec, 1), "cpu")
     have = {r["id"] for r in records}
-    out = tmp_path / "report.md"
-    write_report([str(path)], str(out))
-    line = next(
-        line
-        for line in out.read_text().splitlines()
-        if line.startswith("Grid of `experiments/specs/ur5e.toml`")
-    )
+    line = _grid_line(path, tmp_path / "report.md", "ur5e")
     assert f"{sum(r['id'] in have for r in grid)} of {len(grid)} runs recorded" in line
     for dynamics in spec.dynamics:
         for noise in spec.parameters["motion_noise"]:
@@ -772,20 +776,13 @@ def test_report_says_how_many_runs_left_a_calls_limit_cut_off(tmp_path):
         for i, s in zip([*left, done], [480.5, 300, 900])
     ]
     attempts_path(path).write_text("".join(json.dumps(n) + "\n" for n in notes))
-    out = tmp_path / "report.md"
-    write_report([str(path)], str(out))
-    line = next(
-        line
-        for line in out.read_text().splitlines()
-        if line.startswith("Grid of `experiments/specs/table5.toml`")
-    )
+    line = _grid_line(path, tmp_path / "report.md", "table5")
     assert (
         "2 of the runs left were cut off by a call's time limit (the longest after 480 s among 17 shards on NVIDIA H200)"
         in line
     )
     attempts_path(path).unlink()
-    write_report([str(path)], str(out))
-    assert "cut off by a call's time limit" not in out.read_text()
+    assert "cut off by a call's time limit" not in _grid_line(path, tmp_path / "report.md", "table5")
 
 
 def test_a_hold_margin_parameter_reaches_the_gate_and_the_hold_sets():
