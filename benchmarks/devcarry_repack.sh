@@ -43,7 +43,6 @@ if [ -n "${KERNELS:-}" ]; then
   mv $c/$into/.kernels-sm90.tar.xz.tmp $c/$into/kernels-sm90.tar.xz
   echo "kernel pack ($((pack / 1024)) MiB) in $c/$into"
 fi
-tree=$(git ls-files -z | du -c --files0-from=- -k | tail -1 | cut -f1)
 calls=""
 for p in a b c e f; do [ -d $c/$p ] && calls="$calls $p"; done
 echo "carry calls:$calls (each: mkdir -p /root/stash && cp .devcarry/*/* /root/stash/), then d"

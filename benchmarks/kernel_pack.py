@@ -37,6 +37,11 @@ from planner.errors import InputError, exit_with_user_errors  # noqa: E402
 _MEMBER = re.compile(r"wp_[A-Za-z0-9_.\-]+/wp_[A-Za-z0-9_.\-]+\.(?:sm\d+\.(?:cubin|ptx)|meta)")
 
 
+def _meta(module_dir: pathlib.Path) -> pathlib.Path:
+    """A module's ``.meta`` file in its cache directory (Warp names both after the module)."""
+    return module_dir / f"{module_dir.name}.meta"
+
+
 def check_target(out: pathlib.Path, arch: int) -> None:
     """Raise InputError unless ``out``'s folder exists and this Warp's NVRTC compiles for ``arch``."""
     from warp._src.context import runtime
@@ -69,7 +74,7 @@ def compile_for_arch(modules, arch: int, workers: int = 1) -> tuple[list[pathlib
             return [], f"{module.name} ({str(exc).splitlines()[0]})"
         files = []
         for path in map(pathlib.Path, paths):
-            files += [path, path.parent / f"{path.parent.name}.meta"]
+            files += [path, _meta(path.parent)]
         return files, None
 
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
@@ -103,7 +108,7 @@ def cuda_cache_files(cache_dir: pathlib.Path) -> list[pathlib.Path]:
     cache_dir = pathlib.Path(cache_dir)
     files = []
     for module_dir in sorted(p for p in cache_dir.glob("wp_*") if p.is_dir()):
-        meta = module_dir / f"{module_dir.name}.meta"
+        meta = _meta(module_dir)
         binaries = [
             f
             for f in sorted(module_dir.iterdir())

@@ -37,6 +37,7 @@ Exit status: 0 when every run finished, 1 if some run raised (the others are kep
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import pathlib
 import sys
@@ -309,18 +310,18 @@ def _shown(path: pathlib.Path) -> str:
 
 
 @contextlib.contextmanager
-def _record_cut_off_runs(results, device: str, shards: int):
+def _record_cut_off_runs(results, env: dict, shards: int):
     """Yields ``current``, the run in flight (``run_serial``'s ``on_start`` fills it, its
-    ``on_result`` empties it: ``current.clear()``); meanwhile a SIGTERM handler (``timeout``'s signal: a device call's limit) writes it, with how long it had
-    run, beside ``results`` (``attempts_path``) and exits 143. A later ``--deadline`` then holds
-    such a run back where it cannot end in the time left (``WallEstimate``). The handler before
-    is put back on leaving."""
+    ``on_result`` empties it: ``current.clear()``); meanwhile a SIGTERM handler (``timeout``'s
+    signal: a device call's limit) writes it, with how long it had run, beside ``results``
+    (``attempts_path``) and exits 143. ``env``: the run's ``environment``. A later
+    ``--deadline`` then holds such a run back where it cannot end in the time left
+    (``WallEstimate``). The handler before is put back on leaving."""
     import signal
     from datetime import UTC, datetime
 
-    from planner.experiments.spec import append_result, attempts_path, environment, machine_kind
+    from planner.experiments.spec import append_result, attempts_path, machine_kind
 
-    env = environment(device)
     current: dict = {}
 
     def on_term(signum, frame) -> None:
@@ -348,6 +349,7 @@ def _experiment(args) -> int:
     from planner.experiments.spec import (
         append_result,
         check_weights,
+        environment,
         expand_runs,
         load_spec,
         make_tasks,
@@ -409,9 +411,9 @@ def _experiment(args) -> int:
     for path in args.skip:
         if not pathlib.Path(path).is_file():
             raise InputError(f"--skip {path}: no such results file")
-        if pathlib.Path(path).resolve() in read:
+        if (resolved := pathlib.Path(path).resolve()) in read:
             continue
-        read.add(pathlib.Path(path).resolve())
+        read.add(resolved)
         records += read_results(path)
         attempts += read_attempts(path)
     if args.replay:
@@ -425,10 +427,11 @@ def _experiment(args) -> int:
     pending = pending_runs(grid, [r for r in records if "reused_from" not in r])
     estimate = None
     shards = args.shard_pending[1] if args.shard_pending else 1  # processes sharing the machine
+    run_environment = functools.cache(lambda: environment(device))  # git and versions: once
     if args.deadline is not None:
-        from planner.experiments.spec import WallEstimate, environment, machine_kind
+        from planner.experiments.spec import WallEstimate, machine_kind
 
-        estimate = WallEstimate(records, machine_kind(environment(device)), attempts, shards)
+        estimate = WallEstimate(records, machine_kind(run_environment()), attempts, shards)
         pending = estimate.longest_first(pending)
     already = len(grid) - len(pending_runs(pending, held_copies))  # held copies are runs done
     if args.shard_pending:
@@ -492,7 +495,7 @@ def _experiment(args) -> int:
               f"{info.get('cpus_per_worker', 0)} CPU each)")  # fmt: skip
     else:
         deadline = None if args.deadline is None else started + args.deadline
-        with _record_cut_off_runs(results, device, shards) as current:
+        with _record_cut_off_runs(results, run_environment(), shards) as current:
 
             def started_run(run: dict) -> None:
                 current.update(id=run["id"], t0=time.monotonic())
