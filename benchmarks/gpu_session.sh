@@ -260,17 +260,32 @@ print(len(ids))'
       if [ -f "$f.attempts" ]; then cp "$f.attempts" "$snap/"; fi
     done
     # --deadline: a shard starts a run only where the run is likely to end before the limit (the
-    # median wall of recorded runs like it on this card); a run cut off by the limit is lost whole,
-    # and such runs took 42 % of the shards' time in a 535 s H200 call (49 runs finished, 5,279 s
+    # median wall of recorded runs like it on this card); a run cut off by the limit was lost whole
+    # (CHECKPOINTS=0; with checkpoints a run is started while 30 s are left), and such runs took
+    # 42 % of the shards' time in a 535 s H200 call (49 runs finished, 5,279 s
     # of their walls against 17 x 535 s). --shard-pending: the shards split the runs still pending
     # (longest expected first, dealt round), not the grid, so none runs dry while others hold
     # long runs; they all read the same copies (above)
+    # CHECKPOINTS=1 (default): a run the limit cuts off saves its state at the end of the step in
+    # progress (riskmppi experiment --checkpoints) and a later call goes on from there: runs that
+    # outlast a call (a failure uses all 400 steps) were lost whole and could never end. A fresh
+    # machine starts from the checkpoints the tree carries (experiments/results/checkpoints/SPEC/:
+    # copy them there from an earlier machine's $OUT tarball, ./checkpoints/)
+    checkpoints=()
+    if [ "${CHECKPOINTS:-1}" = 1 ]; then
+      if [ ! -d "$results/checkpoints" ] && [ -d "experiments/results/checkpoints/$spec" ]; then
+        mkdir -p "$results/checkpoints"
+        cp "experiments/results/checkpoints/$spec"/*.pt "$results/checkpoints/" 2>/dev/null
+        echo "$spec: $(ls "$results/checkpoints" | wc -l) checkpoints from the tree"
+      fi
+      checkpoints=(--checkpoints "$results/checkpoints")
+    fi
     echo "$spec: $jobs shards, ${args:-no extra arguments}, results in $results"
     for ((i = 0; i < jobs; i++)); do
       # shellcheck disable=SC2086  # ARGS are words
       OMP_NUM_THREADS=1 timeout "$limit" $py -m planner.cli experiment "$specs_dir/$spec.toml" \
         --device "${DEVICE:-cuda}" --serial --threads 1 --shard-pending "$i/$jobs" --results "$results/$spec-$i-$stamp.jsonl" "${skip[@]}" \
-        --deadline "$((limit - 5))" \
+        --deadline "$((limit - 5))" "${checkpoints[@]}" \
         $args >"$results/$spec-$i.log" 2>&1 &
       shards+=($!)
     done

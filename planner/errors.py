@@ -6,11 +6,20 @@ import sys
 from collections.abc import Callable
 from typing import NoReturn
 
-__all__ = ["InputError", "exit_with_user_errors", "user_error_text", "user_errors"]
+__all__ = ["InputError", "RunInterrupted", "exit_with_user_errors", "user_error_text", "user_errors"]
 
 
 class InputError(ValueError):
     """Bad input from the user: a file, an argument or a value. The message names it."""
+
+
+class RunInterrupted(Exception):
+    """A closed-loop run stopped between two steps on request, its checkpoint saved
+    (planner/loop/checkpoint.py): ``step`` is the next step, ``path`` the checkpoint file."""
+
+    def __init__(self, step: int, path):
+        super().__init__(f"run stopped before step {step}; checkpoint {path}")
+        self.step, self.path = int(step), path
 
 
 def user_errors() -> tuple[type[BaseException], ...]:

@@ -781,6 +781,16 @@ def test_report_says_how_many_runs_left_a_calls_limit_cut_off(tmp_path):
         "2 of the runs left were cut off by a call's time limit (the longest after 480 s among 17 shards on NVIDIA H200)"
         in line
     )
+    assert "saved a checkpoint" not in line and "`--deadline` holds such a run back" in line
+    # with --checkpoints the cut-off saved one of them; a finished run that went on from one is counted
+    notes[0]["checkpoint_step"] = 120
+    attempts_path(path).write_text("".join(json.dumps(n) + "\n" for n in notes))
+    records = read_results(path)
+    records[0]["segments"] = [{"from_step": 0, "to_step": 50}, {"from_step": 50, "to_step": 90}]
+    path.write_text("".join(json.dumps(r) + "\n" for r in records))
+    line = _grid_line(path, tmp_path / "report.md", "table5")
+    assert "; 1 of them saved a checkpoint to go on from (`--checkpoints`)." in line
+    assert "1 recorded runs went on from a checkpoint" in line
     attempts_path(path).unlink()
     assert "cut off by a call's time limit" not in _grid_line(path, tmp_path / "report.md", "table5")
 

@@ -41,11 +41,12 @@ import functools
 import os
 import pathlib
 import sys
+import threading
 import time
 
 from planner.commands import positive_int as _positive_int
 from planner.commands import positive_seconds
-from planner.errors import InputError
+from planner.errors import InputError, RunInterrupted
 
 HELP = "run an experiment grid from a spec file (Tables II-V, UR5e), `report RESULTS...` or `merge INTO SHARDS...`"
 
@@ -91,6 +92,16 @@ def add_arguments(parser) -> None:
         help="serial: start a run only where it is likely to end within SECONDS of this command's start "
         "(its expected wall: the median of recorded runs like it on this kind of machine; unknown: started); "
         "the others are left for a later call",
+    )  # fmt: skip
+    parser.add_argument(
+        "--checkpoints", default=None, metavar="DIR",
+        help="serial: save each run's state in DIR/ID.pt every --checkpoint-every steps and, on SIGTERM, at the "
+        "end of the step in progress; a later call goes on from there (runs with a checkpoint first) and "
+        "deletes the file when the run ends",
+    )  # fmt: skip
+    parser.add_argument(
+        "--checkpoint-every", type=_positive_int, default=10, metavar="STEPS",
+        help="--checkpoints: steps between the periodic saves (default 10)",
     )  # fmt: skip
     parser.add_argument(
         "--shard-pending", type=_shard, default=None, metavar="I/N",
@@ -321,26 +332,55 @@ def _record_cut_off_runs(results, env: dict, shards: int):
     from datetime import UTC, datetime
 
     from planner.experiments.spec import append_result, attempts_path, machine_kind
+    from planner.loop import checkpoint as checkpoints
 
     current: dict = {}
 
-    def on_term(signum, frame) -> None:
+    def note(signum: int, checkpoint_step: int | None) -> None:
         if current:
-            append_result(attempts_path(results), {
-                "id": current["id"], "after_s": round(time.monotonic() - current["t0"], 1), "shards": shards,
-                "machine": machine_kind(env), "commit": env.get("commit"),
-                "utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-            })  # fmt: skip
-            print(f"cut off (signal {signum}) after {time.monotonic() - current['t0']:.0f} s of run "
-                  f"{current['id']}: noted in {attempts_path(results)}", flush=True)  # fmt: skip
+            entry = {"id": current["id"], "after_s": round(time.monotonic() - current["t0"], 1), "shards": shards,
+                     "machine": machine_kind(env), "commit": env.get("commit"),
+                     "utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")}  # fmt: skip
+            if checkpoint_step is not None:
+                entry["checkpoint_step"] = checkpoint_step
+            append_result(attempts_path(results), entry)
+            kept = "" if checkpoint_step is None else f", saved before step {checkpoint_step}"
+            print(f"cut off (signal {signum}) after {entry['after_s']:.0f} s of run {current['id']}{kept}: "
+                  f"noted in {attempts_path(results)}", flush=True)  # fmt: skip
         sys.stdout.flush()
+
+    def hard_stop(signum: int) -> None:
+        checkpoint = checkpoints.current()
+        note(signum, None if checkpoint is None else checkpoint.saved_step)
         os._exit(128 + signum)
+
+    def on_term(signum, frame) -> None:
+        checkpoint = checkpoints.current()
+        if checkpoint is None or checkpoint.stop_requested:  # nothing to save (or asked twice): now
+            hard_stop(signum)
+        # the run saves at the end of the step in progress and raises RunInterrupted (below); a
+        # step that does not end in STOP_GRACE_S leaves the last periodic save
+        checkpoint.request_stop()
+        timer = threading.Timer(STOP_GRACE_S, hard_stop, args=(signum,))
+        timer.daemon = True
+        timer.start()
 
     before = signal.signal(signal.SIGTERM, on_term)
     try:
         yield current
+    except RunInterrupted as stop:
+        note(signal.SIGTERM, stop.step)
+        os._exit(128 + signal.SIGTERM)
     finally:
         signal.signal(signal.SIGTERM, before)
+
+
+#: after a SIGTERM, how long the step in progress may take to end and save (then: exit, the last
+#: periodic checkpoint kept); a Table V step takes 0.4-3 s on a shared H200
+STOP_GRACE_S = 10.0
+#: --checkpoints with --deadline: a run is started while this much time is left (a cut-off
+#: costs only the steps since the last save and the set-up, not the run)
+RESUMABLE_START_S = 30.0
 
 
 def _experiment(args) -> int:
@@ -370,6 +410,16 @@ def _experiment(args) -> int:
         raise InputError(
             "--deadline: serial runs only (add --serial; --shard-pending I/N splits the runs over processes)"
         )
+    if args.checkpoints is not None and not args.serial and ray_available():
+        raise InputError(
+            "--checkpoints: serial runs only (add --serial; --shard-pending I/N splits the runs over processes)"
+        )
+    if (
+        args.checkpoints is not None
+        and pathlib.Path(args.checkpoints).exists()
+        and not pathlib.Path(args.checkpoints).is_dir()
+    ):
+        raise InputError(f"--checkpoints {args.checkpoints}: not a folder")
     if args.reuse_only and not args.reuse and not spec.reuse:
         raise InputError("--reuse-only needs --reuse OTHER.jsonl (or the spec's reuse)")
     device = _resolve_device(args.device or spec.device, args.address)
@@ -434,6 +484,12 @@ def _experiment(args) -> int:
         estimate = WallEstimate(records, machine_kind(run_environment()), attempts, shards)
         pending = estimate.longest_first(pending)
     already = len(grid) - len(pending_runs(pending, held_copies))  # held copies are runs done
+    resumable = set()
+    if args.checkpoints is not None:  # runs with a checkpoint first, dealt evenly over the shards
+        from planner.experiments.spec import checkpoint_path
+
+        resumable = {r["id"] for r in pending if checkpoint_path(args.checkpoints, r["id"]).is_file()}
+        pending = sorted(pending, key=lambda r: r["id"] not in resumable)
     if args.shard_pending:
         pending = pending[args.shard_pending[0] :: args.shard_pending[1]]
     for path in args.reuse:
@@ -468,8 +524,14 @@ def _experiment(args) -> int:
     print(f"{len(grid)} runs in the grid{part}, {already} already in "
           f"{where}{f' ({stale} of another task list, rerun)' if stale else ''}{shared}, {len(pending)} to run ({mode}"
           f"{'' if use_ray or args.serial else '; ray is not installed'})", flush=True)  # fmt: skip
+    if resumable:
+        held = sum(r["id"] in resumable for r in pending)
+        print(f"{held} of them go on from a checkpoint in {args.checkpoints}", flush=True)
     if args.dry_run or args.reuse_only or not pending:
         return 0
+    if args.checkpoints is not None:
+        pending = [{**r, "checkpoints": str(args.checkpoints), "checkpoint_every": args.checkpoint_every}
+                   for r in pending]  # fmt: skip
     varied = tuple(k for k, values in spec.parameters.items() if len(values) > 1)
     progress = Progress(len(pending), shown=varied)
     errors: list[dict] = []
@@ -504,8 +566,11 @@ def _experiment(args) -> int:
                 current.clear()  # recorded (or raised): no longer in flight
                 on_result(record)
 
+            start_estimate = estimate
+            if args.checkpoints is not None and estimate is not None:
+                start_estimate = lambda run: RESUMABLE_START_S  # noqa: E731 - a cut-off keeps the run
             deferred = run_serial(pending, finished_run, threads=args.threads, deadline=deadline,
-                                  estimate=estimate, on_start=started_run)  # fmt: skip
+                                  estimate=start_estimate, on_start=started_run)  # fmt: skip
     print(
         f"{progress.done - len(errors)} runs appended to {results}; {progress.successes} reached the goal"
         + (f"; {len(errors)} runs raised (not recorded: a rerun retries them)" if errors else "")

@@ -41,6 +41,16 @@ class RejectionPenalty:
         self.active[slot] = 1.0
         self._next += 1
 
+    def state_dict(self) -> dict:
+        """The remembered rejections and the radius (planner/loop/checkpoint.py)."""
+        return {"commands": self.commands.detach().cpu().clone(), "active": self.active.detach().cpu().clone(),
+                "next": self._next, "radius": self._radius}  # fmt: skip
+
+    def load_state_dict(self, state: dict) -> None:
+        self.commands.copy_(state["commands"])
+        self.active.copy_(state["active"])
+        self._next, self.radius = int(state["next"]), float(state["radius"])
+
     def clear(self) -> None:
         """Forget every rejection (a new control step starts from a new state)."""
         self.active.zero_()

@@ -226,6 +226,25 @@ class PlannerCost:
         self._joint_weight_value = float(value)
         self._joint_weight.fill_(self._joint_weight_value if self._joint_goal_set else 0.0)
 
+    def state_dict(self) -> dict:
+        """The settings the command choice changes during a run (planner/loop/checkpoint.py)."""
+        goal = self.joint_goal
+        return {
+            "goal_position": self.goal_position.detach().cpu().clone(),
+            "collision_scale": self.collision_scale,
+            "joint_weight": self.joint_weight,
+            "joint_goal": None if goal is None else goal.detach().cpu().clone(),
+            "rejection": self.rejection.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Set them back, in place (a captured graph reads the tensors)."""
+        self.goal_position.copy_(state["goal_position"])
+        self.collision_scale = state["collision_scale"]
+        self.joint_weight = state["joint_weight"]
+        self.joint_goal = state["joint_goal"]
+        self.rejection.load_state_dict(state["rejection"])
+
     def end_effector(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """FK of every predicted state: (..., 2 nq) -> p (..., 3) [m], R (..., 3, 3)."""
         nq = states.shape[-1] // 2

@@ -143,6 +143,33 @@ class NewtonArm:
         self.q.copy_(q.expand_as(self.q))
         self.qd.copy_(qd.expand_as(self.qd))
 
+    def state_dict(self) -> dict:
+        """Every world's joint state and drive targets (all dofs, mimic and locked ones too) as
+        CPU tensors: the drive targets integrate the commands and lag q, so ``reset(q, qd)``
+        alone would not go on where a run stopped (planner/loop/checkpoint.py). The solver's
+        cached mass matrix is not saved: it is recomputed."""
+        arrays = {
+            "joint_q": self.state_a.joint_q, "joint_qd": self.state_a.joint_qd,
+            "target_q": self.control.joint_target_q, "target_qd": self.control.joint_target_qd,
+        }  # fmt: skip
+        return {k: torch.from_numpy(v.numpy().copy()) for k, v in arrays.items()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Set the state ``state_dict`` gave (this arm's model); body poses follow by FK."""
+        arrays = {
+            "joint_q": self.state_a.joint_q, "joint_qd": self.state_a.joint_qd,
+            "target_q": self.control.joint_target_q, "target_qd": self.control.joint_target_qd,
+        }  # fmt: skip
+        for name, array in arrays.items():
+            values = state[name].numpy()
+            if values.shape != tuple(array.shape):
+                raise ValueError(
+                    f"Newton {name}: saved shape {values.shape}, this arm has {tuple(array.shape)}"
+                )
+            array.assign(values)
+        with torch_stream(self.device):
+            self._eval_fk(self.model, self.state_a.joint_q, self.state_a.joint_qd, self.state_a)
+
     def _follow_mimics(self, with_state: bool) -> None:
         follow_mimics(
             self.mimic_dof,

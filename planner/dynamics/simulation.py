@@ -107,6 +107,14 @@ class NoiseSampler:
         values = d.sample(self._rng, tuple(self.buffer.shape))
         return self.buffer.copy_(torch.as_tensor(values, dtype=self.buffer.dtype))
 
+    def state_dict(self) -> dict:
+        """Where the draws stand (planner/loop/checkpoint.py)."""
+        return {"generator": self.generator.get_state(), "rng": self._rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.generator.set_state(state["generator"])
+        self._rng.bit_generator.state = state["rng"]
+
 
 class ArmSimulation:
     """B arms with nq joints stepped under joint-velocity commands plus motion noise.
@@ -183,6 +191,24 @@ class ArmSimulation:
         if self.backend == "newton":
             self._newton.reset(self.q, self.qd)
         return self.q, self.qd
+
+    def state_dict(self) -> dict:
+        """The true state, the time, the noise generators and Newton's drive targets, as tensors
+        and plain values (planner/loop/checkpoint.py)."""
+        state = {"q": self.q.detach().cpu().clone(), "qd": self.qd.detach().cpu().clone(), "time": self.time,
+                 "motion": self.motion.state_dict(), "observation": self.observation.state_dict()}  # fmt: skip
+        if self.backend == "newton":
+            state["newton"] = self._newton.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Go on from ``state_dict``'s state (a fresh simulation of the same configuration)."""
+        self.reset(state["q"], state["qd"])
+        self.time = float(state["time"])
+        self.motion.load_state_dict(state["motion"])
+        self.observation.load_state_dict(state["observation"])
+        if self.backend == "newton":
+            self._newton.load_state_dict(state["newton"])
 
     def step(self, u) -> tuple[torch.Tensor, torch.Tensor]:
         """Apply commands u (B, nq) [rad/s] for dt with fresh motion noise; returns the true (q, qd)."""

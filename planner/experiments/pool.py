@@ -23,7 +23,7 @@ import time
 import traceback
 from collections.abc import Callable
 
-from planner.errors import InputError
+from planner.errors import InputError, RunInterrupted
 from planner.experiments.spec import execute_run
 
 __all__ = ["ray_available", "run_serial", "run_ray", "Progress"]
@@ -72,6 +72,8 @@ class Progress:
 def _safe_execute(run: dict, cache: dict, threads: int | None) -> dict:
     try:
         return execute_run(run, cache, threads=threads)
+    except RunInterrupted:  # stopped on request, its checkpoint saved: not a broken run
+        raise
     except Exception:  # noqa: BLE001 - one broken run must not stop a grid of hundreds
         return {"id": run["id"], "dynamics": run["dynamics"], "task_set": run["task_set"], "task": run["task"],
                 "run": run["run"], "parameters": run["parameters"], "error": traceback.format_exc()}  # fmt: skip
@@ -89,8 +91,9 @@ def run_serial(
     """Every run in this process, in order; ``on_result(record)`` after each. With ``deadline`` (a
     ``time.monotonic()`` value): a run is started only where its ``estimate(run)`` [s] (None:
     unknown, started) fits in the time left, and none once the time is up; the runs left out
-    are returned, for a later call (a run cut off by a time limit is lost whole: its steps so far
-    are not kept; ``riskmppi experiment --deadline`` hands the runs over longest first).
+    are returned, for a later call (a run cut off by a time limit is lost whole unless it saves
+    checkpoints, ``riskmppi experiment --checkpoints``; ``--deadline`` hands the runs over
+    longest first).
     ``on_start(run)`` before each run that is started."""
     cache: dict = {}
     deferred: list[dict] = []

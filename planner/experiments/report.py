@@ -474,9 +474,16 @@ def _coverage_note(name: str, records: list[dict], attempts: list[dict] = ()) ->
     cut = [a for a in attempts if a["id"] in left]
     if cut:
         longest = max(cut, key=lambda a: a["after_s"])
+        saved = {a["id"] for a in cut if a.get("checkpoint_step") is not None}
         text += (f" {len({a['id'] for a in cut})} of the runs left were cut off by a call's time limit (the longest "
-                 f"after {longest['after_s']:.0f} s among {longest['shards']} shards on {longest.get('machine', '?')}): "
-                 "`--deadline` holds such a run back among as many shards or more; run them among fewer.")  # fmt: skip
+                 f"after {longest['after_s']:.0f} s among {longest['shards']} shards on {longest.get('machine', '?')})")  # fmt: skip
+        text += (f"; {len(saved)} of them saved a checkpoint to go on from (`--checkpoints`)" if saved else
+                 ": `--deadline` holds such a run back among as many shards or more; run them among fewer")  # fmt: skip
+        text += "."
+    resumed = [r for r in records if r.get("segments") and r["id"] in have]
+    if resumed:
+        text += (f" {len(resumed)} recorded runs went on from a checkpoint after a call's limit (their records "
+                 "list the parts: `segments`).")  # fmt: skip
     return text
 
 

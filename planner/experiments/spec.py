@@ -884,6 +884,8 @@ def execute_run(
     if run["scene_path"] not in scenes_cache:
         scenes_cache[run["scene_path"]] = scenes.load(run["scene_path"])
     scene, config = run_config(scenes_cache[run["scene_path"]], run["dynamics"], p, run["seed"])
+    if out is None:  # no arrays written: the shown rollouts (display only) would only fill checkpoints
+        config.run.shown_rollouts = 0
     mppi = config.mppi
     shared_key = json.dumps([run["scene_path"], scene.motion_noise, p.get("delta"), mppi.sample_count,
                              mppi.horizon, mppi.dt, config.collision.resolved(device).value,
@@ -907,8 +909,14 @@ def execute_run(
     if goal_key not in goals:
         check = loop.goal_check()
         goals[goal_key] = None if check is None else check[0] is not None
+    checkpoint = run_checkpoint(run, cache["environment"])
     try:
-        result = loop.run()
+        if checkpoint is None:
+            result = loop.run()
+        else:
+            checkpoint.info["setup_s"] = round(time.perf_counter() - wall, 3)
+            with checkpoint.active():  # a SIGTERM now stops the run at the end of a step, saved
+                result = loop.run(checkpoint=checkpoint)
         outcome = result.outcome
     except StartNotHoldable as refusal:  # a stop of this run, recorded like any other outcome
         result, outcome = None, refused_outcome(str(refusal))
@@ -918,7 +926,15 @@ def execute_run(
         save_run(out, result, scene_path=run["scene_path"], robot=scene.robot)
     outcome["goal_certifiable"] = goals[goal_key]
     wall = time.perf_counter() - wall
-    record = {k: v for k, v in run.items() if k not in ("scene_path", "device")}
+    record = {k: v for k, v in run.items() if k not in ("scene_path", "device", *CHECKPOINT_FIELDS)}
+    if checkpoint is not None and checkpoint.segments:
+        # a run resumed from a checkpoint: its wall is every part's, and the parts are listed
+        # (where each ran: commit, card; the steps it did)
+        wall += sum(
+            float(seg.get("setup_s", 0.0)) + float(seg.get("loop_wall_s", 0.0)) for seg in checkpoint.segments
+        )
+        record["segments"] = [*checkpoint.segments, {**checkpoint.info, "from_step": checkpoint.segments[-1]["to_step"],
+                                                     "to_step": int(outcome.get("steps", 0))}]  # fmt: skip
     record.update(
         robot=scene.robot,
         dt=mppi.dt,
@@ -932,4 +948,43 @@ def execute_run(
         finished_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         **cache["environment"],
     )
-    return _plain(record)
+    record = _plain(record)
+    if checkpoint is not None:
+        checkpoint.discard()  # the run ended (a kill before its record is appended reruns it)
+    return record
+
+
+#: the run fields ``riskmppi experiment --checkpoints`` adds (not part of the record)
+CHECKPOINT_FIELDS = ("checkpoints", "checkpoint_every")
+#: the run fields that name a run in its checkpoint file (another run's file is refused)
+CHECKPOINT_KEY = (
+    "id",
+    "scene",
+    "dynamics",
+    "parameters",
+    "task_set",
+    "task",
+    "run",
+    "seed",
+    "start",
+    "goal_position",
+)
+
+
+def checkpoint_path(folder: str | os.PathLike, run_identifier: str) -> pathlib.Path:
+    """The checkpoint file of run ``run_identifier`` in ``folder``."""
+    return pathlib.Path(folder) / f"{run_identifier}.pt"
+
+
+def run_checkpoint(run: dict, env: dict):
+    """The RunCheckpoint of ``run`` where ``riskmppi experiment --checkpoints`` set a folder
+    (loaded if its file exists), else None. ``env``: the process's ``environment``."""
+    if not run.get("checkpoints"):
+        return None
+    from planner.loop.checkpoint import RunCheckpoint
+
+    key = _plain({k: run.get(k) for k in CHECKPOINT_KEY})
+    info = {k: env.get(k) for k in ("commit", "card", "host")}
+    info["utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    path = checkpoint_path(run["checkpoints"], run["id"])
+    return RunCheckpoint(path, key, every=int(run.get("checkpoint_every", 10)), info=info).load()

@@ -55,6 +55,7 @@ from planner.dynamics.learned import LEARNED_MODELS
 from planner.dynamics.rollout import make_rollout
 from planner.dynamics.simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
 from planner.errors import InputError
+from planner.loop.checkpoint import RunCheckpoint, RunInterrupted, decode, encode
 from planner.loop.config import ClosedLoopConfig, CollisionTerm, ContactShapes, GatePrediction
 from planner.loop.metrics import audit_collisions, outcome_metrics
 from planner.loop.park import HoldModel
@@ -284,19 +285,62 @@ class ClosedLoop:
             return None
         return self.selector.goal_configuration(self.start, self.scene.goal_radius)
 
-    def run(self, max_steps: int | None = None) -> RunResult:
+    # -- checkpoints (planner/loop/checkpoint.py) ----------------------------------------------
+    def _loop_state(self, q_o, qd_o, dist: float, contact_growths: int, recorder: RunRecorder) -> dict:
+        """Everything the next step reads, encoded (checkpoint.py's module doc)."""
+        rollout_generator = getattr(self.rollout, "generator", None)
+        state = encode({
+            "simulation": self.simulation.state_dict(),
+            "observed": (q_o, qd_o),
+            "goal_distance": float(dist),
+            "mppi": self.mppi.state_dict(),
+            "speculation": None if self.speculation is None else self.speculation.state_dict(),
+            "rollout_generator": None if rollout_generator is None else rollout_generator.get_state(),
+            "recorder": recorder.state_dict(),
+            "contact_buffer_growths": int(contact_growths),
+        })  # fmt: skip
+        state["selector"] = self.selector.state_dict()  # encoded by the selector (its own attributes)
+        return state
+
+    def _load_loop_state(self, encoded: dict, recorder: RunRecorder):
+        """Set the loop's parts from ``_loop_state``'s state: (q_o, qd_o, dist, contact growths)."""
+        selector = encoded["selector"]
+        state = decode({k: v for k, v in encoded.items() if k != "selector"}, device=self.device)
+        self.simulation.load_state_dict(state["simulation"])
+        self.mppi.load_state_dict(state["mppi"])
+        if self.speculation is not None and state["speculation"] is not None:
+            self.speculation.load_state_dict(state["speculation"])
+        if state["rollout_generator"] is not None and getattr(self.rollout, "generator", None) is not None:
+            self.rollout.generator.set_state(state["rollout_generator"])
+        self.selector.load_state_dict(selector)
+        recorder.load_state_dict(state["recorder"])
+        q_o, qd_o = state["observed"]
+        return q_o, qd_o, state["goal_distance"], state["contact_buffer_growths"]
+
+    def run(self, max_steps: int | None = None, *, checkpoint: RunCheckpoint | None = None) -> RunResult:
         """Drive the arm from the start until success, the step budget or a STOP; returns RunResult.
 
-        Raises StartNotHoldable (an InputError) if the gate cannot certify the start for holding."""
+        checkpoint: a RunCheckpoint (planner/loop/checkpoint.py): the run goes on from its loaded
+        state if it has one, saves every ``checkpoint.every`` steps, and after
+        ``checkpoint.request_stop()`` saves at the end of the step in progress and raises
+        RunInterrupted. Raises StartNotHoldable (an InputError) if the gate cannot certify the
+        start for holding."""
         cfg, nq = self.config, self.robot.nq
         steps_budget = int(max_steps or cfg.run.max_steps)
         sim, mppi, selector = self.simulation, self.mppi, self.selector
-        sim.reset(torch.tensor(self.start, dtype=torch.float32))
-        mppi.reset()
         recorder = RunRecorder(nq, mppi.config.dt, mppi.config.horizon, self.goal)
-        wall_start = time.perf_counter()
         success_step, stopped = None, None
         grow_contacts, contact_growths = getattr(self.contact, "grow_if_overflowed", None), 0
+        resumes = checkpoint is not None and checkpoint.resumes
+        if resumes:
+            q_o, qd_o, dist, contact_growths = self._load_loop_state(checkpoint.state, recorder)
+            first_step = recorder.step_count
+            earlier_wall = sum(float(s.get("loop_wall_s", 0.0)) for s in checkpoint.segments)
+        else:
+            sim.reset(torch.tensor(self.start, dtype=torch.float32))
+            mppi.reset()
+            first_step, earlier_wall = 0, 0.0
+        wall_start = time.perf_counter()
 
         def observed_state(q_t: torch.Tensor, q_o: torch.Tensor) -> tuple[np.ndarray, ...]:
             ee = self.fk.position(q_t.float())[0].double().cpu().numpy()
@@ -307,12 +351,13 @@ class ClosedLoop:
                 float(np.linalg.norm(ee - self.goal)),
             )
 
-        q_o, qd_o = sim.observe()
-        recorder.state(*observed_state(sim.q, q_o))
-        selector.reset(q_o[0].double().cpu().numpy())
-        dist = recorder.goal_distance[-1]
+        if not resumes:
+            q_o, qd_o = sim.observe()
+            recorder.state(*observed_state(sim.q, q_o))
+            selector.reset(q_o[0].double().cpu().numpy())
+            dist = recorder.goal_distance[-1]
         speculation, adopt = self.speculation, False
-        for step in range(steps_budget):
+        for step in range(first_step, steps_budget):
             if dist <= self.scene.goal_radius:
                 success_step = step
                 break
@@ -358,10 +403,18 @@ class ClosedLoop:
             recorder.add(record)  # record
             if self.progress is not None:
                 self.progress(step, record.info())
+            if checkpoint is not None and checkpoint.due(step, steps_budget - 1):
+                loop_wall = time.perf_counter() - wall_start
+                checkpoint.save(self._loop_state(q_o, qd_o, dist, contact_growths, recorder), step + 1,
+                                first_step, loop_wall)  # fmt: skip
+                if checkpoint.stop_requested:
+                    if speculation is not None:
+                        speculation.drop()
+                    raise RunInterrupted(step + 1, checkpoint.path)
         else:
             if dist <= self.scene.goal_radius:
                 success_step = steps_budget
-        wall = time.perf_counter() - wall_start
+        wall = earlier_wall + time.perf_counter() - wall_start
         arrays = recorder.arrays()
         audit = audit_collisions(
             self.scene, self.robot, arrays["q_true"], draws=cfg.run.audit_draws, seed=cfg.run.seed
@@ -380,6 +433,7 @@ class ClosedLoop:
             stalled=bool(success_step is None and stopped is None and outcome["holds"] > 0),
             contact_buffer_growths=contact_growths,
             speculated_steps=0 if speculation is None else speculation.adopted,
+            resumed_at=[int(seg["to_step"]) for seg in checkpoint.segments] if resumes else [],
         )
         config = {
             "closed_loop": config_to_dict(cfg),

@@ -61,6 +61,7 @@ class RunRecorder:
         self.ee: list[np.ndarray] = []
         self.goal_distance: list[float] = []
         self.steps: list[StepRecord] = []
+        self._earlier: dict[str, np.ndarray] = {}  # the per-step arrays of a loaded checkpoint
 
     def state(self, q_true: np.ndarray, q_observed: np.ndarray, ee: np.ndarray, goal_distance: float) -> None:
         """The state the run starts from (or, through ``add``, reaches after a step)."""
@@ -73,31 +74,63 @@ class RunRecorder:
         self.steps.append(record)
         self.state(record.q_true, record.q_observed, record.ee, record.goal_distance)
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The arrays of planner/loop/run_file.py."""
+    @property
+    def step_count(self) -> int:
+        """Steps recorded, those of a loaded checkpoint included."""
+        return len(self._earlier["certified"]) + len(self.steps) if self._earlier else len(self.steps)
+
+    def _step_arrays(self) -> dict[str, np.ndarray]:
+        """The per-step arrays of the steps added since the start (or the loaded checkpoint)."""
         nq, steps = self.nq, len(self.steps)
         decisions = [r.decision for r in self.steps]
-        hold = np.array([d.kind is DecisionKind.HOLD for d in decisions], dtype=bool)
-        certified = np.array([d.certified for d in decisions], dtype=bool)
         rollouts = [r.rollouts_ee for r in self.steps]
         return {
-            "q_true": np.array(self.q_true).reshape(-1, nq),
-            "q_observed": np.array(self.q_observed).reshape(-1, nq),
             "u": np.array([d.command.double().cpu().numpy() for d in decisions]).reshape(-1, nq),
-            "ee": np.array(self.ee).reshape(-1, 3),
-            "goal_distance": np.array(self.goal_distance),
-            "time": self.dt * np.arange(steps + 1),
-            "certified": certified,
+            "certified": np.array([d.certified for d in decisions], dtype=bool),
             "gate_attempts": np.array([d.rejections for d in decisions], dtype=np.int32),
             "applied": np.array([d.kind.value for d in decisions], dtype="U4"),
             "park": np.array([d.park for d in decisions], dtype=np.float64).reshape(-1, nq),
             "tube_exit": np.array([d.tube_exit for d in decisions], dtype=bool),
-            "fallback": hold,
-            "uncertified_fallback": hold & ~certified,
+            "fallback": np.array([d.kind is DecisionKind.HOLD for d in decisions], dtype=bool),
             "verdict": np.array([d.summary for d in decisions], dtype="U16"),
-            "rollouts_ee": np.array(rollouts).reshape(steps, -1, self.horizon, 3),
+            "rollouts_ee": np.array(rollouts).reshape(steps, -1, self.horizon, 3) if steps else None,
             "stage_ms": np.array([[r.stage_ms[s] for s in STAGES] for r in self.steps]).reshape(
                 steps, len(STAGES)
             ),
+        }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays of planner/loop/run_file.py."""
+        nq, per_step = self.nq, self._step_arrays()
+        for key, earlier in self._earlier.items():
+            part = per_step[key]
+            per_step[key] = earlier if part is None else np.concatenate([earlier, part.astype(earlier.dtype)])
+        if per_step["rollouts_ee"] is None:
+            per_step["rollouts_ee"] = np.zeros((0, 0, self.horizon, 3))
+        hold, certified = per_step["fallback"], per_step["certified"]
+        return {
+            "q_true": np.array(self.q_true).reshape(-1, nq),
+            "q_observed": np.array(self.q_observed).reshape(-1, nq),
+            "ee": np.array(self.ee).reshape(-1, 3),
+            "goal_distance": np.array(self.goal_distance),
+            "time": self.dt * np.arange(len(certified) + 1),
+            **per_step,
+            "uncertified_fallback": hold & ~certified,
             "goal": self.goal.copy(),
         }
+
+    def state_dict(self) -> dict:
+        """The run so far as arrays (planner/loop/checkpoint.py encodes them)."""
+        arrays = self.arrays()
+        state = {k: arrays[k] for k in ("q_true", "q_observed", "ee", "goal_distance")}
+        state["steps"] = {k: arrays[k] for k in self._step_arrays()}
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Go on from ``state_dict``'s run: later ``add``s append to it."""
+        self.q_true = list(np.asarray(state["q_true"], dtype=np.float64))
+        self.q_observed = list(np.asarray(state["q_observed"], dtype=np.float64))
+        self.ee = list(np.asarray(state["ee"], dtype=np.float64))
+        self.goal_distance = [float(v) for v in state["goal_distance"]]
+        self.steps = []
+        self._earlier = dict(state["steps"])

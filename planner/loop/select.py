@@ -72,6 +72,7 @@ import torch
 
 from planner.costs.terms import end_effector_position
 from planner.errors import InputError
+from planner.loop.checkpoint import decode, encode, load_object_state, object_state
 from planner.loop.ik_goal import find_goal_path, holdable_goal_configuration
 from planner.loop.park import HoldModel, HoldSet, hold_command
 from planner.loop.waypoint import RiskField, find_waypoint
@@ -360,6 +361,31 @@ class CommandSelector:
         self._configuration_next: list[np.ndarray] = []  # the goal configuration after the via aimed at
         self._wedge_actions = 0  # ``alternate``: wedge actions taken in this run
         self._collision_scale_before = 1.0  # the collision weight to restore when the target ends
+
+    #: the parts a selector is built with and keeps (not saved in a run checkpoint); every other
+    #: attribute is run state that ``state_dict`` saves
+    COMPONENTS = frozenset({"gate", "mppi", "cost", "predict", "risk", "model", "config", "velocity_limit",
+                            "device", "_radius"})  # fmt: skip
+
+    def state_dict(self) -> dict:
+        """Everything a later step reads (parks, the committed hold set and its certificate,
+        counters, the sub-goal and recovery state, the generator) and the cost's settings it
+        changes, encoded for planner/loop/checkpoint.py."""
+        hold = self.hold
+        state = object_state(self, self.COMPONENTS | {"hold"})
+        state["hold"] = encode(
+            None if hold is None else {"park": hold.park, "centres": hold.centres, "axes": hold.axes}
+        )
+        state["cost"] = encode(self.cost.state_dict())
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Go on from ``state_dict``'s state (a fresh selector of the same loop)."""
+        state = dict(state)
+        self.cost.load_state_dict(decode(state.pop("cost"), device=self.device))
+        hold = decode(state.pop("hold"))
+        load_object_state(self, state, self.device)
+        self.hold = None if hold is None else HoldSet(hold["park"], self.model, hold["centres"], hold["axes"])
 
     # -- certificates ---------------------------------------------------------------------------
     def hold_set(self, park: np.ndarray) -> HoldSet:

@@ -132,6 +132,19 @@ class Speculation:
         self.spare.invalidate_graph()
         return True
 
+    def state_dict(self) -> dict:
+        """The counters and the spare's sample generator (planner/loop/checkpoint.py); a plan in
+        flight is not saved (the loop resumes without adopting one)."""
+        return {
+            "launched": self.launched,
+            "adopted": self.adopted,
+            "generator": self.spare.sampler.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.launched, self.adopted = int(state["launched"]), int(state["adopted"])
+        self.spare.sampler.generator.set_state(state["generator"])
+
     def drop(self) -> None:
         """Forget the launched plan (the loop optimises from the observed state instead)."""
         if self.cuda:

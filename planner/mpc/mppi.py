@@ -184,6 +184,19 @@ class MPPI:
         self.variance.fill_(self.config.init_std**2)
         self.std.copy_(self.variance.sqrt())
 
+    def state_dict(self) -> dict:
+        """The plan (mean, variance, std), the last state and the sample generator, as CPU
+        tensors (planner/loop/checkpoint.py); the last rollouts and costs are not kept (the next
+        ``optimize`` overwrites them)."""
+        plan = {k: getattr(self, k).detach().cpu().clone() for k in ("mean", "variance", "std", "state")}
+        return {**plan, "generator": self.sampler.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Go on from ``state_dict``'s plan, in place (a captured graph reads these buffers)."""
+        for name in ("mean", "variance", "std", "state"):
+            getattr(self, name).copy_(state[name])
+        self.sampler.generator.set_state(state["generator"])
+
     @property
     def command(self) -> torch.Tensor:
         """u* = mu_0 (nq,) [rad/s], the command to apply now (a view of the mean)."""

@@ -1,0 +1,258 @@
+"""Run checkpoints (planner/loop/checkpoint.py): a run stopped between two steps and resumed in a
+fresh loop is, on the CPU, the uninterrupted run bit for bit; bad files are refused by name."""
+
+from __future__ import annotations
+
+import collections
+
+import numpy as np
+import pytest
+import torch
+
+from planner.errors import InputError
+from planner.loop.checkpoint import RunCheckpoint, RunInterrupted, decode, encode
+from planner.loop.closed_loop import ClosedLoop
+from planner.loop.config import ClosedLoopConfig, CollisionConfig, RunConfig
+from planner.loop.select import CommandSelector
+from planner.mpc.mppi import MPPIConfig
+
+#: outcome fields that measure this machine's time, not the run
+TIMED = ("wall_time_s", "replan_hz", "stage_ms", "resumed_at")
+
+
+@pytest.fixture(scope="module")
+def sphere_scene(scenes_dir):
+    import scenes
+
+    return scenes.load(scenes_dir / "sphere_radius.usda")
+
+
+def _config(**run) -> ClosedLoopConfig:
+    return ClosedLoopConfig(
+        mppi=MPPIConfig(sample_count=48, horizon=8, seed=5),
+        collision=CollisionConfig(term="risk"),
+        run=RunConfig(max_steps=40, audit_draws=20, **run),
+    )
+
+
+def _stop_at(step: int, holder: dict):
+    """A progress callback that asks the run's checkpoint to stop after ``step`` (what the
+    experiment's SIGTERM handler does from a signal)."""
+
+    def progress(k: int, info: dict) -> None:
+        if k == step:
+            holder["checkpoint"].request_stop()
+
+    return progress
+
+
+def _same_run(a, b) -> None:
+    assert a.arrays.keys() == b.arrays.keys()
+    for key in a.arrays:
+        if key == "stage_ms":
+            assert a.arrays[key].shape == b.arrays[key].shape
+            continue
+        np.testing.assert_array_equal(a.arrays[key], b.arrays[key], err_msg=key)
+    strip = lambda o: {k: v for k, v in o.items() if k not in TIMED}  # noqa: E731
+    assert strip(a.outcome) == strip(b.outcome)
+
+
+@pytest.mark.parametrize("backend", ["integrator", "newton"])
+def test_a_resumed_run_is_the_uninterrupted_run(sphere_scene, tmp_path, backend):
+    from planner.dynamics.simulation import SimulationConfig
+
+    simulation = SimulationConfig(backend=backend)
+    whole = ClosedLoop(sphere_scene, _config(simulation=simulation)).run()
+    assert whole.outcome["steps"] > 12, whole.outcome  # the stop below falls inside the run
+
+    key = {"run": "sphere", "seed": 5}
+    holder: dict = {}
+    first = ClosedLoop(sphere_scene, _config(simulation=simulation), progress=_stop_at(9, holder))
+    holder["checkpoint"] = checkpoint = RunCheckpoint(tmp_path / "run.pt", key, every=4, info={"commit": "a"})
+    with pytest.raises(RunInterrupted) as stop:
+        first.run(checkpoint=checkpoint)
+    assert stop.value.step == 10 and checkpoint.saved_step == 10 and checkpoint.writes == 3  # steps 4, 8, 10
+
+    again = RunCheckpoint(tmp_path / "run.pt", key, every=4, info={"commit": "b"}).load()
+    assert again.resumes and [s["to_step"] for s in again.segments] == [10]
+    assert again.segments[0]["commit"] == "a"
+    resumed = ClosedLoop(sphere_scene, _config(simulation=simulation)).run(checkpoint=again)
+    _same_run(whole, resumed)
+    assert resumed.outcome["resumed_at"] == [10] and whole.outcome["resumed_at"] == []
+    assert resumed.outcome["wall_time_s"] > 0
+
+
+def test_a_run_with_holds_resumes_where_it_held(scenes_dir, tmp_path):
+    """The selector's hold state (the committed park, its certificate, the hold streak, parks,
+    rejections) goes through the checkpoint: a run on the hearts that holds resumes identically
+    after a stop in the middle of its holds."""
+    import scenes
+    from planner.loop.tasks import generate_tasks
+
+    scene = scenes.load(scenes_dir / "franka_hearts.usda")
+    task = generate_tasks(scene, 1, seed=0, through_obstacles=True, max_draws=200_000)[0]
+    cfg = lambda: ClosedLoopConfig(  # noqa: E731
+        mppi=MPPIConfig(sample_count=48), collision=CollisionConfig(term="risk"),
+        run=RunConfig(max_steps=40, audit_draws=0),
+    )  # fmt: skip
+    where = {"start": task.start, "goal": task.goal_position}
+    holds: list[int] = []
+    whole = ClosedLoop(scene, cfg(), progress=lambda k, info: info["hold"] and holds.append(k), **where).run()
+    assert holds, "the run must hold for this test to check the hold state"
+    stop = holds[len(holds) // 2]
+    holder: dict = {}
+    first = ClosedLoop(scene, cfg(), progress=_stop_at(stop, holder), **where)
+    holder["checkpoint"] = RunCheckpoint(tmp_path / "hearts.pt", {"run": "hearts"}, every=0)
+    with pytest.raises(RunInterrupted):
+        first.run(checkpoint=holder["checkpoint"])
+    state = first.selector.state_dict()
+    assert decode(state["hold"]) is not None and decode(state["hold_streak"]) >= 1
+    again = RunCheckpoint(tmp_path / "hearts.pt", {"run": "hearts"}).load()
+    _same_run(whole, ClosedLoop(scene, cfg(), **where).run(checkpoint=again))
+
+
+def test_every_selector_attribute_is_saved_or_a_component(sphere_scene):
+    """A new attribute of CommandSelector is either run state (saved) or one of its COMPONENTS;
+    anything ``encode`` cannot save raises instead of being dropped."""
+    loop = ClosedLoop(sphere_scene, _config())
+    loop.run(max_steps=3)
+    saved = set(loop.selector.state_dict())
+    attributes = set(vars(loop.selector))
+    assert attributes - CommandSelector.COMPONENTS <= saved
+    assert CommandSelector.COMPONENTS <= attributes  # no stale names
+    with pytest.raises(TypeError, match="cannot save"):
+        encode({"selector": loop.selector})
+
+
+def test_encode_round_trips_the_state_types():
+    rng = np.random.default_rng(4)
+    rng.random(3)
+    generator = torch.Generator().manual_seed(9)
+    torch.rand(2, generator=generator)
+    value = {
+        "array": np.arange(6.0).reshape(2, 3), "labels": np.array(["hold", "plan"], dtype="U4"),
+        "tensor": torch.arange(3, dtype=torch.float32), "deque": collections.deque([1.0, 2.0], maxlen=3),
+        "pair": (np.int64(3), None), "rng": rng, "torch_rng": generator, "nested": [{"x": 1.5}],
+    }  # fmt: skip
+    back = decode(encode(value))
+    np.testing.assert_array_equal(back["array"], value["array"])
+    assert back["labels"].dtype == np.dtype("U4") and list(back["labels"]) == ["hold", "plan"]
+    assert torch.equal(back["tensor"], value["tensor"])
+    assert back["deque"] == value["deque"] and back["deque"].maxlen == 3
+    assert back["pair"] == (3, None) and back["nested"] == [{"x": 1.5}]
+    assert back["rng"].random() == rng.random()
+    assert torch.equal(torch.rand(2, generator=back["torch_rng"]), torch.rand(2, generator=generator))
+
+
+def test_bad_checkpoint_files_are_refused_by_name(sphere_scene, tmp_path):
+    path = tmp_path / "run.pt"
+    assert not RunCheckpoint(path, {"run": 1}).load().resumes  # no file: from the start
+    path.write_bytes(b"not a checkpoint")
+    with pytest.raises(InputError, match="run.pt: unreadable"):
+        RunCheckpoint(path, {"run": 1}).load()
+    torch.save({"format": 99, "key": {"run": 1}}, path)
+    with pytest.raises(InputError, match="format 99"):
+        RunCheckpoint(path, {"run": 1}).load()
+    checkpoint = RunCheckpoint(path, {"run": 1}, every=0)
+    checkpoint.request_stop()
+    with pytest.raises(RunInterrupted):
+        ClosedLoop(sphere_scene, _config()).run(checkpoint=checkpoint)
+    with pytest.raises(InputError, match="of another run"):
+        RunCheckpoint(path, {"run": 2}).load()
+    assert path.exists()  # a refused file is kept, not overwritten
+    with pytest.raises(InputError, match="every -1"):
+        RunCheckpoint(path, {"run": 1}, every=-1)
+
+
+def test_the_cost_settings_the_selector_changes_go_through_the_checkpoint(sphere_scene):
+    """The collision scale, the joint target and its weight, a moved goal and the remembered
+    rejections change the cost; a fresh loop loaded with the selector's state costs the same."""
+    changed, fresh = ClosedLoop(sphere_scene, _config()), ClosedLoop(sphere_scene, _config())
+    cost = changed.cost
+    cost.collision_scale = 0.25
+    cost.joint_weight = 3.0
+    cost.joint_goal = torch.linspace(-0.5, 0.5, 7)
+    cost.goal_position.add_(torch.tensor([0.05, -0.02, 0.01]))
+    cost.rejection.reject(torch.full((7,), 0.1))
+    changed.selector._rng.random(5)
+    states, controls = (
+        torch.randn(48, 8, 14, generator=torch.Generator().manual_seed(1)),
+        torch.zeros(48, 8, 7),
+    )
+    before = fresh.cost(states, controls).clone()
+    fresh.selector.load_state_dict(changed.selector.state_dict())
+    assert torch.equal(fresh.cost(states, controls), changed.cost(states, controls))
+    assert not torch.equal(fresh.cost(states, controls), before)  # the settings changed the cost
+    assert fresh.selector._rng.random() == changed.selector._rng.random()
+
+
+TINY = """
+name = "tiny"
+scene = "scenes/sphere_radius.usda"
+device = "cpu"
+dynamics = ["integrator"]
+runs = 1
+sweep = "samples"
+[tasks]
+sets = ["scene", "random"]
+count = 1
+[parameters]
+samples = [24, 32]
+horizon = 8
+max_steps = 60
+"""
+
+
+def test_an_experiment_cut_off_by_sigterm_goes_on_from_its_checkpoint(tmp_path, capsys):
+    """``riskmppi experiment --checkpoints``: SIGTERM (a device call's limit) during a run saves
+    it at the end of the step in progress (the note beside the results says before which step)
+    and exits 143; the next call goes on from there, and the record equals the uninterrupted
+    run's (the CPU: bit for bit), listing both parts; the checkpoint is deleted when it ends."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import ROOT
+
+    from planner.cli import main
+    from planner.experiments.spec import read_attempts, read_results
+
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(TINY)
+    whole = tmp_path / "whole.jsonl"
+    assert main(["experiment", str(spec), "--serial", "--threads", "1", "--results", str(whole)]) == 0
+    capsys.readouterr()
+
+    results, folder = tmp_path / "cut.jsonl", tmp_path / "checkpoints"
+    argv = [sys.executable, "-m", "planner.cli", "experiment", str(spec), "--serial", "--threads", "1",
+            "--results", str(results), "--checkpoints", str(folder), "--checkpoint-every", "2"]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    t0 = time.monotonic()
+    while not list(folder.glob("*.pt")) and proc.poll() is None and time.monotonic() - t0 < 240:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 143, out
+    (note,) = read_attempts(results)
+    (saved,) = folder.glob("*.pt")
+    assert saved.stem == note["id"] and note["checkpoint_step"] >= 2 and "saved before step" in out
+
+    again = ["experiment", str(spec), "--serial", "--threads", "1", "--results", str(results), "--checkpoints", str(folder)]
+    assert main(again) == 0
+    assert "1 of them go on from a checkpoint" in capsys.readouterr().out
+    assert not list(folder.glob("*.pt"))  # deleted as each run ended
+    records = {r["id"]: r for r in read_results(results)}
+    reference = {r["id"]: r for r in read_results(whole)}
+    assert records.keys() == reference.keys()
+    resumed = records[note["id"]]
+    assert [(s["from_step"], s["to_step"]) for s in resumed["segments"]] == [
+        (0, note["checkpoint_step"]), (note["checkpoint_step"], resumed["outcome"]["steps"])
+    ]  # fmt: skip
+    assert resumed["outcome"]["resumed_at"] == [note["checkpoint_step"]]
+    for run_id, record in records.items():
+        strip = lambda o: {k: v for k, v in o.items() if k not in TIMED}  # noqa: E731
+        assert json.dumps(strip(record["outcome"]), sort_keys=True) == json.dumps(
+            strip(reference[run_id]["outcome"]), sort_keys=True
+        ), run_id
