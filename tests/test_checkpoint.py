@@ -239,7 +239,17 @@ def test_an_experiment_cut_off_by_sigterm_goes_on_from_its_checkpoint(tmp_path, 
     (saved,) = folder.glob("*.pt")
     assert saved.stem == note["id"] and note["checkpoint_step"] >= 2 and "saved before step" in out
 
-    again = ["experiment", str(spec), "--serial", "--threads", "1", "--results", str(results), "--checkpoints", str(folder)]
+    again = [
+        "experiment",
+        str(spec),
+        "--serial",
+        "--threads",
+        "1",
+        "--results",
+        str(results),
+        "--checkpoints",
+        str(folder),
+    ]
     assert main(again) == 0
     assert "1 of them go on from a checkpoint" in capsys.readouterr().out
     assert not list(folder.glob("*.pt"))  # deleted as each run ended

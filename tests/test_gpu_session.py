@@ -110,5 +110,7 @@ def test_a_call_goes_on_from_the_checkpoint_of_a_run_an_earlier_limit_cut_off(tm
     records = [json.loads(line) for f in results.glob("smoke-*.jsonl") for line in f.read_text().splitlines()]
     assert len({r["id"] for r in records}) == len(records) == 8  # the whole grid, none twice
     (resumed,) = [r for r in records if r["id"] == saved.stem]
-    assert len(resumed["segments"]) == 2 and resumed["outcome"]["resumed_at"] == [resumed["segments"][0]["to_step"]]
+    assert len(resumed["segments"]) == 2 and resumed["outcome"]["resumed_at"] == [
+        resumed["segments"][0]["to_step"]
+    ]
     assert not list(folder.glob("*.pt"))
