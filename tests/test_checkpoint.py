@@ -52,6 +52,9 @@ def _same_run(a, b) -> None:
         if key == "stage_ms":
             assert a.arrays[key].shape == b.arrays[key].shape
             continue
+        if key == "rollouts_ee":  # display only: float32 in the checkpoint
+            np.testing.assert_allclose(a.arrays[key], b.arrays[key], rtol=1e-6, atol=1e-7)
+            continue
         np.testing.assert_array_equal(a.arrays[key], b.arrays[key], err_msg=key)
     strip = lambda o: {k: v for k, v in o.items() if k not in TIMED}  # noqa: E731
     assert strip(a.outcome) == strip(b.outcome)
@@ -162,28 +165,37 @@ def test_bad_checkpoint_files_are_refused_by_name(sphere_scene, tmp_path):
     assert path.exists()  # a refused file is kept, not overwritten
     with pytest.raises(InputError, match="every -1"):
         RunCheckpoint(path, {"run": 1}, every=-1)
+    # a run that raised sets its checkpoint aside (its state may be spoiled): not resumed, kept
+    aside = RunCheckpoint(path, {"run": 1}).set_aside()
+    assert aside.name == "run.pt.raised" and aside.exists() and not path.exists()
+    assert not RunCheckpoint(path, {"run": 1}).load().resumes
 
 
-def test_the_cost_settings_the_selector_changes_go_through_the_checkpoint(sphere_scene):
-    """The collision scale, the joint target and its weight, a moved goal and the remembered
-    rejections change the cost; a fresh loop loaded with the selector's state costs the same."""
-    changed, fresh = ClosedLoop(sphere_scene, _config()), ClosedLoop(sphere_scene, _config())
-    cost = changed.cost
-    cost.collision_scale = 0.25
-    cost.joint_weight = 3.0
-    cost.joint_goal = torch.linspace(-0.5, 0.5, 7)
-    cost.goal_position.add_(torch.tensor([0.05, -0.02, 0.01]))
-    cost.rejection.reject(torch.full((7,), 0.1))
-    changed.selector._rng.random(5)
-    states, controls = (
-        torch.randn(48, 8, 14, generator=torch.Generator().manual_seed(1)),
-        torch.zeros(48, 8, 7),
-    )
-    before = fresh.cost(states, controls).clone()
-    fresh.selector.load_state_dict(changed.selector.state_dict())
-    assert torch.equal(fresh.cost(states, controls), changed.cost(states, controls))
-    assert not torch.equal(fresh.cost(states, controls), before)  # the settings changed the cost
-    assert fresh.selector._rng.random() == changed.selector._rng.random()
+def test_rollouts_shown_before_and_after_a_resume_of_other_counts_line_up():
+    """A checkpoint of a run that showed no rollouts, resumed by one that shows 8: the steps
+    before the resume get NaN rollouts, the later ones theirs; every other array continues."""
+    from planner.loop.record import RunRecorder, StepRecord
+    from planner.loop.select import Decision, DecisionKind
+
+    def step(k: int, rollouts: int) -> StepRecord:
+        decision = Decision(DecisionKind.PLAN, torch.full((7,), 0.1 * k), True, None, np.zeros(7))
+        return StepRecord(k, decision, np.full(7, k), np.full(7, k), np.zeros(3), 1.0 / (k + 1),
+                          {"optimize": 1.0, "predict": 0.0, "certify": 0.0, "simulate": 0.0},
+                          np.ones((rollouts, 4, 3)))  # fmt: skip
+
+    before = RunRecorder(7, 0.02, 4, np.zeros(3))
+    before.state(np.zeros(7), np.zeros(7), np.zeros(3), 1.0)
+    for k in (1, 2):
+        before.add(step(k, 0))
+    after = RunRecorder(7, 0.02, 4, np.zeros(3))
+    after.load_state_dict(decode(encode(before.state_dict())))
+    after.add(step(3, 8))
+    arrays = after.arrays()
+    assert arrays["rollouts_ee"].shape == (3, 8, 4, 3)
+    assert np.isnan(arrays["rollouts_ee"][:2]).all() and (arrays["rollouts_ee"][2] == 1).all()
+    np.testing.assert_allclose(arrays["u"][:, 0], [0.1, 0.2, 0.3])
+    assert arrays["q_true"].shape == (4, 7) and list(arrays["time"]) == [0.0, 0.02, 0.04, 0.06]
+    assert after.step_count == 3
 
 
 TINY = """

@@ -136,3 +136,21 @@ def test_the_shards_cut_off_runs_go_beside_the_merged_file_once(tmp_path, capsys
     )
     assert read_attempts(into) == cut
     assert merge_results(into, shards)["attempts"] == 0 and read_attempts(into) == cut  # merged once
+    # a shard cut off before any run ended left notes only: merged as RESULTS.jsonl.attempts or
+    # as its results file's name
+    alone = tmp_path / "s2.jsonl"
+    late = {
+        "id": RECORDS[7]["id"],
+        "after_s": 388.0,
+        "shards": 17,
+        "machine": "NVIDIA H200",
+        "checkpoint_step": 316,
+    }
+    attempts_path(alone).write_text(json.dumps(late) + "\n")
+    assert merge_results(into, [attempts_path(alone)])["attempts"] == 1 and read_attempts(into) == [
+        *cut,
+        late,
+    ]
+    assert merge_results(into, [alone])["attempts"] == 0 and not alone.exists()
+    with pytest.raises(InputError, match="s3.jsonl: no such results file"):
+        merge_results(into, [tmp_path / "s3.jsonl.attempts"])

@@ -331,6 +331,9 @@ class ContactForceCost:
         grow_triangles = triangles and self.triangle_pairs_per_state < int(triangle_limit)
         if not (grow_contacts or grow_triangles):
             return False
+        # the old buffers are freed below: no work in flight on any stream (a CUDA graph of the
+        # cost, a speculating optimiser) may still read them
+        wp.synchronize_device(self.device)
         if grow_triangles:
             per_state = min(int(triangle_limit), 2 * self.triangle_pairs_per_state)
             self._pipeline_options["max_triangle_pairs"] = per_state * self.worlds

@@ -53,7 +53,7 @@ import subprocess
 import time
 from collections.abc import Iterable
 
-from planner.errors import InputError
+from planner.errors import InputError, RunInterrupted
 from planner.validate import check_integer, check_real
 
 __all__ = [
@@ -689,22 +689,26 @@ def merge_results(
     report shows each machine's latest.
     Every file is read and checked (``read_results``) before anything is written, so bad input
     leaves ``into`` as it was; records cut short by a crash are not runs and are left out.
-    The sources' cut-off runs (``.attempts`` beside them) are appended beside ``into``, each once.
+    The sources' cut-off runs (``.attempts`` beside them) are appended beside ``into``, each once;
+    a source may be such a notes file alone (a shard that wrote no record).
     Returns {"added", "duplicates", "disagreements": [(id, source, [fields])], "drift", "sources":
     {source: {"records", "added", "duplicates"}}, "attempts"}."""
     into = pathlib.Path(into)
-    sources = [pathlib.Path(s) for s in sources]
+    # a shard's notes alone (RESULTS.jsonl.attempts: it was cut off before any run ended, so it
+    # wrote no records) stand for their results file
+    sources = [pathlib.Path(str(s)[: -len(ATTEMPTS_SUFFIX)]) if str(s).endswith(ATTEMPTS_SUFFIX) else pathlib.Path(s)
+               for s in sources]  # fmt: skip
     if into.exists() and not into.is_file():
         raise InputError(f"merge: {into} is not a results file")
     for source in sources:
-        if not source.is_file():
+        if not source.is_file() and not attempts_path(source).is_file():
             raise InputError(f"merge: {source}: no such results file")
         if into.exists() and source.resolve() == into.resolve():
             raise InputError(f"merge: {source} is the file merged into")
     held: dict[tuple, list[dict]] = {}
     for record in read_results(into):
         held.setdefault(_execution_key(record), []).append(record)
-    loaded = [(source, read_results(source)) for source in sources]
+    loaded = [(source, read_results(source) if source.is_file() else []) for source in sources]
     summary: dict = {"added": 0, "duplicates": 0, "disagreements": [], "drift": 0.0, "sources": {}}
     new: list[dict] = []
     for source, records in loaded:
@@ -884,8 +888,6 @@ def execute_run(
     if run["scene_path"] not in scenes_cache:
         scenes_cache[run["scene_path"]] = scenes.load(run["scene_path"])
     scene, config = run_config(scenes_cache[run["scene_path"]], run["dynamics"], p, run["seed"])
-    if out is None:  # no arrays written: the shown rollouts (display only) would only fill checkpoints
-        config.run.shown_rollouts = 0
     mppi = config.mppi
     shared_key = json.dumps([run["scene_path"], scene.motion_noise, p.get("delta"), mppi.sample_count,
                              mppi.horizon, mppi.dt, config.collision.resolved(device).value,
@@ -920,6 +922,12 @@ def execute_run(
         outcome = result.outcome
     except StartNotHoldable as refusal:  # a stop of this run, recorded like any other outcome
         result, outcome = None, refused_outcome(str(refusal))
+    except RunInterrupted:  # stopped on request, its checkpoint saved: resumed later
+        raise
+    except Exception:
+        if checkpoint is not None:  # saved before an error that may have begun unseen (a CUDA
+            checkpoint.set_aside()  # fault is reported later): not resumed, kept to inspect
+        raise
     if out is not None and result is not None:
         from planner.loop.run_file import save_run
 

@@ -283,6 +283,15 @@ class RunCheckpoint:
         """Remove the file (the run ended and its record is written)."""
         self.path.unlink(missing_ok=True)
 
+    def set_aside(self) -> pathlib.Path | None:
+        """Rename the file to ``ID.pt.raised`` (the run raised: its last save may hold a state an
+        unseen error had already spoiled, so it is not resumed); returns the new path."""
+        if not self.path.exists():
+            return None
+        aside = self.path.with_name(self.path.name + ".raised")
+        os.replace(self.path, aside)
+        return aside
+
     @contextlib.contextmanager
     def active(self):
         """While in it, ``current()`` is this checkpoint: a signal handler asks it to stop

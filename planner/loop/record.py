@@ -104,6 +104,11 @@ class RunRecorder:
         nq, per_step = self.nq, self._step_arrays()
         for key, earlier in self._earlier.items():
             part = per_step[key]
+            if part is not None and key == "rollouts_ee" and part.shape[1] != earlier.shape[1]:
+                # another number of shown rollouts before the checkpoint: NaN rows fill the fewer
+                count = max(part.shape[1], earlier.shape[1])
+                earlier, part = (np.concatenate([a, np.full((len(a), count - a.shape[1], *a.shape[2:]), np.nan)], 1)
+                                 for a in (earlier, part))  # fmt: skip
             per_step[key] = earlier if part is None else np.concatenate([earlier, part.astype(earlier.dtype)])
         if per_step["rollouts_ee"] is None:
             per_step["rollouts_ee"] = np.zeros((0, 0, self.horizon, 3))
@@ -124,6 +129,9 @@ class RunRecorder:
         arrays = self.arrays()
         state = {k: arrays[k] for k in ("q_true", "q_observed", "ee", "goal_distance")}
         state["steps"] = {k: arrays[k] for k in self._step_arrays()}
+        state["steps"]["rollouts_ee"] = state["steps"]["rollouts_ee"].astype(
+            np.float32
+        )  # display only: half the file
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -134,3 +142,4 @@ class RunRecorder:
         self.goal_distance = [float(v) for v in state["goal_distance"]]
         self.steps = []
         self._earlier = dict(state["steps"])
+        self._earlier["rollouts_ee"] = np.asarray(self._earlier["rollouts_ee"], dtype=np.float64)
