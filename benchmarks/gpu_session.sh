@@ -278,7 +278,9 @@ print(len(ids))'
         cp "experiments/results/checkpoints/$spec"/*.pt "$results/checkpoints/" 2>/dev/null
         echo "$spec: $(ls "$results/checkpoints" | wc -l) checkpoints from the tree"
       fi
-      checkpoints=(--checkpoints "$results/checkpoints")
+      # CHECKPOINT_EVERY=0: save only on SIGTERM (the first calls with periodic saves, 2026-12-24,
+      # met CUDA illegal accesses that MPS spread over most shards; docs/benchmarks.md)
+      checkpoints=(--checkpoints "$results/checkpoints" --checkpoint-every "${CHECKPOINT_EVERY:-10}")
     fi
     echo "$spec: $jobs shards, ${args:-no extra arguments}, results in $results"
     for ((i = 0; i < jobs; i++)); do

@@ -278,3 +278,26 @@ def test_an_experiment_cut_off_by_sigterm_goes_on_from_its_checkpoint(tmp_path, 
         assert json.dumps(strip(record["outcome"]), sort_keys=True) == json.dumps(
             strip(reference[run_id]["outcome"]), sort_keys=True
         ), run_id
+
+
+def test_a_checkpoint_of_another_device_resumes_with_its_generators_reseeded():
+    """A GPU run's file on the CPU (or back): accelerator tensors go to the loop's device, CPU
+    ones (generator states) stay on the CPU, and a generator state of another device's kind
+    (CUDA: 16 bytes, CPU: 5056) is replaced by the resume seed instead of failing."""
+    from planner.loop.checkpoint import restore_generator
+
+    saved = {
+        "plan": {"__tensor__": torch.ones(3), "device": "cuda:0"},
+        "rng": {"__tensor__": torch.zeros(16, dtype=torch.uint8), "device": "cpu"},
+    }
+    back = decode(saved, device="meta")  # "meta": a device a CPU-only machine has
+    assert back["plan"].device.type == "meta" and back["rng"].device.type == "cpu"
+    generator = torch.Generator()
+    restore_generator(generator, back["rng"], 77)
+    assert torch.equal(
+        torch.rand(3, generator=generator), torch.rand(3, generator=torch.Generator().manual_seed(77))
+    )
+    exact = torch.Generator().manual_seed(3)
+    state = exact.get_state()
+    restore_generator(generator, state, 77)
+    assert torch.equal(torch.rand(3, generator=generator), torch.rand(3, generator=exact))

@@ -44,8 +44,8 @@ import sys
 import threading
 import time
 
+from planner.commands import non_negative_int, positive_seconds
 from planner.commands import positive_int as _positive_int
-from planner.commands import positive_seconds
 from planner.errors import InputError, RunInterrupted
 
 HELP = "run an experiment grid from a spec file (Tables II-V, UR5e), `report RESULTS...` or `merge INTO SHARDS...`"
@@ -100,8 +100,8 @@ def add_arguments(parser) -> None:
         "deletes the file when the run ends",
     )  # fmt: skip
     parser.add_argument(
-        "--checkpoint-every", type=_positive_int, default=10, metavar="STEPS",
-        help="--checkpoints: steps between the periodic saves (default 10)",
+        "--checkpoint-every", type=non_negative_int, default=10, metavar="STEPS",
+        help="--checkpoints: steps between the periodic saves (default 10; 0: only on SIGTERM)",
     )  # fmt: skip
     parser.add_argument(
         "--shard-pending", type=_shard, default=None, metavar="I/N",

@@ -152,7 +152,9 @@ class NewtonArm:
             "joint_q": self.state_a.joint_q, "joint_qd": self.state_a.joint_qd,
             "target_q": self.control.joint_target_q, "target_qd": self.control.joint_target_qd,
         }  # fmt: skip
-        return {k: torch.from_numpy(v.numpy().copy()) for k, v in arrays.items()}
+        # torch views read on torch's stream, the one the steps ran on (``wp.array.numpy`` copies
+        # on the CUDA null stream, outside that order)
+        return {k: wp.to_torch(v).detach().to("cpu", copy=True) for k, v in arrays.items()}
 
     def load_state_dict(self, state: dict) -> None:
         """Set the state ``state_dict`` gave (this arm's model); body poses follow by FK."""
@@ -161,12 +163,12 @@ class NewtonArm:
             "target_q": self.control.joint_target_q, "target_qd": self.control.joint_target_qd,
         }  # fmt: skip
         for name, array in arrays.items():
-            values = state[name].numpy()
-            if values.shape != tuple(array.shape):
+            values = state[name]
+            if tuple(values.shape) != tuple(array.shape):
                 raise ValueError(
-                    f"Newton {name}: saved shape {values.shape}, this arm has {tuple(array.shape)}"
+                    f"Newton {name}: saved shape {tuple(values.shape)}, this arm has {tuple(array.shape)}"
                 )
-            array.assign(values)
+            wp.to_torch(array).copy_(values)  # on torch's stream, like the steps
         with torch_stream(self.device):
             self._eval_fk(self.model, self.state_a.joint_q, self.state_a.joint_qd, self.state_a)
 

@@ -111,8 +111,10 @@ class NoiseSampler:
         """Where the draws stand (planner/loop/checkpoint.py)."""
         return {"generator": self.generator.get_state(), "rng": self._rng.bit_generator.state}
 
-    def load_state_dict(self, state: dict) -> None:
-        self.generator.set_state(state["generator"])
+    def load_state_dict(self, state: dict, resume_seed: int = 0) -> None:
+        from planner.loop.checkpoint import restore_generator
+
+        restore_generator(self.generator, state["generator"], resume_seed)  # seeded: another device's
         self._rng.bit_generator.state = state["rng"]
 
 
@@ -201,12 +203,13 @@ class ArmSimulation:
             state["newton"] = self._newton.state_dict()
         return state
 
-    def load_state_dict(self, state: dict) -> None:
-        """Go on from ``state_dict``'s state (a fresh simulation of the same configuration)."""
+    def load_state_dict(self, state: dict, resume_seed: int = 0) -> None:
+        """Go on from ``state_dict``'s state (a fresh simulation of the same configuration; a
+        noise generator saved on another device starts from ``resume_seed``)."""
         self.reset(state["q"], state["qd"])
         self.time = float(state["time"])
-        self.motion.load_state_dict(state["motion"])
-        self.observation.load_state_dict(state["observation"])
+        self.motion.load_state_dict(state["motion"], resume_seed)
+        self.observation.load_state_dict(state["observation"], resume_seed + 7919)
         if self.backend == "newton":
             self._newton.load_state_dict(state["newton"])
 

@@ -122,7 +122,8 @@ BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
 
 
 def decode(value, current=None, device: str | None = None):
-    """The value ``encode`` gave; tensors go back to their device (``device`` overrides it) and,
+    """The value ``encode`` gave; tensors go back to their device (``device`` replaces an
+    accelerator's: a CPU tensor, e.g. a generator state, stays on the CPU) and,
     where ``current`` is a tensor of the same shape and dtype, into it in place (a captured CUDA
     graph reads its buffers by address)."""
     if isinstance(value, list):
@@ -130,7 +131,10 @@ def decode(value, current=None, device: str | None = None):
     if not isinstance(value, dict):
         return value
     if "__tensor__" in value:
-        return restore_tensor(current, value["__tensor__"], device or value["device"])
+        saved_on = value["device"]  # a CPU tensor (a generator state, a host copy) stays one
+        return restore_tensor(
+            current, value["__tensor__"], saved_on if saved_on == "cpu" else device or saved_on
+        )
     if "__ndarray__" in value:
         return value["__ndarray__"].numpy().copy()
     if "__ndarray_str__" in value:
@@ -171,6 +175,19 @@ def decode(value, current=None, device: str | None = None):
     return {
         k: decode(v, current.get(k) if isinstance(current, dict) else None, device) for k, v in value.items()
     }
+
+
+def restore_generator(generator: torch.Generator, saved: torch.Tensor | None, resume_seed: int) -> None:
+    """Set ``generator`` to the state ``get_state`` saved, or seed it with ``resume_seed`` where
+    none was saved (a CUDA generator a captured graph advances) or the state is of another
+    device's generator (a checkpoint of a GPU run resumed on the CPU, or back)."""
+    if saved is not None:
+        try:
+            generator.set_state(saved)
+            return
+        except (RuntimeError, TypeError):  # another kind of generator's state (CPU: 5056 bytes, CUDA: 16)
+            pass
+    generator.manual_seed(int(resume_seed))
 
 
 def restore_tensor(current, saved: torch.Tensor, device) -> torch.Tensor:

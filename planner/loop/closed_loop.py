@@ -55,7 +55,7 @@ from planner.dynamics.learned import LEARNED_MODELS
 from planner.dynamics.rollout import make_rollout
 from planner.dynamics.simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
 from planner.errors import InputError
-from planner.loop.checkpoint import RunCheckpoint, RunInterrupted, decode, encode
+from planner.loop.checkpoint import RunCheckpoint, RunInterrupted, decode, encode, restore_generator
 from planner.loop.config import ClosedLoopConfig, CollisionTerm, ContactShapes, GatePrediction
 from planner.loop.metrics import audit_collisions, outcome_metrics
 from planner.loop.park import HoldModel
@@ -289,6 +289,8 @@ class ClosedLoop:
     def _loop_state(self, q_o, qd_o, dist: float, contact_growths: int, recorder: RunRecorder) -> dict:
         """Everything the next step reads, encoded (checkpoint.py's module doc)."""
         rollout_generator = getattr(self.rollout, "generator", None)
+        if rollout_generator is not None and rollout_generator.device.type != "cpu":
+            rollout_generator = None  # a CUDA graph may advance it: reseeded on resume (MPPI.state_dict)
         state = encode({
             "simulation": self.simulation.state_dict(),
             "observed": (q_o, qd_o),
@@ -306,12 +308,17 @@ class ClosedLoop:
         """Set the loop's parts from ``_loop_state``'s state: (q_o, qd_o, dist, contact growths)."""
         selector = encoded["selector"]
         state = decode({k: v for k, v in encoded.items() if k != "selector"}, device=self.device)
-        self.simulation.load_state_dict(state["simulation"])
-        self.mppi.load_state_dict(state["mppi"])
+        # the generators a CUDA graph advances are not saved (MPPI.state_dict): they go on from a
+        # seed of the run's seed and the step, so a resumed GPU run draws new samples, not a replay
+        step = len(state["recorder"]["steps"]["certified"])
+        resume_seed = (int(self.config.mppi.seed) * 1_000_003 + step) % 2**62
+        self.simulation.load_state_dict(state["simulation"], resume_seed + 3)
+        self.mppi.load_state_dict(state["mppi"], resume_seed)
         if self.speculation is not None and state["speculation"] is not None:
-            self.speculation.load_state_dict(state["speculation"])
-        if state["rollout_generator"] is not None and getattr(self.rollout, "generator", None) is not None:
-            self.rollout.generator.set_state(state["rollout_generator"])
+            self.speculation.load_state_dict(state["speculation"], resume_seed + 1)
+        generator = getattr(self.rollout, "generator", None)
+        if generator is not None:
+            restore_generator(generator, state["rollout_generator"], resume_seed + 2)
         self.selector.load_state_dict(selector)
         recorder.load_state_dict(state["recorder"])
         q_o, qd_o = state["observed"]

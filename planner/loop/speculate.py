@@ -133,17 +133,21 @@ class Speculation:
         return True
 
     def state_dict(self) -> dict:
-        """The counters and the spare's sample generator (planner/loop/checkpoint.py); a plan in
-        flight is not saved (the loop resumes without adopting one)."""
-        return {
-            "launched": self.launched,
-            "adopted": self.adopted,
-            "generator": self.spare.sampler.generator.get_state(),
-        }
+        """The counters and, on the CPU, the spare's sample generator (planner/loop/checkpoint.py;
+        a CUDA one is reseeded on resume, as MPPI's); a plan in flight is not saved (the loop
+        resumes without adopting one, and the spare copies the loop's plan at its next launch)."""
+        generator = self.spare.sampler.generator
+        saved = generator.get_state() if generator.device.type == "cpu" else None
+        return {"launched": self.launched, "adopted": self.adopted, "generator": saved}
 
-    def load_state_dict(self, state: dict) -> None:
+    def load_state_dict(self, state: dict, resume_seed: int = 0) -> None:
         self.launched, self.adopted = int(state["launched"]), int(state["adopted"])
-        self.spare.sampler.generator.set_state(state["generator"])
+        from planner.loop.checkpoint import restore_generator
+
+        generator = self.spare.sampler.generator
+        # a CUDA one from the resume seed (2026-12-24's files saved its state: not used)
+        saved = state.get("generator") if generator.device.type == "cpu" else None
+        restore_generator(generator, saved, resume_seed)
 
     def drop(self) -> None:
         """Forget the launched plan (the loop optimises from the observed state instead)."""

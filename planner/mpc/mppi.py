@@ -185,17 +185,22 @@ class MPPI:
         self.std.copy_(self.variance.sqrt())
 
     def state_dict(self) -> dict:
-        """The plan (mean, variance, std), the last state and the sample generator, as CPU
-        tensors (planner/loop/checkpoint.py); the last rollouts and costs are not kept (the next
-        ``optimize`` overwrites them)."""
+        """The plan (mean, variance, std), the last state and, on the CPU, the sample generator,
+        as CPU tensors (planner/loop/checkpoint.py); the last rollouts and costs are not kept
+        (the next ``optimize`` overwrites them). A CUDA generator is left alone (a captured graph
+        advances it): ``load_state_dict`` then reseeds it (``resume_seed``)."""
         plan = {k: getattr(self, k).detach().cpu().clone() for k in ("mean", "variance", "std", "state")}
-        return {**plan, "generator": self.sampler.generator.get_state()}
+        generator = self.sampler.generator
+        return {**plan, "generator": generator.get_state() if generator.device.type == "cpu" else None}
 
-    def load_state_dict(self, state: dict) -> None:
-        """Go on from ``state_dict``'s plan, in place (a captured graph reads these buffers)."""
+    def load_state_dict(self, state: dict, resume_seed: int = 0) -> None:
+        """Go on from ``state_dict``'s plan, in place (a captured graph reads these buffers); a
+        generator not saved starts from ``resume_seed``."""
         for name in ("mean", "variance", "std", "state"):
             getattr(self, name).copy_(state[name])
-        self.sampler.generator.set_state(state["generator"])
+        from planner.loop.checkpoint import restore_generator
+
+        restore_generator(self.sampler.generator, state["generator"], resume_seed)
 
     @property
     def command(self) -> torch.Tensor:
