@@ -221,6 +221,7 @@ table2)
   shards=()
   specs=()
   snaps=()
+  declare -A stamp_of  # spec -> this call's stamp (its shard files and logs)
   # the distinct run ids in JSON lines on stdin (a line cut off by the time limit is not a run)
   unique_ids='import json, sys
 ids = set()
@@ -251,6 +252,7 @@ print(len(ids))'
     snap=${TMPDIR:-/tmp}/$spec-done-$$
     snaps+=("$snap")
     stamp=$(date +%H%M%S)
+    stamp_of[$spec]=$stamp
     mkdir -p "$snap"
     for f in "$results/$spec"-*.jsonl; do
       [ -f "$f" ] || continue
@@ -288,7 +290,7 @@ print(len(ids))'
       OMP_NUM_THREADS=1 timeout "$limit" $py -m planner.cli experiment "$specs_dir/$spec.toml" \
         --device "${DEVICE:-cuda}" --serial --threads 1 --shard-pending "$i/$jobs" --results "$results/$spec-$i-$stamp.jsonl" "${skip[@]}" \
         --deadline "$((limit - 5))" "${checkpoints[@]}" \
-        $args >"$results/$spec-$i.log" 2>&1 &
+        $args >"$results/$spec-$i-$stamp.log" 2>&1 &
       shards+=($!)
     done
   done
@@ -302,7 +304,7 @@ print(len(ids))'
     [ "${#specs[@]}" -gt 1 ] && results=/tmp/$spec
     runs=$(cat "$results"/*.jsonl 2>/dev/null | $py -c "$unique_ids")
     echo "after $SECONDS s: $runs $spec runs in $results (distinct ids)"
-    tail -qn 1 "$results"/*.log
+    tail -qn 1 "$results/$spec"-*-"${stamp_of[$spec]}".log  # this call's logs (each call keeps its own)
     tar czf "$out/$spec.tar.gz" -C "$results" .
   done
   # once per machine, after its first shards: every CUDA module this machine compiled (the warm-up's
