@@ -40,3 +40,23 @@ def rng():
 @pytest.fixture(scope="session")
 def scenes_dir() -> pathlib.Path:
     return SCENES
+
+
+def experiment_cut_at_first_checkpoint(spec, results, folder, every: int = 2) -> tuple[int, str]:
+    """Run ``riskmppi experiment SPEC --serial --checkpoints FOLDER`` in a subprocess and send it
+    SIGTERM (a device call's limit) as soon as a run has saved a checkpoint; returns (exit
+    status, output)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    argv = [sys.executable, "-m", "planner.cli", "experiment", str(spec), "--serial", "--threads", "1",
+            "--results", str(results), "--checkpoints", str(folder), "--checkpoint-every", str(every)]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    t0 = time.monotonic()
+    while not list(pathlib.Path(folder).glob("*.pt")) and proc.poll() is None and time.monotonic() - t0 < 240:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    return proc.returncode, out

@@ -8,6 +8,8 @@ import collections
 import numpy as np
 import pytest
 import torch
+from conftest import experiment_cut_at_first_checkpoint
+from test_experiments import TINY as EXPERIMENT_TINY
 
 from planner.errors import InputError
 from planner.loop.checkpoint import RunCheckpoint, RunInterrupted, decode, encode
@@ -198,21 +200,8 @@ def test_rollouts_shown_before_and_after_a_resume_of_other_counts_line_up():
     assert after.step_count == 3
 
 
-TINY = """
-name = "tiny"
-scene = "scenes/sphere_radius.usda"
-device = "cpu"
-dynamics = ["integrator"]
-runs = 1
-sweep = "samples"
-[tasks]
-sets = ["scene", "random"]
-count = 1
-[parameters]
-samples = [24, 32]
-horizon = 8
-max_steps = 60
-"""
+#: test_experiments.py's grid, with runs long enough to stop in
+TINY = EXPERIMENT_TINY.replace("max_steps = 40", "max_steps = 60")
 
 
 def test_an_experiment_cut_off_by_sigterm_goes_on_from_its_checkpoint(tmp_path, capsys):
@@ -221,12 +210,6 @@ def test_an_experiment_cut_off_by_sigterm_goes_on_from_its_checkpoint(tmp_path, 
     and exits 143; the next call goes on from there, and the record equals the uninterrupted
     run's (the CPU: bit for bit), listing both parts; the checkpoint is deleted when it ends."""
     import json
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    from conftest import ROOT
 
     from planner.cli import main
     from planner.experiments.spec import read_attempts, read_results
@@ -238,15 +221,8 @@ def test_an_experiment_cut_off_by_sigterm_goes_on_from_its_checkpoint(tmp_path, 
     capsys.readouterr()
 
     results, folder = tmp_path / "cut.jsonl", tmp_path / "checkpoints"
-    argv = [sys.executable, "-m", "planner.cli", "experiment", str(spec), "--serial", "--threads", "1",
-            "--results", str(results), "--checkpoints", str(folder), "--checkpoint-every", "2"]  # fmt: skip
-    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    t0 = time.monotonic()
-    while not list(folder.glob("*.pt")) and proc.poll() is None and time.monotonic() - t0 < 240:
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGTERM)
-    out, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 143, out
+    status, out = experiment_cut_at_first_checkpoint(spec, results, folder)
+    assert status == 143, out
     (note,) = read_attempts(results)
     (saved,) = folder.glob("*.pt")
     assert saved.stem == note["id"] and note["checkpoint_step"] >= 2 and "saved before step" in out

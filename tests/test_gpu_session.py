@@ -12,7 +12,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, experiment_cut_at_first_checkpoint
 
 
 @pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
@@ -78,23 +78,13 @@ def test_a_call_goes_on_from_the_checkpoint_of_a_run_an_earlier_limit_cut_off(tm
     """CHECKPOINTS=1 (default): the shards save a run the limit cuts off and share the folder
     ($RESULTS/checkpoints, in the tarball); the next call goes on from the checkpoint and the
     record lists both parts. The cut-off here is a real SIGTERM to ``riskmppi experiment``."""
-    import signal
-    import time
 
     results, out = tmp_path / "results", tmp_path / "out"
     folder = results / "checkpoints"
     results.mkdir()
     spec = ROOT / "tests" / "data" / "smoke.toml"
-    argv = [sys.executable, "-m", "planner.cli", "experiment", str(spec), "--serial", "--threads", "1",
-            "--results", str(results / "smoke-0-000000.jsonl"), "--checkpoints", str(folder),
-            "--checkpoint-every", "2"]  # fmt: skip
-    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    t0 = time.monotonic()
-    while not list(folder.glob("*.pt")) and proc.poll() is None and time.monotonic() - t0 < 240:
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGTERM)
-    log, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 143, log
+    status, log = experiment_cut_at_first_checkpoint(spec, results / "smoke-0-000000.jsonl", folder)
+    assert status == 143, log
     (saved,) = folder.glob("*.pt")
     env = {
         **os.environ,
