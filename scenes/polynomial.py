@@ -26,6 +26,8 @@ __all__ = ["Polynomial", "PolynomialSyntaxError", "parse_polynomial", "MAX_DEGRE
 #: Largest total degree a parsed expression may reach. Untrusted files must not be able to
 #: ask for ``x**100000``; degree 24 is far beyond any practical risk contour (q has degree 2 deg o).
 MAX_DEGREE = 24
+#: ``Polynomial.__call__`` evaluates all terms at once up to this many points, term by term beyond
+FEW_POINTS = 256
 
 
 class PolynomialSyntaxError(SceneError):
@@ -239,21 +241,32 @@ class Polynomial:
         if values.shape[-1] != len(self.variables):
             raise ValueError(f"expected last axis {len(self.variables)} ({self.variables})")
         exps, coefs = self.to_arrays()
-        out = np.zeros(values.shape[:-1])
         if len(coefs) == 0:
-            return out
-        max_e = int(exps.max())
-        pw = [np.ones_like(values)]
-        for _ in range(max_e):
-            pw.append(pw[-1] * values)
-        pw = np.stack(pw)  # (max_e+1, ..., n_vars)
+            return np.zeros(values.shape[:-1])
+        # Few points (the IK search, one waypoint at a time): all terms at once, since a Python
+        # loop over the terms cost 7 ms a call on a 4-part scan fit, whatever the points
+        # (docs/benchmarks.md); many points: term by term, vectorised over the points. Both give
+        # the same numbers: c x^a y^b z^c multiplied in that order (x^0 = 1 exactly), the terms
+        # summed in their order (cumsum adds row after row; a plain reduce may pair them)
+        flat = values.reshape(-1, values.shape[-1])
+        pw = [np.ones_like(flat)]
+        for _ in range(int(exps.max())):
+            pw.append(pw[-1] * flat)
+        pw = np.stack(pw)  # (max_e + 1, m, n_vars)
+        if len(flat) <= FEW_POINTS:
+            terms = np.repeat(coefs[:, None], len(flat), axis=1)  # (M, m)
+            for j in range(flat.shape[1]):
+                if exps[:, j].any():
+                    terms *= pw[exps[:, j], :, j]
+            return np.cumsum(terms, axis=0)[-1].reshape(values.shape[:-1])
+        out = np.zeros(len(flat))
         for e, c in zip(exps, coefs):
-            term = np.full(values.shape[:-1], c)
+            term = np.full(len(flat), c)
             for j, k in enumerate(e):
                 if k:
-                    term = term * pw[k, ..., j]
+                    term = term * pw[k, :, j]
             out = out + term
-        return out
+        return out.reshape(values.shape[:-1])
 
     def almost_equal(self, other: Polynomial, tol: float = 1e-9) -> bool:
         diff = self - other

@@ -277,3 +277,46 @@ def test_a_checkpoint_of_another_device_resumes_with_its_generators_reseeded():
     state = exact.get_state()
     restore_generator(generator, state, 77)
     assert torch.equal(torch.rand(3, generator=generator), torch.rand(3, generator=exact))
+
+
+def test_bad_checkpoint_options_and_files_are_refused_before_any_run(tmp_path, capsys):
+    """``riskmppi experiment --checkpoints``: an unreadable file of a pending run, or one of
+    another run, stops the command before it runs anything (one line naming the file, exit 2,
+    the file kept); so do a folder that cannot be made, an empty path and --checkpoint-every
+    without --checkpoints. Files of no pending run are counted and left alone."""
+    import scenes
+    from planner.cli import main
+    from planner.experiments.spec import expand_runs, load_spec, make_tasks
+
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(TINY)
+    loaded = load_spec(spec)
+    grid = expand_runs(loaded, make_tasks(loaded, scenes.load(loaded.scene_path), "cpu"), "cpu")
+    folder, results = tmp_path / "ck", tmp_path / "r.jsonl"
+    base = ["experiment", str(spec), "--serial", "--threads", "1", "--results", str(results)]
+    folder.mkdir()
+    bad = folder / f"{grid[1]['id']}.pt"
+    bad.write_bytes(b"garbage")
+    assert main([*base, "--checkpoints", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}: unreadable (UnpicklingError: not a file of tensors and plain values); delete it" in err
+    assert "weights_only" not in err and "Traceback" not in err and not results.exists() and bad.exists()
+    torch.save({"format": 1, "key": {"id": "x"}, "loop": {}}, bad)
+    assert main([*base, "--checkpoints", str(folder)]) == 2
+    assert "is of another run (its" in capsys.readouterr().err
+    bad.unlink()
+    (folder / "0000000000000000.pt").write_bytes(b"of no run")
+    (folder / "0000000000000001.pt.raised").write_bytes(b"set aside")
+    assert main([*base, "--checkpoints", str(folder), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "1 of no pending run (finished, or of another grid); 1 set aside after their run raised" in out
+    plain = tmp_path / "file"
+    plain.write_text("")
+    for argv, message in [
+        (["--checkpoints", str(plain / "sub")], "cannot make the folder"),
+        (["--checkpoints", ""], "--checkpoints: an empty path"),
+        (["--checkpoint-every", "3"], "--checkpoint-every: needs --checkpoints DIR"),
+    ]:
+        assert main([*base, *argv]) == 2
+        assert message in capsys.readouterr().err
+    assert not results.exists()

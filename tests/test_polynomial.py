@@ -104,3 +104,40 @@ def test_polynomial_string_round_trips(rng):
 def test_to_arrays_shapes():
     exps, coefs = Polynomial(("x", "y", "z")).to_arrays()
     assert exps.shape == (0, 3) and coefs.shape == (0,)
+
+
+def test_evaluation_at_few_and_many_points_is_the_term_by_term_sum(rng):
+    """``Polynomial.__call__`` takes all terms at once up to FEW_POINTS points and goes term by
+    term beyond: both equal, bit for bit, a plain left-to-right sum of c x^a y^b z^c (the terms in
+    their order), so a run's decisions do not depend on how many points were asked at once."""
+    from scenes.polynomial import FEW_POINTS
+
+    terms = {tuple(int(k) for k in rng.integers(0, 5, 3)): float(c) for c in rng.normal(size=60)}
+    terms[(0, 0, 0)] = 0.25
+    poly = Polynomial(("x", "y", "z"), terms)
+    exps, coefs = poly.to_arrays()
+
+    def reference(point) -> float:  # plain Python floats: x^k as ((1 x) x) x, then c x^a y^b z^c
+        total = 0.0
+        for e, c in zip(exps, coefs):
+            term = float(c)
+            for value, k in zip(point, e):
+                if k:
+                    power = 1.0
+                    for _ in range(int(k)):
+                        power = power * float(value)
+                    term = term * power
+            total = total + term
+        return total
+
+    for count in (1, 7, FEW_POINTS, FEW_POINTS + 1, 600):
+        points = rng.normal(size=(count, 3))
+        values = poly(points)
+        assert values.shape == (count,)
+        assert np.array_equal(values, [reference(p) for p in points])
+    few = rng.normal(size=(FEW_POINTS, 3))
+    many = np.concatenate([few, rng.normal(size=(10, 3))])
+    assert np.array_equal(poly(few), poly(many)[:FEW_POINTS])  # either path, the same bits
+    assert poly(np.zeros((2, 0, 3))).shape == (2, 0) and Polynomial(("x", "y", "z"), {})(few).shape == (
+        FEW_POINTS,
+    )

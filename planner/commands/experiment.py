@@ -100,7 +100,7 @@ def add_arguments(parser) -> None:
         "deletes the file when the run ends",
     )  # fmt: skip
     parser.add_argument(
-        "--checkpoint-every", type=non_negative_int, default=10, metavar="STEPS",
+        "--checkpoint-every", type=non_negative_int, default=None, metavar="STEPS",
         help="--checkpoints: steps between the periodic saves (default 10; 0: only on SIGTERM)",
     )  # fmt: skip
     parser.add_argument(
@@ -383,10 +383,43 @@ STOP_GRACE_S = 10.0
 RESUMABLE_START_S = 30.0
 
 
+def _check_checkpoints(folder, pending: list[dict], run_environment, make: bool) -> set[str]:
+    """The ids of the pending runs with a checkpoint in ``folder``, each file read and checked
+    before any run starts (an unreadable one or one of another run: InputError naming it, so
+    nothing runs and nothing is overwritten). ``make``: create the folder (its path checked
+    now, not at the first save). Says how many files there are of no pending run."""
+    from planner.experiments.spec import CHECKPOINT_EVERY, checkpoint_path, run_checkpoint
+
+    folder = pathlib.Path(folder)
+    if make:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(
+                f"--checkpoints {folder}: cannot make the folder ({exc.strerror or exc})"
+            ) from None
+    resumable = set()
+    for run in pending:
+        if checkpoint_path(folder, run["id"]).is_file():
+            run_checkpoint({**run, "checkpoints": str(folder), "checkpoint_every": CHECKPOINT_EVERY},
+                           run_environment())  # fmt: skip
+            resumable.add(run["id"])
+    if folder.is_dir():
+        ids = {r["id"] for r in pending}
+        stray = [p for p in folder.glob("*.pt") if p.stem not in ids]
+        aside = list(folder.glob("*.pt.raised"))
+        if stray or aside:
+            parts = [f"{len(stray)} of no pending run (finished, or of another grid)"] if stray else []
+            parts += [f"{len(aside)} set aside after their run raised (ID.pt.raised)"] if aside else []
+            print(f"checkpoints in {folder}: {'; '.join(parts)}; left as they are", flush=True)
+    return resumable
+
+
 def _experiment(args) -> int:
     import scenes
     from planner.experiments.pool import Progress, ray_available, run_ray, run_serial
     from planner.experiments.spec import (
+        CHECKPOINT_EVERY,
         append_result,
         check_weights,
         environment,
@@ -410,6 +443,10 @@ def _experiment(args) -> int:
         raise InputError(
             "--deadline: serial runs only (add --serial; --shard-pending I/N splits the runs over processes)"
         )
+    if args.checkpoint_every is not None and args.checkpoints is None:
+        raise InputError("--checkpoint-every: needs --checkpoints DIR")
+    if args.checkpoints is not None and not str(args.checkpoints).strip():
+        raise InputError("--checkpoints: an empty path (name the folder of the run checkpoints)")
     if args.checkpoints is not None and not args.serial and ray_available():
         raise InputError(
             "--checkpoints: serial runs only (add --serial; --shard-pending I/N splits the runs over processes)"
@@ -484,11 +521,9 @@ def _experiment(args) -> int:
         estimate = WallEstimate(records, machine_kind(run_environment()), attempts, shards)
         pending = estimate.longest_first(pending)
     already = len(grid) - len(pending_runs(pending, held_copies))  # held copies are runs done
-    resumable = set()
+    resumable: set[str] = set()
     if args.checkpoints is not None:  # runs with a checkpoint first, dealt evenly over the shards
-        from planner.experiments.spec import checkpoint_path
-
-        resumable = {r["id"] for r in pending if checkpoint_path(args.checkpoints, r["id"]).is_file()}
+        resumable = _check_checkpoints(args.checkpoints, pending, run_environment, not args.dry_run)
         pending = sorted(pending, key=lambda r: r["id"] not in resumable)
     if args.shard_pending:
         pending = pending[args.shard_pending[0] :: args.shard_pending[1]]
@@ -526,12 +561,12 @@ def _experiment(args) -> int:
           f"{'' if use_ray or args.serial else '; ray is not installed'})", flush=True)  # fmt: skip
     if resumable:
         held = sum(r["id"] in resumable for r in pending)
-        print(f"{held} of them go on from a checkpoint in {args.checkpoints}", flush=True)
+        print(f"{held} of them go on from a checkpoint in {args.checkpoints} (files checked)", flush=True)
     if args.dry_run or args.reuse_only or not pending:
         return 0
     if args.checkpoints is not None:
-        pending = [{**r, "checkpoints": str(args.checkpoints), "checkpoint_every": args.checkpoint_every}
-                   for r in pending]  # fmt: skip
+        every = CHECKPOINT_EVERY if args.checkpoint_every is None else args.checkpoint_every
+        pending = [{**r, "checkpoints": str(args.checkpoints), "checkpoint_every": every} for r in pending]
     varied = tuple(k for k, values in spec.parameters.items() if len(values) > 1)
     progress = Progress(len(pending), shown=varied)
     errors: list[dict] = []

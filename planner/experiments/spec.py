@@ -941,8 +941,11 @@ def execute_run(
         wall += sum(
             float(seg.get("setup_s", 0.0)) + float(seg.get("loop_wall_s", 0.0)) for seg in checkpoint.segments
         )
-        record["segments"] = [*checkpoint.segments, {**checkpoint.info, "from_step": checkpoint.segments[-1]["to_step"],
-                                                     "to_step": int(outcome.get("steps", 0))}]  # fmt: skip
+        earlier = sum(float(seg.get("loop_wall_s", 0.0)) for seg in checkpoint.segments)
+        record["segments"] = [*checkpoint.segments, {
+            **checkpoint.info, "from_step": checkpoint.segments[-1]["to_step"], "to_step": int(outcome.get("steps", 0)),
+            "loop_wall_s": float(outcome.get("wall_time_s", earlier)) - earlier,
+        }]  # fmt: skip
     record.update(
         robot=scene.robot,
         dt=mppi.dt,
@@ -964,6 +967,8 @@ def execute_run(
 
 #: the run fields ``riskmppi experiment --checkpoints`` adds (not part of the record)
 CHECKPOINT_FIELDS = ("checkpoints", "checkpoint_every")
+#: steps between a run's periodic saves unless ``--checkpoint-every`` says otherwise
+CHECKPOINT_EVERY = 10
 #: the run fields that name a run in its checkpoint file (another run's file is refused)
 CHECKPOINT_KEY = (
     "id",
@@ -995,4 +1000,6 @@ def run_checkpoint(run: dict, env: dict):
     info = {k: env.get(k) for k in ("commit", "card", "host")}
     info["utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     path = checkpoint_path(run["checkpoints"], run["id"])
-    return RunCheckpoint(path, key, every=int(run.get("checkpoint_every", 10)), info=info).load()
+    return RunCheckpoint(
+        path, key, every=int(run.get("checkpoint_every", CHECKPOINT_EVERY)), info=info
+    ).load()

@@ -31,6 +31,7 @@ import contextlib
 import enum
 import os
 import pathlib
+import pickle
 import time
 from dataclasses import fields, is_dataclass
 
@@ -251,14 +252,21 @@ class RunCheckpoint:
         try:
             data = torch.load(self.path, map_location="cpu", weights_only=True)
         except Exception as exc:  # noqa: BLE001 - any unreadable file gets the same clear refusal
-            raise InputError(f"run checkpoint {self.path}: unreadable ({type(exc).__name__}: {exc}); "
-                             "delete it to run from the start") from None  # fmt: skip
+            # not torch's text: it suggests weights_only=False, i.e. running code from the file
+            first = (str(exc).splitlines() or [""])[0][:100]
+            detail = (
+                "not a file of tensors and plain values" if isinstance(exc, pickle.UnpicklingError) else first
+            )
+            raise InputError(f"run checkpoint {self.path}: unreadable ({type(exc).__name__}"
+                             f"{': ' + detail if detail else ''}); delete it to run from the start") from None  # fmt: skip
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise InputError(f"run checkpoint {self.path}: format {data.get('format') if isinstance(data, dict) else None!r}, "
                              f"this version reads {FORMAT}; delete it to run from the start")  # fmt: skip
         if data.get("key") != self.key:
-            raise InputError(f"run checkpoint {self.path} is of another run ({data.get('key')}), not {self.key}; "
-                             "delete it to run from the start")  # fmt: skip
+            saved = data.get("key") if isinstance(data.get("key"), dict) else {}
+            differ = sorted(k for k in {*saved, *self.key} if saved.get(k) != self.key.get(k))
+            raise InputError(f"run checkpoint {self.path} is of another run (its {', '.join(differ)} "
+                             f"{'differs' if len(differ) == 1 else 'differ'}); delete it to run from the start")  # fmt: skip
         self.state, self.segments = data["loop"], list(data.get("segments", []))
         return self
 

@@ -512,7 +512,11 @@ class CommandSelector:
         after ``mppi.optimize(state)``; see the module docstring."""
         timer = timer or StageTimer()
         mppi, cfg = self.mppi, self.config
+        t0 = time.perf_counter()
         self._watch_progress(q_now)
+        # a stall's recovery target (an IK goal path, a waypoint: host work, up to seconds on a
+        # scan fit's many terms) is planning: counted in the replanning rate, not left out of it
+        timer.add("optimize", t0)
         if self.gate is None:
             return Decision(DecisionKind.PLAN, mppi.command.clone(), False, None, np.asarray(q_now, float))
         q_now = np.asarray(q_now, dtype=np.float64)
@@ -666,7 +670,9 @@ class CommandSelector:
             decision = Decision(DecisionKind.HOLD, command, True, verdict, hold.park, rejected,
                                 hold.ellipsoids, tube_exit)  # fmt: skip
         self.hold_streak += 1
+        t0 = time.perf_counter()
         self._recover(q_now)
+        timer.add("optimize", t0)  # a recovery's new target is planning too (``select``)
         return decision
 
     def _retreat(self, state, q_now, timer):
