@@ -12,11 +12,13 @@ true state, Newton's drive targets, the motion-noise generators), the observed s
 plan (mean, variance, sample generator), the command selector (parks, the committed hold set,
 counters, the sub-goal and recovery state, its generator), the cost's settings the selector
 changes, the recorded steps and the wall so far. On the CPU a resumed run is the uninterrupted
-run bit for bit (tests/test_checkpoint.py). On a GPU the sample stream and the order of float
-reductions can differ, and Newton's solver recomputes its cached mass matrix, so the rest of
-the run is another draw of the same closed loop, not a copy; a speculated plan in flight at the
-stop is dropped (the step after the resume optimises from the observed state, as when a
-speculation is not usable).
+run bit for bit (tests/test_checkpoint.py). On a GPU the generators a captured CUDA graph
+advances (MPPI's samples, the speculating spare's) are not read but seeded anew on resume from
+the run's seed and the step, float reductions may go another order and Newton's solver
+recomputes its cached mass matrix, so the rest of the run is another draw of the same closed
+loop, not a copy; a speculated plan in flight at the stop is dropped (the step after the resume
+optimises from the observed state, as when a speculation is not usable). A generator state of
+another device's kind (a GPU run's file resumed on the CPU) is seeded anew the same way.
 
 The file is ``torch.save`` of tensors and plain Python values only, read back with
 ``weights_only=True`` (no code is unpickled): numpy arrays, deques and generator states are
@@ -47,6 +49,7 @@ __all__ = [
     "encode",
     "decode",
     "restore_tensor",
+    "restore_generator",
     "object_state",
     "load_object_state",
 ]
