@@ -332,6 +332,30 @@ class ClosedLoop:
         ``checkpoint.request_stop()`` saves at the end of the step in progress and raises
         RunInterrupted. Raises StartNotHoldable (an InputError) if the gate cannot certify the
         start for holding."""
+        try:
+            result = self._run(max_steps, checkpoint)
+        except BaseException:
+            self._settle(quiet=True)
+            raise
+        self._settle()
+        return result
+
+    def _settle(self, quiet: bool = False) -> None:
+        """Wait, on the host, for a speculative optimisation still in flight on its own stream (the
+        step before the goal launches one that is never adopted): the loop's CUDA graphs and
+        buffers may be freed once the run returns, and a graph freed while a replay reads its
+        RNG state is a use-after-free (PyTorch's pull request 176753). ``quiet``: an error is
+        already on its way (a CUDA fault is reported again by every later call)."""
+        stream = None if self.speculation is None else self.speculation.stream
+        if stream is None:
+            return
+        try:
+            stream.synchronize()
+        except RuntimeError:
+            if not quiet:
+                raise
+
+    def _run(self, max_steps: int | None, checkpoint: RunCheckpoint | None) -> RunResult:
         cfg, nq = self.config, self.robot.nq
         steps_budget = int(max_steps or cfg.run.max_steps)
         sim, mppi, selector = self.simulation, self.mppi, self.selector
