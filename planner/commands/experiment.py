@@ -383,6 +383,21 @@ STOP_GRACE_S = 10.0
 RESUMABLE_START_S = 30.0
 
 
+def _drain_device(device: str) -> None:
+    """Before the process exits: no GPU work in flight while Python tears down its CUDA graphs and
+    buffers. On 2026-12-24 the CUDA faults that MPS spread over most shards came, in all three
+    calls, at one moment 12-13 s before the limit: when shards whose last run had ended stopped
+    and exited (docs/benchmarks.md). A CUDA error already raised is not raised again here."""
+    if not str(device).startswith("cuda"):
+        return
+    import torch
+
+    try:
+        torch.cuda.synchronize(torch.device(device))
+    except RuntimeError as exc:
+        print(f"CUDA synchronize before exit: {str(exc).splitlines()[0]}", file=sys.stderr, flush=True)
+
+
 def _check_checkpoints(folder, pending: list[dict], run_environment, make: bool) -> set[str]:
     """The ids of the pending runs with a checkpoint in ``folder``, each file read and checked
     before any run starts (an unreadable one or one of another run: InputError naming it, so
@@ -606,6 +621,7 @@ def _experiment(args) -> int:
                 start_estimate = lambda run: RESUMABLE_START_S  # noqa: E731 - a cut-off keeps the run
             deferred = run_serial(pending, finished_run, threads=args.threads, deadline=deadline,
                                   estimate=start_estimate, on_start=started_run)  # fmt: skip
+            _drain_device(device)
     print(
         f"{progress.done - len(errors)} runs appended to {results}; {progress.successes} reached the goal"
         + (f"; {len(errors)} runs raised (not recorded: a rerun retries them)" if errors else "")
