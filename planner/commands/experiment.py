@@ -349,10 +349,19 @@ def _record_cut_off_runs(results, env: dict, shards: int):
                   f"noted in {attempts_path(results)}", flush=True)  # fmt: skip
         sys.stdout.flush()
 
+    device = str(env.get("device", "cpu"))
+
+    def leave(signum: int) -> None:
+        # no GPU work in flight when the process goes: under MPS, shards that exited at once with
+        # kernels running took the shards still finishing their step down with them (CUDA error
+        # 700 at the limit in all three calls of 2026-12-24; docs/benchmarks.md)
+        _drain_device(device)
+        os._exit(128 + signum)
+
     def hard_stop(signum: int) -> None:
         checkpoint = checkpoints.current()
         note(signum, None if checkpoint is None else checkpoint.saved_step)
-        os._exit(128 + signum)
+        leave(signum)
 
     def on_term(signum, frame) -> None:
         checkpoint = checkpoints.current()
@@ -370,7 +379,7 @@ def _record_cut_off_runs(results, env: dict, shards: int):
         yield current
     except RunInterrupted as stop:
         note(signal.SIGTERM, stop.step)
-        os._exit(128 + signal.SIGTERM)
+        leave(signal.SIGTERM)
     finally:
         signal.signal(signal.SIGTERM, before)
 
@@ -384,10 +393,11 @@ RESUMABLE_START_S = 30.0
 
 
 def _drain_device(device: str) -> None:
-    """Before the process exits: no GPU work in flight while Python tears down its CUDA graphs and
-    buffers. On 2026-12-24 the CUDA faults that MPS spread over most shards came, in all three
-    calls, at one moment 12-13 s before the limit: when shards whose last run had ended stopped
-    and exited (docs/benchmarks.md). A CUDA error already raised is not raised again here."""
+    """Before the process exits: no GPU work in flight when it goes. On 2026-12-24 the CUDA
+    faults that MPS spread over most shards came, in all three calls, at the limit's SIGTERM:
+    shards between two runs exited at once, kernels still running, while the shards with a
+    checkpoint went on to the end of their step (docs/benchmarks.md). A CUDA error already
+    raised is reported in one line, not raised again."""
     if not str(device).startswith("cuda"):
         return
     import torch
