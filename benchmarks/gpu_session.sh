@@ -280,8 +280,8 @@ print(len(ids))'
         cp "experiments/results/checkpoints/$spec"/*.pt "$results/checkpoints/" 2>/dev/null
         echo "$spec: $(ls "$results/checkpoints" | wc -l) checkpoints from the tree"
       fi
-      # CHECKPOINT_EVERY=0: save only on SIGTERM (the first calls with periodic saves, 2026-12-24,
-      # met CUDA illegal accesses that MPS spread over most shards; docs/benchmarks.md)
+      # CHECKPOINT_EVERY=0: save only on SIGTERM (a way to rule the periodic saves out if the
+      # CUDA faults at the limit of 2026-12-24's calls come back; docs/benchmarks.md)
       checkpoints=(--checkpoints "$results/checkpoints" --checkpoint-every "${CHECKPOINT_EVERY:-10}")
     fi
     echo "$spec: $jobs shards, ${args:-no extra arguments}, results in $results"
