@@ -398,14 +398,29 @@ def _drain_device(device: str) -> None:
     shards between two runs exited at once, kernels still running, while the shards with a
     checkpoint went on to the end of their step (docs/benchmarks.md). A CUDA error already
     raised is reported in one line, not raised again."""
-    if not str(device).startswith("cuda"):
-        return
-    import torch
+    from planner.timing import synchronize
 
     try:
-        torch.cuda.synchronize(torch.device(device))
+        synchronize(device)
     except RuntimeError as exc:
         print(f"CUDA synchronize before exit: {str(exc).splitlines()[0]}", file=sys.stderr, flush=True)
+
+
+def _check_checkpoint_options(args, ray_available) -> None:
+    """--checkpoints and --checkpoint-every as given, before anything is read or run."""
+    folder = args.checkpoints
+    if folder is None:
+        if args.checkpoint_every is not None:
+            raise InputError("--checkpoint-every: needs --checkpoints DIR")
+        return
+    if not str(folder).strip():
+        raise InputError("--checkpoints: an empty path (name the folder of the run checkpoints)")
+    if not args.serial and ray_available():
+        raise InputError(
+            "--checkpoints: serial runs only (add --serial; --shard-pending I/N splits the runs over processes)"
+        )
+    if pathlib.Path(folder).exists() and not pathlib.Path(folder).is_dir():
+        raise InputError(f"--checkpoints {folder}: not a folder")
 
 
 def _check_checkpoints(folder, pending: list[dict], run_environment, make: bool) -> set[str]:
@@ -468,20 +483,7 @@ def _experiment(args) -> int:
         raise InputError(
             "--deadline: serial runs only (add --serial; --shard-pending I/N splits the runs over processes)"
         )
-    if args.checkpoint_every is not None and args.checkpoints is None:
-        raise InputError("--checkpoint-every: needs --checkpoints DIR")
-    if args.checkpoints is not None and not str(args.checkpoints).strip():
-        raise InputError("--checkpoints: an empty path (name the folder of the run checkpoints)")
-    if args.checkpoints is not None and not args.serial and ray_available():
-        raise InputError(
-            "--checkpoints: serial runs only (add --serial; --shard-pending I/N splits the runs over processes)"
-        )
-    if (
-        args.checkpoints is not None
-        and pathlib.Path(args.checkpoints).exists()
-        and not pathlib.Path(args.checkpoints).is_dir()
-    ):
-        raise InputError(f"--checkpoints {args.checkpoints}: not a folder")
+    _check_checkpoint_options(args, ray_available)
     if args.reuse_only and not args.reuse and not spec.reuse:
         raise InputError("--reuse-only needs --reuse OTHER.jsonl (or the spec's reuse)")
     device = _resolve_device(args.device or spec.device, args.address)

@@ -51,6 +51,11 @@ class StepRecord:
         }
 
 
+#: the per-step arrays (one row a step), those ``RunRecorder`` keeps of a loaded checkpoint
+STEP_KEYS = ("u", "certified", "gate_attempts", "applied", "park", "tube_exit", "fallback", "verdict",
+             "rollouts_ee", "stage_ms")  # fmt: skip
+
+
 class RunRecorder:
     """Accumulates the start state and the StepRecords of a run into RUN.npz's arrays."""
 
@@ -128,7 +133,7 @@ class RunRecorder:
         """The run so far as arrays (planner/loop/checkpoint.py encodes them)."""
         arrays = self.arrays()
         state = {k: arrays[k] for k in ("q_true", "q_observed", "ee", "goal_distance")}
-        state["steps"] = {k: arrays[k] for k in self._step_arrays()}
+        state["steps"] = {k: arrays[k] for k in STEP_KEYS}
         state["steps"]["rollouts_ee"] = state["steps"]["rollouts_ee"].astype(
             np.float32
         )  # display only: half the file
