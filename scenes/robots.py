@@ -304,14 +304,23 @@ class RobotDescription:
 
     def reach(self) -> float:
         """An upper bound [m] on |p_ee(q)| over every q within the limits, p_ee the end effector's
-        origin in the base frame: rotations keep lengths, so it is at most the sum of the joint
-        origins' offsets on the path from the root, the link's offset and each prismatic joint's
-        largest travel."""
+        origin in the base frame.
+
+        The smaller of two bounds, walked from the end effector up. The sum of the joint origins'
+        offsets on the path from the root, the link's offset and each prismatic joint's largest
+        travel (rotations keep lengths). And a ball holding the points the end effector can take in
+        each joint's frame: a rotation about the joint's axis sweeps it into a ball centred on the
+        axis, wider by the centre's distance from it (an offset along the axis adds nothing: the
+        Panda's flange and hand), a prismatic joint moves it along the axis (wider by half its
+        travel), and the joint's origin moves it into the parent's frame.
+        """
         chain = self.kinematic_chain()
         link = chain.link_index(self.end_effector_link)
-        total = float(np.linalg.norm(chain.link_offset[link][:3, 3]))
+        centre, radius = np.array(chain.link_offset[link][:3, 3], dtype=float), 0.0
+        total = float(np.linalg.norm(centre))
         s = int(chain.link_segment[link])
         while s > 0:
+            u = np.asarray(chain.segment_axis[s], dtype=float)
             total += float(np.linalg.norm(chain.segment_origin[s][:3, 3]))
             if chain.segment_type[s] == JOINT_PRISMATIC:
                 i = int(chain.segment_q_index[s])
@@ -320,8 +329,16 @@ class RobotDescription:
                     + chain.segment_offset[s]
                 )
                 total += float(np.abs(ends).max())
+                centre = centre + 0.5 * float(ends.min() + ends.max()) * u
+                radius += 0.5 * float(ends.max() - ends.min())
+            else:
+                along = float(centre @ u) * u
+                radius += float(np.linalg.norm(centre - along))
+                centre = along
+            origin = chain.segment_origin[s]
+            centre = origin[:3, 3] + origin[:3, :3] @ centre
             s = int(chain.segment_parent[s])
-        return total
+        return min(total, float(np.linalg.norm(centre)) + radius)
 
     def collision_shapes(self, link: str) -> list[GeometryShape]:
         """The ``<collision>`` elements of one link, in that link's frame."""

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import pathlib
 
+import numpy as np
 import pytest
 
 from planner.cli import main
@@ -165,6 +167,38 @@ def test_plan_refuses_a_goal_beyond_the_arms_reach(scenes_dir, tmp_path, capsys)
     err = capsys.readouterr().err.strip()
     assert "beyond its reach" in err and "\n" not in err
     assert not list(tmp_path.glob("run*"))
+
+
+def test_plan_warns_of_a_goal_within_the_reach_bound_that_no_configuration_reaches(tmp_path, capsys):
+    """A Panda goal 1.25 m out: inside RobotDescription.reach (an upper bound, 1.35 m) so not
+    refused, but no configuration puts the hand within the goal radius (200,000 random
+    configurations come no nearer than 0.2 m, the reference): the warning says the goal is out of
+    reach, not that it cannot be certified, and the run still runs and ends short of it."""
+    import json
+
+    from scenes.robots import load_robot
+
+    robot = load_robot("panda")
+    chain = robot.kinematic_chain()
+    goal = np.array([1.15, 0.0, 0.5])
+    q = np.random.default_rng(0).uniform(robot.lower, robot.upper, (200_000, robot.nq))
+    hand = chain.forward_numpy(q)[:, chain.link_index(robot.end_effector_link), :3, 3]
+    assert np.linalg.norm(hand - goal, axis=1).min() > 0.2
+    assert np.linalg.norm(goal) - 0.1 < robot.reach()
+    text = pathlib.Path("scenes/franka_hearts.usda").read_text().replace("(0.68, 0, 0.32)", "(1.15, 0, 0.5)")
+    assert "(1.15, 0, 0.5)" in text
+    (tmp_path / "far.usda").write_text(text)
+    assert (
+        main(
+            ["plan", str(tmp_path / "far.usda"), "--samples", "8", "--horizon", "2", "--steps", "2", "--json"]
+        )
+        == 0
+    )
+    captured = capsys.readouterr()
+    assert "found no configuration of panda" in captured.err and "out of the arm's reach" in captured.err
+    assert "could be certified for holding" not in captured.err
+    record = json.loads(captured.out.strip().splitlines()[-1])
+    assert record["goal_certifiable"] is False and record["success"] is False
 
 
 def test_a_scene_error_raised_past_the_loader_names_the_scene_file(scenes_dir, tmp_path, capsys):

@@ -212,18 +212,24 @@ def test_toy_urdf_loads_with_defaults(toy_urdf, rng):
     assert set(meshes) == {"base", "upper", "arm", "forearm", "carriage", "finger", "jaw"}
 
 
-@pytest.mark.parametrize("arm", ["toy", "z1_description/urdf/z1.urdf", "xarm_description/urdf/xarm7.urdf"])
+@pytest.mark.parametrize(
+    "arm", ["toy", "panda", "ur5e", "z1_description/urdf/z1.urdf", "xarm_description/urdf/xarm7.urdf"]
+)
 def test_reach_bounds_the_end_effector_distance_from_the_base(arm, toy_urdf, rng):
     """RobotDescription.reach against FK at random q over the full limits (the toy has a prismatic
-    joint): never exceeded, and not vacuous."""
-    robot = load_robot(toy_urdf if arm == "toy" else _arm(arm))
+    joint): never exceeded, and within 10 % of the farthest sampled (the sum of the offsets was
+    11 % over for the Panda, whose hand's offset lies along its last axis)."""
+    if arm == "toy":
+        robot = load_robot(toy_urdf)
+    else:
+        robot = load_robot(arm if "/" not in arm else _arm(arm))
     chain = robot.kinematic_chain()
     q = rng.uniform(robot.lower, robot.upper, (4000, robot.nq))
     q[:, -1] = np.where(rng.random(4000) < 0.5, robot.lower[-1], robot.upper[-1])
     distance = np.linalg.norm(
         chain.forward_numpy(q)[:, chain.link_index(robot.end_effector_link), :3, 3], axis=1
     )
-    assert distance.max() <= robot.reach() < 2.0 * distance.max()
+    assert distance.max() <= robot.reach() < 1.1 * distance.max()
 
 
 def test_toy_urdf_options_and_errors(toy_urdf):

@@ -259,6 +259,8 @@ class SelectConfig:
 
 #: clear IK configurations at the goal that ``CommandSelector.goal_configuration`` tries for holding
 GOAL_CHECK_TRIES = 8
+#: the IK starts it samples around the start configuration
+GOAL_CHECK_SEEDS = 64
 
 _INTEGER_MINIMUMS = {
     "max_reoptimizations": 0, "alternatives": 0, "recover_after": 0, "retreat_parks": 0, "subgoal_steps": 0,
@@ -401,7 +403,7 @@ class CommandSelector:
         """Whether the gate certifies q (nq,) [rad] for holding (what ``reset`` requires of a start)."""
         return not self._weak_joints() and self.certify_hold(self.hold_set(q)).certified
 
-    def goal_configuration(self, q_start: np.ndarray, radius: float, *, seeds: int = 64,
+    def goal_configuration(self, q_start: np.ndarray, radius: float, *, seeds: int = GOAL_CHECK_SEEDS,
                            limit: int = GOAL_CHECK_TRIES, seed: int = 0):  # fmt: skip
         """``holdable_goal_configuration`` for this selector's goal, IK seeded around q_start
         (nq,) [rad]: (configuration or None, IK solutions, clear ones). Without a gate or a risk
