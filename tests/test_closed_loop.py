@@ -78,6 +78,49 @@ def test_audit_counts_collisions_of_a_path_through_an_obstacle(sphere_scene):
     assert hit["collision_frequency"] == 1.0 and hit["per_obstacle"]["/World/Obstacles/Sphere"] == 1.0
 
 
+def test_audit_matches_a_draw_by_draw_evaluation_of_an_obstacle_with_three_uncertain_parameters():
+    """The audit (one matrix product per block of points, Obstacle.evaluate) against the obstacle
+    polynomial evaluated draw by draw at every probe point: the same per-draw hits, on a ball of
+    uncertain centre and radius that the arm passes under, so that some draws hit and some not."""
+    from planner.loop.metrics import ellipsoid_probe_points
+    from planner.safety.link_ellipsoids import LinkEllipsoids
+    from scenes.distributions import parse_distribution
+    from scenes.obstacle import UncertainObstacle
+    from scenes.polynomial import parse_polynomial
+    from scenes.robots import load_robot
+    from scenes.scene import Scene
+
+    robot = load_robot("panda")
+    start = [0, -0.785398, 0, -2.356194, 0, 1.570796, 0.785398]
+    q = np.array(start) + np.linspace(0.0, 1.0, 12)[:, None] * np.array([0.45, 0.3, 0, 0.4, 0, 0, 0])
+    chain = robot.kinematic_chain()
+    hand = chain.forward_numpy(q[6])[chain.link_index(robot.end_effector_link), :3, 3]
+    pose = np.eye(4)
+    pose[:3, 3] = hand + [0.0, 0.0, 0.35]  # above the arm mid-path
+    ball = UncertainObstacle(
+        name="/World/Obstacles/Ball",
+        polynomial=parse_polynomial("(x - a)**2 + (y - b)**2 + z**2 - r**2", ("x", "y", "z", "a", "b", "r")),
+        parameters=("a", "b", "r"),
+        distributions=tuple(parse_distribution(d) for d in ("normal(0, 0.05)", "uniform(-0.1, 0.1)", "uniform(0.02, 0.12)")),
+        local_to_world=pose,
+    )  # fmt: skip
+    scene = Scene(robot="panda", start=start, delta=0.1, goal_position=[0.6, 0.0, 0.4], goal_radius=0.05,
+                  obstacles=[ball], max_planning_cycles=100, motion_noise="normal(0.2, 0.2)")  # fmt: skip
+    audit = audit_collisions(scene, robot, q, draws=300, seed=4)
+    w = ball.sample_parameters(np.random.default_rng(4), 300)
+    centres, axes = LinkEllipsoids(robot).nominal(q)
+    points = (centres[..., None, :] + np.einsum("teij,pj->tepi", axes, ellipsoid_probe_points())).reshape(
+        -1, 3
+    )
+    local = ball.to_local(points)
+    hits = [
+        bool(np.any(ball.polynomial(np.concatenate([local, np.tile(d, (len(local), 1))], axis=1)) <= 0))
+        for d in w
+    ]
+    assert 0.1 < np.mean(hits) < 0.9  # a fractional frequency: the comparison means something
+    assert audit["collision_frequency"] == np.mean(hits) == audit["per_obstacle"]["/World/Obstacles/Ball"]
+
+
 def _gate_scene():
     """Panda at its ready pose; an uncertain ball 0.22 m ahead of the hand; the goal 0.45 m ahead,
     straight behind the ball: the greedy (straight-line) motion is unsafe."""

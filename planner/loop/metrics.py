@@ -73,13 +73,8 @@ def audit_collisions(
         hit = np.zeros(draws, dtype=bool)
         step = max(1, chunk // max(draws, 1))
         for start in range(0, len(local), step):
-            block = local[start : start + step]
-            values = np.concatenate(
-                [np.broadcast_to(block[:, None, :], (len(block), draws, 3)),
-                 np.broadcast_to(w[None, :, :], (len(block), draws, w.shape[1]))],
-                axis=-1,
-            )  # fmt: skip
-            hit |= np.any(obstacle.polynomial(values) <= 0, axis=0)
+            # every point against every draw as one matrix product (Obstacle.evaluate)
+            hit |= np.any(obstacle.evaluate(local[start : start + step], w) <= 0, axis=0)
         result["per_obstacle"][obstacle.name] = float(hit.mean())
         union |= hit
     result["collision_frequency"] = float(union.mean())
