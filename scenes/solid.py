@@ -16,7 +16,8 @@ A fitted obstacle must contain the object, not only its scanned surface: a polyn
   of the directions: its inside is that thin layer.
 - a point cloud: its convex hull. Assumption (stated in docs/scenes.md): the points sample the
   object's whole outer surface, so the object lies in their hull. A non-convex object is then
-  over-approximated by its hull; give a mesh to fit it tighter.
+  over-approximated by its hull; give a mesh to fit it tighter. Points that span no volume (all
+  in one plane, or on one line) bound nothing: like an open patch, only the points are fitted.
 """
 
 from __future__ import annotations
@@ -110,9 +111,9 @@ def inside_solid(scan: Scan, points: np.ndarray) -> np.ndarray:
     points = np.atleast_2d(np.asarray(points, dtype=np.float64))
     if scan.is_mesh:
         return np.abs(winding_number(points, scan.triangles())) >= 0.5
-    from scipy.spatial import ConvexHull
-
-    hull = ConvexHull(scan.vertices)  # facets n . p + d <= 0 inside (qhull's outward normals)
+    hull = _convex_hull(scan.vertices)  # facets n . p + d <= 0 inside (qhull's outward normals)
+    if hull is None:  # the points span no volume: nothing is inside (as for an open patch)
+        return np.zeros(len(points), dtype=bool)
     inside = np.ones(len(points), dtype=bool)
     for s in range(0, len(hull.equations), 2048):
         eq = hull.equations[s : s + 2048]
@@ -135,17 +136,25 @@ def solid_samples(scan: Scan, count: int, rng: np.random.Generator) -> np.ndarra
     return np.concatenate(found)[:count] if found else np.zeros((0, 3))
 
 
-def _hull_points(vertices: np.ndarray) -> np.ndarray:
-    from scipy.spatial import ConvexHull
+def _convex_hull(vertices: np.ndarray):
+    """scipy's ConvexHull of (n, 3) points, or None where they span no volume: all in one plane
+    (a synthetic table top) or on one line, which qhull refuses ("initial simplex is flat")."""
+    from scipy.spatial import ConvexHull, QhullError
 
-    return vertices[ConvexHull(vertices).vertices]
+    try:
+        return ConvexHull(vertices)
+    except QhullError:
+        return None
 
 
 def hull_tetrahedra(vertices: np.ndarray) -> np.ndarray:
     """(T, 4, 3) tetrahedra whose union is the convex hull of (n, 3) points (a Delaunay
-    tetrahedralisation of the hull's vertices)."""
+    tetrahedralisation of the hull's vertices); none, (0, 4, 3), where the points span no volume."""
     from scipy.spatial import Delaunay
 
-    hull = _hull_points(np.asarray(vertices, dtype=np.float64))
-    tri = Delaunay(hull)
-    return hull[tri.simplices]
+    vertices = np.asarray(vertices, dtype=np.float64)
+    hull = _convex_hull(vertices)
+    if hull is None:
+        return np.zeros((0, 4, 3))
+    corners = vertices[hull.vertices]
+    return corners[Delaunay(corners).simplices]

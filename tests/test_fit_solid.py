@@ -111,6 +111,35 @@ def test_inside_of_a_fitted_scan_is_unsafe(shape, kind, tmp_path):
     assert fit.report["parts"][0]["inside_on"] != "nothing (the scan bounds no solid)"
 
 
+@pytest.mark.parametrize("flat", ["plane", "line"])
+def test_a_point_cloud_that_spans_no_volume_is_fitted_as_its_points(flat, tmp_path, capsys):
+    """A synthetic table top (1,000 points with z = 0 exactly) and a line of points: qhull refuses
+    their hull ("initial simplex is flat"), so they bound no solid, as an open patch. The fit
+    covers the points themselves: every point at risk above Delta, inside in more than Delta of
+    Monte Carlo's pose draws, and the report says there is no inside."""
+    rng = np.random.default_rng(6)
+    if flat == "plane":
+        points = np.column_stack([rng.uniform(-0.15, 0.15, (1000, 2)), np.zeros(1000)])
+    else:
+        points = np.outer(rng.uniform(-0.15, 0.15, 500), [1.0, 0.5, 0.0])
+    points = points + CENTRE
+    scan_meshes.write(tmp_path / "cloud.ply", points, None)
+    assert not inside_solid(read_scan(tmp_path / "cloud.ply"), points).any()
+    assert hull_tetrahedra(points).shape == (0, 4, 3)
+    out = tmp_path / "scene.usda"
+    assert (
+        main(
+            ["fit", str(tmp_path / "cloud.ply"), "--out", str(out), "--max-parts", "1", "--pose-std", "0.002"]
+        )
+        == 0
+    )
+    assert "the scan bounds no solid" in capsys.readouterr().out
+    (ob,) = scenes.load(out).obstacles
+    assert ob.risk(points).min() > DELTA
+    hits = ob.collision_frequency(points, np.random.default_rng(5), 500)
+    assert hits.min() > DELTA and hits.mean() > 0.5  # a thin fit: 2 mm pose draws move it off some
+
+
 def test_certifier_refuses_an_ellipsoid_inside_a_scanned_ball(tmp_path, capsys):
     rng = np.random.default_rng(4)
     path = tmp_path / "ball.ply"
