@@ -153,8 +153,10 @@ class _Reader:
             "collision_from_visual": bool(self.typed(world, "collisionFromVisual", "bool", required=False)),
         }
         start = self.typed(world, "start", "double[]")
-        if start.size == 0 or not np.all(np.isfinite(start)):
-            raise self.error("start must be a non-empty array of finite angles [rad]", world, _NS + "start")
+        if not np.all(np.isfinite(start)):
+            raise self.error("start must be an array of finite angles [rad]", world, _NS + "start")
+        # an empty start is refused by its length, after the robot: a URDF with no movable joint
+        # is named as such, not as a start of no angles
         self.check_start(world, robot, start, options)
         delta = self.typed(world, "riskTolerance", "double")
         try:

@@ -557,6 +557,27 @@ def test_cli_shows_a_urdf_scene_and_refuses_a_bad_one_in_one_line(toy_urdf, tmp_
     assert "Traceback" not in err
 
 
+def test_a_scene_of_a_urdf_with_no_movable_joint_names_that_not_its_empty_start(tmp_path, toy_urdf, capsys):
+    """A user's start of no angles for an arm of fixed joints only: the error is the URDF's (no
+    movable joint), not the empty start's; an empty start for an arm with joints names the count."""
+    from planner.cli import main
+
+    fixed = tmp_path / "fixed.urdf"
+    fixed.write_text(
+        "<robot name='post'><link name='base'/><link name='top'/>"
+        "<joint name='weld' type='fixed'><parent link='base'/><child link='top'/></joint></robot>"
+    )
+    for robot, expected in (
+        (fixed, "URDF has no movable joint"),
+        (toy_urdf, "0 values for the 4 joints of toy"),
+    ):
+        path = tmp_path / f"{pathlib.Path(robot).stem}.usda"
+        path.write_text(TOY_SCENE.format(robot=robot, start="[]", extra=""))
+        assert main(["scene", str(path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert expected in err and len(err.splitlines()) == 1 and "Traceback" not in err
+
+
 def test_collect_rollouts_of_a_urdf_arm_with_newton():
     """``collect`` (the training data of a learned model) on an xArm7 scene with the Newton
     simulator: (N, H + 1, 2 nq) finite rollouts whose realised joint velocities follow the
