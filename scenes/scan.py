@@ -105,11 +105,20 @@ def _fail(path: pathlib.Path, message: str) -> SceneError:
 def _read_trimesh(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
     import trimesh
 
+    if path.suffix.lower() == ".ply":
+        with open(path, "rb") as f:
+            head = f.readline(64).rstrip(b"\r\n")
+        if head != b"ply":
+            shown = head[:40].decode("ascii", "replace")
+            raise _fail(path, f"not a PLY file: its first line must be 'ply', not {shown!r}")
     try:
         loaded = trimesh.load(str(path), process=False)  # processing would drop NaN vertices silently
     except Exception as exc:  # trimesh raises anything from IndexError to ValueError on garbage
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
-        raise _fail(path, f"cannot read as a mesh or point cloud ({type(exc).__name__}: {first})") from None
+        raise _fail(
+            path,
+            f"cannot read as a {path.suffix} mesh or point cloud: corrupt? (the reader's {type(exc).__name__}: {first})",
+        ) from None
     if isinstance(loaded, trimesh.Scene):
         geometry = list(loaded.dump()) if loaded.geometry else []
         meshes = [g for g in geometry if isinstance(g, trimesh.Trimesh) and len(g.faces)]

@@ -170,7 +170,13 @@ def test_bad_files_are_refused_with_one_clear_line(tmp_path, capsys):
         f.truncate(600 * 2**20)
     text = tmp_path / "scan.txt"
     text.write_text("1 2 3\n")
+    not_ply = tmp_path / "not.ply"
+    not_ply.write_text("garbage not a ply\n")
+    bad_ply = tmp_path / "bad.ply"  # a header of x alone, rows of two values
+    bad_ply.write_text("ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nend_header\n1 2\n")
     cases = [
+        (not_ply, "not a PLY file: its first line must be 'ply'"),
+        (bad_ply, "cannot read as a .ply mesh or point cloud: corrupt?"),
         (empty, "empty"),
         (corrupt, "no geometry"),
         (garbage, "cannot read"),
