@@ -466,7 +466,7 @@ def run(args) -> int:
     print(
         f"certification failures {outcome['certification_failures']}, holds {outcome['holds']}, "
         f"tube exits {outcome['tube_exits']}, uncertified commands {outcome['uncertified_commands']}"
-        f"{', stalled' if outcome['stalled'] else ''}, replanning {outcome['replan_hz'] or 0:.1f} Hz, "
+        f"{', stalled (out of steps after holding)' if outcome['stalled'] else ''}, replanning {outcome['replan_hz'] or 0:.1f} Hz, "
         f"collision cost {outcome['collision']}"
     )
     if outcome["gate"] != "on":
