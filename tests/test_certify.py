@@ -202,9 +202,16 @@ def test_cli_json_shape(capsys, scenes_dir):
     assert set(first) == {"center", "radii", "certified", "obstacles"}
     assert first["certified"] is True and second["certified"] is False
     ob = first["obstacles"][0]
-    assert set(ob) == {"name", "verdict", "stage", "margin"} and ob["name"] == "/World/Obstacles/Sphere"
+    assert set(ob) == {"name", "verdict", "stage", "margin", "sampled_max_risk"}
+    assert ob["name"] == "/World/Obstacles/Sphere"
     assert ob["verdict"] == "certified" and ob["stage"] in ("bound", "sos") and ob["margin"] > 0
     assert second["obstacles"][0]["verdict"] == "unsafe" and second["obstacles"][0]["stage"] == "falsify"
+    # the readable figure agrees with the verdicts: below Delta on the certified ellipsoid, above
+    # it somewhere on the falsified one (the scene's own risk at the ellipsoid's centre, at least)
+    sphere = scenes.load(scene).obstacles[0]
+    assert 0 <= ob["sampled_max_risk"] <= out["delta"]
+    unsafe = second["obstacles"][0]["sampled_max_risk"]
+    assert unsafe > out["delta"] and unsafe >= float(sphere.risk(np.array([[0.56, 0, 0.62]]))[0])
 
 
 @pytest.mark.parametrize(

@@ -12,7 +12,10 @@ object::
 
 (swept entries also carry "end_center" and "end_radii"). ``margin`` is in q units: the proved
 lower bound of q = P2^2 - (1 - D) P1 over the set when certified, the minimum of q found when
-unsafe (null when not finite). A scene without obstacles certifies every ellipsoid (nothing to
+unsafe (null when not finite); its scale is the obstacle polynomial's, so it compares the
+obstacles of one scene poorly. ``sampled_max_risk`` is readable instead: the largest Cantelli
+risk bound at 129 points of the ellipsoid (its surface, its half-size surface, its centre; at 9
+poses along a tube), to set against D. A sample, not a bound: the verdict is the proof. A scene without obstacles certifies every ellipsoid (nothing to
 collide with; ``obstacles`` is empty), as ``riskmppi risk`` gives it risk 0 everywhere.
 """
 
@@ -109,6 +112,7 @@ def run(args) -> int:
             ellipsoid_shapes(np.array([r for _, r in end])),
         )
     seconds = time.perf_counter() - t0
+    probes = [_probe_points(start[e], None if end is None else end[e]) for e in range(len(start))]
     entries = []
     for e, (centre, r) in enumerate(start):
         entry = {"center": centre, "radii": r, "certified": result is None or bool(result.certified[e])}
@@ -120,6 +124,7 @@ def run(args) -> int:
                 "verdict": VERDICT_NAMES[int(result.verdict[e, k])],
                 "stage": STAGE_NAMES[int(result.stage[e, k])],
                 "margin": _finite(result.margin[e, k]),
+                "sampled_max_risk": float(scene.obstacles[k].risk(probes[e]).max()),
             }
             for k, name in enumerate([] if result is None else result.obstacle_names)
         ]
@@ -142,8 +147,25 @@ def run(args) -> int:
         print(f"{head}: {'CERTIFIED' if entry['certified'] else 'not certified'}")
         for ob in entry["obstacles"]:
             m = "n/a" if ob["margin"] is None else f"{ob['margin']:.4g}"
-            print(f"    {ob['name']}: {ob['verdict']} ({ob['stage']}, margin {m})")
+            print(
+                f"    {ob['name']}: {ob['verdict']} ({ob['stage']}, q margin {m}; "
+                f"largest sampled risk {ob['sampled_max_risk']:.3g} against Delta {delta:g})"
+            )
     return 0
+
+
+def _probe_points(start, end=None):
+    """(P, 3) world points of an ellipsoid (centre, radii) or of the tube to ``end``: 64 on its
+    surface, 64 on its half-size surface and its centre, at 9 poses along a tube."""
+    import numpy as np
+
+    from kernels.falsify import fibonacci_sphere
+
+    unit = np.concatenate([fibonacci_sphere(64), 0.5 * fibonacci_sphere(64), np.zeros((1, 3))])
+    poses = [start] if end is None else [
+        [(1 - s) * np.asarray(a) + s * np.asarray(b) for a, b in zip(start, end)] for s in np.linspace(0, 1, 9)
+    ]  # fmt: skip
+    return np.concatenate([np.asarray(c) + unit * np.asarray(r) for c, r in poses])
 
 
 def _certifier(scene, delta: float, count: int, device: str, solver: str):
