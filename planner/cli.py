@@ -36,7 +36,11 @@ COMMANDS: dict[str, str] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands=None) -> argparse.ArgumentParser:
+    """The whole parser; with ``commands`` (names), only those subcommands' options are added
+    (the others are listed with their help line): a command module's ``add_arguments`` may import what its
+    defaults come from (``collect``: the collection's settings, with torch and the loop), and no
+    other command should wait for that (``riskmppi --help`` and ``riskmppi scene`` took 5.5 s)."""
     parser = argparse.ArgumentParser(
         prog="riskmppi",
         description="Risk-bounded trajectory generation for manipulators under uncertainty.",
@@ -47,16 +51,25 @@ def build_parser() -> argparse.ArgumentParser:
         module = importlib.import_module(f"planner.commands.{module_name}")
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
         p._negative_number_matcher = NEGATIVE_NUMBERS  # see NEGATIVE_NUMBERS
-        module.add_arguments(p)
+        if commands is None or name in commands:
+            module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser
+
+
+def _command_of(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names (its first word that is not an option), if it is one."""
+    first = next((a for a in argv if not a.startswith("-")), None)
+    return first if first in COMMANDS else None
 
 
 def main(argv: list[str] | None = None) -> int:
     from planner.errors import user_errors
     from scenes.errors import SceneError
 
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = _command_of(argv)
+    parser = build_parser([] if command is None else [command])  # `riskmppi --help`: the list only
     args = parser.parse_args(argv)
     try:
         return int(args._run(args) or 0)

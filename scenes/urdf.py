@@ -245,12 +245,45 @@ def parse_urdf(path: str | pathlib.Path, package_dirs=(), collision_from_visual:
     return _parse_cached(str(path), stamp, tuple(str(d) for d in package_dirs), bool(collision_from_visual))
 
 
+@functools.cache
+def _urdf_parser_py():
+    """pytorch-kinematics' copy of urdf_parser_py, without pytorch-kinematics: importing
+    ``pytorch_kinematics.urdf_parser_py`` runs the package's ``__init__`` first (torch,
+    matplotlib: 2.8 s of `riskmppi scene`'s 4 s). Where pytorch-kinematics is loaded already,
+    its own; else the same files under a private name (their imports are all relative)."""
+    import importlib.util
+    import sys
+
+    if "pytorch_kinematics" in sys.modules:
+        import pytorch_kinematics.urdf_parser_py as package
+
+        return package
+    name = "_riskmppi_urdf_parser_py"
+    if name in sys.modules:
+        return sys.modules[name]
+    found = importlib.util.find_spec("pytorch_kinematics")
+    if found is None or not found.submodule_search_locations:
+        raise ImportError("pytorch-kinematics is not installed (it ships the URDF parser)")
+    folder = pathlib.Path(next(iter(found.submodule_search_locations))) / "urdf_parser_py"
+    spec = importlib.util.spec_from_file_location(
+        name, folder / "__init__.py", submodule_search_locations=[str(folder)]
+    )
+    package = importlib.util.module_from_spec(spec)
+    sys.modules[name] = package
+    try:
+        spec.loader.exec_module(package)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return package
+
+
 @functools.lru_cache(maxsize=32)
 def _parse_cached(
     path: str, stamp: int, package_dirs: tuple[str, ...], collision_from_visual: bool
 ) -> UrdfModel:
-    from pytorch_kinematics.urdf_parser_py import urdf as urdf_parser
-    from pytorch_kinematics.urdf_parser_py.xml_reflection import core as xml_core
+    parser = _urdf_parser_py()
+    urdf_parser, xml_core = parser.urdf, parser.xml_reflection.core
 
     file = path
     text = pathlib.Path(path).read_bytes()
@@ -385,8 +418,7 @@ def _positive(values, count: int, what: str, file: str) -> np.ndarray:
 
 
 def _geometry(element, what: str, resolver: _MeshResolver, file: str, required: bool) -> GeometryShape:
-    from pytorch_kinematics.urdf_parser_py import urdf as urdf_parser
-
+    urdf_parser = _urdf_parser_py().urdf
     pose = _pose(element.origin, what, file)
     g = element.geometry
     rgba = None

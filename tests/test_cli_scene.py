@@ -24,6 +24,30 @@ def test_scene_summary(scenes_dir, capsys):
         assert text in out
 
 
+def test_the_command_list_and_a_scene_summary_load_neither_torch_nor_the_other_commands(scenes_dir):
+    """``riskmppi --help`` builds no command's options and ``riskmppi scene`` only its own, and a
+    URDF is read with pytorch-kinematics' parser without pytorch-kinematics (its package imports
+    torch): neither loads torch. The URDF read that way gives the same chain as the package's."""
+    code = (
+        "import sys, json; from planner.cli import main\n"
+        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "assert 'torch' not in sys.modules, 'torch imported by --help'\n"
+        f"assert main(['scene', {str(scenes_dir / 'franka_hearts.usda')!r}]) == 0\n"
+        "assert 'torch' not in sys.modules and 'pytorch_kinematics' not in sys.modules, 'torch imported by scene'\n"
+        "from scenes.robots import load_robot\n"
+        "print(json.dumps(load_robot('panda').kinematic_chain().segment_origin.tolist()))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "robot: panda" in done.stdout and "usage: riskmppi" in done.stdout
+    import pytorch_kinematics  # noqa: F401 (here the package's own parser reads the URDF)
+
+    from scenes.robots import load_robot
+
+    private = np.array(json.loads(done.stdout.strip().splitlines()[-1]))
+    np.testing.assert_array_equal(private, load_robot("panda").kinematic_chain().segment_origin)
+
+
 def test_risk_json_is_one_object_matching_the_reference(scenes_dir, capsys):
     path = scenes_dir / "franka_hearts.usda"
     points = ["0.5,0,0.45", "0.5,0.36,0.45", "0.5,0.12,0.45"]

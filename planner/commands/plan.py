@@ -189,7 +189,7 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--out", default=None, metavar="RUN", help="write RUN.npz and RUN.json")
-    from planner.viewer.feeds import add_view_arguments  # no viser import unless --view
+    from planner.viewer.arguments import add_view_arguments  # no viewer import unless --view
 
     add_view_arguments(parser)
 

@@ -18,7 +18,7 @@ HELP = "replay a run record (RUN.npz / RUN.json) in the browser (viser)"
 
 def add_arguments(parser) -> None:
     parser.add_argument("run", metavar="RUN", help="run record written by `riskmppi plan --out RUN`")
-    from planner.viewer.feeds import add_server_arguments
+    from planner.viewer.arguments import add_server_arguments
 
     add_server_arguments(parser)
     parser.add_argument("--scene", default=None, metavar="SCENE", help="scene file (default: the record's)")

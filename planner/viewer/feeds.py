@@ -29,6 +29,7 @@ from planner.loop.run_file import _paths, load_run
 from planner.safety.certify import VERDICT_NAMES
 from planner.safety.gate import CertificationGate, MotionUncertainty, RiskBudget
 from planner.safety.link_ellipsoids import LinkEllipsoids
+from planner.viewer.arguments import add_server_arguments, add_view_arguments  # noqa: F401 (their old home)
 from planner.viewer.server import LiveViewer, StepInfo, ViewerConfig
 from scenes.robots import load_scene_robot
 
@@ -332,23 +333,6 @@ def _worst(verdicts) -> str:
         if v in verdicts:
             return v
     return "certified"
-
-
-def add_server_arguments(parser) -> None:
-    """``--port P`` and ``--host H`` of the viewer's web server (127.0.0.1 unless told otherwise)."""
-    parser.add_argument("--port", type=int, default=8080, metavar="P", help="viewer port (default 8080)")
-    parser.add_argument(
-        "--host",
-        default="127.0.0.1",
-        metavar="H",
-        help="viewer interface (default 127.0.0.1, this machine only)",
-    )
-
-
-def add_view_arguments(parser) -> None:
-    """``--view``, ``--port P`` and ``--host H`` for a command that can show a live viewer."""
-    parser.add_argument("--view", action="store_true", help="show the planner live in the browser (viser)")
-    add_server_arguments(parser)
 
 
 def live_viewer_from_args(args, loop) -> LiveViewer | None:
