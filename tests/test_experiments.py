@@ -786,11 +786,13 @@ def test_report_says_how_many_runs_left_a_calls_limit_cut_off(tmp_path):
     notes[0]["checkpoint_step"] = 120
     attempts_path(path).write_text("".join(json.dumps(n) + "\n" for n in notes))
     records = read_results(path)
-    records[0]["segments"] = [{"from_step": 0, "to_step": 50}, {"from_step": 50, "to_step": 90}]
+    plain = next(r for r in records if not r.get("segments"))  # the committed file has resumed runs too
+    plain["segments"] = [{"from_step": 0, "to_step": 50}, {"from_step": 50, "to_step": 90}]
+    resumed = sum(bool(r.get("segments")) for r in records)
     path.write_text("".join(json.dumps(r) + "\n" for r in records))
     line = _grid_line(path, tmp_path / "report.md", "table5")
     assert "; 1 of them saved a checkpoint to go on from (`--checkpoints`)." in line
-    assert "1 recorded runs went on from a checkpoint" in line
+    assert f" {resumed} recorded runs went on from a checkpoint" in line
     attempts_path(path).unlink()
     assert "cut off by a call's time limit" not in _grid_line(path, tmp_path / "report.md", "table5")
 
