@@ -28,21 +28,13 @@ sys.path.insert(0, str(ROOT))
 
 def grid_audit(scene, robot, q: np.ndarray, draws: int, seed: int = 0, margin: float = 0.5) -> float:
     """The audit before: the same probe points and draws, every pair through the polynomial."""
-    from planner.loop.metrics import ellipsoid_probe_points
-    from planner.safety.link_ellipsoids import LinkEllipsoids
+    from planner.loop.metrics import near_obstacle, path_probe_points
 
-    centres, axes = LinkEllipsoids(robot).nominal(q)
-    points = (centres[..., None, :] + np.einsum("teij,pj->tepi", axes, ellipsoid_probe_points())).reshape(
-        -1, 3
-    )
+    points = path_probe_points(robot, q)
     rng = np.random.default_rng(seed)
     union = np.zeros(draws, dtype=bool)
     for obstacle in scene.obstacles:
-        local = obstacle.to_local(points)
-        if obstacle.bounds is not None:
-            lo, hi = (np.asarray(b, dtype=np.float64) for b in obstacle.bounds)
-            grow = margin * (hi - lo)
-            local = local[np.all((local >= lo - grow) & (local <= hi + grow), axis=1)]
+        local = near_obstacle(obstacle, points, margin)
         w = obstacle.sample_parameters(rng, draws)
         step = max(1, 2_000_000 // draws)
         for start in range(0, len(local), step):

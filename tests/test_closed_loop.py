@@ -82,8 +82,7 @@ def test_audit_matches_a_draw_by_draw_evaluation_of_an_obstacle_with_three_uncer
     """The audit (one matrix product per block of points, Obstacle.evaluate) against the obstacle
     polynomial evaluated draw by draw at every probe point: the same per-draw hits, on a ball of
     uncertain centre and radius that the arm passes under, so that some draws hit and some not."""
-    from planner.loop.metrics import ellipsoid_probe_points
-    from planner.safety.link_ellipsoids import LinkEllipsoids
+    from planner.loop.metrics import path_probe_points
     from scenes.distributions import parse_distribution
     from scenes.obstacle import UncertainObstacle
     from scenes.polynomial import parse_polynomial
@@ -108,10 +107,7 @@ def test_audit_matches_a_draw_by_draw_evaluation_of_an_obstacle_with_three_uncer
                   obstacles=[ball], max_planning_cycles=100, motion_noise="normal(0.2, 0.2)")  # fmt: skip
     audit = audit_collisions(scene, robot, q, draws=300, seed=4)
     w = ball.sample_parameters(np.random.default_rng(4), 300)
-    centres, axes = LinkEllipsoids(robot).nominal(q)
-    points = (centres[..., None, :] + np.einsum("teij,pj->tepi", axes, ellipsoid_probe_points())).reshape(
-        -1, 3
-    )
+    points = path_probe_points(robot, q)
     local = ball.to_local(points)
     hits = [
         bool(np.any(ball.polynomial(np.concatenate([local, np.tile(d, (len(local), 1))], axis=1)) <= 0))

@@ -30,6 +30,23 @@ def ellipsoid_probe_points() -> np.ndarray:
     return np.concatenate([np.zeros((1, 3)), axes, sphere, 0.5 * sphere])
 
 
+def path_probe_points(robot, q: np.ndarray) -> np.ndarray:
+    """(T x E x P, 3) world probe points of the link ellipsoids along the joint path q (T, nq)."""
+    centres, axes = LinkEllipsoids(robot).nominal(np.asarray(q, dtype=np.float64))  # (T, E, 3), (T, E, 3, 3)
+    return (centres[..., None, :] + np.einsum("teij,pj->tepi", axes, ellipsoid_probe_points())).reshape(-1, 3)
+
+
+def near_obstacle(obstacle, points: np.ndarray, margin: float) -> np.ndarray:
+    """``points`` (world) in ``obstacle``'s local frame, those within its box grown by ``margin``
+    of its size on every side (all of them where it declares no box)."""
+    local = obstacle.to_local(points)
+    if obstacle.bounds is None:
+        return local
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in obstacle.bounds)
+    grow = margin * (hi - lo)
+    return local[np.all((local >= lo - grow) & (local <= hi + grow), axis=1)]
+
+
 def path_length(points: np.ndarray) -> float:
     """Length of a polyline (T, 3) [m]."""
     points = np.asarray(points, dtype=np.float64)
@@ -55,20 +72,12 @@ def audit_collisions(
     result = {"draws": int(draws), "collision_frequency": 0.0, "per_obstacle": {}, "points": 0}
     if draws <= 0 or not scene.obstacles or len(q_true) == 0:
         return result
-    centres, axes = LinkEllipsoids(robot).nominal(
-        np.asarray(q_true, dtype=np.float64)
-    )  # (T, E, 3), (T, E, 3, 3)
-    probe = ellipsoid_probe_points()
-    points = (centres[..., None, :] + np.einsum("teij,pj->tepi", axes, probe)).reshape(-1, 3)
+    points = path_probe_points(robot, q_true)
     result["points"] = int(len(points))
     rng = np.random.default_rng(seed)
     union = np.zeros(draws, dtype=bool)
     for obstacle in scene.obstacles:
-        local = obstacle.to_local(points)
-        if obstacle.bounds is not None:
-            lo, hi = (np.asarray(b, dtype=np.float64) for b in obstacle.bounds)
-            grow = margin * (hi - lo)
-            local = local[np.all((local >= lo - grow) & (local <= hi + grow), axis=1)]
+        local = near_obstacle(obstacle, points, margin)
         w = obstacle.sample_parameters(rng, draws)  # (D, k)
         hit = np.zeros(draws, dtype=bool)
         step = max(1, chunk // max(draws, 1))
