@@ -1038,3 +1038,18 @@ def test_shard_pending_splits_what_is_left_evenly(serial_results, tmp_path, caps
         main([*argv, "--results", str(tmp_path / "x.jsonl"), "--shard", "0/2", "--shard-pending", "0/2"]) == 2
     )
     assert "--shard and --shard-pending exclude each other" in capsys.readouterr().err
+
+
+def test_a_report_header_lists_every_delta_and_horizon_of_its_runs(tmp_path):
+    """A user's grid that sweeps Delta (and, here, H): the section's header gives every value the
+    records hold, not the first record's alone (it read "Delta = 0.1" for a 0.1 / 0.2 sweep)."""
+    records = read_results(ROOT / "experiments" / "results" / "ur5e_cpu_reduced.jsonl")
+    assert {r["delta"] for r in records} == {0.1} and len(records) >= 2
+    records[-1] = {**records[-1], "delta": 0.2, "horizon": 9}
+    path = tmp_path / "sweep.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in records))
+    write_report([str(path)], str(tmp_path / "report.md"))
+    header = next(
+        line for line in (tmp_path / "report.md").read_text().splitlines() if line.startswith("Spec `")
+    )
+    assert "Delta = 0.1, 0.2," in header and f"H = 9, {records[0]['horizon']}," in header

@@ -256,9 +256,11 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
     lines = [f"## {title}" + (f" ({label})" if label else ""), ""]
     first = records[0]
     noises = sorted({str(r.get("motion_noise")) for r in records})
+    deltas = sorted({f"{float(r['delta']):g}" for r in records}, key=float)  # a swept Delta: every value
     lines.append(
         f"Spec `{name}`; scene `{first['scene']}`; N = {', '.join(sorted({str(r['samples']) for r in records}, key=int))}, "
-        f"H = {first['horizon']}, w_d = {', '.join(noises)}, Delta = {first['delta']}, step budget "
+        f"H = {', '.join(sorted({str(r['horizon']) for r in records}, key=int))}, w_d = {', '.join(noises)}, "
+        f"Delta = {', '.join(deltas)}, step budget "
         f"{', '.join(sorted({str(r['max_steps']) for r in records}, key=int))}; {len(records)} run(s); {_machines(records)}."
     )
     if table != "none":
