@@ -84,6 +84,36 @@ def test_bad_configuration_is_refused(tmp_path):
         make_learned_rollout("rmdesko", dof=NQ, dt=0.05, sample_count=N, horizon=H, weights=bad)
 
 
+def test_weights_of_another_robot_with_as_many_joints_are_flagged(capsys):
+    """The UR5e's shipped weights (6 joints) on a 6-joint arm that is not a UR5e (Unitree Z1, a
+    URDF): loaded (the gate certifies the declared motion), with a warning naming both robots; on
+    the UR5e itself (its description or its name), none."""
+    from scenes.robots import example_robot_data_share, load_robot
+
+    z1_urdf = example_robot_data_share() / "example-robot-data/robots/z1_description/urdf/z1.urdf"
+    z1 = load_robot(z1_urdf, end_effector="link06")  # the arm without its gripper
+    assert z1.nq == 6
+    weights = WEIGHTS_DIR / "ur5e_rmdesko.pt"
+    make_learned_rollout("rmdesko", dof=6, dt=0.02, sample_count=4, horizon=3, robot=z1, weights=weights)
+    err = capsys.readouterr().err
+    assert "trained on robot 'ur5e'" in err and repr(z1.name) in err and "ur5e_rmdesko.pt" in err
+    for robot in (load_robot("ur5e"), "ur5e"):
+        make_learned_rollout(
+            "rmdesko", dof=6, dt=0.02, sample_count=4, horizon=3, robot=robot, weights=weights
+        )
+        assert capsys.readouterr().err == ""
+    # a dataset's robot is the scene's string (a URDF path as written): matched by file name
+    from planner.dynamics.learned import foreign_weights_note
+
+    trained = {"config": {"robot": "arms/tx2_60.urdf"}}
+    assert foreign_weights_note(trained, "/home/me/robots/tx2_60.urdf", whose="the data's") is None
+    note = foreign_weights_note(
+        {"config": {"robot": "ur5e"}}, "/home/me/robots/tx2_60.urdf", whose="the data's"
+    )
+    assert note.startswith("trained on robot 'ur5e', not on the data's '/home/me/robots/tx2_60.urdf'")
+    assert foreign_weights_note({"config": {"robot": ""}}, "panda") is None  # an older file: unknown
+
+
 def test_every_model_has_shipped_panda_weights():
     for name in LEARNED_MODELS:
         assert (WEIGHTS_DIR / f"panda_{name}.pt").is_file(), name

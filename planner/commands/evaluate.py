@@ -35,8 +35,10 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     import json
     import pathlib
+    import sys
 
     from planner.device import resolve_device
+    from planner.dynamics.learned import foreign_weights_note
     from planner.errors import InputError
     from rmdesko.checkpoint import load_weights
     from rmdesko.dataset import load_dataset
@@ -52,6 +54,9 @@ def run(args) -> int:
             predictors["integrator"] = lambda x0, u: integrator_prediction(x0, u, dt)
         for path in args.weights:
             model, info = load_weights(path, nq=data.nq, device=device)
+            other = foreign_weights_note(info, data.metadata.get("robot") or None, whose="the data's")
+            if other is not None:
+                print(f"warning: {path}: {other}", file=sys.stderr)
             name = info["config"]["name"] + ("+state" if info["config"].get("lift_state") else "")
             label = name if name not in predictors else f"{name} ({pathlib.Path(path).stem})"
             predictors[label] = model.predict

@@ -22,6 +22,7 @@ Weights: ``weights`` (a file from ``riskmppi train``) or the shipped file
 from __future__ import annotations
 
 import pathlib
+import sys
 
 import torch
 
@@ -158,7 +159,30 @@ def make_learned_rollout(
             )
         weights = shipped_weights(key, str(robot_name))
     try:
-        model, _ = load_weights(weights, model=key, nq=dof, device=device)
+        model, info = load_weights(weights, model=key, nq=dof, device=device)
     except WeightsError as exc:
         raise InputError(str(exc)) from None
+    other = foreign_weights_note(info, robot)
+    if other is not None:
+        print(f"warning: {weights}: {other}", file=sys.stderr, flush=True)
     return LearnedRollout(model, dt, sample_count=sample_count, horizon=horizon, device=device)
+
+
+def foreign_weights_note(info: dict, robot, whose: str = "this scene's") -> str | None:
+    """Why a weights file seems to be of another robot than ``robot`` (a RobotDescription or a
+    name; ``whose``: where it comes from, for the message), or None. The file names the robot of its training data (``riskmppi collect``: the
+    scene's robot, a built-in name or a URDF path); it matches the robot's name or, for a URDF
+    path, the file name of the robot's URDF. Unknown on either side: None (only the joint count
+    is checked then, by ``load_weights``)."""
+    trained = str((info.get("config") or {}).get("robot") or "").strip()
+    if not trained or robot is None:
+        return None
+    name = str(getattr(robot, "name", robot))
+    urdf = getattr(robot, "urdf_path", None)
+    names = {name, name.lower(), pathlib.Path(name).name} | (
+        {pathlib.Path(urdf).name} if urdf is not None else set()
+    )
+    if trained in names or trained.lower() in names or pathlib.Path(trained).name in names:
+        return None
+    return (f"trained on robot {trained!r}, not on {whose} {name!r}: its predictions are of "
+            "another arm (the gate still certifies the declared motion); collect and train for this robot")  # fmt: skip
