@@ -1053,3 +1053,47 @@ def test_a_report_header_lists_every_delta_and_horizon_of_its_runs(tmp_path):
         line for line in (tmp_path / "report.md").read_text().splitlines() if line.startswith("Spec `")
     )
     assert "Delta = 0.1, 0.2," in header and f"H = 9, {records[0]['horizon']}," in header
+
+
+def test_a_grid_runs_a_learned_dynamics_with_weights_of_ones_own(tmp_path, capsys):
+    """``[weights]`` in a spec: the runs of that dynamics use the named file (one of another joint
+    count or a corrupt one is refused before anything runs, naming it), their ids and records carry
+    the file's content hash (retrained weights are other runs), and a shipped-weights dynamics
+    keeps its ids."""
+    import shutil
+
+    from planner.experiments.spec import weights_hash
+
+    own = tmp_path / "mine.pt"
+    shutil.copy(ROOT / "rmdesko" / "weights" / "ur5e_rmdesko.pt", own)
+    text = (
+        'name = "own_weights"\nscene = "{scene}"\ndevice = "cpu"\ndynamics = ["integrator", "rmdesko"]\n'
+        'runs = 1\n[tasks]\nsets = ["scene"]\ncount = 1\n[parameters]\nsamples = 8\nhorizon = 3\n'
+        'max_steps = 3\n[weights]\nrmdesko = "{weights}"\n'
+    )
+    spec_path = tmp_path / "grid.toml"
+    results = tmp_path / "r.jsonl"
+
+    def write(weights: str) -> None:
+        spec_path.write_text(text.format(scene=ROOT / "scenes" / "ur5e_rebar.usda", weights=weights))
+
+    for bad, needle in (
+        (str(ROOT / "rmdesko" / "weights" / "panda_rmdesko.pt"), "nq = 7 joints, expected 6"),
+        ("missing.pt", "no such file"),
+    ):
+        write(bad)
+        assert main(["experiment", str(spec_path), "--serial", "--results", str(results)]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and len(err.strip().splitlines()) == 1 and not results.exists()
+    write("mine.pt")  # beside the spec
+    spec = load_spec(spec_path)
+    runs = expand_runs(
+        spec, {"scene": [{"index": 0, "start": [0.0] * 6, "goal_position": [0.4, 0, 0.4]}]}, "cpu"
+    )
+    learned = next(r for r in runs if r["dynamics"] == "rmdesko")
+    assert learned["weights"] == weights_hash(own) and learned["weights_path"] == str(own)
+    assert "weights" not in next(r for r in runs if r["dynamics"] == "integrator")
+    assert main(["experiment", str(spec_path), "--serial", "--results", str(results)]) == 0
+    records = {r["dynamics"]: r for r in read_results(results)}
+    assert records["rmdesko"]["weights"] == weights_hash(own) and records["rmdesko"]["id"] == learned["id"]
+    assert records["rmdesko"]["outcome"]["uncertified_commands"] == 0

@@ -489,7 +489,9 @@ def _experiment(args) -> int:
     device = _resolve_device(args.device or spec.device, args.address)
     results = pathlib.Path(args.results or pathlib.Path("experiments") / "results" / f"{spec.name}.jsonl")
     scene = scenes.load(spec.scene_path)
-    check_weights(spec, scene.robot)
+    from scenes.robots import load_scene_robot
+
+    check_weights(spec, load_scene_robot(scene, check_geometry=False))
     _where_keys(spec, args.where)  # a bad --where is refused before the tasks are drawn
     t0 = time.perf_counter()
     # the starts' hold check runs here: on the run device, or on the CPU for a cluster's driver

@@ -28,6 +28,11 @@ cost_weights -> costs.alpha_p / alpha_o, ...) and is checked there (planner/loop
 of this grid's runs (the same id and task: the same closed-loop run) are copied in instead of run
 again (``reused_records``; the command's ``--reuse`` adds more).
 
+``[weights]`` (``rmdesko = "tx2_rmdesko.pt"``, one entry per learned dynamics of the spec): weights
+of one's own (``riskmppi collect`` and ``riskmppi train`` for a robot that ships none), paths
+against the spec's folder; a run's id and record then hold the file's content hash (``weights``).
+Without an entry a learned dynamics uses the shipped weights of the scene's robot.
+
 Results: one JSON object per line, appended (and flushed) as each run finishes; a rerun reads
 the file and skips the runs already in it (matched by ``id``, a hash of everything that defines
 the run, and by the task's start and goal the record carries: a record of another task list is
@@ -50,6 +55,7 @@ import os
 import pathlib
 import platform
 import subprocess
+import sys
 import time
 from collections.abc import Iterable
 
@@ -95,7 +101,7 @@ PARAMETERS = (
 #: outcome fields that measure the machine, not the run: they differ between executions
 TIMING_FIELDS = ("wall_time_s", "replan_hz", "stage_ms")
 _TOP_KEYS = {"name", "title", "label", "table", "sweep", "scene", "device", "dynamics", "runs", "seed",
-             "tasks", "parameters", "resources", "reuse"}  # fmt: skip
+             "tasks", "parameters", "resources", "reuse", "weights"}  # fmt: skip
 _TASK_KEYS = {"sets", "count", "seed"}
 _RESOURCE_KEYS = {"gpus_per_run", "cpus_per_run"}
 
@@ -129,6 +135,11 @@ class ExperimentSpec:
     reuse: tuple[str, ...] = ()
     """Other experiments' results files whose records of this grid's runs are copied in, not rerun
     (``reused_records``; paths against the working folder, then the repository)."""
+    weights: dict[str, str] = dataclasses.field(default_factory=dict)
+    """Learned dynamics -> a weights file of one's own (``[weights]``, e.g. ``rmdesko =
+    "tx2_rmdesko.pt"``; paths against the spec's folder, then the working folder); a learned
+    dynamics not named here uses the shipped weights for the scene's robot. A run's id then
+    holds the file's content hash: retrained weights are other runs."""
     source: str = ""
 
     def reuse_paths(self) -> list[pathlib.Path]:
@@ -140,6 +151,18 @@ class ExperimentSpec:
                     found.append(base / name)
                     break
         return found
+
+    def weights_path(self, dynamics: str) -> pathlib.Path | None:
+        """The ``[weights]`` file of a learned dynamics (None: the shipped weights)."""
+        if dynamics not in self.weights:
+            return None
+        path = pathlib.Path(self.weights[dynamics]).expanduser()
+        if path.is_absolute():
+            return path
+        for base in (pathlib.Path(self.source).parent if self.source else None, pathlib.Path.cwd()):
+            if base is not None and (base / path).is_file():
+                return base / path
+        return (pathlib.Path(self.source).parent if self.source else pathlib.Path.cwd()) / path
 
     @property
     def scene_path(self) -> pathlib.Path:
@@ -308,6 +331,14 @@ def load_spec(path: str | os.PathLike) -> ExperimentSpec:
     reuse = doc.get("reuse", [])
     if not isinstance(reuse, list) or not all(isinstance(v, str) and v.strip() for v in reuse):
         raise _fail(source, f"reuse: expected a list of results files, got {reuse!r}")
+    weights = doc.get("weights", {})
+    if not isinstance(weights, dict) or not all(isinstance(v, str) and v.strip() for v in weights.values()):
+        raise _fail(source, f'[weights]: expected learned dynamics = "weights file" entries, got {weights!r}')
+    for name in weights:
+        if name not in dynamics:
+            raise _fail(
+                source, f"[weights]: {name!r} is not one of the spec's dynamics ({', '.join(dynamics)})"
+            )
     device = doc.get("device", "auto").strip().lower()
     if not (device in ("auto", "cpu", "cuda") or device.startswith("cuda:")):
         raise _fail(source, f"device {device!r}: expected auto, cpu, cuda or cuda:N")
@@ -333,6 +364,7 @@ def load_spec(path: str | os.PathLike) -> ExperimentSpec:
             "resources.cpus_per_run", resources.get("cpus_per_run", 1.0), 0, 1024, low_open=True, where=source
         ),
         reuse=tuple(reuse),
+        weights={k: v.strip() for k, v in weights.items()},
         source=source,
     )
     if not spec.scene_path.is_file():
@@ -340,20 +372,40 @@ def load_spec(path: str | os.PathLike) -> ExperimentSpec:
     return spec
 
 
-def check_weights(spec: ExperimentSpec, robot: str) -> None:
-    """InputError if a learned dynamics of ``spec`` has no shipped weights for ``robot``."""
-    from planner.dynamics.learned import LEARNED_MODELS, shipped_weights
+def check_weights(spec: ExperimentSpec, robot) -> None:
+    """InputError if a learned dynamics of ``spec`` has no weights: its ``[weights]`` file missing,
+    unreadable or of another model or joint count, or no shipped file for ``robot`` (a
+    RobotDescription or its name); a file of another robot is loaded with a warning on stderr."""
+    from planner.dynamics.learned import LEARNED_MODELS, foreign_weights_note, shipped_weights
+    from rmdesko.checkpoint import load_weights
+    from rmdesko.errors import WeightsError
 
     for name in spec.dynamics:
-        if name in LEARNED_MODELS:
-            try:
-                shipped_weights(name, robot)
-            except InputError as exc:
-                raise _fail(spec.source, str(exc)) from None
+        if name not in LEARNED_MODELS:
+            continue
+        path = spec.weights_path(name)
+        try:
+            if path is None:
+                shipped_weights(name, str(getattr(robot, "name", robot)))
+                continue
+            if not path.is_file():
+                raise InputError(f"[weights] {name} = {spec.weights[name]!r}: no such file ({path})")
+            _, info = load_weights(path, model=name, nq=getattr(robot, "nq", None))
+        except (InputError, WeightsError) as exc:
+            raise _fail(spec.source, str(exc)) from None
+        other = foreign_weights_note(info, robot)
+        if other is not None:
+            print(f"warning: {path}: {other}", file=sys.stderr, flush=True)
 
 
-def run_config(scene, dynamics: str, parameters: dict, seed: int):
-    """(scene with the run's motion noise, ClosedLoopConfig) of one grid point."""
+def weights_hash(path: pathlib.Path) -> str:
+    """A weights file's content hash, for run ids (retrained weights: other runs)."""
+    return hashlib.sha1(path.read_bytes()).hexdigest()[:16]
+
+
+def run_config(scene, dynamics: str, parameters: dict, seed: int, weights: str | None = None):
+    """(scene with the run's motion noise, ClosedLoopConfig) of one grid point; ``weights``: a
+    learned dynamics' own weights file (None: the shipped ones)."""
     from planner.config_io import config_from_dict
     from planner.dynamics.simulation import SimulationConfig
     from planner.loop.config import ClosedLoopConfig
@@ -361,7 +413,7 @@ def run_config(scene, dynamics: str, parameters: dict, seed: int):
     if "motion_noise" in parameters:
         scene = dataclasses.replace(scene, motion_noise=parameters["motion_noise"])
     data = {
-        "dynamics": {"backend": dynamics},
+        "dynamics": {"backend": dynamics, **({"weights": str(weights)} if weights else {})},
         "run": {"simulation": {"motion_noise": scene.motion_noise or SimulationConfig().motion_noise}},
     }
     for key in PARAMETER_FIELDS:
@@ -439,6 +491,7 @@ def expand_runs(spec: ExperimentSpec, tasks: dict[str, list[dict]], device: str)
     runs = []
     scene = _scene_key(spec)
     for dynamics in spec.dynamics:
+        own = spec.weights_path(dynamics)
         for combo in combos:
             parameters = dict(zip(axes, combo))
             for task_set in spec.task_sets:
@@ -454,11 +507,14 @@ def expand_runs(spec: ExperimentSpec, tasks: dict[str, list[dict]], device: str)
                             "run": r,
                             "seed": spec.seed + 1000 * task["index"] + r,
                         }
+                        if own is not None and own.is_file():  # shipped weights: no key, the ids as before
+                            key["weights"] = weights_hash(own)
                         runs.append({
                             "id": run_id(key), **key, "experiment": spec.header(),
                             "task_count": 1 if task_set == "scene" else spec.task_count,
                             "start": task["start"], "goal_position": task["goal_position"],
                             "scene_path": str(spec.scene_path), "device": device,
+                            **({"weights_path": str(own)} if own is not None else {}),
                         })  # fmt: skip
     return runs
 
@@ -887,7 +943,9 @@ def execute_run(
     scenes_cache = cache.setdefault("scenes", {})
     if run["scene_path"] not in scenes_cache:
         scenes_cache[run["scene_path"]] = scenes.load(run["scene_path"])
-    scene, config = run_config(scenes_cache[run["scene_path"]], run["dynamics"], p, run["seed"])
+    scene, config = run_config(
+        scenes_cache[run["scene_path"]], run["dynamics"], p, run["seed"], run.get("weights_path")
+    )
     mppi = config.mppi
     shared_key = json.dumps([run["scene_path"], scene.motion_noise, p.get("delta"), mppi.sample_count,
                              mppi.horizon, mppi.dt, config.collision.resolved(device).value,
