@@ -75,7 +75,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except user_errors() as exc:
         text = str(exc)
-        if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
+        if isinstance(exc, OSError) and exc.filename and exc.strerror:  # not "[Errno 2] ...: 'name'"
+            text = f"{exc.filename}: {exc.strerror}"
+        elif isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
             text = f"{exc.filename}: {text}"
         scene = getattr(args, "scene", None)
         if isinstance(exc, SceneError) and exc.file is None and scene:  # raised past the loader (meshing)

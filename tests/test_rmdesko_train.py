@@ -133,3 +133,15 @@ def test_train_refuses_bad_numbers_before_writing_weights(argv, data, tmp_path, 
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"riskmppi train: error: {argv[0]}") and "\n" not in err
     assert not out.exists()
+
+
+def test_a_missing_dataset_or_weights_file_is_named_plainly(tmp_path, capsys):
+    """Not Python's "[Errno 2] dataset not found: 'nope.npz'": the file, then what is wrong."""
+    from planner.cli import main
+
+    missing = tmp_path / "nope.npz"
+    assert main(["train", str(missing), "--model", "rmdesko", "--out", str(tmp_path / "w.pt")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"riskmppi train: error: {missing}: dataset not found"
+    assert main(["evaluate", str(missing), str(tmp_path / "w.pt")]) == 2
+    assert "[Errno" not in capsys.readouterr().err

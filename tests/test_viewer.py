@@ -112,7 +112,7 @@ def _corrupt(case, path):
 @pytest.mark.parametrize(
     "case, needle",
     [
-        ("missing", "does not exist"),
+        ("missing", "BAD.npz is missing beside BAD.json"),
         ("json", "not valid JSON"),
         ("format", "not a riskmppi run record"),
         ("npz", "corrupt"),
@@ -129,6 +129,19 @@ def test_view_refuses_bad_run_records(run_record, tmp_path, capsys, case, needle
     assert main(["view", str(bad), "--port", str(_free_port())]) == 2
     err = capsys.readouterr().err
     assert needle in err and "BAD" in err and "Traceback" not in err
+
+
+def test_view_names_what_it_looked_for(tmp_path, capsys):
+    """A run record that is not there, and a file that is no run record: the paths it tried, and
+    what a run record is."""
+    assert main(["view", str(tmp_path / "nothing.json")]) == 2
+    err = capsys.readouterr().err
+    assert "no such run record (looked for nothing.json and nothing.npz" in err and "Traceback" not in err
+    spec = tmp_path / "grid.toml"
+    spec.write_text("name = 'x'\n")
+    assert main(["view", str(spec)]) == 2
+    err = capsys.readouterr().err
+    assert "not a .toml file" in err and "OUT.json + OUT.npz" in err
 
 
 def test_view_refuses_bad_arguments(run_record, capsys):

@@ -151,7 +151,7 @@ def collect(
     limit = np.asarray(robot.velocity_limits, dtype=np.float64)
     if np.any(np.abs(velocities) > limit):
         raise InputError(
-            f"nominal trajectory exceeds the velocity limits: raise waypoint_count (now {config.waypoint_count})"
+            f"nominal trajectory exceeds the velocity limits: raise the waypoint count (--waypoints, now {config.waypoint_count})"
         )
     if log:
         log(

@@ -85,9 +85,21 @@ def _jsonable(value):
 def load_run(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], dict]:
     """Read a run record back: (arrays, json document). Raises InputError on a malformed record."""
     npz_path, json_path = _paths(path)
-    for p in (npz_path, json_path):
-        if not p.is_file():
-            raise InputError(f"run record {p} does not exist")
+    missing = [p for p in (json_path, npz_path) if not p.is_file()]
+    if missing:
+        given = pathlib.Path(path)
+        if len(missing) == 2:
+            what = (
+                f"no such run record (looked for {json_path.name} and {npz_path.name} in {json_path.parent})"
+            )
+        else:
+            what = f"{missing[0].name} is missing beside {(json_path if missing[0] == npz_path else npz_path).name}"
+        hint = (
+            ""
+            if given.suffix in ("", ".json", ".npz")
+            else f"; a run record is the pair OUT.json + OUT.npz that `riskmppi plan --out OUT` writes, not a {given.suffix} file"
+        )
+        raise InputError(f"run record {given}: {what}{hint}")
     doc = json.loads(json_path.read_text())
     if doc.get("format") != FORMAT:
         raise InputError(
