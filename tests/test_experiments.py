@@ -163,14 +163,16 @@ def test_shipped_specs_declare_the_papers_grids():
     ]
 
 
-def test_results_file_survives_a_cut_line_and_refuses_garbage(tmp_path):
+def test_results_file_survives_a_cut_line_and_refuses_garbage(tmp_path, capsys):
     path = tmp_path / "r.jsonl"
     append_result(path, {"id": "a", "outcome": {"success": True}})
     with open(path, "a") as file:
         file.write('{"id": "b", "outc')  # a crash in the middle of a write
     assert [r["id"] for r in read_results(path)] == ["a"]
+    assert f"{path}:2: a record cut short" in capsys.readouterr().err  # said, not silently skipped
     append_result(path, {"id": "c", "outcome": {}})
     assert [r["id"] for r in read_results(path)] == ["a", "c"]  # the cut line stays, skipped
+    assert capsys.readouterr().err == ""  # once a process
     path.write_text('{"id": "a", "outcome": {}}\nnot json\n{"id": "c", "outcome": {}}\n')
     with pytest.raises(InputError, match=r"r.jsonl:2"):
         read_results(path)

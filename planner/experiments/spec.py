@@ -520,10 +520,13 @@ def expand_runs(spec: ExperimentSpec, tasks: dict[str, list[dict]], device: str)
 
 
 # -- results file -------------------------------------------------------------------------------
+_CUT_SHORT_SEEN: set[tuple[str, int]] = set()
+
+
 def read_results(path: str | os.PathLike) -> list[dict]:
     """Records of a results file ([] if it does not exist). A record cut short by a crash (a line
-    that opens an object but does not parse) is skipped, so its run is redone; any other line that
-    is not a record is an InputError naming the file and line."""
+    that opens an object but does not parse) is skipped, with a note on stderr, so its run is
+    redone; any other line that is not a record is an InputError naming the file and line."""
     path = pathlib.Path(path)
     if not path.exists():
         return []
@@ -535,8 +538,12 @@ def read_results(path: str | os.PathLike) -> list[dict]:
         try:
             record = json.loads(line)
         except json.JSONDecodeError:
-            if line.lstrip().startswith("{"):
-                continue  # a record cut short by a crash: that run is simply not finished
+            if line.lstrip().startswith("{"):  # a record cut short by a crash: that run is not finished
+                if (str(path), number) not in _CUT_SHORT_SEEN:  # said once a process, however often read
+                    _CUT_SHORT_SEEN.add((str(path), number))
+                    print(f"note: {path}:{number}: a record cut short (a crash or a kill while it was "
+                          "written): skipped, so its run counts as not done", file=sys.stderr, flush=True)  # fmt: skip
+                continue
             raise InputError(f"{path}:{number}: not a JSON results record") from None
         if not isinstance(record, dict) or "id" not in record or "outcome" not in record:
             raise InputError(f"{path}:{number}: not a results record (needs 'id' and 'outcome')")
