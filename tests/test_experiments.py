@@ -1099,3 +1099,23 @@ def test_a_grid_runs_a_learned_dynamics_with_weights_of_ones_own(tmp_path, capsy
     records = {r["dynamics"]: r for r in read_results(results)}
     assert records["rmdesko"]["weights"] == weights_hash(own) and records["rmdesko"]["id"] == learned["id"]
     assert records["rmdesko"]["outcome"]["uncertified_commands"] == 0
+
+
+def test_a_report_of_ones_own_grid_has_no_paper_framing(tmp_path):
+    """Results of a grid that is not a shipped spec: no "the paper's Tables II-V" title, no list
+    of the shipped specs it lacks; the shipped ones keep both."""
+    records = read_results(ROOT / "experiments" / "results" / "ur5e_cpu_reduced.jsonl")
+    own = [{**r, "experiment": {**r["experiment"], "name": "my_arm", "title": "My arm"}} for r in records]
+    path = tmp_path / "mine.jsonl"
+    path.write_text("".join(json.dumps(r) + "\n" for r in own))
+    write_report([str(path)], str(tmp_path / "mine.md"))
+    text = (tmp_path / "mine.md").read_text()
+    assert text.startswith("# Experiments\n") and "paper" not in text.split("## My arm")[0]
+    assert "Not in these results yet" not in text and "## My arm" in text
+    write_report(
+        [str(ROOT / "experiments" / "results" / "ur5e_cpu_reduced.jsonl")], str(tmp_path / "ur5e.md")
+    )
+    shipped = (tmp_path / "ur5e.md").read_text()
+    assert (
+        shipped.startswith("# Experiments: the paper's Tables II-V") and "Not in these results yet" in shipped
+    )
