@@ -1099,6 +1099,9 @@ def test_a_grid_runs_a_learned_dynamics_with_weights_of_ones_own(tmp_path, capsy
     records = {r["dynamics"]: r for r in read_results(results)}
     assert records["rmdesko"]["weights"] == weights_hash(own) and records["rmdesko"]["id"] == learned["id"]
     assert records["rmdesko"]["outcome"]["uncertified_commands"] == 0
+    spec_path.write_text(spec_path.read_text().replace("rmdesko = ", "integrator = "))
+    with pytest.raises(InputError, match="'integrator' is not a learned dynamics"):
+        load_spec(spec_path)
 
 
 def test_a_report_of_ones_own_grid_has_no_paper_framing(tmp_path):

@@ -334,10 +334,16 @@ def load_spec(path: str | os.PathLike) -> ExperimentSpec:
     weights = doc.get("weights", {})
     if not isinstance(weights, dict) or not all(isinstance(v, str) and v.strip() for v in weights.values()):
         raise _fail(source, f'[weights]: expected learned dynamics = "weights file" entries, got {weights!r}')
+    from planner.dynamics.learned import LEARNED_MODELS
+
     for name in weights:
         if name not in dynamics:
             raise _fail(
                 source, f"[weights]: {name!r} is not one of the spec's dynamics ({', '.join(dynamics)})"
+            )
+        if name not in LEARNED_MODELS:
+            raise _fail(
+                source, f"[weights]: {name!r} is not a learned dynamics ({', '.join(LEARNED_MODELS)} are)"
             )
     device = doc.get("device", "auto").strip().lower()
     if not (device in ("auto", "cpu", "cuda") or device.startswith("cuda:")):
