@@ -170,10 +170,10 @@ def make_learned_rollout(
 
 def foreign_weights_note(info: dict, robot, whose: str = "this scene's") -> str | None:
     """Why a weights file seems to be of another robot than ``robot`` (a RobotDescription or a
-    name; ``whose``: where it comes from, for the message), or None. The file names the robot of its training data (``riskmppi collect``: the
-    scene's robot, a built-in name or a URDF path); it matches the robot's name or, for a URDF
-    path, the file name of the robot's URDF. Unknown on either side: None (only the joint count
-    is checked then, by ``load_weights``)."""
+    name; ``whose``: where that comes from, for the message), or None. The file names the robot
+    of its training data (``riskmppi collect``: the scene's robot, a built-in name or a URDF
+    path); it matches the robot's name or, for a URDF path, the file name of the robot's URDF.
+    Unknown on either side: None (only the joint count is checked then, by ``load_weights``)."""
     trained = str((info.get("config") or {}).get("robot") or "").strip()
     if not trained or robot is None:
         return None

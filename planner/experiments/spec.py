@@ -498,6 +498,7 @@ def expand_runs(spec: ExperimentSpec, tasks: dict[str, list[dict]], device: str)
     scene = _scene_key(spec)
     for dynamics in spec.dynamics:
         own = spec.weights_path(dynamics)
+        own_hash = weights_hash(own) if own is not None and own.is_file() else None  # once, not per run
         for combo in combos:
             parameters = dict(zip(axes, combo))
             for task_set in spec.task_sets:
@@ -513,8 +514,8 @@ def expand_runs(spec: ExperimentSpec, tasks: dict[str, list[dict]], device: str)
                             "run": r,
                             "seed": spec.seed + 1000 * task["index"] + r,
                         }
-                        if own is not None and own.is_file():  # shipped weights: no key, the ids as before
-                            key["weights"] = weights_hash(own)
+                        if own_hash is not None:  # shipped weights: no such key, the ids as before
+                            key["weights"] = own_hash
                         runs.append({
                             "id": run_id(key), **key, "experiment": spec.header(),
                             "task_count": 1 if task_set == "scene" else spec.task_count,
