@@ -29,6 +29,7 @@ import torch
 
 from planner.dynamics.newton_arm import NewtonArm
 from planner.errors import InputError
+from planner.generators import restore_generator
 from scenes.distributions import DistributionError, Normal, Uniform, parse_noise
 
 __all__ = ["SimulationConfig", "NoiseSampler", "ArmSimulation", "DEFAULT_MOTION_NOISE"]
@@ -112,8 +113,6 @@ class NoiseSampler:
         return {"generator": self.generator.get_state(), "rng": self._rng.bit_generator.state}
 
     def load_state_dict(self, state: dict, resume_seed: int = 0) -> None:
-        from planner.loop.checkpoint import restore_generator
-
         restore_generator(self.generator, state["generator"], resume_seed)  # seeded: another device's
         self._rng.bit_generator.state = state["rng"]
 

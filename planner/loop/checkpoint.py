@@ -41,6 +41,7 @@ import numpy as np
 import torch
 
 from planner.errors import InputError, RunInterrupted
+from planner.generators import restore_generator  # noqa: F401 (named in __all__: its old home)
 
 __all__ = [
     "RunCheckpoint",
@@ -179,19 +180,6 @@ def decode(value, current=None, device: str | None = None):
     return {
         k: decode(v, current.get(k) if isinstance(current, dict) else None, device) for k, v in value.items()
     }
-
-
-def restore_generator(generator: torch.Generator, saved: torch.Tensor | None, resume_seed: int) -> None:
-    """Set ``generator`` to the state ``get_state`` saved, or seed it with ``resume_seed`` where
-    none was saved (a CUDA generator a captured graph advances) or the state is of another
-    device's generator (a checkpoint of a GPU run resumed on the CPU, or back)."""
-    if saved is not None:
-        try:
-            generator.set_state(saved)
-            return
-        except (RuntimeError, TypeError):  # another kind of generator's state (CPU: 5056 bytes, CUDA: 16)
-            pass
-    generator.manual_seed(int(resume_seed))
 
 
 def restore_tensor(current, saved: torch.Tensor, device) -> torch.Tensor:

@@ -55,7 +55,8 @@ from planner.dynamics.learned import LEARNED_MODELS
 from planner.dynamics.rollout import make_rollout
 from planner.dynamics.simulation import DEFAULT_MOTION_NOISE, ArmSimulation, SimulationConfig
 from planner.errors import InputError
-from planner.loop.checkpoint import RunCheckpoint, RunInterrupted, decode, encode, restore_generator
+from planner.generators import generator_state, restore_generator
+from planner.loop.checkpoint import RunCheckpoint, RunInterrupted, decode, encode
 from planner.loop.config import ClosedLoopConfig, CollisionTerm, ContactShapes, GatePrediction
 from planner.loop.metrics import audit_collisions, outcome_metrics
 from planner.loop.park import HoldModel
@@ -288,16 +289,14 @@ class ClosedLoop:
     # -- checkpoints (planner/loop/checkpoint.py) ----------------------------------------------
     def _loop_state(self, q_o, qd_o, dist: float, contact_growths: int, recorder: RunRecorder) -> dict:
         """Everything the next step reads, encoded (checkpoint.py's module doc)."""
-        rollout_generator = getattr(self.rollout, "generator", None)
-        if rollout_generator is not None and rollout_generator.device.type != "cpu":
-            rollout_generator = None  # a CUDA graph may advance it: reseeded on resume (MPPI.state_dict)
+        rollout_generator = getattr(self.rollout, "generator", None)  # a CUDA one: reseeded on resume
         state = encode({
             "simulation": self.simulation.state_dict(),
             "observed": (q_o, qd_o),
             "goal_distance": float(dist),
             "mppi": self.mppi.state_dict(),
             "speculation": None if self.speculation is None else self.speculation.state_dict(),
-            "rollout_generator": None if rollout_generator is None else rollout_generator.get_state(),
+            "rollout_generator": None if rollout_generator is None else generator_state(rollout_generator),
             "recorder": recorder.state_dict(),
             "contact_buffer_growths": int(contact_growths),
         })  # fmt: skip

@@ -27,6 +27,7 @@ import contextlib
 import numpy as np
 import torch
 
+from planner.generators import generator_state, restore_generator
 from planner.mpc.mppi import MPPI
 
 __all__ = ["SPARE_SEED_OFFSET", "Speculation"]
@@ -136,14 +137,14 @@ class Speculation:
         """The counters and, on the CPU, the spare's sample generator (planner/loop/checkpoint.py;
         a CUDA one is reseeded on resume, as MPPI's); a plan in flight is not saved (the loop
         resumes without adopting one, and the spare copies the loop's plan at its next launch)."""
-        generator = self.spare.sampler.generator
-        saved = generator.get_state() if generator.device.type == "cpu" else None
-        return {"launched": self.launched, "adopted": self.adopted, "generator": saved}
+        return {
+            "launched": self.launched,
+            "adopted": self.adopted,
+            "generator": generator_state(self.spare.sampler.generator),
+        }
 
     def load_state_dict(self, state: dict, resume_seed: int = 0) -> None:
         self.launched, self.adopted = int(state["launched"]), int(state["adopted"])
-        from planner.loop.checkpoint import restore_generator
-
         generator = self.spare.sampler.generator
         # a CUDA one from the resume seed (2026-12-24's files saved its state: not used)
         saved = state.get("generator") if generator.device.type == "cpu" else None

@@ -32,6 +32,7 @@ import torch
 from planner.config_io import parse_mode
 from planner.dynamics.rollout import Rollout
 from planner.errors import InputError
+from planner.generators import generator_state, restore_generator
 from planner.mpc.sampling import HaltonSplineSampler
 from planner.warp_bridge import CapturedCall
 
@@ -190,16 +191,13 @@ class MPPI:
         (the next ``optimize`` overwrites them). A CUDA generator is left alone (a captured graph
         advances it): ``load_state_dict`` then reseeds it (``resume_seed``)."""
         plan = {k: getattr(self, k).detach().cpu().clone() for k in ("mean", "variance", "std", "state")}
-        generator = self.sampler.generator
-        return {**plan, "generator": generator.get_state() if generator.device.type == "cpu" else None}
+        return {**plan, "generator": generator_state(self.sampler.generator)}
 
     def load_state_dict(self, state: dict, resume_seed: int = 0) -> None:
         """Go on from ``state_dict``'s plan, in place (a captured graph reads these buffers); a
         generator not saved starts from ``resume_seed``."""
         for name in ("mean", "variance", "std", "state"):
             getattr(self, name).copy_(state[name])
-        from planner.loop.checkpoint import restore_generator
-
         restore_generator(self.sampler.generator, state["generator"], resume_seed)
 
     @property
