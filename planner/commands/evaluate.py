@@ -35,10 +35,9 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     import json
     import pathlib
-    import sys
 
     from planner.device import resolve_device
-    from planner.dynamics.learned import foreign_weights_note
+    from planner.dynamics.learned import warn_foreign_weights
     from planner.errors import InputError
     from rmdesko.checkpoint import load_weights
     from rmdesko.dataset import load_dataset
@@ -54,9 +53,7 @@ def run(args) -> int:
             predictors["integrator"] = lambda x0, u: integrator_prediction(x0, u, dt)
         for path in args.weights:
             model, info = load_weights(path, nq=data.nq, device=device)
-            other = foreign_weights_note(info, data.metadata.get("robot") or None, whose="the data's")
-            if other is not None:
-                print(f"warning: {path}: {other}", file=sys.stderr)
+            warn_foreign_weights(path, info, data.metadata.get("robot") or None, whose="the data's")
             name = info["config"]["name"] + ("+state" if info["config"].get("lift_state") else "")
             label = name if name not in predictors else f"{name} ({pathlib.Path(path).stem})"
             predictors[label] = model.predict

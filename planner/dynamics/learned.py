@@ -162,10 +162,21 @@ def make_learned_rollout(
         model, info = load_weights(weights, model=key, nq=dof, device=device)
     except WeightsError as exc:
         raise InputError(str(exc)) from None
-    other = foreign_weights_note(info, robot)
-    if other is not None:
-        print(f"warning: {weights}: {other}", file=sys.stderr, flush=True)
+    warn_foreign_weights(weights, info, robot)
     return LearnedRollout(model, dt, sample_count=sample_count, horizon=horizon, device=device)
+
+
+_WARNED: set[tuple[str, str]] = set()
+
+
+def warn_foreign_weights(path, info: dict, robot, whose: str = "this scene's") -> None:
+    """``foreign_weights_note`` on stderr, once a process for a file and robot (a grid's driver
+    checks the file, then every run of it loads it again)."""
+    other = foreign_weights_note(info, robot, whose)
+    key = (str(path), str(getattr(robot, "name", robot)))
+    if other is not None and key not in _WARNED:
+        _WARNED.add(key)
+        print(f"warning: {path}: {other}", file=sys.stderr, flush=True)
 
 
 def foreign_weights_note(info: dict, robot, whose: str = "this scene's") -> str | None:

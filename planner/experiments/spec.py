@@ -382,7 +382,7 @@ def check_weights(spec: ExperimentSpec, robot) -> None:
     """InputError if a learned dynamics of ``spec`` has no weights: its ``[weights]`` file missing,
     unreadable or of another model or joint count, or no shipped file for ``robot`` (a
     RobotDescription or its name); a file of another robot is loaded with a warning on stderr."""
-    from planner.dynamics.learned import LEARNED_MODELS, foreign_weights_note, shipped_weights
+    from planner.dynamics.learned import LEARNED_MODELS, shipped_weights, warn_foreign_weights
     from rmdesko.checkpoint import load_weights
     from rmdesko.errors import WeightsError
 
@@ -399,9 +399,7 @@ def check_weights(spec: ExperimentSpec, robot) -> None:
             _, info = load_weights(path, model=name, nq=getattr(robot, "nq", None))
         except (InputError, WeightsError) as exc:
             raise _fail(spec.source, str(exc)) from None
-        other = foreign_weights_note(info, robot)
-        if other is not None:
-            print(f"warning: {path}: {other}", file=sys.stderr, flush=True)
+        warn_foreign_weights(path, info, robot)
 
 
 def weights_hash(path: pathlib.Path) -> str:
