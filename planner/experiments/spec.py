@@ -156,23 +156,25 @@ class ExperimentSpec:
         """The ``[weights]`` file of a learned dynamics (None: the shipped weights)."""
         if dynamics not in self.weights:
             return None
-        path = pathlib.Path(self.weights[dynamics]).expanduser()
-        if path.is_absolute():
-            return path
-        for base in (pathlib.Path(self.source).parent if self.source else None, pathlib.Path.cwd()):
-            if base is not None and (base / path).is_file():
-                return base / path
-        return (pathlib.Path(self.source).parent if self.source else pathlib.Path.cwd()) / path
+        here = pathlib.Path(self.source).parent if self.source else pathlib.Path.cwd()
+        return self._find(self.weights[dynamics], (here, pathlib.Path.cwd()))
 
     @property
     def scene_path(self) -> pathlib.Path:
-        path = pathlib.Path(self.scene)
+        here = pathlib.Path(self.source).parent if self.source else None
+        return self._find(self.scene, (here, ROOT, pathlib.Path.cwd()), fallback=ROOT)
+
+    @staticmethod
+    def _find(name: str, bases, fallback: pathlib.Path | None = None) -> pathlib.Path:
+        """A path as a spec writes it: as is if absolute, else the first of ``bases`` (None:
+        skipped) that holds it, else under ``fallback`` (default the first base)."""
+        path = pathlib.Path(name).expanduser()
         if path.is_absolute():
             return path
-        for base in (pathlib.Path(self.source).parent if self.source else None, ROOT, pathlib.Path.cwd()):
+        for base in bases:
             if base is not None and (base / path).is_file():
                 return base / path
-        return ROOT / path
+        return (fallback if fallback is not None else bases[0]) / path
 
     def header(self) -> dict:
         """What every result record says about its experiment (the report groups by it)."""
