@@ -51,6 +51,7 @@ def grid_audit(scene, robot, q: np.ndarray, draws: int, seed: int = 0, margin: f
 def main() -> int:
     import scenes
     from planner.loop.metrics import audit_collisions
+    from scenes.errors import SceneError
     from scenes.robots import load_scene_robot
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -61,9 +62,14 @@ def main() -> int:
     print(f"path of {args.steps + 1} configurations, {args.draws} draws; seconds per audit (best of 3)\n")
     print("| scene | terms | probe points | before s | now s | ratio | frequency before / now |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | --- |")
+    if args.steps < 1 or args.draws < 1:
+        raise SystemExit(f"--steps {args.steps} --draws {args.draws}: expected positive counts")
     for path in args.scenes:
-        scene = scenes.load(path)
-        robot = load_scene_robot(scene)
+        try:
+            scene = scenes.load(path)
+            robot = load_scene_robot(scene)
+        except (SceneError, OSError) as exc:
+            raise SystemExit(f"{path}: {exc}") from None
         rng = np.random.default_rng(0)
         ramp = np.linspace(0.0, 1.0, args.steps + 1)[:, None] * rng.uniform(-0.5, 0.5, len(scene.start))
         q = robot.clip(np.asarray(scene.start) + ramp)

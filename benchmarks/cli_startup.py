@@ -49,6 +49,11 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     roots = [r.resolve() for r in args.roots]
+    for r in roots:
+        if not (r / "planner" / "cli.py").is_file():
+            raise SystemExit(f"{r}: not a checkout of this repository (no planner/cli.py)")
+    if args.repeat < 1:
+        raise SystemExit(f"--repeat {args.repeat}: expected at least 1")
     print(f"best of {args.repeat} runs, seconds; {sys.executable}")
     print(
         "| command | "

@@ -472,6 +472,7 @@ def _experiment(args) -> int:
         reused_records,
         same_task,
     )
+    from scenes.robots import load_scene_robot
 
     started = time.monotonic()  # --deadline counts from here
     spec = load_spec(args.target[0])
@@ -489,8 +490,6 @@ def _experiment(args) -> int:
     device = _resolve_device(args.device or spec.device, args.address)
     results = pathlib.Path(args.results or pathlib.Path("experiments") / "results" / f"{spec.name}.jsonl")
     scene = scenes.load(spec.scene_path)
-    from scenes.robots import load_scene_robot
-
     check_weights(spec, load_scene_robot(scene, check_geometry=False))
     _where_keys(spec, args.where)  # a bad --where is refused before the tasks are drawn
     t0 = time.perf_counter()
