@@ -14,8 +14,8 @@ object::
 lower bound of q = P2^2 - (1 - D) P1 over the set when certified, the minimum of q found when
 unsafe (null when not finite); its scale is the obstacle polynomial's, so it compares the
 obstacles of one scene poorly. ``sampled_max_risk`` is readable instead: the largest Cantelli
-risk bound at 129 points of the ellipsoid (its surface, its half-size surface, its centre; at 9
-poses along a tube), to set against D. A sample, not a bound: the verdict is the proof. A scene without obstacles certifies every ellipsoid (nothing to
+risk bound at the audit's 47 probe points of the ellipsoid (``ellipsoid_probe_points``: its
+centre, axis ends, surface and half-size surface; at 9 poses along a tube), to set against D. A sample, not a bound: the verdict is the proof. A scene without obstacles certifies every ellipsoid (nothing to
 collide with; ``obstacles`` is empty), as ``riskmppi risk`` gives it risk 0 everywhere.
 """
 
@@ -155,13 +155,13 @@ def run(args) -> int:
 
 
 def _probe_points(start, end=None):
-    """(P, 3) world points of an ellipsoid (centre, radii) or of the tube to ``end``: 64 on its
-    surface, 64 on its half-size surface and its centre, at 9 poses along a tube."""
+    """(P, 3) world points of an ellipsoid (centre, radii) or of the tube to ``end``: the audit's
+    probe points of the unit ball (``ellipsoid_probe_points``), at 9 poses along a tube."""
     import numpy as np
 
-    from kernels.falsify import fibonacci_sphere
+    from planner.loop.metrics import ellipsoid_probe_points
 
-    unit = np.concatenate([fibonacci_sphere(64), 0.5 * fibonacci_sphere(64), np.zeros((1, 3))])
+    unit = ellipsoid_probe_points()
     poses = [start] if end is None else [
         [(1 - s) * np.asarray(a) + s * np.asarray(b) for a, b in zip(start, end)] for s in np.linspace(0, 1, 9)
     ]  # fmt: skip
