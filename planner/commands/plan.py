@@ -338,37 +338,35 @@ def _check_goal_certifiable(loop) -> bool | None:
     from planner.loop.select import GOAL_CHECK_SEEDS, GOAL_CHECK_TRIES
 
     q, found, clear = check
-    if q is None and found == 0:
+    if q is not None:
+        return True
+    radius = loop.scene.goal_radius
+    if found == 0:
         robot, goal = loop.gate.links.robot, loop.selector.cost.goal_position.double().cpu().numpy()
-        print(
-            f"WARNING: inverse kinematics from {GOAL_CHECK_SEEDS} starts found no configuration of {robot.name} "
-            f"within its joint limits with {robot.end_effector_link} within {loop.scene.goal_radius:g} m of the "
+        message = (
+            f"inverse kinematics from {GOAL_CHECK_SEEDS} starts found no configuration of {robot.name} "
+            f"within its joint limits with {robot.end_effector_link} within {radius:g} m of the "
             f"goal, {float(np.linalg.norm(goal)):.3g} m from the base (its reach is at most {robot.reach():.3g} m): "
-            "the goal is likely out of the arm's reach, and the run will end short of it: move the goal closer.",
-            file=sys.stderr,
-            flush=True,
+            "the goal is likely out of the arm's reach, and the run will end short of it: move the goal closer."
         )
-    elif q is None and clear == 0:
-        print(
-            f"WARNING: all {found} configurations inverse kinematics found with the end effector within "
-            f"{loop.scene.goal_radius:g} m of the goal put a link where the collision risk exceeds Delta_o: the goal "
+    elif clear == 0:
+        message = (
+            f"all {found} configurations inverse kinematics found with the end effector within "
+            f"{radius:g} m of the goal put a link where the collision risk exceeds Delta_o: the goal "
             "may lie outside the certified set (obstacles closer than the inflated links fit), and a run may end short "
-            "of it: move the goal or the obstacles, or lower the motion noise.",
-            file=sys.stderr,
-            flush=True,
+            "of it: move the goal or the obstacles, or lower the motion noise."
         )
-    elif q is None:
-        print(
-            f"WARNING: none of the {min(clear, GOAL_CHECK_TRIES)} configurations tried (of {clear} with the end "
-            f"effector within {loop.scene.goal_radius:g} m of the goal and clear of the risk contours, {found} IK "
+    else:
+        message = (
+            f"none of the {min(clear, GOAL_CHECK_TRIES)} configurations tried (of {clear} with the end "
+            f"effector within {radius:g} m of the goal and clear of the risk contours, {found} IK "
             "solutions) could be certified for holding: the goal "
             "may lie outside the certified set (obstacles closer than the inflated links fit). A run can still "
             "pass through the goal sphere, but not stop there under a certificate, and may end short of it: "
-            "then move the goal or the obstacles, or lower the motion noise.",
-            file=sys.stderr,
-            flush=True,
+            "then move the goal or the obstacles, or lower the motion noise."
         )
-    return q is not None
+    print(f"WARNING: {message}", file=sys.stderr, flush=True)
+    return False
 
 
 def run(args) -> int:
