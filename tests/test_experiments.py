@@ -915,6 +915,46 @@ def test_a_run_cut_off_by_a_time_limit_is_noted_and_then_held_back(tmp_path):
     assert entry["id"] in {r["id"] for r in read_results(alone)}
 
 
+def test_a_ray_grid_cut_off_notes_its_runs_in_flight_and_shuts_down(tmp_path):
+    """SIGTERM to a Ray driver: each run still on a worker is noted beside the results file (its
+    id, the seconds since it went out, the worker count as ``shards``), none of them is in the
+    results file, every line of that file is whole, and the driver exits 143 after shutting its
+    local cluster down (no Ray process of it is left)."""
+    pytest.importorskip("ray")
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    spec = _spec(tmp_path, TINY.replace("runs = 1", "runs = 4").replace("max_steps = 40", "max_steps = 60"))
+    results = tmp_path / "ray_cut.jsonl"
+    argv = [sys.executable, "-m", "planner.cli", "experiment", str(spec), "--cpus", "2", "--threads", "1",
+            "--results", str(results)]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)  # fmt: skip
+    t0 = time.monotonic()
+    while not (results.exists() and results.read_text().strip()) and time.monotonic() - t0 < 300:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 143, out
+    finished = [json.loads(line) for line in results.read_text().splitlines()]  # every line whole
+    # the file itself: read_attempts keeps only entries that say something (after_s > 0), and a
+    # run sent out just before the signal may have run for less than 0.05 s
+    cut = [json.loads(line) for line in attempts_path(results).read_text().splitlines()]
+    assert 1 <= len(cut) <= 2 and len(finished) + len(cut) <= 16, out
+    for entry in cut:
+        assert entry["id"] not in {r["id"] for r in finished} and entry["shards"] == 2
+        assert entry["machine"] == "CPU" and 0 <= entry["after_s"] < time.monotonic() - t0
+        assert f"run {entry['id']}: noted in" in out
+    left = subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True, text=True)
+    deadline = time.monotonic() + 30
+    while left.stdout.strip() and time.monotonic() < deadline:  # Ray's processes take a moment to go
+        time.sleep(0.5)
+        left = subprocess.run(["pgrep", "-s", str(proc.pid)], capture_output=True, text=True)
+    assert not left.stdout.strip(), f"processes of the driver's session left: {left.stdout}"
+
+
 def test_wall_estimate_takes_the_closest_records_of_this_machine():
     from planner.experiments.spec import WallEstimate
 

@@ -321,32 +321,36 @@ def _shown(path: pathlib.Path) -> str:
 
 
 @contextlib.contextmanager
-def _record_cut_off_runs(results, env: dict, shards: int):
-    """Yields ``current``, the run in flight (``run_serial``'s ``on_start`` fills it, its
-    ``on_result`` empties it: ``current.clear()``); meanwhile a SIGTERM handler (``timeout``'s
-    signal: a device call's limit) writes it, with how long it had run, beside ``results``
-    (``attempts_path``) and exits 143. ``env``: the run's ``environment``. A later
-    ``--deadline`` then holds such a run back where it cannot end in the time left
-    (``WallEstimate``). The handler before is put back on leaving."""
+def _record_cut_off_runs(results, env: dict, shards: int, on_ray: bool = False):
+    """Yields ``in_flight``, {run id: its start, ``time.monotonic()``} of the runs in flight (the
+    runners' ``on_start`` adds a run, ``on_result`` takes it out); meanwhile a SIGTERM handler
+    (``timeout``'s signal: a device call's limit) writes each, with how long it had run, beside
+    ``results`` (``attempts_path``) and exits 143. ``env``: the runs' ``environment``; ``shards``:
+    how many processes share the machine (on Ray: set to the worker count as runs go out,
+    ``in_flight.shards``). A later ``--deadline`` then holds such a run back where it cannot end in
+    the time left (``WallEstimate``). Serial runs end the step in progress and save their
+    checkpoint first; on Ray (``on_ray``) the handler raises SystemExit, so that the driver shuts
+    its local cluster down. The handler before is put back on leaving."""
     import signal
     from datetime import UTC, datetime
 
     from planner.experiments.spec import append_result, attempts_path, machine_kind
     from planner.loop import checkpoint as checkpoints
 
-    current: dict = {}
+    in_flight = _InFlight(shards)
 
     def note(signum: int, checkpoint_step: int | None) -> None:
-        if current:
-            entry = {"id": current["id"], "after_s": round(time.monotonic() - current["t0"], 1), "shards": shards,
-                     "machine": machine_kind(env), "commit": env.get("commit"),
-                     "utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")}  # fmt: skip
+        utc = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+        for run_id, t0 in list(in_flight.items()):
+            entry = {"id": run_id, "after_s": round(time.monotonic() - t0, 1), "shards": in_flight.shards,
+                     "machine": machine_kind(env), "commit": env.get("commit"), "utc": utc}  # fmt: skip
             if checkpoint_step is not None:
                 entry["checkpoint_step"] = checkpoint_step
             append_result(attempts_path(results), entry)
             kept = "" if checkpoint_step is None else f", saved before step {checkpoint_step}"
-            print(f"cut off (signal {signum}) after {entry['after_s']:.0f} s of run {current['id']}{kept}: "
+            print(f"cut off (signal {signum}) after {entry['after_s']:.0f} s of run {run_id}{kept}: "
                   f"noted in {attempts_path(results)}", flush=True)  # fmt: skip
+        in_flight.clear()
         sys.stdout.flush()
 
     device = str(env.get("device", "cpu"))
@@ -364,6 +368,12 @@ def _record_cut_off_runs(results, env: dict, shards: int):
         leave(signum)
 
     def on_term(signum, frame) -> None:
+        if on_ray:  # the workers' runs are lost whole (no checkpoints on Ray): the driver stops
+            # sending, notes the runs in flight, shuts Ray down and exits 128 + signum (run_ray's
+            # stop). Nothing is raised here: Ray turns an exception of a signal handler into an
+            # exit of its own
+            in_flight.stop = signum
+            return
         checkpoint = checkpoints.current()
         if checkpoint is None or checkpoint.stop_requested:  # nothing to save (or asked twice): now
             hard_stop(signum)
@@ -374,14 +384,23 @@ def _record_cut_off_runs(results, env: dict, shards: int):
         timer.daemon = True
         timer.start()
 
+    in_flight.note = note
     before = signal.signal(signal.SIGTERM, on_term)
     try:
-        yield current
+        yield in_flight
     except RunInterrupted as stop:
         note(signal.SIGTERM, stop.step)
         leave(signal.SIGTERM)
     finally:
         signal.signal(signal.SIGTERM, before)
+
+
+class _InFlight(dict):
+    """{run id: start time} of the runs in flight, and ``shards``: the processes sharing the machine."""
+
+    def __init__(self, shards: int):
+        super().__init__()
+        self.shards, self.stop = shards, 0
 
 
 #: after a SIGTERM, how long the step in progress may take to end and save (then: exit, the last
@@ -613,20 +632,36 @@ def _experiment(args) -> int:
         share = spec.gpus_per_run if args.gpus_per_run is None else args.gpus_per_run
         if not 0 < share <= 1:
             raise InputError(f"--gpus-per-run {share}: expected a share of one GPU in (0, 1]")
-        info = run_ray(pending, on_result, address=args.address, gpus_per_run=share,
-                       cpus_per_run=spec.cpus_per_run, workers=args.workers, num_cpus=args.cpus,
-                       threads=args.threads)  # fmt: skip
+        with _record_cut_off_runs(results, run_environment(), shards, on_ray=True) as in_flight:
+
+            def sent(run: dict, workers: int) -> None:
+                in_flight[run["id"]], in_flight.shards = time.monotonic(), workers
+
+            def came_back(record: dict) -> None:
+                on_result(record)
+                in_flight.pop(record["id"], None)
+
+            def stopped() -> bool:  # after a SIGTERM: the runs in flight noted before Ray goes
+                if in_flight.stop:
+                    in_flight.note(in_flight.stop, None)
+                return bool(in_flight.stop)
+
+            info = run_ray(pending, came_back, address=args.address, gpus_per_run=share,
+                           cpus_per_run=spec.cpus_per_run, workers=args.workers, num_cpus=args.cpus,
+                           threads=args.threads, on_start=sent, stop=stopped)  # fmt: skip
+            if in_flight.stop:
+                return 128 + in_flight.stop
         print(f"ray: {info['workers']} workers ({info.get('gpus_per_worker', 0)} GPU, "
               f"{info.get('cpus_per_worker', 0)} CPU each)")  # fmt: skip
     else:
         deadline = None if args.deadline is None else started + args.deadline
-        with _record_cut_off_runs(results, run_environment(), shards) as current:
+        with _record_cut_off_runs(results, run_environment(), shards) as in_flight:
 
             def started_run(run: dict) -> None:
-                current.update(id=run["id"], t0=time.monotonic())
+                in_flight[run["id"]] = time.monotonic()
 
             def finished_run(record: dict) -> None:
-                current.clear()  # recorded (or raised): no longer in flight
+                in_flight.clear()  # recorded (or raised): no longer in flight
                 on_result(record)
 
             start_estimate = estimate

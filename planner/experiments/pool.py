@@ -18,7 +18,9 @@ The records are the same as a serial run's (tests/test_experiments.py), except t
 from __future__ import annotations
 
 import math
+import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -27,6 +29,9 @@ from planner.errors import InputError, RunInterrupted
 from planner.experiments.spec import execute_run
 
 __all__ = ["ray_available", "run_serial", "run_ray", "Progress"]
+
+#: the Ray driver's longest wait for a record [s] before it looks at its signals again
+WAIT_S = 1.0
 
 
 def ray_available() -> bool:
@@ -132,20 +137,31 @@ def run_ray(
     workers: int | None = None,
     num_cpus: int | None = None,
     threads: int | None = None,
+    on_start: Callable[[dict, int], None] | None = None,
+    stop: Callable[[], object] | None = None,
 ) -> dict:
-    """The runs on Ray (module docstring); returns {"workers", "gpus_per_worker", "cpus_per_worker"}."""
+    """The runs on Ray (module docstring); returns {"workers", "gpus_per_worker", "cpus_per_worker"}.
+    ``on_start(run, workers)`` as each run goes out to a free worker (``workers``: how many share
+    the cluster), ``on_result(record)`` as each comes back. The driver waits in steps of
+    ``WAIT_S``, so that its signal handlers run while the workers do (a SIGTERM's note of the runs
+    in flight, planner/commands/experiment.py). ``stop()`` is asked after each wait; once it is
+    true, no run goes out and the driver leaves (Ray shut down, the runs in flight lost)."""
     import ray
-    from ray.util import ActorPool
 
     if not runs:
         return {"workers": 0}
     started_here = not ray.is_initialized()
     if started_here:
         options = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+        handler = signal.getsignal(signal.SIGTERM)
         if address:
             ray.init(address=address, **options)
         else:
             ray.init(num_cpus=num_cpus, object_store_memory=200 * 2**20, **options)
+        if callable(handler) and threading.current_thread() is threading.main_thread():
+            # Ray's core puts a failure handler of its own on SIGTERM (it aborts the driver): the
+            # caller's goes back, so that a time limit's SIGTERM is noted and Ray shut down
+            signal.signal(signal.SIGTERM, handler)
     try:
         resources = ray.cluster_resources()
         cuda = str(runs[0]["device"]).startswith("cuda")
@@ -161,9 +177,27 @@ def run_ray(
         count = max(1, min(count, len(runs), workers or len(runs)))
         worker_threads = threads or (None if cuda else max(1, int(cpus_per_run)))
         actor = ray.remote(**options)(_Worker)
-        pool = ActorPool([actor.remote(worker_threads) for _ in range(count)])
-        for record in pool.map_unordered(lambda a, run: a.execute.remote(run), runs):
-            on_result(record)
+        queue = list(reversed(runs))
+        in_flight: dict = {}  # object ref -> its worker
+
+        def send(worker) -> None:
+            run = queue.pop()
+            if on_start is not None:
+                on_start(run, count)
+            in_flight[worker.execute.remote(run)] = worker
+
+        for worker in [actor.remote(worker_threads) for _ in range(count)]:
+            send(worker)
+        while in_flight:
+            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=WAIT_S)
+            free = []
+            for ref in ready:
+                free.append(in_flight.pop(ref))
+                on_result(ray.get(ref))
+            if stop is not None and stop():
+                break
+            for worker in free[: len(queue)]:
+                send(worker)
         return {"workers": count, "gpus_per_worker": options["num_gpus"], "cpus_per_worker": cpus_per_run}
     finally:
         if started_here:
