@@ -222,10 +222,13 @@ def test_contact_cost_in_a_captured_cuda_graph(device, sphere_scene):
     states[..., :7] = torch.tensor(q, dtype=torch.float32, device=device)
     graph.replay()
     torch.cuda.synchronize()
+    # The reference is the same force evaluated directly, outside any graph, on the same card (a
+    # machine with only Warp's CUDA half, no CPU compiler, still runs this test).
     reference = ContactForceCost(
-        robot, [risk_contour_mesh(sphere_scene.obstacles[0], DELTA_O, RESOLUTION)], n, h, "cpu"
+        robot, [risk_contour_mesh(sphere_scene.obstacles[0], DELTA_O, RESOLUTION)], n, h, device
     )
-    reference.evaluate(wp.array(q.astype(np.float32), dtype=wp.float32))
+    reference.evaluate(wp.array(q.astype(np.float32), dtype=wp.float32, device=device))
+    wp.synchronize_device(device)
     np.testing.assert_allclose(force.cpu().numpy(), reference.force.numpy(), rtol=1e-3, atol=1e-1)
     assert force[0, 1].item() > 1.0 and force[0, 0].item() == 0.0
 
