@@ -93,3 +93,32 @@ def test_console_script_runs_without_traceback(tmp_path):
     )
     assert proc.returncode == 2
     assert "not a valid USD file" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_an_obstacle_beyond_the_certifiers_degree_is_named_before_planning(scenes_dir, tmp_path, capsys):
+    """A degree-10 ball: q has degree 20, which neither the bound stage (16) nor the pose SOS
+    program (Gram <= 120: degree 14) takes, so nothing could be certified against it, even far
+    away. ``certify`` finds that out (undecided 2 m away, where its risk is ~1e-29), and ``scene``,
+    ``certify`` and ``plan`` name the obstacle and the degree before any planning; the same ball
+    written with degree 2 certifies there."""
+    from planner.safety.certify import beyond_the_stages
+
+    text = (scenes_dir / "sphere_radius.usda").read_text()
+    assert '"x**2 + y**2 + z**2 - w**2"' in text
+    high = tmp_path / "ball10.usda"
+    high.write_text(text.replace('"x**2 + y**2 + z**2 - w**2"', '"(x**2 + y**2 + z**2)**5 - w**10"'))
+    assert beyond_the_stages(scenes.load(scenes_dir / "sphere_radius.usda").obstacles) == []
+    (line,) = beyond_the_stages(scenes.load(high).obstacles)
+    assert "degree 10 in x, y, z" in line and "q has degree 20" in line
+    far = ["--ellipsoid", "2.5,0,0.5,0.05,0.05,0.05", "--json"]
+    capsys.readouterr()
+    assert main(["certify", str(high), *far]) == 0
+    out = capsys.readouterr()
+    assert not json.loads(out.out)["ellipsoids"][0]["certified"] and "q has degree 20" in out.err
+    assert main(["certify", str(scenes_dir / "sphere_radius.usda"), *far]) == 0
+    assert json.loads(capsys.readouterr().out)["ellipsoids"][0]["certified"]
+    assert main(["scene", str(high)]) == 0
+    assert "PROBLEM: obstacle /World/Obstacles/" in capsys.readouterr().out
+    assert main(["plan", str(high), "--samples", "8", "--steps", "2", "--json"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "q has degree 20, above what the certifier proves" in err

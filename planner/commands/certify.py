@@ -10,7 +10,12 @@ object::
                      "obstacles": [{"name": path, "verdict": "certified|unsafe|undecided",
                                     "stage": "falsify|bound|sos", "margin": m}]}]}
 
-(swept entries also carry "end_center" and "end_radii"). ``margin`` is in q units: the proved
+(swept entries also carry "end_center" and "end_radii"). What "certified" means is the paper's
+guarantee, per point: every point of the set lies in the Delta risk contour, so each point's
+collision probability is <= Delta. It is not a bound on the chance that the set as a whole meets
+the obstacle: where the obstacle's position is uncertain (a ball sliding along a rod), a long
+ellipsoid whose every point is rarely hit can be hit somewhere in every draw. The closed loop's
+``audit`` measures the whole robot's collision frequency along a run. ``margin`` is in q units: the proved
 lower bound of q = P2^2 - (1 - D) P1 over the set when certified, the minimum of q found when
 unsafe (null when not finite); its scale is the obstacle polynomial's, so it compares the
 obstacles of one scene poorly. ``sampled_max_risk`` is readable instead: the largest Cantelli
@@ -23,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 
 from planner.errors import InputError
 
@@ -129,11 +135,17 @@ def run(args) -> int:
             for k, name in enumerate([] if result is None else result.obstacle_names)
         ]
         entries.append(entry)
+    from planner.safety.certify import beyond_the_stages
+
+    for line in beyond_the_stages(scene.obstacles):
+        print(f"warning: {line}", file=sys.stderr)
     if args.json:
         print(json.dumps({"delta": delta, "seconds": seconds, "ellipsoids": entries}))
         return 0
     kind = "swept tube" if end is not None else "ellipsoid"
     print(f"Delta = {delta:g}, {len(entries)} {kind}(s), {seconds:.3f} s")
+    print("(certified: each point of the set has collision probability <= Delta; the set as a whole may meet an "
+          "obstacle of uncertain position more often)")  # fmt: skip
     if result is None:
         print("the scene has no obstacles: every ellipsoid is certified")
     for entry in entries:

@@ -12,5 +12,11 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     import scenes
 
-    print(scenes.load(args.scene).summary())
+    scene = scenes.load(args.scene)
+    print(scene.summary())
+    if any(2 * o.mean_polynomial.degree > 14 for o in scene.obstacles):  # else no need to load the certifier
+        from planner.safety.certify import beyond_the_stages
+
+        for line in beyond_the_stages(scene.obstacles):
+            print(f"PROBLEM: {line}")
     return 0

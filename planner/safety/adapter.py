@@ -12,7 +12,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.safety.certify import CERTIFIED, UNSAFE, VERDICT_NAMES, Certifier, CertifyConfig
+from planner.errors import InputError
+from planner.safety.certify import (
+    CERTIFIED,
+    UNSAFE,
+    VERDICT_NAMES,
+    Certifier,
+    CertifyConfig,
+    beyond_the_stages,
+)
 
 __all__ = ["scene_certifier"]
 
@@ -34,6 +42,9 @@ def scene_certifier(
     refine_device: a Warp device for the refinement's searches (``CertifyConfig.refine_device``).
     ball_multiplier: ``CertifyConfig.ball_multiplier`` (off by default here: ``GateConfig.ball_multiplier``).
     """
+    problems = beyond_the_stages(scene.obstacles)
+    if problems:
+        raise InputError(problems[0])
     certifiers: dict[tuple[float, bool], Certifier] = {}
     budget = {} if refine_budget is None else {"refine_budget": int(refine_budget)}
     if refine_device is not None:

@@ -66,6 +66,7 @@ __all__ = [
     "CertifyConfig",
     "Certification",
     "Certifier",
+    "beyond_the_stages",
     "ellipsoid_shapes",
     "moment_factors",
     "Verdict",
@@ -182,6 +183,32 @@ class Certification:
         out = {name: float(np.sum(decided & (self.stage == i))) / total for i, name in enumerate(STAGE_NAMES)}
         out["undecided"] = float(np.sum(~decided)) / total
         return out
+
+
+def beyond_the_stages(obstacles: list[UncertainObstacle], config: CertifyConfig | None = None) -> list[str]:
+    """One line per obstacle that no proving stage of ``config`` takes, so that no ellipsoid can ever be
+    certified against it, near or far: its safety polynomial q (degree 2 x its degree in x, y, z)
+    is above the bound stage's degree (``kernels.bounds.MAX_DEGREE``, 16) and its pose SOS
+    program's Gram matrix above ``sos_max_gram`` (120: q of degree 14 at most). The falsifier
+    still finds unsafe poses; nothing proves safe ones."""
+    from kernels.bounds import MAX_DEGREE as BOUND_MAX_DEGREE
+
+    cfg = config or CertifyConfig()
+    sos_degree = max((2 * h for h in range(1, 32) if math.comb(h + 3, 3) <= cfg.sos_max_gram), default=0)
+    lines = []
+    for obstacle in obstacles:
+        # q = Delta P2^2 - (1 - Delta) V (its top terms do not cancel but at isolated Delta)
+        degree = max(1, 2 * obstacle.mean_polynomial.degree, obstacle.variance_polynomial.degree)
+        half = (degree + degree % 2) // 2
+        if (cfg.use_bounds and degree <= BOUND_MAX_DEGREE) or (cfg.use_sos and math.comb(half + 3, 3) <= cfg.sos_max_gram):
+            continue
+        lines.append(
+            f"obstacle {obstacle.name} has degree {obstacle.mean_polynomial.degree} in x, y, z: its risk contour's "
+            f"polynomial q has degree {degree}, above what the certifier proves (degree {BOUND_MAX_DEGREE} by "
+            f"bounds, {sos_degree} by SOS), so no link could ever be certified against it; write it with degree <= 8 in "
+            "x, y, z (e.g. x**2 + y**2 + z**2 - r**2 rather than (x**2 + y**2 + z**2)**5 - r**10)"
+        )
+    return lines
 
 
 def ellipsoid_shapes(radii: np.ndarray, rotations: np.ndarray | None = None) -> np.ndarray:
