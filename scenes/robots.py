@@ -436,6 +436,12 @@ def _limits(model: UrdfModel, joint_names: tuple[str, ...]) -> tuple[np.ndarray,
         lower, upper = joint.lower, joint.upper
         if joint.type == "continuous":
             lower, upper = -_CONTINUOUS_RANGE, _CONTINUOUS_RANGE
+        if math.isnan(lower) and math.isnan(upper):
+            raise SceneError(
+                f"joint {name!r}: {joint.type} joint has no <limit lower=... upper=...> (the URDF "
+                "spec requires one for revolute and prismatic joints; a planned joint needs its range)",
+                file=str(model.path),
+            )
         if not (math.isfinite(lower) and math.isfinite(upper) and lower < upper):
             raise SceneError(
                 f"joint {name!r}: needs <limit lower upper> with lower < upper, got {lower}, {upper}",
@@ -506,6 +512,14 @@ def _describe(
     for joint, value in locked.items():
         if not math.isfinite(float(value)):
             raise SceneError(f"locked joint {joint!r}: value must be finite, got {value}", file=file)
+        limits = model.joints[joint]
+        bounded = limits.type != "continuous" and math.isfinite(limits.lower) and math.isfinite(limits.upper)
+        if bounded and not limits.lower - 1e-9 <= float(value) <= limits.upper + 1e-9:
+            raise SceneError(
+                f"locked joint {joint!r}: value {float(value):.4g} is outside its limits "
+                f"[{limits.lower:.4g}, {limits.upper:.4g}]",
+                file=file,
+            )
     values, mimic = {}, {}
     for joint in movable:
         if joint.name in joints:
@@ -683,6 +697,27 @@ def visual_only_note(robot: RobotDescription) -> str | None:
         f"link(s) {', '.join(links)} of {robot.name} have <visual> but no <collision> shapes: they are not kept "
         "off the obstacles (riskmppi:collisionFromVisual = true uses their visual shapes)"
     )
+
+
+def idle_joints(robot: RobotDescription) -> tuple[str, ...]:
+    """Planned joints that do not move the end effector (off its chain from the root, e.g. a
+    head pan): MPPI's goal cost cannot steer them, so they only wander (the gate still certifies
+    every link they move)."""
+    on_chain = set(robot.urdf.path_joints(robot.end_effector_link))
+    return tuple(j for j in robot.joint_names if j not in on_chain)
+
+
+def robot_notes(robot: RobotDescription, scene) -> list[str]:
+    """One line per thing a user should know before planning with ``robot`` in ``scene``: links
+    drawn but not guarded (``visual_only_note``, where there are obstacles) and ``idle_joints``."""
+    notes = [visual_only_note(robot)] if scene.obstacles else []
+    idle = idle_joints(robot)
+    if idle:
+        notes.append(
+            f"planned joint(s) {', '.join(idle)} do not move the end effector {robot.end_effector_link} (not on its "
+            "chain from the root): the goal cannot steer them; lock them (riskmppi:lockedJoints) unless meant"
+        )
+    return [n for n in notes if n]
 
 
 def geometry_problem(robot: RobotDescription, scene) -> str | None:

@@ -169,18 +169,18 @@ class Scene:
 def _robot_details(scene: Scene) -> str:
     """', N planned joints, end effector LINK, reach <= R m' (empty if the robot cannot be read:
     the planner reports that error itself)."""
-    from .robots import geometry_problem, load_scene_robot, visual_only_note
+    from .robots import geometry_problem, load_scene_robot, robot_notes
 
     try:
         robot = load_scene_robot(scene, check_geometry=False)
     except SceneError:
         return ""
     problem = geometry_problem(robot, scene)
-    note = visual_only_note(robot) if problem is None and scene.obstacles else None
+    notes = robot_notes(robot, scene) if problem is None else []
     return (
         f" ({robot.nq} planned joints, end effector {robot.end_effector_link}, reach <= {robot.reach():.3g} m)"
         + ("" if problem is None else f"  PROBLEM: {problem}")
-        + ("" if note is None else f"\n  note: {note}")
+        + "".join(f"\n  note: {note}" for note in notes)
     )
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import json
+import math
 
 import numpy as np
 import pytest
@@ -310,10 +311,49 @@ def test_plan_config_errors_are_one_line_naming_the_file_and_key(scenes_dir, tmp
         ([scene, "--simulator", "mujoco"], "--simulator: run.simulation.backend = 'mujoco'"),
         ([scene, "--dt", "-1"], "--dt: MPPIConfig: invalid dt=-1.0"),
     ]  # fmt: skip
+    def problem(name: str, **config) -> str:  # a record of the scene with its own start / goal
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps({"format": "riskmppi-run/1", "scene": scene,
+                                    "config": {"closed_loop": {}, **config}}))  # fmt: skip
+        return str(path)
+
+    panda = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8]
+    cases += [
+        (["--config", problem("far", start=[*panda[:6], 9.0])], "start: outside the joint limits: panda_joint7=9"),
+        (["--config", problem("nan", start=[math.nan, *panda[1:]])], "start: joint angles must be finite"),
+        (["--config", problem("short", start=panda[:3])], "start: the robot panda has 7 joints"),
+        (["--config", problem("goal", goal=[math.nan, 0.0, 0.5])], "config.goal must be 3 finite coordinates"),
+        (["--config", problem("word", start="home")], "config.start and config.goal must be lists of numbers"),
+        ([scene, "--out", str(tmp_path / "bad.json" / "run")], "--out " + str(tmp_path / "bad.json" / "run")),
+    ]
     for argv, needle in cases:
-        assert main(["plan", *argv]) == 2, argv
+        assert main(["plan", *argv, "--samples", "8", "--steps", "2"]) == 2, argv
         err = capsys.readouterr().err.strip()
         assert needle in err and "\n" not in err and "Traceback" not in err, (argv, err)
+
+
+def test_a_recorded_scene_is_found_from_another_folder(tmp_path, monkeypatch):
+    """A record made in one folder names its scene as given there ("scene.usda") and by its
+    absolute path ("scene_file"); ``plan --config`` run elsewhere loads the same file, and an older
+    record without ``scene_file`` still finds a scene beside itself."""
+    from planner.commands.plan import _recorded_scene
+
+    (tmp_path / "project").mkdir()
+    (tmp_path / "project" / "runs").mkdir()
+    scene = tmp_path / "project" / "scene.usda"
+    scene.write_text("#usda 1.0\n")
+    monkeypatch.chdir(tmp_path / "project")
+    from planner.loop.run_file import save_run
+
+    result = type("Result", (), {"arrays": {"u": np.zeros((1, 7))}, "outcome": {}, "config": {},
+                                 "budget": type("Budget", (), {"to_dict": lambda self: {}})()})()  # fmt: skip
+    _, json_path = save_run(tmp_path / "project" / "runs" / "a", result, scene_path="scene.usda", robot="panda")
+    monkeypatch.chdir(tmp_path)  # elsewhere: "scene.usda" is not here, nor beside runs/a.json
+    doc = json.loads(json_path.read_text())
+    assert doc["scene"] == "scene.usda" and doc["scene_file"] == str(scene.resolve())
+    assert _recorded_scene({**doc, "path": json_path}) == str(scene.resolve())
+    old = {"scene": "scene.usda", "path": tmp_path / "project" / "a.json"}  # no scene_file: beside it
+    assert _recorded_scene(old) == str(tmp_path / "project" / "scene.usda")
 
 
 def test_experiment_parameters_fill_and_are_checked_by_the_configs(tmp_path):

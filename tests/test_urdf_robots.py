@@ -246,10 +246,19 @@ def test_toy_urdf_options_and_errors(toy_urdf):
         ({"locked_joints": {"yaw": 0.0}}, r"joints \['yaw'\] are listed twice"),
         ({"locked_joints": {"finger": 0.3}}, r"locked joint 'finger' mimics planned joint 'elbow'"),
         ({"locked_joints": {"nope": 0.3}}, r"locked joint 'nope' is not a joint"),
+        ({"end_effector": "forearm", "locked_joints": {"slide": 0.2}}, r"locked joint 'slide': value 0.2 is outside its limits \[0, 0.05\]"),
     ]
     for options, message in cases:
         with pytest.raises(SceneError, match=message):
             load_robot(toy_urdf, **options)
+    # a planned joint beyond the end effector moves links but not the hand: noted, not refused
+    from scenes.robots import idle_joints, robot_notes
+
+    assert idle_joints(load_robot(toy_urdf)) == ()
+    robot = load_robot(toy_urdf, end_effector="forearm", joints=["yaw", "shoulder", "elbow", "slide"])
+    assert idle_joints(robot) == ("slide",)
+    notes = robot_notes(robot, type("NoObstacles", (), {"obstacles": []})())
+    assert len(notes) == 1 and "planned joint(s) slide do not move the end effector forearm" in notes[0]
 
 
 def test_urdf_errors_name_the_file_and_joint(tmp_path):
@@ -273,6 +282,9 @@ def test_urdf_errors_name_the_file_and_joint(tmp_path):
         "<robot name='r'><link name='a'><collision><geometry><mesh filename='package://nowhere/m.stl'/>"
         "</geometry></collision></link></robot>": r"link 'a' collision: mesh 'package://nowhere/m.stl' not found",
         "<robot name='r'><link name='a'/><link name='b'/></robot>": r"one tree with one root link, found roots",
+        "<robot name='r'><link name='a'/><link name='b'><collision><geometry><sphere radius='0.1'/></geometry>"
+        "</collision></link><joint name='j' type='revolute'><parent link='a'/><child link='b'/>"
+        "<axis xyz='0 0 1'/></joint></robot>": r"joint 'j': revolute joint has no <limit lower=\.\.\. upper=\.\.\.>",
     }
     for k, (text, message) in enumerate(cases.items()):
         path = tmp_path / f"bad{k}.urdf"
@@ -603,5 +615,5 @@ def test_an_unplanned_joint_without_limits_is_locked_at_zero(tmp_path):
     )
     robot = load_robot(path, end_effector="b")
     assert robot.joint_names == ("j",) and robot.locked_joints == {"k": 0.0}
-    with pytest.raises(SceneError, match=r"joint 'k': needs <limit lower upper>"):
+    with pytest.raises(SceneError, match=r"joint 'k': revolute joint has no <limit lower=\.\.\. upper=\.\.\.>"):
         load_robot(path, end_effector="c")

@@ -289,24 +289,42 @@ def build_config(args, recorded: dict | None = None):
     return config
 
 
+def _check_writable(out: str) -> None:
+    """Refuse an ``--out`` whose folder cannot be made or written, before the run, not after."""
+    import os
+    import pathlib
+
+    folder = pathlib.Path(out).expanduser().parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot make the folder {folder} ({exc.strerror or exc})") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"--out {out}: the folder {folder} is not writable")
+
+
 def _recorded_scene(recorded: dict) -> str:
-    """The recorded scene path, as written or (a relative one) beside the run record."""
+    """The recorded scene: its absolute path at recording time (``scene_file``), else the path as
+    written (from this folder), else (a relative one) beside the run record."""
     import pathlib
 
     path = pathlib.Path(recorded["scene"])
+    absolute = recorded.get("scene_file")
+    if isinstance(absolute, str) and pathlib.Path(absolute).is_file():
+        return absolute
     beside = recorded["path"].parent / path
     if not path.is_file() and not path.is_absolute() and beside.is_file():
         return str(beside)
     return str(path)
 
 
-def _warn_visual_only_links(scene, robot) -> None:
-    """Warn on stderr where links the planned joints move are drawn but not guarded
-    (``scenes.robots.visual_only_links``): the certificates do not cover them."""
-    from scenes.robots import visual_only_note
+def _warn_robot_notes(scene, robot) -> None:
+    """Warn on stderr where links the planned joints move are drawn but not guarded (the
+    certificates do not cover them) and where planned joints do not move the end effector
+    (``scenes.robots.robot_notes``)."""
+    from scenes.robots import robot_notes
 
-    note = visual_only_note(robot) if scene.obstacles else None
-    if note is not None:
+    for note in robot_notes(robot, scene):
         print(f"warning: {note}", file=sys.stderr)
 
 
@@ -377,6 +395,8 @@ def run(args) -> int:
     from planner.loop.closed_loop import ClosedLoop
 
     recorded = None if args.config is None else read_recorded_run(args.config)
+    if args.out:
+        _check_writable(args.out)
     config = build_config(args, recorded)
     scene_path = args.scene
     if scene_path is None:
@@ -400,12 +420,17 @@ def run(args) -> int:
         start, goal = task.start, task.goal_position
     elif recorded is not None and args.scene is None:
         problem = recorded["config"]
-        start = None if problem.get("start") is None else np.asarray(problem["start"], dtype=np.float64)
-        goal = None if problem.get("goal") is None else np.asarray(problem["goal"], dtype=np.float64)
+        try:
+            start = None if problem.get("start") is None else np.asarray(problem["start"], dtype=np.float64)
+            goal = None if problem.get("goal") is None else np.asarray(problem["goal"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"--config {args.config}: config.start and config.goal must be lists of numbers") from None
+        if goal is not None and (goal.shape != (3,) or not np.all(np.isfinite(goal))):
+            raise InputError(f"--config {args.config}: config.goal must be 3 finite coordinates [m], got {goal.tolist()}")
     from scenes.robots import load_scene_robot
 
     robot = load_scene_robot(scene)
-    _warn_visual_only_links(scene, robot)
+    _warn_robot_notes(scene, robot)
     _check_goal_in_reach(scene, robot, scene.goal_position if goal is None else goal)
     blocked = scene.goal_blocked(goal, config.gate.delta)  # inside an obstacle's Delta contour (scenes/)
     if blocked is not None:

@@ -120,6 +120,17 @@ class ClosedLoop:
         self.goal = np.asarray(scene.goal_position if goal is None else goal, dtype=np.float64)
         if self.start.shape != (nq,):
             raise InputError(f"start: the robot {self.robot.name} has {nq} joints, got {self.start.shape}")
+        if not np.all(np.isfinite(self.start)):
+            raise InputError(f"start: joint angles must be finite, got {self.start.tolist()}")
+        outside = [
+            f"{name}={value:.4g} not in [{lo:.4g}, {hi:.4g}]"
+            for name, value, lo, hi in zip(self.robot.joint_names, self.start, self.robot.lower, self.robot.upper)
+            if not lo - 1e-9 <= value <= hi + 1e-9
+        ]
+        if outside:
+            raise InputError("start: outside the joint limits: " + "; ".join(outside))
+        if self.goal.shape != (3,) or not np.all(np.isfinite(self.goal)):
+            raise InputError(f"goal: expected 3 finite coordinates [m], got {self.goal.tolist()}")
         gcfg, mcfg = cfg.gate, cfg.mppi
         delta = scene.delta if gcfg.delta is None else gcfg.delta
         zbar = gcfg.zbar or scene.max_planning_cycles or cfg.run.max_steps

@@ -24,7 +24,7 @@ RUN.npz (T executed steps, nq joints, R shown rollouts, H horizon), plain arrays
     stage_ms (T, 4) [ms]          optimize, predict, certify, simulate
     goal (3,) [m]
 
-RUN.json: {"format": "riskmppi-run/1", "outcome": {...}, "scene": path, "robot": name,
+RUN.json: {"format": "riskmppi-run/1", "outcome": {...}, "scene": path, "scene_file": absolute path, "robot": name,
 "config": {...}, "risk": {delta, zbar, delta_o, delta_ell, total}, "stages": [...]}.
 """
 
@@ -62,6 +62,8 @@ def save_run(
         "format": FORMAT,
         "outcome": result.outcome,
         "scene": scene_path,
+        # the same file as an absolute path: a later `plan --config` from another folder finds it
+        "scene_file": None if scene_path is None else str(pathlib.Path(scene_path).resolve()),
         "robot": robot,
         "config": result.config,
         "risk": result.budget.to_dict(),
