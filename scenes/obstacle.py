@@ -315,7 +315,9 @@ class UncertainObstacle:
             + ("" if self.mesh is None else f"; scanned mesh of {len(self.mesh[1])} faces"),
         ]
         for name, dist in zip(self.parameters, self.distributions):
-            lines.append(f"    {name} ~ {dist.text}   (mean {dist.mean:.4g}, std {dist.std:.4g})")
+            # a mean that is zero but for the rounding of its sum (discrete([-0.02, 0, 0.03], ...)) reads 0
+            mean = 0.0 if abs(dist.mean) <= 1e-12 * max(dist.std, 1e-300) else dist.mean
+            lines.append(f"    {name} ~ {dist.text}   (mean {mean:.4g}, std {dist.std:.4g})")
         t = self.local_to_world[:3, 3]
         linear = self.local_to_world[:3, :3]
         frame = f"    origin (world) = ({t[0]:.4g}, {t[1]:.4g}, {t[2]:.4g}) m"

@@ -720,6 +720,20 @@ def robot_notes(robot: RobotDescription, scene) -> list[str]:
     return [n for n in notes if n]
 
 
+def goal_reach_problem(robot: RobotDescription, goal, goal_radius: float) -> str | None:
+    """Why a goal sphere lies entirely beyond the arm's reach (``RobotDescription.reach``, an
+    upper bound from the base at the world origin), or None: planning could only run out of steps."""
+    goal = np.asarray(goal, dtype=float)
+    distance, reach = float(np.linalg.norm(goal)), robot.reach()
+    if distance - goal_radius <= reach:
+        return None
+    where = ", ".join(f"{v:g}" for v in goal)
+    return (
+        f"goal ({where}) is {distance:.3g} m from the base of {robot.name}, beyond its reach "
+        f"(at most {reach:.3g} m to {robot.end_effector_link}, goal radius {goal_radius:g} m)"
+    )
+
+
 def geometry_problem(robot: RobotDescription, scene) -> str | None:
     """Why ``robot`` cannot plan among ``scene``'s obstacles, or None: no link that its planned
     joints move has collision geometry, so no part of the arm could be kept off them (every

@@ -122,3 +122,17 @@ def test_an_obstacle_beyond_the_certifiers_degree_is_named_before_planning(scene
     assert main(["plan", str(high), "--samples", "8", "--steps", "2", "--json"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "q has degree 20, above what the certifier proves" in err
+
+
+def test_scene_flags_a_goal_beyond_the_arms_reach(scenes_dir, tmp_path, capsys):
+    """``scene`` says what ``plan`` would refuse: a goal sphere 3 m out, past the Panda's reach bound."""
+    text = (scenes_dir / "sphere_radius.usda").read_text()
+    assert "double3 xformOp:translate = (0.5, 0.2, 0.35)" in text
+    far = tmp_path / "far_goal.usda"
+    far.write_text(text.replace("double3 xformOp:translate = (0.5, 0.2, 0.35)", "double3 xformOp:translate = (3, 0, 0.35)"))
+    assert main(["scene", str(scenes_dir / "sphere_radius.usda")]) == 0
+    assert "PROBLEM" not in capsys.readouterr().out
+    assert main(["scene", str(far)]) == 0
+    assert "PROBLEM: goal (3, 0, 0.35) is 3.02 m from the base of panda, beyond its reach" in capsys.readouterr().out
+    assert main(["plan", str(far), "--samples", "8", "--steps", "2"]) == 2
+    assert "beyond its reach" in capsys.readouterr().err

@@ -329,17 +329,12 @@ def _warn_robot_notes(scene, robot) -> None:
 
 
 def _check_goal_in_reach(scene, robot, goal) -> None:
-    """Refuse a goal sphere that lies entirely beyond the arm's reach (``RobotDescription.reach``,
-    an upper bound from the base at the world origin): planning could only run out of steps."""
-    import numpy as np
+    """Refuse a goal sphere that lies entirely beyond the arm's reach (``goal_reach_problem``)."""
+    from scenes.robots import goal_reach_problem
 
-    distance, reach = float(np.linalg.norm(goal)), robot.reach()
-    if distance - scene.goal_radius > reach:
-        where = ", ".join(f"{v:g}" for v in np.asarray(goal, dtype=float))
-        raise InputError(
-            f"goal ({where}) is {distance:.3g} m from the base of {robot.name}, beyond its reach "
-            f"(at most {reach:.3g} m to {robot.end_effector_link}, goal radius {scene.goal_radius:g} m)"
-        )
+    problem = goal_reach_problem(robot, goal, scene.goal_radius)
+    if problem is not None:
+        raise InputError(problem)
 
 
 def _check_goal_certifiable(loop) -> bool | None:
