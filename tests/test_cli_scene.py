@@ -25,7 +25,8 @@ def test_scene_summary(scenes_dir, capsys):
 
 
 def test_the_command_list_and_a_scene_summary_load_neither_torch_nor_the_other_commands(scenes_dir):
-    """``riskmppi --help`` builds no command's options and ``riskmppi scene`` only its own, and a
+    """``riskmppi --help`` builds no command's options and ``riskmppi scene`` only its own (nor
+    does ``certify`` load torch: it needs the loop's probe points, not the loop), and a
     URDF is read with pytorch-kinematics' parser without pytorch-kinematics (its package imports
     torch): neither loads torch. The URDF read that way gives the same chain as the package's."""
     code = (
@@ -34,6 +35,8 @@ def test_the_command_list_and_a_scene_summary_load_neither_torch_nor_the_other_c
         "assert 'torch' not in sys.modules, 'torch imported by --help'\n"
         f"assert main(['scene', {str(scenes_dir / 'franka_hearts.usda')!r}]) == 0\n"
         "assert 'torch' not in sys.modules and 'pytorch_kinematics' not in sys.modules, 'torch imported by scene'\n"
+        f"assert main(['certify', {str(scenes_dir / 'sphere_radius.usda')!r}, '--ellipsoid', '0.5,0.5,1,0.05,0.05,0.05']) == 0\n"
+        "assert 'torch' not in sys.modules, 'torch imported by certify'\n"
         "from scenes.robots import load_robot\n"
         "print(json.dumps(load_robot('panda').kinematic_chain().segment_origin.tolist()))\n"
     )

@@ -17,8 +17,9 @@ from __future__ import annotations
 import numpy as np
 
 from kernels.falsify import fibonacci_sphere
-from planner.loop.record import STAGES
-from planner.safety.link_ellipsoids import LinkEllipsoids
+
+# The loop's record (torch, through the selector) and the link ellipsoids (scipy.stats) are
+# imported where used: ``riskmppi certify`` needs only ``ellipsoid_probe_points`` (3.5 -> 1.0 s on a 2-core CPU)
 
 __all__ = ["outcome_metrics", "audit_collisions", "ellipsoid_probe_points", "path_length"]
 
@@ -32,6 +33,8 @@ def ellipsoid_probe_points() -> np.ndarray:
 
 def path_probe_points(robot, q: np.ndarray) -> np.ndarray:
     """(T x E x P, 3) world probe points of the link ellipsoids along the joint path q (T, nq)."""
+    from planner.safety.link_ellipsoids import LinkEllipsoids
+
     centres, axes = LinkEllipsoids(robot).nominal(np.asarray(q, dtype=np.float64))  # (T, E, 3), (T, E, 3, 3)
     return (centres[..., None, :] + np.einsum("teij,pj->tepi", axes, ellipsoid_probe_points())).reshape(-1, 3)
 
@@ -94,6 +97,8 @@ def outcome_metrics(
     arrays: dict, success_step: int | None, goal_radius: float, wall_seconds: float, budget, audit: dict
 ) -> dict:
     """The run's outcome object (the ``--json`` output); keys are stable (docs/cli.md)."""
+    from planner.loop.record import STAGES
+
     steps = int(len(arrays["u"]))
     stage_ms = arrays["stage_ms"]
 
