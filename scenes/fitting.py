@@ -1,6 +1,8 @@
 """From a scan to uncertain polynomial obstacles whose mean sublevel set contains the scan.
 
-Each part of a scan gets its own normalised frame, which becomes the obstacle prim's transform::
+A scan is first split into its connected pieces (``scenes.scan.scan_pieces``), each fitted on its
+own and split further by k-means where one polynomial is not tight: the space between two
+separate objects is never part of an obstacle. Each part of a scan gets its own normalised frame, which becomes the obstacle prim's transform::
 
     p = centre + scale * u          (world [m] -> local u, |u| <= 1 on the part's vertices)
 
@@ -57,7 +59,7 @@ from .distributions import parse_distribution
 from .errors import SceneError
 from .obstacle import UncertainObstacle
 from .polynomial import Polynomial, parse_polynomial
-from .scan import Scan
+from .scan import Scan, scan_pieces
 from .solid import hull_tetrahedra, solid_samples
 
 __all__ = [
@@ -88,6 +90,10 @@ class FitConfig:
     surface_samples: samples of the surface per part for the fits.
     grid_cells: cells along the longest side of the grid the over-approximation is measured on.
     seed: seed of the sampling.
+    piece_gap: [m] a point cloud's points farther apart than this fall in separate pieces, each
+        fitted on its own (``scenes.scan.scan_pieces``; None: ``PIECE_GAP_SPACINGS`` times the
+        median point spacing; inf: the whole scan is one piece). A mesh splits into its face
+        components whatever this is, unless it is inf.
     """
 
     degree: int = 4
@@ -99,6 +105,7 @@ class FitConfig:
     surface_samples: int = 3000
     grid_cells: int = 40
     seed: int = 0
+    piece_gap: float | None = None
 
     def __post_init__(self):
         if (
@@ -113,6 +120,8 @@ class FitConfig:
             raise SceneError(f"method must be auto, {' or '.join(FIT_METHODS)}; got {self.method!r}")
         if not 1 <= int(self.max_parts) <= 16:
             raise SceneError(f"max parts must lie in 1..16, got {self.max_parts!r}")
+        if self.piece_gap is not None and not self.piece_gap > 0:
+            raise SceneError(f"piece gap must be > 0 [m] (inf: one piece), got {self.piece_gap!r}")
         if not (math.isfinite(self.margin) and self.margin > 0):
             raise SceneError(f"margin must be positive, got {self.margin!r}")
 
@@ -127,7 +136,8 @@ class FittedObstacle:
 
 @dataclass
 class ScanFit:
-    """The obstacles of a scan (one, or several after a split) and the whole fit report."""
+    """The obstacles of a scan (one, or several: its pieces and their splits) and the whole fit
+    report."""
 
     parts: list[FittedObstacle]
     report: dict = field(default_factory=dict)
@@ -535,24 +545,20 @@ def _split_regions(
     return regions
 
 
-def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") -> ScanFit:
-    """Fit uncertain polynomial obstacles to ``scan`` (see the module docstring).
+def _fit_piece(
+    scan: Scan, config: FitConfig, rng, label: str
+) -> tuple[list[FittedObstacle], list[dict], float]:
+    """Fit one connected piece: as one obstacle, then split by k-means into 2..max_parts while the
+    worst part's Hausdorff distance exceeds ``split_tolerance`` of the piece's radius; keep the
+    split with the smallest worst distance. Returns (parts, tried, the piece's radius [m]).
 
-    name: obstacle prim name; parts of a split scan are ``name_1``, ``name_2``, ...
-    Returns the obstacles and a JSON-ready report: per part the method kept, the certified
-    margin (value and metres), the over-approximation (volume ratio for a closed scan, one-sided
-    Hausdorff distance of the zero set to the scan [m]) and the time [s].
+    label: the obstacle name of an unsplit piece (its split parts get ``label_1``, ...).
     """
-    config = config or FitConfig()
-    if not name.isidentifier():
-        raise SceneError(f"obstacle name {name!r} must be an identifier (letters, digits, _)")
-    t0 = time.perf_counter()
-    rng = np.random.default_rng(config.seed)
     inside = solid_samples(scan, config.surface_samples, rng)  # winding number: exact for a closed mesh
     inside = inside if len(inside) else None
     tetrahedra = None if scan.is_mesh else hull_tetrahedra(scan.vertices)
     whole = _make_region(scan, scan.faces, None, inside, scan.closed, config, rng, tetrahedra)
-    single = _fit_region(whole, f"/World/Obstacles/{name}", config, rng)
+    single = _fit_region(whole, label, config, rng)
     radius = whole.scale
     best_parts, best_worst = [single], single.report["hausdorff_m"]
     tried = [{"parts": 1, "hausdorff_m": best_worst}]
@@ -560,14 +566,82 @@ def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") ->
     while best_worst > config.split_tolerance * radius and k <= config.max_parts:
         regions = _split_regions(scan, k, config, rng, inside, tetrahedra)
         if regions is not None:
-            parts = [
-                _fit_region(r, f"/World/Obstacles/{name}_{j + 1}", config, rng) for j, r in enumerate(regions)
-            ]
+            parts = [_fit_region(r, f"{label}_{j + 1}", config, rng) for j, r in enumerate(regions)]
             worst = max(p.report["hausdorff_m"] for p in parts)
             tried.append({"parts": k, "hausdorff_m": worst})
             if worst < best_worst:
                 best_parts, best_worst = parts, worst
         k += 1
+    return best_parts, tried, radius
+
+
+def _unbounded_warning(part: dict) -> str | None:
+    """The warning for a kept part whose mean obstacle is not bounded, or None."""
+    problems = []
+    if not part["bounded_in_box"]:
+        problems.append("reaches the edge of the box it was measured in")
+    if not part["bounded_far"]:
+        problems.append(f"has a component away from the scan (sampled out to {FAR_RADII[-1]:g} radii)")
+    if not problems:
+        return None
+    return (
+        f"{part['name']}: the mean obstacle {' and '.join(problems)}; it still contains the scan, but "
+        "blocks space far from it: try a higher --degree, more parts (--max-parts), or clean the scan "
+        "(stray points, other objects)"
+    )
+
+
+def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") -> ScanFit:
+    """Fit uncertain polynomial obstacles to ``scan`` (see the module docstring).
+
+    The scan is first split into its connected pieces (``scenes.scan.scan_pieces``: a mesh's face
+    components, a point cloud's clusters apart by more than ``config.piece_gap``), and each piece
+    is fitted on its own (and split further when one polynomial is not tight), so that the space
+    between two separate objects is never part of an obstacle.
+
+    name: obstacle prim name; a scan of several parts (pieces, or a split) has ``name_1``,
+    ``name_2``, ... Returns the obstacles and a JSON-ready report: per part the method kept, the
+    certified margin (value and metres), the over-approximation (volume ratio for a closed scan,
+    one-sided Hausdorff distance of the zero set to the scan [m]) and the time [s]; for the scan
+    the pieces found, the stray points dropped, the parts whose mean obstacle is not bounded, and
+    ``warnings`` (one line each) for all of these.
+    """
+    config = config or FitConfig()
+    if not name.isidentifier():
+        raise SceneError(f"obstacle name {name!r} must be an identifier (letters, digits, _)")
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(config.seed)
+    # the pieces' spacing estimate draws from its own stream: a one-piece scan fits as before
+    found = scan_pieces(scan, config.piece_gap, np.random.default_rng([config.seed, 1]))
+    base = f"/World/Obstacles/{name}"
+    several = len(found.pieces) > 1
+    parts, tried, split = [], [], False
+    for index, piece in enumerate(found.pieces, start=1):
+        piece_parts, piece_tried, _ = _fit_piece(
+            piece, config, rng, f"{base}_piece{index}" if several else base
+        )
+        split = split or len(piece_parts) > 1
+        for part in piece_parts:
+            part.report["piece"] = index
+        parts += piece_parts
+        tried += [dict(t, piece=index) for t in piece_tried]
+    if several:  # one numbering over all parts: NAME_1, NAME_2, ... stay unique prim names
+        for j, part in enumerate(parts, start=1):
+            part.obstacle.name = part.report["name"] = f"{base}_{j}"
+    warnings = []
+    if found.note:
+        warnings.append(
+            f"{scan.path or 'the scan'}: kept as one piece ({found.note}); the space between its "
+            "pieces counts as solid: pass --piece-gap to set the gap that separates pieces"
+        )
+    if found.stray_points:
+        warnings.append(
+            f"{scan.path or 'the scan'}: dropped {found.stray_points} stray point(s) in "
+            f"{found.stray_clusters} small cluster(s) more than {found.gap * 1000:.3g} mm from the rest "
+            "(sensor noise?); if they are real, fit them as a scan of their own or pass a larger --piece-gap"
+        )
+    unbounded = [p.report["name"] for p in parts if _unbounded_warning(p.report)]
+    warnings += [w for w in (_unbounded_warning(p.report) for p in parts) if w]
     report = {
         "scan": scan.path,
         "vertices": int(len(scan.vertices)),
@@ -575,9 +649,14 @@ def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") ->
         "closed": bool(scan.closed),
         "degree": config.degree,
         "pose_std_m": config.pose_std,
-        "split": len(best_parts) > 1,
+        "pieces": len(found.pieces),
+        "piece_gap_m": found.gap,
+        "stray_points": found.stray_points,
+        "split": split,
         "tried": tried,
-        "parts": [p.report for p in best_parts],
+        "parts": [p.report for p in parts],
+        "unbounded_parts": unbounded,
+        "warnings": warnings,
         "seconds": time.perf_counter() - t0,
     }
-    return ScanFit(best_parts, report)
+    return ScanFit(parts, report)

@@ -4,10 +4,15 @@ Formats: OBJ, PLY, STL, GLB/GLTF, OFF (through trimesh) and a USD Mesh prim (``.
 ``.usda``, ``.usdc``: the first Mesh on the stage, in world coordinates). Coordinates are metres.
 Every problem with the file (missing, empty, unreadable, no geometry, non-finite or absurd
 coordinates, too large) is one SceneError naming the file and what is wrong.
+
+``scan_pieces`` splits a scan into its connected pieces (a mesh's face components, a point
+cloud's clusters separated by gaps), so that the fit never counts the space between two separate
+objects as solid.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import pathlib
 from dataclasses import dataclass
@@ -18,7 +23,9 @@ from .errors import SceneError
 
 __all__ = [
     "Scan",
+    "ScanPieces",
     "read_scan",
+    "scan_pieces",
     "MAX_SCAN_BYTES",
     "MAX_SCAN_VERTICES",
     "MAX_COORDINATE",
@@ -41,6 +48,18 @@ UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 #: A scan file's up axis: the rotation that turns it to the scene's (z up). y up: +90 degrees
 #: about x, (x, y, z) -> (x, -z, y).
 UP_AXES = {"z": np.eye(3), "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])}
+
+#: A point cloud's points closer than this many times its median nearest-neighbour spacing are
+#: linked into one piece (``scan_pieces``). A uniform random sample of a surface becomes connected
+#: at about 3.4 spacings for 10^4 points (pi r^2 rho ~ log n); 6 leaves room for uneven density,
+#: and two objects are still told apart by gaps of a few centimetres in a millimetre-spaced scan.
+PIECE_GAP_SPACINGS = 6.0
+#: A point-cloud cluster with fewer points than this fraction of the cloud (or than
+#: ``STRAY_MIN_POINTS``) is stray (a flying pixel, sensor noise): dropped, and reported.
+STRAY_FRACTION = 0.01
+STRAY_MIN_POINTS = 10
+#: More pieces than this and the gap estimate is not trusted: the scan is kept as one piece.
+MAX_PIECES = 16
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
@@ -290,3 +309,150 @@ def read_scan(
         vertices = vertices + np.asarray(translate, dtype=np.float64).reshape(3)
     vertices, faces, closed = _closed(vertices, faces)
     return Scan(vertices=vertices, faces=faces, closed=closed, path=str(path))
+
+
+@dataclass
+class ScanPieces:
+    """A scan split into its connected pieces (``scan_pieces``).
+
+    pieces: the pieces, each a Scan of its own vertices (and faces), largest first.
+    gap: [m] the linking distance of a point cloud (points in different pieces are farther apart
+        than this), or None for a mesh (its pieces share no vertex) or an unsplit scan.
+    stray_points, stray_clusters: point-cloud points dropped as stray, and their clusters.
+    note: why the scan was kept whole although it has gaps, or "".
+    """
+
+    pieces: list[Scan]
+    gap: float | None = None
+    stray_points: int = 0
+    stray_clusters: int = 0
+    note: str = ""
+
+
+def _mesh_components(faces: np.ndarray, vertex_count: int) -> np.ndarray:
+    """(F,) component label of every face: faces sharing a vertex are connected."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = len(faces)
+    # bipartite graph faces -- vertices: two faces are connected through any shared vertex
+    rows = np.repeat(np.arange(f), 3)
+    graph = coo_matrix((np.ones(3 * f), (rows, f + faces.reshape(-1))), shape=(f + vertex_count,) * 2)
+    _, label = connected_components(graph, directed=False)
+    return label[:f]
+
+
+def median_spacing(points: np.ndarray, rng: np.random.Generator, queries: int = 20_000) -> float:
+    """Median distance [m] from a point to its nearest other point of (n, 3) ``points`` (over up to
+    ``queries`` random points; duplicates are merged first, so repeated points do not read as 0)."""
+    from scipy.spatial import cKDTree
+
+    unique = np.unique(points, axis=0)
+    if len(unique) < 2:
+        return 0.0
+    probe = unique if len(unique) <= queries else unique[rng.choice(len(unique), queries, replace=False)]
+    dist, _ = cKDTree(unique).query(probe, k=2)
+    return float(np.median(dist[:, 1]))
+
+
+#: The 13 neighbour offsets of a voxel that, with their opposites, make its 26-neighbourhood.
+_HALF_NEIGHBOURS = np.array([d for d in np.ndindex(3, 3, 3) if d > (1, 1, 1)], dtype=np.int64) - 1
+
+
+def link_points(points: np.ndarray, gap: float) -> np.ndarray:
+    """(n,) cluster label of (n, 3) points linked by voxels of side ``gap`` [m]: points in one voxel
+    or in two of its 26 neighbours are linked, transitively.
+
+    So two points closer than ``gap`` always share a cluster (their voxels touch), points of two
+    clusters are more than ``gap`` apart, and one link spans at most 2 sqrt(3) gap: the clusters
+    lie between single linkage at ``gap`` and at 2 sqrt(3) gap, in memory linear in n (an exact
+    single linkage lists all pairs within ``gap``, ~50 per point here).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    lo = points.min(0)
+    # at most 10^5 voxels a side: the codes below stay inside int64
+    gap = max(gap, float(np.ptp(points, axis=0).max()) / 1e5, 1e-300)
+    key = np.floor((points - lo) / gap).astype(np.int64) + 1  # +1: neighbours at -1 stay >= 0
+    voxels, inverse = np.unique(key, axis=0, return_inverse=True)
+    dims = voxels.max(0) + 2
+    code = (voxels[:, 0] * dims[1] + voxels[:, 1]) * dims[2] + voxels[:, 2]  # sorted, as voxels are
+    rows, cols = [], []
+    for offset in _HALF_NEIGHBOURS:
+        nb = voxels + offset
+        nb_code = (nb[:, 0] * dims[1] + nb[:, 1]) * dims[2] + nb[:, 2]
+        at = np.minimum(np.searchsorted(code, nb_code), len(code) - 1)
+        hit = np.flatnonzero(code[at] == nb_code)
+        rows.append(hit)
+        cols.append(at[hit])
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(voxels),) * 2)
+    _, label = connected_components(graph, directed=False)
+    return label[inverse.reshape(-1)]
+
+
+def _sub_scan(scan: Scan, vertex_index: np.ndarray, faces: np.ndarray | None) -> Scan:
+    """The scan restricted to ``vertex_index`` (and ``faces``, in the scan's vertex numbering)."""
+    if faces is None:
+        return Scan(scan.vertices[vertex_index], None, closed=False, path=scan.path)
+    remap = -np.ones(len(scan.vertices), np.int64)
+    remap[vertex_index] = np.arange(len(vertex_index))
+    piece = Scan(scan.vertices[vertex_index], remap[faces], closed=False, path=scan.path)
+    # one component of a watertight outward mesh is watertight; it is a solid of its own when
+    # its volume is positive (an inner shell, wound inward, is a cavity: kept open, as a patch)
+    if scan.closed:
+        piece.closed = True
+        volume = piece.volume()
+        piece.closed = volume is not None and volume > 1e-15
+    return piece
+
+
+def scan_pieces(scan: Scan, gap: float | None = None, rng: np.random.Generator | None = None) -> ScanPieces:
+    """Split ``scan`` into its connected pieces, largest first.
+
+    A mesh: the connected components of its faces (faces sharing a vertex; read_scan has merged
+    repeated vertices). Every component is kept, however small: it is scanned surface.
+    A point cloud: clusters of points linked across gaps of at most ``gap`` [m] (``link_points``;
+    None: ``PIECE_GAP_SPACINGS`` times the median nearest-neighbour spacing). Clusters with fewer
+    than ``STRAY_FRACTION`` of the points (at least ``STRAY_MIN_POINTS``) are stray points and
+    dropped (counted in the result, for a warning); they are not obstacles, and fitting them with
+    the rest would count the space out to them as solid.
+    ``gap = inf`` keeps the scan whole; so does a split into more than ``MAX_PIECES`` pieces or
+    one that would drop every point (``note`` says why).
+    """
+    if gap is not None and not (gap > 0):
+        raise SceneError(f"piece gap must be > 0 [m] (inf: one piece), got {gap!r}")
+    if gap is not None and math.isinf(gap):
+        return ScanPieces([scan])
+    if scan.is_mesh:
+        label = _mesh_components(scan.faces, len(scan.vertices))
+        count = int(label.max()) + 1
+        if count == 1:
+            return ScanPieces([scan])
+        if count > MAX_PIECES:
+            return ScanPieces([scan], note=f"{count} separate mesh components, more than {MAX_PIECES}")
+        pieces = []
+        for j in np.argsort(-np.bincount(label), kind="stable"):
+            faces = scan.faces[label == j]
+            pieces.append(_sub_scan(scan, np.unique(faces), faces))
+        return ScanPieces(pieces)
+    rng = rng if rng is not None else np.random.default_rng(0)
+    gap = PIECE_GAP_SPACINGS * median_spacing(scan.vertices, rng) if gap is None else float(gap)
+    if not gap > 0:
+        return ScanPieces([scan])
+    label = link_points(scan.vertices, gap)
+    sizes = np.bincount(label)
+    stray = sizes < max(STRAY_MIN_POINTS, STRAY_FRACTION * len(scan.vertices))
+    kept = np.flatnonzero(~stray)
+    kept = kept[np.argsort(-sizes[kept], kind="stable")]
+    if len(kept) == 0:
+        return ScanPieces([scan], gap=gap, note=f"every cluster of points {gap * 1000:.3g} mm apart is small")
+    if len(kept) > MAX_PIECES:
+        return ScanPieces(
+            [scan], gap=gap, note=f"{len(kept)} clusters {gap * 1000:.3g} mm apart, more than {MAX_PIECES}"
+        )
+    if len(kept) == 1 and not stray.any():
+        return ScanPieces([scan], gap=gap)
+    pieces = [_sub_scan(scan, np.flatnonzero(label == j), None) for j in kept]
+    return ScanPieces(pieces, gap=gap, stray_points=int(sizes[stray].sum()), stray_clusters=int(stray.sum()))

@@ -356,3 +356,175 @@ def test_written_bounds_hold_the_scene_delta_contour(tmp_path, capsys):
     # the scan itself lies well inside them
     local = ob.to_local(vertices)
     assert np.all(local > lo) and np.all(local < hi)
+
+
+# ----------------------------------------------------------------------------- separate pieces
+PIECE_CENTRES = np.array([[0.55, 0.15, 0.45], [0.55, -0.15, 0.45]])  # 20 cm of free space between
+BOX_HALF = np.array([0.05, 0.04, 0.03])
+
+
+def _box_surface_cloud(rng, count, centre):
+    """(count, 3) points uniform on the faces of the box centre +- BOX_HALF, in area-blind mix."""
+    p = rng.uniform(-1.0, 1.0, (count, 3))
+    axis = rng.integers(0, 3, count)
+    p[np.arange(count), axis] = np.sign(p[np.arange(count), axis])
+    return p * BOX_HALF + centre
+
+
+def _inside_boxes(rng, count):
+    """Points in the inner 90 % of each box (the solids a fit must cover)."""
+    return np.concatenate([rng.uniform(-0.9, 0.9, (count, 3)) * BOX_HALF + c for c in PIECE_CENTRES])
+
+
+def _union_frequency(obstacles, points, seed=5, draws=2000):
+    """Monte Carlo frequency, per point, of lying in the union of the obstacles (independent
+    parameter draws per obstacle; the union is hit at least as often as its most-hit member)."""
+    rng = np.random.default_rng(seed)
+    return np.max([ob.collision_frequency(points, rng, draws) for ob in obstacles], axis=0)
+
+
+def test_two_separate_point_clouds_fit_as_two_pieces_and_leave_the_gap_free(tmp_path, capsys):
+    """Two boxes 20 cm apart, 300 points each: each is fitted on its own (before, the hull of both
+    was the solid, and the gap between them read as risk 1). The gap's midpoint and the segment
+    across it are free (Cantelli bound and Monte Carlo); the scan and the boxes' insides are still
+    inside an obstacle."""
+    rng = np.random.default_rng(7)
+    points = np.concatenate([_box_surface_cloud(rng, 300, c) for c in PIECE_CENTRES])
+    rng.shuffle(points)
+    path, out = tmp_path / "two.ply", tmp_path / "two.usda"
+    scan_meshes.write(path, points, None)
+    argv = ["fit", str(path), "--out", str(out), "--max-parts", "1", "--pose-std", "0.005", "--json"]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
+    assert report["pieces"] == 2 and not report["split"] and report["stray_points"] == 0
+    assert report["obstacles"] == ["/World/Obstacles/Scan_1", "/World/Obstacles/Scan_2"]
+    assert [p["piece"] for p in report["parts"]] == [1, 2] and [t["piece"] for t in report["tried"]] == [1, 2]
+    assert report["unbounded_parts"] == [] and report["warnings"] == [] and "warning" not in captured.err
+    written = scenes.load(out).obstacles
+    # each obstacle holds one box: its centre lies near one box centre
+    centres = sorted(ob.local_to_world[1, 3] for ob in written)
+    assert np.allclose(centres, sorted(PIECE_CENTRES[:, 1]), atol=0.01)
+    midpoint = PIECE_CENTRES.mean(axis=0)
+    gap = midpoint + np.outer(np.linspace(-0.06, 0.06, 13), [0.0, 1.0, 0.0])  # 4 cm off either box
+    delta = 0.1
+    assert max(float(ob.risk(gap).max()) for ob in written) < delta
+    assert _union_frequency(written, gap).max() < 0.01
+    # the over-approximation holds: scan points and the boxes' insides in some obstacle
+    for where in (points, _inside_boxes(np.random.default_rng(11), 150)):
+        assert np.max([ob.risk(where) for ob in written], axis=0).min() > delta
+        hits = _union_frequency(written, where)
+        assert hits.min() > delta and hits.mean() > 0.9
+    # the same cloud kept whole (--piece-gap inf) is the old fit: its hull makes the gap solid
+    whole = fit_scan(read_scan(path), FitConfig(**FAST, pose_std=0.005, piece_gap=float("inf")))
+    assert whole.report["pieces"] == 1 and float(whole.obstacles[0].risk(midpoint[None])[0]) > delta
+
+
+def test_a_mesh_of_two_components_fits_each_component_as_a_closed_solid(tmp_path):
+    """A mesh of two disjoint balls (components share no vertex): two pieces, each closed with its
+    own volume ratio, its own faces, and the space between them free."""
+    import trimesh
+
+    balls = [trimesh.creation.icosphere(subdivisions=2, radius=0.06) for _ in PIECE_CENTRES]
+    for ball, centre in zip(balls, PIECE_CENTRES):
+        ball.apply_translation(centre)
+    both = trimesh.util.concatenate(balls)
+    path = tmp_path / "balls.obj"
+    scan_meshes.write(path, np.asarray(both.vertices), np.asarray(both.faces, np.int64))
+    scan = read_scan(path)
+    fit = fit_scan(scan, FitConfig(**FAST, pose_std=0.005))
+    report = fit.report
+    assert report["pieces"] == 2 and report["piece_gap_m"] is None and len(fit.obstacles) == 2
+    assert [ob.name for ob in fit.obstacles] == ["/World/Obstacles/Scan_1", "/World/Obstacles/Scan_2"]
+    assert all(1.0 < p["volume_ratio"] < 3.0 for p in report["parts"])  # each piece is a closed solid
+    assert sorted(len(ob.mesh[1]) for ob in fit.obstacles) == [len(b.faces) for b in balls]
+    midpoint = PIECE_CENTRES.mean(axis=0)[None]
+    assert max(float(ob.risk(midpoint)[0]) for ob in fit.obstacles) < 0.1
+    assert _union_frequency(fit.obstacles, midpoint).max() < 0.01
+    inside = np.concatenate([_fresh_surface(np.asarray(b.vertices), np.asarray(b.faces), 500) for b in balls])
+    inside = np.concatenate([inside, PIECE_CENTRES])
+    assert _mean_values(fit.obstacles, inside).min(axis=1).max() < 0
+    assert _union_frequency(fit.obstacles, inside).min() > 0.1
+
+
+def test_link_points_lies_between_single_linkage_at_the_gap_and_at_twice_root_three_of_it():
+    """``link_points`` against scipy's single linkage: points closer than the gap share a
+    cluster; a link never spans more than 2 sqrt(3) gaps (its clusters refine that linkage)."""
+    from scipy.cluster.hierarchy import fcluster, linkage
+
+    from scenes.scan import link_points
+
+    rng = np.random.default_rng(4)
+    points = np.concatenate([rng.normal(c, 0.02, (60, 3)) for c in rng.uniform(-0.3, 0.3, (8, 3))])
+    tree = linkage(points, method="single")
+    for gap in (0.005, 0.02, 0.05):
+        got = link_points(points, gap)
+        fine = fcluster(tree, gap, criterion="distance")
+        coarse = fcluster(tree, 2 * np.sqrt(3) * gap, criterion="distance")
+        for a, b in ((fine, got), (got, coarse)):  # a refines b: each class of a in one class of b
+            pairs = {(int(x), int(y)) for x, y in zip(a, b)}
+            assert len(pairs) == len(np.unique(a))
+
+
+def test_stray_points_are_dropped_with_a_warning_and_duplicates_do_not_shrink_the_gap():
+    from scenes.scan import STRAY_MIN_POINTS, Scan, scan_pieces
+
+    rng = np.random.default_rng(2)
+    body = _box_surface_cloud(rng, 600, PIECE_CENTRES[0])
+    stray = PIECE_CENTRES[0] + rng.uniform(0.2, 0.3, (5, 3)) * rng.choice([-1, 1], (5, 3))
+    cloud = Scan(np.concatenate([body, body, stray]), None, closed=False, path="noisy.ply")  # all twice
+    found = scan_pieces(cloud)
+    assert len(found.pieces) == 1 and found.stray_points == 5 and found.stray_clusters == 5
+    assert np.array_equal(found.pieces[0].vertices, np.concatenate([body, body]))
+    assert 0.005 < found.gap < 0.05  # a few point spacings, not 0 (the repeated points)
+    assert STRAY_MIN_POINTS > 1
+    fit = fit_scan(cloud, FitConfig(**FAST, pose_std=0.005))
+    (line,) = fit.report["warnings"]
+    assert "dropped 5 stray point(s) in 5 small cluster(s)" in line and "noisy.ply" in line
+
+
+def test_an_unbounded_kept_fit_is_reported_and_warned_about(tmp_path, capsys):
+    """Two boxes kept as one piece (the old fit) split in two by k-means: each half must hold the hull's
+    tetrahedra across the gap, beyond its own box, so both halves reach their boxes' edges. The
+    fit still succeeds, names the parts in ``unbounded_parts`` and warns on stderr."""
+    rng = np.random.default_rng(7)
+    points = np.concatenate([_box_surface_cloud(rng, 300, c) for c in PIECE_CENTRES])
+    path, out = tmp_path / "two.ply", tmp_path / "two.usda"
+    scan_meshes.write(path, points, None)
+    argv = ["fit", str(path), "--out", str(out), "--piece-gap", "inf", "--max-parts", "2", "--json"]
+    assert main(argv) == 0  # the single fit misses by 11 cm, over a quarter of the radius: split
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
+    assert report["pieces"] == 1 and report["split"]
+    assert report["unbounded_parts"] == report["obstacles"] and len(report["obstacles"]) == 2
+    for name, part in zip(report["obstacles"], report["parts"]):
+        assert not (part["bounded_in_box"] and part["bounded_far"])
+        lines = [line for line in captured.err.splitlines() if line.startswith(f"warning: {name}:")]
+        assert len(lines) == 1 and "--degree" in lines[0] and "--max-parts" in lines[0]
+    assert len(report["warnings"]) == 2
+
+
+def test_summary_of_a_one_method_fit_names_no_other_method(tmp_path, capsys):
+    """``--method gradient-one`` fits one method: its summary line says nothing of a method kept
+    over (it read "kept over )"), and no distance reads "inf mm"."""
+    path = tmp_path / "ball.ply"
+    rng = np.random.default_rng(3)
+    scan_meshes.write(path, _box_surface_cloud(rng, 400, PIECE_CENTRES[0]), None)
+    argv = [
+        "fit",
+        str(path),
+        "--out",
+        str(tmp_path / "b.usda"),
+        "--method",
+        "gradient-one",
+        "--max-parts",
+        "1",
+    ]
+    assert main(argv) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("  /World/Obstacles/Scan:"))
+    assert line.startswith("  /World/Obstacles/Scan: gradient-one, Hausdorff ") and " mm, margin " in line
+    assert "kept over" not in line and "inf" not in line
+    from planner.commands.fit import _kept_over
+
+    part = {"method": "christoffel", "compared": {"christoffel": {}, "gradient-one": {"hausdorff_m": np.inf}}}
+    assert _kept_over(part) == " (kept over gradient-one: no zero set in its box)"

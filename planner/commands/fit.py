@@ -8,13 +8,23 @@ and a level parameter l); with ``--into`` the obstacles are added to an existing
 With ``--json`` it prints exactly one object::
 
     {"scene": path written, "obstacles": [prim paths], "scan", "vertices", "faces", "closed",
-     "degree", "pose_std_m", "split", "tried": [{"parts", "hausdorff_m"}],
-     "parts": [{"name", "method", "degree", "certified_margin", "margin_proven_on", "inside_on", "margin_m",
+     "degree", "pose_std_m", "pieces", "piece_gap_m", "stray_points", "split",
+     "tried": [{"parts", "hausdorff_m", "piece"}],
+     "parts": [{"name", "piece", "method", "degree", "certified_margin", "margin_proven_on", "inside_on", "margin_m",
                 "level_std", "hausdorff_m", "mean_distance_m", "volume_m3", "volume_ratio",
-                "bounded_in_box", "bounds_widened_to_contour", "seconds", "compared": {method: {...}}, ...}],
-     "seconds", "goal_problem"}
+                "bounded_in_box", "bounded_far", "bounds_widened_to_contour", "seconds",
+                "compared": {method: {...}}, ...}],
+     "unbounded_parts": [prim paths], "warnings": [lines], "seconds", "goal_problem"}
 
-(infinite distances are written as null). ``bounds_widened_to_contour``: the part's
+(infinite distances are written as null). ``pieces``: how many connected pieces the scan fell
+into (``scenes.scan.scan_pieces``: a mesh's face components, a point cloud's clusters more than
+``piece_gap_m`` apart; null for a mesh), each fitted on its own; ``piece`` numbers them in
+``tried`` and ``parts``. ``split``: some piece was split further by k-means (one polynomial was not
+tight), ``tried`` the splits tried per piece. ``stray_points``: points of tiny clusters dropped.
+``unbounded_parts``: parts whose mean obstacle reaches the edge of its box (``bounded_in_box``
+false) or has a component far from the scan (``bounded_far`` false); conservative, but it blocks
+free space. ``warnings``: one line for each such part, for stray points, and for a scan kept
+whole despite its gaps; they are also printed on stderr, with ``--json`` too. ``bounds_widened_to_contour``: the part's
 ``riskmppi:bounds`` (the box its fit was measured in) were grown to hold the scene's Delta contour
 (``scenes.meshing.widen_bounds_to_contour``), which the contact and display meshes stop at. ``goal_problem`` is null, or the line ``riskmppi plan``
 would refuse the written scene with because its goal lies inside an obstacle's Delta contour
@@ -60,7 +70,15 @@ def add_arguments(parser) -> None:
         type=int,
         default=4,
         metavar="K",
-        help="split into at most K obstacles (default 4; 1: never)",
+        help="split each connected piece into at most K obstacles (default 4; 1: never)",
+    )
+    parser.add_argument(
+        "--piece-gap",
+        type=float,
+        default=None,
+        metavar="M",
+        help="point clouds: points farther apart than M [m] fall in separate pieces, each fitted on its "
+        "own (default: 6 times the median point spacing; inf: the scan is one piece, meshes too)",
     )
     parser.add_argument(
         "--units", default="m", choices=("m", "cm", "mm"), help="length unit of the scan file (default m)"
@@ -125,10 +143,14 @@ def run(args) -> int:
         raise InputError(f"--name {args.name!r}: expected an identifier (letters, digits, _)")
     try:
         config = FitConfig(
-            degree=args.degree, pose_std=args.pose_std, method=args.method, max_parts=args.max_parts
+            degree=args.degree,
+            pose_std=args.pose_std,
+            method=args.method,
+            max_parts=args.max_parts,
+            piece_gap=args.piece_gap,
         )
     except scenes.SceneError as exc:
-        raise InputError(f"--degree/--pose-std/--max-parts: {exc}") from None
+        raise InputError(f"--degree/--pose-std/--max-parts/--piece-gap: {exc}") from None
     scene = scenes.load(args.into) if args.into else None  # a bad --into fails before the fit
     if scene is not None:
         pattern = re.compile(rf"{re.escape(args.name)}(_\d+)?")
@@ -159,12 +181,20 @@ def run(args) -> int:
     report = dict(scene=str(out), obstacles=names, **fit.report, goal_problem=written.goal_blocked())
     for part, grew in zip(report["parts"], widened):
         part["bounds_widened_to_contour"] = grew
+    for line in report["warnings"]:
+        print(f"warning: {line}", file=sys.stderr)
     if args.json:
         print(json.dumps(_finite(report)))
         return 0
     print(
         f"scan: {scan.path} ({len(scan.vertices)} vertices, {report['faces']} faces, "
         f"{'closed' if scan.closed else 'open or point cloud'})"
+        + (
+            f", {report['pieces']} separate pieces"
+            + ("" if report["piece_gap_m"] is None else f" (gaps > {report['piece_gap_m'] * 1000:.3g} mm)")
+            if report["pieces"] > 1
+            else ""
+        )
     )
     print(
         f"wrote {out}: {len(names)} obstacle(s), degree {config.degree}, pose std {config.pose_std:g} m, "
@@ -174,13 +204,8 @@ def run(args) -> int:
     for name, part in zip(names, fit.report["parts"]):
         ratio = part["volume_ratio"]
         print(
-            f"  {name}: {part['method']} (kept over "
-            + ", ".join(
-                f"{m} {c['hausdorff_m'] * 1000:.1f} mm"
-                for m, c in part["compared"].items()
-                if m != part["method"]
-            )
-            + f"), Hausdorff {part['hausdorff_m'] * 1000:.1f} mm, margin {part['margin_m'] * 1000:.2f} mm "
+            f"  {name}: {part['method']}{_kept_over(part)}, Hausdorff {_mm(part['hausdorff_m'])}, "
+            f"margin {part['margin_m'] * 1000:.2f} mm "
             f"(proven on {part['margin_proven_on']}; inside: {part['inside_on']})"
             + ("" if ratio is None else f", volume ratio {ratio:.2f}")
             + (
@@ -192,3 +217,19 @@ def run(args) -> int:
     if report["goal_problem"] is not None:
         print(f"warning: {out}: {report['goal_problem']}", file=sys.stderr)
     return 0
+
+
+def _mm(metres: float) -> str:
+    """A Hausdorff distance for the summary: millimetres, or why there is none (no zero set
+    crossed the box it was measured in: the mean obstacle fills that box)."""
+    return f"{metres * 1000:.1f} mm" if math.isfinite(metres) else "not measured (no zero set in its box)"
+
+
+def _kept_over(part: dict) -> str:
+    """' (kept over M 12.3 mm)' naming the other methods fitted, or '' when only one was."""
+    others = [
+        f"{m} {_mm(c['hausdorff_m'])}" if math.isfinite(c["hausdorff_m"]) else f"{m}: no zero set in its box"
+        for m, c in part["compared"].items()
+        if m != part["method"]
+    ]
+    return f" (kept over {', '.join(others)})" if others else ""
