@@ -62,6 +62,10 @@ STRAY_MIN_POINTS = 10
 MAX_PIECES = 16
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
+#: point clouds as text, one point a line: x y z first (spaces, tabs or commas), further columns
+#: (colour, intensity, normals) ignored; "#" and "//" lines are comments, and a first line that
+#: is not three numbers (a CSV header, a .pts point count) is skipped
+TEXT_SUFFIXES = (".xyz", ".txt", ".pts", ".csv")
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
 
 
@@ -71,13 +75,14 @@ class Scan:
 
     vertices: (V, 3) float64. faces: (F, 3) int64 triangles, or None for a point cloud.
     closed: True for a watertight mesh with positive volume (its inside is known).
-    path: the file it came from.
+    path: the file it came from. dropped: non-finite points left out (``read_scan``'s drop_nonfinite).
     """
 
     vertices: np.ndarray
     faces: np.ndarray | None
     closed: bool
     path: str = ""
+    dropped: int = 0
 
     @property
     def is_mesh(self) -> bool:
@@ -155,6 +160,34 @@ def _read_trimesh(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
     raise _fail(path, f"unsupported geometry {type(loaded).__name__}: expected a mesh or point cloud")
 
 
+def _read_text_points(path: pathlib.Path) -> np.ndarray:
+    """(n, 3) points of a text point cloud (``TEXT_SUFFIXES``); "nan" reads as NaN (checked later)."""
+    try:
+        text = path.read_text(encoding="utf-8", errors="strict")
+    except UnicodeDecodeError:
+        raise _fail(path, "not a text point cloud: the file is not UTF-8 text (a binary file?)") from None
+    rows, first = [], True
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith(("#", "//")):
+            continue
+        fields = line.replace(",", " ").replace(";", " ").split()
+        try:
+            rows.append([float(f) for f in fields[:3]] if len(fields) >= 3 else None)
+        except ValueError:
+            rows.append(None)
+        if rows[-1] is None:
+            if first:  # a header (names, or a .pts point count)
+                rows.pop()
+                first = False
+                continue
+            raise _fail(path, f"line {number}: expected x y z numbers first, got {line[:60]!r}")
+        first = False
+    if not rows:
+        raise _fail(path, "the file holds no points (lines of x y z)")
+    return np.asarray(rows, dtype=np.float64)
+
+
 def _read_usd(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
     from pxr import Usd, UsdGeom
 
@@ -228,8 +261,13 @@ def read_scan(
     translate: np.ndarray | None = None,
     scale: float = 1.0,
     up: str = "z",
+    drop_nonfinite: bool = False,
 ) -> Scan:
     """Read and validate a scan file. Raises SceneError naming the file and the problem.
+
+    drop_nonfinite: a point cloud's non-finite points (NaN rows of a depth camera's organised
+    cloud) are dropped and counted (``Scan.dropped``) instead of refusing the file; a mesh's are
+    always refused (its faces use them).
 
     units: the file's length unit (``UNITS``: m, cm, mm); scale: a factor after it (a graphics
     mesh in no unit at all, sized for the scene); up: the file's up axis, ``"z"`` (the scene's)
@@ -253,11 +291,11 @@ def read_scan(
     if path.is_dir():
         raise _fail(path, "is a directory, not a scan file")
     suffix = path.suffix.lower()
-    if suffix not in MESH_SUFFIXES + USD_SUFFIXES:
+    if suffix not in MESH_SUFFIXES + USD_SUFFIXES + TEXT_SUFFIXES:
         raise _fail(
             path,
             f"unknown scan format {suffix or '(none)'!r}; expected one of "
-            + ", ".join(MESH_SUFFIXES + USD_SUFFIXES),
+            + ", ".join(MESH_SUFFIXES + USD_SUFFIXES + TEXT_SUFFIXES),
         )
     size = path.stat().st_size
     if size == 0:
@@ -268,7 +306,12 @@ def read_scan(
             f"the file is {size / 2**20:.0f} MiB, more than the {MAX_SCAN_BYTES // 2**20} MiB "
             "a scan may have: decimate it first",
         )
-    vertices, faces = _read_usd(path) if suffix in USD_SUFFIXES else _read_trimesh(path)
+    if suffix in USD_SUFFIXES:
+        vertices, faces = _read_usd(path)
+    elif suffix in TEXT_SUFFIXES:
+        vertices, faces = _read_text_points(path), None
+    else:
+        vertices, faces = _read_trimesh(path)
     vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3) * (UNITS[units] * scale)
     vertices = vertices @ UP_AXES[up].T  # a rotation: the faces keep their orientation
     if len(vertices) == 0:
@@ -279,8 +322,14 @@ def read_scan(
             f"{len(vertices)} vertices, more than the {MAX_SCAN_VERTICES} a scan may have: decimate it first",
         )
     bad = ~np.all(np.isfinite(vertices), axis=1)
-    if bad.any():
-        raise _fail(path, f"{int(bad.sum())} of {len(vertices)} vertices are not finite (NaN or inf)")
+    dropped = 0
+    if bad.any() and drop_nonfinite and faces is None:
+        dropped, vertices = int(bad.sum()), vertices[~bad]
+        if len(vertices) == 0:
+            raise _fail(path, "none of its points is finite")
+    elif bad.any():
+        hint = "" if faces is not None else " (riskmppi fit --drop-nan drops them)"
+        raise _fail(path, f"{int(bad.sum())} of {len(vertices)} vertices are not finite (NaN or inf){hint}")
     reach = float(np.abs(vertices).max())
     if reach > MAX_COORDINATE:
         raise _fail(
@@ -308,7 +357,7 @@ def read_scan(
     if translate is not None:
         vertices = vertices + np.asarray(translate, dtype=np.float64).reshape(3)
     vertices, faces, closed = _closed(vertices, faces)
-    return Scan(vertices=vertices, faces=faces, closed=closed, path=str(path))
+    return Scan(vertices=vertices, faces=faces, closed=closed, path=str(path), dropped=dropped)
 
 
 @dataclass

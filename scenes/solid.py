@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import SceneError
 from .scan import Scan
 
 __all__ = ["winding_number", "inside_solid", "solid_samples", "hull_tetrahedra"]
@@ -111,9 +112,11 @@ def inside_solid(scan: Scan, points: np.ndarray) -> np.ndarray:
     points = np.atleast_2d(np.asarray(points, dtype=np.float64))
     if scan.is_mesh:
         return np.abs(winding_number(points, scan.triangles())) >= 0.5
-    hull = _convex_hull(scan.vertices)  # facets n . p + d <= 0 inside (qhull's outward normals)
-    if hull is None:  # the points span no volume: nothing is inside (as for an open patch)
+    found = _convex_hull(scan.vertices)  # facets n . (p - centre) + d <= 0 inside (outward normals)
+    if found is None:  # the points span no volume: nothing is inside (as for an open patch)
         return np.zeros(len(points), dtype=bool)
+    hull, centre = found
+    points = points - centre
     inside = np.ones(len(points), dtype=bool)
     for s in range(0, len(hull.equations), 2048):
         eq = hull.equations[s : s + 2048]
@@ -137,24 +140,39 @@ def solid_samples(scan: Scan, count: int, rng: np.random.Generator) -> np.ndarra
 
 
 def _convex_hull(vertices: np.ndarray):
-    """scipy's ConvexHull of (n, 3) points, or None where they span no volume: all in one plane
-    (a synthetic table top) or on one line, which qhull refuses ("initial simplex is flat")."""
+    """(scipy's ConvexHull of the (n, 3) points less ``centre``, ``centre``), or None where they span no volume: all in one plane
+    (a synthetic table top) or on one line, which qhull refuses ("initial simplex is flat").
+    The points are centred first (qhull's precision is relative to the coordinates: a scan placed
+    far out failed with "wide merge" errors), and a precision failure of a cloud that does span a
+    volume is a SceneError, never taken for a flat one (whose inside would not be covered)."""
     from scipy.spatial import ConvexHull, QhullError
 
-    try:
-        return ConvexHull(vertices)
-    except QhullError:
+    centred = vertices - vertices.mean(axis=0)
+    singular = np.linalg.svd(centred[:: max(1, len(centred) // 100_000)], compute_uv=False)
+    if singular[-1] <= 1e-9 * singular[0]:
         return None
+    try:
+        return ConvexHull(centred), vertices.mean(axis=0)
+    except QhullError as exc:
+        first = (str(exc).strip().splitlines() or ["qhull error"])[0][:160]
+        raise SceneError(f"the convex hull of the points could not be computed (qhull: {first})") from None
 
 
 def hull_tetrahedra(vertices: np.ndarray) -> np.ndarray:
     """(T, 4, 3) tetrahedra whose union is the convex hull of (n, 3) points (a Delaunay
-    tetrahedralisation of the hull's vertices); none, (0, 4, 3), where the points span no volume."""
-    from scipy.spatial import Delaunay
+    tetrahedralisation of the hull's vertices, in centred coordinates); none, (0, 4, 3), where the
+    points span no volume."""
+    from scipy.spatial import Delaunay, QhullError
 
     vertices = np.asarray(vertices, dtype=np.float64)
-    hull = _convex_hull(vertices)
-    if hull is None:
+    found = _convex_hull(vertices)
+    if found is None:
         return np.zeros((0, 4, 3))
-    corners = vertices[hull.vertices]
-    return corners[Delaunay(corners).simplices]
+    corners = vertices[found[0].vertices]
+    centre = corners.mean(axis=0)
+    try:
+        simplices = Delaunay(corners - centre).simplices
+    except QhullError as exc:
+        first = (str(exc).strip().splitlines() or ["qhull error"])[0][:160]
+        raise SceneError(f"the hull of the points could not be split into tetrahedra (qhull: {first})") from None
+    return corners[simplices]

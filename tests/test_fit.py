@@ -168,8 +168,14 @@ def test_bad_files_are_refused_with_one_clear_line(tmp_path, capsys):
     huge = tmp_path / "huge.ply"
     with open(huge, "wb") as f:  # sparse: refused by its size before anything is read
         f.truncate(600 * 2**20)
-    text = tmp_path / "scan.txt"
+    text = tmp_path / "scan.las"
     text.write_text("1 2 3\n")
+    bad_row = tmp_path / "bad_row.xyz"
+    bad_row.write_text("x y z\n0 0 0\n1 0 0\n0 1 oops\n")
+    binary = tmp_path / "binary.pts"
+    binary.write_bytes(b"\xff\xfe\x00\x01" * 20)
+    nan_cloud = tmp_path / "nan_cloud.csv"
+    nan_cloud.write_text("0,0,0\n1,0,0\n0,1,0\n0,0,1\nnan,nan,nan\n")
     not_ply = tmp_path / "not.ply"
     not_ply.write_text("garbage not a ply\n")
     bad_ply = tmp_path / "bad.ply"  # a header of x alone, rows of two values
@@ -184,6 +190,9 @@ def test_bad_files_are_refused_with_one_clear_line(tmp_path, capsys):
         (far, "metres"),
         (huge, "MiB"),
         (text, "unknown scan format"),
+        (bad_row, "line 4: expected x y z numbers first, got '0 1 oops'"),
+        (binary, "not a text point cloud"),
+        (nan_cloud, "1 of 5 vertices are not finite (NaN or inf) (riskmppi fit --drop-nan drops them)"),
         (tmp_path / "missing.obj", "no such file"),
         (tmp_path, "directory"),
     ]
@@ -197,9 +206,10 @@ def test_bad_files_are_refused_with_one_clear_line(tmp_path, capsys):
     ok = tmp_path / "ok.obj"
     scan_meshes.write(ok, *scan_meshes.bumpy_sphere())
     for argv, needle in (
-        (["--degree", "9"], "degree"),
-        (["--degree", "1"], "degree"),
-        (["--pose-std", "-1"], "pose std"),
+        (["--degree", "9"], "--degree: degree"),
+        (["--degree", "1"], "--degree: degree"),
+        (["--pose-std", "-1"], "--pose-std: pose std"),
+        (["--max-parts", "0"], "--max-parts: max parts"),
         (["--name", "two words"], "--name"),
         (["--into", str(tmp_path / "nope.usda")], "no such file"),
         (
@@ -528,3 +538,46 @@ def test_summary_of_a_one_method_fit_names_no_other_method(tmp_path, capsys):
 
     part = {"method": "christoffel", "compared": {"christoffel": {}, "gradient-one": {"hausdorff_m": np.inf}}}
     assert _kept_over(part) == " (kept over gradient-one: no zero set in its box)"
+
+
+def test_text_point_clouds_read_like_ply_ones_and_nan_rows_can_be_dropped(tmp_path, capsys):
+    """An .xyz / .csv / .pts cloud (a header line, comments, commas, extra columns) reads as the
+    same points as a PLY of them; NaN rows are refused unless --drop-nan, which drops and counts
+    them; a scan smaller than a centimetre after --units, or placed far from the robot, is warned
+    about; a cloud placed 5 km out has the same hull (qhull works on centred points)."""
+    from scenes.solid import hull_tetrahedra, inside_solid
+
+    rng = np.random.default_rng(4)
+    vertices, _ = scan_meshes.bumpy_sphere()
+    ply = tmp_path / "cloud.ply"
+    scan_meshes.write(ply, vertices, None)
+    reference = read_scan(ply).vertices
+    colours = rng.integers(0, 255, (len(vertices), 3))
+    xyz = tmp_path / "cloud.xyz"
+    xyz.write_text("# exported\n" + "\n".join(f"{a:.17g} {b:.17g} {c:.17g} {r} {g} {b2}"
+                                             for (a, b, c), (r, g, b2) in zip(vertices, colours)) + "\n")  # fmt: skip
+    csv = tmp_path / "cloud.csv"
+    csv.write_text("x,y,z\n" + "\n".join(f"{a:.17g},{b:.17g},{c:.17g}" for a, b, c in vertices) + "\n// end\n")
+    pts = tmp_path / "cloud.pts"
+    pts.write_text(f"{len(vertices)}\n" + "\n".join(f"{a:.17g}\t{b:.17g}\t{c:.17g}\t0.5" for a, b, c in vertices) + "\n")
+    for path in (xyz, csv, pts):
+        np.testing.assert_allclose(read_scan(path).vertices, reference, rtol=0, atol=1e-7)
+    holes = tmp_path / "holes.xyz"
+    holes.write_text(xyz.read_text() + "nan nan nan\n" * 3)
+    with pytest.raises(scenes.SceneError, match="3 of .* vertices are not finite"):
+        read_scan(holes)
+    dropped = read_scan(holes, drop_nonfinite=True)
+    assert dropped.dropped == 3 and len(dropped.vertices) == len(reference)
+    out = tmp_path / "out.usda"
+    fast = ["--degree", "2", "--max-parts", "1", "--method", "christoffel"]
+    assert main(["fit", str(holes), "--out", str(out), "--drop-nan", *fast]) == 0
+    assert "dropped 3 point(s) that were not finite" in capsys.readouterr().err
+    assert main(["fit", str(ply), "--out", str(out), "--units", "mm", *fast]) == 0
+    assert "read with --units mm: is the file in metres?" in capsys.readouterr().err
+    assert main(["fit", str(ply), "--out", str(out), "--translate", "4000,3000,0", *fast]) == 0
+    assert "lies 5e+03 m from the world origin" in capsys.readouterr().err
+    far = read_scan(ply, translate=np.array([4000.0, 3000.0, 0.0]))
+    probe = rng.uniform(reference.min(0), reference.max(0), (2000, 3))
+    near_in = inside_solid(read_scan(ply), probe)
+    assert 0.2 < near_in.mean() < 0.9 and np.array_equal(inside_solid(far, probe + [4000, 3000, 0]), near_in)
+    assert len(hull_tetrahedra(far.vertices)) == len(hull_tetrahedra(reference))

@@ -102,6 +102,12 @@ def add_arguments(parser) -> None:
         metavar="DX,DY,DZ",
         help="world offset [m] added to the scan (after --units, --scale, --up): place a scan made in its own frame",
     )
+    parser.add_argument(
+        "--drop-nan",
+        action="store_true",
+        help="a point cloud's points that are not finite (a depth camera's holes) are dropped, with a "
+        "warning, instead of refusing the file",
+    )
     parser.add_argument("--json", action="store_true", help="print the fit report as one JSON object")
 
 
@@ -128,6 +134,28 @@ def _offset(text: str) -> list[float]:
     return values
 
 
+def _placement_warnings(scan, args) -> list[str]:
+    """Lines about a scan that reads but looks misplaced: smaller than a centimetre (a file in
+    metres read with --units mm?), or far from the robot's base at the world origin; and the
+    non-finite points --drop-nan dropped."""
+    import numpy as np
+
+    lines = []
+    if scan.dropped:
+        lines.append(f"{scan.path}: dropped {scan.dropped} point(s) that were not finite (--drop-nan)")
+    extent = float(np.ptp(scan.vertices, axis=0).max())
+    if extent < 0.01:
+        hint = f" read with --units {args.units}: is the file in metres?" if args.units != "m" else ""
+        lines.append(f"{scan.path}: the scan spans only {extent * 1000:.3g} mm{hint}")
+    centre = 0.5 * (scan.vertices.min(axis=0) + scan.vertices.max(axis=0))
+    if float(np.linalg.norm(centre)) > 5.0:
+        lines.append(
+            f"{scan.path}: the scan's centre lies {float(np.linalg.norm(centre)):.3g} m from the world origin (the "
+            "robot's base), beyond any arm's reach: check --translate and --units"
+        )
+    return lines
+
+
 def run(args) -> int:
     import pathlib
 
@@ -150,7 +178,10 @@ def run(args) -> int:
             piece_gap=args.piece_gap,
         )
     except scenes.SceneError as exc:
-        raise InputError(f"--degree/--pose-std/--max-parts/--piece-gap: {exc}") from None
+        flags = {"degree": "--degree", "pose std": "--pose-std", "method": "--method", "max parts": "--max-parts",
+                 "piece gap": "--piece-gap"}  # fmt: skip
+        flag = next((f for start, f in flags.items() if str(exc).startswith(start)), "fit options")
+        raise InputError(f"{flag}: {exc}") from None
     scene = scenes.load(args.into) if args.into else None  # a bad --into fails before the fit
     if scene is not None:
         pattern = re.compile(rf"{re.escape(args.name)}(_\d+)?")
@@ -162,7 +193,10 @@ def run(args) -> int:
     translate = None if args.translate is None else _offset(args.translate)
     if not (math.isfinite(args.scale) and args.scale > 0):
         raise InputError(f"--scale {args.scale}: expected a finite number > 0")
-    scan = read_scan(args.scan, units=args.units, translate=translate, scale=args.scale, up=args.up)
+    scan = read_scan(args.scan, units=args.units, translate=translate, scale=args.scale, up=args.up,
+                     drop_nonfinite=args.drop_nan)  # fmt: skip
+    for line in _placement_warnings(scan, args):
+        print(f"warning: {line}", file=sys.stderr)
     fit = fit_scan(scan, config, name=args.name)
     if scene is None:
         scene = scenes.Scene(
