@@ -290,7 +290,7 @@ def _tokenize(text: str) -> list[tuple[str, str, int]]:
             bad = text[pos:].lstrip()[:1]
             col = len(text) - len(text[pos:].lstrip())
             hint = " (use ** for powers)" if bad == "^" else ""
-            raise PolynomialSyntaxError(f"unexpected character {bad!r} at column {col}{hint}")
+            raise PolynomialSyntaxError(f"unexpected character {bad!r} at column {col + 1}{hint}")
         kind = m.lastgroup
         tokens.append((kind, m.group(kind), m.start(kind)))
         pos = m.end()
@@ -314,8 +314,8 @@ class _Parser:
         return tok
 
     def fail(self, message: str, at: int | None = None):
-        at = self.peek()[2] if at is None else at
-        raise PolynomialSyntaxError(f"{message} at column {at}")
+        at = self.peek()[2] if at is None else at  # 0-based offset; columns are counted from 1
+        raise PolynomialSyntaxError(f"{message} at column {at + 1}")
 
     def parse(self) -> Polynomial:
         if self.peek()[0] == "end":
@@ -410,7 +410,7 @@ class _Parser:
 def parse_polynomial(text: str, variables: Iterable[str]) -> Polynomial:
     """Parse ``text`` as a polynomial over ``variables`` (whitelist grammar, never ``eval``).
 
-    Raises PolynomialSyntaxError naming the offending token and column.
+    Raises PolynomialSyntaxError naming the offending token and its column (counted from 1).
     """
     if not isinstance(text, str):
         raise PolynomialSyntaxError(f"expected a string, got {type(text).__name__}")

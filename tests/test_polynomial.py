@@ -62,6 +62,13 @@ def test_parser_refuses_non_polynomials(text, fragment):
     assert fragment in str(info.value), str(info.value)
 
 
+def test_error_columns_count_from_one():
+    """The column names the character as an editor does: the first one is column 1."""
+    for text, column in (("$x", 1), ("x + $", 5), ("x**0.5", 4), ("(x + y", 7), ("x ^ 2", 3)):
+        with pytest.raises(PolynomialSyntaxError, match=f"at column {column}\\b"):
+            parse_polynomial(text, V)
+
+
 def test_max_degree_is_allowed():
     assert parse_polynomial(f"x**{MAX_DEGREE}", V).degree == MAX_DEGREE
 
