@@ -194,7 +194,7 @@ def test_load_robot_from_path_and_errors(tmp_path):
         "<robot><link name='a'/><link name='b'/><joint name='j' type='revolute'><parent link='a'/>"
         "<child link='b'/><axis xyz='0 0 1'/></joint></robot>"
     )
-    with pytest.raises(SceneError, match="joint 'j': needs <limit lower upper>"):
+    with pytest.raises(SceneError, match="joint 'j': revolute joint has no <limit lower=\\.\\.\\. upper"):
         load_robot(bad)
     bad.write_text("<robot><link name='a'>")
     with pytest.raises(SceneError, match="not a valid URDF"):
