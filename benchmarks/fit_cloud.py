@@ -5,8 +5,8 @@
 
 ROOT: a checkout of this repository (default: this one), e.g. ``git worktree add /tmp/before
 HEAD~1``. The clouds (written once, to a temporary folder): a forearm, a capsule of radius 4 cm
-and length 30 cm sampled at N points with 1 mm noise; and two forearms 20 cm apart (2 N
-points: two pieces). Each is fitted at degree 4 (pose std 5 mm) as ``python -m planner.cli fit``
+and length 30 cm sampled uniformly at N points, without noise (all points on the hull) and with
+1.5 mm of noise; and two noisy forearms 20 cm apart (2 N points: two pieces). Each is fitted at degree 4 (pose std 5 mm) as ``python -m planner.cli fit``
 with ROOT first on PYTHONPATH; the table gives each checkout's best wall time and the fit's worst
 Hausdorff distance (the same scan, so the same fit is expected of every version).
 """
@@ -27,13 +27,20 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def capsule(rng: np.random.Generator, count: int, centre) -> np.ndarray:
-    """(count, 3) points on a capsule along x (radius 0.04 m, cylinder 0.3 m), 1 mm noise."""
-    u = rng.normal(size=(count, 3))
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    t = rng.uniform(-0.15, 0.15, count)
-    points = 0.04 * u + np.stack([t, np.zeros(count), np.zeros(count)], 1)
-    return points + rng.normal(0.0, 0.001, points.shape) + np.asarray(centre)
+def capsule(rng: np.random.Generator, count: int, centre, noise: float = 0.0015) -> np.ndarray:
+    """(count, 3) points uniform on the surface of a capsule along x (radius 0.04 m, cylinder
+    0.3 m long, hemispherical caps), with ``noise`` [m]: a forearm as a depth camera sees it. Without
+    noise every point is on the convex hull: the most hull tetrahedra to bound, the slow case."""
+    radius, length = 0.04, 0.3
+    on_cylinder = rng.random(count) < length / (length + 2 * radius)  # area shares: 2 pi r L : 4 pi r^2
+    t = rng.uniform(-length / 2, length / 2, count)
+    angle = rng.uniform(0, 2 * np.pi, count)
+    points = np.stack([t, radius * np.cos(angle), radius * np.sin(angle)], 1)
+    caps = rng.normal(size=(count, 3))
+    caps = radius * caps / np.linalg.norm(caps, axis=1, keepdims=True)
+    caps[:, 0] += np.sign(caps[:, 0]) * length / 2
+    points = np.where(on_cylinder[:, None], points, caps)
+    return points + rng.normal(0.0, noise, points.shape) + np.asarray(centre)
 
 
 def write_ply(path: pathlib.Path, points: np.ndarray) -> None:
@@ -70,6 +77,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = pathlib.Path(tmp)
         clouds = {
+            f"one forearm, no noise ({args.points} points)": capsule(rng, args.points, (0, 0, 0), noise=0.0),
             f"one forearm ({args.points} points)": capsule(rng, args.points, (0, 0, 0)),
             f"two forearms ({2 * args.points} points)": np.concatenate(
                 [capsule(rng, args.points, (0, -0.1, 0)), capsule(rng, args.points, (0, 0.1, 0))]
