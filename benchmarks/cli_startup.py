@@ -43,33 +43,48 @@ def seconds(root: pathlib.Path, argv: list[str]) -> float:
     return wall
 
 
+def checkouts(roots: list[pathlib.Path]) -> list[pathlib.Path]:
+    """The ROOT arguments, resolved; each must be a checkout of this repository."""
+    roots = [r.resolve() for r in roots]
+    for r in roots:
+        if not (r / "planner" / "cli.py").is_file():
+            raise SystemExit(f"{r}: not a checkout of this repository (no planner/cli.py)")
+    return roots
+
+
+def header(roots: list[pathlib.Path], first: str) -> None:
+    """The table's head: ``first``, a column per checkout, and the ratio where there are several."""
+    print(f"| {first} | " + " | ".join(str(r) for r in roots) + (" | ratio first / last |" if len(roots) > 1 else " |"))
+    print("| --- |" + " ---: |" * (len(roots) + (len(roots) > 1)))
+
+
+def best_row(name: str, roots: list[pathlib.Path], repeat: int, measure, shown=lambda best: f"{best:.2f}") -> None:
+    """One table row: the least of ``repeat`` rounds of ``measure(root)`` per checkout, the rounds
+    alternating between the checkouts (a busy moment slows all of them), and first / last."""
+    best = {r: None for r in roots}
+    for _ in range(repeat):
+        for r in roots:
+            value = measure(r)
+            best[r] = value if best[r] is None else min(best[r], value)
+    cells = [shown(best[r]) for r in roots]
+    if len(roots) > 1:
+        first, last = (best[r][0] if isinstance(best[r], tuple) else best[r] for r in (roots[0], roots[-1]))
+        cells.append(f"{first / last:.1f}")
+    print(f"| {name} | " + " | ".join(cells) + " |")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("roots", nargs="*", type=pathlib.Path, default=[ROOT])
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    roots = [r.resolve() for r in args.roots]
-    for r in roots:
-        if not (r / "planner" / "cli.py").is_file():
-            raise SystemExit(f"{r}: not a checkout of this repository (no planner/cli.py)")
+    roots = checkouts(args.roots)
     if args.repeat < 1:
         raise SystemExit(f"--repeat {args.repeat}: expected at least 1")
     print(f"best of {args.repeat} runs, seconds; {sys.executable}")
-    print(
-        "| command | "
-        + " | ".join(str(r) for r in roots)
-        + (" | ratio first / last |" if len(roots) > 1 else " |")
-    )
-    print("| --- |" + " ---: |" * (len(roots) + (len(roots) > 1)))
+    header(roots, "command")
     for name, argv in COMMANDS.items():
-        best = {r: float("inf") for r in roots}
-        for _ in range(args.repeat):
-            for r in roots:  # alternating: a busy moment slows both
-                best[r] = min(best[r], seconds(r, argv))
-        cells = [f"{best[r]:.2f}" for r in roots]
-        if len(roots) > 1:
-            cells.append(f"{best[roots[0]] / best[roots[-1]]:.1f}")
-        print(f"| {name} | " + " | ".join(cells) + " |")
+        best_row(name, roots, args.repeat, lambda r, argv=argv: seconds(r, argv))
     return 0
 
 

@@ -23,6 +23,7 @@ import tempfile
 import time
 
 import numpy as np
+from cli_startup import best_row, checkouts, header  # beside this file
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -67,10 +68,7 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--points", type=int, default=10_000)
     args = parser.parse_args()
-    roots = [r.resolve() for r in args.roots]
-    for r in roots:
-        if not (r / "planner" / "cli.py").is_file():
-            raise SystemExit(f"{r}: not a checkout of this repository (no planner/cli.py)")
+    roots = checkouts(args.roots)
     if args.repeat < 1 or args.points < 100:
         raise SystemExit("--repeat must be >= 1 and --points >= 100")
     rng = np.random.default_rng(0)
@@ -84,20 +82,12 @@ def main() -> int:
             ),
         }
         print(f"best of {args.repeat} runs, seconds (worst Hausdorff distance, mm); {sys.executable}")
-        print("| cloud | " + " | ".join(str(r) for r in roots) + (" | ratio first / last |" if len(roots) > 1 else " |"))
-        print("| --- |" + " ---: |" * (len(roots) + (len(roots) > 1)))
+        header(roots, "cloud")
         for j, (name, points) in enumerate(clouds.items()):
             scan = tmp / f"cloud{j}.ply"
             write_ply(scan, points)
-            best = {r: (float("inf"), 0.0) for r in roots}
-            for _ in range(args.repeat):
-                for r in roots:  # alternating: a busy moment slows both
-                    wall, hausdorff = fit_seconds(r, scan, tmp / "out.usda")
-                    best[r] = min(best[r], (wall, hausdorff))
-            cells = [f"{best[r][0]:.1f} ({1000 * best[r][1]:.1f})" for r in roots]
-            if len(roots) > 1:
-                cells.append(f"{best[roots[0]][0] / best[roots[-1]][0]:.1f}")
-            print(f"| {name} | " + " | ".join(cells) + " |")
+            best_row(name, roots, args.repeat, lambda r, scan=scan: fit_seconds(r, scan, tmp / "out.usda"),
+                     shown=lambda best: f"{best[0]:.1f} ({1000 * best[1]:.1f})")  # fmt: skip
     return 0
 
 
