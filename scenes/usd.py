@@ -120,6 +120,22 @@ class _Reader:
             raise SceneError(f"not a valid USD file ({first[:300]})", file=self.file) from None
         if stage is None:
             raise SceneError("not a valid USD file", file=self.file)
+        # every length here is read as metres in a z-up world: a stage that declares other units
+        # or another up axis would be planned wrongly, so it is refused (authored values only: a
+        # file that declares neither gets USD's fallbacks, centimetres and y up, which no riskmppi
+        # scene means)
+        if stage.HasAuthoredMetadata("metersPerUnit"):
+            unit = float(UsdGeom.GetStageMetersPerUnit(stage))
+            if abs(unit - 1.0) > 1e-12:
+                raise SceneError(
+                    f"metersPerUnit = {unit:g}: riskmppi scenes are in metres (metersPerUnit = 1); "
+                    "scale the stage's lengths to metres", file=self.file,
+                )  # fmt: skip
+        if stage.HasAuthoredMetadata("upAxis") and UsdGeom.GetStageUpAxis(stage) != UsdGeom.Tokens.z:
+            raise SceneError(
+                f'upAxis = "{UsdGeom.GetStageUpAxis(stage)}": riskmppi scenes are z up (upAxis = "Z"), the '
+                "robot's base frame; rotate the stage to z up", file=self.file,
+            )  # fmt: skip
 
         world = stage.GetPrimAtPath("/World")
         if not world or not world.IsValid():

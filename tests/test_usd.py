@@ -226,3 +226,19 @@ def test_start_must_fit_the_robot(start, fragment, tmp_path):
     with pytest.raises(SceneError) as info:
         scenes.load(path)
     assert fragment in str(info.value) and "riskmppi:start" in str(info.value)
+
+
+def test_a_stage_in_other_units_or_y_up_is_refused(scenes_dir, tmp_path):
+    """Lengths are read as metres in a z-up world: a stage that declares centimetres or y up would
+    be planned wrongly, so it is refused, naming the metadata; the shipped metres-and-z-up file loads."""
+    text = (scenes_dir / "sphere_radius.usda").read_text()
+    assert "metersPerUnit = 1" in text and 'upAxis = "Z"' in text
+    scenes.load(scenes_dir / "sphere_radius.usda")
+    for old, new, needle in (
+        ("metersPerUnit = 1", "metersPerUnit = 0.01", "metersPerUnit = 0.01: riskmppi scenes are in metres"),
+        ('upAxis = "Z"', 'upAxis = "Y"', 'upAxis = "Y": riskmppi scenes are z up'),
+    ):
+        path = tmp_path / "other.usda"
+        path.write_text(text.replace(old, new, 1))
+        with pytest.raises(SceneError, match=needle):
+            scenes.load(path)
