@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import zipfile
 import os
 import pathlib
 from typing import Any
@@ -175,8 +176,8 @@ def load_dataset(path: str | os.PathLike) -> TrajectoryDataset:
             states, actions, meta_text = data["states"], data["actions"], data["metadata"]
     except DatasetError:
         raise
-    except (OSError, ValueError, EOFError) as exc:
-        raise DatasetError(f"{path}: not a readable .npz dataset ({exc})") from exc
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # a truncated copy: BadZipFile
+        raise DatasetError(f"{path}: not a readable .npz dataset, corrupt or cut short? ({exc})") from None
     try:
         metadata = json.loads(str(meta_text[()]))
     except (ValueError, TypeError) as exc:

@@ -48,6 +48,29 @@ def test_train_on_a_file_that_is_not_an_npz(tmp_path, capsys):
     assert "not an .npz dataset" in err and "pickle" not in err
 
 
+def test_a_truncated_dataset_and_a_binary_results_file_are_one_line_errors(tmp_path, capsys):
+    """A dataset cut short in copying (a zip archive's start, no end) and an experiment report
+    given a binary file: one line each, naming the file, no traceback."""
+    import io
+    import zipfile
+
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        archive.writestr("states.npy", b"\x93NUMPY" + bytes(4000))
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(buffer.getvalue()[:1500])
+    for argv in (["train", str(cut), "--model", "mlp", "--out", str(tmp_path / "w.pt")],
+                 ["evaluate", str(cut), str(tmp_path / "w.pt")]):  # fmt: skip
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert "cut.npz: not a readable .npz dataset, corrupt or cut short?" in err and "\n" not in err, err
+    binary = tmp_path / "weights.bin"
+    binary.write_bytes(bytes(range(256)) * 4)
+    assert main(["experiment", "report", str(binary), "--out", str(tmp_path / "r.md")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "weights.bin: not a results file" in err and "\n" not in err and not (tmp_path / "r.md").exists()
+
+
 def test_velocity_limit_scale_is_applied_once(scenes_dir):
     import scenes
 

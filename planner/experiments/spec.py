@@ -537,7 +537,10 @@ def read_results(path: str | os.PathLike) -> list[dict]:
     path = pathlib.Path(path)
     if not path.exists():
         return []
-    lines = path.read_text().splitlines()
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a results file (JSON lines of text; this is binary)") from None
     records = []
     for number, line in enumerate(lines, 1):
         if not line.strip():
