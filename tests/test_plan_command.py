@@ -215,3 +215,26 @@ def test_a_scene_error_raised_past_the_loader_names_the_scene_file(scenes_dir, t
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert f"file {path}, prim /World/Obstacles/Sphere, attribute riskmppi:bounds" in err and "\n" not in err
+
+
+def test_json_mode_sends_what_native_code_prints_to_stderr(capfd):
+    """``plan --json``: while the run goes, file descriptor 1 is stderr's, so a kernel's printf
+    (Newton's buffer-overflow warnings are Warp printfs) cannot land before the outcome object;
+    C's buffered stdout is flushed before fd 1 is put back."""
+    import ctypes
+    import os
+
+    from planner.commands.plan import _stdout_to_stderr
+
+    libc = ctypes.CDLL(None)
+    with _stdout_to_stderr(True):
+        os.write(1, b"raw write\n")
+        libc.printf(b"C printf, buffered\n")
+        print("python print")
+    print("{}")
+    out, err = capfd.readouterr()
+    assert out == "{}\n", out
+    assert "raw write" in err and "C printf, buffered" in err and "python print" in err
+    with _stdout_to_stderr(False):
+        os.write(1, b"kept\n")
+    assert capfd.readouterr().out == "kept\n"

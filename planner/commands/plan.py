@@ -41,6 +41,7 @@ deterministic task list (planner/loop/tasks.py, seeded by ``--seed``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 
@@ -289,6 +290,34 @@ def build_config(args, recorded: dict | None = None):
     return config
 
 
+@contextlib.contextmanager
+def _stdout_to_stderr(active: bool):
+    """While the run goes: file descriptor 1 is stderr's, so that what kernels print (Newton's
+    "Triangle pair buffer overflowed" from a Warp printf, which no Python redirect catches) goes
+    to stderr and ``--json`` leaves one object on stdout. C's stdout buffer is flushed before fd 1
+    is put back."""
+    if not active:
+        yield
+        return
+    import ctypes
+    import os
+
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):  # Python's prints, wherever sys.stdout writes
+            yield
+    finally:
+        sys.stdout.flush()
+        try:
+            ctypes.CDLL(None).fflush(None)
+        except (OSError, AttributeError):  # no C library to flush (not on Linux or macOS)
+            pass
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def _check_writable(out: str) -> None:
     """Refuse an ``--out`` whose folder cannot be made or written, before the run, not after."""
     import os
@@ -442,14 +471,15 @@ def run(args) -> int:
                 flush=True,
             )
 
-    loop = ClosedLoop(
-        scene, config, device=device, progress=None if args.json else progress, start=start, goal=goal
-    )
     from planner.viewer.feeds import finish_live_view, live_viewer_from_args
 
-    viewer = live_viewer_from_args(args, loop)  # --view: serve the live view, print its URL
-    goal_certifiable = _check_goal_certifiable(loop)
-    result = loop.run()
+    with _stdout_to_stderr(args.json):  # --json: stdout is the outcome object alone
+        loop = ClosedLoop(
+            scene, config, device=device, progress=None if args.json else progress, start=start, goal=goal
+        )
+        viewer = live_viewer_from_args(args, loop)  # --view: serve the live view, print its URL
+        goal_certifiable = _check_goal_certifiable(loop)
+        result = loop.run()
     outcome = {
         **result.outcome,
         "goal_certifiable": goal_certifiable,
