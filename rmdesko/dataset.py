@@ -27,9 +27,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import zipfile
 import os
 import pathlib
+import zipfile
 from typing import Any
 
 import numpy as np
