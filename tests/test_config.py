@@ -352,6 +352,9 @@ def test_a_recorded_scene_is_found_from_another_folder(tmp_path, monkeypatch):
     doc = json.loads(json_path.read_text())
     assert doc["scene"] == "scene.usda" and doc["scene_file"] == str(scene.resolve())
     assert _recorded_scene({**doc, "path": json_path}) == str(scene.resolve())
+    from planner.loop.run_file import scene_candidates  # what `riskmppi view RUN` looks through too
+
+    assert scene_candidates(doc, json_path)[0] == scene.resolve()
     old = {"scene": "scene.usda", "path": tmp_path / "project" / "a.json"}  # no scene_file: beside it
     assert _recorded_scene(old) == str(tmp_path / "project" / "scene.usda")
 

@@ -333,18 +333,13 @@ def _check_writable(out: str) -> None:
 
 
 def _recorded_scene(recorded: dict) -> str:
-    """The recorded scene: its absolute path at recording time (``scene_file``), else the path as
-    written (from this folder), else (a relative one) beside the run record."""
-    import pathlib
+    """The recorded scene (``run_file.scene_candidates``): the first that exists, else the path as
+    written (whose load then says it is missing)."""
+    from planner.loop.run_file import scene_candidates
 
-    path = pathlib.Path(recorded["scene"])
-    absolute = recorded.get("scene_file")
-    if isinstance(absolute, str) and pathlib.Path(absolute).is_file():
-        return absolute
-    beside = recorded["path"].parent / path
-    if not path.is_file() and not path.is_absolute() and beside.is_file():
-        return str(beside)
-    return str(path)
+    candidates = scene_candidates(recorded, recorded["path"])
+    found = next((c for c in candidates if c.is_file()), None)
+    return str(found if found is not None else recorded["scene"])
 
 
 def _warn_robot_notes(scene, robot) -> None:

@@ -31,6 +31,7 @@ RUN.json: {"format": "riskmppi-run/1", "outcome": {...}, "scene": path, "scene_f
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 
 import numpy as np
@@ -49,6 +50,21 @@ def _paths(out: str | pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
     if base.suffix in (".npz", ".json"):
         base = base.with_suffix("")
     return base.with_name(base.name + ".npz"), base.with_name(base.name + ".json")
+
+
+def scene_candidates(doc: dict, record_path: str | os.PathLike) -> list[pathlib.Path]:
+    """Where a run record's scene may be, in order: its absolute path at recording time
+    (``scene_file``), the path as written (from the working folder), and a relative one beside the
+    record (a record moved with its scene)."""
+    text = doc.get("scene")
+    candidates = []
+    if isinstance(doc.get("scene_file"), str) and doc["scene_file"]:
+        candidates.append(pathlib.Path(doc["scene_file"]))
+    if isinstance(text, str) and text:
+        candidates.append(pathlib.Path(text))
+        if not pathlib.Path(text).is_absolute():
+            candidates.append(pathlib.Path(record_path).parent / text)
+    return candidates
 
 
 def save_run(

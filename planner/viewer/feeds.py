@@ -116,12 +116,12 @@ def load_run_checked(path: str | pathlib.Path) -> tuple[dict[str, np.ndarray], d
 def _resolve_scene(doc: dict, run_path: pathlib.Path, scene: str | None):
     if scene is not None:
         return scenes.load(scene)
+    from planner.loop.run_file import scene_candidates
+
     text = doc.get("scene")
     if not isinstance(text, str) or not text:
         raise InputError(f"{run_path}: the run record names no scene; give --scene SCENE")
-    candidates = [pathlib.Path(text)]
-    if not candidates[0].is_absolute():
-        candidates.append(run_path.parent / text)
+    candidates = scene_candidates(doc, run_path)
     for candidate in candidates:
         if candidate.is_file():
             return scenes.load(str(candidate))
