@@ -87,3 +87,12 @@ def test_mppi_nominal_trajectory_reaches_the_goal(scene):
     p = chain.forward_numpy(path[-1])[chain.link_index(robot.end_effector_link), :3, 3]
     assert np.allclose(path[0], scene.start, atol=1e-5)
     assert np.linalg.norm(p - scene.goal_position) < scene.goal_radius
+
+
+def test_a_bad_collect_setting_says_what_it_must_be(scenes_dir, tmp_path, capsys):
+    out = tmp_path / "data.npz"
+    assert main(["collect", str(scenes_dir / "sphere_radius.usda"), "--out", str(out), "--samples", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "samples_per_waypoint=2 (must be >= 3)" in err and "\n" not in err and not out.exists()
+    with pytest.raises(InputError, match=r"horizon=0 \(must be >= 1\), dt=0.0 \(must be > 0\)"):
+        CollectConfig(horizon=0, dt=0.0)

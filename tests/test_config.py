@@ -310,6 +310,7 @@ def test_plan_config_errors_are_one_line_naming_the_file_and_key(scenes_dir, tmp
         ([scene, "--gate-prediction", "guess"], "--gate-prediction: dynamics.gate_prediction = 'guess'"),
         ([scene, "--simulator", "mujoco"], "--simulator: run.simulation.backend = 'mujoco'"),
         ([scene, "--dt", "-1"], "--dt: MPPIConfig: invalid dt=-1.0"),
+        ([scene, "--weights", "w.pt"], "--weights: dynamics.weights = 'w.pt': expected unset: dynamics.backend 'integrator' is not learned"),
     ]  # fmt: skip
     def problem(name: str, **config) -> str:  # a record of the scene with its own start / goal
         path = tmp_path / f"{name}.json"

@@ -348,6 +348,7 @@ def test_report_tables_and_figures_follow_the_records(serial_results, tmp_path):
     figures = write_report([str(results)], str(out))
     text = out.read_text()
     assert "## tiny" in text and "| dynamics | success | TTG sim [s] | TTG wall [s]" in text
+    assert all(r["motion_noise"] is None for r in records) and "w_d = the scene's," in text  # not "None"
     for path in figures:
         assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
         assert f"]({path.split('/')[-1]})" in text  # linked relative to the report

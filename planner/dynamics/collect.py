@@ -63,20 +63,20 @@ class CollectConfig:
     """Seeds the goal search, the offsets, the controls and the motion noise."""
 
     def __post_init__(self):
-        checks = {
-            "horizon": self.horizon >= 1,
-            "waypoint_count": self.waypoint_count >= 2,
-            "samples_per_waypoint": self.samples_per_waypoint >= 3,
-            "q_offset": self.q_offset >= 0,
-            "qd_offset": self.qd_offset >= 0,
-            "control_std": self.control_std >= 0,
-            "dt": self.dt > 0,
-            "backend": self.backend in ("integrator", "newton"),
-            "nominal": self.nominal in ("interpolate", "mppi"),
+        checks = {  # name: (holds, what it must be)
+            "horizon": (self.horizon >= 1, ">= 1"),
+            "waypoint_count": (self.waypoint_count >= 2, ">= 2"),
+            "samples_per_waypoint": (self.samples_per_waypoint >= 3, ">= 3"),
+            "q_offset": (self.q_offset >= 0, ">= 0"),
+            "qd_offset": (self.qd_offset >= 0, ">= 0"),
+            "control_std": (self.control_std >= 0, ">= 0"),
+            "dt": (self.dt > 0, "> 0"),
+            "backend": (self.backend in ("integrator", "newton"), "integrator or newton"),
+            "nominal": (self.nominal in ("interpolate", "mppi"), "interpolate or mppi"),
         }
-        bad = [name for name, ok in checks.items() if not ok]
+        bad = [(name, rule) for name, (ok, rule) in checks.items() if not ok]
         if bad:
-            values = ", ".join(f"{name}={getattr(self, name)!r}" for name in bad)
+            values = ", ".join(f"{name}={getattr(self, name)!r} (must be {rule})" for name, rule in bad)
             raise InputError(f"CollectConfig: invalid {values}")
 
 

@@ -106,6 +106,10 @@ class DynamicsConfig:
     def __post_init__(self):
         require(self.backend in DYNAMICS_BACKENDS, "dynamics.backend", self.backend,
                  "one of " + ", ".join(DYNAMICS_BACKENDS))  # fmt: skip
+        # weights of a backend that has none would be ignored without a word
+        require(self.weights is None or self.backend not in ("integrator", "newton"), "dynamics.weights",
+                self.weights, f"unset: dynamics.backend {self.backend!r} is not learned (a learned "
+                "--dynamics takes them: rmdesko, lstm, ...)")  # fmt: skip
         self.gate_prediction = parse_mode(GatePrediction, self.gate_prediction, "dynamics.gate_prediction")
 
 
