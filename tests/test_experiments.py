@@ -348,7 +348,6 @@ def test_report_tables_and_figures_follow_the_records(serial_results, tmp_path):
     figures = write_report([str(results)], str(out))
     text = out.read_text()
     assert "## tiny" in text and "| dynamics | success | TTG sim [s] | TTG wall [s]" in text
-    assert all(r["motion_noise"] is None for r in records) and "w_d = the scene's," in text  # not "None"
     for path in figures:
         assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
         assert f"]({path.split('/')[-1]})" in text  # linked relative to the report
@@ -1096,6 +1095,13 @@ def test_a_report_header_lists_every_delta_and_horizon_of_its_runs(tmp_path):
         line for line in (tmp_path / "report.md").read_text().splitlines() if line.startswith("Spec `")
     )
     assert "Delta = 0.1, 0.2," in header and f"H = 9, {records[0]['horizon']}," in header
+    # a scene without riskmppi:motionNoise: its runs used the simulator's default, which the header names
+    from planner.dynamics.simulation import DEFAULT_MOTION_NOISE
+
+    path.write_text("".join(json.dumps({**r, "motion_noise": None}) + "\n" for r in records))
+    write_report([str(path)], str(tmp_path / "report.md"))
+    text = (tmp_path / "report.md").read_text()
+    assert f"w_d = {DEFAULT_MOTION_NOISE} (the default)," in text and "None" not in text.split("## ")[1].splitlines()[2]
 
 
 def test_a_grid_runs_a_learned_dynamics_with_weights_of_ones_own(tmp_path, capsys):

@@ -271,8 +271,11 @@ def _experiment_section(name: str, records: list[dict], figures_dir: pathlib.Pat
     title = header.get("title") or name
     lines = [f"## {title}" + (f" ({label})" if label else ""), ""]
     first = records[0]
-    # None: the run took the scene's own motion noise (riskmppi:motionNoise)
-    noises = sorted({"the scene's" if r.get("motion_noise") is None else str(r["motion_noise"]) for r in records})
+    from planner.dynamics.simulation import DEFAULT_MOTION_NOISE
+
+    # None: the scene declares no riskmppi:motionNoise, and the simulator's default was used
+    noises = sorted({f"{DEFAULT_MOTION_NOISE} (the default)" if r.get("motion_noise") is None
+                     else str(r["motion_noise"]) for r in records})  # fmt: skip
     deltas = sorted({f"{float(r['delta']):g}" for r in records}, key=float)  # a swept Delta: every value
     lines.append(
         f"Spec `{name}`; scene `{first['scene']}`; N = {', '.join(sorted({str(r['samples']) for r in records}, key=int))}, "
