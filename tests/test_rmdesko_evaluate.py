@@ -98,3 +98,16 @@ def test_train_and_evaluate_commands(tmp_path, capsys):
     other = linear_noisy_dataset(m=20, horizon=4, nq=3, seed=6).save(tmp_path / "nq3.npz")
     assert main(["evaluate", str(other), str(weights)]) == 2
     assert "nq = 2" in capsys.readouterr().err
+
+
+def test_evaluate_refuses_data_of_another_time_step(tmp_path, capsys):
+    """Weights trained at dt = 0.1 s against data collected at dt = 0.05 s: each prediction would be
+    of a step twice as long as the data's (plan refuses the pairing too); one line, naming both."""
+    data_path = linear_noisy_dataset(m=60, horizon=4, nq=2, seed=4).save(tmp_path / "d.npz")
+    other = linear_noisy_dataset(m=20, horizon=4, nq=2, seed=5, dt=0.05).save(tmp_path / "half.npz")
+    weights = tmp_path / "w.pt"
+    assert main(["train", str(data_path), "--model", "mlp", "--out", str(weights), "--epochs", "1"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(other), str(weights)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "trained at dt = 0.1 s" in err and "half.npz was collected at dt = 0.05 s" in err and "\n" not in err

@@ -54,6 +54,10 @@ def run(args) -> int:
         for path in args.weights:
             model, info = load_weights(path, nq=data.nq, device=device)
             warn_foreign_weights(path, info, data.metadata.get("robot") or None, whose="the data's")
+            trained_dt, data_dt = float(getattr(model.config, "dt", 0.0) or 0.0), float(data.metadata.get("dt") or 0.0)
+            if trained_dt and data_dt and abs(trained_dt - data_dt) > 1e-9:  # plan refuses this pairing too
+                raise InputError(f"{path}: trained at dt = {trained_dt:g} s, {args.data} was collected at "
+                                 f"dt = {data_dt:g} s: its predictions would be of other steps")  # fmt: skip
             name = info["config"]["name"] + ("+state" if info["config"].get("lift_state") else "")
             label = name if name not in predictors else f"{name} ({pathlib.Path(path).stem})"
             predictors[label] = model.predict
