@@ -131,6 +131,7 @@ def test_fit_warns_when_the_scan_sits_on_the_goal(tmp_path, capsys, monkeypatch)
     assert main([*argv, "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert "/World/Obstacles/Scan" in doc["goal_problem"] and "risk 1 >" in doc["goal_problem"]
+    assert any(doc["goal_problem"] in w for w in doc["warnings"]) and doc["start_problem"] is None
     assert main(argv) == 0
     assert "warning:" in capsys.readouterr().err
     # and plan refuses the scene it wrote, with the same line
@@ -141,6 +142,25 @@ def test_fit_warns_when_the_scan_sits_on_the_goal(tmp_path, capsys, monkeypatch)
     scan_meshes.write(scan, *scan_meshes.bumpy_sphere(radius=0.05, bump=0.005))
     assert main([*argv, "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["goal_problem"] is None
+
+
+def test_fit_warns_when_the_scan_covers_the_arm_at_its_start(tmp_path, capsys, monkeypatch):
+    """A scan around the Panda's hand at the ready pose (fit's default start): the report's
+    ``start_problem`` says so, in ``warnings`` and on stderr with --json too, and plan refuses
+    the scene it wrote (the start cannot be certified for holding)."""
+    from tests import scan_meshes
+
+    monkeypatch.setattr(scan_meshes, "CENTRE", np.array([0.31, 0.0, 0.49]))  # the ready pose's hand
+    scan = tmp_path / "onhand.obj"
+    scan_meshes.write(scan, *scan_meshes.bumpy_sphere(radius=0.05, bump=0.005))
+    out = tmp_path / "s.usda"
+    assert main(["fit", str(scan), "--out", str(out), "--max-parts", "1", "--json"]) == 0
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out)
+    assert "covers the robot at its start" in doc["start_problem"] and doc["goal_problem"] is None
+    assert doc["start_problem"] in captured.err and any(doc["start_problem"] in w for w in doc["warnings"])
+    assert main(["plan", str(out), "--samples", "8", "--horizon", "4", "--steps", "2"]) == 2
+    assert "the start cannot be certified for holding" in capsys.readouterr().err
 
 
 def test_fit_reads_units_and_places_the_scan(tmp_path, capsys, monkeypatch):

@@ -14,7 +14,7 @@ With ``--json`` it prints exactly one object::
                 "level_std", "hausdorff_m", "mean_distance_m", "volume_m3", "volume_ratio",
                 "bounded_in_box", "bounded_far", "bounds_widened_to_contour", "seconds",
                 "compared": {method: {...}}, ...}],
-     "unbounded_parts": [prim paths], "warnings": [lines], "seconds", "goal_problem"}
+     "unbounded_parts": [prim paths], "warnings": [lines], "seconds", "goal_problem", "start_problem"}
 
 (infinite distances are written as null). ``pieces``: how many connected pieces the scan fell
 into (``scenes.scan.scan_pieces``: a mesh's face components, a point cloud's clusters more than
@@ -28,7 +28,9 @@ whole despite its gaps; they are also printed on stderr, with ``--json`` too. ``
 ``riskmppi:bounds`` (the box its fit was measured in) were grown to hold the scene's Delta contour
 (``scenes.meshing.widen_bounds_to_contour``), which the contact and display meshes stop at. ``goal_problem`` is null, or the line ``riskmppi plan``
 would refuse the written scene with because its goal lies inside an obstacle's Delta contour
-(the scan sits on the goal: move the goal, or the scan); the text output prints it as a warning.
+(the scan sits on the goal: move the goal, or the scan); ``start_problem`` null, or why the arm at
+the scene's start reaches into a fitted obstacle's Delta contour (risk above Delta at its link
+ellipsoids' probe points: ``plan`` could not certify the start). Both are also ``warnings``.
 """
 
 from __future__ import annotations
@@ -212,9 +214,11 @@ def run(args) -> int:
     scenes.save(scene, out, comment=f"riskmppi fit {args.scan}: {len(fit.obstacles)} obstacle(s) from a scan")
     written = scenes.load(out)  # what the planner will read: the text must parse again
     names = [ob.name for ob in written.obstacles[-len(fit.obstacles) :]]
-    report = dict(scene=str(out), obstacles=names, **fit.report, goal_problem=written.goal_blocked())
+    report = dict(scene=str(out), obstacles=names, **fit.report, goal_problem=written.goal_blocked(),
+                  start_problem=_start_problem(written, names))  # fmt: skip
     for part, grew in zip(report["parts"], widened):
         part["bounds_widened_to_contour"] = grew
+    report["warnings"] += [f"{out}: {report[k]}" for k in ("goal_problem", "start_problem") if report[k]]
     for line in report["warnings"]:
         print(f"warning: {line}", file=sys.stderr)
     if args.json:
@@ -248,9 +252,30 @@ def run(args) -> int:
                 else ""
             )
         )
-    if report["goal_problem"] is not None:
-        print(f"warning: {out}: {report['goal_problem']}", file=sys.stderr)
     return 0
+
+
+def _start_problem(scene, names: list[str]) -> str | None:
+    """Whether the arm at the scene's start reaches into a fitted obstacle's Delta contour (risk
+    above Delta at its link ellipsoids' probe points, ``path_probe_points``), which ``plan`` would
+    refuse (the start cannot be certified for holding); None if not, or if the robot cannot be read."""
+    import numpy as np
+
+    from planner.loop.metrics import path_probe_points
+    from scenes.errors import SceneError
+    from scenes.robots import load_scene_robot
+
+    try:
+        robot = load_scene_robot(scene)
+    except SceneError:
+        return None
+    points = path_probe_points(robot, np.asarray(scene.start, dtype=np.float64)[None])
+    fitted = [ob for ob in scene.obstacles if ob.name in names]
+    worst = max((float(np.max(ob.risk(points))) for ob in fitted), default=0.0)
+    if worst <= scene.delta:
+        return None
+    return (f"the scan covers the robot at its start (risk up to {worst:.3g} > Delta = {scene.delta:g} at its "
+            "links): `riskmppi plan` would refuse the scene; move the scan (--translate) or the start")  # fmt: skip
 
 
 def _mm(metres: float) -> str:
