@@ -511,7 +511,10 @@ def test_an_unbounded_kept_fit_is_reported_and_warned_about(tmp_path, capsys):
         assert not (part["bounded_in_box"] and part["bounded_far"])
         lines = [line for line in captured.err.splitlines() if line.startswith(f"warning: {name}:")]
         assert len(lines) == 1 and "--degree" in lines[0] and "--max-parts" in lines[0]
-    assert len(report["warnings"]) == 2
+    # one warning per unbounded part; their far components also reach the default goal and the arm
+    # at its start, which goal_problem and start_problem add
+    assert sum(w.startswith(tuple(report["obstacles"])) for w in report["warnings"]) == 2
+    assert len(report["warnings"]) == 2 + bool(report["goal_problem"]) + bool(report["start_problem"])
 
 
 def test_summary_of_a_one_method_fit_names_no_other_method(tmp_path, capsys):
