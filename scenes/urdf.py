@@ -146,8 +146,17 @@ def _mesh_hull_points(path: str, stamp: int) -> np.ndarray:
     have hundreds of thousands of vertices."""
     import trimesh
 
-    mesh = trimesh.load(path, force="mesh", process=False)
-    points = np.asarray(mesh.vertices, dtype=np.float64).reshape(-1, 3).copy()
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as exc:  # trimesh raises anything on a garbled file
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        raise SceneError(f"collision mesh {path}: cannot be read (corrupt? {first})") from None
+    points = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3).copy()
+    points = points[np.all(np.isfinite(points), axis=1)]
+    if len(np.unique(points, axis=0)) < 4:
+        raise SceneError(
+            f"collision mesh {path}: {len(points)} finite vertices, too few for a solid (empty or corrupt?)"
+        )
     points.setflags(write=False)
     return points
 

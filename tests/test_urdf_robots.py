@@ -617,3 +617,17 @@ def test_an_unplanned_joint_without_limits_is_locked_at_zero(tmp_path):
     assert robot.joint_names == ("j",) and robot.locked_joints == {"k": 0.0}
     with pytest.raises(SceneError, match=r"joint 'k': revolute joint has no <limit lower=\.\.\. upper=\.\.\.>"):
         load_robot(path, end_effector="c")
+
+
+def test_an_empty_or_garbled_collision_mesh_is_named(toy_urdf):
+    """A collision mesh file that holds no solid (an empty STL, bytes that are no mesh) is refused
+    naming the file when the link's shape is first needed (its ellipsoid), not as a bare
+    "points: need at least 4" from deep in the link ellipsoids."""
+    from planner.safety.link_ellipsoids import LinkEllipsoids
+
+    stl = toy_urdf.parents[2] / "elsewhere" / "arm.stl"
+    for content, needle in ((b"", "too few for a solid"), (b"solid x\nnot facets\n" * 3, "collision mesh")):
+        stl.write_bytes(content)
+        with pytest.raises(SceneError) as info:
+            LinkEllipsoids(load_robot(toy_urdf))
+        assert f"collision mesh {stl}: " in str(info.value) and needle in str(info.value), str(info.value)
