@@ -108,7 +108,7 @@ def add_arguments(parser) -> None:
         "--motion-noise",
         default=None,
         metavar="DIST",
-        help="motion noise w_d [rad/s], e.g. 'normal(0.2, 0.2)' or none (default: the scene's)",
+        help="motion noise w_d per joint velocity [rad/s, m/s for a prismatic joint], e.g. 'normal(0.2, 0.2)' or none (default: the scene's)",
     )
     parser.add_argument(
         "--observation-noise",
