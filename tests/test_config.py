@@ -299,6 +299,7 @@ def test_plan_config_errors_are_one_line_naming_the_file_and_key(scenes_dir, tmp
     (tmp_path / "other.json").write_text(json.dumps({"format": "something/2"}))
     cases = [
         (["--config", str(tmp_path / "missing.json")], "missing.json: no such run record"),
+        (["--config", scene], "sphere_radius.usda: not a run record (RUN.json, written by `riskmppi plan --out RUN`)"),
         (["--config", str(tmp_path / "bad.json")], "bad.json: not JSON"),
         (["--config", str(tmp_path / "other.json")], "not a riskmppi run record (format 'something/2'"),
         ([scene, "--config", _record(tmp_path, "key", {"gate": {"delat": 0.1}})], "config.closed_loop.gate.delat: unknown"),

@@ -229,10 +229,12 @@ def read_recorded_run(path) -> dict:
 
     from planner.loop.run_file import FORMAT
 
-    path = pathlib.Path(path)
+    given = path = pathlib.Path(path)
     if path.suffix != ".json":
         path = path.with_name(path.name + ".json") if path.suffix != ".npz" else path.with_suffix(".json")
     if not path.is_file():
+        if given.is_file() and given.suffix not in (".json", ".npz"):  # e.g. a weights file, a scene
+            raise InputError(f"--config {given}: not a run record (RUN.json, written by `riskmppi plan --out RUN`)")
         raise InputError(f"--config {path}: no such run record")
     try:
         doc = json.loads(path.read_text())
