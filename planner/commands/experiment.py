@@ -329,8 +329,9 @@ def _record_cut_off_runs(results, env: dict, shards: int, on_ray: bool = False):
     how many processes share the machine (on Ray: set to the worker count as runs go out,
     ``in_flight.shards``). A later ``--deadline`` then holds such a run back where it cannot end in
     the time left (``WallEstimate``). Serial runs end the step in progress and save their
-    checkpoint first; on Ray (``on_ray``) the handler raises SystemExit, so that the driver shuts
-    its local cluster down. The handler before is put back on leaving."""
+    checkpoint first; on Ray (``on_ray``) the handler only sets ``in_flight.stop``, and the driver
+    loop (``run_ray``'s ``stop``) calls ``in_flight.note``, shuts its local cluster down and returns
+    128 + signum. The handler before is put back on leaving."""
     import signal
     from datetime import UTC, datetime
 
@@ -396,7 +397,9 @@ def _record_cut_off_runs(results, env: dict, shards: int, on_ray: bool = False):
 
 
 class _InFlight(dict):
-    """{run id: start time} of the runs in flight, and ``shards``: the processes sharing the machine."""
+    """{run id: start time} of the runs in flight; ``shards``: the processes sharing the machine;
+    ``stop``: the signal a Ray driver was asked to stop by (0: none); ``note(signum, step)``: writes
+    the runs in flight to the attempts file (set by ``_record_cut_off_runs``)."""
 
     def __init__(self, shards: int):
         super().__init__()
