@@ -57,6 +57,9 @@ def build_parser(commands=None) -> argparse.ArgumentParser:
     return parser
 
 
+NO_WARP = {None, "scene"}  # commands that never launch a Warp kernel (they start faster without it)
+
+
 def _command_of(argv: list[str]) -> str | None:
     """The subcommand ``argv`` names (its first word that is not an option), if it is one."""
     first = next((a for a in argv if not a.startswith("-")), None)
@@ -71,6 +74,10 @@ def main(argv: list[str] | None = None) -> int:
     command = _command_of(argv)
     parser = build_parser([] if command is None else [command])  # `riskmppi --help`: the list only
     args = parser.parse_args(argv)
+    if command not in NO_WARP:
+        import kernels
+
+        kernels.init_warp()  # before any kernel does it: no missing-driver line on a CPU machine
     try:
         return int(args._run(args) or 0)
     except user_errors() as exc:

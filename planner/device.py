@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import warp as wp
 
-import kernels  # noqa: F401  (sets Warp's log level before init)
+import kernels
 from planner.errors import InputError
 
 __all__ = ["resolve_device"]
@@ -15,7 +15,7 @@ def resolve_device(name: str | None = "cpu") -> str:
 
     Raises InputError when CUDA is asked for and Warp sees no CUDA device.
     """
-    wp.init()
+    kernels.init_warp()
     name = (name or "cpu").strip().lower()
     if name == "cpu":
         return "cpu"
@@ -27,7 +27,8 @@ def resolve_device(name: str | None = "cpu") -> str:
         except ValueError:
             raise InputError(f"--device {name!r}: expected cpu, cuda or cuda:N") from None
         if count == 0:
-            raise InputError(f"--device {name}: no CUDA device is available (use --device cpu)")
+            why = "".join(f"; Warp: {note.split(': ', 1)[-1]}" for note in kernels.init_notes())
+            raise InputError(f"--device {name}: no CUDA device is available{why} (use --device cpu)")
         if not 0 <= index < count:
             raise InputError(f"--device {name}: only {count} CUDA device(s) present")
         return f"cuda:{index}"

@@ -166,3 +166,33 @@ def test_a_bad_pack_is_refused_whole(tmp_path):
         bad = _run("--steps", "1", *argv)
         assert bad.returncode == 2 and fragment in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
         assert "steps in" not in bad.stdout  # refused before the run
+
+
+def test_warp_start_holds_back_only_the_missing_driver_line():
+    """A CPU-only machine's every start printed Warp's native "Could not find or load the NVIDIA
+    CUDA driver" line; ``init_warp`` holds back that line alone and shows the rest."""
+    import kernels
+
+    text = (
+        "Warp CUDA warning: Could not find or load the NVIDIA CUDA driver. GPU execution will not"
+        " be available.\nWarp CUDA warning: Unable to determine CUDA driver version\n"
+    )
+    shown, held = kernels.split_init_output(text)
+    assert shown == "Warp CUDA warning: Unable to determine CUDA driver version\n"
+    assert held == [text.splitlines()[0]]
+    assert kernels.split_init_output("") == ("", [])
+
+    # A real start in a fresh process (Warp initialises once per process): whatever this machine
+    # has, the missing-driver line does not reach stderr, and a GPU-less machine keeps it as a note.
+    code = (
+        "import kernels, warp as wp; kernels.init_warp(); "
+        "print(wp.get_cuda_device_count(), kernels.init_notes())"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert "Could not find or load the NVIDIA CUDA driver" not in out.stderr
+    count = int(out.stdout.split()[0])
+    if count > 0:
+        assert "[]" in out.stdout

@@ -305,9 +305,9 @@ def _resolve_device(name: str, address: str | None) -> str:
     if name == "auto":
         import warp as wp
 
-        import kernels  # noqa: F401 (sets Warp's log level before init)
+        import kernels
 
-        wp.init()
+        kernels.init_warp()
         name = "cuda" if wp.get_cuda_device_count() > 0 else "cpu"
     return resolve_device(name)
 

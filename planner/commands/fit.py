@@ -1,7 +1,7 @@
 """``riskmppi fit SCAN --out SCENE.usda``: uncertain polynomial obstacles from a scanned mesh.
 
-Reads a mesh or point cloud (OBJ, PLY, STL, GLB/GLTF, OFF, or a USD Mesh), fits o(p) of degree D
-whose mean sublevel set provably contains the scanned surface (scenes/fitting.py), and writes a
+Reads a mesh or point cloud (OBJ, PLY, STL, GLB/GLTF, OFF, a text cloud, or a USD Mesh), fits
+o(p) of degree D whose mean sublevel set provably contains the scanned surface (scenes/fitting.py), and writes a
 scene with one obstacle prim per part (the scan's Mesh, the polynomial, pose parameters a, b, c
 and a level parameter l); with ``--into`` the obstacles are added to an existing scene.
 
@@ -50,7 +50,9 @@ DEFAULT_GOAL = (0.5, 0.2, 0.35)
 
 def add_arguments(parser) -> None:
     parser.add_argument(
-        "scan", help="mesh or point cloud: .obj .ply .stl .glb .gltf .off, or .usd/.usda with a Mesh"
+        "scan",
+        help="mesh or point cloud: .obj .ply .stl .glb .gltf .off, a text cloud .xyz .txt .pts .csv "
+        "(x y z per line), or .usd/.usda with a Mesh"
     )
     parser.add_argument("--out", required=True, metavar="SCENE.usda", help="scene file to write")
     parser.add_argument("--into", default=None, metavar="SCENE.usda", help="add the obstacles to this scene")
