@@ -734,6 +734,21 @@ def goal_reach_problem(robot: RobotDescription, goal, goal_radius: float) -> str
     )
 
 
+def mesh_problem(robot: RobotDescription, scene) -> str | None:
+    """Why a collision mesh of a link that gets an ellipsoid cannot be used (empty, garbled,
+    unreadable: the ``SceneError`` its ellipsoid would raise at plan time), or None. The built-in
+    robots' meshes are not read (they ship with their package, and reading Panda's takes 0.7 s);
+    without obstacles no ellipsoid is built, so none is needed."""
+    if str(scene.robot).strip().lower() in BUILTIN_ROBOTS or not getattr(scene, "obstacles", None):
+        return None
+    for link in robot.ellipsoid_links:
+        try:
+            robot.ellipsoid_hull_vertices(link)
+        except (SceneError, OSError) as exc:
+            return f"link {link!r}: {exc}"
+    return None
+
+
 def geometry_problem(robot: RobotDescription, scene) -> str | None:
     """Why ``robot`` cannot plan among ``scene``'s obstacles, or None: no link that its planned
     joints move has collision geometry, so no part of the arm could be kept off them (every

@@ -169,13 +169,17 @@ class Scene:
 def _robot_details(scene: Scene) -> str:
     """', N planned joints, end effector LINK, reach <= R m' (empty if the robot cannot be read:
     the planner reports that error itself)."""
-    from .robots import geometry_problem, goal_reach_problem, load_scene_robot, robot_notes
+    from .robots import geometry_problem, goal_reach_problem, load_scene_robot, mesh_problem, robot_notes
 
     try:
         robot = load_scene_robot(scene, check_geometry=False)
     except SceneError:
         return ""
-    problem = geometry_problem(robot, scene) or goal_reach_problem(robot, scene.goal_position, scene.goal_radius)
+    problem = (
+        geometry_problem(robot, scene)
+        or mesh_problem(robot, scene)
+        or goal_reach_problem(robot, scene.goal_position, scene.goal_radius)
+    )
     return (
         f" ({robot.nq} planned joints, end effector {robot.end_effector_link}, reach <= {robot.reach():.3g} m)"
         + ("" if problem is None else f"  PROBLEM: {problem}")

@@ -619,15 +619,48 @@ def test_an_unplanned_joint_without_limits_is_locked_at_zero(tmp_path):
         load_robot(path, end_effector="c")
 
 
-def test_an_empty_or_garbled_collision_mesh_is_named(toy_urdf):
+def test_an_empty_or_garbled_collision_mesh_is_named(toy_urdf, tmp_path, capsys):
     """A collision mesh file that holds no solid (an empty STL, bytes that are no mesh) is refused
     naming the file when the link's shape is first needed (its ellipsoid), not as a bare
-    "points: need at least 4" from deep in the link ellipsoids."""
+    "points: need at least 4" from deep in the link ellipsoids; `riskmppi scene` of a scene with
+    obstacles flags it as a PROBLEM before any planning (a scene without obstacles builds no
+    ellipsoid, so it says nothing)."""
+    import shutil
+
+    from planner.cli import main
     from planner.safety.link_ellipsoids import LinkEllipsoids
 
-    stl = toy_urdf.parents[2] / "elsewhere" / "arm.stl"
+    root = tmp_path / "copy"  # the module's toy package stays whole for the other tests
+    shutil.copytree(toy_urdf.parents[2], root)
+    urdf = root / "toy_description/urdf/toy.urdf"
+    stl = root / "elsewhere" / "arm.stl"
+    urdf.write_text(urdf.read_text().replace(str(toy_urdf.parents[2] / "elsewhere"), str(root / "elsewhere")))
+    obstacle = """    def Scope "Obstacles"
+    {
+        def Xform "Ball"
+        {
+            custom string[] riskmppi:distributions = ["uniform(0.05, 0.06)"]
+            custom string[] riskmppi:parameters = ["w"]
+            custom string riskmppi:polynomial = "x**2 + y**2 + z**2 - w**2"
+            double3 xformOp:translate = (0.3, -0.3, 0.3)
+            uniform token[] xformOpOrder = ["xformOp:translate"]
+        }
+    }
+"""
+    (tmp_path / "bare").mkdir()
+    bare = _write_scene(tmp_path / "bare", urdf, start="[0, 0.5, 0.5, 0]")
+    scene = _write_scene(tmp_path, urdf, start="[0, 0.5, 0.5, 0]", extra=obstacle)
+    assert main(["scene", str(scene)]) == 0
+    out = capsys.readouterr().out
+    assert "obstacles: 1" in out and "PROBLEM" not in out, out
     for content, needle in ((b"", "too few for a solid"), (b"solid x\nnot facets\n" * 3, "collision mesh")):
         stl.write_bytes(content)
         with pytest.raises(SceneError) as info:
-            LinkEllipsoids(load_robot(toy_urdf))
+            LinkEllipsoids(load_robot(urdf))
         assert f"collision mesh {stl}: " in str(info.value) and needle in str(info.value), str(info.value)
+        assert main(["scene", str(scene)]) == 0
+        out = capsys.readouterr().out
+        assert "PROBLEM: link '" in out and f"collision mesh {stl}: " in out, out
+        assert main(["scene", str(bare)]) == 0
+        out = capsys.readouterr().out
+        assert "obstacles: 0" in out and "PROBLEM" not in out, out
