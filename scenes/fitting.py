@@ -640,8 +640,9 @@ def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") ->
             f"{found.stray_clusters} small cluster(s) more than {found.gap * 1000:.3g} mm from the rest "
             "(sensor noise?); if they are real, fit them as a scan of their own or pass a larger --piece-gap"
         )
-    unbounded = [p.report["name"] for p in parts if _unbounded_warning(p.report)]
-    warnings += [w for w in (_unbounded_warning(p.report) for p in parts) if w]
+    unbounded_warnings = {p.report["name"]: _unbounded_warning(p.report) for p in parts}
+    unbounded = [name for name, warning in unbounded_warnings.items() if warning]
+    warnings += [unbounded_warnings[name] for name in unbounded]
     report = {
         "scan": scan.path,
         "vertices": int(len(scan.vertices)),
