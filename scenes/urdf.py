@@ -287,6 +287,31 @@ def _urdf_parser_py():
     return package
 
 
+# Elements riskmppi never reads, removed before urdf_parser_py sees them: its reflection layer
+# refuses forms that ROS accepts (PR2's <transmission type="..."> with <rightActuator>/<flexJoint>,
+# iCub's empty <texture/> in a material), which would refuse the whole robot over data a planner
+# has no use for.
+_IGNORED_ELEMENTS = ("transmission", "gazebo", "texture")
+
+
+def _without_ignored_elements(text: bytes, file: str) -> bytes:
+    """The URDF's bytes without ``_IGNORED_ELEMENTS`` (anywhere in the tree); malformed XML is
+    refused here, naming the line."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise SceneError(f"not a valid URDF (XML: {exc})", file=file) from None
+    removed = 0
+    for parent in root.iter():
+        for child in list(parent):
+            if isinstance(child.tag, str) and child.tag.rsplit("}", 1)[-1] in _IGNORED_ELEMENTS:
+                parent.remove(child)
+                removed += 1
+    return ET.tostring(root) if removed else text
+
+
 @functools.lru_cache(maxsize=32)
 def _parse_cached(
     path: str, stamp: int, package_dirs: tuple[str, ...], collision_from_visual: bool
@@ -295,7 +320,7 @@ def _parse_cached(
     urdf_parser, xml_core = parser.urdf, parser.xml_reflection.core
 
     file = path
-    text = pathlib.Path(path).read_bytes()
+    text = _without_ignored_elements(pathlib.Path(path).read_bytes(), file)
     previous = xml_core.on_error
     xml_core.on_error = lambda message: None  # unknown tags (gazebo, dynamics K/D) are not errors here
     try:

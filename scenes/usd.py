@@ -107,13 +107,19 @@ class _Reader:
         raise AssertionError(kind)
 
     def load(self) -> Scene:
-        from pxr import Usd, UsdGeom
+        from pxr import Sdf, Usd, UsdGeom
 
         if not self.path.exists():
             raise SceneError("no such file", file=self.file)
         if self.path.is_dir():
             raise SceneError("is a directory, not a USD file", file=self.file)
         try:
+            # USD keeps a layer that is still referenced (by an earlier stage, or a traceback that
+            # holds one) and Stage.Open would reuse it as it was: a file edited since is read anew
+            # (forced: two writes within the file system's clock tick share a modification time).
+            opened = Sdf.Layer.Find(self.file)
+            if opened is not None:
+                opened.Reload(force=True)
             stage = Usd.Stage.Open(self.file, Usd.Stage.LoadAll)
         except Exception as exc:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -234,24 +240,33 @@ class _Reader:
         from .robots import load_robot
 
         from_visual = bool((options or {}).get("collision_from_visual"))
-        try:
-            description = load_robot(robot, collision_from_visual=from_visual)
-        except SceneError as exc:
-            attribute = "collisionFromVisual" if from_visual else "robot"
-            raise self.error(f"cannot load robot {robot!r}: {exc}", world, _NS + attribute) from None
+        # The options are applied one at a time, so that an error names the attribute that causes
+        # it; yet only the robot with all of them must load (a joint that the default chain to the
+        # deepest link has, and the chosen joints or end effector do not, may be unusable).
         given = {"collision_from_visual": from_visual}
+        stages = [("collisionFromVisual" if from_visual else "robot", dict(given))]
         for key, attribute in (
             ("end_effector", "endEffector"),
             ("joints", "joints"),
             ("locked_joints", "lockedJoints"),
         ):
-            if (options or {}).get(key) is None:
-                continue
-            given[key] = options[key]
-            try:
-                description = load_robot(robot, **given)
-            except SceneError as exc:
-                raise self.error(str(exc), world, _NS + attribute) from None
+            if (options or {}).get(key) is not None:
+                given[key] = options[key]
+                stages.append((attribute, dict(given)))
+        try:
+            description = load_robot(robot, **stages[-1][1])
+        except SceneError as exc:
+            final, first = str(exc), len(stages) - 1
+            while first > 0:  # back to the option from which on this error stays
+                try:
+                    load_robot(robot, **stages[first - 1][1])
+                    break
+                except SceneError as earlier:
+                    if str(earlier) != final:
+                        break
+                first -= 1
+            text = final if first > 0 else f"cannot load robot {robot!r}: {final}"
+            raise self.error(text, world, _NS + stages[first][0]) from None
         if len(start) != description.nq:
             raise self.error(
                 f"{len(start)} values for the {description.nq} joints of {description.name} "

@@ -664,3 +664,58 @@ def test_an_empty_or_garbled_collision_mesh_is_named(toy_urdf, tmp_path, capsys)
         assert main(["scene", str(bare)]) == 0
         out = capsys.readouterr().out
         assert "obstacles: 0" in out and "PROBLEM" not in out, out
+
+
+def test_ros_extension_elements_that_the_parser_refused_are_ignored(toy_urdf, tmp_path):
+    """PR2's <transmission type="..."> blocks (with <rightActuator>, <flexJoint>) and iCub's empty
+    <texture/> made urdf_parser_py refuse the whole robot; riskmppi reads neither, so both are
+    dropped before parsing, and the robots of example-robot-data that carry them load."""
+    extras = """
+  <material name="metal"><color rgba="0.5 0.5 0.5 1"/><texture/></material>
+  <transmission type="pr2_mechanism_model/WristTransmission" name="wrist_trans">
+    <rightActuator name="r_motor" mechanicalReduction="60"/>
+    <leftActuator name="l_motor" mechanicalReduction="60"/>
+    <flexJoint name="elbow" mechanicalReduction="1"/>
+    <rollJoint name="shoulder" mechanicalReduction="1"/>
+  </transmission>
+  <gazebo reference="forearm"><material>Gazebo/Grey</material></gazebo>
+</robot>"""
+    urdf = toy_urdf.parent / "toy_extensions.urdf"
+    urdf.write_text(toy_urdf.read_text().replace("</robot>", extras))
+    plain, extended = load_robot(toy_urdf), load_robot(urdf)
+    assert extended.joint_names == plain.joint_names
+    q = np.array([0.3, -0.4, 0.5, 0.01])[: plain.nq]
+    np.testing.assert_allclose(
+        extended.kinematic_chain().forward_numpy(q), plain.kinematic_chain().forward_numpy(q)
+    )
+
+    pr2 = load_robot(_arm("pr2_description/urdf/pr2.urdf"), end_effector="r_gripper_tool_frame")
+    assert "r_elbow_flex_joint" in pr2.joint_names
+    icub = load_robot(_arm("icub_description/robots/icub_reduced.urdf"))
+    assert icub.nq > 0
+
+    (tmp_path / "bad.urdf").write_text("<robot name='x'><link name='a'></robot>")
+    with pytest.raises(SceneError, match="not a valid URDF"):
+        load_robot(tmp_path / "bad.urdf")
+
+
+def test_a_bad_joint_off_the_chosen_chain_does_not_refuse_the_scene(toy_urdf, tmp_path):
+    """A joint that the default chain (to the deepest link) has and the scene's end effector does
+    not, with an unusable limit (velocity 0, as on Romeo's left hand), no longer refuses a scene
+    that plans the other chain; without the choice it is refused naming the joint, and a wrong
+    end effector still names riskmppi:endEffector."""
+    import scenes
+
+    urdf = toy_urdf.parent / "toy_slow_slide.urdf"
+    text = toy_urdf.read_text()
+    slow = text.replace('upper="0.05" effort="10" velocity="0.2"', 'upper="0.05" effort="10" velocity="0"')
+    assert slow != text
+    urdf.write_text(slow)
+    chosen = '    custom string riskmppi:endEffector = "forearm"\n'
+    scene = scenes.load(_write_scene(tmp_path, urdf, extra=chosen))
+    assert scene.end_effector == "forearm"
+    with pytest.raises(SceneError, match=r"riskmppi:robot: cannot load robot .*joint 'slide'.*velocity") as info:
+        scenes.load(_write_scene(tmp_path, urdf, start="[0, 0.5, 0.5, 0]"))
+    assert "riskmppi:robot" in str(info.value)
+    with pytest.raises(SceneError, match=r"riskmppi:endEffector.*no link 'hand'"):
+        scenes.load(_write_scene(tmp_path, urdf, extra=chosen.replace("forearm", "hand")))

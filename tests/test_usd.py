@@ -194,6 +194,20 @@ def test_loading_does_not_modify_the_file(tmp_path):
     assert path.read_bytes() == before
 
 
+def test_a_file_edited_while_usd_still_holds_it_is_read_anew(tmp_path):
+    """USD's layer registry keeps a layer that anything still references (a stage a user holds, the
+    traceback of an earlier failed load) and Stage.Open reused it unread: the second load of an
+    edited scene returned the old content (seen as a stale error in a test that rewrote one file)."""
+    from pxr import Usd
+
+    path = write(tmp_path, GOOD)
+    held = Usd.Stage.Open(str(path))  # keeps the layer registered
+    assert scenes.load(path).delta == pytest.approx(0.2)
+    path.write_text(GOOD.replace("riskTolerance = 0.2", "riskTolerance = 0.25"))
+    assert scenes.load(path).delta == pytest.approx(0.25)
+    assert held is not None
+
+
 TWO_JOINT_URDF = """<robot name="arm">
   <link name="base"/><link name="l1"/><link name="l2"/>
   <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
