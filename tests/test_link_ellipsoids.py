@@ -244,6 +244,45 @@ def test_custom_urdf_table_is_cached(tmp_path):
         assert_same_ellipsoid(table[link], reference[link])
 
 
+def test_flat_and_line_geometry_gets_a_thin_finite_ellipsoid(rng):
+    """A plate (a two-triangle square mesh) or a rod drawn as points on a line has no volume: the
+    minimum-volume ellipsoid was singular (NaN axes, then "ellipsoid centres and shapes must be
+    finite" at plan time). It now gets an ellipsoid about 1 mm thick that contains every point."""
+    square = np.array([[0, 0, 0], [0.1, 0, 0], [0.1, 0.1, 0], [0, 0.1, 0], [0.05, 0.05, 0]], float)
+    tilted = square @ np.linalg.qr(rng.normal(size=(3, 3)))[0].T + [0.3, -0.2, 0.1]
+    line = np.linspace([0, 0, 0], [0.2, 0.1, 0.05], 7)
+    for points, thin in ((tilted, 1), (line, 2)):
+        centre, A = minimum_volume_ellipsoid(points)
+        axes = np.linalg.eigvalsh(A) ** -0.5  # semi-axes
+        assert np.all(np.isfinite(axes)) and contains(centre, np.linalg.cholesky(np.linalg.inv(A)), points).all()
+        assert np.sum(axes < 0.005) == thin and np.all(axes > 5e-4), axes
+    with pytest.raises(InputError, match="coincide"):
+        minimum_volume_ellipsoid(np.zeros((5, 3)))
+
+
+def test_a_bad_cached_table_is_computed_again(tmp_path):
+    """A cache file with NaN (written from flat geometry by an older version) or cut short is not
+    used: the table is computed again and rewritten."""
+    import json
+
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(
+        load_robot("ur5e").urdf_path.read_text().replace('<robot name="ur5e">', '<robot name="arm">')
+    )
+    robot = load_robot(urdf)
+    cache = tmp_path / "cache"
+    good = ellipsoid_table(robot, cache_dir=cache)
+    (path,) = cache.glob("*.json")
+    stored = json.loads(path.read_text())
+    link = robot.ellipsoid_links[0]
+    stored["ellipsoids"][link]["axes"][0][0] = float("nan")
+    for text in (json.dumps(stored), path.read_text()[:100]):
+        path.write_text(text)
+        again = ellipsoid_table(robot, cache_dir=cache)
+        np.testing.assert_allclose(again[link][1], good[link][1])
+        assert np.isfinite(json.loads(path.read_text())["ellipsoids"][link]["axes"]).all()
+
+
 @pytest.mark.skipif(not wp.is_cuda_available(), reason="needs CUDA")
 def test_pose_graph_capture_replays():
     device = "cuda:0"

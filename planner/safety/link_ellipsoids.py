@@ -93,6 +93,7 @@ def minimum_volume_ellipsoid(
     every = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(every) < 4 or not np.all(np.isfinite(every)):
         raise InputError(f"points: need at least 4 finite 3-D points, got {every.shape}")
+    every = _thickened(every)
     try:
         # Joggled hull: fast on the cocircular points of swept cylinders; containment of every
         # point is restored by the final rescaling, so a joggled-away vertex costs nothing.
@@ -116,6 +117,22 @@ def minimum_volume_ellipsoid(
     offsets = every - centre
     A = A / np.max(np.einsum("ij,jk,ik->i", offsets, A, offsets))
     return centre, 0.5 * (A + A.T)
+
+
+def _thickened(points: np.ndarray, relative: float = 0.01, least: float = 1e-3) -> np.ndarray:
+    """``points``, or where they are flat or on a line (a plate, a pad, a rod drawn as a polygon
+    strip: no volume, so no ellipsoid of finite shape contains them exactly), the points with
+    copies moved +-t along each thin principal direction, t = max(``least`` [m], ``relative`` x
+    the largest half-width): their ellipsoid contains the shape and is finite."""
+    centred = points - points.mean(axis=0)
+    _, _, directions = np.linalg.svd(centred, full_matrices=False)
+    half = np.max(np.abs(centred @ directions.T), axis=0)
+    if half[0] <= 0.0:
+        raise InputError("points: all the points coincide (no extent)")
+    t = max(least, relative * float(half[0]))
+    for k in np.flatnonzero(half < t / 10):
+        points = np.concatenate([points + t * directions[k], points - t * directions[k]])
+    return points
 
 
 def _khachiyan(P: np.ndarray, tolerance: float, max_iterations: int) -> tuple[np.ndarray, np.ndarray]:
@@ -200,9 +217,32 @@ def _fingerprint(robot: RobotDescription) -> str:
 def _compute_table(robot: RobotDescription) -> dict:
     table = {}
     for link in robot.ellipsoid_links:
-        centre, A = minimum_volume_ellipsoid(robot.ellipsoid_hull_vertices(link))
-        table[link] = {"centre": centre.tolist(), "axes": axes_from_shape(A).tolist()}
+        try:
+            centre, A = minimum_volume_ellipsoid(robot.ellipsoid_hull_vertices(link))
+            axes = axes_from_shape(A)
+        except (InputError, np.linalg.LinAlgError) as exc:
+            raise InputError(
+                f"{robot.urdf_path}: link {link!r}: no bounding ellipsoid of its collision geometry ({exc})"
+            ) from None
+        if not (np.all(np.isfinite(centre)) and np.all(np.isfinite(axes))):
+            raise InputError(
+                f"{robot.urdf_path}: link {link!r}: its bounding ellipsoid is not finite (degenerate collision geometry?)"
+            )
+        table[link] = {"centre": centre.tolist(), "axes": axes.tolist()}
     return table
+
+
+def _finite_table(data, links) -> bool:
+    """A stored table holds every link, with finite numbers (one written by an older version from
+    degenerate geometry may hold NaN: it is computed again instead)."""
+    try:
+        return all(
+            np.all(np.isfinite(np.asarray(data[link]["centre"], dtype=float)))
+            and np.all(np.isfinite(np.asarray(data[link]["axes"], dtype=float)))
+            for link in links
+        )
+    except (KeyError, TypeError, ValueError):
+        return False
 
 
 def ellipsoid_table(
@@ -220,8 +260,15 @@ def ellipsoid_table(
     if not refresh:
         for path in candidates:
             if path.is_file():
-                stored = json.loads(path.read_text())
-                if stored.get("fingerprint") == fingerprint:
+                try:
+                    stored = json.loads(path.read_text())
+                except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+                    continue  # a cache file cut short (a full disk, a killed write): computed again
+                if not isinstance(stored, dict):
+                    continue
+                if stored.get("fingerprint") == fingerprint and _finite_table(
+                    stored.get("ellipsoids"), robot.ellipsoid_links
+                ):
                     data = stored["ellipsoids"]
                     break
     if data is None:
