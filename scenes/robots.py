@@ -480,18 +480,20 @@ def _describe(
         raise SceneError(
             f"end effector: URDF has no link {end_effector!r} (links: {', '.join(model.links)})", file=file
         )
-    if joints is None:
+    locked = dict(locked or {})
+    if joints is None:  # the chain's joints, less those the scene locks
         joints = [
             j
             for j in model.path_joints(end_effector)
-            if model.joints[j].type in MOVABLE_TYPES and model.joints[j].mimic is None
+            if model.joints[j].type in MOVABLE_TYPES and model.joints[j].mimic is None and j not in locked
         ]
         if not joints:
             raise SceneError(
-                f"no movable joint between root {model.root!r} and end effector {end_effector!r}", file=file
+                f"no movable joint between root {model.root!r} and end effector {end_effector!r}"
+                + (" that is not locked" if locked else ""),
+                file=file,
             )
     joints = tuple(joints)
-    locked = dict(locked or {})
     for role, names in (("planned", joints), ("locked", tuple(locked))):
         for joint in names:
             if joint not in model.joints:
@@ -509,6 +511,13 @@ def _describe(
                 f"planned joint {joint!r} mimics {model.joints[joint].mimic[0]!r}: plan that joint instead",
                 file=file,
             )
+    chain_joints = [j for j in model.path_joints(end_effector) if model.joints[j].type in MOVABLE_TYPES]
+    if not any(j in joints or model.mimic_source(j)[0] in joints for j in chain_joints):
+        raise SceneError(
+            f"no planned joint moves the end effector {end_effector!r} (the movable joints from the root to it: "
+            f"{', '.join(chain_joints) or 'none'}): plan some of them (riskmppi:joints) or choose another end effector",
+            file=file,
+        )
     for joint, value in locked.items():
         if not math.isfinite(float(value)):
             raise SceneError(f"locked joint {joint!r}: value must be finite, got {value}", file=file)

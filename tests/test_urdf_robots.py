@@ -243,7 +243,8 @@ def test_toy_urdf_options_and_errors(toy_urdf):
         ({"joints": ["yaw", "wrist"]}, r"toy\.urdf: planned joint 'wrist' is not a joint"),
         ({"joints": ["yaw", "arm_mount"]}, r"planned joint 'arm_mount' is fixed, not movable"),
         ({"joints": ["finger"]}, r"planned joint 'finger' mimics 'elbow': plan that joint instead"),
-        ({"locked_joints": {"yaw": 0.0}}, r"joints \['yaw'\] are listed twice"),
+        ({"joints": ["yaw", "shoulder"], "locked_joints": {"yaw": 0.0}}, r"joints \['yaw'\] are listed twice"),
+        ({"end_effector": "forearm", "joints": ["slide"]}, r"no planned joint moves the end effector 'forearm'"),
         ({"locked_joints": {"finger": 0.3}}, r"locked joint 'finger' mimics planned joint 'elbow'"),
         ({"locked_joints": {"nope": 0.3}}, r"locked joint 'nope' is not a joint"),
         ({"end_effector": "forearm", "locked_joints": {"slide": 0.2}}, r"locked joint 'slide': value 0.2 is outside its limits \[0, 0.05\]"),
@@ -251,6 +252,9 @@ def test_toy_urdf_options_and_errors(toy_urdf):
     for options, message in cases:
         with pytest.raises(SceneError, match=message):
             load_robot(toy_urdf, **options)
+    # locking a joint of the default chain plans the chain without it (not "listed twice")
+    robot = load_robot(toy_urdf, end_effector="forearm", locked_joints={"yaw": 0.4})
+    assert robot.joint_names == ("shoulder", "elbow") and robot.locked_joints["yaw"] == 0.4
     # a planned joint beyond the end effector moves links but not the hand: noted, not refused
     from scenes.robots import idle_joints, robot_notes
 
