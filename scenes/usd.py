@@ -147,6 +147,14 @@ class _Reader:
         if not world or not world.IsValid():
             raise SceneError("the scene has no /World prim", file=self.file, prim="/World")
         xform_cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+        placed = np.array(xform_cache.GetLocalToWorldTransform(world), dtype=np.float64)
+        if not np.allclose(placed, np.eye(4), atol=1e-12):
+            raise self.error(
+                "/World is transformed (xformOp), which would move the goal and the obstacles but not "
+                "the robot, whose base is the world origin: remove the transform (place the base "
+                "with a fixed joint from a world link in the URDF)",
+                world, "xformOpOrder",
+            )  # fmt: skip
 
         robot = self.typed(world, "robot", "string").strip()
         if not robot:

@@ -112,6 +112,12 @@ BAD = [
     # (replace this, with this, fragments expected in the message)
     ('custom string riskmppi:robot = "panda"\n', "", ["/World", "riskmppi:robot", "missing"]),
     ('"panda"', '"kuka"', ["riskmppi:robot", "neither a built-in"]),
+    (
+        'custom string riskmppi:robot = "panda"\n',
+        'custom string riskmppi:robot = "panda"\n    double3 xformOp:translate = (1, 0, 0)\n'
+        '    uniform token[] xformOpOrder = ["xformOp:translate"]\n',
+        ["/World", "xformOpOrder", "/World is transformed", "not the robot"],
+    ),
     ("riskmppi:riskTolerance = 0.2", "riskmppi:riskTolerance = 1.5", ["riskmppi:riskTolerance", "(0, 1)"]),
     ("riskmppi:riskTolerance = 0.2", "riskmppi:riskTolerance = 0", ["riskmppi:riskTolerance", "(0, 1)"]),
     ("riskmppi:riskTolerance = 0.2", "riskmppi:riskTolerance = nan", ["riskmppi:riskTolerance"]),
