@@ -13,7 +13,7 @@ and a polynomial o(u) of total degree D in u with O(1) monomial coefficients. Th
 (a, b, c: the scan's pose uncertainty S [m] per axis, in local units; l: the fit's level
 uncertainty, sigma_l the standard deviation of o over the scanned surface.)
 
-Two fits, both in the normalised frame, both scaled so that |grad o| has median 1 on the surface
+Three fits, all in the normalised frame, both scaled so that |grad o| has median 1 on the surface
 (o is then roughly a distance, in units of ``scale``):
 
 - ``gradient-one`` (Tasdizen, Tarel, Cooper 2000, "Improving the stability of algebraic curves"):
@@ -21,6 +21,10 @@ Two fits, both in the normalised frame, both scaled so that |grad o| has median 
   outward normals n_i, plus signed distance targets at off-surface points (minus a thickness for
   an open scan or point cloud), with the leading form fixed to
   c |u|^E, c > 0, so that {o <= 0} is bounded by construction.
+- ``box``: the superquadric of the part's oriented bounding box (principal axes d_k, half-widths
+  h_k):  sum_k ((d_k . (u - m)) / h_k)^E - 1  with E the largest even degree <= D. Boxes, shelves,
+  table tops and slabs: shapes a degree-4 least-squares fit rounds off by centimetres; for
+  round shapes one of the others wins.
 - ``christoffel`` (Lasserre and Pauwels 2019, "The empirical Christoffel function"):
   Lambda(u) = v(u)^T M^-1 v(u),  M = mean of v v^T over the samples (+ Tikhonov), v the monomials
   of degree D // 2; samples are the surface and the solid's inside. Lambda's leading
@@ -59,7 +63,7 @@ from .distributions import parse_distribution
 from .errors import SceneError
 from .obstacle import UncertainObstacle
 from .polynomial import Polynomial, parse_polynomial
-from .scan import Scan, scan_pieces
+from .scan import MAX_GIVEN_PIECES, Scan, scan_pieces
 from .solid import hull_tetrahedra, solid_samples
 
 __all__ = [
@@ -71,7 +75,7 @@ __all__ = [
     "fit_scan",
 ]
 
-FIT_METHODS = ("gradient-one", "christoffel")
+FIT_METHODS = ("gradient-one", "christoffel", "box")
 MAX_FIT_DEGREE = 8
 PARAMETERS = ("a", "b", "c", "l")
 
@@ -243,6 +247,25 @@ def _fit_christoffel(region: _Region, exps: np.ndarray, regularisation: float = 
     pair = np.array([[index[tuple(a + b)] for b in half] for a in half])
     coefs = np.zeros(len(exps))
     np.add.at(coefs, pair.ravel(), Minv.ravel())
+    return coefs
+
+
+def _fit_box(region: _Region, exps: np.ndarray, rng) -> np.ndarray:
+    """Coefficients (over ``exps``) of the oriented bounding box's superquadric (module docstring):
+    the polynomial is evaluated at random points and solved for exactly in the monomial basis (it
+    lies in it), which needs no symbolic expansion."""
+    degree = int(exps.sum(axis=1).max())
+    power = degree - degree % 2
+    points = np.concatenate([region.points, region.surface])
+    middle = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    _, _, directions = np.linalg.svd(points - points.mean(axis=0), full_matrices=False)
+    along = (points - middle) @ directions.T
+    centre = middle + directions.T @ (0.5 * (along.min(axis=0) + along.max(axis=0)))
+    along = (points - centre) @ directions.T
+    half = np.maximum(np.abs(along).max(axis=0), 1e-3 * np.abs(along).max())
+    probe = rng.uniform(-1.5, 1.5, (4 * len(exps), 3))
+    values = np.sum((((probe - centre) @ directions.T) / half) ** power, axis=1) - 1.0
+    coefs, *_ = np.linalg.lstsq(monomial_design(probe, exps), values, rcond=None)
     return coefs
 
 
@@ -456,6 +479,8 @@ def _fit_region(region: _Region, name: str, config: FitConfig, rng, scan_tree=No
                 coefs = _normalise(_fit_gradient_one(region, exps, rng, shell_weight), exps, region.surface)
                 if _far_positive(coefs, exps, rng):
                     break
+        elif method == "box":
+            coefs = _normalise(_fit_box(region, exps, rng), exps, region.surface)
         else:
             coefs = _normalise(_fit_christoffel(region, exps), exps, region.surface)
         level_std = float(np.std(monomial_design(region.surface, exps) @ coefs))
@@ -575,6 +600,48 @@ def _fit_piece(
     return best_parts, tried, radius
 
 
+#: a flat piece is fitted as a slab of at least this half-thickness [m] (or the pose std, or
+#: FLAT_FRACTION of its half-width, whichever is largest)
+FLAT_LEAST = 0.005
+FLAT_FRACTION = 0.05
+FLAT_LAYERS = 5  # copies of the points across the slab's thickness (per thin direction)
+
+
+def _thickened(piece: Scan, config: FitConfig, rng) -> tuple[Scan, float]:
+    """An open piece that is flat (a table top, a box's top face seen by a depth camera, a sheet)
+    or a line, as a point cloud that fills a slab (or rod) of half-thickness T about it, and T
+    [m]; else ``(piece, 0.0)``. T = max(FLAT_LEAST, pose std, FLAT_FRACTION x half-width).
+
+    Why: such a piece bounds no solid, and the polynomial fitted to it is huge across its plane
+    and nearly flat along it; under the pose uncertainty its Cantelli risk then stays above Delta
+    along the whole plane, metres out (a 20 cm patch blocked the table it lay on). A slab is
+    a solid, its fit is bounded, and it contains the patch. Closed meshes are left as they are
+    (their inside is known)."""
+    if piece.closed:
+        return piece, 0.0
+    points = piece.vertices
+    if piece.is_mesh:  # an open surface: its faces' points, not only the corners
+        points = np.concatenate([points, piece.sample_surface(config.surface_samples, rng)[0]])
+    centred = points - points.mean(axis=0)
+    _, _, directions = np.linalg.svd(centred, full_matrices=False)
+    half = np.max(np.abs(centred @ directions.T), axis=0)
+    target = max(FLAT_LEAST, config.pose_std, FLAT_FRACTION * float(half[0]))
+    thin = [k for k in (1, 2) if half[k] < target]
+    if not thin:
+        return piece, 0.0
+    offsets = np.zeros((1, 3))
+    for k in thin:
+        layer = np.linspace(-target, target, FLAT_LAYERS)[:, None] * directions[k]
+        offsets = (offsets[:, None, :] + layer[None, :, :]).reshape(-1, 3)
+    filled = (points[:, None, :] + offsets[None, :, :]).reshape(-1, 3)
+    if len(filled) > MAX_FILLED:
+        filled = filled[rng.choice(len(filled), MAX_FILLED, replace=False)]
+    return Scan(filled, None, closed=False, path=piece.path), target
+
+
+MAX_FILLED = 60_000
+
+
 def _unbounded_warning(part: dict) -> str | None:
     """The warning for a kept part whose mean obstacle is not bounded, or None."""
     problems = []
@@ -617,22 +684,29 @@ def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") ->
     several = len(found.pieces) > 1
     parts, tried, split = [], [], False
     for index, piece in enumerate(found.pieces, start=1):
+        piece, slab = _thickened(piece, config, rng)
         piece_parts, piece_tried, _ = _fit_piece(
             piece, config, rng, f"{base}_piece{index}" if several else base
         )
         split = split or len(piece_parts) > 1
         for part in piece_parts:
             part.report["piece"] = index
+            part.report["flat_slab_m"] = slab
         parts += piece_parts
         tried += [dict(t, piece=index) for t in piece_tried]
     if several:  # one numbering over all parts: NAME_1, NAME_2, ... stay unique prim names
         for j, part in enumerate(parts, start=1):
             part.obstacle.name = part.report["name"] = f"{base}_{j}"
-    warnings = []
+    warnings = list(scan.notes)
     if found.note:
+        hint = (
+            f"pass --piece-gap M [m] (a given gap splits into up to {MAX_GIVEN_PIECES} pieces)"
+            if config.piece_gap is None and not scan.is_mesh
+            else "fit the objects from separate files"
+        )
         warnings.append(
             f"{scan.path or 'the scan'}: kept as one piece ({found.note}); the space between its "
-            "pieces counts as solid: pass --piece-gap to set the gap that separates pieces"
+            f"pieces counts as solid: {hint}"
         )
     if found.stray_points:
         warnings.append(
@@ -640,6 +714,13 @@ def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") ->
             f"{found.stray_clusters} small cluster(s) more than {found.gap * 1000:.3g} mm from the rest "
             "(sensor noise?); if they are real, fit them as a scan of their own or pass a larger --piece-gap"
         )
+    for part in parts:
+        if part.report["flat_slab_m"]:
+            warnings.append(
+                f"{part.report['name']}: the scan is flat here (bounds no solid): fitted as a slab "
+                f"{2 * part.report['flat_slab_m'] * 1000:.3g} mm thick around it, since an obstacle with no "
+                "thickness would block its whole plane under the pose uncertainty"
+            )
     unbounded_warnings = {p.report["name"]: _unbounded_warning(p.report) for p in parts}
     unbounded = [name for name, warning in unbounded_warnings.items() if warning]
     warnings += [unbounded_warnings[name] for name in unbounded]

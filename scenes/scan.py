@@ -58,13 +58,20 @@ PIECE_GAP_SPACINGS = 6.0
 #: ``STRAY_MIN_POINTS``) is stray (a flying pixel, sensor noise): dropped, and reported.
 STRAY_FRACTION = 0.01
 STRAY_MIN_POINTS = 10
-#: More pieces than this and the gap estimate is not trusted: the scan is kept as one piece.
+#: More pieces than this and the estimated gap is not trusted: the scan is kept as one piece.
 MAX_PIECES = 16
+#: The most pieces a scan is split into where they are certain: a mesh's components, or clusters
+#: at a gap the user gave (``--piece-gap``); each becomes at least one obstacle.
+MAX_GIVEN_PIECES = 64
+#: [m] a scan smaller than this is no obstacle an arm plans around (a file in metres read in mm?);
+#: far below it the obstacle's frame would be singular
+MIN_EXTENT = 1e-3
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
-#: point clouds as text, one point a line: x y z first (spaces, tabs or commas), further columns
-#: (colour, intensity, normals) ignored; "#" and "//" lines are comments, and a first line that
-#: is not three numbers (a CSV header, a .pts point count) is skipped
+#: point clouds as text, one point a line: x y z first (spaces, tabs or commas; or ``;`` with
+#: decimal commas), further columns (colour, intensity, normals) ignored; "#" and "//" lines are
+#: comments; a first line of names is a header (naming x, y, z: those columns), a .pts point
+#: count is skipped
 TEXT_SUFFIXES = (".xyz", ".txt", ".pts", ".csv")
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
 
@@ -76,6 +83,7 @@ class Scan:
     vertices: (V, 3) float64. faces: (F, 3) int64 triangles, or None for a point cloud.
     closed: True for a watertight mesh with positive volume (its inside is known).
     path: the file it came from. dropped: non-finite points left out (``read_scan``'s drop_nonfinite).
+    notes: lines about how the file was read that a user should see (``fit`` prints them).
     """
 
     vertices: np.ndarray
@@ -83,6 +91,7 @@ class Scan:
     closed: bool
     path: str = ""
     dropped: int = 0
+    notes: tuple[str, ...] = ()
 
     @property
     def is_mesh(self) -> bool:
@@ -126,7 +135,7 @@ def _fail(path: pathlib.Path, message: str) -> SceneError:
     return SceneError(message, file=str(path))
 
 
-def _read_trimesh(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
+def _read_trimesh(path: pathlib.Path):
     import trimesh
 
     if path.suffix.lower() == ".ply":
@@ -143,52 +152,120 @@ def _read_trimesh(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
             path,
             f"cannot read as a {path.suffix} mesh or point cloud: corrupt? (the reader's {type(exc).__name__}: {first})",
         ) from None
-    if isinstance(loaded, trimesh.Scene):
-        geometry = list(loaded.dump()) if loaded.geometry else []
-        meshes = [g for g in geometry if isinstance(g, trimesh.Trimesh) and len(g.faces)]
-        if meshes:
-            loaded = trimesh.util.concatenate(meshes)
-        elif geometry:
-            loaded = geometry[0]
+    geometry = list(loaded.dump()) if isinstance(loaded, trimesh.Scene) and loaded.geometry else [loaded]
+    if isinstance(loaded, trimesh.Scene) and not loaded.geometry:
+        raise _fail(path, "no geometry could be read from it (corrupt, or no vertices)")
+    meshes, clouds, other = [], [], []
+    for g in geometry:  # dump() placed each in the file's frame
+        if isinstance(g, trimesh.Trimesh) and len(g.faces):
+            meshes.append((np.asarray(g.vertices, np.float64), np.asarray(g.faces, np.int64).reshape(-1, 3)))
+        elif isinstance(g, (trimesh.Trimesh, trimesh.PointCloud)):
+            clouds.append(np.asarray(g.vertices, np.float64).reshape(-1, 3))
         else:
-            raise _fail(path, "no geometry could be read from it (corrupt, or no vertices)")
-    if isinstance(loaded, trimesh.Trimesh):
-        faces = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
-        return np.asarray(loaded.vertices, dtype=np.float64), faces if len(faces) else None
-    if isinstance(loaded, trimesh.PointCloud):
-        return np.asarray(loaded.vertices, dtype=np.float64), None
-    raise _fail(path, f"unsupported geometry {type(loaded).__name__}: expected a mesh or point cloud")
+            other.append(type(g).__name__)
+    if not meshes and not clouds:
+        raise _fail(
+            path, f"unsupported geometry {', '.join(sorted(set(other)))}: expected a mesh or point cloud"
+        )
+    notes = (
+        [
+            f"{path}: left out {len(other)} geometry item(s) that are neither mesh nor points ({', '.join(sorted(set(other)))})"
+        ]
+        if other
+        else []
+    )
+    return _combine(path, meshes, clouds, notes)
+
+
+def _combine(path: pathlib.Path, meshes: list, clouds: list, notes: list[str]):
+    """Every mesh and point cloud of a file as one scan (its pieces are found later): meshes
+    joined into one mesh, clouds into one cloud; a file with both is one cloud, each mesh's surface
+    sampled at the clouds' point spacing (a mesh's faces and a cloud's points cannot share one
+    inside test). Returns (vertices, faces or None, notes)."""
+    if not clouds:
+        offsets = np.cumsum([0] + [len(v) for v, _ in meshes])
+        faces = np.concatenate([f + o for (_, f), o in zip(meshes, offsets)])
+        return np.concatenate([v for v, _ in meshes]), faces, notes
+    cloud = np.concatenate(clouds)
+    if not meshes:
+        return cloud, None, notes
+    finite = cloud[np.all(np.isfinite(cloud), axis=1)]
+    spacing = median_spacing(finite, np.random.default_rng(0)) if len(finite) > 1 else 0.0
+    rng, sampled = np.random.default_rng(0), []
+    for vertices, faces in meshes:
+        surface = Scan(vertices, faces, closed=False)
+        t = surface.triangles()
+        area = 0.5 * float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
+        count = int(np.clip(area / max(spacing, 1e-6) ** 2, 200, 20_000)) if area > 0 else 0
+        sampled += [vertices] + ([surface.sample_surface(count, rng)[0]] if count else [])
+    notes = notes + [
+        f"{path}: holds {len(meshes)} mesh(es) and {len(clouds)} point cloud(s): fitted together as one "
+        f"point cloud, each mesh's surface sampled at the cloud's spacing ({spacing * 1000:.3g} mm)"
+    ]
+    return np.concatenate([cloud, *sampled]), None, notes
+
+
+def _split_fields(line: str) -> list[str]:
+    """A text cloud line's fields: split on ``;`` where there is one (then a comma is a decimal
+    comma, as spreadsheets in many locales write ``0,46;0,24;0,00``), else on commas and
+    whitespace."""
+    if ";" in line:
+        return [f.strip().replace(",", ".") for f in line.split(";") if f.strip()]
+    return line.replace(",", " ").split()
+
+
+def _column_names(fields: list[str]) -> tuple[int, int, int] | None:
+    """The x, y, z column indices a header line names (``x``, ``y``, ``z`` in any case, with or
+    without quotes, e.g. ``id,X,Y,Z,intensity``), or None."""
+    names = [f.strip().strip("\"'").lower() for f in fields]
+    if all(axis in names for axis in ("x", "y", "z")):
+        return names.index("x"), names.index("y"), names.index("z")
+    return None
 
 
 def _read_text_points(path: pathlib.Path) -> np.ndarray:
-    """(n, 3) points of a text point cloud (``TEXT_SUFFIXES``); "nan" reads as NaN (checked later)."""
+    """(n, 3) points of a text point cloud (``TEXT_SUFFIXES``); "nan" reads as NaN (checked later).
+    The first line may be a header: a point count (.pts), or column names, which then choose the
+    x, y, z columns (else they are the first three)."""
     try:
-        text = path.read_text(encoding="utf-8", errors="strict")
+        text = path.read_text(encoding="utf-8-sig", errors="strict")  # -sig: a spreadsheet's BOM
     except UnicodeDecodeError:
         raise _fail(path, "not a text point cloud: the file is not UTF-8 text (a binary file?)") from None
-    rows, first = [], True
+    rows, first, columns = [], True, (0, 1, 2)
     for number, line in enumerate(text.splitlines(), start=1):
         line = line.strip()
         if not line or line.startswith(("#", "//")):
             continue
-        fields = line.replace(",", " ").replace(";", " ").split()
-        try:
-            rows.append([float(f) for f in fields[:3]] if len(fields) >= 3 else None)
-        except ValueError:
-            rows.append(None)
-        if rows[-1] is None:
-            if first:  # a header (names, or a .pts point count)
-                rows.pop()
-                first = False
+        fields = _split_fields(line)
+        numbers = []
+        for field in fields:
+            try:
+                numbers.append(float(field))
+            except ValueError:
+                numbers.append(None)
+        if first:
+            first = False
+            named = _column_names(fields)
+            if named is not None:
+                columns = named
                 continue
-            raise _fail(path, f"line {number}: expected x y z numbers first, got {line[:60]!r}")
-        first = False
+            if any(n is None for n in numbers) or len(numbers) == 1:  # names, or a .pts point count
+                continue
+        picked = [numbers[c] for c in columns if c < len(numbers)]
+        if len(picked) < 3 or any(n is None for n in picked):
+            what = (
+                "x y z numbers first"
+                if columns == (0, 1, 2)
+                else f"numbers in columns {[c + 1 for c in columns]} (x, y, z)"
+            )
+            raise _fail(path, f"line {number}: expected {what}, got {line[:60]!r}")
+        rows.append(picked)
     if not rows:
         raise _fail(path, "the file holds no points (lines of x y z)")
     return np.asarray(rows, dtype=np.float64)
 
 
-def _read_usd(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
+def _read_usd(path: pathlib.Path):
     from pxr import Usd, UsdGeom
 
     try:
@@ -199,7 +276,15 @@ def _read_usd(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
     if stage is None:
         raise _fail(path, "not a valid USD file")
     cache = UsdGeom.XformCache(Usd.TimeCode.Default())
+    meshes, clouds = [], []
     for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Points):
+            points = UsdGeom.Points(prim).GetPointsAttr().Get()
+            if points is None or len(points) == 0:
+                raise _fail(path, f"Points {prim.GetPath()} has no points")
+            T = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4).T
+            clouds.append(np.array(points, dtype=np.float64).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3])
+            continue
         if not prim.IsA(UsdGeom.Mesh):
             continue
         mesh = UsdGeom.Mesh(prim)
@@ -212,25 +297,27 @@ def _read_usd(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
         if points is None or len(points) == 0:
             raise _fail(path, f"{where} has no points")
         verts = np.array(points, dtype=np.float64).reshape(-1, 3)
-        if counts is None or indices is None or len(counts) == 0:
-            faces = None
-        else:
-            counts = np.array(counts, dtype=np.int64)
-            indices = np.array(indices, dtype=np.int64)
-            if counts.sum() != len(indices) or np.any(counts < 3):
-                raise _fail(path, f"{where}: faceVertexCounts do not match faceVertexIndices")
-            if indices.min() < 0 or indices.max() >= len(verts):
-                raise _fail(path, f"{where}: faceVertexIndices out of range")
-            starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-            fan = [
-                (indices[s], indices[s + k], indices[s + k + 1])
-                for s, c in zip(starts, counts)
-                for k in range(1, c - 1)
-            ]
-            faces = np.array(fan, dtype=np.int64).reshape(-1, 3)
         T = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4).T
-        return verts @ T[:3, :3].T + T[:3, 3], faces
-    raise _fail(path, "the USD file has no Mesh prim")
+        verts = verts @ T[:3, :3].T + T[:3, 3]
+        if counts is None or indices is None or len(counts) == 0:
+            clouds.append(verts)
+            continue
+        counts = np.array(counts, dtype=np.int64)
+        indices = np.array(indices, dtype=np.int64)
+        if counts.sum() != len(indices) or np.any(counts < 3):
+            raise _fail(path, f"{where}: faceVertexCounts do not match faceVertexIndices")
+        if indices.min() < 0 or indices.max() >= len(verts):
+            raise _fail(path, f"{where}: faceVertexIndices out of range")
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        fan = [
+            (indices[s], indices[s + k], indices[s + k + 1])
+            for s, c in zip(starts, counts)
+            for k in range(1, c - 1)
+        ]
+        meshes.append((verts, np.array(fan, dtype=np.int64).reshape(-1, 3)))
+    if not meshes and not clouds:
+        raise _fail(path, "the USD file has no Mesh or Points prim")
+    return _combine(path, meshes, clouds, [])
 
 
 def _closed(vertices: np.ndarray, faces: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None, bool]:
@@ -306,12 +393,13 @@ def read_scan(
             f"the file is {size / 2**20:.0f} MiB, more than the {MAX_SCAN_BYTES // 2**20} MiB "
             "a scan may have: decimate it first",
         )
+    notes: list[str] = []
     if suffix in USD_SUFFIXES:
-        vertices, faces = _read_usd(path)
+        vertices, faces, notes = _read_usd(path)
     elif suffix in TEXT_SUFFIXES:
         vertices, faces = _read_text_points(path), None
     else:
-        vertices, faces = _read_trimesh(path)
+        vertices, faces, notes = _read_trimesh(path)
     vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3) * (UNITS[units] * scale)
     vertices = vertices @ UP_AXES[up].T  # a rotation: the faces keep their orientation
     if len(vertices) == 0:
@@ -345,8 +433,13 @@ def read_scan(
     if len(np.unique(vertices_used, axis=0)) < 4:
         raise _fail(path, f"only {len(np.unique(vertices_used, axis=0))} distinct points: too few to fit")
     extent = np.ptp(vertices_used, axis=0).max()
-    if not extent > 1e-6:
-        raise _fail(path, f"the scan spans {extent:.3g} m: too small to fit")
+    if not extent >= MIN_EXTENT:
+        hint = f" (is it in metres, read with --units {units}?)" if units != "m" else ""
+        raise _fail(
+            path,
+            f"the scan spans {extent * 1000:.3g} mm, less than the {MIN_EXTENT * 1000:g} mm an obstacle "
+            f"must span{hint}",
+        )
     if extent > MAX_EXTENT:
         hint = ""
         if units == "m" and scale == 1.0:
@@ -357,7 +450,9 @@ def read_scan(
     if translate is not None:
         vertices = vertices + np.asarray(translate, dtype=np.float64).reshape(3)
     vertices, faces, closed = _closed(vertices, faces)
-    return Scan(vertices=vertices, faces=faces, closed=closed, path=str(path), dropped=dropped)
+    return Scan(
+        vertices=vertices, faces=faces, closed=closed, path=str(path), dropped=dropped, notes=tuple(notes)
+    )
 
 
 @dataclass
@@ -467,9 +562,11 @@ def scan_pieces(scan: Scan, gap: float | None = None, rng: np.random.Generator |
     than ``STRAY_FRACTION`` of the points (at least ``STRAY_MIN_POINTS``) are stray points and
     dropped (counted in the result, for a warning); they are not obstacles, and fitting them with
     the rest would count the space out to them as solid.
-    ``gap = inf`` keeps the scan whole; so does a split into more than ``MAX_PIECES`` pieces or
-    one that would drop every point (``note`` says why).
+    ``gap = inf`` keeps the scan whole; so does a split into more than ``MAX_PIECES`` pieces at
+    the estimated gap (``MAX_GIVEN_PIECES`` for a mesh's components or a given gap) or one that
+    would drop every point (``note`` says why).
     """
+    given = gap is not None
     if gap is not None and not (gap > 0):
         raise SceneError(f"piece gap must be > 0 [m] (inf: one piece), got {gap!r}")
     if gap is not None and math.isinf(gap):
@@ -479,8 +576,8 @@ def scan_pieces(scan: Scan, gap: float | None = None, rng: np.random.Generator |
         count = int(label.max()) + 1
         if count == 1:
             return ScanPieces([scan])
-        if count > MAX_PIECES:
-            return ScanPieces([scan], note=f"{count} separate mesh components, more than {MAX_PIECES}")
+        if count > MAX_GIVEN_PIECES:
+            return ScanPieces([scan], note=f"{count} separate mesh components, more than {MAX_GIVEN_PIECES}")
         pieces = []
         for j in np.argsort(-np.bincount(label), kind="stable"):
             faces = scan.faces[label == j]
@@ -497,9 +594,13 @@ def scan_pieces(scan: Scan, gap: float | None = None, rng: np.random.Generator |
     kept = kept[np.argsort(-sizes[kept], kind="stable")]
     if len(kept) == 0:
         return ScanPieces([scan], gap=gap, note=f"every cluster of points {gap * 1000:.3g} mm apart is small")
-    if len(kept) > MAX_PIECES:
+    limit = MAX_GIVEN_PIECES if given else MAX_PIECES
+    if len(kept) > limit:
+        how = "the given gap" if given else "the gap estimated from the point spacing"
         return ScanPieces(
-            [scan], gap=gap, note=f"{len(kept)} clusters {gap * 1000:.3g} mm apart, more than {MAX_PIECES}"
+            [scan],
+            gap=gap,
+            note=f"{len(kept)} clusters separated by more than {gap * 1000:.3g} mm ({how}), more than {limit}",
         )
     if len(kept) == 1 and not stray.any():
         return ScanPieces([scan], gap=gap)

@@ -16,9 +16,9 @@ import pytest
 import scenes
 from planner.cli import main
 from scenes.bernstein import surface_upper_bound
-from scenes.fitting import FitConfig, fit_scan
+from scenes.fitting import FIT_METHODS, FitConfig, fit_scan
 from scenes.polynomial import parse_polynomial
-from scenes.scan import Scan, read_scan
+from scenes.scan import Scan, read_scan, scan_pieces
 from scenes.shipped import PANDA_READY
 from tests import scan_meshes
 
@@ -50,10 +50,7 @@ def test_mean_obstacle_contains_fresh_surface_samples(shape, tmp_path):
     margin = min(p["certified_margin"] for p in fit.report["parts"])
     assert values.min(axis=1).max() <= -0.99 * margin
     part = fit.report["parts"][0]
-    assert part["method"] in ("gradient-one", "christoffel") and set(part["compared"]) == {
-        "gradient-one",
-        "christoffel",
-    }
+    assert part["method"] in FIT_METHODS and set(part["compared"]) == set(FIT_METHODS)
     assert part["hausdorff_m"] < 0.08 and part["margin_m"] > 0
     if shape != "open_patch":
         assert fit.report["closed"] and 1.0 < part["volume_ratio"] < 3.0
@@ -575,8 +572,10 @@ def test_text_point_clouds_read_like_ply_ones_and_nan_rows_can_be_dropped(tmp_pa
     fast = ["--degree", "2", "--max-parts", "1", "--method", "christoffel"]
     assert main(["fit", str(holes), "--out", str(out), "--drop-nan", *fast]) == 0
     assert "dropped 3 point(s) that were not finite" in capsys.readouterr().err
-    assert main(["fit", str(ply), "--out", str(out), "--units", "mm", *fast]) == 0
-    assert "read with --units mm: is the file in metres?" in capsys.readouterr().err
+    assert main(["fit", str(ply), "--out", str(out), "--units", "cm", *fast]) == 0
+    assert "read with --units cm: is the file in metres?" in capsys.readouterr().err
+    assert main(["fit", str(ply), "--out", str(out), "--units", "mm", *fast]) == 2  # 0.2 mm: no obstacle
+    assert "less than the 1 mm an obstacle must span (is it in metres, read with --units mm?)" in capsys.readouterr().err
     assert main(["fit", str(ply), "--out", str(out), "--translate", "4000,3000,0", *fast]) == 0
     assert "lies 5e+03 m from the world origin" in capsys.readouterr().err
     far = read_scan(ply, translate=np.array([4000.0, 3000.0, 0.0]))
@@ -584,3 +583,119 @@ def test_text_point_clouds_read_like_ply_ones_and_nan_rows_can_be_dropped(tmp_pa
     near_in = inside_solid(read_scan(ply), probe)
     assert 0.2 < near_in.mean() < 0.9 and np.array_equal(inside_solid(far, probe + [4000, 3000, 0]), near_in)
     assert len(hull_tetrahedra(far.vertices)) == len(hull_tetrahedra(reference))
+
+
+def test_text_clouds_from_spreadsheets_read_their_columns(tmp_path):
+    """What spreadsheets and scanner tools write: ``;`` separators with decimal commas, a header
+    that names the columns (x, y, z anywhere among them), a UTF-8 byte-order mark; a first line
+    of two numbers is an error on line 1, not a header that was skipped."""
+    rng = np.random.default_rng(7)
+    points = rng.uniform([0.4, -0.1, 0.0], [0.5, 0.1, 0.1], (50, 3))
+    euro = tmp_path / "euro.csv"
+    euro.write_text("x;y;z\n" + "\n".join(";".join(f"{v:.6f}".replace(".", ",") for v in p) for p in points))
+    named = tmp_path / "named.csv"
+    named.write_text('"id","intensity","X","Y","Z"\n' + "\n".join(f"{i},7,{a:.6f},{b:.6f},{c:.6f}" for i, (a, b, c) in enumerate(points)))
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + "\n".join(",".join(f"{v:.6f}" for v in p) for p in points).encode())
+    for path in (euro, named, bom):
+        np.testing.assert_allclose(read_scan(path).vertices, points, atol=1e-6, err_msg=path.name)
+    two = tmp_path / "two.xyz"
+    two.write_text("0.1 0.2\n0.3 0.4\n")
+    with pytest.raises(scenes.SceneError, match=r"line 1: expected x y z numbers first"):
+        read_scan(two)
+    short = tmp_path / "short.csv"
+    short.write_text("id,x,y,z\n0,0.1,0.2,0.3\n1,0.1,0.2\n")
+    with pytest.raises(scenes.SceneError, match=r"line 3: expected numbers in columns \[2, 3, 4\]"):
+        read_scan(short)
+
+
+def test_every_mesh_and_cloud_of_a_file_is_read(tmp_path):
+    """A file holding several objects (two Mesh prims, a Points prim, a glTF with two clouds or a
+    mesh and a cloud) gave only its first: the others were missing from the scene, so space on
+    them read as safe. Now every one is read, each object is its own piece, and a mesh beside a
+    cloud is sampled into the cloud (said in a note)."""
+    import trimesh
+    from pxr import Usd, UsdGeom, Vt
+
+    box = trimesh.creation.box(extents=[0.08, 0.08, 0.08])
+    box.apply_translation([0.5, 0.2, 0.05])
+    can = trimesh.creation.cylinder(radius=0.04, height=0.1)
+    can.apply_translation([0.5, -0.2, 0.05])
+    rng = np.random.default_rng(3)
+    ball = rng.normal(size=(1500, 3))
+    ball = 0.04 * ball / np.linalg.norm(ball, axis=1, keepdims=True) + [0.3, 0.0, 0.05]
+
+    usd = tmp_path / "objects.usda"
+    stage = Usd.Stage.CreateNew(str(usd))
+    for name, mesh in (("Box", box), ("Can", can)):
+        prim = UsdGeom.Mesh.Define(stage, f"/Scan/{name}")
+        prim.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(mesh.vertices.astype(np.float32)))
+        prim.GetFaceVertexCountsAttr().Set([3] * len(mesh.faces))
+        prim.GetFaceVertexIndicesAttr().Set(mesh.faces.reshape(-1).tolist())
+    UsdGeom.Points.Define(stage, "/Scan/Ball").GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(ball.astype(np.float32)))
+    stage.Save()
+    scan = read_scan(usd)
+    assert not scan.is_mesh and "2 mesh(es) and 1 point cloud(s)" in scan.notes[0]
+    for centre in ([0.5, 0.2, 0.05], [0.5, -0.2, 0.05], [0.3, 0.0, 0.05]):  # every object is there
+        assert np.min(np.linalg.norm(scan.vertices - centre, axis=1)) < 0.06
+    assert len(scan_pieces(scan).pieces) == 3
+
+    meshes_only = tmp_path / "meshes.glb"
+    trimesh.Scene([box, can]).export(meshes_only)
+    scan = read_scan(meshes_only)
+    assert scan.is_mesh and not scan.notes and len(scan_pieces(scan).pieces) == 2
+    clouds = tmp_path / "clouds.glb"
+    trimesh.Scene([trimesh.PointCloud(ball), trimesh.PointCloud(ball + [0, 0.3, 0])]).export(clouds)
+    scan = read_scan(clouds)
+    assert len(scan.vertices) == 3000 and len(scan_pieces(scan).pieces) == 2
+
+    out = tmp_path / "out.usda"
+    assert main(["fit", str(usd), "--out", str(out), "--degree", "2", "--max-parts", "1"]) == 0
+    fitted = scenes.load(out)
+    assert len(fitted.obstacles) == 3
+    for centre in ([0.5, 0.2, 0.05], [0.5, -0.2, 0.05], [0.3, 0.0, 0.05]):  # each centre is unsafe
+        assert max(float(o.risk(np.array([centre]))[0]) for o in fitted.obstacles) > fitted.delta
+
+
+def test_a_scan_of_many_objects_splits_at_a_given_gap(tmp_path):
+    """Twenty small balls 20 cm apart on a table: at the gap estimated from the spacing, 20
+    clusters are too many to trust and the scan is kept whole (a hull over all of them: the space
+    between them, the goal above them, solid), with a warning; a --piece-gap given by the user is
+    trusted up to 64 pieces, and then each ball is an obstacle and the space between them is free."""
+    rng = np.random.default_rng(12)
+    centres = np.array([[0.1 + 0.2 * i, -0.3 + 0.2 * j, 0.02] for i in range(5) for j in range(4)])
+    sphere = rng.normal(size=(len(centres), 300, 3))
+    points = (0.02 * sphere / np.linalg.norm(sphere, axis=2, keepdims=True) + centres[:, None]).reshape(-1, 3)
+    cloud = tmp_path / "balls.xyz"
+    np.savetxt(cloud, points)
+    whole = fit_scan(read_scan(cloud), FitConfig(**FAST, pose_std=0.003))
+    assert len(whole.obstacles) == 1 and "kept as one piece (20 clusters" in whole.report["warnings"][0]
+    assert "pass --piece-gap" in whole.report["warnings"][0]
+    split = fit_scan(read_scan(cloud), FitConfig(**FAST, pose_std=0.003, piece_gap=0.03))
+    assert split.report["pieces"] == 20 and len(split.obstacles) == 20
+    between = centres[centres[:, 0] < 0.8] + [0.1, 0.0, 0.0]  # halfway to the next ball in x
+    risk = lambda obs, p: np.max([ob.risk(p) for ob in obs], axis=0)  # noqa: E731
+    assert risk(whole.obstacles, between).min() > 0.1 and risk(split.obstacles, between).max() < 0.1
+    assert risk(split.obstacles, centres).min() > 0.1
+
+
+def test_a_box_is_fitted_by_its_superquadric(tmp_path):
+    """A box (a closed mesh 30 x 20 x 4 cm, turned about z): the least-squares fits round it off,
+    the oriented box's superquadric follows it; kept by --method auto, it contains the box and
+    is the tightest of the three at degree 4."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=[0.3, 0.2, 0.04])
+    turn = trimesh.transformations.rotation_matrix(0.5, [0, 0, 1])
+    box.apply_transform(turn)
+    box.apply_translation([0.5, 0.0, 0.2])
+    path = tmp_path / "box.stl"
+    box.export(path)
+    fit = fit_scan(read_scan(path), FitConfig(**FAST))
+    (part,) = fit.report["parts"]
+    assert part["method"] == "box", part["compared"]
+    assert part["hausdorff_m"] < min(r["hausdorff_m"] for m, r in part["compared"].items() if m != "box")
+    (ob,) = fit.obstacles
+    corners = trimesh.bounds.corners(trimesh.creation.box(extents=[0.3, 0.2, 0.04]).bounds)
+    corners = trimesh.transform_points(corners, turn) + [0.5, 0.0, 0.2]
+    assert (ob.mean_polynomial(ob.to_local(corners)) < 0).all()

@@ -112,32 +112,40 @@ def test_inside_of_a_fitted_scan_is_unsafe(shape, kind, tmp_path):
 
 
 @pytest.mark.parametrize("flat", ["plane", "line"])
-def test_a_point_cloud_that_spans_no_volume_is_fitted_as_its_points(flat, tmp_path, capsys):
-    """A synthetic table top (1,000 points with z = 0 exactly) and a line of points: qhull refuses
-    their hull ("initial simplex is flat"), so they bound no solid, as an open patch. The fit
-    covers the points themselves: every point at risk above Delta, inside in more than Delta of
-    Monte Carlo's pose draws, and the report says there is no inside."""
+def test_a_point_cloud_that_spans_no_volume_is_fitted_as_a_slab(flat, tmp_path, capsys):
+    """A synthetic table top (1,000 points with z = 0 exactly) and a line of points bound no solid
+    (qhull refuses their hull). Fitted as they are, the polynomial was huge across the plane and
+    flat along it, and under the pose uncertainty the risk stayed above Delta along the whole
+    plane (0.6 two metres out): the table top blocked the table. They are now fitted as a slab
+    (rod) about them: every point at risk above Delta and inside in most Monte Carlo pose draws,
+    and the risk falls below Delta within a few centimetres of the scan along its plane and
+    everywhere a metre out."""
     rng = np.random.default_rng(6)
     if flat == "plane":
         points = np.column_stack([rng.uniform(-0.15, 0.15, (1000, 2)), np.zeros(1000)])
+        along = np.array([1.0, 0.0, 0.0])
     else:
         points = np.outer(rng.uniform(-0.15, 0.15, 500), [1.0, 0.5, 0.0])
+        along = np.array([1.0, 0.5, 0.0]) / np.sqrt(1.25)
     points = points + CENTRE
     scan_meshes.write(tmp_path / "cloud.ply", points, None)
     assert not inside_solid(read_scan(tmp_path / "cloud.ply"), points).any()
     assert hull_tetrahedra(points).shape == (0, 4, 3)
     out = tmp_path / "scene.usda"
-    assert (
-        main(
-            ["fit", str(tmp_path / "cloud.ply"), "--out", str(out), "--max-parts", "1", "--pose-std", "0.002"]
-        )
-        == 0
-    )
-    assert "the scan bounds no solid" in capsys.readouterr().out
+    assert main(["fit", str(tmp_path / "cloud.ply"), "--out", str(out), "--max-parts", "1"]) == 0
+    captured = capsys.readouterr()
+    assert "the scan is flat here (bounds no solid): fitted as a slab" in captured.err
+    assert "inside: every tetrahedron of the hull" in captured.out
     (ob,) = scenes.load(out).obstacles
     assert ob.risk(points).min() > DELTA
     hits = ob.collision_frequency(points, np.random.default_rng(5), 500)
-    assert hits.min() > DELTA and hits.mean() > 0.5  # a thin fit: 2 mm pose draws move it off some
+    assert hits.min() > DELTA and hits.mean() > 0.9
+    reach = float(np.max(np.abs((points - CENTRE) @ along)))
+    beyond = CENTRE + np.outer([reach + 0.12, reach + 0.5, 1.0, 2.0, 5.0], along)
+    assert ob.risk(np.concatenate([beyond, CENTRE - (beyond - CENTRE)])).max() < DELTA
+    far = rng.normal(size=(300, 3))
+    far = CENTRE + far / np.linalg.norm(far, axis=1, keepdims=True)
+    assert ob.risk(far).max() < DELTA
 
 
 def test_certifier_refuses_an_ellipsoid_inside_a_scanned_ball(tmp_path, capsys):

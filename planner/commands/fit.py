@@ -66,8 +66,8 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "--method",
         default="auto",
-        choices=("auto", "gradient-one", "christoffel"),
-        help="fit (default auto: both, keep the better)",
+        choices=("auto", "gradient-one", "christoffel", "box"),
+        help="fit (default auto: all three, keep the best)",
     )
     parser.add_argument(
         "--max-parts",
