@@ -653,7 +653,7 @@ def _unbounded_warning(part: dict) -> str | None:
         return None
     return (
         f"{part['name']}: the mean obstacle {' and '.join(problems)}; it still contains the scan, but "
-        "blocks space far from it: try a higher --degree, more parts (--max-parts), or clean the scan "
+        "blocks space far from it: try another --degree, more parts (--max-parts), or clean the scan "
         "(stray points, other objects)"
     )
 

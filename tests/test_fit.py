@@ -99,6 +99,11 @@ def test_risk_command_above_delta_on_the_surface_and_safe_far_away(tmp_path, cap
     risk = np.array(doc["risk"])[:, 0]
     assert np.all(risk[:40] > doc["delta"]) and not any(doc["safe"][:40])
     assert all(doc["safe"][40:])
+    # the report's Delta contour box holds the scan, and the risk is below Delta just outside it
+    lo, hi = (np.array(v) for v in report["parts"][0]["contour_box_m"])
+    assert np.all(lo <= vertices.min(0)) and np.all(hi >= vertices.max(0)) and report["parts"][0]["flat_slab_m"] == 0
+    outside = np.array([[x, y, z] for x in (lo[0] - 0.01, hi[0] + 0.01) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    assert np.max(scenes.load(out).obstacles[0].risk(outside)) <= doc["delta"]
     # Monte Carlo over the pose and level parameters: the surface is hit far more than Delta
     ob = scenes.load(out).obstacles[0]
     hits = ob.collision_frequency(surface[:10], np.random.default_rng(3), 4000)

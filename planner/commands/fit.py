@@ -12,7 +12,8 @@ With ``--json`` it prints exactly one object::
      "tried": [{"parts", "hausdorff_m", "piece"}],
      "parts": [{"name", "piece", "method", "degree", "certified_margin", "margin_proven_on", "inside_on", "margin_m",
                 "level_std", "hausdorff_m", "mean_distance_m", "volume_m3", "volume_ratio",
-                "bounded_in_box", "bounded_far", "bounds_widened_to_contour", "seconds",
+                "bounded_in_box", "bounded_far", "bounds_widened_to_contour", "contour_box_m",
+                "flat_slab_m", "seconds",
                 "compared": {method: {...}}, ...}],
      "unbounded_parts": [prim paths], "warnings": [lines], "seconds", "goal_problem", "start_problem"}
 
@@ -26,7 +27,12 @@ false) or has a component far from the scan (``bounded_far`` false); conservativ
 free space. ``warnings``: one line for each such part, for stray points, and for a scan kept
 whole despite its gaps; they are also printed on stderr, with ``--json`` too. ``bounds_widened_to_contour``: the part's
 ``riskmppi:bounds`` (the box its fit was measured in) were grown to hold the scene's Delta contour
-(``scenes.meshing.widen_bounds_to_contour``), which the contact and display meshes stop at. ``goal_problem`` is null, or the line ``riskmppi plan``
+(``scenes.meshing.widen_bounds_to_contour``), which the contact and display meshes stop at.
+``contour_box_m``: the world box [min, max] of the part's Delta contour, the set it makes unsafe
+(the Hausdorff distance and margin describe the mean obstacle alone; under the pose uncertainty
+the contour reaches further), null where empty; a contour the widened bounds still cut is
+warned about. ``flat_slab_m``: the half-thickness of the slab a flat piece was fitted as (0: not
+flat). ``goal_problem`` is null, or the line ``riskmppi plan``
 would refuse the written scene with because its goal lies inside an obstacle's Delta contour
 (the scan sits on the goal: move the goal, or the scan); ``start_problem`` null, or why the arm at
 the scene's start reaches into a fitted obstacle's Delta contour (risk above Delta at its link
@@ -212,14 +218,22 @@ def run(args) -> int:
     from scenes.meshing import widen_bounds_to_contour
 
     widened = [widen_bounds_to_contour(ob, scene.delta) for ob in fit.obstacles]
+    contours = [_contour_box(ob, scene.delta) for ob in fit.obstacles]
     scene.obstacles = list(scene.obstacles) + fit.obstacles
     scenes.save(scene, out, comment=f"riskmppi fit {args.scan}: {len(fit.obstacles)} obstacle(s) from a scan")
     written = scenes.load(out)  # what the planner will read: the text must parse again
     names = [ob.name for ob in written.obstacles[-len(fit.obstacles) :]]
     report = dict(scene=str(out), obstacles=names, **fit.report, goal_problem=written.goal_blocked(),
                   start_problem=_start_problem(written, names))  # fmt: skip
-    for part, grew in zip(report["parts"], widened):
+    for part, grew, (box, cut) in zip(report["parts"], widened, contours):
         part["bounds_widened_to_contour"] = grew
+        part["contour_box_m"] = box
+        if cut:
+            report["warnings"].append(
+                f"{part['name']}: its Delta = {scene.delta:g} contour (where the risk exceeds Delta) reaches past "
+                "twice the fit's box, which the meshes stop at: the obstacle blocks space far from the scan "
+                "(the gate certifies against all of it); try --max-parts, another --degree or a smaller --pose-std"
+            )
     report["warnings"] += [f"{out}: {report[k]}" for k in ("goal_problem", "start_problem") if report[k]]
     for line in report["warnings"]:
         print(f"warning: {line}", file=sys.stderr)
@@ -248,6 +262,7 @@ def run(args) -> int:
             f"margin {part['margin_m'] * 1000:.2f} mm "
             f"(proven on {part['margin_proven_on']}; inside: {part['inside_on']})"
             + ("" if ratio is None else f", volume ratio {ratio:.2f}")
+            + _contour_size(part["contour_box_m"], scene.delta)
             + (
                 f"; riskmppi:bounds widened to hold the Delta = {scene.delta:g} contour"
                 if part["bounds_widened_to_contour"]
@@ -255,6 +270,30 @@ def run(args) -> int:
             )
         )
     return 0
+
+
+def _contour_box(obstacle, delta: float) -> tuple[list | None, bool]:
+    """The world box [[x, y, z] min, max] of an obstacle's Delta contour (None: empty) and
+    whether its bounds still cut it."""
+    from scenes.errors import SceneError
+    from scenes.meshing import contour_bounding_box
+
+    try:
+        box = contour_bounding_box(obstacle, delta)
+    except SceneError:
+        return None, True
+    if box is None:
+        return None, False
+    return [box[0].tolist(), box[1].tolist()], bool(box[2])
+
+
+def _contour_size(box, delta: float) -> str:
+    """'; Delta contour W x D x H cm' (how far the unsafe set reaches: the Hausdorff distance
+    and margin describe the mean obstacle only)."""
+    if box is None:
+        return ""
+    size = " x ".join(f"{(hi - lo) * 100:.3g}" for lo, hi in zip(*box))
+    return f"; Delta = {delta:g} contour {size} cm"
 
 
 def _start_problem(scene, names: list[str]) -> str | None:
