@@ -228,7 +228,7 @@ def run(args) -> int:
     for part, grew, (box, cut) in zip(report["parts"], widened, contours):
         part["bounds_widened_to_contour"] = grew
         part["contour_box_m"] = box
-        if cut:
+        if cut and part["name"] not in report["unbounded_parts"]:  # those are warned about already
             report["warnings"].append(
                 f"{part['name']}: its Delta = {scene.delta:g} contour (where the risk exceeds Delta) reaches past "
                 "twice the fit's box, which the meshes stop at: the obstacle blocks space far from the scan "
