@@ -161,6 +161,15 @@ def test_fit_warns_when_the_scan_covers_the_arm_at_its_start(tmp_path, capsys, m
     assert doc["start_problem"] in captured.err and any(doc["start_problem"] in w for w in doc["warnings"])
     assert main(["plan", str(out), "--samples", "8", "--horizon", "4", "--steps", "2"]) == 2
     assert "the start cannot be certified for holding" in capsys.readouterr().err
+    # 19 cm ahead of the hand: no link reaches into the contour, but plan's hold ellipsoids (the
+    # links swollen by the motion noise) do: fit said nothing, and plan refused
+    monkeypatch.setattr(scan_meshes, "CENTRE", np.array([0.50, 0.0, 0.49]))
+    scan_meshes.write(scan, *scan_meshes.bumpy_sphere(radius=0.05, bump=0.005))
+    assert main(["fit", str(scan), "--out", str(out), "--max-parts", "1", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert "within 10 cm of a fitted obstacle's Delta = 0.1 contour" in doc["start_problem"]
+    assert main(["plan", str(out), "--samples", "8", "--horizon", "4", "--steps", "2"]) == 2
+    assert "the start cannot be certified for holding" in capsys.readouterr().err
 
 
 def test_fit_reads_units_and_places_the_scan(tmp_path, capsys, monkeypatch):

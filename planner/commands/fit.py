@@ -36,7 +36,11 @@ flat). ``goal_problem`` is null, or the line ``riskmppi plan``
 would refuse the written scene with because its goal lies inside an obstacle's Delta contour
 (the scan sits on the goal: move the goal, or the scan); ``start_problem`` null, or why the arm at
 the scene's start reaches into a fitted obstacle's Delta contour (risk above Delta at its link
-ellipsoids' probe points: ``plan`` could not certify the start). Both are also ``warnings``.
+ellipsoids' probe points: ``plan`` could not certify the start). That is a quick screen, not
+``plan``'s check: ``plan`` certifies the start's hold ellipsoids (the links swollen by the motion
+noise) by SOS, which a start close to a fitted obstacle can fail although its links are outside
+the contour; a start nearer than ``START_CLEARANCE`` to a fitted contour is warned about too.
+Both are also ``warnings``.
 """
 
 from __future__ import annotations
@@ -313,10 +317,23 @@ def _start_problem(scene, names: list[str]) -> str | None:
     points = path_probe_points(robot, np.asarray(scene.start, dtype=np.float64)[None])
     fitted = [ob for ob in scene.obstacles if ob.name in names]
     worst = max((float(np.max(ob.risk(points))) for ob in fitted), default=0.0)
+    if worst > scene.delta:
+        return (f"the scan covers the robot at its start (risk up to {worst:.3g} > Delta = {scene.delta:g} at its "
+                "links): `riskmppi plan` would refuse the scene; move the scan (--translate) or the start")  # fmt: skip
+    # the probe points moved START_CLEARANCE along 26 directions: a contour that close may fail
+    # plan's hold certificate, whose ellipsoids are the links swollen by the motion noise
+    directions = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if x or y or z], float)
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    near = (points[:, None, :] + START_CLEARANCE * directions[None]).reshape(-1, 3)
+    worst = max((float(np.max(ob.risk(near))) for ob in fitted), default=0.0)
     if worst <= scene.delta:
         return None
-    return (f"the scan covers the robot at its start (risk up to {worst:.3g} > Delta = {scene.delta:g} at its "
-            "links): `riskmppi plan` would refuse the scene; move the scan (--translate) or the start")  # fmt: skip
+    return (f"the robot at its start is within {START_CLEARANCE * 100:g} cm of a fitted obstacle's Delta = "
+            f"{scene.delta:g} contour: `riskmppi plan` may not certify the start for holding (it certifies the "
+            "links swollen by the motion noise); move the scan (--translate) or the start if it refuses")  # fmt: skip
+
+
+START_CLEARANCE = 0.1  # [m]: the hold ellipsoids of a Panda at the default noise reach 5-10 cm past its links
 
 
 def _mm(metres: float) -> str:
