@@ -596,6 +596,21 @@ def test_joints_too_slow_to_cancel_the_noise_mean_are_named():
     assert not loop.selector.holdable(np.array(READY))
 
 
+def test_plan_names_too_slow_joints_before_any_goal_warning(tmp_path, capsys):
+    """`riskmppi plan` refused such a scene only after a goal search had warned that obstacles
+    might keep the goal from being held (TIAGo's torso at 0.07 m/s against the default noise):
+    the joints are now named first, and alone."""
+    import scenes
+    from planner.cli import main
+
+    hand = np.array([0.31, 0.0, 0.49])
+    path = tmp_path / "slow.usda"
+    scenes.save(_ball_scene([hand + [0.0, 0.6, 0.0]], [0.05], "normal(2.4, 0.1)", hand + [0.2, 0, 0]), path)
+    assert main(["plan", str(path), "--samples", "8", "--horizon", "4", "--steps", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "velocity limit of panda_joint1" in err and "WARNING" not in err, err
+
+
 def test_held_reoptimizations_shortens_the_cascade_only_after_a_hold():
     """SelectConfig.held_reoptimizations = 0: a step that follows a hold checks u* once (no
     re-optimisations; alternatives off here), the other steps up to 1 + max_reoptimizations

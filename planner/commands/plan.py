@@ -369,6 +369,9 @@ def _check_goal_certifiable(loop) -> bool | None:
     IK solutions tried can, warn on stderr. It is a search, not a proof, and a run may still
     enter the goal sphere while moving (Table V's Newton runs with this warning at tasks 1 and 9:
     138 of 141 reached by 2026-12-24, docs/experiments.md); what it cannot do is stop there certified."""
+    weak = None if loop.gate is None else loop.selector.weak_joints()
+    if weak is not None:  # the start would be refused for it: say so before a goal search blames obstacles
+        raise InputError(weak)
     check = loop.goal_check()
     if check is None:
         return None

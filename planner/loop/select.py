@@ -401,7 +401,7 @@ class CommandSelector:
 
     def holdable(self, q: np.ndarray) -> bool:
         """Whether the gate certifies q (nq,) [rad] for holding (what ``reset`` requires of a start)."""
-        return not self._weak_joints() and self.certify_hold(self.hold_set(q)).certified
+        return not self.weak_joints() and self.certify_hold(self.hold_set(q)).certified
 
     def goal_configuration(self, q_start: np.ndarray, radius: float, *, seeds: int = GOAL_CHECK_SEEDS,
                            limit: int = GOAL_CHECK_TRIES, seed: int = 0):  # fmt: skip
@@ -421,7 +421,7 @@ class CommandSelector:
         """(3,) the task's goal position [m]: the cost's, or the one a sub-goal has set aside."""
         return self._goal if self._goal is not None else self.cost.goal_position
 
-    def _weak_joints(self) -> str | None:
+    def weak_joints(self) -> str | None:
         """Why no park can be held, or None: the hold command at the park itself is u = -E[w], so a
         joint whose velocity limit does not exceed |E[w]| is clipped there and drifts out of every
         hold set (the park certificate assumes an unclipped hold command)."""
@@ -480,7 +480,7 @@ class CommandSelector:
         if self.gate is None:
             self.hold, self.hold_verdict = None, None
             return Decision(DecisionKind.HOLD, None, False, None, q_start.copy())
-        weak = self._weak_joints()
+        weak = self.weak_joints()
         if weak:
             raise StartNotHoldable(weak)
         hold = self.hold_set(q_start)
