@@ -160,7 +160,9 @@ def test_fit_warns_when_the_scan_covers_the_arm_at_its_start(tmp_path, capsys, m
     assert "covers the robot at its start" in doc["start_problem"] and doc["goal_problem"] is None
     assert doc["start_problem"] in captured.err and any(doc["start_problem"] in w for w in doc["warnings"])
     assert main(["plan", str(out), "--samples", "8", "--horizon", "4", "--steps", "2"]) == 2
-    assert "the start cannot be certified for holding" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    # the hand deep inside: the risk it meets, not a margin in q units that reads like a near miss
+    assert "the start cannot be certified for holding" in err and "is unsafe (risk up to 1 > Delta_o" in err, err
     # 19 cm ahead of the hand: no link reaches into the contour, but plan's hold ellipsoids (the
     # links swollen by the motion noise) do: fit said nothing, and plan refused
     monkeypatch.setattr(scan_meshes, "CENTRE", np.array([0.50, 0.0, 0.49]))

@@ -318,7 +318,7 @@ def test_a_start_that_cannot_be_held_is_refused_naming_the_obstacle_and_margin()
     loop = ClosedLoop(
         scene, ClosedLoopConfig(mppi=MPPIConfig(sample_count=16, horizon=4), run=RunConfig(max_steps=5))
     )
-    with pytest.raises(StartNotHoldable, match=r"/World/Obstacles/Ball0.*margin -?[0-9.e+-]+") as error:
+    with pytest.raises(StartNotHoldable, match=r"/World/Obstacles/Ball0 is unsafe \(risk up to [0-9.e+-]+ > Delta_o") as error:
         loop.run()
     assert isinstance(error.value, InputError) and "\n" not in str(error.value)
 

@@ -486,12 +486,12 @@ class CommandSelector:
         hold = self.hold_set(q_start)
         verdict = self.certify_hold(hold)
         if not verdict.certified:
-            raise StartNotHoldable(self._refusal(verdict))
+            raise StartNotHoldable(self._refusal(verdict, hold))
         self.hold, self.hold_verdict = hold, verdict
         self.parks.append(hold.park)
         return Decision(DecisionKind.HOLD, None, True, verdict, hold.park, ellipsoids=hold.ellipsoids)
 
-    def _refusal(self, verdict: GateVerdict) -> str:
+    def _refusal(self, verdict: GateVerdict, hold: HoldSet | None = None) -> str:
         last = getattr(self.gate.certify, "last", None)
         links = self.gate.links.links
         if last is not None and getattr(last, "verdict", None) is not None and last.verdict.size:
@@ -503,11 +503,27 @@ class CommandSelector:
             margins = last.margin[tuple(bad.T)]
             finite = np.isfinite(margins)
             e, k = bad[int(np.argmin(np.where(finite, margins, np.inf)))] if finite.any() else bad[0]
+            why = f"margin {last.margin[e, k]:.3g} in q units, needs > 0"
+            risk = self._hold_risk(hold, int(e))
+            if risk is not None and last.verdict[e, k] == UNSAFE:  # readable where q is not (deep inside, q ~ 0)
+                why = (f"risk up to {risk:.3g} > Delta_o = {self.gate.budget.delta_o:.3g} in its hold ellipsoid, the "
+                       "link swollen by the motion noise")  # fmt: skip
             return (f"the start cannot be certified for holding: link {links[e]} against obstacle "
-                    f"{last.obstacle_names[k]} is {verdict.summary} (margin {last.margin[e, k]:.3g} in q "
-                    f"units, needs > 0); move the start away from the obstacle")  # fmt: skip
+                    f"{last.obstacle_names[k]} is {verdict.summary} ({why}); move the start away from the obstacle")  # fmt: skip
         worst = next((i for i, v in enumerate(verdict.verdicts) if v != "certified"), 0)
         return f"the start cannot be certified for holding: check {worst} is {verdict.summary}"
+
+    def _hold_risk(self, hold: HoldSet | None, e: int) -> float | None:
+        """The largest risk bound (``self.risk``) at points of hold ellipsoid e (its centre, and 2
+        x 64 points at half and full radius), or None without either."""
+        if hold is None or self.risk is None:
+            return None
+        rng = np.random.default_rng(0)
+        u = rng.normal(size=(64, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        centre, axes = np.asarray(hold.centres[e], dtype=np.float64), np.asarray(hold.axes[e], dtype=np.float64)
+        points = np.concatenate([centre[None], centre + 0.5 * u @ axes.T, centre + u @ axes.T])
+        return float(np.max(self.risk(points)))
 
     def select(self, state: torch.Tensor, q_now: np.ndarray, timer: StageTimer | None = None) -> Decision:
         """The command for the observed state (2 nq,) with joint positions q_now (nq,) [rad],
