@@ -340,6 +340,10 @@ class RobotDescription:
             s = int(chain.segment_parent[s])
         return min(total, float(np.linalg.norm(centre)) + radius)
 
+    def prismatic_joints(self) -> list[str]:
+        """The planned joints that are prismatic (their values are metres, not radians)."""
+        return [j for j in self.joint_names if self.urdf.joints[j].type == "prismatic"]
+
     def collision_shapes(self, link: str) -> list[GeometryShape]:
         """The ``<collision>`` elements of one link, in that link's frame."""
         if link not in self.urdf.collisions:
@@ -478,7 +482,9 @@ def _describe(
         end_effector = max(model.links, key=lambda link: depth[link])
     elif end_effector not in model.links:
         raise SceneError(
-            f"end effector: URDF has no link {end_effector!r} (links: {', '.join(model.links)})", file=file
+            f"end effector: URDF has no link {end_effector!r}{_closest(end_effector, model.links)} "
+            f"(links: {', '.join(model.links)})",
+            file=file,
         )
     locked = dict(locked or {})
     if joints is None:  # the chain's joints, less those the scene locks
@@ -497,7 +503,9 @@ def _describe(
     for role, names in (("planned", joints), ("locked", tuple(locked))):
         for joint in names:
             if joint not in model.joints:
-                raise SceneError(f"{role} joint {joint!r} is not a joint of the URDF", file=file)
+                raise SceneError(
+                    f"{role} joint {joint!r} is not a joint of the URDF{_closest(joint, model.joints)}", file=file
+                )
             if model.joints[joint].type not in MOVABLE_TYPES:
                 raise SceneError(
                     f"{role} joint {joint!r} is {model.joints[joint].type}, not movable", file=file
@@ -583,6 +591,14 @@ def _describe(
     for link in (end_effector, *ellipsoid_links):
         chain.link_index(link)
     return dataclasses.replace(robot, ellipsoid_links=tuple(ellipsoid_links))
+
+
+def _closest(name: str, names) -> str:
+    """', did you mean X?' for the nearest of ``names`` to a misspelled ``name``, or ''."""
+    import difflib
+
+    match = difflib.get_close_matches(name, list(names), n=1, cutoff=0.6)
+    return f"; did you mean {match[0]!r}?" if match else ""
 
 
 def load_robot(

@@ -128,11 +128,18 @@ class Scene:
         """What a user checks before planning: the robot, start, goal (and its risk), Delta, and
         per obstacle its polynomial, type, parameter distributions, frame and the world box of
         its Delta contour."""
+        details, robot = _robot_details(self)
+        prismatic = [] if robot is None else robot.prismatic_joints()
         lines = [
             f"scene: {self.path or '(in memory)'}",
-            f"robot: {self.robot}" + _robot_details(self),
+            f"robot: {self.robot}" + details,
             *([f"end effector: {self.end_effector}"] if self.end_effector else []),
             *([f"planned joints: {', '.join(self.joints)}"] if self.joints else []),
+            *(
+                [f"planned joints (the chain to the end effector): {', '.join(robot.joint_names)}"]
+                if not self.joints and robot is not None
+                else []
+            ),
             *(
                 ["locked joints: " + ", ".join(f"{k}={v:g}" for k, v in self.locked_joints.items())]
                 if self.locked_joints
@@ -143,7 +150,8 @@ class Scene:
                 if self.collision_from_visual
                 else []
             ),
-            "start: [" + ", ".join(f"{v:.4g}" for v in self.start) + "] rad",
+            "start: [" + ", ".join(f"{v:.4g}" for v in self.start) + "] rad"
+            + (f" (m for the prismatic {', '.join(prismatic)})" if prismatic else ""),
             "goal: ({:.4g}, {:.4g}, {:.4g}) m, radius {:.4g} m".format(*self.goal_position, self.goal_radius),
         ]
         if self.obstacles:
@@ -166,15 +174,16 @@ class Scene:
         return "\n".join(lines)
 
 
-def _robot_details(scene: Scene) -> str:
-    """', N planned joints, end effector LINK, reach <= R m' (empty if the robot cannot be read:
-    the planner reports that error itself)."""
+def _robot_details(scene: Scene):
+    """(' (N planned joints, end effector LINK, reach <= R m)' with any PROBLEM and notes, the
+    RobotDescription), or ("", None) if the robot cannot be read: the planner reports that error
+    itself."""
     from .robots import geometry_problem, goal_reach_problem, load_scene_robot, mesh_problem, robot_notes
 
     try:
         robot = load_scene_robot(scene, check_geometry=False)
     except SceneError:
-        return ""
+        return "", None
     problem = (
         geometry_problem(robot, scene)
         or mesh_problem(robot, scene)
@@ -184,7 +193,7 @@ def _robot_details(scene: Scene) -> str:
         f" ({robot.nq} planned joints, end effector {robot.end_effector_link}, reach <= {robot.reach():.3g} m)"
         + ("" if problem is None else f"  PROBLEM: {problem}")
         + "".join(f"\n  note: {note}" for note in robot_notes(robot, scene))
-    )
+    ), robot
 
 
 def _contour_line(obstacle: UncertainObstacle, delta: float) -> str:

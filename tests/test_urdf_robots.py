@@ -723,3 +723,19 @@ def test_a_bad_joint_off_the_chosen_chain_does_not_refuse_the_scene(toy_urdf, tm
     assert "riskmppi:robot" in str(info.value)
     with pytest.raises(SceneError, match=r"riskmppi:endEffector.*no link 'hand'"):
         scenes.load(_write_scene(tmp_path, urdf, extra=chosen.replace("forearm", "hand")))
+
+
+def test_scene_summary_names_the_default_joints_and_units_and_a_misspelling(toy_urdf, tmp_path, capsys):
+    """`riskmppi scene` lists the planned joints also where the scene leaves them to the default
+    chain, says which start values are metres (prismatic joints), and a misspelled end effector
+    or joint is answered with the closest name."""
+    from planner.cli import main
+
+    assert main(["scene", str(_write_scene(tmp_path, toy_urdf, start="[0, 0.5, 0.5, 0.01]"))]) == 0
+    out = capsys.readouterr().out
+    assert "planned joints (the chain to the end effector): yaw, shoulder, elbow, slide" in out
+    assert "] rad (m for the prismatic slide)" in out
+    with pytest.raises(SceneError, match=r"no link 'forarm'; did you mean 'forearm'\?"):
+        load_robot(toy_urdf, end_effector="forarm")
+    with pytest.raises(SceneError, match=r"planned joint 'elbw' is not a joint of the URDF; did you mean 'elbow'\?"):
+        load_robot(toy_urdf, joints=["yaw", "elbw"])
