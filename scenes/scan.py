@@ -606,3 +606,55 @@ def scan_pieces(scan: Scan, gap: float | None = None, rng: np.random.Generator |
         return ScanPieces([scan], gap=gap)
     pieces = [_sub_scan(scan, np.flatnonzero(label == j), None) for j in kept]
     return ScanPieces(pieces, gap=gap, stray_points=int(sizes[stray].sum()), stray_clusters=int(stray.sum()))
+
+
+@dataclass
+class Plane:
+    """A plane most of a point cloud lies on (``dominant_plane``): unit normal, offset (normal . p
+    = offset on it), the mask of the points within ``tolerance`` [m] of it."""
+
+    normal: np.ndarray
+    offset: float
+    inliers: np.ndarray
+    tolerance: float
+
+    @property
+    def share(self) -> float:
+        return float(self.inliers.mean())
+
+
+#: a plane holding at least this share of a cloud's points, with points off it, is a support (a
+#: table, the floor) the objects stand on: ``fit`` says so, and ``--drop-plane`` removes it
+PLANE_SHARE = 0.4
+
+
+def dominant_plane(points: np.ndarray, rng: np.random.Generator, tolerance: float | None = None,
+                   trials: int = 300) -> Plane | None:  # fmt: skip
+    """RANSAC: the plane with the most points within ``tolerance`` (default: 1.5 x the median point
+    spacing, at least 2 mm), refined by least squares on its inliers; None for fewer than 10
+    points or no plane through 3 of them."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) < 10:
+        return None
+    if tolerance is None:
+        tolerance = max(0.002, 1.5 * median_spacing(points, rng))
+    sample = points if len(points) <= 20_000 else points[rng.choice(len(points), 20_000, replace=False)]
+    best, best_count = None, 0
+    for _ in range(trials):
+        a, b, c = sample[rng.choice(len(sample), 3, replace=False)]
+        normal = np.cross(b - a, c - a)
+        norm = float(np.linalg.norm(normal))
+        if norm < 1e-12:
+            continue
+        normal /= norm
+        count = int(np.count_nonzero(np.abs((sample - a) @ normal) <= tolerance))
+        if count > best_count:
+            best, best_count = (normal, float(normal @ a)), count
+    if best is None:
+        return None
+    normal, offset = best
+    near = np.abs(points @ normal - offset) <= tolerance
+    centre = points[near].mean(axis=0)
+    normal = np.linalg.svd(points[near] - centre, full_matrices=False)[2][-1]  # least squares on the inliers
+    offset = float(normal @ centre)
+    return Plane(normal, offset, np.abs(points @ normal - offset) <= tolerance, float(tolerance))

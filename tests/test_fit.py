@@ -704,3 +704,39 @@ def test_a_box_is_fitted_by_its_superquadric(tmp_path):
     corners = trimesh.bounds.corners(trimesh.creation.box(extents=[0.3, 0.2, 0.04]).bounds)
     corners = trimesh.transform_points(corners, turn) + [0.5, 0.0, 0.2]
     assert (ob.mean_polynomial(ob.to_local(corners)) < 0).all()
+
+
+def test_a_table_under_the_objects_is_found_and_can_be_dropped(tmp_path, capsys):
+    """A depth camera's view of a table with a box on it: most points lie on the table's plane,
+    which the fit joins to the box (one obstacle over the table). fit says so; --drop-plane
+    (RANSAC) removes the plane, and the box alone is fitted: its centre unsafe, the table 30 cm
+    from it free. --drop-plane on a scan with no such plane, or on a mesh, is refused."""
+    rng = np.random.default_rng(21)
+    table = np.column_stack([rng.uniform(0.2, 1.0, 12000), rng.uniform(-0.4, 0.4, 12000), rng.normal(0, 0.0005, 12000)])
+    centre = np.array([0.55, 0.1, 0.06])
+    box = rng.uniform(-1.0, 1.0, (3000, 3))
+    axis = rng.integers(0, 3, 3000)
+    box[np.arange(3000), axis] = np.sign(box[np.arange(3000), axis])
+    box = box * [0.05, 0.05, 0.06] + centre
+    box = box[box[:, 2] > 0.001]  # the camera sees no bottom face
+    cloud = tmp_path / "table.xyz"
+    np.savetxt(cloud, np.concatenate([table, box]))
+    out = tmp_path / "t.usda"
+    assert main(["fit", str(cloud), "--out", str(out), "--max-parts", "1", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert any("lie on one plane" in w and "--drop-plane removes it" in w for w in doc["warnings"])
+    assert main(["fit", str(cloud), "--out", str(out), "--max-parts", "1", "--drop-plane", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert any("dropped the support plane" in w for w in doc["warnings"])
+    fitted = scenes.load(out)
+    risk = lambda p: max(float(ob.risk(np.array([p]))[0]) for ob in fitted.obstacles)  # noqa: E731
+    assert risk(centre) > fitted.delta and risk(centre + [0.0, 0.0, 0.05]) > fitted.delta
+    assert risk([0.9, -0.3, 0.01]) < fitted.delta and risk([0.25, 0.35, 0.01]) < fitted.delta
+    plain = tmp_path / "box.xyz"
+    np.savetxt(plain, box)
+    assert main(["fit", str(plain), "--out", str(out), "--drop-plane"]) == 2
+    assert "--drop-plane: no plane holds 40% of the points" in capsys.readouterr().err
+    mesh = tmp_path / "m.ply"
+    scan_meshes.write(mesh, *scan_meshes.bumpy_sphere())
+    assert main(["fit", str(mesh), "--out", str(out), "--drop-plane"]) == 2
+    assert "applies to point clouds" in capsys.readouterr().err

@@ -111,6 +111,11 @@ def add_arguments(parser) -> None:
         help="the scan file's up axis (default z; y: glTF and most graphics tools), turned to z up",
     )
     parser.add_argument(
+        "--drop-plane",
+        action="store_true",
+        help="point clouds: remove the plane most points lie on (the table or floor under the objects) before fitting",
+    )
+    parser.add_argument(
         "--translate",
         default=None,
         metavar="DX,DY,DZ",
@@ -209,6 +214,7 @@ def run(args) -> int:
         raise InputError(f"--scale {args.scale}: expected a finite number > 0")
     scan = read_scan(args.scan, units=args.units, translate=translate, scale=args.scale, up=args.up,
                      drop_nonfinite=args.drop_nan)  # fmt: skip
+    scan = _support_plane(scan, args.drop_plane)
     for line in _placement_warnings(scan, args):
         print(f"warning: {line}", file=sys.stderr)
     fit = fit_scan(scan, config, name=args.name)
@@ -274,6 +280,40 @@ def run(args) -> int:
             )
         )
     return 0
+
+
+def _support_plane(scan, drop: bool):
+    """A point cloud most of whose points lie on one plane with others off it (objects on a table
+    or floor): with ``drop`` (``--drop-plane``), the scan without that plane's points; without,
+    the scan and a note (the plane is fitted with the objects, as one piece with them where they
+    touch it). ``--drop-plane`` where there is no such plane, or on a mesh: InputError."""
+    import dataclasses
+
+    import numpy as np
+
+    from scenes.scan import PLANE_SHARE, dominant_plane
+
+    if scan.is_mesh:
+        if drop:
+            raise InputError(f"--drop-plane: {scan.path} is a mesh; it applies to point clouds (a mesh's "
+                             "table is its own component: its pieces are fitted apart)")  # fmt: skip
+        return scan
+    plane = dominant_plane(scan.vertices, np.random.default_rng(0))
+    found = plane is not None and plane.share >= PLANE_SHARE and (~plane.inliers).sum() >= 10
+    if drop and not found:
+        share = 0.0 if plane is None else plane.share
+        raise InputError(f"--drop-plane: no plane holds {PLANE_SHARE:.0%} of the points of {scan.path} "
+                         f"(the best holds {share:.0%}), with points off it; nothing dropped")  # fmt: skip
+    if not found:
+        return scan
+    where = f"normal ({', '.join(f'{v:.2f}' for v in plane.normal)}), {plane.inliers.sum()} of {len(plane.inliers)} points within {plane.tolerance * 1000:.3g} mm"
+    if drop:
+        note = f"{scan.path}: dropped the support plane ({where})"
+        return dataclasses.replace(scan, vertices=scan.vertices[~plane.inliers], notes=(*scan.notes, note))
+    note = (f"{scan.path}: {plane.share:.0%} of the points lie on one plane ({where}): a table or floor "
+            "under the objects? It is fitted with them (one obstacle where they touch it); "
+            "--drop-plane removes it")  # fmt: skip
+    return dataclasses.replace(scan, notes=(*scan.notes, note))
 
 
 def _contour_box(obstacle, delta: float) -> tuple[list | None, bool]:
