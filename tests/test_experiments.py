@@ -476,7 +476,7 @@ def test_generated_starts_are_ones_the_loop_accepts_and_a_refusal_names_the_link
         selector.reset(drawn[3].start)
     message = str(refusal.value)
     assert "link panda_hand against obstacle /World/Obstacles/Heart1 is unsafe" in message
-    margin = float(message.split("(margin ")[1].split()[0])
+    margin = float(re.search(r"margin (-?[0-9.e+-]+) in q units", message).group(1))
     assert -0.05 < margin < 0
     hold = selector.hold_set(drawn[3].start)
     rng = np.random.default_rng(0)

@@ -507,7 +507,7 @@ class CommandSelector:
             risk = self._hold_risk(hold, int(e))
             if risk is not None and last.verdict[e, k] == UNSAFE:  # readable where q is not (deep inside, q ~ 0)
                 why = (f"risk up to {risk:.3g} > Delta_o = {self.gate.budget.delta_o:.3g} in its hold ellipsoid, the "
-                       "link swollen by the motion noise")  # fmt: skip
+                       f"link swollen by the motion noise; margin {last.margin[e, k]:.3g} in q units")  # fmt: skip
             return (f"the start cannot be certified for holding: link {links[e]} against obstacle "
                     f"{last.obstacle_names[k]} is {verdict.summary} ({why}); move the start away from the obstacle")  # fmt: skip
         worst = next((i for i, v in enumerate(verdict.verdicts) if v != "certified"), 0)
