@@ -31,12 +31,7 @@ def init_warp() -> list[str]:
         try:
             wp.init()
         finally:
-            try:
-                import ctypes
-
-                ctypes.CDLL(None).fflush(None)
-            except (OSError, AttributeError):  # no C library to flush (not on Linux or macOS)
-                pass
+            flush_c_stdio()
             os.dup2(saved, 2)
             os.close(saved)
             captured.seek(0)
@@ -45,6 +40,17 @@ def init_warp() -> list[str]:
             sys.stderr.write(shown)
             sys.stderr.flush()
     return list(_init_notes)
+
+
+def flush_c_stdio() -> None:
+    """Flush the C library's stdio buffers (what native code printed), before a file descriptor
+    it writes to is redirected back."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):  # no C library to flush (not on Linux or macOS)
+        pass
 
 
 def split_init_output(text: str) -> tuple[str, list[str]]:

@@ -228,12 +228,17 @@ def test_committed_tables_are_current(tmp_path):
             assert_same_ellipsoid(committed[link], fresh[link])
 
 
-def test_custom_urdf_table_is_cached(tmp_path):
+def _renamed_ur5e(tmp_path):
+    """The UR5e as a URDF robot of another name (no committed table: the user cache is used)."""
     urdf = tmp_path / "arm.urdf"
     urdf.write_text(
         load_robot("ur5e").urdf_path.read_text().replace('<robot name="ur5e">', '<robot name="arm">')
     )
-    robot = load_robot(urdf)
+    return load_robot(urdf)
+
+
+def test_custom_urdf_table_is_cached(tmp_path):
+    robot = _renamed_ur5e(tmp_path)
     cache = tmp_path / "cache"
     table = ellipsoid_table(robot, cache_dir=cache)
     assert len(list(cache.glob("*.json"))) == 1
@@ -265,11 +270,7 @@ def test_a_bad_cached_table_is_computed_again(tmp_path):
     used: the table is computed again and rewritten."""
     import json
 
-    urdf = tmp_path / "arm.urdf"
-    urdf.write_text(
-        load_robot("ur5e").urdf_path.read_text().replace('<robot name="ur5e">', '<robot name="arm">')
-    )
-    robot = load_robot(urdf)
+    robot = _renamed_ur5e(tmp_path)
     cache = tmp_path / "cache"
     good = ellipsoid_table(robot, cache_dir=cache)
     (path,) = cache.glob("*.json")

@@ -301,8 +301,9 @@ def _stdout_to_stderr(active: bool):
     if not active:
         yield
         return
-    import ctypes
     import os
+
+    from kernels import flush_c_stdio
 
     sys.stdout.flush()
     saved = os.dup(1)
@@ -312,10 +313,7 @@ def _stdout_to_stderr(active: bool):
             yield
     finally:
         sys.stdout.flush()
-        try:
-            ctypes.CDLL(None).fflush(None)
-        except (OSError, AttributeError):  # no C library to flush (not on Linux or macOS)
-            pass
+        flush_c_stdio()
         os.dup2(saved, 1)
         os.close(saved)
 
