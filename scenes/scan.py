@@ -265,8 +265,49 @@ def _read_text_points(path: pathlib.Path) -> np.ndarray:
     return np.asarray(rows, dtype=np.float64)
 
 
+def _usd_value(attribute):
+    """An attribute's value at the default time, else at its first time sample (a scan exported
+    as an animation's frame 1), else None."""
+    from pxr import Usd
+
+    value = attribute.Get()
+    if value is None and attribute.GetNumTimeSamples():
+        value = attribute.Get(Usd.TimeCode(attribute.GetTimeSamples()[0]))
+    return value
+
+
+def _usd_mesh(path: pathlib.Path, prim, T: np.ndarray):
+    """(vertices (V, 3) world, faces (F, 3) or None) of a Mesh prim under the world transform T
+    (4 x 4, column vectors)."""
+    from pxr import UsdGeom
+
+    mesh = UsdGeom.Mesh(prim)
+    points = _usd_value(mesh.GetPointsAttr())
+    counts, indices = _usd_value(mesh.GetFaceVertexCountsAttr()), _usd_value(mesh.GetFaceVertexIndicesAttr())
+    where = f"Mesh {prim.GetPath()}"
+    if points is None or len(points) == 0:
+        raise _fail(path, f"{where} has no points")
+    verts = np.array(points, dtype=np.float64).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+    if counts is None or indices is None or len(counts) == 0:
+        return verts, None
+    counts = np.array(counts, dtype=np.int64)
+    indices = np.array(indices, dtype=np.int64)
+    if counts.sum() != len(indices) or np.any(counts < 3):
+        raise _fail(path, f"{where}: faceVertexCounts do not match faceVertexIndices")
+    if indices.min() < 0 or indices.max() >= len(verts):
+        raise _fail(path, f"{where}: faceVertexIndices out of range")
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    fan = [(indices[s], indices[s + k], indices[s + k + 1]) for s, c in zip(starts, counts) for k in range(1, c - 1)]
+    return verts, np.array(fan, dtype=np.int64).reshape(-1, 3)
+
+
 def _read_usd(path: pathlib.Path):
-    from pxr import Usd, UsdGeom
+    """Every Mesh and Points prim of a USD file in world coordinates: instance proxies (instanceable
+    references) included, a PointInstancer's prototypes placed at each instance (not where they
+    are defined), invisible and guide/proxy prims left out (said in a note). A stage's
+    ``metersPerUnit`` and ``upAxis`` are applied (``read_scan`` refuses --units / --up beside
+    them). Returns (vertices, faces or None, notes, (meters per unit or None, up axis or None))."""
+    from pxr import Gf, Usd, UsdGeom
 
     try:
         stage = Usd.Stage.Open(str(path))
@@ -276,48 +317,68 @@ def _read_usd(path: pathlib.Path):
     if stage is None:
         raise _fail(path, "not a valid USD file")
     cache = UsdGeom.XformCache(Usd.TimeCode.Default())
-    meshes, clouds = [], []
-    for prim in stage.Traverse():
+    world = lambda prim: np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4).T  # noqa: E731
+    meshes, clouds, skipped, prototypes = [], [], [], set()
+
+    def add(prim, T):
         if prim.IsA(UsdGeom.Points):
-            points = UsdGeom.Points(prim).GetPointsAttr().Get()
+            points = _usd_value(UsdGeom.Points(prim).GetPointsAttr())
             if points is None or len(points) == 0:
                 raise _fail(path, f"Points {prim.GetPath()} has no points")
-            T = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4).T
             clouds.append(np.array(points, dtype=np.float64).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3])
+        elif prim.IsA(UsdGeom.Mesh):
+            verts, faces = _usd_mesh(path, prim, T)
+            (clouds.append(verts) if faces is None else meshes.append((verts, faces)))
+
+    def hidden(prim) -> bool:
+        imageable = UsdGeom.Imageable(prim)
+        if not imageable:
+            return False
+        if imageable.ComputeVisibility() == UsdGeom.Tokens.invisible:
+            return True
+        return imageable.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)
+
+    for instancer_prim in stage.Traverse(Usd.TraverseInstanceProxies()):
+        if instancer_prim.IsA(UsdGeom.PointInstancer):
+            instancer = UsdGeom.PointInstancer(instancer_prim)
+            targets = instancer.GetPrototypesRel().GetTargets()
+            prototypes.update(str(t) for t in targets)
+            if hidden(instancer_prim):
+                skipped.append(str(instancer_prim.GetPath()))
+                continue
+            transforms = instancer.ComputeInstanceTransformsAtTime(Usd.TimeCode.Default(), Usd.TimeCode.Default())
+            indices = _usd_value(instancer.GetProtoIndicesAttr())
+            if transforms is None or indices is None:
+                raise _fail(path, f"PointInstancer {instancer_prim.GetPath()}: no instances (protoIndices, positions)")
+            W = world(instancer_prim)
+            for instance, index in zip(transforms, indices):
+                if not 0 <= int(index) < len(targets):
+                    raise _fail(path, f"PointInstancer {instancer_prim.GetPath()}: protoIndex {index} out of range")
+                root = stage.GetPrimAtPath(targets[int(index)])
+                # the instance's transform (it includes the prototype root's own) in the instancer,
+                # then each prim as it sits under the prototype's root
+                placed = W @ np.array(Gf.Matrix4d(instance), dtype=np.float64).reshape(4, 4).T @ np.linalg.inv(world(root))
+                for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies()):
+                    if not hidden(prim):
+                        add(prim, placed @ world(prim))
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
+        if not (prim.IsA(UsdGeom.Points) or prim.IsA(UsdGeom.Mesh)):
             continue
-        if not prim.IsA(UsdGeom.Mesh):
+        if any(str(prim.GetPath()).startswith(t + "/") or str(prim.GetPath()) == t for t in prototypes):
+            continue  # placed by its instancer above, not where it is defined
+        if hidden(prim):
+            skipped.append(str(prim.GetPath()))
             continue
-        mesh = UsdGeom.Mesh(prim)
-        points, counts, indices = (
-            mesh.GetPointsAttr().Get(),
-            mesh.GetFaceVertexCountsAttr().Get(),
-            mesh.GetFaceVertexIndicesAttr().Get(),
-        )
-        where = f"Mesh {prim.GetPath()}"
-        if points is None or len(points) == 0:
-            raise _fail(path, f"{where} has no points")
-        verts = np.array(points, dtype=np.float64).reshape(-1, 3)
-        T = np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4).T
-        verts = verts @ T[:3, :3].T + T[:3, 3]
-        if counts is None or indices is None or len(counts) == 0:
-            clouds.append(verts)
-            continue
-        counts = np.array(counts, dtype=np.int64)
-        indices = np.array(indices, dtype=np.int64)
-        if counts.sum() != len(indices) or np.any(counts < 3):
-            raise _fail(path, f"{where}: faceVertexCounts do not match faceVertexIndices")
-        if indices.min() < 0 or indices.max() >= len(verts):
-            raise _fail(path, f"{where}: faceVertexIndices out of range")
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        fan = [
-            (indices[s], indices[s + k], indices[s + k + 1])
-            for s, c in zip(starts, counts)
-            for k in range(1, c - 1)
-        ]
-        meshes.append((verts, np.array(fan, dtype=np.int64).reshape(-1, 3)))
+        add(prim, world(prim))
     if not meshes and not clouds:
-        raise _fail(path, "the USD file has no Mesh or Points prim")
-    return _combine(path, meshes, clouds, [])
+        raise _fail(path, "the USD file has no visible Mesh or Points prim" + (f" ({len(skipped)} hidden)" if skipped else ""))
+    notes = [f"{path}: left out {len(skipped)} invisible or guide prim(s): {', '.join(skipped[:5])}"] if skipped else []
+    units = (
+        float(UsdGeom.GetStageMetersPerUnit(stage)) if stage.HasAuthoredMetadata("metersPerUnit") else None,
+        str(UsdGeom.GetStageUpAxis(stage)).lower() if stage.HasAuthoredMetadata("upAxis") else None,
+    )
+    vertices, faces, notes = _combine(path, meshes, clouds, notes)
+    return vertices, faces, notes, units
 
 
 def _closed(vertices: np.ndarray, faces: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None, bool]:
@@ -395,7 +456,17 @@ def read_scan(
         )
     notes: list[str] = []
     if suffix in USD_SUFFIXES:
-        vertices, faces, notes = _read_usd(path)
+        vertices, faces, notes, (per_unit, stage_up) = _read_usd(path)
+        if per_unit is not None and per_unit != 1.0:
+            if units != "m":
+                raise _fail(path, f"the stage declares metersPerUnit = {per_unit:g}, which is applied: drop --units {units}")
+            vertices = np.asarray(vertices) * per_unit
+            notes.append(f"{path}: read in the stage's unit, metersPerUnit = {per_unit:g}")
+        if stage_up == "y":
+            if up != "z":
+                raise _fail(path, 'the stage declares upAxis = "Y", which is applied: drop --up')
+            up = "y"
+            notes.append(f'{path}: turned to z up from the stage\'s upAxis = "Y"')
     elif suffix in TEXT_SUFFIXES:
         vertices, faces = _read_text_points(path), None
     else:

@@ -740,3 +740,61 @@ def test_a_table_under_the_objects_is_found_and_can_be_dropped(tmp_path, capsys)
     scan_meshes.write(mesh, *scan_meshes.bumpy_sphere())
     assert main(["fit", str(mesh), "--out", str(out), "--drop-plane"]) == 2
     assert "applies to point clouds" in capsys.readouterr().err
+
+
+def test_usd_scans_read_instances_instancers_units_and_skip_hidden_prims(tmp_path):
+    """What DCC tools and scanners write to USD: instanceable references (their meshes are instance
+    proxies, which a plain traversal skips: the boxes read as safe), a PointInstancer (its
+    prototype was fitted where it is defined, at the origin, and its instances dropped), an
+    invisible prim and a guide (not part of the scene), points authored only at a time sample,
+    and a stage in centimetres, y up."""
+    import trimesh
+    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+    box = trimesh.creation.box(extents=[0.1, 0.1, 0.1])
+
+    def mesh(stage, where, offset=(0, 0, 0)):
+        prim = UsdGeom.Mesh.Define(stage, where)
+        prim.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy((box.vertices + offset).astype(np.float32)))
+        prim.GetFaceVertexCountsAttr().Set([3] * len(box.faces))
+        prim.GetFaceVertexIndicesAttr().Set(box.faces.reshape(-1).tolist())
+        return prim
+
+    path = tmp_path / "scene.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.Xform.Define(stage, "/Protos").GetPrim().SetSpecifier(Sdf.SpecifierClass)
+    mesh(stage, "/Protos/Box/Geom")
+    for name, y in (("A", 0.3), ("B", -0.3)):  # instanceable references
+        ref = UsdGeom.Xform.Define(stage, f"/World/{name}")
+        ref.GetPrim().GetReferences().AddInternalReference("/Protos/Box")
+        ref.GetPrim().SetInstanceable(True)
+        ref.AddTranslateOp().Set(Gf.Vec3d(0.5, y, 0.3))
+    instancer = UsdGeom.PointInstancer.Define(stage, "/World/Crates")
+    mesh(stage, "/World/Crates/Prototypes/Crate")
+    instancer.CreatePrototypesRel().SetTargets(["/World/Crates/Prototypes/Crate"])
+    instancer.CreateProtoIndicesAttr([0, 0])
+    instancer.CreatePositionsAttr([Gf.Vec3f(0.3, 0.3, 0.1), Gf.Vec3f(0.3, -0.3, 0.1)])
+    UsdGeom.Imageable(mesh(stage, "/World/Hidden", (0.6, 0.0, 0.6))).MakeInvisible()
+    guide = mesh(stage, "/World/Guide", (0.0, 0.6, 0.6))
+    UsdGeom.Imageable(guide).CreatePurposeAttr(UsdGeom.Tokens.guide)
+    stage.Save()
+    scan = read_scan(path)
+    assert "left out 2 invisible or guide prim(s): /World/Hidden, /World/Guide" in " ".join(scan.notes)
+    centres = [piece.vertices.mean(axis=0) for piece in scan_pieces(scan).pieces]
+    expected = [[0.5, 0.3, 0.3], [0.5, -0.3, 0.3], [0.3, 0.3, 0.1], [0.3, -0.3, 0.1]]
+    assert len(centres) == 4
+    for centre in expected:  # each box where it is placed, none at the origin
+        assert min(np.linalg.norm(np.array(centres) - centre, axis=1)) < 1e-6
+
+    timed = tmp_path / "timed.usda"
+    stage = Usd.Stage.CreateNew(str(timed))
+    stage.SetMetadata("metersPerUnit", 0.01)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    cloud = UsdGeom.Points.Define(stage, "/Cloud")
+    cloud.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy((box.vertices * 100 + [50, 30, 0]).astype(np.float32)), Usd.TimeCode(1))
+    stage.Save()
+    scan = read_scan(timed)  # cm -> m, then y up -> z up (+90 degrees about x)
+    np.testing.assert_allclose(scan.vertices.mean(axis=0), [0.5, 0.0, 0.3], atol=1e-6)
+    assert any("metersPerUnit = 0.01" in n for n in scan.notes) and any('upAxis = "Y"' in n for n in scan.notes)
+    with pytest.raises(scenes.SceneError, match="metersPerUnit = 0.01, which is applied: drop --units cm"):
+        read_scan(timed, units="cm")
