@@ -206,18 +206,28 @@ def _combine(path: pathlib.Path, meshes: list, clouds: list, notes: list[str]):
 
 
 def _split_fields(line: str) -> list[str]:
-    """A text cloud line's fields: split on ``;`` where there is one (then a comma is a decimal
-    comma, as spreadsheets in many locales write ``0,46;0,24;0,00``), else on commas and
-    whitespace."""
+    """A text cloud line's fields: split on ``;`` where there is one, or on tabs where every
+    tab-separated field holds at most one comma (then a comma is a decimal comma, as spreadsheets
+    in many locales write ``0,46;0,24;0,00``); else on commas, tabs, or whitespace. Empty fields
+    between commas or tabs are kept (a missing value is an error, not a shift of the columns)."""
     if ";" in line:
         return [f.strip().replace(",", ".") for f in line.split(";") if f.strip()]
-    return line.replace(",", " ").split()
+    if "\t" in line:
+        fields = [f.strip() for f in line.split("\t")]
+        if "," in line and all(f.count(",") <= 1 for f in fields):
+            return [f.replace(",", ".") for f in fields]
+        if "," not in line:
+            return fields
+    if "," in line:
+        return [f.strip() for f in line.split(",")]
+    return line.split()
 
 
 def _column_names(fields: list[str]) -> tuple[int, int, int] | None:
     """The x, y, z column indices a header line names (``x``, ``y``, ``z`` in any case, with or
-    without quotes, e.g. ``id,X,Y,Z,intensity``), or None."""
-    names = [f.strip().strip("\"'").lower() for f in fields]
+    without quotes or a unit after them, e.g. ``id,X,Y,Z,intensity`` or ``X [m],Y [m],Z [m]``),
+    or None."""
+    names = [(f.strip().strip("\"'").split() or [""])[0].strip("\"'").lower() for f in fields]
     if all(axis in names for axis in ("x", "y", "z")):
         return names.index("x"), names.index("y"), names.index("z")
     return None
@@ -231,7 +241,7 @@ def _read_text_points(path: pathlib.Path) -> np.ndarray:
         text = path.read_text(encoding="utf-8-sig", errors="strict")  # -sig: a spreadsheet's BOM
     except UnicodeDecodeError:
         raise _fail(path, "not a text point cloud: the file is not UTF-8 text (a binary file?)") from None
-    rows, first, columns = [], True, (0, 1, 2)
+    rows, header_lines, columns = [], 0, (0, 1, 2)
     for number, line in enumerate(text.splitlines(), start=1):
         line = line.strip()
         if not line or line.startswith(("#", "//")):
@@ -243,13 +253,16 @@ def _read_text_points(path: pathlib.Path) -> np.ndarray:
                 numbers.append(float(field))
             except ValueError:
                 numbers.append(None)
-        if first:
-            first = False
+        if header_lines < 2 and not rows:  # a .pts point count, then perhaps names; or names alone
             named = _column_names(fields)
             if named is not None:
-                columns = named
+                columns, header_lines = named, 2
                 continue
-            if any(n is None for n in numbers) or len(numbers) == 1:  # names, or a .pts point count
+            if len(numbers) == 1 and header_lines == 0:  # a point count
+                header_lines = 1
+                continue
+            if any(n is None for n in numbers) and header_lines == 0:  # names that are not x, y, z
+                header_lines = 2
                 continue
         picked = [numbers[c] for c in columns if c < len(numbers)]
         if len(picked) < 3 or any(n is None for n in picked):

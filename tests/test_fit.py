@@ -602,8 +602,18 @@ def test_text_clouds_from_spreadsheets_read_their_columns(tmp_path):
     named.write_text('"id","intensity","X","Y","Z"\n' + "\n".join(f"{i},7,{a:.6f},{b:.6f},{c:.6f}" for i, (a, b, c) in enumerate(points)))
     bom = tmp_path / "bom.csv"
     bom.write_bytes(b"\xef\xbb\xbf" + "\n".join(",".join(f"{v:.6f}" for v in p) for p in points).encode())
-    for path in (euro, named, bom):
+    units = tmp_path / "units.csv"
+    units.write_text("X [m],Y [m],Z [m]\n" + "\n".join(",".join(f"{v:.6f}" for v in p) for p in points))
+    tabbed = tmp_path / "tabbed.txt"
+    tabbed.write_text("\n".join("\t".join(f"{v:.6f}".replace(".", ",") for v in p) for p in points))
+    counted = tmp_path / "counted.pts"
+    counted.write_text(f"{len(points)}\nx y z intensity\n" + "\n".join(" ".join(f"{v:.6f}" for v in p) + " 9" for p in points))
+    for path in (euro, named, bom, units, tabbed, counted):
         np.testing.assert_allclose(read_scan(path).vertices, points, atol=1e-6, err_msg=path.name)
+    gap = tmp_path / "gap.csv"  # a missing value: an error naming the line, not shifted columns
+    gap.write_text("x,y,z,i\n0.1,0.2,0.3,7\n0.1,,0.3,7\n")
+    with pytest.raises(scenes.SceneError, match="line 3: expected"):
+        read_scan(gap)
     two = tmp_path / "two.xyz"
     two.write_text("0.1 0.2\n0.3 0.4\n")
     with pytest.raises(scenes.SceneError, match=r"line 1: expected x y z numbers first"):
