@@ -300,16 +300,57 @@ class _Reader:
             raise SceneError("the scene has no /World/Goal Sphere", file=self.file, prim="/World/Goal")
         if not prim.IsA(UsdGeom.Sphere):
             raise self.error(f"must be a Sphere, is a {prim.GetTypeName() or 'typeless prim'}", prim)
+        if not prim.IsActive():
+            raise self.error("the goal is inactive (active = false): the scene needs its goal", prim)
+        self.check_placement(prim)
         transform = _gf_to_numpy(xform_cache.GetLocalToWorldTransform(prim))
         if not np.all(np.isfinite(transform)):
             raise self.error("transform is not finite", prim)
-        radius = UsdGeom.Sphere(prim).GetRadiusAttr().Get()
+        radius_attr = UsdGeom.Sphere(prim).GetRadiusAttr()
+        if not radius_attr.HasAuthoredValue():
+            raise self.error(
+                "radius is not authored (USD's fallback would make it 1 m): give the success distance",
+                prim,
+                "radius",
+            )
+        radius = radius_attr.Get()
         if radius is None or not np.isfinite(radius) or radius <= 0:
             raise self.error(f"radius must be positive, got {radius}", prim, "radius")
         scales = np.linalg.norm(transform[:3, :3], axis=0)
         if np.ptp(scales) > 1e-6 * max(scales.max(), 1e-12):
             raise self.error("the goal sphere must not be scaled non-uniformly", prim, "xformOp")
+        if not scales.min() > 0:
+            raise self.error("the goal sphere is scaled to nothing (scale 0)", prim, "xformOp")
         return transform[:3, 3].copy(), float(radius * scales.mean())
+
+    def check_placement(self, prim) -> None:
+        """Refuse transform ops that USD would ignore, or that hold only time samples, so that a
+        prim is never read at the origin while its file says otherwise: an ``xformOp:*`` authored
+        but missing from ``xformOpOrder``, or one with time samples and no default value."""
+        from pxr import Usd, UsdGeom
+
+        xformable = UsdGeom.Xformable(prim)
+        if not xformable:
+            return
+        ordered = {op.GetName() for op in xformable.GetOrderedXformOps()}  # attribute names (an !invert! op too)
+        for attribute in prim.GetAttributes():
+            name = attribute.GetName()
+            if (
+                not name.startswith("xformOp:")
+                or not attribute.HasAuthoredValue()
+                and not attribute.GetNumTimeSamples()
+            ):
+                continue
+            if name not in ordered:
+                raise self.error(
+                    f"{name} is authored but not in xformOpOrder, so USD ignores it: list it there",
+                    prim,
+                    name,
+                )
+            if attribute.GetNumTimeSamples() and attribute.Get(Usd.TimeCode.Default()) is None:
+                raise self.error(
+                    f"{name} has only time samples; riskmppi reads the default value: author one", prim, name
+                )
 
     def obstacles(self, stage, xform_cache) -> list[UncertainObstacle]:
         from pxr import Usd
@@ -318,10 +359,20 @@ class _Reader:
         if not root or not root.IsValid():
             return []
         result = []
-        for prim in root.GetChildren():
-            if not prim.IsActive():
-                continue
-            result.append(self.obstacle(prim, xform_cache, Usd))
+
+        def gather(parent):
+            for prim in parent.GetChildren():
+                if not prim.IsActive():
+                    continue
+                if not prim.HasAttribute(_NS + "polynomial") and prim.GetChildren():
+                    self.check_placement(prim)
+                    gather(prim)  # a group (an Xform placing the obstacles under it)
+                    continue
+                self.check_placement(prim)
+                result.append(self.obstacle(prim, xform_cache, Usd))
+
+        self.check_placement(root)
+        gather(root)
         return result
 
     def obstacle(self, prim, xform_cache, Usd) -> UncertainObstacle:

@@ -112,6 +112,21 @@ BAD = [
     # (replace this, with this, fragments expected in the message)
     ('custom string riskmppi:robot = "panda"\n', "", ["/World", "riskmppi:robot", "missing"]),
     ('"panda"', '"kuka"', ["riskmppi:robot", "neither a built-in"]),
+    # a goal read at the origin, or 1 m wide, while the file says otherwise
+    ("        double radius = 0.05\n", "", ["/World/Goal", "radius is not authored", "1 m"]),
+    (
+        '        uniform token[] xformOpOrder = ["xformOp:translate"]\n    }\n    def Scope',
+        "    }\n    def Scope",
+        ["/World/Goal", "xformOp:translate is authored but not in xformOpOrder"],
+    ),
+    (
+        "double3 xformOp:translate = (0.5, 0.1, 0.3)",
+        "double3 xformOp:translate.timeSamples = { 0: (0.5, 0.1, 0.3) }",
+        ["/World/Goal", "xformOp:translate has only time samples"],
+    ),
+    ('def Sphere "Goal"\n    {', 'def Sphere "Goal" (\n        active = false\n    )\n    {', ["/World/Goal", "inactive"]),
+    ('float3 xformOp:scale = (2, 1, 1)', 'float3 xformOp:scale = (2, 1, 1)\n            float xformOp:rotateZ = 30',
+     ["/World/Obstacles/Ball", "xformOp:rotateZ is authored but not in xformOpOrder"]),
     (
         'custom string riskmppi:robot = "panda"\n',
         'custom string riskmppi:robot = "panda"\n    double3 xformOp:translate = (1, 0, 0)\n'
@@ -198,6 +213,21 @@ def test_loading_does_not_modify_the_file(tmp_path):
     before = path.read_bytes()
     scenes.load(path)
     assert path.read_bytes() == before
+
+
+def test_obstacles_may_be_grouped_under_transformed_xforms(tmp_path):
+    """An Xform under /World/Obstacles without a polynomial, with obstacles under it, is a group:
+    its transform places them (it was refused as an obstacle missing riskmppi:polynomial)."""
+    grouped = GOOD.replace(
+        '        def Xform "Ball"\n',
+        '        def Xform "Shelf"\n        {\n            double3 xformOp:translate = (0.1, 0, 0)\n'
+        '            uniform token[] xformOpOrder = ["xformOp:translate"]\n        def Xform "Ball"\n',
+    ).replace("            uniform token[] xformOpOrder = [\"xformOp:translate\", \"xformOp:rotateXYZ\", \"xformOp:scale\"]\n        }\n",
+              "            uniform token[] xformOpOrder = [\"xformOp:translate\", \"xformOp:rotateXYZ\", \"xformOp:scale\"]\n        }\n        }\n")
+    assert grouped != GOOD
+    plain, nested = scenes.load(write(tmp_path, GOOD)), scenes.load(write(tmp_path, grouped, "grouped.usda"))
+    assert [o.name for o in nested.obstacles] == ["/World/Obstacles/Shelf/Ball"]
+    np.testing.assert_allclose(nested.obstacles[0].local_to_world[:3, 3], plain.obstacles[0].local_to_world[:3, 3] + [0.1, 0, 0])
 
 
 def test_a_file_edited_while_usd_still_holds_it_is_read_anew(tmp_path):
