@@ -238,3 +238,21 @@ def test_json_mode_sends_what_native_code_prints_to_stderr(capfd):
     with _stdout_to_stderr(False):
         os.write(1, b"kept\n")
     assert capfd.readouterr().out == "kept\n"
+
+
+def test_an_obstacle_free_scene_gets_a_real_goal_search(tmp_path, capsys):
+    """Without obstacles the goal search returned "no IK solution" unsearched: every such scene was
+    warned that its goal was out of reach and reported goal_certifiable false, then reached it.
+    Now IK runs (every solution is clear): a reachable goal is certifiable and warns of nothing."""
+    import json
+    import re
+
+    text = pathlib.Path("scenes/sphere_radius.usda").read_text()
+    bare = re.sub(r'    def Scope "Obstacles".*?\n    }\n', "", text, flags=re.S)
+    assert "Obstacles" not in bare
+    (tmp_path / "bare.usda").write_text(bare)
+    argv = ["plan", str(tmp_path / "bare.usda"), "--samples", "8", "--horizon", "2", "--steps", "2", "--json"]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert "WARNING" not in captured.err, captured.err
+    assert json.loads(captured.out.strip().splitlines()[-1])["goal_certifiable"] is True

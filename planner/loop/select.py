@@ -406,14 +406,16 @@ class CommandSelector:
     def goal_configuration(self, q_start: np.ndarray, radius: float, *, seeds: int = GOAL_CHECK_SEEDS,
                            limit: int = GOAL_CHECK_TRIES, seed: int = 0):  # fmt: skip
         """``holdable_goal_configuration`` for this selector's goal, IK seeded around q_start
-        (nq,) [rad]: (configuration or None, IK solutions, clear ones). Without a gate or a risk
-        field: (None, 0, 0)."""
-        if self.gate is None or self.risk is None:
+        (nq,) [rad]: (configuration or None, IK solutions, clear ones). Without a gate: (None, 0,
+        0); without obstacles (no risk field) every IK solution is clear."""
+        if self.gate is None:
             return None, 0, 0
         robot = self.gate.links.robot
         goal = self._final_goal().double().cpu().numpy()
+        # without obstacles every configuration is clear (there was no search, read as "no IK solution")
+        risk = self.risk if self.risk is not None else (lambda points: np.zeros(len(points)))
         return holdable_goal_configuration(
-            self.gate.links, self.risk, goal, q_start, robot.lower, robot.upper, self.gate.budget.delta_o,
+            self.gate.links, risk, goal, q_start, robot.lower, robot.upper, self.gate.budget.delta_o,
             self.holdable, np.random.default_rng(seed), tolerance=float(radius), seeds=seeds, limit=limit,
         )  # fmt: skip
 
