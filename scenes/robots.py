@@ -597,7 +597,9 @@ def _closest(name: str, names) -> str:
     """', did you mean X?' for the nearest of ``names`` to a misspelled ``name``, or ''."""
     import difflib
 
-    match = difflib.get_close_matches(name, list(names), n=1, cutoff=0.6)
+    names = list(names)
+    same = [n for n in names if n.lower() == name.lower()]  # a case slip ('pZ' for 'pz')
+    match = same or difflib.get_close_matches(name, names, n=1, cutoff=0.6)
     return f"; did you mean {match[0]!r}?" if match else ""
 
 

@@ -117,7 +117,7 @@ class Scene:
             return None
         worst = int(bad[np.argmax(risk[bad])])
         where = "({:.4g}, {:.4g}, {:.4g})".format(*goal)
-        fix = "move the goal" if risk[worst] >= 1.0 else "move the goal or raise riskmppi:riskTolerance"
+        fix = "move the goal" if risk[worst] >= 1.0 else "move the goal or raise Delta (riskmppi:riskTolerance, plan --risk)"
         more = f" and {len(bad) - 1} more obstacle(s)" if len(bad) > 1 else ""
         return (
             f"goal {where} lies inside the Delta = {delta:g} contour of {self.obstacles[worst].name}"

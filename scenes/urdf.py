@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import math
 import pathlib
+import urllib.parse
 from dataclasses import dataclass
 
 import numpy as np
@@ -495,8 +496,8 @@ class _MeshResolver:
             package, _, rest = uri[len("package://") :].partition("/")
             roots = [*self.package_dirs, *(a.parent for a in self.urdf.parents if a.name == package)]
             candidates = [(root, root / package / rest) for root in roots]
-        elif uri.startswith("file://"):
-            candidates = [(None, pathlib.Path(uri[len("file://") :]))]
+        elif uri.startswith("file://"):  # a URI: %20 is a space
+            candidates = [(None, pathlib.Path(urllib.parse.unquote(uri[len("file://") :])))]
         else:
             candidates = [(None, self.urdf.parent / uri)]  # an absolute path stays absolute
         for root, candidate in candidates:

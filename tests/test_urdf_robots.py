@@ -662,6 +662,7 @@ def test_an_empty_or_garbled_collision_mesh_is_named(toy_urdf, tmp_path, capsys)
         with pytest.raises(SceneError) as info:
             LinkEllipsoids(load_robot(urdf))
         assert f"collision mesh {stl}: " in str(info.value) and needle in str(info.value), str(info.value)
+        assert "link 'arm': " in str(info.value)  # plan's refusal names the link, as scene does
         assert main(["scene", str(scene)]) == 0
         out = capsys.readouterr().out
         assert "PROBLEM: link '" in out and f"collision mesh {stl}: " in out, out
@@ -729,6 +730,7 @@ def test_scene_summary_names_the_default_joints_and_units_and_a_misspelling(toy_
     """`riskmppi scene` lists the planned joints also where the scene leaves them to the default
     chain, says which start values are metres (prismatic joints), and a misspelled end effector
     or joint is answered with the closest name."""
+    import scenes
     from planner.cli import main
 
     assert main(["scene", str(_write_scene(tmp_path, toy_urdf, start="[0, 0.5, 0.5, 0.01]"))]) == 0
@@ -739,3 +741,8 @@ def test_scene_summary_names_the_default_joints_and_units_and_a_misspelling(toy_
         load_robot(toy_urdf, end_effector="forarm")
     with pytest.raises(SceneError, match=r"planned joint 'elbw' is not a joint of the URDF; did you mean 'elbow'\?"):
         load_robot(toy_urdf, joints=["yaw", "elbw"])
+    with pytest.raises(SceneError, match=r"planned joint 'YAW' is not a joint of the URDF; did you mean 'yaw'\?"):
+        load_robot(toy_urdf, joints=["YAW", "elbow"])
+    # a start just outside a limit is shown with the digits that tell it from the limit
+    with pytest.raises(SceneError, match=r"shoulder=-2\.0001 not in \[-2, 2\]"):
+        scenes.load(_write_scene(tmp_path, toy_urdf, start="[0, -2.0001, 0.5, 0.01]"))

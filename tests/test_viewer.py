@@ -155,6 +155,22 @@ def test_view_refuses_bad_arguments(run_record, capsys):
         assert "--host" in err and "Traceback" not in err
 
 
+def test_view_refuses_a_scene_of_another_robot_with_as_many_joints(run_record, tmp_path, scenes_dir, capsys):
+    """An xArm7 run replayed on a Panda scene (both 7 joints) was served without a word: the
+    record's robot must be the scene's."""
+    import json
+
+    other = tmp_path / "other"
+    _copy_record(run_record, other)
+    doc = json.loads(other.with_name("other.json").read_text())
+    assert doc["robot"] == "panda"
+    doc["robot"] = "UF_ROBOT"
+    other.with_name("other.json").write_text(json.dumps(doc))
+    assert main(["view", str(other), "--scene", str(scenes_dir / "sphere_radius.usda"), "--exit-after", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "it ran robot 'UF_ROBOT', the scene's is 'panda'" in err and "Traceback" not in err
+
+
 def test_view_command_serves_and_prints_the_url(run_record, capsys):
     port = _free_port()
     argv = ["view", str(run_record), "--port", str(port), "--geometry", "collision", "--exit-after", "0"]

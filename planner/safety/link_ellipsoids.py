@@ -59,6 +59,7 @@ from scipy.stats import chi2
 from kernels.ellipsoids import pose_ellipsoids
 from kernels.kinematics import BatchedKinematics
 from planner.errors import InputError
+from scenes.errors import SceneError
 from scenes.robots import JOINT_PRISMATIC, JOINT_REVOLUTE, ROBOTS_DIR, RobotDescription
 
 __all__ = [
@@ -220,6 +221,8 @@ def _compute_table(robot: RobotDescription) -> dict:
         try:
             centre, A = minimum_volume_ellipsoid(robot.ellipsoid_hull_vertices(link))
             axes = axes_from_shape(A)
+        except SceneError as exc:  # an unreadable mesh (scenes.urdf): which link it belongs to
+            raise SceneError(f"link {link!r}: {exc}") from None
         except (InputError, np.linalg.LinAlgError) as exc:
             raise InputError(
                 f"{robot.urdf_path}: link {link!r}: no bounding ellipsoid of its collision geometry ({exc})"

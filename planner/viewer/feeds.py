@@ -148,6 +148,11 @@ class RecordFrames:
             raise InputError(
                 f"run record: q_true has {arrays['q_true'].shape[1]} joints but robot {robot.name} has {robot.nq}"
             )
+        recorded = doc.get("robot")
+        if isinstance(recorded, str) and recorded and recorded != robot.name:  # same joint count, another arm
+            raise InputError(
+                f"run record: it ran robot {recorded!r}, the scene's is {robot.name!r}: pass that run's scene (--scene)"
+            )
         times = arrays.get("time")
         self.dt = float(times[1] - times[0]) if times is not None and len(times) > 1 else 0.05
         risk = doc["risk"]
