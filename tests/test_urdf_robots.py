@@ -746,3 +746,22 @@ def test_scene_summary_names_the_default_joints_and_units_and_a_misspelling(toy_
     # a start just outside a limit is shown with the digits that tell it from the limit
     with pytest.raises(SceneError, match=r"shoulder=-2\.0001 not in \[-2, 2\]"):
         scenes.load(_write_scene(tmp_path, toy_urdf, start="[0, -2.0001, 0.5, 0.01]"))
+
+
+def test_a_file_uri_with_escaped_spaces_finds_its_mesh(toy_urdf, tmp_path):
+    """``file:///path/my%20meshes/arm.stl`` is a URI (%20: a space): it was looked up verbatim."""
+    import shutil
+    import urllib.parse
+
+    folder = tmp_path / "my meshes"
+    folder.mkdir()
+    shutil.copy(toy_urdf.parents[2] / "elsewhere" / "arm.stl", folder / "arm.stl")
+    text = toy_urdf.read_text()
+    plain = str(toy_urdf.parents[2] / "elsewhere" / "arm.stl")
+    assert plain in text
+    urdf = toy_urdf.parent / "toy_uri.urdf"
+    urdf.write_text(text.replace(plain, urllib.parse.quote(str(folder / "arm.stl"))))
+    assert "%20" in urdf.read_text()
+    robot = load_robot(urdf)
+    shapes = [s for link in robot.urdf.links for s in robot.collision_shapes(link) if s.mesh_path is not None]
+    assert folder / "arm.stl" in [s.mesh_path for s in shapes]
