@@ -250,6 +250,20 @@ def _fit_christoffel(region: _Region, exps: np.ndarray, regularisation: float = 
     return coefs
 
 
+#: ``auto`` leaves the box fit out for a part whose oriented box is thinner than this many pose
+#: standard deviations (half-width)
+BOX_MIN_STDS = 3.0
+
+
+def _thinnest_half_width(region: _Region) -> float:
+    """[m] the smallest half-width of the part's oriented bounding box (principal axes)."""
+    points = region.points
+    centred = points - points.mean(axis=0)
+    _, _, directions = np.linalg.svd(centred, full_matrices=False)
+    along = centred @ directions.T
+    return float(0.5 * np.min(along.max(axis=0) - along.min(axis=0))) * region.scale
+
+
 def _fit_box(region: _Region, exps: np.ndarray, rng) -> np.ndarray:
     """Coefficients (over ``exps``) of the oriented bounding box's superquadric (module docstring):
     the polynomial is evaluated at random points and solved for exactly in the monomial basis (it
@@ -471,6 +485,10 @@ def _fit_region(region: _Region, name: str, config: FitConfig, rng, scan_tree=No
     """Fit every requested method to one part, verify and inflate, keep the better."""
     exps = monomial_exponents(config.degree)
     methods = FIT_METHODS if config.method == "auto" else (config.method,)
+    if config.method == "auto" and _thinnest_half_width(region) < BOX_MIN_STDS * config.pose_std:
+        # a superquadric about a part thinner than a few pose stds blocks far more than the
+        # others under the pose uncertainty (a sheet's: 82 x 114 cm), however tight its zero set
+        methods = tuple(m for m in methods if m != "box")
     candidates = []
     for method in methods:
         t0 = time.perf_counter()

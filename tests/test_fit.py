@@ -50,7 +50,7 @@ def test_mean_obstacle_contains_fresh_surface_samples(shape, tmp_path):
     margin = min(p["certified_margin"] for p in fit.report["parts"])
     assert values.min(axis=1).max() <= -0.99 * margin
     part = fit.report["parts"][0]
-    assert part["method"] in FIT_METHODS and set(part["compared"]) == set(FIT_METHODS)
+    assert part["method"] in FIT_METHODS and set(part["compared"]) | {"box"} == set(FIT_METHODS)
     assert part["hausdorff_m"] < 0.08 and part["margin_m"] > 0
     if shape != "open_patch":
         assert fit.report["closed"] and 1.0 < part["volume_ratio"] < 3.0
@@ -695,12 +695,12 @@ def test_a_scan_of_many_objects_splits_at_a_given_gap(tmp_path):
 
 
 def test_a_box_is_fitted_by_its_superquadric(tmp_path):
-    """A box (a closed mesh 30 x 20 x 4 cm, turned about z): the least-squares fits round it off,
+    """A box (a closed mesh 30 x 20 x 10 cm, turned about z): the least-squares fits round it off,
     the oriented box's superquadric follows it; kept by --method auto, it contains the box and
     is the tightest of the three at degree 4."""
     import trimesh
 
-    box = trimesh.creation.box(extents=[0.3, 0.2, 0.04])
+    box = trimesh.creation.box(extents=[0.3, 0.2, 0.1])
     turn = trimesh.transformations.rotation_matrix(0.5, [0, 0, 1])
     box.apply_transform(turn)
     box.apply_translation([0.5, 0.0, 0.2])
@@ -711,7 +711,7 @@ def test_a_box_is_fitted_by_its_superquadric(tmp_path):
     assert part["method"] == "box", part["compared"]
     assert part["hausdorff_m"] < min(r["hausdorff_m"] for m, r in part["compared"].items() if m != "box")
     (ob,) = fit.obstacles
-    corners = trimesh.bounds.corners(trimesh.creation.box(extents=[0.3, 0.2, 0.04]).bounds)
+    corners = trimesh.bounds.corners(trimesh.creation.box(extents=[0.3, 0.2, 0.1]).bounds)
     corners = trimesh.transform_points(corners, turn) + [0.5, 0.0, 0.2]
     assert (ob.mean_polynomial(ob.to_local(corners)) < 0).all()
 
@@ -808,3 +808,16 @@ def test_usd_scans_read_instances_instancers_units_and_skip_hidden_prims(tmp_pat
     assert any("metersPerUnit = 0.01" in n for n in scan.notes) and any('upAxis = "Y"' in n for n in scan.notes)
     with pytest.raises(scenes.SceneError, match="metersPerUnit = 0.01, which is applied: drop --units cm"):
         read_scan(timed, units="cm")
+
+
+def test_auto_leaves_the_box_fit_out_for_a_part_thinner_than_the_pose_uncertainty(tmp_path):
+    """A superquadric about a plate thinner than a few pose stds blocked far more space than the
+    other fits under the pose uncertainty (a sheet of paper: 82 x 114 cm), however tight: auto
+    leaves it out there, and keeps it for a thick box."""
+    import trimesh
+
+    for extents, expected in (([0.3, 0.2, 0.02], False), ([0.3, 0.2, 0.1], True)):
+        path = tmp_path / "plate.stl"
+        trimesh.creation.box(extents=extents).apply_translation([0.5, 0.0, 0.2]).export(path)
+        fit = fit_scan(read_scan(path), FitConfig(**FAST))
+        assert ("box" in fit.report["parts"][0]["compared"]) is expected, extents
