@@ -558,7 +558,8 @@ def _distance_margin(p2: Polynomial, region: _Region) -> float:
         [(evaluate_xyz(p2, u + h * e) - evaluate_xyz(p2, u - h * e)) / (2 * h) for e in np.eye(3)], -1
     )
     value = evaluate_xyz(p2, u)
-    return float(np.min(-value / np.maximum(np.linalg.norm(g, axis=1), 1e-300)) * region.scale)
+    with np.errstate(over="ignore"):  # a huge -P2 over a tiny gradient: a large margin, not a warning
+        return float(np.min(-value / np.maximum(np.linalg.norm(g, axis=1), 1e-300)) * region.scale)
 
 
 # ----------------------------------------------------------------------------- split
@@ -717,11 +718,13 @@ def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") ->
             part.obstacle.name = part.report["name"] = f"{base}_{j}"
     warnings = list(scan.notes)
     if found.note:
-        hint = (
-            f"pass --piece-gap M [m] (a given gap splits into up to {MAX_GIVEN_PIECES} pieces)"
-            if config.piece_gap is None and not scan.is_mesh
-            else "fit the objects from separate files"
-        )
+        if scan.is_mesh:
+            hint = "fit the objects from separate files"
+        elif config.piece_gap is None:
+            hint = f"pass --piece-gap M [m] (a given gap splits into up to {MAX_GIVEN_PIECES} pieces)"
+        else:
+            hint = "pass a larger --piece-gap, or fit the objects from separate files"
+
         warnings.append(
             f"{scan.path or 'the scan'}: kept as one piece ({found.note}); the space between its "
             f"pieces counts as solid: {hint}"
@@ -735,9 +738,10 @@ def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") ->
     for part in parts:
         if part.report["flat_slab_m"]:
             warnings.append(
-                f"{part.report['name']}: the scan is flat here (bounds no solid): fitted as a slab "
-                f"{2 * part.report['flat_slab_m'] * 1000:.3g} mm thick around it, since an obstacle with no "
-                "thickness would block its whole plane under the pose uncertainty"
+                f"{part.report['name']}: the scan is flat or thin here (thinner than "
+                f"{2 * part.report['flat_slab_m'] * 1000:.3g} mm across, or open): fitted as a slab that thick "
+                "around it, since an obstacle with no thickness would block its whole plane under the pose "
+                "uncertainty"
             )
     unbounded_warnings = {p.report["name"]: _unbounded_warning(p.report) for p in parts}
     unbounded = [name for name, warning in unbounded_warnings.items() if warning]

@@ -741,4 +741,22 @@ def dominant_plane(points: np.ndarray, rng: np.random.Generator, tolerance: floa
     centre = points[near].mean(axis=0)
     normal = np.linalg.svd(points[near] - centre, full_matrices=False)[2][-1]  # least squares on the inliers
     offset = float(normal @ centre)
-    return Plane(normal, offset, np.abs(points @ normal - offset) <= tolerance, float(tolerance))
+    # a noisy plane is thicker than the spacing: widen to 3 robust stds of the residuals near it
+    residual = points @ normal - offset
+    close = np.abs(residual) <= 3.0 * tolerance
+    spread = 1.4826 * float(np.median(np.abs(residual[close] - np.median(residual[close]))))
+    tolerance = max(tolerance, 3.0 * spread)
+    return Plane(normal, offset, np.abs(residual) <= tolerance, float(tolerance))
+
+
+def supports(plane: Plane, points: np.ndarray, ratio: float = 1.5) -> bool:
+    """Whether ``plane`` is under the rest of ``points`` as a table is under objects: its points
+    cover at least ``ratio`` times the area (in the plane) the others do. One face of a flat
+    object (a plate's top: the same area as its bottom) is no support."""
+    on, off = points[plane.inliers], points[~plane.inliers]
+    if len(off) < 10:
+        return False
+    basis = np.linalg.svd(on - on.mean(axis=0), full_matrices=False)[2][:2]
+    # 5-95 % ranges: the plane's own noisy points beyond its band do not spread the others
+    area = lambda p: float(np.prod(np.subtract(*np.percentile(p @ basis.T, [95, 5], axis=0))))  # noqa: E731
+    return area(on) >= ratio * area(off)

@@ -821,3 +821,33 @@ def test_auto_leaves_the_box_fit_out_for_a_part_thinner_than_the_pose_uncertaint
         trimesh.creation.box(extents=extents).apply_translation([0.5, 0.0, 0.2]).export(path)
         fit = fit_scan(read_scan(path), FitConfig(**FAST))
         assert ("box" in fit.report["parts"][0]["compared"]) is expected, extents
+
+
+def test_drop_plane_follows_a_noisy_table_and_a_plates_face_is_no_table(tmp_path, capsys):
+    """With 5 mm of depth noise the plane's band (1.5 point spacings) left the table's noisy points,
+    which linked the objects into one piece: it widens to 3 robust stds of the residuals now, so
+    the two boxes stay two. A plate's top face (half its points) is no table under objects (the
+    plane covers no more than the rest does): no note, and --drop-plane refuses it."""
+    rng = np.random.default_rng(22)
+    table = np.column_stack([rng.uniform(0.2, 1.0, 15000), rng.uniform(-0.4, 0.4, 15000), rng.normal(0, 0.005, 15000)])
+    boxes = []
+    for centre in ([0.45, -0.2, 0.08], [0.75, 0.2, 0.08]):
+        box = rng.uniform(-1.0, 1.0, (2500, 3))
+        axis = rng.integers(0, 3, 2500)
+        box[np.arange(2500), axis] = np.sign(box[np.arange(2500), axis])
+        boxes.append(box * [0.05, 0.05, 0.06] + centre)
+    cloud = tmp_path / "noisy_table.xyz"
+    np.savetxt(cloud, np.concatenate([table, *boxes]))
+    out = tmp_path / "t.usda"
+    assert main(["fit", str(cloud), "--out", str(out), "--max-parts", "1", "--drop-plane", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["pieces"] == 2 and len(doc["obstacles"]) == 2, doc["warnings"]
+    plate = rng.uniform(-1.0, 1.0, (4000, 3))
+    axis = rng.choice(3, 4000, p=[0.05, 0.05, 0.9])
+    plate[np.arange(4000), axis] = np.sign(plate[np.arange(4000), axis])
+    flat = tmp_path / "plate.xyz"
+    np.savetxt(flat, plate * [0.15, 0.1, 0.01] + [0.5, 0.0, 0.3])
+    assert main(["fit", str(flat), "--out", str(out), "--max-parts", "1", "--json"]) == 0
+    assert not any("lie on one plane" in w for w in json.loads(capsys.readouterr().out)["warnings"])
+    assert main(["fit", str(flat), "--out", str(out), "--drop-plane"]) == 2
+    assert "not a face of one" in capsys.readouterr().err

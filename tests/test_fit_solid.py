@@ -134,7 +134,7 @@ def test_a_point_cloud_that_spans_no_volume_is_fitted_as_a_slab(flat, tmp_path, 
     out = tmp_path / "scene.usda"
     assert main(["fit", str(tmp_path / "cloud.ply"), "--out", str(out), "--max-parts", "1"]) == 0
     captured = capsys.readouterr()
-    assert "the scan is flat here (bounds no solid): fitted as a slab" in captured.err
+    assert "the scan is flat or thin here" in captured.err and "fitted as a slab" in captured.err
     assert "inside: every tetrahedron of the hull" in captured.out
     (ob,) = scenes.load(out).obstacles
     assert ob.risk(points).min() > DELTA

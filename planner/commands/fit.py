@@ -91,8 +91,9 @@ def add_arguments(parser) -> None:
         type=float,
         default=None,
         metavar="M",
-        help="point clouds: points farther apart than M [m] fall in separate pieces, each fitted on its "
-        "own (default: 6 times the median point spacing; inf: the scan is one piece, meshes too)",
+        help="point clouds: points closer than M [m] always share a piece, and pieces are at least M apart "
+        "(linked through voxels of side M: points up to 2 sqrt(3) M apart may share one); each piece is "
+        "fitted on its own (default: 6 times the median point spacing; inf: the scan is one piece, meshes too)",
     )
     parser.add_argument(
         "--units", default="m", choices=("m", "cm", "mm"), help="length unit of the scan file (default m)"
@@ -291,7 +292,7 @@ def _support_plane(scan, drop: bool):
 
     import numpy as np
 
-    from scenes.scan import PLANE_SHARE, dominant_plane
+    from scenes.scan import PLANE_SHARE, dominant_plane, supports
 
     if scan.is_mesh:
         if drop:
@@ -299,11 +300,12 @@ def _support_plane(scan, drop: bool):
                              "table is its own component: its pieces are fitted apart)")  # fmt: skip
         return scan
     plane = dominant_plane(scan.vertices, np.random.default_rng(0))
-    found = plane is not None and plane.share >= PLANE_SHARE and (~plane.inliers).sum() >= 10
+    found = plane is not None and plane.share >= PLANE_SHARE and supports(plane, scan.vertices)
     if drop and not found:
         share = 0.0 if plane is None else plane.share
         raise InputError(f"--drop-plane: no plane holds {PLANE_SHARE:.0%} of the points of {scan.path} "
-                         f"(the best holds {share:.0%}), with points off it; nothing dropped")  # fmt: skip
+                         f"(the best holds {share:.0%}) under the others, covering more than they do (a "
+                         "table under objects, not a face of one); nothing dropped")  # fmt: skip
     if not found:
         return scan
     where = f"normal ({', '.join(f'{v:.2f}' for v in plane.normal)}), {plane.inliers.sum()} of {len(plane.inliers)} points within {plane.tolerance * 1000:.3g} mm"
