@@ -13,7 +13,7 @@ and a polynomial o(u) of total degree D in u with O(1) monomial coefficients. Th
 (a, b, c: the scan's pose uncertainty S [m] per axis, in local units; l: the fit's level
 uncertainty, sigma_l the standard deviation of o over the scanned surface.)
 
-Three fits, all in the normalised frame, both scaled so that |grad o| has median 1 on the surface
+Three fits, all in the normalised frame, all scaled so that |grad o| has median 1 on the surface
 (o is then roughly a distance, in units of ``scale``):
 
 - ``gradient-one`` (Tasdizen, Tarel, Cooper 2000, "Improving the stability of algebraic curves"):
@@ -22,9 +22,9 @@ Three fits, all in the normalised frame, both scaled so that |grad o| has median
   an open scan or point cloud), with the leading form fixed to
   c |u|^E, c > 0, so that {o <= 0} is bounded by construction.
 - ``box``: the superquadric of the part's oriented bounding box (principal axes d_k, half-widths
-  h_k):  sum_k ((d_k . (u - m)) / h_k)^E - 1  with E the largest even degree <= D. Boxes, shelves,
-  table tops and slabs: shapes a degree-4 least-squares fit rounds off by centimetres; for
-  round shapes one of the others wins.
+  h_k):  sum_k ((d_k . (u - m)) / h_k)^E - 1  with E the largest even degree <= D. Boxes and
+  shelves: shapes a degree-4 least-squares fit rounds off by centimetres; for round shapes one
+  of the others wins, and ``auto`` leaves it out for parts thinner than ``BOX_MIN_STDS`` pose stds.
 - ``christoffel`` (Lasserre and Pauwels 2019, "The empirical Christoffel function"):
   Lambda(u) = v(u)^T M^-1 v(u),  M = mean of v v^T over the samples (+ Tikhonov), v the monomials
   of degree D // 2; samples are the surface and the solid's inside. Lambda's leading
@@ -63,7 +63,7 @@ from .distributions import parse_distribution
 from .errors import SceneError
 from .obstacle import UncertainObstacle
 from .polynomial import Polynomial, parse_polynomial
-from .scan import MAX_GIVEN_PIECES, Scan, scan_pieces
+from .scan import MAX_GIVEN_PIECES, Scan, principal_extents, scan_pieces
 from .solid import hull_tetrahedra, solid_samples
 
 __all__ = [
@@ -257,11 +257,8 @@ BOX_MIN_STDS = 3.0
 
 def _thinnest_half_width(region: _Region) -> float:
     """[m] the smallest half-width of the part's oriented bounding box (principal axes)."""
-    points = region.points
-    centred = points - points.mean(axis=0)
-    _, _, directions = np.linalg.svd(centred, full_matrices=False)
-    along = centred @ directions.T
-    return float(0.5 * np.min(along.max(axis=0) - along.min(axis=0))) * region.scale
+    _, _, lo, hi = principal_extents(region.points)
+    return float(0.5 * np.min(hi - lo)) * region.scale
 
 
 def _fit_box(region: _Region, exps: np.ndarray, rng) -> np.ndarray:
@@ -270,13 +267,10 @@ def _fit_box(region: _Region, exps: np.ndarray, rng) -> np.ndarray:
     lies in it), which needs no symbolic expansion."""
     degree = int(exps.sum(axis=1).max())
     power = degree - degree % 2
-    points = np.concatenate([region.points, region.surface])
-    middle = 0.5 * (points.min(axis=0) + points.max(axis=0))
-    _, _, directions = np.linalg.svd(points - points.mean(axis=0), full_matrices=False)
-    along = (points - middle) @ directions.T
-    centre = middle + directions.T @ (0.5 * (along.min(axis=0) + along.max(axis=0)))
-    along = (points - centre) @ directions.T
-    half = np.maximum(np.abs(along).max(axis=0), 1e-3 * np.abs(along).max())
+    mean, directions, lo, hi = principal_extents(np.concatenate([region.points, region.surface]))
+    centre = mean + directions.T @ (0.5 * (lo + hi))
+    half = 0.5 * (hi - lo)
+    half = np.maximum(half, 1e-3 * half.max())
     probe = rng.uniform(-1.5, 1.5, (4 * len(exps), 3))
     values = np.sum((((probe - centre) @ directions.T) / half) ** power, axis=1) - 1.0
     coefs, *_ = np.linalg.lstsq(monomial_design(probe, exps), values, rcond=None)
@@ -591,10 +585,10 @@ def _split_regions(
 
 def _fit_piece(
     scan: Scan, config: FitConfig, rng, label: str
-) -> tuple[list[FittedObstacle], list[dict], float]:
+) -> tuple[list[FittedObstacle], list[dict]]:
     """Fit one connected piece: as one obstacle, then split by k-means into 2..max_parts while the
     worst part's Hausdorff distance exceeds ``split_tolerance`` of the piece's radius; keep the
-    split with the smallest worst distance. Returns (parts, tried, the piece's radius [m]).
+    split with the smallest worst distance. Returns (parts, tried).
 
     label: the obstacle name of an unsplit piece (its split parts get ``label_1``, ...).
     """
@@ -616,7 +610,7 @@ def _fit_piece(
             if worst < best_worst:
                 best_parts, best_worst = parts, worst
         k += 1
-    return best_parts, tried, radius
+    return best_parts, tried
 
 
 #: a flat piece is fitted as a slab of at least this half-thickness [m] (or the pose std, or
@@ -624,6 +618,7 @@ def _fit_piece(
 FLAT_LEAST = 0.005
 FLAT_FRACTION = 0.05
 FLAT_LAYERS = 5  # copies of the points across the slab's thickness (per thin direction)
+MAX_FILLED = 60_000  # points of a filled slab, at most
 
 
 def _thickened(piece: Scan, config: FitConfig, rng) -> tuple[Scan, float]:
@@ -641,9 +636,8 @@ def _thickened(piece: Scan, config: FitConfig, rng) -> tuple[Scan, float]:
     points = piece.vertices
     if piece.is_mesh:  # an open surface: its faces' points, not only the corners
         points = np.concatenate([points, piece.sample_surface(config.surface_samples, rng)[0]])
-    centred = points - points.mean(axis=0)
-    _, _, directions = np.linalg.svd(centred, full_matrices=False)
-    half = np.max(np.abs(centred @ directions.T), axis=0)
+    _, directions, lo, hi = principal_extents(points)
+    half = np.maximum(-lo, hi)
     target = max(FLAT_LEAST, config.pose_std, FLAT_FRACTION * float(half[0]))
     thin = [k for k in (1, 2) if half[k] < target]
     if not thin:
@@ -656,9 +650,6 @@ def _thickened(piece: Scan, config: FitConfig, rng) -> tuple[Scan, float]:
     if len(filled) > MAX_FILLED:
         filled = filled[rng.choice(len(filled), MAX_FILLED, replace=False)]
     return Scan(filled, None, closed=False, path=piece.path), target
-
-
-MAX_FILLED = 60_000
 
 
 def _unbounded_warning(part: dict) -> str | None:
@@ -704,7 +695,7 @@ def fit_scan(scan: Scan, config: FitConfig | None = None, name: str = "Scan") ->
     parts, tried, split = [], [], False
     for index, piece in enumerate(found.pieces, start=1):
         piece, slab = _thickened(piece, config, rng)
-        piece_parts, piece_tried, _ = _fit_piece(
+        piece_parts, piece_tried = _fit_piece(
             piece, config, rng, f"{base}_piece{index}" if several else base
         )
         split = split or len(piece_parts) > 1

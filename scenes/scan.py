@@ -583,6 +583,17 @@ def median_spacing(points: np.ndarray, rng: np.random.Generator, queries: int = 
     return float(np.median(dist[:, 1]))
 
 
+def principal_extents(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(mean (3,), directions (3, 3) rows: the principal axes, widest first, lo (3,), hi (3,)):
+    the extent of (n, 3) ``points`` along each axis, from their mean. Their oriented bounding box
+    is mean + directions.T @ [lo, hi]."""
+    mean = points.mean(axis=0)
+    centred = points - mean
+    _, _, directions = np.linalg.svd(centred, full_matrices=False)
+    along = centred @ directions.T
+    return mean, directions, along.min(axis=0), along.max(axis=0)
+
+
 #: The 13 neighbour offsets of a voxel that, with their opposites, make its 26-neighbourhood.
 _HALF_NEIGHBOURS = np.array([d for d in np.ndindex(3, 3, 3) if d > (1, 1, 1)], dtype=np.int64) - 1
 
@@ -756,7 +767,7 @@ def supports(plane: Plane, points: np.ndarray, ratio: float = 1.5) -> bool:
     on, off = points[plane.inliers], points[~plane.inliers]
     if len(off) < 10:
         return False
-    basis = np.linalg.svd(on - on.mean(axis=0), full_matrices=False)[2][:2]
+    basis = principal_extents(on)[1][:2]
     # 5-95 % ranges: the plane's own noisy points beyond its band do not spread the others
     area = lambda p: float(np.prod(np.subtract(*np.percentile(p @ basis.T, [95, 5], axis=0))))  # noqa: E731
     return area(on) >= ratio * area(off)

@@ -61,6 +61,7 @@ from kernels.kinematics import BatchedKinematics
 from planner.errors import InputError
 from scenes.errors import SceneError
 from scenes.robots import JOINT_PRISMATIC, JOINT_REVOLUTE, ROBOTS_DIR, RobotDescription
+from scenes.scan import principal_extents
 
 __all__ = [
     "LinkEllipsoids",
@@ -125,9 +126,8 @@ def _thickened(points: np.ndarray, relative: float = 0.01, least: float = 1e-3) 
     strip: no volume, so no ellipsoid of finite shape contains them exactly), the points with
     copies moved +-t along each thin principal direction, t = max(``least`` [m], ``relative`` x
     the largest half-width): their ellipsoid contains the shape and is finite."""
-    centred = points - points.mean(axis=0)
-    _, _, directions = np.linalg.svd(centred, full_matrices=False)
-    half = np.max(np.abs(centred @ directions.T), axis=0)
+    _, directions, lo, hi = principal_extents(points)
+    half = np.maximum(-lo, hi)
     if half[0] <= 0.0:
         raise InputError("points: all the points coincide (no extent)")
     t = max(least, relative * float(half[0]))
