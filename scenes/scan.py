@@ -1,7 +1,8 @@
 """Scanned geometry: read a mesh or point cloud, validate it, and sample its surface.
 
-Formats: OBJ, PLY, STL, GLB/GLTF, OFF (through trimesh) and a USD Mesh prim (``.usd``,
-``.usda``, ``.usdc``: the first Mesh on the stage, in world coordinates). Coordinates are metres.
+Formats: OBJ, PLY, STL, GLB/GLTF, OFF (through trimesh), USD (``.usd``, ``.usda``, ``.usdc``:
+every visible Mesh and Points prim, instances included, in world coordinates) and text point
+clouds (``TEXT_SUFFIXES``); every mesh and cloud of a file is read. Coordinates are metres.
 Every problem with the file (missing, empty, unreadable, no geometry, non-finite or absurd
 coordinates, too large) is one SceneError naming the file and what is wrong.
 
@@ -333,15 +334,24 @@ def _read_usd(path: pathlib.Path):
     world = lambda prim: np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4).T  # noqa: E731
     meshes, clouds, skipped, prototypes = [], [], [], set()
 
+    local: dict[str, tuple] = {}  # a prim's points in its own frame and faces, read once
+
     def add(prim, T):
-        if prim.IsA(UsdGeom.Points):
-            points = _usd_value(UsdGeom.Points(prim).GetPointsAttr())
-            if points is None or len(points) == 0:
-                raise _fail(path, f"Points {prim.GetPath()} has no points")
-            clouds.append(np.array(points, dtype=np.float64).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3])
-        elif prim.IsA(UsdGeom.Mesh):
-            verts, faces = _usd_mesh(path, prim, T)
-            (clouds.append(verts) if faces is None else meshes.append((verts, faces)))
+        key = str(prim.GetPath())
+        if key not in local:
+            if prim.IsA(UsdGeom.Points):
+                points = _usd_value(UsdGeom.Points(prim).GetPointsAttr())
+                if points is None or len(points) == 0:
+                    raise _fail(path, f"Points {prim.GetPath()} has no points")
+                local[key] = (np.array(points, dtype=np.float64).reshape(-1, 3), None)
+            else:
+                local[key] = _usd_mesh(path, prim, np.eye(4))
+        verts, faces = local[key]
+        verts = verts @ T[:3, :3].T + T[:3, 3]
+        (clouds.append(verts) if faces is None else meshes.append((verts, faces)))
+
+    def geometric(prim) -> bool:
+        return prim.IsA(UsdGeom.Points) or prim.IsA(UsdGeom.Mesh)
 
     def hidden(prim) -> bool:
         imageable = UsdGeom.Imageable(prim)
@@ -364,18 +374,24 @@ def _read_usd(path: pathlib.Path):
             if transforms is None or indices is None:
                 raise _fail(path, f"PointInstancer {instancer_prim.GetPath()}: no instances (protoIndices, positions)")
             W = world(instancer_prim)
+            members = {}  # per prototype: its geometry prims, each as it sits under the prototype's root
             for instance, index in zip(transforms, indices):
                 if not 0 <= int(index) < len(targets):
                     raise _fail(path, f"PointInstancer {instancer_prim.GetPath()}: protoIndex {index} out of range")
-                root = stage.GetPrimAtPath(targets[int(index)])
-                # the instance's transform (it includes the prototype root's own) in the instancer,
-                # then each prim as it sits under the prototype's root
-                placed = W @ np.array(Gf.Matrix4d(instance), dtype=np.float64).reshape(4, 4).T @ np.linalg.inv(world(root))
-                for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies()):
-                    if not hidden(prim):
-                        add(prim, placed @ world(prim))
+                if int(index) not in members:
+                    root = stage.GetPrimAtPath(targets[int(index)])
+                    inverse = np.linalg.inv(world(root))
+                    members[int(index)] = [
+                        (prim, inverse @ world(prim))
+                        for prim in Usd.PrimRange(root, Usd.TraverseInstanceProxies())
+                        if geometric(prim) and not hidden(prim)
+                    ]
+                # the instance's transform in the instancer includes the prototype root's own
+                placed = W @ np.array(Gf.Matrix4d(instance), dtype=np.float64).reshape(4, 4).T
+                for prim, relative in members[int(index)]:
+                    add(prim, placed @ relative)
     for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
-        if not (prim.IsA(UsdGeom.Points) or prim.IsA(UsdGeom.Mesh)):
+        if not geometric(prim):
             continue
         if any(str(prim.GetPath()).startswith(t + "/") or str(prim.GetPath()) == t for t in prototypes):
             continue  # placed by its instancer above, not where it is defined
