@@ -10,12 +10,12 @@ _DRIVER_MISSING = "Could not find or load the NVIDIA CUDA driver"
 _init_notes: list[str] = []
 
 
-def init_warp() -> list[str]:
+def init_warp() -> None:
     """``wp.init()``, without the native line a CPU-only machine prints on every start ("Warp CUDA
     warning: Could not find or load the NVIDIA CUDA driver ..."): that case is normal here (the
     CPU device is the default). Warp's C code writes it to file descriptor 2, so the descriptor is
-    captured for the call; every other line it wrote goes to stderr as it would have. Returns the
-    lines held back (kept for ``--device cuda``'s error: ``init_notes()``)."""
+    captured for the call; every other line it wrote goes to stderr as it would have. The lines
+    held back are kept for ``--device cuda``'s error (``init_notes()``)."""
     import os
     import sys
     import tempfile
@@ -23,7 +23,7 @@ def init_warp() -> list[str]:
     from warp._src import context
 
     if getattr(context, "runtime", None) is not None:
-        return list(_init_notes)
+        return
     sys.stderr.flush()
     with tempfile.TemporaryFile() as captured:
         saved = os.dup(2)
@@ -39,7 +39,6 @@ def init_warp() -> list[str]:
             _init_notes.extend(held)
             sys.stderr.write(shown)
             sys.stderr.flush()
-    return list(_init_notes)
 
 
 def flush_c_stdio() -> None:

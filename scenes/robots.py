@@ -533,8 +533,8 @@ def _describe(
         bounded = limits.type != "continuous" and math.isfinite(limits.lower) and math.isfinite(limits.upper)
         if bounded and not limits.lower - 1e-9 <= float(value) <= limits.upper + 1e-9:
             raise SceneError(
-                f"locked joint {joint!r}: value {float(value):.4g} is outside its limits "
-                f"[{limits.lower:.4g}, {limits.upper:.4g}]",
+                f"locked joint {joint!r}: value {distinct_digits(float(value), limits.lower, limits.upper)} is outside "
+                f"its limits [{distinct_digits(limits.lower, float(value))}, {distinct_digits(limits.upper, float(value))}]",
                 file=file,
             )
     values, mimic = {}, {}
@@ -591,6 +591,16 @@ def _describe(
     for link in (end_effector, *ellipsoid_links):
         chain.link_index(link)
     return dataclasses.replace(robot, ellipsoid_links=tuple(ellipsoid_links))
+
+
+def distinct_digits(value: float, *others: float) -> str:
+    """``value`` with as many digits (4 to 17) as it takes to tell it from ``others`` (a start of
+    -0.1920 against a limit of -0.19198 read "-0.192 not in [-0.192, ...]")."""
+    for digits in range(4, 18):
+        text = f"{value:.{digits}g}"
+        if all(text != f"{other:.{digits}g}" for other in others if other != value):
+            return text
+    return repr(value)
 
 
 def _closest(name: str, names) -> str:

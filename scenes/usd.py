@@ -45,16 +45,6 @@ BUILTIN_ROBOTS = ("panda", "ur5e")
 _NS = "riskmppi:"
 
 
-def _digits(value: float, *others: float) -> str:
-    """``value`` with as many digits (4 to 17) as it takes to tell it from ``others`` (a start of
-    -0.1920 against a limit of -0.19198 read "-0.192 not in [-0.192, ...]")."""
-    for digits in range(4, 18):
-        text = f"{value:.{digits}g}"
-        if all(text != f"{other:.{digits}g}" for other in others if other != value):
-            return text
-    return repr(value)
-
-
 def _gf_to_numpy(matrix) -> np.ndarray:
     """Gf.Matrix4d (row-vector convention, p' = p M) -> (4, 4) column-vector convention."""
     return np.array(matrix, dtype=np.float64).reshape(4, 4).T
@@ -255,7 +245,7 @@ class _Reader:
     def check_start(self, world, robot: str, start: np.ndarray, options: dict | None = None) -> None:
         """The robot options must name its links and joints; the start must have one angle per
         planned joint, within the joint limits."""
-        from .robots import load_robot
+        from .robots import distinct_digits, load_robot
 
         from_visual = bool((options or {}).get("collision_from_visual"))
         # The options are applied one at a time, so that an error names the attribute that causes
@@ -293,7 +283,7 @@ class _Reader:
                 _NS + "start",
             )
         outside = [
-            f"{name}={_digits(value, lo, hi)} not in [{_digits(lo, value)}, {_digits(hi, value)}]"
+            f"{name}={distinct_digits(value, lo, hi)} not in [{distinct_digits(lo, value)}, {distinct_digits(hi, value)}]"
             for name, value, lo, hi in zip(
                 description.joint_names, start, description.lower, description.upper
             )

@@ -1,6 +1,7 @@
 """``riskmppi fit SCAN --out SCENE.usda``: uncertain polynomial obstacles from a scanned mesh.
 
-Reads a mesh or point cloud (OBJ, PLY, STL, GLB/GLTF, OFF, a text cloud, or a USD Mesh), fits
+Reads a mesh or point cloud (OBJ, PLY, STL, GLB/GLTF, OFF, a text cloud, or USD Mesh and Points
+prims; every object of the file), fits
 o(p) of degree D whose mean sublevel set provably contains the scanned surface (scenes/fitting.py), and writes a
 scene with one obstacle prim per part (the scan's Mesh, the polynomial, pose parameters a, b, c
 and a level parameter l); with ``--into`` the obstacles are added to an existing scene.
@@ -62,7 +63,7 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "scan",
         help="mesh or point cloud: .obj .ply .stl .glb .gltf .off, a text cloud .xyz .txt .pts .csv "
-        "(x y z per line), or .usd/.usda with a Mesh"
+        "(x y z per line), or .usd/.usda/.usdc (its Mesh and Points prims)"
     )
     parser.add_argument("--out", required=True, metavar="SCENE.usda", help="scene file to write")
     parser.add_argument("--into", default=None, metavar="SCENE.usda", help="add the obstacles to this scene")
@@ -345,7 +346,8 @@ def _contour_size(box, delta: float) -> str:
 def _start_problem(scene, names: list[str]) -> str | None:
     """Whether the arm at the scene's start reaches into a fitted obstacle's Delta contour (risk
     above Delta at its link ellipsoids' probe points, ``path_probe_points``), which ``plan`` would
-    refuse (the start cannot be certified for holding); None if not, or if the robot cannot be read."""
+    refuse (the start cannot be certified for holding), or comes within ``START_CLEARANCE`` of it
+    (``plan`` may refuse it); None if neither, or if the robot cannot be read."""
     import numpy as np
 
     from planner.loop.metrics import path_probe_points

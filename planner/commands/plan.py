@@ -363,7 +363,8 @@ def _check_goal_in_reach(scene, robot, goal) -> None:
 
 def _check_goal_certifiable(loop) -> bool | None:
     """Whether some configuration with the end effector in the goal sphere can be certified for
-    holding (``ClosedLoop.goal_check``; None with the gate off). When none of the
+    holding (``ClosedLoop.goal_check``; None with the gate off); InputError first where joints are
+    too slow to cancel the noise's mean (the start would be refused for it). When none of the
     IK solutions tried can, warn on stderr. It is a search, not a proof, and a run may still
     enter the goal sphere while moving (Table V's Newton runs with this warning at tasks 1 and 9:
     138 of 141 reached by 2026-12-24, docs/experiments.md); what it cannot do is stop there certified."""
