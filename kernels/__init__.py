@@ -8,6 +8,7 @@ wp.config.log_level = wp.LOG_WARNING
 
 _DRIVER_MISSING = "Could not find or load the NVIDIA CUDA driver"
 _init_notes: list[str] = []
+_initialised: list[bool] = []  # [True] once init_warp has run (no private Warp state is read)
 
 
 def init_warp() -> None:
@@ -20,9 +21,7 @@ def init_warp() -> None:
     import sys
     import tempfile
 
-    from warp._src import context
-
-    if getattr(context, "runtime", None) is not None:
+    if _initialised:  # wp.init() would do nothing: no descriptor juggling
         return
     sys.stderr.flush()
     with tempfile.TemporaryFile() as captured:
@@ -39,6 +38,7 @@ def init_warp() -> None:
             _init_notes.extend(held)
             sys.stderr.write(shown)
             sys.stderr.flush()
+    _initialised.append(True)
 
 
 def flush_c_stdio() -> None:
